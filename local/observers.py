@@ -1,0 +1,251 @@
+"""Local-side observers that reconstruct the present state from delayed samples.
+
+All methods share one compiled loop, :func:`_observe`, and differ only in the
+correction terms it adds to the nominal dynamics.  Writing ``f(x1, x2, u) =
+Mbar^-1(x1) (u - Cbar(x1, x2) x2 - Gbar(x1))``:
+
+``proposed`` (paper eq. 16)::
+
+    x1' = x2
+    x2' = f(x1, x2, 0) + k etahat_d + Kp r_d
+    r_d = (q2d - x2(t-d)) + alpha (q1d - x1(t-d)) - S
+    S   = int_{t-d}^{t} [Kp r_d + k etahat_d] dsigma
+
+``no_torque``: the same with etahat_d = 0 (in the dynamics and in S).
+
+``hgp``, the single-stage high-gain predictor for a delayed output (the paper's
+reference [15], not printed there; the spec's reading)::
+
+    e   = q1d - x1(t-d)
+    x1' = x2 + theta c1 e
+    x2' = f(x1, x2, 0) + k etahat_d + theta^2 c2 e
+
+With ``torque_input = "tau"`` (Remark 3) ``k etahat_d`` is replaced by
+``Mbar^-1(x1) tauhat_d``: ``f(x1, x2, tauhat_d)``.
+
+Discretisation (our choice; the paper gives none).  Every delayed quantity
+(the received sample, the own history x(t-d), the window sum S) is evaluated
+once at the start of each step and held over it, and the state is advanced by
+classic RK4 with that held input.  This is the zero-order-hold counterpart of
+the plant's RK4 step, so with d = 0, a perfect model and the true torque the
+observer reproduces the plant to rounding.  The window integral is a running
+sum over a ring buffer (add the newest term, drop the one that leaves the
+window), left rectangle rule: ``S_i = dt * sum_{j=i-D}^{i-1} g_j``.  The cost of
+a step does not depend on d.
+
+Before the first sample arrives (``valid`` False) r_d = 0, etahat_d = 0 and
+e = 0: the observer runs open loop on its model.
+
+Divergence: if the state stops being finite or exceeds ``BLOWUP`` the observer
+freezes at its last finite state and records the step; the metrics then report
+the time the error first crossed their threshold.  Nothing downstream ever
+sees a NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from robot.dynamics import Dynamics
+
+PROPOSED, NO_TORQUE, HGP = 0, 1, 2
+KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP}
+BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
+
+
+def _rk4(x1, x2, a1, a2, u, dt, accel, p, w):
+    """One RK4 step of x1' = x2 + a1, x2' = accel(x1, x2, u) + a2, with a1, a2, u held.
+
+    ``w`` is scratch space of shape (8, n).
+    """
+    n = x1.shape[0]
+    k1, k2, k3, k4, y1, y2, v2, v3 = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
+    accel(x1, x2, u, p, k1)
+    for j in range(n):
+        y1[j] = x1[j] + 0.5 * dt * (x2[j] + a1[j])
+        y2[j] = x2[j] + 0.5 * dt * (k1[j] + a2[j])
+        v2[j] = y2[j]
+    accel(y1, y2, u, p, k2)
+    for j in range(n):
+        y1[j] = x1[j] + 0.5 * dt * (v2[j] + a1[j])
+        y2[j] = x2[j] + 0.5 * dt * (k2[j] + a2[j])
+        v3[j] = y2[j]
+    accel(y1, y2, u, p, k3)
+    for j in range(n):
+        y1[j] = x1[j] + dt * (v3[j] + a1[j])
+        y2[j] = x2[j] + dt * (k3[j] + a2[j])
+    accel(y1, y2, u, p, k4)
+    for j in range(n):
+        x1[j] += dt / 6.0 * (x2[j] + 2.0 * v2[j] + 2.0 * v3[j] + y2[j] + 6.0 * a1[j])
+        x2[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j] + 6.0 * a2[j])
+
+
+def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, accel, p, rk4,
+             x1, x2, h1, h2, hg, S, pos, status, out1, out2):
+    """Advance an observer over a chunk; state arrays are updated in place.
+
+    ``gains = (Kp, alpha, k, theta, c1, c2)``.  ``h1, h2, hg`` are ring buffers
+    of D rows (x1, x2 and the window term g at each past step), ``pos`` (one
+    element) the ring index, ``S`` the running window sum, ``status`` =
+    (steps done, step at which the observer blew up or -1).
+    """
+    n = x1.shape[0]
+    D = h1.shape[0]
+    Kp, alpha, k, theta, c1, c2 = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
+    a1 = np.zeros(n)
+    a2 = np.zeros(n)
+    u = np.zeros(n)
+    g = np.zeros(n)
+    w = np.empty((8, n))
+    t1 = np.empty(n)
+    t2 = np.empty(n)
+    b1 = np.empty(n)
+    b2 = np.empty(n)
+    for i in range(valid.shape[0]):
+        for j in range(n):
+            out1[i, j] = x1[j]
+            out2[i, j] = x2[j]
+        r = pos[0]
+        have = valid[i]
+        # inputs held over this step
+        for j in range(n):
+            if D > 0:
+                x1d = h1[r, j]
+                x2d = h2[r, j]
+            else:
+                x1d = x1[j]
+                x2d = x2[j]
+            eta_in = eta_d[i, j] if (have and kind != NO_TORQUE and not use_tau) else 0.0
+            u[j] = tau_d[i, j] if (have and kind != NO_TORQUE and use_tau) else 0.0
+            if kind == HGP:
+                e = (q1d[i, j] - x1d) if have else 0.0
+                a1[j] = theta * c1 * e
+                a2[j] = k * eta_in + theta * theta * c2 * e
+            else:
+                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - S[j]) if have else 0.0
+                a1[j] = 0.0
+                a2[j] = k * eta_in + Kp * rd
+                g[j] = Kp * rd + k * eta_in
+        if kind != HGP and use_tau:
+            # Remark 3: the window term uses Mbar^-1(x1) tauhat_d in place of k etahat_d
+            for j in range(n):
+                b1[j] = 0.0
+            accel(x1, b1, u, p, t1)  # Mbar^-1 (u - G) at zero velocity
+            accel(x1, b1, b1, p, t2)  # Mbar^-1 (-G)
+            for j in range(n):
+                g[j] += t1[j] - t2[j]
+        if D > 0:
+            for j in range(n):
+                if kind != HGP:
+                    S[j] += dt * g[j] - dt * hg[r, j]
+                    hg[r, j] = g[j]
+                h1[r, j] = x1[j]
+                h2[r, j] = x2[j]
+            pos[0] = (r + 1) % D
+        if status[1] < 0:
+            for j in range(n):
+                b1[j] = x1[j]
+                b2[j] = x2[j]
+            rk4(x1, x2, a1, a2, u, dt, accel, p, w)
+            ok = True
+            for j in range(n):
+                if not (abs(x1[j]) < BLOWUP and abs(x2[j]) < BLOWUP):
+                    ok = False
+            if not ok:
+                for j in range(n):
+                    x1[j] = b1[j]
+                    x2[j] = b2[j]
+                status[1] = status[0]
+        status[0] += 1
+
+
+# One source, two ways to run it: compiled (the analytic model's accel is a
+# numba function) or interpreted (MuJoCo's accel is a Python callable).
+_rk4_jit = njit(cache=True)(_rk4)
+_observe_jit = njit(cache=True)(_observe)
+
+
+def observe_kernel(compiled: bool):
+    """``(loop, rk4)``: numba-compiled, or the same source interpreted."""
+    return (_observe_jit, _rk4_jit) if compiled else (_observe, _rk4)
+
+
+@dataclass
+class ObserverChunk:
+    """Output of :meth:`Observer.step` for N samples."""
+
+    x1: np.ndarray  #: reconstructed angles, (N, n) (rad)
+    x2: np.ndarray  #: reconstructed velocities, (N, n) (rad/s)
+
+
+class Observer:
+    """A local observer as a stage: consumes received samples, produces estimates.
+
+    Parameters
+    ----------
+    method : {"proposed", "no_torque", "hgp"}
+        Which observer.
+    model : Dynamics
+        Nominal model.
+    delay_steps : int
+        The known delay D = d / dt of the link (steps).
+    dt : float
+        Step (s).
+    x0, xd0 : array_like
+        Initial estimate x1(0), x2(0) (rad, rad/s).
+    Kp, alpha : float
+        Gains of the predictive observer.
+    k : float
+        The SMDO's scale (etahat estimates k^-1 M^-1 tau).
+    theta, c1, c2 : float
+        Gains of the high-gain predictor.
+    torque_input : {"eta", "tau"}
+        Use k etahat_d (eq. 16) or Mbar^-1(x1) tauhat_d (Remark 3).
+    """
+
+    def __init__(self, method: str, model: Dynamics, delay_steps: int, dt: float, x0, xd0,
+                 Kp: float, alpha: float, k: float, theta: float = 1.0, c1: float = 2.0,
+                 c2: float = 1.0, torque_input: str = "eta") -> None:
+        if method not in KINDS:
+            raise ValueError(f"unknown observer {method!r}")
+        self.method = method
+        self.kind = KINDS[method]
+        self.model = model
+        self.dt = float(dt)
+        self.use_tau = torque_input == "tau"
+        self.gains = np.array([Kp, alpha, k, theta, c1, c2], dtype=float)
+        n = model.n
+        self.x1 = np.array(x0, dtype=float)
+        self.x2 = np.array(xd0, dtype=float)
+        self.h1 = np.tile(self.x1, (delay_steps, 1))
+        self.h2 = np.tile(self.x2, (delay_steps, 1))
+        self.hg = np.zeros((delay_steps, n))
+        self.S = np.zeros(n)
+        self.pos = np.zeros(1, dtype=np.int64)
+        self.status = np.array([0, -1], dtype=np.int64)
+        self._kernel, self._rk4 = observe_kernel(model.compiled)
+
+    @property
+    def blown_at(self) -> int | None:
+        """Step at which the state blew up and was frozen, or None."""
+        return None if self.status[1] < 0 else int(self.status[1])
+
+    def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
+        """Consume received samples: ``valid``, ``q``, ``qd``, ``eta_hat``, ``tau_hat``."""
+        valid = received["valid"]
+        N, n = len(valid), self.model.n
+        out1 = np.empty((N, n))
+        out2 = np.empty((N, n))
+        accel, p = self.model.accel_kernel
+
+        def c(a):
+            return np.ascontiguousarray(a, dtype=float)
+
+        self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), c(received["q"]),
+                     c(received["qd"]), c(received["eta_hat"]), c(received["tau_hat"]),
+                     self.use_tau, self.gains, self.dt, accel, p, self._rk4, self.x1, self.x2,
+                     self.h1, self.h2, self.hg, self.S, self.pos, self.status, out1, out2)
+        return ObserverChunk(x1=out1, x2=out2)

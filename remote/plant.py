@@ -1,0 +1,123 @@
+"""The remote robot: MuJoCo under a zero-order-hold PD law with a random disturbance.
+
+The plant is a stage: :meth:`Plant.step` advances ``n`` steps and returns a
+:class:`PlantChunk` of the samples it produced, so a live run (many small
+chunks) and a batch run (one chunk) follow the same code and give the same
+numbers bit for bit.
+
+Sample ``i`` of a chunk holds the state at ``t_i`` and the torque applied over
+``[t_i, t_i + dt)``: the controller reads the state, computes
+``tau = kp (q_r - q) + kd (qd_r - qd) + w`` and holds it for the whole RK4 step,
+as a digital controller would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from robot.mjcf import compile_model, load_spec
+
+
+@dataclass(frozen=True)
+class PaperReference:
+    """The paper's reference trajectory (Section 4).
+
+    ``q_ra = rate * t`` for ``t <= ramp_end`` and held after;
+    ``q_rb = amplitude_b * sin(omega_b * t)``.  Angles in rad, t in s.
+    """
+
+    ramp_rate: float = 0.02
+    ramp_end: float = 60.0
+    amplitude_b: float = 0.5
+    omega_b: float = 0.2
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_r, qd_r)`` at times ``t`` (shape (N,)), each of shape (N, 2)."""
+        t = np.asarray(t, dtype=float)
+        ramp = t <= self.ramp_end
+        q = np.empty((len(t), 2))
+        qd = np.empty((len(t), 2))
+        q[:, 0] = np.where(ramp, self.ramp_rate * t, self.ramp_rate * self.ramp_end)
+        qd[:, 0] = np.where(ramp, self.ramp_rate, 0.0)
+        q[:, 1] = self.amplitude_b * np.sin(self.omega_b * t)
+        qd[:, 1] = self.amplitude_b * self.omega_b * np.cos(self.omega_b * t)
+        return q, qd
+
+
+@dataclass
+class PlantChunk:
+    """Samples produced by :meth:`Plant.step`; arrays of shape (N,) or (N, n)."""
+
+    t: np.ndarray  #: sample times (s)
+    q: np.ndarray  #: joint angles (rad)
+    qd: np.ndarray  #: joint velocities (rad/s)
+    tau: np.ndarray  #: total input torque held over the step, PD + disturbance (N m)
+    q_ref: np.ndarray  #: reference angles (rad)
+    w: np.ndarray  #: disturbance part of tau (N m)
+
+
+class Plant:
+    """MuJoCo simulation of the remote arm under PD control.
+
+    Parameters
+    ----------
+    mjcf : str
+        Bundled asset name or path of the robot's MJCF.
+    dt : float
+        Step (s); the MJCF's integrator (RK4 for the bundled arm) is kept.
+    gravity : float
+        g along -z (m/s^2).
+    q0, qd0 : array_like
+        Initial state (rad, rad/s).
+    kp, kd : float
+        PD gains (N m/rad, N m s/rad).
+    reference : PaperReference
+        Reference trajectory.
+    disturbance : float
+        Half-width of the uniform disturbance torque (N m).
+    rng : numpy.random.Generator
+        Source of the disturbance; injected, never global.
+    """
+
+    def __init__(self, mjcf: str, dt: float, gravity: float, q0, qd0, kp: float, kd: float,
+                 reference: PaperReference, disturbance: float,
+                 rng: np.random.Generator) -> None:
+        self.model = compile_model(load_spec(mjcf), gravity, dt)
+        self.data = mujoco.MjData(self.model)
+        self.n = self.model.nv
+        if self.model.nu != self.n:
+            raise ValueError(f"{mjcf}: expected one motor per joint, got nu={self.model.nu}, "
+                             f"nv={self.n}")
+        self.data.qpos[:] = q0
+        self.data.qvel[:] = qd0
+        self.dt = dt
+        self.kp, self.kd = kp, kd
+        self.reference = reference
+        self.disturbance = disturbance
+        self.rng = rng
+        self.k = 0  # index of the next sample
+
+    def step(self, n: int) -> PlantChunk:
+        """Advance ``n`` steps; return the ``n`` samples (state before each step)."""
+        m, d = self.model, self.data
+        t = (self.k + np.arange(n)) * self.dt
+        q_ref, qd_ref = self.reference(t)
+        # One uniform draw per joint per step, in step order, so the stream does
+        # not depend on how the run is chunked.
+        w = self.rng.uniform(-self.disturbance, self.disturbance, size=(n, self.n))
+        q = np.empty((n, self.n))
+        qd = np.empty((n, self.n))
+        tau = np.empty((n, self.n))
+        kp, kd = self.kp, self.kd
+        qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+        for i in range(n):
+            q[i] = qpos
+            qd[i] = qvel
+            tau[i] = kp * (q_ref[i] - qpos) + kd * (qd_ref[i] - qvel) + w[i]
+            ctrl[:] = tau[i]
+            mujoco.mj_step(m, d)
+        self.k += n
+        return PlantChunk(t=t, q=q, qd=qd, tau=tau, q_ref=q_ref, w=w)

@@ -1,0 +1,228 @@
+"""Rigid-body dynamics behind one small interface.
+
+Every observer in telerecon needs the same three things of a robot model:
+the inertia matrix ``M(q)``, the bias force ``b(q, qd) = C(q, qd) qd + G(q)``,
+and the forward dynamics ``qdd = M(q)^-1 (u - b(q, qd))``.  Two
+implementations exist and the observers never know which one they hold:
+
+* :class:`TwoLinkModel`: the paper's analytic point-mass arm (Section 4),
+  compiled with numba; the fast path.
+* :class:`MujocoModel`: computed by MuJoCo from any MJCF (``mj_fullM`` for M,
+  ``qfrc_bias`` for C qd + G).
+
+Hot loops call :attr:`Dynamics.accel_kernel`, a function
+``accel(q, qd, u, params, out)`` that writes ``qdd`` into ``out``.  For the
+analytic model it is a numba function, so the observer loops compile; for the
+MuJoCo model it is a plain Python callable and the same loop source runs
+interpreted (slower, identical arithmetic path through the observer).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+from numba import njit
+
+AccelFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+class Dynamics(ABC):
+    """Euler-Lagrange model ``M(q) qdd + C(q, qd) qd + G(q) = u``.
+
+    Units: q in rad, qd in rad/s, u in N m, M in kg m^2.
+    """
+
+    #: number of joints
+    n: int
+
+    @abstractmethod
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Inertia matrix ``M(q)``, shape (n, n)."""
+
+    @abstractmethod
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Bias force ``C(q, qd) qd + G(q)``, shape (n,)."""
+
+    @property
+    @abstractmethod
+    def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
+        """``(accel, params)``: ``accel(q, qd, u, params, out)`` writes M^-1 (u - b)."""
+
+    @property
+    def compiled(self) -> bool:
+        """True when :attr:`accel_kernel` is a numba function (loops can compile)."""
+        return False
+
+    def accel(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        """Forward dynamics ``M(q)^-1 (u - C(q, qd) qd - G(q))``, shape (n,)."""
+        fn, params = self.accel_kernel
+        out = np.empty(self.n)
+        u = np.zeros(self.n) if u is None else np.asarray(u, dtype=float)
+        fn(np.asarray(q, float), np.asarray(qd, float), u, params, out)
+        return out
+
+    # Batch forms over a chunk of samples, shape (N, n).  Defaults loop; the
+    # analytic model overrides them with compiled loops.
+    def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
+        """``M(q_i)`` for each row of ``q``, shape (N, n, n)."""
+        out = np.empty((len(q), self.n, self.n))
+        for i, qi in enumerate(q):
+            out[i] = self.mass_matrix(qi)
+        return out
+
+    def accel_batch(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Forward dynamics for each row, shape (N, n)."""
+        fn, params = self.accel_kernel
+        out = np.empty_like(q, dtype=float)
+        for i in range(len(q)):
+            fn(q[i], qd[i], u[i], params, out[i])
+        return out
+
+
+# --------------------------------------------------------------------------
+# analytic two-link arm
+
+
+@njit(cache=True)
+def twolink_accel(q, qd, u, p, out):  # pragma: no cover - compiled
+    """qdd = M^-1 (u - C qd - G) for the point-mass two-link arm; p = (m_a, m_b, l_a, l_b, g)."""
+    ma, mb, la, lb, g = p[0], p[1], p[2], p[3], p[4]
+    cb = np.cos(q[1])
+    h = mb * la * lb * np.sin(q[1])
+    m11 = (ma + mb) * la * la + mb * lb * lb + 2.0 * mb * la * lb * cb
+    m12 = mb * lb * lb + mb * la * lb * cb
+    m22 = mb * lb * lb
+    s_ab = np.sin(q[0] + q[1])
+    # C qd with C11 = -h qd_b, C12 = -h (qd_a + qd_b), C21 = h qd_a, C22 = 0
+    b1 = -h * qd[1] * qd[0] - h * (qd[0] + qd[1]) * qd[1]
+    b1 += (ma + mb) * g * la * np.sin(q[0]) + mb * g * lb * s_ab
+    b2 = h * qd[0] * qd[0] + mb * g * lb * s_ab
+    r1 = u[0] - b1
+    r2 = u[1] - b2
+    det = m11 * m22 - m12 * m12
+    out[0] = (m22 * r1 - m12 * r2) / det
+    out[1] = (m11 * r2 - m12 * r1) / det
+
+
+@njit(cache=True)
+def _twolink_accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
+    for i in range(q.shape[0]):
+        twolink_accel(q[i], qd[i], u[i], p, out[i])
+
+
+class TwoLinkModel(Dynamics):
+    """The paper's analytic two-link arm (point masses at the link tips).
+
+    Parameters
+    ----------
+    m_a, m_b : float
+        Tip masses of links a and b (kg).
+    l_a, l_b : float
+        Link lengths (m).
+    g : float
+        Gravity acting in the arm's plane (m/s^2); 0 is the same arm in a
+        horizontal plane.
+    """
+
+    n = 2
+
+    def __init__(self, m_a: float, m_b: float, l_a: float, l_b: float, g: float) -> None:
+        self.params = np.array([m_a, m_b, l_a, l_b, g], dtype=float)
+
+    def __repr__(self) -> str:
+        m_a, m_b, l_a, l_b, g = self.params
+        return f"TwoLinkModel(m_a={m_a}, m_b={m_b}, l_a={l_a}, l_b={l_b}, g={g})"
+
+    @property
+    def compiled(self) -> bool:
+        return True
+
+    @property
+    def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
+        return twolink_accel, self.params
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        return self.mass_matrix_batch(np.asarray(q, float)[None])[0]
+
+    def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
+        m_a, m_b, l_a, l_b, _ = self.params
+        cb = np.cos(np.asarray(q, float)[:, 1])
+        out = np.empty((len(cb), 2, 2))
+        out[:, 0, 0] = (m_a + m_b) * l_a**2 + m_b * l_b**2 + 2 * m_b * l_a * l_b * cb
+        out[:, 0, 1] = out[:, 1, 0] = m_b * l_b**2 + m_b * l_a * l_b * cb
+        out[:, 1, 1] = m_b * l_b**2
+        return out
+
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        m_a, m_b, l_a, l_b, g = self.params
+        qa, qb = q
+        va, vb = qd
+        h = m_b * l_a * l_b * np.sin(qb)
+        s_ab = np.sin(qa + qb)
+        return np.array(
+            [
+                -h * vb * va - h * (va + vb) * vb + (m_a + m_b) * g * l_a * np.sin(qa)
+                + m_b * g * l_b * s_ab,
+                h * va * va + m_b * g * l_b * s_ab,
+            ]
+        )
+
+    def accel_batch(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> np.ndarray:
+        out = np.empty((len(q), 2))
+        _twolink_accel_batch(
+            np.ascontiguousarray(q, float), np.ascontiguousarray(qd, float),
+            np.ascontiguousarray(u, float), self.params, out,
+        )
+        return out
+
+
+# --------------------------------------------------------------------------
+# MuJoCo-computed model
+
+
+class MujocoModel(Dynamics):
+    """Dynamics computed by MuJoCo from a compiled ``MjModel``.
+
+    ``M`` comes from ``mj_fullM`` and ``C qd + G`` from ``qfrc_bias`` after
+    ``mj_forward`` at the requested state, so any MJCF with hinge or slide
+    joints works.  The model owns a private ``MjData``; it never touches the
+    plant's.  Controls are held at zero and the generalized force ``u`` enters
+    through ``qfrc_applied``, so ``qacc`` is exactly ``M^-1 (u - b)`` as long
+    as the model has no passive forces or constraints (the arm has none).
+    """
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.n = model.nv
+        self._M = np.zeros((self.n, self.n))
+
+    def __repr__(self) -> str:
+        return f"MujocoModel(nv={self.n}, gravity={self.model.opt.gravity.tolist()})"
+
+    def _forward(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray | None = None) -> None:
+        d = self.data
+        d.qpos[:] = q
+        d.qvel[:] = qd
+        d.qfrc_applied[:] = 0.0 if u is None else u
+        mujoco.mj_forward(self.model, d)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        self._forward(q, np.zeros(self.n))
+        mujoco.mj_fullM(self.model, self.data, self._M)
+        return self._M.copy()
+
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        self._forward(q, qd)
+        return self.data.qfrc_bias.copy()
+
+    def _accel(self, q, qd, u, params, out) -> None:
+        self._forward(q, qd, u)
+        out[:] = self.data.qacc
+
+    @property
+    def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
+        return self._accel, np.zeros(0)

@@ -1,0 +1,55 @@
+"""Loading the MJCF and building (perturbed) nominal models from it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+
+from assets import asset_path
+
+
+def resolve_mjcf(name: str) -> Path:
+    """A bundled asset name (``two_link_arm.xml``) or a path to a user's MJCF."""
+    p = Path(name).expanduser()
+    if p.is_file():
+        return p
+    bundled = asset_path(name)
+    if bundled.is_file():
+        return bundled
+    raise FileNotFoundError(f"MJCF not found: {name}")
+
+
+def load_spec(name: str) -> mujoco.MjSpec:
+    path = resolve_mjcf(name)
+    return mujoco.MjSpec.from_string(path.read_text())
+
+
+def compile_model(spec: mujoco.MjSpec, gravity: float, dt: float) -> mujoco.MjModel:
+    """Compile ``spec`` with gravity ``g`` (m/s^2, along -z) and time step ``dt`` (s)."""
+    model = spec.compile()
+    model.opt.gravity[:] = (0.0, 0.0, -gravity)
+    model.opt.timestep = dt
+    return model
+
+
+def two_link_spec(name: str, m_a: float, m_b: float, l_a: float, l_b: float) -> mujoco.MjSpec:
+    """The two-link arm's spec with its tip masses and link lengths replaced.
+
+    Used for the paper's perturbed nominal model (m_a = 0.5, m_b = 0.3,
+    l_a = l_b = 0.4): the point mass of each link sits at its tip (``ipos``),
+    link b is mounted at the tip of link a (``pos``), and the drawn rods follow.
+    """
+    spec = load_spec(name)
+    a, b = spec.body("link_a"), spec.body("link_b")
+    if a is None or b is None:
+        raise ValueError(f"{name}: the two-link nominal model needs bodies 'link_a' and 'link_b'")
+    a.mass, a.ipos = m_a, [0.0, 0.0, -l_a]
+    b.mass, b.ipos, b.pos = m_b, [0.0, 0.0, -l_b], [0.0, 0.0, -l_a]
+    for geom, length in ((spec.geom("rod_a"), l_a), (spec.geom("rod_b"), l_b)):
+        if geom is not None:
+            geom.fromto = [0.0, 0.0, 0.0, 0.0, 0.0, -length]
+    site = spec.site("tip")
+    if site is not None:
+        site.pos = [0.0, 0.0, -l_b]
+    return spec

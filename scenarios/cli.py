@@ -1,0 +1,185 @@
+"""The ``telerecon`` command line (also ``python -m scenarios``).
+
+    telerecon list
+    telerecon run SCENARIO_OR_TOML [--set KEY=VALUE ...] [--json]
+                  [--save FILE.rrd | --headless | --spawn | --serve | --connect URL]
+
+Bad input (an unknown scenario or key, a malformed value or file) prints one
+line on stderr and exits with status 2, leaving no output file behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from scenarios.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
+
+DEFAULT_RECORDINGS = Path("recordings")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise ConfigError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="telerecon", description="Reconstruct a remote robot's present state "
+                 "from delayed measurements (Shen & Jin 2024 and beyond).")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="list the bundled scenario presets")
+    sub.add_parser("keys", help="list every config key --set accepts")
+    run = sub.add_parser("run", help="run a scenario and print its metrics")
+    run.add_argument("scenario", help="preset name (see 'telerecon list') or path to a TOML file")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config field, e.g. --set channel.delay=1 (TOML value)")
+    run.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sink = run.add_mutually_exclusive_group()
+    sink.add_argument("--save", metavar="FILE.rrd", help="save the Rerun recording to a file")
+    sink.add_argument("--headless", action="store_true", help="no viewer and no recording")
+    sink.add_argument("--spawn", action="store_true", help="open the Rerun viewer (falls back "
+                      "to saving a file when there is no display)")
+    sink.add_argument("--serve", action="store_true", help="serve the web viewer on localhost")
+    sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, "
+                      "e.g. rerun+http://127.0.0.1:9876/proxy")
+    run.add_argument("--chunk", type=int, default=None, metavar="STEPS",
+                     help="process the run in chunks of this many steps (default: one chunk)")
+    return ap
+
+
+def has_display() -> bool:
+    """Whether a native viewer window could open here."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or (
+        sys.platform in ("darwin", "win32"))
+
+
+def _fmt(v: float | None, spec: str = ".4f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def format_table(name: str, description: str, cases: list) -> str:
+    lines = [f"scenario {name}: {description}"]
+    for res in cases:
+        cfg = res.config
+        head = (f"d = {cfg.channel.delay:g} s, Kp = {cfg.local.Kp:g}, g = {cfg.sim.gravity:g} "
+                f"m/s^2, disturbance = {cfg.disturbance.amplitude:g} N m, SMDO "
+                f"{cfg.smdo.variant}, T = {cfg.sim.T:g} s")
+        lines += ["", f"[{res.label}] {head}" if res.label else head]
+        lines.append(f"  {'method':<10} {'ISE q':>12} {'ISE qd':>12} {'peak|e1| t>2d':>14}  "
+                     "status")
+        for m, met in res.metrics.items():
+            if m == "smdo":
+                continue
+            status = (f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
+                      else "ok")
+            lines.append(f"  {m:<10} {_fmt(met['ise_q']):>12} {_fmt(met['ise_qd']):>12} "
+                         f"{_fmt(met['peak_q_err']):>14}  {status}")
+        sm = res.metrics["smdo"]
+        rel = ", ".join(_fmt(v, ".3f") for v in sm["tau_rel_rmse"])
+        settled = sm["tau_rel_rmse_settled"]
+        extra = f" (t >= 2d: {', '.join(_fmt(v, '.3f') for v in settled)})" if settled else ""
+        lines.append(f"  SMDO torque error rms(tau - tau_hat)/rms(tau) per joint: {rel}{extra}")
+    lines.append("  (ISE q in rad^2 s, ISE qd in rad^2/s, peak in rad)")
+    return "\n".join(lines)
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    overrides = parse_set(args.overrides)
+    scenario = load_scenario(args.scenario, overrides)
+    if args.chunk is not None and args.chunk < 1:
+        raise ConfigError("--chunk must be a positive number of steps")
+    save = args.save
+    if save is not None and not save.endswith(".rrd"):
+        raise ConfigError(f"--save expects a .rrd file name, got {save!r}")
+    spawn = args.spawn
+    if not (save or args.headless or spawn or args.serve or args.connect):
+        spawn = has_display()
+        if not spawn:
+            save = str(DEFAULT_RECORDINGS / f"{scenario.name}.rrd")
+    elif spawn and not has_display():
+        save = str(DEFAULT_RECORDINGS / f"{scenario.name}.rrd")
+        spawn = False
+        print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
+
+    # Import the heavy parts only once the input is known to be good.
+    from scenarios.runner import run_scenario
+
+    t0 = time.perf_counter()
+    results = run_scenario(scenario, chunk=args.chunk)
+    elapsed = time.perf_counter() - t0
+
+    where = None
+    if not args.headless:
+        from scenarios.sinks import write_recording
+
+        where = write_recording(scenario.name, results, save=save, spawn=spawn,
+                                serve=args.serve, connect=args.connect)
+
+    if args.json:
+        out: dict[str, Any] = {"scenario": scenario.name,
+                               "config": scenario.config.to_dict(),
+                               "elapsed_s": elapsed}
+        if scenario.cases:
+            out["cases"] = [{"label": r.label, "set": r.overrides, "config": r.config.to_dict(),
+                             "metrics": r.metrics} for r in results]
+        else:
+            out["metrics"] = results[0].metrics
+        print(json.dumps(_json_safe(out)))
+    else:
+        print(format_table(scenario.name, scenario.description, results))
+        print(f"  ran in {elapsed:.2f} s", flush=True)
+    if where:
+        print(where, file=sys.stderr, flush=True)
+    if args.serve:
+        _serve_forever()
+    return 0
+
+
+def _serve_forever() -> None:
+    """Keep the process (and with it the web viewer) alive until Ctrl-C."""
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+        if args.command == "list":
+            for name, desc in list_presets():
+                print(f"{name:<26} {desc}")
+            return 0
+        if args.command == "keys":
+            print("\n".join(valid_keys()))
+            return 0
+        return _cmd_run(args)
+    except (ConfigError, FileNotFoundError) as e:
+        print(f"telerecon: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("telerecon: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

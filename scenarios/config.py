@@ -1,0 +1,430 @@
+"""Declarative scenario configs: TOML presets validated into dataclasses.
+
+A preset is a TOML file whose tables mirror the dataclasses below
+(``[sim]``, ``[controller]``, ``[smdo]``, ...).  Every field has a default, so a
+preset only states what differs.  ``--set key=value`` overrides any field by
+its dotted key (``channel.delay=1``); values are parsed as TOML, and a bare word
+is taken as a string (``smdo.variant=k_scaled``).
+
+A preset may also carry a ``[cases]`` table, ``"dotted.key" = [v1, v2, ...]``:
+the scenario then runs once per value (the Cartesian product when several
+keys are given), e.g. the paper's Fig. 8 at d = 1, 2, 3 s.
+
+Every problem is a :class:`ConfigError` with a one-line message; the command
+line turns it into exit status 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import itertools
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """Bad user input: an unknown key, a wrong type, an impossible value."""
+
+
+METHODS = ("proposed", "no_torque", "hgp")
+
+
+@dataclass
+class SimConfig:
+    """Simulation horizon and set-up."""
+
+    T: float = 100.0  #: horizon (s)
+    dt: float = 0.001  #: step of the plant, the SMDO and the observers (s)
+    gravity: float = 9.81  #: g acting in the arm's plane (m/s^2); 0 = horizontal plane
+    seed: int = 0  #: seed of the disturbance generator
+    q0: list[float] = field(default_factory=lambda: [0.1, 0.1])  #: initial angles (rad)
+    qd0: list[float] = field(default_factory=lambda: [0.0, 0.0])  #: initial velocities (rad/s)
+
+
+@dataclass
+class RobotConfig:
+    """The remote robot (the plant MuJoCo simulates)."""
+
+    mjcf: str = "two_link_arm.xml"  #: bundled asset name or path
+
+
+@dataclass
+class ControllerConfig:
+    """Remote PD law tau = kp (q_r - q) + kd (qd_r - qd) + w, held over each step."""
+
+    kp: float = 30.0  #: N m / rad
+    kd: float = 10.0  #: N m s / rad
+
+
+@dataclass
+class ReferenceConfig:
+    """The paper's reference: q_ra = rate t up to ramp_end then held, q_rb = amp sin(omega t)."""
+
+    ramp_rate: float = 0.02  #: rad/s
+    ramp_end: float = 60.0  #: s (the paper prints "t >= 65"; read as a typo for 60)
+    amplitude_b: float = 0.5  #: rad
+    omega_b: float = 0.2  #: rad/s
+
+
+@dataclass
+class DisturbanceConfig:
+    """Uniform random torque w ~ U[-amplitude, amplitude] per joint, redrawn every step."""
+
+    amplitude: float = 0.0  #: N m
+
+
+@dataclass
+class SmdoConfig:
+    """Super-twisting sliding-mode disturbance observer (paper eqs. 4-7)."""
+
+    lambda1: float = 0.3
+    lambda2: float = 0.3
+    lambda3: float = 0.3
+    lambda4: float = 0.5
+    lambda5: float = 0.5
+    k: float = 0.1
+    #: ``printed``: eta_dot = l3 sgn e1 + l4 e1 - l5 eta (eq. 6 as printed);
+    #: ``k_scaled``: the same times k (the reading eq. 9 implies)
+    variant: str = "printed"
+
+
+@dataclass
+class ChannelConfig:
+    """Remote -> local link."""
+
+    delay: float = 2.0  #: constant delay d (s); a multiple of sim.dt
+
+
+@dataclass
+class NominalConfig:
+    """The model the observers use (equal to the plant in the ideal case)."""
+
+    backend: str = "analytic"  #: ``analytic`` (compiled two-link) or ``mujoco`` (from the MJCF)
+    m_a: float = 1.0  #: kg
+    m_b: float = 0.5  #: kg
+    l_a: float = 0.5  #: m
+    l_b: float = 0.5  #: m
+
+
+@dataclass
+class LocalConfig:
+    """Local-side observers."""
+
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    Kp: float = 20.0  #: gain of the predictive observer (1/s)
+    alpha: float = 0.4  #: weight of the angle error in r_d (1/s)
+    #: high-gain parameter of the predictor baseline (1/s); the paper does not print it.
+    #: 0.3 sits inside the range where it converges without gravity at d = 1 and 2 s
+    #: (it blows up from about 0.7 at d = 1 s and 0.5 at d = 2 s)
+    hgp_theta: float = 0.3
+    hgp_c1: float = 2.0
+    hgp_c2: float = 1.0
+    #: ``eta``: use k eta_hat_d (eq. 16); ``tau``: use M^-1(x1) tau_hat_d (Remark 3)
+    torque_input: str = "eta"
+
+
+@dataclass
+class MetricsConfig:
+    """How results are scored."""
+
+    #: an observer whose angle error exceeds this (rad) on any joint has diverged
+    diverge_threshold: float = math.pi
+
+
+@dataclass
+class LogConfig:
+    """Rerun logging."""
+
+    every: int = 10  #: log every n-th sample (1 = every step)
+
+
+@dataclass
+class Config:
+    """A whole scenario."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    smdo: SmdoConfig = field(default_factory=SmdoConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    local: LocalConfig = field(default_factory=LocalConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    @property
+    def steps(self) -> int:
+        """Number of samples, T / dt."""
+        return round(self.sim.T / self.sim.dt)
+
+    @property
+    def delay_steps(self) -> int:
+        """The channel delay in steps, d / dt."""
+        return round(self.channel.delay / self.sim.dt)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class Scenario:
+    """A named config, possibly with several cases (values of swept keys)."""
+
+    name: str
+    description: str
+    config: Config
+    cases: dict[str, list[Any]] = field(default_factory=dict)
+
+    def expand(self) -> list[tuple[str, dict[str, Any], Config]]:
+        """``(label, overrides, config)`` per case; one unlabelled case when there are none."""
+        if not self.cases:
+            return [("", {}, self.config)]
+        keys = list(self.cases)
+        out = []
+        for values in itertools.product(*(self.cases[k] for k in keys)):
+            overrides = dict(zip(keys, values, strict=True))
+            cfg = apply_overrides(self.config, overrides)
+            label = ",".join(f"{k}={_fmt(v)}" for k, v in overrides.items())
+            out.append((label, overrides, cfg))
+        return out
+
+
+def _fmt(v: Any) -> str:
+    return repr(v) if isinstance(v, str) else str(v)
+
+
+# --------------------------------------------------------------------------
+# key handling
+
+
+def _sections() -> dict[str, type]:
+    return typing.get_type_hints(Config)
+
+
+def valid_keys() -> list[str]:
+    """Every dotted key ``--set`` accepts."""
+    keys = []
+    for sec, cls in _sections().items():
+        keys += [f"{sec}.{f.name}" for f in dataclasses.fields(cls)]
+    return keys
+
+
+def _hint(word: str, candidates: list[str] | tuple[str, ...]) -> str:
+    near = difflib.get_close_matches(word, candidates, n=1, cutoff=0.5)
+    return f"; did you mean '{near[0]}'?" if near else ""
+
+
+def _unknown(key: str, candidates: list[str]) -> ConfigError:
+    return ConfigError(f"unknown config key '{key}'{_hint(key, candidates)}")
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _check_value(key: str, value: Any, typ: Any) -> Any:
+    """Check ``value`` against the annotation ``typ``; return it normalised."""
+    origin = typing.get_origin(typ)
+    if typ is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} must be finite, got {value!r}")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return value
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+        return value
+    if origin is list:
+        (item,) = typing.get_args(typ)
+        if isinstance(value, str) and item is str:  # --set local.methods=proposed,hgp
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, list):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        return [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
+    raise ConfigError(f"{key}: unsupported type {typ}")  # pragma: no cover
+
+
+def _build(data: dict[str, Any], where: str) -> Config:
+    sections = _sections()
+    kwargs = {}
+    for sec, body in data.items():
+        if sec not in sections:
+            raise ConfigError(f"{where}: unknown section [{sec}]{_hint(sec, list(sections))}")
+        if not isinstance(body, dict):
+            raise ConfigError(f"{where}: [{sec}] must be a table")
+        cls = sections[sec]
+        hints = _field_types(cls)
+        vals = {}
+        for k, v in body.items():
+            if k not in hints:
+                raise _unknown(f"{sec}.{k}", valid_keys())
+            vals[k] = _check_value(f"{sec}.{k}", v, hints[k])
+        kwargs[sec] = cls(**vals)
+    cfg = Config(**kwargs)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: Config) -> None:
+    """Check the values make sense together; raise :class:`ConfigError` if not."""
+    s = cfg.sim
+    if s.dt <= 0:
+        raise ConfigError(f"sim.dt must be positive, got {s.dt}")
+    if s.T <= 0:
+        raise ConfigError(f"sim.T must be positive, got {s.T}")
+    if abs(s.T / s.dt - round(s.T / s.dt)) > 1e-6:
+        raise ConfigError(f"sim.T ({s.T}) must be a multiple of sim.dt ({s.dt})")
+    if s.seed < 0:
+        raise ConfigError(f"sim.seed must be non-negative, got {s.seed}")
+    d = cfg.channel.delay
+    if d < 0:
+        raise ConfigError(f"channel.delay must be non-negative, got {d}")
+    # The constant-delay channel shifts whole samples and does not interpolate.
+    if abs(d / s.dt - round(d / s.dt)) > 1e-6:
+        raise ConfigError(
+            f"channel.delay ({d} s) must be a multiple of sim.dt ({s.dt} s): "
+            "the constant-delay channel does not interpolate")
+    if d >= s.T:
+        raise ConfigError(f"channel.delay ({d} s) must be shorter than sim.T ({s.T} s)")
+    if cfg.smdo.variant not in ("printed", "k_scaled"):
+        raise ConfigError(f"smdo.variant must be 'printed' or 'k_scaled', got {cfg.smdo.variant!r}")
+    if cfg.nominal.backend not in ("analytic", "mujoco"):
+        raise ConfigError(
+            f"nominal.backend must be 'analytic' or 'mujoco', got {cfg.nominal.backend!r}")
+    if cfg.local.torque_input not in ("eta", "tau"):
+        raise ConfigError(
+            f"local.torque_input must be 'eta' or 'tau', got {cfg.local.torque_input!r}")
+    if not cfg.local.methods:
+        raise ConfigError("local.methods must name at least one method")
+    for m in cfg.local.methods:
+        if m not in METHODS:
+            raise ConfigError(f"unknown method '{m}' in local.methods (known: "
+                              f"{', '.join(METHODS)}){_hint(m, METHODS)}")
+    if len(set(cfg.local.methods)) != len(cfg.local.methods):
+        raise ConfigError("local.methods lists a method twice")
+    if len(s.q0) != 2 or len(s.qd0) != 2:
+        raise ConfigError("sim.q0 and sim.qd0 must have one entry per joint (2)")
+    for key in ("m_a", "m_b", "l_a", "l_b"):
+        if getattr(cfg.nominal, key) <= 0:
+            raise ConfigError(f"nominal.{key} must be positive")
+    if cfg.smdo.k <= 0:
+        raise ConfigError("smdo.k must be positive")
+    if cfg.disturbance.amplitude < 0:
+        raise ConfigError("disturbance.amplitude must be non-negative")
+    if cfg.metrics.diverge_threshold <= 0:
+        raise ConfigError("metrics.diverge_threshold must be positive")
+    if cfg.log.every < 1:
+        raise ConfigError("log.every must be at least 1")
+
+
+# --------------------------------------------------------------------------
+# overrides
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML if it parses, else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text.strip()
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``["a.b=1", ...]`` to ``{"a.b": 1, ...}``."""
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
+        out[key.strip()] = parse_value(text)
+    return out
+
+
+def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+    """A copy of ``cfg`` with dotted-key overrides applied and validated."""
+    data = cfg.to_dict()
+    keys = valid_keys()
+    for key, value in overrides.items():
+        if key not in keys:
+            raise _unknown(key, keys)
+        sec, name = key.split(".", 1)
+        data[sec][name] = value
+    return _build(data, "")
+
+
+# --------------------------------------------------------------------------
+# presets
+
+
+def preset_dir():
+    return files("scenarios.presets")
+
+
+def list_presets() -> list[tuple[str, str]]:
+    """``(name, description)`` of every bundled preset, sorted by name."""
+    out = []
+    for entry in preset_dir().iterdir():
+        if entry.name.endswith(".toml"):
+            data = tomllib.loads(entry.read_text())
+            out.append((entry.name[:-5], data.get("scenario", {}).get("description", "")))
+    return sorted(out)
+
+
+def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a bundled preset by name, or a TOML file by path, and apply overrides."""
+    p = Path(name_or_path)
+    if name_or_path.endswith(".toml") or p.is_file():
+        if not p.is_file():
+            raise ConfigError(f"config file not found: {name_or_path}")
+        text, where = p.read_text(), str(p)
+    else:
+        entry = preset_dir().joinpath(f"{name_or_path}.toml")
+        if not entry.is_file():
+            names = [n for n, _ in list_presets()]
+            raise ConfigError(f"unknown scenario '{name_or_path}' (see 'telerecon list')"
+                              f"{_hint(name_or_path, names)}")
+        text, where = entry.read_text(), f"preset {name_or_path}"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{where}: malformed TOML: {e}") from None
+    meta = data.pop("scenario", {})
+    cases = data.pop("cases", {})
+    if not isinstance(meta, dict) or not isinstance(cases, dict):
+        raise ConfigError(f"{where}: [scenario] and [cases] must be tables")
+    cfg = _build(data, where)
+    overrides = dict(overrides or {})
+    # An override of a swept key pins it: the case list collapses to that value.
+    cases = {k: v for k, v in cases.items() if k not in overrides}
+    for key, values in cases.items():
+        if key not in valid_keys():
+            raise _unknown(key, valid_keys())
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{where}: [cases] '{key}' must be a non-empty list")
+    cfg = apply_overrides(cfg, overrides) if overrides else cfg
+    scenario = Scenario(
+        name=str(meta.get("name", p.stem if where == str(p) else name_or_path)),
+        description=str(meta.get("description", "")),
+        config=cfg,
+        cases=cases,
+    )
+    scenario.expand()  # validate every case now, before any work is done
+    return scenario

@@ -1,0 +1,110 @@
+"""The command line, end to end, as a user runs it."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def telerecon(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "scenarios", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_list_names_every_paper_preset():
+    out = telerecon("list")
+    assert out.returncode == 0
+    names = {line.split()[0] for line in out.stdout.splitlines()}
+    assert {"ideal", "disturbance", "uncertainty", "uncertainty_disturbance", "delays",
+            "compare"} <= names
+
+
+def test_run_json_prints_one_object_with_every_metric(tmp_path):
+    out = telerecon("run", "compare", "--set", "sim.T=4", "--set", "sim.gravity=0", "--json",
+                    "--headless")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)  # exactly one JSON object, nothing else on stdout
+    assert data["scenario"] == "compare"
+    assert data["config"]["channel"]["delay"] == 1.0
+    assert data["config"]["sim"]["T"] == 4.0
+    for m in ("proposed", "no_torque", "hgp"):
+        met = data["metrics"][m]
+        assert set(met) == {"ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"}
+        assert met["diverged"] is False and met["ise_q"] > 0
+    assert len(data["metrics"]["smdo"]["tau_rel_rmse"]) == 2
+    # torque estimation helps at the Table 1 setting
+    assert data["metrics"]["proposed"]["ise_q"] < data["metrics"]["no_torque"]["ise_q"]
+
+
+def test_run_table_and_default_save_without_display(tmp_path):
+    env_cmd = [sys.executable, "-m", "scenarios", "run", "ideal", "--set", "sim.T=3"]
+    out = subprocess.run(env_cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600,
+                         env={k: v for k, v in __import__("os").environ.items()
+                              if k not in ("DISPLAY", "WAYLAND_DISPLAY")})
+    assert out.returncode == 0, out.stderr
+    assert "proposed" in out.stdout and "ISE q" in out.stdout
+    assert (tmp_path / "recordings" / "ideal.rrd").is_file()
+    assert "recordings/ideal.rrd" in out.stderr and "rerun " in out.stderr
+
+
+def test_toml_path_runs(tmp_path):
+    cfg = tmp_path / "mine.toml"
+    cfg.write_text('[scenario]\nname = "mine"\n[sim]\nT = 2.0\ngravity = 0.0\n'
+                   '[channel]\ndelay = 0.5\n[local]\nmethods = ["proposed"]\n')
+    out = telerecon("run", str(cfg), "--json", "--headless")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["scenario"] == "mine" and list(data["metrics"]) == ["proposed", "smdo"]
+
+
+def test_delays_json_has_one_entry_per_case():
+    out = telerecon("run", "delays", "--set", "sim.T=4", "--json", "--headless")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert [c["set"]["channel.delay"] for c in data["cases"]] == [1.0, 2.0, 3.0]
+
+
+BAD = [
+    (["run", "nope"], "unknown scenario 'nope'"),
+    (["run", "compar"], "did you mean 'compare'"),
+    (["run", "compare", "--set", "channel.dealy=1"], "did you mean 'channel.delay'"),
+    (["run", "compare", "--set", "channel.delay=-1"], "channel.delay must be non-negative"),
+    (["run", "compare", "--set", "channel.delay=abc"], "channel.delay must be a number"),
+    (["run", "compare", "--set", "channel.delay=0.0005"], "multiple of sim.dt"),
+    (["run", "compare", "--set", "smdo.variant=other"], "smdo.variant must be"),
+    (["run", "compare", "--set", "local.methods=proposed,magic"], "unknown method 'magic'"),
+    (["run", "compare", "--set", "sim.T"], "--set expects KEY=VALUE"),
+    (["run", "missing.toml"], "config file not found"),
+    (["run", "compare", "--save", "out.txt"], "--save expects a .rrd"),
+    (["run"], "the following arguments are required"),
+    (["frobnicate"], "invalid choice"),
+]
+
+
+@pytest.mark.parametrize(("args", "message"), BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_exits_2_with_one_line(args, message, tmp_path):
+    out = telerecon(*args, "--save", str(tmp_path / "x.rrd")) if args[:1] == ["run"] and \
+        "--save" not in args and len(args) > 1 else telerecon(*args)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert message in lines[0]
+    assert "Traceback" not in out.stderr
+    assert out.stdout == ""
+    assert not list(tmp_path.iterdir())  # nothing left behind
+
+
+def test_malformed_toml_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sim\nT = 1\n")
+    out = telerecon("run", str(bad))
+    assert out.returncode == 2 and "malformed TOML" in out.stderr
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text("[sim]\nT = 'long'\n")
+    out = telerecon("run", str(wrong))
+    assert out.returncode == 2 and "sim.T must be a number" in out.stderr
+    sec = tmp_path / "sec.toml"
+    sec.write_text("[chanel]\ndelay = 1.0\n")
+    out = telerecon("run", str(sec))
+    assert out.returncode == 2 and "did you mean 'channel'" in out.stderr

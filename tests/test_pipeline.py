@@ -1,0 +1,85 @@
+"""End to end through the runner: determinism, chunking, simulate once / observe many."""
+
+import numpy as np
+import pytest
+
+from scenarios.config import apply_overrides, load_scenario
+from scenarios.runner import observe, run_scenario, score, simulate_remote
+
+
+def _arrays(res):
+    r, loc = res.remote, res.local
+    out = [r.q, r.qd, r.tau, r.tau_hat, r.eta_hat, loc.q_d]
+    return out + [loc.x1[m] for m in loc.x1] + [loc.x2[m] for m in loc.x2]
+
+
+@pytest.fixture
+def noisy(short_cfg):
+    return apply_overrides(short_cfg, {"disturbance.amplitude": 0.02, "sim.seed": 7})
+
+
+def test_same_seed_same_numbers_bit_for_bit(noisy):
+    a = simulate_remote(noisy)
+    b = simulate_remote(noisy)
+    for x, y in zip([a.q, a.qd, a.tau, a.tau_hat], [b.q, b.qd, b.tau, b.tau_hat], strict=True):
+        np.testing.assert_array_equal(x, y)
+    la, lb = observe(noisy, a), observe(noisy, b)
+    assert score(noisy, a, la) == score(noisy, b, lb)
+
+
+def test_seed_changes_the_disturbance(noisy):
+    a = simulate_remote(noisy)
+    b = simulate_remote(apply_overrides(noisy, {"sim.seed": 8}))
+    assert not np.array_equal(a.w, b.w)
+    assert np.abs(a.w).max() <= 0.02 and np.abs(a.w).max() > 0.015
+
+
+@pytest.mark.parametrize("chunk", [1, 97, 1000])
+def test_chunked_run_equals_batch_run(chunk):
+    sc = load_scenario("compare", {"sim.T": 3.0, "disturbance.amplitude": 0.02})
+    one = run_scenario(sc)[0]
+    many = run_scenario(sc, chunk=chunk)[0]
+    for x, y in zip(_arrays(one), _arrays(many), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert one.metrics == many.metrics
+
+
+def test_delays_scenario_simulates_the_plant_once():
+    sc = load_scenario("delays", {"sim.T": 7.0})
+    res = run_scenario(sc)
+    assert [r.config.channel.delay for r in res] == [1.0, 2.0, 3.0]
+    assert res[0].remote is res[1].remote is res[2].remote  # one plant trajectory, shared
+    # the received samples really are d seconds old
+    for r in res:
+        D = r.config.delay_steps
+        np.testing.assert_array_equal(r.local.q_d[D:], r.remote.q[:-D])
+
+
+def test_reference_and_pd_law_are_the_papers(short_cfg):
+    r = simulate_remote(short_cfg)
+    t = r.t
+    np.testing.assert_allclose(r.q_ref[:, 0], 0.02 * t)
+    np.testing.assert_allclose(r.q_ref[:, 1], 0.5 * np.sin(0.2 * t))
+    qd_ref = np.stack([np.full_like(t, 0.02), 0.1 * np.cos(0.2 * t)], axis=1)
+    np.testing.assert_allclose(r.tau, 30 * (r.q_ref - r.q) + 10 * (qd_ref - r.qd) + r.w,
+                               rtol=0, atol=1e-12)
+
+
+def test_reference_holds_after_sixty_seconds():
+    from remote import PaperReference
+
+    q, qd = PaperReference()(np.array([59.0, 60.0, 61.0, 100.0]))
+    np.testing.assert_allclose(q[:, 0], [1.18, 1.2, 1.2, 1.2])
+    np.testing.assert_allclose(qd[:, 0], [0.02, 0.02, 0.0, 0.0])
+
+
+def test_divergence_is_reported_with_its_time(short_cfg):
+    cfg = apply_overrides(short_cfg, {"local.methods": ["hgp", "proposed"],
+                                      "local.hgp_theta": 3.0})
+    sc_res = score(cfg, r := simulate_remote(cfg), observe(cfg, r))
+    hgp = sc_res["hgp"]
+    assert hgp["diverged"] is True
+    assert cfg.channel.delay < hgp["diverged_at"] < cfg.sim.T
+    assert hgp["ise_q"] is None
+    assert sc_res["proposed"]["diverged"] is False
+    assert sc_res["proposed"]["ise_q"] > 0
