@@ -14,6 +14,7 @@ $(BIN)/.installed: pyproject.toml
 
 demo: $(BIN)/.installed
 	$(BIN)/telerecon run ideal --save recordings/ideal.rrd
+	$(BIN)/telerecon run ideal --set sim.gravity=0 --save recordings/ideal_g0.rrd
 
 test: $(BIN)/.installed
 	$(BIN)/ruff check .

@@ -255,7 +255,7 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
     if origin is list:
         (item,) = typing.get_args(typ)
         if isinstance(value, str) and item is str:  # --set local.methods=proposed,hgp
-            value = [v.strip() for v in value.split(",") if v.strip()]
+            value = [v.strip() for v in value.strip().strip("[]").split(",") if v.strip()]
         if not isinstance(value, list):
             raise ConfigError(f"{key} must be a list, got {value!r}")
         return [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]

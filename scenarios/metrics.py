@@ -33,7 +33,7 @@ def method_metrics(t: np.ndarray, q: np.ndarray, qd: np.ndarray, x1: np.ndarray,
     bad = np.flatnonzero(np.any(~(np.abs(e1) <= threshold), axis=1))
     if bad.size:
         return {"ise_q": None, "ise_qd": None, "peak_q_err": None, "diverged": True,
-                "diverged_at": float(t[bad[0]])}
+                "diverged_at": round(float(t[bad[0]]), 9)}
     settled = t >= 2.0 * delay
     peak = float(np.max(np.abs(e1[settled]))) if settled.any() else None
     return {
