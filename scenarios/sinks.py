@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import urllib.parse
 import uuid
@@ -15,6 +16,17 @@ from scenarios.runner import CaseResult
 
 APP_ID = "telerecon"
 WEB_PORT = 9090
+
+
+def viewer_command() -> str:
+    """How the user starts the viewer: ``rerun`` if it is on PATH, else the venv's copy."""
+    if shutil.which("rerun"):
+        return "rerun"
+    viewer = Path(sys.executable).with_name("rerun")
+    try:
+        return str(viewer.relative_to(Path.cwd()))
+    except ValueError:
+        return str(viewer)
 
 
 def write_recording(name: str, results: list[CaseResult], *, save: str | None = None,
@@ -40,7 +52,7 @@ def write_recording(name: str, results: list[CaseResult], *, save: str | None = 
         finally:
             if tmp.exists():
                 tmp.unlink()
-        return f"recording saved to {path}; open it with: rerun {path}"
+        return f"recording saved to {path}; open it with: {viewer_command()} {path}"
     if spawn:
         # The venv's viewer, so spawn works without the venv on PATH.
         viewer = Path(sys.executable).with_name("rerun")

@@ -20,6 +20,17 @@ def test_list_names_every_paper_preset():
             "compare"} <= names
 
 
+def test_keys_lists_every_documented_key():
+    out = telerecon("keys")
+    keys = set(out.stdout.split())
+    required = {"sim.T", "sim.dt", "sim.gravity", "sim.seed", "controller.kp", "controller.kd",
+                "disturbance.amplitude", "smdo.k", "smdo.variant", "channel.delay",
+                "local.methods", "local.Kp", "local.alpha", "local.hgp_theta", "nominal.m_a",
+                "nominal.m_b", "nominal.l_a", "nominal.l_b"}
+    required |= {f"smdo.lambda{i}" for i in range(1, 6)}
+    assert required <= keys
+
+
 def test_run_json_prints_one_object_with_every_metric(tmp_path):
     out = telerecon("run", "compare", "--set", "sim.T=4", "--set", "sim.gravity=0", "--json",
                     "--headless")
