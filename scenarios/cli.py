@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 from scenarios.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
 
 DEFAULT_RECORDINGS = Path("recordings")
+LIVE_CHUNK = 100  # steps per chunk when someone is watching (0.1 s of sim time at 1 ms)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,15 +50,11 @@ def _parser() -> argparse.ArgumentParser:
     sink.add_argument("--serve", action="store_true", help="serve the web viewer on localhost")
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, "
                       "e.g. rerun+http://127.0.0.1:9876/proxy")
+    run.add_argument("--realtime", action="store_true",
+                     help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
     run.add_argument("--chunk", type=int, default=None, metavar="STEPS",
                      help="process the run in chunks of this many steps (default: one chunk)")
     return ap
-
-
-def has_display() -> bool:
-    """Whether a native viewer window could open here."""
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or (
-        sys.platform in ("darwin", "win32"))
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:
@@ -101,6 +97,19 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
+class _Pacer:
+    """Hold a run to wall-clock time: sim time t is not logged before t seconds have passed."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self.t0 = time.perf_counter()
+
+    def wait(self, steps_done: int) -> None:
+        ahead = steps_done * self.dt - (time.perf_counter() - self.t0)
+        if ahead > 0:
+            time.sleep(ahead)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     overrides = parse_set(args.overrides)
     scenario = load_scenario(args.scenario, overrides)
@@ -109,6 +118,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     save = args.save
     if save is not None and not save.endswith(".rrd"):
         raise ConfigError(f"--save expects a .rrd file name, got {save!r}")
+    from scenarios.sinks import Sink, has_display
+
     spawn = args.spawn
     if not (save or args.headless or spawn or args.serve or args.connect):
         spawn = has_display()
@@ -120,18 +131,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
 
     # Import the heavy parts only once the input is known to be good.
-    from scenarios.runner import run_scenario
+    from scenarios.runner import run_cases, scenario_cases
+
+    cases = scenario_cases(scenario)
+    sink = None if args.headless else Sink(scenario.name, save=save, spawn=spawn,
+                                           serve=args.serve, connect=args.connect)
+    chunk = args.chunk
+    if chunk is None and (args.realtime or (sink is not None and sink.live)):
+        chunk = LIVE_CHUNK
+    on_chunk = None
+    if sink is not None:
+        from scenarios.rrlog import RerunLogger
+
+        rec = sink.open(_blueprint_for(cases))
+        if sink.url:
+            print(f"telerecon: web viewer at {sink.url}", file=sys.stderr, flush=True)
+        on_chunk = RerunLogger(rec, cases).on_chunk
+    if args.realtime:
+        pacer = _Pacer(scenario.config.sim.dt)
+        log_chunk = on_chunk
+
+        def on_chunk(i, start, remote, local):
+            if log_chunk is not None:
+                log_chunk(i, start, remote, local)
+            if i == len(cases) - 1:
+                pacer.wait(start + len(remote.t))
 
     t0 = time.perf_counter()
-    results = run_scenario(scenario, chunk=args.chunk)
+    ok = False
+    try:
+        results = run_cases(cases, chunk, on_chunk)
+        ok = True
+    finally:
+        where = sink.close(ok) if sink is not None else None
     elapsed = time.perf_counter() - t0
-
-    where = None
-    if not args.headless:
-        from scenarios.sinks import write_recording
-
-        where = write_recording(scenario.name, results, save=save, spawn=spawn,
-                                serve=args.serve, connect=args.connect)
 
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,
@@ -151,6 +184,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.serve:
         _serve_forever()
     return 0
+
+
+def _blueprint_for(cases):
+    from scenarios.rrlog import ArmKinematics, blueprint
+
+    return blueprint(cases, ArmKinematics(cases[0].config).joint_names)
 
 
 def _serve_forever() -> None:

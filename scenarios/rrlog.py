@@ -1,60 +1,62 @@
-"""Rerun logging of a run: bulk time series on the ``sim_time`` timeline.
+"""Rerun logging of a run: time series and a 3D view, streamed chunk by chunk.
 
-Everything is sent with ``rr.send_columns`` (one call per entity and chunk),
-never per-step ``rr.log``.  Entity layout (``<case>/`` prefixes each path when
-a scenario has several cases)::
+Everything goes out with ``rr.send_columns`` (a few calls per entity and
+chunk), never per-step ``rr.log``.  The same :class:`RerunLogger` serves a live
+run (called after every small chunk, so the plots grow as the run goes) and a
+batch run (one call), and logs the same data either way: which samples are
+logged depends on their global index (``i % log.every == 0``), not on the
+chunking.
 
-    remote/q            q per joint (rad), with remote/q_ref and the delayed sample
-    remote/qd           q dot (rad/s)
-    remote/q_ref        reference q_r (rad)
-    remote/tau          input torque tau (N m)
-    smdo/tau_hat        estimated torque (N m)
-    smdo/eta_hat        etahat
-    smdo/e2             eta - etahat, with eta = k^-1 M^-1(q) tau of the true plant
-    channel/q_d         q(t - d) as received (rad)
-    channel/qd_d        qd(t - d) as received (rad/s)
-    channel/eta_d       etahat(t - d) as received
-    local/<m>/x1        reconstructed angles (rad)
-    local/<m>/x2        reconstructed velocities (rad/s)
-    local/<m>/eps1      q - x1 (rad)
-    local/<m>/eps2      qd - x2 (rad/s)
+Entity layout, one entity per quantity and joint (``<case>/`` prefixes every
+path when a scenario has several cases)::
 
-Each entity holds one series per joint (``a``, ``b``), named by a static
-``SeriesLines``.
+    remote/q/<j>  remote/qd/<j>  remote/q_ref/<j>  remote/tau/<j>     the plant
+    smdo/tau_hat/<j>  smdo/eta_hat/<j>  smdo/e2/<j>                   the torque estimator
+    channel/q_d/<j>  channel/qd_d/<j>  channel/eta_d/<j>              what arrived, from t = d
+    local/<m>/x1/<j>  local/<m>/x2/<j>  local/<m>/eps1/<j>  local/<m>/eps2/<j>
+    world/true  world/received  world/ref  world/<m>                 3D arms (line strips)
+    world/<arm>/joints                                                their joints (points)
+    events                                                            text log
+
+``e2 = eta - etahat`` with ``eta = k^-1 M^-1(q) tau`` of the true plant.
+Arms are drawn from MuJoCo's body poses (``mj_kinematics``), so any serial
+MJCF arm draws correctly.
 """
 
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
 from robot import MujocoModel, compile_model, load_spec
-from scenarios.runner import CaseResult
+from scenarios.config import Config
+from scenarios.runner import Case, LocalChunk, RemoteChunk
 
-JOINTS = ("a", "b")
 METHOD_COLORS = {"proposed": (31, 119, 180), "no_torque": (214, 39, 40),
                  "hgp": (44, 160, 44)}
-TRUE_COLORS = ((20, 20, 20), (110, 110, 110))
+TRUE_COLOR = (30, 30, 30)
+REF_COLOR = (150, 150, 150)
+RECEIVED_COLOR = (255, 127, 14)
+SMDO_COLOR = (148, 103, 189)
+E2_COLOR = (140, 86, 75)
+
+
+def method_color(method: str) -> tuple[int, int, int]:
+    return METHOD_COLORS.get(method, (23, 190, 207))
 
 
 def case_path(label: str) -> str:
-    """Entity-path prefix of a case ("" for a single-case run)."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", label)
-
-
-def _joint_colors(base: tuple[int, int, int]) -> list[tuple[int, int, int]]:
-    # joint b a lighter shade of the same hue, so a method keeps its colour
-    light = tuple(int(c + (255 - c) * 0.45) for c in base)
-    return [base, light]
-
-
-def _series(rec: rr.RecordingStream, path: str, label: str, unit: str,
-            colors: list[tuple[int, int, int]] | None = None) -> None:
-    names = [f"{label} {j} ({unit})" for j in JOINTS]
-    rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+    """Entity-path prefix of a case: ``channel.delay=1.0`` becomes ``delay_1.0``."""
+    parts = []
+    for item in label.split(","):
+        key, _, value = item.partition("=")
+        parts.append(f"{key.rsplit('.', 1)[-1]}_{value}" if value else key)
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", "__".join(parts))
 
 
 def sim_time(t: np.ndarray) -> rr.TimeColumn:
@@ -67,103 +69,263 @@ def sim_time(t: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn("sim_time", duration=ns.astype("timedelta64[ns]"))
 
 
-def send_series(rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarray) -> None:
-    """Send one (N, n) array of samples at times ``t`` (s) as one column chunk."""
-    rr.send_columns(path, indexes=[sim_time(t)],
-                    columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)),
-                    recording=rec)
+class ArmKinematics:
+    """Joint and tip positions of a serial MJCF arm, from MuJoCo's body poses."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.model = compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity, cfg.sim.dt)
+        self.data = mujoco.MjData(self.model)
+        tip = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "tip")
+        self.tip = tip if tip >= 0 else None
+        self.joint_names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, j)
+                            or f"q{j}" for j in range(self.model.njnt)]
+
+    def points(self, q: np.ndarray) -> np.ndarray:
+        """(N, bodies [+ tip], 3): the chain base ... tip for each row of ``q``."""
+        m, d = self.model, self.data
+        nb = m.nbody - 1 + (self.tip is not None)
+        out = np.empty((len(q), nb, 3))
+        for i, qi in enumerate(q):
+            d.qpos[:] = qi
+            mujoco.mj_kinematics(m, d)
+            out[i, : m.nbody - 1] = d.xpos[1:]
+            if self.tip is not None:
+                out[i, -1] = d.site_xpos[self.tip]
+        return out
 
 
-def true_eta(res: CaseResult, sl: slice) -> np.ndarray:
-    """eta = k^-1 M^-1(q) tau of the true plant at the samples ``sl`` (for e2)."""
-    cfg = res.config
-    plant = MujocoModel(compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity, cfg.sim.dt))
-    M = plant.mass_matrix_batch(res.remote.q[sl])
-    return np.linalg.solve(M, res.remote.tau[sl][..., None])[..., 0] / cfg.smdo.k
+@dataclass
+class _CaseLog:
+    prefix: str
+    label: str
+    config: Config
+    kin: ArmKinematics
+    plant: MujocoModel
+    joints: list[str]
+    diverged: set[str] = field(default_factory=set)
 
 
-def log_case(rec: rr.RecordingStream, res: CaseResult, prefix: str = "") -> None:
-    """Log one case's trajectories (decimated by ``log.every``) under ``prefix``."""
-    every = res.config.log.every
-    sl = slice(None, None, every)
-    r, loc = res.remote, res.local
-    t = r.t[sl]
-    p = f"{prefix}/" if prefix else ""
-
-    def put(path, values, label, unit, colors=None):
-        _series(rec, p + path, label, unit, colors)
-        send_series(rec, p + path, t, values[sl])
-
-    put("remote/q", r.q, "q", "rad", list(TRUE_COLORS))
-    put("remote/qd", r.qd, "qd", "rad/s", list(TRUE_COLORS))
-    put("remote/q_ref", r.q_ref, "q_ref", "rad", [(150, 150, 150), (190, 190, 190)])
-    put("remote/tau", r.tau, "tau", "N m", list(TRUE_COLORS))
-    put("smdo/tau_hat", r.tau_hat, "tau_hat", "N m", _joint_colors((148, 103, 189)))
-    put("smdo/eta_hat", r.eta_hat, "eta_hat", "rad/s^2", _joint_colors((148, 103, 189)))
-    _series(rec, p + "smdo/e2", "e2", "rad/s^2", _joint_colors((140, 86, 75)))
-    send_series(rec, p + "smdo/e2", t, true_eta(res, sl) - r.eta_hat[sl])
-    # Before the first arrival nothing was received: leave those samples out
-    # rather than draw zeros that were never sent.
-    arrived = loc.valid[sl]
-    if arrived.any():
-        for path, values, label, unit in (("channel/q_d", loc.q_d, "q(t-d)", "rad"),
-                                          ("channel/qd_d", loc.qd_d, "qd(t-d)", "rad/s"),
-                                          ("channel/eta_d", loc.eta_d, "eta_hat(t-d)",
-                                           "rad/s^2")):
-            _series(rec, p + path, label, unit, _joint_colors((255, 127, 14)))
-            send_series(rec, p + path, t[arrived], values[sl][arrived])
-    for m in loc.x1:
-        col = _joint_colors(METHOD_COLORS.get(m, (23, 190, 207)))
-        put(f"local/{m}/x1", loc.x1[m], f"x1 {m}", "rad", col)
-        put(f"local/{m}/x2", loc.x2[m], f"x2 {m}", "rad/s", col)
-        put(f"local/{m}/eps1", r.q - loc.x1[m], f"eps1 {m}", "rad", col)
-        put(f"local/{m}/eps2", r.qd - loc.x2[m], f"eps2 {m}", "rad/s", col)
-    _log_events(rec, res, p)
+def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
+    # later joints a lighter shade of the same hue, so a method keeps its colour
+    f = min(0.6, 0.35 * j)
+    return tuple(int(x + (255 - x) * f) for x in c)
 
 
-def _log_events(rec: rr.RecordingStream, res: CaseResult, p: str) -> None:
-    d = res.config.channel.delay
-    rec.set_time("sim_time", duration=d)
-    rec.log(p + "events", rr.TextLog(f"first sample received at t = {d:g} s", level="INFO"))
-    for m, met in res.metrics.items():
-        if isinstance(met, dict) and met.get("diverged"):
-            rec.set_time("sim_time", duration=met["diverged_at"])
-            rec.log(p + "events", rr.TextLog(
-                f"{m} diverged at t = {met['diverged_at']:.3f} s", level="WARN"))
-    rec.reset_time()
+class RerunLogger:
+    """Logs chunks of a run to a recording stream as they come.
+
+    Parameters
+    ----------
+    rec : rerun.RecordingStream
+        Where to log.
+    cases : list of Case
+        The scenario's cases, in run order.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, cases: list[Case]) -> None:
+        self.rec = rec
+        self.cases = cases
+        many = len(cases) > 1
+        self.logs: list[_CaseLog] = []
+        for c in cases:
+            kin = ArmKinematics(c.config)
+            plant = MujocoModel(kin.model)
+            prefix = f"{case_path(c.label)}/" if many else ""
+            self.logs.append(_CaseLog(prefix, c.label if many else "", c.config, kin, plant,
+                                      kin.joint_names))
+        for cl in self.logs:
+            self._log_styles(cl)
+
+    # ------------------------------------------------------------------ styles
+
+    def _series_style(self, path: str, name: str, color) -> None:
+        self.rec.log(path, rr.SeriesLines(names=[name], colors=[color]), static=True)
+
+    def _log_styles(self, cl: _CaseLog) -> None:
+        p, tag = cl.prefix, (f" [{cl.label}]" if cl.label else "")
+        for j, jn in enumerate(cl.joints):
+            self._series_style(f"{p}remote/q/{jn}", f"q_{jn}{tag}", _shade(TRUE_COLOR, j))
+            self._series_style(f"{p}remote/qd/{jn}", f"qd_{jn}{tag}", _shade(TRUE_COLOR, j))
+            self._series_style(f"{p}remote/q_ref/{jn}", f"q_ref_{jn}{tag}", REF_COLOR)
+            self._series_style(f"{p}remote/tau/{jn}", f"tau_{jn}{tag}", _shade(TRUE_COLOR, j))
+            self._series_style(f"{p}smdo/tau_hat/{jn}", f"tau_hat_{jn}{tag}", SMDO_COLOR)
+            self._series_style(f"{p}smdo/eta_hat/{jn}", f"eta_hat_{jn}{tag}", SMDO_COLOR)
+            self._series_style(f"{p}smdo/e2/{jn}", f"e2_{jn}{tag}", _shade(E2_COLOR, j))
+            self._series_style(f"{p}channel/q_d/{jn}", f"q_{jn}(t-d){tag}", RECEIVED_COLOR)
+            self._series_style(f"{p}channel/qd_d/{jn}", f"qd_{jn}(t-d){tag}", RECEIVED_COLOR)
+            self._series_style(f"{p}channel/eta_d/{jn}", f"eta_hat_{jn}(t-d){tag}",
+                               RECEIVED_COLOR)
+            for m in cl.config.local.methods:
+                c = method_color(m)
+                for q in ("x1", "x2", "eps1", "eps2"):
+                    self._series_style(f"{p}local/{m}/{q}/{jn}", f"{q}_{jn} {m}{tag}", c)
+        arms = [("true", TRUE_COLOR, 255, 0.012), ("received", RECEIVED_COLOR, 110, 0.010),
+                ("ref", REF_COLOR, 200, 0.003)]
+        arms += [(m, method_color(m), 160, 0.008) for m in cl.config.local.methods]
+        for name, color, alpha, radius in arms:
+            rgba = [*color, alpha]
+            self.rec.log(f"{p}world/{name}", rr.LineStrips3D.from_fields(
+                colors=[rgba], radii=[radius]), static=True)
+            self.rec.log(f"{p}world/{name}/joints", rr.Points3D.from_fields(
+                colors=[rgba], radii=[radius * 1.8]), static=True)
+
+    # ------------------------------------------------------------------ data
+
+    def _send(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
+        rr.send_columns(path, indexes=[sim_time(t)],
+                        columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)),
+                        recording=self.rec)
+
+    def _send_joints(self, path: str, t: np.ndarray, values: np.ndarray,
+                     joints: list[str]) -> None:
+        for j, jn in enumerate(joints):
+            self._send(f"{path}/{jn}", t, values[:, j])
+
+    def _send_arm(self, path: str, t: np.ndarray, pts: np.ndarray) -> None:
+        n, nb = pts.shape[:2]
+        idx = [sim_time(t)]
+        rr.send_columns(path, indexes=idx, columns=rr.LineStrips3D.columns(
+            strips=list(pts)).partition(np.ones(n, dtype=np.int64)), recording=self.rec)
+        rr.send_columns(f"{path}/joints", indexes=idx, columns=rr.Points3D.columns(
+            positions=pts.reshape(-1, 3)).partition(np.full(n, nb)), recording=self.rec)
+
+    def on_chunk(self, case: int, start: int, remote: RemoteChunk, local: LocalChunk) -> None:
+        """Log one chunk of case ``case`` whose first sample has global index ``start``."""
+        cl = self.logs[case]
+        cfg = cl.config
+        n = len(remote.t)
+        idx = start + np.arange(n)
+        sel = idx % cfg.log.every == 0
+        self._events(cl, idx, remote, local)
+        if not sel.any():
+            return
+        p, J = cl.prefix, cl.joints
+        t = remote.t[sel]
+        q = remote.q[sel]
+        self._send_joints(f"{p}remote/q", t, q, J)
+        self._send_joints(f"{p}remote/qd", t, remote.qd[sel], J)
+        self._send_joints(f"{p}remote/q_ref", t, remote.q_ref[sel], J)
+        self._send_joints(f"{p}remote/tau", t, remote.tau[sel], J)
+        self._send_joints(f"{p}smdo/tau_hat", t, remote.tau_hat[sel], J)
+        self._send_joints(f"{p}smdo/eta_hat", t, remote.eta_hat[sel], J)
+        M = cl.plant.mass_matrix_batch(q)
+        eta = np.linalg.solve(M, remote.tau[sel][..., None])[..., 0] / cfg.smdo.k
+        self._send_joints(f"{p}smdo/e2", t, eta - remote.eta_hat[sel], J)
+        # Before the first arrival nothing was received: leave those samples out
+        # rather than draw zeros that were never sent.
+        got = local.valid[sel]
+        if got.any():
+            tg = t[got]
+            self._send_joints(f"{p}channel/q_d", tg, local.q_d[sel][got], J)
+            self._send_joints(f"{p}channel/qd_d", tg, local.qd_d[sel][got], J)
+            self._send_joints(f"{p}channel/eta_d", tg, local.eta_d[sel][got], J)
+            self._send_arm(f"{p}world/received", tg, cl.kin.points(local.q_d[sel][got]))
+        self._send_arm(f"{p}world/true", t, cl.kin.points(q))
+        self._send_arm(f"{p}world/ref", t, cl.kin.points(remote.q_ref[sel]))
+        for m, x1 in local.x1.items():
+            x1s, x2s = x1[sel], local.x2[m][sel]
+            self._send_joints(f"{p}local/{m}/x1", t, x1s, J)
+            self._send_joints(f"{p}local/{m}/x2", t, x2s, J)
+            self._send_joints(f"{p}local/{m}/eps1", t, q - x1s, J)
+            self._send_joints(f"{p}local/{m}/eps2", t, remote.qd[sel] - x2s, J)
+            self._send_arm(f"{p}world/{m}", t, cl.kin.points(x1s))
+
+    def _event(self, cl: _CaseLog, t: float, text: str, level: str) -> None:
+        self.rec.set_time("sim_time", duration=np.timedelta64(round(t * 1e9), "ns"))
+        self.rec.log(f"{cl.prefix}events", rr.TextLog(text, level=level))
+        self.rec.reset_time()
+
+    def _events(self, cl: _CaseLog, idx: np.ndarray, remote: RemoteChunk,
+                local: LocalChunk) -> None:
+        cfg = cl.config
+        D = cfg.delay_steps
+        if idx[0] <= D <= idx[-1]:
+            self._event(cl, float(remote.t[D - idx[0]]),
+                        f"first sample received at t = {cfg.channel.delay:g} s", "INFO")
+        # the same rule as the metrics: any joint's angle error beyond the threshold
+        for m, x1 in local.x1.items():
+            if m in cl.diverged:
+                continue
+            bad = np.flatnonzero(np.any(~(np.abs(remote.q - x1) <= cfg.metrics.
+                                          diverge_threshold), axis=1))
+            if bad.size:
+                cl.diverged.add(m)
+                t = float(remote.t[bad[0]])
+                self._event(cl, t, f"{m} diverged at t = {t:.3f} s", "WARN")
 
 
-def blueprint(results: list[CaseResult]) -> rrb.Blueprint:
-    """Time-series panels: angles, velocities, torques, angle and velocity errors."""
-    tabs = []
-    for res in results:
-        p = f"/{case_path(res.label)}" if res.label else ""
-        methods = list(res.local.x1)
-        views = [
-            rrb.TimeSeriesView(name="joint angles q, x1, q(t-d) (rad)", origin=p or "/",
-                               contents=[f"{p}/remote/q", f"{p}/remote/q_ref",
-                                         f"{p}/channel/q_d"]
-                               + [f"{p}/local/{m}/x1" for m in methods]),
-            rrb.TimeSeriesView(name="joint velocities qd, x2 (rad/s)", origin=p or "/",
-                               contents=[f"{p}/remote/qd", f"{p}/channel/qd_d"]
-                               + [f"{p}/local/{m}/x2" for m in methods]),
-            rrb.TimeSeriesView(name="torque tau, tau_hat (N m)", origin=p or "/",
-                               contents=[f"{p}/remote/tau", f"{p}/smdo/tau_hat"]),
-            rrb.TimeSeriesView(name="angle error eps1 (rad)", origin=p or "/",
-                               contents=[f"{p}/local/{m}/eps1" for m in methods]),
-            rrb.TimeSeriesView(name="velocity error eps2 (rad/s)", origin=p or "/",
-                               contents=[f"{p}/local/{m}/eps2" for m in methods]),
-            rrb.TimeSeriesView(name="SMDO error e2", origin=p or "/",
-                               contents=[f"{p}/smdo/e2"]),
-        ]
-        tabs.append(rrb.Vertical(rrb.Grid(*views, grid_columns=2),
-                                 rrb.TextLogView(name="events", origin=f"{p}/events"),
-                                 row_shares=[5, 1], name=res.label or "run"))
-    root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
-    return rrb.Blueprint(root, rrb.TimePanel(state="collapsed"), collapse_panels=False)
+# ---------------------------------------------------------------------- blueprint
 
 
-def log_results(rec: rr.RecordingStream, results: list[CaseResult]) -> None:
-    """Log every case, each under its own prefix when there are several."""
-    for res in results:
-        log_case(rec, res, case_path(res.label))
+def _case_specs(prefix: str, cfg: Config, joints: list[str]) -> list[tuple[str, list[str]]]:
+    """``(panel name, entity paths)`` of a case's time-series panels."""
+    p = f"/{prefix}".rstrip("/")
+    ms = cfg.local.methods
+    specs = []
+    for jn in joints:
+        specs.append((f"angle {jn}: q, x1, q(t-d) (rad)",
+                      [f"{p}/remote/q/{jn}", f"{p}/remote/q_ref/{jn}", f"{p}/channel/q_d/{jn}"]
+                      + [f"{p}/local/{m}/x1/{jn}" for m in ms]))
+    for jn in joints:
+        specs.append((f"velocity {jn}: qd, x2 (rad/s)",
+                      [f"{p}/remote/qd/{jn}", f"{p}/channel/qd_d/{jn}"]
+                      + [f"{p}/local/{m}/x2/{jn}" for m in ms]))
+    for jn in joints:
+        specs.append((f"torque {jn}: tau, tau_hat (N m)",
+                      [f"{p}/remote/tau/{jn}", f"{p}/smdo/tau_hat/{jn}"]))
+    for q, unit in (("eps1", "rad"), ("eps2", "rad/s")):
+        for jn in joints:
+            specs.append((f"{q} {jn} ({unit})", [f"{p}/local/{m}/{q}/{jn}" for m in ms]))
+    specs.append(("SMDO error e2 = eta - eta_hat", [f"{p}/smdo/e2/{jn}" for jn in joints]))
+    return specs
+
+
+def _case_views(prefix: str, cfg: Config, joints: list[str]) -> list[rrb.View]:
+    origin = f"/{prefix}".rstrip("/") or "/"
+    return [rrb.TimeSeriesView(name=name, origin=origin, contents=contents)
+            for name, contents in _case_specs(prefix, cfg, joints)]
+
+
+def _case_layout(prefix: str, cfg: Config, joints: list[str], name: str) -> rrb.Container:
+    p = f"/{prefix}".rstrip("/")
+    left = rrb.Vertical(
+        rrb.Spatial3DView(name="arm: true (solid), received (faded), reconstructed",
+                          origin=f"{p}/world"),
+        rrb.TextLogView(name="events", origin=f"{p}/events"),
+        row_shares=[4, 1])
+    grid = rrb.Grid(*_case_views(prefix, cfg, joints), grid_columns=len(joints))
+    return rrb.Horizontal(left, grid, column_shares=[2, 3], name=name)
+
+
+def blueprint(cases: list[Case], joints: list[str] | None = None) -> rrb.Blueprint:
+    """The default layout: the 3D arm beside one time-series panel per quantity and joint.
+
+    With several cases, a first tab overlays every case's errors and arms, and
+    each case has a tab of its own.
+    """
+    joints = joints or ["a", "b"]
+    if len(cases) == 1:
+        root: rrb.Container = _case_layout("", cases[0].config, joints, "run")
+    else:
+        prefixes = [case_path(c.label) for c in cases]
+        overlay = []
+        for q, unit in (("eps1", "rad"), ("eps2", "rad/s")):
+            for jn in joints:
+                overlay.append(rrb.TimeSeriesView(
+                    name=f"{q} {jn}, every case ({unit})", origin="/",
+                    contents=[f"/{pre}/local/*/{q}/{jn}" for pre in prefixes]))
+        compare = rrb.Horizontal(
+            rrb.Spatial3DView(name="every case", origin="/",
+                              contents=[f"/{pre}/world/**" for pre in prefixes]),
+            rrb.Grid(*overlay, grid_columns=len(joints)), column_shares=[2, 3], name="compare")
+        root = rrb.Tabs(compare, *(_case_layout(pre, c.config, joints, c.label)
+                                   for pre, c in zip(prefixes, cases, strict=True)))
+    return rrb.Blueprint(root, rrb.TimePanel(state="expanded"), collapse_panels=True)
+
+
+def blueprint_entities(cases: list[Case], joints: list[str]) -> list[str]:
+    """Every entity path the time-series panels of the blueprint show."""
+    many = len(cases) > 1
+    return [e for c in cases
+            for _, contents in _case_specs(case_path(c.label) if many else "", c.config, joints)
+            for e in contents]

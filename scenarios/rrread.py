@@ -21,12 +21,8 @@ def _norm(entity: str) -> str:
     return entity if entity.startswith("/") else "/" + entity
 
 
-def read_scalars(path: str | Path, entity: str,
-                 timeline: str = TIMELINE) -> tuple[np.ndarray, np.ndarray]:
-    """``(t, values)`` of one Scalars entity: t in s (N,), values (N, n), sorted by time."""
-    t_parts, v_parts = [], []
-    stream = RrdReader(path).stream().filter(content=_norm(entity), has_timeline=timeline,
-                                             is_static=False, components="Scalars:scalars")
+def _scalar_chunks(stream, timeline: str) -> dict[str, tuple[list, list]]:
+    parts: dict[str, tuple[list, list]] = {}
     for chunk in stream:
         rb = chunk.to_record_batch()
         col = rb.column("Scalars:scalars")
@@ -35,14 +31,92 @@ def read_scalars(path: str | Path, entity: str,
             continue
         col = col.filter(pa.array(valid))
         width = len(col[0])
-        t_parts.append(rb.column(timeline).cast(pa.int64()).to_numpy()[valid] / 1e9)
-        v_parts.append(col.flatten().to_numpy().reshape(-1, width))
-    if not t_parts:
-        raise KeyError(f"no scalars at {entity!r} on timeline {timeline!r} in {path}")
-    t = np.concatenate(t_parts)
-    v = np.concatenate(v_parts)
+        ts, vs = parts.setdefault(str(chunk.entity_path), ([], []))
+        ts.append(rb.column(timeline).cast(pa.int64()).to_numpy()[valid] / 1e9)
+        vs.append(col.flatten().to_numpy().reshape(-1, width))
+    return parts
+
+
+def _sorted(ts: list, vs: list) -> tuple[np.ndarray, np.ndarray]:
+    t = np.concatenate(ts)
+    v = np.concatenate(vs)
     order = np.argsort(t, kind="stable")  # chunks come back in file order
     return t[order], v[order]
+
+
+def read_scalars(path: str | Path, entity: str,
+                 timeline: str = TIMELINE) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, values)`` of one Scalars entity: t in s (N,), values (N, n), sorted by time."""
+    stream = RrdReader(path).stream().filter(content=_norm(entity), has_timeline=timeline,
+                                             is_static=False, components="Scalars:scalars")
+    parts = _scalar_chunks(stream, timeline)
+    if _norm(entity) not in parts:
+        raise KeyError(f"no scalars at {entity!r} on timeline {timeline!r} in {path}")
+    return _sorted(*parts[_norm(entity)])
+
+
+def read_all_scalars(path: str | Path,
+                     timeline: str = TIMELINE) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every Scalars entity of the file in one pass: ``{path: (t, values)}``."""
+    stream = RrdReader(path).stream().filter(has_timeline=timeline, is_static=False,
+                                             components="Scalars:scalars")
+    return {e: _sorted(*p) for e, p in _scalar_chunks(stream, timeline).items()}
+
+
+def read_strips(path: str | Path, entity: str,
+                timeline: str = TIMELINE) -> list[tuple[float, np.ndarray]]:
+    """``[(t, points (k, 3)), ...]`` of a LineStrips3D entity with one strip per time, sorted."""
+    out = []
+    stream = RrdReader(path).stream().filter(content=_norm(entity), has_timeline=timeline,
+                                             is_static=False,
+                                             components="LineStrips3D:strips")
+    for chunk in stream:
+        rb = chunk.to_record_batch()
+        t = rb.column(timeline).cast(pa.int64()).to_numpy() / 1e9
+        for ti, strips in zip(t, rb.column("LineStrips3D:strips").to_pylist(), strict=True):
+            if strips:
+                out.append((float(ti), np.asarray(strips[0], dtype=float)))
+    return sorted(out, key=lambda row: row[0])
+
+
+def read_text_logs(path: str | Path, entity: str,
+                   timeline: str = TIMELINE) -> list[tuple[float, str | None, str]]:
+    """``[(t, level, text), ...]`` of a TextLog entity, sorted by time."""
+    out = []
+    for chunk in RrdReader(path).stream().filter(content=_norm(entity), has_timeline=timeline,
+                                                 is_static=False):
+        rb = chunk.to_record_batch()
+        if "TextLog:text" not in rb.schema.names:
+            continue
+        t = rb.column(timeline).cast(pa.int64()).to_numpy() / 1e9
+        texts = rb.column("TextLog:text").to_pylist()
+        levels = (rb.column("TextLog:level").to_pylist() if "TextLog:level" in rb.schema.names
+                  else [None] * len(t))
+        for ti, tx, lv in zip(t, texts, levels, strict=True):
+            if tx:
+                out.append((float(ti), lv[0] if lv else None, tx[0]))
+    return sorted(out, key=lambda row: row[0])
+
+
+def blueprint_views(path: str | Path) -> list[tuple[str, str, str | None]]:
+    """``(view class, origin, name)`` of every view in the file's blueprint."""
+    reader = RrdReader(path)
+    views = []
+    for bp in reader.blueprints():
+        for chunk in reader.stream(store=bp).filter(content="/view/**"):
+            rb = chunk.to_record_batch()
+            names = rb.schema.names
+            if "ViewBlueprint:class_identifier" not in names:
+                continue
+            for i in range(rb.num_rows):
+                cls = rb.column("ViewBlueprint:class_identifier")[i].as_py()
+                if not cls:
+                    continue
+                origin = rb.column("ViewBlueprint:space_origin")[i].as_py()
+                name = (rb.column("ViewBlueprint:display_name")[i].as_py()
+                        if "ViewBlueprint:display_name" in names else None)
+                views.append((cls[0], origin[0] if origin else "", name[0] if name else None))
+    return views
 
 
 def entity_paths(path: str | Path) -> list[str]:

@@ -179,19 +179,67 @@ def remote_key(cfg: Config) -> str:
     return json.dumps(d, sort_keys=True)
 
 
-def run_scenario(scenario: Scenario, chunk: int | None = None,
-                 on_case: Callable[[CaseResult], None] | None = None) -> list[CaseResult]:
-    """Run every case of ``scenario``; cases that share a remote config share one plant run."""
-    cache: dict[str, RemoteChunk] = {}
+@dataclass(frozen=True)
+class Case:
+    """One case of a scenario, before it runs."""
+
+    label: str
+    overrides: dict[str, Any]
+    config: Config
+
+
+#: ``on_chunk(case_index, start, remote_chunk, local_chunk)``, called as each chunk is done
+ChunkCallback = Callable[[int, int, RemoteChunk, LocalChunk], None]
+
+
+def run_cases(cases: list[Case], chunk: int | None = None,
+              on_chunk: ChunkCallback | None = None) -> list[CaseResult]:
+    """Run cases side by side, chunk by chunk, and score them.
+
+    Cases that share a remote config share one :class:`RemotePipeline`: the
+    plant is simulated once however many delays or methods observe it.  All
+    cases advance in lockstep, so a live viewer sees every case grow at once.
+    A single chunk (``chunk=None``) is the batch run; any chunking gives the
+    same numbers bit for bit.
+    """
+    keys = [remote_key(c.config) for c in cases]
+    remotes: dict[str, RemotePipeline] = {}
+    for k, c in zip(keys, cases, strict=True):
+        if k not in remotes:
+            remotes[k] = RemotePipeline(c.config)
+    locals_ = [LocalPipeline(c.config) for c in cases]
+    remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
+    local_parts: list[list[LocalChunk]] = [[] for _ in cases]
+    steps = {k: remotes[k].cfg.steps for k in remotes}
+    start = 0
+    for n in chunk_sizes(max(steps.values()), chunk):
+        fresh = {}
+        for k, pipe in remotes.items():
+            m = min(n, steps[k] - start)
+            if m > 0:
+                fresh[k] = pipe.step(m)
+                remote_parts[k].append(fresh[k])
+        for i, (k, loc) in enumerate(zip(keys, locals_, strict=True)):
+            if k in fresh:
+                part = loc.step(fresh[k])
+                local_parts[i].append(part)
+                if on_chunk is not None:
+                    on_chunk(i, start, fresh[k], part)
+        start += n
+    remote_all = {k: RemoteChunk.concat(v) for k, v in remote_parts.items()}
     results = []
-    for label, overrides, cfg in scenario.expand():
-        key = remote_key(cfg)
-        if key not in cache:
-            cache[key] = simulate_remote(cfg, chunk)
-        remote = cache[key]
-        local = observe(cfg, remote, chunk)
-        res = CaseResult(label, overrides, cfg, remote, local, score(cfg, remote, local))
-        results.append(res)
-        if on_case is not None:
-            on_case(res)
+    for c, k, parts in zip(cases, keys, local_parts, strict=True):
+        local = _concat_local(parts)
+        results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
+                                  score(c.config, remote_all[k], local)))
     return results
+
+
+def scenario_cases(scenario: Scenario) -> list[Case]:
+    return [Case(label, overrides, cfg) for label, overrides, cfg in scenario.expand()]
+
+
+def run_scenario(scenario: Scenario, chunk: int | None = None,
+                 on_chunk: ChunkCallback | None = None) -> list[CaseResult]:
+    """Run every case of ``scenario`` (see :func:`run_cases`)."""
+    return run_cases(scenario_cases(scenario), chunk, on_chunk)

@@ -1,4 +1,10 @@
-"""Where a recording goes: a file, a spawned viewer, the web viewer, or a running viewer."""
+"""Where a recording goes: a file, a spawned viewer, the web viewer, or a running viewer.
+
+A :class:`Sink` is opened before the run, so live sinks show the data as it is
+produced, and closed after it.  A saved file is written under a temporary name
+and renamed only once it is complete: an interrupted or failed run leaves no
+file that looks finished.
+"""
 
 from __future__ import annotations
 
@@ -10,9 +16,7 @@ import uuid
 from pathlib import Path
 
 import rerun as rr
-
-from scenarios.rrlog import blueprint, log_results
-from scenarios.runner import CaseResult
+import rerun.blueprint as rrb
 
 APP_ID = "telerecon"
 WEB_PORT = 9090
@@ -29,47 +33,63 @@ def viewer_command() -> str:
         return str(viewer)
 
 
-def write_recording(name: str, results: list[CaseResult], *, save: str | None = None,
-                    spawn: bool = False, serve: bool = False,
-                    connect: str | None = None) -> str | None:
-    """Log ``results`` to the chosen sink; return a line telling the user where it went.
+def has_display() -> bool:
+    """Whether a native viewer window could open here."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or (
+        sys.platform in ("darwin", "win32"))
 
-    A saved file is written under a temporary name and renamed only once it is
-    complete, so an interrupted run leaves no file that looks finished.
-    """
-    rec = rr.RecordingStream(APP_ID, recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
-    bp = blueprint(results)
-    if save:
-        path = Path(save)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.partial")
-        try:
-            rec.save(tmp, default_blueprint=bp)
-            log_results(rec, results)
+
+class Sink:
+    """One recording and where it goes; exactly one of the options is used."""
+
+    def __init__(self, name: str, *, save: str | None = None, spawn: bool = False,
+                 serve: bool = False, connect: str | None = None) -> None:
+        self.name = name
+        self.save, self.spawn, self.serve, self.connect = save, spawn, serve, connect
+        self.rec: rr.RecordingStream | None = None
+        self._tmp: Path | None = None
+        self.url: str | None = None
+
+    @property
+    def live(self) -> bool:
+        """Whether somebody may be watching while the run goes (stream in small chunks)."""
+        return self.spawn or self.serve or self.connect is not None
+
+    def open(self, bp: rrb.Blueprint) -> rr.RecordingStream:
+        rec = rr.RecordingStream(APP_ID, recording_id=f"{self.name}-{uuid.uuid4().hex[:8]}")
+        if self.save:
+            path = Path(self.save)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = path.with_name(f".{path.name}.partial")
+            rec.save(self._tmp, default_blueprint=bp)
+        elif self.spawn:
+            # The venv's viewer, so spawn works without the venv on PATH.
+            viewer = Path(sys.executable).with_name("rerun")
+            rec.spawn(default_blueprint=bp,
+                      executable_path=str(viewer) if viewer.exists() else None)
+        elif self.connect:
+            rec.connect_grpc(self.connect, default_blueprint=bp)
+        elif self.serve:
+            uri = rec.serve_grpc(default_blueprint=bp)
+            rr.serve_web_viewer(web_port=WEB_PORT, connect_to=uri, open_browser=False)
+            self.url = f"http://localhost:{WEB_PORT}/?url={urllib.parse.quote(uri, safe=':/')}"
+        self.rec = rec
+        return rec
+
+    def close(self, ok: bool) -> str | None:
+        """Finish the recording; return a line telling the user where it went."""
+        rec = self.rec
+        if rec is None:
+            return None
+        if self.serve:
             rec.flush()
-            rec.disconnect()
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-        return f"recording saved to {path}; open it with: {viewer_command()} {path}"
-    if spawn:
-        # The venv's viewer, so spawn works without the venv on PATH.
-        viewer = Path(sys.executable).with_name("rerun")
-        rec.spawn(default_blueprint=bp, executable_path=str(viewer) if viewer.exists()
-                  else None)
-        log_results(rec, results)
-        rec.flush()
-        return "recording sent to the spawned Rerun viewer"
-    if connect:
-        rec.connect_grpc(connect, default_blueprint=bp)
-        log_results(rec, results)
-        rec.flush()
-        return f"recording sent to {connect}"
-    if serve:
-        uri = rec.serve_grpc(default_blueprint=bp)
-        log_results(rec, results)
-        rr.serve_web_viewer(web_port=WEB_PORT, connect_to=uri, open_browser=False)
-        url = f"http://localhost:{WEB_PORT}/?url={urllib.parse.quote(uri, safe=':/')}"
-        return f"serving the web viewer at {url} (Ctrl-C to stop)"
-    return None
+            return f"serving the web viewer at {self.url} (Ctrl-C to stop)"
+        rec.disconnect()  # flushes, and writes the file's footer
+        if self.save:
+            assert self._tmp is not None
+            if not ok:
+                self._tmp.unlink(missing_ok=True)
+                return None
+            os.replace(self._tmp, self.save)
+            return f"recording saved to {self.save}; open it with: {viewer_command()} {self.save}"
+        return "recording sent to the viewer" if ok else None

@@ -4,20 +4,46 @@ import json
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
+from robot import compile_model, load_spec
 from scenarios import rrread
+from scenarios.config import load_scenario
+from scenarios.rrlog import blueprint_entities
+from scenarios.runner import scenario_cases
+
+JOINTS = ("a", "b")
+METHODS = ("proposed", "no_torque", "hgp")
+
+
+def _run(path, *args):
+    out = subprocess.run([sys.executable, "-m", "scenarios", "run", *args, "--json", "--save",
+                          str(path)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def _joints(path, entity):
+    """(t, (N, 2)) from the per-joint entities ``entity/a`` and ``entity/b``."""
+    cols = [rrread.read_scalars(path, f"{entity}/{j}") for j in JOINTS]
+    np.testing.assert_array_equal(cols[0][0], cols[1][0])
+    return cols[0][0], np.stack([c[1][:, 0] for c in cols], axis=1)
 
 
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
+    """compare at full rate (log.every = 1) on a short horizon."""
     path = tmp_path_factory.mktemp("rrd") / "compare.rrd"
-    out = subprocess.run([sys.executable, "-m", "scenarios", "run", "compare", "--set",
-                          "sim.T=5", "--set", "log.every=1", "--json", "--save", str(path)],
-                         capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr
-    return path, json.loads(out.stdout)
+    return path, _run(path, "compare", "--set", "sim.T=5", "--set", "log.every=1")
+
+
+@pytest.fixture(scope="module")
+def saved_default(tmp_path_factory):
+    """ideal with the default decimation, 20 s with gravity off so nothing diverges."""
+    path = tmp_path_factory.mktemp("rrd") / "ideal.rrd"
+    return path, _run(path, "ideal", "--set", "sim.T=20", "--set", "sim.gravity=0")
 
 
 def test_file_verifies_and_holds_a_blueprint(saved):
@@ -28,31 +54,105 @@ def test_file_verifies_and_holds_a_blueprint(saved):
     assert not list(path.parent.glob(".*.partial"))
 
 
-def test_every_series_is_there(saved):
+def test_every_entity_the_blueprint_names_exists(saved):
     path, _ = saved
     entities = set(rrread.entity_paths(path))
-    expected = {"/remote/q", "/remote/qd", "/remote/q_ref", "/remote/tau", "/smdo/tau_hat",
-                "/smdo/eta_hat", "/smdo/e2", "/channel/q_d", "/channel/qd_d", "/channel/eta_d"}
-    for m in ("proposed", "no_torque", "hgp"):
-        expected |= {f"/local/{m}/{s}" for s in ("x1", "x2", "eps1", "eps2")}
+    cases = scenario_cases(load_scenario("compare"))
+    named = blueprint_entities(cases, list(JOINTS))
+    assert len(named) > 30
+    assert set(named) <= entities, set(named) - entities
+    expected = {f"/{e}/{j}" for j in JOINTS for e in
+                ("remote/q", "remote/qd", "remote/q_ref", "remote/tau", "smdo/tau_hat",
+                 "smdo/eta_hat", "smdo/e2", "channel/q_d", "channel/qd_d", "channel/eta_d")}
+    expected |= {f"/local/{m}/{s}/{j}" for m in METHODS for s in ("x1", "x2", "eps1", "eps2")
+                 for j in JOINTS}
+    expected |= {"/world/true", "/world/received", "/world/ref", "/events"}
+    expected |= {f"/world/{m}" for m in METHODS}
     assert expected <= entities
+
+
+def test_blueprint_views_are_stored(saved):
+    path, _ = saved
+    views = rrread.blueprint_views(path)
+    kinds = [v[0] for v in views]
+    assert kinds.count("3D") == 1 and kinds.count("TextLog") == 1
+    assert kinds.count("TimeSeries") == 11  # 5 quantities x 2 joints + e2
 
 
 def test_logged_series_reproduce_the_reported_ise(saved):
     path, data = saved
-    t, q = rrread.read_scalars(path, "remote/q")
-    assert len(t) == 5000 and q.shape == (5000, 2)
+    t, q = _joints(path, "remote/q")
+    assert len(t) == 5000
     np.testing.assert_allclose(t, np.arange(5000) * 0.001, atol=1e-12)
     np.testing.assert_allclose(q[0], [0.1, 0.1])
-    for m in ("proposed", "no_torque", "hgp"):
-        _, x1 = rrread.read_scalars(path, f"local/{m}/x1")
+    for m in METHODS:
+        _, x1 = _joints(path, f"local/{m}/x1")
         ise = float(np.sum((q - x1) ** 2) * 0.001)
         assert ise == pytest.approx(data["metrics"][m]["ise_q"], rel=1e-12)
 
 
+def test_decimated_recording_recomputes_the_ise_within_a_tenth_percent(saved_default):
+    path, data = saved_default
+    t, q = _joints(path, "remote/q")
+    dt_log = t[1] - t[0]
+    assert dt_log == pytest.approx(0.01)  # log.every = 10
+    for m in METHODS:
+        _, x1 = _joints(path, f"local/{m}/x1")
+        ise = float(np.sum((q - x1) ** 2) * dt_log)
+        assert ise == pytest.approx(data["metrics"][m]["ise_q"], rel=1e-3)
+
+
 def test_delayed_sample_starts_at_d_and_is_q_shifted(saved):
     path, _ = saved
-    t, q = rrread.read_scalars(path, "remote/q")
-    td, qd = rrread.read_scalars(path, "channel/q_d")
+    t, q = _joints(path, "remote/q")
+    td, qd = _joints(path, "channel/q_d")
     assert td[0] == pytest.approx(1.0)
     np.testing.assert_array_equal(qd, q[: len(qd)])
+
+
+def test_arm_tip_is_forward_kinematics_of_logged_q(saved):
+    path, _ = saved
+    t, q = _joints(path, "remote/q")
+    strips = rrread.read_strips(path, "world/true")
+    model = compile_model(load_spec("two_link_arm.xml"), 9.81, 0.001)
+    data = mujoco.MjData(model)
+    for i in (0, 1234, 4999):
+        ts, pts = strips[i]
+        assert ts == pytest.approx(t[i])
+        # analytic forward kinematics of the point-mass arm in the x-z plane
+        qa, qb = q[i]
+        tip = np.array([-0.5 * np.sin(qa) - 0.5 * np.sin(qa + qb), 0.0,
+                        -0.5 * np.cos(qa) - 0.5 * np.cos(qa + qb)])
+        np.testing.assert_allclose(pts[-1], tip, atol=1e-6)  # float32 in the file
+        data.qpos[:] = q[i]
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(pts[1], data.xpos[2], atol=1e-6)
+
+
+def test_events_mark_first_sample_and_divergence(tmp_path):
+    path = tmp_path / "div.rrd"
+    data = _run(path, "compare", "--set", "sim.T=5", "--set", "local.hgp_theta=3")
+    logs = rrread.read_text_logs(path, "events")
+    assert logs[0][0] == pytest.approx(1.0) and "first sample" in logs[0][2]
+    t_div = data["metrics"]["hgp"]["diverged_at"]
+    assert any("hgp diverged" in text and ts == pytest.approx(t_div) for ts, _, text in logs)
+
+
+def test_streamed_and_one_shot_recordings_hold_the_same_data(tmp_path):
+    one, many = tmp_path / "one.rrd", tmp_path / "many.rrd"
+    _run(one, "delays", "--set", "sim.T=4")
+    _run(many, "delays", "--set", "sim.T=4", "--chunk", "37")
+    ents = rrread.entity_paths(one)
+    assert ents == rrread.entity_paths(many)
+    assert "/delay_1.0/local/proposed/eps1/a" in ents and "/delay_3.0/world/true" in ents
+    sa, sb = rrread.read_all_scalars(one), rrread.read_all_scalars(many)
+    assert sa.keys() == sb.keys() and len(sa) == 3 * (10 + 4) * 2  # 3 cases, 14 series x 2 joints
+    for e, (ta, va) in sa.items():
+        np.testing.assert_array_equal(ta, sb[e][0])
+        np.testing.assert_array_equal(va, sb[e][1])
+    sa = rrread.read_strips(one, "delay_2.0/world/proposed")
+    sb = rrread.read_strips(many, "delay_2.0/world/proposed")
+    assert len(sa) == len(sb) > 0
+    for (t1, p1), (t2, p2) in zip(sa, sb, strict=True):
+        assert t1 == t2
+        np.testing.assert_array_equal(p1, p2)
