@@ -44,46 +44,53 @@ sees a NaN.
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from robot.dynamics import Dynamics
+from robot.dynamics import Dynamics, twolink_accel
 
 PROPOSED, NO_TORQUE, HGP = 0, 1, 2
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP}
 BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 
 
-def _rk4(x1, x2, a1, a2, u, dt, accel, p, w):
+# The model's forward dynamics, as a global the loops below call by name: the
+# compiled loops are built for the analytic two-link model; interpreted copies
+# of the same code are bound to other models' accel (see observe_kernel).
+_ACCEL = twolink_accel
+
+
+def _rk4(x1, x2, a1, a2, u, dt, p, w):
     """One RK4 step of x1' = x2 + a1, x2' = accel(x1, x2, u) + a2, with a1, a2, u held.
 
     ``w`` is scratch space of shape (8, n).
     """
     n = x1.shape[0]
     k1, k2, k3, k4, y1, y2, v2, v3 = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
-    accel(x1, x2, u, p, k1)
+    _ACCEL(x1, x2, u, p, k1)
     for j in range(n):
         y1[j] = x1[j] + 0.5 * dt * (x2[j] + a1[j])
         y2[j] = x2[j] + 0.5 * dt * (k1[j] + a2[j])
         v2[j] = y2[j]
-    accel(y1, y2, u, p, k2)
+    _ACCEL(y1, y2, u, p, k2)
     for j in range(n):
         y1[j] = x1[j] + 0.5 * dt * (v2[j] + a1[j])
         y2[j] = x2[j] + 0.5 * dt * (k2[j] + a2[j])
         v3[j] = y2[j]
-    accel(y1, y2, u, p, k3)
+    _ACCEL(y1, y2, u, p, k3)
     for j in range(n):
         y1[j] = x1[j] + dt * (v3[j] + a1[j])
         y2[j] = x2[j] + dt * (k3[j] + a2[j])
-    accel(y1, y2, u, p, k4)
+    _ACCEL(y1, y2, u, p, k4)
     for j in range(n):
         x1[j] += dt / 6.0 * (x2[j] + 2.0 * v2[j] + 2.0 * v3[j] + y2[j] + 6.0 * a1[j])
         x2[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j] + 6.0 * a2[j])
 
 
-def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, accel, p, rk4,
+def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
              x1, x2, h1, h2, hg, S, pos, status, out1, out2):
     """Advance an observer over a chunk; state arrays are updated in place.
 
@@ -133,8 +140,8 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, accel, p, 
             # Remark 3: the window term uses Mbar^-1(x1) tauhat_d in place of k etahat_d
             for j in range(n):
                 b1[j] = 0.0
-            accel(x1, b1, u, p, t1)  # Mbar^-1 (u - G) at zero velocity
-            accel(x1, b1, b1, p, t2)  # Mbar^-1 (-G)
+            _ACCEL(x1, b1, u, p, t1)  # Mbar^-1 (u - G) at zero velocity
+            _ACCEL(x1, b1, b1, p, t2)  # Mbar^-1 (-G)
             for j in range(n):
                 g[j] += t1[j] - t2[j]
         if D > 0:
@@ -149,7 +156,7 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, accel, p, 
             for j in range(n):
                 b1[j] = x1[j]
                 b2[j] = x2[j]
-            rk4(x1, x2, a1, a2, u, dt, accel, p, w)
+            _RK4(x1, x2, a1, a2, u, dt, p, w)
             ok = True
             for j in range(n):
                 if not (abs(x1[j]) < BLOWUP and abs(x2[j]) < BLOWUP):
@@ -162,15 +169,28 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, accel, p, 
         status[0] += 1
 
 
-# One source, two ways to run it: compiled (the analytic model's accel is a
-# numba function) or interpreted (MuJoCo's accel is a Python callable).
-_rk4_jit = njit(cache=True)(_rk4)
+# One source, two ways to run it.  Compiled (and cached on disk) for the
+# analytic model, whose accel is a numba function named as a global; numba's
+# cache cannot hold a signature with a function-typed argument across
+# processes, so the model is not passed in.  Interpreted for any other model
+# (MuJoCo's accel is a Python callable): a copy of the same code objects bound
+# to globals in which _ACCEL is that model's accel.
+_RK4 = njit(cache=True)(_rk4)
 _observe_jit = njit(cache=True)(_observe)
 
 
-def observe_kernel(compiled: bool):
-    """``(loop, rk4)``: numba-compiled, or the same source interpreted."""
-    return (_observe_jit, _rk4_jit) if compiled else (_observe, _rk4)
+def interpreted(accel):
+    """The observer loop's source, run by Python, calling ``accel`` for the dynamics."""
+    g = dict(_observe.__globals__)
+    g["_ACCEL"] = accel
+    g["_RK4"] = types.FunctionType(_rk4.__code__, g, "_rk4")
+    return types.FunctionType(_observe.__code__, g, "_observe")
+
+
+def observe_kernel(model: Dynamics):
+    """The observer loop for ``model``: compiled where its accel is, else interpreted."""
+    accel, _ = model.accel_kernel
+    return _observe_jit if (model.compiled and accel is _ACCEL) else interpreted(accel)
 
 
 @dataclass
@@ -226,7 +246,7 @@ class Observer:
         self.S = np.zeros(n)
         self.pos = np.zeros(1, dtype=np.int64)
         self.status = np.array([0, -1], dtype=np.int64)
-        self._kernel, self._rk4 = observe_kernel(model.compiled)
+        self._kernel = observe_kernel(model)
 
     @property
     def blown_at(self) -> int | None:
@@ -239,13 +259,13 @@ class Observer:
         N, n = len(valid), self.model.n
         out1 = np.empty((N, n))
         out2 = np.empty((N, n))
-        accel, p = self.model.accel_kernel
+        _, p = self.model.accel_kernel
 
         def c(a):
             return np.ascontiguousarray(a, dtype=float)
 
         self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), c(received["q"]),
                      c(received["qd"]), c(received["eta_hat"]), c(received["tau_hat"]),
-                     self.use_tau, self.gains, self.dt, accel, p, self._rk4, self.x1, self.x2,
+                     self.use_tau, self.gains, self.dt, p, self.x1, self.x2,
                      self.h1, self.h2, self.hg, self.S, self.pos, self.status, out1, out2)
         return ObserverChunk(x1=out1, x2=out2)

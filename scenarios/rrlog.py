@@ -185,7 +185,8 @@ class RerunLogger:
         n, nb = pts.shape[:2]
         idx = [sim_time(t)]
         rr.send_columns(path, indexes=idx, columns=rr.LineStrips3D.columns(
-            strips=list(pts)).partition(np.ones(n, dtype=np.int64)), recording=self.rec)
+            strips=pts.astype(np.float32)).partition(np.ones(n, dtype=np.int64)),
+            recording=self.rec)
         rr.send_columns(f"{path}/joints", indexes=idx, columns=rr.Points3D.columns(
             positions=pts.reshape(-1, 3)).partition(np.full(n, nb)), recording=self.rec)
 

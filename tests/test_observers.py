@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from local import Observer
-from local.observers import _observe, _rk4
+from local.observers import _observe, _rk4, interpreted
 from robot import MujocoModel, TwoLinkModel, compile_model, load_spec
 from scenarios.config import Config, apply_overrides
 from scenarios.runner import build_nominal, simulate_remote
@@ -149,6 +149,7 @@ def test_cost_per_step_does_not_grow_with_delay(method):
     Not a timing: the same source the compiled path runs, traced line by line.
     """
     model = TwoLinkModel(1, 0.5, 0.5, 0.5, 9.81)
+    loop = interpreted(model.accel_kernel[0])
     counts = {}
     for D in (5, 3000):
         n = D + 200
@@ -157,13 +158,13 @@ def test_cost_per_step_does_not_grow_with_delay(method):
               "eta_hat": rng.normal(size=(n, 2)), "tau_hat": rng.normal(size=(n, 2)),
               "valid": np.arange(n) >= D}
         obs = Observer(method, model, D, DT, [0.1, 0.1], [0, 0], 20, 0.4, 0.1, 0.3)
-        obs._kernel, obs._rk4 = _observe, _rk4  # the interpreted twin of the compiled loop
+        obs._kernel = loop  # the interpreted twin of the compiled loop
         obs.step({k: v[:D] for k, v in rx.items()})  # fill the window first
         lines = 0
 
         def tracer(frame, event, arg):
             nonlocal lines
-            if frame.f_code in (_observe.__code__, _rk4.__code__):
+            if frame.f_code in (_observe.__code__, _rk4.__code__):  # shared by the copies
                 if event == "line":
                     lines += 1
                 return tracer
