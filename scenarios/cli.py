@@ -50,6 +50,9 @@ def _parser() -> argparse.ArgumentParser:
     sink.add_argument("--serve", action="store_true", help="serve the web viewer on localhost")
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, "
                       "e.g. rerun+http://127.0.0.1:9876/proxy")
+    run.add_argument("--web-port", type=int, default=9090, help="port of the web viewer (--serve)")
+    run.add_argument("--grpc-port", type=int, default=9876,
+                     help="port of the data stream the web viewer reads (--serve)")
     run.add_argument("--realtime", action="store_true",
                      help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
     run.add_argument("--chunk", type=int, default=None, metavar="STEPS",
@@ -97,17 +100,18 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-class _Pacer:
-    """Hold a run to wall-clock time: sim time t is not logged before t seconds have passed."""
+class Pacer:
+    """Hold a run to wall-clock time: sim time t is not passed before t seconds have."""
 
-    def __init__(self, dt: float) -> None:
+    def __init__(self, dt: float, clock=time.perf_counter, sleep=time.sleep) -> None:
         self.dt = dt
-        self.t0 = time.perf_counter()
+        self.clock, self.sleep = clock, sleep
+        self.t0 = clock()
 
     def wait(self, steps_done: int) -> None:
-        ahead = steps_done * self.dt - (time.perf_counter() - self.t0)
+        ahead = steps_done * self.dt - (self.clock() - self.t0)
         if ahead > 0:
-            time.sleep(ahead)
+            self.sleep(ahead)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -118,7 +122,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     save = args.save
     if save is not None and not save.endswith(".rrd"):
         raise ConfigError(f"--save expects a .rrd file name, got {save!r}")
-    from scenarios.sinks import Sink, has_display
+    from scenarios.sinks import Sink, check_port_free, has_display
 
     spawn = args.spawn
     if not (save or args.headless or spawn or args.serve or args.connect):
@@ -134,8 +138,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.runner import run_cases, scenario_cases
 
     cases = scenario_cases(scenario)
+    if args.serve:
+        for port in (args.web_port, args.grpc_port):
+            try:
+                check_port_free(port)
+            except OSError as e:
+                raise ConfigError(f"--serve: port {port} is not free ({e.strerror}); "
+                                  "choose another with --web-port/--grpc-port") from None
     sink = None if args.headless else Sink(scenario.name, save=save, spawn=spawn,
-                                           serve=args.serve, connect=args.connect)
+                                           serve=args.serve, connect=args.connect,
+                                           web_port=args.web_port, grpc_port=args.grpc_port)
     chunk = args.chunk
     if chunk is None and (args.realtime or (sink is not None and sink.live)):
         chunk = LIVE_CHUNK
@@ -148,7 +160,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"telerecon: web viewer at {sink.url}", file=sys.stderr, flush=True)
         on_chunk = RerunLogger(rec, cases).on_chunk
     if args.realtime:
-        pacer = _Pacer(scenario.config.sim.dt)
+        pacer = Pacer(scenario.config.sim.dt)
         log_chunk = on_chunk
 
         def on_chunk(i, start, remote, local):

@@ -277,8 +277,12 @@ def _case_specs(prefix: str, cfg: Config, joints: list[str]) -> list[tuple[str, 
     for q, unit in (("eps1", "rad"), ("eps2", "rad/s")):
         for jn in joints:
             specs.append((f"{q} {jn} ({unit})", [f"{p}/local/{m}/{q}/{jn}" for m in ms]))
-    specs.append(("SMDO error e2 = eta - eta_hat", [f"{p}/smdo/e2/{jn}" for jn in joints]))
     return specs
+
+
+def _e2_spec(prefix: str, joints: list[str]) -> tuple[str, list[str]]:
+    p = f"/{prefix}".rstrip("/")
+    return ("SMDO error e2 = eta - eta_hat", [f"{p}/smdo/e2/{jn}" for jn in joints])
 
 
 def _case_views(prefix: str, cfg: Config, joints: list[str]) -> list[rrb.View]:
@@ -289,11 +293,13 @@ def _case_views(prefix: str, cfg: Config, joints: list[str]) -> list[rrb.View]:
 
 def _case_layout(prefix: str, cfg: Config, joints: list[str], name: str) -> rrb.Container:
     p = f"/{prefix}".rstrip("/")
+    e2_name, e2_contents = _e2_spec(prefix, joints)
     left = rrb.Vertical(
         rrb.Spatial3DView(name="arm: true (solid), received (faded), reconstructed",
                           origin=f"{p}/world"),
+        rrb.TimeSeriesView(name=e2_name, origin=p or "/", contents=e2_contents),
         rrb.TextLogView(name="events", origin=f"{p}/events"),
-        row_shares=[4, 1])
+        row_shares=[5, 2, 1])
     grid = rrb.Grid(*_case_views(prefix, cfg, joints), grid_columns=len(joints))
     return rrb.Horizontal(left, grid, column_shares=[2, 3], name=name)
 
@@ -321,12 +327,15 @@ def blueprint(cases: list[Case], joints: list[str] | None = None) -> rrb.Bluepri
             rrb.Grid(*overlay, grid_columns=len(joints)), column_shares=[2, 3], name="compare")
         root = rrb.Tabs(compare, *(_case_layout(pre, c.config, joints, c.label)
                                    for pre, c in zip(prefixes, cases, strict=True)))
-    return rrb.Blueprint(root, rrb.TimePanel(state="expanded"), collapse_panels=True)
+    return rrb.Blueprint(root, rrb.TimePanel(state="collapsed"), collapse_panels=True)
 
 
 def blueprint_entities(cases: list[Case], joints: list[str]) -> list[str]:
     """Every entity path the time-series panels of the blueprint show."""
     many = len(cases) > 1
-    return [e for c in cases
-            for _, contents in _case_specs(case_path(c.label) if many else "", c.config, joints)
-            for e in contents]
+    out = []
+    for c in cases:
+        pre = case_path(c.label) if many else ""
+        for _, contents in [*_case_specs(pre, c.config, joints), _e2_spec(pre, joints)]:
+            out += contents
+    return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
 import sys
 import urllib.parse
 import uuid
@@ -20,6 +21,13 @@ import rerun.blueprint as rrb
 
 APP_ID = "telerecon"
 WEB_PORT = 9090
+GRPC_PORT = 9876
+
+
+def check_port_free(port: int) -> None:
+    """OSError if ``port`` cannot be bound on this machine (checked before any work starts)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("0.0.0.0", port))
 
 
 def viewer_command() -> str:
@@ -43,8 +51,10 @@ class Sink:
     """One recording and where it goes; exactly one of the options is used."""
 
     def __init__(self, name: str, *, save: str | None = None, spawn: bool = False,
-                 serve: bool = False, connect: str | None = None) -> None:
+                 serve: bool = False, connect: str | None = None, web_port: int = WEB_PORT,
+                 grpc_port: int = GRPC_PORT) -> None:
         self.name = name
+        self.web_port, self.grpc_port = web_port, grpc_port
         self.save, self.spawn, self.serve, self.connect = save, spawn, serve, connect
         self.rec: rr.RecordingStream | None = None
         self._tmp: Path | None = None
@@ -70,9 +80,10 @@ class Sink:
         elif self.connect:
             rec.connect_grpc(self.connect, default_blueprint=bp)
         elif self.serve:
-            uri = rec.serve_grpc(default_blueprint=bp)
-            rr.serve_web_viewer(web_port=WEB_PORT, connect_to=uri, open_browser=False)
-            self.url = f"http://localhost:{WEB_PORT}/?url={urllib.parse.quote(uri, safe=':/')}"
+            uri = rec.serve_grpc(grpc_port=self.grpc_port, default_blueprint=bp)
+            rr.serve_web_viewer(web_port=self.web_port, connect_to=uri, open_browser=False)
+            self.url = (f"http://localhost:{self.web_port}/"
+                        f"?url={urllib.parse.quote(uri, safe=':/')}")
         self.rec = rec
         return rec
 

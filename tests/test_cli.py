@@ -119,3 +119,33 @@ def test_malformed_toml_exits_2(tmp_path):
     sec.write_text("[chanel]\ndelay = 1.0\n")
     out = telerecon("run", str(sec))
     assert out.returncode == 2 and "did you mean 'channel'" in out.stderr
+
+
+def test_pacer_holds_sim_time_to_wall_time():
+    from scenarios.cli import Pacer
+
+    now = [100.0]
+    slept = []
+
+    def sleep(s):
+        slept.append(s)
+        now[0] += s
+
+    pacer = Pacer(0.001, clock=lambda: now[0], sleep=sleep)
+    pacer.wait(100)  # 0.1 s of sim time done instantly: wait 0.1 s
+    now[0] += 0.5  # a slow chunk: already behind, no wait
+    pacer.wait(200)
+    pacer.wait(1000)  # 1.0 s of sim time at wall 0.6 s: wait 0.4 s
+    assert slept == pytest.approx([0.1, 0.4])
+
+
+def test_serve_on_a_busy_port_is_a_clear_error():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("0.0.0.0", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        out = telerecon("run", "compare", "--set", "sim.T=2", "--serve", "--web-port", str(port))
+    assert out.returncode == 2
+    assert f"port {port} is not free" in out.stderr and "Traceback" not in out.stderr
