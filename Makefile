@@ -21,6 +21,7 @@ test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
 
 bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/logging_overhead.py
 
 clean:

@@ -57,37 +57,10 @@ KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP}
 BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 
 
-# The model's forward dynamics, as a global the loops below call by name: the
-# compiled loops are built for the analytic two-link model; interpreted copies
+# The model's forward dynamics, as a global the loop below calls by name: the
+# compiled loop is built for the analytic two-link model; interpreted copies
 # of the same code are bound to other models' accel (see observe_kernel).
 _ACCEL = twolink_accel
-
-
-def _rk4(x1, x2, a1, a2, u, dt, p, w):
-    """One RK4 step of x1' = x2 + a1, x2' = accel(x1, x2, u) + a2, with a1, a2, u held.
-
-    ``w`` is scratch space of shape (8, n).
-    """
-    n = x1.shape[0]
-    k1, k2, k3, k4, y1, y2, v2, v3 = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
-    _ACCEL(x1, x2, u, p, k1)
-    for j in range(n):
-        y1[j] = x1[j] + 0.5 * dt * (x2[j] + a1[j])
-        y2[j] = x2[j] + 0.5 * dt * (k1[j] + a2[j])
-        v2[j] = y2[j]
-    _ACCEL(y1, y2, u, p, k2)
-    for j in range(n):
-        y1[j] = x1[j] + 0.5 * dt * (v2[j] + a1[j])
-        y2[j] = x2[j] + 0.5 * dt * (k2[j] + a2[j])
-        v3[j] = y2[j]
-    _ACCEL(y1, y2, u, p, k3)
-    for j in range(n):
-        y1[j] = x1[j] + dt * (v3[j] + a1[j])
-        y2[j] = x2[j] + dt * (k3[j] + a2[j])
-    _ACCEL(y1, y2, u, p, k4)
-    for j in range(n):
-        x1[j] += dt / 6.0 * (x2[j] + 2.0 * v2[j] + 2.0 * v3[j] + y2[j] + 6.0 * a1[j])
-        x2[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j] + 6.0 * a2[j])
 
 
 def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
@@ -106,7 +79,16 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
     a2 = np.zeros(n)
     u = np.zeros(n)
     g = np.zeros(n)
-    w = np.empty((8, n))
+    # RK4 scratch, allocated once per chunk (views or a helper call per step
+    # cost numba three times the arithmetic)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    y1 = np.empty(n)
+    y2 = np.empty(n)
+    v2 = np.empty(n)
+    v3 = np.empty(n)
     t1 = np.empty(n)
     t2 = np.empty(n)
     b1 = np.empty(n)
@@ -156,7 +138,25 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
             for j in range(n):
                 b1[j] = x1[j]
                 b2[j] = x2[j]
-            _RK4(x1, x2, a1, a2, u, dt, p, w)
+            # classic RK4 of x1' = x2 + a1, x2' = accel(x1, x2, u) + a2, inputs held
+            _ACCEL(x1, x2, u, p, k1)
+            for j in range(n):
+                y1[j] = x1[j] + 0.5 * dt * (x2[j] + a1[j])
+                y2[j] = x2[j] + 0.5 * dt * (k1[j] + a2[j])
+                v2[j] = y2[j]
+            _ACCEL(y1, y2, u, p, k2)
+            for j in range(n):
+                y1[j] = x1[j] + 0.5 * dt * (v2[j] + a1[j])
+                y2[j] = x2[j] + 0.5 * dt * (k2[j] + a2[j])
+                v3[j] = y2[j]
+            _ACCEL(y1, y2, u, p, k3)
+            for j in range(n):
+                y1[j] = x1[j] + dt * (v3[j] + a1[j])
+                y2[j] = x2[j] + dt * (k3[j] + a2[j])
+            _ACCEL(y1, y2, u, p, k4)
+            for j in range(n):
+                x1[j] += dt / 6.0 * (x2[j] + 2.0 * v2[j] + 2.0 * v3[j] + y2[j] + 6.0 * a1[j])
+                x2[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j] + 6.0 * a2[j])
             ok = True
             for j in range(n):
                 if not (abs(x1[j]) < BLOWUP and abs(x2[j]) < BLOWUP):
@@ -175,15 +175,13 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
 # processes, so the model is not passed in.  Interpreted for any other model
 # (MuJoCo's accel is a Python callable): a copy of the same code objects bound
 # to globals in which _ACCEL is that model's accel.
-_RK4 = njit(cache=True)(_rk4)
-_observe_jit = njit(cache=True)(_observe)
+_observe_jit = njit(cache=True, error_model="numpy", nogil=True)(_observe)
 
 
 def interpreted(accel):
     """The observer loop's source, run by Python, calling ``accel`` for the dynamics."""
     g = dict(_observe.__globals__)
     g["_ACCEL"] = accel
-    g["_RK4"] = types.FunctionType(_rk4.__code__, g, "_rk4")
     return types.FunctionType(_observe.__code__, g, "_observe")
 
 
@@ -247,6 +245,11 @@ class Observer:
         self.pos = np.zeros(1, dtype=np.int64)
         self.status = np.array([0, -1], dtype=np.int64)
         self._kernel = observe_kernel(model)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether this observer runs the compiled loop (which releases the GIL)."""
+        return self._kernel is _observe_jit
 
     @property
     def blown_at(self) -> int | None:

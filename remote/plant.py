@@ -17,8 +17,28 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
+from robot.mjc import address, call2
 from robot.mjcf import compile_model, load_spec
+
+# The plant loop runs compiled and calls MuJoCo's own mj_step through its C
+# address (robot.mjc), so a step costs what MuJoCo costs and not a Python round
+# trip.  Where the library cannot be found the same loop runs in Python through
+# the bindings, with identical results.
+
+
+@njit(cache=True)
+def _pd_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
+             q, qd, tau):  # pragma: no cover - compiled
+    n = qpos.shape[0]
+    for i in range(q.shape[0]):
+        for j in range(n):
+            q[i, j] = qpos[j]
+            qd[i, j] = qvel[j]
+            tau[i, j] = kp * (q_ref[i, j] - qpos[j]) + kd * (qd_ref[i, j] - qvel[j]) + w[i, j]
+            ctrl[j] = tau[i, j]
+        call2(step, m_addr, d_addr)
 
 
 @dataclass(frozen=True)
@@ -84,8 +104,9 @@ class Plant:
 
     def __init__(self, mjcf: str, dt: float, gravity: float, q0, qd0, kp: float, kd: float,
                  reference: PaperReference, disturbance: float,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, compiled: bool = True) -> None:
         self.model = compile_model(load_spec(mjcf), gravity, dt)
+        self._step_addr = address("mj_step") if compiled else None
         self.data = mujoco.MjData(self.model)
         self.n = self.model.nv
         if self.model.nu != self.n:
@@ -111,13 +132,17 @@ class Plant:
         q = np.empty((n, self.n))
         qd = np.empty((n, self.n))
         tau = np.empty((n, self.n))
-        kp, kd = self.kp, self.kd
+        kp, kd = float(self.kp), float(self.kd)
         qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
-        for i in range(n):
-            q[i] = qpos
-            qd[i] = qvel
-            tau[i] = kp * (q_ref[i] - qpos) + kd * (qd_ref[i] - qvel) + w[i]
-            ctrl[:] = tau[i]
-            mujoco.mj_step(m, d)
+        if self._step_addr is not None:
+            _pd_loop(self._step_addr, m._address, d._address, qpos, qvel, ctrl, q_ref, qd_ref, w,
+                     kp, kd, q, qd, tau)
+        else:
+            for i in range(n):
+                q[i] = qpos
+                qd[i] = qvel
+                tau[i] = kp * (q_ref[i] - qpos) + kd * (qd_ref[i] - qvel) + w[i]
+                ctrl[:] = tau[i]
+                mujoco.mj_step(m, d)
         self.k += n
         return PlantChunk(t=t, q=q, qd=qd, tau=tau, q_ref=q_ref, w=w)

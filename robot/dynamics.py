@@ -26,6 +26,8 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from robot.mjc import address, call2, call3
+
 AccelFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
@@ -86,7 +88,9 @@ class Dynamics(ABC):
 # analytic two-link arm
 
 
-@njit(cache=True)
+# error_model="numpy": no zero-division check on the determinant (M is positive
+# definite); the check is a branch per call and changes no result.
+@njit(cache=True, error_model="numpy")
 def twolink_accel(q, qd, u, p, out):  # pragma: no cover - compiled
     """qdd = M^-1 (u - C qd - G) for the point-mass two-link arm; p = (m_a, m_b, l_a, l_b, g)."""
     ma, mb, la, lb, g = p[0], p[1], p[2], p[3], p[4]
@@ -183,6 +187,17 @@ class TwoLinkModel(Dynamics):
 # MuJoCo-computed model
 
 
+@njit(cache=True)
+def _mj_mass_batch(fwd_position, full_m, m_addr, d_addr, qpos, q, out):  # pragma: no cover
+    """M(q_i) for each row: mj_fwdPosition, then mj_fullM into out[i]."""
+    nv = out.shape[1]
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            qpos[j] = q[i, j]
+        call2(fwd_position, m_addr, d_addr)
+        call3(full_m, m_addr, d_addr, out.ctypes.data + i * nv * nv * 8)
+
+
 class MujocoModel(Dynamics):
     """Dynamics computed by MuJoCo from a compiled ``MjModel``.
 
@@ -218,6 +233,15 @@ class MujocoModel(Dynamics):
     def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         self._forward(q, qd)
         return self.data.qfrc_bias.copy()
+
+    def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
+        fwd, full = address("mj_fwdPosition"), address("mj_fullM")
+        if fwd is None or full is None or self.model.nq != self.n:
+            return super().mass_matrix_batch(q)
+        out = np.empty((len(q), self.n, self.n))
+        _mj_mass_batch(fwd, full, self.model._address, self.data._address, self.data.qpos,
+                       np.ascontiguousarray(q, dtype=float), out)
+        return out
 
     def _accel(self, q, qd, u, params, out) -> None:
         self._forward(q, qd, u)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -55,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="port of the data stream the web viewer reads (--serve)")
     run.add_argument("--realtime", action="store_true",
                      help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
+    run.add_argument("--cache", metavar="DIR", default=os.environ.get("TELERECON_CACHE"),
+                     help="keep remote trajectories here and replay them when the remote "
+                     "config repeats (default: $TELERECON_CACHE, else none)")
     run.add_argument("--chunk", type=int, default=None, metavar="STEPS",
                      help="process the run in chunks of this many steps (default: one chunk)")
     return ap
@@ -135,7 +139,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
 
     # Import the heavy parts only once the input is known to be good.
-    from scenarios.runner import run_cases, scenario_cases
+    from scenarios.runner import RemoteCache, run_cases, scenario_cases
 
     cases = scenario_cases(scenario)
     if args.serve:
@@ -172,7 +176,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     ok = False
     try:
-        results = run_cases(cases, chunk, on_chunk)
+        results = run_cases(cases, chunk, on_chunk,
+                            RemoteCache(args.cache) if args.cache else None)
         ok = True
     finally:
         where = sink.close(ok) if sink is not None else None

@@ -20,43 +20,79 @@ All integrals are left-rectangle sums over the samples ``t_i = i dt``,
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def _observer_sums(q, qd, x1, x2, settle, threshold):  # pragma: no cover - compiled
+    """One pass: sum |e1|^2, sum |e2|^2, max |e1| from ``settle`` on, first row beyond threshold."""
+    s1 = 0.0
+    s2 = 0.0
+    peak = 0.0
+    bad = -1
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            e1 = q[i, j] - x1[i, j]
+            e2 = qd[i, j] - x2[i, j]
+            s1 += e1 * e1
+            s2 += e2 * e2
+            a = abs(e1)
+            if not a <= threshold:  # also catches NaN
+                if bad < 0:
+                    bad = i
+            elif i >= settle and a > peak:
+                peak = a
+    return s1, s2, peak, bad
+
+
+@njit(cache=True)
+def _torque_sums(tau, tau_hat, settle):  # pragma: no cover - compiled
+    """Per joint: sum (tau - tau_hat)^2 and sum tau^2, over all rows and from ``settle`` on."""
+    n = tau.shape[1]
+    out = np.zeros((4, n))
+    for i in range(tau.shape[0]):
+        for j in range(n):
+            e = tau[i, j] - tau_hat[i, j]
+            out[0, j] += e * e
+            out[1, j] += tau[i, j] * tau[i, j]
+            if i >= settle:
+                out[2, j] += e * e
+                out[3, j] += tau[i, j] * tau[i, j]
+    return out
 
 
 def method_metrics(t: np.ndarray, q: np.ndarray, qd: np.ndarray, x1: np.ndarray,
                    x2: np.ndarray, dt: float, delay: float, threshold: float) -> dict[str, Any]:
     """Metrics of one observer's estimate ``x1, x2`` of ``q, qd``."""
-    e1 = q - x1
-    e2 = qd - x2
-    bad = np.flatnonzero(np.any(~(np.abs(e1) <= threshold), axis=1))
-    if bad.size:
+    settle = int(np.searchsorted(t, 2.0 * delay - 1e-9 * dt))
+    s1, s2, peak, bad = _observer_sums(q, qd, x1, x2, settle, threshold)
+    if bad >= 0:
         return {"ise_q": None, "ise_qd": None, "peak_q_err": None, "diverged": True,
-                "diverged_at": round(float(t[bad[0]]), 9)}
-    settled = t >= 2.0 * delay
-    peak = float(np.max(np.abs(e1[settled]))) if settled.any() else None
+                "diverged_at": round(float(t[bad]), 9)}
     return {
-        "ise_q": float(np.sum(e1 * e1) * dt),
-        "ise_qd": float(np.sum(e2 * e2) * dt),
-        "peak_q_err": peak,
+        "ise_q": s1 * dt,
+        "ise_qd": s2 * dt,
+        "peak_q_err": float(peak) if settle < len(t) else None,
         "diverged": False,
         "diverged_at": None,
     }
 
 
-def _rel_rmse(tau: np.ndarray, tau_hat: np.ndarray) -> list[float | None]:
-    num = np.sqrt(np.mean((tau - tau_hat) ** 2, axis=0))
-    den = np.sqrt(np.mean(tau**2, axis=0))
-    return [float(a / b) if b > 0 else None for a, b in zip(num, den, strict=True)]
+def _ratio(num: np.ndarray, den: np.ndarray) -> list[float | None]:
+    return [math.sqrt(a / b) if b > 0 else None for a, b in zip(num, den, strict=True)]
 
 
 def smdo_metrics(t: np.ndarray, tau: np.ndarray, tau_hat: np.ndarray,
                  delay: float) -> dict[str, Any]:
     """Torque-estimate error of the SMDO, relative to the RMS torque, per joint."""
-    settled = t >= 2.0 * delay
+    dt = t[1] - t[0] if len(t) > 1 else 1.0
+    settle = int(np.searchsorted(t, 2.0 * delay - 1e-9 * dt))
+    sums = _torque_sums(tau, tau_hat, settle)
     return {
-        "tau_rel_rmse": _rel_rmse(tau, tau_hat),
-        "tau_rel_rmse_settled": _rel_rmse(tau[settled], tau_hat[settled]) if settled.any()
-        else None,
+        "tau_rel_rmse": _ratio(sums[0], sums[1]),
+        "tau_rel_rmse_settled": _ratio(sums[2], sums[3]) if settle < len(t) else None,
     }

@@ -32,8 +32,10 @@ import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from numba import njit
 
 from robot import MujocoModel, compile_model, load_spec
+from robot.mjc import address, call2
 from scenarios.config import Config
 from scenarios.runner import Case, LocalChunk, RemoteChunk
 
@@ -69,6 +71,22 @@ def sim_time(t: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn("sim_time", duration=ns.astype("timedelta64[ns]"))
 
 
+@njit(cache=True)
+def _fk_batch(kinematics, m_addr, d_addr, qpos, xpos, site_xpos, tip, q, out):  # pragma: no cover
+    """Body origins (and the tip site) for each row of q, through MuJoCo's mj_kinematics."""
+    nbody = xpos.shape[0]
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            qpos[j] = q[i, j]
+        call2(kinematics, m_addr, d_addr)
+        for b in range(1, nbody):
+            for c in range(3):
+                out[i, b - 1, c] = xpos[b, c]
+        if tip >= 0:
+            for c in range(3):
+                out[i, nbody - 1, c] = site_xpos[tip, c]
+
+
 class ArmKinematics:
     """Joint and tip positions of a serial MJCF arm, from MuJoCo's body poses."""
 
@@ -85,6 +103,11 @@ class ArmKinematics:
         m, d = self.model, self.data
         nb = m.nbody - 1 + (self.tip is not None)
         out = np.empty((len(q), nb, 3))
+        kin = address("mj_kinematics")
+        if kin is not None:
+            _fk_batch(kin, m._address, d._address, d.qpos, d.xpos, d.site_xpos,
+                      -1 if self.tip is None else self.tip, np.ascontiguousarray(q, float), out)
+            return out
         for i, qi in enumerate(q):
             d.qpos[:] = qi
             mujoco.mj_kinematics(m, d)

@@ -11,17 +11,28 @@ a batch run is a single chunk and gives the same numbers bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import os
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from channel import ConstantDelay
-from local import Observer
+from local import Observer, ObserverChunk
 from remote import SMDO, PaperReference, Plant
-from robot import Dynamics, MujocoModel, TwoLinkModel, compile_model, two_link_spec
+from robot import (
+    Dynamics,
+    MujocoModel,
+    TwoLinkModel,
+    compile_model,
+    resolve_mjcf,
+    two_link_spec,
+)
 from scenarios.config import Config, Scenario
 from scenarios.metrics import method_metrics, smdo_metrics
 
@@ -51,6 +62,8 @@ class RemoteChunk:
 
     @staticmethod
     def concat(chunks: list[RemoteChunk]) -> RemoteChunk:
+        if len(chunks) == 1:
+            return chunks[0]
         return RemoteChunk(**{f.name: np.concatenate([getattr(c, f.name) for c in chunks])
                               for f in dataclasses.fields(RemoteChunk)})
 
@@ -102,13 +115,20 @@ class LocalPipeline:
             for m in loc.methods
         }
 
-    def step(self, remote: RemoteChunk) -> LocalChunk:
-        rx = self.channel.step({"q": remote.q, "qd": remote.qd, "eta_hat": remote.eta_hat,
-                                "tau_hat": remote.tau_hat})
-        outs = {m: o.step(rx) for m, o in self.observers.items()}
+    def receive(self, remote: RemoteChunk) -> dict[str, np.ndarray]:
+        """What the channel delivers over this chunk."""
+        return self.channel.step({"q": remote.q, "qd": remote.qd, "eta_hat": remote.eta_hat,
+                                  "tau_hat": remote.tau_hat})
+
+    @staticmethod
+    def assemble(rx: dict[str, np.ndarray], outs: dict[str, ObserverChunk]) -> LocalChunk:
         return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
                           x1={m: o.x1 for m, o in outs.items()},
                           x2={m: o.x2 for m, o in outs.items()})
+
+    def step(self, remote: RemoteChunk) -> LocalChunk:
+        rx = self.receive(remote)
+        return self.assemble(rx, {m: o.step(rx) for m, o in self.observers.items()})
 
 
 def chunk_sizes(total: int, chunk: int | None) -> Iterator[int]:
@@ -131,9 +151,34 @@ class CaseResult:
     remote: RemoteChunk
     local: LocalChunk
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: where the remote trajectory came from: "simulated", "memory" or "disk"
+    remote_source: str = "simulated"
+
+
+#: observers are stepped on a thread pool when a chunk has at least this many samples
+PARALLEL_MIN_STEPS = 20_000
+
+
+def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
+                    n: int) -> dict[tuple[int, str], ObserverChunk]:
+    """Step every (case, method) observer over its received chunk.
+
+    The compiled observer loop releases the GIL, so large chunks run on all
+    cores.  Each observer owns its state, so the numbers do not depend on the
+    scheduling; small (live) chunks stay on this thread, where a pool would
+    cost more than it saves.
+    """
+    workers = min(len(jobs), os.cpu_count() or 1)
+    if n < PARALLEL_MIN_STEPS or workers < 2 or not all(o.compiled for _, _, o in jobs):
+        return {(i, m): o.step(rxs[i]) for i, m, o in jobs}
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {(i, m): pool.submit(o.step, rxs[i]) for i, m, o in jobs}
+        return {key: f.result() for key, f in futures.items()}
 
 
 def _concat_local(chunks: list[LocalChunk]) -> LocalChunk:
+    if len(chunks) == 1:
+        return chunks[0]
     cat = np.concatenate
     methods = chunks[0].x1.keys()
     return LocalChunk(valid=cat([c.valid for c in chunks]), q_d=cat([c.q_d for c in chunks]),
@@ -171,11 +216,22 @@ def score(cfg: Config, remote: RemoteChunk, local: LocalChunk) -> dict[str, Any]
     return out
 
 
+#: bump when the remote side's numerics change, so old disk caches are not reused
+REMOTE_FORMAT = 1
+
+
 def remote_key(cfg: Config) -> str:
-    """Everything the remote trajectory depends on (channel and local excluded)."""
+    """Everything the remote trajectory depends on (channel and local excluded).
+
+    Includes the MJCF's content, not just its name, so an edited robot file
+    is a different key.
+    """
     d = cfg.to_dict()
     for k in ("channel", "local", "metrics", "log"):
         d.pop(k)
+    d["robot"]["mjcf_sha256"] = hashlib.sha256(resolve_mjcf(cfg.robot.mjcf).read_bytes()
+                                               ).hexdigest()
+    d["format"] = REMOTE_FORMAT
     return json.dumps(d, sort_keys=True)
 
 
@@ -192,21 +248,88 @@ class Case:
 ChunkCallback = Callable[[int, int, RemoteChunk, LocalChunk], None]
 
 
+class RemoteReplay:
+    """A recorded remote trajectory served in chunks, in place of a :class:`RemotePipeline`."""
+
+    def __init__(self, cfg: Config, trajectory: RemoteChunk) -> None:
+        self.cfg = cfg
+        self.trajectory = trajectory
+        self.k = 0
+
+    def step(self, n: int) -> RemoteChunk:
+        sl = slice(self.k, self.k + n)
+        self.k += n
+        return RemoteChunk(**{f.name: getattr(self.trajectory, f.name)[sl]
+                              for f in dataclasses.fields(RemoteChunk)})
+
+
+class RemoteCache:
+    """Finished remote trajectories by :func:`remote_key`: in memory, and on disk if asked.
+
+    The remote trajectory depends only on the robot, controller, reference,
+    disturbance, SMDO, nominal model, seed, dt and T, so any later run with
+    the same remote config replays it instead of simulating again.  Files are
+    ``<sha256 of the key>.npz`` under ``directory``; the key is stored inside
+    and checked on load, so a collision or a stale file is never used.
+    """
+
+    def __init__(self, directory: str | os.PathLike | None = None, keep: int = 4) -> None:
+        self.directory = Path(directory) if directory else None
+        self.keep = keep
+        self._mem: dict[str, RemoteChunk] = {}
+
+    def _path(self, key: str) -> Path:
+        assert self.directory is not None
+        return self.directory / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
+
+    def get(self, key: str) -> tuple[RemoteChunk | None, str]:
+        """``(trajectory, "memory" | "disk")`` or ``(None, "simulated")``."""
+        if key in self._mem:
+            return self._mem[key], "memory"
+        if self.directory is not None and self._path(key).is_file():
+            with np.load(self._path(key)) as f:
+                if str(f["key"]) == key:
+                    traj = RemoteChunk(**{fl.name: f[fl.name]
+                                          for fl in dataclasses.fields(RemoteChunk)})
+                    self._remember(key, traj)
+                    return traj, "disk"
+        return None, "simulated"
+
+    def _remember(self, key: str, traj: RemoteChunk) -> None:
+        self._mem[key] = traj
+        while len(self._mem) > self.keep:
+            self._mem.pop(next(iter(self._mem)))
+
+    def put(self, key: str, traj: RemoteChunk) -> None:
+        self._remember(key, traj)
+        if self.directory is not None and not self._path(key).is_file():
+            self.directory.mkdir(parents=True, exist_ok=True)
+            tmp = self._path(key).with_suffix(".partial.npz")
+            np.savez(tmp, key=np.array(key), **{f.name: getattr(traj, f.name)
+                                                for f in dataclasses.fields(RemoteChunk)})
+            os.replace(tmp, self._path(key))  # never a half-written file under the real name
+
+
 def run_cases(cases: list[Case], chunk: int | None = None,
-              on_chunk: ChunkCallback | None = None) -> list[CaseResult]:
+              on_chunk: ChunkCallback | None = None,
+              cache: RemoteCache | None = None) -> list[CaseResult]:
     """Run cases side by side, chunk by chunk, and score them.
 
     Cases that share a remote config share one :class:`RemotePipeline`: the
-    plant is simulated once however many delays or methods observe it.  All
-    cases advance in lockstep, so a live viewer sees every case grow at once.
-    A single chunk (``chunk=None``) is the batch run; any chunking gives the
+    plant is simulated once however many delays or methods observe it, and
+    with a ``cache`` not at all when it was simulated before.  All cases
+    advance in lockstep, so a live viewer sees every case grow at once.  A
+    single chunk (``chunk=None``) is the batch run; any chunking gives the
     same numbers bit for bit.
     """
     keys = [remote_key(c.config) for c in cases]
-    remotes: dict[str, RemotePipeline] = {}
+    remotes: dict[str, RemotePipeline | RemoteReplay] = {}
+    sources: dict[str, str] = {}
     for k, c in zip(keys, cases, strict=True):
         if k not in remotes:
-            remotes[k] = RemotePipeline(c.config)
+            traj, sources[k] = cache.get(k) if cache is not None else (None, "simulated")
+            remotes[k] = RemotePipeline(c.config) if traj is None else RemoteReplay(c.config,
+                                                                                    traj)
     locals_ = [LocalPipeline(c.config) for c in cases]
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
@@ -219,19 +342,26 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             if m > 0:
                 fresh[k] = pipe.step(m)
                 remote_parts[k].append(fresh[k])
-        for i, (k, loc) in enumerate(zip(keys, locals_, strict=True)):
-            if k in fresh:
-                part = loc.step(fresh[k])
-                local_parts[i].append(part)
-                if on_chunk is not None:
-                    on_chunk(i, start, fresh[k], part)
+        active = [(i, k, loc) for i, (k, loc) in enumerate(zip(keys, locals_, strict=True))
+                  if k in fresh]
+        rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
+        jobs = [(i, m, obs) for i, _, loc in active for m, obs in loc.observers.items()]
+        outs = _step_observers(jobs, rxs, n)
+        for i, k, loc in active:
+            part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
+            local_parts[i].append(part)
+            if on_chunk is not None:
+                on_chunk(i, start, fresh[k], part)
         start += n
     remote_all = {k: RemoteChunk.concat(v) for k, v in remote_parts.items()}
+    if cache is not None:
+        for k, traj in remote_all.items():
+            cache.put(k, traj)
     results = []
     for c, k, parts in zip(cases, keys, local_parts, strict=True):
         local = _concat_local(parts)
         results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
-                                  score(c.config, remote_all[k], local)))
+                                  score(c.config, remote_all[k], local), sources[k]))
     return results
 
 
@@ -240,6 +370,7 @@ def scenario_cases(scenario: Scenario) -> list[Case]:
 
 
 def run_scenario(scenario: Scenario, chunk: int | None = None,
-                 on_chunk: ChunkCallback | None = None) -> list[CaseResult]:
+                 on_chunk: ChunkCallback | None = None,
+                 cache: RemoteCache | None = None) -> list[CaseResult]:
     """Run every case of ``scenario`` (see :func:`run_cases`)."""
-    return run_cases(scenario_cases(scenario), chunk, on_chunk)
+    return run_cases(scenario_cases(scenario), chunk, on_chunk, cache)

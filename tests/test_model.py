@@ -1,5 +1,6 @@
 """The two dynamics implementations agree: analytic two-link vs MuJoCo from the MJCF."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -59,3 +60,24 @@ def test_perturbed_spec_changes_the_model():
     mj = _mujoco(PERTURBED, 9.81)
     np.testing.assert_allclose(mj.model.body_mass[1:], [0.5, 0.3])
     np.testing.assert_allclose(mj.model.body_pos[2], [0, 0, -0.4])
+
+
+def test_compiled_mujoco_batches_equal_the_bindings(rng):
+    """M batches and arm kinematics go through MuJoCo's C API from numba; same bits as Python."""
+    from robot.mjc import address
+    from scenarios.config import Config
+    from scenarios.rrlog import ArmKinematics
+
+    assert address("mj_fwdPosition") and address("mj_fullM") and address("mj_kinematics")
+    mj = _mujoco(PERTURBED, 9.81)
+    q = rng.uniform(-3, 3, (40, 2))
+    batch = mj.mass_matrix_batch(q)
+    for i in range(40):
+        np.testing.assert_array_equal(batch[i], mj.mass_matrix(q[i]))
+    kin = ArmKinematics(Config())
+    pts = kin.points(q)
+    for i in (0, 17, 39):
+        kin.data.qpos[:] = q[i]
+        mujoco.mj_kinematics(kin.model, kin.data)
+        np.testing.assert_array_equal(pts[i, :2], kin.data.xpos[1:])
+        np.testing.assert_array_equal(pts[i, 2], kin.data.site_xpos[kin.tip])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from local import Observer
-from local.observers import _observe, _rk4, interpreted
+from local.observers import _observe, interpreted
 from robot import MujocoModel, TwoLinkModel, compile_model, load_spec
 from scenarios.config import Config, apply_overrides
 from scenarios.runner import build_nominal, simulate_remote
@@ -164,7 +164,7 @@ def test_cost_per_step_does_not_grow_with_delay(method):
 
         def tracer(frame, event, arg):
             nonlocal lines
-            if frame.f_code in (_observe.__code__, _rk4.__code__):  # shared by the copies
+            if frame.f_code is _observe.__code__:  # shared by the copies
                 if event == "line":
                     lines += 1
                 return tracer

@@ -83,3 +83,48 @@ def test_divergence_is_reported_with_its_time(short_cfg):
     assert hgp["ise_q"] is None
     assert sc_res["proposed"]["diverged"] is False
     assert sc_res["proposed"]["ise_q"] > 0
+
+
+def test_compiled_plant_loop_equals_the_python_loop(noisy):
+    """The plant loop calls the C mj_step from numba; the bindings give the same bits."""
+    from remote import PaperReference, Plant
+    from robot.mjc import address
+
+    assert address("mj_step") is not None  # the fast path is really in use here
+    s = noisy.sim
+
+    def make(compiled):
+        return Plant(noisy.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, 30.0, 10.0,
+                     PaperReference(), 0.02, np.random.default_rng(3), compiled=compiled)
+
+    fast, slow = make(True), make(False)
+    for n in (1, 999, 2000):
+        a, b = fast.step(n), slow.step(n)
+        for x, y in ((a.q, b.q), (a.qd, b.qd), (a.tau, b.tau)):
+            np.testing.assert_array_equal(x, y)
+    assert np.abs(a.q - a.q[0]).max() > 0.01
+
+
+def test_remote_cache_replays_bit_for_bit(tmp_path):
+    from scenarios.runner import RemoteCache
+
+    sc = load_scenario("compare", {"sim.T": 3.0, "disturbance.amplitude": 0.02})
+    plain = run_scenario(sc)[0]
+    cache = RemoteCache(tmp_path)
+    first = run_scenario(sc, cache=cache)[0]
+    again = run_scenario(sc, chunk=250, cache=cache)[0]
+    fresh = run_scenario(sc, cache=RemoteCache(tmp_path))[0]  # a new process would do this
+    assert [first.remote_source, again.remote_source, fresh.remote_source] == \
+        ["simulated", "memory", "disk"]
+    for res in (first, again, fresh):
+        for x, y in zip(_arrays(plain), _arrays(res), strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert res.metrics == plain.metrics
+    # another delay is another local side, not another plant
+    other = run_scenario(load_scenario("compare", {"sim.T": 3.0, "disturbance.amplitude": 0.02,
+                                                   "channel.delay": 0.5}), cache=cache)[0]
+    assert other.remote_source == "memory"
+    # a different seed is a different plant
+    seeded = run_scenario(load_scenario("compare", {"sim.T": 3.0, "sim.seed": 1}), cache=cache)
+    assert seeded[0].remote_source == "simulated"
+    assert len(list(tmp_path.glob("*.npz"))) == 2 and not list(tmp_path.glob("*partial*"))
