@@ -53,10 +53,18 @@ class ConstantDelay:
         if self._in_flight is None:
             self._in_flight = {k: np.zeros((self.steps, *v.shape[1:])) for k, v in samples.items()}
         out = {}
+        D = self.steps
         for key, v in samples.items():
-            stream = np.concatenate([self._in_flight[key], v])
-            out[key] = stream[:n]
-            self._in_flight[key] = stream[n:]
+            held = self._in_flight[key]
+            if n >= D:  # the usual case: what was in flight, then the chunk shifted by D
+                o = np.empty((n, *v.shape[1:]))
+                o[:D] = held
+                o[D:] = v[: n - D]
+                self._in_flight[key] = v[n - D:].copy()
+            else:
+                stream = np.concatenate([held, v])
+                o, self._in_flight[key] = stream[:n], stream[n:]
+            out[key] = o
         idx = self._sent + np.arange(n)
         out["valid"] = idx >= self.steps
         self._sent += n

@@ -61,6 +61,29 @@ def _parser() -> argparse.ArgumentParser:
                      "config repeats (default: $TELERECON_CACHE, else none)")
     run.add_argument("--chunk", type=int, default=None, metavar="STEPS",
                      help="process the run in chunks of this many steps (default: one chunk)")
+
+    sw = sub.add_parser("sweep", help="run a grid of cases headless; results as Parquet")
+    sw.add_argument("scenario", help="preset name or path to a TOML file")
+    sw.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2|START:STOP:STEP",
+                    help="a swept key; several --grid make a Cartesian product")
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sw.add_argument("--seeds", type=int, default=None, metavar="N",
+                    help="repeat every case for seeds sim.seed ... sim.seed + N - 1")
+    sw.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+                    help="parallel workers (default: this machine's cores)")
+    sw.add_argument("--executor", choices=["local", "dask"], default="local")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="dask scheduler to connect to "
+                    "(default: start a LocalCluster)")
+    sw.add_argument("--out", required=True, metavar="RESULTS.parquet",
+                    help="results directory (Parquet parts; resumable)")
+    sw.add_argument("--csv", metavar="FILE.csv", help="also write every row to one CSV file")
+
+    sm = sub.add_parser("summarize", help="summary table (and plot) of sweep results")
+    sm.add_argument("results", metavar="RESULTS.parquet")
+    sm.add_argument("--by", metavar="KEY[,KEY...]", help="swept key(s) to group by (default: "
+                    "the first); the first is the plot's x axis, the others split the series")
+    sm.add_argument("--plot", metavar="FILE.png", help="plot ISE against the key per method")
+    sm.add_argument("--save", metavar="FILE.rrd", help="log the summary to a Rerun recording")
     return ap
 
 
@@ -203,6 +226,71 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from scenarios import sweep as sw
+
+    sets = parse_set(args.overrides)
+    grid = sw.parse_grid(args.grid)
+    both = set(sets) & set(grid)
+    if both:
+        raise ConfigError(f"{sorted(both)[0]} is both --set and --grid")
+    if args.workers < 1:
+        raise ConfigError("--workers must be at least 1")
+    if args.scheduler and args.executor != "dask":
+        raise ConfigError("--scheduler goes with --executor dask")
+    if args.csv and not args.csv.endswith(".csv"):
+        raise ConfigError(f"--csv expects a .csv file name, got {args.csv!r}")
+    scenario = load_scenario(args.scenario, sets, validate_cases=False)
+    cases = sw.expand(scenario, grid, args.seeds)
+    tasks = sw.group(cases)
+    swept = sw.swept_keys(scenario, grid, args.seeds)
+    store = sw.ResultStore(args.out, sw.manifest(args.scenario, sets, grid, args.seeds))
+    total = sw.total_cases(tasks)
+    print(f"sweep {scenario.name}: {total} cases in {len(tasks)} tasks (one plant trajectory "
+          f"each), {args.workers} {args.executor} worker(s) -> {args.out}", file=sys.stderr)
+    progress = sw.Progress(total)
+    t0 = time.perf_counter()
+    try:
+        ran = sw.run_sweep(tasks, swept, scenario.config.local.methods, store,
+                           workers=args.workers, executor=args.executor,
+                           scheduler=args.scheduler, progress=progress)
+    except KeyboardInterrupt:
+        progress.finish()
+        if args.csv and any(store.path.glob("part-*.parquet")):
+            sw.write_csv(store.path, Path(args.csv))
+        print(f"telerecon: interrupted; {progress.done} of {total} cases are saved in "
+              f"{args.out}; run the same command again to finish", file=sys.stderr)
+        return 130
+    progress.finish()
+    elapsed = time.perf_counter() - t0
+    if args.csv:
+        sw.write_csv(store.path, Path(args.csv))
+    table = sw.read_results(store.path)
+    status = table.column("status").to_pylist()
+    print(f"done: {ran} task(s) run now, {len(tasks) - ran} already there; {len(status)} rows "
+          f"({status.count('ok')} ok, {status.count('diverged')} diverged, "
+          f"{status.count('failed')} failed) in {elapsed:.1f} s", file=sys.stderr)
+    return 0
+
+
+def _cmd_summarize(args: argparse.Namespace) -> int:
+    from scenarios import sweep as sw
+
+    if args.plot and not args.plot.endswith(".png"):
+        raise ConfigError(f"--plot expects a .png file name, got {args.plot!r}")
+    if args.save and not args.save.endswith(".rrd"):
+        raise ConfigError(f"--save expects a .rrd file name, got {args.save!r}")
+    by, rows = sw.summarize(sw.read_results(args.results), args.by)
+    print(sw.format_summary(by, rows))
+    if args.plot:
+        sw.plot_summary(by, rows, args.plot)
+        print(f"plot saved to {args.plot}", file=sys.stderr)
+    if args.save:
+        sw.log_summary(by, rows, args.save)
+        print(f"summary recording saved to {args.save}", file=sys.stderr)
+    return 0
+
+
 def _blueprint_for(cases):
     from scenarios.rrlog import ArmKinematics, blueprint
 
@@ -228,6 +316,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "keys":
             print("\n".join(valid_keys()))
             return 0
+        if args.command == "sweep":
+            return _cmd_sweep(args)
+        if args.command == "summarize":
+            return _cmd_summarize(args)
         return _cmd_run(args)
     except (ConfigError, FileNotFoundError) as e:
         print(f"telerecon: error: {e}", file=sys.stderr)

@@ -388,8 +388,13 @@ def list_presets() -> list[tuple[str, str]]:
     return sorted(out)
 
 
-def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Load a bundled preset by name, or a TOML file by path, and apply overrides."""
+def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None,
+                  validate_cases: bool = True) -> Scenario:
+    """Load a bundled preset by name, or a TOML file by path, and apply overrides.
+
+    With ``validate_cases`` (the default) every case of ``[cases]`` must be a
+    valid config; a sweep turns it off, since there an invalid case is a row.
+    """
     p = Path(name_or_path)
     if name_or_path.endswith(".toml") or p.is_file():
         if not p.is_file():
@@ -426,5 +431,6 @@ def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None) ->
         config=cfg,
         cases=cases,
     )
-    scenario.expand()  # validate every case now, before any work is done
+    if validate_cases:
+        scenario.expand()  # validate every case now, before any work is done
     return scenario

@@ -160,7 +160,7 @@ PARALLEL_MIN_STEPS = 20_000
 
 
 def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
-                    n: int) -> dict[tuple[int, str], ObserverChunk]:
+                    n: int, threads: bool = True) -> dict[tuple[int, str], ObserverChunk]:
     """Step every (case, method) observer over its received chunk.
 
     The compiled observer loop releases the GIL, so large chunks run on all
@@ -169,7 +169,8 @@ def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
     cost more than it saves.
     """
     workers = min(len(jobs), os.cpu_count() or 1)
-    if n < PARALLEL_MIN_STEPS or workers < 2 or not all(o.compiled for _, _, o in jobs):
+    if (not threads or n < PARALLEL_MIN_STEPS or workers < 2
+            or not all(o.compiled for _, _, o in jobs)):
         return {(i, m): o.step(rxs[i]) for i, m, o in jobs}
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = {(i, m): pool.submit(o.step, rxs[i]) for i, m, o in jobs}
@@ -312,7 +313,7 @@ class RemoteCache:
 
 def run_cases(cases: list[Case], chunk: int | None = None,
               on_chunk: ChunkCallback | None = None,
-              cache: RemoteCache | None = None) -> list[CaseResult]:
+              cache: RemoteCache | None = None, threads: bool = True) -> list[CaseResult]:
     """Run cases side by side, chunk by chunk, and score them.
 
     Cases that share a remote config share one :class:`RemotePipeline`: the
@@ -320,7 +321,8 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     with a ``cache`` not at all when it was simulated before.  All cases
     advance in lockstep, so a live viewer sees every case grow at once.  A
     single chunk (``chunk=None``) is the batch run; any chunking gives the
-    same numbers bit for bit.
+    same numbers bit for bit.  ``threads`` lets large chunks step the
+    observers on all cores.
     """
     keys = [remote_key(c.config) for c in cases]
     remotes: dict[str, RemotePipeline | RemoteReplay] = {}
@@ -346,7 +348,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
                   if k in fresh]
         rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
         jobs = [(i, m, obs) for i, _, loc in active for m, obs in loc.observers.items()]
-        outs = _step_observers(jobs, rxs, n)
+        outs = _step_observers(jobs, rxs, n, threads)
         for i, k, loc in active:
             part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
             local_parts[i].append(part)

@@ -1,0 +1,654 @@
+"""Headless sweeps: a grid of config values, run on all cores or a Dask cluster.
+
+A sweep is the Cartesian product of a scenario's own ``[cases]``, the
+``--grid`` keys and ``--seeds``.  Cases that share a plant trajectory (the
+same :func:`~scenarios.runner.remote_key`) form one *task*, so the robot is
+simulated once per task however many delays, gains or methods observe it.
+
+Results are a directory of Parquet parts, one per finished task, each written
+under a temporary name and renamed when complete.  A sweep started again with
+the same arguments skips the tasks whose part exists, so a killed sweep
+resumes with no duplicate rows.  ``sweep.json`` in the directory records the
+arguments; a different sweep into the same directory is refused.
+
+Each row is one (case, method): the swept keys by their dotted names,
+``seed``, ``method``, the metrics of ``run --json`` (``ise_q``, ``ise_qd``,
+``peak_q_err``, ``diverged``, ``diverged_at``, and the SMDO's
+``tau_rel_rmse``, ``tau_rel_rmse_settled``), ``elapsed_s`` (the task's wall
+time shared over its cases), ``status`` (``ok``, ``diverged``, ``failed``) and
+``error``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios.config import (
+    Config,
+    ConfigError,
+    Scenario,
+    apply_overrides,
+    parse_value,
+    valid_keys,
+)
+
+METRIC_COLUMNS = ["ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"]
+SMDO_COLUMNS = ["tau_rel_rmse", "tau_rel_rmse_settled"]
+MANIFEST = "sweep.json"
+
+
+# ---------------------------------------------------------------------- the grid
+
+
+def parse_grid(items: list[str]) -> dict[str, list[Any]]:
+    """``["channel.delay=0.5,1", "local.Kp=1:5:2"]`` to ``{key: [values]}``.
+
+    ``START:STOP:STEP`` includes STOP when it lies on the grid (within 1e-9 of
+    a step), so ``0.25:4:0.25`` is the 16 values 0.25 ... 4.
+    """
+    grid: dict[str, list[Any]] = {}
+    keys = valid_keys()
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not text.strip():
+            raise ConfigError(f"--grid expects KEY=V1,V2,... or KEY=START:STOP:STEP, got {item!r}")
+        if key not in keys:
+            from scenarios.config import _unknown
+
+            raise _unknown(key, keys)
+        if key in grid:
+            raise ConfigError(f"--grid names {key} twice")
+        if ":" in text and not text.strip().startswith(("[", '"', "'")):
+            parts = text.split(":")
+            if len(parts) != 3:
+                raise ConfigError(f"--grid {key}: a range is START:STOP:STEP, got {text!r}")
+            try:
+                start, stop, step = (float(p) for p in parts)
+            except ValueError:
+                raise ConfigError(f"--grid {key}: START:STOP:STEP must be numbers, "
+                                  f"got {text!r}") from None
+            if not all(math.isfinite(v) for v in (start, stop, step)) or step <= 0 \
+                    or stop < start:
+                raise ConfigError(f"--grid {key}: need START <= STOP and STEP > 0, got {text!r}")
+            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            if n > 100_000:
+                raise ConfigError(f"--grid {key}: {n} values is too many")
+            # round to the step's decimals so 0.1 * 3 is 0.3, as a user typed it
+            digits = max(0, -int(math.floor(math.log10(step))) + 6)
+            grid[key] = [round(start + i * step, digits) for i in range(n)]
+        else:
+            grid[key] = [parse_value(v) for v in text.split(",") if v.strip()]
+        if not grid[key]:
+            raise ConfigError(f"--grid {key}: no values")
+    return grid
+
+
+@dataclass
+class SweepCase:
+    """One point of the grid."""
+
+    case_id: str  #: stable id from the overrides
+    overrides: dict[str, Any]  #: dotted key -> value (grid, scenario cases and seed)
+    config: Config | None  #: None when the overrides are invalid
+    error: str | None = None
+
+
+def _case_id(overrides: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(overrides, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def expand(scenario: Scenario, grid: dict[str, list[Any]], seeds: int | None) -> list[SweepCase]:
+    """Every case of the sweep, in a stable order."""
+    axes: dict[str, list[Any]] = dict(scenario.cases)
+    for k, v in grid.items():
+        axes[k] = v  # the command line wins over the preset's own cases
+    if seeds is not None:
+        if seeds < 1:
+            raise ConfigError("--seeds must be at least 1")
+        base = scenario.config.sim.seed
+        axes["sim.seed"] = [base + i for i in range(seeds)]
+    keys = list(axes)
+    out = []
+    for values in itertools.product(*(axes[k] for k in keys)) if keys else [()]:
+        overrides = dict(zip(keys, values, strict=True))
+        try:
+            cfg, err = apply_overrides(scenario.config, overrides), None
+        except ConfigError as e:
+            cfg, err = None, str(e)
+        out.append(SweepCase(_case_id(overrides), overrides, cfg, err))
+    return out
+
+
+@dataclass
+class Task:
+    """Cases that share one plant trajectory (or one invalid case)."""
+
+    task_id: str
+    cases: list[SweepCase] = field(default_factory=list)
+
+
+def group(cases: list[SweepCase]) -> list[Task]:
+    """Tasks in first-appearance order; each invalid case is a task of its own."""
+    from scenarios.runner import remote_key
+
+    tasks: dict[str, Task] = {}
+    for c in cases:
+        key = c.case_id if c.config is None else remote_key(c.config)
+        tasks.setdefault(key, Task("")).cases.append(c)
+    for t in tasks.values():
+        t.task_id = hashlib.sha256(",".join(c.case_id for c in t.cases).encode()).hexdigest()[:16]
+    return list(tasks.values())
+
+
+# ---------------------------------------------------------------------- running
+
+
+def column_kinds(cases: list[SweepCase], swept: list[str]) -> dict[str, str]:
+    """One type per swept column, so every part of a sweep has the same schema.
+
+    Numbers stay numbers (``float``, or ``int`` when all are integers); a
+    column that mixes kinds (``0.5,-1,abc``) is written as text throughout.
+    """
+    kinds = {}
+    for k in swept:
+        vals = [c.overrides[k] for c in cases if k in c.overrides]
+        if vals and all(isinstance(v, bool) for v in vals):
+            kinds[k] = "bool"
+        elif vals and all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
+            kinds[k] = "int"
+        elif vals and all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
+            kinds[k] = "float"
+        else:
+            kinds[k] = "str"
+    return kinds
+
+
+def _cell(value: Any, kind: str) -> Any:
+    if value is None:
+        return None
+    if kind == "float":
+        return float(value)
+    if kind == "str":
+        return value if isinstance(value, str) else json.dumps(value)
+    return value
+
+
+def _rows_for(case: SweepCase, swept: list[str], kinds: dict[str, str], methods: list[str],
+              metrics: dict | None, elapsed: float, error: str | None,
+              label: str) -> list[dict[str, Any]]:
+    rows = []
+    for m in methods:
+        row: dict[str, Any] = {k: _cell(case.overrides.get(k), kinds[k]) for k in swept}
+        cfg = case.config
+        row["seed"] = case.overrides.get("sim.seed", cfg.sim.seed if cfg else None)
+        row["method"] = m
+        row["case"] = label
+        row["case_id"] = case.case_id
+        met = (metrics or {}).get(m, {})
+        for col in METRIC_COLUMNS:
+            row[col] = met.get(col)
+        sm = (metrics or {}).get("smdo", {})
+        for col in SMDO_COLUMNS:
+            row[col] = sm.get(col)
+        row["elapsed_s"] = elapsed
+        if error is not None:
+            row["status"], row["error"] = "failed", error
+        else:
+            row["status"] = "diverged" if met.get("diverged") else "ok"
+            row["error"] = None
+        rows.append(row)
+    return rows
+
+
+def run_task(task: Task, swept: list[str], kinds: dict[str, str], methods_fallback: list[str],
+             threads: bool = False) -> list[dict[str, Any]]:
+    """Run one task; never raises for a case's own failure (that is a row).
+
+    ``threads=False`` keeps the task on one core: the sweep's workers are the
+    parallelism.
+    """
+    from scenarios.runner import Case, run_cases
+
+    t0 = time.perf_counter()
+    good = [c for c in task.cases if c.config is not None]
+    rows: list[dict[str, Any]] = []
+    results: dict[str, Any] = {}
+    error = None
+    if good:
+        try:
+            res = run_cases([Case(",".join(f"{k}={v}" for k, v in c.overrides.items()),
+                                  c.overrides, c.config) for c in good], threads=threads)
+            results = {c.case_id: r for c, r in zip(good, res, strict=True)}
+        except Exception as e:  # noqa: BLE001 - a crash of one task is a result, not the end
+            error = f"{type(e).__name__}: {e}"
+    elapsed = (time.perf_counter() - t0) / max(1, len(task.cases))
+    for c in task.cases:
+        label = ",".join(f"{k}={v}" for k, v in c.overrides.items())
+        methods = c.config.local.methods if c.config is not None else methods_fallback
+        if c.config is None:
+            rows += _rows_for(c, swept, kinds, methods, None, elapsed, c.error, label)
+        elif error is not None:
+            rows += _rows_for(c, swept, kinds, methods, None, elapsed, error, label)
+        else:
+            rows += _rows_for(c, swept, kinds, methods, results[c.case_id].metrics, elapsed,
+                              None, label)
+    return rows
+
+
+# ---------------------------------------------------------------------- storage
+
+
+def _schema(rows: list[dict[str, Any]]):
+    import pyarrow as pa
+
+    return pa.Table.from_pylist(rows)
+
+
+class ResultStore:
+    """A directory of Parquet parts, one per task, written atomically."""
+
+    def __init__(self, path: str | os.PathLike, manifest: dict[str, Any]) -> None:
+        self.path = Path(path)
+        if self.path.exists() and not self.path.is_dir():
+            raise ConfigError(f"--out {self.path} exists and is not a results directory")
+        m = self.path / MANIFEST
+        if m.is_file():
+            old = json.loads(m.read_text())
+            if old != manifest:
+                raise ConfigError(f"{self.path} holds the results of a different sweep; "
+                                  "use another --out or remove it")
+        else:
+            self.path.mkdir(parents=True, exist_ok=True)
+            tmp = m.with_suffix(".tmp")
+            tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
+            os.replace(tmp, m)
+        for stale in self.path.glob(".*.partial"):
+            stale.unlink()  # a part a killed sweep was writing: redone below
+
+    def part(self, task_id: str) -> Path:
+        return self.path / f"part-{task_id}.parquet"
+
+    def done(self, task_id: str) -> bool:
+        return self.part(task_id).is_file()
+
+    def write(self, task_id: str, rows: list[dict[str, Any]]) -> None:
+        import pyarrow.parquet as pq
+
+        tmp = self.path / f".part-{task_id}.parquet.partial"
+        pq.write_table(_schema(rows), tmp)
+        os.replace(tmp, self.part(task_id))
+
+
+def read_results(path: str | os.PathLike):
+    """All rows of a results directory (or a single Parquet file) as a pyarrow Table."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"no results at {p}")
+    if p.is_file():
+        return pq.read_table(p)
+    parts = sorted(p.glob("part-*.parquet"))
+    if not parts:
+        raise ConfigError(f"{p} holds no finished results yet")
+    return pa.concat_tables([pq.read_table(f) for f in parts], promote_options="permissive")
+
+
+# ---------------------------------------------------------------------- executors
+
+
+class Progress:
+    """Cases done / total, rate and ETA: a bar on a terminal, periodic lines otherwise."""
+
+    def __init__(self, total: int, stream=sys.stderr, every_s: float = 5.0) -> None:
+        self.total, self.done = total, 0
+        self.stream = stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.t0 = time.perf_counter()
+        self.every_s = every_s
+        self._last = 0.0
+
+    def advance(self, n: int, skipped: bool = False) -> None:
+        self.done += n
+        if skipped:
+            self.t0 = time.perf_counter()  # the rate counts the work done now
+            self._skipped = getattr(self, "_skipped", 0) + n
+        self._show()
+
+    def line(self) -> str:
+        el = time.perf_counter() - self.t0
+        fresh = self.done - getattr(self, "_skipped", 0)
+        rate = fresh / el if el > 0 else 0.0
+        left = self.total - self.done
+        eta = f"{left / rate:.0f} s" if rate > 0 else "?"
+        return f"{self.done}/{self.total} cases  {rate:.2f} cases/s  ETA {eta}"
+
+    def _show(self, final: bool = False) -> None:
+        if self.tty:
+            width = 30
+            fill = int(width * self.done / max(1, self.total))
+            self.stream.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {self.line()}   ")
+            if final:
+                self.stream.write("\n")
+            self.stream.flush()
+        else:
+            now = time.perf_counter()
+            if final or now - self._last >= self.every_s:
+                self._last = now
+                print(f"sweep: {self.line()}", file=self.stream, flush=True)
+
+    def finish(self) -> None:
+        self._show(final=True)
+
+
+def _warm_up() -> None:
+    """Load every compiled kernel in this process (from numba's disk cache)."""
+    from scenarios.config import Config
+    from scenarios.runner import Case, run_cases
+
+    run_cases([Case("", {}, apply_overrides(Config(), {"sim.T": 0.01, "channel.delay": 0.0}))])
+
+
+def _local_executor(workers: int):
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    # Where fork exists, workers are forked from this process once its kernels
+    # are loaded, so they start warm instead of importing and loading again
+    # (about a second each).  The parent has started no threads and holds no
+    # MuJoCo state the workers use.  Elsewhere, spawn.
+    if "fork" in mp.get_all_start_methods():
+        _warm_up()
+        return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+
+def _dask_client(scheduler: str | None, workers: int):
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigError("--executor dask needs the 'dask' extra: pip install -e '.[dask]'"
+                          ) from None
+    if scheduler:
+        return Client(scheduler, timeout="10s"), None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: ResultStore, *,
+              workers: int = 1, executor: str = "local", scheduler: str | None = None,
+              progress: Progress | None = None,
+              on_rows: Callable[[list[dict[str, Any]]], None] | None = None) -> int:
+    """Run the tasks not yet in ``store``; return the number of tasks run now."""
+    todo = [t for t in tasks if not store.done(t.task_id)]
+    kinds = column_kinds([c for t in tasks for c in t.cases], swept)
+    if progress is not None:
+        progress.advance(sum(len(t.cases) for t in tasks if store.done(t.task_id)), True)
+
+    def finished(task: Task, rows: list[dict[str, Any]]) -> None:
+        store.write(task.task_id, rows)
+        if on_rows is not None:
+            on_rows(rows)
+        if progress is not None:
+            progress.advance(len(task.cases))
+
+    if not todo:
+        return 0
+    if executor == "dask":
+        client, cluster = _dask_client(scheduler, workers)
+        try:
+            from distributed import as_completed
+
+            futures = {client.submit(run_task, t, swept, kinds, methods, pure=False): t
+                       for t in todo}
+            try:
+                for fut in as_completed(futures):
+                    finished(futures[fut], fut.result())
+            except BaseException:
+                client.cancel(list(futures))
+                raise
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    elif workers <= 1:
+        for t in todo:
+            finished(t, run_task(t, swept, kinds, methods))
+    else:
+        from concurrent.futures import as_completed as cf_completed
+
+        pool = _local_executor(workers)
+        try:
+            futs = {pool.submit(run_task, t, swept, kinds, methods): t for t in todo}
+            for fut in cf_completed(futs):
+                finished(futs[fut], fut.result())
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+    return len(todo)
+
+
+def write_csv(store_path: Path, csv_path: Path) -> None:
+    """All finished rows as one CSV (lists as JSON), written atomically."""
+    import pyarrow.csv as pcsv
+
+    table = read_results(store_path)
+    cols = {}
+    for name in table.column_names:
+        col = table.column(name)
+        if str(col.type).startswith("list"):
+            cols[name] = [json.dumps(v) if v is not None else None for v in col.to_pylist()]
+        else:
+            cols[name] = col
+    import pyarrow as pa
+
+    tmp = csv_path.with_name(f".{csv_path.name}.partial")
+    pcsv.write_csv(pa.table(cols), tmp)
+    os.replace(tmp, csv_path)
+
+
+# ---------------------------------------------------------------------- summary
+
+
+def summarize(table, by: str | list[str] | None = None) -> tuple[list[str], list[dict]]:
+    """Mean / median / worst ISE per method per value of the ``by`` key(s).
+
+    ``by`` is one dotted key or several (``channel.delay,sim.gravity``); the
+    first is the x axis of the plot, the others split the series.
+    Returns ``(keys, rows)``.
+    """
+    names = table.column_names
+    fixed = {"seed", "method", "case", "case_id", "elapsed_s", "status", "error",
+             *METRIC_COLUMNS, *SMDO_COLUMNS}
+    swept = [n for n in names if n not in fixed]
+    if by is None:
+        if not swept:
+            raise ConfigError("the results sweep no key; nothing to summarize by")
+        keys = swept[:1]
+    else:
+        keys = [k.strip() for k in by.split(",")] if isinstance(by, str) else list(by)
+    for k in keys:
+        if k not in names:
+            raise ConfigError(f"--by {k}: not a column of the results "
+                              f"(swept: {', '.join(swept) or 'none'})")
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in table.to_pylist():
+        groups.setdefault((*(r[k] for k in keys), r["method"]), []).append(r)
+
+    def order(v):
+        return (0, v, "") if isinstance(v, int | float) else (1, 0, str(v))
+
+    out = []
+    for g in sorted(groups, key=lambda g: (*(order(v) for v in g[1:-1]), order(g[0]), g[-1])):
+        rs = groups[g]
+        ise = [r["ise_q"] for r in rs if r["status"] == "ok" and r["ise_q"] is not None]
+        row = dict(zip(keys, g[:-1], strict=True))
+        row.update({
+            "method": g[-1], "n": len(rs),
+            "ok": sum(r["status"] == "ok" for r in rs),
+            "diverged": sum(r["status"] == "diverged" for r in rs),
+            "failed": sum(r["status"] == "failed" for r in rs),
+            "mean_ise_q": float(np.mean(ise)) if ise else None,
+            "median_ise_q": float(np.median(ise)) if ise else None,
+            "worst_ise_q": float(np.max(ise)) if ise else None,
+        })
+        out.append(row)
+    return keys, out
+
+
+def format_summary(keys: list[str], rows: list[dict[str, Any]]) -> str:
+    def f(v):
+        return "-" if v is None else f"{v:.4g}"
+
+    widths = [max(len(k), *(len(str(r[k])) for r in rows)) if rows else len(k) for k in keys]
+    head = "  ".join(f"{k:<{w}}" for k, w in zip(keys, widths, strict=True))
+    lines = [f"{head}  {'method':<10} {'n':>4} {'ok':>4} {'div':>4} {'fail':>4} "
+             f"{'mean ISE q':>11} {'median':>11} {'worst':>11}"]
+    for r in rows:
+        cells = "  ".join(f"{str(r[k]):<{w}}" for k, w in zip(keys, widths, strict=True))
+        lines.append(f"{cells}  {r['method']:<10} {r['n']:>4} {r['ok']:>4} "
+                     f"{r['diverged']:>4} {r['failed']:>4} {f(r['mean_ise_q']):>11} "
+                     f"{f(r['median_ise_q']):>11} {f(r['worst_ise_q']):>11}")
+    lines.append("(ISE of q in rad^2 s, over the cases that converged; div = diverged cases)")
+    return "\n".join(lines)
+
+
+def _series(keys: list[str], rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Rows split into series: one per method and value of the keys after the first."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        rest = ", ".join(f"{k}={r[k]}" for k in keys[1:])
+        out.setdefault(r["method"] + (f" ({rest})" if rest else ""), []).append(r)
+    return out
+
+
+def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None:
+    """Median ISE against the first key per series; log scale where it spans decades.
+
+    The band reaches from the mean to the worst case; a value where some case
+    diverged is marked with an x on the top edge.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ConfigError("--plot needs matplotlib: pip install -e '.[plot]'") from None
+    from scenarios.rrlog import method_color
+
+    by = keys[0]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    numeric = all(isinstance(r[by], int | float) for r in rows)
+    ticks = sorted({str(r[by]) for r in rows}) if not numeric else None
+    styles = ["-", "--", ":", "-."]
+    allv = []
+    for si, (name, rs) in enumerate(_series(keys, rows).items()):
+        x = [r[by] if numeric else ticks.index(str(r[by])) for r in rs]
+        c = [v / 255 for v in method_color(rs[0]["method"])]
+        ls = styles[(si // 3) % len(styles)] if len(keys) > 1 else "-"
+        pts = [(a, r) for a, r in zip(x, rs, strict=True) if r["median_ise_q"] is not None]
+        if pts:
+            xv = [a for a, _ in pts]
+            yv = [r["median_ise_q"] for _, r in pts]
+            allv += yv
+            ax.plot(xv, yv, marker="o", ms=3, ls=ls, color=c, label=name)
+            if len(pts) > 1:
+                lo = [min(r["mean_ise_q"], r["median_ise_q"]) for _, r in pts]
+                ax.fill_between(xv, lo, [r["worst_ise_q"] for _, r in pts], color=c,
+                                alpha=0.12, lw=0)
+        bad = [a for a, r in zip(x, rs, strict=True) if r["diverged"] or r["failed"]]
+        if bad:
+            # on the top edge: a diverged case has no ISE to draw
+            ax.plot(bad, [1.0] * len(bad), "x", color=c, ms=7, mew=2, clip_on=False,
+                    transform=ax.get_xaxis_transform(), label=f"{name}: diverged")
+    pos = [v for v in allv if v > 0]
+    if pos and max(pos) / min(pos) > 100:
+        ax.set_yscale("log")
+    ax.set_xlabel(by)
+    ax.set_ylabel("median ISE of q (rad$^2$ s)")
+    if not numeric:
+        ax.set_xticks(range(len(ticks)), ticks)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(path).with_name(f".{Path(path).name}.partial.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
+    """The summary in Rerun: one series per method (and other key) against the first key.
+
+    The swept value is the timeline: a sequence when every value is an
+    integer, else a duration whose "seconds" are the value itself.
+    """
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from scenarios.rrlog import case_path, method_color
+    from scenarios.sinks import Sink
+
+    by = keys[0]
+    views = [rrb.TimeSeriesView(name=f"{s} ISE of q vs {by}", origin=f"/summary/{s}")
+             for s in ("median", "mean", "worst")]
+    sink = Sink("summary", save=save)
+    rec = sink.open(rrb.Blueprint(rrb.Vertical(*views)))
+    ok = False
+    try:
+        for name, rs in _series(keys, rows).items():
+            rs = [r for r in rs if r["median_ise_q"] is not None and isinstance(r[by], int | float)]
+            if not rs:
+                continue
+            xs = [r[by] for r in rs]
+            if all(float(x).is_integer() for x in xs):
+                idx = rr.TimeColumn(by, sequence=[int(x) for x in xs])
+            else:
+                ns = np.round(np.asarray(xs, float) * 1e9).astype(np.int64)
+                idx = rr.TimeColumn(by, duration=ns.astype("timedelta64[ns]"))
+            for stat in ("median", "mean", "worst"):
+                path = f"summary/{stat}/{case_path(name)}"
+                rec.log(path, rr.SeriesLines(names=[f"{name} {stat}"],
+                                             colors=[method_color(rs[0]["method"])]),
+                        static=True)
+                rr.send_columns(path, indexes=[idx], columns=rr.Scalars.columns(
+                    scalars=[r[f"{stat}_ise_q"] for r in rs]), recording=rec)
+        ok = True
+    finally:
+        sink.close(ok)
+
+
+def manifest(scenario_arg: str, sets: dict[str, Any], grid: dict[str, list[Any]],
+             seeds: int | None) -> dict[str, Any]:
+    return {"scenario": scenario_arg, "set": sets, "grid": grid, "seeds": seeds}
+
+
+def swept_keys(scenario: Scenario, grid: dict[str, list[Any]], seeds: int | None) -> list[str]:
+    keys = list(dict.fromkeys([*scenario.cases, *grid]))
+    if seeds is not None and "sim.seed" not in keys:
+        keys.append("sim.seed")
+    return [k for k in keys if k != "sim.seed"]
+
+
+def total_cases(tasks: Iterable[Task]) -> int:
+    return sum(len(t.cases) for t in tasks)

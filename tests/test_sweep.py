@@ -1,0 +1,171 @@
+"""Headless sweeps: same rows as single runs, executors agree, resume after SIGKILL."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pyarrow.parquet as pq
+import pytest
+
+from scenarios import sweep as sw
+from scenarios.config import ConfigError, load_scenario
+
+GRID = ["channel.delay=0.5,1", "sim.seed=0,1"]
+SETS = ["sim.T=4", "disturbance.amplitude=0.02"]
+
+
+def cli(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "scenarios", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _sweep_args(out, *extra):
+    args = ["sweep", "compare", "--out", str(out)]
+    for g in GRID:
+        args += ["--grid", g]
+    for s in SETS:
+        args += ["--set", s]
+    return [*args, *extra]
+
+
+def _rows(out):
+    t = sw.read_results(out)
+    return {(r["channel.delay"], r["seed"], r["method"]): r for r in t.to_pylist()}
+
+
+@pytest.fixture(scope="module")
+def single_runs():
+    """The four cases as single `run --json` calls."""
+    out = {}
+    for d in (0.5, 1.0):
+        for seed in (0, 1):
+            p = cli("run", "compare", "--json", "--headless", "--set", f"channel.delay={d}",
+                    "--set", f"sim.seed={seed}", *sum((["--set", s] for s in SETS), []))
+            assert p.returncode == 0, p.stderr
+            out[d, seed] = json.loads(p.stdout)["metrics"]
+    return out
+
+
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
+    out = tmp_path / "res.parquet"
+    p = cli(*_sweep_args(out, "--workers", "2", "--executor", executor, "--csv",
+                         str(tmp_path / "res.csv")))
+    assert p.returncode == 0, p.stderr
+    rows = _rows(out)
+    assert len(rows) == 12  # 4 cases x 3 methods, no duplicates
+    for (d, seed, m), r in rows.items():
+        met = single_runs[d, seed][m]
+        for col in ("ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"):
+            assert r[col] == met[col], (d, seed, m, col)
+        assert r["tau_rel_rmse"] == single_runs[d, seed]["smdo"]["tau_rel_rmse"]
+        assert r["status"] == "ok" and r["error"] is None and r["elapsed_s"] > 0
+    assert (tmp_path / "res.csv").read_text().count("\n") == 13  # header + 12 rows
+
+
+def test_seeds_and_ranges_expand():
+    sc = load_scenario("compare")
+    grid = sw.parse_grid(["channel.delay=0.25:1:0.25", "local.Kp=1,20"])
+    assert grid["channel.delay"] == [0.25, 0.5, 0.75, 1.0]
+    cases = sw.expand(sc, grid, seeds=3)
+    assert len(cases) == 4 * 2 * 3
+    tasks = sw.group(cases)
+    assert len(tasks) == 3  # one plant trajectory per seed; delays and gains share it
+    assert len({c.case_id for c in cases}) == len(cases)
+    with pytest.raises(ConfigError, match="did you mean 'channel.delay'"):
+        sw.parse_grid(["channel.dely=1,2"])
+    with pytest.raises(ConfigError, match="START <= STOP"):
+        sw.parse_grid(["channel.delay=2:1:0.5"])
+
+
+def test_failed_case_is_a_row_and_the_rest_finish(tmp_path):
+    out = tmp_path / "res.parquet"
+    p = cli("sweep", "compare", "--grid", "channel.delay=0.5,-1,abc", "--set", "sim.T=3",
+            "--out", str(out), "--workers", "1")
+    assert p.returncode == 0, p.stderr
+    rows = sw.read_results(out).to_pylist()
+    assert len(rows) == 9
+    # a column that mixes numbers and words is text throughout
+    by = {(r["channel.delay"], r["method"]): r for r in rows}
+    assert all(by["0.5", m]["status"] == "ok" for m in ("proposed", "no_torque", "hgp"))
+    assert by["-1", "proposed"]["status"] == "failed"
+    assert "channel.delay must be non-negative" in by["-1", "proposed"]["error"]
+    assert "channel.delay must be a number" in by["abc", "hgp"]["error"]
+
+
+def test_kill_and_resume_completes_without_duplicates(tmp_path):
+    out = tmp_path / "res.parquet"
+    # 6 seeds with a disturbance: 6 plant trajectories, 6 tasks, run one at a time
+    args = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
+            "sim.T=20", "--set", "disturbance.amplitude=0.02", "--workers", "1", "--out",
+            str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(out.glob("part-*.parquet"))) < 2:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    parts_before = len(list(out.glob("part-*.parquet")))
+    assert 2 <= parts_before < 6, "the sweep finished before it could be killed"
+    p = cli(*args)
+    assert p.returncode == 0, p.stderr
+    assert f"{6 - parts_before} task(s) run now, {parts_before} already there" in p.stderr
+    rows = sw.read_results(out).to_pylist()
+    keys = [(r["channel.delay"], r["seed"], r["method"]) for r in rows]
+    assert len(keys) == len(set(keys)) == 2 * 6 * 3
+    assert not list(out.glob(".*partial"))
+    for f in out.glob("part-*.parquet"):
+        pq.read_table(f)  # every part is a whole file
+
+
+def test_a_different_sweep_into_the_same_directory_is_refused(tmp_path):
+    out = tmp_path / "res.parquet"
+    assert cli("sweep", "compare", "--set", "sim.T=2", "--grid", "channel.delay=0.5",
+               "--out", str(out), "--workers", "1").returncode == 0
+    p = cli("sweep", "compare", "--set", "sim.T=2", "--grid", "channel.delay=0.25",
+            "--out", str(out), "--workers", "1")
+    assert p.returncode == 2 and "different sweep" in p.stderr
+
+
+def test_summary_is_computed_from_the_file(tmp_path):
+    out = tmp_path / "res.parquet"
+    assert cli("sweep", "compare", "--grid", "channel.delay=0.5,1", "--grid",
+               "local.hgp_theta=0.3,3", "--set", "sim.T=4", "--out", str(out),
+               "--workers", "1").returncode == 0
+    table = sw.read_results(out)
+    by, rows = sw.summarize(table, "channel.delay")
+    assert by == ["channel.delay"]
+    hgp05 = next(r for r in rows if r["channel.delay"] == 0.5 and r["method"] == "hgp")
+    raw = [r for r in table.to_pylist() if r["channel.delay"] == 0.5 and r["method"] == "hgp"]
+    ok = [r["ise_q"] for r in raw if r["status"] == "ok"]
+    assert hgp05["n"] == 2 and hgp05["diverged"] == 1  # theta = 3 blows up
+    assert hgp05["mean_ise_q"] == pytest.approx(sum(ok) / len(ok))
+    p = cli("summarize", str(out), "--by", "channel.delay", "--plot", str(tmp_path / "s.png"),
+            "--save", str(tmp_path / "s.rrd"))
+    assert p.returncode == 0, p.stderr
+    assert "proposed" in p.stdout and (tmp_path / "s.png").stat().st_size > 1000
+    from scenarios import rrread
+
+    t, v = rrread.read_scalars(tmp_path / "s.rrd", "summary/median/proposed",
+                               timeline="channel.delay")
+    assert len(t) == 2
+    p = cli("summarize", str(tmp_path / "nothing"))
+    assert p.returncode == 2 and "no results" in p.stderr
+
+
+def test_dask_without_the_extra_is_a_clear_error(tmp_path):
+    code = ("import sys, builtins; real = builtins.__import__\n"
+            "def fake(name, *a, **k):\n"
+            "    if name.startswith('distributed'): raise ImportError(name)\n"
+            "    return real(name, *a, **k)\n"
+            "builtins.__import__ = fake\n"
+            "from scenarios.cli import main\n"
+            f"sys.exit(main(['sweep', 'compare', '--set', 'sim.T=2', '--executor', 'dask',"
+            f" '--out', r'{tmp_path / 'r'}']))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2
+    assert "pip install -e '.[dask]'" in p.stderr and "Traceback" not in p.stderr
