@@ -78,6 +78,12 @@ def _parser() -> argparse.ArgumentParser:
                     help="results directory (Parquet parts; resumable)")
     sw.add_argument("--csv", metavar="FILE.csv", help="also write every row to one CSV file")
 
+    rp = sub.add_parser("report", help="run every experiment of the paper and write "
+                        "docs/REPRODUCTION.md with its figures")
+    rp.add_argument("--out", default="docs", metavar="DIR")
+    rp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="applied to every run (e.g. sim.T=10 for a quick look)")
+
     sm = sub.add_parser("summarize", help="summary table (and plot) of sweep results")
     sm.add_argument("results", metavar="RESULTS.parquet")
     sm.add_argument("--by", metavar="KEY[,KEY...]", help="swept key(s) to group by (default: "
@@ -291,6 +297,20 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from scenarios.report import generate
+
+    sets = parse_set(args.overrides)
+    load_scenario("ideal", sets)  # bad overrides fail here, before anything runs
+    cmd = "telerecon report" + "".join(f" --set {s}" for s in args.overrides) + (
+        f" --out {args.out}" if args.out != "docs" else "")
+    t0 = time.perf_counter()
+    generate(args.out, sets, command=cmd)
+    print(f"report written to {Path(args.out) / 'REPRODUCTION.md'} in "
+          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
 def _blueprint_for(cases):
     from scenarios.rrlog import ArmKinematics, blueprint
 
@@ -320,6 +340,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_sweep(args)
         if args.command == "summarize":
             return _cmd_summarize(args)
+        if args.command == "report":
+            return _cmd_report(args)
         return _cmd_run(args)
     except (ConfigError, FileNotFoundError) as e:
         print(f"telerecon: error: {e}", file=sys.stderr)
