@@ -1,7 +1,7 @@
 """The local side: observers that reconstruct the present remote state."""
 
-from local.observers import KINDS, Observer, ObserverChunk
+from local.observers import KINDS, Cascade, Observer, ObserverChunk
 
-METHODS = tuple(KINDS)
+METHODS = (*KINDS, "cascade")
 
-__all__ = ["METHODS", "Observer", "ObserverChunk"]
+__all__ = ["METHODS", "Cascade", "Observer", "ObserverChunk"]

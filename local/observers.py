@@ -23,6 +23,29 @@ reference [15], not printed there; the spec's reading)::
 With ``torque_input = "tau"`` (Remark 3) ``k etahat_d`` is replaced by
 ``Mbar^-1(x1) tauhat_d``: ``f(x1, x2, tauhat_d)``.
 
+``twin`` (beyond the paper; a predictive display).  The local side knows what
+the paper's observers ignore: the reference q_r it commanded and the PD law
+the remote runs.  So it runs the nominal model of the robot under that law,
+and only what the nominal model cannot know comes from the delayed link::
+
+    u   = kp (q_r(t) - x1) + kd (qd_r(t) - x2)          the remote's PD, on the estimate
+        + [tauhat_d - kp (q_r(t-d) - q1d) - kd (qd_r(t-d) - q2d)]
+                                                        disturbance and model error, as
+                                                        the SMDO saw them d ago
+    x1' = x2
+    x2' = f(x1, x2, u) + Kp_twin r_d
+    r_d = (q2d - x2(t-d)) + alpha (q1d - x1(t-d)) - S,   S = int_{t-d}^{t} Kp_twin r_d
+
+The PD part is held over each step, as the remote holds it.  The closed loop
+it models is stable, so the prediction error decays on its own; r_d is the
+paper's delayed-error correction (its window term counts only the correction
+injected over the last d seconds, since the input is predicted, not delayed).
+Everything it reads is on the local side at time t: the received samples
+(t - d) and the reference it sent itself.
+
+``cascade`` (the paper's remedy for large delays, its reference [39]) is
+:class:`Cascade`: m stages of this loop, each bridging d/m.
+
 Discretisation (our choice; the paper gives none).  Every delayed quantity
 (the received sample, the own history x(t-d), the window sum S) is evaluated
 once at the start of each step and held over it, and the state is advanced by
@@ -52,8 +75,8 @@ from numba import njit
 
 from robot.dynamics import Dynamics, twolink_accel
 
-PROPOSED, NO_TORQUE, HGP = 0, 1, 2
-KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP}
+PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
+KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}
 BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 
 
@@ -64,10 +87,12 @@ _ACCEL = twolink_accel
 
 
 def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
-             x1, x2, h1, h2, hg, S, pos, status, out1, out2):
+             qr, qdr, qr_d, qdr_d, x1, x2, h1, h2, hg, S, pos, status, out1, out2):
     """Advance an observer over a chunk; state arrays are updated in place.
 
-    ``gains = (Kp, alpha, k, theta, c1, c2)``.  ``h1, h2, hg`` are ring buffers
+    ``gains = (Kp, alpha, k, theta, c1, c2, kp, kd)``; the last two are the
+    remote PD gains, which only the twin uses, with the commanded reference
+    ``qr, qdr`` now and ``qr_d, qdr_d`` d seconds ago.  ``h1, h2, hg`` are ring buffers
     of D rows (x1, x2 and the window term g at each past step), ``pos`` (one
     element) the ring index, ``S`` the running window sum, ``status`` =
     (steps done, step at which the observer blew up or -1).
@@ -75,6 +100,7 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
     n = x1.shape[0]
     D = h1.shape[0]
     Kp, alpha, k, theta, c1, c2 = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
+    kp, kd = gains[6], gains[7]
     a1 = np.zeros(n)
     a2 = np.zeros(n)
     u = np.zeros(n)
@@ -107,9 +133,22 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
             else:
                 x1d = x1[j]
                 x2d = x2[j]
-            eta_in = eta_d[i, j] if (have and kind != NO_TORQUE and not use_tau) else 0.0
-            u[j] = tau_d[i, j] if (have and kind != NO_TORQUE and use_tau) else 0.0
-            if kind == HGP:
+            eta_in = eta_d[i, j] if (have and (kind == PROPOSED or kind == HGP)
+                                     and not use_tau) else 0.0
+            u[j] = tau_d[i, j] if (have and (kind == PROPOSED or kind == HGP)
+                                   and use_tau) else 0.0
+            if kind == TWIN:
+                # the PD law the remote runs, on the present estimate and the present
+                # reference, held over the step as the remote holds it; plus what the
+                # nominal model misses, seen d ago: tauhat_d - PD(received sample)
+                w_d = (tau_d[i, j] - kp * (qr_d[i, j] - q1d[i, j])
+                       - kd * (qdr_d[i, j] - q2d[i, j])) if have else 0.0
+                u[j] = kp * (qr[i, j] - x1[j]) + kd * (qdr[i, j] - x2[j]) + w_d
+                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - S[j]) if have else 0.0
+                a1[j] = 0.0
+                a2[j] = Kp * rd
+                g[j] = Kp * rd
+            elif kind == HGP:
                 e = (q1d[i, j] - x1d) if have else 0.0
                 a1[j] = theta * c1 * e
                 a2[j] = k * eta_in + theta * theta * c2 * e
@@ -118,7 +157,7 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
                 a1[j] = 0.0
                 a2[j] = k * eta_in + Kp * rd
                 g[j] = Kp * rd + k * eta_in
-        if kind != HGP and use_tau:
+        if kind < HGP and use_tau:
             # Remark 3: the window term uses Mbar^-1(x1) tauhat_d in place of k etahat_d
             for j in range(n):
                 b1[j] = 0.0
@@ -191,6 +230,104 @@ def observe_kernel(model: Dynamics):
     return _observe_jit if (model.compiled and accel is _ACCEL) else interpreted(accel)
 
 
+class Cascade:
+    """m observers in a chain, each bridging d/m of the delay.
+
+    Stage 1 is driven by the received samples, which are d old, and
+    reconstructs the state d/m later (d - d/m old).  Stage i is driven by
+    stage i-1's estimate as if it were a sample d/m old, and reconstructs d/m
+    further ahead.  The last stage reconstructs the present.  All stages take
+    the torque information that arrived (etahat_d, tauhat_d) and the same
+    ``valid`` mask, so none runs ahead of the first arrival.  When D = d/dt is
+    not divisible by m, the first D mod m stages bridge one step more.  With
+    m = 1 it is the single-stage observer, bit for bit.
+
+    Parameters
+    ----------
+    stages : int
+        m.
+    stage : {"proposed", "hgp"}
+        The structure of each stage.
+    delay_steps : int
+        D, the whole delay in steps.
+    **kwargs
+        Passed to each stage's :class:`Observer`.
+    """
+
+    def __init__(self, stages: int, stage: str, model: Dynamics, delay_steps: int, dt: float,
+                 x0, xd0, *, predicted_input: bool = False, pd: tuple[float, float] = (0.0, 0.0),
+                 reference=None, twin_Kp: float = 1.0, **kwargs) -> None:
+        if stages < 1:
+            raise ValueError("a cascade needs at least one stage")
+        if stage not in ("proposed", "hgp"):
+            raise ValueError(f"a cascade stage is 'proposed' or 'hgp', not {stage!r}")
+        base, extra = divmod(delay_steps, stages)
+        self.delays = [base + (1 if i < extra else 0) for i in range(stages)]
+        self.model = model
+        self.dt = dt
+        self.predicted = predicted_input
+        if not predicted_input:
+            self.stages = [Observer(stage, model, Di, dt, x0, xd0, **kwargs)
+                           for Di in self.delays]
+            return
+        if reference is None:
+            raise ValueError("a cascade with predicted input needs the reference and PD gains")
+        # stage i's present lags the real one by the delay the later stages bridge
+        self.lags = [sum(self.delays[i + 1:]) for i in range(stages)]
+        self.pd, self.reference = pd, reference
+        kwargs = {k: v for k, v in kwargs.items() if k != "Kp"}
+        self.stages = [Observer("twin", model, Di, dt, x0, xd0, Kp=twin_Kp, pd=pd,
+                                reference=_Shifted(reference, lag * dt), **kwargs)
+                       for Di, lag in zip(self.delays, self.lags, strict=True)]
+        self._k = 0
+
+    @property
+    def compiled(self) -> bool:
+        return all(s.compiled for s in self.stages)
+
+    @property
+    def blown_at(self) -> int | None:
+        steps = [s.blown_at for s in self.stages if s.blown_at is not None]
+        return min(steps) if steps else None
+
+    def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
+        if not self.predicted:
+            out = self.stages[0].step(received)
+            for s in self.stages[1:]:
+                out = s.step({**received, "q": out.x1, "qd": out.x2})
+            return out
+        # Predicted input: every stage models the remote PD on its own estimate, at its
+        # own time, plus the one unknown part the link tells, w = tauhat - PD, seen at
+        # t - d on the received sample.  A twin stage computes w from its inputs as
+        # tau - PD(its reference d_i ago, its input sample); for stage i > 1 that input
+        # is stage i-1's estimate, so its tau is set to make w the received one.
+        n = len(received["valid"])
+        t = (self._k + np.arange(n)) * self.dt
+        self._k += n
+        kp, kd = self.pd
+        D = sum(self.delays)
+        qr, qdr = self.reference(np.maximum(t - D * self.dt, 0.0))
+        valid = received["valid"][:, None]
+        w = np.where(valid, received["tau_hat"] - kp * (qr - received["q"])
+                     - kd * (qdr - received["qd"]), 0.0)
+        out = self.stages[0].step(received)
+        for s, lag_prev in zip(self.stages[1:], self.lags[:-1], strict=True):
+            qr_i, qdr_i = self.reference(np.maximum(t - lag_prev * self.dt, 0.0))
+            tau = w + kp * (qr_i - out.x1) + kd * (qdr_i - out.x2)
+            out = s.step({**received, "q": out.x1, "qd": out.x2, "tau_hat": tau})
+        return out
+
+
+class _Shifted:
+    """A reference seen ``lag`` seconds late (held at its start before t = lag)."""
+
+    def __init__(self, reference, lag: float) -> None:
+        self.reference, self.lag = reference, lag
+
+    def __call__(self, t: np.ndarray):
+        return self.reference(np.maximum(np.asarray(t) - self.lag, 0.0))
+
+
 @dataclass
 class ObserverChunk:
     """Output of :meth:`Observer.step` for N samples."""
@@ -226,15 +363,19 @@ class Observer:
 
     def __init__(self, method: str, model: Dynamics, delay_steps: int, dt: float, x0, xd0,
                  Kp: float, alpha: float, k: float, theta: float = 1.0, c1: float = 2.0,
-                 c2: float = 1.0, torque_input: str = "eta") -> None:
+                 c2: float = 1.0, torque_input: str = "eta",
+                 pd: tuple[float, float] = (0.0, 0.0), reference=None) -> None:
         if method not in KINDS:
             raise ValueError(f"unknown observer {method!r}")
+        if method == "twin" and reference is None:
+            raise ValueError("the twin needs the commanded reference and the PD gains")
         self.method = method
         self.kind = KINDS[method]
         self.model = model
         self.dt = float(dt)
         self.use_tau = torque_input == "tau"
-        self.gains = np.array([Kp, alpha, k, theta, c1, c2], dtype=float)
+        self.gains = np.array([Kp, alpha, k, theta, c1, c2, pd[0], pd[1]], dtype=float)
+        self.reference = reference
         n = model.n
         self.x1 = np.array(x0, dtype=float)
         self.x2 = np.array(xd0, dtype=float)
@@ -267,8 +408,16 @@ class Observer:
         def c(a):
             return np.ascontiguousarray(a, dtype=float)
 
+        if self.reference is not None:
+            # what the local side commanded: its own record, not a remote sample
+            t = (self.status[0] + np.arange(N)) * self.dt
+            qr, qdr = self.reference(t)
+            qr_d, qdr_d = self.reference(np.maximum(t - self.h1.shape[0] * self.dt, 0.0))
+        else:
+            qr = qdr = qr_d = qdr_d = np.zeros((0, n))
         self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), c(received["q"]),
                      c(received["qd"]), c(received["eta_hat"]), c(received["tau_hat"]),
-                     self.use_tau, self.gains, self.dt, p, self.x1, self.x2,
-                     self.h1, self.h2, self.hg, self.S, self.pos, self.status, out1, out2)
+                     self.use_tau, self.gains, self.dt, p, c(qr), c(qdr), c(qr_d), c(qdr_d),
+                     self.x1, self.x2, self.h1, self.h2, self.hg, self.S, self.pos, self.status,
+                     out1, out2)
         return ObserverChunk(x1=out1, x2=out2)

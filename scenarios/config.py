@@ -32,7 +32,9 @@ class ConfigError(ValueError):
     """Bad user input: an unknown key, a wrong type, an impossible value."""
 
 
-METHODS = ("proposed", "no_torque", "hgp")
+METHODS = ("proposed", "no_torque", "hgp", "cascade", "twin")
+#: the methods of the paper, which presets run by default
+PAPER_METHODS = ("proposed", "no_torque", "hgp")
 
 
 @dataclass
@@ -116,7 +118,7 @@ class NominalConfig:
 class LocalConfig:
     """Local-side observers."""
 
-    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    methods: list[str] = field(default_factory=lambda: list(PAPER_METHODS))
     Kp: float = 20.0  #: gain of the predictive observer (1/s)
     alpha: float = 0.4  #: weight of the angle error in r_d (1/s)
     #: high-gain parameter of the predictor baseline (1/s); the paper does not print it.
@@ -127,6 +129,16 @@ class LocalConfig:
     hgp_c2: float = 1.0
     #: ``eta``: use k eta_hat_d (eq. 16); ``tau``: use M^-1(x1) tau_hat_d (Remark 3)
     torque_input: str = "eta"
+    #: cascade: number of stages m, each bridging d/m
+    cascade_stages: int = 4
+    #: cascade: the structure of each stage, ``proposed`` or ``hgp``
+    cascade_stage: str = "proposed"
+    #: cascade: ``held``, every stage takes the torque that arrived (the paper's
+    #: information); ``predicted``, every stage models the remote PD at its own time
+    #: (twin stages; ``cascade_stage`` is then not used)
+    cascade_input: str = "held"
+    #: twin: gain of its delayed-error correction (1/s)
+    twin_Kp: float = 1.0
 
 
 @dataclass
@@ -309,6 +321,15 @@ def validate(cfg: Config) -> None:
     if cfg.nominal.backend not in ("analytic", "mujoco"):
         raise ConfigError(
             f"nominal.backend must be 'analytic' or 'mujoco', got {cfg.nominal.backend!r}")
+    if cfg.local.cascade_stages < 1:
+        raise ConfigError(f"local.cascade_stages must be at least 1, got "
+                          f"{cfg.local.cascade_stages}")
+    if cfg.local.cascade_stage not in ("proposed", "hgp"):
+        raise ConfigError(f"local.cascade_stage must be 'proposed' or 'hgp', got "
+                          f"{cfg.local.cascade_stage!r}")
+    if cfg.local.cascade_input not in ("held", "predicted"):
+        raise ConfigError(f"local.cascade_input must be 'held' or 'predicted', got "
+                          f"{cfg.local.cascade_input!r}")
     if cfg.local.torque_input not in ("eta", "tau"):
         raise ConfigError(
             f"local.torque_input must be 'eta' or 'tau', got {cfg.local.torque_input!r}")

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from channel import ConstantDelay
-from local import Observer, ObserverChunk
+from local import Cascade, Observer, ObserverChunk
 from remote import SMDO, PaperReference, Plant
 from robot import (
     Dynamics,
@@ -101,19 +101,34 @@ class LocalChunk:
     x2: dict[str, np.ndarray]  #: per method, reconstructed velocities
 
 
+def make_observer(method: str, cfg: Config, model: Dynamics) -> Observer | Cascade:
+    """The local method ``method`` of ``cfg``, on the nominal ``model``."""
+    s, loc, r = cfg.sim, cfg.local, cfg.reference
+    common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
+                  c2=loc.hgp_c2, torque_input=loc.torque_input)
+    # what the local side itself commanded: the reference and the remote's PD gains
+    ref = PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+    if method == "cascade":
+        return Cascade(loc.cascade_stages, loc.cascade_stage, model, cfg.delay_steps, s.dt,
+                       s.q0, s.qd0, Kp=loc.Kp, **common,
+                       predicted_input=loc.cascade_input == "predicted",
+                       pd=(cfg.controller.kp, cfg.controller.kd), reference=ref,
+                       twin_Kp=loc.twin_Kp)
+    if method == "twin":
+        return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
+                        **common, pd=(cfg.controller.kp, cfg.controller.kd), reference=ref)
+    return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)
+
+
 class LocalPipeline:
     """The channel and every selected observer."""
 
     def __init__(self, cfg: Config) -> None:
-        s, loc = cfg.sim, cfg.local
+        loc = cfg.local
         self.cfg = cfg
         self.channel = ConstantDelay(cfg.delay_steps)
         model = build_nominal(cfg)
-        self.observers = {
-            m: Observer(m, model, cfg.delay_steps, s.dt, s.q0, s.qd0, loc.Kp, loc.alpha,
-                        cfg.smdo.k, loc.hgp_theta, loc.hgp_c1, loc.hgp_c2, loc.torque_input)
-            for m in loc.methods
-        }
+        self.observers = {m: make_observer(m, cfg, model) for m in loc.methods}
 
     def receive(self, remote: RemoteChunk) -> dict[str, np.ndarray]:
         """What the channel delivers over this chunk."""
