@@ -47,7 +47,8 @@ class ConstantDelay:
 
         Every array in ``samples`` has the chunk length as its first axis.  The
         result has the same keys, delayed, plus ``valid`` (bool, (N,)): False
-        where nothing has arrived yet.
+        where nothing has arrived yet, and ``age`` (int, (N,)): how many steps
+        old the sample is (D here; 0 where there is none).
         """
         n = len(next(iter(samples.values())))
         if self._in_flight is None:
@@ -67,5 +68,6 @@ class ConstantDelay:
             out[key] = o
         idx = self._sent + np.arange(n)
         out["valid"] = idx >= self.steps
+        out["age"] = np.where(out["valid"], self.steps, 0).astype(np.int64)
         self._sent += n
         return out

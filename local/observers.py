@@ -86,19 +86,25 @@ BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 _ACCEL = twolink_accel
 
 
-def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
-             qr, qdr, qr_d, qdr_d, x1, x2, h1, h2, hg, S, pos, status, out1, out2):
+def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
+             qr, qdr, qr_d, qdr_d, x1, x2, h1, h2, hp, P, pos, status, out1, out2):
     """Advance an observer over a chunk; state arrays are updated in place.
 
+    ``age[i]`` is how many steps old the sample in use at step i is (d / dt on
+    a constant link; the actual age of the newest arrival on a packet link).
     ``gains = (Kp, alpha, k, theta, c1, c2, kp, kd)``; the last two are the
     remote PD gains, which only the twin uses, with the commanded reference
-    ``qr, qdr`` now and ``qr_d, qdr_d`` d seconds ago.  ``h1, h2, hg`` are ring buffers
-    of D rows (x1, x2 and the window term g at each past step), ``pos`` (one
-    element) the ring index, ``S`` the running window sum, ``status`` =
-    (steps done, step at which the observer blew up or -1).
+    ``qr, qdr`` now and ``qr_d, qdr_d`` when the sample was sent.
+
+    ``h1, h2, hp`` are ring buffers of H rows holding, for each past step,
+    x1, x2 and the prefix sum P of the window term g (``P_k = dt sum_{j<k}
+    g_j``), so a window of any length A is ``P_k - P_{k-A}``: O(1) per step
+    whatever the delay, and correct when the delay varies.  ``pos`` (one
+    element) is the ring index, ``status`` = (steps done, step at which the
+    observer blew up or -1).  A sample older than H - 1 steps is not used.
     """
     n = x1.shape[0]
-    D = h1.shape[0]
+    H = h1.shape[0]
     Kp, alpha, k, theta, c1, c2 = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
     kp, kd = gains[6], gains[7]
     a1 = np.zeros(n)
@@ -124,15 +130,19 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
             out1[i, j] = x1[j]
             out2[i, j] = x2[j]
         r = pos[0]
-        have = valid[i]
+        A = age[i]
+        have = valid[i] and 0 <= A < H
+        rd_slot = (r - A) % H  # where step (now - A) was written
         # inputs held over this step
         for j in range(n):
-            if D > 0:
-                x1d = h1[r, j]
-                x2d = h2[r, j]
+            if A > 0:
+                x1d = h1[rd_slot, j]
+                x2d = h2[rd_slot, j]
+                Sj = P[j] - hp[rd_slot, j]
             else:
                 x1d = x1[j]
                 x2d = x2[j]
+                Sj = 0.0
             eta_in = eta_d[i, j] if (have and (kind == PROPOSED or kind == HGP)
                                      and not use_tau) else 0.0
             u[j] = tau_d[i, j] if (have and (kind == PROPOSED or kind == HGP)
@@ -144,7 +154,7 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
                 w_d = (tau_d[i, j] - kp * (qr_d[i, j] - q1d[i, j])
                        - kd * (qdr_d[i, j] - q2d[i, j])) if have else 0.0
                 u[j] = kp * (qr[i, j] - x1[j]) + kd * (qdr[i, j] - x2[j]) + w_d
-                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - S[j]) if have else 0.0
+                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - Sj) if have else 0.0
                 a1[j] = 0.0
                 a2[j] = Kp * rd
                 g[j] = Kp * rd
@@ -153,7 +163,7 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
                 a1[j] = theta * c1 * e
                 a2[j] = k * eta_in + theta * theta * c2 * e
             else:
-                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - S[j]) if have else 0.0
+                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - Sj) if have else 0.0
                 a1[j] = 0.0
                 a2[j] = k * eta_in + Kp * rd
                 g[j] = Kp * rd + k * eta_in
@@ -165,14 +175,13 @@ def _observe(kind, valid, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
             _ACCEL(x1, b1, b1, p, t2)  # Mbar^-1 (-G)
             for j in range(n):
                 g[j] += t1[j] - t2[j]
-        if D > 0:
-            for j in range(n):
-                if kind != HGP:
-                    S[j] += dt * g[j] - dt * hg[r, j]
-                    hg[r, j] = g[j]
-                h1[r, j] = x1[j]
-                h2[r, j] = x2[j]
-            pos[0] = (r + 1) % D
+        for j in range(n):
+            h1[r, j] = x1[j]
+            h2[r, j] = x2[j]
+            hp[r, j] = P[j]
+            if kind != HGP:
+                P[j] += dt * g[j]
+        pos[0] = (r + 1) % H
         if status[1] < 0:
             for j in range(n):
                 b1[j] = x1[j]
@@ -291,30 +300,35 @@ class Cascade:
         return min(steps) if steps else None
 
     def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
+        n = len(received["valid"])
+        rest = sum(self.delays[1:])
+        age = received.get("age")
+        age = np.full(n, sum(self.delays), np.int64) if age is None else age
+        # stage 1 bridges what the later stages do not; they bridge d/m each
+        first = {**received, "age": np.maximum(age - rest, 0)}
+        later = [np.full(n, Di, np.int64) for Di in self.delays[1:]]
         if not self.predicted:
-            out = self.stages[0].step(received)
-            for s in self.stages[1:]:
-                out = s.step({**received, "q": out.x1, "qd": out.x2})
+            out = self.stages[0].step(first)
+            for s, a in zip(self.stages[1:], later, strict=True):
+                out = s.step({**received, "q": out.x1, "qd": out.x2, "age": a})
             return out
         # Predicted input: every stage models the remote PD on its own estimate, at its
         # own time, plus the one unknown part the link tells, w = tauhat - PD, seen at
         # t - d on the received sample.  A twin stage computes w from its inputs as
         # tau - PD(its reference d_i ago, its input sample); for stage i > 1 that input
         # is stage i-1's estimate, so its tau is set to make w the received one.
-        n = len(received["valid"])
         t = (self._k + np.arange(n)) * self.dt
         self._k += n
         kp, kd = self.pd
-        D = sum(self.delays)
-        qr, qdr = self.reference(np.maximum(t - D * self.dt, 0.0))
+        qr, qdr = self.reference(np.maximum(t - age * self.dt, 0.0))
         valid = received["valid"][:, None]
         w = np.where(valid, received["tau_hat"] - kp * (qr - received["q"])
                      - kd * (qdr - received["qd"]), 0.0)
-        out = self.stages[0].step(received)
-        for s, lag_prev in zip(self.stages[1:], self.lags[:-1], strict=True):
+        out = self.stages[0].step(first)
+        for s, lag_prev, a in zip(self.stages[1:], self.lags[:-1], later, strict=True):
             qr_i, qdr_i = self.reference(np.maximum(t - lag_prev * self.dt, 0.0))
             tau = w + kp * (qr_i - out.x1) + kd * (qdr_i - out.x2)
-            out = s.step({**received, "q": out.x1, "qd": out.x2, "tau_hat": tau})
+            out = s.step({**received, "q": out.x1, "qd": out.x2, "tau_hat": tau, "age": a})
         return out
 
 
@@ -346,7 +360,12 @@ class Observer:
     model : Dynamics
         Nominal model.
     delay_steps : int
-        The known delay D = d / dt of the link (steps).
+        The nominal delay D = d / dt of the link (steps): the age of every
+        sample on a constant link.
+    max_age_steps : int, optional
+        The oldest sample the observer will use (default D); its history holds
+        that many steps.  On a link whose delay varies, older samples are held
+        out and the observer runs on its model until a fresher one arrives.
     dt : float
         Step (s).
     x0, xd0 : array_like
@@ -364,7 +383,8 @@ class Observer:
     def __init__(self, method: str, model: Dynamics, delay_steps: int, dt: float, x0, xd0,
                  Kp: float, alpha: float, k: float, theta: float = 1.0, c1: float = 2.0,
                  c2: float = 1.0, torque_input: str = "eta",
-                 pd: tuple[float, float] = (0.0, 0.0), reference=None) -> None:
+                 pd: tuple[float, float] = (0.0, 0.0), reference=None,
+                 max_age_steps: int | None = None) -> None:
         if method not in KINDS:
             raise ValueError(f"unknown observer {method!r}")
         if method == "twin" and reference is None:
@@ -379,10 +399,12 @@ class Observer:
         n = model.n
         self.x1 = np.array(x0, dtype=float)
         self.x2 = np.array(xd0, dtype=float)
-        self.h1 = np.tile(self.x1, (delay_steps, 1))
-        self.h2 = np.tile(self.x2, (delay_steps, 1))
-        self.hg = np.zeros((delay_steps, n))
-        self.S = np.zeros(n)
+        self.delay_steps = int(delay_steps)
+        H = max(int(max_age_steps if max_age_steps is not None else delay_steps), 0) + 1
+        self.h1 = np.tile(self.x1, (H, 1))
+        self.h2 = np.tile(self.x2, (H, 1))
+        self.hp = np.zeros((H, n))
+        self.P = np.zeros(n)
         self.pos = np.zeros(1, dtype=np.int64)
         self.status = np.array([0, -1], dtype=np.int64)
         self._kernel = observe_kernel(model)
@@ -408,16 +430,19 @@ class Observer:
         def c(a):
             return np.ascontiguousarray(a, dtype=float)
 
+        age = received.get("age")
+        age = (np.full(N, self.delay_steps, dtype=np.int64) if age is None
+               else np.ascontiguousarray(age, dtype=np.int64))
         if self.reference is not None:
             # what the local side commanded: its own record, not a remote sample
             t = (self.status[0] + np.arange(N)) * self.dt
             qr, qdr = self.reference(t)
-            qr_d, qdr_d = self.reference(np.maximum(t - self.h1.shape[0] * self.dt, 0.0))
+            qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt, 0.0))
         else:
             qr = qdr = qr_d = qdr_d = np.zeros((0, n))
-        self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), c(received["q"]),
+        self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), age, c(received["q"]),
                      c(received["qd"]), c(received["eta_hat"]), c(received["tau_hat"]),
                      self.use_tau, self.gains, self.dt, p, c(qr), c(qdr), c(qr_d), c(qdr_d),
-                     self.x1, self.x2, self.h1, self.h2, self.hg, self.S, self.pos, self.status,
+                     self.x1, self.x2, self.h1, self.h2, self.hp, self.P, self.pos, self.status,
                      out1, out2)
         return ObserverChunk(x1=out1, x2=out2)

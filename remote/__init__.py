@@ -1,6 +1,6 @@
 """The remote side: the MuJoCo plant under PD control and the torque estimator."""
 
-from remote.plant import PaperReference, Plant, PlantChunk
+from remote.plant import LaggedReference, PaperReference, Plant, PlantChunk
 from remote.smdo import SMDO, SmdoChunk
 
-__all__ = ["SMDO", "PaperReference", "Plant", "PlantChunk", "SmdoChunk"]
+__all__ = ["SMDO", "LaggedReference", "PaperReference", "Plant", "PlantChunk", "SmdoChunk"]

@@ -67,6 +67,21 @@ class PaperReference:
         return q, qd
 
 
+@dataclass(frozen=True)
+class LaggedReference:
+    """A reference seen ``lag`` seconds late, held at its start before t = lag.
+
+    What the remote follows when commands cross a delayed forward link, and
+    what the local side models it as following.
+    """
+
+    reference: PaperReference
+    lag: float
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.reference(np.maximum(np.asarray(t, dtype=float) - self.lag, 0.0))
+
+
 @dataclass
 class PlantChunk:
     """Samples produced by :meth:`Plant.step`; arrays of shape (N,) or (N, n)."""

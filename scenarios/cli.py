@@ -108,7 +108,7 @@ def format_table(name: str, description: str, cases: list) -> str:
         lines.append(f"  {'method':<10} {'ISE q':>12} {'ISE qd':>12} {'peak|e1| t>2d':>14}  "
                      "status")
         for m, met in res.metrics.items():
-            if m == "smdo":
+            if m in ("smdo", "link"):
                 continue
             status = (f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
                       else "ok")
@@ -119,6 +119,12 @@ def format_table(name: str, description: str, cases: list) -> str:
         settled = sm["tau_rel_rmse_settled"]
         extra = f" (t >= 2d: {', '.join(_fmt(v, '.3f') for v in settled)})" if settled else ""
         lines.append(f"  SMDO torque error rms(tau - tau_hat)/rms(tau) per joint: {rel}{extra}")
+        link = res.metrics.get("link")
+        if link and not cfg.channel.is_constant:
+            lines.append(f"  link: {link['sent']} sent, {link['delivered']} delivered, "
+                         f"{link['lost']} lost, {link['reordered']} reordered, "
+                         f"{link['duplicated']} duplicated; oldest sample in use "
+                         f"{link['max_age_s']:g} s")
     lines.append("  (ISE q in rad^2 s, ISE qd in rad^2/s, peak in rad)")
     return "\n".join(lines)
 

@@ -97,10 +97,32 @@ class SmdoConfig:
 
 
 @dataclass
-class ChannelConfig:
-    """Remote -> local link."""
+class ForwardConfig:
+    """Local -> remote link of the commands (the reference)."""
 
-    delay: float = 2.0  #: constant delay d (s); a multiple of sim.dt
+    delay: float = 0.0  #: constant delay of the reference (s); 0 as in the paper
+
+
+@dataclass
+class ChannelConfig:
+    """Remote -> local link (see channel/packets.py for the packet model)."""
+
+    delay: float = 2.0  #: constant (or mean) delay d0 (s); a multiple of sim.dt on a constant link
+    delay_amplitude: float = 0.0  #: a of d(t) = d0 + a sin(omega t) (s)
+    delay_frequency: float = 0.0  #: omega (rad/s); a * omega < 1 (Remark 3)
+    jitter: float = 0.0  #: mean of the exponential extra delay per packet (s)
+    loss: float = 0.0  #: long-run probability that a packet is lost
+    loss_burst: float = 1.0  #: mean burst length in packets; 1 = Bernoulli
+    reorder: bool = True  #: may packets overtake each other (false = FIFO)
+    duplicate: float = 0.0  #: probability that a packet arrives twice
+    rate: float = 0.0  #: packets per second; 0 = one per step
+    forward: ForwardConfig = field(default_factory=ForwardConfig)
+
+    @property
+    def is_constant(self) -> bool:
+        """A constant delay without faults: the exact constant-delay path."""
+        return (self.delay_amplitude == 0 and self.jitter == 0 and self.loss == 0
+                and self.duplicate == 0 and self.rate == 0)
 
 
 @dataclass
@@ -139,6 +161,8 @@ class LocalConfig:
     cascade_input: str = "held"
     #: twin: gain of its delayed-error correction (1/s)
     twin_Kp: float = 1.0
+    #: oldest sample an observer uses (s); 0 = twice the worst nominal delay + 1 s
+    max_age: float = 0.0
 
 
 @dataclass
@@ -221,11 +245,21 @@ def _sections() -> dict[str, type]:
     return typing.get_type_hints(Config)
 
 
+def _keys_of(prefix: str, cls: type) -> list[str]:
+    keys = []
+    for name, typ in _field_types(cls).items():
+        if dataclasses.is_dataclass(typ):  # a nested table, e.g. channel.forward
+            keys += _keys_of(f"{prefix}.{name}", typ)
+        else:
+            keys.append(f"{prefix}.{name}")
+    return keys
+
+
 def valid_keys() -> list[str]:
     """Every dotted key ``--set`` accepts."""
     keys = []
     for sec, cls in _sections().items():
-        keys += [f"{sec}.{f.name}" for f in dataclasses.fields(cls)]
+        keys += _keys_of(sec, cls)
     return keys
 
 
@@ -282,17 +316,27 @@ def _build(data: dict[str, Any], where: str) -> Config:
             raise ConfigError(f"{where}: unknown section [{sec}]{_hint(sec, list(sections))}")
         if not isinstance(body, dict):
             raise ConfigError(f"{where}: [{sec}] must be a table")
-        cls = sections[sec]
-        hints = _field_types(cls)
-        vals = {}
-        for k, v in body.items():
-            if k not in hints:
-                raise _unknown(f"{sec}.{k}", valid_keys())
-            vals[k] = _check_value(f"{sec}.{k}", v, hints[k])
-        kwargs[sec] = cls(**vals)
+        kwargs[sec] = _build_table(sec, sections[sec], body, where)
     cfg = Config(**kwargs)
     validate(cfg)
     return cfg
+
+
+def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
+    hints = _field_types(cls)
+    vals = {}
+    for k, v in body.items():
+        key = f"{prefix}.{k}"
+        if k not in hints:
+            raise _unknown(key, valid_keys())
+        if dataclasses.is_dataclass(hints[k]):
+            if not isinstance(v, dict):
+                raise ConfigError(f"{where}: [{key}] must be a table" if where
+                                  else f"{key} must be a table")
+            vals[k] = _build_table(key, hints[k], v, where)
+        else:
+            vals[k] = _check_value(key, v, hints[k])
+    return cls(**vals)
 
 
 def validate(cfg: Config) -> None:
@@ -309,13 +353,31 @@ def validate(cfg: Config) -> None:
     d = cfg.channel.delay
     if d < 0:
         raise ConfigError(f"channel.delay must be non-negative, got {d}")
-    # The constant-delay channel shifts whole samples and does not interpolate.
-    if abs(d / s.dt - round(d / s.dt)) > 1e-6:
+    c = cfg.channel
+    # The constant-delay channel shifts whole samples and does not interpolate;
+    # a packet link delivers at the first step after arrival, so any delay works.
+    if c.is_constant and abs(d / s.dt - round(d / s.dt)) > 1e-6:
         raise ConfigError(
             f"channel.delay ({d} s) must be a multiple of sim.dt ({s.dt} s): "
             "the constant-delay channel does not interpolate")
     if d >= s.T:
         raise ConfigError(f"channel.delay ({d} s) must be shorter than sim.T ({s.T} s)")
+    if not 0 <= c.loss < 1:
+        raise ConfigError(f"channel.loss must be in [0, 1), got {c.loss}")
+    if c.loss_burst < 1:
+        raise ConfigError(f"channel.loss_burst must be at least 1 packet, got {c.loss_burst}")
+    if c.jitter < 0 or c.rate < 0 or c.delay_frequency < 0:
+        raise ConfigError("channel.jitter, channel.rate and channel.delay_frequency must be "
+                          "non-negative")
+    if not 0 <= c.duplicate <= 1:
+        raise ConfigError(f"channel.duplicate must be in [0, 1], got {c.duplicate}")
+    if abs(c.delay_amplitude) * c.delay_frequency >= 1:
+        raise ConfigError("channel.delay_amplitude * channel.delay_frequency must be below 1 "
+                          "(the delay's rate, Remark 3)")
+    if c.forward.delay < 0:
+        raise ConfigError(f"channel.forward.delay must be non-negative, got {c.forward.delay}")
+    if cfg.local.max_age < 0:
+        raise ConfigError("local.max_age must be non-negative")
     if cfg.smdo.variant not in ("printed", "k_scaled"):
         raise ConfigError(f"smdo.variant must be 'printed' or 'k_scaled', got {cfg.smdo.variant!r}")
     if cfg.nominal.backend not in ("analytic", "mujoco"):
@@ -386,8 +448,11 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     for key, value in overrides.items():
         if key not in keys:
             raise _unknown(key, keys)
-        sec, name = key.split(".", 1)
-        data[sec][name] = value
+        *tables, name = key.split(".")
+        node = data
+        for t in tables:
+            node = node[t]
+        node[name] = value
     return _build(data, "")
 
 

@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from channel import ConstantDelay
+from channel import ConstantDelay, PacketChannel, link_model
+from channel.packets import default_max_age
 from local import Cascade, Observer, ObserverChunk
-from remote import SMDO, PaperReference, Plant
+from remote import SMDO, LaggedReference, PaperReference, Plant
 from robot import (
     Dynamics,
     MujocoModel,
@@ -68,16 +69,23 @@ class RemoteChunk:
                               for f in dataclasses.fields(RemoteChunk)})
 
 
+def commanded_reference(cfg: Config) -> PaperReference | LaggedReference:
+    """The reference as the remote receives it: delayed by the forward link, if at all."""
+    r = cfg.reference
+    ref = PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+    d_f = cfg.channel.forward.delay
+    return LaggedReference(ref, d_f) if d_f > 0 else ref
+
+
 class RemotePipeline:
     """Plant and SMDO: the remote side as one stage."""
 
     def __init__(self, cfg: Config) -> None:
-        s, r = cfg.sim, cfg.reference
+        s = cfg.sim
         self.cfg = cfg
         self.plant = Plant(
             cfg.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, cfg.controller.kp, cfg.controller.kd,
-            PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b),
-            cfg.disturbance.amplitude, np.random.default_rng(s.seed))
+            commanded_reference(cfg), cfg.disturbance.amplitude, np.random.default_rng(s.seed))
         m = cfg.smdo
         self.smdo = SMDO(build_nominal(cfg), [m.lambda1, m.lambda2, m.lambda3, m.lambda4,
                                               m.lambda5], m.k, m.variant, s.dt, s.qd0)
@@ -97,17 +105,29 @@ class LocalChunk:
     q_d: np.ndarray  #: received angles q(t - d) (0 before the first arrival)
     qd_d: np.ndarray  #: received velocities
     eta_d: np.ndarray  #: received etahat(t - d)
+    age: np.ndarray  #: (N,) age of the sample in use, in steps (0 where there is none)
     x1: dict[str, np.ndarray]  #: per method, reconstructed angles
     x2: dict[str, np.ndarray]  #: per method, reconstructed velocities
 
 
+def max_age_steps(cfg: Config) -> int:
+    """The oldest sample the observers use, in steps."""
+    if cfg.channel.is_constant:
+        return cfg.delay_steps
+    if cfg.local.max_age > 0:
+        return round(cfg.local.max_age / cfg.sim.dt)
+    return default_max_age(cfg.channel, cfg.sim.dt)
+
+
 def make_observer(method: str, cfg: Config, model: Dynamics) -> Observer | Cascade:
     """The local method ``method`` of ``cfg``, on the nominal ``model``."""
-    s, loc, r = cfg.sim, cfg.local, cfg.reference
+    s, loc = cfg.sim, cfg.local
     common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
-                  c2=loc.hgp_c2, torque_input=loc.torque_input)
-    # what the local side itself commanded: the reference and the remote's PD gains
-    ref = PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+                  c2=loc.hgp_c2, torque_input=loc.torque_input,
+                  max_age_steps=max_age_steps(cfg))
+    # what the local side itself commanded, as the remote receives it (the forward
+    # link's delay is the local side's own to know), and the remote's PD gains
+    ref = commanded_reference(cfg)
     if method == "cascade":
         return Cascade(loc.cascade_stages, loc.cascade_stage, model, cfg.delay_steps, s.dt,
                        s.q0, s.qd0, Kp=loc.Kp, **common,
@@ -126,9 +146,25 @@ class LocalPipeline:
     def __init__(self, cfg: Config) -> None:
         loc = cfg.local
         self.cfg = cfg
-        self.channel = ConstantDelay(cfg.delay_steps)
+        if cfg.channel.is_constant:
+            self.channel: ConstantDelay | PacketChannel = ConstantDelay(cfg.delay_steps)
+        else:
+            # the link's own stream, independent of the disturbance's
+            rng = np.random.default_rng([cfg.sim.seed, 0x11CC])
+            self.channel = PacketChannel(link_model(cfg.channel, cfg.sim.dt), cfg.sim.dt,
+                                         max_age_steps(cfg), rng)
         model = build_nominal(cfg)
         self.observers = {m: make_observer(m, cfg, model) for m in loc.methods}
+
+    def link_stats(self) -> dict[str, Any]:
+        """``metrics.link``: what the link did over the run so far."""
+        dt = self.cfg.sim.dt
+        if isinstance(self.channel, PacketChannel):
+            return self.channel.stats.to_dict(dt)
+        sent = self.channel._sent
+        D = self.channel.steps
+        return {"sent": sent, "delivered": max(0, sent - D), "lost": 0, "duplicated": 0,
+                "reordered": 0, "max_age_s": round(D * dt, 9) if sent > D else 0.0}
 
     def receive(self, remote: RemoteChunk) -> dict[str, np.ndarray]:
         """What the channel delivers over this chunk."""
@@ -138,7 +174,7 @@ class LocalPipeline:
     @staticmethod
     def assemble(rx: dict[str, np.ndarray], outs: dict[str, ObserverChunk]) -> LocalChunk:
         return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
-                          x1={m: o.x1 for m, o in outs.items()},
+                          age=rx["age"], x1={m: o.x1 for m, o in outs.items()},
                           x2={m: o.x2 for m, o in outs.items()})
 
     def step(self, remote: RemoteChunk) -> LocalChunk:
@@ -199,6 +235,7 @@ def _concat_local(chunks: list[LocalChunk]) -> LocalChunk:
     methods = chunks[0].x1.keys()
     return LocalChunk(valid=cat([c.valid for c in chunks]), q_d=cat([c.q_d for c in chunks]),
                       qd_d=cat([c.qd_d for c in chunks]), eta_d=cat([c.eta_d for c in chunks]),
+                      age=cat([c.age for c in chunks]),
                       x1={m: cat([c.x1[m] for c in chunks]) for m in methods},
                       x2={m: cat([c.x2[m] for c in chunks]) for m in methods})
 
@@ -377,8 +414,10 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     results = []
     for c, k, parts in zip(cases, keys, local_parts, strict=True):
         local = _concat_local(parts)
+        metrics = score(c.config, remote_all[k], local)
+        metrics["link"] = locals_[len(results)].link_stats()
         results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
-                                  score(c.config, remote_all[k], local), sources[k]))
+                                  metrics, sources[k]))
     return results
 
 

@@ -66,7 +66,7 @@ def test_toml_path_runs(tmp_path):
     out = telerecon("run", str(cfg), "--json", "--headless")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
-    assert data["scenario"] == "mine" and list(data["metrics"]) == ["proposed", "smdo"]
+    assert data["scenario"] == "mine" and list(data["metrics"]) == ["proposed", "smdo", "link"]
 
 
 def test_delays_json_has_one_entry_per_case():

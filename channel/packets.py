@@ -1,0 +1,249 @@
+"""A seeded packet link: time-varying delay, jitter, loss, reordering, duplicates.
+
+The remote side sends a packet every ``period`` steps (``channel.rate``
+packets per second; every step by default), stamped with its send step and
+carrying that step's sample (q, qd, etahat, tauhat).  For each packet the link
+draws, in send order from its own seeded stream:
+
+* its delay: ``d(t_s) = d0 + a sin(omega t_s)`` (the paper's Remark 3; keep
+  ``a omega < 1`` so the delay's rate stays below one) plus a jitter that is
+  never negative (exponential, mean ``channel.jitter``);
+* whether it is lost: Bernoulli with probability ``loss`` when
+  ``loss_burst = 1``, else a Gilbert-Elliott chain whose bad state has mean
+  length ``loss_burst`` packets and whose long-run loss rate is ``loss``;
+* whether it is duplicated (``channel.duplicate``), the copy with a delay of
+  its own.
+
+A packet arrives at the first step at or after its arrival time.  With
+``reorder = false`` the link is FIFO: a packet is held behind an earlier-sent
+slower one.  At every step the local side uses the newest sample, by send
+stamp, of all that have arrived, with its age; a late packet older than the
+one in use is counted as reordered and ignored.  Samples older than
+``max_age`` steps are not used.  Nothing is used before it arrives.
+
+With a constant delay that is a multiple of the step and no faults, the
+output equals :class:`~channel.delay.ConstantDelay`'s bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _gilbert_elliott(u, p_gb, p_bg, state):  # pragma: no cover - compiled
+    """Lost flags for uniforms ``u``; ``state[0]`` is 1 in the bad state, carried over."""
+    lost = np.empty(u.shape[0], dtype=np.bool_)
+    s = state[0]
+    for i in range(u.shape[0]):
+        if s == 0:
+            if u[i] < p_gb:
+                s = 1
+        elif u[i] < p_bg:
+            s = 0
+        lost[i] = s == 1
+    state[0] = s
+    return lost
+
+
+@dataclass
+class LinkModel:
+    """How the link treats packets (see the module docstring)."""
+
+    delay: float = 0.0  #: constant or mean part d0 (s)
+    amplitude: float = 0.0  #: a (s)
+    frequency: float = 0.0  #: omega (rad/s)
+    jitter: float = 0.0  #: mean of the exponential jitter (s)
+    loss: float = 0.0  #: long-run loss probability
+    loss_burst: float = 1.0  #: mean burst length in packets (1 = Bernoulli)
+    reorder: bool = True  #: may a packet overtake an earlier-sent one?
+    duplicate: float = 0.0  #: probability that a packet is sent twice
+    period: int = 1  #: steps between packets
+
+    @property
+    def faultless_constant(self) -> bool:
+        return (self.amplitude == 0 and self.jitter == 0 and self.loss == 0
+                and self.duplicate == 0 and self.period == 1)
+
+
+@dataclass
+class LinkStats:
+    """What the link did, for ``metrics.link``."""
+
+    sent: int = 0
+    delivered: int = 0  #: distinct packets that arrived within the run
+    lost: int = 0
+    duplicated: int = 0
+    reordered: int = 0  #: arrived after a later-sent packet and were not used
+    max_age_steps: int = 0  #: the oldest sample in use at any step, once one had arrived
+
+    def to_dict(self, dt: float) -> dict:
+        return {"sent": self.sent, "delivered": self.delivered, "lost": self.lost,
+                "duplicated": self.duplicated, "reordered": self.reordered,
+                "max_age_s": round(self.max_age_steps * dt, 9)}
+
+
+@dataclass
+class _Pending:
+    arrival: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    send: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+
+class PacketChannel:
+    """The packet link as a stage: consumes remote samples, produces what has arrived.
+
+    Parameters
+    ----------
+    model : LinkModel
+    dt : float
+        Step (s).
+    max_age_steps : int
+        Samples older than this are not used.
+    rng : numpy.random.Generator
+        The link's own stream (injected, never global).
+    """
+
+    def __init__(self, model: LinkModel, dt: float, max_age_steps: int,
+                 rng: np.random.Generator) -> None:
+        self.m = model
+        self.dt = dt
+        self.max_age = int(max_age_steps)
+        self.rng = rng
+        self.stats = LinkStats()
+        self._pending = _Pending()
+        self._last_arrival = -1  # FIFO: no packet arrives before this step
+        self._newest = -1  # send step of the newest sample delivered so far
+        self._arrived_ids: set[int] = set()
+        self._ge = np.zeros(1, np.int64)
+        self._k = 0  # first step of the next chunk
+        self._store: dict[str, np.ndarray] | None = None  # samples by send step
+        self._store_base = 0
+        self.arrivals: list[tuple[int, int]] = []  # (send, arrival) of every delivered copy
+        self._record = False
+
+    def record(self) -> PacketChannel:
+        """Keep every (send, arrival) pair in ``arrivals`` (for tests)."""
+        self._record = True
+        return self
+
+    def _draw(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arrival steps of the packets sent at ``sends`` (lost ones left out), with copies."""
+        m, dt = self.m, self.dt
+        k = len(sends)
+        # four uniforms per packet, packet by packet: the stream does not depend on chunking
+        u = self.rng.random((k, 4))
+        if m.loss <= 0:
+            lost = np.zeros(k, bool)
+        elif m.loss_burst <= 1:
+            lost = u[:, 0] < m.loss
+        else:
+            p_bg = 1.0 / m.loss_burst
+            p_gb = min(1.0, m.loss * p_bg / (1.0 - m.loss)) if m.loss < 1 else 1.0
+            lost = _gilbert_elliott(u[:, 0].copy(), p_gb, p_bg, self._ge)
+        t = sends * dt
+        base = m.delay + m.amplitude * np.sin(m.frequency * t)
+        jit = -m.jitter * np.log1p(-u[:, 1]) if m.jitter > 0 else 0.0
+        # never before it was sent, even where a sinusoid dips below zero
+        arrive = sends + np.ceil(np.maximum(base + jit, 0.0) / dt - 1e-9).astype(np.int64)
+        dup = u[:, 2] < m.duplicate
+        jit2 = -m.jitter * np.log1p(-u[:, 3]) if m.jitter > 0 else 0.0
+        arrive2 = sends + np.ceil(np.maximum(base + jit2, 0.0) / dt - 1e-9).astype(np.int64)
+        keep = ~lost
+        self.stats.sent += k
+        self.stats.lost += int(lost.sum())
+        self.stats.duplicated += int((dup & keep).sum())
+        s_out = np.concatenate([sends[keep], sends[keep & dup]])
+        a_out = np.concatenate([arrive[keep], arrive2[keep & dup]])
+        if not m.reorder:
+            # FIFO, in send order: a packet never arrives before one sent earlier
+            order = np.argsort(s_out, kind="stable")
+            a_sorted = np.maximum.accumulate(np.maximum(a_out[order], self._last_arrival))
+            if len(a_sorted):
+                self._last_arrival = int(a_sorted[-1])
+            a_out = np.empty_like(a_sorted)
+            a_out[order] = a_sorted
+        return s_out.astype(np.int64), a_out
+
+    def step(self, samples: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Send a chunk of samples; return what the local side has at each of those steps.
+
+        The result has the keys of ``samples`` (the newest arrived sample, zero
+        before any), ``valid`` and ``age`` (steps), as ConstantDelay's does.
+        """
+        n = len(next(iter(samples.values())))
+        k0 = self._k
+        steps = k0 + np.arange(n)
+        # keep the samples a packet may still need: the last max_age steps and this chunk
+        if self._store is None:
+            self._store = {key: np.zeros((0, *v.shape[1:])) for key, v in samples.items()}
+            self._store_base = k0
+        keep_from = max(self._store_base, k0 - self.max_age - 1)
+        cut = keep_from - self._store_base
+        self._store = {key: np.concatenate([self._store[key][cut:], v])
+                       for key, v in samples.items()}
+        self._store_base = keep_from
+
+        sends = steps[(steps % self.m.period) == 0]
+        s_new, a_new = self._draw(sends)
+        pend = _Pending(np.concatenate([self._pending.arrival, a_new]),
+                        np.concatenate([self._pending.send, s_new]))
+        now = pend.arrival <= k0 + n - 1
+        arr, snd = pend.arrival[now], pend.send[now]
+        self._pending = _Pending(pend.arrival[~now], pend.send[~now])
+        if self._record:
+            self.arrivals += list(zip(snd.tolist(), arr.tolist(), strict=True))
+        for s in np.unique(snd).tolist():
+            if s not in self._arrived_ids:
+                self._arrived_ids.add(s)
+                self.stats.delivered += 1
+
+        # newest send stamp arrived by each step (arrivals processed in arrival order)
+        best = np.full(n, -1, np.int64)
+        if len(arr):
+            np.maximum.at(best, arr - k0, snd)
+        newest = np.maximum.accumulate(np.maximum(best, self._newest))
+        # a packet that arrives after a later-sent one is in use is reordered
+        if len(arr):
+            order = np.lexsort((snd, arr))
+            arr_o, snd_o = arr[order], snd[order]
+            before = np.concatenate([[self._newest], newest])[arr_o - k0]  # in use before it
+            # among packets arriving at the same step, an earlier-sent one is also late
+            same = np.maximum.accumulate(snd_o)
+            prev_same = np.concatenate([[-1], same[:-1]])
+            prev_same[np.concatenate([[True], arr_o[1:] != arr_o[:-1]])] = -1
+            self.stats.reordered += int(((snd_o < before) | (snd_o < prev_same)).sum())
+        self._newest = int(newest[-1])
+        age = steps - newest
+        valid = (newest >= 0) & (age <= self.max_age)
+        out = {}
+        idx = np.where(valid, newest - self._store_base, 0)
+        for key, v in self._store.items():
+            o = v[idx].copy() if len(v) else np.zeros((n, *samples[key].shape[1:]))
+            o[~valid] = 0.0
+            out[key] = o
+        out["valid"] = valid
+        out["age"] = np.where(valid, age, 0).astype(np.int64)
+        if valid.any():
+            self.stats.max_age_steps = max(self.stats.max_age_steps, int(age[valid].max()))
+        self._k += n
+        return out
+
+
+def link_model(channel_cfg, dt: float) -> LinkModel:
+    """The :class:`LinkModel` of a ``[channel]`` config."""
+    c = channel_cfg
+    period = 1 if c.rate <= 0 else max(1, round(1.0 / (c.rate * dt)))
+    return LinkModel(delay=c.delay, amplitude=c.delay_amplitude, frequency=c.delay_frequency,
+                     jitter=c.jitter, loss=c.loss, loss_burst=c.loss_burst, reorder=c.reorder,
+                     duplicate=c.duplicate, period=period)
+
+
+def default_max_age(channel_cfg, dt: float) -> int:
+    """Oldest usable sample when ``local.max_age`` is 0: twice the worst nominal delay + 1 s."""
+    c = channel_cfg
+    worst = c.delay + abs(c.delay_amplitude) + 5 * c.jitter
+    return int(math.ceil((2 * worst + 1.0) / dt))
