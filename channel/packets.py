@@ -82,7 +82,9 @@ class LinkStats:
     max_age_steps: int = 0  #: the oldest sample in use at any step, once one had arrived
 
     def to_dict(self, dt: float) -> dict:
+        # sent = delivered + lost + still in flight when the run ended
         return {"sent": self.sent, "delivered": self.delivered, "lost": self.lost,
+                "in_flight": self.sent - self.delivered - self.lost,
                 "duplicated": self.duplicated, "reordered": self.reordered,
                 "max_age_s": round(self.max_age_steps * dt, 9)}
 

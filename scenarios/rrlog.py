@@ -182,6 +182,8 @@ class RerunLogger:
                 c = method_color(m)
                 for q in ("x1", "x2", "eps1", "eps2"):
                     self._series_style(f"{p}local/{m}/{q}/{jn}", f"{q}_{jn} {m}{tag}", c)
+        self._series_style(f"{p}channel/age", f"age of the sample in use (s){tag}",
+                           RECEIVED_COLOR)
         arms = [("true", TRUE_COLOR, 255, 0.012), ("received", RECEIVED_COLOR, 110, 0.010),
                 ("ref", REF_COLOR, 200, 0.003)]
         arms += [(m, method_color(m), 160, 0.008) for m in cl.config.local.methods]
@@ -244,6 +246,7 @@ class RerunLogger:
             self._send_joints(f"{p}channel/qd_d", tg, local.qd_d[sel][got], J)
             self._send_joints(f"{p}channel/eta_d", tg, local.eta_d[sel][got], J)
             self._send_arm(f"{p}world/received", tg, cl.kin.points(local.q_d[sel][got]))
+            self._send(f"{p}channel/age", tg, local.age[sel][got] * cfg.sim.dt)
         self._send_arm(f"{p}world/true", t, cl.kin.points(q))
         self._send_arm(f"{p}world/ref", t, cl.kin.points(remote.q_ref[sel]))
         for m, x1 in local.x1.items():
@@ -321,8 +324,10 @@ def _case_layout(prefix: str, cfg: Config, joints: list[str], name: str) -> rrb.
         rrb.Spatial3DView(name="arm: true (solid), received (faded), reconstructed",
                           origin=f"{p}/world"),
         rrb.TimeSeriesView(name=e2_name, origin=p or "/", contents=e2_contents),
+        rrb.TimeSeriesView(name="link: age of the sample in use (s)", origin=p or "/",
+                           contents=[f"{p}/channel/age"]),
         rrb.TextLogView(name="events", origin=f"{p}/events"),
-        row_shares=[5, 2, 1])
+        row_shares=[5, 2, 1, 1])
     grid = rrb.Grid(*_case_views(prefix, cfg, joints), grid_columns=len(joints))
     return rrb.Horizontal(left, grid, column_shares=[2, 3], name=name)
 

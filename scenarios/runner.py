@@ -163,7 +163,8 @@ class LocalPipeline:
             return self.channel.stats.to_dict(dt)
         sent = self.channel._sent
         D = self.channel.steps
-        return {"sent": sent, "delivered": max(0, sent - D), "lost": 0, "duplicated": 0,
+        return {"sent": sent, "delivered": max(0, sent - D), "lost": 0,
+                "in_flight": min(sent, D), "duplicated": 0,
                 "reordered": 0, "max_age_s": round(D * dt, 9) if sent > D else 0.0}
 
     def receive(self, remote: RemoteChunk) -> dict[str, np.ndarray]:

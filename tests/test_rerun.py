@@ -66,7 +66,7 @@ def test_every_entity_the_blueprint_names_exists(saved):
                  "smdo/eta_hat", "smdo/e2", "channel/q_d", "channel/qd_d", "channel/eta_d")}
     expected |= {f"/local/{m}/{s}/{j}" for m in METHODS for s in ("x1", "x2", "eps1", "eps2")
                  for j in JOINTS}
-    expected |= {"/world/true", "/world/received", "/world/ref", "/events"}
+    expected |= {"/world/true", "/world/received", "/world/ref", "/events", "/channel/age"}
     expected |= {f"/world/{m}" for m in METHODS}
     assert expected <= entities
 
@@ -76,7 +76,7 @@ def test_blueprint_views_are_stored(saved):
     views = rrread.blueprint_views(path)
     kinds = [v[0] for v in views]
     assert kinds.count("3D") == 1 and kinds.count("TextLog") == 1
-    assert kinds.count("TimeSeries") == 11  # 5 quantities x 2 joints + e2
+    assert kinds.count("TimeSeries") == 12  # 5 quantities x 2 joints, e2, link age
 
 
 def test_logged_series_reproduce_the_reported_ise(saved):
@@ -146,7 +146,8 @@ def test_streamed_and_one_shot_recordings_hold_the_same_data(tmp_path):
     assert ents == rrread.entity_paths(many)
     assert "/delay_1.0/local/proposed/eps1/a" in ents and "/delay_3.0/world/true" in ents
     sa, sb = rrread.read_all_scalars(one), rrread.read_all_scalars(many)
-    assert sa.keys() == sb.keys() and len(sa) == 3 * (10 + 4) * 2  # 3 cases, 14 series x 2 joints
+    # 3 cases, 14 series x 2 joints, and the link's age
+    assert sa.keys() == sb.keys() and len(sa) == 3 * ((10 + 4) * 2 + 1)
     for e, (ta, va) in sa.items():
         np.testing.assert_array_equal(ta, sb[e][0])
         np.testing.assert_array_equal(va, sb[e][1])

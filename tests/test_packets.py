@@ -1,0 +1,161 @@
+"""The packet link: arrivals per model on a known seed, nothing used before it arrives."""
+
+import numpy as np
+import pytest
+
+from channel import ConstantDelay, LinkModel, PacketChannel
+from scenarios.config import Config, apply_overrides
+from scenarios.runner import observe, score, simulate_remote
+
+DT = 0.001
+N = 20_000
+
+
+def _run(model: LinkModel, chunks=(N,), seed=3, max_age=5000):
+    ch = PacketChannel(model, DT, max_age, np.random.default_rng(seed)).record()
+    x = np.arange(N, dtype=float)[:, None] * np.ones((1, 2))  # the payload is its send step
+    outs, start = [], 0
+    for n in chunks:
+        outs.append(ch.step({"q": x[start:start + n]}))
+        start += n
+    out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    return ch, out
+
+
+def _first_arrival(ch):
+    first = {}
+    for s, a in ch.arrivals:
+        first[s] = min(a, first.get(s, a))
+    return first
+
+
+def test_constant_link_equals_constant_delay_bit_for_bit():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(N, 2))
+    a = ConstantDelay(700)
+    b = PacketChannel(LinkModel(delay=0.7), DT, 700, np.random.default_rng(1))
+    for lo, hi in ((0, 1), (1, 5000), (5000, N)):
+        oa, ob = a.step({"q": x[lo:hi]}), b.step({"q": x[lo:hi]})
+        for k in ("q", "valid", "age"):
+            np.testing.assert_array_equal(oa[k], ob[k])
+
+
+def test_constant_delay_on_the_packet_path_gives_the_same_observers():
+    base = apply_overrides(Config(), {"sim.T": 6.0, "sim.gravity": 0.0, "channel.delay": 1.0})
+    packets = apply_overrides(base, {"channel.rate": 1000.0})  # one packet per step
+    assert base.channel.is_constant and not packets.channel.is_constant
+    r = simulate_remote(base)
+    la, lb = observe(base, r), observe(packets, r)
+    for m in base.local.methods:
+        np.testing.assert_array_equal(la.x1[m], lb.x1[m])
+
+
+@pytest.mark.parametrize("chunks", [(N,), (1, 999, 7000, 12000)])
+def test_sinusoidal_delay_arrivals(chunks):
+    m = LinkModel(delay=1.0, amplitude=0.2, frequency=0.5)
+    ch, _ = _run(m, chunks)
+    s = np.array([p[0] for p in ch.arrivals])
+    a = np.array([p[1] for p in ch.arrivals])
+    expected = s + np.ceil((1.0 + 0.2 * np.sin(0.5 * s * DT)) / DT - 1e-9)
+    np.testing.assert_array_equal(a, expected)
+    assert ch.stats.lost == 0 and ch.stats.sent == N
+
+
+def test_jitter_never_negative_and_has_its_mean():
+    ch, _ = _run(LinkModel(delay=0.5, jitter=0.05))
+    extra = np.array([(a - s) * DT - 0.5 for s, a in ch.arrivals])
+    assert extra.min() >= 0
+    assert extra.mean() == pytest.approx(0.05 + DT / 2, rel=0.05)
+    assert ch.stats.reordered > 0  # 50 ms of jitter at 1 kHz reorders packets
+
+
+def test_fifo_holds_packets_behind_slower_ones():
+    ch, out = _run(LinkModel(delay=0.5, jitter=0.05, reorder=False))
+    arr = [a for _, a in sorted(ch.arrivals)]
+    assert all(x <= y for x, y in zip(arr, arr[1:], strict=False))
+    assert ch.stats.reordered == 0
+
+
+@pytest.mark.parametrize(("loss", "burst"), [(0.1, 1.0), (0.3, 1.0), (0.3, 5.0), (0.5, 20.0)])
+def test_loss_rate_and_burst_length(loss, burst):
+    ch, _ = _run(LinkModel(delay=0.2, loss=loss, loss_burst=burst), seed=7)
+    got = np.zeros(N, bool)
+    got[[s for s, _ in ch.arrivals]] = True
+    lost = ~got[: N - 1000]  # the last packets are still in flight when the run ends
+    assert lost.mean() == pytest.approx(loss, abs=0.03)
+    assert ch.stats.lost + ch.stats.delivered + ch.stats.to_dict(DT)["in_flight"] == N
+    edges = np.diff(np.concatenate([[0], lost.astype(int), [0]]))
+    bursts = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    expect = 1 / (1 - loss) if burst == 1 else burst  # Bernoulli bursts are geometric
+    assert bursts.mean() == pytest.approx(expect, rel=0.15)
+
+
+def test_duplicates_are_counted_and_harmless():
+    ch, out = _run(LinkModel(delay=0.3, jitter=0.01, duplicate=0.2))
+    assert ch.stats.duplicated == pytest.approx(0.2 * N, rel=0.1)
+    from collections import Counter
+
+    early = Counter(s for s, _ in ch.arrivals if s < N - 1000)  # sent early enough to arrive
+    assert len(early) == N - 1000 and max(early.values()) == 2
+    assert sum(v == 2 for v in early.values()) == pytest.approx(0.2 * (N - 1000), rel=0.1)
+
+
+@pytest.mark.parametrize("model", [LinkModel(delay=0.5), LinkModel(delay=0.5, jitter=0.1),
+                                   LinkModel(delay=1.0, amplitude=0.2, frequency=0.5),
+                                   LinkModel(delay=0.5, loss=0.3, loss_burst=5, jitter=0.02),
+                                   LinkModel(delay=0.5, jitter=0.05, reorder=False,
+                                             duplicate=0.1)])
+def test_no_sample_is_used_before_it_arrives(model):
+    ch, out = _run(model, chunks=(3, 3997, 16000))
+    first = _first_arrival(ch)
+    k = np.flatnonzero(out["valid"])
+    sent = k - out["age"][k]
+    np.testing.assert_array_equal(out["q"][k, 0], sent)  # the payload of that very packet
+    assert all(first[s] <= kk for s, kk in zip(sent.tolist(), k.tolist(), strict=True))
+    # and it is the newest one that had arrived
+    newest = -1
+    by_arrival = sorted(ch.arrivals, key=lambda p: p[1])
+    j = 0
+    for step in range(N):
+        while j < len(by_arrival) and by_arrival[j][1] <= step:
+            newest = max(newest, by_arrival[j][0])
+            j += 1
+        if out["valid"][step]:
+            assert step - out["age"][step] == newest
+    assert not out["valid"][: int(model.delay / DT)].any()
+
+
+def _proposed(overrides):
+    cfg = apply_overrides(Config(), {"sim.gravity": 0.0, "channel.delay": 1.0,
+                                     "local.Kp": 1.0, "local.methods": ["proposed"],
+                                     **overrides})
+    r = simulate_remote(cfg)
+    return score(cfg, r, observe(cfg, r))["proposed"]
+
+
+def test_bursty_loss_of_30_percent_keeps_the_error_bounded():
+    clean = _proposed({})
+    lossy = _proposed({"channel.loss": 0.3, "channel.loss_burst": 10.0})
+    assert not lossy["diverged"]
+    assert lossy["ise_q"] < 1.5 * clean["ise_q"]
+    assert lossy["peak_q_err"] < 0.3
+
+
+def test_remark3_time_varying_delay_keeps_the_observer_convergent():
+    const = _proposed({})
+    varying = _proposed({"channel.delay_amplitude": 0.2, "channel.delay_frequency": 0.5})
+    assert not const["diverged"] and not varying["diverged"]
+    assert varying["ise_q"] < 2 * const["ise_q"]
+    assert varying["ise_q"] != const["ise_q"]
+
+
+def test_link_statistics_reach_run_json():
+    cfg = apply_overrides(Config(), {"sim.T": 4.0, "sim.gravity": 0.0, "channel.delay": 0.5,
+                                     "channel.loss": 0.2, "channel.jitter": 0.02})
+    from scenarios.runner import Case, run_cases
+
+    link = run_cases([Case("", {}, cfg)])[0].metrics["link"]
+    assert link["sent"] == 4000
+    assert link["lost"] + link["delivered"] + link["in_flight"] == 4000
+    assert 0.15 < link["lost"] / 4000 < 0.25
+    assert link["max_age_s"] >= 0.5 and link["reordered"] > 0
