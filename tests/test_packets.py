@@ -159,3 +159,20 @@ def test_link_statistics_reach_run_json():
     assert link["lost"] + link["delivered"] + link["in_flight"] == 4000
     assert 0.15 < link["lost"] / 4000 < 0.25
     assert link["max_age_s"] >= 0.5 and link["reordered"] > 0
+
+
+def test_forward_link_delays_the_reference_the_remote_follows():
+    from remote import PaperReference
+    from scenarios.runner import Case, run_cases
+
+    base = {"sim.T": 10.0, "sim.gravity": 0.0, "channel.delay": 1.0,
+            "local.methods": ["proposed", "twin"]}
+    now = run_cases([Case("", {}, apply_overrides(Config(), base))])[0]
+    late = run_cases([Case("", {}, apply_overrides(Config(), {**base,
+                                                              "channel.forward.delay": 0.5}))])[0]
+    t = late.remote.t
+    expected, _ = PaperReference()(np.maximum(t - 0.5, 0.0))
+    np.testing.assert_array_equal(late.remote.q_ref, expected)
+    assert not np.array_equal(late.remote.q, now.remote.q)
+    # the twin knows the forward delay it commands through, and stays as good
+    assert late.metrics["twin"]["ise_q"] < 2 * now.metrics["twin"]["ise_q"] + 1e-6
