@@ -136,11 +136,18 @@ class Plant:
         self.rng = rng
         self.k = 0  # index of the next sample
 
-    def step(self, n: int) -> PlantChunk:
-        """Advance ``n`` steps; return the ``n`` samples (state before each step)."""
+    def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None
+             ) -> PlantChunk:
+        """Advance ``n`` steps; return the ``n`` samples (state before each step).
+
+        ``reference``, (q_r, qd_r) of shape (n, nj), is what the remote has
+        received over these steps; by default the plant's own reference.
+        """
         m, d = self.model, self.data
         t = (self.k + np.arange(n)) * self.dt
-        q_ref, qd_ref = self.reference(t)
+        q_ref, qd_ref = self.reference(t) if reference is None else reference
+        q_ref = np.ascontiguousarray(q_ref, dtype=float)
+        qd_ref = np.ascontiguousarray(qd_ref, dtype=float)
         # One uniform draw per joint per step, in step order, so the stream does
         # not depend on how the run is chunked.
         w = self.rng.uniform(-self.disturbance, self.disturbance, size=(n, self.n))

@@ -97,17 +97,10 @@ class SmdoConfig:
 
 
 @dataclass
-class ForwardConfig:
-    """Local -> remote link of the commands (the reference)."""
+class LinkConfig:
+    """One direction of the link (see channel/packets.py for the packet model)."""
 
-    delay: float = 0.0  #: constant delay of the reference (s); 0 as in the paper
-
-
-@dataclass
-class ChannelConfig:
-    """Remote -> local link (see channel/packets.py for the packet model)."""
-
-    delay: float = 2.0  #: constant (or mean) delay d0 (s); a multiple of sim.dt on a constant link
+    delay: float = 0.0  #: constant (or mean) delay d0 (s); a multiple of sim.dt on a constant link
     delay_amplitude: float = 0.0  #: a of d(t) = d0 + a sin(omega t) (s)
     delay_frequency: float = 0.0  #: omega (rad/s); a * omega < 1 (Remark 3)
     jitter: float = 0.0  #: mean of the exponential extra delay per packet (s)
@@ -116,13 +109,25 @@ class ChannelConfig:
     reorder: bool = True  #: may packets overtake each other (false = FIFO)
     duplicate: float = 0.0  #: probability that a packet arrives twice
     rate: float = 0.0  #: packets per second; 0 = one per step
-    forward: ForwardConfig = field(default_factory=ForwardConfig)
 
     @property
     def is_constant(self) -> bool:
         """A constant delay without faults: the exact constant-delay path."""
         return (self.delay_amplitude == 0 and self.jitter == 0 and self.loss == 0
                 and self.duplicate == 0 and self.rate == 0)
+
+
+@dataclass
+class ForwardConfig(LinkConfig):
+    """Local -> remote link of the commands (the reference); no delay, as in the paper."""
+
+
+@dataclass
+class ChannelConfig(LinkConfig):
+    """Remote -> local link of the measurements and torque estimates."""
+
+    delay: float = 2.0  #: constant (or mean) delay d0 (s)
+    forward: ForwardConfig = field(default_factory=ForwardConfig)
 
 
 @dataclass
@@ -339,6 +344,21 @@ def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
     return cls(**vals)
 
 
+def _validate_link(name: str, c: LinkConfig) -> None:
+    if not 0 <= c.loss < 1:
+        raise ConfigError(f"{name}.loss must be in [0, 1), got {c.loss}")
+    if c.loss_burst < 1:
+        raise ConfigError(f"{name}.loss_burst must be at least 1 packet, got {c.loss_burst}")
+    if c.jitter < 0 or c.rate < 0 or c.delay_frequency < 0:
+        raise ConfigError(f"{name}.jitter, {name}.rate and {name}.delay_frequency must be "
+                          "non-negative")
+    if not 0 <= c.duplicate <= 1:
+        raise ConfigError(f"{name}.duplicate must be in [0, 1], got {c.duplicate}")
+    if abs(c.delay_amplitude) * c.delay_frequency >= 1:
+        raise ConfigError(f"{name}.delay_amplitude * {name}.delay_frequency must be below 1 "
+                          "(the delay's rate, Remark 3)")
+
+
 def validate(cfg: Config) -> None:
     """Check the values make sense together; raise :class:`ConfigError` if not."""
     s = cfg.sim
@@ -362,18 +382,8 @@ def validate(cfg: Config) -> None:
             "the constant-delay channel does not interpolate")
     if d >= s.T:
         raise ConfigError(f"channel.delay ({d} s) must be shorter than sim.T ({s.T} s)")
-    if not 0 <= c.loss < 1:
-        raise ConfigError(f"channel.loss must be in [0, 1), got {c.loss}")
-    if c.loss_burst < 1:
-        raise ConfigError(f"channel.loss_burst must be at least 1 packet, got {c.loss_burst}")
-    if c.jitter < 0 or c.rate < 0 or c.delay_frequency < 0:
-        raise ConfigError("channel.jitter, channel.rate and channel.delay_frequency must be "
-                          "non-negative")
-    if not 0 <= c.duplicate <= 1:
-        raise ConfigError(f"channel.duplicate must be in [0, 1], got {c.duplicate}")
-    if abs(c.delay_amplitude) * c.delay_frequency >= 1:
-        raise ConfigError("channel.delay_amplitude * channel.delay_frequency must be below 1 "
-                          "(the delay's rate, Remark 3)")
+    for name, link in (("channel", c), ("channel.forward", c.forward)):
+        _validate_link(name, link)
     if c.forward.delay < 0:
         raise ConfigError(f"channel.forward.delay must be non-negative, got {c.forward.delay}")
     if cfg.local.max_age < 0:

@@ -89,9 +89,29 @@ class RemotePipeline:
         m = cfg.smdo
         self.smdo = SMDO(build_nominal(cfg), [m.lambda1, m.lambda2, m.lambda3, m.lambda4,
                                               m.lambda5], m.k, m.variant, s.dt, s.qd0)
+        fwd = cfg.channel.forward
+        self.forward = None
+        if not fwd.is_constant:
+            # commands cross a packet link of their own: the PD follows what has arrived,
+            # and holds the first reference until then
+            r = cfg.reference
+            self.sent = PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+            self.forward = PacketChannel(link_model(fwd, s.dt), s.dt,
+                                         default_max_age(fwd, s.dt) * 10,
+                                         np.random.default_rng([s.seed, 0xF0F0]))
+            self._k = 0
+
+    def _received_reference(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        t = (self._k + np.arange(n)) * self.cfg.sim.dt
+        self._k += n
+        q, qd = self.sent(t)
+        rx = self.forward.step({"q": q, "qd": qd})
+        q0, qd0 = self.sent(np.zeros(1))
+        keep = rx["valid"][:, None]
+        return np.where(keep, rx["q"], q0), np.where(keep, rx["qd"], qd0)
 
     def step(self, n: int) -> RemoteChunk:
-        p = self.plant.step(n)
+        p = self.plant.step(n, None if self.forward is None else self._received_reference(n))
         e = self.smdo.step(p.q, p.qd)
         return RemoteChunk(t=p.t, q=p.q, qd=p.qd, tau=p.tau, q_ref=p.q_ref, w=p.w,
                            eta_hat=e.eta_hat, tau_hat=e.tau_hat, qd_hat=e.qd_hat)

@@ -176,3 +176,28 @@ def test_forward_link_delays_the_reference_the_remote_follows():
     assert not np.array_equal(late.remote.q, now.remote.q)
     # the twin knows the forward delay it commands through, and stays as good
     assert late.metrics["twin"]["ise_q"] < 2 * now.metrics["twin"]["ise_q"] + 1e-6
+
+
+def test_forward_packet_link_delivers_commands_late_and_lossy():
+    from remote import PaperReference
+    from scenarios.runner import Case, run_cases
+
+    cfg = apply_overrides(Config(), {"sim.T": 6.0, "sim.gravity": 0.0, "channel.delay": 0.5,
+                                     "channel.forward.delay": 0.3,
+                                     "channel.forward.loss": 0.3,
+                                     "channel.forward.loss_burst": 20.0,
+                                     "local.methods": ["twin"]})
+    res = run_cases([Case("", {}, cfg)])[0]
+    t = res.remote.t
+    sent, _ = PaperReference()(t)
+    q_ref = res.remote.q_ref
+    # never ahead of what was sent 0.3 s earlier; held (repeated) through the bursts
+    first = np.searchsorted(t, 0.3 - 1e-9)
+    np.testing.assert_array_equal(q_ref[:first], np.broadcast_to(sent[0], q_ref[:first].shape))
+    for i in range(first, len(t), 97):
+        k = i - 300
+        # the value in use is one that was sent at or before t - 0.3 s
+        assert any(np.array_equal(q_ref[i], sent[j]) for j in range(max(0, k - 2000), k + 1))
+    held = np.all(q_ref[1:] == q_ref[:-1], axis=1).mean()
+    assert held > 0.2  # 30 % of the commands lost, in bursts: the remote holds the last one
+    assert not res.metrics["twin"]["diverged"]
