@@ -73,7 +73,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from robot.dynamics import Dynamics, twolink_accel
+from robot.dynamics import Dynamics, model_accel
 
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}
@@ -81,9 +81,10 @@ BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 
 
 # The model's forward dynamics, as a global the loop below calls by name: the
-# compiled loop is built for the analytic two-link model; interpreted copies
-# of the same code are bound to other models' accel (see observe_kernel).
-_ACCEL = twolink_accel
+# compiled loop takes any model robot.dynamics.model_accel knows (the analytic
+# arm, or MuJoCo through its C API) as data; interpreted copies of the same
+# code are bound to other models' accel (see observe_kernel).
+_ACCEL = model_accel
 
 
 def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,

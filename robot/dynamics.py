@@ -24,9 +24,9 @@ from collections.abc import Callable
 
 import mujoco
 import numpy as np
-from numba import njit
+from numba import carray, njit
 
-from robot.mjc import address, call2, call3
+from robot.mjc import address, call2, call3, f64_pointer
 
 AccelFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
@@ -57,6 +57,10 @@ class Dynamics(ABC):
     def compiled(self) -> bool:
         """True when :attr:`accel_kernel` is a numba function (loops can compile)."""
         return False
+
+    def clone(self) -> Dynamics:
+        """A copy safe to step from another thread (stateless models return themselves)."""
+        return self
 
     def accel(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         """Forward dynamics ``M(q)^-1 (u - C(q, qd) qd - G(q))``, shape (n,)."""
@@ -117,6 +121,41 @@ def _twolink_accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
         twolink_accel(q[i], qd[i], u[i], p, out[i])
 
 
+# The compiled loops call one accel for every compiled model, and the model
+# is data: p[0] says which, the rest are its parameters.  0: the analytic
+# two-link arm, p[1:6] = (m_a, m_b, l_a, l_b, g).  1: a MuJoCo model, p[1:] =
+# addresses (exact in float64, which holds integers up to 2^53) of mj_forward,
+# the mjModel, the mjData and its qpos, qvel, qfrc_applied and qacc buffers.
+# Passing functions instead would defeat numba's disk cache.
+TWOLINK, MUJOCO = 0.0, 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def model_accel(q, qd, u, p, out):  # pragma: no cover - compiled
+    """qdd = M^-1 (u - C qd - G) for the model described by ``p``."""
+    if p[0] == TWOLINK:
+        twolink_accel(q, qd, u, p[1:], out)
+        return
+    n = q.shape[0]
+    qpos = carray(f64_pointer(np.intp(p[4])), n)
+    qvel = carray(f64_pointer(np.intp(p[5])), n)
+    frc = carray(f64_pointer(np.intp(p[6])), n)
+    qacc = carray(f64_pointer(np.intp(p[7])), n)
+    for j in range(n):
+        qpos[j] = q[j]
+        qvel[j] = qd[j]
+        frc[j] = u[j]
+    call2(np.intp(p[1]), np.intp(p[2]), np.intp(p[3]))
+    for j in range(n):
+        out[j] = qacc[j]
+
+
+@njit(cache=True)
+def _accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
+    for i in range(q.shape[0]):
+        model_accel(q[i], qd[i], u[i], p, out[i])
+
+
 class TwoLinkModel(Dynamics):
     """The paper's analytic two-link arm (point masses at the link tips).
 
@@ -135,6 +174,7 @@ class TwoLinkModel(Dynamics):
 
     def __init__(self, m_a: float, m_b: float, l_a: float, l_b: float, g: float) -> None:
         self.params = np.array([m_a, m_b, l_a, l_b, g], dtype=float)
+        self._kernel_params = np.concatenate([[TWOLINK], self.params])
 
     def __repr__(self) -> str:
         m_a, m_b, l_a, l_b, g = self.params
@@ -146,7 +186,7 @@ class TwoLinkModel(Dynamics):
 
     @property
     def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
-        return twolink_accel, self.params
+        return model_accel, self._kernel_params
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         return self.mass_matrix_batch(np.asarray(q, float)[None])[0]
@@ -210,10 +250,28 @@ class MujocoModel(Dynamics):
     """
 
     def __init__(self, model: mujoco.MjModel) -> None:
+        if model.nq != model.nv:
+            raise ValueError("only hinge and slide joints are supported (nq == nv)")
         self.model = model
         self.data = mujoco.MjData(model)
         self.n = model.nv
         self._M = np.zeros((self.n, self.n))
+        fwd = address("mj_forward")
+        d = self.data
+        # MuJoCo's own buffers, written and read by the compiled accel
+        self._kernel_params = None if fwd is None else np.array(
+            [MUJOCO, fwd, model._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data,
+             d.qfrc_applied.ctypes.data, d.qacc.ctypes.data], dtype=float)
+        if self._kernel_params is not None:
+            assert all(float(int(v)) == v for v in self._kernel_params)
+
+    def clone(self) -> MujocoModel:
+        """The same model with its own MjData (one per thread that steps it)."""
+        return MujocoModel(self.model)
+
+    @property
+    def compiled(self) -> bool:
+        return self._kernel_params is not None
 
     def __repr__(self) -> str:
         return f"MujocoModel(nv={self.n}, gravity={self.model.opt.gravity.tolist()})"
@@ -249,4 +307,14 @@ class MujocoModel(Dynamics):
 
     @property
     def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
+        if self._kernel_params is not None:
+            return model_accel, self._kernel_params
         return self._accel, np.zeros(0)
+
+    def accel_batch(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if self._kernel_params is None:
+            return super().accel_batch(q, qd, u)
+        out = np.empty((len(q), self.n))
+        _accel_batch(np.ascontiguousarray(q, float), np.ascontiguousarray(qd, float),
+                     np.ascontiguousarray(u, float), self._kernel_params, out)
+        return out

@@ -49,6 +49,16 @@ def _ptr_call(builder, fn, ptrs):
 
 
 @intrinsic
+def f64_pointer(typingctx, addr):  # pragma: no cover - compiled
+    """An address as a ``double*``, for ``numba.carray`` over MuJoCo's own buffers."""
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], ir.DoubleType().as_pointer())
+
+    return types.CPointer(types.float64)(types.intp), codegen
+
+
+@intrinsic
 def call2(typingctx, fn, a, b):  # pragma: no cover - compiled
     """``void fn(void* a, void* b)`` from addresses, e.g. mj_step(m, d)."""
 

@@ -174,7 +174,8 @@ class LocalPipeline:
             self.channel = PacketChannel(link_model(cfg.channel, cfg.sim.dt), cfg.sim.dt,
                                          max_age_steps(cfg), rng)
         model = build_nominal(cfg)
-        self.observers = {m: make_observer(m, cfg, model) for m in loc.methods}
+        # one model per observer: a MuJoCo model holds an MjData, and observers run in threads
+        self.observers = {m: make_observer(m, cfg, model.clone()) for m in loc.methods}
 
     def link_stats(self) -> dict[str, Any]:
         """``metrics.link``: what the link did over the run so far."""

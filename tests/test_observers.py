@@ -135,11 +135,18 @@ def test_mujoco_backend_agrees_with_analytic():
     for backend in ("analytic", "mujoco"):
         c = apply_overrides(cfg, {"nominal.backend": backend})
         model = build_nominal(c)
-        assert model.compiled == (backend == "analytic")
+        assert model.compiled  # MuJoCo through its C API from numba, the arm analytically
         outs[backend] = Observer("proposed", model, 500, DT, c.sim.q0, c.sim.qd0, 20, 0.4,
                                  0.1).step(rx)
     np.testing.assert_allclose(outs["mujoco"].x1, outs["analytic"].x1, rtol=0, atol=1e-9)
     np.testing.assert_allclose(outs["mujoco"].x2, outs["analytic"].x2, rtol=0, atol=1e-9)
+    # the interpreted loop through the Python bindings gives the same numbers
+    mj = build_nominal(apply_overrides(cfg, {"nominal.backend": "mujoco"}))
+    short = {k: v[:800] for k, v in rx.items()}
+    obs = Observer("proposed", mj, 500, DT, cfg.sim.q0, cfg.sim.qd0, 20, 0.4, 0.1)
+    obs._kernel = interpreted(mj._accel)
+    slow = obs.step(short)
+    np.testing.assert_allclose(slow.x1, outs["mujoco"].x1[:800], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("method", ["proposed", "hgp"])
@@ -193,4 +200,4 @@ def test_blowup_is_frozen_not_nan():
 
 def test_mujoco_model_built_from_the_asset():
     mj = MujocoModel(compile_model(load_spec("two_link_arm.xml"), 9.81, DT))
-    assert mj.n == 2 and not mj.compiled
+    assert mj.n == 2 and mj.compiled
