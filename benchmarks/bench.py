@@ -40,6 +40,7 @@ from scenarios.runner import (
     _step_observers,
     build_nominal,
     run_cases,
+    sent_reference,
     simulate_remote,
 )
 
@@ -63,8 +64,8 @@ def bare_mujoco(cfg: Config) -> None:
     d.qpos[:] = cfg.sim.q0
     n = cfg.steps
     t = np.arange(n) * cfg.sim.dt
-    q_ref, qd_ref = PaperReference()(t)
-    kp, kd = cfg.controller.kp, cfg.controller.kd
+    q_ref, qd_ref = sent_reference(cfg)(t)
+    kp, kd = np.asarray(cfg.controller.kp), np.asarray(cfg.controller.kd)
     qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
     for i in range(n):
         ctrl[:] = kp * (q_ref[i] - qpos) + kd * (qd_ref[i] - qvel)
@@ -236,6 +237,23 @@ def main() -> None:
                             ideal.smdo.k).step(rx5).x1 - ref).max()
     rows.append(("B5", f"speed-up over per-step numpy ({n5} samples)", t_np / t_ours, "-", True,
                  f"{t_np:.2f} s vs {t_ours * 1e3:.1f} ms, max |diff| {agree:.1e} rad"))
+
+    # B6: cost per step against the number of joints, every arm on MuJoCo-computed dynamics
+    b6 = []
+    for name, over in (("compare", {"nominal.backend": "mujoco"}), ("arm3_ideal", {}),
+                       ("arm7_hard", {})):
+        c = load_scenario(name, {**over, "sim.T": 20.0, "channel.delay": 1.0,
+                                 "local.methods": ["proposed", "no_torque", "hgp"],
+                                 "disturbance.amplitude": 0.0}).config
+        pipeline(apply_overrides(c, {"sim.T": 2.0}))  # warm-up
+        tb = best(lambda c=c: bare_mujoco(c), R) / c.steps
+        tp = best(lambda c=c: pipeline(c), R) / c.steps
+        b6.append((len(c.sim.q0), tb, tp))
+    base_b, base_p = b6[0][1], b6[0][2]
+    for n, tb, tp in b6:
+        rows.append(("B6", f"n = {n}: pipeline / bare MuJoCo per step", tp / tb, "-", True,
+                     f"{tp * 1e6:.2f} us vs {tb * 1e6:.2f} us; growth from n = 2: pipeline "
+                     f"x{tp / base_p:.2f}, MuJoCo x{tb / base_b:.2f}"))
 
     cold, warm = numba_cold_and_warm()
 

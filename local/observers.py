@@ -73,18 +73,18 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from robot.dynamics import Dynamics, model_accel
+from robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
 
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}
 BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 
 
-# The model's forward dynamics, as a global the loop below calls by name: the
-# compiled loop takes any model robot.dynamics.model_accel knows (the analytic
-# arm, or MuJoCo through its C API) as data; interpreted copies of the same
-# code are bound to other models' accel (see observe_kernel).
-_ACCEL = model_accel
+# The model's forward dynamics, as a global the loop below calls by name.  The
+# loop is compiled once per compiled accel (the analytic arm's, and MuJoCo's
+# through its C API), each copy bound to its own; interpreted copies of the
+# same code are bound to any other model's accel (see observe_kernel).
+_ACCEL = twolink_accel
 
 
 def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
@@ -93,7 +93,8 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
 
     ``age[i]`` is how many steps old the sample in use at step i is (d / dt on
     a constant link; the actual age of the newest arrival on a packet link).
-    ``gains = (Kp, alpha, k, theta, c1, c2, kp, kd)``; the last two are the
+    ``gains`` has the rows (Kp, alpha, k, theta, c1, c2, kp, kd) and a column
+    per joint; the last two rows are the
     remote PD gains, which only the twin uses, with the commanded reference
     ``qr, qdr`` now and ``qr_d, qdr_d`` when the sample was sent.
 
@@ -106,8 +107,6 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
     """
     n = x1.shape[0]
     H = h1.shape[0]
-    Kp, alpha, k, theta, c1, c2 = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
-    kp, kd = gains[6], gains[7]
     a1 = np.zeros(n)
     a2 = np.zeros(n)
     u = np.zeros(n)
@@ -136,6 +135,8 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
         rd_slot = (r - A) % H  # where step (now - A) was written
         # inputs held over this step
         for j in range(n):
+            Kp, alpha, k, theta = gains[0, j], gains[1, j], gains[2, j], gains[3, j]
+            c1, c2, kp, kd = gains[4, j], gains[5, j], gains[6, j], gains[7, j]
             if A > 0:
                 x1d = h1[rd_slot, j]
                 x2d = h2[rd_slot, j]
@@ -224,20 +225,36 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
 # processes, so the model is not passed in.  Interpreted for any other model
 # (MuJoCo's accel is a Python callable): a copy of the same code objects bound
 # to globals in which _ACCEL is that model's accel.
+def _bound(accel, name: str):
+    """The observer loop's code with ``_ACCEL`` bound to ``accel``, as its own function.
+
+    A distinct name matters: numba keys its disk cache by the function's name,
+    so each bound copy caches apart.
+    """
+    g = dict(_observe.__globals__)
+    g["_ACCEL"] = accel
+    fn = types.FunctionType(_observe.__code__, g, name)
+    fn.__qualname__ = name
+    return fn
+
+
 _observe_jit = njit(cache=True, error_model="numpy", nogil=True)(_observe)
+_observe_mujoco_jit = njit(cache=True, error_model="numpy", nogil=True)(
+    _bound(mujoco_accel, "_observe_mujoco"))
+#: the compiled observer loop for each compiled accel
+COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit}
 
 
 def interpreted(accel):
     """The observer loop's source, run by Python, calling ``accel`` for the dynamics."""
-    g = dict(_observe.__globals__)
-    g["_ACCEL"] = accel
-    return types.FunctionType(_observe.__code__, g, "_observe")
+    return _bound(accel, "_observe_interpreted")
 
 
 def observe_kernel(model: Dynamics):
     """The observer loop for ``model``: compiled where its accel is, else interpreted."""
     accel, _ = model.accel_kernel
-    return _observe_jit if (model.compiled and accel is _ACCEL) else interpreted(accel)
+    loop = COMPILED.get(accel) if model.compiled else None
+    return loop if loop is not None else interpreted(accel)
 
 
 class Cascade:
@@ -395,7 +412,11 @@ class Observer:
         self.model = model
         self.dt = float(dt)
         self.use_tau = torque_input == "tau"
-        self.gains = np.array([Kp, alpha, k, theta, c1, c2, pd[0], pd[1]], dtype=float)
+        # one row per gain, one column per joint: scalars apply to every joint
+        self.gains = np.stack([per_joint(v, model.n, name) for name, v in (
+            ("local.Kp", Kp), ("local.alpha", alpha), ("smdo.k", k), ("local.hgp_theta", theta),
+            ("local.hgp_c1", c1), ("local.hgp_c2", c2), ("controller.kp", pd[0]),
+            ("controller.kd", pd[1]))])
         self.reference = reference
         n = model.n
         self.x1 = np.array(x0, dtype=float)
@@ -413,7 +434,7 @@ class Observer:
     @property
     def compiled(self) -> bool:
         """Whether this observer runs the compiled loop (which releases the GIL)."""
-        return self._kernel is _observe_jit
+        return self._kernel in COMPILED.values()
 
     @property
     def blown_at(self) -> int | None:

@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from robot.dynamics import per_joint
 from robot.mjc import address, call2
 from robot.mjcf import compile_model, load_spec
 
@@ -36,7 +37,8 @@ def _pd_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
         for j in range(n):
             q[i, j] = qpos[j]
             qd[i, j] = qvel[j]
-            tau[i, j] = kp * (q_ref[i, j] - qpos[j]) + kd * (qd_ref[i, j] - qvel[j]) + w[i, j]
+            tau[i, j] = (kp[j] * (q_ref[i, j] - qpos[j]) + kd[j] * (qd_ref[i, j] - qvel[j])
+                         + w[i, j])
             ctrl[j] = tau[i, j]
         call2(step, m_addr, d_addr)
 
@@ -65,6 +67,22 @@ class PaperReference:
         q[:, 1] = self.amplitude_b * np.sin(self.omega_b * t)
         qd[:, 1] = self.amplitude_b * self.omega_b * np.cos(self.omega_b * t)
         return q, qd
+
+
+@dataclass(frozen=True)
+class SinesReference:
+    """q_rj = offset_j + amplitude_j sin(omega_j t + phase_j), for any number of joints."""
+
+    offset: tuple[float, ...]
+    amplitude: tuple[float, ...]
+    omega: tuple[float, ...]
+    phase: tuple[float, ...]
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)[:, None]
+        a, w, ph = (np.asarray(v, dtype=float) for v in (self.amplitude, self.omega, self.phase))
+        arg = w * t + ph
+        return np.asarray(self.offset) + a * np.sin(arg), a * w * np.cos(arg)
 
 
 @dataclass(frozen=True)
@@ -127,10 +145,18 @@ class Plant:
         if self.model.nu != self.n:
             raise ValueError(f"{mjcf}: expected one motor per joint, got nu={self.model.nu}, "
                              f"nv={self.n}")
+        if len(q0) != self.model.nq or len(qd0) != self.n:
+            raise ValueError(f"sim.q0 and sim.qd0 have {len(q0)} entries; {mjcf} has "
+                             f"{self.model.nq} joints")
+        nref = reference(np.zeros(1))[0].shape[1]
+        if nref != self.n:
+            raise ValueError(f"the reference commands {nref} joints; {mjcf} has {self.n} "
+                             "(use reference.kind = 'sines' with one entry per joint)")
         self.data.qpos[:] = q0
         self.data.qvel[:] = qd0
         self.dt = dt
-        self.kp, self.kd = kp, kd
+        self.kp = per_joint(kp, self.n, "controller.kp")
+        self.kd = per_joint(kd, self.n, "controller.kd")
         self.reference = reference
         self.disturbance = disturbance
         self.rng = rng
@@ -154,7 +180,7 @@ class Plant:
         q = np.empty((n, self.n))
         qd = np.empty((n, self.n))
         tau = np.empty((n, self.n))
-        kp, kd = float(self.kp), float(self.kd)
+        kp, kd = self.kp, self.kd
         qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
         if self._step_addr is not None:
             _pd_loop(self._step_addr, m._address, d._address, qpos, qvel, ctrl, q_ref, qd_ref, w,

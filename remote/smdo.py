@@ -25,18 +25,18 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from robot.dynamics import Dynamics
+from robot.dynamics import Dynamics, per_joint
 
 
 @njit(cache=True)
 def _smdo_run(f, qd, lam, k, k_scaled, dt, qd_hat, eta_hat, out_qd_hat, out_eta):
-    l1, l2, l3, l4, l5 = lam[0], lam[1], lam[2], lam[3], lam[4]
     n = qd.shape[1]
     for i in range(qd.shape[0]):
         for j in range(n):
             out_qd_hat[i, j] = qd_hat[j]
             out_eta[i, j] = eta_hat[j]
         for j in range(n):
+            l1, l2, l3, l4, l5 = lam[0, j], lam[1, j], lam[2, j], lam[3, j], lam[4, j]
             e1 = qd[i, j] - qd_hat[j]
             s = np.sign(e1)
             dq = f[i, j] + l1 * np.sqrt(abs(e1)) * s + l2 * e1 + k * eta_hat[j]
@@ -79,7 +79,9 @@ class SMDO:
         if variant not in ("printed", "k_scaled"):
             raise ValueError(f"unknown SMDO variant {variant!r}")
         self.model = model
-        self.lam = np.asarray(lambdas, dtype=float)
+        # one row per lambda, one column per joint
+        self.lam = np.stack([per_joint(v, model.n, f"lambda{i + 1}")
+                             for i, v in enumerate(lambdas)])
         self.k = float(k)
         self.k_scaled = variant == "k_scaled"
         self.dt = float(dt)

@@ -28,6 +28,17 @@ from numba import carray, njit
 
 from robot.mjc import address, call2, call3, f64_pointer
 
+
+def per_joint(value, n: int, name: str = "gain") -> np.ndarray:
+    """A gain for each of ``n`` joints, from one value or a list of ``n``."""
+    v = np.atleast_1d(np.asarray(value, dtype=float))
+    if v.size == 1:
+        return np.full(n, float(v[0]))
+    if v.size != n:
+        raise ValueError(f"{name} has {v.size} values for {n} joints")
+    return v
+
+
 AccelFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
@@ -94,10 +105,10 @@ class Dynamics(ABC):
 
 # error_model="numpy": no zero-division check on the determinant (M is positive
 # definite); the check is a branch per call and changes no result.
-@njit(cache=True, error_model="numpy")
-def twolink_accel(q, qd, u, p, out):  # pragma: no cover - compiled
-    """qdd = M^-1 (u - C qd - G) for the point-mass two-link arm; p = (m_a, m_b, l_a, l_b, g)."""
-    ma, mb, la, lb, g = p[0], p[1], p[2], p[3], p[4]
+@njit(cache=True, error_model="numpy", inline="always")
+def _twolink(q, qd, u, p, o, out):  # pragma: no cover - compiled
+    """qdd = M^-1 (u - C qd - G) for the point-mass arm; p[o:o+5] = (m_a, m_b, l_a, l_b, g)."""
+    ma, mb, la, lb, g = p[o], p[o + 1], p[o + 2], p[o + 3], p[o + 4]
     cb = np.cos(q[1])
     h = mb * la * lb * np.sin(q[1])
     m11 = (ma + mb) * la * la + mb * lb * lb + 2.0 * mb * la * lb * cb
@@ -115,27 +126,29 @@ def twolink_accel(q, qd, u, p, out):  # pragma: no cover - compiled
     out[1] = (m11 * r2 - m12 * r1) / det
 
 
+@njit(cache=True, error_model="numpy")
+def twolink_accel(q, qd, u, p, out):  # pragma: no cover - compiled
+    """qdd = M^-1 (u - C qd - G) for the point-mass two-link arm; p = (m_a, m_b, l_a, l_b, g)."""
+    _twolink(q, qd, u, p, 0, out)
+
+
 @njit(cache=True)
 def _twolink_accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
     for i in range(q.shape[0]):
         twolink_accel(q[i], qd[i], u[i], p, out[i])
 
 
-# The compiled loops call one accel for every compiled model, and the model
-# is data: p[0] says which, the rest are its parameters.  0: the analytic
-# two-link arm, p[1:6] = (m_a, m_b, l_a, l_b, g).  1: a MuJoCo model, p[1:] =
-# addresses (exact in float64, which holds integers up to 2^53) of mj_forward,
-# the mjModel, the mjData and its qpos, qvel, qfrc_applied and qacc buffers.
-# Passing functions instead would defeat numba's disk cache.
-TWOLINK, MUJOCO = 0.0, 1.0
+# MuJoCo's forward dynamics from compiled code.  The model is data: p holds
+# the addresses (exact in float64, which holds integers up to 2^53) of
+# mj_forward, the mjModel, the mjData and its qpos, qvel, qfrc_applied and
+# qacc buffers, after a leading tag.  Passing functions or pointers as
+# objects instead would defeat numba's disk cache.
+MUJOCO = 1.0
 
 
-@njit(cache=True, error_model="numpy")
-def model_accel(q, qd, u, p, out):  # pragma: no cover - compiled
-    """qdd = M^-1 (u - C qd - G) for the model described by ``p``."""
-    if p[0] == TWOLINK:
-        twolink_accel(q, qd, u, p[1:], out)
-        return
+@njit(cache=True)
+def mujoco_accel(q, qd, u, p, out):  # pragma: no cover - compiled
+    """Through mj_forward: MuJoCo's qacc with u as the applied generalised force."""
     n = q.shape[0]
     qpos = carray(f64_pointer(np.intp(p[4])), n)
     qvel = carray(f64_pointer(np.intp(p[5])), n)
@@ -153,7 +166,7 @@ def model_accel(q, qd, u, p, out):  # pragma: no cover - compiled
 @njit(cache=True)
 def _accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
     for i in range(q.shape[0]):
-        model_accel(q[i], qd[i], u[i], p, out[i])
+        mujoco_accel(q[i], qd[i], u[i], p, out[i])
 
 
 class TwoLinkModel(Dynamics):
@@ -174,7 +187,6 @@ class TwoLinkModel(Dynamics):
 
     def __init__(self, m_a: float, m_b: float, l_a: float, l_b: float, g: float) -> None:
         self.params = np.array([m_a, m_b, l_a, l_b, g], dtype=float)
-        self._kernel_params = np.concatenate([[TWOLINK], self.params])
 
     def __repr__(self) -> str:
         m_a, m_b, l_a, l_b, g = self.params
@@ -186,7 +198,7 @@ class TwoLinkModel(Dynamics):
 
     @property
     def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
-        return model_accel, self._kernel_params
+        return twolink_accel, self.params
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         return self.mass_matrix_batch(np.asarray(q, float)[None])[0]
@@ -308,7 +320,7 @@ class MujocoModel(Dynamics):
     @property
     def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
         if self._kernel_params is not None:
-            return model_accel, self._kernel_params
+            return mujoco_accel, self._kernel_params
         return self._accel, np.zeros(0)
 
     def accel_batch(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> np.ndarray:

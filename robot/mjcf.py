@@ -33,6 +33,37 @@ def compile_model(spec: mujoco.MjSpec, gravity: float, dt: float) -> mujoco.MjMo
     return model
 
 
+def scale_masses(spec: mujoco.MjSpec, scale: float = 1.0,
+                 per_body: dict[str, float] | None = None) -> mujoco.MjSpec:
+    """Scale every body's mass and inertia by ``scale`` (times ``per_body[name]``).
+
+    The inertial properties are taken from the compiled model, so bodies whose
+    inertia MuJoCo infers from their geoms scale too: each becomes an explicit
+    inertial with the scaled values.  Used for a perturbed nominal model of any
+    MJCF.
+    """
+    per_body = dict(per_body or {})
+    model = spec.compile()
+    names = {model.body(i).name for i in range(1, model.nbody)}
+    unknown = set(per_body) - names
+    if unknown:
+        raise ValueError(f"nominal.body_mass_scale names no body {sorted(unknown)[0]!r} "
+                         f"(bodies: {', '.join(sorted(names))})")
+    for i in range(1, model.nbody):
+        b = spec.body(model.body(i).name)
+        f = scale * per_body.get(model.body(i).name, 1.0)
+        b.explicitinertial = True
+        b.mass = float(model.body_mass[i]) * f
+        b.ipos = model.body_ipos[i].copy()
+        b.iquat = model.body_iquat[i].copy()
+        b.inertia = model.body_inertia[i] * f
+    return spec
+
+
+def is_two_link(spec: mujoco.MjSpec) -> bool:
+    return spec.body("link_a") is not None and spec.body("link_b") is not None
+
+
 def two_link_spec(name: str, m_a: float, m_b: float, l_a: float, l_b: float) -> mujoco.MjSpec:
     """The two-link arm's spec with its tip masses and link lengths replaced.
 

@@ -21,11 +21,15 @@ import difflib
 import itertools
 import math
 import tomllib
+import types
 import typing
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
+
+#: a gain: one value for every joint, or a list with one per joint
+Gain = float | list[float]
 
 
 class ConfigError(ValueError):
@@ -60,13 +64,24 @@ class RobotConfig:
 class ControllerConfig:
     """Remote PD law tau = kp (q_r - q) + kd (qd_r - qd) + w, held over each step."""
 
-    kp: float = 30.0  #: N m / rad
-    kd: float = 10.0  #: N m s / rad
+    kp: Gain = 30.0  #: N m / rad (one value, or one per joint)
+    kd: Gain = 10.0  #: N m s / rad
 
 
 @dataclass
 class ReferenceConfig:
-    """The paper's reference: q_ra = rate t up to ramp_end then held, q_rb = amp sin(omega t)."""
+    """The reference the local side commands.
+
+    ``paper``: q_ra = ramp_rate t up to ramp_end, then held; q_rb = amplitude_b
+    sin(omega_b t).  ``sines`` (any arm): q_rj = offset_j + amplitude_j sin(omega_j t
+    + phase_j), one entry per joint.
+    """
+
+    kind: str = "paper"
+    offset: list[float] = field(default_factory=list)  #: rad (sines)
+    amplitude: list[float] = field(default_factory=list)  #: rad (sines)
+    omega: list[float] = field(default_factory=list)  #: rad/s (sines)
+    phase: list[float] = field(default_factory=list)  #: rad (sines)
 
     ramp_rate: float = 0.02  #: rad/s
     ramp_end: float = 60.0  #: s (the paper prints "t >= 65"; read as a typo for 60)
@@ -85,11 +100,11 @@ class DisturbanceConfig:
 class SmdoConfig:
     """Super-twisting sliding-mode disturbance observer (paper eqs. 4-7)."""
 
-    lambda1: float = 0.3
-    lambda2: float = 0.3
-    lambda3: float = 0.3
-    lambda4: float = 0.5
-    lambda5: float = 0.5
+    lambda1: Gain = 0.3
+    lambda2: Gain = 0.3
+    lambda3: Gain = 0.3
+    lambda4: Gain = 0.5
+    lambda5: Gain = 0.5
     k: float = 0.1
     #: ``printed``: eta_dot = l3 sgn e1 + l4 e1 - l5 eta (eq. 6 as printed);
     #: ``k_scaled``: the same times k (the reading eq. 9 implies)
@@ -135,6 +150,10 @@ class NominalConfig:
     """The model the observers use (equal to the plant in the ideal case)."""
 
     backend: str = "analytic"  #: ``analytic`` (compiled two-link) or ``mujoco`` (from the MJCF)
+    #: every body's mass and inertia times this (mujoco backend, any MJCF)
+    mass_scale: float = 1.0
+    #: per-body factors on top, e.g. {link3 = 0.8} (mujoco backend)
+    body_mass_scale: dict[str, float] = field(default_factory=dict)
     m_a: float = 1.0  #: kg
     m_b: float = 0.5  #: kg
     l_a: float = 0.5  #: m
@@ -146,12 +165,12 @@ class LocalConfig:
     """Local-side observers."""
 
     methods: list[str] = field(default_factory=lambda: list(PAPER_METHODS))
-    Kp: float = 20.0  #: gain of the predictive observer (1/s)
-    alpha: float = 0.4  #: weight of the angle error in r_d (1/s)
+    Kp: Gain = 20.0  #: gain of the predictive observer (1/s; one value or one per joint)
+    alpha: Gain = 0.4  #: weight of the angle error in r_d (1/s)
     #: high-gain parameter of the predictor baseline (1/s); the paper does not print it.
     #: 0.3 sits inside the range where it converges without gravity at d = 1 and 2 s
     #: (it blows up from about 0.7 at d = 1 s and 0.5 at d = 2 s)
-    hgp_theta: float = 0.3
+    hgp_theta: Gain = 0.3
     hgp_c1: float = 2.0
     hgp_c2: float = 1.0
     #: ``eta``: use k eta_hat_d (eq. 16); ``tau``: use M^-1(x1) tau_hat_d (Remark 3)
@@ -165,7 +184,7 @@ class LocalConfig:
     #: (twin stages; ``cascade_stage`` is then not used)
     cascade_input: str = "held"
     #: twin: gain of its delayed-error correction (1/s)
-    twin_Kp: float = 1.0
+    twin_Kp: Gain = 1.0
     #: oldest sample an observer uses (s); 0 = twice the worst nominal delay + 1 s
     max_age: float = 0.0
 
@@ -303,6 +322,20 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{key} must be a string, got {value!r}")
         return value
+    if origin in (types.UnionType, typing.Union):
+        errors = []
+        for alt in typing.get_args(typ):
+            try:
+                return _check_value(key, value, alt)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(f"{key} must be a number or a list of numbers, got {value!r}")
+    if origin is dict:
+        kt, vt = typing.get_args(typ)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a table, e.g. {{name = 1.0}}, got {value!r}")
+        return {_check_value(f"{key} key", k, kt): _check_value(f"{key}.{k}", v, vt)
+                for k, v in value.items()}
     if origin is list:
         (item,) = typing.get_args(typ)
         if isinstance(value, str) and item is str:  # --set local.methods=proposed,hgp
@@ -413,8 +446,17 @@ def validate(cfg: Config) -> None:
                               f"{', '.join(METHODS)}){_hint(m, METHODS)}")
     if len(set(cfg.local.methods)) != len(cfg.local.methods):
         raise ConfigError("local.methods lists a method twice")
-    if len(s.q0) != 2 or len(s.qd0) != 2:
-        raise ConfigError("sim.q0 and sim.qd0 must have one entry per joint (2)")
+    if len(s.q0) != len(s.qd0):
+        raise ConfigError("sim.q0 and sim.qd0 must have one entry per joint")
+    r = cfg.reference
+    if r.kind not in ("paper", "sines"):
+        raise ConfigError(f"reference.kind must be 'paper' or 'sines', got {r.kind!r}")
+    if r.kind == "sines" and not (len(r.offset) == len(r.amplitude) == len(r.omega)
+                                  == len(r.phase) == len(s.q0)):
+        raise ConfigError("reference.offset, amplitude, omega and phase need one entry per "
+                          "joint of sim.q0")
+    if cfg.nominal.mass_scale <= 0 or any(v <= 0 for v in cfg.nominal.body_mass_scale.values()):
+        raise ConfigError("nominal.mass_scale and nominal.body_mass_scale must be positive")
     for key in ("m_a", "m_b", "l_a", "l_b"):
         if getattr(cfg.nominal, key) <= 0:
             raise ConfigError(f"nominal.{key} must be positive")

@@ -20,31 +20,62 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from channel import ConstantDelay, PacketChannel, link_model
 from channel.packets import default_max_age
 from local import Cascade, Observer, ObserverChunk
-from remote import SMDO, LaggedReference, PaperReference, Plant
+from remote import SMDO, LaggedReference, PaperReference, Plant, SinesReference
 from robot import (
     Dynamics,
     MujocoModel,
     TwoLinkModel,
     compile_model,
+    is_two_link,
+    load_spec,
     resolve_mjcf,
+    scale_masses,
     two_link_spec,
 )
-from scenarios.config import Config, Scenario
+from scenarios.config import Config, ConfigError, Scenario
 from scenarios.metrics import method_metrics, smdo_metrics
+
+_TWO_LINK_DEFAULTS = {"m_a": 1.0, "m_b": 0.5, "l_a": 0.5, "l_b": 0.5}
 
 
 def build_nominal(cfg: Config) -> Dynamics:
-    """The observers' model from ``cfg.nominal`` (perturbed through MjSpec for ``mujoco``)."""
+    """The observers' model from ``cfg.nominal`` (perturbed through MjSpec for ``mujoco``).
+
+    For the two-link arm, ``m_a ... l_b`` set its masses and lengths; for any
+    MJCF, ``mass_scale`` and ``body_mass_scale`` scale masses and inertias.
+    Joint limits are left out of the observers' model (they would act on the
+    estimate, not on the robot).
+    """
     n = cfg.nominal
+    spec = load_spec(cfg.robot.mjcf)
+    two = is_two_link(spec)
+    if not two and any(getattr(n, k) != v for k, v in _TWO_LINK_DEFAULTS.items()):
+        raise ConfigError("nominal.m_a, m_b, l_a, l_b describe the two-link arm; for "
+                          f"{cfg.robot.mjcf} use nominal.mass_scale or nominal.body_mass_scale")
     if n.backend == "analytic":
-        return TwoLinkModel(n.m_a, n.m_b, n.l_a, n.l_b, cfg.sim.gravity)
-    spec = two_link_spec(cfg.robot.mjcf, n.m_a, n.m_b, n.l_a, n.l_b)
-    return MujocoModel(compile_model(spec, cfg.sim.gravity, cfg.sim.dt))
+        if not two:
+            raise ConfigError(f"nominal.backend = 'analytic' is the two-link arm's model; "
+                              f"{cfg.robot.mjcf} needs nominal.backend = 'mujoco'")
+        f = n.body_mass_scale
+        return TwoLinkModel(n.m_a * n.mass_scale * f.get("link_a", 1.0),
+                            n.m_b * n.mass_scale * f.get("link_b", 1.0), n.l_a, n.l_b,
+                            cfg.sim.gravity)
+    if two:
+        spec = two_link_spec(cfg.robot.mjcf, n.m_a, n.m_b, n.l_a, n.l_b)
+    if n.mass_scale != 1.0 or n.body_mass_scale:
+        try:
+            spec = scale_masses(spec, n.mass_scale, n.body_mass_scale)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+    model = compile_model(spec, cfg.sim.gravity, cfg.sim.dt)
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
+    return MujocoModel(model)
 
 
 @dataclass
@@ -69,10 +100,18 @@ class RemoteChunk:
                               for f in dataclasses.fields(RemoteChunk)})
 
 
-def commanded_reference(cfg: Config) -> PaperReference | LaggedReference:
-    """The reference as the remote receives it: delayed by the forward link, if at all."""
+def sent_reference(cfg: Config) -> PaperReference | SinesReference:
+    """The reference the local side commands."""
     r = cfg.reference
-    ref = PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+    if r.kind == "sines":
+        return SinesReference(tuple(r.offset), tuple(r.amplitude), tuple(r.omega),
+                              tuple(r.phase))
+    return PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+
+
+def commanded_reference(cfg: Config):
+    """The reference as the remote receives it: delayed by the forward link, if at all."""
+    ref = sent_reference(cfg)
     d_f = cfg.channel.forward.delay
     return LaggedReference(ref, d_f) if d_f > 0 else ref
 
@@ -81,8 +120,14 @@ class RemotePipeline:
     """Plant and SMDO: the remote side as one stage."""
 
     def __init__(self, cfg: Config) -> None:
-        s = cfg.sim
         self.cfg = cfg
+        try:
+            self._build(cfg)
+        except ValueError as e:  # gains or a state that do not fit the robot
+            raise ConfigError(str(e)) from None
+
+    def _build(self, cfg: Config) -> None:
+        s = cfg.sim
         self.plant = Plant(
             cfg.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, cfg.controller.kp, cfg.controller.kd,
             commanded_reference(cfg), cfg.disturbance.amplitude, np.random.default_rng(s.seed))
@@ -94,8 +139,7 @@ class RemotePipeline:
         if not fwd.is_constant:
             # commands cross a packet link of their own: the PD follows what has arrived,
             # and holds the first reference until then
-            r = cfg.reference
-            self.sent = PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
+            self.sent = sent_reference(cfg)
             self.forward = PacketChannel(link_model(fwd, s.dt), s.dt,
                                          default_max_age(fwd, s.dt) * 10,
                                          np.random.default_rng([s.seed, 0xF0F0]))
@@ -175,7 +219,10 @@ class LocalPipeline:
                                          max_age_steps(cfg), rng)
         model = build_nominal(cfg)
         # one model per observer: a MuJoCo model holds an MjData, and observers run in threads
-        self.observers = {m: make_observer(m, cfg, model.clone()) for m in loc.methods}
+        try:
+            self.observers = {m: make_observer(m, cfg, model.clone()) for m in loc.methods}
+        except ValueError as e:  # gains that do not fit the robot
+            raise ConfigError(str(e)) from None
 
     def link_stats(self) -> dict[str, Any]:
         """``metrics.link``: what the link did over the run so far."""

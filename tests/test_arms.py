@@ -1,0 +1,122 @@
+"""Any arm: n-DOF remote and local methods on MuJoCo-computed dynamics."""
+
+import json
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from robot import compile_model, load_spec, scale_masses
+from scenarios import rrread
+from scenarios.config import load_scenario
+from scenarios.runner import build_nominal, run_scenario
+
+METHODS = ["proposed", "no_torque", "hgp", "cascade", "twin"]
+
+
+@pytest.mark.parametrize(("preset", "n"), [("arm3_ideal", 3), ("arm7_hard", 7)])
+def test_every_method_runs_on_the_arm(preset, n):
+    res = run_scenario(load_scenario(preset, {"sim.T": 8.0}))[0]
+    assert res.remote.q.shape == (8000, n) and res.config.nominal.backend == "mujoco"
+    assert set(METHODS) <= set(res.metrics)
+    assert len(res.metrics["smdo"]["tau_rel_rmse"]) == n
+    assert res.local.x1["twin"].shape == (8000, n)
+    assert not res.metrics["twin"]["diverged"] and res.metrics["twin"]["peak_q_err"] < 0.05
+    # every joint moves
+    assert np.all(np.ptp(res.remote.q, axis=0) > 0.05)
+
+
+def test_three_link_without_gravity_all_paper_methods_converge():
+    res = run_scenario(load_scenario("arm3_ideal", {"sim.T": 20.0}))[0]
+    for m in ("proposed", "no_torque", "hgp"):
+        assert not res.metrics[m]["diverged"], m
+
+
+def test_mass_scale_through_mjspec():
+    spec = load_spec("arm7.xml")
+    base = spec.compile()
+    scaled = scale_masses(load_spec("arm7.xml"), 0.8, {"forearm": 0.5}).compile()
+    i = base.body("forearm").id
+    np.testing.assert_allclose(scaled.body_mass[1:i], 0.8 * base.body_mass[1:i])
+    np.testing.assert_allclose(scaled.body_mass[i], 0.4 * base.body_mass[i])
+    np.testing.assert_allclose(scaled.body_inertia[i], 0.4 * base.body_inertia[i])
+    with pytest.raises(ValueError, match="names no body 'nope'"):
+        scale_masses(load_spec("arm7.xml"), 1.0, {"nope": 2.0})
+
+
+def test_nominal_model_is_the_perturbed_arm():
+    cfg = load_scenario("arm7_hard").config
+    nominal = build_nominal(cfg)
+    plant = compile_model(load_spec("arm7.xml"), 9.81, 0.001)
+    assert nominal.model.body_mass.sum() == pytest.approx(0.8 * plant.body_mass.sum())
+    assert nominal.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_LIMIT
+
+
+def test_a_users_mjcf_with_a_slide_joint(tmp_path):
+    xml = tmp_path / "slider.xml"
+    xml.write_text("""<mujoco><option timestep="0.001" integrator="RK4"/>
+      <worldbody><body name="cart"><joint name="x" type="slide" axis="1 0 0"/>
+        <inertial pos="0 0 0" mass="2" diaginertia="0.01 0.01 0.01"/>
+        <body name="pole"><joint name="th" type="hinge" axis="0 1 0"/>
+          <inertial pos="0 0 -0.3" mass="0.5" diaginertia="0.004 0.004 0.0001"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.6" size="0.02" mass="0"/>
+        </body></body></worldbody>
+      <actuator><motor joint="x"/><motor joint="th"/></actuator></mujoco>""")
+    toml = tmp_path / "slider.toml"
+    toml.write_text(f"""[scenario]\nname = "slider"\n[sim]\nT = 6.0\ngravity = 9.81
+q0 = [0.0, 0.2]\nqd0 = [0.0, 0.0]\n[robot]\nmjcf = "{xml}"\n[controller]\nkp = [50.0, 20.0]
+kd = [10.0, 3.0]\n[reference]\nkind = "sines"\noffset = [0.0, 0.0]\namplitude = [0.3, 0.4]
+omega = [0.5, 0.4]\nphase = [0.0, 0.0]\n[smdo]\nlambda1 = 10.0\nlambda2 = 10.0
+lambda3 = 300.0\nlambda4 = 50.0\n[channel]\ndelay = 0.5\n[nominal]\nbackend = "mujoco"
+mass_scale = 0.9\n[local]\nmethods = ["twin", "proposed"]\n""")
+    out = tmp_path / "slider.rrd"
+    p = subprocess.run([sys.executable, "-m", "scenarios", "run", str(toml), "--json", "--save",
+                        str(out)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    data = json.loads(p.stdout)
+    assert not data["metrics"]["twin"]["diverged"]
+    ents = rrread.entity_paths(out)
+    assert "/remote/q/x" in ents and "/remote/q/th" in ents
+
+
+def test_arm_drawn_from_mujoco_body_poses(tmp_path):
+    out = tmp_path / "arm7.rrd"
+    p = subprocess.run([sys.executable, "-m", "scenarios", "run", "arm7_hard", "--set",
+                        "sim.T=3", "--set", "log.every=50", "--set", "local.methods=twin",
+                        "--json", "--save", str(out)], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    model = compile_model(load_spec("arm7.xml"), 9.81, 0.001)
+    data = mujoco.MjData(model)
+    joints = [model.joint(j).name for j in range(model.njnt)]
+    cols = [rrread.read_scalars(out, f"remote/q/{jn}")[1][:, 0] for jn in joints]
+    q = np.stack(cols, axis=1)
+    strips = rrread.read_strips(out, "world/true")
+    assert len(strips) == len(q)
+    for i in (0, len(q) // 2, len(q) - 1):
+        data.qpos[:] = q[i]
+        mujoco.mj_kinematics(model, data)
+        pts = strips[i][1]
+        assert pts.shape == (8, 3)  # seven bodies and the tip
+        np.testing.assert_allclose(pts[:7], data.xpos[1:], atol=1e-6)
+        np.testing.assert_allclose(pts[7], data.site_xpos[0], atol=1e-6)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["arm7_hard", "--set", "controller.kp=[1, 2]"], "controller.kp has 2 values for 7 joints"),
+    (["arm7_hard", "--set", "nominal.backend=analytic"], "needs nominal.backend = 'mujoco'"),
+    (["arm7_hard", "--set", "nominal.m_a=2"], "use nominal.mass_scale"),
+    (["arm7_hard", "--set", "sim.q0=[0.1, 0.1]", "--set", "sim.qd0=[0, 0]"],
+     "reference.offset, amplitude, omega and phase need one entry per joint"),
+    (["compare", "--set", "robot.mjcf=arm7.xml", "--set", "nominal.backend=mujoco"],
+     "sim.q0 and sim.qd0 have 2 entries; arm7.xml has 7 joints"),
+    (["compare", "--set", "robot.mjcf=arm3.xml", "--set", "nominal.backend=mujoco",
+      "--set", "sim.q0=[0,0,0]", "--set", "sim.qd0=[0,0,0]"], "the reference commands 2 joints"),
+])
+def test_arm_mismatches_are_one_line_errors(args, message):
+    p = subprocess.run([sys.executable, "-m", "scenarios", "run", *args, "--headless"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2, p.stderr
+    assert message in p.stderr and "Traceback" not in p.stderr
