@@ -163,7 +163,7 @@ def numba_cold_and_warm() -> tuple[float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="B4 at fewer points, no B5 at 100 s")
     args = ap.parse_args()
     R = args.repeat
@@ -192,7 +192,7 @@ def main() -> None:
 
     delays = [round(0.1 * i, 1) for i in range(1, 31)]
     sweep = [Case(f"d={d}", {}, apply_overrides(ideal, {"channel.delay": d})) for d in delays]
-    t_sweep = best(lambda: run_cases(sweep), max(1, R - 1))
+    t_sweep = best(lambda: run_cases(sweep), R)
     rows.append(("B3", "30 delays x 3 methods / one run", t_sweep / t_pipe, "<= 3",
                  t_sweep / t_pipe <= 3, f"{t_sweep:.3f} s"))
 
