@@ -14,11 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenarios.cli import _blueprint_for
+from scenarios import api
 from scenarios.config import load_scenario
-from scenarios.rrlog import RerunLogger
 from scenarios.runner import run_cases, scenario_cases
-from scenarios.sinks import Sink
 
 
 def run_plain(cases) -> float:
@@ -27,12 +25,9 @@ def run_plain(cases) -> float:
     return time.perf_counter() - t0
 
 
-def run_logged(cases, path: Path) -> float:
+def run_logged(scenario, path: Path) -> float:
     t0 = time.perf_counter()
-    sink = Sink("ideal", save=str(path))
-    rec = sink.open(_blueprint_for(cases))
-    run_cases(cases, None, RerunLogger(rec, cases).on_chunk)
-    sink.close(True)
+    api.run(scenario, viewer=api.Viewer(save=str(path)))
     return time.perf_counter() - t0
 
 
@@ -40,14 +35,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    cases = scenario_cases(load_scenario("ideal"))
+    scenario = load_scenario("ideal")
+    cases = scenario_cases(scenario)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "ideal.rrd"
         run_plain(cases)  # warm-up: numba cache load, MuJoCo model compile
         plain, logged = [], []
         for _ in range(args.repeat):
             plain.append(run_plain(cases))
-            logged.append(run_logged(cases, path))
+            logged.append(run_logged(scenario, path))
         size = path.stat().st_size / 1e6
     ratio = min(logged) / min(plain)
     print(f"{'ideal, 100 s, 3 methods':<28} {'seconds':>8}")

@@ -19,10 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from scenarios.api import add_viewer_args, run_logged, viewer_from_args
 from scenarios.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
-
-DEFAULT_RECORDINGS = Path("recordings")
-LIVE_CHUNK = 100  # steps per chunk when someone is watching (0.1 s of sim time at 1 ms)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -43,19 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                      help="override a config field, e.g. --set channel.delay=1 (TOML value)")
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    sink = run.add_mutually_exclusive_group()
-    sink.add_argument("--save", metavar="FILE.rrd", help="save the Rerun recording to a file")
-    sink.add_argument("--headless", action="store_true", help="no viewer and no recording")
-    sink.add_argument("--spawn", action="store_true", help="open the Rerun viewer (falls back "
-                      "to saving a file when there is no display)")
-    sink.add_argument("--serve", action="store_true", help="serve the web viewer on localhost")
-    sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, "
-                      "e.g. rerun+http://127.0.0.1:9876/proxy")
-    run.add_argument("--web-port", type=int, default=9090, help="port of the web viewer (--serve)")
-    run.add_argument("--grpc-port", type=int, default=9876,
-                     help="port of the data stream the web viewer reads (--serve)")
-    run.add_argument("--realtime", action="store_true",
-                     help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
+    add_viewer_args(run)
     run.add_argument("--cache", metavar="DIR", default=os.environ.get("TELERECON_CACHE"),
                      help="keep remote trajectories here and replay them when the remote "
                      "config repeats (default: $TELERECON_CACHE, else none)")
@@ -139,89 +125,24 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-class Pacer:
-    """Hold a run to wall-clock time: sim time t is not passed before t seconds have."""
-
-    def __init__(self, dt: float, clock=time.perf_counter, sleep=time.sleep) -> None:
-        self.dt = dt
-        self.clock, self.sleep = clock, sleep
-        self.t0 = clock()
-
-    def wait(self, steps_done: int) -> None:
-        ahead = steps_done * self.dt - (self.clock() - self.t0)
-        if ahead > 0:
-            self.sleep(ahead)
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     overrides = parse_set(args.overrides)
     scenario = load_scenario(args.scenario, overrides)
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("--chunk must be a positive number of steps")
-    save = args.save
-    if save is not None and not save.endswith(".rrd"):
-        raise ConfigError(f"--save expects a .rrd file name, got {save!r}")
-    from scenarios.sinks import Sink, check_port_free, has_display
+    viewer = viewer_from_args(args, scenario.name)
 
-    spawn = args.spawn
-    if not (save or args.headless or spawn or args.serve or args.connect):
-        spawn = has_display()
-        if not spawn:
-            save = str(DEFAULT_RECORDINGS / f"{scenario.name}.rrd")
-    elif spawn and not has_display():
-        save = str(DEFAULT_RECORDINGS / f"{scenario.name}.rrd")
-        spawn = False
-        print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
+    def opened(info):
+        if info.url:
+            print(f"telerecon: web viewer at {info.url}", file=sys.stderr, flush=True)
 
-    # Import the heavy parts only once the input is known to be good.
-    from scenarios.runner import RemoteCache, run_cases, scenario_cases
-
-    cases = scenario_cases(scenario)
-    if args.serve:
-        for port in (args.web_port, args.grpc_port):
-            try:
-                check_port_free(port)
-            except OSError as e:
-                raise ConfigError(f"--serve: port {port} is not free ({e.strerror}); "
-                                  "choose another with --web-port/--grpc-port") from None
-    sink = None if args.headless else Sink(scenario.name, save=save, spawn=spawn,
-                                           serve=args.serve, connect=args.connect,
-                                           web_port=args.web_port, grpc_port=args.grpc_port)
-    chunk = args.chunk
-    if chunk is None and (args.realtime or (sink is not None and sink.live)):
-        chunk = LIVE_CHUNK
-    on_chunk = None
-    if sink is not None:
-        from scenarios.rrlog import RerunLogger
-
-        rec = sink.open(_blueprint_for(cases))
-        if sink.url:
-            print(f"telerecon: web viewer at {sink.url}", file=sys.stderr, flush=True)
-        on_chunk = RerunLogger(rec, cases).on_chunk
-    if args.realtime:
-        pacer = Pacer(scenario.config.sim.dt)
-        log_chunk = on_chunk
-
-        def on_chunk(i, start, remote, local):
-            if log_chunk is not None:
-                log_chunk(i, start, remote, local)
-            if i == len(cases) - 1:
-                pacer.wait(start + len(remote.t))
-
-    t0 = time.perf_counter()
-    ok = False
-    try:
-        results = run_cases(cases, chunk, on_chunk,
-                            RemoteCache(args.cache) if args.cache else None)
-        ok = True
-    finally:
-        where = sink.close(ok) if sink is not None else None
-    elapsed = time.perf_counter() - t0
-
+    done = run_logged(scenario, viewer=viewer, chunk=args.chunk, cache=args.cache,
+                      on_open=opened)
+    results = done.results
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,
                                "config": scenario.config.to_dict(),
-                               "elapsed_s": elapsed}
+                               "elapsed_s": done.elapsed_s}
         if scenario.cases:
             out["cases"] = [{"label": r.label, "set": r.overrides, "config": r.config.to_dict(),
                              "metrics": r.metrics} for r in results]
@@ -230,9 +151,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps(_json_safe(out)))
     else:
         print(format_table(scenario.name, scenario.description, results))
-        print(f"  ran in {elapsed:.2f} s", flush=True)
-    if where:
-        print(where, file=sys.stderr, flush=True)
+        print(f"  ran in {done.elapsed_s:.2f} s", flush=True)
+    if done.where:
+        print(done.where, file=sys.stderr, flush=True)
     if args.serve:
         _serve_forever()
     return 0
@@ -315,12 +236,6 @@ def _cmd_report(args: argparse.Namespace) -> int:
     print(f"report written to {Path(args.out) / 'REPRODUCTION.md'} in "
           f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
-
-
-def _blueprint_for(cases):
-    from scenarios.rrlog import ArmKinematics, blueprint
-
-    return blueprint(cases, ArmKinematics(cases[0].config).joint_names)
 
 
 def _serve_forever() -> None:

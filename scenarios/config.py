@@ -187,6 +187,8 @@ class LocalConfig:
     twin_Kp: Gain = 1.0
     #: oldest sample an observer uses (s); 0 = twice the worst nominal delay + 1 s
     max_age: float = 0.0
+    #: modules to import first; they register plug-in observers (local/registry.py)
+    plugins: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -440,10 +442,17 @@ def validate(cfg: Config) -> None:
             f"local.torque_input must be 'eta' or 'tau', got {cfg.local.torque_input!r}")
     if not cfg.local.methods:
         raise ConfigError("local.methods must name at least one method")
+    from local.registry import import_plugins, registered_observers
+
+    try:
+        import_plugins(cfg.local.plugins)
+    except ImportError as e:
+        raise ConfigError(str(e)) from None
+    known = (*METHODS, *registered_observers())
     for m in cfg.local.methods:
-        if m not in METHODS:
+        if m not in known:
             raise ConfigError(f"unknown method '{m}' in local.methods (known: "
-                              f"{', '.join(METHODS)}){_hint(m, METHODS)}")
+                              f"{', '.join(known)}){_hint(m, known)}")
     if len(set(cfg.local.methods)) != len(cfg.local.methods):
         raise ConfigError("local.methods lists a method twice")
     if len(s.q0) != len(s.qd0):

@@ -185,6 +185,12 @@ def max_age_steps(cfg: Config) -> int:
 
 def make_observer(method: str, cfg: Config, model: Dynamics) -> Observer | Cascade:
     """The local method ``method`` of ``cfg``, on the nominal ``model``."""
+    from local.registry import factory, import_plugins
+
+    import_plugins(cfg.local.plugins)  # a worker process may not have them yet
+    plugin = factory(method)
+    if plugin is not None:
+        return plugin(cfg, model)
     s, loc = cfg.sim, cfg.local
     common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
                   c2=loc.hgp_c2, torque_input=loc.torque_input,
@@ -290,7 +296,7 @@ def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
     """
     workers = min(len(jobs), os.cpu_count() or 1)
     if (not threads or n < PARALLEL_MIN_STEPS or workers < 2
-            or not all(o.compiled for _, _, o in jobs)):
+            or not all(getattr(o, "compiled", False) for _, _, o in jobs)):
         return {(i, m): o.step(rxs[i]) for i, m, o in jobs}
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = {(i, m): pool.submit(o.step, rxs[i]) for i, m, o in jobs}

@@ -122,7 +122,7 @@ def test_malformed_toml_exits_2(tmp_path):
 
 
 def test_pacer_holds_sim_time_to_wall_time():
-    from scenarios.cli import Pacer
+    from scenarios.api import Pacer
 
     now = [100.0]
     slept = []

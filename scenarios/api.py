@@ -1,0 +1,261 @@
+"""The public Python API of telerecon; the command line is a thin layer over it.
+
+    from scenarios import api
+
+    sc = api.scenario("compare", {"sim.gravity": 0.0})    # a preset, a TOML path, or a Config
+    results = api.run(sc)                                 # list of CaseResult, one per case
+    r = results[0]
+    r.remote.q, r.local.x1["proposed"], r.metrics["proposed"]["ise_q"]
+    api.run(sc, viewer=api.Viewer(save="compare.rrd"))    # the same run, logged to Rerun
+    api.sweep(sc, {"channel.delay": [0.5, 1.0]}, out="results.parquet")
+
+Plug-in observers: register a factory under a name and it runs beside the
+built-in ones, in ``local.methods``, in sweeps, in the metrics and in the
+Rerun view (see :func:`register_observer` and docs/API.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from local.registry import register_observer, registered_observers
+from scenarios.config import Config, ConfigError, Scenario, apply_overrides, load_scenario
+from scenarios.runner import (
+    Case,
+    CaseResult,
+    ChunkCallback,
+    RemoteCache,
+    run_cases,
+    scenario_cases,
+)
+
+__all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "add_viewer_args",
+           "register_observer", "registered_observers", "run", "scenario", "sweep",
+           "viewer_from_args"]
+
+#: steps per chunk when someone is watching (0.1 s of sim time at 1 ms)
+LIVE_CHUNK = 100
+
+
+def scenario(source: str | Config | Scenario, overrides: dict[str, Any] | None = None,
+             name: str | None = None) -> Scenario:
+    """A scenario from a preset name, a TOML path, a :class:`Config` or a Scenario.
+
+    ``overrides`` are dotted keys, as ``--set`` takes them.
+    """
+    if isinstance(source, Scenario):
+        cfg = apply_overrides(source.config, overrides or {})
+        return Scenario(name or source.name, source.description, cfg, dict(source.cases))
+    if isinstance(source, Config):
+        return Scenario(name or "custom", "", apply_overrides(source, overrides or {}))
+    sc = load_scenario(source, overrides)
+    if name:
+        sc.name = name
+    return sc
+
+
+@dataclass
+class Viewer:
+    """Where a run's recording goes: at most one of these (none: no recording)."""
+
+    save: str | None = None  #: an .rrd file
+    spawn: bool = False  #: a native viewer (falls back to ``fallback_save`` without a display)
+    serve: bool = False  #: the web viewer on localhost
+    connect: str | None = None  #: a running viewer's URL
+    web_port: int = 9090
+    grpc_port: int = 9876
+    realtime: bool = False  #: pace the run to wall-clock time
+    fallback_save: str | None = None  #: where ``spawn`` saves without a display
+
+    @property
+    def any(self) -> bool:
+        return bool(self.save or self.spawn or self.serve or self.connect)
+
+
+class Pacer:
+    """Hold a run to wall-clock time: sim time t is not passed before t seconds have."""
+
+    def __init__(self, dt: float, clock=time.perf_counter, sleep=time.sleep) -> None:
+        self.dt = dt
+        self.clock, self.sleep = clock, sleep
+        self.t0 = clock()
+
+    def wait(self, steps_done: int) -> None:
+        ahead = steps_done * self.dt - (self.clock() - self.t0)
+        if ahead > 0:
+            self.sleep(ahead)
+
+
+@dataclass
+class Run:
+    """What :func:`run_logged` did: the results and where the recording went."""
+
+    results: list[CaseResult]
+    elapsed_s: float
+    where: str | None = None  #: a line telling the user where the recording is
+    url: str | None = None  #: the web viewer's URL, with ``serve``
+
+
+def run(source: str | Config | Scenario | dict[str, Config],
+        overrides: dict[str, Any] | None = None, *, viewer: Viewer | None = None,
+        chunk: int | None = None, cache: RemoteCache | str | None = None,
+        on_chunk: ChunkCallback | None = None, name: str | None = None) -> list[CaseResult]:
+    """Run every case of a scenario; return one :class:`CaseResult` per case.
+
+    ``source`` is a preset name, a TOML path, a Config, a Scenario, or a dict
+    ``{label: Config}`` of cases to run side by side (one recording, one plant
+    run for the cases that share a remote config).
+
+    Each result holds the remote trajectory (``.remote``: t, q, qd, tau,
+    tau_hat, ...), what the local side had and made (``.local``: valid, q_d,
+    age, x1[method], x2[method]) as (N,) / (N, n) arrays, and ``.metrics``.
+    With a ``viewer`` the run is logged to Rerun as it goes.
+    """
+    if isinstance(source, dict):
+        cases = [Case(label, {}, apply_overrides(cfg, overrides or {}))
+                 for label, cfg in source.items()]
+        return run_logged(Scenario(name or "cases", "", cases[0].config), viewer=viewer,
+                          chunk=chunk, cache=cache, on_chunk=on_chunk, cases=cases).results
+    return run_logged(scenario(source, overrides, name), viewer=viewer, chunk=chunk,
+                      cache=cache, on_chunk=on_chunk).results
+
+
+def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None = None,
+               cache: RemoteCache | str | None = None,
+               on_chunk: ChunkCallback | None = None,
+               on_open: Callable[[Run], None] | None = None,
+               cases: list[Case] | None = None) -> Run:
+    """:func:`run` with the details the command line reports (timing, sink, URL)."""
+    from scenarios.sinks import Sink, check_port_free, has_display
+
+    viewer = viewer or Viewer()
+    cases = cases if cases is not None else scenario_cases(sc)
+    save, spawn = viewer.save, viewer.spawn
+    if spawn and not has_display():
+        save = viewer.fallback_save or f"recordings/{sc.name}.rrd"
+        spawn = False
+        print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
+    if viewer.serve:
+        for port in (viewer.web_port, viewer.grpc_port):
+            try:
+                check_port_free(port)
+            except OSError as e:
+                raise ConfigError(f"--serve: port {port} is not free ({e.strerror}); "
+                                  "choose another with --web-port/--grpc-port") from None
+    live = spawn or viewer.serve or viewer.connect is not None
+    if chunk is None and (viewer.realtime or live):
+        chunk = LIVE_CHUNK
+    sink = None
+    callbacks = [] if on_chunk is None else [on_chunk]
+    info = Run([], 0.0)
+    if save or spawn or viewer.serve or viewer.connect:
+        from scenarios.rrlog import ArmKinematics, RerunLogger, blueprint
+
+        sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
+                    connect=viewer.connect, web_port=viewer.web_port,
+                    grpc_port=viewer.grpc_port)
+        rec = sink.open(blueprint(cases, ArmKinematics(cases[0].config).joint_names))
+        info.url = sink.url
+        callbacks.insert(0, RerunLogger(rec, cases).on_chunk)
+    if on_open is not None:
+        on_open(info)
+    if viewer.realtime:
+        pacer = Pacer(sc.config.sim.dt)
+
+        def pace(i, start, remote, local):
+            if i == len(cases) - 1:
+                pacer.wait(start + len(remote.t))
+
+        callbacks.append(pace)
+
+    def each(i, start, remote, local):
+        for cb in callbacks:
+            cb(i, start, remote, local)
+
+    if isinstance(cache, str):
+        cache = RemoteCache(cache)
+    t0 = time.perf_counter()
+    ok = False
+    try:
+        results = run_cases(cases, chunk, each if callbacks else None, cache)
+        ok = True
+    finally:
+        info.where = sink.close(ok) if sink is not None else None
+    info.results = results
+    info.elapsed_s = time.perf_counter() - t0
+    return info
+
+
+def sweep(source: str | Config | Scenario, grid: dict[str, Iterable[Any]] | None = None, *,
+          out: str, seeds: int | None = None, workers: int = 1, executor: str = "local",
+          scheduler: str | None = None, overrides: dict[str, Any] | None = None,
+          csv: str | None = None, progress: bool = False):
+    """Run a grid of cases headless into a resumable Parquet results directory.
+
+    Returns the results as a pyarrow Table (one row per case and method).
+    """
+    from scenarios import sweep as sw
+
+    sets = dict(overrides or {})
+    grid = {k: list(v) for k, v in (grid or {}).items()}
+    sc = scenario(source, sets) if not isinstance(source, str) else load_scenario(
+        source, sets, validate_cases=False)
+    cases = sw.expand(sc, grid, seeds)
+    tasks = sw.group(cases)
+    label = source if isinstance(source, str) else sc.name
+    store = sw.ResultStore(out, sw.manifest(label, sets, grid, seeds))
+    sw.run_sweep(tasks, sw.swept_keys(sc, grid, seeds), sc.config.local.methods, store,
+                 workers=workers, executor=executor, scheduler=scheduler,
+                 progress=sw.Progress(sw.total_cases(tasks)) if progress else None)
+    if csv:
+        from pathlib import Path
+
+        sw.write_csv(store.path, Path(csv))
+    return sw.read_results(store.path)
+
+
+# ---------------------------------------------------------------------- scripts
+
+
+def add_viewer_args(parser: argparse.ArgumentParser) -> None:
+    """The standard viewer flags of every telerecon script and of ``telerecon run``."""
+    sink = parser.add_mutually_exclusive_group()
+    sink.add_argument("--save", metavar="FILE.rrd", help="save the Rerun recording to a file")
+    sink.add_argument("--headless", action="store_true", help="no viewer and no recording")
+    sink.add_argument("--spawn", action="store_true", help="open the Rerun viewer (falls back "
+                      "to saving a file when there is no display)")
+    sink.add_argument("--serve", action="store_true", help="serve the web viewer on localhost")
+    sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, "
+                      "e.g. rerun+http://127.0.0.1:9876/proxy")
+    parser.add_argument("--web-port", type=int, default=9090, help="web viewer port (--serve)")
+    parser.add_argument("--grpc-port", type=int, default=9876,
+                        help="port of the data stream the web viewer reads (--serve)")
+    parser.add_argument("--realtime", action="store_true",
+                        help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
+
+
+def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
+    """The :class:`Viewer` the flags ask for.
+
+    With none of them: the native viewer where there is a display, else a
+    file under ``recordings/``, said on stderr.
+    """
+    from scenarios.sinks import has_display
+
+    if args.save is not None and not args.save.endswith(".rrd"):
+        raise ConfigError(f"--save expects a .rrd file name, got {args.save!r}")
+    default = f"recordings/{name}.rrd"
+    v = Viewer(save=args.save, spawn=args.spawn, serve=args.serve, connect=args.connect,
+               web_port=args.web_port, grpc_port=args.grpc_port, realtime=args.realtime,
+               fallback_save=default)
+    if not (v.any or args.headless):
+        if has_display():
+            v.spawn = True
+        else:
+            v.save = default
+    return v

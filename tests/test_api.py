@@ -1,0 +1,87 @@
+"""The Python API, the scenario scripts and plug-in observers."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scenarios import api, rrread
+from scenarios.sweep import read_results
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted((ROOT / "scenarios").glob("paper_*.py")) + [ROOT / "scenarios" /
+                                                              "plugin_smith.py"]
+
+
+def _py(*args, timeout=600):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=[s.name for s in SCRIPTS])
+def test_every_scenario_script_runs_headless(script, tmp_path):
+    assert len(script.read_text().splitlines()) < 60
+    p = _py(str(script), "--headless", "--set", "sim.T=5", "--set", "sim.gravity=0")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip()
+    out = tmp_path / "s.rrd"
+    p = _py(str(script), "--save", str(out), "--set", "sim.T=4")
+    assert p.returncode == 0, p.stderr
+    assert rrread.verify(out)[0] == 0
+
+
+def test_api_and_cli_give_identical_metrics():
+    sets = {"sim.T": 6.0, "disturbance.amplitude": 0.02, "sim.seed": 4}
+    res = api.run("compare", sets)[0]
+    args = sum((["--set", f"{k}={v}"] for k, v in sets.items()), [])
+    p = _py("-m", "scenarios", "run", "compare", *args, "--json", "--headless")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["metrics"] == json.loads(json.dumps(res.metrics))
+
+
+def test_api_runs_a_config_built_in_code_and_returns_arrays():
+    cfg = api.scenario("ideal", {"sim.T": 5.0, "sim.gravity": 0.0}).config
+    cases = {"d=0.5": api.scenario(cfg, {"channel.delay": 0.5}).config,
+             "d=1": api.scenario(cfg, {"channel.delay": 1.0}).config}
+    a, b = api.run(cases)
+    assert (a.label, b.label) == ("d=0.5", "d=1")
+    assert a.remote is b.remote  # one plant run
+    assert a.local.x1["proposed"].shape == (5000, 2)
+    e = a.remote.q - a.local.x1["proposed"]
+    assert float(np.sum(e * e) * 0.001) == pytest.approx(a.metrics["proposed"]["ise_q"])
+
+
+def test_plugin_runs_beside_the_built_ins_in_run_sweep_and_rerun(tmp_path):
+    sets = ["--set", "local.plugins=scenarios.plugin_smith", "--set",
+            "local.methods=proposed,smith", "--set", "sim.T=4"]
+    rrd = tmp_path / "p.rrd"
+    p = _py("-m", "scenarios", "run", "compare", *sets, "--json", "--save", str(rrd))
+    assert p.returncode == 0, p.stderr
+    metrics = json.loads(p.stdout)["metrics"]
+    assert metrics["smith"]["ise_q"] > 0 and metrics["proposed"]["ise_q"] > 0
+    assert "/local/smith/x1/a" in rrread.entity_paths(rrd)
+    out = tmp_path / "s.parquet"
+    for executor in ("local", "dask"):
+        p = _py("-m", "scenarios", "sweep", "compare", *sets, "--grid",
+                "channel.delay=0.5,1", "--workers", "2", "--executor", executor, "--out",
+                str(out / executor))
+        assert p.returncode == 0, p.stderr
+        rows = read_results(out / executor).to_pylist()
+        smith = sorted(r["ise_q"] for r in rows if r["method"] == "smith")
+        assert len(smith) == 2 and all(v > 0 for v in smith)
+
+
+def test_plugin_registry_guards_names():
+    from local.registry import register_observer
+
+    with pytest.raises(ValueError, match="built-in"):
+        register_observer("proposed", lambda cfg, model: None)
+    p = _py("-m", "scenarios", "run", "compare", "--set", "local.methods=proposed,smyth",
+            "--headless")
+    assert p.returncode == 2 and "unknown method 'smyth'" in p.stderr
+    p = _py("-m", "scenarios", "run", "compare", "--set", "local.plugins=no.such.module",
+            "--headless")
+    assert p.returncode == 2 and "cannot import 'no.such.module'" in p.stderr
