@@ -17,10 +17,12 @@ Rerun view (see :func:`register_observer` and docs/API.md).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from local.registry import register_observer, registered_observers
@@ -35,8 +37,8 @@ from scenarios.runner import (
 )
 
 __all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "add_viewer_args",
-           "register_observer", "registered_observers", "run", "scenario", "sweep",
-           "viewer_from_args"]
+           "register_observer", "registered_observers", "run", "scenario", "script_args",
+           "sweep", "viewer_from_args"]
 
 #: steps per chunk when someone is watching (0.1 s of sim time at 1 ms)
 LIVE_CHUNK = 100
@@ -213,8 +215,6 @@ def sweep(source: str | Config | Scenario, grid: dict[str, Iterable[Any]] | None
                  workers=workers, executor=executor, scheduler=scheduler,
                  progress=sw.Progress(sw.total_cases(tasks)) if progress else None)
     if csv:
-        from pathlib import Path
-
         sw.write_csv(store.path, Path(csv))
     return sw.read_results(store.path)
 
@@ -237,6 +237,31 @@ def add_viewer_args(parser: argparse.ArgumentParser) -> None:
                         help="port of the data stream the web viewer reads (--serve)")
     parser.add_argument("--realtime", action="store_true",
                         help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
+
+
+def script_args(doc: str) -> tuple[argparse.Namespace, dict[str, Any]]:
+    """A scenario script's command line: the viewer flags and ``--set KEY=VALUE``.
+
+    Returns the parsed arguments and the ``--set`` overrides as a dict.  Bad
+    input (an unknown key, a bad value, a missing file) then ends the script
+    with one line on stderr and exit status 2, as the command line does.
+    """
+    from scenarios.config import parse_set
+
+    sys.excepthook = _one_line_errors
+    p = argparse.ArgumentParser(description=doc.strip().splitlines()[0])
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set sim.gravity=0")
+    add_viewer_args(p)
+    args = p.parse_args()
+    return args, parse_set(args.overrides)
+
+
+def _one_line_errors(kind, exc, tb):
+    if issubclass(kind, ConfigError | FileNotFoundError):
+        print(f"{Path(sys.argv[0]).name}: error: {exc}", file=sys.stderr, flush=True)
+        os._exit(2)  # nothing has been written yet: bad input fails before any work
+    sys.__excepthook__(kind, exc, tb)
 
 
 def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:

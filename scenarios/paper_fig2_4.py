@@ -4,15 +4,10 @@
                                      [--set sim.gravity=0 ...]
 """
 
-import argparse
-
 from scenarios import api
-from scenarios.config import Config, parse_set
+from scenarios.config import Config
 
-p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-api.add_viewer_args(p)
-args = p.parse_args()
+args, overrides = api.script_args(__doc__)
 
 # Section 4: the two-link arm, q(0) = [0.1, 0.1], PD 30/10, the printed SMDO gains,
 # d = 2 s, Kp = 20, alpha = 0.4.  sim.gravity is what the paper writes (9.81).
@@ -21,7 +16,7 @@ paper = {"sim.T": 100.0, "controller.kp": 30.0, "controller.kd": 10.0,
          "smdo.lambda1": 0.3, "smdo.lambda2": 0.3, "smdo.lambda3": 0.3, "smdo.lambda4": 0.5,
          "smdo.lambda5": 0.5, "smdo.k": 0.1, "channel.delay": 2.0, "local.Kp": 20.0,
          "local.alpha": 0.4, "local.methods": ["proposed"]}
-sc = api.scenario(cfg, {**paper, **parse_set(args.overrides)}, name="paper_fig2_4")
+sc = api.scenario(cfg, {**paper, **overrides}, name="paper_fig2_4")
 
 res = api.run(sc, viewer=api.viewer_from_args(args, sc.name))[0]
 m, s = res.metrics["proposed"], res.metrics["smdo"]

@@ -4,21 +4,14 @@
                                      [--set sim.gravity=0 ...]
 """
 
-import argparse
-
 from scenarios import api
-from scenarios.config import parse_set
 from scenarios.report import e2_rms
 
-p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-api.add_viewer_args(p)
-args = p.parse_args()
-extra = parse_set(args.overrides)
+args, overrides = api.script_args(__doc__)
 
 # The three situations of Section 4, each the ideal run (d = 2 s, Kp = 20) with one change:
 # a uniform disturbance of +-0.02 N m, or the nominal model m_a 0.5, m_b 0.3, l 0.4.
-ideal = api.scenario("ideal", {"local.methods": ["proposed"], **extra}).config
+ideal = api.scenario("ideal", {"local.methods": ["proposed"], **overrides}).config
 situations = {
     "ideal": ideal,
     "disturbance": api.scenario(ideal, {"disturbance.amplitude": 0.02}).config,

@@ -4,18 +4,12 @@
                                    [--set sim.gravity=0 ...]
 """
 
-import argparse
-
 from scenarios import api
-from scenarios.config import parse_set
 
-p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-api.add_viewer_args(p)
-args = p.parse_args()
+args, overrides = api.script_args(__doc__)
 
 # The ideal run (Kp = 20) at three delays; the plant is simulated once for all three.
-base = api.scenario("ideal", {"local.methods": ["proposed"], **parse_set(args.overrides)})
+base = api.scenario("ideal", {"local.methods": ["proposed"], **overrides})
 delays = {f"d={d:g}": api.scenario(base, {"channel.delay": d}).config for d in (1.0, 2.0, 3.0)}
 
 for res in api.run(delays, viewer=api.viewer_from_args(args, "paper_fig8"), name="paper_fig8"):

@@ -4,22 +4,16 @@
                                    [--set sim.gravity=0 ...]
 """
 
-import argparse
-
 from scenarios import api
-from scenarios.config import parse_set
 
 PAPER = {"proposed": 0.2655, "no_torque": 0.6250, "hgp": 0.3099}  # Table 1
 
-p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-api.add_viewer_args(p)
-args = p.parse_args()
+args, overrides = api.script_args(__doc__)
 
 # d = 1 s and Kp = 1 for all three methods; the high-gain predictor's theta is ours (0.3).
 sc = api.scenario("compare", {"channel.delay": 1.0, "local.Kp": 1.0,
                               "local.methods": ["proposed", "no_torque", "hgp"],
-                              **parse_set(args.overrides)}, name="paper_fig9")
+                              **overrides}, name="paper_fig9")
 res = api.run(sc, viewer=api.viewer_from_args(args, sc.name))[0]
 
 hgp = res.metrics["hgp"]["ise_q"]

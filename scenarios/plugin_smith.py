@@ -10,13 +10,10 @@ methods, in the metrics, the Rerun view and sweeps, with no change to telerecon.
         --set local.methods=proposed,smith
 """
 
-import argparse
-
 import numpy as np
 
 from local import ObserverChunk
 from scenarios import api
-from scenarios.config import parse_set
 
 
 class OpenLoopModel:
@@ -42,12 +39,9 @@ api.register_observer("smith", OpenLoopModel)
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    api.add_viewer_args(p)
-    args = p.parse_args()
+    args, overrides = api.script_args(__doc__)
     sc = api.scenario("compare", {"sim.gravity": 0.0, "local.methods": ["proposed", "smith"],
-                                  **parse_set(args.overrides)}, name="plugin_smith")
+                                  **overrides}, name="plugin_smith")
     res = api.run(sc, viewer=api.viewer_from_args(args, sc.name))[0]
     for m in ("proposed", "smith"):
         met = res.metrics[m]

@@ -33,6 +33,14 @@ def test_every_scenario_script_runs_headless(script, tmp_path):
     assert rrread.verify(out)[0] == 0
 
 
+def test_a_script_reports_bad_input_in_one_line():
+    p = _py(str(SCRIPTS[0]), "--headless", "--set", "channel.dealy=1")
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines() == [
+        f"{SCRIPTS[0].name}: error: unknown config key 'channel.dealy'; "
+        "did you mean 'channel.delay'?"]
+
+
 def test_api_and_cli_give_identical_metrics():
     sets = {"sim.T": 6.0, "disturbance.amplitude": 0.02, "sim.seed": 4}
     res = api.run("compare", sets)[0]
