@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 from numba import njit
@@ -69,6 +70,20 @@ def sim_time(t: np.ndarray) -> rr.TimeColumn:
     """
     ns = np.round(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
     return rr.TimeColumn("sim_time", duration=ns.astype("timedelta64[ns]"))
+
+
+def _strips(pts: np.ndarray) -> pa.Array:
+    """(N, k, 3) points as N line strips, built as Arrow directly.
+
+    Rerun's own conversion walks the strips in Python, which costs more than
+    the kinematics that made them.
+    """
+    n, k = pts.shape[:2]
+    typ = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+    flat = pa.array(np.ascontiguousarray(pts, dtype=np.float32).reshape(-1), pa.float32())
+    inner = pa.FixedSizeListArray.from_arrays(flat, type=typ.value_type)
+    offsets = pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, inner, type=typ)
 
 
 @njit(cache=True)
@@ -210,8 +225,7 @@ class RerunLogger:
         n, nb = pts.shape[:2]
         idx = [sim_time(t)]
         rr.send_columns(path, indexes=idx, columns=rr.LineStrips3D.columns(
-            strips=pts.astype(np.float32)).partition(np.ones(n, dtype=np.int64)),
-            recording=self.rec)
+            strips=_strips(pts)).partition(np.ones(n, dtype=np.int64)), recording=self.rec)
         rr.send_columns(f"{path}/joints", indexes=idx, columns=rr.Points3D.columns(
             positions=pts.reshape(-1, 3)).partition(np.full(n, nb)), recording=self.rec)
 
