@@ -20,7 +20,6 @@ from __future__ import annotations
 import datetime as dt
 import itertools
 import json
-import math
 import os
 import platform
 import time
@@ -795,14 +794,3 @@ def _theorem2_text(fair: list[dict[str, Any]]) -> str:
                          "observer's ISE as a share of the ISE without torque estimation is "
                          + "; ".join(pairs) + ". At Table 1's Kp = 1 the gap is much larger.")
     return "\n".join(lines) + "\n"
-
-
-def check(numbers: dict[str, Any]) -> None:
-    """Sanity: every run quoted has metrics for its methods (no NaN)."""
-    for name, r in numbers["runs"].items():
-        for m, met in r["metrics"].items():
-            if m in ("smdo", "link"):
-                continue
-            v = met["ise_q"]
-            if v is not None and not math.isfinite(v):
-                raise AssertionError(f"{name}/{m}: non-finite ISE")

@@ -60,11 +60,6 @@ class Sink:
         self._tmp: Path | None = None
         self.url: str | None = None
 
-    @property
-    def live(self) -> bool:
-        """Whether somebody may be watching while the run goes (stream in small chunks)."""
-        return self.spawn or self.serve or self.connect is not None
-
     def open(self, bp: rrb.Blueprint) -> rr.RecordingStream:
         rec = rr.RecordingStream(APP_ID, recording_id=f"{self.name}-{uuid.uuid4().hex[:8]}")
         if self.save:
