@@ -51,10 +51,11 @@ Discretisation (our choice; the paper gives none).  Every delayed quantity
 once at the start of each step and held over it, and the state is advanced by
 classic RK4 with that held input.  This is the zero-order-hold counterpart of
 the plant's RK4 step, so with d = 0, a perfect model and the true torque the
-observer reproduces the plant to rounding.  The window integral is a running
-sum over a ring buffer (add the newest term, drop the one that leaves the
-window), left rectangle rule: ``S_i = dt * sum_{j=i-D}^{i-1} g_j``.  The cost of
-a step does not depend on d.
+observer reproduces the plant to rounding.  The window integral is a
+difference of prefix sums kept in a ring buffer, left rectangle rule:
+``S_i = dt * sum_{j=i-A}^{i-1} g_j = P_i - P_{i-A}`` with A the age of the
+sample in use (D on a constant link).  The cost of a step does not depend on
+d, and the window follows a delay that varies.
 
 Before the first sample arrives (``valid`` False) r_d = 0, etahat_d = 0 and
 e = 0: the observer runs open loop on its model.
