@@ -201,3 +201,19 @@ def test_forward_packet_link_delivers_commands_late_and_lossy():
     held = np.all(q_ref[1:] == q_ref[:-1], axis=1).mean()
     assert held > 0.2  # 30 % of the commands lost, in bursts: the remote holds the last one
     assert not res.metrics["twin"]["diverged"]
+
+
+@pytest.mark.parametrize("chunk", [1, 777])
+def test_packet_link_runs_are_the_same_in_any_chunking(chunk):
+    from scenarios.config import load_scenario
+    from scenarios.runner import run_scenario
+
+    sc = load_scenario("compare", {"sim.T": 3.0, "sim.gravity": 0.0, "channel.jitter": 0.05,
+                                   "channel.loss": 0.3, "channel.loss_burst": 4.0,
+                                   "channel.duplicate": 0.1, "channel.rate": 200.0,
+                                   "local.methods": ["proposed", "twin"]})
+    one, many = run_scenario(sc)[0], run_scenario(sc, chunk=chunk)[0]
+    for m in ("proposed", "twin"):
+        np.testing.assert_array_equal(one.local.x1[m], many.local.x1[m])
+    np.testing.assert_array_equal(one.local.age, many.local.age)
+    assert one.metrics == many.metrics

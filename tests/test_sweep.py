@@ -169,3 +169,22 @@ def test_dask_without_the_extra_is_a_clear_error(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 2
     assert "pip install -e '.[dask]'" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_ctrl_c_stops_cleanly_and_leaves_readable_results(tmp_path):
+    out = tmp_path / "res.parquet"
+    args = [sys.executable, "-m", "scenarios", "sweep", "compare", "--seeds", "8", "--set",
+            "sim.T=20", "--set", "disturbance.amplitude=0.02", "--workers", "1", "--out",
+            str(out), "--csv", str(tmp_path / "res.csv")]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(out.glob("part-*.parquet"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "run the same command again" in err
+    assert "Traceback" not in err
+    rows = sw.read_results(out).to_pylist()  # readable
+    assert 0 < len(rows) < 8 * 3
+    assert (tmp_path / "res.csv").read_text().count("\n") == len(rows) + 1
