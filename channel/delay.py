@@ -42,6 +42,11 @@ class ConstantDelay:
         self._in_flight: dict[str, np.ndarray] | None = None
         self._sent = 0  # samples sent so far
 
+    @property
+    def sent(self) -> int:
+        """Samples sent so far."""
+        return self._sent
+
     def step(self, samples: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Send a chunk of samples; return what arrives over the same steps.
 

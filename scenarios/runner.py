@@ -38,10 +38,8 @@ from robot import (
     scale_masses,
     two_link_spec,
 )
-from scenarios.config import Config, ConfigError, Scenario
+from scenarios.config import Config, ConfigError, NominalConfig, Scenario
 from scenarios.metrics import method_metrics, smdo_metrics
-
-_TWO_LINK_DEFAULTS = {"m_a": 1.0, "m_b": 0.5, "l_a": 0.5, "l_b": 0.5}
 
 
 def build_nominal(cfg: Config) -> Dynamics:
@@ -55,7 +53,9 @@ def build_nominal(cfg: Config) -> Dynamics:
     n = cfg.nominal
     spec = load_spec(cfg.robot.mjcf)
     two = is_two_link(spec)
-    if not two and any(getattr(n, k) != v for k, v in _TWO_LINK_DEFAULTS.items()):
+    defaults = NominalConfig()
+    if not two and any(getattr(n, k) != getattr(defaults, k) for k in ("m_a", "m_b", "l_a",
+                                                                        "l_b")):
         raise ConfigError("nominal.m_a, m_b, l_a, l_b describe the two-link arm; for "
                           f"{cfg.robot.mjcf} use nominal.mass_scale or nominal.body_mass_scale")
     if n.backend == "analytic":
@@ -235,7 +235,7 @@ class LocalPipeline:
         dt = self.cfg.sim.dt
         if isinstance(self.channel, PacketChannel):
             return self.channel.stats.to_dict(dt)
-        sent = self.channel._sent
+        sent = self.channel.sent
         D = self.channel.steps
         return {"sent": sent, "delivered": max(0, sent - D), "lost": 0,
                 "in_flight": min(sent, D), "duplicated": 0,
