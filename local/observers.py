@@ -305,7 +305,7 @@ class Cascade:
         self.pd, self.reference = pd, reference
         kwargs = {k: v for k, v in kwargs.items() if k != "Kp"}
         self.stages = [Observer("twin", model, Di, dt, x0, xd0, Kp=twin_Kp, pd=pd,
-                                reference=_Shifted(reference, lag * dt), **kwargs)
+                                reference=reference, reference_lag=lag * dt, **kwargs)
                        for Di, lag in zip(self.delays, self.lags, strict=True)]
         self._k = 0
 
@@ -351,16 +351,6 @@ class Cascade:
         return out
 
 
-class _Shifted:
-    """A reference seen ``lag`` seconds late (held at its start before t = lag)."""
-
-    def __init__(self, reference, lag: float) -> None:
-        self.reference, self.lag = reference, lag
-
-    def __call__(self, t: np.ndarray):
-        return self.reference(np.maximum(np.asarray(t) - self.lag, 0.0))
-
-
 @dataclass
 class ObserverChunk:
     """Output of :meth:`Observer.step` for N samples."""
@@ -385,6 +375,9 @@ class Observer:
         The oldest sample the observer will use (default D); its history holds
         that many steps.  On a link whose delay varies, older samples are held
         out and the observer runs on its model until a fresher one arrives.
+    reference_lag : float, optional
+        The twin models the commanded reference seen this many seconds late
+        (a cascade stage whose present lags the real one); default 0.
     dt : float
         Step (s).
     x0, xd0 : array_like
@@ -403,7 +396,7 @@ class Observer:
                  Kp: float, alpha: float, k: float, theta: float = 1.0, c1: float = 2.0,
                  c2: float = 1.0, torque_input: str = "eta",
                  pd: tuple[float, float] = (0.0, 0.0), reference=None,
-                 max_age_steps: int | None = None) -> None:
+                 max_age_steps: int | None = None, reference_lag: float = 0.0) -> None:
         if method not in KINDS:
             raise ValueError(f"unknown observer {method!r}")
         if method == "twin" and reference is None:
@@ -419,6 +412,7 @@ class Observer:
             ("local.hgp_c1", c1), ("local.hgp_c2", c2), ("controller.kp", pd[0]),
             ("controller.kd", pd[1]))])
         self.reference = reference
+        self.reference_lag = float(reference_lag)
         n = model.n
         self.x1 = np.array(x0, dtype=float)
         self.x2 = np.array(xd0, dtype=float)
@@ -459,8 +453,9 @@ class Observer:
         if self.reference is not None:
             # what the local side commanded: its own record, not a remote sample
             t = (self.status[0] + np.arange(N)) * self.dt
-            qr, qdr = self.reference(t)
-            qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt, 0.0))
+            # a cascade stage's present lags the real one: it sees the reference late
+            qr, qdr = self.reference(np.maximum(t - self.reference_lag, 0.0))
+            qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt - self.reference_lag, 0.0))
         else:
             qr = qdr = qr_d = qdr_d = np.zeros((0, n))
         self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), age, c(received["q"]),
