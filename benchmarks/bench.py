@@ -31,11 +31,8 @@ import time
 import mujoco
 import numpy as np
 
-from local import Observer
-from remote import PaperReference, Plant
-from robot import compile_model, load_spec
-from scenarios.config import Config, apply_overrides, load_scenario
-from scenarios.runner import (
+from telerecon.config import Config, apply_overrides, load_scenario
+from telerecon.engine import (
     Case,
     _step_observers,
     build_nominal,
@@ -43,6 +40,9 @@ from scenarios.runner import (
     sent_reference,
     simulate_remote,
 )
+from telerecon.local import Observer
+from telerecon.remote import PaperReference, Plant
+from telerecon.robot import compile_model, load_spec
 
 
 def best(fn, repeat: int) -> float:
@@ -147,8 +147,8 @@ def slope(x, y) -> tuple[float, float]:
 
 def numba_cold_and_warm() -> tuple[float, float]:
     code = ("import time; t=time.perf_counter(); "
-            "from scenarios.config import load_scenario; "
-            "from scenarios.runner import run_scenario; "
+            "from telerecon.config import load_scenario; "
+            "from telerecon.engine import run_scenario; "
             "run_scenario(load_scenario('compare', {'sim.T': 0.01, 'channel.delay': 0.0})); "
             "print(time.perf_counter()-t)")
     with tempfile.TemporaryDirectory() as cache:

@@ -14,9 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenarios import api
-from scenarios.config import load_scenario
-from scenarios.runner import run_cases, scenario_cases
+from telerecon import api
+from telerecon.config import load_scenario
+from telerecon.engine import run_cases, scenario_cases
 
 
 def run_plain(cases) -> float:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 def run(workers: int, sets: list[str], out: Path) -> tuple[float, float]:
     """(wall time of the command, time of its sweep phase as the command reports it)."""
-    cmd = [sys.executable, "-m", "scenarios", "sweep", "delay_sweep", "--workers", str(workers),
+    cmd = [sys.executable, "-m", "telerecon", "sweep", "delay_sweep", "--workers", str(workers),
            "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]

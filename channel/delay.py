@@ -47,6 +47,13 @@ class ConstantDelay:
         """Samples sent so far."""
         return self._sent
 
+    def link_stats(self, dt: float) -> dict:
+        """``metrics.link``: what the link did so far (nothing is lost on this link)."""
+        sent, D = self._sent, self.steps
+        return {"sent": sent, "delivered": max(0, sent - D), "lost": 0,
+                "in_flight": min(sent, D), "duplicated": 0,
+                "reordered": 0, "max_age_s": round(D * dt, 9) if sent > D else 0.0}
+
     def step(self, samples: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Send a chunk of samples; return what arrives over the same steps.
 

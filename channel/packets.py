@@ -62,12 +62,19 @@ class LinkModel:
     loss_burst: float = 1.0  #: mean burst length in packets (1 = Bernoulli)
     reorder: bool = True  #: may a packet overtake an earlier-sent one?
     duplicate: float = 0.0  #: probability that a packet is sent twice
-    period: int = 1  #: steps between packets
+    #: steps between packets; 0 = one per step with no rate given (the exact constant link)
+    period: int = 0
 
     @property
     def faultless_constant(self) -> bool:
+        """A constant delay, no faults, no rate: what :class:`ConstantDelay` implements."""
         return (self.amplitude == 0 and self.jitter == 0 and self.loss == 0
-                and self.duplicate == 0 and self.period == 1)
+                and self.duplicate == 0 and self.period == 0)
+
+    def default_max_age(self, dt: float) -> int:
+        """Oldest usable sample (steps) when none is set: twice the worst nominal delay + 1 s."""
+        worst = self.delay + abs(self.amplitude) + 5 * self.jitter
+        return int(math.ceil((2 * worst + 1.0) / dt))
 
 
 @dataclass
@@ -126,6 +133,10 @@ class PacketChannel:
         self._store_base = 0
         self.arrivals: list[tuple[int, int]] = []  # (send, arrival) of every delivered copy
         self._record = False
+
+    def link_stats(self, dt: float) -> dict:
+        """``metrics.link``: what the link did so far."""
+        return self.stats.to_dict(dt)
 
     def record(self) -> PacketChannel:
         """Keep every (send, arrival) pair in ``arrivals`` (for tests)."""
@@ -189,7 +200,7 @@ class PacketChannel:
                        for key, v in samples.items()}
         self._store_base = keep_from
 
-        sends = steps[(steps % self.m.period) == 0]
+        sends = steps[(steps % max(self.m.period, 1)) == 0]
         s_new, a_new = self._draw(sends)
         pend = _Pending(np.concatenate([self._pending.arrival, a_new]),
                         np.concatenate([self._pending.send, s_new]))
@@ -233,19 +244,3 @@ class PacketChannel:
             self.stats.max_age_steps = max(self.stats.max_age_steps, int(age[valid].max()))
         self._k += n
         return out
-
-
-def link_model(channel_cfg, dt: float) -> LinkModel:
-    """The :class:`LinkModel` of a ``[channel]`` config."""
-    c = channel_cfg
-    period = 1 if c.rate <= 0 else max(1, round(1.0 / (c.rate * dt)))
-    return LinkModel(delay=c.delay, amplitude=c.delay_amplitude, frequency=c.delay_frequency,
-                     jitter=c.jitter, loss=c.loss, loss_burst=c.loss_burst, reorder=c.reorder,
-                     duplicate=c.duplicate, period=period)
-
-
-def default_max_age(channel_cfg, dt: float) -> int:
-    """Oldest usable sample when ``local.max_age`` is 0: twice the worst nominal delay + 1 s."""
-    c = channel_cfg
-    worst = c.delay + abs(c.delay_amplitude) + 5 * c.jitter
-    return int(math.ceil((2 * worst + 1.0) / dt))

@@ -74,7 +74,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
+from telerecon.robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
 
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}

@@ -10,7 +10,7 @@ int steps, ``q``, ``qd``, ``eta_hat``, ``tau_hat`` (N, n); the result holds the
 estimates ``x1`` and ``x2`` (N, n).  The factory gets the scenario's config and
 the nominal model (a :class:`robot.Dynamics`)::
 
-    from local.registry import register_observer
+    from telerecon.local.registry import register_observer
 
     @register_observer("smith")
     def make(cfg, model):
@@ -26,7 +26,12 @@ import importlib
 from collections.abc import Callable
 from typing import Any
 
-BUILT_IN = ("proposed", "no_torque", "hgp", "cascade", "twin")
+#: the paper's methods (eq. 16, its baseline without torque estimation, the high-gain
+#: predictor), which presets run by default
+PAPER = ("proposed", "no_torque", "hgp")
+#: every built-in method: the one list of names the config, the report, the logging and
+#: the tests read
+BUILT_IN = (*PAPER, "cascade", "twin")
 
 Factory = Callable[[Any, Any], Any]
 _REGISTRY: dict[str, Factory] = {}
@@ -51,6 +56,11 @@ def register_observer(name: str, factory: Factory | None = None):
 def registered_observers() -> dict[str, Factory]:
     """Every plug-in registered so far, by name."""
     return dict(_REGISTRY)
+
+
+def methods() -> tuple[str, ...]:
+    """Every method name ``local.methods`` accepts now: the built-ins, then the plug-ins."""
+    return (*BUILT_IN, *_REGISTRY)
 
 
 def factory(name: str) -> Factory | None:

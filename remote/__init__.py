@@ -1,7 +1,48 @@
-"""The remote side: the MuJoCo plant under PD control and the torque estimator."""
+"""The remote side: the MuJoCo plant under a PD law, the references, and the torque estimator.
 
-from remote.plant import LaggedReference, PaperReference, Plant, PlantChunk, SinesReference
-from remote.smdo import SMDO, SmdoChunk
+``plant`` (MuJoCo under a zero-order-hold PD law with a seeded disturbance),
+``reference`` (what the local side commands), ``smdo`` (the super-twisting
+torque observer) and ``pipeline`` (the remote side assembled from a
+scenario).  Names load on first use.
+"""
 
-__all__ = ["SMDO", "LaggedReference", "PaperReference", "Plant", "PlantChunk", "SinesReference",
-           "SmdoChunk"]
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from telerecon._lazy import lazy_names
+
+_NAMES = {
+    "LaggedReference": "telerecon.remote.reference",
+    "PaperReference": "telerecon.remote.reference",
+    "Plant": "telerecon.remote.plant",
+    "PlantChunk": "telerecon.remote.plant",
+    "Reference": "telerecon.remote.reference",
+    "RemoteChunk": "telerecon.remote.pipeline",
+    "RemotePipeline": "telerecon.remote.pipeline",
+    "SMDO": "telerecon.remote.smdo",
+    "SinesReference": "telerecon.remote.reference",
+    "SmdoChunk": "telerecon.remote.smdo",
+    "commanded_reference": "telerecon.remote.pipeline",
+    "sent_reference": "telerecon.remote.pipeline",
+}
+__all__ = ["LaggedReference", "PaperReference", "Plant", "PlantChunk", "Reference", "RemoteChunk",
+           "RemotePipeline", "SMDO", "SinesReference", "SmdoChunk",
+           "commanded_reference", "sent_reference"]
+__getattr__ = lazy_names(__name__, _NAMES)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.remote.pipeline import (
+        RemoteChunk,
+        RemotePipeline,
+        commanded_reference,
+        sent_reference,
+    )
+    from telerecon.remote.plant import Plant, PlantChunk
+    from telerecon.remote.reference import (
+        LaggedReference,
+        PaperReference,
+        Reference,
+        SinesReference,
+    )
+    from telerecon.remote.smdo import SMDO, SmdoChunk

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from robot.dynamics import Dynamics, per_joint
+from telerecon.robot.dynamics import Dynamics, per_joint
 
 
 @njit(cache=True)

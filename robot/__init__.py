@@ -1,7 +1,7 @@
 """The robot model shared by the remote and the local side."""
 
-from robot.dynamics import Dynamics, MujocoModel, TwoLinkModel, per_joint
-from robot.mjcf import (
+from telerecon.robot.dynamics import Dynamics, MujocoModel, TwoLinkModel, per_joint
+from telerecon.robot.mjcf import (
     compile_model,
     is_two_link,
     load_spec,

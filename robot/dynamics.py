@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 from numba import carray, njit
 
-from robot.mjc import address, call2, call3, f64_pointer
+from telerecon.robot.mjc import address, call2, call3, f64_pointer
 
 
 def per_joint(value, n: int, name: str = "gain") -> np.ndarray:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import mujoco
 
-from assets import asset_path
+from telerecon.assets import asset_path
 
 
 def resolve_mjcf(name: str) -> Path:

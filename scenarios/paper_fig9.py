@@ -1,26 +1,29 @@
 """Fig. 9 and Table 1 of Shen & Jin (2024): three methods at d = 1 s, Kp = 1.
 
-    python scenarios/paper_fig9.py [--spawn | --save FILE.rrd | --serve | --headless]
-                                   [--set sim.gravity=0 ...]
+    python -m telerecon.scenarios.paper_fig9 [--spawn | --save FILE.rrd | --serve | --headless]
+                                             [--set sim.gravity=0 ...]
 """
 
-from scenarios import api
+import telerecon as tr
 
-PAPER = {"proposed": 0.2655, "no_torque": 0.6250, "hgp": 0.3099}  # Table 1
+TABLE1 = {"proposed": 0.2655, "no_torque": 0.6250, "hgp": 0.3099}  # the paper's ISE
 
-args, overrides = api.script_args(__doc__)
 
-# d = 1 s and Kp = 1 for all three methods; the high-gain predictor's theta is ours (0.3).
-sc = api.scenario("compare", {"channel.delay": 1.0, "local.Kp": 1.0,
-                              "local.methods": ["proposed", "no_torque", "hgp"],
-                              **overrides}, name="paper_fig9")
-res = api.run(sc, viewer=api.viewer_from_args(args, sc.name))[0]
+def main() -> None:
+    args, overrides = tr.script_args(__doc__)
+    # d = 1 s and Kp = 1 for all three methods; the high-gain predictor's theta is ours (0.3).
+    sc = tr.scenario("compare", {"channel.delay": 1.0, "local.Kp": 1.0,
+                                 "local.methods": list(TABLE1), **overrides}, name="paper_fig9")
+    res = tr.run(sc, viewer=tr.viewer_from_args(args, sc.name))[0]
+    hgp = res.metrics["hgp"]["ise_q"]
+    print(f"{'method':<10} {'paper ISE':>10} {'ours':>10} {'% of hgp':>9}")
+    for name, paper in TABLE1.items():
+        m = res.metrics[name]
+        ours = "diverged" if m["diverged"] else f"{m['ise_q']:.4f}"
+        pct = f"{100 * m['ise_q'] / hgp:.0f} %" if hgp and m["ise_q"] is not None else "-"
+        print(f"{name:<10} {paper:>10.4f} {ours:>10} {pct:>9}")
+    print(f"(g = {res.config.sim.gravity:g}; the paper's figures are closer to g = 0)")
 
-hgp = res.metrics["hgp"]["ise_q"]
-print(f"{'method':<10} {'paper ISE':>10} {'ours':>10} {'% of hgp':>9}")
-for name, paper in PAPER.items():
-    m = res.metrics[name]
-    ours = "diverged" if m["diverged"] else f"{m['ise_q']:.4f}"
-    pct = f"{100 * m['ise_q'] / hgp:.0f} %" if hgp and m["ise_q"] is not None else "-"
-    print(f"{name:<10} {paper:>10.4f} {ours:>10} {pct:>9}")
-print(f"(g = {res.config.sim.gravity:g}; the paper's figures are closer to g = 0)")
+
+if __name__ == "__main__":
+    main()

@@ -5,15 +5,15 @@ initial state, driven by the torque estimate as it arrives, and never look at
 the delayed measurements.  Registered as "smith", it runs beside the built-in
 methods, in the metrics, the Rerun view and sweeps, with no change to telerecon.
 
-    python scenarios/plugin_smith.py [--spawn | --save FILE.rrd | --headless] [--set ...]
-    telerecon run compare --set local.plugins=scenarios.plugin_smith \
+    python -m telerecon.scenarios.plugin_smith [--spawn | --save FILE.rrd | --headless] [--set ...]
+    telerecon run compare --set local.plugins=telerecon.scenarios.plugin_smith \
         --set local.methods=proposed,smith
 """
 
 import numpy as np
 
-from local import ObserverChunk
-from scenarios import api
+import telerecon as tr
+from telerecon.local import ObserverChunk
 
 
 class OpenLoopModel:
@@ -35,14 +35,14 @@ class OpenLoopModel:
         return ObserverChunk(x1=x1, x2=x2)
 
 
-api.register_observer("smith", OpenLoopModel)
+tr.register_observer("smith", OpenLoopModel)
 
 
 def main() -> None:
-    args, overrides = api.script_args(__doc__)
-    sc = api.scenario("compare", {"sim.gravity": 0.0, "local.methods": ["proposed", "smith"],
+    args, overrides = tr.script_args(__doc__)
+    sc = tr.scenario("compare", {"sim.gravity": 0.0, "local.methods": ["proposed", "smith"],
                                   **overrides}, name="plugin_smith")
-    res = api.run(sc, viewer=api.viewer_from_args(args, sc.name))[0]
+    res = tr.run(sc, viewer=tr.viewer_from_args(args, sc.name))[0]
     for m in ("proposed", "smith"):
         met = res.metrics[m]
         print(f"{m:<9} " + (f"diverged at t = {met['diverged_at']:.2f} s" if met["diverged"]

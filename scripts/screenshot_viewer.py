@@ -33,7 +33,7 @@ def main() -> int:
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
-    cmd = [sys.executable, "-m", "scenarios", "run", args.scenario, "--serve"]
+    cmd = [sys.executable, "-m", "telerecon", "run", args.scenario, "--serve"]
     for o in args.overrides:
         cmd += ["--set", o]
     server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from scenarios.config import Config, apply_overrides
+from telerecon.config import Config, apply_overrides
 
 
 @pytest.fixture

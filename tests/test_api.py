@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scenarios import api, rrread
-from scenarios.sweep import read_results
+from telerecon import api, rrread
+from telerecon.sweeps import read_results
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted((ROOT / "scenarios").glob("paper_*.py")) + [ROOT / "scenarios" /
@@ -45,7 +45,7 @@ def test_api_and_cli_give_identical_metrics():
     sets = {"sim.T": 6.0, "disturbance.amplitude": 0.02, "sim.seed": 4}
     res = api.run("compare", sets)[0]
     args = sum((["--set", f"{k}={v}"] for k, v in sets.items()), [])
-    p = _py("-m", "scenarios", "run", "compare", *args, "--json", "--headless")
+    p = _py("-m", "telerecon", "run", "compare", *args, "--json", "--headless")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["metrics"] == json.loads(json.dumps(res.metrics))
 
@@ -63,17 +63,17 @@ def test_api_runs_a_config_built_in_code_and_returns_arrays():
 
 
 def test_plugin_runs_beside_the_built_ins_in_run_sweep_and_rerun(tmp_path):
-    sets = ["--set", "local.plugins=scenarios.plugin_smith", "--set",
+    sets = ["--set", "local.plugins=telerecon.scenarios.plugin_smith", "--set",
             "local.methods=proposed,smith", "--set", "sim.T=4"]
     rrd = tmp_path / "p.rrd"
-    p = _py("-m", "scenarios", "run", "compare", *sets, "--json", "--save", str(rrd))
+    p = _py("-m", "telerecon", "run", "compare", *sets, "--json", "--save", str(rrd))
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)["metrics"]
     assert metrics["smith"]["ise_q"] > 0 and metrics["proposed"]["ise_q"] > 0
     assert "/local/smith/x1/a" in rrread.entity_paths(rrd)
     out = tmp_path / "s.parquet"
     for executor in ("local", "dask"):
-        p = _py("-m", "scenarios", "sweep", "compare", *sets, "--grid",
+        p = _py("-m", "telerecon", "sweep", "compare", *sets, "--grid",
                 "channel.delay=0.5,1", "--workers", "2", "--executor", executor, "--out",
                 str(out / executor))
         assert p.returncode == 0, p.stderr
@@ -83,13 +83,13 @@ def test_plugin_runs_beside_the_built_ins_in_run_sweep_and_rerun(tmp_path):
 
 
 def test_plugin_registry_guards_names():
-    from local.registry import register_observer
+    from telerecon.local.registry import register_observer
 
     with pytest.raises(ValueError, match="built-in"):
         register_observer("proposed", lambda cfg, model: None)
-    p = _py("-m", "scenarios", "run", "compare", "--set", "local.methods=proposed,smyth",
+    p = _py("-m", "telerecon", "run", "compare", "--set", "local.methods=proposed,smyth",
             "--headless")
     assert p.returncode == 2 and "unknown method 'smyth'" in p.stderr
-    p = _py("-m", "scenarios", "run", "compare", "--set", "local.plugins=no.such.module",
+    p = _py("-m", "telerecon", "run", "compare", "--set", "local.plugins=no.such.module",
             "--headless")
     assert p.returncode == 2 and "cannot import 'no.such.module'" in p.stderr

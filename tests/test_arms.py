@@ -8,10 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot import compile_model, load_spec, scale_masses
-from scenarios import rrread
-from scenarios.config import load_scenario
-from scenarios.runner import build_nominal, run_scenario
+from telerecon import rrread
+from telerecon.config import load_scenario
+from telerecon.engine import run_scenario
+from telerecon.robot import compile_model, load_spec, scale_masses
+from telerecon.robot.nominal import build_nominal
 
 METHODS = ["proposed", "no_torque", "hgp", "cascade", "twin"]
 
@@ -72,7 +73,7 @@ omega = [0.5, 0.4]\nphase = [0.0, 0.0]\n[smdo]\nlambda1 = 10.0\nlambda2 = 10.0
 lambda3 = 300.0\nlambda4 = 50.0\n[channel]\ndelay = 0.5\n[nominal]\nbackend = "mujoco"
 mass_scale = 0.9\n[local]\nmethods = ["twin", "proposed"]\n""")
     out = tmp_path / "slider.rrd"
-    p = subprocess.run([sys.executable, "-m", "scenarios", "run", str(toml), "--json", "--save",
+    p = subprocess.run([sys.executable, "-m", "telerecon", "run", str(toml), "--json", "--save",
                         str(out)], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     data = json.loads(p.stdout)
@@ -83,7 +84,7 @@ mass_scale = 0.9\n[local]\nmethods = ["twin", "proposed"]\n""")
 
 def test_arm_drawn_from_mujoco_body_poses(tmp_path):
     out = tmp_path / "arm7.rrd"
-    p = subprocess.run([sys.executable, "-m", "scenarios", "run", "arm7_hard", "--set",
+    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "arm7_hard", "--set",
                         "sim.T=3", "--set", "log.every=50", "--set", "local.methods=twin",
                         "--json", "--save", str(out)], capture_output=True, text=True,
                        timeout=600)
@@ -116,7 +117,7 @@ def test_arm_drawn_from_mujoco_body_poses(tmp_path):
       "--set", "sim.q0=[0,0,0]", "--set", "sim.qd0=[0,0,0]"], "the reference commands 2 joints"),
 ])
 def test_arm_mismatches_are_one_line_errors(args, message):
-    p = subprocess.run([sys.executable, "-m", "scenarios", "run", *args, "--headless"],
+    p = subprocess.run([sys.executable, "-m", "telerecon", "run", *args, "--headless"],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 2, p.stderr
     assert message in p.stderr and "Traceback" not in p.stderr

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from scenarios.config import Config, apply_overrides, load_scenario
-from scenarios.runner import RemoteChunk, observe, simulate_remote
+from telerecon.config import Config, apply_overrides, load_scenario
+from telerecon.engine import RemoteChunk, observe, simulate_remote
 
 ALL = ["proposed", "no_torque", "hgp", "cascade", "twin"]
 
@@ -65,8 +65,8 @@ def test_one_stage_predicted_cascade_is_the_twin(hard_short):
 
 
 def test_cascade_splits_the_delay(hard_short):
-    from local import Cascade
-    from scenarios.runner import build_nominal
+    from telerecon.local import Cascade
+    from telerecon.robot.nominal import build_nominal
 
     cfg, _ = hard_short
     c = Cascade(3, "proposed", build_nominal(cfg), 1000, 0.001, [0, 0], [0, 0], Kp=1.0,
@@ -92,7 +92,7 @@ def test_twin_with_perfect_model_no_disturbance_d0_tracks_to_rounding(g):
 
 def test_twin_beats_the_paper_where_it_fails(hard_short):
     """On the hard setting (here d = 1 s, 8 s) the single-stage observers fail; the twin holds."""
-    from scenarios.runner import score
+    from telerecon.engine import score
 
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {"local.methods": ["proposed", "twin"]})

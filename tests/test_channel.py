@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from channel import ConstantDelay, delay_steps
+from telerecon.channel import ConstantDelay, delay_steps
 
 
 @pytest.mark.parametrize("D", [0, 1, 7, 250])

@@ -8,7 +8,7 @@ import pytest
 
 
 def telerecon(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "scenarios", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=600)
 
 
@@ -49,7 +49,7 @@ def test_run_json_prints_one_object_with_every_metric(tmp_path):
 
 
 def test_run_table_and_default_save_without_display(tmp_path):
-    env_cmd = [sys.executable, "-m", "scenarios", "run", "ideal", "--set", "sim.T=3"]
+    env_cmd = [sys.executable, "-m", "telerecon", "run", "ideal", "--set", "sim.T=3"]
     out = subprocess.run(env_cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600,
                          env={k: v for k, v in __import__("os").environ.items()
                               if k not in ("DISPLAY", "WAYLAND_DISPLAY")})
@@ -122,7 +122,7 @@ def test_malformed_toml_exits_2(tmp_path):
 
 
 def test_pacer_holds_sim_time_to_wall_time():
-    from scenarios.api import Pacer
+    from telerecon.api import Pacer
 
     now = [100.0]
     slept = []

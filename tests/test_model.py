@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot import MujocoModel, TwoLinkModel, compile_model, load_spec, two_link_spec
+from telerecon.robot import MujocoModel, TwoLinkModel, compile_model, load_spec, two_link_spec
 
 PAPER = (1.0, 0.5, 0.5, 0.5)
 PERTURBED = (0.5, 0.3, 0.4, 0.4)
@@ -64,9 +64,9 @@ def test_perturbed_spec_changes_the_model():
 
 def test_compiled_mujoco_batches_equal_the_bindings(rng):
     """M batches and arm kinematics go through MuJoCo's C API from numba; same bits as Python."""
-    from robot.mjc import address
-    from scenarios.config import Config
-    from scenarios.rrlog import ArmKinematics
+    from telerecon.config import Config
+    from telerecon.robot.mjc import address
+    from telerecon.rrlog import ArmKinematics
 
     assert address("mj_fwdPosition") and address("mj_fullM") and address("mj_kinematics")
     mj = _mujoco(PERTURBED, 9.81)

@@ -5,11 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from local import Observer
-from local.observers import _observe, interpreted
-from robot import MujocoModel, TwoLinkModel, compile_model, load_spec
-from scenarios.config import Config, apply_overrides
-from scenarios.runner import build_nominal, simulate_remote
+from telerecon.config import Config, apply_overrides
+from telerecon.engine import simulate_remote
+from telerecon.local import Observer
+from telerecon.local.observers import _observe, interpreted
+from telerecon.robot import MujocoModel, TwoLinkModel, compile_model, load_spec
+from telerecon.robot.nominal import build_nominal
 
 DT = 0.001
 

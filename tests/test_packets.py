@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from channel import ConstantDelay, LinkModel, PacketChannel
-from scenarios.config import Config, apply_overrides
-from scenarios.runner import observe, score, simulate_remote
+from telerecon.channel import ConstantDelay, LinkModel, PacketChannel
+from telerecon.config import Config, apply_overrides
+from telerecon.engine import observe, score, simulate_remote
 
 DT = 0.001
 N = 20_000
@@ -152,7 +152,7 @@ def test_remark3_time_varying_delay_keeps_the_observer_convergent():
 def test_link_statistics_reach_run_json():
     cfg = apply_overrides(Config(), {"sim.T": 4.0, "sim.gravity": 0.0, "channel.delay": 0.5,
                                      "channel.loss": 0.2, "channel.jitter": 0.02})
-    from scenarios.runner import Case, run_cases
+    from telerecon.engine import Case, run_cases
 
     link = run_cases([Case("", {}, cfg)])[0].metrics["link"]
     assert link["sent"] == 4000
@@ -162,8 +162,8 @@ def test_link_statistics_reach_run_json():
 
 
 def test_forward_link_delays_the_reference_the_remote_follows():
-    from remote import PaperReference
-    from scenarios.runner import Case, run_cases
+    from telerecon.engine import Case, run_cases
+    from telerecon.remote import PaperReference
 
     base = {"sim.T": 10.0, "sim.gravity": 0.0, "channel.delay": 1.0,
             "local.methods": ["proposed", "twin"]}
@@ -179,8 +179,8 @@ def test_forward_link_delays_the_reference_the_remote_follows():
 
 
 def test_forward_packet_link_delivers_commands_late_and_lossy():
-    from remote import PaperReference
-    from scenarios.runner import Case, run_cases
+    from telerecon.engine import Case, run_cases
+    from telerecon.remote import PaperReference
 
     cfg = apply_overrides(Config(), {"sim.T": 6.0, "sim.gravity": 0.0, "channel.delay": 0.5,
                                      "channel.forward.delay": 0.3,
@@ -205,8 +205,8 @@ def test_forward_packet_link_delivers_commands_late_and_lossy():
 
 @pytest.mark.parametrize("chunk", [1, 777])
 def test_packet_link_runs_are_the_same_in_any_chunking(chunk):
-    from scenarios.config import load_scenario
-    from scenarios.runner import run_scenario
+    from telerecon.config import load_scenario
+    from telerecon.engine import run_scenario
 
     sc = load_scenario("compare", {"sim.T": 3.0, "sim.gravity": 0.0, "channel.jitter": 0.05,
                                    "channel.loss": 0.3, "channel.loss_burst": 4.0,

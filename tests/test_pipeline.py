@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from scenarios.config import apply_overrides, load_scenario
-from scenarios.runner import observe, run_scenario, score, simulate_remote
+from telerecon.config import apply_overrides, load_scenario
+from telerecon.engine import observe, run_scenario, score, simulate_remote
 
 
 def _arrays(res):
@@ -66,7 +66,7 @@ def test_reference_and_pd_law_are_the_papers(short_cfg):
 
 
 def test_reference_holds_after_sixty_seconds():
-    from remote import PaperReference
+    from telerecon.remote import PaperReference
 
     q, qd = PaperReference()(np.array([59.0, 60.0, 61.0, 100.0]))
     np.testing.assert_allclose(q[:, 0], [1.18, 1.2, 1.2, 1.2])
@@ -87,8 +87,8 @@ def test_divergence_is_reported_with_its_time(short_cfg):
 
 def test_compiled_plant_loop_equals_the_python_loop(noisy):
     """The plant loop calls the C mj_step from numba; the bindings give the same bits."""
-    from remote import PaperReference, Plant
-    from robot.mjc import address
+    from telerecon.remote import PaperReference, Plant
+    from telerecon.robot.mjc import address
 
     assert address("mj_step") is not None  # the fast path is really in use here
     s = noisy.sim
@@ -106,7 +106,7 @@ def test_compiled_plant_loop_equals_the_python_loop(noisy):
 
 
 def test_remote_cache_replays_bit_for_bit(tmp_path):
-    from scenarios.runner import RemoteCache
+    from telerecon.engine import RemoteCache
 
     sc = load_scenario("compare", {"sim.T": 3.0, "disturbance.amplitude": 0.02})
     plain = run_scenario(sc)[0]

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from scenarios.report import FAIR_DELAYS, GRAVITY, METHODS, VARIANTS
+from telerecon.report import FAIR_DELAYS, GRAVITY, METHODS, VARIANTS
 
 FILES = ["REPRODUCTION.md", "reproduction.json", "fig2_torque.png", "fig2_tuned.png",
          "fig3_angles.png", "fig4_velocities.png", "fig5_e2.png", "fig6_eps1.png",
@@ -16,7 +16,7 @@ FILES = ["REPRODUCTION.md", "reproduction.json", "fig2_torque.png", "fig2_tuned.
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
-    p = subprocess.run([sys.executable, "-m", "scenarios", "report", "--out", str(out), "--set",
+    p = subprocess.run([sys.executable, "-m", "telerecon", "report", "--out", str(out), "--set",
                         "sim.T=8"], capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr
     return out, json.loads((out / "reproduction.json").read_text())
@@ -39,7 +39,7 @@ def test_table1_numbers_equal_run_json(report, g, variant):
     out, numbers = report
     run = numbers["runs"][f"compare/g={g:g},{variant}"]
     assert run["preset"] == "compare"
-    args = [sys.executable, "-m", "scenarios", "run", "compare", "--json", "--headless"]
+    args = [sys.executable, "-m", "telerecon", "run", "compare", "--json", "--headless"]
     for k, v in run["set"].items():
         args += ["--set", f"{k}={json.dumps(v) if not isinstance(v, str) else v}"]
     p = subprocess.run(args, capture_output=True, text=True, timeout=600)

@@ -8,18 +8,18 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot import compile_model, load_spec
-from scenarios import rrread
-from scenarios.config import load_scenario
-from scenarios.rrlog import blueprint_entities
-from scenarios.runner import scenario_cases
+from telerecon import rrread
+from telerecon.config import load_scenario
+from telerecon.engine import scenario_cases
+from telerecon.robot import compile_model, load_spec
+from telerecon.rrlog import blueprint_entities
 
 JOINTS = ("a", "b")
 METHODS = ("proposed", "no_torque", "hgp")
 
 
 def _run(path, *args):
-    out = subprocess.run([sys.executable, "-m", "scenarios", "run", *args, "--json", "--save",
+    out = subprocess.run([sys.executable, "-m", "telerecon", "run", *args, "--json", "--save",
                           str(path)], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)

@@ -4,8 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from remote import SMDO
-from robot import TwoLinkModel, compile_model, load_spec
+from telerecon.remote import SMDO
+from telerecon.robot import TwoLinkModel, compile_model, load_spec
 
 DT = 0.001
 

@@ -10,15 +10,15 @@ import time
 import pyarrow.parquet as pq
 import pytest
 
-from scenarios import sweep as sw
-from scenarios.config import ConfigError, load_scenario
+from telerecon import sweeps as sw
+from telerecon.config import ConfigError, load_scenario
 
 GRID = ["channel.delay=0.5,1", "sim.seed=0,1"]
 SETS = ["sim.T=4", "disturbance.amplitude=0.02"]
 
 
 def cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "scenarios", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -102,7 +102,7 @@ def test_kill_and_resume_completes_without_duplicates(tmp_path):
     args = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
             "sim.T=20", "--set", "disturbance.amplitude=0.02", "--workers", "1", "--out",
             str(out)]
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios", *args],
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     while time.time() < deadline and len(list(out.glob("part-*.parquet"))) < 2:
@@ -148,7 +148,7 @@ def test_summary_is_computed_from_the_file(tmp_path):
             "--save", str(tmp_path / "s.rrd"))
     assert p.returncode == 0, p.stderr
     assert "proposed" in p.stdout and (tmp_path / "s.png").stat().st_size > 1000
-    from scenarios import rrread
+    from telerecon import rrread
 
     t, v = rrread.read_scalars(tmp_path / "s.rrd", "summary/median/proposed",
                                timeline="channel.delay")
@@ -163,7 +163,7 @@ def test_dask_without_the_extra_is_a_clear_error(tmp_path):
             "    if name.startswith('distributed'): raise ImportError(name)\n"
             "    return real(name, *a, **k)\n"
             "builtins.__import__ = fake\n"
-            "from scenarios.cli import main\n"
+            "from telerecon.cli import main\n"
             f"sys.exit(main(['sweep', 'compare', '--set', 'sim.T=2', '--executor', 'dask',"
             f" '--out', r'{tmp_path / 'r'}']))\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -173,7 +173,7 @@ def test_dask_without_the_extra_is_a_clear_error(tmp_path):
 
 def test_ctrl_c_stops_cleanly_and_leaves_readable_results(tmp_path):
     out = tmp_path / "res.parquet"
-    args = [sys.executable, "-m", "scenarios", "sweep", "compare", "--seeds", "8", "--set",
+    args = [sys.executable, "-m", "telerecon", "sweep", "compare", "--seeds", "8", "--set",
             "sim.T=20", "--set", "disturbance.amplitude=0.02", "--workers", "1", "--out",
             str(out), "--csv", str(tmp_path / "res.csv")]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

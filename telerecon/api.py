@@ -1,6 +1,6 @@
 """The public Python API of telerecon; the command line is a thin layer over it.
 
-    from scenarios import api
+    from telerecon import api
 
     sc = api.scenario("compare", {"sim.gravity": 0.0})    # a preset, a TOML path, or a Config
     results = api.run(sc)                                 # list of CaseResult, one per case
@@ -25,9 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from local.registry import register_observer, registered_observers
-from scenarios.config import Config, ConfigError, Scenario, apply_overrides, load_scenario
-from scenarios.runner import (
+from telerecon.config import Config, ConfigError, Scenario, apply_overrides, load_scenario
+from telerecon.engine import (
     Case,
     CaseResult,
     ChunkCallback,
@@ -35,6 +34,7 @@ from scenarios.runner import (
     run_cases,
     scenario_cases,
 )
+from telerecon.local.registry import register_observer, registered_observers
 
 __all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "add_viewer_args",
            "register_observer", "registered_observers", "run", "scenario", "script_args",
@@ -133,7 +133,7 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
                on_open: Callable[[Run], None] | None = None,
                cases: list[Case] | None = None) -> Run:
     """:func:`run` with the details the command line reports (timing, sink, URL)."""
-    from scenarios.sinks import Sink, check_port_free, has_display
+    from telerecon.sinks import Sink, check_port_free, has_display
 
     viewer = viewer or Viewer()
     cases = cases if cases is not None else scenario_cases(sc)
@@ -156,7 +156,7 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     callbacks = [] if on_chunk is None else [on_chunk]
     info = Run([], 0.0)
     if save or spawn or viewer.serve or viewer.connect:
-        from scenarios.rrlog import ArmKinematics, RerunLogger, blueprint
+        from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
 
         sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
                     connect=viewer.connect, web_port=viewer.web_port,
@@ -201,7 +201,7 @@ def sweep(source: str | Config | Scenario, grid: dict[str, Iterable[Any]] | None
 
     Returns the results as a pyarrow Table (one row per case and method).
     """
-    from scenarios import sweep as sw
+    from telerecon import sweeps as sw
 
     sets = dict(overrides or {})
     grid = {k: list(v) for k, v in (grid or {}).items()}
@@ -246,7 +246,7 @@ def script_args(doc: str) -> tuple[argparse.Namespace, dict[str, Any]]:
     input (an unknown key, a bad value, a missing file) then ends the script
     with one line on stderr and exit status 2, as the command line does.
     """
-    from scenarios.config import parse_set
+    from telerecon.config import parse_set
 
     sys.excepthook = _one_line_errors
     p = argparse.ArgumentParser(description=doc.strip().splitlines()[0])
@@ -270,7 +270,7 @@ def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
     With none of them: the native viewer where there is a display, else a
     file under ``recordings/``, said on stderr.
     """
-    from scenarios.sinks import has_display
+    from telerecon.sinks import has_display
 
     if args.save is not None and not args.save.endswith(".rrd"):
         raise ConfigError(f"--save expects a .rrd file name, got {args.save!r}")

@@ -29,13 +29,16 @@ from typing import Any
 
 import numpy as np
 
-from robot import MujocoModel, compile_model, load_spec
-from scenarios.config import Config, ConfigError, load_scenario
-from scenarios.runner import Case, CaseResult, RemoteCache, build_nominal, run_cases
+from telerecon.config import Config, ConfigError, load_scenario
+from telerecon.engine import Case, CaseResult, RemoteCache, run_cases
+from telerecon.files import atomic_path, atomic_write_text
+from telerecon.local.registry import PAPER
+from telerecon.robot import MujocoModel, compile_model, load_spec
+from telerecon.robot.nominal import build_nominal
 
 GRAVITY = (9.81, 0.0)
 VARIANTS = ("printed", "k_scaled")
-METHODS = ("proposed", "no_torque", "hgp")
+METHODS = PAPER
 PAPER_TABLE1 = {"proposed": 0.2655, "no_torque": 0.6250, "hgp": 0.3099}
 LABELS = {"proposed": "proposed", "no_torque": "without torque estimation",
           "hgp": "high-gain predictor"}
@@ -233,7 +236,7 @@ def claims(ex: Experiments, g: float, v: str) -> list[dict[str, Any]]:
 
 def smdo_search(ex: Experiments, g: float) -> dict[str, Any]:
     """Grid search of the SMDO gains on the ideal plant; minimise the settled torque error."""
-    from remote import SMDO
+    from telerecon.remote import SMDO
 
     res = ex.runs[f"ideal/g={g:g},printed"].result
     cfg = res.config
@@ -333,14 +336,13 @@ def _grid_figure(path: Path, title: str, draw) -> None:
             ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.partial.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _colors():
-    from scenarios.rrlog import E2_COLOR, SMDO_COLOR, method_color
+    from telerecon.rrlog import E2_COLOR, SMDO_COLOR, method_color
 
     def c(x):
         return tuple(v / 255 for v in x)
@@ -503,10 +505,9 @@ def _tuned_figure(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]]
     fig.suptitle("Fig. 2 with tuned SMDO gains (ideal, d = 2 s)", fontsize=11)
     fig.tight_layout()
     name = "fig2_tuned.png"
-    tmp = out / f".{name}.partial.png"
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(out / name) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, out / name)
     return name
 
 
@@ -552,8 +553,8 @@ def generate(out: str | os.PathLike = "docs", base: dict[str, Any] | None = None
     elapsed = time.perf_counter() - t0
     numbers = _numbers(ex, tuned, fair)
     text = _markdown(ex, tuned, fair, files, elapsed, command, base or {})
-    _write(out / "REPRODUCTION.md", text)
-    _write(out / "reproduction.json", json.dumps(numbers, indent=1, sort_keys=True,
+    atomic_write_text(out / "REPRODUCTION.md", text)
+    atomic_write_text(out / "reproduction.json", json.dumps(numbers, indent=1, sort_keys=True,
                                                   default=_json_default))
     return numbers
 
@@ -562,12 +563,6 @@ def _json_default(o):
     if isinstance(o, np.floating | np.integer):
         return o.item()
     raise TypeError(type(o))
-
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _numbers(ex: Experiments, tuned, fair) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""The ``telerecon`` command line (also ``python -m scenarios``).
+"""The ``telerecon`` command line (also ``python -m telerecon``).
 
     telerecon list
     telerecon run SCENARIO_OR_TOML [--set KEY=VALUE ...] [--json]
@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from scenarios.api import add_viewer_args, run_logged, viewer_from_args
-from scenarios.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
+from telerecon.api import add_viewer_args, run_logged, viewer_from_args
+from telerecon.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
 
 
 class _Parser(argparse.ArgumentParser):
@@ -160,7 +160,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from scenarios import sweep as sw
+    from telerecon import sweeps as sw
 
     sets = parse_set(args.overrides)
     grid = sw.parse_grid(args.grid)
@@ -207,7 +207,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_summarize(args: argparse.Namespace) -> int:
-    from scenarios import sweep as sw
+    from telerecon import sweeps as sw
 
     if args.plot and not args.plot.endswith(".png"):
         raise ConfigError(f"--plot expects a .png file name, got {args.plot!r}")
@@ -225,7 +225,7 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from scenarios.report import generate
+    from telerecon.report import generate
 
     sets = parse_set(args.overrides)
     load_scenario("ideal", sets)  # bad overrides fail here, before anything runs

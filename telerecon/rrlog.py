@@ -35,10 +35,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numba import njit
 
-from robot import MujocoModel, compile_model, load_spec
-from robot.mjc import address, call2
-from scenarios.config import Config
-from scenarios.runner import Case, LocalChunk, RemoteChunk
+from telerecon.config import Config
+from telerecon.engine import Case, LocalChunk, RemoteChunk
+from telerecon.robot import MujocoModel, compile_model, load_spec
+from telerecon.robot.mjc import address, call2
 
 METHOD_COLORS = {"proposed": (31, 119, 180), "no_torque": (214, 39, 40),
                  "hgp": (44, 160, 44)}

@@ -2,7 +2,7 @@
 
 A sweep is the Cartesian product of a scenario's own ``[cases]``, the
 ``--grid`` keys and ``--seeds``.  Cases that share a plant trajectory (the
-same :func:`~scenarios.runner.remote_key`) form one *task*, so the robot is
+same :func:`~telerecon.engine.remote_key`) form one *task*, so the robot is
 simulated once per task however many delays, gains or methods observe it.
 
 Results are a directory of Parquet parts, one per finished task, each written
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from scenarios.config import (
+from telerecon.config import (
     Config,
     ConfigError,
     Scenario,
@@ -43,6 +43,7 @@ from scenarios.config import (
     parse_value,
     valid_keys,
 )
+from telerecon.files import atomic_path, atomic_write_text
 
 METRIC_COLUMNS = ["ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"]
 SMDO_COLUMNS = ["tau_rel_rmse", "tau_rel_rmse_settled"]
@@ -66,7 +67,7 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
         if not sep or not key or not text.strip():
             raise ConfigError(f"--grid expects KEY=V1,V2,... or KEY=START:STOP:STEP, got {item!r}")
         if key not in keys:
-            from scenarios.config import _unknown
+            from telerecon.config import _unknown
 
             raise _unknown(key, keys)
         if key in grid:
@@ -142,7 +143,7 @@ class Task:
 
 def group(cases: list[SweepCase]) -> list[Task]:
     """Tasks in first-appearance order; each invalid case is a task of its own."""
-    from scenarios.runner import remote_key
+    from telerecon.engine import remote_key
 
     tasks: dict[str, Task] = {}
     for c in cases:
@@ -220,7 +221,7 @@ def run_task(task: Task, swept: list[str], kinds: dict[str, str], methods_fallba
     ``threads=False`` keeps the task on one core: the sweep's workers are the
     parallelism.
     """
-    from scenarios.runner import Case, run_cases
+    from telerecon.engine import Case, run_cases
 
     t0 = time.perf_counter()
     good = [c for c in task.cases if c.config is not None]
@@ -272,9 +273,7 @@ class ResultStore:
                                   "use another --out or remove it")
         else:
             self.path.mkdir(parents=True, exist_ok=True)
-            tmp = m.with_suffix(".tmp")
-            tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
-            os.replace(tmp, m)
+            atomic_write_text(m, json.dumps(manifest, indent=1, sort_keys=True))
         for stale in self.path.glob(".*.partial"):
             stale.unlink()  # a part a killed sweep was writing: redone below
 
@@ -287,9 +286,8 @@ class ResultStore:
     def write(self, task_id: str, rows: list[dict[str, Any]]) -> None:
         import pyarrow.parquet as pq
 
-        tmp = self.path / f".part-{task_id}.parquet.partial"
-        pq.write_table(_schema(rows), tmp)
-        os.replace(tmp, self.part(task_id))
+        with atomic_path(self.part(task_id)) as tmp:
+            pq.write_table(_schema(rows), tmp)
 
 
 def read_results(path: str | os.PathLike):
@@ -357,8 +355,8 @@ class Progress:
 
 def _warm_up() -> None:
     """Load every compiled kernel in this process (from numba's disk cache)."""
-    from scenarios.config import Config
-    from scenarios.runner import Case, run_cases
+    from telerecon.config import Config
+    from telerecon.engine import Case, run_cases
 
     run_cases([Case("", {}, apply_overrides(Config(), {"sim.T": 0.01, "channel.delay": 0.0}))])
 
@@ -460,9 +458,8 @@ def write_csv(store_path: Path, csv_path: Path) -> None:
             cols[name] = col
     import pyarrow as pa
 
-    tmp = csv_path.with_name(f".{csv_path.name}.partial")
-    pcsv.write_csv(pa.table(cols), tmp)
-    os.replace(tmp, csv_path)
+    with atomic_path(csv_path) as tmp:
+        pcsv.write_csv(pa.table(cols), tmp)
 
 
 # ---------------------------------------------------------------------- summary
@@ -553,7 +550,7 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None
         import matplotlib.pyplot as plt
     except ImportError:
         raise ConfigError("--plot needs matplotlib: pip install -e '.[plot]'") from None
-    from scenarios.rrlog import method_color
+    from telerecon.rrlog import method_color
 
     by = keys[0]
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -591,10 +588,9 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(path).with_name(f".{Path(path).name}.partial.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
@@ -606,8 +602,8 @@ def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from scenarios.rrlog import case_path, method_color
-    from scenarios.sinks import Sink
+    from telerecon.rrlog import case_path, method_color
+    from telerecon.sinks import Sink
 
     by = keys[0]
     views = [rrb.TimeSeriesView(name=f"{s} ISE of q vs {by}", origin=f"/summary/{s}")

@@ -28,6 +28,8 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
+from telerecon.local.registry import PAPER
+
 #: a gain: one value for every joint, or a list with one per joint
 Gain = float | list[float]
 
@@ -36,9 +38,6 @@ class ConfigError(ValueError):
     """Bad user input: an unknown key, a wrong type, an impossible value."""
 
 
-METHODS = ("proposed", "no_torque", "hgp", "cascade", "twin")
-#: the methods of the paper, which presets run by default
-PAPER_METHODS = ("proposed", "no_torque", "hgp")
 
 
 @dataclass
@@ -131,6 +130,16 @@ class LinkConfig:
         return (self.delay_amplitude == 0 and self.jitter == 0 and self.loss == 0
                 and self.duplicate == 0 and self.rate == 0)
 
+    def link_model(self, dt: float):
+        """This direction as a :class:`telerecon.channel.LinkModel` at step ``dt`` (s)."""
+        from telerecon.channel import LinkModel
+
+        period = 0 if self.rate <= 0 else max(1, round(1.0 / (self.rate * dt)))
+        return LinkModel(delay=self.delay, amplitude=self.delay_amplitude,
+                         frequency=self.delay_frequency, jitter=self.jitter, loss=self.loss,
+                         loss_burst=self.loss_burst, reorder=self.reorder,
+                         duplicate=self.duplicate, period=period)
+
 
 @dataclass
 class ForwardConfig(LinkConfig):
@@ -164,7 +173,7 @@ class NominalConfig:
 class LocalConfig:
     """Local-side observers."""
 
-    methods: list[str] = field(default_factory=lambda: list(PAPER_METHODS))
+    methods: list[str] = field(default_factory=lambda: list(PAPER))
     Kp: Gain = 20.0  #: gain of the predictive observer (1/s; one value or one per joint)
     alpha: Gain = 0.4  #: weight of the angle error in r_d (1/s)
     #: high-gain parameter of the predictor baseline (1/s); the paper does not print it.
@@ -442,13 +451,13 @@ def validate(cfg: Config) -> None:
             f"local.torque_input must be 'eta' or 'tau', got {cfg.local.torque_input!r}")
     if not cfg.local.methods:
         raise ConfigError("local.methods must name at least one method")
-    from local.registry import import_plugins, registered_observers
+    from telerecon.local.registry import import_plugins, methods
 
     try:
         import_plugins(cfg.local.plugins)
     except ImportError as e:
         raise ConfigError(str(e)) from None
-    known = (*METHODS, *registered_observers())
+    known = methods()
     for m in cfg.local.methods:
         if m not in known:
             raise ConfigError(f"unknown method '{m}' in local.methods (known: "
@@ -522,7 +531,7 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
 
 
 def preset_dir():
-    return files("scenarios.presets")
+    return files("telerecon.scenarios.presets")
 
 
 def list_presets() -> list[tuple[str, str]]:

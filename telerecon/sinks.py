@@ -19,6 +19,8 @@ from pathlib import Path
 import rerun as rr
 import rerun.blueprint as rrb
 
+from telerecon.files import AtomicFile
+
 APP_ID = "telerecon"
 WEB_PORT = 9090
 GRPC_PORT = 9876
@@ -57,7 +59,7 @@ class Sink:
         self.web_port, self.grpc_port = web_port, grpc_port
         self.save, self.spawn, self.serve, self.connect = save, spawn, serve, connect
         self.rec: rr.RecordingStream | None = None
-        self._tmp: Path | None = None
+        self._file: AtomicFile | None = None
         self.url: str | None = None
 
     def open(self, bp: rrb.Blueprint) -> rr.RecordingStream:
@@ -65,8 +67,8 @@ class Sink:
         if self.save:
             path = Path(self.save)
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._tmp = path.with_name(f".{path.name}.partial")
-            rec.save(self._tmp, default_blueprint=bp)
+            self._file = AtomicFile(path)
+            rec.save(self._file.tmp, default_blueprint=bp)
         elif self.spawn:
             # The venv's viewer, so spawn works without the venv on PATH.
             viewer = Path(sys.executable).with_name("rerun")
@@ -92,10 +94,10 @@ class Sink:
             return f"serving the web viewer at {self.url} (Ctrl-C to stop)"
         rec.disconnect()  # flushes, and writes the file's footer
         if self.save:
-            assert self._tmp is not None
+            assert self._file is not None
             if not ok:
-                self._tmp.unlink(missing_ok=True)
+                self._file.abort()
                 return None
-            os.replace(self._tmp, self.save)
+            self._file.commit()
             return f"recording saved to {self.save}; open it with: {viewer_command()} {self.save}"
         return "recording sent to the viewer" if ok else None

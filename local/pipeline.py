@@ -1,0 +1,120 @@
+"""The local side assembled: the link's output and every selected observer, from a scenario.
+
+:class:`LocalPipeline` consumes :class:`~telerecon.remote.pipeline.RemoteChunk`
+chunks through the channel and produces :class:`LocalChunk` chunks; it never
+sees anything of the remote but what the channel delivers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from telerecon.channel import Channel, make_channel
+from telerecon.local.observers import Cascade, Observer, ObserverChunk
+from telerecon.local.registry import factory, import_plugins
+from telerecon.remote.pipeline import RemoteChunk, commanded_reference
+from telerecon.robot import Dynamics
+from telerecon.robot.nominal import build_nominal
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.config import Config
+
+
+@dataclass
+class LocalChunk:
+    """What the local side had and made over a chunk."""
+
+    valid: np.ndarray  #: (N,) a sample had arrived
+    q_d: np.ndarray  #: received angles q(t - d) (0 before the first arrival)
+    qd_d: np.ndarray  #: received velocities
+    eta_d: np.ndarray  #: received etahat(t - d)
+    age: np.ndarray  #: (N,) age of the sample in use, in steps (0 where there is none)
+    x1: dict[str, np.ndarray]  #: per method, reconstructed angles
+    x2: dict[str, np.ndarray]  #: per method, reconstructed velocities
+
+    @staticmethod
+    def concat(chunks: list[LocalChunk]) -> LocalChunk:
+        if len(chunks) == 1:
+            return chunks[0]
+        cat = np.concatenate
+        methods = chunks[0].x1.keys()
+        return LocalChunk(valid=cat([c.valid for c in chunks]),
+                          q_d=cat([c.q_d for c in chunks]),
+                          qd_d=cat([c.qd_d for c in chunks]),
+                          eta_d=cat([c.eta_d for c in chunks]),
+                          age=cat([c.age for c in chunks]),
+                          x1={m: cat([c.x1[m] for c in chunks]) for m in methods},
+                          x2={m: cat([c.x2[m] for c in chunks]) for m in methods})
+
+
+def max_age_steps(cfg: Config) -> int:
+    """The oldest sample the observers use, in steps."""
+    if cfg.channel.is_constant:
+        return cfg.delay_steps
+    if cfg.local.max_age > 0:
+        return round(cfg.local.max_age / cfg.sim.dt)
+    return cfg.channel.link_model(cfg.sim.dt).default_max_age(cfg.sim.dt)
+
+
+def make_observer(method: str, cfg: Config, model: Dynamics) -> Observer | Cascade:
+    """The local method ``method`` of ``cfg``, on the nominal ``model``."""
+    import_plugins(cfg.local.plugins)  # a worker process may not have them yet
+    plugin = factory(method)
+    if plugin is not None:
+        return plugin(cfg, model)
+    s, loc = cfg.sim, cfg.local
+    common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
+                  c2=loc.hgp_c2, torque_input=loc.torque_input,
+                  max_age_steps=max_age_steps(cfg))
+    # what the local side itself commanded, as the remote receives it (the forward
+    # link's delay is the local side's own to know), and the remote's PD gains
+    ref = commanded_reference(cfg)
+    if method == "cascade":
+        return Cascade(loc.cascade_stages, loc.cascade_stage, model, cfg.delay_steps, s.dt,
+                       s.q0, s.qd0, Kp=loc.Kp, **common,
+                       predicted_input=loc.cascade_input == "predicted",
+                       pd=(cfg.controller.kp, cfg.controller.kd), reference=ref,
+                       twin_Kp=loc.twin_Kp)
+    if method == "twin":
+        return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
+                        **common, pd=(cfg.controller.kp, cfg.controller.kd), reference=ref)
+    return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)
+
+
+class LocalPipeline:
+    """The channel and every selected observer of ``cfg``.
+
+    Raises ``ValueError`` when the config does not fit the robot.
+    """
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        # the link's own stream, independent of the disturbance's
+        rng = np.random.default_rng([cfg.sim.seed, 0x11CC])
+        self.channel: Channel = make_channel(cfg.channel.link_model(cfg.sim.dt), cfg.sim.dt,
+                                             max_age_steps(cfg), rng)
+        model = build_nominal(cfg)
+        # one model per observer: a MuJoCo model holds an MjData, and observers run in threads
+        self.observers = {m: make_observer(m, cfg, model.clone()) for m in cfg.local.methods}
+
+    def link_stats(self) -> dict[str, Any]:
+        """``metrics.link``: what the link did over the run so far."""
+        return self.channel.link_stats(self.cfg.sim.dt)
+
+    def receive(self, remote: RemoteChunk) -> dict[str, np.ndarray]:
+        """What the channel delivers over this chunk."""
+        return self.channel.step({"q": remote.q, "qd": remote.qd, "eta_hat": remote.eta_hat,
+                                  "tau_hat": remote.tau_hat})
+
+    @staticmethod
+    def assemble(rx: dict[str, np.ndarray], outs: dict[str, ObserverChunk]) -> LocalChunk:
+        return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
+                          age=rx["age"], x1={m: o.x1 for m, o in outs.items()},
+                          x2={m: o.x2 for m, o in outs.items()})
+
+    def step(self, remote: RemoteChunk) -> LocalChunk:
+        rx = self.receive(remote)
+        return self.assemble(rx, {m: o.step(rx) for m, o in self.observers.items()})

@@ -1,0 +1,7 @@
+"""``python -m telerecon`` is the ``telerecon`` command line."""
+
+import sys
+
+from telerecon.cli import main
+
+sys.exit(main())

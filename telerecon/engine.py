@@ -1,0 +1,194 @@
+"""The engine: wire remote -> channel -> local, in chunks, and score the result.
+
+Data flows one way.  :class:`~telerecon.remote.pipeline.RemotePipeline`
+(plant + SMDO) depends on nothing local, so its trajectory is computed once
+per remote config and reused by every case that differs only in the channel
+or the local side (:func:`run_cases` groups cases that way).
+:class:`~telerecon.local.pipeline.LocalPipeline` (channel + observers)
+consumes remote chunks.  Both are driven chunk by chunk; a batch run is a
+single chunk and gives the same numbers bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+from telerecon.cache import RemoteCache, RemoteReplay, remote_key
+from telerecon.config import Config, ConfigError, Scenario
+from telerecon.local.observers import Observer, ObserverChunk
+from telerecon.local.pipeline import LocalChunk, LocalPipeline
+from telerecon.metrics import method_metrics, smdo_metrics
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
+
+__all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "RemoteCache", "RemoteChunk",
+           "chunk_sizes", "observe", "run_cases", "run_scenario", "scenario_cases", "score",
+           "simulate_remote"]
+
+
+def _built(stage, cfg: Config):
+    """``stage(cfg)``, with a config that does not fit the robot as a :class:`ConfigError`."""
+    try:
+        return stage(cfg)
+    except ConfigError:
+        raise
+    except ValueError as e:  # gains, a state or a model that do not fit the robot
+        raise ConfigError(str(e)) from None
+
+
+def chunk_sizes(total: int, chunk: int | None) -> Iterator[int]:
+    """Split ``total`` steps into chunks of at most ``chunk`` (one chunk if None)."""
+    chunk = total if not chunk else chunk
+    done = 0
+    while done < total:
+        n = min(chunk, total - done)
+        yield n
+        done += n
+
+
+@dataclass
+class CaseResult:
+    """One case of a scenario: the trajectories and their metrics."""
+
+    label: str
+    overrides: dict[str, Any]
+    config: Config
+    remote: RemoteChunk
+    local: LocalChunk
+    metrics: dict[str, Any] = field(default_factory=dict)
+    #: where the remote trajectory came from: "simulated", "memory" or "disk"
+    remote_source: str = "simulated"
+
+
+#: observers are stepped on a thread pool when a chunk has at least this many samples
+PARALLEL_MIN_STEPS = 20_000
+
+
+def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
+                    n: int, threads: bool = True) -> dict[tuple[int, str], ObserverChunk]:
+    """Step every (case, method) observer over its received chunk.
+
+    The compiled observer loop releases the GIL, so large chunks run on all
+    cores.  Each observer owns its state, so the numbers do not depend on the
+    scheduling; small (live) chunks stay on this thread, where a pool would
+    cost more than it saves.
+    """
+    workers = min(len(jobs), os.cpu_count() or 1)
+    if (not threads or n < PARALLEL_MIN_STEPS or workers < 2
+            or not all(getattr(o, "compiled", False) for _, _, o in jobs)):
+        return {(i, m): o.step(rxs[i]) for i, m, o in jobs}
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {(i, m): pool.submit(o.step, rxs[i]) for i, m, o in jobs}
+        return {key: f.result() for key, f in futures.items()}
+
+
+def simulate_remote(cfg: Config, chunk: int | None = None) -> RemoteChunk:
+    """The remote trajectory of ``cfg`` (depends only on the remote part of the config)."""
+    pipe = _built(RemotePipeline, cfg)
+    return RemoteChunk.concat([pipe.step(n) for n in chunk_sizes(cfg.steps, chunk)])
+
+
+def observe(cfg: Config, remote: RemoteChunk, chunk: int | None = None) -> LocalChunk:
+    """Run the channel and the observers of ``cfg`` over a remote trajectory."""
+    pipe = _built(LocalPipeline, cfg)
+    parts, start = [], 0
+    for n in chunk_sizes(cfg.steps, chunk):
+        sl = slice(start, start + n)
+        parts.append(pipe.step(remote.slice(sl)))
+        start += n
+    return LocalChunk.concat(parts)
+
+
+def score(cfg: Config, remote: RemoteChunk, local: LocalChunk) -> dict[str, Any]:
+    """Metrics of every method, and of the SMDO."""
+    out: dict[str, Any] = {}
+    for m in local.x1:
+        out[m] = method_metrics(remote.t, remote.q, remote.qd, local.x1[m], local.x2[m],
+                                cfg.sim.dt, cfg.channel.delay, cfg.metrics.diverge_threshold)
+    out["smdo"] = smdo_metrics(remote.t, remote.tau, remote.tau_hat, cfg.channel.delay)
+    return out
+
+
+@dataclass(frozen=True)
+class Case:
+    """One case of a scenario, before it runs."""
+
+    label: str
+    overrides: dict[str, Any]
+    config: Config
+
+
+#: ``on_chunk(case_index, start, remote_chunk, local_chunk)``, called as each chunk is done
+ChunkCallback = Callable[[int, int, RemoteChunk, LocalChunk], None]
+
+
+def run_cases(cases: list[Case], chunk: int | None = None,
+              on_chunk: ChunkCallback | None = None,
+              cache: RemoteCache | None = None, threads: bool = True) -> list[CaseResult]:
+    """Run cases side by side, chunk by chunk, and score them.
+
+    Cases that share a remote config share one :class:`RemotePipeline`: the
+    plant is simulated once however many delays or methods observe it, and
+    with a ``cache`` not at all when it was simulated before.  All cases
+    advance in lockstep, so a live viewer sees every case grow at once.  A
+    single chunk (``chunk=None``) is the batch run; any chunking gives the
+    same numbers bit for bit.  ``threads`` lets large chunks step the
+    observers on all cores.
+    """
+    keys = [remote_key(c.config) for c in cases]
+    remotes: dict[str, RemotePipeline | RemoteReplay] = {}
+    sources: dict[str, str] = {}
+    for k, c in zip(keys, cases, strict=True):
+        if k not in remotes:
+            traj, sources[k] = cache.get(k) if cache is not None else (None, "simulated")
+            remotes[k] = (_built(RemotePipeline, c.config) if traj is None
+                          else RemoteReplay(c.config, traj))
+    locals_ = [_built(LocalPipeline, c.config) for c in cases]
+    remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
+    local_parts: list[list[LocalChunk]] = [[] for _ in cases]
+    steps = {k: remotes[k].cfg.steps for k in remotes}
+    start = 0
+    for n in chunk_sizes(max(steps.values()), chunk):
+        fresh = {}
+        for k, pipe in remotes.items():
+            m = min(n, steps[k] - start)
+            if m > 0:
+                fresh[k] = pipe.step(m)
+                remote_parts[k].append(fresh[k])
+        active = [(i, k, loc) for i, (k, loc) in enumerate(zip(keys, locals_, strict=True))
+                  if k in fresh]
+        rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
+        jobs = [(i, m, obs) for i, _, loc in active for m, obs in loc.observers.items()]
+        outs = _step_observers(jobs, rxs, n, threads)
+        for i, k, loc in active:
+            part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
+            local_parts[i].append(part)
+            if on_chunk is not None:
+                on_chunk(i, start, fresh[k], part)
+        start += n
+    remote_all = {k: RemoteChunk.concat(v) for k, v in remote_parts.items()}
+    if cache is not None:
+        for k, traj in remote_all.items():
+            cache.put(k, traj)
+    results = []
+    for c, k, parts in zip(cases, keys, local_parts, strict=True):
+        local = LocalChunk.concat(parts)
+        metrics = score(c.config, remote_all[k], local)
+        metrics["link"] = locals_[len(results)].link_stats()
+        results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
+                                  metrics, sources[k]))
+    return results
+
+
+def scenario_cases(scenario: Scenario) -> list[Case]:
+    return [Case(label, overrides, cfg) for label, overrides, cfg in scenario.expand()]
+
+
+def run_scenario(scenario: Scenario, chunk: int | None = None,
+                 on_chunk: ChunkCallback | None = None,
+                 cache: RemoteCache | None = None) -> list[CaseResult]:
+    """Run every case of ``scenario`` (see :func:`run_cases`)."""
+    return run_cases(scenario_cases(scenario), chunk, on_chunk, cache)
