@@ -193,30 +193,98 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     return info
 
 
+@dataclass
+class SweepPlan:
+    """A sweep ready to run: its tasks (one plant trajectory each) and where rows go."""
+
+    scenario: Scenario
+    tasks: list
+    swept: list[str]
+    store: Any  #: the :class:`telerecon.sweeps.ResultStore` of ``out``
+    workers: int
+    executor: str
+    scheduler: str | None
+    csv: str | None
+
+    @property
+    def total(self) -> int:
+        """Cases in the sweep (rows are cases times methods)."""
+        from telerecon import sweeps as sw
+
+        return sw.total_cases(self.tasks)
+
+    def run(self, progress=None) -> int:
+        """Run what is not in the results yet; return how many tasks ran now."""
+        from telerecon import sweeps as sw
+
+        return sw.run_sweep(self.tasks, self.swept, self.scenario.config.local.methods,
+                            self.store, workers=self.workers, executor=self.executor,
+                            scheduler=self.scheduler, progress=progress)
+
+    def write_csv(self) -> None:
+        """Write every row so far to ``csv``, if one was asked for and any part is there."""
+        from telerecon import sweeps as sw
+
+        if self.csv and any(self.store.path.glob("part-*.parquet")):
+            sw.write_csv(self.store.path, Path(self.csv))
+
+    def table(self):
+        """The results so far, as a pyarrow Table."""
+        from telerecon import sweeps as sw
+
+        return sw.read_results(self.store.path)
+
+
+def plan_sweep(source: str | Config | Scenario, grid: dict[str, Iterable[Any]] | None = None,
+               *, out: str, seeds: int | None = None, workers: int = 1,
+               executor: str = "local", scheduler: str | None = None,
+               overrides: dict[str, Any] | None = None, csv: str | None = None) -> SweepPlan:
+    """Check a sweep's arguments and expand it into tasks, without running anything.
+
+    :func:`sweep` runs the plan; the command line shows its size first.
+    """
+    from telerecon import sweeps as sw
+
+    sets = dict(overrides or {})
+    grid = {k: list(v) for k, v in (grid or {}).items()}
+    both = set(sets) & set(grid)
+    if both:
+        raise ConfigError(f"{sorted(both)[0]} is both --set and --grid")
+    if workers < 1:
+        raise ConfigError("--workers must be at least 1")
+    if executor not in ("local", "dask"):
+        raise ConfigError(f"the executor is 'local' or 'dask', got {executor!r}")
+    if scheduler and executor != "dask":
+        raise ConfigError("--scheduler goes with --executor dask")
+    if csv and not csv.endswith(".csv"):
+        raise ConfigError(f"--csv expects a .csv file name, got {csv!r}")
+    # a preset's [cases] may hold invalid values: in a sweep each is a failed row
+    sc = (load_scenario(source, sets, validate_cases=False) if isinstance(source, str)
+          else scenario(source, sets))
+    tasks = sw.group(sw.expand(sc, grid, seeds))
+    label = source if isinstance(source, str) else sc.name
+    store = sw.ResultStore(out, sw.manifest(label, sets, grid, seeds))
+    return SweepPlan(sc, tasks, sw.swept_keys(sc, grid, seeds), store, workers, executor,
+                     scheduler, csv)
+
+
 def sweep(source: str | Config | Scenario, grid: dict[str, Iterable[Any]] | None = None, *,
           out: str, seeds: int | None = None, workers: int = 1, executor: str = "local",
           scheduler: str | None = None, overrides: dict[str, Any] | None = None,
           csv: str | None = None, progress: bool = False):
     """Run a grid of cases headless into a resumable Parquet results directory.
 
-    Returns the results as a pyarrow Table (one row per case and method).
+    ``grid`` maps dotted keys to values (their Cartesian product, times the
+    preset's own ``[cases]`` and ``seeds``).  Returns the results as a pyarrow
+    Table, one row per case and method.
     """
     from telerecon import sweeps as sw
 
-    sets = dict(overrides or {})
-    grid = {k: list(v) for k, v in (grid or {}).items()}
-    sc = scenario(source, sets) if not isinstance(source, str) else load_scenario(
-        source, sets, validate_cases=False)
-    cases = sw.expand(sc, grid, seeds)
-    tasks = sw.group(cases)
-    label = source if isinstance(source, str) else sc.name
-    store = sw.ResultStore(out, sw.manifest(label, sets, grid, seeds))
-    sw.run_sweep(tasks, sw.swept_keys(sc, grid, seeds), sc.config.local.methods, store,
-                 workers=workers, executor=executor, scheduler=scheduler,
-                 progress=sw.Progress(sw.total_cases(tasks)) if progress else None)
-    if csv:
-        sw.write_csv(store.path, Path(csv))
-    return sw.read_results(store.path)
+    plan = plan_sweep(source, grid, out=out, seeds=seeds, workers=workers, executor=executor,
+                      scheduler=scheduler, overrides=overrides, csv=csv)
+    plan.run(sw.Progress(plan.total) if progress else None)
+    plan.write_csv()
+    return plan.table()
 
 
 # ---------------------------------------------------------------------- scripts

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from telerecon.api import add_viewer_args, run_logged, viewer_from_args
+from telerecon.api import add_viewer_args, plan_sweep, run_logged, viewer_from_args
 from telerecon.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
 
 
@@ -83,11 +83,16 @@ def _fmt(v: float | None, spec: str = ".4f") -> str:
     return "-" if v is None else format(v, spec)
 
 
+def _gain(v: float | list[float]) -> str:
+    """A gain as the config holds it: one value, or one per joint."""
+    return f"{v:g}" if isinstance(v, int | float) else "[" + ", ".join(f"{x:g}" for x in v) + "]"
+
+
 def format_table(name: str, description: str, cases: list) -> str:
     lines = [f"scenario {name}: {description}"]
     for res in cases:
         cfg = res.config
-        head = (f"d = {cfg.channel.delay:g} s, Kp = {cfg.local.Kp:g}, g = {cfg.sim.gravity:g} "
+        head = (f"d = {cfg.channel.delay:g} s, Kp = {_gain(cfg.local.Kp)}, g = {cfg.sim.gravity:g} "
                 f"m/s^2, disturbance = {cfg.disturbance.amplitude:g} N m, SMDO "
                 f"{cfg.smdo.variant}, T = {cfg.sim.T:g} s")
         lines += ["", f"[{res.label}] {head}" if res.label else head]
@@ -162,46 +167,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from telerecon import sweeps as sw
 
-    sets = parse_set(args.overrides)
-    grid = sw.parse_grid(args.grid)
-    both = set(sets) & set(grid)
-    if both:
-        raise ConfigError(f"{sorted(both)[0]} is both --set and --grid")
-    if args.workers < 1:
-        raise ConfigError("--workers must be at least 1")
-    if args.scheduler and args.executor != "dask":
-        raise ConfigError("--scheduler goes with --executor dask")
-    if args.csv and not args.csv.endswith(".csv"):
-        raise ConfigError(f"--csv expects a .csv file name, got {args.csv!r}")
-    scenario = load_scenario(args.scenario, sets, validate_cases=False)
-    cases = sw.expand(scenario, grid, args.seeds)
-    tasks = sw.group(cases)
-    swept = sw.swept_keys(scenario, grid, args.seeds)
-    store = sw.ResultStore(args.out, sw.manifest(args.scenario, sets, grid, args.seeds))
-    total = sw.total_cases(tasks)
-    print(f"sweep {scenario.name}: {total} cases in {len(tasks)} tasks (one plant trajectory "
-          f"each), {args.workers} {args.executor} worker(s) -> {args.out}", file=sys.stderr)
+    plan = plan_sweep(args.scenario, sw.parse_grid(args.grid), out=args.out, seeds=args.seeds,
+                      workers=args.workers, executor=args.executor, scheduler=args.scheduler,
+                      overrides=parse_set(args.overrides), csv=args.csv)
+    total = plan.total
+    print(f"sweep {plan.scenario.name}: {total} cases in {len(plan.tasks)} tasks (one plant "
+          f"trajectory each), {args.workers} {args.executor} worker(s) -> {args.out}",
+          file=sys.stderr)
     progress = sw.Progress(total)
     t0 = time.perf_counter()
     try:
-        ran = sw.run_sweep(tasks, swept, scenario.config.local.methods, store,
-                           workers=args.workers, executor=args.executor,
-                           scheduler=args.scheduler, progress=progress)
+        ran = plan.run(progress)
     except KeyboardInterrupt:
         progress.finish()
-        if args.csv and any(store.path.glob("part-*.parquet")):
-            sw.write_csv(store.path, Path(args.csv))
+        plan.write_csv()
         print(f"telerecon: interrupted; {progress.done} of {total} cases are saved in "
               f"{args.out}; run the same command again to finish", file=sys.stderr)
         return 130
     progress.finish()
     elapsed = time.perf_counter() - t0
-    if args.csv:
-        sw.write_csv(store.path, Path(args.csv))
-    table = sw.read_results(store.path)
-    status = table.column("status").to_pylist()
-    print(f"done: {ran} task(s) run now, {len(tasks) - ran} already there; {len(status)} rows "
-          f"({status.count('ok')} ok, {status.count('diverged')} diverged, "
+    plan.write_csv()
+    status = plan.table().column("status").to_pylist()
+    print(f"done: {ran} task(s) run now, {len(plan.tasks) - ran} already there; {len(status)} "
+          f"rows ({status.count('ok')} ok, {status.count('diverged')} diverged, "
           f"{status.count('failed')} failed) in {elapsed:.1f} s", file=sys.stderr)
     return 0
 

@@ -26,7 +26,7 @@ import typing
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from telerecon.local.registry import PAPER
 
@@ -76,7 +76,7 @@ class ReferenceConfig:
     + phase_j), one entry per joint.
     """
 
-    kind: str = "paper"
+    kind: Literal["paper", "sines"] = "paper"
     offset: list[float] = field(default_factory=list)  #: rad (sines)
     amplitude: list[float] = field(default_factory=list)  #: rad (sines)
     omega: list[float] = field(default_factory=list)  #: rad/s (sines)
@@ -107,7 +107,7 @@ class SmdoConfig:
     k: float = 0.1
     #: ``printed``: eta_dot = l3 sgn e1 + l4 e1 - l5 eta (eq. 6 as printed);
     #: ``k_scaled``: the same times k (the reading eq. 9 implies)
-    variant: str = "printed"
+    variant: Literal["printed", "k_scaled"] = "printed"
 
 
 @dataclass
@@ -158,7 +158,8 @@ class ChannelConfig(LinkConfig):
 class NominalConfig:
     """The model the observers use (equal to the plant in the ideal case)."""
 
-    backend: str = "analytic"  #: ``analytic`` (compiled two-link) or ``mujoco`` (from the MJCF)
+    #: ``analytic`` (compiled two-link) or ``mujoco`` (computed by MuJoCo from the MJCF)
+    backend: Literal["analytic", "mujoco"] = "analytic"
     #: every body's mass and inertia times this (mujoco backend, any MJCF)
     mass_scale: float = 1.0
     #: per-body factors on top, e.g. {link3 = 0.8} (mujoco backend)
@@ -183,15 +184,15 @@ class LocalConfig:
     hgp_c1: float = 2.0
     hgp_c2: float = 1.0
     #: ``eta``: use k eta_hat_d (eq. 16); ``tau``: use M^-1(x1) tau_hat_d (Remark 3)
-    torque_input: str = "eta"
+    torque_input: Literal["eta", "tau"] = "eta"
     #: cascade: number of stages m, each bridging d/m
     cascade_stages: int = 4
     #: cascade: the structure of each stage, ``proposed`` or ``hgp``
-    cascade_stage: str = "proposed"
+    cascade_stage: Literal["proposed", "hgp"] = "proposed"
     #: cascade: ``held``, every stage takes the torque that arrived (the paper's
     #: information); ``predicted``, every stage models the remote PD at its own time
     #: (twin stages; ``cascade_stage`` is then not used)
-    cascade_input: str = "held"
+    cascade_input: Literal["held", "predicted"] = "held"
     #: twin: gain of its delayed-error correction (1/s)
     twin_Kp: Gain = 1.0
     #: oldest sample an observer uses (s); 0 = twice the worst nominal delay + 1 s
@@ -333,6 +334,13 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{key} must be a string, got {value!r}")
         return value
+    if origin is Literal:  # an enum field: the one place its choices are checked
+        choices = typing.get_args(typ)
+        if value not in choices:
+            names = " or ".join(repr(c) for c in choices)
+            raise ConfigError(f"{key} must be {names}, got {value!r}"
+                              f"{_hint(str(value), [str(c) for c in choices])}")
+        return value
     if origin in (types.UnionType, typing.Union):
         errors = []
         for alt in typing.get_args(typ):
@@ -432,23 +440,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"channel.forward.delay must be non-negative, got {c.forward.delay}")
     if cfg.local.max_age < 0:
         raise ConfigError("local.max_age must be non-negative")
-    if cfg.smdo.variant not in ("printed", "k_scaled"):
-        raise ConfigError(f"smdo.variant must be 'printed' or 'k_scaled', got {cfg.smdo.variant!r}")
-    if cfg.nominal.backend not in ("analytic", "mujoco"):
-        raise ConfigError(
-            f"nominal.backend must be 'analytic' or 'mujoco', got {cfg.nominal.backend!r}")
     if cfg.local.cascade_stages < 1:
         raise ConfigError(f"local.cascade_stages must be at least 1, got "
                           f"{cfg.local.cascade_stages}")
-    if cfg.local.cascade_stage not in ("proposed", "hgp"):
-        raise ConfigError(f"local.cascade_stage must be 'proposed' or 'hgp', got "
-                          f"{cfg.local.cascade_stage!r}")
-    if cfg.local.cascade_input not in ("held", "predicted"):
-        raise ConfigError(f"local.cascade_input must be 'held' or 'predicted', got "
-                          f"{cfg.local.cascade_input!r}")
-    if cfg.local.torque_input not in ("eta", "tau"):
-        raise ConfigError(
-            f"local.torque_input must be 'eta' or 'tau', got {cfg.local.torque_input!r}")
     if not cfg.local.methods:
         raise ConfigError("local.methods must name at least one method")
     from telerecon.local.registry import import_plugins, methods
@@ -467,8 +461,6 @@ def validate(cfg: Config) -> None:
     if len(s.q0) != len(s.qd0):
         raise ConfigError("sim.q0 and sim.qd0 must have one entry per joint")
     r = cfg.reference
-    if r.kind not in ("paper", "sines"):
-        raise ConfigError(f"reference.kind must be 'paper' or 'sines', got {r.kind!r}")
     if r.kind == "sines" and not (len(r.offset) == len(r.amplitude) == len(r.omega)
                                   == len(r.phase) == len(s.q0)):
         raise ConfigError("reference.offset, amplitude, omega and phase need one entry per "
@@ -544,6 +536,71 @@ def list_presets() -> list[tuple[str, str]]:
     return sorted(out)
 
 
+def _read_toml(name_or_path: str, relative_to: Path | None = None
+               ) -> tuple[dict[str, Any], str, str]:
+    """``(data, where, default name)`` of a bundled preset name or a TOML path.
+
+    A relative path in an ``extend`` is taken from the extending file's folder.
+    """
+    p = Path(name_or_path)
+    if relative_to is not None and not p.is_absolute():
+        p = relative_to / p
+    if name_or_path.endswith(".toml") or p.is_file():
+        if not p.is_file():
+            raise ConfigError(f"config file not found: {p}")
+        text, where, name = p.read_text(), str(p), p.stem
+    else:
+        entry = preset_dir().joinpath(f"{name_or_path}.toml")
+        if not entry.is_file():
+            names = [n for n, _ in list_presets()]
+            raise ConfigError(f"unknown scenario '{name_or_path}' (see 'telerecon list')"
+                              f"{_hint(name_or_path, names)}")
+        text, where, name = entry.read_text(), f"preset {name_or_path}", name_or_path
+    try:
+        return tomllib.loads(text), where, name
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{where}: malformed TOML: {e}") from None
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: tables merge key by key, any other value replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k),
+                                                                            dict) else v
+    return out
+
+
+def _load_data(name_or_path: str, relative_to: Path | None = None,
+               chain: tuple[str, ...] = ()) -> tuple[dict[str, Any], str, str]:
+    """A preset's tables with its ``extend`` chain resolved: ``(data, where, name)``.
+
+    ``[scenario] extend = "ideal"`` (a preset name or a TOML path) starts from
+    that preset: every table it states is merged over the base's, key by key,
+    and ``[cases]`` is the base's unless it states its own.  ``name`` and
+    ``description`` are never inherited.
+    """
+    data, where, name = _read_toml(name_or_path, relative_to)
+    meta = data.get("scenario", {})
+    if not isinstance(meta, dict) or not isinstance(data.get("cases", {}), dict):
+        raise ConfigError(f"{where}: [scenario] and [cases] must be tables")
+    base_name = meta.get("extend")
+    if base_name is None:
+        return data, where, name
+    if not isinstance(base_name, str):
+        raise ConfigError(f"{where}: [scenario] extend must be a preset name or a TOML path")
+    if where in chain:
+        raise ConfigError(f"{where}: extend goes round in a circle ({' -> '.join(chain)})")
+    folder = Path(where).parent if where.endswith(".toml") and Path(where).is_file() else None
+    base, _, _ = _load_data(base_name, folder, (*chain, where))
+    own = {k: v for k, v in data.items() if k != "scenario"}
+    merged = _merged({k: v for k, v in base.items() if k not in ("scenario", "cases")}, own)
+    if "cases" not in own and "cases" in base:
+        merged["cases"] = base["cases"]
+    merged["scenario"] = {k: v for k, v in meta.items() if k != "extend"}
+    return merged, where, name
+
+
 def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None,
                   validate_cases: bool = True) -> Scenario:
     """Load a bundled preset by name, or a TOML file by path, and apply overrides.
@@ -551,26 +608,9 @@ def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None,
     With ``validate_cases`` (the default) every case of ``[cases]`` must be a
     valid config; a sweep turns it off, since there an invalid case is a row.
     """
-    p = Path(name_or_path)
-    if name_or_path.endswith(".toml") or p.is_file():
-        if not p.is_file():
-            raise ConfigError(f"config file not found: {name_or_path}")
-        text, where = p.read_text(), str(p)
-    else:
-        entry = preset_dir().joinpath(f"{name_or_path}.toml")
-        if not entry.is_file():
-            names = [n for n, _ in list_presets()]
-            raise ConfigError(f"unknown scenario '{name_or_path}' (see 'telerecon list')"
-                              f"{_hint(name_or_path, names)}")
-        text, where = entry.read_text(), f"preset {name_or_path}"
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: malformed TOML: {e}") from None
+    data, where, default_name = _load_data(name_or_path)
     meta = data.pop("scenario", {})
     cases = data.pop("cases", {})
-    if not isinstance(meta, dict) or not isinstance(cases, dict):
-        raise ConfigError(f"{where}: [scenario] and [cases] must be tables")
     cfg = _build(data, where)
     overrides = dict(overrides or {})
     # An override of a swept key pins it: the case list collapses to that value.
@@ -582,7 +622,7 @@ def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None,
             raise ConfigError(f"{where}: [cases] '{key}' must be a non-empty list")
     cfg = apply_overrides(cfg, overrides) if overrides else cfg
     scenario = Scenario(
-        name=str(meta.get("name", p.stem if where == str(p) else name_or_path)),
+        name=str(meta.get("name", default_name)),
         description=str(meta.get("description", "")),
         config=cfg,
         cases=cases,

@@ -37,20 +37,17 @@ from numba import njit
 
 from telerecon.config import Config
 from telerecon.engine import Case, LocalChunk, RemoteChunk
+from telerecon.palette import (
+    E2_COLOR,
+    RECEIVED_COLOR,
+    REF_COLOR,
+    SMDO_COLOR,
+    TRUE_COLOR,
+    method_color,  # noqa: F401  (re-exported: the report's figures use it)
+    method_colors,
+)
 from telerecon.robot import MujocoModel, compile_model, load_spec
 from telerecon.robot.mjc import address, call2
-
-METHOD_COLORS = {"proposed": (31, 119, 180), "no_torque": (214, 39, 40),
-                 "hgp": (44, 160, 44)}
-TRUE_COLOR = (30, 30, 30)
-REF_COLOR = (150, 150, 150)
-RECEIVED_COLOR = (255, 127, 14)
-SMDO_COLOR = (148, 103, 189)
-E2_COLOR = (140, 86, 75)
-
-
-def method_color(method: str) -> tuple[int, int, int]:
-    return METHOD_COLORS.get(method, (23, 190, 207))
 
 
 def case_path(label: str) -> str:
@@ -140,7 +137,9 @@ class _CaseLog:
     kin: ArmKinematics
     plant: MujocoModel
     joints: list[str]
+    colors: dict[str, tuple[int, int, int]]
     diverged: set[str] = field(default_factory=set)
+    received_first: bool = False  #: the first sample has arrived (and its event is logged)
 
 
 def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
@@ -170,7 +169,7 @@ class RerunLogger:
             plant = MujocoModel(kin.model)
             prefix = f"{case_path(c.label)}/" if many else ""
             self.logs.append(_CaseLog(prefix, c.label if many else "", c.config, kin, plant,
-                                      kin.joint_names))
+                                      kin.joint_names, method_colors(c.config.local.methods)))
         for cl in self.logs:
             self._log_styles(cl)
 
@@ -194,14 +193,14 @@ class RerunLogger:
             self._series_style(f"{p}channel/eta_d/{jn}", f"eta_hat_{jn}(t-d){tag}",
                                RECEIVED_COLOR)
             for m in cl.config.local.methods:
-                c = method_color(m)
+                c = cl.colors[m]
                 for q in ("x1", "x2", "eps1", "eps2"):
                     self._series_style(f"{p}local/{m}/{q}/{jn}", f"{q}_{jn} {m}{tag}", c)
         self._series_style(f"{p}channel/age", f"age of the sample in use (s){tag}",
                            RECEIVED_COLOR)
         arms = [("true", TRUE_COLOR, 255, 0.012), ("received", RECEIVED_COLOR, 110, 0.010),
                 ("ref", REF_COLOR, 200, 0.003)]
-        arms += [(m, method_color(m), 160, 0.008) for m in cl.config.local.methods]
+        arms += [(m, cl.colors[m], 160, 0.008) for m in cl.config.local.methods]
         for name, color, alpha, radius in arms:
             rgba = [*color, alpha]
             self.rec.log(f"{p}world/{name}", rr.LineStrips3D.from_fields(
@@ -279,10 +278,15 @@ class RerunLogger:
     def _events(self, cl: _CaseLog, idx: np.ndarray, remote: RemoteChunk,
                 local: LocalChunk) -> None:
         cfg = cl.config
-        D = cfg.delay_steps
-        if idx[0] <= D <= idx[-1]:
-            self._event(cl, float(remote.t[D - idx[0]]),
-                        f"first sample received at t = {cfg.channel.delay:g} s", "INFO")
+        # the first arrival as the channel delivered it: at d on a constant link, whenever
+        # the first packet made it on a lossy or jittery one
+        got = np.flatnonzero(local.valid)
+        if not cl.received_first and got.size:
+            cl.received_first = True
+            i = got[0]
+            t, age = float(remote.t[i]), float(local.age[i]) * cfg.sim.dt
+            self._event(cl, t, f"first sample received at t = {t:g} s (sent at t = "
+                        f"{t - age:g} s)", "INFO")
         # the same rule as the metrics: any joint's angle error beyond the threshold
         for m, x1 in local.x1.items():
             if m in cl.diverged:

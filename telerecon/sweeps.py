@@ -544,23 +544,23 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None
     diverged is marked with an x on the top edge.
     """
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        # the object-oriented API needs no backend: nothing is forced on a notebook's pyplot
+        from matplotlib.figure import Figure
     except ImportError:
         raise ConfigError("--plot needs matplotlib: pip install -e '.[plot]'") from None
-    from telerecon.rrlog import method_color
+    from telerecon.palette import method_colors
 
     by = keys[0]
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
+    colors = method_colors(list(dict.fromkeys(r["method"] for r in rows)))
     numeric = all(isinstance(r[by], int | float) for r in rows)
     ticks = sorted({str(r[by]) for r in rows}) if not numeric else None
     styles = ["-", "--", ":", "-."]
     allv = []
     for si, (name, rs) in enumerate(_series(keys, rows).items()):
         x = [r[by] if numeric else ticks.index(str(r[by])) for r in rs]
-        c = [v / 255 for v in method_color(rs[0]["method"])]
+        c = [v / 255 for v in colors[rs[0]["method"]]]
         ls = styles[(si // 3) % len(styles)] if len(keys) > 1 else "-"
         pts = [(a, r) for a, r in zip(x, rs, strict=True) if r["median_ise_q"] is not None]
         if pts:
@@ -590,7 +590,6 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)
-    plt.close(fig)
 
 
 def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
@@ -602,7 +601,8 @@ def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from telerecon.rrlog import case_path, method_color
+    from telerecon.palette import method_colors
+    from telerecon.rrlog import case_path
     from telerecon.sinks import Sink
 
     by = keys[0]
@@ -610,6 +610,7 @@ def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
              for s in ("median", "mean", "worst")]
     sink = Sink("summary", save=save)
     rec = sink.open(rrb.Blueprint(rrb.Vertical(*views)))
+    colors = method_colors(list(dict.fromkeys(r["method"] for r in rows)))
     ok = False
     try:
         for name, rs in _series(keys, rows).items():
@@ -625,7 +626,7 @@ def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
             for stat in ("median", "mean", "worst"):
                 path = f"summary/{stat}/{case_path(name)}"
                 rec.log(path, rr.SeriesLines(names=[f"{name} {stat}"],
-                                             colors=[method_color(rs[0]["method"])]),
+                                             colors=[colors[rs[0]["method"]]]),
                         static=True)
                 rr.send_columns(path, indexes=[idx], columns=rr.Scalars.columns(
                     scalars=[r[f"{stat}_ise_q"] for r in rs]), recording=rec)
