@@ -23,18 +23,17 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from telerecon._lazy import lazy_names
 from telerecon.config import Config, ConfigError, Scenario, apply_overrides, load_scenario
-from telerecon.engine import (
-    Case,
-    CaseResult,
-    ChunkCallback,
-    RemoteCache,
-    run_cases,
-    scenario_cases,
-)
 from telerecon.local.registry import register_observer, registered_observers
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.engine import Case, CaseResult, ChunkCallback, RemoteCache
+
+# the engine (MuJoCo, numba) loads when a run starts, not when the command line does
+__getattr__ = lazy_names(__name__, {"CaseResult": "telerecon.engine"})
 
 __all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "add_viewer_args",
            "register_observer", "registered_observers", "run", "scenario", "script_args",
@@ -118,6 +117,8 @@ def run(source: str | Config | Scenario | dict[str, Config],
     age, x1[method], x2[method]) as (N,) / (N, n) arrays, and ``.metrics``.
     With a ``viewer`` the run is logged to Rerun as it goes.
     """
+    from telerecon.engine import Case
+
     if isinstance(source, dict):
         cases = [Case(label, {}, apply_overrides(cfg, overrides or {}))
                  for label, cfg in source.items()]
@@ -133,6 +134,7 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
                on_open: Callable[[Run], None] | None = None,
                cases: list[Case] | None = None) -> Run:
     """:func:`run` with the details the command line reports (timing, sink, URL)."""
+    from telerecon.engine import RemoteCache, run_cases, scenario_cases
     from telerecon.sinks import Sink, check_port_free, has_display
 
     viewer = viewer or Viewer()
