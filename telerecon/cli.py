@@ -195,19 +195,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_summarize(args: argparse.Namespace) -> int:
+    from telerecon import summary
     from telerecon import sweeps as sw
 
     if args.plot and not args.plot.endswith(".png"):
         raise ConfigError(f"--plot expects a .png file name, got {args.plot!r}")
     if args.save and not args.save.endswith(".rrd"):
         raise ConfigError(f"--save expects a .rrd file name, got {args.save!r}")
-    by, rows = sw.summarize(sw.read_results(args.results), args.by)
-    print(sw.format_summary(by, rows))
+    by, rows = summary.summarize(sw.read_results(args.results), args.by)
+    print(summary.format_summary(by, rows))
     if args.plot:
-        sw.plot_summary(by, rows, args.plot)
+        summary.plot_summary(by, rows, args.plot)
         print(f"plot saved to {args.plot}", file=sys.stderr)
     if args.save:
-        sw.log_summary(by, rows, args.save)
+        summary.log_summary(by, rows, args.save)
         print(f"summary recording saved to {args.save}", file=sys.stderr)
     return 0
 

@@ -1,0 +1,185 @@
+"""Summaries of sweep results: a table per method and setting, a plot, a Rerun recording.
+
+``telerecon summarize RESULTS --by KEY[,KEY...] [--plot F.png] [--save F.rrd]``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from telerecon.config import ConfigError
+from telerecon.files import atomic_path
+from telerecon.sweeps import METRIC_COLUMNS, SMDO_COLUMNS
+
+
+def summarize(table, by: str | list[str] | None = None) -> tuple[list[str], list[dict]]:
+    """Mean / median / worst ISE per method per value of the ``by`` key(s).
+
+    ``by`` is one dotted key or several (``channel.delay,sim.gravity``); the
+    first is the x axis of the plot, the others split the series.
+    Returns ``(keys, rows)``.
+    """
+    names = table.column_names
+    fixed = {"seed", "method", "case", "case_id", "elapsed_s", "status", "error",
+             *METRIC_COLUMNS, *SMDO_COLUMNS}
+    swept = [n for n in names if n not in fixed]
+    if by is None:
+        if not swept:
+            raise ConfigError("the results sweep no key; nothing to summarize by")
+        keys = swept[:1]
+    else:
+        keys = [k.strip() for k in by.split(",")] if isinstance(by, str) else list(by)
+    for k in keys:
+        if k not in names:
+            raise ConfigError(f"--by {k}: not a column of the results "
+                              f"(swept: {', '.join(swept) or 'none'})")
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in table.to_pylist():
+        groups.setdefault((*(r[k] for k in keys), r["method"]), []).append(r)
+
+    def order(v):
+        return (0, v, "") if isinstance(v, int | float) else (1, 0, str(v))
+
+    out = []
+    for g in sorted(groups, key=lambda g: (*(order(v) for v in g[1:-1]), order(g[0]), g[-1])):
+        rs = groups[g]
+        ise = [r["ise_q"] for r in rs if r["status"] == "ok" and r["ise_q"] is not None]
+        row = dict(zip(keys, g[:-1], strict=True))
+        row.update({
+            "method": g[-1], "n": len(rs),
+            "ok": sum(r["status"] == "ok" for r in rs),
+            "diverged": sum(r["status"] == "diverged" for r in rs),
+            "failed": sum(r["status"] == "failed" for r in rs),
+            "mean_ise_q": float(np.mean(ise)) if ise else None,
+            "median_ise_q": float(np.median(ise)) if ise else None,
+            "worst_ise_q": float(np.max(ise)) if ise else None,
+        })
+        out.append(row)
+    return keys, out
+
+
+def format_summary(keys: list[str], rows: list[dict[str, Any]]) -> str:
+    def f(v):
+        return "-" if v is None else f"{v:.4g}"
+
+    widths = [max(len(k), *(len(str(r[k])) for r in rows)) if rows else len(k) for k in keys]
+    head = "  ".join(f"{k:<{w}}" for k, w in zip(keys, widths, strict=True))
+    lines = [f"{head}  {'method':<10} {'n':>4} {'ok':>4} {'div':>4} {'fail':>4} "
+             f"{'mean ISE q':>11} {'median':>11} {'worst':>11}"]
+    for r in rows:
+        cells = "  ".join(f"{str(r[k]):<{w}}" for k, w in zip(keys, widths, strict=True))
+        lines.append(f"{cells}  {r['method']:<10} {r['n']:>4} {r['ok']:>4} "
+                     f"{r['diverged']:>4} {r['failed']:>4} {f(r['mean_ise_q']):>11} "
+                     f"{f(r['median_ise_q']):>11} {f(r['worst_ise_q']):>11}")
+    lines.append("(ISE of q in rad^2 s, over the cases that converged; div = diverged cases)")
+    return "\n".join(lines)
+
+
+def _series(keys: list[str], rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Rows split into series: one per method and value of the keys after the first."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        rest = ", ".join(f"{k}={r[k]}" for k in keys[1:])
+        out.setdefault(r["method"] + (f" ({rest})" if rest else ""), []).append(r)
+    return out
+
+
+def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None:
+    """Median ISE against the first key per series; log scale where it spans decades.
+
+    The band reaches from the mean to the worst case; a value where some case
+    diverged is marked with an x on the top edge.
+    """
+    try:
+        # the object-oriented API needs no backend: nothing is forced on a notebook's pyplot
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise ConfigError("--plot needs matplotlib: pip install -e '.[plot]'") from None
+    from telerecon.palette import method_colors
+
+    by = keys[0]
+    fig = Figure(figsize=(8, 4.5))
+    ax = fig.subplots()
+    colors = method_colors(list(dict.fromkeys(r["method"] for r in rows)))
+    numeric = all(isinstance(r[by], int | float) for r in rows)
+    ticks = sorted({str(r[by]) for r in rows}) if not numeric else None
+    styles = ["-", "--", ":", "-."]
+    allv = []
+    for si, (name, rs) in enumerate(_series(keys, rows).items()):
+        x = [r[by] if numeric else ticks.index(str(r[by])) for r in rs]
+        c = [v / 255 for v in colors[rs[0]["method"]]]
+        ls = styles[(si // 3) % len(styles)] if len(keys) > 1 else "-"
+        pts = [(a, r) for a, r in zip(x, rs, strict=True) if r["median_ise_q"] is not None]
+        if pts:
+            xv = [a for a, _ in pts]
+            yv = [r["median_ise_q"] for _, r in pts]
+            allv += yv
+            ax.plot(xv, yv, marker="o", ms=3, ls=ls, color=c, label=name)
+            if len(pts) > 1:
+                lo = [min(r["mean_ise_q"], r["median_ise_q"]) for _, r in pts]
+                ax.fill_between(xv, lo, [r["worst_ise_q"] for _, r in pts], color=c,
+                                alpha=0.12, lw=0)
+        bad = [a for a, r in zip(x, rs, strict=True) if r["diverged"] or r["failed"]]
+        if bad:
+            # on the top edge: a diverged case has no ISE to draw
+            ax.plot(bad, [1.0] * len(bad), "x", color=c, ms=7, mew=2, clip_on=False,
+                    transform=ax.get_xaxis_transform(), label=f"{name}: diverged")
+    pos = [v for v in allv if v > 0]
+    if pos and max(pos) / min(pos) > 100:
+        ax.set_yscale("log")
+    ax.set_xlabel(by)
+    ax.set_ylabel("median ISE of q (rad$^2$ s)")
+    if not numeric:
+        ax.set_xticks(range(len(ticks)), ticks)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+
+
+def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:
+    """The summary in Rerun: one series per method (and other key) against the first key.
+
+    The swept value is the timeline: a sequence when every value is an
+    integer, else a duration whose "seconds" are the value itself.
+    """
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from telerecon.palette import method_colors
+    from telerecon.rrlog import case_path
+    from telerecon.sinks import Sink
+
+    by = keys[0]
+    views = [rrb.TimeSeriesView(name=f"{s} ISE of q vs {by}", origin=f"/summary/{s}")
+             for s in ("median", "mean", "worst")]
+    sink = Sink("summary", save=save)
+    rec = sink.open(rrb.Blueprint(rrb.Vertical(*views)))
+    colors = method_colors(list(dict.fromkeys(r["method"] for r in rows)))
+    ok = False
+    try:
+        for name, rs in _series(keys, rows).items():
+            rs = [r for r in rs if r["median_ise_q"] is not None and isinstance(r[by], int | float)]
+            if not rs:
+                continue
+            xs = [r[by] for r in rs]
+            if all(float(x).is_integer() for x in xs):
+                idx = rr.TimeColumn(by, sequence=[int(x) for x in xs])
+            else:
+                ns = np.round(np.asarray(xs, float) * 1e9).astype(np.int64)
+                idx = rr.TimeColumn(by, duration=ns.astype("timedelta64[ns]"))
+            for stat in ("median", "mean", "worst"):
+                path = f"summary/{stat}/{case_path(name)}"
+                rec.log(path, rr.SeriesLines(names=[f"{name} {stat}"],
+                                             colors=[colors[rs[0]["method"]]]),
+                        static=True)
+                rr.send_columns(path, indexes=[idx], columns=rr.Scalars.columns(
+                    scalars=[r[f"{stat}_ise_q"] for r in rs]), recording=rec)
+        ok = True
+    finally:
+        sink.close(ok)
