@@ -272,7 +272,7 @@ class ResultStore:
         else:
             self.path.mkdir(parents=True, exist_ok=True)
             atomic_write_text(m, json.dumps(manifest, indent=1, sort_keys=True))
-        for stale in self.path.glob(".*.partial"):
+        for stale in self.path.glob(".*.partial*"):
             stale.unlink()  # a part a killed sweep was writing: redone below
 
     def part(self, task_id: str) -> Path:
