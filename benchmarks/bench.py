@@ -32,17 +32,11 @@ import mujoco
 import numpy as np
 
 from telerecon.config import Config, apply_overrides, load_scenario
-from telerecon.engine import (
-    Case,
-    _step_observers,
-    build_nominal,
-    run_cases,
-    sent_reference,
-    simulate_remote,
-)
+from telerecon.engine import Case, _step_observers, run_cases, simulate_remote
 from telerecon.local import Observer
-from telerecon.remote import PaperReference, Plant
+from telerecon.remote import PaperReference, Plant, sent_reference
 from telerecon.robot import compile_model, load_spec
+from telerecon.robot.nominal import build_nominal
 
 
 def best(fn, repeat: int) -> float:

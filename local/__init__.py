@@ -1,6 +1,7 @@
 """The local side: observers that reconstruct the present remote state from what arrived.
 
-``observers`` (the compiled loop of every built-in method), ``registry``
+``observers`` (the compiled loop of every built-in method), ``cascade``
+(chains of those observers, each bridging part of the delay), ``registry``
 (the method names and plug-ins) and ``pipeline`` (the local side assembled
 from a scenario: the channel's output and every selected observer).  Names
 load on first use, so reading the registry costs no compilation.
@@ -14,21 +15,25 @@ from telerecon._lazy import lazy_names
 
 _NAMES = {
     "BUILT_IN": "telerecon.local.registry",
-    "Cascade": "telerecon.local.observers",
+    "Cascade": "telerecon.local.cascade",
+    "HeldCascade": "telerecon.local.cascade",
     "LocalChunk": "telerecon.local.pipeline",
     "LocalPipeline": "telerecon.local.pipeline",
     "Observer": "telerecon.local.observers",
     "ObserverChunk": "telerecon.local.observers",
     "PAPER": "telerecon.local.registry",
+    "PredictedCascade": "telerecon.local.cascade",
     "make_observer": "telerecon.local.pipeline",
     "methods": "telerecon.local.registry",
     "register_observer": "telerecon.local.registry",
 }
-__all__ = ["BUILT_IN", "Cascade", "LocalChunk", "LocalPipeline", "Observer", "ObserverChunk",
-           "PAPER", "make_observer", "methods", "register_observer"]
+__all__ = ["BUILT_IN", "Cascade", "HeldCascade", "LocalChunk", "LocalPipeline", "Observer",
+           "ObserverChunk", "PAPER", "PredictedCascade", "make_observer", "methods",
+           "register_observer"]
 __getattr__ = lazy_names(__name__, _NAMES)
 
 if TYPE_CHECKING:  # pragma: no cover
-    from telerecon.local.observers import Cascade, Observer, ObserverChunk
+    from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
+    from telerecon.local.observers import Observer, ObserverChunk
     from telerecon.local.pipeline import LocalChunk, LocalPipeline, make_observer
     from telerecon.local.registry import BUILT_IN, PAPER, methods, register_observer

@@ -44,7 +44,15 @@ Everything it reads is on the local side at time t: the received samples
 (t - d) and the reference it sent itself.
 
 ``cascade`` (the paper's remedy for large delays, its reference [39]) is
-:class:`Cascade`: m stages of this loop, each bridging d/m.
+:mod:`telerecon.local.cascade`: m stages of this loop, each bridging d/m.
+
+In the loop each method's correction is one small helper that numba inlines,
+returning (a1, a2, g), the terms added to x1', to x2' and to the window
+integrand: :func:`_proposed` (also ``no_torque``, with etahat_d = 0),
+:func:`_hgp` and :func:`_twin`; r_d is :func:`_delayed_error` and the twin's
+PD terms are :func:`~telerecon.remote.pd.pd_torque` and
+:func:`~telerecon.remote.pd.pd_residual`, the plant's own law.  The gains are
+the rows ``KP, ALPHA, K, THETA, C1, C2, PD_KP, PD_KD`` of one (8, n) array.
 
 Discretisation (our choice; the paper gives none).  Every delayed quantity
 (the received sample, the own history x(t-d), the window sum S) is evaluated
@@ -74,11 +82,22 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from telerecon.remote.pd import PDLaw, pd_residual, pd_torque
 from telerecon.robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
 
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}
 BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
+
+#: rows of the gain array (one column per joint): the predictive observer's Kp and
+#: alpha, the SMDO's scale k, the high-gain predictor's theta, c1, c2, and the
+#: remote's PD gains kp, kd (used by the twin only)
+KP, ALPHA, K, THETA, C1, C2, PD_KP, PD_KD = range(8)
+#: the config key behind each row, in row order
+GAIN_ROWS = ("local.Kp", "local.alpha", "smdo.k", "local.hgp_theta", "local.hgp_c1",
+             "local.hgp_c2", "controller.kp", "controller.kd")
+#: how an observer's loop may run (see :func:`observe_kernel`)
+KERNELS = ("auto", "compiled", "interpreted")
 
 
 # The model's forward dynamics, as a global the loop below calls by name.  The
@@ -88,16 +107,46 @@ BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
 _ACCEL = twolink_accel
 
 
+# The per-method corrections.  Each returns (a1, a2, g): the terms added to x1'
+# and x2' over the step and the window integrand g (S = int g).  numba inlines
+# them into the loop; the interpreted loop calls their Python source.  The
+# operation order is the loop's: floating point does not reassociate.
+
+
+@njit(inline="always", cache=True)
+def _delayed_error(q1d, q2d, x1d, x2d, S, alpha):
+    """r_d = (q2d - x2(t-d)) + alpha (q1d - x1(t-d)) - S (rad/s), eq. 16."""
+    return (q2d - x2d) + alpha * (q1d - x1d) - S
+
+
+@njit(inline="always", cache=True)
+def _proposed(Kp, k, eta, rd):
+    """eq. 16: x2' gains k etahat_d + Kp r_d, and so does the window integrand."""
+    return 0.0, k * eta + Kp * rd, Kp * rd + k * eta
+
+
+@njit(inline="always", cache=True)
+def _hgp(k, theta, c1, c2, eta, e):
+    """High-gain predictor: theta c1 e on x1', k etahat_d + theta^2 c2 e on x2'; no window."""
+    return theta * c1 * e, k * eta + theta * theta * c2 * e, 0.0
+
+
+@njit(inline="always", cache=True)
+def _twin(Kp, rd):
+    """Twin: Kp_twin r_d on x2' and in the window (its torque enters through u instead)."""
+    return 0.0, Kp * rd, Kp * rd
+
+
 def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
              qr, qdr, qr_d, qdr_d, x1, x2, h1, h2, hp, P, pos, status, out1, out2):
     """Advance an observer over a chunk; state arrays are updated in place.
 
     ``age[i]`` is how many steps old the sample in use at step i is (d / dt on
     a constant link; the actual age of the newest arrival on a packet link).
-    ``gains`` has the rows (Kp, alpha, k, theta, c1, c2, kp, kd) and a column
-    per joint; the last two rows are the
-    remote PD gains, which only the twin uses, with the commanded reference
-    ``qr, qdr`` now and ``qr_d, qdr_d`` when the sample was sent.
+    ``gains`` has the rows ``KP, ALPHA, K, THETA, C1, C2, PD_KP, PD_KD`` and a
+    column per joint; the last two are the remote PD gains, which only the
+    twin uses, with the commanded reference ``qr, qdr`` now and ``qr_d,
+    qdr_d`` when the sample was sent.
 
     ``h1, h2, hp`` are ring buffers of H rows holding, for each past step,
     x1, x2 and the prefix sum P of the window term g (``P_k = dt sum_{j<k}
@@ -134,10 +183,10 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
         A = age[i]
         have = valid[i] and 0 <= A < H
         rd_slot = (r - A) % H  # where step (now - A) was written
+        # the torque that arrived drives the paper's observers (not no_torque, not the twin)
+        arrived = have and (kind == PROPOSED or kind == HGP)
         # inputs held over this step
         for j in range(n):
-            Kp, alpha, k, theta = gains[0, j], gains[1, j], gains[2, j], gains[3, j]
-            c1, c2, kp, kd = gains[4, j], gains[5, j], gains[6, j], gains[7, j]
             if A > 0:
                 x1d = h1[rd_slot, j]
                 x2d = h2[rd_slot, j]
@@ -146,30 +195,28 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
                 x1d = x1[j]
                 x2d = x2[j]
                 Sj = 0.0
-            eta_in = eta_d[i, j] if (have and (kind == PROPOSED or kind == HGP)
-                                     and not use_tau) else 0.0
-            u[j] = tau_d[i, j] if (have and (kind == PROPOSED or kind == HGP)
-                                   and use_tau) else 0.0
+            eta_in = eta_d[i, j] if (arrived and not use_tau) else 0.0
+            u[j] = tau_d[i, j] if (arrived and use_tau) else 0.0
             if kind == TWIN:
                 # the PD law the remote runs, on the present estimate and the present
                 # reference, held over the step as the remote holds it; plus what the
                 # nominal model misses, seen d ago: tauhat_d - PD(received sample)
-                w_d = (tau_d[i, j] - kp * (qr_d[i, j] - q1d[i, j])
-                       - kd * (qdr_d[i, j] - q2d[i, j])) if have else 0.0
-                u[j] = kp * (qr[i, j] - x1[j]) + kd * (qdr[i, j] - x2[j]) + w_d
-                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - Sj) if have else 0.0
-                a1[j] = 0.0
-                a2[j] = Kp * rd
-                g[j] = Kp * rd
+                kp = gains[PD_KP, j]
+                kd = gains[PD_KD, j]
+                w_d = pd_residual(kp, kd, tau_d[i, j], qr_d[i, j], q1d[i, j], qdr_d[i, j],
+                                  q2d[i, j]) if have else 0.0
+                u[j] = pd_torque(kp, kd, qr[i, j], x1[j], qdr[i, j], x2[j]) + w_d
+                rd = _delayed_error(q1d[i, j], q2d[i, j], x1d, x2d, Sj,
+                                    gains[ALPHA, j]) if have else 0.0
+                a1[j], a2[j], g[j] = _twin(gains[KP, j], rd)
             elif kind == HGP:
                 e = (q1d[i, j] - x1d) if have else 0.0
-                a1[j] = theta * c1 * e
-                a2[j] = k * eta_in + theta * theta * c2 * e
+                a1[j], a2[j], g[j] = _hgp(gains[K, j], gains[THETA, j], gains[C1, j],
+                                          gains[C2, j], eta_in, e)
             else:
-                rd = ((q2d[i, j] - x2d) + alpha * (q1d[i, j] - x1d) - Sj) if have else 0.0
-                a1[j] = 0.0
-                a2[j] = k * eta_in + Kp * rd
-                g[j] = Kp * rd + k * eta_in
+                rd = _delayed_error(q1d[i, j], q2d[i, j], x1d, x2d, Sj,
+                                    gains[ALPHA, j]) if have else 0.0
+                a1[j], a2[j], g[j] = _proposed(gains[KP, j], gains[K, j], eta_in, rd)
         if kind < HGP and use_tau:
             # Remark 3: the window term uses Mbar^-1(x1) tauhat_d in place of k etahat_d
             for j in range(n):
@@ -225,14 +272,22 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
 # cache cannot hold a signature with a function-typed argument across
 # processes, so the model is not passed in.  Interpreted for any other model
 # (MuJoCo's accel is a Python callable): a copy of the same code objects bound
-# to globals in which _ACCEL is that model's accel.
-def _bound(accel, name: str):
+# to globals in which _ACCEL is that model's accel and each inlined helper is
+# its Python source.
+def _bound(accel, name: str, python: bool = False):
     """The observer loop's code with ``_ACCEL`` bound to ``accel``, as its own function.
 
     A distinct name matters: numba keys its disk cache by the function's name,
-    so each bound copy caches apart.
+    so each bound copy caches apart.  With ``python`` the numba helpers the
+    loop calls are replaced by their Python functions (the same arithmetic,
+    without a dispatcher call per joint and step).
     """
     g = dict(_observe.__globals__)
+    if python:
+        for key in _observe.__code__.co_names:
+            py_func = getattr(g.get(key), "py_func", None)
+            if py_func is not None:
+                g[key] = py_func
     g["_ACCEL"] = accel
     fn = types.FunctionType(_observe.__code__, g, name)
     fn.__qualname__ = name
@@ -248,107 +303,29 @@ COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit}
 
 def interpreted(accel):
     """The observer loop's source, run by Python, calling ``accel`` for the dynamics."""
-    return _bound(accel, "_observe_interpreted")
+    return _bound(accel, "_observe_interpreted", python=True)
 
 
-def observe_kernel(model: Dynamics):
-    """The observer loop for ``model``: compiled where its accel is, else interpreted."""
-    accel, _ = model.accel_kernel
-    loop = COMPILED.get(accel) if model.compiled else None
-    return loop if loop is not None else interpreted(accel)
-
-
-class Cascade:
-    """m observers in a chain, each bridging d/m of the delay.
-
-    Stage 1 is driven by the received samples, which are d old, and
-    reconstructs the state d/m later (d - d/m old).  Stage i is driven by
-    stage i-1's estimate as if it were a sample d/m old, and reconstructs d/m
-    further ahead.  The last stage reconstructs the present.  All stages take
-    the torque information that arrived (etahat_d, tauhat_d) and the same
-    ``valid`` mask, so none runs ahead of the first arrival.  When D = d/dt is
-    not divisible by m, the first D mod m stages bridge one step more.  With
-    m = 1 it is the single-stage observer, bit for bit.
+def observe_kernel(model: Dynamics, kernel: str = "auto"):
+    """The observer loop for ``model``.
 
     Parameters
     ----------
-    stages : int
-        m.
-    stage : {"proposed", "hgp"}
-        The structure of each stage.
-    delay_steps : int
-        D, the whole delay in steps.
-    **kwargs
-        Passed to each stage's :class:`Observer`.
+    model : Dynamics
+        The nominal model whose ``accel_kernel`` the loop calls.
+    kernel : {"auto", "compiled", "interpreted"}
+        ``"auto"``: compiled where the model's accel is, else interpreted.
+        ``"compiled"``: the compiled loop, or ``ValueError`` if the model has
+        none.  ``"interpreted"``: the same source run by Python (slow; the same
+        arithmetic, for tests and tracing).
     """
-
-    def __init__(self, stages: int, stage: str, model: Dynamics, delay_steps: int, dt: float,
-                 x0, xd0, *, predicted_input: bool = False, pd: tuple[float, float] = (0.0, 0.0),
-                 reference=None, twin_Kp: float = 1.0, **kwargs) -> None:
-        if stages < 1:
-            raise ValueError("a cascade needs at least one stage")
-        if stage not in ("proposed", "hgp"):
-            raise ValueError(f"a cascade stage is 'proposed' or 'hgp', not {stage!r}")
-        base, extra = divmod(delay_steps, stages)
-        self.delays = [base + (1 if i < extra else 0) for i in range(stages)]
-        self.model = model
-        self.dt = dt
-        self.predicted = predicted_input
-        if not predicted_input:
-            self.stages = [Observer(stage, model, Di, dt, x0, xd0, **kwargs)
-                           for Di in self.delays]
-            return
-        if reference is None:
-            raise ValueError("a cascade with predicted input needs the reference and PD gains")
-        # stage i's present lags the real one by the delay the later stages bridge
-        self.lags = [sum(self.delays[i + 1:]) for i in range(stages)]
-        self.pd, self.reference = pd, reference
-        kwargs = {k: v for k, v in kwargs.items() if k != "Kp"}
-        self.stages = [Observer("twin", model, Di, dt, x0, xd0, Kp=twin_Kp, pd=pd,
-                                reference=reference, reference_lag=lag * dt, **kwargs)
-                       for Di, lag in zip(self.delays, self.lags, strict=True)]
-        self._k = 0
-
-    @property
-    def compiled(self) -> bool:
-        return all(s.compiled for s in self.stages)
-
-    @property
-    def blown_at(self) -> int | None:
-        steps = [s.blown_at for s in self.stages if s.blown_at is not None]
-        return min(steps) if steps else None
-
-    def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
-        n = len(received["valid"])
-        rest = sum(self.delays[1:])
-        age = received.get("age")
-        age = np.full(n, sum(self.delays), np.int64) if age is None else age
-        # stage 1 bridges what the later stages do not; they bridge d/m each
-        first = {**received, "age": np.maximum(age - rest, 0)}
-        later = [np.full(n, Di, np.int64) for Di in self.delays[1:]]
-        if not self.predicted:
-            out = self.stages[0].step(first)
-            for s, a in zip(self.stages[1:], later, strict=True):
-                out = s.step({**received, "q": out.x1, "qd": out.x2, "age": a})
-            return out
-        # Predicted input: every stage models the remote PD on its own estimate, at its
-        # own time, plus the one unknown part the link tells, w = tauhat - PD, seen at
-        # t - d on the received sample.  A twin stage computes w from its inputs as
-        # tau - PD(its reference d_i ago, its input sample); for stage i > 1 that input
-        # is stage i-1's estimate, so its tau is set to make w the received one.
-        t = (self._k + np.arange(n)) * self.dt
-        self._k += n
-        kp, kd = self.pd
-        qr, qdr = self.reference(np.maximum(t - age * self.dt, 0.0))
-        valid = received["valid"][:, None]
-        w = np.where(valid, received["tau_hat"] - kp * (qr - received["q"])
-                     - kd * (qdr - received["qd"]), 0.0)
-        out = self.stages[0].step(first)
-        for s, lag_prev, a in zip(self.stages[1:], self.lags[:-1], later, strict=True):
-            qr_i, qdr_i = self.reference(np.maximum(t - lag_prev * self.dt, 0.0))
-            tau = w + kp * (qr_i - out.x1) + kd * (qdr_i - out.x2)
-            out = s.step({**received, "q": out.x1, "qd": out.x2, "tau_hat": tau, "age": a})
-        return out
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel is one of {', '.join(KERNELS)}, not {kernel!r}")
+    accel, _ = model.accel_kernel
+    loop = COMPILED.get(accel) if model.compiled and kernel != "interpreted" else None
+    if loop is None and kernel == "compiled":
+        raise ValueError(f"{model!r} has no compiled observer loop")
+    return loop if loop is not None else interpreted(accel)
 
 
 @dataclass
@@ -364,13 +341,31 @@ class Observer:
 
     Parameters
     ----------
-    method : {"proposed", "no_torque", "hgp"}
+    method : {"proposed", "no_torque", "hgp", "twin"}
         Which observer.
     model : Dynamics
         Nominal model.
     delay_steps : int
         The nominal delay D = d / dt of the link (steps): the age of every
         sample on a constant link.
+    dt : float
+        Step (s).
+    x0, xd0 : array_like
+        Initial estimate x1(0), x2(0) (rad, rad/s).
+    Kp, alpha : float
+        Gains of the predictive observer (the twin's Kp_twin for ``twin``).
+    k : float
+        The SMDO's scale (etahat estimates k^-1 M^-1 tau).
+    theta, c1, c2 : float
+        Gains of the high-gain predictor.
+    torque_input : {"eta", "tau"}
+        Use k etahat_d (eq. 16) or Mbar^-1(x1) tauhat_d (Remark 3).
+    pd : PDLaw or (kp, kd), optional
+        The remote's PD law (N m/rad, N m s/rad), which the twin models;
+        default none (zero gains).
+    reference : Reference, optional
+        What the local side commanded, ``reference(t) -> (q_r, qd_r)``; the
+        twin needs it.
     max_age_steps : int, optional
         The oldest sample the observer will use (default D); its history holds
         that many steps.  On a link whose delay varies, older samples are held
@@ -378,25 +373,17 @@ class Observer:
     reference_lag : float, optional
         The twin models the commanded reference seen this many seconds late
         (a cascade stage whose present lags the real one); default 0.
-    dt : float
-        Step (s).
-    x0, xd0 : array_like
-        Initial estimate x1(0), x2(0) (rad, rad/s).
-    Kp, alpha : float
-        Gains of the predictive observer.
-    k : float
-        The SMDO's scale (etahat estimates k^-1 M^-1 tau).
-    theta, c1, c2 : float
-        Gains of the high-gain predictor.
-    torque_input : {"eta", "tau"}
-        Use k etahat_d (eq. 16) or Mbar^-1(x1) tauhat_d (Remark 3).
+    kernel : {"auto", "compiled", "interpreted"}
+        How the loop runs (:func:`observe_kernel`): by default compiled where
+        the model allows it.  Both give the same numbers.
     """
 
     def __init__(self, method: str, model: Dynamics, delay_steps: int, dt: float, x0, xd0,
                  Kp: float, alpha: float, k: float, theta: float = 1.0, c1: float = 2.0,
                  c2: float = 1.0, torque_input: str = "eta",
-                 pd: tuple[float, float] = (0.0, 0.0), reference=None,
-                 max_age_steps: int | None = None, reference_lag: float = 0.0) -> None:
+                 pd: PDLaw | tuple[float, float] | None = None, reference=None,
+                 max_age_steps: int | None = None, reference_lag: float = 0.0,
+                 kernel: str = "auto") -> None:
         if method not in KINDS:
             raise ValueError(f"unknown observer {method!r}")
         if method == "twin" and reference is None:
@@ -406,14 +393,16 @@ class Observer:
         self.model = model
         self.dt = float(dt)
         self.use_tau = torque_input == "tau"
-        # one row per gain, one column per joint: scalars apply to every joint
-        self.gains = np.stack([per_joint(v, model.n, name) for name, v in (
-            ("local.Kp", Kp), ("local.alpha", alpha), ("smdo.k", k), ("local.hgp_theta", theta),
-            ("local.hgp_c1", c1), ("local.hgp_c2", c2), ("controller.kp", pd[0]),
-            ("controller.kd", pd[1]))])
+        n = model.n
+        if not isinstance(pd, PDLaw):
+            pd = PDLaw(*((0.0, 0.0) if pd is None else pd), n)
+        self.pd = pd
+        # one row per gain (KP, ALPHA, ..., PD_KD), one column per joint: scalars apply
+        # to every joint
+        self.gains = np.stack([per_joint(v, n, name) for name, v in zip(
+            GAIN_ROWS, (Kp, alpha, k, theta, c1, c2, pd.kp, pd.kd), strict=True)])
         self.reference = reference
         self.reference_lag = float(reference_lag)
-        n = model.n
         self.x1 = np.array(x0, dtype=float)
         self.x2 = np.array(xd0, dtype=float)
         self.delay_steps = int(delay_steps)
@@ -424,12 +413,17 @@ class Observer:
         self.P = np.zeros(n)
         self.pos = np.zeros(1, dtype=np.int64)
         self.status = np.array([0, -1], dtype=np.int64)
-        self._kernel = observe_kernel(model)
+        self._kernel = observe_kernel(model, kernel)
 
     @property
     def compiled(self) -> bool:
         """Whether this observer runs the compiled loop (which releases the GIL)."""
         return self._kernel in COMPILED.values()
+
+    @property
+    def kernel_name(self) -> str:
+        """``"compiled"`` or ``"interpreted"``: how this observer's loop runs."""
+        return "compiled" if self.compiled else "interpreted"
 
     @property
     def blown_at(self) -> int | None:

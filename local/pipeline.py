@@ -13,8 +13,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telerecon.channel import Channel, make_channel
-from telerecon.local.observers import Cascade, Observer, ObserverChunk
+from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
+from telerecon.local.observers import Observer, ObserverChunk
 from telerecon.local.registry import factory, import_plugins
+from telerecon.remote.pd import PDLaw
 from telerecon.remote.pipeline import RemoteChunk, commanded_reference
 from telerecon.robot import Dynamics
 from telerecon.robot.nominal import build_nominal
@@ -70,17 +72,18 @@ def make_observer(method: str, cfg: Config, model: Dynamics) -> Observer | Casca
                   c2=loc.hgp_c2, torque_input=loc.torque_input,
                   max_age_steps=max_age_steps(cfg))
     # what the local side itself commanded, as the remote receives it (the forward
-    # link's delay is the local side's own to know), and the remote's PD gains
+    # link's delay is the local side's own to know), and the remote's PD law
     ref = commanded_reference(cfg)
+    pd = PDLaw(cfg.controller.kp, cfg.controller.kd, model.n)
+    if method == "cascade" and loc.cascade_input == "predicted":
+        return PredictedCascade(loc.cascade_stages, model, cfg.delay_steps, s.dt, s.q0, s.qd0,
+                                pd=pd, reference=ref, Kp=loc.twin_Kp, **common)
     if method == "cascade":
-        return Cascade(loc.cascade_stages, loc.cascade_stage, model, cfg.delay_steps, s.dt,
-                       s.q0, s.qd0, Kp=loc.Kp, **common,
-                       predicted_input=loc.cascade_input == "predicted",
-                       pd=(cfg.controller.kp, cfg.controller.kd), reference=ref,
-                       twin_Kp=loc.twin_Kp)
+        return HeldCascade(loc.cascade_stages, loc.cascade_stage, model, cfg.delay_steps, s.dt,
+                           s.q0, s.qd0, Kp=loc.Kp, **common)
     if method == "twin":
         return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
-                        **common, pd=(cfg.controller.kp, cfg.controller.kd), reference=ref)
+                        **common, pd=pd, reference=ref)
     return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)
 
 

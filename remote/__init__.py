@@ -1,6 +1,7 @@
 """The remote side: the MuJoCo plant under a PD law, the references, and the torque estimator.
 
 ``plant`` (MuJoCo under a zero-order-hold PD law with a seeded disturbance),
+``pd`` (that PD law, which the local twin and cascade model too),
 ``reference`` (what the local side commands), ``smdo`` (the super-twisting
 torque observer) and ``pipeline`` (the remote side assembled from a
 scenario).  Names load on first use.
@@ -14,6 +15,7 @@ from telerecon._lazy import lazy_names
 
 _NAMES = {
     "LaggedReference": "telerecon.remote.reference",
+    "PDLaw": "telerecon.remote.pd",
     "PaperReference": "telerecon.remote.reference",
     "Plant": "telerecon.remote.plant",
     "PlantChunk": "telerecon.remote.plant",
@@ -26,12 +28,13 @@ _NAMES = {
     "commanded_reference": "telerecon.remote.pipeline",
     "sent_reference": "telerecon.remote.pipeline",
 }
-__all__ = ["LaggedReference", "PaperReference", "Plant", "PlantChunk", "Reference", "RemoteChunk",
-           "RemotePipeline", "SMDO", "SinesReference", "SmdoChunk",
+__all__ = ["LaggedReference", "PDLaw", "PaperReference", "Plant", "PlantChunk", "Reference",
+           "RemoteChunk", "RemotePipeline", "SMDO", "SinesReference", "SmdoChunk",
            "commanded_reference", "sent_reference"]
 __getattr__ = lazy_names(__name__, _NAMES)
 
 if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.remote.pd import PDLaw
     from telerecon.remote.pipeline import (
         RemoteChunk,
         RemotePipeline,

@@ -7,8 +7,8 @@ numbers bit for bit.
 
 Sample ``i`` of a chunk holds the state at ``t_i`` and the torque applied over
 ``[t_i, t_i + dt)``: the controller reads the state, computes
-``tau = kp (q_r - q) + kd (qd_r - qd) + w`` and holds it for the whole RK4 step,
-as a digital controller would.
+``tau = kp (q_r - q) + kd (qd_r - qd) + w`` (:class:`~telerecon.remote.pd.PDLaw`)
+and holds it for the whole RK4 step, as a digital controller would.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from telerecon.remote.pd import PDLaw, pd_torque
 from telerecon.remote.reference import Reference
-from telerecon.robot.dynamics import per_joint
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjcf import compile_model, load_spec
 
@@ -38,8 +38,8 @@ def _pd_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
         for j in range(n):
             q[i, j] = qpos[j]
             qd[i, j] = qvel[j]
-            tau[i, j] = (kp[j] * (q_ref[i, j] - qpos[j]) + kd[j] * (qd_ref[i, j] - qvel[j])
-                         + w[i, j])
+            tau[i, j] = pd_torque(kp[j], kd[j], q_ref[i, j], qpos[j], qd_ref[i, j],
+                                  qvel[j]) + w[i, j]
             ctrl[j] = tau[i, j]
         call2(step, m_addr, d_addr)
 
@@ -69,8 +69,9 @@ class Plant:
         g along -z (m/s^2).
     q0, qd0 : array_like
         Initial state (rad, rad/s).
-    kp, kd : float
-        PD gains (N m/rad, N m s/rad).
+    kp, kd : float or sequence of float
+        PD gains, one value or one per joint (N m/rad, N m s/rad); the plant's
+        law is :attr:`pd`, a :class:`~telerecon.remote.pd.PDLaw`.
     reference : Reference
         Reference trajectory.
     disturbance : float
@@ -99,8 +100,7 @@ class Plant:
         self.data.qpos[:] = q0
         self.data.qvel[:] = qd0
         self.dt = dt
-        self.kp = per_joint(kp, self.n, "controller.kp")
-        self.kd = per_joint(kd, self.n, "controller.kd")
+        self.pd = PDLaw(kp, kd, self.n)
         self.reference = reference
         self.disturbance = disturbance
         self.rng = rng
@@ -124,16 +124,16 @@ class Plant:
         q = np.empty((n, self.n))
         qd = np.empty((n, self.n))
         tau = np.empty((n, self.n))
-        kp, kd = self.kp, self.kd
+        pd = self.pd
         qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
         if self._step_addr is not None:
             _pd_loop(self._step_addr, m._address, d._address, qpos, qvel, ctrl, q_ref, qd_ref, w,
-                     kp, kd, q, qd, tau)
+                     pd.kp, pd.kd, q, qd, tau)
         else:
             for i in range(n):
                 q[i] = qpos
                 qd[i] = qvel
-                tau[i] = kp * (q_ref[i] - qpos) + kd * (qd_ref[i] - qvel) + w[i]
+                tau[i] = pd.torque(q_ref[i], qpos, qd_ref[i], qvel) + w[i]
                 ctrl[:] = tau[i]
                 mujoco.mj_step(m, d)
         self.k += n

@@ -65,13 +65,17 @@ def test_one_stage_predicted_cascade_is_the_twin(hard_short):
 
 
 def test_cascade_splits_the_delay(hard_short):
-    from telerecon.local import Cascade
+    from telerecon.local import HeldCascade, PredictedCascade, make_observer
     from telerecon.robot.nominal import build_nominal
 
     cfg, _ = hard_short
-    c = Cascade(3, "proposed", build_nominal(cfg), 1000, 0.001, [0, 0], [0, 0], Kp=1.0,
-                alpha=0.4, k=0.1)
+    c = HeldCascade(3, "proposed", build_nominal(cfg), 1000, 0.001, [0, 0], [0, 0], Kp=1.0,
+                    alpha=0.4, k=0.1)
     assert c.delays == [334, 333, 333] and sum(c.delays) == 1000
+    # the config picks the class
+    for cascade_input, cls in (("held", HeldCascade), ("predicted", PredictedCascade)):
+        c = apply_overrides(cfg, {"local.cascade_input": cascade_input})
+        assert type(make_observer("cascade", c, build_nominal(c))) is cls
 
 
 @pytest.mark.parametrize("g", [9.81, 0.0])

@@ -2,13 +2,14 @@
 
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
 from telerecon.config import Config, apply_overrides
 from telerecon.engine import simulate_remote
 from telerecon.local import Observer
-from telerecon.local.observers import _observe, interpreted
+from telerecon.local.observers import _observe
 from telerecon.robot import MujocoModel, TwoLinkModel, compile_model, load_spec
 from telerecon.robot.nominal import build_nominal
 
@@ -144,10 +145,60 @@ def test_mujoco_backend_agrees_with_analytic():
     # the interpreted loop through the Python bindings gives the same numbers
     mj = build_nominal(apply_overrides(cfg, {"nominal.backend": "mujoco"}))
     short = {k: v[:800] for k, v in rx.items()}
-    obs = Observer("proposed", mj, 500, DT, cfg.sim.q0, cfg.sim.qd0, 20, 0.4, 0.1)
-    obs._kernel = interpreted(mj._accel)
+    obs = Observer("proposed", _BindingsOnly(mj.model), 500, DT, cfg.sim.q0, cfg.sim.qd0, 20,
+                   0.4, 0.1)
+    assert obs.kernel_name == "interpreted" and not obs.compiled
     slow = obs.step(short)
     np.testing.assert_allclose(slow.x1, outs["mujoco"].x1[:800], rtol=0, atol=1e-12)
+
+
+class _BindingsOnly(MujocoModel):
+    """MuJoCo through its Python bindings only, as where its C library cannot be found."""
+
+    @property
+    def compiled(self) -> bool:
+        return False
+
+    @property
+    def accel_kernel(self):
+        def accel(q, qd, u, params, out):
+            d = self.data
+            d.qpos[:], d.qvel[:], d.qfrc_applied[:] = q, qd, u
+            mujoco.mj_forward(self.model, d)
+            out[:] = d.qacc
+
+        return accel, np.zeros(0)
+
+
+def _sines(t):
+    """A two-joint reference (rad, rad/s)."""
+    return np.stack([np.sin(t), 0.5 * np.sin(2 * t)], 1), np.stack([np.cos(t), np.cos(2 * t)], 1)
+
+
+def test_kernel_choice():
+    """``kernel`` picks the loop; the compiled and interpreted loops agree bit for bit."""
+    model = TwoLinkModel(1, 0.5, 0.5, 0.5, 9.81)
+    n = 400
+    rng = np.random.default_rng(0)
+    rx = {"q": rng.normal(size=(n, 2)) * 0.1, "qd": rng.normal(size=(n, 2)) * 0.1,
+          "eta_hat": rng.normal(size=(n, 2)), "tau_hat": rng.normal(size=(n, 2)),
+          "valid": np.arange(n) >= 50}
+    outs = {}
+    for kernel in ("auto", "compiled", "interpreted"):
+        for method in ("proposed", "no_torque", "hgp", "twin"):
+            obs = Observer(method, model, 50, DT, [0.1, 0.1], [0, 0], 20, 0.4, 0.1, 0.3,
+                           pd=(30.0, 5.0), reference=_sines, kernel=kernel)
+            assert obs.kernel_name == ("interpreted" if kernel == "interpreted" else "compiled")
+            outs[kernel, method] = obs.step(rx)
+    for method in ("proposed", "no_torque", "hgp", "twin"):
+        for kernel in ("compiled", "interpreted"):
+            np.testing.assert_array_equal(outs[kernel, method].x1, outs["auto", method].x1)
+            np.testing.assert_array_equal(outs[kernel, method].x2, outs["auto", method].x2)
+    with pytest.raises(ValueError, match="no compiled observer loop"):
+        Observer("proposed", _BindingsOnly(compile_model(load_spec("two_link_arm.xml"), 0.0, DT)),
+                 0, DT, [0, 0], [0, 0], 20, 0.4, 0.1, kernel="compiled")
+    with pytest.raises(ValueError, match="kernel is one of"):
+        Observer("proposed", model, 0, DT, [0, 0], [0, 0], 20, 0.4, 0.1, kernel="jit")
 
 
 @pytest.mark.parametrize("method", ["proposed", "hgp"])
@@ -157,7 +208,6 @@ def test_cost_per_step_does_not_grow_with_delay(method):
     Not a timing: the same source the compiled path runs, traced line by line.
     """
     model = TwoLinkModel(1, 0.5, 0.5, 0.5, 9.81)
-    loop = interpreted(model.accel_kernel[0])
     counts = {}
     for D in (5, 3000):
         n = D + 200
@@ -165,8 +215,9 @@ def test_cost_per_step_does_not_grow_with_delay(method):
         rx = {"q": rng.normal(size=(n, 2)) * 0.1, "qd": rng.normal(size=(n, 2)) * 0.1,
               "eta_hat": rng.normal(size=(n, 2)), "tau_hat": rng.normal(size=(n, 2)),
               "valid": np.arange(n) >= D}
-        obs = Observer(method, model, D, DT, [0.1, 0.1], [0, 0], 20, 0.4, 0.1, 0.3)
-        obs._kernel = loop  # the interpreted twin of the compiled loop
+        # the interpreted twin of the compiled loop
+        obs = Observer(method, model, D, DT, [0.1, 0.1], [0, 0], 20, 0.4, 0.1, 0.3,
+                       kernel="interpreted")
         obs.step({k: v[:D] for k, v in rx.items()})  # fill the window first
         lines = 0
 
