@@ -1,7 +1,7 @@
 """Record or check every preset's metrics, bit for bit.
 
-    python benchmarks/numbers.py --record benchmarks/numbers.json   # before a change
-    python benchmarks/numbers.py --check benchmarks/numbers.json    # after it
+    python benchmarks/same_numbers.py --record benchmarks/same_numbers_ref.json   # before a change
+    python benchmarks/same_numbers.py --check benchmarks/same_numbers_ref.json    # after it
 
 Runs ``telerecon run PRESET --headless --json`` for every bundled preset and
 ``telerecon sweep delay_sweep`` through the installed console script (so it
@@ -27,7 +27,7 @@ VOLATILE = ("elapsed_s",)
 def _run(*args: str) -> str:
     p = subprocess.run([EXE, *args], capture_output=True, text=True)
     if p.returncode != 0:
-        sys.exit(f"numbers: telerecon {' '.join(args)} failed: {p.stderr.strip()[-500:]}")
+        sys.exit(f"same_numbers: telerecon {' '.join(args)} failed: {p.stderr.strip()[-500:]}")
     return p.stdout
 
 
@@ -62,7 +62,7 @@ def collect() -> dict:
             continue
         out = json.loads(_run("run", name, "--headless", "--json"))
         runs[name] = _strip({k: out[k] for k in ("metrics", "cases") if k in out})
-        print(f"numbers: {name}", file=sys.stderr, flush=True)
+        print(f"same_numbers: {name}", file=sys.stderr, flush=True)
     return {"runs": runs, "sweep_delay_sweep": _sweep()}
 
 
@@ -75,7 +75,7 @@ def main() -> int:
     now = collect()
     if args.record:
         Path(args.record).write_text(json.dumps(now, indent=1, sort_keys=True) + "\n")
-        print(f"numbers: recorded {len(now['runs'])} presets and "
+        print(f"same_numbers: recorded {len(now['runs'])} presets and "
               f"{len(now['sweep_delay_sweep'])} sweep rows in {args.record}")
         return 0
     ref = json.loads(Path(args.check).read_text())
@@ -84,9 +84,9 @@ def main() -> int:
     if ref["sweep_delay_sweep"] != now["sweep_delay_sweep"]:
         bad.append("sweep delay_sweep")
     if bad:
-        print(f"numbers: DIFFERENT: {', '.join(bad)}")
+        print(f"same_numbers: DIFFERENT: {', '.join(bad)}")
         return 1
-    print(f"numbers: identical, bit for bit: {len(now['runs'])} presets and "
+    print(f"same_numbers: identical, bit for bit: {len(now['runs'])} presets and "
           f"{len(now['sweep_delay_sweep'])} sweep rows")
     return 0
 
