@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench report clean
+.PHONY: demo test bench report same-numbers clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,11 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/logging_overhead.py
 	$(BIN)/python benchmarks/sweep_scaling.py
+
+# every preset's metrics and the delay_sweep rows, against those recorded before the
+# package move (this machine's numbers: a refactor must reproduce them bit for bit)
+same-numbers: $(BIN)/.installed
+	$(BIN)/python benchmarks/same_numbers.py --check benchmarks/same_numbers_ref.json
 
 clean:
 	rm -rf $(VENV) recordings .pytest_cache
