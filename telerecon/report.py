@@ -11,8 +11,11 @@ the SMDO's etahat equation, and writes
 * ``reproduction.json``: every number the report quotes, with the config
   overrides that produced it, so ``telerecon run --json`` can check it.
 
-Verdicts follow fixed rules, stated beside each claim, so they can come out
-either way.
+This module is the machinery: running the experiments, computing numbers,
+the claims' rules (small pure functions, numbers in, verdict out), figures,
+files.  What runs and every sentence that states a result live in
+:mod:`telerecon.scenarios.report_plan`, as templates filled with computed
+numbers, so the text can only say what the numbers say.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ import json
 import os
 import platform
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,20 +39,58 @@ from telerecon.files import atomic_path, atomic_write_text
 from telerecon.local.registry import PAPER
 from telerecon.robot import MujocoModel, compile_model, load_spec
 from telerecon.robot.nominal import build_nominal
+from telerecon.scenarios import report_plan as plan
+from telerecon.scenarios.report_plan import (
+    CELLS,
+    CLAIMS,
+    FAIR_DELAYS,
+    FIG8_DELAYS,
+    GRAVITY,
+    KP_BUDGET,
+    LABELS,
+    PAPER_TABLE1,
+    SITUATIONS,
+    SMDO_GRID,
+    TEXT,
+    THETA_BUDGET,
+    THRESHOLDS,
+    VARIANTS,
+)
 
-GRAVITY = (9.81, 0.0)
-VARIANTS = ("printed", "k_scaled")
 METHODS = PAPER
-PAPER_TABLE1 = {"proposed": 0.2655, "no_torque": 0.6250, "hgp": 0.3099}
-LABELS = {"proposed": "proposed", "no_torque": "without torque estimation",
-          "hgp": "high-gain predictor"}
+REPRODUCED, PARTLY, NOT_REPRODUCED = "reproduced", "partly", "not reproduced"
 
-# The search budgets (section "Tuned gains" and "A fair comparison").
-SMDO_GRID = {"lambda1": [0.3, 1.0, 3.0, 10.0], "lambda3": [0.3, 3.0, 30.0, 300.0, 3000.0],
-             "lambda4": [0.5, 5.0, 50.0, 500.0]}
-KP_BUDGET = [round(float(v), 4) for v in np.logspace(-1, 2, 10)]
-THETA_BUDGET = [round(float(v), 4) for v in np.logspace(-1.5, 0.5, 10)]
-FAIR_DELAYS = (0.5, 1.0, 2.0, 3.0)
+Setting = tuple[float, str]  # (sim.gravity, smdo.variant)
+
+
+# ---------------------------------------------------------------------- experiments
+
+
+@dataclass(frozen=True)
+class Exp:
+    """The id of one run: a preset at one setting.
+
+    ``delay`` names one case of a preset that sweeps ``channel.delay`` (the
+    delays preset); ``tuned`` runs with the searched SMDO gains, whose reading
+    the search chose, so there ``variant`` is None.
+    """
+
+    preset: str
+    gravity: float
+    variant: str | None = None
+    delay: float | None = None
+    tuned: bool = False
+
+
+def run_name(e: Exp) -> str:
+    """The run's name in ``reproduction.json`` (the names earlier reports used)."""
+    head = (f"{e.preset}_tuned/g={e.gravity:g}" if e.tuned
+            else f"{e.preset}/g={e.gravity:g},{e.variant}")
+    return head if e.delay is None else f"{head}[channel.delay={e.delay}]"
+
+
+def setting_name(s: Setting) -> str:
+    return f"g={s[0]:g},{s[1]}"
 
 
 @dataclass
@@ -60,28 +102,41 @@ class Run:
     result: CaseResult
 
 
-def _setting(g: float, variant: str) -> dict[str, Any]:
-    return {"sim.gravity": g, "smdo.variant": variant}
-
-
 class Experiments:
     """Runs presets with overrides, sharing plant trajectories through one cache."""
 
-    def __init__(self, base: dict[str, Any]) -> None:
+    def __init__(self, base: dict[str, Any], cache: RemoteCache | None = None) -> None:
         self.base = base
-        self.cache = RemoteCache(keep=32)  # every plant of the report, ~15 MB each
-        self.runs: dict[str, Run] = {}
+        # every plant of the report, ~15 MB each
+        self.cache = cache if cache is not None else RemoteCache(keep=32)
+        self.runs: dict[Exp, Run] = {}
 
-    def run(self, key: str, preset: str, overrides: dict[str, Any]) -> CaseResult:
+    def run(self, exp: Exp, overrides: dict[str, Any]) -> list[CaseResult]:
+        """Run ``exp`` (every case of its preset) with ``overrides``; the base wins."""
         ov = {**overrides, **self.base}
-        sc = load_scenario(preset, ov)
+        sc = load_scenario(exp.preset, ov)
         res = run_cases([Case(label, o, cfg) for label, o, cfg in sc.expand()],
                         cache=self.cache)
         for r in res:
-            full = {**ov, **r.overrides}
-            name = f"{key}[{r.label}]" if r.label else key
-            self.runs[name] = Run(preset, full, r)
-        return res[0] if len(res) == 1 else res  # type: ignore[return-value]
+            case = dict(r.overrides)
+            delay = case.pop("channel.delay", None)
+            if case:  # an Exp can name a delay case, nothing else
+                raise ValueError(f"preset {exp.preset!r} sweeps {sorted(case)}")
+            key = exp if delay is None else replace(exp, delay=delay)
+            self.runs[key] = Run(exp.preset, {**ov, **r.overrides}, r)
+        return res
+
+    def result(self, exp: Exp) -> CaseResult:
+        return self.runs[exp].result
+
+
+def run_setting(ex: Experiments, g: float, v: str) -> None:
+    """Every preset of the plan at one setting."""
+    for preset in plan.SETTING_PRESETS:
+        ov: dict[str, Any] = {"sim.gravity": g, "smdo.variant": v}
+        if preset in plan.PROPOSED_ONLY:
+            ov["local.methods"] = ["proposed"]
+        ex.run(Exp(preset, g, v), ov)
 
 
 # ---------------------------------------------------------------------- numbers
@@ -102,8 +157,51 @@ def e2_rms(res: CaseResult) -> float:
     return float(np.sqrt(np.mean(e2**2)))
 
 
-def ise(res: CaseResult, method: str) -> float | None:
-    return res.metrics[method]["ise_q"]
+def peak_time(res: CaseResult, method: str) -> float | None:
+    """When ``peak_q_err`` (max |q - x1| over joints for t >= 2d) is reached; None if diverged."""
+    m = res.metrics[method]
+    if m["diverged"] or m["peak_q_err"] is None:
+        return None
+    t = res.remote.t
+    # the same start index as telerecon.metrics.method_metrics
+    settle = int(np.searchsorted(t, 2.0 * res.config.channel.delay - 1e-9 * res.config.sim.dt))
+    e = np.abs(res.remote.q - res.local.x1[method])[settle:].max(axis=1)
+    return float(t[settle + int(np.argmax(e))])
+
+
+def sgn_rate(variant: str, lambda3: float, k: float) -> float:
+    """How fast the sgn term can move etahat: l3 (printed reading) or k l3 (k_scaled)."""
+    return lambda3 * (k if variant == "k_scaled" else 1.0)
+
+
+def _methods(res: CaseResult) -> dict[str, dict[str, Any]]:
+    return {m: res.metrics[m] for m in METHODS if m in res.metrics}
+
+
+def setting_numbers(ex: Experiments, g: float, v: str) -> dict[str, Any]:
+    """Every number the claims and the text use at one setting, from its runs and configs."""
+    def at(preset: str, **kw: Any) -> CaseResult:
+        return ex.result(Exp(preset, g, v, **kw))
+
+    ideal, comp = at("ideal"), at("compare")
+    cfg, ccfg = ideal.config, comp.config
+    settled = ideal.metrics["smdo"]["tau_rel_rmse_settled"]
+    ref = cfg.reference
+    return {
+        "gravity": g, "variant": v,
+        "tau_rel": max(settled) if settled and None not in settled else None,
+        "ideal": _methods(ideal), "peak_at": peak_time(ideal, "proposed"),
+        "ideal_delay": cfg.channel.delay, "ideal_Kp": cfg.local.Kp,
+        "theta": cfg.local.hgp_theta,
+        "smdo": {"lambda1": cfg.smdo.lambda1, "lambda3": cfg.smdo.lambda3,
+                 "lambda5": cfg.smdo.lambda5, "k": cfg.smdo.k},
+        "ramp_end": ref.ramp_end if ref.kind == "paper" else None, "dt": cfg.sim.dt,
+        "e2": {s: e2_rms(at(s)) for s in SITUATIONS},
+        "situations": {s: at(s).metrics["proposed"] for s in SITUATIONS},
+        "delays": {d: at("delays", delay=d).metrics["proposed"] for d in FIG8_DELAYS},
+        "compare": _methods(comp), "compare_delay": ccfg.channel.delay,
+        "compare_Kp": ccfg.local.Kp, "compare_theta": ccfg.local.hgp_theta,
+    }
 
 
 def _fmt(v: float | None, nd: int = 4) -> str:
@@ -114,121 +212,216 @@ def _fmt(v: float | None, nd: int = 4) -> str:
     return f"{v:.3e}"
 
 
-def _status(res: CaseResult, method: str) -> str:
-    m = res.metrics[method]
+def _status(m: dict[str, Any]) -> str:
+    """One method's metrics as the tables show them: its ISE, or when it diverged."""
     return f"diverged at {m['diverged_at']:.1f} s" if m["diverged"] else _fmt(m["ise_q"])
 
 
-# ---------------------------------------------------------------------- verdicts
+def ise_ratio(a: float | None, b: float | None) -> float | None:
+    """a / b, or None when either diverged."""
+    return a / b if a is not None and b is not None and b != 0 else None
 
 
-def _verdict(ok: bool, partly: bool = False) -> str:
-    return "reproduced" if ok else ("partly" if partly else "not reproduced")
+# ---------------------------------------------------------------------- rules
+# Each rule: numbers in, verdict out; a diverged method's number is None.
 
 
-GRAVITY_REASON = ("with gravity the pendulum modes are fast next to d, and the delayed "
-                  "correction destabilises the single-stage observer (see the delay sweep)")
-SMDO_REASON = ("the printed gains (l3 = 0.3) limit how fast etahat can move; the estimate "
-               "lags the torque (see Tuned gains)")
+def verdict(ok: bool, partly: bool = False) -> str:
+    return REPRODUCED if ok else (PARTLY if partly else NOT_REPRODUCED)
 
 
-def claims(ex: Experiments, g: float, v: str) -> list[dict[str, Any]]:
-    """The paper's claims at one setting, with our numbers and verdicts."""
-    s = f"g={g:g},{v}"
-    ideal = ex.runs[f"ideal/{s}"].result
-    dist = ex.runs[f"disturbance/{s}"].result
-    unc = ex.runs[f"uncertainty/{s}"].result
-    comp = ex.runs[f"compare/{s}"].result
-    delays = [ex.runs[f"delays/{s}[channel.delay={d}]"].result for d in (1.0, 2.0, 3.0)]
+def rule_torque(rel: float | None, ok: float = THRESHOLDS["tau_ok"],
+                partly: float = THRESHOLDS["tau_partly"]) -> str:
+    """Fig. 2: the settled relative torque error is small."""
+    return NOT_REPRODUCED if rel is None else verdict(rel < ok, rel < partly)
+
+
+def rule_tracking(peak: float | None, diverged: bool,
+                  ok: float = THRESHOLDS["peak_ok"]) -> str:
+    """Figs. 3-4: converges with a small peak |e1| after 2d; converging alone is partly."""
+    return verdict(not diverged and peak is not None and peak < ok, not diverged)
+
+
+def rule_e2(ideal: float, disturbance: float, uncertainty: float) -> str:
+    """Fig. 5: the disturbance raises rms e2 more than the model uncertainty does."""
+    return verdict(disturbance - ideal > uncertainty - ideal)
+
+
+def rule_robust(ideal: float | None, disturbance: float | None, uncertainty: float | None,
+                factor: float = THRESHOLDS["ise_factor"]) -> str:
+    """Figs. 6-7: both perturbed runs converge within ``factor`` x the ideal ISE."""
+    conv = ideal is not None and disturbance is not None and uncertainty is not None
+    return verdict(conv and max(disturbance, uncertainty) <= factor * ideal, conv)
+
+
+def rule_delays(ises: Sequence[float | None]) -> str:
+    """Fig. 8: every delay converges and the ISE increases strictly with d."""
+    conv = all(v is not None for v in ises)
+    return verdict(conv and all(a < b for a, b in itertools.pairwise(ises)))
+
+
+def rule_hgp_fails(hgp_diverged: bool, proposed_diverged: bool) -> str:
+    """Sec. 4: the high-gain predictor diverges and the proposed observer does not."""
+    return verdict(hgp_diverged and not proposed_diverged)
+
+
+def rule_torque_helps(proposed: float | None, no_torque: float | None) -> str:
+    """Table 1: the proposed ISE is below the one without torque estimation."""
+    return verdict(proposed is not None and no_torque is not None and proposed < no_torque)
+
+
+def rule_ratio(ratio: float | None, lo: float = THRESHOLDS["ratio_lo"],
+               hi: float = THRESHOLDS["ratio_hi"]) -> str:
+    """Table 1: proposed / hgp ISE within [lo, hi]; below 1 is partly."""
+    return verdict(ratio is not None and lo <= ratio <= hi, ratio is not None and ratio < 1)
+
+
+def rule_absolute(ise: float | None, paper: float = PAPER_TABLE1["proposed"],
+                  ok: float = THRESHOLDS["abs_ok"],
+                  partly: float = THRESHOLDS["abs_partly"]) -> str:
+    """Table 1: the proposed ISE within ``ok`` (relative) of the paper's; within a factor partly."""
+    if ise is None:
+        return NOT_REPRODUCED
+    r = ise / paper
+    return verdict(abs(r - 1) <= ok, 1 / partly <= r <= partly)
+
+
+# ---------------------------------------------------------------------- claims
+
+
+def _rule_text(key: str) -> str:
+    th = THRESHOLDS
+    return CLAIMS[key]["rule"].format(**th, ratio_lo_pct=100 * th["ratio_lo"],
+                                      ratio_hi_pct=100 * th["ratio_hi"],
+                                      abs_ok_pct=100 * th["abs_ok"])
+
+
+def _diverged(metrics: dict[str, dict[str, Any]], names: Sequence[str]) -> list[str]:
+    """'<name> diverged at t = X s' for each of ``names`` whose run diverged."""
+    return [CELLS["method_div"].format(method=n, t=metrics[n]["diverged_at"])
+            for n in names if metrics[n]["diverged"]]
+
+
+def _fair_cell(fair: Sequence[dict[str, Any]], g: float, d: float,
+               m: str) -> dict[str, Any] | None:
+    return next((x for x in fair if x["gravity"] == g and x["delay"] == d
+                 and x["method"] == m), None)
+
+
+def claims(s: dict[str, Any], tuned: dict[str, Any] | None = None,
+           fair: Sequence[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """The paper's claims at one setting (``setting_numbers``), with our numbers and verdicts.
+
+    ``tuned`` (this gravity's gain search, with phi) and ``fair`` (the fair
+    comparison) only add facts to the "why" of a claim short of reproduced.
+    """
     out = []
 
-    rel = max(ideal.metrics["smdo"]["tau_rel_rmse_settled"])
-    out.append({"figure": "Fig. 2", "claim": "the estimates tau_hat coincide with tau",
-                "paper": "coincide (visual)", "ours": f"rms(tau - tau_hat)/rms(tau) = {rel:.3f}",
-                "rule": "< 0.1 reproduced, < 0.3 partly",
-                "verdict": _verdict(rel < 0.1, rel < 0.3),
-                "reason": "" if rel < 0.1 else SMDO_REASON})
+    def add(key: str, ours: str, v: str, why: list[str]) -> None:
+        out.append({"id": key, **CLAIMS[key], "rule": _rule_text(key), "ours": ours,
+                    "verdict": v, "reason": "; ".join(why) if v != REPRODUCED else ""})
 
-    p = ideal.metrics["proposed"]
-    ok = not p["diverged"] and p["peak_q_err"] is not None and p["peak_q_err"] < 0.05
-    out.append({"figure": "Figs. 3-4", "claim": "x1, x2 are in correspondence with q1, q2 "
-                "(d = 2 s, Kp = 20)", "paper": "close tracking (visual)",
-                "ours": (f"diverged at t = {p['diverged_at']:.1f} s" if p["diverged"] else
-                         f"ISE {_fmt(p['ise_q'])}, peak |e1| after 2d {p['peak_q_err']:.3f} rad"),
-                "rule": "converges with peak |e1| < 0.05 rad after 2d; converges: partly",
-                "verdict": _verdict(ok, not p["diverged"]),
-                "reason": GRAVITY_REASON if p["diverged"] and g > 0 else
-                ("the reference's corner at t = 60 s is seen d late" if not ok else "")})
+    th = THRESHOLDS
+    rel = s["tau_rel"]
+    v = rule_torque(rel)
+    why = []
+    if rel is not None and v != REPRODUCED:
+        why.append(CELLS["fig2_lag"].format(rel=rel, ok=th["tau_ok"]))
+        if tuned is not None:
+            rate = sgn_rate(s["variant"], s["smdo"]["lambda3"], s["smdo"]["k"])
+            if rate < tuned["phi"][1]:
+                why.append(CELLS["fig2_rate"].format(rate=rate, phi=tuned["phi"][1]))
+            if tuned["best"]["rel"] < rel:
+                why.append(CELLS["fig2_tuned"].format(tuned=tuned["best"]["rel"]))
+    add("fig2", CELLS["fig2_ours"].format(rel="-" if rel is None else f"{rel:.3f}"), v, why)
 
-    e_i, e_d, e_u = e2_rms(ideal), e2_rms(dist), e2_rms(unc)
-    ok = (e_d - e_i) > (e_u - e_i)
-    out.append({"figure": "Fig. 5", "claim": "e2 is more sensitive to disturbances than to "
-                "model uncertainties", "paper": "visual",
-                "ours": f"rms e2 after 2d: ideal {e_i:.3g}, disturbance {e_d:.3g}, "
-                        f"uncertainty {e_u:.3g}",
-                "rule": "disturbance raises rms e2 more than uncertainty does",
-                "verdict": _verdict(ok), "reason": "" if ok else
-                "the perturbed nominal model biases etahat more than a 0.02 N m disturbance"})
+    p = s["ideal"]["proposed"]
+    v = rule_tracking(p["peak_q_err"], p["diverged"])
+    if p["diverged"]:
+        ours = CELLS["diverged_at"].format(t=p["diverged_at"])
+        why = [ours]
+    else:
+        peak = p["peak_q_err"]
+        ours = CELLS["fig3_4_ours"].format(ise=_fmt(p["ise_q"]),
+                                           peak="-" if peak is None else f"{peak:.3f}")
+        why = ([CELLS["fig3_4_peak"].format(peak=peak, t=s["peak_at"], ok=th["peak_ok"])]
+               if peak is not None and s["peak_at"] is not None else [])
+    add("fig3_4", ours, v, why)
 
-    i_i, i_d, i_u = ise(ideal, "proposed"), ise(dist, "proposed"), ise(unc, "proposed")
-    conv = i_i is not None and i_d is not None and i_u is not None
-    ok = conv and max(i_d, i_u) <= 2 * i_i
-    out.append({"figure": "Figs. 6-7", "claim": "the state is reconstructed precisely under "
-                "disturbance and under model uncertainty", "paper": "visual",
-                "ours": f"ISE ideal {_fmt(i_i)}, disturbance {_fmt(i_d)}, uncertainty "
-                        f"{_fmt(i_u)}",
-                "rule": "both converge within 2x the ideal ISE; both converge: partly",
-                "verdict": _verdict(ok, conv), "reason": "" if conv else GRAVITY_REASON})
+    e = s["e2"]
+    add("fig5", CELLS["fig5_ours"].format(**e), rule_e2(e["ideal"], e["disturbance"],
+                                                       e["uncertainty"]),
+        [CELLS["fig5_why"].format(dd=e["disturbance"] - e["ideal"],
+                                  du=e["uncertainty"] - e["ideal"])])
 
-    isd = [ise(r, "proposed") for r in delays]
-    conv = all(v is not None for v in isd)
-    ok = conv and isd[0] < isd[1] < isd[2]
-    out.append({"figure": "Fig. 8", "claim": "the error grows with the delay (d = 1, 2, 3 s)",
-                "paper": "visual", "ours": "ISE " + ", ".join(_fmt(v) for v in isd),
-                "rule": "all converge and the ISE increases with d",
-                "verdict": _verdict(ok), "reason": "" if conv else GRAVITY_REASON})
+    sit = s["situations"]
+    i = {k: sit[k]["ise_q"] for k in SITUATIONS}
+    v = rule_robust(i["ideal"], i["disturbance"], i["uncertainty"])
+    why = [CELLS["fig6_7_div"].format(situation=k, t=sit[k]["diverged_at"])
+           for k in SITUATIONS if sit[k]["diverged"]]
+    if not why and i["ideal"]:
+        why = [CELLS["fig6_7_worse"].format(
+            factor=max(i["disturbance"], i["uncertainty"]) / i["ideal"])]
+    add("fig6_7", CELLS["fig6_7_ours"].format(**{k: _fmt(x) for k, x in i.items()}), v, why)
 
-    h, pr = ideal.metrics["hgp"], ideal.metrics["proposed"]
-    ok = h["diverged"] and not pr["diverged"]
-    out.append({"figure": "Sec. 4", "claim": "at d = 2 s, Kp = 20 the high-gain predictor does "
-                "not converge and the proposed observer does", "paper": "stated",
-                "ours": f"hgp (theta = {ideal.config.local.hgp_theta:g}) "
-                        f"{_status(ideal, 'hgp')}; proposed {_status(ideal, 'proposed')}",
-                "rule": "hgp diverges and proposed converges",
-                "verdict": _verdict(ok),
-                "reason": "" if ok else ("both diverge: " + GRAVITY_REASON if h["diverged"]
-                                         else "the paper's predictor and its theta are not "
-                                         "printed; ours converges at theta = 0.3"
-                                         if not pr["diverged"] else GRAVITY_REASON)})
+    dl = s["delays"]
+    isd = [dl[d]["ise_q"] for d in FIG8_DELAYS]
+    why = [CELLS["fig8_div"].format(d=d, t=dl[d]["diverged_at"])
+           for d in FIG8_DELAYS if dl[d]["diverged"]]
+    if not why:
+        why = [CELLS["fig8_order"].format(a=a, b=b)
+               for (a, x), (b, y) in itertools.pairwise(zip(FIG8_DELAYS, isd, strict=True))
+               if not x < y][:1]
+    add("fig8", CELLS["fig8_ours"].format(ises=", ".join(_fmt(x) for x in isd)),
+        rule_delays(isd), why)
 
-    ip, inn, ih = (ise(comp, m) for m in METHODS)
-    ok = ip is not None and inn is not None and ip < inn
-    out.append({"figure": "Table 1", "claim": "torque estimation improves the estimate",
-                "paper": "0.2655 vs 0.6250 (42 %)",
-                "ours": f"{_fmt(ip)} vs {_fmt(inn)}" + (f" ({100 * ip / inn:.0f} %)" if ok
-                                                         else ""),
-                "rule": "proposed ISE < no_torque ISE", "verdict": _verdict(ok),
-                "reason": "" if ok else GRAVITY_REASON})
+    h, pr = s["ideal"]["hgp"], s["ideal"]["proposed"]
+    why = [] if h["diverged"] else [CELLS["sec4_hgp_conv"].format(theta=s["theta"])]
+    why += _diverged(s["ideal"], ("hgp", "proposed"))
+    add("sec4_hgp", CELLS["sec4_ours"].format(theta=s["theta"], hgp=_status(h),
+                                              proposed=_status(pr)),
+        rule_hgp_fails(h["diverged"], pr["diverged"]), why)
 
-    ratio = ip / ih if ip is not None and ih is not None else None
-    ok = ratio is not None and 0.76 <= ratio <= 0.96
-    out.append({"figure": "Table 1", "claim": "the proposed ISE is 14 % below the high-gain "
-                "predictor's", "paper": "86 %",
-                "ours": f"{100 * ratio:.0f} %" if ratio is not None else
-                f"proposed {_fmt(ip)}, hgp {_fmt(ih)}",
-                "rule": "76-96 % reproduced, < 100 % partly",
-                "verdict": _verdict(ok, ratio is not None and ratio < 1),
-                "reason": "" if ok else ("the predictor's theta is not printed; the ratio "
-                                         "depends on it (see the fair comparison)"
-                                         if ratio is not None else GRAVITY_REASON)})
+    c = s["compare"]
+    ip, inn, ih = (c[m]["ise_q"] for m in METHODS)
+    v = rule_torque_helps(ip, inn)
+    share = ise_ratio(ip, inn)
+    ours = (CELLS["torque_ours_pct"].format(proposed=_fmt(ip), no_torque=_fmt(inn),
+                                            pct=100 * share) if v == REPRODUCED else
+            CELLS["torque_ours"].format(proposed=_fmt(ip), no_torque=_fmt(inn)))
+    why = _diverged(c, ("proposed", "no_torque"))
+    if not why and share is not None:
+        why = [CELLS["torque_share"].format(pct=100 * share)]
+    add("table1_torque", ours, v, why)
 
-    ok = ip is not None and abs(ip / PAPER_TABLE1["proposed"] - 1) <= 0.25
-    part = ip is not None and 1 / 3 <= ip / PAPER_TABLE1["proposed"] <= 3
-    out.append({"figure": "Table 1", "claim": "proposed ISE 0.2655 (absolute)",
-                "paper": "0.2655", "ours": _fmt(ip), "rule": "within 25 %; within 3x partly",
-                "verdict": _verdict(ok, part), "reason": "" if part else
-                (GRAVITY_REASON if ip is None else "")})
+    ratio = ise_ratio(ip, ih)
+    if ratio is None:
+        ours = CELLS["ratio_ours_div"].format(proposed=_fmt(ip), hgp=_fmt(ih))
+        why = _diverged(c, ("proposed", "hgp"))
+    else:
+        ours = CELLS["ratio_ours"].format(pct=100 * ratio)
+        why = [CELLS["ratio_theta"].format(theta=s["compare_theta"])]
+        # the fair comparison ran the printed reading only
+        if fair is not None and s["variant"] == "printed":
+            fp, fh = (_fair_cell(fair, s["gravity"], s["compare_delay"], m)
+                      for m in ("proposed", "hgp"))
+            if fp and fh and fp["best_ise"] is not None and fh["best_ise"] is not None:
+                why.append(CELLS["ratio_fair"].format(
+                    d=s["compare_delay"], kp=fp["best_gain"], th=fh["best_gain"],
+                    pct=100 * fp["best_ise"] / fh["best_ise"]))
+    add("table1_ratio", ours, rule_ratio(ratio), why)
+
+    why = (_diverged(c, ("proposed",)) if ip is None else
+           [CELLS["abs_factor"].format(factor=ip / PAPER_TABLE1["proposed"])])
+    add("table1_abs", _fmt(ip), rule_absolute(ip), why)
     return out
+
+
+def tally(claim_sets: dict[Setting, list[dict[str, Any]]]) -> dict[Setting, tuple[int, int, int]]:
+    """(reproduced, partly, total) per setting."""
+    return {k: (sum(c["verdict"] == REPRODUCED for c in cl),
+                sum(c["verdict"] == PARTLY for c in cl), len(cl))
+            for k, cl in claim_sets.items()}
 
 
 # ---------------------------------------------------------------------- searches
@@ -238,7 +431,7 @@ def smdo_search(ex: Experiments, g: float) -> dict[str, Any]:
     """Grid search of the SMDO gains on the ideal plant; minimise the settled torque error."""
     from telerecon.remote import SMDO
 
-    res = ex.runs[f"ideal/g={g:g},printed"].result
+    res = ex.result(Exp("ideal", g, "printed"))
     cfg = res.config
     model = build_nominal(cfg)
     r = res.remote
@@ -257,19 +450,19 @@ def smdo_search(ex: Experiments, g: float) -> dict[str, Any]:
             "printed": max(res.metrics["smdo"]["tau_rel_rmse_settled"])}
 
 
-def phi_bound(res: CaseResult) -> tuple[float, float]:
-    """Assumption 2's phi, measured: |d/dt eta + k l5 eta| over t >= 2 s, (max, 99th pct).
+def phi_stats(res: CaseResult) -> tuple[float, float, float]:
+    """Assumption 2's phi, measured: |d/dt eta + k l5 eta| for t >= 2 s (max, 99th pct, t of max).
 
-    The maximum sits at t = 60 s, where the reference's ramp stops and the PD
-    torque jumps by kd * 0.02 N m: there tau has no bounded derivative, which
-    Assumption 2 needs, so the 99th percentile is the honest figure.
+    A jump of tau (no bounded derivative, which Assumption 2 needs) sets the
+    maximum but not the 99th percentile, so the report gives both.
     """
     cfg = res.config
     eta = true_eta(res)
     deta = np.gradient(eta, cfg.sim.dt, axis=0)
     late = res.remote.t >= 2.0
     v = np.abs(deta + cfg.smdo.k * cfg.smdo.lambda5 * eta)[late]
-    return float(v.max()), float(np.percentile(v, 99))
+    t = res.remote.t[late]
+    return float(v.max()), float(np.percentile(v, 99)), float(t[np.argmax(v.max(axis=1))])
 
 
 def fair_comparison(ex: Experiments) -> list[dict[str, Any]]:
@@ -305,6 +498,44 @@ def _cfg(preset: str, ov: dict[str, Any]) -> Config:
     return load_scenario(preset, ov).config
 
 
+@dataclass
+class Results:
+    """Everything the report computed: the runs, the numbers per setting, claims, searches."""
+
+    ex: Experiments
+    settings: dict[Setting, dict[str, Any]]
+    claims: dict[Setting, list[dict[str, Any]]]
+    tuned: dict[float, dict[str, Any]]
+    tuned_runs: dict[float, dict[str, dict[str, Any]]]  # proposed's metrics, per preset
+    phi_at: dict[float, float]
+    fair: list[dict[str, Any]]
+
+
+def compute(base: dict[str, Any] | None = None) -> Results:
+    """Run every experiment of the plan and derive the numbers and claims; write nothing."""
+    ex = Experiments(dict(base or {}))
+    keys = list(itertools.product(GRAVITY, VARIANTS))
+    for g, v in keys:
+        run_setting(ex, g, v)
+    tuned, tuned_runs, phi_at = {}, {}, {}
+    for g in GRAVITY:
+        tuned[g] = smdo_search(ex, g)
+        b = tuned[g]["best"]
+        ov = {"sim.gravity": g, "smdo.variant": b["variant"],
+              **{f"smdo.{k}": b[k] for k in ("lambda1", "lambda2", "lambda3", "lambda4")}}
+        for preset in plan.TUNED_PRESETS:
+            ex.run(Exp(preset, g, tuned=True), ov)
+        phi_max, phi_99, phi_at[g] = phi_stats(ex.result(Exp("ideal", g, "printed")))
+        tuned[g]["phi"] = (phi_max, phi_99)
+        tuned_runs[g] = {p: ex.result(Exp(p, g, tuned=True)).metrics["proposed"]
+                         for p in plan.TUNED_PRESETS}
+    fair = fair_comparison(ex)
+    settings = {k: setting_numbers(ex, *k) for k in keys}
+    # once per setting: the tally, the tables and the JSON all read these
+    claim_sets = {k: claims(settings[k], tuned[k[0]], fair) for k in keys}
+    return Results(ex, settings, claim_sets, tuned, tuned_runs, phi_at, fair)
+
+
 # ---------------------------------------------------------------------- figures
 
 
@@ -317,14 +548,19 @@ def _robust_ylim(ax, arrays: list[np.ndarray]) -> None:
     ax.set_ylim(lo - pad, hi + pad)
 
 
-def _grid_figure(path: Path, title: str, draw) -> None:
+def _save(fig, path: Path) -> None:
+    # a bare Figure renders with Agg on savefig: no backend is selected for the process
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+
+
+def _grid_figure(path: Path, title: str, draw: Callable[[Any, float, str], list]) -> None:
     """A 2 x 2 figure: columns gravity 9.81 | 0, rows SMDO reading printed | k_scaled."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True)
+    fig = Figure(figsize=(12, 6.5))
+    axes = fig.subplots(2, 2, sharex=True)
     for (i, v), (j, g) in itertools.product(enumerate(VARIANTS), enumerate(GRAVITY)):
         ax = axes[i, j]
         plotted = draw(ax, g, v)
@@ -335,28 +571,30 @@ def _grid_figure(path: Path, title: str, draw) -> None:
         if i == 1:
             ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
-def _colors():
-    from telerecon.rrlog import E2_COLOR, SMDO_COLOR, method_color
+def _figure_values(ex: Experiments) -> dict[str, Any]:
+    """The settings the figure titles quote, from the configs that ran."""
+    ic = ex.result(Exp("ideal", GRAVITY[0], VARIANTS[0])).config
+    cc = ex.result(Exp("compare", GRAVITY[0], VARIANTS[0])).config
+    return {"d": ic.channel.delay, "Kp": ic.local.Kp, "compare_d": cc.channel.delay,
+            "compare_Kp": cc.local.Kp, "delays": ", ".join(f"{d:g}" for d in FIG8_DELAYS)}
 
-    def c(x):
-        return tuple(v / 255 for v in x)
 
-    return c, method_color, SMDO_COLOR, E2_COLOR
+def _rgb(x: tuple[int, int, int]) -> tuple[float, ...]:
+    return tuple(v / 255 for v in x)
 
 
 def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]]) -> list[str]:
-    c, method_color, smdo_c, _ = _colors()
+    from telerecon.rrlog import SMDO_COLOR, method_color
+
+    c = _rgb
     files = []
     step = 20  # plot every 20th sample (50 Hz): the curves, not the file size
 
-    def series(key, g, v):
-        return ex.runs[f"{key}/g={g:g},{v}"].result
+    def series(preset: str, g: float, v: str) -> CaseResult:
+        return ex.result(Exp(preset, g, v))
 
     def label_div(r, m):
         met = r.metrics[m]
@@ -368,7 +606,7 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
         ys = []
         for j, ls in ((0, "-"), (1, "--")):
             ax.plot(t, r.remote.tau[::step, j], "k", ls=ls, lw=1, label=f"tau_{'ab'[j]}")
-            ax.plot(t, r.remote.tau_hat[::step, j], color=c(smdo_c), ls=ls, lw=1,
+            ax.plot(t, r.remote.tau_hat[::step, j], color=c(SMDO_COLOR), ls=ls, lw=1,
                     label=f"tau_hat_{'ab'[j]}")
             ys += [r.remote.tau[::step, j], r.remote.tau_hat[::step, j]]
         ax.set_ylabel("N m")
@@ -425,8 +663,9 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
 
     def fig8(ax, g, v):
         ys = []
-        for d, col in ((1.0, (0.2, 0.6, 0.2)), (2.0, (0.2, 0.3, 0.8)), (3.0, (0.8, 0.2, 0.2))):
-            r = ex.runs[f"delays/g={g:g},{v}[channel.delay={d}]"].result
+        for d, col in zip(FIG8_DELAYS, ((0.2, 0.6, 0.2), (0.2, 0.3, 0.8), (0.8, 0.2, 0.2)),
+                          strict=True):
+            r = ex.result(Exp("delays", g, v, delay=d))
             e = (r.remote.q - r.local.x1["proposed"])[::step]
             for j, ls in ((0, "-"), (1, "--")):
                 ax.plot(r.remote.t[::step], e[:, j], color=col, ls=ls, lw=0.8,
@@ -448,24 +687,13 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
         ax.set_ylabel("rad")
         return ys
 
-    figs = [
-        ("fig2_torque.png", "Fig. 2: input torque tau and its estimate tau_hat "
-         "(ideal, d = 2 s)", fig2),
-        ("fig3_angles.png", "Fig. 3: joint angles q and the reconstruction x1 (proposed, "
-         "d = 2 s, Kp = 20)", joint_fig("x1")),
-        ("fig4_velocities.png", "Fig. 4: joint velocities qd and the reconstruction x2",
-         joint_fig("x2")),
-        ("fig5_e2.png", "Fig. 5: torque-estimate error e2 = eta - eta_hat in three situations",
-         fig5),
-        ("fig6_eps1.png", "Fig. 6: angle error eps1 in three situations (proposed)",
-         err_fig("eps1")),
-        ("fig7_eps2.png", "Fig. 7: velocity error eps2 in three situations (proposed)",
-         err_fig("eps2")),
-        ("fig8_delays.png", "Fig. 8: angle error eps1 at d = 1, 2, 3 s (proposed, Kp = 20)",
-         fig8),
-        ("fig9_methods.png", "Fig. 9: angle error eps1 of the three methods (d = 1 s, Kp = 1)",
-         fig9),
-    ]
+    draws = {"fig2_torque.png": fig2, "fig3_angles.png": joint_fig("x1"),
+             "fig4_velocities.png": joint_fig("x2"), "fig5_e2.png": fig5,
+             "fig6_eps1.png": err_fig("eps1"), "fig7_eps2.png": err_fig("eps2"),
+             "fig8_delays.png": fig8, "fig9_methods.png": fig9}
+    values = _figure_values(ex)
+    figs = [(name, title.format(**values), draws[name])
+            for name, title in plan.FIGURES.items()]
     for name, title, draw in figs:
         _grid_figure(out / name, title, draw)
         files.append(name)
@@ -475,23 +703,22 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
 
 def _tuned_figure(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]],
                   step: int) -> str:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from telerecon.rrlog import SMDO_COLOR
 
-    c, _, smdo_c, _ = _colors()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), sharex=True)
+    fig = Figure(figsize=(12, 3.6))
+    axes = fig.subplots(1, 2, sharex=True)
     for ax, g in zip(axes, GRAVITY, strict=True):
-        printed = ex.runs[f"ideal/g={g:g},printed"].result
-        tr = ex.runs[f"ideal_tuned/g={g:g}"].result
+        printed = ex.result(Exp("ideal", g, "printed"))
+        tr = ex.result(Exp("ideal", g, tuned=True))
         t = printed.remote.t[::step]
         ys = []
         for j, ls in ((0, "-"), (1, "--")):
             ax.plot(t, printed.remote.tau[::step, j], "k", ls=ls, lw=1, label=f"tau_{'ab'[j]}")
             ax.plot(t, printed.remote.tau_hat[::step, j], color=(0.7, 0.7, 0.7), ls=ls, lw=1,
                     label=f"tau_hat_{'ab'[j]} printed gains")
-            ax.plot(t, tr.remote.tau_hat[::step, j], color=c(smdo_c), ls=ls, lw=1,
+            ax.plot(t, tr.remote.tau_hat[::step, j], color=_rgb(SMDO_COLOR), ls=ls, lw=1,
                     label=f"tau_hat_{'ab'[j]} tuned")
             ys += [printed.remote.tau[::step, j], tr.remote.tau_hat[::step, j]]
         _robust_ylim(ax, [y[t >= 1.0] for y in ys])
@@ -502,12 +729,9 @@ def _tuned_figure(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]]
         ax.set_ylabel("N m")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle("Fig. 2 with tuned SMDO gains (ideal, d = 2 s)", fontsize=11)
-    fig.tight_layout()
+    fig.suptitle(plan.TUNED_FIGURE.format(**_figure_values(ex)), fontsize=11)
     name = "fig2_tuned.png"
-    with atomic_path(out / name) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _save(fig, out / name)
     return name
 
 
@@ -530,29 +754,11 @@ def generate(out: str | os.PathLike = "docs", base: dict[str, Any] | None = None
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ex = Experiments(dict(base or {}))
-    for g, v in itertools.product(GRAVITY, VARIANTS):
-        s = _setting(g, v)
-        key = f"g={g:g},{v}"
-        for preset in ("ideal", "disturbance", "uncertainty", "compare", "delays"):
-            ov = dict(s)
-            if preset in ("disturbance", "uncertainty"):
-                ov["local.methods"] = ["proposed"]
-            ex.run(f"{preset}/{key}", preset, ov)
-    tuned = {}
-    for g in GRAVITY:
-        tuned[g] = smdo_search(ex, g)
-        b = tuned[g]["best"]
-        ov = {"sim.gravity": g, "smdo.variant": b["variant"],
-              **{f"smdo.{k}": b[k] for k in ("lambda1", "lambda2", "lambda3", "lambda4")}}
-        ex.run(f"ideal_tuned/g={g:g}", "ideal", ov)
-        ex.run(f"compare_tuned/g={g:g}", "compare", ov)
-        tuned[g]["phi"] = phi_bound(ex.runs[f"ideal/g={g:g},printed"].result)
-    fair = fair_comparison(ex)
-    files = make_figures(ex, out, tuned)
+    res = compute(base)
+    files = make_figures(res.ex, out, res.tuned)
     elapsed = time.perf_counter() - t0
-    numbers = _numbers(ex, tuned, fair)
-    text = _markdown(ex, tuned, fair, files, elapsed, command, base or {})
+    numbers = report_numbers(res)
+    text = markdown(res, files, elapsed, command, base or {})
     atomic_write_text(out / "REPRODUCTION.md", text)
     atomic_write_text(out / "reproduction.json", json.dumps(numbers, indent=1, sort_keys=True,
                                                   default=_json_default))
@@ -565,153 +771,170 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _numbers(ex: Experiments, tuned, fair) -> dict[str, Any]:
-    runs = {name: {"preset": r.preset, "set": r.overrides, "metrics": r.result.metrics}
-            for name, r in ex.runs.items()}
-    return {"runs": runs, "tuned_smdo": {str(g): t for g, t in tuned.items()}, "fair": fair}
+def report_numbers(res: Results) -> dict[str, Any]:
+    """What ``reproduction.json`` holds: every run's config and metrics, searches, verdicts."""
+    runs = {run_name(e): {"preset": r.preset, "set": r.overrides, "metrics": r.result.metrics}
+            for e, r in res.ex.runs.items()}
+    return {"runs": runs, "tuned_smdo": {str(g): t for g, t in res.tuned.items()},
+            "fair": res.fair,
+            "claims": {setting_name(k): [{f: c[f] for f in ("id", "ours", "verdict", "reason")}
+                                         for c in cl] for k, cl in res.claims.items()},
+            "phi_max_at": {str(g): t for g, t in res.phi_at.items()}}
 
 
-def _markdown(ex: Experiments, tuned, fair, files, elapsed: float, command: str,
-              base: dict[str, Any]) -> str:
-    import mujoco
+def _and(items: Iterable[str], empty: str = TEXT["nowhere"]) -> str:
+    items = list(items)
+    if not items:
+        return empty
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
-    L: list[str] = []
-    L.append("# Reproduction of Shen & Jin (2024), Section 4\n")
-    L.append(f"Generated by `{command}` on {dt.date.today().isoformat()} in {elapsed:.0f} s "
-             f"(mujoco {mujoco.__version__}, numpy {np.__version__}, Python "
-             f"{platform.python_version()}, {platform.machine()}). Every number below comes "
-             "from the presets in `scenarios/presets/` with the overrides named beside it; "
-             "`reproduction.json` lists them all, and `telerecon run PRESET --set ... --json` "
-             "gives each again.")
-    if base:
-        L.append(f"\n**Overrides applied to every run:** `{base}`.")
-    L.append("\nTwo things the paper leaves open are swept here:\n")
-    L.append("* **gravity**: `sim.gravity = 9.81`, the arm in a vertical plane as the "
-             "paper writes it, or `0`, the same arm in a horizontal plane;")
-    L.append("* **the SMDO's etahat equation**: `printed` (eq. 6) or `k_scaled` (k times "
-             "eq. 6, the reading eq. 9 implies).\n")
 
-    # headline
-    L.append("## What holds and what does not\n")
-    tally = {}
-    for g, v in itertools.product(GRAVITY, VARIANTS):
-        cl = claims(ex, g, v)
-        tally[g, v] = sum(c["verdict"] == "reproduced" for c in cl), len(cl)
-    L.append(_md_table(["setting", "claims reproduced"],
-                       [[f"g = {g:g}, SMDO {v}", f"{a} of {n}"] for (g, v), (a, n)
-                        in tally.items()]))
-    best_setting = max(tally, key=lambda k: tally[k][0])
-    L.append(f"\nThe setting that comes closest to the published results is **g = "
-             f"{best_setting[0]:g}, SMDO {best_setting[1]}**. With gravity acting on the "
-             "joints, the single-stage observers diverge at the paper's delays and gains; "
-             "without it the paper's qualitative claims mostly hold, the torque estimate lags "
-             "with the printed gains, and the comparison with the high-gain predictor depends "
-             "on its gain, which the paper does not give.\n")
+def _setting_text(k: Setting) -> str:
+    return TEXT["setting"].format(g=k[0], variant=k[1])
 
-    # Table 1
-    L.append("## Table 1: ISE of eps1 (d = 1 s, Kp = 1)\n")
+
+def best_text(claim_sets: dict[Setting, list[dict[str, Any]]]) -> str:
+    """The tally table and the sentence naming the setting(s) with most claims reproduced."""
+    counts = tally(claim_sets)
+    table = _md_table(["setting", "claims reproduced", "partly"],
+                      [[_setting_text(k), TEXT["tally_cell"].format(n=a, total=n),
+                        TEXT["tally_cell"].format(n=p, total=n)]
+                       for k, (a, p, n) in counts.items()])
+    top = max(a for a, _, _ in counts.values())
+    best = [k for k, (a, _, _) in counts.items() if a == top]
+    total = counts[best[0]][2]
+    if len(best) == 1:
+        line = TEXT["best_one"].format(setting=_setting_text(best[0]), n=top, total=total)
+    else:
+        line = TEXT["best_tie"].format(settings=_and(f"**{_setting_text(k)}**" for k in best),
+                                       n=top, total=total)
+    return table + "\n" + line
+
+
+def gravity_facts(g: float, settings: dict[Setting, dict[str, Any]],
+                  claim_sets: dict[Setting, list[dict[str, Any]]],
+                  fair: Sequence[dict[str, Any]]) -> str:
+    """One bullet: what the numbers at gravity ``g`` show, over both SMDO readings."""
+    keys = [(g, v) for v in VARIANTS if (g, v) in settings]
+    s0 = settings[keys[0]]
+    facts = []
+    statuses = []
+    for k in keys:
+        p = settings[k]["ideal"]["proposed"]
+        statuses.append(TEXT["status_div"].format(t=p["diverged_at"], variant=k[1])
+                        if p["diverged"] else
+                        TEXT["status_conv"].format(variant=k[1], ise=_fmt(p["ise_q"])))
+    facts.append(TEXT["paper_setting"].format(d=s0["ideal_delay"], Kp=s0["ideal_Kp"],
+                                              statuses=_and(statuses)))
+    counts = tally({k: claim_sets[k] for k in keys})
+    facts.append(TEXT["claims_count"].format(items=", ".join(
+        TEXT["claims_item"].format(n=a, partly=p, total=n, variant=k[1])
+        for k, (a, p, n) in counts.items())))
+    ok = THRESHOLDS["tau_ok"]
+    rels = [(k[1], settings[k]["tau_rel"]) for k in keys if settings[k]["tau_rel"] is not None]
+    above = [TEXT["rel_item"].format(rel=r, variant=v) for v, r in rels if r >= ok]
+    below = [TEXT["rel_item"].format(rel=r, variant=v) for v, r in rels if r < ok]
+    if above:
+        facts.append(TEXT["lag"].format(items=_and(above), ok=ok)
+                     + (TEXT["lag_below"].format(items=_and(below)) if below else ""))
+    items = []
+    for k in keys:
+        c = settings[k]["compare"]
+        ratio = ise_ratio(c["proposed"]["ise_q"], c["hgp"]["ise_q"])
+        items.append(TEXT["pct_item"].format(pct=100 * ratio, variant=k[1]) if ratio is not None
+                     else TEXT["undefined_item"].format(variant=k[1], who=_and(
+                         [m for m in ("proposed", "hgp") if c[m]["diverged"]], "none")))
+    facts.append(TEXT["hgp_share"].format(d=s0["compare_delay"], Kp=s0["compare_Kp"],
+                                          theta=s0["compare_theta"], items=_and(items)))
+    fp, fh = (_fair_cell(fair, g, s0["compare_delay"], m) for m in ("proposed", "hgp"))
+    if fp and fh and fp["best_ise"] is not None and fh["best_ise"] is not None:
+        facts.append(TEXT["hgp_fair"].format(d=s0["compare_delay"], kp=fp["best_gain"],
+                                             th=fh["best_gain"],
+                                             pct=100 * fp["best_ise"] / fh["best_ise"]))
+    return TEXT["by_gravity"].format(g=g, facts="; ".join(facts))
+
+
+def headline_text(settings: dict[Setting, dict[str, Any]],
+                  claim_sets: dict[Setting, list[dict[str, Any]]],
+                  fair: Sequence[dict[str, Any]]) -> str:
+    gs = [g for g in GRAVITY if any(k[0] == g for k in settings)]
+    return "\n".join([TEXT["headline"], best_text(claim_sets), "",
+                      *(gravity_facts(g, settings, claim_sets, fair) for g in gs), ""])
+
+
+def table1_text(settings: dict[Setting, dict[str, Any]]) -> str:
+    """Table 1 beside ours, each setting's compare run."""
+    s0 = next(iter(settings.values()))
     head = ["method", "paper", "%"]
-    rows = []
-    for g, v in itertools.product(GRAVITY, VARIANTS):
+    for g, v in settings:
         head += [f"g={g:g} {v}", "%"]
+    rows = []
     for m in METHODS:
         row = [LABELS[m], f"{PAPER_TABLE1[m]:.4f}",
                f"{100 * PAPER_TABLE1[m] / PAPER_TABLE1['hgp']:.0f} %"]
-        for g, v in itertools.product(GRAVITY, VARIANTS):
-            r = ex.runs[f"compare/g={g:g},{v}"].result
-            val, ref = ise(r, m), ise(r, "hgp")
-            row += [_status(r, m), f"{100 * val / ref:.0f} %" if val is not None and ref
+        for s in settings.values():
+            c = s["compare"]
+            val, ref = c[m]["ise_q"], c["hgp"]["ise_q"]
+            row += [_status(c[m]), f"{100 * val / ref:.0f} %" if val is not None and ref
                     else "-"]
         rows.append(row)
-    L.append(_md_table(head, rows))
-    L.append("\n% is relative to the high-gain predictor, as in the paper. Our predictor is "
-             "the spec's single-stage predictor with theta = 0.3 (the paper prints neither "
-             "the predictor nor its gain). Command: `telerecon run compare --set "
-             "sim.gravity=G --set smdo.variant=V`.\n")
+    thetas = sorted({s["compare_theta"] for s in settings.values()})
+    return "\n".join([TEXT["table1"].format(d=s0["compare_delay"], Kp=s0["compare_Kp"]),
+                      _md_table(head, rows),
+                      TEXT["table1_note"].format(theta=_and([f"{t:g}" for t in thetas]))])
 
-    # claims per setting
-    L.append("## The claims, setting by setting\n")
-    L.append("Verdicts follow the rule in each row, applied to the numbers beside it.\n")
-    for g, v in itertools.product(GRAVITY, VARIANTS):
-        L.append(f"### g = {g:g}, SMDO {v}\n")
-        cl = claims(ex, g, v)
+
+def claims_text(settings: dict[Setting, dict[str, Any]],
+                claim_sets: dict[Setting, list[dict[str, Any]]]) -> str:
+    L = [TEXT["claims"]]
+    for (g, v), cl in claim_sets.items():
+        L.append(TEXT["claims_setting"].format(g=g, variant=v))
         L.append(_md_table(["figure", "paper's claim", "paper", "ours", "rule", "verdict",
-                            "why, where we know"],
+                            "why, from the numbers"],
                            [[c["figure"], c["claim"], c["paper"], c["ours"], c["rule"],
                              f"**{c['verdict']}**", c["reason"]] for c in cl]))
         L.append("")
+    return "\n".join(L)
 
-    # figures
-    L.append("## Figures\n")
-    L.append("Each figure is a 2 x 2 grid: columns g = 9.81 and g = 0, rows the printed and "
-             "the k-scaled SMDO. Joint a is solid, joint b dashed. The y range is set by "
-             "the 0.5-99.5 percentiles so a diverging trace does not flatten the rest.\n")
-    for f in files:
-        L.append(f"![{f}]({f})\n")
 
-    # tuned gains
-    L.append("## Tuned gains\n")
-    L.append("With the printed gains the torque estimate lags (Fig. 2). A grid search over "
-             f"l1 = l2 in {SMDO_GRID['lambda1']}, l3 in {SMDO_GRID['lambda3']}, l4 in "
-             f"{SMDO_GRID['lambda4']} (l5 = 0.5, k = 0.1), for both readings "
-             f"({tuned[GRAVITY[0]]['evaluated']} settings per gravity value), minimises the "
-             "largest per-joint rms(tau - tau_hat)/rms(tau) over t >= 2d on the ideal run.\n")
+def tuned_text(settings: dict[Setting, dict[str, Any]], tuned: dict[float, dict[str, Any]],
+               tuned_runs: dict[float, dict[str, dict[str, Any]]]) -> str:
+    """The gain search: why it is there (the numbers), its grid, and its outcome."""
+    ok = THRESHOLDS["tau_ok"]
+    lag = [TEXT["setting_rel"].format(g=k[0], variant=k[1], rel=s["tau_rel"])
+           for k, s in settings.items() if s["tau_rel"] is not None and s["tau_rel"] >= ok]
+    sm = next(iter(settings.values()))["smdo"]
+    L = [TEXT["tuned"],
+         (TEXT["tuned_lag"].format(ok=ok, items=_and(lag)) if lag else
+          TEXT["tuned_nolag"].format(ok=ok))
+         + TEXT["tuned_grid"].format(l1=SMDO_GRID["lambda1"], l3=SMDO_GRID["lambda3"],
+                                     l4=SMDO_GRID["lambda4"], l5=sm["lambda5"], k=sm["k"],
+                                     evaluated=next(iter(tuned.values()))["evaluated"])]
     rows = []
-    for g in GRAVITY:
-        t = tuned[g]
+    for g, t in tuned.items():
         b = t["best"]
-        ip = ex.runs[f"ideal/g={g:g},printed"].result
-        it = ex.runs[f"ideal_tuned/g={g:g}"].result
-        cp = ex.runs[f"compare/g={g:g},printed"].result
-        ct = ex.runs[f"compare_tuned/g={g:g}"].result
+        sp = settings[g, "printed"]
         rows.append([f"{g:g}", f"{t['printed']:.3f}",
                      f"{b['variant']}: l1 = l2 = {b['lambda1']:g}, l3 = {b['lambda3']:g}, "
                      f"l4 = {b['lambda4']:g}", f"{b['rel']:.3f}",
-                     f"{_status(ip, 'proposed')} / {_status(it, 'proposed')}",
-                     f"{_status(cp, 'proposed')} / {_status(ct, 'proposed')}",
+                     f"{_status(sp['ideal']['proposed'])} / "
+                     f"{_status(tuned_runs[g]['ideal'])}",
+                     f"{_status(sp['compare']['proposed'])} / "
+                     f"{_status(tuned_runs[g]['compare'])}",
                      f"{t['phi'][1]:.3g} (max {t['phi'][0]:.3g})"])
     L.append(_md_table(["g", "torque error, printed gains", "best gains", "torque error, "
                         "tuned", "ideal proposed ISE printed / tuned",
                         "compare proposed ISE printed / tuned",
                         "measured phi, 99th percentile (max)"], rows))
-    L.append(_theorem1_text(ex, tuned))
-
-    # fair comparison
-    L.append("## A fair comparison\n")
-    L.append(f"Each method gets the same budget of {len(KP_BUDGET)} gains: Kp in "
-             f"{KP_BUDGET} for the two predictive observers, theta in {THETA_BUDGET} for the "
-             "high-gain predictor. All other settings are the ideal preset's, with the printed "
-             "SMDO. Each cell gives the best ISE, its gain, and how many gains "
-             "converged.\n")
-    for g in GRAVITY:
-        L.append(f"### g = {g:g}\n")
-        rows = []
-        for d in FAIR_DELAYS:
-            row = [f"{d:g}"]
-            for m in METHODS:
-                f = next(x for x in fair if x["gravity"] == g and x["delay"] == d
-                         and x["method"] == m)
-                row.append("diverges at every gain" if f["best_ise"] is None else
-                           f"{_fmt(f['best_ise'])} ({'theta' if m == 'hgp' else 'Kp'} = "
-                           f"{f['best_gain']:g}; {f['converged']}/{f['tried']})")
-            winners = [(next(x for x in fair if x["gravity"] == g and x["delay"] == d
-                             and x["method"] == m)["best_ise"], m) for m in METHODS]
-            winners = [w for w in winners if w[0] is not None]
-            row.append(min(winners)[1] if winners else "none")
-            rows.append(row)
-        L.append(_md_table(["d (s)", *[LABELS[m] for m in METHODS], "best"], rows))
-        L.append("")
-    L.append(_theorem2_text(fair))
-    L.append("## How this was made\n")
-    L.append(f"* **Command:** `{command}`, which is `make report`.")
-    L.append(f"* **Run time:** {elapsed:.0f} s on this machine.")
-    L.append("* **Configs:** each run's preset and overrides are in `reproduction.json` "
-             "under `runs`. `telerecon run PRESET --set KEY=VALUE ... --json` reproduces "
-             "any of them.\n")
     return "\n".join(L)
 
 
-def _theorem1_text(ex: Experiments, tuned: dict[float, dict[str, Any]]) -> str:
+def _side(rate: float, phi: float) -> str:
+    return "above" if rate > phi else ("below" if rate < phi else "equal to")
+
+
+def theorem1_text(settings: dict[Setting, dict[str, Any]], tuned: dict[float, dict[str, Any]],
+                  phi_at: dict[float, float]) -> str:
     """Theorem 1's gains against the measured phi, from the numbers.
 
     etahat can move no faster than l3 (printed reading) or k l3 (k_scaled) per
@@ -719,73 +942,122 @@ def _theorem1_text(ex: Experiments, tuned: dict[float, dict[str, Any]]) -> str:
     the super-twisting's usual sufficient condition asks the first to exceed
     the second.
     """
-    cfg = ex.runs[f"ideal/g={GRAVITY[0]:g},printed"].result.config.smdo
-
-    def rate(variant: str, l3: float) -> float:
-        return l3 * (cfg.k if variant == "k_scaled" else 1.0)
-
-    lines = ["\n**Theorem 1.** It asks l1 and l3 to be large relative to phi, Assumption 2's "
-             "bound on |d/dt eta + k l5 eta|. We measure phi from the true eta of the ideal "
-             "run for t >= 2 s. Its maximum sits at t = 60 s, where the reference's ramp "
-             "stops and the PD torque jumps, so tau has no bounded derivative there, which "
-             "Assumption 2 needs; the 99th percentile is the fairer figure. The sgn term "
-             "lets etahat move at most l3 per second (printed reading) or k l3 (k_scaled), "
-             "and the usual super-twisting condition asks that rate to exceed phi.\n"]
-    for g in GRAVITY:
-        phi = tuned[g]["phi"][1]
-        b = tuned[g]["best"]
-        lines.append(
-            f"* **g = {g:g}:** phi = {phi:.3g}. The printed gains allow "
-            f"{rate('printed', cfg.lambda3):g} (printed) or "
-            f"{rate('k_scaled', cfg.lambda3):g} (k_scaled): "
-            + ", ".join(f"{v} {'below' if rate(v, cfg.lambda3) < phi else 'above'} phi"
-                        for v in VARIANTS)
-            + f". The tuned gains ({b['variant']}, l3 = {b['lambda3']:g}) allow "
-            f"{rate(b['variant'], b['lambda3']):.3g}. The settled torque error is "
-            f"{tuned[g]['printed']:.3f} with the printed gains and {b['rel']:.3f} tuned.")
-    lines.append("\nWhere phi is far above the printed rate (g = 9.81), the estimate cannot "
-                 "follow eta, as the theorem predicts, and raising l3 past phi makes it track. "
-                 "Where the printed rate already exceeds phi (g = 0), the lag comes from the "
-                 "small l1, l2, and the residual is the sgn chatter against a torque of a few "
-                 "mN m. The printed matrices Q, Omega3 and Omega4 lost their signs in "
-                 "extraction, so we do not check their positive definiteness.\n")
+    max_at = []
+    for g, t in phi_at.items():
+        s = settings[g, "printed"]
+        # the maximum sits on the ramp's end when within a few samples of it
+        at_ramp = s["ramp_end"] is not None and abs(t - s["ramp_end"]) <= 10 * s["dt"]
+        max_at.append(TEXT["max_at_ramp" if at_ramp else "max_at"].format(t=t, g=g))
+    lines = [TEXT["theorem1"].format(max_at=_and(max_at))]
+    printed_ok, printed_small, tuned_ok, tuned_small = [], [], [], []
+    ok = THRESHOLDS["tau_ok"]
+    for g, tg in tuned.items():
+        phi = tg["phi"][1]
+        b = tg["best"]
+        sm = settings[g, "printed"]["smdo"]
+        rates = {v: sgn_rate(v, sm["lambda3"], sm["k"]) for v in VARIANTS}
+        rate_t = sgn_rate(b["variant"], b["lambda3"], sm["k"])
+        lines.append(TEXT["theorem1_g"].format(
+            g=g, phi=phi, rate_p=rates["printed"], rate_k=rates["k_scaled"],
+            sides=", ".join(TEXT["side"].format(variant=v, side=_side(r, phi))
+                            for v, r in rates.items()),
+            variant=b["variant"], l3=b["lambda3"], rate_t=rate_t, printed=tg["printed"],
+            tuned=b["rel"]))
+        printed_ok += [f"g = {g:g} ({v})" for v, r in rates.items() if r > phi]
+        printed_small += [f"g = {g:g} ({v})" for v in VARIANTS
+                          if (g, v) in settings and settings[g, v]["tau_rel"] is not None
+                          and settings[g, v]["tau_rel"] < ok]
+        if rate_t > phi:
+            tuned_ok.append(f"g = {g:g}")
+        if b["rel"] < ok:
+            tuned_small.append(f"g = {g:g}")
+    lines.append(TEXT["theorem1_end"].format(
+        printed_ok=_and(printed_ok), tuned_ok=_and(tuned_ok), ok=ok,
+        printed_small=_and(printed_small), tuned_small=_and(tuned_small)))
     return "\n".join(lines)
 
 
-def _theorem2_text(fair: list[dict[str, Any]]) -> str:
+def fair_text(fair: Sequence[dict[str, Any]]) -> str:
+    L = [TEXT["fair"].format(n=len(KP_BUDGET), kp=KP_BUDGET, theta=THETA_BUDGET)]
+    for g in GRAVITY:
+        L.append(TEXT["fair_g"].format(g=g))
+        rows = []
+        for d in FAIR_DELAYS:
+            row = [f"{d:g}"]
+            cells = {m: _fair_cell(fair, g, d, m) for m in METHODS}
+            for m, f in cells.items():
+                row.append(TEXT["fair_none"] if f["best_ise"] is None else
+                           TEXT["fair_cell"].format(
+                               ise=_fmt(f["best_ise"]), gain="theta" if m == "hgp" else "Kp",
+                               best=f["best_gain"], converged=f["converged"],
+                               tried=f["tried"]))
+            winners = [(f["best_ise"], m) for m, f in cells.items() if f["best_ise"] is not None]
+            row.append(min(winners)[1] if winners else "none")
+            rows.append(row)
+        L.append(_md_table(["d (s)", *[LABELS[m] for m in METHODS], "best"], rows))
+        L.append("")
+    return "\n".join(L)
+
+
+def theorem2_text(fair: Sequence[dict[str, Any]],
+                  settings: dict[Setting, dict[str, Any]] | None = None) -> str:
     """What the fair comparison says about Theorem 2's d < 2 kappa delta / (3 Kp^2)."""
-    lines = ["**Theorem 2.** Its condition d < 2 kappa delta / (3 Kp^2) says the admissible "
-             "delay shrinks with Kp squared, so the best Kp should fall as d grows. The "
-             "constants cannot be computed from the paper. Here is what the fair "
-             "comparison shows:\n"]
+    lines = [TEXT["theorem2"]]
     for g in GRAVITY:
         for m in ("proposed", "no_torque"):
-            cells = [next(x for x in fair if x["gravity"] == g and x["delay"] == d
-                          and x["method"] == m) for d in FAIR_DELAYS]
-            gains = [c["best_gain"] for c in cells]
+            gains = [_fair_cell(fair, g, d, m)["best_gain"] for d in FAIR_DELAYS]
             known = [k for k in gains if k is not None]
             if not known:
-                verdict = "it diverges at every gain and delay tried"
+                verdict_ = TEXT["kp_none"]
             elif all(k == max(KP_BUDGET) for k in known):
-                verdict = (f"the best Kp is the largest tried ({max(KP_BUDGET):g}) at every "
-                           "delay where it converges, so in this range the bound is not what "
-                           "limits the observer")
-            elif all(a >= b for a, b in zip(known, known[1:], strict=False)):
-                verdict = "the best Kp falls (or holds) as d grows, the direction the bound asks"
+                verdict_ = TEXT["kp_max"].format(kp=max(KP_BUDGET))
+            elif all(a >= b for a, b in itertools.pairwise(known)):
+                verdict_ = TEXT["kp_falls"]
             else:
-                verdict = "the best Kp shows no trend with d"
+                verdict_ = TEXT["kp_none_trend"]
             shown = ", ".join(f"d = {d:g}: {'-' if k is None else f'{k:g}'}"
                               for d, k in zip(FAIR_DELAYS, gains, strict=True))
-            lines.append(f"* **g = {g:g}, {LABELS[m]}** ({shown}): {verdict}.")
+            lines.append(TEXT["theorem2_kp"].format(g=g, label=LABELS[m], shown=shown,
+                                                    verdict=verdict_))
     for g in GRAVITY:
         pairs = []
         for d in FAIR_DELAYS:
-            a, b = (next(x for x in fair if x["gravity"] == g and x["delay"] == d
-                         and x["method"] == m)["best_ise"] for m in ("proposed", "no_torque"))
+            a, b = (_fair_cell(fair, g, d, m)["best_ise"] for m in ("proposed", "no_torque"))
             if a is not None and b is not None:
                 pairs.append(f"d = {d:g}: {100 * a / b:.0f} %")
         if pairs:
-            lines.append(f"* **g = {g:g}, torque estimation at the best gains.** The proposed "
-                         "observer's ISE as a share of the ISE without torque estimation is "
-                         + "; ".join(pairs) + ". At Table 1's Kp = 1 the gap is much larger.")
+            line = TEXT["theorem2_share"].format(g=g, pairs="; ".join(pairs))
+            s = (settings or {}).get((g, "printed"))
+            share = s and ise_ratio(s["compare"]["proposed"]["ise_q"],
+                                    s["compare"]["no_torque"]["ise_q"])
+            if share is not None and s is not None:
+                line += TEXT["theorem2_table1"].format(Kp=s["compare_Kp"],
+                                                       d=s["compare_delay"], pct=100 * share)
+            lines.append(line)
     return "\n".join(lines) + "\n"
+
+
+def markdown(res: Results, files: Sequence[str], elapsed: float, command: str,
+             base: dict[str, Any]) -> str:
+    """REPRODUCTION.md: the plan's template, filled with the computed numbers."""
+    import mujoco
+
+    L = [TEXT["title"],
+         TEXT["generated"].format(command=command, date=dt.date.today().isoformat(),
+                                  elapsed=elapsed, mujoco=mujoco.__version__,
+                                  numpy=np.__version__, python=platform.python_version(),
+                                  machine=platform.machine())]
+    if base:
+        L.append(TEXT["base"].format(base=base))
+    L.append(TEXT["swept"])
+    L.append(headline_text(res.settings, res.claims, res.fair))
+    L.append(table1_text(res.settings))
+    L.append(claims_text(res.settings, res.claims))
+    L.append(TEXT["figures"])
+    L += [f"![{f}]({f})\n" for f in files]
+    L.append(tuned_text(res.settings, res.tuned, res.tuned_runs))
+    L.append(theorem1_text(res.settings, res.tuned, res.phi_at))
+    L.append(fair_text(res.fair))
+    L.append(theorem2_text(res.fair, res.settings))
+    L.append(TEXT["made"].format(command=command, elapsed=elapsed))
+    return "\n".join(L)

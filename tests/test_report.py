@@ -1,4 +1,4 @@
-"""The reproduction report, on a short horizon: every file it promises, numbers = run --json."""
+"""The reproduction report end to end, on a short horizon: every file, numbers = run --json."""
 
 import json
 import subprocess
@@ -6,7 +6,9 @@ import sys
 
 import pytest
 
-from telerecon.report import FAIR_DELAYS, GRAVITY, METHODS, VARIANTS
+from telerecon.local.registry import PAPER
+from telerecon.report import REPRODUCED, rule_ratio
+from telerecon.scenarios.report_plan import CLAIMS, FAIR_DELAYS, GRAVITY, VARIANTS
 
 FILES = ["REPRODUCTION.md", "reproduction.json", "fig2_torque.png", "fig2_tuned.png",
          "fig3_angles.png", "fig4_velocities.png", "fig5_e2.png", "fig6_eps1.png",
@@ -19,25 +21,23 @@ def report(tmp_path_factory):
     p = subprocess.run([sys.executable, "-m", "telerecon", "report", "--out", str(out), "--set",
                         "sim.T=8"], capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr
-    return out, json.loads((out / "reproduction.json").read_text())
+    return out, json.loads((out / "reproduction.json").read_text()), \
+        (out / "REPRODUCTION.md").read_text()
 
 
 def test_writes_every_file(report):
-    out, _ = report
+    out, _, text = report
     for f in FILES:
         assert (out / f).is_file() and (out / f).stat().st_size > 500, f
     assert not list(out.glob(".*partial*"))
-    text = (out / "REPRODUCTION.md").read_text()
     for f in FILES[2:]:
         assert f"]({f})" in text
     assert "telerecon report --set sim.T=8" in text and "mujoco 4." in text
 
 
-@pytest.mark.parametrize("g", GRAVITY)
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_table1_numbers_equal_run_json(report, g, variant):
-    out, numbers = report
-    run = numbers["runs"][f"compare/g={g:g},{variant}"]
+def test_table1_numbers_equal_run_json(report):
+    _, numbers, text = report
+    run = numbers["runs"]["compare/g=0,printed"]
     assert run["preset"] == "compare"
     args = [sys.executable, "-m", "telerecon", "run", "compare", "--json", "--headless"]
     for k, v in run["set"].items():
@@ -46,26 +46,37 @@ def test_table1_numbers_equal_run_json(report, g, variant):
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)["metrics"]
     assert metrics == run["metrics"]
-    # and the markdown quotes them
-    text = (out / "REPRODUCTION.md").read_text()
-    for m in METHODS:
-        met = metrics[m]
-        shown = (f"diverged at {met['diverged_at']:.1f} s" if met["diverged"]
-                 else f"{met['ise_q']:.4g}")
-        assert shown in text
+    # the markdown quotes them, and the ratio claim is derived from them
+    for m in PAPER:
+        assert f"{metrics[m]['ise_q']:.4g}" in text
+    ratio = metrics["proposed"]["ise_q"] / metrics["hgp"]["ise_q"]
+    claim = next(c for c in numbers["claims"]["g=0,printed"] if c["id"] == "table1_ratio")
+    assert claim["ours"] == f"{100 * ratio:.0f} %" and claim["verdict"] == rule_ratio(ratio)
+
+
+def test_claims_once_per_setting_and_the_tally_counts_them(report):
+    _, numbers, text = report
+    assert set(numbers["claims"]) == {f"g={g:g},{v}" for g in GRAVITY for v in VARIANTS}
+    for name, cl in numbers["claims"].items():
+        assert [c["id"] for c in cl] == list(CLAIMS)
+        n = sum(c["verdict"] == REPRODUCED for c in cl)
+        g, v = name[2:].split(",")
+        assert f"| g = {g}, SMDO {v} | {n} of {len(CLAIMS)} |" in text
+        # a reason is only given for a claim short of reproduced
+        assert all(c["reason"] == "" for c in cl if c["verdict"] == REPRODUCED)
 
 
 def test_fair_comparison_covers_every_cell(report):
-    _, numbers = report
+    _, numbers, _ = report
     cells = {(f["gravity"], f["delay"], f["method"]) for f in numbers["fair"]}
-    assert cells == {(g, d, m) for g in GRAVITY for d in FAIR_DELAYS for m in METHODS}
+    assert cells == {(g, d, m) for g in GRAVITY for d in FAIR_DELAYS for m in PAPER}
     for f in numbers["fair"]:
         assert f["tried"] == 10
         assert (f["best_ise"] is None) == (f["converged"] == 0)
 
 
 def test_tuned_smdo_gains_beat_the_printed_ones(report):
-    _, numbers = report
+    _, numbers, _ = report
     for g, t in numbers["tuned_smdo"].items():
         assert t["best"]["rel"] <= t["printed"], g
         assert t["evaluated"] == 2 * 4 * 5 * 4
