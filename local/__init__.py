@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING
 from telerecon._lazy import lazy_names
 
 _NAMES = {
+    "Extrapolation": "telerecon.local.baselines",
+    "BASELINES": "telerecon.local.registry",
     "BUILT_IN": "telerecon.local.registry",
     "Cascade": "telerecon.local.cascade",
     "HeldCascade": "telerecon.local.cascade",
@@ -27,9 +29,9 @@ _NAMES = {
     "methods": "telerecon.local.registry",
     "register_observer": "telerecon.local.registry",
 }
-__all__ = ["BUILT_IN", "Cascade", "HeldCascade", "LocalChunk", "LocalPipeline", "Observer",
-           "ObserverChunk", "PAPER", "PredictedCascade", "make_observer", "methods",
-           "register_observer"]
+__all__ = ["BASELINES", "BUILT_IN", "Cascade", "Extrapolation", "HeldCascade", "LocalChunk",
+           "LocalPipeline", "Observer", "ObserverChunk", "PAPER", "PredictedCascade",
+           "make_observer", "methods", "register_observer"]
 __getattr__ = lazy_names(__name__, _NAMES)
 
 if TYPE_CHECKING:  # pragma: no cover

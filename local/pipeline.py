@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telerecon.channel import Channel, make_channel
+from telerecon.local.baselines import ORDERS, Extrapolation
 from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
 from telerecon.local.observers import Observer, ObserverChunk
 from telerecon.local.registry import factory, import_plugins
@@ -61,13 +62,16 @@ def max_age_steps(cfg: Config) -> int:
     return cfg.channel.link_model(cfg.sim.dt).default_max_age(cfg.sim.dt)
 
 
-def make_observer(method: str, cfg: Config, model: Dynamics) -> Observer | Cascade:
+def make_observer(method: str, cfg: Config, model: Dynamics
+                  ) -> Observer | Cascade | Extrapolation:
     """The local method ``method`` of ``cfg``, on the nominal ``model``."""
     import_plugins(cfg.local.plugins)  # a worker process may not have them yet
     plugin = factory(method)
     if plugin is not None:
         return plugin(cfg, model)
     s, loc = cfg.sim, cfg.local
+    if method in ORDERS:
+        return Extrapolation(ORDERS[method], s.dt, s.q0, s.qd0)
     common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
                   c2=loc.hgp_c2, torque_input=loc.torque_input,
                   max_age_steps=max_age_steps(cfg))

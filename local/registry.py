@@ -29,9 +29,11 @@ from typing import Any
 #: the paper's methods (eq. 16, its baseline without torque estimation, the high-gain
 #: predictor), which presets run by default
 PAPER = ("proposed", "no_torque", "hgp")
+#: the naive baselines: hold the received sample, or extrapolate it (local/baselines.py)
+BASELINES = ("hold", "extrapolate")
 #: every built-in method: the one list of names the config, the report, the logging and
 #: the tests read
-BUILT_IN = (*PAPER, "cascade", "twin")
+BUILT_IN = (*PAPER, "cascade", "twin", *BASELINES)
 
 Factory = Callable[[Any, Any], Any]
 _REGISTRY: dict[str, Factory] = {}

@@ -21,6 +21,8 @@ BUILT_IN_COLORS: dict[str, RGB] = {
     "hgp": (0, 158, 115),  # bluish green
     "twin": (204, 121, 167),  # reddish purple
     "cascade": (86, 180, 233),  # sky blue
+    "hold": (0, 0, 0),  # black: the sample as it arrived
+    "extrapolate": (240, 228, 66),  # yellow
 }
 #: plug-ins (Tol's "muted" scheme)
 PLUGIN_COLORS: tuple[RGB, ...] = (

@@ -149,3 +149,20 @@ def test_the_first_sample_event_is_the_first_arrival_on_a_packet_link(tmp_path):
     assert logs[0][0] == pytest.approx(t_arrival)
     sent = t_arrival - res.local.age[first] * 0.001
     assert f"sent at t = {sent:g} s" in logs[0][2]
+
+
+def test_naive_baselines_show_or_extrapolate_the_received_sample():
+    sets = {"sim.T": 3.0, "sim.gravity": 0.0, "channel.delay": 0.5, "channel.jitter": 0.02,
+            "local.methods": ["hold", "extrapolate"]}
+    res = tr.run("compare", sets)[0]
+    loc, dt = res.local, res.config.sim.dt
+    got = loc.valid
+    assert got.any() and not got.all()
+    np.testing.assert_array_equal(loc.x1["hold"][got], loc.q_d[got])
+    np.testing.assert_array_equal(loc.x2["hold"][got], loc.qd_d[got])
+    a = loc.age[got][:, None] * dt
+    np.testing.assert_array_equal(loc.x1["extrapolate"][got], loc.q_d[got] + a * loc.qd_d[got])
+    q0 = np.array(res.config.sim.q0)
+    np.testing.assert_array_equal(loc.x1["extrapolate"][~got], np.tile(q0, ((~got).sum(), 1)))
+    # constant velocity over half a second beats showing the old sample on this arm
+    assert res.metrics["extrapolate"]["ise_q"] < res.metrics["hold"]["ise_q"]
