@@ -1,3 +1,7 @@
+import contextlib
+import io
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
@@ -14,3 +18,32 @@ def short_cfg() -> Config:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@dataclass
+class Ran:
+    """What ``telerecon ARGS`` did, run in this process: the shape of a CompletedProcess."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_cli(*args: str) -> Ran:
+    """``telerecon.cli.main(args)`` in this process, its stdout and stderr captured.
+
+    The command line's contract (status 2 and one stderr line for bad input)
+    is ``main``'s; the few tests that need a real process (the exit status as
+    the shell sees it, signals, ``python -m telerecon``) start one.
+    """
+    from telerecon.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in args])
+    return Ran(code, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture(scope="session")
+def cli():
+    return run_cli

@@ -1,6 +1,7 @@
 """The Python API, the scenario scripts and plug-in observers."""
 
 import json
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -9,11 +10,13 @@ import numpy as np
 import pytest
 
 from telerecon import api, rrread
+from telerecon.local import registry
 from telerecon.sweeps import read_results
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted((ROOT / "scenarios").glob("paper_*.py")) + [ROOT / "scenarios" /
                                                               "plugin_smith.py"]
+PLUGIN = "telerecon.scenarios.plugin_smith"
 
 
 def _py(*args, timeout=600):
@@ -21,16 +24,38 @@ def _py(*args, timeout=600):
                           timeout=timeout, cwd=ROOT)
 
 
+@pytest.fixture
+def plugins(monkeypatch):
+    """Plug-ins registered in this test are gone after it; the plug-in module imports anew."""
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.delitem(sys.modules, PLUGIN, raising=False)
+
+
+def _script(script, *args, monkeypatch, capsys):
+    """Run a scenario script as ``python SCRIPT ARGS`` would, in this process."""
+    monkeypatch.setattr(sys, "argv", [str(script), *args])
+    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # script_args sets its own
+    runpy.run_path(str(script), run_name="__main__")
+    return capsys.readouterr().out
+
+
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.name for s in SCRIPTS])
-def test_every_scenario_script_runs_headless(script, tmp_path):
+def test_every_scenario_script_runs_headless(script, tmp_path, monkeypatch, capsys, plugins):
     assert len(script.read_text().splitlines()) < 60
-    p = _py(str(script), "--headless", "--set", "sim.T=5", "--set", "sim.gravity=0")
+    out = _script(script, "--headless", "--set", "sim.T=5", "--set", "sim.gravity=0",
+                  monkeypatch=monkeypatch, capsys=capsys)
+    assert out.strip()
+    rrd = tmp_path / "s.rrd"
+    out = _script(script, "--save", str(rrd), "--set", "sim.T=4", monkeypatch=monkeypatch,
+                  capsys=capsys)
+    assert out.strip()
+    assert rrread.verify(rrd)[0] == 0
+
+
+def test_a_script_runs_as_a_process():
+    p = _py(str(SCRIPTS[0]), "--headless", "--set", "sim.T=3", "--set", "sim.gravity=0")
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip()
-    out = tmp_path / "s.rrd"
-    p = _py(str(script), "--save", str(out), "--set", "sim.T=4")
-    assert p.returncode == 0, p.stderr
-    assert rrread.verify(out)[0] == 0
 
 
 def test_a_script_reports_bad_input_in_one_line():
@@ -41,11 +66,11 @@ def test_a_script_reports_bad_input_in_one_line():
         "did you mean 'channel.delay'?"]
 
 
-def test_api_and_cli_give_identical_metrics():
+def test_api_and_cli_give_identical_metrics(cli):
     sets = {"sim.T": 6.0, "disturbance.amplitude": 0.02, "sim.seed": 4}
     res = api.run("compare", sets)[0]
     args = sum((["--set", f"{k}={v}"] for k, v in sets.items()), [])
-    p = _py("-m", "telerecon", "run", "compare", *args, "--json", "--headless")
+    p = cli("run", "compare", *args, "--json", "--headless")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["metrics"] == json.loads(json.dumps(res.metrics))
 
@@ -62,34 +87,35 @@ def test_api_runs_a_config_built_in_code_and_returns_arrays():
     assert float(np.sum(e * e) * 0.001) == pytest.approx(a.metrics["proposed"]["ise_q"])
 
 
-def test_plugin_runs_beside_the_built_ins_in_run_sweep_and_rerun(tmp_path):
-    sets = ["--set", "local.plugins=telerecon.scenarios.plugin_smith", "--set",
-            "local.methods=proposed,smith", "--set", "sim.T=4"]
+SETS = ["--set", f"local.plugins={PLUGIN}", "--set", "local.methods=proposed,smith", "--set",
+        "sim.T=4"]
+
+
+def test_plugin_runs_beside_the_built_ins_in_run_and_rerun(cli, tmp_path, plugins):
     rrd = tmp_path / "p.rrd"
-    p = _py("-m", "telerecon", "run", "compare", *sets, "--json", "--save", str(rrd))
+    p = cli("run", "compare", *SETS, "--json", "--save", str(rrd))
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)["metrics"]
     assert metrics["smith"]["ise_q"] > 0 and metrics["proposed"]["ise_q"] > 0
     assert "/local/smith/x1/a" in rrread.entity_paths(rrd)
+
+
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_plugin_runs_in_the_workers_of_a_sweep(tmp_path, executor):
+    # real processes: forked (local) and spawned (dask) workers must load the plug-in
     out = tmp_path / "s.parquet"
-    for executor in ("local", "dask"):
-        p = _py("-m", "telerecon", "sweep", "compare", *sets, "--grid",
-                "channel.delay=0.5,1", "--workers", "2", "--executor", executor, "--out",
-                str(out / executor))
-        assert p.returncode == 0, p.stderr
-        rows = read_results(out / executor).to_pylist()
-        smith = sorted(r["ise_q"] for r in rows if r["method"] == "smith")
-        assert len(smith) == 2 and all(v > 0 for v in smith)
+    p = _py("-m", "telerecon", "sweep", "compare", *SETS, "--grid", "channel.delay=0.5,1",
+            "--workers", "2", "--executor", executor, "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    rows = read_results(out).to_pylist()
+    smith = sorted(r["ise_q"] for r in rows if r["method"] == "smith")
+    assert len(smith) == 2 and all(v > 0 for v in smith)
 
 
-def test_plugin_registry_guards_names():
-    from telerecon.local.registry import register_observer
-
+def test_plugin_registry_guards_names(cli, plugins):
     with pytest.raises(ValueError, match="built-in"):
-        register_observer("proposed", lambda cfg, model: None)
-    p = _py("-m", "telerecon", "run", "compare", "--set", "local.methods=proposed,smyth",
-            "--headless")
+        registry.register_observer("proposed", lambda cfg, model: None)
+    p = cli("run", "compare", "--set", "local.methods=proposed,smyth", "--headless")
     assert p.returncode == 2 and "unknown method 'smyth'" in p.stderr
-    p = _py("-m", "telerecon", "run", "compare", "--set", "local.plugins=no.such.module",
-            "--headless")
+    p = cli("run", "compare", "--set", "local.plugins=no.such.module", "--headless")
     assert p.returncode == 2 and "cannot import 'no.such.module'" in p.stderr

@@ -1,8 +1,6 @@
 """Any arm: n-DOF remote and local methods on MuJoCo-computed dynamics."""
 
 import json
-import subprocess
-import sys
 
 import mujoco
 import numpy as np
@@ -55,7 +53,7 @@ def test_nominal_model_is_the_perturbed_arm():
     assert nominal.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_LIMIT
 
 
-def test_a_users_mjcf_with_a_slide_joint(tmp_path):
+def test_a_users_mjcf_with_a_slide_joint(cli, tmp_path):
     xml = tmp_path / "slider.xml"
     xml.write_text("""<mujoco><option timestep="0.001" integrator="RK4"/>
       <worldbody><body name="cart"><joint name="x" type="slide" axis="1 0 0"/>
@@ -73,8 +71,7 @@ omega = [0.5, 0.4]\nphase = [0.0, 0.0]\n[smdo]\nlambda1 = 10.0\nlambda2 = 10.0
 lambda3 = 300.0\nlambda4 = 50.0\n[channel]\ndelay = 0.5\n[nominal]\nbackend = "mujoco"
 mass_scale = 0.9\n[local]\nmethods = ["twin", "proposed"]\n""")
     out = tmp_path / "slider.rrd"
-    p = subprocess.run([sys.executable, "-m", "telerecon", "run", str(toml), "--json", "--save",
-                        str(out)], capture_output=True, text=True, timeout=600)
+    p = cli("run", str(toml), "--json", "--save", str(out))
     assert p.returncode == 0, p.stderr
     data = json.loads(p.stdout)
     assert not data["metrics"]["twin"]["diverged"]
@@ -82,12 +79,10 @@ mass_scale = 0.9\n[local]\nmethods = ["twin", "proposed"]\n""")
     assert "/remote/q/x" in ents and "/remote/q/th" in ents
 
 
-def test_arm_drawn_from_mujoco_body_poses(tmp_path):
+def test_arm_drawn_from_mujoco_body_poses(cli, tmp_path):
     out = tmp_path / "arm7.rrd"
-    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "arm7_hard", "--set",
-                        "sim.T=3", "--set", "log.every=50", "--set", "local.methods=twin",
-                        "--json", "--save", str(out)], capture_output=True, text=True,
-                       timeout=600)
+    p = cli("run", "arm7_hard", "--set", "sim.T=3", "--set", "log.every=50", "--set",
+            "local.methods=twin", "--json", "--save", str(out))
     assert p.returncode == 0, p.stderr
     model = compile_model(load_spec("arm7.xml"), 9.81, 0.001)
     data = mujoco.MjData(model)
@@ -116,8 +111,7 @@ def test_arm_drawn_from_mujoco_body_poses(tmp_path):
     (["compare", "--set", "robot.mjcf=arm3.xml", "--set", "nominal.backend=mujoco",
       "--set", "sim.q0=[0,0,0]", "--set", "sim.qd0=[0,0,0]"], "the reference commands 2 joints"),
 ])
-def test_arm_mismatches_are_one_line_errors(args, message):
-    p = subprocess.run([sys.executable, "-m", "telerecon", "run", *args, "--headless"],
-                       capture_output=True, text=True, timeout=600)
+def test_arm_mismatches_are_one_line_errors(cli, args, message):
+    p = cli("run", *args, "--headless")
     assert p.returncode == 2, p.stderr
-    assert message in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and message in p.stderr

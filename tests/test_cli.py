@@ -1,4 +1,5 @@
-"""The command line, end to end, as a user runs it."""
+"""The command line: ``telerecon.cli.main`` in process, and a few real processes for the contract
+a shell sees (exit status, one stderr line, no traceback, ``python -m telerecon``)."""
 
 import json
 import subprocess
@@ -6,22 +7,31 @@ import sys
 
 import pytest
 
+PRESETS = {"ideal", "disturbance", "uncertainty", "uncertainty_disturbance", "delays",
+           "compare"}
+
 
 def telerecon(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=600)
 
 
-def test_list_names_every_paper_preset():
+def test_python_dash_m_telerecon_lists_every_paper_preset():
     out = telerecon("list")
+    assert out.returncode == 0 and out.stderr == ""
+    assert PRESETS <= {line.split()[0] for line in out.stdout.splitlines()}
+
+
+def test_list_names_every_paper_preset(cli):
+    out = cli("list")
     assert out.returncode == 0
     names = {line.split()[0] for line in out.stdout.splitlines()}
-    assert {"ideal", "disturbance", "uncertainty", "uncertainty_disturbance", "delays",
-            "compare"} <= names
+    assert PRESETS <= names
 
 
-def test_keys_lists_every_documented_key():
-    out = telerecon("keys")
+def test_keys_lists_every_documented_key(cli):
+    out = cli("keys")
+    assert out.returncode == 0
     keys = set(out.stdout.split())
     required = {"sim.T", "sim.dt", "sim.gravity", "sim.seed", "controller.kp", "controller.kd",
                 "disturbance.amplitude", "smdo.k", "smdo.variant", "channel.delay",
@@ -31,9 +41,9 @@ def test_keys_lists_every_documented_key():
     assert required <= keys
 
 
-def test_run_json_prints_one_object_with_every_metric(tmp_path):
-    out = telerecon("run", "compare", "--set", "sim.T=4", "--set", "sim.gravity=0", "--json",
-                    "--headless")
+def test_run_json_prints_one_object_with_every_metric(cli):
+    out = cli("run", "compare", "--set", "sim.T=4", "--set", "sim.gravity=0", "--json",
+              "--headless")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)  # exactly one JSON object, nothing else on stdout
     assert data["scenario"] == "compare"
@@ -48,29 +58,29 @@ def test_run_json_prints_one_object_with_every_metric(tmp_path):
     assert data["metrics"]["proposed"]["ise_q"] < data["metrics"]["no_torque"]["ise_q"]
 
 
-def test_run_table_and_default_save_without_display(tmp_path):
-    env_cmd = [sys.executable, "-m", "telerecon", "run", "ideal", "--set", "sim.T=3"]
-    out = subprocess.run(env_cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600,
-                         env={k: v for k, v in __import__("os").environ.items()
-                              if k not in ("DISPLAY", "WAYLAND_DISPLAY")})
+def test_run_table_and_default_save_without_display(cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    out = cli("run", "ideal", "--set", "sim.T=3")
     assert out.returncode == 0, out.stderr
     assert "proposed" in out.stdout and "ISE q" in out.stdout
     assert (tmp_path / "recordings" / "ideal.rrd").is_file()
     assert "recordings/ideal.rrd" in out.stderr and "rerun " in out.stderr
 
 
-def test_toml_path_runs(tmp_path):
+def test_toml_path_runs(cli, tmp_path):
     cfg = tmp_path / "mine.toml"
     cfg.write_text('[scenario]\nname = "mine"\n[sim]\nT = 2.0\ngravity = 0.0\n'
                    '[channel]\ndelay = 0.5\n[local]\nmethods = ["proposed"]\n')
-    out = telerecon("run", str(cfg), "--json", "--headless")
+    out = cli("run", str(cfg), "--json", "--headless")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["scenario"] == "mine" and list(data["metrics"]) == ["proposed", "smdo", "link"]
 
 
-def test_delays_json_has_one_entry_per_case():
-    out = telerecon("run", "delays", "--set", "sim.T=4", "--json", "--headless")
+def test_delays_json_has_one_entry_per_case(cli):
+    out = cli("run", "delays", "--set", "sim.T=4", "--json", "--headless")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert [c["set"]["channel.delay"] for c in data["cases"]] == [1.0, 2.0, 3.0]
@@ -93,32 +103,49 @@ BAD = [
 ]
 
 
+def _with_save(args, tmp_path):
+    """A run that would write: give it a file in tmp_path, to show nothing is left behind."""
+    if args[:1] == ["run"] and "--save" not in args and len(args) > 1:
+        return [*args, "--save", str(tmp_path / "x.rrd")]
+    return args
+
+
 @pytest.mark.parametrize(("args", "message"), BAD, ids=[" ".join(a) for a, _ in BAD])
-def test_bad_input_exits_2_with_one_line(args, message, tmp_path):
-    out = telerecon(*args, "--save", str(tmp_path / "x.rrd")) if args[:1] == ["run"] and \
-        "--save" not in args and len(args) > 1 else telerecon(*args)
+def test_bad_input_exits_2_with_one_line(cli, args, message, tmp_path):
+    out = cli(*_with_save(args, tmp_path))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert lines[0].startswith("telerecon: error: ") and message in lines[0]
+    assert out.stdout == ""
+    assert not list(tmp_path.iterdir())  # nothing left behind
+
+
+SHELL = [BAD[0], BAD[2], BAD[-1]]
+
+
+@pytest.mark.parametrize(("args", "message"), SHELL, ids=[" ".join(a) for a, _ in SHELL])
+def test_bad_input_in_a_real_process_is_status_2_one_line_no_traceback(args, message,
+                                                                       tmp_path):
+    out = telerecon(*_with_save(args, tmp_path))
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1, out.stderr
     assert message in lines[0]
     assert "Traceback" not in out.stderr
     assert out.stdout == ""
-    assert not list(tmp_path.iterdir())  # nothing left behind
+    assert not list(tmp_path.iterdir())
 
 
-def test_malformed_toml_exits_2(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[sim\nT = 1\n")
-    out = telerecon("run", str(bad))
-    assert out.returncode == 2 and "malformed TOML" in out.stderr
-    wrong = tmp_path / "wrong.toml"
-    wrong.write_text("[sim]\nT = 'long'\n")
-    out = telerecon("run", str(wrong))
-    assert out.returncode == 2 and "sim.T must be a number" in out.stderr
-    sec = tmp_path / "sec.toml"
-    sec.write_text("[chanel]\ndelay = 1.0\n")
-    out = telerecon("run", str(sec))
-    assert out.returncode == 2 and "did you mean 'channel'" in out.stderr
+def test_malformed_toml_exits_2(cli, tmp_path):
+    files = {"bad.toml": ("[sim\nT = 1\n", "malformed TOML"),
+             "wrong.toml": ("[sim]\nT = 'long'\n", "sim.T must be a number"),
+             "sec.toml": ("[chanel]\ndelay = 1.0\n", "did you mean 'channel'")}
+    for name, (text, message) in files.items():
+        (tmp_path / name).write_text(text)
+        out = cli("run", str(tmp_path / name))
+        assert out.returncode == 2 and out.stdout == "", name
+        assert len(out.stderr.strip().splitlines()) == 1 and message in out.stderr, name
 
 
 def test_pacer_holds_sim_time_to_wall_time():
@@ -142,6 +169,7 @@ def test_pacer_holds_sim_time_to_wall_time():
 def test_serve_on_a_busy_port_is_a_clear_error():
     import socket
 
+    # a real process: were the port check broken, it would serve until the timeout
     with socket.socket() as s:
         s.bind(("0.0.0.0", 0))
         s.listen()

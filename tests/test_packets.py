@@ -5,7 +5,7 @@ import pytest
 
 from telerecon.channel import ConstantDelay, LinkModel, PacketChannel
 from telerecon.config import Config, apply_overrides
-from telerecon.engine import observe, score, simulate_remote
+from telerecon.engine import observe, simulate_remote
 
 DT = 0.001
 N = 20_000
@@ -83,7 +83,12 @@ def test_loss_rate_and_burst_length(loss, burst):
     got[[s for s, _ in ch.arrivals]] = True
     lost = ~got[: N - 1000]  # the last packets are still in flight when the run ends
     assert lost.mean() == pytest.approx(loss, abs=0.03)
-    assert ch.stats.lost + ch.stats.delivered + ch.stats.to_dict(DT)["in_flight"] == N
+    # the counters agree with the packets seen: a packet arrives 200 steps after it is sent
+    stats = ch.stats.to_dict(DT)
+    assert stats["delivered"] == got.sum() and not got[N - 200:].any()
+    early = int((~got[: N - 200]).sum())  # lost for sure: they would have arrived
+    assert early <= stats["lost"] <= early + 200
+    assert 0 < stats["in_flight"] <= 200  # at most the packets of the last 0.2 s
     edges = np.diff(np.concatenate([[0], lost.astype(int), [0]]))
     bursts = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
     expect = 1 / (1 - loss) if burst == 1 else burst  # Bernoulli bursts are geometric
@@ -125,25 +130,30 @@ def test_no_sample_is_used_before_it_arrives(model):
     assert not out["valid"][: int(model.delay / DT)].any()
 
 
-def _proposed(overrides):
-    cfg = apply_overrides(Config(), {"sim.gravity": 0.0, "channel.delay": 1.0,
-                                     "local.Kp": 1.0, "local.methods": ["proposed"],
-                                     **overrides})
-    r = simulate_remote(cfg)
-    return score(cfg, r, observe(cfg, r))["proposed"]
+@pytest.fixture(scope="module")
+def proposed():
+    """The proposed observer on the full horizon over three links; one plant run for all."""
+    from telerecon.engine import Case, run_cases
+
+    base = {"sim.gravity": 0.0, "channel.delay": 1.0, "local.Kp": 1.0,
+            "local.methods": ["proposed"]}
+    links = {"clean": {}, "lossy": {"channel.loss": 0.3, "channel.loss_burst": 10.0},
+             "varying": {"channel.delay_amplitude": 0.2, "channel.delay_frequency": 0.5}}
+    res = run_cases([Case(k, {}, apply_overrides(Config(), {**base, **v}))
+                     for k, v in links.items()])
+    assert res[0].remote is res[1].remote is res[2].remote
+    return {r.label: r.metrics["proposed"] for r in res}
 
 
-def test_bursty_loss_of_30_percent_keeps_the_error_bounded():
-    clean = _proposed({})
-    lossy = _proposed({"channel.loss": 0.3, "channel.loss_burst": 10.0})
+def test_bursty_loss_of_30_percent_keeps_the_error_bounded(proposed):
+    clean, lossy = proposed["clean"], proposed["lossy"]
     assert not lossy["diverged"]
     assert lossy["ise_q"] < 1.5 * clean["ise_q"]
     assert lossy["peak_q_err"] < 0.3
 
 
-def test_remark3_time_varying_delay_keeps_the_observer_convergent():
-    const = _proposed({})
-    varying = _proposed({"channel.delay_amplitude": 0.2, "channel.delay_frequency": 0.5})
+def test_remark3_time_varying_delay_keeps_the_observer_convergent(proposed):
+    const, varying = proposed["clean"], proposed["varying"]
     assert not const["diverged"] and not varying["diverged"]
     assert varying["ise_q"] < 2 * const["ise_q"]
     assert varying["ise_q"] != const["ise_q"]
@@ -156,7 +166,9 @@ def test_link_statistics_reach_run_json():
 
     link = run_cases([Case("", {}, cfg)])[0].metrics["link"]
     assert link["sent"] == 4000
-    assert link["lost"] + link["delivered"] + link["in_flight"] == 4000
+    # in flight at the end: the packets of the last 0.5 s (and a few jittered ones), less the
+    # 20 % lost
+    assert 0.7 * 500 < link["in_flight"] < 600
     assert 0.15 < link["lost"] / 4000 < 0.25
     assert link["max_age_s"] >= 0.5 and link["reordered"] > 0
 

@@ -34,10 +34,15 @@ def test_seed_changes_the_disturbance(noisy):
     assert np.abs(a.w).max() <= 0.02 and np.abs(a.w).max() > 0.015
 
 
-@pytest.mark.parametrize("chunk", [1, 97, 1000])
-def test_chunked_run_equals_batch_run(chunk):
+@pytest.fixture(scope="module")
+def batch():
     sc = load_scenario("compare", {"sim.T": 3.0, "disturbance.amplitude": 0.02})
-    one = run_scenario(sc)[0]
+    return sc, run_scenario(sc)[0]
+
+
+@pytest.mark.parametrize("chunk", [1, 97, 1000])
+def test_chunked_run_equals_batch_run(batch, chunk):
+    sc, one = batch
     many = run_scenario(sc, chunk=chunk)[0]
     for x, y in zip(_arrays(one), _arrays(many), strict=True):
         np.testing.assert_array_equal(x, y)

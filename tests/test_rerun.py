@@ -1,12 +1,11 @@
 """A run's recording, read back from the .rrd with the real Rerun SDK."""
 
 import json
-import subprocess
-import sys
 
 import mujoco
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from telerecon import rrread
 from telerecon.config import load_scenario
@@ -19,8 +18,8 @@ METHODS = ("proposed", "no_torque", "hgp")
 
 
 def _run(path, *args):
-    out = subprocess.run([sys.executable, "-m", "telerecon", "run", *args, "--json", "--save",
-                          str(path)], capture_output=True, text=True, timeout=600)
+    """``telerecon run ARGS --json --save PATH``, in this process."""
+    out = run_cli("run", *args, "--json", "--save", str(path))
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
@@ -46,12 +45,17 @@ def saved_default(tmp_path_factory):
     return path, _run(path, "ideal", "--set", "sim.T=20", "--set", "sim.gravity=0")
 
 
-def test_file_verifies_and_holds_a_blueprint(saved):
-    path, _ = saved
-    code, line = rrread.verify(path)
-    assert code == 0, line
-    assert rrread.has_blueprint(path)
-    assert not list(path.parent.glob(".*.partial"))
+def test_file_verifies_and_holds_a_blueprint(saved, saved_default, tmp_path):
+    # `rerun rrd verify` takes time superlinear in the rows of a file (7 s for `saved`):
+    # it checks a decimated file and a short one at full rate (log.every = 1)
+    full_rate = tmp_path / "short.rrd"
+    _run(full_rate, "compare", "--set", "sim.T=2", "--set", "log.every=1")
+    for path in (saved_default[0], full_rate):
+        code, line = rrread.verify(path)
+        assert code == 0, line
+    for path in (saved[0], saved_default[0], full_rate):
+        assert rrread.has_blueprint(path)
+        assert not list(path.parent.glob(".*.partial*"))
 
 
 def test_every_entity_the_blueprint_names_exists(saved):

@@ -1,4 +1,8 @@
-"""Headless sweeps: same rows as single runs, executors agree, resume after SIGKILL."""
+"""Headless sweeps: same rows as single runs, executors agree, resume after SIGKILL.
+
+Sweeps with one worker run in this process (``cli`` calls ``telerecon.cli.main``);
+those with a worker pool, a Dask cluster or a signal run as real processes.
+"""
 
 import json
 import os
@@ -10,6 +14,7 @@ import time
 import pyarrow.parquet as pq
 import pytest
 
+from telerecon import summary
 from telerecon import sweeps as sw
 from telerecon.config import ConfigError, load_scenario
 
@@ -17,7 +22,7 @@ GRID = ["channel.delay=0.5,1", "sim.seed=0,1"]
 SETS = ["sim.T=4", "disturbance.amplitude=0.02"]
 
 
-def cli(*args, timeout=600):
+def proc(*args, timeout=600):
     return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
                           text=True, timeout=timeout)
 
@@ -37,7 +42,7 @@ def _rows(out):
 
 
 @pytest.fixture(scope="module")
-def single_runs():
+def single_runs(cli):
     """The four cases as single `run --json` calls."""
     out = {}
     for d in (0.5, 1.0):
@@ -52,7 +57,7 @@ def single_runs():
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
     out = tmp_path / "res.parquet"
-    p = cli(*_sweep_args(out, "--workers", "2", "--executor", executor, "--csv",
+    p = proc(*_sweep_args(out, "--workers", "2", "--executor", executor, "--csv",
                          str(tmp_path / "res.csv")))
     assert p.returncode == 0, p.stderr
     rows = _rows(out)
@@ -81,7 +86,7 @@ def test_seeds_and_ranges_expand():
         sw.parse_grid(["channel.delay=2:1:0.5"])
 
 
-def test_failed_case_is_a_row_and_the_rest_finish(tmp_path):
+def test_failed_case_is_a_row_and_the_rest_finish(cli, tmp_path):
     out = tmp_path / "res.parquet"
     p = cli("sweep", "compare", "--grid", "channel.delay=0.5,-1,abc", "--set", "sim.T=3",
             "--out", str(out), "--workers", "1")
@@ -96,7 +101,7 @@ def test_failed_case_is_a_row_and_the_rest_finish(tmp_path):
     assert "channel.delay must be a number" in by["abc", "hgp"]["error"]
 
 
-def test_kill_and_resume_completes_without_duplicates(tmp_path):
+def test_kill_and_resume_completes_without_duplicates(cli, tmp_path):
     out = tmp_path / "res.parquet"
     # 6 seeds with a disturbance: 6 plant trajectories, 6 tasks, run one at a time
     args = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
@@ -117,12 +122,12 @@ def test_kill_and_resume_completes_without_duplicates(tmp_path):
     rows = sw.read_results(out).to_pylist()
     keys = [(r["channel.delay"], r["seed"], r["method"]) for r in rows]
     assert len(keys) == len(set(keys)) == 2 * 6 * 3
-    assert not list(out.glob(".*partial"))
+    assert not list(out.glob(".*partial*"))
     for f in out.glob("part-*.parquet"):
         pq.read_table(f)  # every part is a whole file
 
 
-def test_a_different_sweep_into_the_same_directory_is_refused(tmp_path):
+def test_a_different_sweep_into_the_same_directory_is_refused(cli, tmp_path):
     out = tmp_path / "res.parquet"
     assert cli("sweep", "compare", "--set", "sim.T=2", "--grid", "channel.delay=0.5",
                "--out", str(out), "--workers", "1").returncode == 0
@@ -131,13 +136,13 @@ def test_a_different_sweep_into_the_same_directory_is_refused(tmp_path):
     assert p.returncode == 2 and "different sweep" in p.stderr
 
 
-def test_summary_is_computed_from_the_file(tmp_path):
+def test_summary_is_computed_from_the_file(cli, tmp_path):
     out = tmp_path / "res.parquet"
     assert cli("sweep", "compare", "--grid", "channel.delay=0.5,1", "--grid",
                "local.hgp_theta=0.3,3", "--set", "sim.T=4", "--out", str(out),
                "--workers", "1").returncode == 0
     table = sw.read_results(out)
-    by, rows = sw.summarize(table, "channel.delay")
+    by, rows = summary.summarize(table, "channel.delay")
     assert by == ["channel.delay"]
     hgp05 = next(r for r in rows if r["channel.delay"] == 0.5 and r["method"] == "hgp")
     raw = [r for r in table.to_pylist() if r["channel.delay"] == 0.5 and r["method"] == "hgp"]

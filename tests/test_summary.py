@@ -1,0 +1,104 @@
+"""Summaries of sweep results, on a small table made by hand."""
+
+import pyarrow as pa
+import pytest
+
+from telerecon.config import ConfigError
+from telerecon.summary import format_summary, summarize
+
+
+def _row(delay, gravity, seed, method, ise, status="ok"):
+    return {"channel.delay": delay, "sim.gravity": gravity, "seed": seed, "method": method,
+            "case": f"d={delay},g={gravity}", "case_id": f"{delay}-{gravity}-{seed}",
+            "elapsed_s": 0.1, "status": status,
+            "error": "boom" if status == "failed" else None,
+            "ise_q": ise if status == "ok" else None, "ise_qd": None, "peak_q_err": None,
+            "diverged": status == "diverged", "diverged_at": 3.0 if status == "diverged"
+            else None, "tau_rel_rmse": [0.1, 0.2], "tau_rel_rmse_settled": None}
+
+
+ROWS = [
+    _row(1.0, 9.81, 0, "proposed", 1.0), _row(1.0, 9.81, 1, "proposed", 2.0),
+    _row(1.0, 9.81, 2, "proposed", 6.0),
+    _row(0.5, 9.81, 0, "proposed", 0.5), _row(0.5, 9.81, 1, "proposed", None, "diverged"),
+    _row(0.5, 9.81, 2, "proposed", None, "failed"),
+    _row(1.0, 9.81, 0, "hgp", None, "diverged"), _row(1.0, 9.81, 1, "hgp", None, "diverged"),
+    _row(0.5, 0.0, 0, "proposed", 0.25), _row(0.5, 0.0, 0, "hgp", 4.0),
+]
+
+
+@pytest.fixture
+def table():
+    return pa.Table.from_pylist(ROWS)
+
+
+def test_one_key_groups_seeds_and_other_keys(table):
+    keys, rows = summarize(table, "channel.delay")
+    assert keys == ["channel.delay"]
+    by = {(r["channel.delay"], r["method"]): r for r in rows}
+    # sorted by the key's value, then the method name
+    assert [(r["channel.delay"], r["method"]) for r in rows] == [
+        (0.5, "hgp"), (0.5, "proposed"), (1.0, "hgp"), (1.0, "proposed")]
+    p = by[1.0, "proposed"]
+    assert (p["n"], p["ok"], p["diverged"], p["failed"]) == (3, 3, 0, 0)
+    assert p["mean_ise_q"] == pytest.approx(3.0)
+    assert p["median_ise_q"] == pytest.approx(2.0)
+    assert p["worst_ise_q"] == pytest.approx(6.0)
+    # only the converged cases count in the ISE; the others are counted
+    p = by[0.5, "proposed"]
+    assert (p["n"], p["ok"], p["diverged"], p["failed"]) == (4, 2, 1, 1)
+    assert p["mean_ise_q"] == pytest.approx(0.375) and p["worst_ise_q"] == pytest.approx(0.5)
+    h = by[1.0, "hgp"]
+    assert (h["n"], h["ok"], h["diverged"]) == (2, 0, 2)
+    assert h["mean_ise_q"] is h["median_ise_q"] is h["worst_ise_q"] is None
+
+
+def test_several_keys_split_the_groups(table):
+    keys, rows = summarize(table, "channel.delay, sim.gravity")
+    assert keys == ["channel.delay", "sim.gravity"]
+    # the later keys vary slowest, so each series (one gravity) runs along the x axis
+    assert [(r["sim.gravity"], r["channel.delay"], r["method"]) for r in rows] == [
+        (0.0, 0.5, "hgp"), (0.0, 0.5, "proposed"), (9.81, 0.5, "proposed"),
+        (9.81, 1.0, "hgp"), (9.81, 1.0, "proposed")]
+    g0 = rows[1]
+    assert g0["n"] == 1 and g0["mean_ise_q"] == pytest.approx(0.25)
+    assert summarize(table, ["channel.delay", "sim.gravity"]) == (keys, rows)
+
+
+def test_the_default_key_is_the_first_swept_column(table):
+    assert summarize(table) == summarize(table, "channel.delay")
+
+
+def test_numbers_sort_by_value_and_text_by_its_characters():
+    rows = [_row(d, 0.0, 0, "proposed", 1.0) for d in (10.0, 2.0, -1.0)]
+    _, out = summarize(pa.Table.from_pylist(rows), "channel.delay")
+    assert [r["channel.delay"] for r in out] == [-1.0, 2.0, 10.0]
+    # a column that mixes numbers and words is text throughout (see test_sweep)
+    text = [{**r, "channel.delay": v} for r, v in zip(rows, ("abc", "10", "2"), strict=True)]
+    _, out = summarize(pa.Table.from_pylist(text), "channel.delay")
+    assert [r["channel.delay"] for r in out] == ["10", "2", "abc"]
+
+
+def test_bad_keys_are_one_line_errors(table):
+    with pytest.raises(ConfigError, match=r"--by sim\.T: not a column of the results "
+                                          r"\(swept: channel\.delay, sim\.gravity\)"):
+        summarize(table, "sim.T")
+    bare = pa.Table.from_pylist([{k: v for k, v in r.items()
+                                  if k not in ("channel.delay", "sim.gravity")} for r in ROWS])
+    with pytest.raises(ConfigError, match="the results sweep no key"):
+        summarize(bare)
+
+
+def test_format_summary_prints_one_line_per_group(table):
+    keys, rows = summarize(table, "channel.delay")
+    text = format_summary(keys, rows)
+    lines = text.splitlines()
+    assert lines[0].split() == ["channel.delay", "method", "n", "ok", "div", "fail",
+                                "mean", "ISE", "q", "median", "worst"]
+    assert len(lines) == 1 + len(rows) + 1 and lines[-1].startswith("(ISE of q in rad^2 s")
+    assert lines[2].split() == ["0.5", "proposed", "4", "2", "1", "1", "0.375", "0.375", "0.5"]
+    assert lines[4].split() == ["1.0", "proposed", "3", "3", "0", "0", "3", "2", "6"]
+    assert lines[3].split() == ["1.0", "hgp", "2", "0", "2", "0", "-", "-", "-"]
+    # the columns line up
+    assert len({line.index("proposed") for line in lines if "proposed" in line}) == 1
+    assert format_summary(keys, []).splitlines()[0] == lines[0]
