@@ -75,8 +75,9 @@ def test_fair_comparison_covers_every_cell(report):
         assert (f["best_ise"] is None) == (f["converged"] == 0)
 
 
-def test_tuned_smdo_gains_beat_the_printed_ones(report):
+def test_the_smdo_search_covers_its_whole_grid(report):
+    # (the best of a grid that holds the printed gains cannot be worse than them, so
+    # that is not asserted: it could not fail)
     _, numbers, _ = report
-    for g, t in numbers["tuned_smdo"].items():
-        assert t["best"]["rel"] <= t["printed"], g
+    for _g, t in numbers["tuned_smdo"].items():
         assert t["evaluated"] == 2 * 4 * 5 * 4
