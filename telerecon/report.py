@@ -151,8 +151,10 @@ def true_eta(res: CaseResult) -> np.ndarray:
 
 
 def e2_rms(res: CaseResult) -> float:
-    """RMS over joints of e2 = eta - etahat for t >= 2d (the settled part)."""
+    """RMS over joints of e2 = eta - etahat for t >= 2d (the settled part); NaN if T < 2d."""
     settled = res.remote.t >= 2 * res.config.channel.delay
+    if not settled.any():
+        return float("nan")  # nothing has settled: no number, and no warning about it
     e2 = true_eta(res)[settled] - res.remote.eta_hat[settled]
     return float(np.sqrt(np.mean(e2**2)))
 
