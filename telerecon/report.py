@@ -589,7 +589,7 @@ def _rgb(x: tuple[int, int, int]) -> tuple[float, ...]:
 
 
 def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]]) -> list[str]:
-    from telerecon.rrlog import SMDO_COLOR, method_color
+    from telerecon.palette import SMDO_COLOR, method_color
 
     c = _rgb
     files = []
@@ -707,7 +707,7 @@ def _tuned_figure(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]]
                   step: int) -> str:
     from matplotlib.figure import Figure
 
-    from telerecon.rrlog import SMDO_COLOR
+    from telerecon.palette import SMDO_COLOR
 
     fig = Figure(figsize=(12, 3.6))
     axes = fig.subplots(1, 2, sharex=True)

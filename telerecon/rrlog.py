@@ -43,7 +43,6 @@ from telerecon.palette import (
     REF_COLOR,
     SMDO_COLOR,
     TRUE_COLOR,
-    method_color,  # noqa: F401  (re-exported: the report's figures use it)
     method_colors,
 )
 from telerecon.robot import MujocoModel, compile_model, load_spec

@@ -2,7 +2,7 @@
 
 A sweep is the Cartesian product of a scenario's own ``[cases]``, the
 ``--grid`` keys and ``--seeds``.  Cases that share a plant trajectory (the
-same :func:`~telerecon.engine.remote_key`) form one *task*, so the robot is
+same :func:`~telerecon.cache.remote_key`) form one *task*, so the robot is
 simulated once per task however many delays, gains or methods observe it.
 
 Results are a directory of Parquet parts, one per finished task, each written
@@ -141,7 +141,7 @@ class Task:
 
 def group(cases: list[SweepCase]) -> list[Task]:
     """Tasks in first-appearance order; each invalid case is a task of its own."""
-    from telerecon.engine import remote_key
+    from telerecon.cache import remote_key
 
     tasks: dict[str, Task] = {}
     for c in cases:
