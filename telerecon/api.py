@@ -105,7 +105,8 @@ class Run:
 def run(source: str | Config | Scenario | dict[str, Config],
         overrides: dict[str, Any] | None = None, *, viewer: Viewer | None = None,
         chunk: int | None = None, cache: RemoteCache | str | None = None,
-        on_chunk: ChunkCallback | None = None, name: str | None = None) -> list[CaseResult]:
+        on_chunk: ChunkCallback | None = None, name: str | None = None,
+        keep: bool = True) -> list[CaseResult]:
     """Run every case of a scenario; return one :class:`CaseResult` per case.
 
     ``source`` is a preset name, a TOML path, a Config, a Scenario, or a dict
@@ -115,7 +116,10 @@ def run(source: str | Config | Scenario | dict[str, Config],
     Each result holds the remote trajectory (``.remote``: t, q, qd, tau,
     tau_hat, ...), what the local side had and made (``.local``: valid, q_d,
     age, x1[method], x2[method]) as (N,) / (N, n) arrays, and ``.metrics``.
-    With a ``viewer`` the run is logged to Rerun as it goes.
+    With a ``viewer`` the run is logged to Rerun as it goes.  ``keep=False``
+    keeps only the metrics (``.remote`` and ``.local`` are None): memory is
+    then independent of the run's length.  A run whose trajectories would not
+    fit in memory is refused up front with an estimate (:class:`ConfigError`).
     """
     from telerecon.engine import Case
 
@@ -123,16 +127,17 @@ def run(source: str | Config | Scenario | dict[str, Config],
         cases = [Case(label, {}, apply_overrides(cfg, overrides or {}))
                  for label, cfg in source.items()]
         return run_logged(Scenario(name or "cases", "", cases[0].config), viewer=viewer,
-                          chunk=chunk, cache=cache, on_chunk=on_chunk, cases=cases).results
+                          chunk=chunk, cache=cache, on_chunk=on_chunk, cases=cases,
+                          keep=keep).results
     return run_logged(scenario(source, overrides, name), viewer=viewer, chunk=chunk,
-                      cache=cache, on_chunk=on_chunk).results
+                      cache=cache, on_chunk=on_chunk, keep=keep).results
 
 
 def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None = None,
                cache: RemoteCache | str | None = None,
                on_chunk: ChunkCallback | None = None,
                on_open: Callable[[Run], None] | None = None,
-               cases: list[Case] | None = None) -> Run:
+               cases: list[Case] | None = None, keep: bool = True) -> Run:
     """:func:`run` with the details the command line reports (timing, sink, URL)."""
     from telerecon.engine import RemoteCache, run_cases, scenario_cases
     from telerecon.sinks import Sink, check_port_free, has_display
@@ -186,7 +191,7 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     t0 = time.perf_counter()
     ok = False
     try:
-        results = run_cases(cases, chunk, each if callbacks else None, cache)
+        results = run_cases(cases, chunk, each if callbacks else None, cache, keep=keep)
         ok = True
     finally:
         info.where = sink.close(ok) if sink is not None else None

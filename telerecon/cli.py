@@ -22,6 +22,9 @@ from typing import Any
 from telerecon.api import add_viewer_args, plan_sweep, run_logged, viewer_from_args
 from telerecon.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
 
+#: runs of at least this many steps (about a minute of wall time here) get a word on stderr
+LONG_RUN_STEPS = 10_000_000
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse that reports usage errors as one line and exit status 2."""
@@ -136,13 +139,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("--chunk must be a positive number of steps")
     viewer = viewer_from_args(args, scenario.name)
+    steps = max(c.steps for _, _, c in scenario.expand())
+    if steps >= LONG_RUN_STEPS:
+        print(f"telerecon: a long run ({steps:,} steps): it streams in chunks and keeps only "
+              "the metrics, so its memory does not grow with sim.T; Ctrl-C stops it",
+              file=sys.stderr, flush=True)
 
     def opened(info):
         if info.url:
             print(f"telerecon: web viewer at {info.url}", file=sys.stderr, flush=True)
 
+    # the command line prints metrics only: keep no trajectories, so memory does not grow
+    # with sim.T (the recording, if any, is logged chunk by chunk as the run goes)
     done = run_logged(scenario, viewer=viewer, chunk=args.chunk, cache=args.cache,
-                      on_open=opened)
+                      on_open=opened, keep=False)
     results = done.results
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,

@@ -21,12 +21,12 @@ from telerecon.cache import RemoteCache, RemoteReplay, remote_key
 from telerecon.config import Config, ConfigError, Scenario
 from telerecon.local.observers import Observer, ObserverChunk
 from telerecon.local.pipeline import LocalChunk, LocalPipeline
-from telerecon.metrics import method_metrics, smdo_metrics
+from telerecon.metrics import MethodScore, SMDOScore, method_metrics, smdo_metrics
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 
 __all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "RemoteCache", "RemoteChunk",
-           "chunk_sizes", "observe", "run_cases", "run_scenario", "scenario_cases", "score",
-           "simulate_remote"]
+           "STREAM_CHUNK", "chunk_sizes", "kept_bytes", "observe", "run_cases", "run_scenario",
+           "scenario_cases", "score", "simulate_remote"]
 
 
 def _built(stage, cfg: Config):
@@ -51,13 +51,17 @@ def chunk_sizes(total: int, chunk: int | None) -> Iterator[int]:
 
 @dataclass
 class CaseResult:
-    """One case of a scenario: the trajectories and their metrics."""
+    """One case of a scenario: the trajectories and their metrics.
+
+    ``remote`` and ``local`` are None when the run kept only the metrics
+    (``run_cases(..., keep=False)``).
+    """
 
     label: str
     overrides: dict[str, Any]
     config: Config
-    remote: RemoteChunk
-    local: LocalChunk
+    remote: RemoteChunk | None
+    local: LocalChunk | None
     metrics: dict[str, Any] = field(default_factory=dict)
     #: where the remote trajectory came from: "simulated", "memory" or "disk"
     remote_source: str = "simulated"
@@ -65,6 +69,57 @@ class CaseResult:
 
 #: observers are stepped on a thread pool when a chunk has at least this many samples
 PARALLEL_MIN_STEPS = 20_000
+#: steps per chunk of a run that keeps only its metrics: memory is then bounded by the
+#: chunk, not by T (about 65 s of sim time at 1 ms; large enough for the thread pool)
+STREAM_CHUNK = 65_536
+
+
+def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False) -> int:
+    """Bytes of trajectory that :func:`run_cases` would hold at its peak.
+
+    The chunks of a kept trajectory are concatenated at the end, so the peak
+    holds them twice (a one-chunk run's temporaries are of the same order:
+    ``tests/test_memory.py`` checks the estimate against a real run).  Per
+    step: a remote trajectory has t and 8 arrays of n joints; a case's local
+    side has ``valid``, ``age``, 3 received arrays and x1, x2 per method.
+    """
+    remote: dict[str, Config] = {}
+    local = 0
+    for c in cases:
+        cfg = c.config
+        n = len(cfg.sim.q0)
+        remote.setdefault(remote_key(cfg), cfg)
+        if keep:
+            local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods))
+    rem = sum(cfg.steps * (8 + 64 * len(cfg.sim.q0)) for cfg in remote.values())
+    return 2 * (local + (rem if keep or cache else 0))
+
+
+def _available_bytes() -> int | None:
+    """MemAvailable of this machine (None where /proc/meminfo is not there)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _check_memory(cases: list[Case], keep: bool, cache: bool) -> None:
+    """Refuse up front a run whose kept trajectories would not fit in memory."""
+    need = kept_bytes(cases, keep, cache)
+    have = _available_bytes()
+    if have is None or need <= 0.8 * have:
+        return
+    steps = max(c.config.steps for c in cases)
+    what = "its trajectories" if keep else "the remote trajectory for the cache"
+    raise ConfigError(
+        f"sim.T = {cases[0].config.sim.T:g} s is {steps:,} steps: keeping {what} would take "
+        f"~{need / 1e9:,.1f} GB, more than the {have / 1e9:.1f} GB available; a headless "
+        "'telerecon run' (or telerecon.run(..., keep=False)) keeps only the metrics and "
+        "runs in bounded memory" + (" without --cache" if cache else ""))
 
 
 def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
@@ -127,7 +182,8 @@ ChunkCallback = Callable[[int, int, RemoteChunk, LocalChunk], None]
 
 def run_cases(cases: list[Case], chunk: int | None = None,
               on_chunk: ChunkCallback | None = None,
-              cache: RemoteCache | None = None, threads: bool = True) -> list[CaseResult]:
+              cache: RemoteCache | None = None, threads: bool = True,
+              keep: bool = True) -> list[CaseResult]:
     """Run cases side by side, chunk by chunk, and score them.
 
     Cases that share a remote config share one :class:`RemotePipeline`: the
@@ -137,7 +193,18 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     single chunk (``chunk=None``) is the batch run; any chunking gives the
     same numbers bit for bit.  ``threads`` lets large chunks step the
     observers on all cores.
+
+    The metrics are accumulated chunk by chunk.  With ``keep=False`` the
+    trajectories are not kept (``CaseResult.remote``/``.local`` are None):
+    memory is then bounded by the chunk (``STREAM_CHUNK`` steps unless
+    ``chunk`` says otherwise), whatever the length of the run; a ``cache``
+    still keeps the remote trajectory, which it needs whole.  A run whose kept
+    trajectories would not fit in this machine's memory is refused up front
+    (:class:`ConfigError`, with the estimate).
     """
+    _check_memory(cases, keep, cache is not None)
+    if chunk is None and not keep:
+        chunk = STREAM_CHUNK
     keys = [remote_key(c.config) for c in cases]
     remotes: dict[str, RemotePipeline | RemoteReplay] = {}
     sources: dict[str, str] = {}
@@ -147,8 +214,12 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             remotes[k] = (_built(RemotePipeline, c.config) if traj is None
                           else RemoteReplay(c.config, traj))
     locals_ = [_built(LocalPipeline, c.config) for c in cases]
+    # the remote parts are kept for the caller, or for a cache that has not seen them
+    keep_remote = {k: keep or (cache is not None and sources[k] == "simulated")
+                   for k in remotes}
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
+    scores = [_scores(c.config) for c in cases]
     steps = {k: remotes[k].cfg.steps for k in remotes}
     start = 0
     for n in chunk_sizes(max(steps.values()), chunk):
@@ -157,7 +228,8 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             m = min(n, steps[k] - start)
             if m > 0:
                 fresh[k] = pipe.step(m)
-                remote_parts[k].append(fresh[k])
+                if keep_remote[k]:
+                    remote_parts[k].append(fresh[k])
         active = [(i, k, loc) for i, (k, loc) in enumerate(zip(keys, locals_, strict=True))
                   if k in fresh]
         rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
@@ -165,22 +237,45 @@ def run_cases(cases: list[Case], chunk: int | None = None,
         outs = _step_observers(jobs, rxs, n, threads)
         for i, k, loc in active:
             part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
-            local_parts[i].append(part)
+            _score_chunk(scores[i], fresh[k], part)
+            if keep:
+                local_parts[i].append(part)
             if on_chunk is not None:
                 on_chunk(i, start, fresh[k], part)
         start += n
-    remote_all = {k: RemoteChunk.concat(v) for k, v in remote_parts.items()}
+        # let this chunk go before the next is made: a lean run holds one chunk at a time
+        fresh = rxs = outs = part = None
+    remote_all = {k: RemoteChunk.concat(v) for k, v in remote_parts.items() if v}
     if cache is not None:
         for k, traj in remote_all.items():
             cache.put(k, traj)
     results = []
-    for c, k, parts in zip(cases, keys, local_parts, strict=True):
-        local = LocalChunk.concat(parts)
-        metrics = score(c.config, remote_all[k], local)
-        metrics["link"] = locals_[len(results)].link_stats()
-        results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
+    for i, (c, k) in enumerate(zip(cases, keys, strict=True)):
+        methods, smdo = scores[i]
+        metrics: dict[str, Any] = {m: s.result() for m, s in methods.items()}
+        metrics["smdo"] = smdo.result()
+        metrics["link"] = locals_[i].link_stats()
+        results.append(CaseResult(c.label, c.overrides, c.config,
+                                  remote_all.get(k) if keep else None,
+                                  LocalChunk.concat(local_parts[i]) if keep else None,
                                   metrics, sources[k]))
     return results
+
+
+def _scores(cfg: Config) -> tuple[dict[str, MethodScore], SMDOScore]:
+    """The running metrics of one case: one per method, and the SMDO's."""
+    s = cfg.sim
+    methods = {m: MethodScore(s.dt, cfg.channel.delay, cfg.metrics.diverge_threshold)
+               for m in cfg.local.methods}
+    return methods, SMDOScore(len(s.q0), s.dt, cfg.channel.delay)
+
+
+def _score_chunk(scores: tuple[dict[str, MethodScore], SMDOScore], remote: RemoteChunk,
+                 local: LocalChunk) -> None:
+    methods, smdo = scores
+    for m, sc in methods.items():
+        sc.add(remote.t, remote.q, remote.qd, local.x1[m], local.x2[m])
+    smdo.add(remote.t, remote.tau, remote.tau_hat)
 
 
 def scenario_cases(scenario: Scenario) -> list[Case]:
@@ -189,6 +284,6 @@ def scenario_cases(scenario: Scenario) -> list[Case]:
 
 def run_scenario(scenario: Scenario, chunk: int | None = None,
                  on_chunk: ChunkCallback | None = None,
-                 cache: RemoteCache | None = None) -> list[CaseResult]:
+                 cache: RemoteCache | None = None, keep: bool = True) -> list[CaseResult]:
     """Run every case of ``scenario`` (see :func:`run_cases`)."""
-    return run_cases(scenario_cases(scenario), chunk, on_chunk, cache)
+    return run_cases(scenario_cases(scenario), chunk, on_chunk, cache, keep=keep)

@@ -28,11 +28,16 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
-def _observer_sums(q, qd, x1, x2, settle, threshold):  # pragma: no cover - compiled
-    """One pass: sum |e1|^2, sum |e2|^2, max |e1| from ``settle`` on, first row beyond threshold."""
-    s1 = 0.0
-    s2 = 0.0
-    peak = 0.0
+def _observer_sums(q, qd, x1, x2, settle, threshold, acc):  # pragma: no cover - compiled
+    """Add one chunk to ``acc`` = [sum |e1|^2, sum |e2|^2, max |e1| from row ``settle`` on].
+
+    Returns the first row beyond ``threshold`` (-1 if none).  The sums run in
+    row order and carry over from chunk to chunk, so any chunking of a run adds
+    the same numbers in the same order: the result is the same bit for bit.
+    """
+    s1 = acc[0]
+    s2 = acc[1]
+    peak = acc[2]
     bad = -1
     for i in range(q.shape[0]):
         for j in range(q.shape[1]):
@@ -46,14 +51,17 @@ def _observer_sums(q, qd, x1, x2, settle, threshold):  # pragma: no cover - comp
                     bad = i
             elif i >= settle and a > peak:
                 peak = a
-    return s1, s2, peak, bad
+    acc[0] = s1
+    acc[1] = s2
+    acc[2] = peak
+    return bad
 
 
 @njit(cache=True)
-def _torque_sums(tau, tau_hat, settle):  # pragma: no cover - compiled
-    """Per joint: sum (tau - tau_hat)^2 and sum tau^2, over all rows and from ``settle`` on."""
+def _torque_sums(tau, tau_hat, settle, out):  # pragma: no cover - compiled
+    """Add one chunk to ``out`` (4, n): sum (tau - tau_hat)^2 and sum tau^2, all rows and
+    rows from ``settle`` on."""
     n = tau.shape[1]
-    out = np.zeros((4, n))
     for i in range(tau.shape[0]):
         for j in range(n):
             e = tau[i, j] - tau_hat[i, j]
@@ -62,24 +70,83 @@ def _torque_sums(tau, tau_hat, settle):  # pragma: no cover - compiled
             if i >= settle:
                 out[2, j] += e * e
                 out[3, j] += tau[i, j] * tau[i, j]
-    return out
+
+
+def _settle_row(t: np.ndarray, delay: float, dt: float) -> int:
+    """The first row of ``t`` at or after 2d (len(t) if none): where start-up ends."""
+    return int(np.searchsorted(t, 2.0 * delay - 1e-9 * dt))
+
+
+class MethodScore:
+    """The metrics of one observer, accumulated chunk by chunk (memory independent of T).
+
+    Parameters
+    ----------
+    dt : float
+        Step (s); the integrals are left-rectangle sums times ``dt``.
+    delay : float
+        Nominal delay d (s); ``peak_q_err`` is taken over ``t >= 2d``.
+    threshold : float
+        Angle error (rad) beyond which the method has diverged.
+    """
+
+    def __init__(self, dt: float, delay: float, threshold: float) -> None:
+        self.dt, self.delay, self.threshold = dt, delay, threshold
+        self.acc = np.zeros(3)
+        self.diverged_at: float | None = None
+        self.settled = False  # some row at t >= 2d has been seen
+
+    def add(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, x1: np.ndarray,
+            x2: np.ndarray) -> None:
+        """Score the next chunk: sample times ``t`` (N,), truth and estimate (N, n)."""
+        if len(t) == 0:
+            return
+        settle = _settle_row(t, self.delay, self.dt)
+        self.settled = self.settled or settle < len(t)
+        bad = _observer_sums(q, qd, x1, x2, settle, self.threshold, self.acc)
+        if bad >= 0 and self.diverged_at is None:
+            self.diverged_at = round(float(t[bad]), 9)
+
+    def result(self) -> dict[str, Any]:
+        if self.diverged_at is not None:
+            return {"ise_q": None, "ise_qd": None, "peak_q_err": None, "diverged": True,
+                    "diverged_at": self.diverged_at}
+        return {
+            "ise_q": float(self.acc[0]) * self.dt,
+            "ise_qd": float(self.acc[1]) * self.dt,
+            "peak_q_err": float(self.acc[2]) if self.settled else None,
+            "diverged": False,
+            "diverged_at": None,
+        }
+
+
+class SMDOScore:
+    """The SMDO's torque error, accumulated chunk by chunk (see :func:`smdo_metrics`)."""
+
+    def __init__(self, n: int, dt: float, delay: float) -> None:
+        self.dt, self.delay = dt, delay
+        self.sums = np.zeros((4, n))
+        self.settled = False
+
+    def add(self, t: np.ndarray, tau: np.ndarray, tau_hat: np.ndarray) -> None:
+        if len(t) == 0:
+            return
+        settle = _settle_row(t, self.delay, self.dt)
+        self.settled = self.settled or settle < len(t)
+        _torque_sums(tau, tau_hat, settle, self.sums)
+
+    def result(self) -> dict[str, Any]:
+        s = self.sums
+        return {"tau_rel_rmse": _ratio(s[0], s[1]),
+                "tau_rel_rmse_settled": _ratio(s[2], s[3]) if self.settled else None}
 
 
 def method_metrics(t: np.ndarray, q: np.ndarray, qd: np.ndarray, x1: np.ndarray,
                    x2: np.ndarray, dt: float, delay: float, threshold: float) -> dict[str, Any]:
-    """Metrics of one observer's estimate ``x1, x2`` of ``q, qd``."""
-    settle = int(np.searchsorted(t, 2.0 * delay - 1e-9 * dt))
-    s1, s2, peak, bad = _observer_sums(q, qd, x1, x2, settle, threshold)
-    if bad >= 0:
-        return {"ise_q": None, "ise_qd": None, "peak_q_err": None, "diverged": True,
-                "diverged_at": round(float(t[bad]), 9)}
-    return {
-        "ise_q": s1 * dt,
-        "ise_qd": s2 * dt,
-        "peak_q_err": float(peak) if settle < len(t) else None,
-        "diverged": False,
-        "diverged_at": None,
-    }
+    """Metrics of one observer's estimate ``x1, x2`` of ``q, qd`` over a whole run."""
+    score = MethodScore(dt, delay, threshold)
+    score.add(t, q, qd, x1, x2)
+    return score.result()
 
 
 def _ratio(num: np.ndarray, den: np.ndarray) -> list[float | None]:
@@ -90,9 +157,6 @@ def smdo_metrics(t: np.ndarray, tau: np.ndarray, tau_hat: np.ndarray,
                  delay: float) -> dict[str, Any]:
     """Torque-estimate error of the SMDO, relative to the RMS torque, per joint."""
     dt = t[1] - t[0] if len(t) > 1 else 1.0
-    settle = int(np.searchsorted(t, 2.0 * delay - 1e-9 * dt))
-    sums = _torque_sums(tau, tau_hat, settle)
-    return {
-        "tau_rel_rmse": _ratio(sums[0], sums[1]),
-        "tau_rel_rmse_settled": _ratio(sums[2], sums[3]) if settle < len(t) else None,
-    }
+    score = SMDOScore(tau.shape[1], dt, delay)
+    score.add(t, tau, tau_hat)
+    return score.result()

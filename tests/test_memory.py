@@ -1,0 +1,99 @@
+"""Memory that does not grow with T: metrics accumulated chunk by chunk, trajectories only
+where the caller keeps them, and runs that cannot fit refused up front."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import telerecon as tr
+from telerecon.cache import RemoteCache
+from telerecon.config import ConfigError, load_scenario
+from telerecon.engine import kept_bytes, run_cases, scenario_cases
+from telerecon.metrics import MethodScore, method_metrics
+
+
+@pytest.fixture(scope="module")
+def compare():
+    # the disturbance and a packet link make every chunk boundary matter
+    return load_scenario("compare", {"sim.T": 4.0, "disturbance.amplitude": 0.05,
+                                     "sim.gravity": 0.0, "channel.jitter": 0.05,
+                                     "channel.loss": 0.1})
+
+
+def test_streamed_metrics_equal_the_batch_ones_bit_for_bit(compare):
+    batch = tr.run(compare)[0]
+    for chunk in (None, 1, 333, 1024):
+        lean = tr.run(compare, chunk=chunk, keep=False)[0]
+        assert lean.remote is None and lean.local is None
+        assert lean.metrics == batch.metrics, chunk
+
+
+def test_method_score_adds_chunks_like_one_pass(compare):
+    res = tr.run(compare)[0]
+    cfg, r = res.config, res.remote
+    x1, x2 = res.local.x1["proposed"], res.local.x2["proposed"]
+    whole = method_metrics(r.t, r.q, r.qd, x1, x2, cfg.sim.dt, cfg.channel.delay, 3.14)
+    sc = MethodScore(cfg.sim.dt, cfg.channel.delay, 3.14)
+    for a, b in [(0, 7), (7, 7), (7, 1500), (1500, 3999), (3999, len(r.t))]:
+        sc.add(r.t[a:b], r.q[a:b], r.qd[a:b], x1[a:b], x2[a:b])
+    assert sc.result() == whole
+    assert whole["peak_q_err"] is not None  # T = 4 s > 2d: the settled part was seen
+
+
+def test_divergence_time_survives_chunking():
+    sc = load_scenario("ideal", {"sim.T": 12.0})  # proposed diverges at 8.68 s
+    batch = tr.run(sc)[0].metrics["proposed"]
+    lean = tr.run(sc, chunk=500, keep=False)[0].metrics["proposed"]
+    assert batch["diverged"] and lean == batch
+
+
+def test_a_cache_still_gets_the_remote_trajectory_when_nothing_else_is_kept(tmp_path, compare):
+    first = tr.run(compare, cache=str(tmp_path), keep=False)[0]
+    again = tr.run(compare, cache=str(tmp_path), keep=False)[0]
+    assert first.remote_source == "simulated" and again.remote_source == "disk"
+    assert again.metrics == first.metrics
+
+
+def test_a_run_that_cannot_fit_is_refused_up_front_with_an_estimate():
+    sc = load_scenario("ideal", {"sim.T": 1e7})
+    with pytest.raises(ConfigError, match=r"10,000,000,000 steps.*GB.*available"):
+        tr.run(sc)
+    need = kept_bytes(scenario_cases(sc))
+    assert need > 1e12  # 1e10 steps of several hundred bytes each, held twice at the end
+    assert kept_bytes(scenario_cases(sc), keep=False) == 0
+    with pytest.raises(ConfigError, match="remote trajectory for the cache"):
+        run_cases(scenario_cases(sc), keep=False, cache=RemoteCache())
+
+
+_PEAK = """
+import json, resource, sys
+import telerecon as tr
+res = tr.run("ideal", {"sim.T": float(sys.argv[1])}, keep=sys.argv[2] == "keep")[0]
+print(json.dumps({"rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                  "hgp": res.metrics["hgp"]["ise_q"]}))
+"""
+
+
+def _peak(T: float, keep: str) -> dict:
+    out = subprocess.run([sys.executable, "-c", _PEAK, str(T), keep], capture_output=True,
+                         text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
+    # both runs span several chunks (STREAM_CHUNK steps, 65.5 s), so both peaks hold the same
+    # chunks in flight
+    short, long = _peak(150.0, "lean"), _peak(600.0, "lean")
+    kept_long = _peak(600.0, "keep")
+    # 450 s more of `ideal`, kept: 450,000 steps of a remote and a local trajectory
+    kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 450.0})))
+    assert kept > 200e6
+    grown = (long["rss_kb"] - short["rss_kb"]) * 1024
+    assert grown < 0.05 * kept, (short, long, kept)
+    assert long["hgp"] > short["hgp"] > 0  # the long run did run longer
+    assert kept_long["hgp"] == long["hgp"]
+    # and the estimate the refusal uses is the real cost of keeping (within a factor 2)
+    kept_grown = (kept_long["rss_kb"] - short["rss_kb"]) * 1024
+    assert 0.5 * kept < kept_grown < 2 * kept, (kept, kept_grown)
