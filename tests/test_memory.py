@@ -76,20 +76,22 @@ print(json.dumps({"rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
 """
 
 
-def _peak(T: float, keep: str) -> dict:
-    out = subprocess.run([sys.executable, "-c", _PEAK, str(T), keep], capture_output=True,
-                         text=True, check=True)
-    return json.loads(out.stdout)
+def _peaks(*runs: tuple[float, str]) -> list[dict]:
+    """Each run in its own process (its own peak RSS), all at once."""
+    procs = [subprocess.Popen([sys.executable, "-c", _PEAK, str(T), keep],
+                              stdout=subprocess.PIPE, text=True) for T, keep in runs]
+    outs = [p.communicate()[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    return [json.loads(o) for o in outs]
 
 
 def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
     # both runs span several chunks (STREAM_CHUNK steps, 65.5 s), so both peaks hold the same
     # chunks in flight
-    short, long = _peak(150.0, "lean"), _peak(600.0, "lean")
-    kept_long = _peak(600.0, "keep")
-    # 450 s more of `ideal`, kept: 450,000 steps of a remote and a local trajectory
-    kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 450.0})))
-    assert kept > 200e6
+    short, long, kept_long = _peaks((140.0, "lean"), (400.0, "lean"), (400.0, "keep"))
+    # 260 s more of `ideal`, kept: 260,000 steps of a remote and a local trajectory
+    kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 260.0})))
+    assert kept > 140e6
     grown = (long["rss_kb"] - short["rss_kb"]) * 1024
     assert grown < 0.05 * kept, (short, long, kept)
     assert long["hgp"] > short["hgp"] > 0  # the long run did run longer
