@@ -54,12 +54,16 @@ class LocalChunk:
 
 
 def max_age_steps(cfg: Config) -> int:
-    """The oldest sample the observers use, in steps."""
+    """The oldest sample the observers use, in steps.
+
+    At most the run's length: no sample is older, and the observers' and the
+    link's buffers of this many rows are allocated when they are built.
+    """
     if cfg.channel.is_constant:
         return cfg.delay_steps
     if cfg.local.max_age > 0:
-        return round(cfg.local.max_age / cfg.sim.dt)
-    return cfg.channel.link_model(cfg.sim.dt).default_max_age(cfg.sim.dt)
+        return min(cfg.steps, round(min(cfg.local.max_age, cfg.sim.T) / cfg.sim.dt))
+    return min(cfg.steps, cfg.channel.link_model(cfg.sim.dt).default_max_age(cfg.sim.dt))
 
 
 def make_observer(method: str, cfg: Config, model: Dynamics

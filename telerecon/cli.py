@@ -11,31 +11,67 @@ line on stderr and exits with status 2, leaving no output file behind.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import re
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from telerecon import __version__
 from telerecon.api import add_viewer_args, plan_sweep, run_logged, viewer_from_args
-from telerecon.config import ConfigError, list_presets, load_scenario, parse_set, valid_keys
+from telerecon.config import (
+    ECHO_MAX,
+    ConfigError,
+    describe_keys,
+    list_presets,
+    load_scenario,
+    parse_set,
+    shown,
+    valid_keys,
+)
+
+
+class _Exit(Exception):
+    """argparse is done (``--help``, ``--version``): return this status from :func:`main`."""
+
+    def __init__(self, status: int) -> None:
+        super().__init__(status)
+        self.status = status
+
+
+def _cut_quoted(message: str) -> str:
+    """argparse's message with every overlong quoted value cut, as config errors cut theirs."""
+    return re.sub(f"'([^']{{{ECHO_MAX + 1},}})'", lambda m: shown(m.group(1)), message)
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as one line and exit status 2."""
+    """argparse that reports usage errors as one line and exit status 2.
+
+    Its exits (``--help``, ``--version``) return from :func:`main` instead of
+    leaving the interpreter, so ``main`` behaves the same in a process and in a test.
+    """
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        raise ConfigError(message)
+        raise ConfigError(_cut_quoted(message))
+
+    def exit(self, status: int = 0, message: str | None = None) -> None:  # type: ignore[override]
+        if message:
+            self._print_message(message, sys.stderr)
+        raise _Exit(status)
 
 
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="telerecon", description="Reconstruct a remote robot's present state "
                  "from delayed measurements (Shen & Jin 2024 and beyond).")
+    ap.add_argument("--version", action="version", version=f"telerecon {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("list", help="list the bundled scenario presets")
-    sub.add_parser("keys", help="list every config key --set accepts")
+    keys = sub.add_parser("keys", help="every config key --set accepts: type, default, meaning")
+    keys.add_argument("--names", action="store_true", help="the bare keys, one a line")
     run = sub.add_parser("run", help="run a scenario and print its metrics")
     run.add_argument("scenario", help="preset name (see 'telerecon list') or path to a TOML file")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -227,6 +263,27 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def format_keys() -> str:
+    """``telerecon keys``: every key with its type, default and meaning, in aligned columns."""
+    rows = [("KEY", "TYPE", "DEFAULT", "MEANING")]
+    rows += [(k.key, k.type, k.default, k.meaning) for k in describe_keys()]
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    return "\n".join(f"{r[0]:<{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]}"
+                     .rstrip() for r in rows)
+
+
+def valid_keys_text() -> str:
+    """``telerecon keys --names``: the bare keys, one a line."""
+    return "\n".join(valid_keys())
+
+
+def _error(message: str) -> int:
+    """Bad input: one line on stderr, exit status 2."""
+    line = " ".join(message.splitlines()) or "bad input"
+    print(f"telerecon: error: {line}", file=sys.stderr)
+    return 2
+
+
 def _serve_forever() -> None:
     """Keep the process (and with it the web viewer) alive until Ctrl-C."""
     try:
@@ -244,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<26} {desc}")
             return 0
         if args.command == "keys":
-            print("\n".join(valid_keys()))
+            print(valid_keys_text() if args.names else format_keys())
             return 0
         if args.command == "sweep":
             return _cmd_sweep(args)
@@ -253,12 +310,20 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             return _cmd_report(args)
         return _cmd_run(args)
+    except _Exit as e:
+        return e.status
     except (ConfigError, FileNotFoundError) as e:
-        print(f"telerecon: error: {e}", file=sys.stderr)
-        return 2
+        return _error(str(e))
+    except MemoryError as e:  # a last guard: the config's bounds should have said so first
+        return _error(f"out of memory ({e or 'an allocation failed'}); shorten sim.T or "
+                      "raise sim.dt")
     except KeyboardInterrupt:
         print("telerecon: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `telerecon keys | head`: the reader left, nothing is wrong
+        with contextlib.suppress(OSError, ValueError):  # no more writes to the closed pipe
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":  # pragma: no cover

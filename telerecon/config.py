@@ -16,10 +16,12 @@ line turns it into exit status 2.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import itertools
 import math
+import os
 import tomllib
 import types
 import typing
@@ -38,33 +40,83 @@ class ConfigError(ValueError):
     """Bad user input: an unknown key, a wrong type, an impossible value."""
 
 
+#: the longest user value an error message echoes whole (characters)
+ECHO_MAX = 80
+
+#: the most steps (sim.T / sim.dt) a run may have: 1e9 is 11.6 simulated days at 1 ms,
+#: hours of computing; beyond it a run is a typo (sim.T=1e7 meant 1e3?) more often than a plan
+MAX_STEPS = 10**9
+
+
+#: every character str.splitlines() breaks at, escaped: an echoed value stays on one line
+_ONE_LINE = {ord(c): c.encode("unicode_escape").decode() for c in
+             "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
+
+
+def _cut(text: str, tail: bool = False) -> str:
+    """``text`` as an error message echoes it: one line of at most about :data:`ECHO_MAX`
+    characters.
+
+    A longer one is cut, marked with an ellipsis and its full length, so a
+    100 000-character name or value gives a short line.  ``tail`` keeps the
+    end instead of the start (for paths, whose file name is the part that tells).
+    """
+    text = text.translate(_ONE_LINE)
+    if len(text) <= ECHO_MAX:
+        return text
+    keep = ECHO_MAX - 20
+    cut = f"...{text[-keep:]}" if tail else f"{text[:keep]}..."
+    return f"{cut} ({len(text)} chars)"
+
+
+def shown(value: Any) -> str:
+    """A user's value as every error message echoes it: its ``repr``, cut by :func:`_cut`."""
+    try:
+        text = repr(value)
+    except RecursionError:  # pragma: no cover - a value nested deeper than Python recurses
+        text = f"<{type(value).__name__} nested too deeply>"
+    return _cut(text)
+
+
+def _opt(default: Any, doc: str) -> Any:
+    """A config field with its one-line meaning, the one ``telerecon keys`` prints.
+
+    A list or table default is copied for every instance.
+    """
+    meta = {"doc": doc}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
+    if isinstance(default, type):  # a nested table (a dataclass)
+        return field(default_factory=default, metadata=meta)
+    return field(default=default, metadata=meta)
 
 
 @dataclass
 class SimConfig:
     """Simulation horizon and set-up."""
 
-    T: float = 100.0  #: horizon (s)
-    dt: float = 0.001  #: step of the plant, the SMDO and the observers (s)
-    gravity: float = 9.81  #: g acting in the arm's plane (m/s^2); 0 = horizontal plane
-    seed: int = 0  #: seed of the disturbance generator
-    q0: list[float] = field(default_factory=lambda: [0.1, 0.1])  #: initial angles (rad)
-    qd0: list[float] = field(default_factory=lambda: [0.0, 0.0])  #: initial velocities (rad/s)
+    T: float = _opt(100.0, "horizon (s); a multiple of sim.dt, at most 1e9 steps")
+    dt: float = _opt(0.001, "step of the plant, the SMDO and the observers (s)")
+    gravity: float = _opt(9.81, "g acting in the arm's plane (m/s^2); 0 = horizontal plane")
+    seed: int = _opt(0, "seed of the disturbance generator and the link's faults")
+    q0: list[float] = _opt([0.1, 0.1], "initial angles, one per joint (rad)")
+    qd0: list[float] = _opt([0.0, 0.0], "initial velocities, one per joint (rad/s)")
 
 
 @dataclass
 class RobotConfig:
     """The remote robot (the plant MuJoCo simulates)."""
 
-    mjcf: str = "two_link_arm.xml"  #: bundled asset name or path
+    mjcf: str = _opt("two_link_arm.xml", "bundled MJCF name, or a path (relative to the "
+                     "TOML file that names it; to the cwd in --set)")
 
 
 @dataclass
 class ControllerConfig:
     """Remote PD law tau = kp (q_r - q) + kd (qd_r - qd) + w, held over each step."""
 
-    kp: Gain = 30.0  #: N m / rad (one value, or one per joint)
-    kd: Gain = 10.0  #: N m s / rad
+    kp: Gain = _opt(30.0, "PD stiffness (N m/rad; one value or one per joint)")
+    kd: Gain = _opt(10.0, "PD damping (N m s/rad; one value or one per joint)")
 
 
 @dataclass
@@ -76,53 +128,58 @@ class ReferenceConfig:
     + phase_j), one entry per joint.
     """
 
-    kind: Literal["paper", "sines"] = "paper"
-    offset: list[float] = field(default_factory=list)  #: rad (sines)
-    amplitude: list[float] = field(default_factory=list)  #: rad (sines)
-    omega: list[float] = field(default_factory=list)  #: rad/s (sines)
-    phase: list[float] = field(default_factory=list)  #: rad (sines)
+    kind: Literal["paper", "sines"] = _opt("paper", "paper: ramp and sine of Section 4; "
+                                           "sines: one sine per joint (any arm)")
+    offset: list[float] = _opt([], "sines: offset per joint (rad)")
+    amplitude: list[float] = _opt([], "sines: amplitude per joint (rad)")
+    omega: list[float] = _opt([], "sines: angular frequency per joint (rad/s)")
+    phase: list[float] = _opt([], "sines: phase per joint (rad)")
 
-    ramp_rate: float = 0.02  #: rad/s
-    ramp_end: float = 60.0  #: s (the paper prints "t >= 65"; read as a typo for 60)
-    amplitude_b: float = 0.5  #: rad
-    omega_b: float = 0.2  #: rad/s
+    ramp_rate: float = _opt(0.02, "paper: slope of q_ra up to ramp_end (rad/s)")
+    # the paper prints "t >= 65"; read as a typo for 60
+    ramp_end: float = _opt(60.0, "paper: time q_ra stops rising and is held (s)")
+    amplitude_b: float = _opt(0.5, "paper: amplitude of q_rb (rad)")
+    omega_b: float = _opt(0.2, "paper: angular frequency of q_rb (rad/s)")
 
 
 @dataclass
 class DisturbanceConfig:
     """Uniform random torque w ~ U[-amplitude, amplitude] per joint, redrawn every step."""
 
-    amplitude: float = 0.0  #: N m
+    amplitude: float = _opt(0.0, "w ~ U[-a, a] per joint, redrawn every step (N m)")
 
 
 @dataclass
 class SmdoConfig:
     """Super-twisting sliding-mode disturbance observer (paper eqs. 4-7)."""
 
-    lambda1: Gain = 0.3
-    lambda2: Gain = 0.3
-    lambda3: Gain = 0.3
-    lambda4: Gain = 0.5
-    lambda5: Gain = 0.5
-    k: float = 0.1
+    lambda1: Gain = _opt(0.3, "SMDO gain l1 on sgn e1, eq. 5 (one value or one per joint)")
+    lambda2: Gain = _opt(0.3, "SMDO gain l2 on e1, eq. 5 (one value or one per joint)")
+    lambda3: Gain = _opt(0.3, "SMDO gain l3 on sgn e1, eq. 6 (one value or one per joint)")
+    lambda4: Gain = _opt(0.5, "SMDO gain l4 on e1, eq. 6 (one value or one per joint)")
+    lambda5: Gain = _opt(0.5, "SMDO leak l5 on eta, eq. 6 (one value or one per joint)")
+    k: float = _opt(0.1, "SMDO scale k: tau_hat = k eta_hat (must be > 0)")
     #: ``printed``: eta_dot = l3 sgn e1 + l4 e1 - l5 eta (eq. 6 as printed);
     #: ``k_scaled``: the same times k (the reading eq. 9 implies)
-    variant: Literal["printed", "k_scaled"] = "printed"
+    variant: Literal["printed", "k_scaled"] = _opt(
+        "printed", "printed: eq. 6 as printed; k_scaled: eq. 6 times k (as eq. 9 implies)")
 
 
 @dataclass
 class LinkConfig:
     """One direction of the link (see channel/packets.py for the packet model)."""
 
-    delay: float = 0.0  #: constant (or mean) delay d0 (s); a multiple of sim.dt on a constant link
-    delay_amplitude: float = 0.0  #: a of d(t) = d0 + a sin(omega t) (s)
-    delay_frequency: float = 0.0  #: omega (rad/s); a * omega < 1 (Remark 3)
-    jitter: float = 0.0  #: mean of the exponential extra delay per packet (s)
-    loss: float = 0.0  #: long-run probability that a packet is lost
-    loss_burst: float = 1.0  #: mean burst length in packets; 1 = Bernoulli
-    reorder: bool = True  #: may packets overtake each other (false = FIFO)
-    duplicate: float = 0.0  #: probability that a packet arrives twice
-    rate: float = 0.0  #: packets per second; 0 = one per step
+    delay: float = _opt(0.0, "constant (or mean) delay d0 (s); a multiple of sim.dt on a "
+                        "constant link")
+    delay_amplitude: float = _opt(0.0, "a of d(t) = d0 + a sin(omega t) (s); |a| < sim.T")
+    delay_frequency: float = _opt(0.0, "omega of d(t) (rad/s); a * omega < 1 (Remark 3)")
+    jitter: float = _opt(0.0, "mean of the exponential extra delay per packet (s); < sim.T")
+    loss: float = _opt(0.0, "long-run probability that a packet is lost, in [0, 1)")
+    loss_burst: float = _opt(1.0, "mean burst length of losses (packets); 1 = Bernoulli")
+    reorder: bool = _opt(True, "may packets overtake each other (false = FIFO)")
+    duplicate: float = _opt(0.0, "probability that a packet arrives twice, in [0, 1]")
+    rate: float = _opt(0.0, "packets per second, 1/(n sim.dt) for a whole n, from 1/sim.T "
+                       "to 1/sim.dt; 0 = one per step")
 
     @property
     def is_constant(self) -> bool:
@@ -130,15 +187,22 @@ class LinkConfig:
         return (self.delay_amplitude == 0 and self.jitter == 0 and self.loss == 0
                 and self.duplicate == 0 and self.rate == 0)
 
+    def period(self, dt: float) -> int:
+        """Steps between packets at step ``dt`` (s); 0 = one per step, no rate given.
+
+        :func:`validate` has checked that ``rate`` is 0 or a whole number of
+        steps per packet between 1 and sim.T / sim.dt.
+        """
+        return 0 if self.rate <= 0 else max(1, round(1.0 / (self.rate * dt)))
+
     def link_model(self, dt: float):
         """This direction as a :class:`telerecon.channel.LinkModel` at step ``dt`` (s)."""
         from telerecon.channel import LinkModel
 
-        period = 0 if self.rate <= 0 else max(1, round(1.0 / (self.rate * dt)))
         return LinkModel(delay=self.delay, amplitude=self.delay_amplitude,
                          frequency=self.delay_frequency, jitter=self.jitter, loss=self.loss,
                          loss_burst=self.loss_burst, reorder=self.reorder,
-                         duplicate=self.duplicate, period=period)
+                         duplicate=self.duplicate, period=self.period(dt))
 
 
 @dataclass
@@ -150,70 +214,68 @@ class ForwardConfig(LinkConfig):
 class ChannelConfig(LinkConfig):
     """Remote -> local link of the measurements and torque estimates."""
 
-    delay: float = 2.0  #: constant (or mean) delay d0 (s)
-    forward: ForwardConfig = field(default_factory=ForwardConfig)
+    delay: float = _opt(2.0, "constant (or mean) delay d0 (s); a multiple of sim.dt on a "
+                        "constant link")
+    forward: ForwardConfig = _opt(ForwardConfig, "the local -> remote link of the commands")
 
 
 @dataclass
 class NominalConfig:
     """The model the observers use (equal to the plant in the ideal case)."""
 
-    #: ``analytic`` (compiled two-link) or ``mujoco`` (computed by MuJoCo from the MJCF)
-    backend: Literal["analytic", "mujoco"] = "analytic"
-    #: every body's mass and inertia times this (mujoco backend, any MJCF)
-    mass_scale: float = 1.0
-    #: per-body factors on top, e.g. {link3 = 0.8} (mujoco backend)
-    body_mass_scale: dict[str, float] = field(default_factory=dict)
-    m_a: float = 1.0  #: kg
-    m_b: float = 0.5  #: kg
-    l_a: float = 0.5  #: m
-    l_b: float = 0.5  #: m
+    backend: Literal["analytic", "mujoco"] = _opt(
+        "analytic", "analytic: compiled two-link model; mujoco: MuJoCo from the MJCF")
+    mass_scale: float = _opt(1.0, "every body's mass and inertia times this (mujoco backend)")
+    body_mass_scale: dict[str, float] = _opt(
+        {}, "per-body factors on top, e.g. {link3 = 0.8} (mujoco backend)")
+    m_a: float = _opt(1.0, "analytic: mass of the first link (kg)")
+    m_b: float = _opt(0.5, "analytic: mass of the second link (kg)")
+    l_a: float = _opt(0.5, "analytic: length of the first link (m)")
+    l_b: float = _opt(0.5, "analytic: length of the second link (m)")
 
 
 @dataclass
 class LocalConfig:
     """Local-side observers."""
 
-    methods: list[str] = field(default_factory=lambda: list(PAPER))
-    Kp: Gain = 20.0  #: gain of the predictive observer (1/s; one value or one per joint)
-    alpha: Gain = 0.4  #: weight of the angle error in r_d (1/s)
-    #: high-gain parameter of the predictor baseline (1/s); the paper does not print it.
-    #: 0.3 sits inside the range where it converges without gravity at d = 1 and 2 s
-    #: (it blows up from about 0.7 at d = 1 s and 0.5 at d = 2 s)
-    hgp_theta: Gain = 0.3
-    hgp_c1: float = 2.0
-    hgp_c2: float = 1.0
-    #: ``eta``: use k eta_hat_d (eq. 16); ``tau``: use M^-1(x1) tau_hat_d (Remark 3)
-    torque_input: Literal["eta", "tau"] = "eta"
-    #: cascade: number of stages m, each bridging d/m
-    cascade_stages: int = 4
-    #: cascade: the structure of each stage, ``proposed`` or ``hgp``
-    cascade_stage: Literal["proposed", "hgp"] = "proposed"
-    #: cascade: ``held``, every stage takes the torque that arrived (the paper's
-    #: information); ``predicted``, every stage models the remote PD at its own time
-    #: (twin stages; ``cascade_stage`` is then not used)
-    cascade_input: Literal["held", "predicted"] = "held"
-    #: twin: gain of its delayed-error correction (1/s)
-    twin_Kp: Gain = 1.0
-    #: oldest sample an observer uses (s); 0 = twice the worst nominal delay + 1 s
-    max_age: float = 0.0
-    #: modules to import first; they register plug-in observers (local/registry.py)
-    plugins: list[str] = field(default_factory=list)
+    methods: list[str] = _opt(list(PAPER), "local methods to run (built-in or plug-in names)")
+    Kp: Gain = _opt(20.0, "gain of the predictive observer (1/s; one value or one per joint)")
+    alpha: Gain = _opt(0.4, "weight of the angle error in r_d (1/s)")
+    # the paper does not print it; 0.3 sits inside the range where it converges without
+    # gravity at d = 1 and 2 s (it blows up from about 0.7 at d = 1 s and 0.5 at d = 2 s)
+    hgp_theta: Gain = _opt(0.3, "high-gain parameter of the predictor baseline (1/s)")
+    hgp_c1: float = _opt(2.0, "high-gain predictor coefficient c1")
+    hgp_c2: float = _opt(1.0, "high-gain predictor coefficient c2")
+    torque_input: Literal["eta", "tau"] = _opt(
+        "eta", "eta: k eta_hat_d (eq. 16); tau: M^-1(x1) tau_hat_d (Remark 3)")
+    cascade_stages: int = _opt(4, "cascade: number of stages m, each bridging d/m; "
+                               "at most d/sim.dt")
+    cascade_stage: Literal["proposed", "hgp"] = _opt(
+        "proposed", "cascade: the structure of each stage")
+    # held: every stage takes the torque that arrived (the paper's information);
+    # predicted: every stage models the remote PD at its own time (twin stages;
+    # cascade_stage is then not used)
+    cascade_input: Literal["held", "predicted"] = _opt(
+        "held", "cascade: held, the torque that arrived; predicted, each stage models the PD")
+    twin_Kp: Gain = _opt(1.0, "twin: gain of its delayed-error correction (1/s)")
+    max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
+                          "nominal delay + 1 s")
+    plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")
 
 
 @dataclass
 class MetricsConfig:
     """How results are scored."""
 
-    #: an observer whose angle error exceeds this (rad) on any joint has diverged
-    diverge_threshold: float = math.pi
+    diverge_threshold: float = _opt(
+        math.pi, "an angle error above this (rad) on any joint counts as diverged")
 
 
 @dataclass
 class LogConfig:
     """Rerun logging."""
 
-    every: int = 10  #: log every n-th sample (1 = every step)
+    every: int = _opt(10, "log every n-th sample to Rerun (1 = every step)")
 
 
 @dataclass
@@ -299,13 +361,76 @@ def valid_keys() -> list[str]:
     return keys
 
 
+@dataclass(frozen=True)
+class KeyInfo:
+    """One key of ``telerecon keys``: its name, type, default and meaning."""
+
+    key: str  #: dotted key, e.g. ``channel.delay``
+    type: str  #: what it accepts, e.g. ``number``, ``list of numbers``, ``'eta'|'tau'``
+    default: str  #: the default as a TOML value
+    meaning: str  #: one line, with the unit
+
+
+def _type_name(typ: Any) -> str:
+    origin = typing.get_origin(typ)
+    simple = {float: "number", int: "integer", bool: "bool", str: "string"}
+    if typ in simple:
+        return simple[typ]
+    if origin is Literal:
+        return "|".join(repr(c) for c in typing.get_args(typ))
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(_type_name(a).split()[0] for a in typing.get_args(typ))
+    if origin is list:
+        return f"list of {_type_name(typing.get_args(typ)[0])}s"
+    if origin is dict:
+        return f"table of {_type_name(typing.get_args(typ)[1])}s"
+    return str(typ)  # pragma: no cover
+
+
+def _toml_value(v: Any) -> str:
+    """``v`` written as a TOML value (what ``--set`` would take)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    return repr(v)
+
+
+def describe_keys() -> list[KeyInfo]:
+    """Every key ``--set`` accepts, with its type, default and meaning, in config order.
+
+    The meanings are the fields' own (``_opt`` metadata in this module), the
+    single source of truth ``telerecon keys`` prints.
+    """
+    out: list[KeyInfo] = []
+
+    def walk(prefix: str, obj: Any) -> None:
+        hints = _field_types(type(obj))
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(f"{prefix}{f.name}.", value)
+            else:
+                out.append(KeyInfo(f"{prefix}{f.name}", _type_name(hints[f.name]),
+                                   _toml_value(value), f.metadata.get("doc", "")))
+
+    walk("", Config())
+    return out
+
+
 def _hint(word: str, candidates: list[str] | tuple[str, ...]) -> str:
+    if len(word) > 4 * ECHO_MAX:  # nothing that long is a typo of a name
+        return ""
     near = difflib.get_close_matches(word, candidates, n=1, cutoff=0.5)
     return f"; did you mean '{near[0]}'?" if near else ""
 
 
 def _unknown(key: str, candidates: list[str]) -> ConfigError:
-    return ConfigError(f"unknown config key '{key}'{_hint(key, candidates)}")
+    return ConfigError(f"unknown config key '{_cut(key)}'{_hint(key, candidates)}")
 
 
 def _field_types(cls: type) -> dict[str, Any]:
@@ -317,50 +442,52 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
     origin = typing.get_origin(typ)
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{key} must be a number, got {value!r}")
-        value = float(value)
+            raise ConfigError(f"{key} must be a number, got {shown(value)}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond any float
+            value = math.inf
         if not math.isfinite(value):
-            raise ConfigError(f"{key} must be finite, got {value!r}")
+            raise ConfigError(f"{key} must be finite, got {shown(value)}")
         return value
     if typ is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key} must be an integer, got {value!r}")
+            raise ConfigError(f"{key} must be an integer, got {shown(value)}")
         return value
     if typ is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {value!r}")
+            raise ConfigError(f"{key} must be true or false, got {shown(value)}")
         return value
     if typ is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {value!r}")
+            raise ConfigError(f"{key} must be a string, got {shown(value)}")
         return value
     if origin is Literal:  # an enum field: the one place its choices are checked
         choices = typing.get_args(typ)
-        if value not in choices:
+        if not isinstance(value, str) or value not in choices:
             names = " or ".join(repr(c) for c in choices)
-            raise ConfigError(f"{key} must be {names}, got {value!r}"
+            raise ConfigError(f"{key} must be {names}, got {shown(value)}"
                               f"{_hint(str(value), [str(c) for c in choices])}")
         return value
     if origin in (types.UnionType, typing.Union):
-        errors = []
         for alt in typing.get_args(typ):
             try:
                 return _check_value(key, value, alt)
-            except ConfigError as e:
-                errors.append(str(e))
-        raise ConfigError(f"{key} must be a number or a list of numbers, got {value!r}")
+            except ConfigError:
+                pass
+        raise ConfigError(f"{key} must be a number or a list of numbers, got {shown(value)}")
     if origin is dict:
         kt, vt = typing.get_args(typ)
         if not isinstance(value, dict):
-            raise ConfigError(f"{key} must be a table, e.g. {{name = 1.0}}, got {value!r}")
-        return {_check_value(f"{key} key", k, kt): _check_value(f"{key}.{k}", v, vt)
+            raise ConfigError(f"{key} must be a table, e.g. {{name = 1.0}}, got {shown(value)}")
+        return {_check_value(f"{key} key", k, kt): _check_value(f"{key}.{_cut(str(k))}", v, vt)
                 for k, v in value.items()}
     if origin is list:
         (item,) = typing.get_args(typ)
         if isinstance(value, str) and item is str:  # --set local.methods=proposed,hgp
             value = [v.strip() for v in value.strip().strip("[]").split(",") if v.strip()]
         if not isinstance(value, list):
-            raise ConfigError(f"{key} must be a list, got {value!r}")
+            raise ConfigError(f"{key} must be a list, got {shown(value)}")
         return [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
     raise ConfigError(f"{key}: unsupported type {typ}")  # pragma: no cover
 
@@ -368,11 +495,13 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
 def _build(data: dict[str, Any], where: str) -> Config:
     sections = _sections()
     kwargs = {}
+    at = f"{_cut(where, tail=True)}: " if where else ""
     for sec, body in data.items():
         if sec not in sections:
-            raise ConfigError(f"{where}: unknown section [{sec}]{_hint(sec, list(sections))}")
+            raise ConfigError(f"{at}unknown section [{_cut(str(sec))}]"
+                              f"{_hint(str(sec), list(sections))}")
         if not isinstance(body, dict):
-            raise ConfigError(f"{where}: [{sec}] must be a table")
+            raise ConfigError(f"{at}[{sec}] must be a table")
         kwargs[sec] = _build_table(sec, sections[sec], body, where)
     cfg = Config(**kwargs)
     validate(cfg)
@@ -388,7 +517,7 @@ def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
             raise _unknown(key, valid_keys())
         if dataclasses.is_dataclass(hints[k]):
             if not isinstance(v, dict):
-                raise ConfigError(f"{where}: [{key}] must be a table" if where
+                raise ConfigError(f"{_cut(where, tail=True)}: [{key}] must be a table" if where
                                   else f"{key} must be a table")
             vals[k] = _build_table(key, hints[k], v, where)
         else:
@@ -396,7 +525,7 @@ def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
     return cls(**vals)
 
 
-def _validate_link(name: str, c: LinkConfig) -> None:
+def _validate_link(name: str, c: LinkConfig, s: SimConfig) -> None:
     if not 0 <= c.loss < 1:
         raise ConfigError(f"{name}.loss must be in [0, 1), got {c.loss}")
     if c.loss_burst < 1:
@@ -409,6 +538,27 @@ def _validate_link(name: str, c: LinkConfig) -> None:
     if abs(c.delay_amplitude) * c.delay_frequency >= 1:
         raise ConfigError(f"{name}.delay_amplitude * {name}.delay_frequency must be below 1 "
                           "(the delay's rate, Remark 3)")
+    # the oldest sample the observers keep grows with these: bounded by the run, so is it
+    for part, v in (("jitter", c.jitter), ("delay_amplitude", abs(c.delay_amplitude))):
+        if v >= s.T:
+            raise ConfigError(f"{name}.{part} ({v:g} s) must be shorter than sim.T ({s.T:g} s)")
+    if c.rate > 0:
+        # the link sends every n-th step: a rate that is not 1/(n dt) would be rounded
+        # to one, and one above 1/dt capped at a packet per step, so both are refused
+        if c.rate * s.T < 1:
+            raise ConfigError(f"{name}.rate ({c.rate:g} /s) sends one packet in the whole run; "
+                              f"it must be at least 1/sim.T = {1 / s.T:g} /s (0 = one per "
+                              "step)")
+        per = 1.0 / (c.rate * s.dt)  # steps between packets
+        if per < 1 - 1e-9:
+            raise ConfigError(f"{name}.rate ({c.rate:g} /s) is above one packet per step: at "
+                              f"most 1/sim.dt = {1 / s.dt:g} /s (0 = one per step)")
+        if abs(per - round(per)) > 1e-6 * per:
+            lo, hi = math.floor(per), math.ceil(per)
+            raise ConfigError(
+                f"{name}.rate ({c.rate:g} /s) is one packet every {per:.4g} steps; the link "
+                f"sends every n-th step, so it must be 1/(n sim.dt), e.g. "
+                f"{1 / (hi * s.dt):.10g} or {1 / (lo * s.dt):.10g} /s")
 
 
 def validate(cfg: Config) -> None:
@@ -418,10 +568,18 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"sim.dt must be positive, got {s.dt}")
     if s.T <= 0:
         raise ConfigError(f"sim.T must be positive, got {s.T}")
-    if abs(s.T / s.dt - round(s.T / s.dt)) > 1e-6:
+    n = s.T / s.dt
+    if not math.isfinite(n) or n > MAX_STEPS:
+        raise ConfigError(f"sim.T / sim.dt is {n:.3g} steps ({s.T:g} s at {s.dt:g} s); a run "
+                          f"has at most {MAX_STEPS:.0e} steps")
+    if abs(n - round(n)) > 1e-6:
         raise ConfigError(f"sim.T ({s.T}) must be a multiple of sim.dt ({s.dt})")
+    if round(n) < 1:
+        raise ConfigError(f"sim.T ({s.T:g} s) must be at least one step, sim.dt ({s.dt:g} s)")
     if s.seed < 0:
         raise ConfigError(f"sim.seed must be non-negative, got {s.seed}")
+    if s.seed >= 2**63:  # a seed is an int64 column in sweep results
+        raise ConfigError(f"sim.seed must be below 2**63, got {shown(s.seed)}")
     d = cfg.channel.delay
     if d < 0:
         raise ConfigError(f"channel.delay must be non-negative, got {d}")
@@ -435,29 +593,34 @@ def validate(cfg: Config) -> None:
     if d >= s.T:
         raise ConfigError(f"channel.delay ({d} s) must be shorter than sim.T ({s.T} s)")
     for name, link in (("channel", c), ("channel.forward", c.forward)):
-        _validate_link(name, link)
+        _validate_link(name, link, s)
     if c.forward.delay < 0:
         raise ConfigError(f"channel.forward.delay must be non-negative, got {c.forward.delay}")
+    if c.forward.delay >= s.T:
+        raise ConfigError(f"channel.forward.delay ({c.forward.delay} s) must be shorter than "
+                          f"sim.T ({s.T} s)")
     if cfg.local.max_age < 0:
         raise ConfigError("local.max_age must be non-negative")
     if cfg.local.cascade_stages < 1:
         raise ConfigError(f"local.cascade_stages must be at least 1, got "
-                          f"{cfg.local.cascade_stages}")
+                          f"{shown(cfg.local.cascade_stages)}")
     if not cfg.local.methods:
         raise ConfigError("local.methods must name at least one method")
-    from telerecon.local.registry import import_plugins, methods
+    _import_plugins(cfg.local.plugins)
+    from telerecon.local.registry import methods
 
-    try:
-        import_plugins(cfg.local.plugins)
-    except ImportError as e:
-        raise ConfigError(str(e)) from None
     known = methods()
     for m in cfg.local.methods:
         if m not in known:
-            raise ConfigError(f"unknown method '{m}' in local.methods (known: "
+            raise ConfigError(f"unknown method '{_cut(m)}' in local.methods (known: "
                               f"{', '.join(known)}){_hint(m, known)}")
     if len(set(cfg.local.methods)) != len(cfg.local.methods):
         raise ConfigError("local.methods lists a method twice")
+    D = max(1, cfg.delay_steps)
+    if "cascade" in cfg.local.methods and cfg.local.cascade_stages > D:
+        raise ConfigError(f"local.cascade_stages ({shown(cfg.local.cascade_stages)}) must be "
+                          f"at most channel.delay / sim.dt = {D}: each stage bridges at least "
+                          "one step")
     if len(s.q0) != len(s.qd0):
         raise ConfigError("sim.q0 and sim.qd0 must have one entry per joint")
     r = cfg.reference
@@ -478,6 +641,86 @@ def validate(cfg: Config) -> None:
         raise ConfigError("metrics.diverge_threshold must be positive")
     if cfg.log.every < 1:
         raise ConfigError("log.every must be at least 1")
+    _mjcf_path(cfg.robot.mjcf, None, "")  # it exists, before anything is built
+
+
+def _import_plugins(modules: list[str]) -> None:
+    """Import ``local.plugins``; any failure is a :class:`ConfigError` naming the module."""
+    from telerecon.local.registry import import_plugins
+
+    for mod in modules:
+        if not all(part.isidentifier() for part in mod.split(".")):
+            raise ConfigError(f"local.plugins: {shown(mod)} is not a module name")
+        try:
+            import_plugins([mod])
+        except ImportError as e:
+            why = e.__context__ if e.__context__ is not None else e
+            raise ConfigError(f"local.plugins: cannot import {shown(mod)} "
+                              f"({_cut(str(why))})") from None
+        except Exception as e:  # the plug-in's own code failed as it was imported
+            raise ConfigError(f"local.plugins: importing {shown(mod)} raised "
+                              f"{type(e).__name__}: {_cut(str(e))}") from None
+
+
+# --------------------------------------------------------------------------
+# the robot's MJCF
+
+
+def bundled_mjcf() -> list[str]:
+    """The names of the bundled MJCF assets (``robot.mjcf`` may name one)."""
+    return sorted(e.name for e in files("telerecon.assets").iterdir() if e.name.endswith(".xml"))
+
+
+def _is_file(p: Any) -> bool:
+    """``p.is_file()``, False for a name the OS cannot even look up (too long, a NUL)."""
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _is_dir(p: Any) -> bool:
+    try:
+        return p.is_dir()
+    except (OSError, ValueError):
+        return False
+
+
+def _mjcf_path(name: str, folder: Path | None, where: str) -> str:
+    """``robot.mjcf`` as the run uses it: an absolute path, or a bundled asset's name.
+
+    A relative path is taken from ``folder`` (the TOML file's own folder), or
+    from the current directory when ``folder`` is None (``--set``, the API);
+    failing that it may name a bundled asset.  Not found anywhere is a
+    :class:`ConfigError` that says every place it looked.
+    """
+    try:
+        p = Path(name).expanduser()
+    except (RuntimeError, ValueError):  # "~user" of no one
+        p = Path(name)
+    cand = p if p.is_absolute() else (folder if folder is not None else Path.cwd()) / p
+    if _is_file(cand):
+        return name if cand == p else os.path.abspath(cand)
+    bundled = bundled_mjcf()
+    if name in bundled:
+        return name
+    at = f"{_cut(where, tail=True)}: " if where else ""
+    what = "is a directory" if _is_dir(cand) else "not found"
+    cand = Path(os.path.abspath(cand))
+    raise ConfigError(f"{at}robot.mjcf {shown(name)} {what}: looked for "
+                      f"{_cut(str(cand), tail=True)} and among the bundled assets "
+                      f"({', '.join(bundled)})")
+
+
+def _resolve_mjcf_in(data: dict[str, Any], folder: Path | None, where: str) -> None:
+    """Resolve ``robot.mjcf`` (and a ``[cases]`` list of them) of one file's tables in place."""
+    robot = data.get("robot")
+    if isinstance(robot, dict) and isinstance(robot.get("mjcf"), str):
+        robot["mjcf"] = _mjcf_path(robot["mjcf"], folder, where)
+    cases = data.get("cases")
+    if isinstance(cases, dict) and isinstance(cases.get("robot.mjcf"), list):
+        cases["robot.mjcf"] = [_mjcf_path(v, folder, where) if isinstance(v, str) else v
+                               for v in cases["robot.mjcf"]]
 
 
 # --------------------------------------------------------------------------
@@ -490,6 +733,8 @@ def parse_value(text: str) -> Any:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text.strip()
+    except RecursionError:
+        raise ConfigError(f"--set value {shown(text)} is nested too deeply") from None
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -498,18 +743,23 @@ def parse_set(items: list[str]) -> dict[str, Any]:
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
+            raise ConfigError(f"--set expects KEY=VALUE, got {shown(item)}")
         out[key.strip()] = parse_value(text)
     return out
 
 
 def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
-    """A copy of ``cfg`` with dotted-key overrides applied and validated."""
+    """A copy of ``cfg`` with dotted-key overrides applied and validated.
+
+    A relative ``robot.mjcf`` here is taken from the current directory.
+    """
     data = cfg.to_dict()
     keys = valid_keys()
     for key, value in overrides.items():
         if key not in keys:
             raise _unknown(key, keys)
+        if key == "robot.mjcf" and isinstance(value, str):
+            value = _mjcf_path(value, None, "")
         *tables, name = key.split(".")
         node = data
         for t in tables:
@@ -536,30 +786,63 @@ def list_presets() -> list[tuple[str, str]]:
     return sorted(out)
 
 
+def _path_like(name: str) -> bool:
+    """Whether ``name`` can only be a path (a preset name has no folder and no suffix)."""
+    return (name.endswith(".toml") or "/" in name or os.sep in name
+            or (os.altsep is not None and os.altsep in name))
+
+
+def _decode(raw: bytes, where: str) -> str:
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise ConfigError(f"{_cut(where, tail=True)} is not UTF-8: byte 0x{raw[e.start]:02x} "
+                          f"at byte offset {e.start} (line {line}); TOML files are UTF-8"
+                          ) from None
+    return text.removeprefix("\ufeff")  # a byte-order mark is not TOML, but harmless
+
+
 def _read_toml(name_or_path: str, relative_to: Path | None = None
-               ) -> tuple[dict[str, Any], str, str]:
-    """``(data, where, default name)`` of a bundled preset name or a TOML path.
+               ) -> tuple[dict[str, Any], str, str, Path | None]:
+    """``(data, where, default name, folder)`` of a bundled preset name or a TOML path.
 
     A relative path in an ``extend`` is taken from the extending file's folder.
+    ``folder`` is the file's own folder (None for a bundled preset), against
+    which its relative ``robot.mjcf`` is resolved.
     """
     p = Path(name_or_path)
     if relative_to is not None and not p.is_absolute():
         p = relative_to / p
-    if name_or_path.endswith(".toml") or p.is_file():
-        if not p.is_file():
-            raise ConfigError(f"config file not found: {p}")
-        text, where, name = p.read_text(), str(p), p.stem
+    entry = (None if _path_like(name_or_path) or not name_or_path
+             else preset_dir().joinpath(f"{name_or_path}.toml"))
+    shown_p = _cut(str(p), tail=True)
+    if _is_file(p):
+        try:
+            raw = p.read_bytes()
+        except OSError as e:
+            raise ConfigError(f"cannot read {shown_p}: {e.strerror or e}") from None
+        where, name, folder = str(p), p.stem, p.parent
+        text = _decode(raw, where)
+    elif entry is not None and _is_file(entry):
+        where, name, folder = f"preset {name_or_path}", name_or_path, None
+        text = entry.read_text()
+    elif name_or_path and _is_dir(p):
+        raise ConfigError(f"{shown_p} is a directory, not a TOML file or a preset name")
+    elif entry is None:
+        raise ConfigError(f"config file not found: {shown_p}")
     else:
-        entry = preset_dir().joinpath(f"{name_or_path}.toml")
-        if not entry.is_file():
-            names = [n for n, _ in list_presets()]
-            raise ConfigError(f"unknown scenario '{name_or_path}' (see 'telerecon list')"
-                              f"{_hint(name_or_path, names)}")
-        text, where, name = entry.read_text(), f"preset {name_or_path}", name_or_path
+        names = [n for n, _ in list_presets()]
+        raise ConfigError(f"unknown scenario {shown(name_or_path)} (see 'telerecon list')"
+                          f"{_hint(name_or_path, names)}")
     try:
-        return tomllib.loads(text), where, name
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: malformed TOML: {e}") from None
+        raise ConfigError(f"{_cut(where, tail=True)}: malformed TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"{_cut(where, tail=True)}: malformed TOML: nested too deeply"
+                          ) from None
+    return data, where, name, folder
 
 
 def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -578,20 +861,23 @@ def _load_data(name_or_path: str, relative_to: Path | None = None,
     ``[scenario] extend = "ideal"`` (a preset name or a TOML path) starts from
     that preset: every table it states is merged over the base's, key by key,
     and ``[cases]`` is the base's unless it states its own.  ``name`` and
-    ``description`` are never inherited.
+    ``description`` are never inherited.  Each file's relative ``robot.mjcf``
+    is taken from that file's own folder.
     """
-    data, where, name = _read_toml(name_or_path, relative_to)
+    data, where, name, folder = _read_toml(name_or_path, relative_to)
     meta = data.get("scenario", {})
+    at = _cut(where, tail=True)
     if not isinstance(meta, dict) or not isinstance(data.get("cases", {}), dict):
-        raise ConfigError(f"{where}: [scenario] and [cases] must be tables")
+        raise ConfigError(f"{at}: [scenario] and [cases] must be tables")
+    _resolve_mjcf_in(data, folder, where)
     base_name = meta.get("extend")
     if base_name is None:
         return data, where, name
     if not isinstance(base_name, str):
-        raise ConfigError(f"{where}: [scenario] extend must be a preset name or a TOML path")
+        raise ConfigError(f"{at}: [scenario] extend must be a preset name or a TOML path")
     if where in chain:
-        raise ConfigError(f"{where}: extend goes round in a circle ({' -> '.join(chain)})")
-    folder = Path(where).parent if where.endswith(".toml") and Path(where).is_file() else None
+        raise ConfigError(f"{at}: extend goes round in a circle "
+                          f"({_cut(' -> '.join(chain), tail=True)})")
     base, _, _ = _load_data(base_name, folder, (*chain, where))
     own = {k: v for k, v in data.items() if k != "scenario"}
     merged = _merged({k: v for k, v in base.items() if k not in ("scenario", "cases")}, own)
@@ -619,7 +905,8 @@ def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None,
         if key not in valid_keys():
             raise _unknown(key, valid_keys())
         if not isinstance(values, list) or not values:
-            raise ConfigError(f"{where}: [cases] '{key}' must be a non-empty list")
+            raise ConfigError(f"{_cut(where, tail=True)}: [cases] '{key}' must be a non-empty "
+                              "list")
     cfg = apply_overrides(cfg, overrides) if overrides else cfg
     scenario = Scenario(
         name=str(meta.get("name", default_name)),
