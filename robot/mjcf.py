@@ -2,11 +2,25 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import mujoco
 
 from telerecon.assets import asset_path
+
+
+def _warning(message: str) -> None:
+    """MuJoCo's warnings (an unstable simulation, ...) as one stderr line each.
+
+    MuJoCo's own handler also appends them to MUJOCO_LOG.TXT in the current
+    directory: a run must leave no file behind it that it was not asked for.
+    MjData.warning still counts every one.
+    """
+    print(f"telerecon: MuJoCo: {' '.join(message.split())}", file=sys.stderr)
+
+
+mujoco.set_mju_user_warning(_warning)
 
 
 def resolve_mjcf(name: str) -> Path:

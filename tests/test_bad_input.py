@@ -422,3 +422,14 @@ def test_keys_shows_each_keys_type_default_and_meaning(cli):
     assert types["local.methods"] == "list of strings"
     assert types["nominal.body_mass_scale"] == "table of numbers"
     assert cli("keys", "--names").stdout.split() == valid_keys()
+
+
+def test_an_unstable_simulation_leaves_no_mujoco_log_and_keeps_stdout_json(cli, cwd):
+    """Found by tests/test_properties.py: MuJoCo's own warning handler appended to
+    MUJOCO_LOG.TXT in the current directory."""
+    out = _bad(cli, cwd, "run", "ideal", "--headless", "--json", "--set", "sim.T=0.2",
+               "--set", "channel.delay=0.01", "--set", "sim.gravity=1e9")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["scenario"] == "ideal"  # stdout is the JSON object alone
+    assert "telerecon: MuJoCo: Nan, Inf or huge value" in out.stderr
+    assert not (cwd / "MUJOCO_LOG.TXT").exists()
