@@ -62,6 +62,28 @@ RULES = [
     ({"disturbance.amplitude": -0.1}, "disturbance.amplitude must be non-negative"),
     ({"metrics.diverge_threshold": 0.0}, "metrics.diverge_threshold must be positive"),
     ({"log.every": 0}, "log.every must be at least 1"),
+    ({"sim.T": 1e7}, "sim.T / sim.dt is 1e+10 steps (1e+07 s at 0.001 s); a run has at most "
+                     "1e+09 steps"),
+    ({"sim.dt": 1e-300}, "sim.T / sim.dt is 1e+302 steps"),
+    ({"sim.T": 1e-300}, "sim.T (1e-300 s) must be at least one step, sim.dt (0.001 s)"),
+    ({"sim.seed": 2**63}, "sim.seed must be below 2**63, got 9223372036854775808"),
+    ({"channel.rate": 1000.5}, "channel.rate (1000.5 /s) is above one packet per step: at most "
+                               "1/sim.dt = 1000 /s"),
+    ({"channel.rate": 300.0}, "channel.rate (300 /s) is one packet every 3.333 steps; the link "
+                              "sends every n-th step, so it must be 1/(n sim.dt), e.g. 250 or "
+                              "333.3333333 /s"),
+    ({"channel.rate": 0.005}, "channel.rate (0.005 /s) sends one packet in the whole run; it "
+                              "must be at least 1/sim.T = 0.01 /s"),
+    ({"channel.forward.rate": 5000.0}, "channel.forward.rate (5000 /s) is above one packet"),
+    ({"channel.jitter": 100.0}, "channel.jitter (100 s) must be shorter than sim.T (100 s)"),
+    ({"channel.forward.delay_amplitude": -200.0},
+     "channel.forward.delay_amplitude (200 s) must be shorter than sim.T (100 s)"),
+    ({"channel.forward.delay": 100.0}, "channel.forward.delay (100.0 s) must be shorter than "
+                                       "sim.T (100.0 s)"),
+    ({"local.methods": ["cascade"], "local.cascade_stages": 2001},
+     "local.cascade_stages (2001) must be at most channel.delay / sim.dt = 2000"),
+    ({"local.plugins": ["os..path"]}, "local.plugins: 'os..path' is not a module name"),
+    ({"robot.mjcf": "no_such_arm.xml"}, "robot.mjcf 'no_such_arm.xml' not found: looked for "),
 ]
 
 
@@ -75,9 +97,11 @@ def test_each_validation_rule_is_a_one_line_error(overrides, message):
 
 def test_the_defaults_and_the_edges_of_each_rule_are_valid():
     apply_overrides(Config(), {})
-    edges = {"sim.seed": 0, "channel.delay": 0.0, "channel.loss": 0.0, "channel.loss_burst": 1.0,
+    edges = {"sim.seed": 2**63 - 1, "channel.rate": 1000.0, "channel.jitter": 99.999,
+             "local.cascade_stages": 2000, "sim.T": 1e6, "channel.delay": 0.0,
+             "channel.loss": 0.0, "channel.loss_burst": 1.0,
              "channel.duplicate": 1.0, "channel.delay_amplitude": 0.1,
-             "channel.delay_frequency": 9.0, "local.max_age": 0.0, "local.cascade_stages": 1,
+             "channel.delay_frequency": 9.0, "local.max_age": 0.0,
              "disturbance.amplitude": 0.0, "log.every": 1, "channel.forward.delay": 0.0}
     for key, value in edges.items():
         cfg = apply_overrides(Config(), {key: value})
@@ -89,6 +113,15 @@ def test_the_defaults_and_the_edges_of_each_rule_are_valid():
     # a packet link delivers at the first step after arrival: any delay is fine there
     cfg = apply_overrides(Config(), {"channel.delay": 1.0005, "channel.jitter": 0.01})
     assert not cfg.channel.is_constant and cfg.channel.delay == 1.0005
+
+
+def test_the_edges_of_the_rules_between_keys_are_valid():
+    # a cascade of one stage per step of the delay; a rate of one packet per run or per step
+    cfg = apply_overrides(Config(), {"local.methods": ["cascade"], "local.cascade_stages": 2000})
+    assert cfg.local.cascade_stages == cfg.delay_steps == 2000
+    for rate, period in ((0.01, 100_000), (1000.0, 1), (250.0, 4), (1000 / 3, 3), (0.0, 0)):
+        cfg = apply_overrides(Config(), {"channel.rate": rate})
+        assert cfg.channel.period(cfg.sim.dt) == period, rate
 
 
 def test_overrides_leave_the_original_untouched():
