@@ -1,6 +1,8 @@
 """The ``telerecon`` command line (also ``python -m telerecon``).
 
+    telerecon --version
     telerecon list
+    telerecon keys [--names]          # every --set key: type, default, meaning
     telerecon run SCENARIO_OR_TOML [--set KEY=VALUE ...] [--json]
                   [--save FILE.rrd | --headless | --spawn | --serve | --connect URL]
 

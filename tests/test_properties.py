@@ -126,7 +126,7 @@ def _check(args: list[str], cwd: str, left: set[str]) -> None:
 
 #: TELERECON_PROPERTY_EXAMPLES=5000 runs a longer, random search (a soak, not the suite's)
 _SOAK = int(os.environ.get("TELERECON_PROPERTY_EXAMPLES", "0"))
-SETTINGS = settings(max_examples=_SOAK or 80, deadline=None, derandomize=not _SOAK,
+SETTINGS = settings(max_examples=_SOAK or 100, deadline=None, derandomize=not _SOAK,
                     database=None, suppress_health_check=[HealthCheck.too_slow])
 
 
