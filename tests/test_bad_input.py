@@ -307,6 +307,16 @@ def test_a_relative_mjcf_in_an_extended_toml_is_taken_from_its_own_folder(cli, c
     assert json.loads(out.stdout)["config"]["robot"]["mjcf"] == str(arm.absolute())
 
 
+def test_relative_mjcfs_in_cases_are_taken_from_the_tomls_folder(cli, cwd):
+    a, b = _arm(cwd / "robots", "a.xml"), _arm(cwd / "robots", "b.xml")
+    (cwd / "robots" / "s.toml").write_text(SHORT + '[cases]\n"robot.mjcf" = ["a.xml", "b.xml", '
+                                           '"two_link_arm.xml"]\n')
+    out = cli("run", "robots/s.toml", "--headless", "--json")
+    assert out.returncode == 0, out.stderr
+    used = [c["config"]["robot"]["mjcf"] for c in json.loads(out.stdout)["cases"]]
+    assert used == [str(a.absolute()), str(b.absolute()), "two_link_arm.xml"]
+
+
 def test_a_missing_mjcf_in_a_toml_says_where_it_looked(cli, cwd):
     (cwd / "robots").mkdir()
     (cwd / "arm.xml").write_text("<mujoco/>")  # in the cwd: not where a TOML's path points
