@@ -57,11 +57,11 @@ def test_a_cache_still_gets_the_remote_trajectory_when_nothing_else_is_kept(tmp_
 
 
 def test_a_run_that_cannot_fit_is_refused_up_front_with_an_estimate():
-    sc = load_scenario("ideal", {"sim.T": 1e7})
-    with pytest.raises(ConfigError, match=r"10,000,000,000 steps.*GB.*available"):
+    sc = load_scenario("ideal", {"sim.T": 1e6})
+    with pytest.raises(ConfigError, match=r"1,000,000,000 steps.*GB.*available"):
         tr.run(sc)
     need = kept_bytes(scenario_cases(sc))
-    assert need > 1e12  # 1e10 steps of several hundred bytes each, held twice at the end
+    assert need > 1e11  # 1e9 steps of several hundred bytes each, held twice at the end
     assert kept_bytes(scenario_cases(sc), keep=False) == 0
     with pytest.raises(ConfigError, match="remote trajectory for the cache"):
         run_cases(scenario_cases(sc), keep=False, cache=RemoteCache())
