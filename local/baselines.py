@@ -1,17 +1,34 @@
 """The baselines a practitioner tries first: show the received sample, or extrapolate it.
 
-Neither uses a model, the torque estimate or any gain; each reads only the
-newest sample that has arrived and its age a (s)::
+None uses a model, the torque estimate or any gain; each reads only the
+samples that have arrived and their age a (s)::
 
-    hold         x1 = q(t - a),                  x2 = qd(t - a)
-    extrapolate  x1 = q(t - a) + a qd(t - a),    x2 = qd(t - a)
+    hold          x1 = q(t - a),                               x2 = qd(t - a)
+    extrapolate   x1 = q(t - a) + a qd(t - a),                 x2 = qd(t - a)
+    extrapolate2  x1 = q(t - a) + a qd(t - a) + a^2/2 acc,     x2 = qd(t - a) + a acc
 
 ``hold`` is what an operator sees with no observer at all (a zero-order
 hold of the link); ``extrapolate`` assumes the joints kept the velocity they
-had when the sample was sent.  Before the first sample arrives both show the
-local side's initial guess (``sim.q0``, ``sim.qd0``), as the observers start
-from it.  Every comparison of the observers includes these two, because a
-method that does not beat them is not worth its model.
+had when the sample was sent; ``extrapolate2`` assumes they kept the
+acceleration ``acc`` estimated from the last two *distinct* samples in use::
+
+    acc = (qd_1 - qd_0) / (s_1 - s_0)
+
+where sample 1 is the one in use, sample 0 the distinct sample in use before
+it, and s_i their send times (s).  The send time is the step minus the
+sample's age, so the difference is right under a varying delay, jitter,
+loss (s_1 - s_0 spans the gap) and reordering (the link only ever hands over
+the newest sample by send stamp, and a duplicate has the stamp of the one in
+use, so it is not a new sample).  Until a second distinct sample has arrived,
+acc = 0: ``extrapolate2`` is ``extrapolate`` then.  The acceleration comes
+from the measured velocities, not from second differences of the angles, so a
+motion of constant acceleration is extrapolated exactly.
+
+Before the first sample arrives, and wherever the link has no usable sample
+(one older than ``local.max_age``), every baseline shows the local side's
+initial guess (``sim.q0``, ``sim.qd0``), as the observers start from it.
+Every comparison of the observers includes these, because a method that
+does not beat them is not worth its model.
 """
 
 from __future__ import annotations
@@ -20,17 +37,22 @@ import numpy as np
 
 from telerecon.local.observers import ObserverChunk
 
-#: method name -> order of the extrapolation (0: hold the sample, 1: constant velocity)
-ORDERS = {"hold": 0, "extrapolate": 1}
+#: method name -> order of the extrapolation (0: hold the sample, 1: constant velocity,
+#: 2: constant acceleration); the names are telerecon.local.registry.BASELINES
+ORDERS = {"hold": 0, "extrapolate": 1, "extrapolate2": 2}
 
 
 class Extrapolation:
-    """A baseline as a stage: received samples in, estimates out (vectorised, no state).
+    """A baseline as a stage: received samples in, estimates out (vectorised).
+
+    Orders 0 and 1 keep no state; order 2 keeps the last two distinct samples
+    in use (send step and velocity) from one chunk to the next.
 
     Parameters
     ----------
-    order : {0, 1}
-        0 holds the received sample; 1 extrapolates it at constant velocity.
+    order : {0, 1, 2}
+        0 holds the received sample; 1 extrapolates it at constant velocity;
+        2 at constant acceleration (see the module's docstring).
     dt : float
         Step (s): a sample ``age`` steps old is ``age * dt`` seconds old.
     x0, xd0 : array_like
@@ -42,16 +64,65 @@ class Extrapolation:
     blown_at = None  # nothing to blow up: it shows what arrived
 
     def __init__(self, order: int, dt: float, x0, xd0) -> None:
-        if order not in (0, 1):
-            raise ValueError(f"an extrapolation has order 0 or 1, not {order!r}")
+        if order not in (0, 1, 2):
+            raise ValueError(f"an extrapolation has order 0, 1 or 2, not {order!r}")
         self.order = order
         self.dt = float(dt)
         self.x0 = np.asarray(x0, dtype=float)
         self.xd0 = np.asarray(xd0, dtype=float)
+        self._k = 0  # steps consumed so far: the step index of the next chunk's first row
+        # order 2: (send step, qd) of the sample in use and of the distinct one before it
+        self._cur: tuple[int, np.ndarray] | None = None
+        self._prev: tuple[int, np.ndarray] | None = None
 
     def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
         """``valid``, ``age``, ``q``, ``qd`` of N steps to ``x1``, ``x2`` (N, n)."""
-        got = np.asarray(received["valid"], dtype=bool)[:, None]
+        got = np.asarray(received["valid"], dtype=bool)
         q, qd = received["q"], received["qd"]
-        x1 = q + (received["age"] * self.dt)[:, None] * qd if self.order else q
-        return ObserverChunk(x1=np.where(got, x1, self.x0), x2=np.where(got, qd, self.xd0))
+        age = np.asarray(received["age"])
+        a = (age * self.dt)[:, None]  # the sample's age (s)
+        if self.order == 0:
+            x1, x2 = q, qd
+        elif self.order == 1:
+            x1, x2 = q + a * qd, qd
+        else:
+            acc = self._acceleration(got, age, qd)
+            x1, x2 = q + a * qd + 0.5 * a * a * acc, qd + a * acc
+        self._k += len(got)
+        g = got[:, None]
+        return ObserverChunk(x1=np.where(g, x1, self.x0), x2=np.where(g, x2, self.xd0))
+
+    def _acceleration(self, got: np.ndarray, age: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Per step (N, n): (qd_1 - qd_0) / (s_1 - s_0) of the last two distinct samples, else 0."""
+        n_steps, n = qd.shape
+        acc = np.zeros((n_steps, n))
+        rows = np.flatnonzero(got)
+        if rows.size == 0:
+            return acc
+        sent = (self._k + rows - age[rows]).astype(np.int64)  # send step of the sample in use
+        v = qd[rows]
+        # the carried sample in use leads the sequence, so a change at row 0 is seen
+        if self._cur is not None:
+            sent = np.concatenate([[self._cur[0]], sent])
+            v = np.concatenate([self._cur[1][None], v])
+        lead = int(self._cur is not None)
+        new = np.zeros(len(sent), dtype=bool)
+        new[1:] = sent[1:] != sent[:-1]
+        # for each position, where the sample in use started (0: the first of the sequence)
+        start = np.maximum.accumulate(np.where(new, np.arange(len(sent)), 0))
+        has_prev = start > 0
+        p = np.maximum(start - 1, 0)  # the position of the distinct sample before it
+        s0, v0 = sent[p].astype(float), v[p]
+        if self._prev is not None:  # before any change here, it is the carried one
+            s0 = np.where(has_prev, s0, float(self._prev[0]))
+            v0 = np.where(has_prev[:, None], v0, self._prev[1])
+            has_prev = np.ones_like(has_prev)
+        ds = (sent - s0) * self.dt
+        a = np.where(has_prev[:, None], (v - v0) / np.where(has_prev, ds, 1.0)[:, None], 0.0)
+        acc[rows] = a[lead:]
+        # carry the sample in use and its predecessor to the next chunk
+        last = len(sent) - 1
+        self._cur = (int(sent[last]), v[last].copy())
+        if start[last] > 0:
+            self._prev = (int(sent[start[last] - 1]), v[start[last] - 1].copy())
+        return acc

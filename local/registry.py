@@ -29,8 +29,9 @@ from typing import Any
 #: the paper's methods (eq. 16, its baseline without torque estimation, the high-gain
 #: predictor), which presets run by default
 PAPER = ("proposed", "no_torque", "hgp")
-#: the naive baselines: hold the received sample, or extrapolate it (local/baselines.py)
-BASELINES = ("hold", "extrapolate")
+#: the naive baselines: hold the received sample, or extrapolate it at constant velocity
+#: or constant acceleration (local/baselines.py)
+BASELINES = ("hold", "extrapolate", "extrapolate2")
 #: every built-in method: the one list of names the config, the report, the logging and
 #: the tests read
 BUILT_IN = (*PAPER, "cascade", "twin", *BASELINES)

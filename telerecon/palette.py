@@ -1,7 +1,8 @@
 """One colour per method, the same in every panel, the 3D view, the report and the plots.
 
 Built-in methods take fixed colours from the Okabe-Ito palette, which stays
-distinguishable under the common forms of colour blindness.  A plug-in takes
+distinguishable under the common forms of colour blindness; the eight are all
+taken, so ``extrapolate2`` takes a violet chosen to stay as far from them.  A plug-in takes
 a colour from Paul Tol's colour-blind-safe "muted" palette, chosen by a hash
 of its name, so it is the same in every run and on every machine; when two
 methods of one run would share a colour, :func:`method_colors` moves the later
@@ -23,6 +24,9 @@ BUILT_IN_COLORS: dict[str, RGB] = {
     "cascade": (86, 180, 233),  # sky blue
     "hold": (0, 0, 0),  # black: the sample as it arrived
     "extrapolate": (240, 228, 66),  # yellow
+    # Okabe-Ito has no ninth colour: this violet is the one farthest (CIELAB, normal
+    # vision and simulated protan/deutan/tritan) from every colour above and the lines
+    "extrapolate2": (136, 0, 238),
 }
 #: plug-ins (Tol's "muted" scheme)
 PLUGIN_COLORS: tuple[RGB, ...] = (
