@@ -92,18 +92,23 @@ def format_table(name: str, description: str, cases: list) -> str:
     lines = [f"scenario {name}: {description}"]
     for res in cases:
         cfg = res.config
+        sm = cfg.smdo
+        # the reading and the gains: "printed" names the equation, not the paper's gains
+        gains = ", ".join(_gain(v) for v in (sm.lambda1, sm.lambda2, sm.lambda3, sm.lambda4,
+                                             sm.lambda5))
         head = (f"d = {cfg.channel.delay:g} s, Kp = {_gain(cfg.local.Kp)}, g = {cfg.sim.gravity:g} "
                 f"m/s^2, disturbance = {cfg.disturbance.amplitude:g} N m, SMDO "
-                f"{cfg.smdo.variant}, T = {cfg.sim.T:g} s")
+                f"{sm.variant} reading, l = {gains}, T = {cfg.sim.T:g} s")
         lines += ["", f"[{res.label}] {head}" if res.label else head]
-        lines.append(f"  {'method':<10} {'ISE q':>12} {'ISE qd':>12} {'peak|e1| t>2d':>14}  "
+        w = max(10, *(len(m) for m in res.metrics))  # extrapolate2 is 12 characters
+        lines.append(f"  {'method':<{w}} {'ISE q':>12} {'ISE qd':>12} {'peak|e1| t>2d':>14}  "
                      "status")
         for m, met in res.metrics.items():
             if m in ("smdo", "link"):
                 continue
             status = (f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
                       else "ok")
-            lines.append(f"  {m:<10} {_fmt(met['ise_q']):>12} {_fmt(met['ise_qd']):>12} "
+            lines.append(f"  {m:<{w}} {_fmt(met['ise_q']):>12} {_fmt(met['ise_qd']):>12} "
                          f"{_fmt(met['peak_q_err']):>14}  {status}")
         sm = res.metrics["smdo"]
         rel = ", ".join(_fmt(v, ".3f") for v in sm["tau_rel_rmse"])

@@ -207,3 +207,26 @@ def test_extrapolate2_has_a_colour_of_its_own_under_colour_blindness():
     worst = min(np.linalg.norm(_lab(mine, v) - _lab(o, v))
                 for o, v in itertools.product(others, CVD))
     assert worst > 30
+
+
+@pytest.mark.parametrize("preset", ["compare", "delay_sweep", "hard", "arm3_ideal", "arm7_hard"])
+def test_every_comparison_preset_runs_the_baselines(preset):
+    from telerecon.config import load_scenario
+
+    assert set(BASELINES) <= set(load_scenario(preset).config.local.methods)
+
+
+def test_the_hard_preset_says_the_smdo_gains_its_table_prints():
+    from telerecon.cli import format_table
+    from telerecon.config import load_scenario
+
+    sc = load_scenario("hard")
+    sm = sc.config.smdo
+    gains = ", ".join(f"{v:g}" for v in (sm.lambda1, sm.lambda2, sm.lambda3, sm.lambda4,
+                                         sm.lambda5))
+    res = tr.run("hard", {"sim.T": 2.5, "local.methods": ["hold"]})
+    head = format_table(sc.name, sc.description, res).splitlines()[2]
+    # both name the reading and the same gains, which are not the paper's printed ones
+    assert f"SMDO {sm.variant} reading, l = {gains}," in head
+    assert f"{sm.variant} reading with searched gains l = {gains}" in sc.description
+    assert (sm.lambda1, sm.lambda3) != (0.3, 0.3)
