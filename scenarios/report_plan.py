@@ -9,6 +9,8 @@ is decided by the report's rule functions from those numbers.
 
 import numpy as np
 
+from telerecon.local.registry import BASELINES, PAPER
+
 # ------------------------------------------------------------------ the plan
 
 #: the two things the paper leaves open, swept: ``sim.gravity`` and ``smdo.variant``
@@ -24,6 +26,14 @@ SITUATIONS = ("ideal", "disturbance", "uncertainty")
 FIG8_DELAYS = (1.0, 2.0, 3.0)
 #: presets rerun with the tuned SMDO gains
 TUNED_PRESETS = ("ideal", "compare")
+#: the methods each setting preset runs: the baselines beside every observer shown
+SETTING_METHODS = {"ideal": (*PAPER, *BASELINES), "compare": (*PAPER, *BASELINES),
+                   "disturbance": ("proposed", *BASELINES),
+                   "uncertainty": ("proposed", *BASELINES),
+                   "delays": ("proposed", *BASELINES)}
+#: the baseline drawn dotted beside the proposed observer in Figs. 6-8, where all three
+#: would bury the figure (Figs. 3, 4 and 9 draw every baseline)
+FIG_BASELINE = "extrapolate"
 
 # The search budgets (sections "Tuned gains" and "A fair comparison").
 SMDO_GRID = {"lambda1": [0.3, 1.0, 3.0, 10.0], "lambda3": [0.3, 3.0, 30.0, 300.0, 3000.0],
@@ -31,13 +41,18 @@ SMDO_GRID = {"lambda1": [0.3, 1.0, 3.0, 10.0], "lambda3": [0.3, 3.0, 30.0, 300.0
 KP_BUDGET = [round(float(v), 4) for v in np.logspace(-1, 2, 10)]
 THETA_BUDGET = [round(float(v), 4) for v in np.logspace(-1.5, 0.5, 10)]
 FAIR_DELAYS = (0.5, 1.0, 2.0, 3.0)
+#: the baselines against a faster reference: joint b's omega_b (rad/s) on the compare
+#: preset (d = 1 s, Kp = 1, printed SMDO); the paper's is 0.2
+SPEED_OMEGAS = (0.2, 0.5, 1.0, 2.0, 4.0)
 
 # ------------------------------------------------------------------ the paper
 
 #: Table 1's ISE of eps1, by method name (telerecon.local.registry.PAPER)
 PAPER_TABLE1 = {"proposed": 0.2655, "no_torque": 0.6250, "hgp": 0.3099}
 LABELS = {"proposed": "proposed", "no_torque": "without torque estimation",
-          "hgp": "high-gain predictor"}
+          "hgp": "high-gain predictor", "hold": "hold (no observer)",
+          "extrapolate": "constant-velocity extrapolation",
+          "extrapolate2": "constant-acceleration extrapolation"}
 
 # ------------------------------------------------------------------ the claims
 
@@ -82,6 +97,11 @@ CLAIMS = {
     "table1_abs": {"figure": "Table 1", "claim": "proposed ISE 0.2655 (absolute)",
                    "paper": "0.2655",
                    "rule": "within {abs_ok_pct:.0f} %; within {abs_partly:g}x partly"},
+    "table1_baselines": {"figure": "Table 1", "claim": "the proposed observer beats the naive "
+                         "baselines (hold, extrapolate, extrapolate2)",
+                         "paper": "not tested (implied by proposing it)",
+                         "rule": "proposed ISE below every baseline's (a diverged baseline is "
+                                 "beaten); below hold's (no observer) only: partly"},
 }
 
 # ------------------------------------------------------------------ the template
@@ -89,15 +109,19 @@ CLAIMS = {
 #: the figures, in report order: file name and title ({placeholders} from the configs)
 FIGURES = {
     "fig2_torque.png": "Fig. 2: input torque tau and its estimate tau_hat (ideal, d = {d:g} s)",
-    "fig3_angles.png": "Fig. 3: joint angles q and the reconstruction x1 (proposed, "
-                       "d = {d:g} s, Kp = {Kp:g})",
-    "fig4_velocities.png": "Fig. 4: joint velocities qd and the reconstruction x2",
+    "fig3_angles.png": "Fig. 3: joint angles q and the reconstruction x1 (proposed and the "
+                       "baselines, d = {d:g} s, Kp = {Kp:g})",
+    "fig4_velocities.png": "Fig. 4: joint velocities qd and the reconstruction x2 (proposed "
+                           "and the baselines)",
     "fig5_e2.png": "Fig. 5: torque-estimate error e2 = eta - eta_hat in three situations",
-    "fig6_eps1.png": "Fig. 6: angle error eps1 in three situations (proposed)",
-    "fig7_eps2.png": "Fig. 7: velocity error eps2 in three situations (proposed)",
-    "fig8_delays.png": "Fig. 8: angle error eps1 at d = {delays} s (proposed, Kp = {Kp:g})",
-    "fig9_methods.png": "Fig. 9: angle error eps1 of the three methods (d = {compare_d:g} s, "
-                        "Kp = {compare_Kp:g})",
+    "fig6_eps1.png": "Fig. 6: angle error eps1 in three situations (proposed; dotted: "
+                     "{baseline})",
+    "fig7_eps2.png": "Fig. 7: velocity error eps2 in three situations (proposed; dotted: "
+                     "{baseline})",
+    "fig8_delays.png": "Fig. 8: angle error eps1 at d = {delays} s (proposed, Kp = {Kp:g}; "
+                       "dotted: {baseline})",
+    "fig9_methods.png": "Fig. 9: angle error eps1 of the three methods and the naive "
+                        "baselines (d = {compare_d:g} s, Kp = {compare_Kp:g})",
 }
 TUNED_FIGURE = "Fig. 2 with tuned SMDO gains (ideal, d = {d:g} s)"
 
@@ -134,6 +158,12 @@ CELLS = {
     "ratio_fair": "with each method's best gain from the fair budget at d = {d:g} s "
                   "(Kp = {kp:g}, theta = {th:g}) the ratio is {pct:.0f} %",
     "abs_factor": "{factor:.2g}x the paper's value",
+    "baselines_ours": "proposed {proposed}; {items}",
+    "baseline_item": "{method} {status}",
+    "baselines_best": "{method}'s ISE is {pct:.0f} % of the proposed one ({factor:.2g}x lower)",
+    "baselines_ideal": "in the ideal run (d = {d:g} s, Kp = {Kp:g}) proposed {proposed}, "
+                       "{method} {best}",
+    "baselines_fair": "fair budget: {text}",
 }
 
 TEXT = {
@@ -173,8 +203,63 @@ TEXT = {
     "undefined_item": "undefined with the {variant} SMDO ({who} diverged)",
     "hgp_fair": "with each method's best gain from the fair budget at d = {d:g} s (printed "
                 "SMDO) it is {pct:.0f} % (Kp = {kp:g}, theta = {th:g})",
+    "bl_fact": "against the naive baselines in the compare run (d = {d:g} s, Kp = {Kp:g}) the "
+               "proposed observer {items}",
+    "bl_beats": "beats all three with the {variant} SMDO",
+    "bl_loses": "loses to {who} with the {variant} SMDO ({best}: ISE {ise}, {factor:.2g}x "
+                "below the proposed {prop})",
+    "bl_diverges": "diverges at t = {t:.1f} s with the {variant} SMDO while {who} stay bounded",
+    "baselines": "## The naive baselines\n\nThree methods that use no model, no torque "
+                 "estimate and no gain (`local/baselines.py`), each reading only the newest "
+                 "sample and its age a: **hold** shows q(t - a) as it arrived, what an "
+                 "operator sees with no observer; **extrapolate** adds a qd(t - a), constant "
+                 "velocity over the age; **extrapolate2** adds a^2/2 times the acceleration "
+                 "from the velocities of the last two distinct samples. They read neither "
+                 "the SMDO nor the nominal model, so the SMDO reading does not change them. "
+                 "Each cell is the ISE of eps1, or when the error passed pi. The verdict is "
+                 "the claim \"the proposed observer beats the naive baselines\" on the "
+                 "compare run (Table 1).\n",
+    "bl_run": "{run} (d = {d:g} s, Kp = {Kp:g})",
+    "bl_why": "\n**Why constant velocity does so well here.** Extrapolating at constant "
+              "velocity errs by the integral of (t - s) qdd(s) over the sample's age a, at "
+              "most a^2/2 max|qdd|: it is small when the motion is smooth and slow over one "
+              "delay. The proposed observer instead integrates its nominal model over the "
+              "delay, driven by the torque estimate of t - d, and its error is what that "
+              "costs: the torque estimate's own error, and a torque held from t - d while "
+              "the PD reacts to the motion within the delay. The numbers of the compare "
+              "run, for t >= 2d:\n",
+    "bl_why_g": "* **g = {g:g}:** the arm's rms acceleration is {acc:.3g} rad/s^2, so a^2/2 "
+                "rms qdd = {bound:.3g} rad at a = {d:g} s. The rms angle error is {ex} rad "
+                "for extrapolate and {prop}. The settled torque error rms(tau - "
+                "tau_hat)/rms(tau) is {rel} with the printed gains.",
+    "bl_prop": "{rms:.3g} rad for the proposed observer",
+    "bl_div": "the proposed observer diverged",
+    "bl_tuned": " With the searched SMDO gains (see Tuned gains; torque error {rel:.3f}) "
+                "{prop}, against {best}'s {ise}: ",
+    "bl_tuned_ise": "the proposed ISE is {ise}",
+    "bl_tuned_div": "the proposed observer diverges at t = {t:.1f} s",
+    "bl_tuned_gap": "a better torque estimate does not close the gap.",
+    "bl_tuned_closes": "with a better torque estimate the proposed observer beats it.",
+    "bl_fair": "* **g = {g:g}, fair budget (printed SMDO):** {text} (see A fair comparison).",
+    "fair_won_some": "the proposed observer at its best Kp beats every baseline at {won} and not "
+                 "at {lost}",
+    "fair_lost_all": "a baseline beats the proposed observer at its best Kp at every delay "
+                 "tried ({lost})",
+    "fair_won_all": "the proposed observer at its best Kp beats every baseline at every delay "
+                "tried ({won})",
+    "speed": "\n### A faster reference\n\nThe paper's reference moves joint b as "
+             "0.5 sin(0.2 t): a period of 31 s against d = 1 s. Here omega_b runs from "
+             "{omegas} rad/s on the compare run (d = {d:g} s, Kp = {Kp:g}, printed SMDO); each "
+             "cell is the ISE of eps1.\n",
+    "speed_g": "\n#### g = {g:g}\n",
+    "speed_fact": "* **g = {g:g}:** the proposed observer beats every baseline at {won}; "
+                  "some method of the paper does at {paper_won}; a baseline has the lowest "
+                  "ISE of all at {bl_best}.",
+    "omegas": "omega_b = {items} rad/s",
+    "no_omega": "no omega_b tried",
     "table1": "## Table 1: ISE of eps1 (d = {d:g} s, Kp = {Kp:g})\n",
-    "table1_note": "\n% is relative to the high-gain predictor, as in the paper. Our predictor "
+    "table1_note": "\n% is relative to the high-gain predictor, as in the paper; the paper "
+                   "has no baselines. Our predictor "
                    "is the spec's single-stage predictor with theta = {theta} (the paper "
                    "prints neither the predictor nor its gain). Command: `telerecon run "
                    "compare --set sim.gravity=G --set smdo.variant=V`.\n",
@@ -185,7 +270,9 @@ TEXT = {
     "figures": "## Figures\n\nEach figure is a 2 x 2 grid: columns g = 9.81 and g = 0, rows "
                "the printed and the k-scaled SMDO. Joint a is solid, joint b dashed. The y "
                "range is set by the 0.5-99.5 percentiles so a diverging trace does not "
-               "flatten the rest.\n",
+               "flatten the rest. Figs. 3, 4 and 9 draw the naive baselines beside the "
+               "observers, Figs. 6-8 the constant-velocity one, dotted; Figs. 2 and 5 show "
+               "the SMDO, which the baselines do not use.\n",
     "tuned": "## Tuned gains\n",
     "tuned_lag": "With the printed gains the settled torque error rms(tau - tau_hat)/rms(tau) "
                  "is above Fig. 2's {ok:g} at {items}.",
@@ -220,7 +307,8 @@ TEXT = {
     "fair": "## A fair comparison\n\nEach method gets the same budget of {n} gains: Kp in "
             "{kp} for the two predictive observers, theta in {theta} for the high-gain "
             "predictor. All other settings are the ideal preset's, with the printed SMDO. "
-            "Each cell gives the best ISE, its gain, and how many gains converged.\n",
+            "Each cell gives the best ISE, its gain, and how many gains converged; the "
+            "baselines have no gain, so each ran once.\n",
     "fair_g": "### g = {g:g}\n",
     "fair_cell": "{ise} ({gain} = {best:g}; {converged}/{tried})",
     "fair_none": "diverges at every gain",

@@ -4,7 +4,9 @@
 under both gravity settings (``sim.gravity`` 9.81 and 0) and both readings of
 the SMDO's etahat equation, and writes
 
-* ``REPRODUCTION.md``: each claim of the paper, our number, and a verdict;
+* ``REPRODUCTION.md``: each claim of the paper, our number, and a verdict,
+  with the naive baselines (hold, extrapolate, extrapolate2) beside the
+  paper's methods in Table 1, the figures and the fair comparison;
 * ``fig2_torque.png`` ... ``fig9_methods.png``: the paper's figures, each a
   2 x 2 grid (columns: gravity; rows: SMDO reading);
 * ``fig2_tuned.png``: the torque estimate with gains found by a search;
@@ -26,7 +28,7 @@ import json
 import os
 import platform
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -36,7 +38,7 @@ import numpy as np
 from telerecon.config import Config, ConfigError, load_scenario
 from telerecon.engine import Case, CaseResult, RemoteCache, run_cases
 from telerecon.files import atomic_path, atomic_write_text
-from telerecon.local.registry import PAPER
+from telerecon.local.registry import BASELINES, PAPER
 from telerecon.robot import MujocoModel, compile_model, load_spec
 from telerecon.robot.nominal import build_nominal
 from telerecon.scenarios import report_plan as plan
@@ -133,9 +135,8 @@ class Experiments:
 def run_setting(ex: Experiments, g: float, v: str) -> None:
     """Every preset of the plan at one setting."""
     for preset in plan.SETTING_PRESETS:
-        ov: dict[str, Any] = {"sim.gravity": g, "smdo.variant": v}
-        if preset in plan.PROPOSED_ONLY:
-            ov["local.methods"] = ["proposed"]
+        ov: dict[str, Any] = {"sim.gravity": g, "smdo.variant": v,
+                              "local.methods": list(plan.SETTING_METHODS[preset])}
         ex.run(Exp(preset, g, v), ov)
 
 
@@ -180,6 +181,28 @@ def _methods(res: CaseResult) -> dict[str, dict[str, Any]]:
     return {m: res.metrics[m] for m in METHODS if m in res.metrics}
 
 
+def _baselines(res: CaseResult) -> dict[str, dict[str, Any]]:
+    return {m: res.metrics[m] for m in BASELINES if m in res.metrics}
+
+
+def motion_numbers(res: CaseResult) -> dict[str, Any]:
+    """What sets a constant-velocity extrapolation's error, for t >= 2d.
+
+    Extrapolating q over an age a at constant velocity errs by the integral of
+    (t - s) qdd(s) over the last a seconds, at most a^2/2 max|qdd|; so the
+    rms acceleration of the arm (rad/s^2, qdd from the sampled qd), against
+    each method's rms angle error (rad) over the same span.
+    """
+    t, q = res.remote.t, res.remote.q
+    settled = t >= 2 * res.config.channel.delay
+    if not settled.any():
+        return {"acc_rms": None, "rms_e1": {}}
+    qdd = np.gradient(res.remote.qd, res.config.sim.dt, axis=0)[settled]
+    rms = {m: float(np.sqrt(np.mean((q - x)[settled] ** 2))) for m, x in res.local.x1.items()
+           if not res.metrics[m]["diverged"]}
+    return {"acc_rms": float(np.sqrt(np.mean(qdd**2))), "rms_e1": rms}
+
+
 def setting_numbers(ex: Experiments, g: float, v: str) -> dict[str, Any]:
     """Every number the claims and the text use at one setting, from its runs and configs."""
     def at(preset: str, **kw: Any) -> CaseResult:
@@ -203,6 +226,8 @@ def setting_numbers(ex: Experiments, g: float, v: str) -> dict[str, Any]:
         "delays": {d: at("delays", delay=d).metrics["proposed"] for d in FIG8_DELAYS},
         "compare": _methods(comp), "compare_delay": ccfg.channel.delay,
         "compare_Kp": ccfg.local.Kp, "compare_theta": ccfg.local.hgp_theta,
+        "baselines": {"compare": _baselines(comp), "ideal": _baselines(ideal)},
+        "motion": motion_numbers(comp),
     }
 
 
@@ -286,6 +311,47 @@ def rule_absolute(ise: float | None, paper: float = PAPER_TABLE1["proposed"],
         return NOT_REPRODUCED
     r = ise / paper
     return verdict(abs(r - 1) <= ok, 1 / partly <= r <= partly)
+
+
+def rule_beats_baselines(proposed: float | None,
+                         baselines: Mapping[str, float | None]) -> str:
+    """The proposed ISE is below every naive baseline's (a diverged one, None, is beaten);
+    below the hold's, what no observer at all shows, is partly."""
+    if proposed is None or not baselines:
+        return NOT_REPRODUCED
+    beaten = {m: b is None or proposed < b for m, b in baselines.items()}
+    return verdict(all(beaten.values()), beaten.get("hold", False))
+
+
+def best_baseline(baselines: Mapping[str, dict[str, Any]]) -> tuple[str, float] | None:
+    """The converged baseline of lowest ISE, and its ISE; None if all diverged."""
+    conv = [(m["ise_q"], k) for k, m in baselines.items() if m["ise_q"] is not None]
+    return (min(conv)[1], min(conv)[0]) if conv else None
+
+
+def fair_wins(fair: Sequence[dict[str, Any]], g: float) -> tuple[list[float], list[float]]:
+    """The delays of the fair comparison where the proposed observer at its best Kp beats
+    every baseline, and those where it does not."""
+    won, lost = [], []
+    for d in FAIR_DELAYS:
+        p = _fair_cell(fair, g, d, "proposed")
+        bl = {m: _fair_cell(fair, g, d, m) for m in BASELINES}
+        if p is None or any(b is None for b in bl.values()):
+            continue
+        ok = rule_beats_baselines(p["best_ise"], {m: b["best_ise"] for m, b in bl.items()})
+        (won if ok == REPRODUCED else lost).append(d)
+    return won, lost
+
+
+def fair_sentence(won: Sequence[float], lost: Sequence[float]) -> str:
+    """Where the proposed observer at its best Kp beats every baseline, in words."""
+    def ds(x: Sequence[float]) -> str:
+        return _and([f"d = {d:g} s" for d in x])
+    if not won:
+        return TEXT["fair_lost_all"].format(lost=ds(lost))
+    if not lost:
+        return TEXT["fair_won_all"].format(won=ds(won))
+    return TEXT["fair_won_some"].format(won=ds(won), lost=ds(lost))
 
 
 # ---------------------------------------------------------------------- claims
@@ -416,6 +482,26 @@ def claims(s: dict[str, Any], tuned: dict[str, Any] | None = None,
     why = (_diverged(c, ("proposed",)) if ip is None else
            [CELLS["abs_factor"].format(factor=ip / PAPER_TABLE1["proposed"])])
     add("table1_abs", _fmt(ip), rule_absolute(ip), why)
+
+    bl = s["baselines"]["compare"]
+    ours = CELLS["baselines_ours"].format(proposed=_status(c["proposed"]), items=", ".join(
+        CELLS["baseline_item"].format(method=m, status=_status(x)) for m, x in bl.items()))
+    why = _diverged(c, ("proposed",))
+    best = best_baseline(bl)
+    if ip is not None and best is not None and best[1] < ip:
+        why.append(CELLS["baselines_best"].format(method=best[0], pct=100 * best[1] / ip,
+                                                  factor=ip / best[1]))
+    bi, pi = best_baseline(s["baselines"]["ideal"]), s["ideal"]["proposed"]
+    if bi is not None:
+        why.append(CELLS["baselines_ideal"].format(d=s["ideal_delay"], Kp=s["ideal_Kp"],
+                                                   proposed=_status(pi), method=bi[0],
+                                                   best=_fmt(bi[1])))
+    if fair is not None and s["variant"] == "printed":  # the fair comparison's reading
+        won, lost = fair_wins(fair, s["gravity"])
+        if won or lost:
+            why.append(CELLS["baselines_fair"].format(text=fair_sentence(won, lost)))
+    add("table1_baselines", ours, rule_beats_baselines(ip, {m: x["ise_q"]
+                                                            for m, x in bl.items()}), why)
     return out
 
 
@@ -481,6 +567,10 @@ def fair_comparison(ex: Experiments) -> list[dict[str, Any]]:
                 ov = {**ex.base, "sim.gravity": g, "channel.delay": d, "local.hgp_theta": th,
                       "local.methods": ["hgp"]}
                 cases.append(Case(f"d={d},theta={th}", ov, _cfg("ideal", ov)))
+            # the baselines have no gain: one run each, the same plant
+            ov = {**ex.base, "sim.gravity": g, "channel.delay": d,
+                  "local.methods": list(BASELINES)}
+            cases.append(Case(f"d={d},baselines", ov, _cfg("ideal", ov)))
         res = run_cases(cases, cache=ex.cache)
         for d in FAIR_DELAYS:
             for m in METHODS:
@@ -493,6 +583,30 @@ def fair_comparison(ex: Experiments) -> list[dict[str, Any]]:
                             "best_gain": best[0] if best else None,
                             "best_ise": best[1] if best else None,
                             "converged": len(conv), "tried": len(tried)})
+            for m in BASELINES:
+                r = next(r for r in res if r.config.channel.delay == d and m in r.metrics)
+                ise = r.metrics[m]["ise_q"]
+                out.append({"gravity": g, "delay": d, "method": m, "gain": None,
+                            "best_gain": None, "best_ise": ise, "converged": int(ise is not None),
+                            "tried": 1})
+    return out
+
+
+def speed_comparison(ex: Experiments) -> list[dict[str, Any]]:
+    """Every method of Table 1 and every baseline against a faster reference (omega_b)."""
+    out = []
+    for g in GRAVITY:
+        cases = []
+        for w in plan.SPEED_OMEGAS:
+            ov = {**ex.base, "sim.gravity": g, "reference.omega_b": w,
+                  "local.methods": [*METHODS, *BASELINES]}
+            cases.append(Case(f"omega_b={w}", ov, _cfg("compare", ov)))
+        for w, r in zip(plan.SPEED_OMEGAS, run_cases(cases, cache=ex.cache), strict=True):
+            for m in (*METHODS, *BASELINES):
+                met = r.metrics[m]
+                out.append({"gravity": g, "omega_b": w, "method": m, "ise_q": met["ise_q"],
+                            "diverged_at": met["diverged_at"], "diverged": met["diverged"],
+                            "delay": r.config.channel.delay, "Kp": r.config.local.Kp})
     return out
 
 
@@ -511,6 +625,7 @@ class Results:
     tuned_runs: dict[float, dict[str, dict[str, Any]]]  # proposed's metrics, per preset
     phi_at: dict[float, float]
     fair: list[dict[str, Any]]
+    speed: list[dict[str, Any]]
 
 
 def compute(base: dict[str, Any] | None = None) -> Results:
@@ -532,10 +647,11 @@ def compute(base: dict[str, Any] | None = None) -> Results:
         tuned_runs[g] = {p: ex.result(Exp(p, g, tuned=True)).metrics["proposed"]
                          for p in plan.TUNED_PRESETS}
     fair = fair_comparison(ex)
+    speed = speed_comparison(ex)
     settings = {k: setting_numbers(ex, *k) for k in keys}
     # once per setting: the tally, the tables and the JSON all read these
     claim_sets = {k: claims(settings[k], tuned[k[0]], fair) for k in keys}
-    return Results(ex, settings, claim_sets, tuned, tuned_runs, phi_at, fair)
+    return Results(ex, settings, claim_sets, tuned, tuned_runs, phi_at, fair, speed)
 
 
 # ---------------------------------------------------------------------- figures
@@ -581,7 +697,8 @@ def _figure_values(ex: Experiments) -> dict[str, Any]:
     ic = ex.result(Exp("ideal", GRAVITY[0], VARIANTS[0])).config
     cc = ex.result(Exp("compare", GRAVITY[0], VARIANTS[0])).config
     return {"d": ic.channel.delay, "Kp": ic.local.Kp, "compare_d": cc.channel.delay,
-            "compare_Kp": cc.local.Kp, "delays": ", ".join(f"{d:g}" for d in FIG8_DELAYS)}
+            "compare_Kp": cc.local.Kp, "delays": ", ".join(f"{d:g}" for d in FIG8_DELAYS),
+            "baseline": plan.FIG_BASELINE}
 
 
 def _rgb(x: tuple[int, int, int]) -> tuple[float, ...]:
@@ -619,15 +736,20 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
             r = series("ideal", g, v)
             t = r.remote.t[::step]
             true = r.remote.q if quantity == "x1" else r.remote.qd
-            est = r.local.x1["proposed"] if quantity == "x1" else r.local.x2["proposed"]
             ys = []
             for j, ls in ((0, "-"), (1, "--")):
                 nm = ("q" if quantity == "x1" else "qd") + f"_{'ab'[j]}"
                 ax.plot(t, true[::step, j], "k", ls=ls, lw=1, label=nm)
-                ax.plot(t, est[::step, j], color=c(method_color("proposed")), ls=ls, lw=1,
-                        label=f"{quantity}_{'ab'[j]}" + (label_div(r, "proposed") if j == 0
-                                                         else ""))
-                ys += [true[::step, j], est[::step, j]]
+                ys.append(true[::step, j])
+                for m in ("proposed", *BASELINES):
+                    if m not in r.local.x1:
+                        continue
+                    est = r.local.x1[m] if quantity == "x1" else r.local.x2[m]
+                    ax.plot(t, est[::step, j], color=c(method_color(m)), ls=ls,
+                            lw=1 if m == "proposed" else 0.7,
+                            label=f"{m} {quantity}_{'ab'[j]}" + (label_div(r, m) if j == 0
+                                                                 else ""))
+                    ys.append(est[::step, j])
             ax.set_ylabel("rad" if quantity == "x1" else "rad/s")
             return ys
         return draw
@@ -649,16 +771,22 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
     def err_fig(which):
         def draw(ax, g, v):
             ys = []
+            bl = plan.FIG_BASELINE
             for key, name, col in situations:
                 r = series(key, g, v)
-                est = r.local.x1["proposed"] if which == "eps1" else r.local.x2["proposed"]
                 true = r.remote.q if which == "eps1" else r.remote.qd
-                e = (true - est)[::step]
-                for j, ls in ((0, "-"), (1, "--")):
-                    ax.plot(r.remote.t[::step], e[:, j], color=col, ls=ls, lw=0.8,
-                            label=f"{name} {which}_{'ab'[j]}"
-                            + (label_div(r, "proposed") if j == 0 else ""))
-                    ys.append(e[:, j])
+                for m, style in (("proposed", ("-", "--")), (bl, (":", ":"))):
+                    if m not in r.local.x1:
+                        continue
+                    est = r.local.x1[m] if which == "eps1" else r.local.x2[m]
+                    e = (true - est)[::step]
+                    for j, ls in zip((0, 1), style, strict=True):
+                        who = name if m == "proposed" else f"{name} {m}"
+                        ax.plot(r.remote.t[::step], e[:, j], color=col, ls=ls,
+                                lw=0.8 if m == "proposed" else 0.6,
+                                label=f"{who} {which}_{'ab'[j]}"
+                                + (label_div(r, m) if j == 0 else ""))
+                        ys.append(e[:, j])
             ax.set_ylabel("rad" if which == "eps1" else "rad/s")
             return ys
         return draw
@@ -668,19 +796,26 @@ def make_figures(ex: Experiments, out: Path, tuned: dict[float, dict[str, Any]])
         for d, col in zip(FIG8_DELAYS, ((0.2, 0.6, 0.2), (0.2, 0.3, 0.8), (0.8, 0.2, 0.2)),
                           strict=True):
             r = ex.result(Exp("delays", g, v, delay=d))
-            e = (r.remote.q - r.local.x1["proposed"])[::step]
-            for j, ls in ((0, "-"), (1, "--")):
-                ax.plot(r.remote.t[::step], e[:, j], color=col, ls=ls, lw=0.8,
-                        label=f"d = {d:g} s eps1_{'ab'[j]}" + (label_div(r, "proposed")
-                                                               if j == 0 else ""))
-                ys.append(e[:, j])
+            for m, style in (("proposed", ("-", "--")), (plan.FIG_BASELINE, (":", ":"))):
+                if m not in r.local.x1:
+                    continue
+                e = (r.remote.q - r.local.x1[m])[::step]
+                for j, ls in zip((0, 1), style, strict=True):
+                    who = f"d = {d:g} s" + ("" if m == "proposed" else f" {m}")
+                    ax.plot(r.remote.t[::step], e[:, j], color=col, ls=ls,
+                            lw=0.8 if m == "proposed" else 0.6,
+                            label=f"{who} eps1_{'ab'[j]}" + (label_div(r, m) if j == 0
+                                                             else ""))
+                    ys.append(e[:, j])
         ax.set_ylabel("rad")
         return ys
 
     def fig9(ax, g, v):
         r = series("compare", g, v)
         ys = []
-        for m in METHODS:
+        for m in (*METHODS, *BASELINES):
+            if m not in r.local.x1:
+                continue
             e = (r.remote.q - r.local.x1[m])[::step]
             for j, ls in ((0, "-"), (1, "--")):
                 ax.plot(r.remote.t[::step], e[:, j], color=c(method_color(m)), ls=ls, lw=0.8,
@@ -778,7 +913,7 @@ def report_numbers(res: Results) -> dict[str, Any]:
     runs = {run_name(e): {"preset": r.preset, "set": r.overrides, "metrics": r.result.metrics}
             for e, r in res.ex.runs.items()}
     return {"runs": runs, "tuned_smdo": {str(g): t for g, t in res.tuned.items()},
-            "fair": res.fair,
+            "fair": res.fair, "speed": res.speed,
             "claims": {setting_name(k): [{f: c[f] for f in ("id", "ours", "verdict", "reason")}
                                          for c in cl] for k, cl in res.claims.items()},
             "phi_max_at": {str(g): t for g, t in res.phi_at.items()}}
@@ -853,7 +988,142 @@ def gravity_facts(g: float, settings: dict[Setting, dict[str, Any]],
         facts.append(TEXT["hgp_fair"].format(d=s0["compare_delay"], kp=fp["best_gain"],
                                              th=fh["best_gain"],
                                              pct=100 * fp["best_ise"] / fh["best_ise"]))
+    facts.append(baselines_fact(settings, keys))
     return TEXT["by_gravity"].format(g=g, facts="; ".join(facts))
+
+
+def baselines_fact(settings: dict[Setting, dict[str, Any]], keys: Sequence[Setting]) -> str:
+    """How the proposed observer does against the naive baselines in the compare run."""
+    items = []
+    for k in keys:
+        s = settings[k]
+        p, bl = s["compare"]["proposed"], s["baselines"]["compare"]
+        best = best_baseline(bl)
+        v = rule_beats_baselines(p["ise_q"], {m: x["ise_q"] for m, x in bl.items()})
+        if v == REPRODUCED:
+            items.append(TEXT["bl_beats"].format(variant=k[1]))
+        elif p["diverged"]:
+            items.append(TEXT["bl_diverges"].format(
+                variant=k[1], t=p["diverged_at"],
+                who=_and([m for m, x in bl.items() if not x["diverged"]], "none")))
+        else:
+            better = [m for m, x in bl.items() if x["ise_q"] is not None
+                      and x["ise_q"] <= p["ise_q"]]
+            items.append(TEXT["bl_loses"].format(variant=k[1], who=_and(better),
+                                                 best=best[0], ise=_fmt(best[1]),
+                                                 prop=_fmt(p["ise_q"]),
+                                                 factor=p["ise_q"] / best[1]))
+    s0 = settings[keys[0]]
+    return TEXT["bl_fact"].format(d=s0["compare_delay"], Kp=s0["compare_Kp"],
+                                  items=_and(items))
+
+
+def speed_wins(speed: Sequence[dict[str, Any]], g: float
+               ) -> tuple[list[float], list[float], list[float]]:
+    """The omega_b where the proposed observer beats every baseline, where some method of
+    the paper does, and where a baseline has the lowest ISE of all."""
+    won, paper_won, bl_best = [], [], []
+    for w in dict.fromkeys(x["omega_b"] for x in speed if x["gravity"] == g):
+        ise = {x["method"]: x["ise_q"] for x in speed if x["gravity"] == g and x["omega_b"] == w}
+        bl = {m: ise[m] for m in BASELINES if m in ise}
+        wins = {m: rule_beats_baselines(ise[m], bl) == REPRODUCED for m in METHODS if m in ise}
+        if wins.get("proposed"):
+            won.append(w)
+        if any(wins.values()):
+            paper_won.append(w)
+        conv = [(v, m) for m, v in ise.items() if v is not None]
+        if conv and min(conv)[1] in BASELINES:
+            bl_best.append(w)
+    return won, paper_won, bl_best
+
+
+def speed_text(speed: Sequence[dict[str, Any]]) -> str:
+    """The baselines against a faster reference: one table per gravity, and what it shows."""
+    if not speed:
+        return ""
+    x0 = speed[0]
+    omegas = list(dict.fromkeys(x["omega_b"] for x in speed))
+    L = [TEXT["speed"].format(omegas=_and([f"{w:g}" for w in omegas]), d=x0["delay"],
+                              Kp=x0["Kp"])]
+    facts = []
+    for g in GRAVITY:
+        if not any(x["gravity"] == g for x in speed):
+            continue
+        rows = []
+        for w in omegas:
+            cell = {x["method"]: x for x in speed if x["gravity"] == g and x["omega_b"] == w}
+            conv = [(x["ise_q"], m) for m, x in cell.items() if x["ise_q"] is not None]
+            rows.append([f"{w:g}", f"{w * x0['delay']:.2g}",
+                         *[_status(cell[m]) if m in cell else "-"
+                                     for m in (*METHODS, *BASELINES)],
+                         min(conv)[1] if conv else "none"])
+        L.append(TEXT["speed_g"].format(g=g))
+        L.append(_md_table(["omega_b (rad/s)", "omega_b d (rad)",
+                            *[LABELS[m] for m in (*METHODS, *BASELINES)],
+                            "best"], rows))
+        won, paper_won, bl_best = speed_wins(speed, g)
+        def at(ws: list[float]) -> str:
+            return (TEXT["omegas"].format(items=_and([f"{w:g}" for w in ws])) if ws
+                    else TEXT["no_omega"])
+
+        facts.append(TEXT["speed_fact"].format(g=g, won=at(won), paper_won=at(paper_won),
+                                               bl_best=at(bl_best)))
+    L += ["", *facts, ""]
+    return "\n".join(L)
+
+
+def baselines_text(settings: dict[Setting, dict[str, Any]],
+                   claim_sets: dict[Setting, list[dict[str, Any]]],
+                   tuned_runs: dict[float, dict[str, dict[str, Any]]],
+                   tuned: dict[float, dict[str, Any]], fair: Sequence[dict[str, Any]]) -> str:
+    """The baselines beside the paper's methods, and why the simplest one does so well."""
+    L = [TEXT["baselines"]]
+    head = ["setting", "run", *[LABELS[m] for m in (*METHODS, *BASELINES)], "verdict"]
+    rows = []
+    for k, s in settings.items():
+        verdict_ = next(c["verdict"] for c in claim_sets[k] if c["id"] == "table1_baselines")
+        for run, d, kp in (("compare", s["compare_delay"], s["compare_Kp"]),
+                           ("ideal", s["ideal_delay"], s["ideal_Kp"])):
+            met = {**s[run], **s["baselines"][run]}
+            rows.append([_setting_text(k), TEXT["bl_run"].format(run=run, d=d, Kp=kp),
+                         *[_status(met[m]) if m in met else "-"
+                           for m in (*METHODS, *BASELINES)],
+                         f"**{verdict_}**" if run == "compare" else ""])
+    L.append(_md_table(head, rows))
+    L.append(TEXT["bl_why"])
+    for g in GRAVITY:
+        k = (g, "printed")
+        if k not in settings:
+            continue
+        s = settings[k]
+        mo = s["motion"]
+        if mo["acc_rms"] is None:
+            continue
+        d = s["compare_delay"]
+        rms = mo["rms_e1"]
+        line = TEXT["bl_why_g"].format(
+            g=g, d=d, acc=mo["acc_rms"], bound=0.5 * d * d * mo["acc_rms"],
+            ex="-" if "extrapolate" not in rms else f"{rms['extrapolate']:.3g}",
+            prop=(TEXT["bl_div"] if "proposed" not in rms else
+                  TEXT["bl_prop"].format(rms=rms["proposed"])),
+            rel="-" if s["tau_rel"] is None else f"{s['tau_rel']:.2f}")
+        if g in tuned_runs and g in tuned:
+            tp = tuned_runs[g]["compare"]
+            best = best_baseline(s["baselines"]["compare"])
+            if best is not None:
+                prop = (TEXT["bl_tuned_div"].format(t=tp["diverged_at"]) if tp["diverged"]
+                        else TEXT["bl_tuned_ise"].format(ise=_fmt(tp["ise_q"])))
+                line += TEXT["bl_tuned"].format(rel=tuned[g]["best"]["rel"], prop=prop,
+                                                best=best[0], ise=_fmt(best[1]))
+                closes = tp["ise_q"] is not None and tp["ise_q"] < best[1]
+                line += TEXT["bl_tuned_closes" if closes else "bl_tuned_gap"]
+        L.append(line)
+    L.append("")
+    for g in GRAVITY:
+        won, lost = fair_wins(fair, g)
+        if won or lost:
+            L.append(TEXT["bl_fair"].format(g=g, text=fair_sentence(won, lost)))
+    return "\n".join(L) + "\n"
 
 
 def headline_text(settings: dict[Setting, dict[str, Any]],
@@ -871,11 +1141,15 @@ def table1_text(settings: dict[Setting, dict[str, Any]]) -> str:
     for g, v in settings:
         head += [f"g={g:g} {v}", "%"]
     rows = []
-    for m in METHODS:
-        row = [LABELS[m], f"{PAPER_TABLE1[m]:.4f}",
-               f"{100 * PAPER_TABLE1[m] / PAPER_TABLE1['hgp']:.0f} %"]
+    for m in (*METHODS, *BASELINES):
+        row = ([LABELS[m], f"{PAPER_TABLE1[m]:.4f}",
+                f"{100 * PAPER_TABLE1[m] / PAPER_TABLE1['hgp']:.0f} %"] if m in PAPER_TABLE1
+               else [LABELS[m], "-", "-"])
         for s in settings.values():
-            c = s["compare"]
+            c = {**s["compare"], **s["baselines"]["compare"]}
+            if m not in c:
+                row += ["-", "-"]
+                continue
             val, ref = c[m]["ise_q"], c["hgp"]["ise_q"]
             row += [_status(c[m]), f"{100 * val / ref:.0f} %" if val is not None and ref
                     else "-"]
@@ -986,8 +1260,12 @@ def fair_text(fair: Sequence[dict[str, Any]]) -> str:
         rows = []
         for d in FAIR_DELAYS:
             row = [f"{d:g}"]
-            cells = {m: _fair_cell(fair, g, d, m) for m in METHODS}
+            cells = {m: _fair_cell(fair, g, d, m) for m in (*METHODS, *BASELINES)}
+            cells = {m: f for m, f in cells.items() if f is not None}
             for m, f in cells.items():
+                if f["gain"] is None:  # a baseline: no gain to search
+                    row.append(_fmt(f["best_ise"]))
+                    continue
                 row.append(TEXT["fair_none"] if f["best_ise"] is None else
                            TEXT["fair_cell"].format(
                                ise=_fmt(f["best_ise"]), gain="theta" if m == "hgp" else "Kp",
@@ -996,7 +1274,8 @@ def fair_text(fair: Sequence[dict[str, Any]]) -> str:
             winners = [(f["best_ise"], m) for m, f in cells.items() if f["best_ise"] is not None]
             row.append(min(winners)[1] if winners else "none")
             rows.append(row)
-        L.append(_md_table(["d (s)", *[LABELS[m] for m in METHODS], "best"], rows))
+        shown = [m for m in (*METHODS, *BASELINES) if _fair_cell(fair, g, FAIR_DELAYS[0], m)]
+        L.append(_md_table(["d (s)", *[LABELS[m] for m in shown], "best"], rows))
         L.append("")
     return "\n".join(L)
 
@@ -1054,6 +1333,8 @@ def markdown(res: Results, files: Sequence[str], elapsed: float, command: str,
     L.append(TEXT["swept"])
     L.append(headline_text(res.settings, res.claims, res.fair))
     L.append(table1_text(res.settings))
+    L.append(baselines_text(res.settings, res.claims, res.tuned_runs, res.tuned, res.fair))
+    L.append(speed_text(res.speed))
     L.append(claims_text(res.settings, res.claims))
     L.append(TEXT["figures"])
     L += [f"![{f}]({f})\n" for f in files]

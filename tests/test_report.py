@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from telerecon.local.registry import PAPER
+from telerecon.local.registry import BASELINES, PAPER
 from telerecon.report import REPRODUCED, rule_ratio
 from telerecon.scenarios.report_plan import CLAIMS, FAIR_DELAYS, GRAVITY, VARIANTS
 
@@ -47,8 +47,10 @@ def test_table1_numbers_equal_run_json(report):
     metrics = json.loads(p.stdout)["metrics"]
     assert metrics == run["metrics"]
     # the markdown quotes them, and the ratio claim is derived from them
-    for m in PAPER:
-        assert f"{metrics[m]['ise_q']:.4g}" in text
+    for m in (*PAPER, *BASELINES):
+        met = metrics[m]
+        assert (f"diverged at {met['diverged_at']:.1f} s" if met["diverged"]
+                else f"{met['ise_q']:.4g}") in text
     ratio = metrics["proposed"]["ise_q"] / metrics["hgp"]["ise_q"]
     claim = next(c for c in numbers["claims"]["g=0,printed"] if c["id"] == "table1_ratio")
     assert claim["ours"] == f"{100 * ratio:.0f} %" and claim["verdict"] == rule_ratio(ratio)
@@ -69,9 +71,11 @@ def test_claims_once_per_setting_and_the_tally_counts_them(report):
 def test_fair_comparison_covers_every_cell(report):
     _, numbers, _ = report
     cells = {(f["gravity"], f["delay"], f["method"]) for f in numbers["fair"]}
-    assert cells == {(g, d, m) for g in GRAVITY for d in FAIR_DELAYS for m in PAPER}
+    assert cells == {(g, d, m) for g in GRAVITY for d in FAIR_DELAYS
+                     for m in (*PAPER, *BASELINES)}
     for f in numbers["fair"]:
-        assert f["tried"] == 10
+        # a baseline has no gain to search: one run
+        assert f["tried"] == (1 if f["method"] in BASELINES else 10)
         assert (f["best_ise"] is None) == (f["converged"] == 0)
 
 

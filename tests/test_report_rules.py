@@ -15,11 +15,14 @@ from telerecon.report import (
     Exp,
     Experiments,
     _grid_figure,
+    baselines_text,
     best_text,
     claims,
+    fair_wins,
     gravity_facts,
     ise_ratio,
     rule_absolute,
+    rule_beats_baselines,
     rule_delays,
     rule_e2,
     rule_hgp_fails,
@@ -31,6 +34,8 @@ from telerecon.report import (
     run_name,
     run_setting,
     setting_numbers,
+    speed_text,
+    speed_wins,
     table1_text,
     theorem1_text,
     tuned_text,
@@ -110,6 +115,18 @@ def test_rule_absolute(ise, want):
     assert rule_absolute(ise, paper=1.0) == want
 
 
+@pytest.mark.parametrize("p, bl, want", [
+    (0.1, {"hold": 0.5, "extrapolate": 0.1001, "extrapolate2": None}, REPRODUCED),
+    (0.1, {"hold": 0.5, "extrapolate": 0.1, "extrapolate2": 0.2}, PARTLY),  # a tie is no win
+    (0.1, {"hold": 0.5, "extrapolate": 0.02, "extrapolate2": None}, PARTLY),
+    (0.5, {"hold": 0.5, "extrapolate": 0.02}, NOT_REPRODUCED),
+    (0.6, {"hold": 0.5, "extrapolate": 0.7}, NOT_REPRODUCED),  # beats one, but not the hold
+    (0.1, {"hold": None, "extrapolate": None, "extrapolate2": None}, REPRODUCED),
+    (None, {"hold": 0.5}, NOT_REPRODUCED), (0.1, {}, NOT_REPRODUCED)])
+def test_rule_beats_baselines(p, bl, want):
+    assert rule_beats_baselines(p, bl) == want
+
+
 def test_rule_absolute_against_the_paper():
     assert rule_absolute(0.2655) == REPRODUCED
     assert rule_absolute(0.0866) == NOT_REPRODUCED  # 0.33x
@@ -144,7 +161,12 @@ def fake(g=0.0, v="printed", **kw):
          "situations": {"ideal": met(0.19), "disturbance": met(0.2), "uncertainty": met(0.21)},
          "delays": {1.0: met(0.04), 2.0: met(0.19), 3.0: met(0.6)},
          "compare": {"proposed": met(0.26), "no_torque": met(0.6), "hgp": met(0.31)},
-         "compare_delay": 1.0, "compare_Kp": 1.0, "compare_theta": 0.3}
+         "compare_delay": 1.0, "compare_Kp": 1.0, "compare_theta": 0.3,
+         "baselines": {"compare": {"hold": met(0.5), "extrapolate": met(0.3),
+                                   "extrapolate2": met(diverged_at=1.0)},
+                       "ideal": {"hold": met(2.0), "extrapolate": met(0.4),
+                                 "extrapolate2": met(diverged_at=2.0)}},
+         "motion": {"acc_rms": 0.012, "rms_e1": {"proposed": 0.03, "extrapolate": 0.005}}}
     s.update(kw)
     return s
 
@@ -194,6 +216,87 @@ def test_reasons_quote_divergence_times():
     assert by_id(claims(s))["fig8"]["reason"] == "the ISE does not increase from d = 2 s to d = 3 s"
 
 
+def test_the_baselines_claim_follows_the_numbers():
+    c = by_id(claims(fake()))["table1_baselines"]
+    assert c["verdict"] == REPRODUCED and c["reason"] == ""
+    assert c["ours"] == ("proposed 0.26; hold 0.5, extrapolate 0.3, extrapolate2 diverged at "
+                         "1.0 s")
+    # extrapolate below the proposed ISE: partly (it still beats the hold), and why
+    s = fake(baselines={"compare": {"hold": met(0.5), "extrapolate": met(0.0235),
+                                    "extrapolate2": met(diverged_at=1.0)},
+                        "ideal": {"hold": met(2.0), "extrapolate": met(0.17)}})
+    c = by_id(claims(s))["table1_baselines"]
+    assert c["verdict"] == PARTLY
+    assert "extrapolate's ISE is 9 % of the proposed one (11x lower)" in c["reason"]
+    assert "in the ideal run (d = 2 s, Kp = 20) proposed 0.19, extrapolate 0.17" in c["reason"]
+    # the fair comparison says at which delays the best Kp wins
+    fair = [{"gravity": 0.0, "delay": d, "method": m, "best_ise": v, "gain": None}
+            for d in (0.5, 1.0, 2.0, 3.0)
+            for m, v in (("proposed", 0.1 * d), ("hold", 1.0), ("extrapolate", 0.15),
+                         ("extrapolate2", None))]
+    assert fair_wins(fair, 0.0) == ([0.5, 1.0], [2.0, 3.0])
+    c = by_id(claims(s, fair=fair))["table1_baselines"]
+    assert ("fair budget: the proposed observer at its best Kp beats every baseline at "
+            "d = 0.5 s and d = 1 s and not at d = 2 s and d = 3 s") in c["reason"]
+    for f in fair:
+        if f["method"] == "proposed":
+            f["best_ise"] = 1.0
+    c = by_id(claims(s, fair=fair))["table1_baselines"]
+    assert ("fair budget: a baseline beats the proposed observer at its best Kp at every "
+            "delay tried (d = 0.5 s, d = 1 s, d = 2 s and d = 3 s)") in c["reason"]
+    # and the headline says it per reading
+    settings = {(0.0, v): fake(0.0, v) for v in VARIANTS}
+    settings[0.0, "k_scaled"] = s
+    cs = {k: claims(x) for k, x in settings.items()}
+    text = gravity_facts(0.0, settings, cs, [])
+    assert "the proposed observer beats all three with the printed SMDO" in text
+    assert ("loses to extrapolate with the k_scaled SMDO (extrapolate: ISE 0.0235, 11x below "
+            "the proposed 0.26)") in text
+
+
+def test_the_baselines_section_and_table1_follow_the_numbers():
+    settings = {(g, v): fake(g, v) for g in GRAVITY for v in VARIANTS}
+    t1 = table1_text(settings)
+    assert "| constant-velocity extrapolation | - | - | 0.3 | 97 % |" in t1
+    cs = {k: claims(s) for k, s in settings.items()}
+    tu = {g: tuned() for g in GRAVITY}
+    runs = {g: {"ideal": met(0.19), "compare": met(0.2)} for g in GRAVITY}
+    text = baselines_text(settings, cs, runs, tu, [])
+    assert ("| g = 0, SMDO printed | compare (d = 1 s, Kp = 1) | 0.26 | 0.6 | 0.31 | 0.5 | 0.3 "
+            "| diverged at 1.0 s | **reproduced** |") in text
+    # a^2/2 rms qdd at a = d = 1 s, the measured rms errors, and the tuned run
+    assert "rms acceleration is 0.012 rad/s^2, so a^2/2 rms qdd = 0.006 rad at a = 1 s" in text
+    assert "0.005 rad for extrapolate and 0.03 rad for the proposed" in text
+    assert ("torque error 0.010) the proposed ISE is 0.2, against extrapolate's 0.3: with a "
+            "better torque estimate the proposed observer beats it.") in text
+    runs = {g: {"ideal": met(0.19), "compare": met(diverged_at=8.2)} for g in GRAVITY}
+    settings[0.0, "printed"]["motion"]["rms_e1"].pop("proposed")
+    text = baselines_text(settings, cs, runs, tu, [])
+    assert ("0.005 rad for extrapolate and the proposed observer diverged. The settled"
+            in text)
+    assert ("the proposed observer diverges at t = 8.2 s, against extrapolate's 0.3: a better "
+            "torque estimate does not close the gap.") in text
+
+
+def test_the_speed_table_names_where_the_observers_win():
+    def rows(g, w, ises):
+        return [{"gravity": g, "omega_b": w, "method": m, "ise_q": v, "diverged": v is None,
+                 "diverged_at": None if v is not None else 1.0, "delay": 1.0, "Kp": 1.0}
+                for m, v in ises.items()]
+    speed = (rows(0.0, 0.2, {"proposed": 0.2, "no_torque": 0.5, "hgp": 0.1, "hold": 0.5,
+                             "extrapolate": 0.02, "extrapolate2": None})
+             + rows(0.0, 2.0, {"proposed": 2.1, "no_torque": 2.2, "hgp": 1.9, "hold": 2.5,
+                               "extrapolate": 3.0, "extrapolate2": None})
+             + rows(0.0, 4.0, {"proposed": 0.9, "no_torque": 0.91, "hgp": 0.95, "hold": 3.0,
+                               "extrapolate": 23.0, "extrapolate2": None}))
+    assert speed_wins(speed, 0.0) == ([2.0, 4.0], [2.0, 4.0], [0.2])
+    text = speed_text(speed)
+    assert "| 4 | 4 | 0.9 | 0.91 | 0.95 | 3 | 23 | diverged at 1.0 s | proposed |" in text
+    assert ("the proposed observer beats every baseline at omega_b = 2 and 4 rad/s; some "
+            "method of the paper does at omega_b = 2 and 4 rad/s; a baseline has the lowest "
+            "ISE of all at omega_b = 0.2 rad/s.") in text
+
+
 def test_theta_in_the_claims_and_table1_follows_the_config():
     c = by_id(claims(fake(theta=0.5, ideal={"proposed": met(0.19, peak=0.03),
                                             "no_torque": met(0.2), "hgp": met(0.4)})))
@@ -210,14 +313,15 @@ def test_tally_names_the_setting_with_most_claims_reproduced():
     settings[0.0, "k_scaled"]["tau_rel"] = 0.05
     cs = {k: claims(s) for k, s in settings.items()}
     text = best_text(cs)
-    assert "most claims reproduced is **g = 0, SMDO k_scaled** (9 of 9)" in text
-    assert "| g = 9.81, SMDO printed | 8 of 9 | 0 of 9 |" in text
+    n = len(CLAIMS)
+    assert f"most claims reproduced is **g = 0, SMDO k_scaled** ({n} of {n})" in text
+    assert f"| g = 9.81, SMDO printed | {n - 1} of {n} | 0 of {n} |" in text
     # one number changes, and with it the setting named
     settings[0.0, "k_scaled"]["compare"] = {"proposed": met(0.5), "no_torque": met(0.6),
                                             "hgp": met(0.31)}
     settings[9.81, "printed"]["tau_rel"] = 0.01
     cs = {k: claims(s) for k, s in settings.items()}
-    assert "most claims reproduced is **g = 9.81, SMDO printed** (9 of 9)" in best_text(cs)
+    assert f"most claims reproduced is **g = 9.81, SMDO printed** ({n} of {n})" in best_text(cs)
     settings[9.81, "k_scaled"]["tau_rel"] = 0.01
     cs = {k: claims(s) for k, s in settings.items()}
     assert ("are **g = 9.81, SMDO printed** and **g = 9.81, SMDO k_scaled**"
@@ -238,7 +342,9 @@ def test_gravity_facts_follow_the_numbers():
     assert "diverges at t = 3.1 s with the k_scaled SMDO" in text
     assert ("lags: its settled rms(tau - tau_hat)/rms(tau) is 0.404 with the k_scaled SMDO, "
             "above Fig. 2's 0.1 (below it: 0.050 with the printed SMDO)") in text
-    assert "9 of 9 (0 partly) with the printed SMDO, 6 of 9 (0 partly) with the k_scaled" in text
+    n = len(CLAIMS)
+    assert (f"{n} of {n} (0 partly) with the printed SMDO, {n - 3} of {n} (0 partly) with the "
+            "k_scaled") in text
     fair = [{"gravity": 0.0, "delay": 1.0, "method": "proposed", "best_gain": 100.0,
              "best_ise": 0.04}, {"gravity": 0.0, "delay": 1.0, "method": "hgp",
                                  "best_gain": 0.4084, "best_ise": 0.06}]
