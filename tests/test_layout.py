@@ -85,10 +85,13 @@ def test_extend_in_a_circle_is_an_error(tmp_path):
 
 
 def test_the_paper_presets_differ_from_ideal_only_where_they_say():
+    from telerecon.local.registry import BASELINES, PAPER
+
     ideal = load_scenario("ideal").config
     compare = load_scenario("compare").config
     assert (compare.channel.delay, compare.local.Kp) == (1.0, 1.0)
-    assert apply_overrides(ideal, {"channel.delay": 1.0, "local.Kp": 1.0}) == compare
+    assert apply_overrides(ideal, {"channel.delay": 1.0, "local.Kp": 1.0,
+                                   "local.methods": [*PAPER, *BASELINES]}) == compare
     hard = load_scenario("hard").config
     assert (hard.nominal.m_a, hard.disturbance.amplitude, hard.smdo.lambda3) == (0.5, 0.02, 300)
 

@@ -20,6 +20,8 @@ from telerecon.config import ConfigError, load_scenario
 
 GRID = ["channel.delay=0.5,1", "sim.seed=0,1"]
 SETS = ["sim.T=4", "disturbance.amplitude=0.02"]
+#: rows per compare case: its methods, the paper's and the naive baselines
+N_METHODS = len(load_scenario("compare").config.local.methods)
 
 
 def proc(*args, timeout=600):
@@ -61,14 +63,15 @@ def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
                          str(tmp_path / "res.csv")))
     assert p.returncode == 0, p.stderr
     rows = _rows(out)
-    assert len(rows) == 12  # 4 cases x 3 methods, no duplicates
+    assert len(rows) == 4 * N_METHODS  # 4 cases x the methods, no duplicates
     for (d, seed, m), r in rows.items():
         met = single_runs[d, seed][m]
         for col in ("ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"):
             assert r[col] == met[col], (d, seed, m, col)
         assert r["tau_rel_rmse"] == single_runs[d, seed]["smdo"]["tau_rel_rmse"]
-        assert r["status"] == "ok" and r["error"] is None and r["elapsed_s"] > 0
-    assert (tmp_path / "res.csv").read_text().count("\n") == 13  # header + 12 rows
+        assert r["status"] == ("diverged" if met["diverged"] else "ok")
+        assert r["error"] is None and r["elapsed_s"] > 0
+    assert (tmp_path / "res.csv").read_text().count("\n") == len(rows) + 1  # and a header
 
 
 def test_seeds_and_ranges_expand():
@@ -92,7 +95,7 @@ def test_failed_case_is_a_row_and_the_rest_finish(cli, tmp_path):
             "--out", str(out), "--workers", "1")
     assert p.returncode == 0, p.stderr
     rows = sw.read_results(out).to_pylist()
-    assert len(rows) == 9
+    assert len(rows) == 3 * N_METHODS
     # a column that mixes numbers and words is text throughout
     by = {(r["channel.delay"], r["method"]): r for r in rows}
     assert all(by["0.5", m]["status"] == "ok" for m in ("proposed", "no_torque", "hgp"))
@@ -121,7 +124,7 @@ def test_kill_and_resume_completes_without_duplicates(cli, tmp_path):
     assert f"{6 - parts_before} task(s) run now, {parts_before} already there" in p.stderr
     rows = sw.read_results(out).to_pylist()
     keys = [(r["channel.delay"], r["seed"], r["method"]) for r in rows]
-    assert len(keys) == len(set(keys)) == 2 * 6 * 3
+    assert len(keys) == len(set(keys)) == 2 * 6 * N_METHODS
     assert not list(out.glob(".*partial*"))
     for f in out.glob("part-*.parquet"):
         pq.read_table(f)  # every part is a whole file
@@ -191,5 +194,5 @@ def test_ctrl_c_stops_cleanly_and_leaves_readable_results(tmp_path):
     assert "interrupted" in err and "run the same command again" in err
     assert "Traceback" not in err
     rows = sw.read_results(out).to_pylist()  # readable
-    assert 0 < len(rows) < 8 * 3
+    assert 0 < len(rows) < 8 * N_METHODS
     assert (tmp_path / "res.csv").read_text().count("\n") == len(rows) + 1
