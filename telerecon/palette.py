@@ -1,8 +1,9 @@
 """One colour per method, the same in every panel, the 3D view, the report and the plots.
 
 Built-in methods take fixed colours from the Okabe-Ito palette, which stays
-distinguishable under the common forms of colour blindness; the eight are all
-taken, so ``extrapolate2`` takes a violet chosen to stay as far from them.  A plug-in takes
+distinguishable under the common forms of colour blindness; its black is the
+true arm's, so ``hold`` and ``extrapolate2`` take a dark brown and a violet
+chosen to stay as far from all of them.  A plug-in takes
 a colour from Paul Tol's colour-blind-safe "muted" palette, chosen by a hash
 of its name, so it is the same in every run and on every machine; when two
 methods of one run would share a colour, :func:`method_colors` moves the later
@@ -22,11 +23,12 @@ BUILT_IN_COLORS: dict[str, RGB] = {
     "hgp": (0, 158, 115),  # bluish green
     "twin": (204, 121, 167),  # reddish purple
     "cascade": (86, 180, 233),  # sky blue
-    "hold": (0, 0, 0),  # black: the sample as it arrived
     "extrapolate": (240, 228, 66),  # yellow
-    # Okabe-Ito has no ninth colour: this violet is the one farthest (CIELAB, normal
-    # vision and simulated protan/deutan/tritan) from every colour above and the lines
-    "extrapolate2": (136, 0, 238),
+    # Okabe-Ito's eighth, black, is the true arm's (TRUE_COLOR, and the report's true
+    # lines), so hold and extrapolate2 take the colours farthest (CIELAB, in normal vision
+    # and simulated protan/deutan/tritan vision) from every other colour of the plots
+    "hold": (119, 34, 0),  # dark brown
+    "extrapolate2": (136, 0, 238),  # violet
 }
 #: plug-ins (Tol's "muted" scheme)
 PLUGIN_COLORS: tuple[RGB, ...] = (

@@ -196,14 +196,16 @@ def _lab(rgb, cvd):
     return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
 
 
-def test_extrapolate2_has_a_colour_of_its_own_under_colour_blindness():
+@pytest.mark.parametrize("method", ["hold", "extrapolate2"])
+def test_hold_and_extrapolate2_have_colours_of_their_own_under_colour_blindness(method):
     from telerecon import palette
 
-    mine = palette.method_color("extrapolate2")
-    others = [palette.method_color(m) for m in BUILT_IN if m != "extrapolate2"]
-    others += [palette.TRUE_COLOR, palette.REF_COLOR, palette.RECEIVED_COLOR]
-    # every pair of the existing Okabe-Ito colours is at least 7 apart (twin/reference);
-    # the new one keeps 30 from all of them in every vision
+    mine = palette.method_color(method)
+    others = [palette.method_color(m) for m in BUILT_IN if m != method]
+    # the true arm's near-black and the report's black true lines, the reference, the sample
+    others += [palette.TRUE_COLOR, (0, 0, 0), palette.REF_COLOR, palette.RECEIVED_COLOR]
+    # some Okabe-Ito pairs are only 7 apart (twin/reference); these keep 30 from all of
+    # them in every vision (hold's old black was 11 from the true arm's colour)
     worst = min(np.linalg.norm(_lab(mine, v) - _lab(o, v))
                 for o, v in itertools.product(others, CVD))
     assert worst > 30
