@@ -74,14 +74,15 @@ PARALLEL_MIN_STEPS = 20_000
 STREAM_CHUNK = 65_536
 
 
-def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False) -> int:
+def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
+               chunked: bool = False) -> int:
     """Bytes of trajectory that :func:`run_cases` would hold at its peak.
 
-    The chunks of a kept trajectory are concatenated at the end, so the peak
-    holds them twice (a one-chunk run's temporaries are of the same order:
-    ``tests/test_memory.py`` checks the estimate against a real run).  Per
-    step: a remote trajectory has t and 8 arrays of n joints; a case's local
-    side has ``valid``, ``age``, 3 received arrays and x1, x2 per method.
+    Per step: a remote trajectory has t and 8 arrays of n joints; a case's
+    local side has ``valid``, ``age``, 3 received arrays and x1, x2 per
+    method.  A chunked run concatenates its chunks at the end, so its peak
+    holds them twice (``tests/test_memory.py`` checks the estimate against a
+    real run).
     """
     remote: dict[str, Config] = {}
     local = 0
@@ -92,7 +93,7 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False) -> int
         if keep:
             local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods))
     rem = sum(cfg.steps * (8 + 64 * len(cfg.sim.q0)) for cfg in remote.values())
-    return 2 * (local + (rem if keep or cache else 0))
+    return (2 if chunked else 1) * (local + (rem if keep or cache else 0))
 
 
 def _available_bytes() -> int | None:
@@ -107,13 +108,13 @@ def _available_bytes() -> int | None:
     return None
 
 
-def _check_memory(cases: list[Case], keep: bool, cache: bool) -> None:
+def _check_memory(cases: list[Case], keep: bool, cache: bool, chunk: int | None) -> None:
     """Refuse up front a run whose kept trajectories would not fit in memory."""
-    need = kept_bytes(cases, keep, cache)
+    steps = max(c.config.steps for c in cases)
+    need = kept_bytes(cases, keep, cache, chunked=chunk is not None and chunk < steps)
     have = _available_bytes()
     if have is None or need <= 0.8 * have:
         return
-    steps = max(c.config.steps for c in cases)
     what = "its trajectories" if keep else "the remote trajectory for the cache"
     raise ConfigError(
         f"sim.T = {cases[0].config.sim.T:g} s is {steps:,} steps: keeping {what} would take "
@@ -202,7 +203,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     trajectories would not fit in this machine's memory is refused up front
     (:class:`ConfigError`, with the estimate).
     """
-    _check_memory(cases, keep, cache is not None)
+    _check_memory(cases, keep, cache is not None, chunk)
     if chunk is None and not keep:
         chunk = STREAM_CHUNK
     keys = [remote_key(c.config) for c in cases]

@@ -61,7 +61,8 @@ def test_a_run_that_cannot_fit_is_refused_up_front_with_an_estimate():
     with pytest.raises(ConfigError, match=r"1,000,000,000 steps.*GB.*available"):
         tr.run(sc)
     need = kept_bytes(scenario_cases(sc))
-    assert need > 1e11  # 1e9 steps of several hundred bytes each, held twice at the end
+    assert need > 1e11  # 1e9 steps of several hundred bytes each
+    assert kept_bytes(scenario_cases(sc), chunked=True) == 2 * need  # chunks + their concat
     assert kept_bytes(scenario_cases(sc), keep=False) == 0
     with pytest.raises(ConfigError, match="remote trajectory for the cache"):
         run_cases(scenario_cases(sc), keep=False, cache=RemoteCache())
@@ -91,11 +92,11 @@ def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
     short, long, kept_long = _peaks((140.0, "lean"), (400.0, "lean"), (400.0, "keep"))
     # 260 s more of `ideal`, kept: 260,000 steps of a remote and a local trajectory
     kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 260.0})))
-    assert kept > 140e6
+    assert kept > 70e6
     grown = (long["rss_kb"] - short["rss_kb"]) * 1024
-    assert grown < 0.05 * kept, (short, long, kept)
+    assert grown < 0.1 * kept, (short, long, kept)
     assert long["hgp"] > short["hgp"] > 0  # the long run did run longer
     assert kept_long["hgp"] == long["hgp"]
-    # and the estimate the refusal uses is the real cost of keeping (within a factor 2)
+    # and the estimate the refusal uses is the real cost of keeping (one chunk: within 2x)
     kept_grown = (kept_long["rss_kb"] - short["rss_kb"]) * 1024
     assert 0.5 * kept < kept_grown < 2 * kept, (kept, kept_grown)
