@@ -39,8 +39,12 @@ __all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "add_vie
            "register_observer", "registered_observers", "run", "scenario", "script_args",
            "sweep", "viewer_from_args"]
 
-#: steps per chunk when someone is watching (0.1 s of sim time at 1 ms)
+#: steps per chunk of a run paced to wall-clock time (0.1 s of sim time at 1 ms)
 LIVE_CHUNK = 100
+#: steps per chunk of a live run that is not paced (about 10 ms of compute each)
+LIVE_BATCH = 1000
+#: a live viewer gets what is new about this often (s of wall-clock time)
+LIVE_INTERVAL_S = 0.1
 
 
 def scenario(source: str | Config | Scenario, overrides: dict[str, Any] | None = None,
@@ -66,16 +70,35 @@ class Viewer:
 
     save: str | None = None  #: an .rrd file
     spawn: bool = False  #: a native viewer (falls back to ``fallback_save`` without a display)
-    serve: bool = False  #: the web viewer on localhost
-    connect: str | None = None  #: a running viewer's URL
+    #: the web viewer, served from this machine until the process ends (``telerecon run``:
+    #: until Ctrl-C); see :attr:`Run.sink`
+    serve: bool = False
+    connect: str | None = None  #: a running viewer's URL, ``rerun+http://HOST:PORT/proxy``
     web_port: int = 9090
     grpc_port: int = 9876
+    bind: str = "127.0.0.1"  #: the address ``serve`` listens on (``0.0.0.0``: every interface)
     realtime: bool = False  #: pace the run to wall-clock time
-    fallback_save: str | None = None  #: where ``spawn`` saves without a display
+    #: where ``spawn`` saves without a display (default: a new file under ``recordings/``)
+    fallback_save: str | None = None
 
     @property
     def any(self) -> bool:
         return bool(self.save or self.spawn or self.serve or self.connect)
+
+
+def fresh_recording(name: str, folder: str = "recordings") -> str:
+    """A recording name under ``folder`` that no file has yet: ``NAME-YYYYmmdd-HHMMSS.rrd``.
+
+    The recordings a run saves when nobody asked for a file never replace
+    another (``make demo``'s ``recordings/ideal.rrd``, an earlier run's).
+    """
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path(folder) / f"{name}-{stamp}.rrd"
+    k = 2
+    while path.exists():
+        path = Path(folder) / f"{name}-{stamp}-{k}.rrd"
+        k += 1
+    return str(path)
 
 
 class Pacer:
@@ -100,6 +123,19 @@ class Run:
     elapsed_s: float
     where: str | None = None  #: a line telling the user where the recording is
     url: str | None = None  #: the web viewer's URL, with ``serve``
+    #: the recording's :class:`telerecon.sinks.Sink`; with ``serve`` it serves until
+    #: ``sink.stop()`` or the end of the process
+    sink: Any = None
+
+    @property
+    def serving(self) -> bool:
+        """Whether the web viewer is still being served."""
+        return self.sink is not None and self.sink.serving
+
+    def stop(self) -> None:
+        """Stop serving the web viewer (with ``serve``); no-op otherwise."""
+        if self.sink is not None:
+            self.sink.stop()
 
 
 def run(source: str | Config | Scenario | dict[str, Config],
@@ -135,26 +171,21 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
                cases: list[Case] | None = None) -> Run:
     """:func:`run` with the details the command line reports (timing, sink, URL)."""
     from telerecon.engine import RemoteCache, run_cases, scenario_cases
-    from telerecon.sinks import Sink, check_port_free, has_display
+    from telerecon.sinks import Sink, has_display
 
     viewer = viewer or Viewer()
     cases = cases if cases is not None else scenario_cases(sc)
     save, spawn = viewer.save, viewer.spawn
     if spawn and not has_display():
-        save = viewer.fallback_save or f"recordings/{sc.name}.rrd"
+        save = viewer.fallback_save or fresh_recording(sc.name)
         spawn = False
         print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
-    if viewer.serve:
-        for port in (viewer.web_port, viewer.grpc_port):
-            try:
-                check_port_free(port)
-            except OSError as e:
-                raise ConfigError(f"--serve: port {port} is not free ({e.strerror}); "
-                                  "choose another with --web-port/--grpc-port") from None
     live = spawn or viewer.serve or viewer.connect is not None
-    if chunk is None and (viewer.realtime or live):
+    if chunk is None and viewer.realtime:
         chunk = LIVE_CHUNK
-    sink = None
+    elif chunk is None and live:
+        chunk = LIVE_BATCH
+    logger = None
     callbacks = [] if on_chunk is None else [on_chunk]
     info = Run([], 0.0)
     if save or spawn or viewer.serve or viewer.connect:
@@ -162,10 +193,19 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
 
         sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
                     connect=viewer.connect, web_port=viewer.web_port,
-                    grpc_port=viewer.grpc_port)
+                    grpc_port=viewer.grpc_port, bind=viewer.bind)
         rec = sink.open(blueprint(cases, ArmKinematics(cases[0].config).joint_names))
-        info.url = sink.url
-        callbacks.insert(0, RerunLogger(rec, cases).on_chunk)
+        info.sink, info.url = sink, sink.url
+        every = sorted({c.config.log.every for c in cases})
+        if save and every != [1]:
+            e = "/".join(map(str, every))
+            sink.detail = f"one step in {e} kept: log.every = {e}"
+        try:
+            logger = RerunLogger(rec, cases, interval_s=LIVE_INTERVAL_S if live else None)
+        except BaseException:
+            sink.close(False)
+            raise
+        callbacks.insert(0, logger.on_chunk)
     if on_open is not None:
         on_open(info)
     if viewer.realtime:
@@ -187,9 +227,11 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     ok = False
     try:
         results = run_cases(cases, chunk, each if callbacks else None, cache)
+        if logger is not None:
+            logger.flush()
         ok = True
     finally:
-        info.where = sink.close(ok) if sink is not None else None
+        info.where = info.sink.close(ok) if info.sink is not None else None
     info.results = results
     info.elapsed_s = time.perf_counter() - t0
     return info
@@ -299,12 +341,16 @@ def add_viewer_args(parser: argparse.ArgumentParser) -> None:
     sink.add_argument("--headless", action="store_true", help="no viewer and no recording")
     sink.add_argument("--spawn", action="store_true", help="open the Rerun viewer (falls back "
                       "to saving a file when there is no display)")
-    sink.add_argument("--serve", action="store_true", help="serve the web viewer on localhost")
+    sink.add_argument("--serve", action="store_true", help="serve the web viewer (on "
+                      "127.0.0.1 unless --bind says otherwise) until Ctrl-C")
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, "
                       "e.g. rerun+http://127.0.0.1:9876/proxy")
     parser.add_argument("--web-port", type=int, default=9090, help="web viewer port (--serve)")
     parser.add_argument("--grpc-port", type=int, default=9876,
                         help="port of the data stream the web viewer reads (--serve)")
+    parser.add_argument("--bind", default="127.0.0.1", metavar="ADDRESS",
+                        help="address --serve listens on (default 127.0.0.1, this machine "
+                        "only; 0.0.0.0 for every interface)")
     parser.add_argument("--realtime", action="store_true",
                         help="pace the run to wall-clock time (a 100 s scenario takes 100 s)")
 
@@ -337,20 +383,37 @@ def _one_line_errors(kind, exc, tb):
 def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
     """The :class:`Viewer` the flags ask for.
 
-    With none of them: the native viewer where there is a display, else a
-    file under ``recordings/``, said on stderr.
+    With none of them: the native viewer where there is a display, else a new
+    file under ``recordings/`` (:func:`fresh_recording`), said on stderr.
+    Flags that cannot work (a port out of range, a bind address that is not
+    one, a URL that is not a viewer's) are a :class:`ConfigError` here,
+    before anything runs.
     """
-    from telerecon.sinks import has_display
+    import ipaddress
+
+    from telerecon.sinks import check_connect_url, check_port, has_display
 
     if args.save is not None and not args.save.endswith(".rrd"):
-        raise ConfigError(f"--save expects a .rrd file name, got {args.save!r}")
-    default = f"recordings/{name}.rrd"
+        raise ConfigError(f"--save expects a .rrd file name, got {_cut(args.save)!r}")
+    check_port(args.web_port, "--web-port")
+    check_port(args.grpc_port, "--grpc-port")
+    try:
+        ipaddress.ip_address(args.bind)
+    except ValueError:
+        raise ConfigError(f"--bind expects an IP address such as 127.0.0.1, got "
+                          f"{_cut(args.bind)!r}") from None
+    if args.connect is not None:
+        check_connect_url(args.connect)
     v = Viewer(save=args.save, spawn=args.spawn, serve=args.serve, connect=args.connect,
-               web_port=args.web_port, grpc_port=args.grpc_port, realtime=args.realtime,
-               fallback_save=default)
+               web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind,
+               realtime=args.realtime)
     if not (v.any or args.headless):
         if has_display():
             v.spawn = True
         else:
-            v.save = default
+            v.save = fresh_recording(name)
     return v
+
+
+def _cut(s: str, n: int = 120) -> str:
+    return s if len(s) <= n else f"{s[:n]}... ({len(s)} characters)"

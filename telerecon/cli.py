@@ -160,7 +160,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if done.where:
         print(done.where, file=sys.stderr, flush=True)
     if args.serve:
-        _serve_forever()
+        return _serve_forever(done)
     return 0
 
 
@@ -227,13 +227,32 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _serve_forever() -> None:
-    """Keep the process (and with it the web viewer) alive until Ctrl-C."""
+def _serve_forever(done) -> int:
+    """Keep the web viewer and its data up until Ctrl-C (SIGINT) or SIGTERM; then stop it.
+
+    Status 0 when stopped by either signal (that is how serving ends), 1 if
+    the server went away by itself.
+    """
+    import signal
+
+    got: list[int] = []
+
+    def stop(signum, frame):
+        got.append(signum)
+
+    old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+        while not got and done.serving:
+            time.sleep(0.2)  # the handler runs within this; PEP 475 resumes the sleep
+    finally:
+        done.stop()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if not got:
+        print("telerecon: error: the web viewer's server stopped by itself", file=sys.stderr)
+        return 1
+    print("telerecon: stopped serving", file=sys.stderr)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

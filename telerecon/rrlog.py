@@ -1,11 +1,11 @@
 """Rerun logging of a run: time series and a 3D view, streamed chunk by chunk.
 
 Everything goes out with ``rr.send_columns`` (a few calls per entity and
-chunk), never per-step ``rr.log``.  The same :class:`RerunLogger` serves a live
-run (called after every small chunk, so the plots grow as the run goes) and a
-batch run (one call), and logs the same data either way: which samples are
-logged depends on their global index (``i % log.every == 0``), not on the
-chunking.
+send), never per-step ``rr.log``.  The same :class:`RerunLogger` serves a live
+run (called after every small chunk; it sends about ten times a second, so
+the plots grow as the run goes) and a batch run, and logs the same data
+either way: which samples are logged depends on their global index
+(``i % log.every == 0``), not on the chunking.
 
 Entity layout, one entity per quantity and joint (``<case>/`` prefixes every
 path when a scenario has several cases)::
@@ -26,6 +26,7 @@ MJCF arm draws correctly.
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import dataclass, field
 
 import mujoco
@@ -139,6 +140,8 @@ class _CaseLog:
     colors: dict[str, tuple[int, int, int]]
     diverged: set[str] = field(default_factory=set)
     received_first: bool = False  #: the first sample has arrived (and its event is logged)
+    buffer: list[dict[str, np.ndarray]] = field(default_factory=list)  #: kept rows not yet sent
+    buffered: int = 0  #: how many
 
 
 def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
@@ -150,17 +153,35 @@ def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
 class RerunLogger:
     """Logs chunks of a run to a recording stream as they come.
 
+    The kept samples (every ``log.every``-th, by global index) are buffered and
+    sent in a few large chunks: Rerun stores every ``send_columns`` call as a
+    chunk of its own, so sending every 0.1 s chunk of a live run made a
+    100 s run take 20 times as long and its file 5 times as large.  Only the
+    kept samples are buffered, at most ``max_rows`` of them per case, so
+    memory does not grow with the run's length.
+
     Parameters
     ----------
     rec : rerun.RecordingStream
         Where to log.
     cases : list of Case
         The scenario's cases, in run order.
+    interval_s : float or None
+        Live sinks: also send whatever is buffered once this much wall-clock
+        time has passed since the last send (s), so the plots grow as the run
+        goes.  None: send only when ``max_rows`` are buffered, and at
+        :meth:`flush`.
+    max_rows : int
+        Send a case's buffer once it holds this many kept samples.
     """
 
-    def __init__(self, rec: rr.RecordingStream, cases: list[Case]) -> None:
+    def __init__(self, rec: rr.RecordingStream, cases: list[Case],
+                 interval_s: float | None = None, max_rows: int = 20_000,
+                 clock=time.perf_counter) -> None:
         self.rec = rec
         self.cases = cases
+        self.interval_s, self.max_rows, self.clock = interval_s, max_rows, clock
+        self._last = clock()
         many = len(cases) > 1
         self.logs: list[_CaseLog] = []
         for c in cases:
@@ -228,45 +249,73 @@ class RerunLogger:
             positions=pts.reshape(-1, 3)).partition(np.full(n, nb)), recording=self.rec)
 
     def on_chunk(self, case: int, start: int, remote: RemoteChunk, local: LocalChunk) -> None:
-        """Log one chunk of case ``case`` whose first sample has global index ``start``."""
+        """Take one chunk of case ``case`` whose first sample has global index ``start``."""
         cl = self.logs[case]
-        cfg = cl.config
         n = len(remote.t)
-        idx = start + np.arange(n)
-        sel = idx % cfg.log.every == 0
-        self._events(cl, idx, remote, local)
-        if not sel.any():
+        self._events(cl, start, remote, local)
+        sel = (start + np.arange(n)) % cl.config.log.every == 0
+        if sel.any():
+            # copies of the kept rows only: the engine's chunk is not held
+            cl.buffer.append({
+                "t": remote.t[sel], "q": remote.q[sel], "qd": remote.qd[sel],
+                "q_ref": remote.q_ref[sel], "tau": remote.tau[sel],
+                "tau_hat": remote.tau_hat[sel], "eta_hat": remote.eta_hat[sel],
+                "valid": local.valid[sel], "q_d": local.q_d[sel], "qd_d": local.qd_d[sel],
+                "eta_d": local.eta_d[sel], "age": local.age[sel],
+                **{f"x1/{m}": x[sel] for m, x in local.x1.items()},
+                **{f"x2/{m}": x[sel] for m, x in local.x2.items()}})
+            cl.buffered += int(sel.sum())
+            if cl.buffered >= self.max_rows:
+                self._flush_case(cl)
+        if self.interval_s is not None and self.clock() - self._last >= self.interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send everything buffered (call once after the run)."""
+        for cl in self.logs:
+            self._flush_case(cl)
+        self._last = self.clock()
+
+    def _flush_case(self, cl: _CaseLog) -> None:
+        if not cl.buffer:
             return
+        parts, cl.buffer, cl.buffered = cl.buffer, [], 0
+        rows = parts[0] if len(parts) == 1 else {
+            k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        for lo in range(0, len(rows["t"]), self.max_rows):
+            self._send_rows(cl, {k: v[lo:lo + self.max_rows] for k, v in rows.items()})
+
+    def _send_rows(self, cl: _CaseLog, r: dict[str, np.ndarray]) -> None:
+        cfg = cl.config
         p, J = cl.prefix, cl.joints
-        t = remote.t[sel]
-        q = remote.q[sel]
+        t, q = r["t"], r["q"]
         self._send_joints(f"{p}remote/q", t, q, J)
-        self._send_joints(f"{p}remote/qd", t, remote.qd[sel], J)
-        self._send_joints(f"{p}remote/q_ref", t, remote.q_ref[sel], J)
-        self._send_joints(f"{p}remote/tau", t, remote.tau[sel], J)
-        self._send_joints(f"{p}smdo/tau_hat", t, remote.tau_hat[sel], J)
-        self._send_joints(f"{p}smdo/eta_hat", t, remote.eta_hat[sel], J)
+        self._send_joints(f"{p}remote/qd", t, r["qd"], J)
+        self._send_joints(f"{p}remote/q_ref", t, r["q_ref"], J)
+        self._send_joints(f"{p}remote/tau", t, r["tau"], J)
+        self._send_joints(f"{p}smdo/tau_hat", t, r["tau_hat"], J)
+        self._send_joints(f"{p}smdo/eta_hat", t, r["eta_hat"], J)
         M = cl.plant.mass_matrix_batch(q)
-        eta = np.linalg.solve(M, remote.tau[sel][..., None])[..., 0] / cfg.smdo.k
-        self._send_joints(f"{p}smdo/e2", t, eta - remote.eta_hat[sel], J)
+        eta = np.linalg.solve(M, r["tau"][..., None])[..., 0] / cfg.smdo.k
+        self._send_joints(f"{p}smdo/e2", t, eta - r["eta_hat"], J)
         # Before the first arrival nothing was received: leave those samples out
         # rather than draw zeros that were never sent.
-        got = local.valid[sel]
+        got = r["valid"]
         if got.any():
             tg = t[got]
-            self._send_joints(f"{p}channel/q_d", tg, local.q_d[sel][got], J)
-            self._send_joints(f"{p}channel/qd_d", tg, local.qd_d[sel][got], J)
-            self._send_joints(f"{p}channel/eta_d", tg, local.eta_d[sel][got], J)
-            self._send_arm(f"{p}world/received", tg, cl.kin.points(local.q_d[sel][got]))
-            self._send(f"{p}channel/age", tg, local.age[sel][got] * cfg.sim.dt)
+            self._send_joints(f"{p}channel/q_d", tg, r["q_d"][got], J)
+            self._send_joints(f"{p}channel/qd_d", tg, r["qd_d"][got], J)
+            self._send_joints(f"{p}channel/eta_d", tg, r["eta_d"][got], J)
+            self._send_arm(f"{p}world/received", tg, cl.kin.points(r["q_d"][got]))
+            self._send(f"{p}channel/age", tg, r["age"][got] * cfg.sim.dt)
         self._send_arm(f"{p}world/true", t, cl.kin.points(q))
-        self._send_arm(f"{p}world/ref", t, cl.kin.points(remote.q_ref[sel]))
-        for m, x1 in local.x1.items():
-            x1s, x2s = x1[sel], local.x2[m][sel]
+        self._send_arm(f"{p}world/ref", t, cl.kin.points(r["q_ref"]))
+        for m in (k[3:] for k in r if k.startswith("x1/")):
+            x1s, x2s = r[f"x1/{m}"], r[f"x2/{m}"]
             self._send_joints(f"{p}local/{m}/x1", t, x1s, J)
             self._send_joints(f"{p}local/{m}/x2", t, x2s, J)
             self._send_joints(f"{p}local/{m}/eps1", t, q - x1s, J)
-            self._send_joints(f"{p}local/{m}/eps2", t, remote.qd[sel] - x2s, J)
+            self._send_joints(f"{p}local/{m}/eps2", t, r["qd"] - x2s, J)
             self._send_arm(f"{p}world/{m}", t, cl.kin.points(x1s))
 
     def _event(self, cl: _CaseLog, t: float, text: str, level: str) -> None:
@@ -274,7 +323,7 @@ class RerunLogger:
         self.rec.log(f"{cl.prefix}events", rr.TextLog(text, level=level))
         self.rec.reset_time()
 
-    def _events(self, cl: _CaseLog, idx: np.ndarray, remote: RemoteChunk,
+    def _events(self, cl: _CaseLog, start: int, remote: RemoteChunk,
                 local: LocalChunk) -> None:
         cfg = cl.config
         # the first arrival as the channel delivered it: at d on a constant link, whenever

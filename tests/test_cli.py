@@ -62,11 +62,18 @@ def test_run_table_and_default_save_without_display(cli, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    demo = tmp_path / "recordings" / "ideal.rrd"  # as `make demo` leaves it
+    demo.parent.mkdir()
+    demo.write_bytes(b"make demo's recording")
     out = cli("run", "ideal", "--set", "sim.T=3")
     assert out.returncode == 0, out.stderr
     assert "proposed" in out.stdout and "ISE q" in out.stdout
-    assert (tmp_path / "recordings" / "ideal.rrd").is_file()
-    assert "recordings/ideal.rrd" in out.stderr and "rerun " in out.stderr
+    # a file of its own, named on stderr; the demo's recording is left alone
+    assert demo.read_bytes() == b"make demo's recording"
+    (new,) = set(demo.parent.glob("ideal-*.rrd"))
+    assert f"recordings/{new.name}" in out.stderr and "rerun " in out.stderr
+    assert cli("run", "ideal", "--set", "sim.T=3").returncode == 0
+    assert len(set(demo.parent.glob("ideal-*.rrd"))) == 2  # the next run does not replace it
 
 
 def test_toml_path_runs(cli, tmp_path):
