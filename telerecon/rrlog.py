@@ -167,20 +167,28 @@ class RerunLogger:
     cases : list of Case
         The scenario's cases, in run order.
     interval_s : float or None
-        Live sinks: also send whatever is buffered once this much wall-clock
-        time has passed since the last send (s), so the plots grow as the run
-        goes.  None: send only when ``max_rows`` are buffered, and at
-        :meth:`flush`.
+        Live sinks: send what is buffered at most this often (s of wall-clock
+        time), once it holds ``live_rows`` kept samples or ``max_wait_s`` has
+        passed, so the plots grow as the run goes.  Each send is one Rerun
+        chunk per series, about 500 bytes of framing, so a chunk of a few
+        samples is mostly framing: on a run paced to wall-clock time, sends
+        at 10 Hz (10 samples each at ``log.every = 10``) made the stream
+        2.9 times the size of the saved file.  None: send only when
+        ``max_rows`` are buffered, and at :meth:`flush`.
+    live_rows, max_wait_s : int, float
+        See ``interval_s``.
     max_rows : int
         Send a case's buffer once it holds this many kept samples.
     """
 
     def __init__(self, rec: rr.RecordingStream, cases: list[Case],
                  interval_s: float | None = None, max_rows: int = 20_000,
+                 live_rows: int = 50, max_wait_s: float = 1.0,
                  clock=time.perf_counter) -> None:
         self.rec = rec
         self.cases = cases
         self.interval_s, self.max_rows, self.clock = interval_s, max_rows, clock
+        self.live_rows, self.max_wait_s = live_rows, max_wait_s
         self._last = clock()
         many = len(cases) > 1
         self.logs: list[_CaseLog] = []
@@ -267,8 +275,11 @@ class RerunLogger:
             cl.buffered += int(sel.sum())
             if cl.buffered >= self.max_rows:
                 self._flush_case(cl)
-        if self.interval_s is not None and self.clock() - self._last >= self.interval_s:
-            self.flush()
+        if self.interval_s is not None:
+            waited = self.clock() - self._last
+            if waited >= self.max_wait_s or (waited >= self.interval_s and cl.buffered
+                                              >= self.live_rows):
+                self.flush()
 
     def flush(self) -> None:
         """Send everything buffered (call once after the run)."""

@@ -161,3 +161,40 @@ def test_streamed_and_one_shot_recordings_hold_the_same_data(tmp_path):
     for (t1, p1), (t2, p2) in zip(sa, sb, strict=True):
         assert t1 == t2
         np.testing.assert_array_equal(p1, p2)
+
+
+def _chunks(path, entity):
+    from rerun.chunk import RrdReader
+
+    return [c for c in RrdReader(path).stream().filter(content=entity, is_static=False)]
+
+
+def test_a_live_run_sends_few_large_chunks_with_the_same_data(tmp_path):
+    """Live: 0.1 s chunks in, sends on the (fake) wall clock out; the data of a batch run."""
+    from telerecon.engine import run_cases
+    from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
+    from telerecon.sinks import Sink
+
+    cases = scenario_cases(load_scenario("compare", {"sim.T": 4.0}))
+    now = [0.0]
+
+    def clock():  # every chunk takes 0.02 s of "wall-clock time"
+        now[0] += 0.02
+        return now[0]
+
+    sink = Sink("live", save=str(tmp_path / "live.rrd"))
+    rec = sink.open(blueprint(cases, ArmKinematics(cases[0].config).joint_names))
+    logger = RerunLogger(rec, cases, interval_s=0.1, clock=clock)
+    run_cases(cases, 100, logger.on_chunk)  # 40 chunks of 0.1 s
+    logger.flush()
+    sink.close(True)
+    one = tmp_path / "one.rrd"
+    _run(one, "compare", "--set", "sim.T=4")
+    # sends at most every 0.1 s once 50 samples (0.5 s of sim time) are in: 8, not 40
+    assert len(_chunks(tmp_path / "live.rrd", "/remote/q/a")) == 8
+    assert len(_chunks(one, "/remote/q/a")) == 1
+    sa, sb = rrread.read_all_scalars(one), rrread.read_all_scalars(tmp_path / "live.rrd")
+    assert sa.keys() == sb.keys() and len(sa) > 30
+    for e, (ta, va) in sa.items():
+        np.testing.assert_array_equal(ta, sb[e][0])
+        np.testing.assert_array_equal(va, sb[e][1])

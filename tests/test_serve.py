@@ -1,0 +1,235 @@
+"""``run --serve`` and ``run --connect`` with real processes, real sockets and a real Rerun client.
+
+The served data must outlive the run until Ctrl-C, on 127.0.0.1 only; the
+server must go away with telerecon (Ctrl-C, SIGTERM, even SIGKILL); a client
+that connects late must get every sample a ``--save`` of the same run holds.
+"""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import run_cli
+
+from telerecon import rrread
+from telerecon.sinks import rerun_binary
+
+pytestmark = [
+    pytest.mark.skipif(not sys.platform.startswith("linux"),
+                       reason="reads /proc for listening sockets and children"),
+    # what a client saves from a stream has no footer; read_all_scalars streams it
+    pytest.mark.filterwarnings("ignore:RRD file has no footer"),
+]
+
+RUN = ("run", "ideal", "--set", "sim.T=3")  # ideal has d = 2 s
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listening(port: int) -> set[str]:
+    """Addresses that listen on TCP ``port`` on this machine, from /proc/net/tcp{,6}."""
+    out = set()
+    for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
+        if not os.path.exists(table):
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.split(":")
+            if state != "0A" or int(p, 16) != port:  # 0A: LISTEN
+                continue
+            if v6:
+                out.add("::" if int(addr, 16) == 0 else addr)
+            else:
+                out.add(socket.inet_ntoa(bytes.fromhex(addr)[::-1]))
+    return out
+
+
+def connected_to(port: int) -> bool:
+    """Whether some socket on this machine has an established connection to ``port``."""
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if os.path.exists(table):
+            for line in Path(table).read_text().splitlines()[1:]:
+                f = line.split()
+                if f[3] == "01" and int(f[2].split(":")[1], 16) == port:  # 01: ESTABLISHED
+                    return True
+    return False
+
+
+def children(pid: int) -> list[int]:
+    kids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(d.name))
+    return kids
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def wait_until(cond, timeout: float, step: float = 0.1) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(step)
+    return cond()
+
+
+def start_serving(tmp_path, *extra):
+    """``telerecon run ... --serve`` as a real process, once it says it is serving."""
+    web, grpc = free_port(), free_port()
+    err = tmp_path / "stderr.txt"
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, "--serve", "--web-port",
+                             str(web), "--grpc-port", str(grpc), *extra],
+                            stdout=subprocess.DEVNULL, stderr=err.open("w"))
+    ok = wait_until(lambda: "serving the web viewer" in err.read_text() or proc.poll() is not None,
+                    120)
+    assert ok and proc.poll() is None, err.read_text()
+    return proc, web, grpc, err
+
+
+def download(grpc: int, out: Path) -> None:
+    """What the server holds, saved by the real Rerun client (``rerun URL --save``)."""
+    client = subprocess.Popen([rerun_binary(), f"rerun+http://127.0.0.1:{grpc}/proxy", "--save",
+                               str(out), "--port", "0", "--bind", "127.0.0.1"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sizes = []
+    try:
+        # the stream is complete once the file stops growing (the server has sent its buffer)
+        wait_until(lambda: sizes.append(out.stat().st_size if out.exists() else 0)
+                   or (len(sizes) > 8 and sizes[-1] > 0 and len(set(sizes[-8:])) == 1), 60, 0.25)
+    finally:
+        client.send_signal(signal.SIGINT)
+        client.wait(10)
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    path = tmp_path_factory.mktemp("saved") / "ideal.rrd"
+    out = run_cli(*RUN, "--save", str(path))
+    assert out.returncode == 0, out.stderr
+    return path
+
+
+def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved):
+    proc, web, grpc, err = start_serving(tmp_path)
+    try:
+        (server,) = children(proc.pid)
+        time.sleep(6)  # the old in-process server closed about 4 s after the run
+        # this machine only: nothing on 0.0.0.0 or ::
+        assert listening(grpc) == {"127.0.0.1"} and listening(web) == {"127.0.0.1"}
+        page = urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10)
+        assert page.status == 200 and b"<html" in page.read(4096).lower()
+        got = tmp_path / "served.rrd"
+        download(grpc, got)
+        served, want = rrread.read_all_scalars(got), rrread.read_all_scalars(saved)
+        assert served.keys() == want.keys() and len(want) == (10 + 4 * 3) * 2 + 1
+        for entity, (t, v) in want.items():
+            np.testing.assert_array_equal(served[entity][0], t)
+            np.testing.assert_array_equal(served[entity][1], v)
+        assert len(want["/remote/q/a"][0]) == 300  # 3 s, every 10th step
+        assert len(rrread.read_strips(got, "world/proposed")) == 300
+        assert any("first sample" in text for _, _, text in rrread.read_text_logs(got, "events"))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(15)
+    text = err.read_text()
+    assert code == 0, text
+    assert "Traceback" not in text and text.strip().splitlines()[-1] == "telerecon: stopped serving"
+    assert wait_until(lambda: not alive(server), 5)
+    assert not listening(grpc) and not listening(web)
+
+
+def test_sigterm_stops_serving_cleanly(tmp_path):
+    proc, web, grpc, err = start_serving(tmp_path)
+    (server,) = children(proc.pid)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(15) == 0
+    assert "Traceback" not in err.read_text()
+    assert wait_until(lambda: not alive(server), 5)
+    assert not listening(grpc) and not listening(web)
+
+
+def test_the_server_dies_with_a_sigkilled_telerecon(tmp_path):
+    proc, web, grpc, _ = start_serving(tmp_path)
+    (server,) = children(proc.pid)
+    proc.kill()
+    proc.wait(10)
+    assert wait_until(lambda: not alive(server), 5)  # PR_SET_PDEATHSIG
+    assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
+
+
+def test_bind_every_interface_on_request(tmp_path):
+    proc, web, grpc, err = start_serving(tmp_path, "--bind", "0.0.0.0")
+    try:
+        assert listening(grpc) == {"0.0.0.0"} and listening(web) == {"0.0.0.0"}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(15) == 0, err.read_text()
+
+
+def test_connect_streams_to_a_running_viewer(tmp_path, saved, cli):
+    port = free_port()
+    server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
+                               str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: "127.0.0.1" in listening(port), 15)
+        out = cli(*RUN, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+        assert out.returncode == 0, out.stderr
+        assert out.stderr.strip().splitlines()[-1] == "recording sent to the viewer"
+        got = tmp_path / "viewer.rrd"
+        download(port, got)
+        want = rrread.read_all_scalars(saved)
+        served = rrread.read_all_scalars(got)
+        assert served.keys() == want.keys()
+        for entity, (t, v) in want.items():
+            np.testing.assert_array_equal(served[entity][1], v)
+            np.testing.assert_array_equal(served[entity][0], t)
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
+def test_connect_to_a_viewer_that_went_away_is_an_error(tmp_path):
+    """The viewer answers at the start and is killed during a paced run: one line, status 2."""
+    port = free_port()
+    server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
+                               str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: "127.0.0.1" in listening(port), 15)
+        proc = subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, "--realtime",
+                                 "--connect", f"rerun+http://127.0.0.1:{port}/proxy"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert wait_until(lambda: connected_to(port), 60)
+        time.sleep(0.5)
+        server.kill()
+        server.wait(10)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if server.poll() is None:
+            server.kill()
+    assert proc.returncode == 2, err
+    ours = [ln for ln in err.splitlines() if ln.startswith("telerecon:")]
+    assert len(ours) == 1 and ours[0].startswith("telerecon: error: the viewer at ")
+    assert "Traceback" not in err and "recording sent" not in err and out == ""
