@@ -17,6 +17,7 @@ Rerun view (see :func:`register_observer` and docs/API.md).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -45,6 +46,8 @@ LIVE_CHUNK = 100
 LIVE_BATCH = 1000
 #: a live viewer gets what is new about this often (s of wall-clock time)
 LIVE_INTERVAL_S = 0.1
+#: a recording estimated larger than this is announced on stderr, with a log.every that fits
+RECORDING_WARN_BYTES = 2e9
 
 
 def scenario(source: str | Config | Scenario, overrides: dict[str, Any] | None = None,
@@ -206,6 +209,12 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
             sink.close(False)
             raise
         callbacks.insert(0, logger.on_chunk)
+        size = logger.estimated_bytes()
+        if size > RECORDING_WARN_BYTES:
+            every = max(c.config.log.every for c in cases)
+            print(f"telerecon: this recording will hold about {size / 1e9:.1f} GB (log.every = "
+                  f"{every}); --set log.every={math.ceil(every * size / 1e9)} keeps it near "
+                  "1 GB", file=sys.stderr)
     if on_open is not None:
         on_open(info)
     if viewer.realtime:

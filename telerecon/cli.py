@@ -141,8 +141,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if info.url:
             print(f"telerecon: web viewer at {info.url}", file=sys.stderr, flush=True)
 
-    done = run_logged(scenario, viewer=viewer, chunk=args.chunk, cache=args.cache,
-                      on_open=opened)
+    done = _stopped_by_sigterm(lambda: run_logged(scenario, viewer=viewer, chunk=args.chunk,
+                                                  cache=args.cache, on_open=opened))
     results = done.results
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,
@@ -225,6 +225,28 @@ def _cmd_report(args: argparse.Namespace) -> int:
     print(f"report written to {Path(args.out) / 'REPRODUCTION.md'} in "
           f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
+
+
+def _stopped_by_sigterm(fn):
+    """``fn()``, with SIGTERM (``kill``, ``timeout``) stopping it as Ctrl-C does.
+
+    The run then unwinds: a recording being written is removed, a served
+    viewer is stopped, rather than a hidden ``.partial`` file left behind.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return fn()
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        return fn()
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _serve_forever(done) -> int:

@@ -201,6 +201,23 @@ class RerunLogger:
         for cl in self.logs:
             self._log_styles(cl)
 
+    def estimated_bytes(self) -> int:
+        """About how large the recording will be (bytes), from what one kept step costs.
+
+        Fitted to files saved at ``log.every = 10`` (within 2 % for the
+        two-link arm with one and three methods, and the 7-DOF arm with
+        five): 24 bytes per scalar series and kept step, and 24 + 20 per point
+        for each arm drawn.  At ``log.every = 1`` files are about 10 % smaller
+        (closer samples compress better).
+        """
+        total = 0
+        for cl in self.logs:
+            cfg, n, m = cl.config, len(cl.joints), len(cl.config.local.methods)
+            rows = -(-cfg.steps // cfg.log.every)
+            points = cl.kin.model.nbody - 1 + (cl.kin.tip is not None)
+            total += rows * (24 * (10 * n + 4 * m * n + 1) + (3 + m) * (24 + 20 * points))
+        return total
+
     # ------------------------------------------------------------------ styles
 
     def _series_style(self, path: str, name: str, color) -> None:

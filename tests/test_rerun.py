@@ -198,3 +198,19 @@ def test_a_live_run_sends_few_large_chunks_with_the_same_data(tmp_path):
     for e, (ta, va) in sa.items():
         np.testing.assert_array_equal(ta, sb[e][0])
         np.testing.assert_array_equal(va, sb[e][1])
+
+
+def test_the_size_estimate_matches_saved_files(saved, saved_default):
+    import rerun as rr
+
+    from telerecon.rrlog import RerunLogger
+
+    # the fit is to the default log.every = 10; at full rate the file is ~10 % smaller
+    # (closer samples compress better), and the estimate errs on the large side
+    for (path, _), name, sets, rel in (
+            (saved, "compare", {"sim.T": 5.0, "log.every": 1}, 0.12),
+            (saved_default, "ideal", {"sim.T": 20.0, "sim.gravity": 0.0}, 0.05)):
+        cases = scenario_cases(load_scenario(name, sets))
+        est = RerunLogger(rr.RecordingStream("estimate"), cases).estimated_bytes()
+        assert est >= path.stat().st_size * (1 - 0.05)
+        assert est == pytest.approx(path.stat().st_size, rel=rel)

@@ -233,3 +233,16 @@ def test_connect_to_a_viewer_that_went_away_is_an_error(tmp_path):
     ours = [ln for ln in err.splitlines() if ln.startswith("telerecon:")]
     assert len(ours) == 1 and ours[0].startswith("telerecon: error: the viewer at ")
     assert "Traceback" not in err and "recording sent" not in err and out == ""
+
+
+def test_sigterm_during_a_saved_run_leaves_no_file(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon", "run", "ideal", "--set",
+                             "sim.T=400", "--save", "run.rrd"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # the recording is open (its temporary file is there) and the run is going
+    assert wait_until(lambda: any(tmp_path.glob(".run.partial.rrd")), 120)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "telerecon: interrupted" and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
