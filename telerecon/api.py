@@ -413,6 +413,10 @@ def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
                           f"{_cut(args.bind)!r}") from None
     if args.connect is not None:
         check_connect_url(args.connect)
+    if args.serve:
+        import atexit
+
+        atexit.register(_serve_at_exit)
     v = Viewer(save=args.save, spawn=args.spawn, serve=args.serve, connect=args.connect,
                web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind,
                realtime=args.realtime)
@@ -426,3 +430,25 @@ def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
 
 def _cut(s: str, n: int = 120) -> str:
     return s if len(s) <= n else f"{s[:n]}... ({len(s)} characters)"
+
+
+def _serve_at_exit() -> None:
+    """A script run with ``--serve``: at its end, keep serving until Ctrl-C or SIGTERM.
+
+    Without this the server would stop with the script, and a viewer opened
+    after a short run would find nothing.  (``telerecon run`` stops its own
+    server first, so this finds nothing to wait for.)
+    """
+    from telerecon.sinks import serving, wait_for_stop
+
+    up = serving()
+    if not up:
+        return
+    for s in up:
+        print(f"{Path(sys.argv[0]).name}: serving the web viewer at {s.url} (Ctrl-C to stop)",
+              file=sys.stderr, flush=True)
+    try:
+        wait_for_stop(lambda: bool(serving()))
+    finally:
+        for s in up:
+            s.stop()

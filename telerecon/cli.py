@@ -255,22 +255,13 @@ def _serve_forever(done) -> int:
     Status 0 when stopped by either signal (that is how serving ends), 1 if
     the server went away by itself.
     """
-    import signal
+    from telerecon.sinks import wait_for_stop
 
-    got: list[int] = []
-
-    def stop(signum, frame):
-        got.append(signum)
-
-    old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not got and done.serving:
-            time.sleep(0.2)  # the handler runs within this; PEP 475 resumes the sleep
+        got = wait_for_stop(lambda: done.serving)
     finally:
         done.stop()
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-    if not got:
+    if got is None:
         print("telerecon: error: the web viewer's server stopped by itself", file=sys.stderr)
         return 1
     print("telerecon: stopped serving", file=sys.stderr)

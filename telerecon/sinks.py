@@ -253,6 +253,38 @@ def _stop_all() -> None:
         s.stop()
 
 
+def serving() -> list[Sink]:
+    """The sinks of this process whose web viewer is up."""
+    return [s for s in _SERVING if s.serving]
+
+
+def wait_for_stop(is_up) -> int | None:
+    """Block until SIGINT or SIGTERM (return its number) or until ``is_up()`` is false (None).
+
+    The handlers are this function's only while it waits, so the signal ends
+    the wait, not the process, and the caller stops the server in order.
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # pragma: no cover
+        while is_up():
+            time.sleep(0.2)
+        return None
+    got: list[int] = []
+
+    def stop(signum, frame):
+        got.append(signum)
+
+    old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not got and is_up():
+            time.sleep(0.2)  # the handler runs within this; PEP 475 resumes the sleep
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return got[0] if got else None
+
+
 class Sink:
     """One recording and where it goes; exactly one of the options is used."""
 

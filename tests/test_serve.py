@@ -246,3 +246,22 @@ def test_sigterm_during_a_saved_run_leaves_no_file(tmp_path):
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "telerecon: interrupted" and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_scenario_script_keeps_serving_after_its_run(tmp_path):
+    web, grpc = free_port(), free_port()
+    err = tmp_path / "stderr.txt"
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon.scenarios.paper_fig9", "--set",
+                             "sim.T=3", "--serve", "--web-port", str(web), "--grpc-port",
+                             str(grpc)], stdout=subprocess.PIPE, stderr=err.open("w"), text=True)
+    try:
+        assert wait_until(lambda: "(Ctrl-C to stop)" in err.read_text() or
+                          proc.poll() is not None, 120), err.read_text()
+        assert proc.poll() is None, err.read_text()  # the script is done, the server is not
+        assert listening(grpc) == {"127.0.0.1"}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+    assert proc.returncode == 0 and "Traceback" not in err.read_text()
+    assert "proposed" in out  # the script printed its table before serving
+    assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
