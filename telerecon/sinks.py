@@ -77,6 +77,13 @@ def check_save_path(save: str) -> None:
     """
     if not save.endswith(".rrd"):
         raise ConfigError(f"--save expects a .rrd file name, got {_cut(save)!r}")
+    try:
+        _check_save_path(save)
+    except OSError as e:  # a stat that the file system refuses (a folder we may not read)
+        raise ConfigError(f"--save: cannot write {_cut(save)!r}: {e.strerror}") from None
+
+
+def _check_save_path(save: str) -> None:
     path = Path(save)
     tmp_name = AtomicFile(path).tmp.name
     limit = _name_max(path.parent)
@@ -89,6 +96,8 @@ def check_save_path(save: str) -> None:
                           f"({len(os.fsencode(path.name))} bytes, {len(os.fsencode(tmp_name))} "
                           f"with the temporary name it is written under; this file system "
                           f"allows {limit})")
+    if path.is_dir():
+        raise ConfigError(f"--save: {_cut(save)!r} is a directory")
     created = _make_parents(path, save)
     try:
         fd = os.open(path.with_name(tmp_name), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)

@@ -96,11 +96,13 @@ def test_serve_on_a_port_taken_on_loopback(cli):
     (f"{'b' * 250}.rrd", ["file name", "temporary name"]),  # fits, but its .partial name does not
     (f"new/{LONG}/x.rrd", ["folder name", "too long"]),
     ("afile/x.rrd", ["'afile' is not a directory"]),
+    ("adir.rrd", ["'adir.rrd' is a directory"]),
     ("x.txt", ["--save expects a .rrd file name"]),
 ])
 def test_save_where_no_file_can_be(cli, tmp_path, monkeypatch, target, words):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "afile").write_text("a file, not a folder")
+    (tmp_path / "adir.rrd").mkdir()
     before = tree(tmp_path)
     one_line_error(cli(*RUN, "--save", target), *words)
     assert tree(tmp_path) == before  # no file, no folder, no temporary file
