@@ -6,7 +6,7 @@ without logging timed here too:
 
 * ``--save``: the ratio (goal <= 1.3) and the file's size (goal <= 50 MB);
 * ``--serve``: the same run streamed to the served web viewer (Rerun's server
-  as a child process), server start included; then a real client (``rerun URL
+  as a child process), with and without the server's start; then a real client (``rerun URL
   --save``) downloads what the server holds, which must be within 1.5x of the
   ``--save`` file;
 * ``--connect``: streamed to a running Rerun server (``rerun --serve-grpc``);
@@ -88,7 +88,8 @@ def main() -> None:
             tmp = Path(tmp)
             path = tmp / "ideal.rrd"
             run_cases(cases)  # warm-up: numba cache load, MuJoCo model compile
-            times: dict[str, list[float]] = {k: [] for k in ("plain", "save", "serve", "connect")}
+            times: dict[str, list[float]] = {k: [] for k in ("plain", "save", "serve", "connect",
+                                                             "serve_run")}
             served = 0
             for _ in range(args.repeat):
                 times["plain"].append(timed(lambda: run_cases(cases)))
@@ -100,6 +101,7 @@ def main() -> None:
                 v = api.Viewer(serve=True, web_port=free_port(), grpc_port=free_port())
                 times["serve"].append(timed(
                     lambda: box.append(api.run_logged(scenario, viewer=v))))  # noqa: B023
+                times["serve_run"].append(box[0].elapsed_s)
                 if not served:
                     served = download(f"rerun+http://127.0.0.1:{v.grpc_port}/proxy",
                                       tmp / "served.rrd")
@@ -124,7 +126,8 @@ def main() -> None:
     best = {k: min(v) for k, v in times.items()}
     print(f"{'ideal, 100 s, 3 methods':<34} {'seconds':>8} {'ratio':>6}")
     for key, label in (("plain", "no logging"), ("save", "--save (rrd)"),
-                       ("serve", "--serve (server start incl.)"), ("connect", "--connect")):
+                       ("serve", "--serve (server start incl.)"),
+                       ("serve_run", "--serve (the run alone)"), ("connect", "--connect")):
         r = best[key] / best["plain"]
         goal = "" if key == "plain" else f"  (goal <= 1.3) {'OK' if r <= 1.3 else 'MISS'}"
         print(f"  {label:<32} {best[key]:8.3f} {r:6.3f}{goal}")

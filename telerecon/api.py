@@ -42,8 +42,9 @@ __all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "add_vie
 
 #: steps per chunk of a run paced to wall-clock time (0.1 s of sim time at 1 ms)
 LIVE_CHUNK = 100
-#: steps per chunk of a live run that is not paced (about 10 ms of compute each)
-LIVE_BATCH = 1000
+#: steps per chunk of a live run that is not paced (about 30 ms of compute each for
+#: `ideal`; smaller chunks cost more: 1000 steps made a 100 s run 10 % slower)
+LIVE_BATCH = 5000
 #: a live viewer gets what is new about this often (s of wall-clock time)
 LIVE_INTERVAL_S = 0.1
 #: a recording estimated larger than this is announced on stderr, with a log.every that fits
