@@ -321,6 +321,13 @@ class Sink:
                 raise ConfigError(f"--connect: no viewer answers at {_cut(self.connect)} "
                                   f"({why}); start one with: {viewer_command()} --port {port}")
         if self.serve:
+            import ipaddress
+
+            try:
+                ipaddress.ip_address(self.bind)
+            except ValueError:
+                raise ConfigError(f"--bind expects an IP address such as 127.0.0.1, got "
+                                  f"{_cut(self.bind)!r}") from None
             check_port(self.web_port, "--web-port")
             check_port(self.grpc_port, "--grpc-port")
             if self.web_port == self.grpc_port:

@@ -265,3 +265,19 @@ def test_a_scenario_script_keeps_serving_after_its_run(tmp_path):
     assert proc.returncode == 0 and "Traceback" not in err.read_text()
     assert "proposed" in out  # the script printed its table before serving
     assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
+
+
+def test_the_api_serves_until_stop():
+    from telerecon import api
+
+    web, grpc = free_port(), free_port()
+    run = api.run_logged(api.scenario("ideal", {"sim.T": 3.0}),
+                         viewer=api.Viewer(serve=True, web_port=web, grpc_port=grpc))
+    try:
+        assert run.serving and run.url.startswith(f"http://127.0.0.1:{web}/?url=")
+        assert listening(grpc) == {"127.0.0.1"} and listening(web) == {"127.0.0.1"}
+        assert "serving the web viewer" in run.where
+    finally:
+        run.stop()
+    assert not run.serving
+    assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
