@@ -194,8 +194,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     # the command line prints metrics only: keep no trajectories, so memory does not grow
     # with sim.T (the recording, if any, is logged chunk by chunk as the run goes)
-    done = run_logged(scenario, viewer=viewer, chunk=args.chunk, cache=args.cache,
-                      on_open=opened, keep=False)
+    done = _stopped_by_sigterm(lambda: run_logged(scenario, viewer=viewer, chunk=args.chunk,
+                                                  cache=args.cache, on_open=opened,
+                                                  keep=False))
     results = done.results
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,
@@ -213,7 +214,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if done.where:
         print(done.where, file=sys.stderr, flush=True)
     if args.serve:
-        _serve_forever()
+        return _serve_forever(done)
     return 0
 
 
@@ -301,13 +302,45 @@ def _error(message: str) -> int:
     return 2
 
 
-def _serve_forever() -> None:
-    """Keep the process (and with it the web viewer) alive until Ctrl-C."""
+def _stopped_by_sigterm(fn):
+    """``fn()``, with SIGTERM (``kill``, ``timeout``) stopping it as Ctrl-C does.
+
+    The run then unwinds: a recording being written is removed, a served
+    viewer is stopped, rather than a hidden ``.partial`` file left behind.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return fn()
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
     try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+        return fn()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _serve_forever(done) -> int:
+    """Keep the web viewer and its data up until Ctrl-C (SIGINT) or SIGTERM; then stop it.
+
+    Status 0 when stopped by either signal (that is how serving ends), 1 if
+    the server went away by itself.
+    """
+    from telerecon.sinks import wait_for_stop
+
+    try:
+        got = wait_for_stop(lambda: done.serving)
+    finally:
+        done.stop()
+    if got is None:
+        print("telerecon: error: the web viewer's server stopped by itself", file=sys.stderr)
+        return 1
+    print("telerecon: stopped serving", file=sys.stderr)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
