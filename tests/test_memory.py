@@ -87,16 +87,19 @@ def _peaks(*runs: tuple[float, str]) -> list[dict]:
 
 
 def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
-    # both runs span several chunks (STREAM_CHUNK steps, 65.5 s), so both peaks hold the same
-    # chunks in flight
-    short, long, kept_long = _peaks((140.0, "lean"), (400.0, "lean"), (400.0, "keep"))
+    # every run spans several chunks (STREAM_CHUNK steps, 65.5 s), so the lean peaks hold the
+    # same chunks in flight
+    short, long, kept_short, kept_long = _peaks((140.0, "lean"), (400.0, "lean"),
+                                                (140.0, "keep"), (400.0, "keep"))
+    runs = (short, long, kept_short, kept_long)
     # 260 s more of `ideal`, kept: 260,000 steps of a remote and a local trajectory
     kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 260.0})))
     assert kept > 70e6
     grown = (long["rss_kb"] - short["rss_kb"]) * 1024
-    assert grown < 0.1 * kept, (short, long, kept)
+    assert grown < 0.1 * kept, (runs, kept)
     assert long["hgp"] > short["hgp"] > 0  # the long run did run longer
     assert kept_long["hgp"] == long["hgp"]
-    # and the estimate the refusal uses is the real cost of keeping (one chunk: within 2x)
-    kept_grown = (kept_long["rss_kb"] - short["rss_kb"]) * 1024
-    assert 0.5 * kept < kept_grown < 2 * kept, (kept, kept_grown)
+    # the estimate the refusal uses is what keeping really costs (a batch run also holds the
+    # received samples and the observers' inputs, so somewhat more)
+    kept_grown = (kept_long["rss_kb"] - kept_short["rss_kb"]) * 1024
+    assert 0.7 * kept < kept_grown < 2 * kept, (runs, kept)

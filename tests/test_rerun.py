@@ -205,12 +205,11 @@ def test_the_size_estimate_matches_saved_files(saved, saved_default):
 
     from telerecon.rrlog import RerunLogger
 
-    # the fit is to the default log.every = 10; at full rate the file is ~10 % smaller
-    # (closer samples compress better), and the estimate errs on the large side
-    for (path, _), name, sets, rel in (
-            (saved, "compare", {"sim.T": 5.0, "log.every": 1}, 0.12),
-            (saved_default, "ideal", {"sim.T": 20.0, "sim.gravity": 0.0}, 0.05)):
+    # the fit is to the default log.every = 10 (within 5 %); at full rate the file is about
+    # 10 % smaller than the estimate (closer samples compress better)
+    for (path, _), name, sets, lo, hi in (
+            (saved, "compare", {"sim.T": 5.0, "log.every": 1}, 0.85, 0.95),
+            (saved_default, "ideal", {"sim.T": 20.0, "sim.gravity": 0.0}, 0.95, 1.05)):
         cases = scenario_cases(load_scenario(name, sets))
         est = RerunLogger(rr.RecordingStream("estimate"), cases).estimated_bytes()
-        assert est >= path.stat().st_size * (1 - 0.05)
-        assert est == pytest.approx(path.stat().st_size, rel=rel)
+        assert lo < path.stat().st_size / est < hi, (name, path.stat().st_size, est)
