@@ -20,13 +20,14 @@ import subprocess
 import sys
 import time
 
-_CHILD = """
-import json, resource, sys, time
+_CHILD = r"""
+import json, re, sys, time
 from telerecon.cli import main
 t0 = time.perf_counter()
 code = main(["run", "ideal", "--headless", "--json", "--set", f"sim.T={sys.argv[1]}"])
-print(json.dumps({"code": code, "wall_s": time.perf_counter() - t0,
-                  "rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}),
+# VmHWM: this program's own peak (ru_maxrss would count the parent's pages before exec)
+hwm = int(re.search(r"VmHWM:\s+(\d+) kB", open("/proc/self/status").read()).group(1))
+print(json.dumps({"code": code, "wall_s": time.perf_counter() - t0, "rss_kb": hwm}),
       file=sys.stderr)
 """
 

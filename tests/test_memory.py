@@ -68,12 +68,13 @@ def test_a_run_that_cannot_fit_is_refused_up_front_with_an_estimate():
         run_cases(scenario_cases(sc), keep=False, cache=RemoteCache())
 
 
-_PEAK = """
-import json, resource, sys
+_PEAK = r"""
+import json, re, sys
 import telerecon as tr
 res = tr.run("ideal", {"sim.T": float(sys.argv[1])}, keep=sys.argv[2] == "keep")[0]
-print(json.dumps({"rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-                  "hgp": res.metrics["hgp"]["ise_q"]}))
+# VmHWM is this program's own peak: ru_maxrss would also count the forked test process's
+hwm = re.search(r"VmHWM:\s+(\d+) kB", open("/proc/self/status").read()).group(1)
+print(json.dumps({"rss_kb": int(hwm), "hgp": res.metrics["hgp"]["ise_q"]}))
 """
 
 
