@@ -34,6 +34,7 @@ import numpy as np
 from telerecon.config import Config, apply_overrides, load_scenario
 from telerecon.engine import Case, _step_observers, run_cases, simulate_remote
 from telerecon.local import Observer
+from telerecon.local.registry import PAPER
 from telerecon.remote import PaperReference, Plant, sent_reference
 from telerecon.robot import compile_model, load_spec
 from telerecon.robot.nominal import build_nominal
@@ -161,7 +162,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="B4 at fewer points, no B5 at 100 s")
     args = ap.parse_args()
     R = args.repeat
-    ideal = load_scenario("ideal").config
+    # the paper's three observers: the figures below are defined on them
+    ideal = load_scenario("ideal", {"local.methods": list(PAPER)}).config
 
     pipeline(apply_overrides(ideal, {"sim.T": 5.0}))  # warm-up: numba cache, MuJoCo compile
     rows = []

@@ -30,6 +30,7 @@ from pathlib import Path
 from telerecon import api
 from telerecon.config import load_scenario
 from telerecon.engine import run_cases, scenario_cases
+from telerecon.local.registry import PAPER
 from telerecon.sinks import rerun_binary
 
 
@@ -77,7 +78,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-realtime", action="store_true", help="skip the two 10 s paced runs")
     args = ap.parse_args()
-    scenario = load_scenario("ideal")
+    # the paper's three methods, as the figure has always been defined
+    scenario = load_scenario("ideal", {"local.methods": list(PAPER)})
     cases = scenario_cases(scenario)
     server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
                                str(cport := free_port()), "--server-memory-limit", "4GiB"],
@@ -109,7 +111,7 @@ def main() -> None:
             saved = path.stat().st_size
             rt = {}
             if not args.no_realtime:
-                short = load_scenario("ideal", {"sim.T": 10.0})
+                short = load_scenario("ideal", {"sim.T": 10.0, "local.methods": list(PAPER)})
                 api.run(short, viewer=api.Viewer(save=str(tmp / "short.rrd")))
                 rt["save"] = (tmp / "short.rrd").stat().st_size
                 api.run(short, viewer=api.Viewer(save=str(tmp / "rt.rrd"), realtime=True))
