@@ -101,7 +101,8 @@ def format_table(name: str, description: str, cases: list) -> str:
         for m, met in res.metrics.items():
             if m in ("smdo", "link"):
                 continue
-            status = (f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
+            status = (f"failed: {met['failed']}" if met.get("failed")
+                      else f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
                       else "ok")
             lines.append(f"  {m:<10} {_fmt(met['ise_q']):>12} {_fmt(met['ise_qd']):>12} "
                          f"{_fmt(met['peak_q_err']):>14}  {status}")

@@ -17,6 +17,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from telerecon.cache import RemoteCache, RemoteReplay, remote_key
 from telerecon.config import Config, ConfigError, Scenario
 from telerecon.local.observers import Observer, ObserverChunk
@@ -24,9 +26,9 @@ from telerecon.local.pipeline import LocalChunk, LocalPipeline
 from telerecon.metrics import method_metrics, smdo_metrics
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 
-__all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "RemoteCache", "RemoteChunk",
-           "chunk_sizes", "observe", "run_cases", "run_scenario", "scenario_cases", "score",
-           "simulate_remote"]
+__all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "ObserverFault", "RemoteCache",
+           "RemoteChunk", "chunk_sizes", "observe", "run_cases", "run_scenario", "scenario_cases",
+           "score", "simulate_remote"]
 
 
 def _built(stage, cfg: Config):
@@ -61,28 +63,89 @@ class CaseResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     #: where the remote trajectory came from: "simulated", "memory" or "disk"
     remote_source: str = "simulated"
+    #: method -> why its observer failed (it raised, or returned the wrong shape); its
+    #: x1/x2 are NaN from that chunk on and its metrics say ``"failed"``
+    failed: dict[str, str] = field(default_factory=dict)
 
 
 #: observers are stepped on a thread pool when a chunk has at least this many samples
 PARALLEL_MIN_STEPS = 20_000
 
 
+class ObserverFault(Exception):
+    """One method's observer raised or returned the wrong shape: only its own rows fail."""
+
+
+def _checked_step(name: str, obs: Any, rx: dict, n: int, n_joints: int) -> ObserverChunk:
+    """``obs.step(rx)``, with a fault or an output not (n, n_joints) as an :class:`ObserverFault`.
+
+    A plug-in's bug must not end the other methods of its case, nor broadcast
+    a (n,) or (n, 1) estimate into a plausible but wrong ISE.
+    """
+    from telerecon.local.registry import factory
+
+    who = f"plug-in {name!r}" if factory(name) is not None else f"method {name!r}"
+    try:
+        out = obs.step(rx)
+    except Exception as e:  # noqa: BLE001 - any bug of the method is its own failure
+        raise ObserverFault(f"{who} raised {type(e).__name__}: {e}") from e
+    want = (n, n_joints)
+    try:
+        x1 = np.asarray(out.x1, dtype=float)  # no copy for a float array
+        x2 = np.asarray(out.x2, dtype=float)
+    except (AttributeError, TypeError, ValueError) as e:
+        raise ObserverFault(f"{who} returned {type(out).__name__}, not an ObserverChunk of "
+                            f"float arrays x1, x2 ({e})") from None
+    if x1.shape != want or x2.shape != want:
+        raise ObserverFault(f"{who} returned x1 of shape {x1.shape} and x2 of shape "
+                            f"{x2.shape}; expected {want} (samples, joints) each")
+    return out if (x1 is out.x1 and x2 is out.x2) else ObserverChunk(x1=x1, x2=x2)
+
+
 def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
-                    n: int, threads: bool = True) -> dict[tuple[int, str], ObserverChunk]:
+                    n: int, threads: bool = True,
+                    failed: dict[int, dict[str, str]] | None = None
+                    ) -> dict[tuple[int, str], ObserverChunk]:
     """Step every (case, method) observer over its received chunk.
 
     The compiled observer loop releases the GIL, so large chunks run on all
     cores.  Each observer owns its state, so the numbers do not depend on the
     scheduling; small (live) chunks stay on this thread, where a pool would
-    cost more than it saves.
+    cost more than it saves.  An observer that fails is recorded in
+    ``failed[case][method]`` and gives NaN from then on; the others go on.
     """
+    failed = {} if failed is None else failed
+
+    def one(i: int, m: str, o: Any) -> tuple[ObserverChunk, str | None]:
+        nj = rxs[i]["q"].shape[1]
+        if m not in failed.get(i, {}):
+            try:
+                return _checked_step(m, o, rxs[i], n, nj), None
+            except ObserverFault as e:
+                err = str(e)
+        else:
+            err = None
+        nan = np.full((n, nj), np.nan)
+        return ObserverChunk(x1=nan, x2=nan.copy()), err
+
     workers = min(len(jobs), os.cpu_count() or 1)
     if (not threads or n < PARALLEL_MIN_STEPS or workers < 2
             or not all(getattr(o, "compiled", False) for _, _, o in jobs)):
-        return {(i, m): o.step(rxs[i]) for i, m, o in jobs}
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {(i, m): pool.submit(o.step, rxs[i]) for i, m, o in jobs}
-        return {key: f.result() for key, f in futures.items()}
+        done = {(i, m): one(i, m, o) for i, m, o in jobs}
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            futures = {(i, m): pool.submit(one, i, m, o) for i, m, o in jobs}
+            done = {key: f.result() for key, f in futures.items()}
+    for (i, m), (_, err) in done.items():
+        if err is not None:
+            failed.setdefault(i, {})[m] = err
+    return {key: chunk for key, (chunk, _) in done.items()}
+
+
+def _failed_metrics(error: str) -> dict[str, Any]:
+    """The metrics of a method whose observer failed: no numbers, and why."""
+    return {"ise_q": None, "ise_qd": None, "peak_q_err": None, "diverged": False,
+            "diverged_at": None, "failed": error}
 
 
 def simulate_remote(cfg: Config, chunk: int | None = None) -> RemoteChunk:
@@ -150,6 +213,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
     steps = {k: remotes[k].cfg.steps for k in remotes}
+    failed: dict[int, dict[str, str]] = {}  # case -> method -> why its observer failed
     start = 0
     for n in chunk_sizes(max(steps.values()), chunk):
         fresh = {}
@@ -162,7 +226,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
                   if k in fresh]
         rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
         jobs = [(i, m, obs) for i, _, loc in active for m, obs in loc.observers.items()]
-        outs = _step_observers(jobs, rxs, n, threads)
+        outs = _step_observers(jobs, rxs, n, threads, failed)
         for i, k, loc in active:
             part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
             local_parts[i].append(part)
@@ -177,9 +241,11 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     for c, k, parts in zip(cases, keys, local_parts, strict=True):
         local = LocalChunk.concat(parts)
         metrics = score(c.config, remote_all[k], local)
+        bad = failed.get(len(results), {})
+        metrics.update({m: _failed_metrics(err) for m, err in bad.items()})
         metrics["link"] = locals_[len(results)].link_stats()
         results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
-                                  metrics, sources[k]))
+                                  metrics, sources[k], dict(bad)))
     return results
 
 
