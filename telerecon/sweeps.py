@@ -8,8 +8,16 @@ simulated once per task however many delays, gains or methods observe it.
 Results are a directory of Parquet parts, one per finished task, each written
 under a temporary name and renamed when complete.  A sweep started again with
 the same arguments skips the tasks whose part exists, so a killed sweep
-resumes with no duplicate rows.  ``sweep.json`` in the directory records the
-arguments; a different sweep into the same directory is refused.
+resumes with no duplicate rows.  ``_sweep.json`` in the directory records the
+arguments; a different sweep into the same directory is refused.  Its name
+starts with ``_``, and the temporary parts' with ``.``, so every Parquet
+dataset reader skips them, as it skips ``_common_metadata``: the directory
+opens with ``pandas.read_parquet(dir)``, ``pyarrow.parquet.read_table(dir)``,
+``pyarrow.dataset.dataset(dir)``, ``polars.read_parquet(dir + "/*.parquet")``
+and duckdb's ``read_parquet('dir/*.parquet')``.  (A directory written before
+the rename holds ``sweep.json``; resuming into it renames that file.)  Every
+part has the one schema of :func:`result_schema`, so a column that is all
+null in one part (no divergence, a failed case) keeps its real type.
 
 Each row is one (case, method): the swept keys by their dotted names,
 ``seed``, ``method``, the metrics of ``run --json`` (``ise_q``, ``ise_qd``,
@@ -21,12 +29,16 @@ time shared over its cases), ``status`` (``ok``, ``diverged``, ``failed``) and
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import hashlib
 import itertools
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -45,7 +57,13 @@ from telerecon.files import atomic_path, atomic_write_text
 
 METRIC_COLUMNS = ["ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"]
 SMDO_COLUMNS = ["tau_rel_rmse", "tau_rel_rmse_settled"]
-MANIFEST = "sweep.json"
+#: the sweep's arguments; a leading ``_`` keeps it out of every Parquet dataset reader
+MANIFEST = "_sweep.json"
+#: its name before it moved out of the readers' way: renamed on resume
+LEGACY_MANIFEST = "sweep.json"
+#: a row's columns besides the swept keys, in order (see :func:`result_schema`)
+ROW_COLUMNS = ["seed", "method", "case", "case_id", *METRIC_COLUMNS, *SMDO_COLUMNS,
+               "elapsed_s", "status", "error"]
 
 
 # ---------------------------------------------------------------------- the grid
@@ -103,6 +121,7 @@ class SweepCase:
     overrides: dict[str, Any]  #: dotted key -> value (grid, scenario cases and seed)
     config: Config | None  #: None when the overrides are invalid
     error: str | None = None
+    seed: int | None = None  #: sim.seed of the case, also when the overrides are invalid
 
 
 def _case_id(overrides: dict[str, Any]) -> str:
@@ -127,7 +146,10 @@ def expand(scenario: Scenario, grid: dict[str, list[Any]], seeds: int | None) ->
             cfg, err = apply_overrides(scenario.config, overrides), None
         except ConfigError as e:
             cfg, err = None, str(e)
-        out.append(SweepCase(_case_id(overrides), overrides, cfg, err))
+        seed = overrides.get("sim.seed", scenario.config.sim.seed)
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            seed = None  # an invalid seed is that row's error, not a seed
+        out.append(SweepCase(_case_id(overrides), overrides, cfg, err, seed))
     return out
 
 
@@ -155,15 +177,23 @@ def group(cases: list[SweepCase]) -> list[Task]:
 # ---------------------------------------------------------------------- running
 
 
+def _config_value(cfg: Config, key: str) -> Any:
+    return functools.reduce(getattr, key.split("."), cfg)
+
+
 def column_kinds(cases: list[SweepCase], swept: list[str]) -> dict[str, str]:
     """One type per swept column, so every part of a sweep has the same schema.
 
-    Numbers stay numbers (``float``, or ``int`` when all are integers); a
-    column that mixes kinds (``0.5,-1,abc``) is written as text throughout.
+    The type is the config field's: a value of a valid case is taken as the
+    config holds it (``local.Kp=1,5`` is a float column), an invalid case's as
+    typed.  Numbers stay numbers (``float``, or ``int`` when all are
+    integers); lists and tables are JSON text; a column that mixes kinds
+    (``0.5,-1,abc``) is written as text throughout.
     """
     kinds = {}
     for k in swept:
-        vals = [c.overrides[k] for c in cases if k in c.overrides]
+        vals = [c.overrides[k] if c.config is None else _config_value(c.config, k)
+                for c in cases if k in c.overrides]
         if vals and all(isinstance(v, bool) for v in vals):
             kinds[k] = "bool"
         elif vals and all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
@@ -191,8 +221,7 @@ def _rows_for(case: SweepCase, swept: list[str], kinds: dict[str, str], methods:
     rows = []
     for m in methods:
         row: dict[str, Any] = {k: _cell(case.overrides.get(k), kinds[k]) for k in swept}
-        cfg = case.config
-        row["seed"] = case.overrides.get("sim.seed", cfg.sim.seed if cfg else None)
+        row["seed"] = case.seed
         row["method"] = m
         row["case"] = label
         row["case_id"] = case.case_id
@@ -205,6 +234,8 @@ def _rows_for(case: SweepCase, swept: list[str], kinds: dict[str, str], methods:
         row["elapsed_s"] = elapsed
         if error is not None:
             row["status"], row["error"] = "failed", error
+        elif met.get("failed"):  # this method's observer failed; the others of the case did not
+            row["status"], row["error"] = "failed", met["failed"]
         else:
             row["status"] = "diverged" if met.get("diverged") else "ok"
             row["error"] = None
@@ -250,28 +281,65 @@ def run_task(task: Task, swept: list[str], kinds: dict[str, str], methods_fallba
 # ---------------------------------------------------------------------- storage
 
 
-def _schema(rows: list[dict[str, Any]]):
+_ARROW_KINDS = {"bool": "bool_", "int": "int64", "float": "float64", "str": "string"}
+
+
+def result_schema(swept: list[str], kinds: dict[str, str]):
+    """The one pyarrow schema of every part of a sweep: swept keys, then :data:`ROW_COLUMNS`.
+
+    Written explicitly rather than inferred from the rows, so a part whose
+    ``diverged_at`` or ``error`` is all null still has a float or string
+    column, and the parts form one dataset for every reader.
+    """
     import pyarrow as pa
 
-    return pa.Table.from_pylist(rows)
+    floats = pa.list_(pa.float64())
+    fixed = {"seed": pa.int64(), "method": pa.string(), "case": pa.string(),
+             "case_id": pa.string(), "ise_q": pa.float64(), "ise_qd": pa.float64(),
+             "peak_q_err": pa.float64(), "diverged": pa.bool_(), "diverged_at": pa.float64(),
+             "tau_rel_rmse": floats, "tau_rel_rmse_settled": floats,
+             "elapsed_s": pa.float64(), "status": pa.string(), "error": pa.string()}
+    assert list(fixed) == ROW_COLUMNS
+    return pa.schema([pa.field(k, getattr(pa, _ARROW_KINDS[kinds[k]])()) for k in swept]
+                     + [pa.field(k, t) for k, t in fixed.items()])
 
 
 class ResultStore:
-    """A directory of Parquet parts, one per task, written atomically."""
+    """A directory of Parquet parts, one per task, written atomically.
+
+    Nothing is created until :meth:`open` (called when the sweep starts to
+    run, after its executor is up): a sweep refused before it starts leaves no
+    directory, manifest or part behind.
+    """
 
     def __init__(self, path: str | os.PathLike, manifest: dict[str, Any]) -> None:
         self.path = Path(path)
+        self.manifest = manifest
+        self.schema = None  #: set by :func:`run_sweep` (see :func:`result_schema`)
         if self.path.exists() and not self.path.is_dir():
             raise ConfigError(f"--out {self.path} exists and is not a results directory")
+        for name in (MANIFEST, LEGACY_MANIFEST):
+            m = self.path / name
+            if m.is_file():
+                try:
+                    old = json.loads(m.read_text(encoding="utf-8"))
+                except (OSError, UnicodeDecodeError, ValueError) as e:
+                    raise ConfigError(f"{m} is not a sweep manifest ({e})") from None
+                if old != manifest:
+                    raise ConfigError(f"{self.path} holds the results of a different sweep; "
+                                      "use another --out or remove it")
+                break
+
+    def open(self) -> None:
+        """Create the directory and its manifest; drop what a killed sweep half wrote."""
         m = self.path / MANIFEST
-        if m.is_file():
-            old = json.loads(m.read_text())
-            if old != manifest:
-                raise ConfigError(f"{self.path} holds the results of a different sweep; "
-                                  "use another --out or remove it")
-        else:
+        if not m.is_file():
             self.path.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(m, json.dumps(manifest, indent=1, sort_keys=True))
+            legacy = self.path / LEGACY_MANIFEST
+            if legacy.is_file():
+                os.replace(legacy, m)  # checked equal in __init__; now out of the readers' way
+            else:
+                atomic_write_text(m, json.dumps(self.manifest, indent=1, sort_keys=True))
         for stale in self.path.glob(".*.partial*"):
             stale.unlink()  # a part a killed sweep was writing: redone below
 
@@ -282,26 +350,54 @@ class ResultStore:
         return self.part(task_id).is_file()
 
     def write(self, task_id: str, rows: list[dict[str, Any]]) -> None:
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
+        self.open()
+        table = pa.Table.from_pylist(rows, schema=self.schema)
         with atomic_path(self.part(task_id)) as tmp:
-            pq.write_table(_schema(rows), tmp)
+            pq.write_table(table, tmp)
+
+
+#: the columns that make a Parquet file telerecon sweep results
+_REQUIRED = ("method", "status", "ise_q")
+
+
+def _read_part(f: Path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(f)
+    except (pa.ArrowException, OSError) as e:
+        raise ConfigError(f"{f} is not a Parquet file of sweep results "
+                          f"({str(e).splitlines()[0][:200]})") from None
 
 
 def read_results(path: str | os.PathLike):
-    """All rows of a results directory (or a single Parquet file) as a pyarrow Table."""
+    """All rows of a results directory (or a single Parquet file) as a pyarrow Table.
+
+    Anything else (a TOML, CSV or Rerun file, a Parquet file of other data) is
+    a :class:`ConfigError` that says what it is not.
+    """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"no results at {p}")
     if p.is_file():
-        return pq.read_table(p)
-    parts = sorted(p.glob("part-*.parquet"))
-    if not parts:
-        raise ConfigError(f"{p} holds no finished results yet")
-    return pa.concat_tables([pq.read_table(f) for f in parts], promote_options="permissive")
+        table = _read_part(p)
+    else:
+        parts = sorted(p.glob("part-*.parquet"))
+        if not parts:
+            raise ConfigError(f"{p} holds no finished results yet")
+        # permissive: a directory written before the explicit schema may have null columns
+        table = pa.concat_tables([_read_part(f) for f in parts], promote_options="permissive")
+    missing = [c for c in _REQUIRED if c not in table.column_names]
+    if missing:
+        raise ConfigError(f"{p} is not telerecon sweep results (no column "
+                          f"{', '.join(repr(c) for c in missing)})")
+    return table
 
 
 # ---------------------------------------------------------------------- executors
@@ -359,6 +455,41 @@ def _warm_up() -> None:
     run_cases([Case("", {}, apply_overrides(Config(), {"sim.T": 0.01, "channel.delay": 0.0}))])
 
 
+#: how often a worker checks that its parent is alive where the OS cannot tell it (s)
+PARENT_POLL_S = 0.5
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent: int) -> None:
+    """End this worker once ``parent`` is gone (it is re-parented, so getppid changes)."""
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(parent: int) -> None:
+    """Make a pool worker die with the sweep that started it.
+
+    A SIGKILLed sweep runs no cleanup, so its workers would live on under
+    init, computing rows nobody writes.  On Linux the kernel sends them
+    SIGKILL when the parent dies (PR_SET_PDEATHSIG); everywhere a daemon
+    thread also polls the parent.  Ctrl-C is the parent's to handle: it
+    stops the workers itself, so they ignore SIGINT instead of each printing
+    a traceback.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the thread below still watches
+            pass
+    if os.getppid() != parent:  # the parent died before the kernel was told
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name="telerecon-watch-parent").start()
+
+
 def _local_executor(workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -367,10 +498,54 @@ def _local_executor(workers: int):
     # are loaded, so they start warm instead of importing and loading again
     # (about a second each).  The parent has started no threads and holds no
     # MuJoCo state the workers use.  Elsewhere, spawn.
-    if "fork" in mp.get_all_start_methods():
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    if method == "fork":
         _warm_up()
-        return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+
+
+def _stop_pool(pool) -> None:
+    """Cancel what has not started and end the workers now, not after their tasks.
+
+    ``shutdown(cancel_futures=True)`` alone waits for the running tasks (a
+    task can take seconds), and so does the interpreter's exit; a Ctrl-C
+    must not.  What is done is already written, part by part.
+    """
+    # Not future.cancel() first: the pool's manager thread then fails the cancelled
+    # futures of the broken pool with a traceback (CPython 3.11).  Ending the workers
+    # breaks the pool, which fails every pending future itself.
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=1.0)
+        if p.is_alive():
+            p.kill()
+    pool.shutdown(wait=True)
+
+
+def _check_scheduler(scheduler: str) -> None:
+    """A tcp:// scheduler that refuses connections fails now, not after Dask's retries."""
+    import socket
+    from urllib.parse import urlsplit
+
+    u = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+    try:
+        host, port = u.hostname, u.port
+    except ValueError:
+        raise ConfigError(f"--scheduler {scheduler[:200]!r}: not an address "
+                          "like tcp://HOST:8786") from None
+    if u.scheme not in ("tcp", "tls") or not host:
+        raise ConfigError(f"--scheduler {scheduler[:200]!r}: not an address like "
+                          "tcp://HOST:8786") from None
+    try:
+        with socket.create_connection((host, port or 8786), timeout=5):
+            pass
+    except OSError as e:
+        raise ConfigError(f"--scheduler {scheduler}: cannot reach a Dask scheduler "
+                          f"({e.strerror or e})") from None
 
 
 def _dask_client(scheduler: str | None, workers: int):
@@ -380,7 +555,12 @@ def _dask_client(scheduler: str | None, workers: int):
         raise ConfigError("--executor dask needs the 'dask' extra: pip install -e '.[dask]'"
                           ) from None
     if scheduler:
-        return Client(scheduler, timeout="10s"), None
+        _check_scheduler(scheduler)
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as e:  # reachable, but not a scheduler
+            raise ConfigError(f"--scheduler {scheduler}: no Dask scheduler answered "
+                              f"({str(e).splitlines()[0][:200]})") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=None)
     return Client(cluster), cluster
@@ -393,6 +573,7 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
     """Run the tasks not yet in ``store``; return the number of tasks run now."""
     todo = [t for t in tasks if not store.done(t.task_id)]
     kinds = column_kinds([c for t in tasks for c in t.cases], swept)
+    store.schema = result_schema(swept, kinds)
     if progress is not None:
         progress.advance(sum(len(t.cases) for t in tasks if store.done(t.task_id)), True)
 
@@ -408,6 +589,7 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
     if executor == "dask":
         client, cluster = _dask_client(scheduler, workers)
         try:
+            store.open()  # only now: a scheduler that is not there leaves nothing behind
             from distributed import as_completed
 
             futures = {client.submit(run_task, t, swept, kinds, methods, pure=False): t
@@ -423,20 +605,21 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
             if cluster is not None:
                 cluster.close()
     elif workers <= 1:
+        store.open()
         for t in todo:
             finished(t, run_task(t, swept, kinds, methods))
     else:
         from concurrent.futures import as_completed as cf_completed
 
+        store.open()
         pool = _local_executor(workers)
+        futs: dict = {}
         try:
             futs = {pool.submit(run_task, t, swept, kinds, methods): t for t in todo}
             for fut in cf_completed(futs):
                 finished(futs[fut], fut.result())
         except BaseException:
-            for f in futs:
-                f.cancel()
-            pool.shutdown(wait=False, cancel_futures=True)
+            _stop_pool(pool)
             raise
         pool.shutdown(wait=True)
     return len(todo)
