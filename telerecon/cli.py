@@ -171,6 +171,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     plan = plan_sweep(args.scenario, sw.parse_grid(args.grid), out=args.out, seeds=args.seeds,
                       workers=args.workers, executor=args.executor, scheduler=args.scheduler,
                       overrides=parse_set(args.overrides), csv=args.csv)
+    # refusals before the first line (and before anything is written): then they are the only one
+    if args.executor == "dask":
+        sw.check_dask(args.scheduler)
+    if args.csv:
+        sw.check_writable(args.csv, "--csv")
+    if args.executor != "dask":  # a Dask run opens it once its scheduler answers
+        plan.store.open()
     total = plan.total
     print(f"sweep {plan.scenario.name}: {total} cases in {len(plan.tasks)} tasks (one plant "
           f"trajectory each), {args.workers} {args.executor} worker(s) -> {args.out}",

@@ -87,46 +87,76 @@ def _series(keys: list[str], rows: list[dict[str, Any]]) -> dict[str, list[dict[
     return out
 
 
-def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None:
+#: one marker shape per method, so the series differ also without colour
+_MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">"]
+
+
+def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
     """Median ISE against the first key per series; log scale where it spans decades.
 
-    The band reaches from the mean to the worst case; a value where some case
-    diverged is marked with an x on the top edge.
+    The band reaches from the mean to the worst case.  A diverged case has no
+    ISE to draw, so the cases that diverged or failed get a strip of their own
+    above the plot: one row per series (method and setting), an ``x`` where
+    some case diverged and a hollow square where one failed, with the count
+    out of the cases at that value.  On the curve a hollow ring marks a median
+    taken over fewer cases than ran.  Returns the matplotlib Figure.
     """
     try:
         # the object-oriented API needs no backend: nothing is forced on a notebook's pyplot
         from matplotlib.figure import Figure
+        from matplotlib.lines import Line2D
     except ImportError:
         raise ConfigError("--plot needs matplotlib: pip install -e '.[plot]'") from None
     from telerecon.palette import method_colors
 
     by = keys[0]
-    fig = Figure(figsize=(8, 4.5))
-    ax = fig.subplots()
-    colors = method_colors(list(dict.fromkeys(r["method"] for r in rows)))
+    series = _series(keys, rows)
+    bad_series = [n for n, rs in series.items() if any(r["diverged"] or r["failed"] for r in rs)]
+    fig = Figure(figsize=(8, 4.5 + 0.22 * len(bad_series)))
+    if bad_series:
+        strip, ax = fig.subplots(2, 1, sharex=True, gridspec_kw={
+            "height_ratios": [0.6 + 0.3 * len(bad_series), 4.5]})
+    else:
+        strip, ax = None, fig.subplots()
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    colors = method_colors(methods)
     numeric = all(isinstance(r[by], int | float) for r in rows)
     ticks = sorted({str(r[by]) for r in rows}) if not numeric else None
     styles = ["-", "--", ":", "-."]
+    # one line style per setting (the values of the keys after the first), one marker per method
+    settings = list(dict.fromkeys(tuple(rs[0][k] for k in keys[1:]) for rs in series.values()))
     allv = []
-    for si, (name, rs) in enumerate(_series(keys, rows).items()):
+    for name, rs in series.items():
         x = [r[by] if numeric else ticks.index(str(r[by])) for r in rs]
         c = [v / 255 for v in colors[rs[0]["method"]]]
-        ls = styles[(si // 3) % len(styles)] if len(keys) > 1 else "-"
+        mk = _MARKERS[methods.index(rs[0]["method"]) % len(_MARKERS)]
+        ls = styles[settings.index(tuple(rs[0][k] for k in keys[1:])) % len(styles)]
         pts = [(a, r) for a, r in zip(x, rs, strict=True) if r["median_ise_q"] is not None]
         if pts:
             xv = [a for a, _ in pts]
             yv = [r["median_ise_q"] for _, r in pts]
             allv += yv
-            ax.plot(xv, yv, marker="o", ms=3, ls=ls, color=c, label=name)
+            ax.plot(xv, yv, marker=mk, ms=4, ls=ls, color=c, label=name)
             if len(pts) > 1:
                 lo = [min(r["mean_ise_q"], r["median_ise_q"]) for _, r in pts]
                 ax.fill_between(xv, lo, [r["worst_ise_q"] for _, r in pts], color=c,
                                 alpha=0.12, lw=0)
-        bad = [a for a, r in zip(x, rs, strict=True) if r["diverged"] or r["failed"]]
-        if bad:
-            # on the top edge: a diverged case has no ISE to draw
-            ax.plot(bad, [1.0] * len(bad), "x", color=c, ms=7, mew=2, clip_on=False,
-                    transform=ax.get_xaxis_transform(), label=f"{name}: diverged")
+            part = [(a, r["median_ise_q"]) for a, r in pts if r["ok"] < r["n"]]
+            if part:
+                ax.plot(*zip(*part, strict=True), "o", ms=10, mfc="none", mec=c, mew=1.2,
+                        ls="none", gid=f"partial:{name}")
+        if name in bad_series:
+            row = len(bad_series) - 1 - bad_series.index(name)  # the first series on top
+            for kind, marker, dy, style in (("diverged", "x", 2, {"mew": 2}),
+                                            ("failed", "s", -8, {"mfc": "none", "mew": 1.5})):
+                hit = [(a, r) for a, r in zip(x, rs, strict=True) if r[kind]]
+                if not hit:
+                    continue
+                strip.plot([a for a, _ in hit], [row] * len(hit), marker, color=c, ms=7,
+                           ls="none", gid=f"{kind}:{name}", **style)
+                for a, r in hit:
+                    strip.annotate(f"{r[kind]}/{r['n']} {kind}", (a, row), xytext=(6, dy),
+                                   textcoords="offset points", fontsize=6, color=c)
     pos = [v for v in allv if v > 0]
     if pos and max(pos) / min(pos) > 100:
         ax.set_yscale("log")
@@ -135,11 +165,24 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str) -> None
     if not numeric:
         ax.set_xticks(range(len(ticks)), ticks)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=2)
+    if strip is not None:
+        strip.set_yticks(range(len(bad_series)), list(reversed(bad_series)), fontsize=6)
+        strip.set_ylim(-0.6, len(bad_series) - 0.4)
+        strip.grid(alpha=0.3, axis="x")
+        strip.set_title("cases that diverged or failed (count / cases)", fontsize=8)
+        strip.legend(handles=[
+            Line2D([], [], marker="x", color="k", ls="none", mew=2, label="diverged"),
+            Line2D([], [], marker="s", color="k", mfc="none", ls="none", label="failed"),
+            Line2D([], [], marker="o", color="k", mfc="none", ms=10, ls="none",
+                   label="median of the rest")], fontsize=6, loc="upper left",
+            bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)
+    return fig
 
 
 def log_summary(keys: list[str], rows: list[dict[str, Any]], save: str) -> None:

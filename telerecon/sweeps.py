@@ -316,9 +316,13 @@ class ResultStore:
         self.path = Path(path)
         self.manifest = manifest
         self.schema = None  #: set by :func:`run_sweep` (see :func:`result_schema`)
-        if self.path.exists() and not self.path.is_dir():
-            raise ConfigError(f"--out {self.path} exists and is not a results directory")
-        for name in (MANIFEST, LEGACY_MANIFEST):
+        try:
+            if self.path.exists() and not self.path.is_dir():
+                raise ConfigError(f"--out {self.path} exists and is not a results directory")
+            found = [n for n in (MANIFEST, LEGACY_MANIFEST) if (self.path / n).is_file()]
+        except OSError as e:  # a name too long, a folder we may not look into
+            raise ConfigError(f"--out {str(self.path)[:300]}: {e.strerror or e}") from None
+        for name in found[:1]:
             m = self.path / name
             if m.is_file():
                 try:
@@ -334,12 +338,16 @@ class ResultStore:
         """Create the directory and its manifest; drop what a killed sweep half wrote."""
         m = self.path / MANIFEST
         if not m.is_file():
-            self.path.mkdir(parents=True, exist_ok=True)
-            legacy = self.path / LEGACY_MANIFEST
-            if legacy.is_file():
-                os.replace(legacy, m)  # checked equal in __init__; now out of the readers' way
-            else:
-                atomic_write_text(m, json.dumps(self.manifest, indent=1, sort_keys=True))
+            try:
+                self.path.mkdir(parents=True, exist_ok=True)
+                legacy = self.path / LEGACY_MANIFEST
+                if legacy.is_file():
+                    os.replace(legacy, m)  # checked equal in __init__; out of the readers' way
+                else:
+                    atomic_write_text(m, json.dumps(self.manifest, indent=1, sort_keys=True))
+            except OSError as e:  # /proc, /sys, a read-only disk: nothing has run yet
+                raise ConfigError(f"--out {str(self.path)[:300]}: cannot write there "
+                                  f"({e.strerror or e})") from None
         for stale in self.path.glob(".*.partial*"):
             stale.unlink()  # a part a killed sweep was writing: redone below
 
@@ -406,9 +414,9 @@ def read_results(path: str | os.PathLike):
 class Progress:
     """Cases done / total, rate and ETA: a bar on a terminal, periodic lines otherwise."""
 
-    def __init__(self, total: int, stream=sys.stderr, every_s: float = 5.0) -> None:
+    def __init__(self, total: int, stream=None, every_s: float = 5.0) -> None:
         self.total, self.done = total, 0
-        self.stream = stream
+        self.stream = sys.stderr if stream is None else stream  # the one in use now
         self.tty = hasattr(stream, "isatty") and stream.isatty()
         self.t0 = time.perf_counter()
         self.every_s = every_s
@@ -468,7 +476,7 @@ def _watch_parent(parent: int) -> None:
             os._exit(1)
 
 
-def _worker_init(parent: int) -> None:
+def _worker_init(parent: int, deathsig: bool = True) -> None:
     """Make a pool worker die with the sweep that started it.
 
     A SIGKILLed sweep runs no cleanup, so its workers would live on under
@@ -476,10 +484,10 @@ def _worker_init(parent: int) -> None:
     SIGKILL when the parent dies (PR_SET_PDEATHSIG); everywhere a daemon
     thread also polls the parent.  Ctrl-C is the parent's to handle: it
     stops the workers itself, so they ignore SIGINT instead of each printing
-    a traceback.
+    a traceback.  ``deathsig=False`` leaves the thread alone (to test it).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
+    if deathsig and sys.platform.startswith("linux"):
         try:
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         except (OSError, AttributeError):  # no prctl: the thread below still watches
@@ -526,6 +534,21 @@ def _stop_pool(pool) -> None:
     pool.shutdown(wait=True)
 
 
+def check_dask(scheduler: str | None) -> None:
+    """Refuse ``--executor dask`` now, before anything runs or is written, if it cannot work.
+
+    Without the extra, or with a scheduler that refuses connections, this is
+    a one-line :class:`ConfigError` (Dask itself would retry for its timeout).
+    """
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ConfigError("--executor dask needs the 'dask' extra: pip install -e '.[dask]'"
+                          ) from None
+    if scheduler:
+        _check_scheduler(scheduler)
+
+
 def _check_scheduler(scheduler: str) -> None:
     """A tcp:// scheduler that refuses connections fails now, not after Dask's retries."""
     import socket
@@ -537,14 +560,16 @@ def _check_scheduler(scheduler: str) -> None:
     except ValueError:
         raise ConfigError(f"--scheduler {scheduler[:200]!r}: not an address "
                           "like tcp://HOST:8786") from None
-    if u.scheme not in ("tcp", "tls") or not host:
+    if u.scheme not in ("tcp", "tls"):
+        return  # another of Dask's transports (inproc, ucx, ws): Dask's own check, below
+    if not host:
         raise ConfigError(f"--scheduler {scheduler[:200]!r}: not an address like "
-                          "tcp://HOST:8786") from None
+                          "tcp://HOST:8786")
     try:
         with socket.create_connection((host, port or 8786), timeout=5):
             pass
     except OSError as e:
-        raise ConfigError(f"--scheduler {scheduler}: cannot reach a Dask scheduler "
+        raise ConfigError(f"--scheduler {scheduler[:200]}: cannot reach a Dask scheduler "
                           f"({e.strerror or e})") from None
 
 
@@ -559,7 +584,7 @@ def _dask_client(scheduler: str | None, workers: int):
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as e:  # reachable, but not a scheduler
-            raise ConfigError(f"--scheduler {scheduler}: no Dask scheduler answered "
+            raise ConfigError(f"--scheduler {scheduler[:200]}: no Dask scheduler answered "
                               f"({str(e).splitlines()[0][:200]})") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=None)
@@ -625,6 +650,24 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
     return len(todo)
 
 
+def check_writable(path: str | os.PathLike, flag: str) -> None:
+    """Refuse a ``flag`` file that cannot be written, before the sweep runs and not after.
+
+    A probe file is written and removed in the nearest folder that exists.
+    """
+    p = Path(path)
+    try:
+        folder = next(a for a in p.absolute().parents if a.exists())
+        if p.name and len(p.name.encode()) > 255:
+            raise OSError(36, "File name too long")
+        probe = folder / f".telerecon-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ConfigError(f"{flag} {str(p)[:300]}: cannot write there ({e.strerror or e})"
+                          ) from None
+
+
 def write_csv(store_path: Path, csv_path: Path) -> None:
     """All finished rows as one CSV (lists as JSON), written atomically."""
     import pyarrow.csv as pcsv
@@ -639,8 +682,13 @@ def write_csv(store_path: Path, csv_path: Path) -> None:
             cols[name] = col
     import pyarrow as pa
 
-    with atomic_path(csv_path) as tmp:
-        pcsv.write_csv(pa.table(cols), tmp)
+    try:
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(csv_path) as tmp:
+            pcsv.write_csv(pa.table(cols), tmp)
+    except OSError as e:  # the Parquet results are written; only the copy failed
+        raise ConfigError(f"--csv {str(csv_path)[:300]}: cannot write there "
+                          f"({e.strerror or e}); the results are in {store_path}") from None
 
 
 # ---------------------------------------------------------------------- summary

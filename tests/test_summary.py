@@ -102,3 +102,46 @@ def test_format_summary_prints_one_line_per_group(table):
     # the columns line up
     assert len({line.index("proposed") for line in lines if "proposed" in line}) == 1
     assert format_summary(keys, []).splitlines()[0] == lines[0]
+
+
+def _strip_marks(fig):
+    """gid -> x positions of the marks on the plot (diverged:, failed:, partial: series)."""
+    return {ln.get_gid(): list(ln.get_xdata()) for ax in fig.axes for ln in ax.get_lines()
+            if ln.get_gid()}
+
+
+def test_the_plot_marks_diverged_and_failed_cases_per_method_and_setting(table, tmp_path):
+    pytest.importorskip("matplotlib")
+    from telerecon.summary import plot_summary
+
+    keys, rows = summarize(table, "channel.delay,sim.gravity")
+    fig = plot_summary(keys, rows, str(tmp_path / "s.png"))
+    assert (tmp_path / "s.png").stat().st_size > 1000
+    marks = _strip_marks(fig)
+    # each series (method and gravity) has its own marks, where its own cases diverged
+    assert marks == {
+        "diverged:proposed (sim.gravity=9.81)": [0.5],
+        "failed:proposed (sim.gravity=9.81)": [0.5],
+        "diverged:hgp (sim.gravity=9.81)": [1.0],
+        # its median at 0.5 is over the one of its three cases that converged
+        "partial:proposed (sim.gravity=9.81)": [0.5],
+    }
+    strip, main = fig.axes
+    assert [t.get_text() for t in strip.get_yticklabels()] == [
+        "hgp (sim.gravity=9.81)", "proposed (sim.gravity=9.81)"]
+    assert {t.get_text() for t in strip.texts} == {"1/3 diverged", "1/3 failed",
+                                                    "2/2 diverged"}
+    # the same method in two settings: one marker, two line styles
+    lines = {ln.get_label(): ln for ln in main.get_lines() if not ln.get_gid()}
+    a, b = lines["proposed (sim.gravity=0.0)"], lines["proposed (sim.gravity=9.81)"]
+    assert a.get_marker() == b.get_marker() != lines["hgp (sim.gravity=0.0)"].get_marker()
+    assert a.get_linestyle() != b.get_linestyle()
+
+
+def test_no_strip_when_every_case_converged(table, tmp_path):
+    pytest.importorskip("matplotlib")
+    from telerecon.summary import plot_summary
+
+    ok = pa.Table.from_pylist([r for r in ROWS if r["status"] == "ok"])
+    fig = plot_summary(*summarize(ok, "channel.delay"), str(tmp_path / "s.png"))
+    assert len(fig.axes) == 1 and _strip_marks(fig) == {}

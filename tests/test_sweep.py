@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -98,6 +99,9 @@ def test_failed_case_is_a_row_and_the_rest_finish(cli, tmp_path):
     assert all(by["0.5", m]["status"] == "ok" for m in ("proposed", "no_torque", "hgp"))
     assert by["-1", "proposed"]["status"] == "failed"
     assert "channel.delay must be non-negative" in by["-1", "proposed"]["error"]
+    # a failed row keeps the seed its case would have run with, also when it is not swept
+    seed = load_scenario("compare").config.sim.seed
+    assert {r["seed"] for r in rows} == {seed}
     assert "channel.delay must be a number" in by["abc", "hgp"]["error"]
 
 
@@ -193,3 +197,70 @@ def test_ctrl_c_stops_cleanly_and_leaves_readable_results(tmp_path):
     rows = sw.read_results(out).to_pylist()  # readable
     assert 0 < len(rows) < 8 * 3
     assert (tmp_path / "res.csv").read_text().count("\n") == len(rows) + 1
+
+
+def test_an_unreachable_scheduler_is_one_line_and_leaves_nothing(cli, tmp_path):
+    out = tmp_path / "sub" / "res.parquet"
+    t0 = time.perf_counter()
+    p = cli("sweep", "compare", "--set", "sim.T=2", "--executor", "dask", "--scheduler",
+            "tcp://127.0.0.1:1", "--out", str(out))
+    took = time.perf_counter() - t0
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith("telerecon: error: --scheduler "
+                                                            "tcp://127.0.0.1:1: cannot reach")
+    assert not (tmp_path / "sub").exists()  # no directory, manifest or part
+    assert took < 30  # not a minute of Dask's retries
+    p = cli("sweep", "compare", "--set", "sim.T=2", "--executor", "dask", "--scheduler",
+            "127.0.0.1:notaport", "--out", str(out))
+    assert p.returncode == 2 and "not an address like tcp://HOST:8786" in p.stderr
+
+
+def test_summarize_refuses_what_is_not_results(cli, tmp_path):
+    rrd = tmp_path / "run.rrd"
+    assert cli("run", "compare", "--set", "sim.T=0.2", "--set", "channel.delay=0.1", "--save",
+               str(rrd)).returncode == 0
+    (tmp_path / "a.toml").write_text("[sim]\nT = 1\n")
+    (tmp_path / "a.csv").write_text("method,ise_q\nproposed,1\n")
+    pq.write_table(pa.table({"x": [1, 2]}), tmp_path / "other.parquet")
+    broken = tmp_path / "broken.parquet"
+    broken.mkdir()
+    (broken / "part-0.parquet").write_bytes(b"PAR1 not really")
+    for f, says in [("run.rrd", "is not a Parquet file of sweep results"),
+                    ("a.toml", "is not a Parquet file of sweep results"),
+                    ("a.csv", "is not a Parquet file of sweep results"),
+                    ("other.parquet", "is not telerecon sweep results (no column 'method'"),
+                    ("broken.parquet", "part-0.parquet is not a Parquet file")]:
+        p = cli("summarize", str(tmp_path / f))
+        assert p.returncode == 2, (f, p.stderr)
+        assert p.stderr.count("\n") == 1 and p.stderr.startswith("telerecon: error: "), f
+        assert says in p.stderr, (f, p.stderr)
+        assert p.stdout == ""
+
+
+def test_a_results_directory_from_before_the_rename_resumes(cli, tmp_path):
+    out = tmp_path / "res.parquet"
+    args = ["sweep", "compare", "--set", "sim.T=2", "--grid", "channel.delay=0.5,1",
+            "--seeds", "2", "--out", str(out), "--workers", "1"]
+    assert cli(*args).returncode == 0
+    first = sorted(out.glob("part-*.parquet"))
+    first[0].unlink()  # one task left to do
+    os.replace(out / "_sweep.json", out / "sweep.json")  # as an older telerecon wrote it
+    p = cli(*args)
+    assert p.returncode == 0, p.stderr
+    assert "1 task(s) run now, 1 already there" in p.stderr
+    assert (out / "_sweep.json").is_file() and not (out / "sweep.json").exists()
+    assert len(pq.read_table(out)) == 2 * 2 * 3
+
+
+@pytest.mark.parametrize("where", ["out", "csv"])
+@pytest.mark.parametrize("bad", ["/proc/telerecon/res", "/sys/telerecon-res", "LONG"])
+def test_unwritable_places_are_one_line_before_anything_runs(cli, tmp_path, where, bad):
+    bad = str(tmp_path / ("a" * 300) / "res") if bad == "LONG" else bad
+    out = tmp_path / "res.parquet"
+    args = ["sweep", "compare", "--set", "sim.T=2", "--workers", "1"]
+    args += ["--out", bad] if where == "out" else ["--out", str(out), "--csv", bad + ".csv"]
+    p = cli(*args)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith(f"telerecon: error: --{where} ")
+    assert len(p.stderr) < 500  # the 300-character name is cut
+    assert not out.exists() and list(tmp_path.iterdir()) == []
