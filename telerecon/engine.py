@@ -26,9 +26,9 @@ from telerecon.local.pipeline import LocalChunk, LocalPipeline
 from telerecon.metrics import method_metrics, smdo_metrics
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 
-__all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "ObserverFault", "RemoteCache",
-           "RemoteChunk", "chunk_sizes", "observe", "run_cases", "run_scenario", "scenario_cases",
-           "score", "simulate_remote"]
+__all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "RemoteCache", "RemoteChunk",
+           "chunk_sizes", "observe", "run_cases", "run_scenario", "scenario_cases", "score",
+           "simulate_remote"]
 
 
 def _built(stage, cfg: Config):
@@ -241,11 +241,12 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     for c, k, parts in zip(cases, keys, local_parts, strict=True):
         local = LocalChunk.concat(parts)
         metrics = score(c.config, remote_all[k], local)
-        bad = failed.get(len(results), {})
-        metrics.update({m: _failed_metrics(err) for m, err in bad.items()})
         metrics["link"] = locals_[len(results)].link_stats()
         results.append(CaseResult(c.label, c.overrides, c.config, remote_all[k], local,
-                                  metrics, sources[k], dict(bad)))
+                                  metrics, sources[k]))
+    for i, r in enumerate(results):  # a failed method's metrics say why, not NaN's numbers
+        r.failed = failed.get(i, {})
+        r.metrics.update({m: _failed_metrics(err) for m, err in r.failed.items()})
     return results
 
 
