@@ -98,7 +98,7 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
     ISE to draw, so the cases that diverged or failed get a strip of their own
     above the plot: one row per series (method and setting), an ``x`` where
     some case diverged and a hollow square where one failed, with the count
-    out of the cases at that value.  On the curve a hollow ring marks a median
+    out of the cases at that value when there are several (seeds).  On the curve a hollow ring marks a median
     taken over fewer cases than ran.  Returns the matplotlib Figure.
     """
     try:
@@ -126,6 +126,7 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
     # one line style per setting (the values of the keys after the first), one marker per method
     settings = list(dict.fromkeys(tuple(rs[0][k] for k in keys[1:]) for rs in series.values()))
     allv = []
+    rings = False  # some median leaves out cases that diverged or failed
     for name, rs in series.items():
         x = [r[by] if numeric else ticks.index(str(r[by])) for r in rs]
         c = [v / 255 for v in colors[rs[0]["method"]]]
@@ -142,6 +143,7 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
                 ax.fill_between(xv, lo, [r["worst_ise_q"] for _, r in pts], color=c,
                                 alpha=0.12, lw=0)
             part = [(a, r["median_ise_q"]) for a, r in pts if r["ok"] < r["n"]]
+            rings = rings or bool(part)
             if part:
                 ax.plot(*zip(*part, strict=True), "o", ms=10, mfc="none", mec=c, mew=1.2,
                         ls="none", gid=f"partial:{name}")
@@ -155,8 +157,9 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
                 strip.plot([a for a, _ in hit], [row] * len(hit), marker, color=c, ms=7,
                            ls="none", gid=f"{kind}:{name}", **style)
                 for a, r in hit:
-                    strip.annotate(f"{r[kind]}/{r['n']} {kind}", (a, row), xytext=(6, dy),
-                                   textcoords="offset points", fontsize=6, color=c)
+                    if r["n"] > 1:  # of one case, the marker says it all
+                        strip.annotate(f"{r[kind]}/{r['n']}", (a, row), xytext=(6, dy),
+                                       textcoords="offset points", fontsize=6, color=c)
     pos = [v for v in allv if v > 0]
     if pos and max(pos) / min(pos) > 100:
         ax.set_yscale("log")
@@ -171,13 +174,14 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
         strip.set_yticks(range(len(bad_series)), list(reversed(bad_series)), fontsize=6)
         strip.set_ylim(-0.6, len(bad_series) - 0.4)
         strip.grid(alpha=0.3, axis="x")
-        strip.set_title("cases that diverged or failed (count / cases)", fontsize=8)
-        strip.legend(handles=[
-            Line2D([], [], marker="x", color="k", ls="none", mew=2, label="diverged"),
-            Line2D([], [], marker="s", color="k", mfc="none", ls="none", label="failed"),
-            Line2D([], [], marker="o", color="k", mfc="none", ms=10, ls="none",
-                   label="median of the rest")], fontsize=6, loc="upper left",
-            bbox_to_anchor=(1.0, 1.0))
+        strip.set_title("cases that diverged or failed (count / cases where several ran)",
+                        fontsize=8)
+        keys_ = [Line2D([], [], marker="x", color="k", ls="none", mew=2, label="diverged"),
+                 Line2D([], [], marker="s", color="k", mfc="none", ls="none", label="failed")]
+        if rings:
+            keys_.append(Line2D([], [], marker="o", color="k", mfc="none", ms=10, ls="none",
+                                label="median of the rest"))
+        strip.legend(handles=keys_, fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:

@@ -129,8 +129,8 @@ def test_the_plot_marks_diverged_and_failed_cases_per_method_and_setting(table, 
     strip, main = fig.axes
     assert [t.get_text() for t in strip.get_yticklabels()] == [
         "hgp (sim.gravity=9.81)", "proposed (sim.gravity=9.81)"]
-    assert {t.get_text() for t in strip.texts} == {"1/3 diverged", "1/3 failed",
-                                                    "2/2 diverged"}
+    # counts out of the cases at that value: 1 of 3 diverged and 1 of 3 failed, 2 of 2 diverged
+    assert sorted(t.get_text() for t in strip.texts) == ["1/3", "1/3", "2/2"]
     # the same method in two settings: one marker, two line styles
     lines = {ln.get_label(): ln for ln in main.get_lines() if not ln.get_gid()}
     a, b = lines["proposed (sim.gravity=0.0)"], lines["proposed (sim.gravity=9.81)"]
