@@ -98,8 +98,9 @@ def plot_summary(keys: list[str], rows: list[dict[str, Any]], path: str):
     ISE to draw, so the cases that diverged or failed get a strip of their own
     above the plot: one row per series (method and setting), an ``x`` where
     some case diverged and a hollow square where one failed, with the count
-    out of the cases at that value when there are several (seeds).  On the curve a hollow ring marks a median
-    taken over fewer cases than ran.  Returns the matplotlib Figure.
+    out of the cases at that value when there are several (seeds).  On the
+    curve a hollow ring marks a median taken over fewer cases than ran.
+    Returns the matplotlib Figure.
     """
     try:
         # the object-oriented API needs no backend: nothing is forced on a notebook's pyplot
