@@ -586,9 +586,38 @@ def _dask_client(scheduler: str | None, workers: int):
         except (OSError, TimeoutError) as e:  # reachable, but not a scheduler
             raise ConfigError(f"--scheduler {scheduler[:200]}: no Dask scheduler answered "
                               f"({str(e).splitlines()[0][:200]})") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    # The cluster's processes inherit SIGINT ignored, so Ctrl-C reaches this process
+    # only (not a traceback from every worker); _end_cluster then ends them.
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
     return Client(cluster), cluster
+
+
+def _end_cluster(cluster) -> None:
+    """Kill a LocalCluster's processes now: closing it politely waits seconds for busy workers."""
+    import psutil  # a dependency of distributed
+
+    pids = set()
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(getattr(nanny, "process", None), "pid", None)
+        if pid:
+            pids.add(pid)
+    for pid in pids:
+        try:
+            procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
+        except psutil.NoSuchProcess:
+            continue
+        for p in procs:
+            try:
+                p.kill()
+            except psutil.NoSuchProcess:
+                pass
 
 
 def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: ResultStore, *,
@@ -624,6 +653,8 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
                     finished(futures[fut], fut.result())
             except BaseException:
                 client.cancel(list(futures))
+                if cluster is not None:
+                    _end_cluster(cluster)
                 raise
         finally:
             client.close()

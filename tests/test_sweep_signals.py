@@ -51,6 +51,22 @@ def _running(p: psutil.Process) -> bool:
         return False
 
 
+def _left_after(kids, seconds=5.0):
+    """The processes of ``kids`` still running ``seconds`` from now (killed, then listed)."""
+    t0 = time.perf_counter()
+    while any(_running(k) for k in kids) and time.perf_counter() - t0 < seconds:
+        time.sleep(0.01)
+    left = [k for k in kids if _running(k)]
+    names = []
+    for k in left:  # a failing run must not leave them behind either
+        try:
+            names.append(" ".join(k.cmdline())[:120])
+            k.kill()
+        except psutil.NoSuchProcess:
+            pass
+    return names
+
+
 def _workers_once_a_part_is_written(proc, out):
     parent = psutil.Process(proc.pid)
     deadline = time.time() + 300
@@ -70,13 +86,9 @@ def test_sigkill_ends_the_workers_and_resume_is_exact(cli, tmp_path, uninterrupt
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     t0 = time.perf_counter()
-    while any(_running(k) for k in kids) and time.perf_counter() - t0 < 5:
-        time.sleep(0.01)
-    left = [k for k in kids if _running(k)]
+    left = _left_after(kids)
     print(f"workers gone {time.perf_counter() - t0:.3f} s after the parent's SIGKILL")
-    for k in left:  # a failing run must not leave them behind either
-        k.kill()
-    assert not left, f"workers {[k.pid for k in left]} outlived their SIGKILLed parent"
+    assert not left, f"workers outlived their SIGKILLed parent: {left}"
     parts = len(list(out.glob("part-*.parquet")))
     assert 1 <= parts < 6, "the sweep finished before it could be killed"
     p = cli(*ARGS, "--out", str(out), "--workers", "1")
@@ -93,27 +105,31 @@ def _ctrl_c(proc):
     return time.perf_counter() - t0, err
 
 
-def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path):
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     # two tasks of about 9 s each (300 s of plant, 4 delays x 3 methods): a sweep that
     # lets its running tasks finish takes seconds more than the bound below
     out = tmp_path / "res.parquet"
     proc = subprocess.Popen([sys.executable, "-m", "telerecon", "sweep", "compare", "--seeds",
                              "2", "--set", "sim.T=300", "--grid", "channel.delay=0.5,1,1.5,2",
-                             "--workers", "2", "--out", str(out)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                             "--workers", "2", "--executor", executor, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     parent = psutil.Process(proc.pid)
     deadline = time.time() + 300
     while len(parent.children(recursive=True)) < 2 and time.time() < deadline:
         time.sleep(0.02)
     kids = parent.children(recursive=True)
-    time.sleep(1.0)  # both workers are inside a task now
+    # both workers are inside a task now (a Dask worker first imports telerecon)
+    time.sleep(1.0 if executor == "local" else 5.0)
+    assert proc.poll() is None
     took, err = _ctrl_c(proc)
-    print(f"Ctrl-C to exit, two tasks running: {took:.2f} s")
+    print(f"Ctrl-C to exit, two {executor} tasks running: {took:.2f} s")
     # the issue's bound is 2 s; 4 s leaves room for a loaded 2-core machine
     assert took < 4.0, err
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err and "0 of 8 cases" in err
-    assert not [k.pid for k in kids if _running(k)]
+    assert not _left_after(kids)
     assert not list(out.glob("part-*")) and not list(out.glob(".*partial*"))
 
 
@@ -126,7 +142,7 @@ def test_ctrl_c_keeps_what_is_done_and_resume_is_exact(cli, tmp_path, uninterrup
     assert took < 4.0, err
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err
-    assert not [k.pid for k in kids if _running(k)]
+    assert not _left_after(kids)
     parts = len(list(out.glob("part-*.parquet")))
     assert 1 <= parts < 6, "the sweep finished before it could be interrupted"
     assert not list(out.glob(".*partial*"))
