@@ -87,6 +87,8 @@ def _checked_step(name: str, obs: Any, rx: dict, n: int, n_joints: int) -> Obser
     who = f"plug-in {name!r}" if factory(name) is not None else f"method {name!r}"
     try:
         out = obs.step(rx)
+    except ObserverFault:
+        raise
     except Exception as e:  # noqa: BLE001 - any bug of the method is its own failure
         raise ObserverFault(f"{who} raised {type(e).__name__}: {e}") from e
     want = (n, n_joints)
@@ -140,6 +142,50 @@ def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
         if err is not None:
             failed.setdefault(i, {})[m] = err
     return {key: chunk for key, (chunk, _) in done.items()}
+
+
+class _Broken:
+    """Stands in for a plug-in whose factory raised: its first step fails with why."""
+
+    def __init__(self, error: str) -> None:
+        self.error = error
+
+    def step(self, rx: dict) -> ObserverChunk:
+        raise ObserverFault(self.error)
+
+
+def _local_pipeline(cfg: Config) -> LocalPipeline:
+    """The local side of ``cfg``; a plug-in whose factory raises fails alone, as in its step.
+
+    The config itself may still be refused (a :class:`ConfigError` for the
+    case): only when building the other methods alone succeeds is the fault
+    the plug-in's.
+    """
+    from dataclasses import replace
+
+    from telerecon.local.pipeline import make_observer
+    from telerecon.local.registry import factory
+    from telerecon.robot.nominal import build_nominal
+
+    try:
+        return _built(LocalPipeline, cfg)
+    except Exception:
+        plugins = [m for m in cfg.local.methods if factory(m) is not None]
+        if not plugins:
+            raise
+        failed = {}
+        for m in plugins:
+            try:
+                make_observer(m, cfg, build_nominal(cfg))
+            except Exception as e:  # noqa: BLE001 - the plug-in's own failure
+                failed[m] = f"plug-in {m!r} raised {type(e).__name__} when built: {e}"
+        if not failed:
+            raise
+        rest = [m for m in cfg.local.methods if m not in failed]
+        pipe = _built(LocalPipeline, replace(cfg, local=replace(cfg.local, methods=rest)))
+        pipe.observers = {m: pipe.observers[m] if m in pipe.observers else _Broken(failed[m])
+                          for m in cfg.local.methods}
+        return pipe
 
 
 def _failed_metrics(error: str) -> dict[str, Any]:
@@ -209,7 +255,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             traj, sources[k] = cache.get(k) if cache is not None else (None, "simulated")
             remotes[k] = (_built(RemotePipeline, c.config) if traj is None
                           else RemoteReplay(c.config, traj))
-    locals_ = [_built(LocalPipeline, c.config) for c in cases]
+    locals_ = [_local_pipeline(c.config) for c in cases]
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
     steps = {k: remotes[k].cfg.steps for k in remotes}

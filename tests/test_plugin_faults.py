@@ -45,8 +45,16 @@ class OneColumn:
         return ObserverChunk(x1=np.zeros((n, 1)), x2=np.zeros((n, 1)))
 
 
+class RefusesToBuild:
+    """Its factory raises, as a plug-in that checks the robot it is given might."""
+
+    def __init__(self, cfg, model):
+        raise NotImplementedError(f"only for 7 joints, not {model.n}")
+
+
 tr.register_observer("pf_raises", Raises)
 tr.register_observer("pf_one_column", OneColumn)
+tr.register_observer("pf_refuses", RefusesToBuild)
 
 
 def _metrics(cli, methods, *extra):
@@ -73,6 +81,21 @@ def test_a_failing_plugin_leaves_the_built_in_methods_as_they_were(cli, chunk):
         f"plug-in 'pf_one_column' returned x1 of shape ({shape}, 1) and x2 of shape "
         f"({shape}, 1); expected ({shape}, 2) (samples, joints) each")
     assert mixed["pf_one_column"]["ise_q"] is None
+
+
+def test_a_plugin_that_cannot_be_built_fails_alone(cli):
+    alone = _metrics(cli, "proposed,hgp")
+    mixed = _metrics(cli, "pf_refuses,proposed,hgp")
+    assert list(mixed)[:3] == ["pf_refuses", "proposed", "hgp"]
+    assert mixed["proposed"] == alone["proposed"] and mixed["hgp"] == alone["hgp"]
+    assert mixed["pf_refuses"]["failed"] == ("plug-in 'pf_refuses' raised NotImplementedError "
+                                             "when built: only for 7 joints, not 2")
+    only = _metrics(cli, "pf_refuses")
+    assert "when built" in only["pf_refuses"]["failed"]
+    # the config itself is still checked: a bad built-in gain is the case's error
+    p = cli("run", "compare", "--headless", "--set", "local.methods=pf_refuses,proposed",
+            "--set", "local.Kp=[1, 2, 3]", *SETS)
+    assert p.returncode == 2 and p.stderr.startswith("telerecon: error: ")
 
 
 def test_the_table_says_which_method_failed(cli):
