@@ -51,25 +51,7 @@ def chunk_sizes(total: int, chunk: int | None) -> Iterator[int]:
         done += n
 
 
-@dataclass
-class CaseResult:
-    """One case of a scenario: the trajectories and their metrics."""
-
-    label: str
-    overrides: dict[str, Any]
-    config: Config
-    remote: RemoteChunk
-    local: LocalChunk
-    metrics: dict[str, Any] = field(default_factory=dict)
-    #: where the remote trajectory came from: "simulated", "memory" or "disk"
-    remote_source: str = "simulated"
-    #: method -> why its observer failed (it raised, or returned the wrong shape); its
-    #: x1/x2 are NaN from that chunk on and its metrics say ``"failed"``
-    failed: dict[str, str] = field(default_factory=dict)
-
-
-#: observers are stepped on a thread pool when a chunk has at least this many samples
-PARALLEL_MIN_STEPS = 20_000
+# ------------------------------------------------- one method's fault fails that method only
 
 
 class ObserverFault(Exception):
@@ -102,46 +84,6 @@ def _checked_step(name: str, obs: Any, rx: dict, n: int, n_joints: int) -> Obser
         raise ObserverFault(f"{who} returned x1 of shape {x1.shape} and x2 of shape "
                             f"{x2.shape}; expected {want} (samples, joints) each")
     return out if (x1 is out.x1 and x2 is out.x2) else ObserverChunk(x1=x1, x2=x2)
-
-
-def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
-                    n: int, threads: bool = True,
-                    failed: dict[int, dict[str, str]] | None = None
-                    ) -> dict[tuple[int, str], ObserverChunk]:
-    """Step every (case, method) observer over its received chunk.
-
-    The compiled observer loop releases the GIL, so large chunks run on all
-    cores.  Each observer owns its state, so the numbers do not depend on the
-    scheduling; small (live) chunks stay on this thread, where a pool would
-    cost more than it saves.  An observer that fails is recorded in
-    ``failed[case][method]`` and gives NaN from then on; the others go on.
-    """
-    failed = {} if failed is None else failed
-
-    def one(i: int, m: str, o: Any) -> tuple[ObserverChunk, str | None]:
-        nj = rxs[i]["q"].shape[1]
-        if m not in failed.get(i, {}):
-            try:
-                return _checked_step(m, o, rxs[i], n, nj), None
-            except ObserverFault as e:
-                err = str(e)
-        else:
-            err = None
-        nan = np.full((n, nj), np.nan)
-        return ObserverChunk(x1=nan, x2=nan.copy()), err
-
-    workers = min(len(jobs), os.cpu_count() or 1)
-    if (not threads or n < PARALLEL_MIN_STEPS or workers < 2
-            or not all(getattr(o, "compiled", False) for _, _, o in jobs)):
-        done = {(i, m): one(i, m, o) for i, m, o in jobs}
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            futures = {(i, m): pool.submit(one, i, m, o) for i, m, o in jobs}
-            done = {key: f.result() for key, f in futures.items()}
-    for (i, m), (_, err) in done.items():
-        if err is not None:
-            failed.setdefault(i, {})[m] = err
-    return {key: chunk for key, (chunk, _) in done.items()}
 
 
 class _Broken:
@@ -192,6 +134,67 @@ def _failed_metrics(error: str) -> dict[str, Any]:
     """The metrics of a method whose observer failed: no numbers, and why."""
     return {"ise_q": None, "ise_qd": None, "peak_q_err": None, "diverged": False,
             "diverged_at": None, "failed": error}
+
+
+@dataclass
+class CaseResult:
+    """One case of a scenario: the trajectories and their metrics."""
+
+    label: str
+    overrides: dict[str, Any]
+    config: Config
+    remote: RemoteChunk
+    local: LocalChunk
+    metrics: dict[str, Any] = field(default_factory=dict)
+    #: where the remote trajectory came from: "simulated", "memory" or "disk"
+    remote_source: str = "simulated"
+    #: method -> why its observer failed (it raised, or returned the wrong shape); its
+    #: x1/x2 are NaN from that chunk on and its metrics say ``"failed"``
+    failed: dict[str, str] = field(default_factory=dict)
+
+
+#: observers are stepped on a thread pool when a chunk has at least this many samples
+PARALLEL_MIN_STEPS = 20_000
+
+
+def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
+                    n: int, threads: bool = True,
+                    failed: dict[int, dict[str, str]] | None = None
+                    ) -> dict[tuple[int, str], ObserverChunk]:
+    """Step every (case, method) observer over its received chunk.
+
+    The compiled observer loop releases the GIL, so large chunks run on all
+    cores.  Each observer owns its state, so the numbers do not depend on the
+    scheduling; small (live) chunks stay on this thread, where a pool would
+    cost more than it saves.  An observer that fails is recorded in
+    ``failed[case][method]`` and gives NaN from then on; the others go on.
+    """
+    failed = {} if failed is None else failed
+
+    def one(i: int, m: str, o: Any) -> tuple[ObserverChunk, str | None]:
+        nj = rxs[i]["q"].shape[1]
+        if m not in failed.get(i, {}):
+            try:
+                return _checked_step(m, o, rxs[i], n, nj), None
+            except ObserverFault as e:
+                err = str(e)
+        else:
+            err = None
+        nan = np.full((n, nj), np.nan)
+        return ObserverChunk(x1=nan, x2=nan.copy()), err
+
+    workers = min(len(jobs), os.cpu_count() or 1)
+    if (not threads or n < PARALLEL_MIN_STEPS or workers < 2
+            or not all(getattr(o, "compiled", False) for _, _, o in jobs)):
+        done = {(i, m): one(i, m, o) for i, m, o in jobs}
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            futures = {(i, m): pool.submit(one, i, m, o) for i, m, o in jobs}
+            done = {key: f.result() for key, f in futures.items()}
+    for (i, m), (_, err) in done.items():
+        if err is not None:
+            failed.setdefault(i, {})[m] = err
+    return {key: chunk for key, (chunk, _) in done.items()}
 
 
 def simulate_remote(cfg: Config, chunk: int | None = None) -> RemoteChunk:
