@@ -32,7 +32,17 @@ __all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "RemoteCache", "
 
 
 def _built(stage, cfg: Config):
-    """``stage(cfg)``, with a config that does not fit the robot as a :class:`ConfigError`."""
+    """``stage(cfg)``, with a config that does not fit the robot as a :class:`ConfigError`.
+
+    The local side goes through :func:`_local_pipeline`: a plug-in that cannot
+    be built fails alone.
+    """
+    if stage is LocalPipeline:
+        return _local_pipeline(cfg)
+    return _stage(stage, cfg)
+
+
+def _stage(stage, cfg: Config):
     try:
         return stage(cfg)
     except ConfigError:
@@ -110,7 +120,7 @@ def _local_pipeline(cfg: Config) -> LocalPipeline:
     from telerecon.robot.nominal import build_nominal
 
     try:
-        return _built(LocalPipeline, cfg)
+        return _stage(LocalPipeline, cfg)
     except Exception:
         plugins = [m for m in cfg.local.methods if factory(m) is not None]
         if not plugins:
@@ -124,7 +134,7 @@ def _local_pipeline(cfg: Config) -> LocalPipeline:
         if not failed:
             raise
         rest = [m for m in cfg.local.methods if m not in failed]
-        pipe = _built(LocalPipeline, replace(cfg, local=replace(cfg.local, methods=rest)))
+        pipe = _stage(LocalPipeline, replace(cfg, local=replace(cfg.local, methods=rest)))
         pipe.observers = {m: pipe.observers[m] if m in pipe.observers else _Broken(failed[m])
                           for m in cfg.local.methods}
         return pipe
@@ -258,7 +268,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             traj, sources[k] = cache.get(k) if cache is not None else (None, "simulated")
             remotes[k] = (_built(RemotePipeline, c.config) if traj is None
                           else RemoteReplay(c.config, traj))
-    locals_ = [_local_pipeline(c.config) for c in cases]
+    locals_ = [_built(LocalPipeline, c.config) for c in cases]
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
     steps = {k: remotes[k].cfg.steps for k in remotes}
