@@ -30,6 +30,7 @@ time shared over its cases), ``status`` (``ok``, ``diverged``, ``failed``) and
 from __future__ import annotations
 
 import ctypes
+import errno
 import functools
 import hashlib
 import itertools
@@ -322,17 +323,15 @@ class ResultStore:
             found = [n for n in (MANIFEST, LEGACY_MANIFEST) if (self.path / n).is_file()]
         except OSError as e:  # a name too long, a folder we may not look into
             raise ConfigError(f"--out {str(self.path)[:300]}: {e.strerror or e}") from None
-        for name in found[:1]:
-            m = self.path / name
-            if m.is_file():
-                try:
-                    old = json.loads(m.read_text(encoding="utf-8"))
-                except (OSError, UnicodeDecodeError, ValueError) as e:
-                    raise ConfigError(f"{m} is not a sweep manifest ({e})") from None
-                if old != manifest:
-                    raise ConfigError(f"{self.path} holds the results of a different sweep; "
-                                      "use another --out or remove it")
-                break
+        if found:  # the new name wins if, oddly, both are there
+            m = self.path / found[0]
+            try:
+                old = json.loads(m.read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, ValueError) as e:
+                raise ConfigError(f"{m} is not a sweep manifest ({e})") from None
+            if old != manifest:
+                raise ConfigError(f"{self.path} holds the results of a different sweep; "
+                                  "use another --out or remove it")
 
     def open(self) -> None:
         """Create the directory and its manifest; drop what a killed sweep half wrote."""
@@ -417,7 +416,7 @@ class Progress:
     def __init__(self, total: int, stream=None, every_s: float = 5.0) -> None:
         self.total, self.done = total, 0
         self.stream = sys.stderr if stream is None else stream  # the one in use now
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.t0 = time.perf_counter()
         self.every_s = every_s
         self._last = 0.0
@@ -646,6 +645,7 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
             store.open()  # only now: a scheduler that is not there leaves nothing behind
             from distributed import as_completed
 
+            futures: dict = {}
             futures = {client.submit(run_task, t, swept, kinds, methods, pure=False): t
                        for t in todo}
             try:
@@ -690,7 +690,7 @@ def check_writable(path: str | os.PathLike, flag: str) -> None:
     try:
         folder = next(a for a in p.absolute().parents if a.exists())
         if p.name and len(p.name.encode()) > 255:
-            raise OSError(36, "File name too long")
+            raise OSError(errno.ENAMETOOLONG, os.strerror(errno.ENAMETOOLONG))
         probe = folder / f".telerecon-probe-{os.getpid()}"
         probe.write_bytes(b"")
         probe.unlink()
