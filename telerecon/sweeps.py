@@ -585,8 +585,11 @@ def _dask_client(scheduler: str | None, workers: int):
         except (OSError, TimeoutError) as e:  # reachable, but not a scheduler
             raise ConfigError(f"--scheduler {scheduler[:200]}: no Dask scheduler answered "
                               f"({str(e).splitlines()[0][:200]})") from None
-    # The cluster's processes inherit SIGINT ignored, so Ctrl-C reaches this process
-    # only (not a traceback from every worker); _end_cluster then ends them.
+    # The cluster's processes inherit SIGINT ignored (a disposition survives exec; a
+    # signal mask does not survive multiprocessing's spawn).  So a Ctrl-C reaches this
+    # process only and _end_cluster ends them; a worker that died of it instead would
+    # leave this process waiting for results no one computes.  The cost: a Ctrl-C in
+    # the second the cluster takes to start is not seen.
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
@@ -652,9 +655,9 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
                 for fut in as_completed(futures):
                     finished(futures[fut], fut.result())
             except BaseException:
-                client.cancel(list(futures))
-                if cluster is not None:
+                if cluster is not None:  # first: its workers got the Ctrl-C too
                     _end_cluster(cluster)
+                client.cancel(list(futures))
                 raise
         finally:
             client.close()

@@ -116,12 +116,20 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     parent = psutil.Process(proc.pid)
+    # both workers are inside a task: each has used more CPU than starting takes (a forked
+    # local worker starts warm; a Dask worker first imports telerecon and loads its kernels)
+    busy = 1.0 if executor == "local" else 3.0
     deadline = time.time() + 300
-    while len(parent.children(recursive=True)) < 2 and time.time() < deadline:
-        time.sleep(0.02)
-    kids = parent.children(recursive=True)
-    # both workers are inside a task now (a Dask worker first imports telerecon)
-    time.sleep(1.0 if executor == "local" else 5.0)
+    while time.time() < deadline:
+        kids = parent.children(recursive=True)
+        try:
+            cpu = sorted(sum(k.cpu_times()[:2]) for k in kids)
+        except psutil.NoSuchProcess:
+            continue
+        if len(cpu) >= 2 and cpu[-2] > busy:
+            break
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.05)
     assert proc.poll() is None
     took, err = _ctrl_c(proc)
     print(f"Ctrl-C to exit, two {executor} tasks running: {took:.2f} s")
