@@ -134,9 +134,9 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     took, err = _ctrl_c(proc)
     print(f"Ctrl-C to exit, two {executor} tasks running: {took:.2f} s")
     # the bound is 2 s; 4 s leaves room for a loaded 2-core machine
-    assert took < 4.0, err
+    assert took < 4.0, (took, err)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err and "0 of 8 cases" in err
+    assert "Traceback" not in err and "interrupted" in err and "0 of 8 cases" in err, err
     assert not _left_after(kids)
     assert not list(out.glob("part-*")) and not list(out.glob(".*partial*"))
 
@@ -147,9 +147,9 @@ def test_ctrl_c_keeps_what_is_done_and_resume_is_exact(cli, tmp_path, uninterrup
     kids = _workers_once_a_part_is_written(proc, out)
     took, err = _ctrl_c(proc)
     print(f"Ctrl-C to exit: {took:.2f} s")
-    assert took < 4.0, err
+    assert took < 4.0, (took, err)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
+    assert "Traceback" not in err and "interrupted" in err, err
     assert not _left_after(kids)
     parts = len(list(out.glob("part-*.parquet")))
     assert 1 <= parts < 6, "the sweep finished before it could be interrupted"
