@@ -116,9 +116,10 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     parent = psutil.Process(proc.pid)
-    # both workers are inside a task: each has used more CPU than starting takes (a forked
-    # local worker starts warm; a Dask worker first imports telerecon and loads its kernels)
-    busy = 1.0 if executor == "local" else 3.0
+    # the workers are inside a task: they have used more CPU than starting takes (a forked
+    # local worker starts warm; a Dask worker first imports telerecon and loads its
+    # kernels).  The pool runs both tasks at once; Dask may queue both on one worker.
+    busy, running = (1.0, 2) if executor == "local" else (3.0, 1)
     deadline = time.time() + 300
     while time.time() < deadline:
         kids = parent.children(recursive=True)
@@ -126,19 +127,20 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
             cpu = sorted(sum(k.cpu_times()[:2]) for k in kids)
         except psutil.NoSuchProcess:
             continue
-        if len(cpu) >= 2 and cpu[-2] > busy:
+        if len(cpu) >= running and cpu[-running] > busy:
             break
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.05)
     assert proc.poll() is None
     took, err = _ctrl_c(proc)
-    print(f"Ctrl-C to exit, two {executor} tasks running: {took:.2f} s")
+    print(f"Ctrl-C to exit, {executor} tasks running: {took:.2f} s")
     # the bound is 2 s; 4 s leaves room for a loaded 2-core machine
     assert took < 4.0, (took, err)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err and "0 of 8 cases" in err, err
+    assert "Traceback" not in err and "interrupted" in err, err
     assert not _left_after(kids)
-    assert not list(out.glob("part-*")) and not list(out.glob(".*partial*"))
+    assert len(list(out.glob("part-*"))) < 2, "both tasks were done before the Ctrl-C"
+    assert not list(out.glob(".*partial*"))
 
 
 def test_ctrl_c_keeps_what_is_done_and_resume_is_exact(cli, tmp_path, uninterrupted):
