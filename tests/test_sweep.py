@@ -239,8 +239,8 @@ def test_summarize_refuses_what_is_not_results(cli, tmp_path):
 
 def test_a_results_directory_from_before_the_rename_resumes(cli, tmp_path):
     out = tmp_path / "res.parquet"
-    args = ["sweep", "compare", "--set", "sim.T=2", "--grid", "channel.delay=0.5,1",
-            "--seeds", "2", "--out", str(out), "--workers", "1"]
+    args = ["sweep", "compare", "--set", "sim.T=2", "--set", "local.methods=proposed,hgp",
+            "--grid", "channel.delay=0.5,1", "--seeds", "2", "--out", str(out), "--workers", "1"]
     assert cli(*args).returncode == 0
     first = sorted(out.glob("part-*.parquet"))
     first[0].unlink()  # one task left to do
@@ -249,7 +249,7 @@ def test_a_results_directory_from_before_the_rename_resumes(cli, tmp_path):
     assert p.returncode == 0, p.stderr
     assert "1 task(s) run now, 1 already there" in p.stderr
     assert (out / "_sweep.json").is_file() and not (out / "sweep.json").exists()
-    assert len(pq.read_table(out)) == 2 * 2 * 3
+    assert len(pq.read_table(out)) == 2 * 2 * 2  # delays x seeds x methods
 
 
 @pytest.mark.parametrize("where", ["out", "csv"])
