@@ -147,7 +147,8 @@ def format_table(name: str, description: str, cases: list) -> str:
         for m, met in res.metrics.items():
             if m in ("smdo", "link"):
                 continue
-            status = (f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
+            status = (f"failed: {met['failed']}" if met.get("failed")
+                      else f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
                       else "ok")
             lines.append(f"  {m:<{w}} {_fmt(met['ise_q']):>12} {_fmt(met['ise_qd']):>12} "
                          f"{_fmt(met['peak_q_err']):>14}  {status}")
@@ -224,6 +225,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     plan = plan_sweep(args.scenario, sw.parse_grid(args.grid), out=args.out, seeds=args.seeds,
                       workers=args.workers, executor=args.executor, scheduler=args.scheduler,
                       overrides=parse_set(args.overrides), csv=args.csv)
+    # refusals before the first line (and before anything is written): then they are the only one
+    if args.executor == "dask":
+        sw.check_dask(args.scheduler)
+    if args.csv:
+        sw.check_writable(args.csv, "--csv")
+    if args.executor != "dask":  # a Dask run opens it once its scheduler answers
+        plan.store.open()
     total = plan.total
     print(f"sweep {plan.scenario.name}: {total} cases in {len(plan.tasks)} tasks (one plant "
           f"trajectory each), {args.workers} {args.executor} worker(s) -> {args.out}",
