@@ -19,6 +19,7 @@ import pytest
 from conftest import run_cli
 
 from telerecon import rrread
+from telerecon.config import load_scenario
 from telerecon.sinks import rerun_binary
 
 pytestmark = [
@@ -144,7 +145,9 @@ def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved):
         got = tmp_path / "served.rrd"
         download(grpc, got)
         served, want = rrread.read_all_scalars(got), rrread.read_all_scalars(saved)
-        assert served.keys() == want.keys() and len(want) == (10 + 4 * 3) * 2 + 1
+        m = len(load_scenario("ideal").config.local.methods)
+        # 10 series per joint, 4 per method and joint, and e2's norm
+        assert served.keys() == want.keys() and len(want) == (10 + 4 * m) * 2 + 1
         for entity, (t, v) in want.items():
             np.testing.assert_array_equal(served[entity][0], t)
             np.testing.assert_array_equal(served[entity][1], v)

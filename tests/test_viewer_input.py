@@ -4,10 +4,7 @@ import socket
 import subprocess
 import sys
 
-import numpy as np
 import pytest
-
-from telerecon.local import ObserverChunk
 
 RUN = ("run", "ideal", "--set", "sim.T=3")
 LONG = "a" * 300
@@ -115,27 +112,19 @@ def test_save_makes_the_folders_it_needs_and_only_keeps_them_with_the_file(cli, 
     assert "one step in 10 kept: log.every = 10" in out.stderr  # the recording says it decimates
 
 
-class _Boom:
-    """A plug-in that fails in the middle of a run, after the recording was opened."""
-
-    def __init__(self, cfg, model):
-        self.n, self.seen = model.n, 0
-
-    def step(self, received):
-        self.seen += len(received["valid"])
-        if self.seen > 1500:
-            raise RuntimeError("boom")
-        z = np.zeros((len(received["valid"]), self.n))
-        return ObserverChunk(x1=z, x2=z)
-
-
 def test_a_run_that_fails_midway_leaves_no_file_and_no_folder(tmp_path):
     import telerecon as tr
 
-    tr.register_observer("viewer_input_boom", _Boom)
-    sc = tr.scenario("ideal", {"sim.T": 3.0, "local.methods": ["proposed", "viewer_input_boom"]})
+    # a plug-in that raises fails only its own method (tests/test_plugin_faults.py); what
+    # ends a run midway is the caller's own code, here its chunk callback
+    def boom(i, start, remote, local):
+        if start >= 1500:
+            raise RuntimeError("boom")
+
+    sc = tr.scenario("ideal", {"sim.T": 3.0})
     with pytest.raises(RuntimeError, match="boom"):
-        tr.run(sc, viewer=tr.Viewer(save=str(tmp_path / "c" / "d" / "run.rrd")), chunk=1000)
+        tr.run(sc, viewer=tr.Viewer(save=str(tmp_path / "c" / "d" / "run.rrd")), chunk=1000,
+               on_chunk=boom)
     assert tree(tmp_path) == []
 
 
