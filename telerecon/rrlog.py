@@ -173,7 +173,8 @@ class RerunLogger:
         chunk per series, about 500 bytes of framing, so a chunk of a few
         samples is mostly framing: on a run paced to wall-clock time, sends
         at 10 Hz (10 samples each at ``log.every = 10``) made the stream
-        2.9 times the size of the saved file.  None: send only when
+        2.9 times the size of the saved file, 50 samples (0.5 s) 1.7 times,
+        100 samples (1 s, the default) 1.3 times.  None: send only when
         ``max_rows`` are buffered, and at :meth:`flush`.
     live_rows, max_wait_s : int, float
         See ``interval_s``.
@@ -183,7 +184,7 @@ class RerunLogger:
 
     def __init__(self, rec: rr.RecordingStream, cases: list[Case],
                  interval_s: float | None = None, max_rows: int = 20_000,
-                 live_rows: int = 50, max_wait_s: float = 1.0,
+                 live_rows: int = 100, max_wait_s: float = 1.0,
                  clock=time.perf_counter) -> None:
         self.rec = rec
         self.cases = cases

@@ -190,8 +190,8 @@ def test_a_live_run_sends_few_large_chunks_with_the_same_data(tmp_path):
     sink.close(True)
     one = tmp_path / "one.rrd"
     _run(one, "compare", "--set", "sim.T=4")
-    # sends at most every 0.1 s once 50 samples (0.5 s of sim time) are in: 8, not 40
-    assert len(_chunks(tmp_path / "live.rrd", "/remote/q/a")) == 8
+    # sends at most every 0.1 s once 100 samples (1 s of sim time) are in: 4, not 40
+    assert len(_chunks(tmp_path / "live.rrd", "/remote/q/a")) == 4
     assert len(_chunks(one, "/remote/q/a")) == 1
     sa, sb = rrread.read_all_scalars(one), rrread.read_all_scalars(tmp_path / "live.rrd")
     assert sa.keys() == sb.keys() and len(sa) > 30
