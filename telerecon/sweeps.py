@@ -574,13 +574,10 @@ def _check_scheduler(scheduler: str) -> None:
 
 
 def _dask_client(scheduler: str | None, workers: int):
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise ConfigError("--executor dask needs the 'dask' extra: pip install -e '.[dask]'"
-                          ) from None
+    check_dask(scheduler)
+    from distributed import Client, LocalCluster
+
     if scheduler:
-        _check_scheduler(scheduler)
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as e:  # reachable, but not a scheduler
