@@ -92,7 +92,7 @@ def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
     # same chunks in flight
     # first fill numba's disk cache: a process that compiles a kernel peaks higher, by an
     # amount of its own, than one that loads it
-    _peaks((1.0, "lean"))
+    _peaks((5.0, "lean"))
     short, long, kept_short, kept_long = _peaks((140.0, "lean"), (400.0, "lean"),
                                                 (140.0, "keep"), (400.0, "keep"))
     runs = (short, long, kept_short, kept_long)
