@@ -197,50 +197,49 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     logger = None
     callbacks = [] if on_chunk is None else [on_chunk]
     info = Run([], 0.0)
-    if save or spawn or viewer.serve or viewer.connect:
-        from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
-
-        sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
-                    connect=viewer.connect, web_port=viewer.web_port,
-                    grpc_port=viewer.grpc_port, bind=viewer.bind)
-        rec = sink.open(blueprint(cases, ArmKinematics(cases[0].config).joint_names))
-        info.sink, info.url = sink, sink.url
-        every = sorted({c.config.log.every for c in cases})
-        if save and every != [1]:
-            e = "/".join(map(str, every))
-            sink.detail = f"one step in {e} kept: log.every = {e}"
-        try:
-            logger = RerunLogger(rec, cases, interval_s=LIVE_INTERVAL_S if live else None)
-        except BaseException:
-            sink.close(False)
-            raise
-        callbacks.insert(0, logger.on_chunk)
-        size = logger.estimated_bytes()
-        if size > RECORDING_WARN_BYTES:
-            every = max(c.config.log.every for c in cases)
-            print(f"telerecon: this recording will hold about {size / 1e9:.1f} GB (log.every = "
-                  f"{every}); --set log.every={math.ceil(every * size / 1e9)} keeps it near "
-                  "1 GB", file=sys.stderr)
-    if on_open is not None:
-        on_open(info)
-    if viewer.realtime:
-        pacer = Pacer(sc.config.sim.dt)
-
-        def pace(i, start, remote, local):
-            if i == len(cases) - 1:
-                pacer.wait(start + len(remote.t))
-
-        callbacks.append(pace)
-
-    def each(i, start, remote, local):
-        for cb in callbacks:
-            cb(i, start, remote, local)
-
-    if isinstance(cache, str):
-        cache = RemoteCache(cache)
-    t0 = time.perf_counter()
     ok = False
+    # from the moment a sink exists, whatever stops the run (an error, Ctrl-C, SIGTERM)
+    # closes it: a recording being written is removed, a served viewer is stopped
     try:
+        if save or spawn or viewer.serve or viewer.connect:
+            from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
+
+            sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
+                        connect=viewer.connect, web_port=viewer.web_port,
+                        grpc_port=viewer.grpc_port, bind=viewer.bind)
+            info.sink = sink
+            rec = sink.open(blueprint(cases, ArmKinematics(cases[0].config).joint_names))
+            info.url = sink.url
+            every = sorted({c.config.log.every for c in cases})
+            if save and every != [1]:
+                e = "/".join(map(str, every))
+                sink.detail = f"one step in {e} kept: log.every = {e}"
+            logger = RerunLogger(rec, cases, interval_s=LIVE_INTERVAL_S if live else None)
+            callbacks.insert(0, logger.on_chunk)
+            size = logger.estimated_bytes()
+            if size > RECORDING_WARN_BYTES:
+                every = max(c.config.log.every for c in cases)
+                print(f"telerecon: this recording will hold about {size / 1e9:.1f} GB "
+                      f"(log.every = {every}); --set log.every="
+                      f"{math.ceil(every * size / 1e9)} keeps it near 1 GB", file=sys.stderr)
+        if on_open is not None:
+            on_open(info)
+        if viewer.realtime:
+            pacer = Pacer(sc.config.sim.dt)
+
+            def pace(i, start, remote, local):
+                if i == len(cases) - 1:
+                    pacer.wait(start + len(remote.t))
+
+            callbacks.append(pace)
+
+        def each(i, start, remote, local):
+            for cb in callbacks:
+                cb(i, start, remote, local)
+
+        if isinstance(cache, str):
+            cache = RemoteCache(cache)
+        t0 = time.perf_counter()
         results = run_cases(cases, chunk, each if callbacks else None, cache, keep=keep)
         if logger is not None:
             logger.flush()

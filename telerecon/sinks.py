@@ -307,6 +307,7 @@ class Sink:
         self._file: AtomicFile | None = None
         self._dirs: list[Path] = []
         self._server: subprocess.Popen | None = None
+        self._closed = False
         self.url: str | None = None
         self.detail = ""  #: said with the saved file's name, e.g. how it was decimated
 
@@ -343,22 +344,26 @@ class Sink:
     def open(self, bp: rrb.Blueprint) -> rr.RecordingStream:
         self.check()
         rec = rr.RecordingStream(APP_ID, recording_id=f"{self.name}-{uuid.uuid4().hex[:8]}")
-        if self.save:
-            path = Path(self.save)
-            self._dirs = _make_parents(path, self.save)
-            self._file = AtomicFile(path)
-            rec.save(self._file.tmp, default_blueprint=bp)
-        elif self.spawn:
-            # The venv's viewer, so spawn works without the venv on PATH.
-            viewer = Path(sys.executable).with_name("rerun")
-            rec.spawn(default_blueprint=bp,
-                      executable_path=str(viewer) if viewer.exists() else None)
-        elif self.connect:
-            rec.connect_grpc(self.connect, default_blueprint=bp)
-        elif self.serve:
-            grpc_url = self._start_server()
-            rec.connect_grpc(grpc_url, default_blueprint=bp)
         self.rec = rec
+        try:
+            if self.save:
+                path = Path(self.save)
+                self._dirs = _make_parents(path, self.save)
+                self._file = AtomicFile(path)
+                rec.save(self._file.tmp, default_blueprint=bp)
+            elif self.spawn:
+                # The venv's viewer, so spawn works without the venv on PATH.
+                viewer = Path(sys.executable).with_name("rerun")
+                rec.spawn(default_blueprint=bp,
+                          executable_path=str(viewer) if viewer.exists() else None)
+            elif self.connect:
+                rec.connect_grpc(self.connect, default_blueprint=bp)
+            elif self.serve:
+                grpc_url = self._start_server()
+                rec.connect_grpc(grpc_url, default_blueprint=bp)
+        except BaseException:  # Ctrl-C or SIGTERM while opening: leave nothing behind
+            self.close(False)
+            raise
         return rec
 
     # ------------------------------------------------------------------ serve
@@ -427,8 +432,9 @@ class Sink:
         error (ConfigError) on a run that went well.
         """
         rec = self.rec
-        if rec is None:
+        if rec is None or self._closed:
             return None
+        self._closed = True
         if self.serve:
             if not ok:
                 self.stop()
@@ -439,7 +445,9 @@ class Sink:
             self._flush(rec, f"the viewer at {self.connect}")
         rec.disconnect()  # flushes, and writes the file's footer
         if self.save:
-            assert self._file is not None
+            if self._file is None:  # interrupted before the file was made
+                _remove_dirs(self._dirs)
+                return None
             if not ok:
                 self._file.abort()
                 _remove_dirs(self._dirs)
