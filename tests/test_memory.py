@@ -71,38 +71,36 @@ def test_a_run_that_cannot_fit_is_refused_up_front_with_an_estimate():
 _PEAK = r"""
 import json, re, sys
 import telerecon as tr
-res = tr.run("ideal", {"sim.T": float(sys.argv[1])}, keep=sys.argv[2] == "keep")[0]
+T, keep, chunk = float(sys.argv[1]), sys.argv[2] == "keep", int(sys.argv[3]) or None
+res = tr.run("ideal", {"sim.T": T}, keep=keep, chunk=chunk)[0]
 # VmHWM is this program's own peak: ru_maxrss would also count the forked test process's
 hwm = re.search(r"VmHWM:\s+(\d+) kB", open("/proc/self/status").read()).group(1)
 print(json.dumps({"rss_kb": int(hwm), "hgp": res.metrics["hgp"]["ise_q"]}))
 """
 
 
-def _peaks(*runs: tuple[float, str]) -> list[dict]:
+def _peaks(*runs: tuple[float, str, int]) -> list[dict]:
     """Each run in its own process (its own peak RSS), all at once."""
-    procs = [subprocess.Popen([sys.executable, "-c", _PEAK, str(T), keep],
-                              stdout=subprocess.PIPE, text=True) for T, keep in runs]
+    procs = [subprocess.Popen([sys.executable, "-c", _PEAK, *map(str, run)],
+                              stdout=subprocess.PIPE, text=True) for run in runs]
     outs = [p.communicate()[0] for p in procs]
     assert all(p.returncode == 0 for p in procs)
     return [json.loads(o) for o in outs]
 
 
 def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
-    # every run spans several chunks (STREAM_CHUNK steps, 65.5 s), so the lean peaks hold the
-    # same chunks in flight
-    # first fill numba's disk cache: a process that compiles a kernel peaks higher, by an
-    # amount of its own, than one that loads it
-    _peaks((5.0, "lean"))
-    short, long, kept_short, kept_long = _peaks((140.0, "lean"), (400.0, "lean"),
-                                                (140.0, "keep"), (400.0, "keep"))
+    # lean runs in chunks of 4096 steps: 15 and 59 chunks, so both peaks hold the same chunks
+    # in flight (the command line's STREAM_CHUNK makes the same true from two chunks on)
+    short, long, kept_short, kept_long = _peaks((60.0, "lean", 4096), (240.0, "lean", 4096),
+                                                (60.0, "keep", 0), (240.0, "keep", 0))
     runs = (short, long, kept_short, kept_long)
-    # 260 s more of `ideal`, kept: 260,000 steps of a remote and a local trajectory
-    kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 260.0})))
-    assert kept > 70e6
+    # 180 s more of `ideal`, kept: 180,000 steps of a remote and a local trajectory
+    kept = kept_bytes(scenario_cases(load_scenario("ideal", {"sim.T": 180.0})))
+    assert kept > 50e6
     grown = (long["rss_kb"] - short["rss_kb"]) * 1024
-    assert grown < 0.1 * kept, (runs, kept)
+    assert grown < 0.05 * kept, (runs, kept)
     assert long["hgp"] > short["hgp"] > 0  # the long run did run longer
-    assert kept_long["hgp"] == long["hgp"]
+    assert kept_long["hgp"] == long["hgp"] and kept_short["hgp"] == short["hgp"]
     # the estimate the refusal uses is what keeping really costs (a batch run also holds the
     # received samples and the observers' inputs, so somewhat more)
     kept_grown = (kept_long["rss_kb"] - kept_short["rss_kb"]) * 1024
