@@ -180,11 +180,12 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
                cases: list[Case] | None = None, keep: bool = True) -> Run:
     """:func:`run` with the details the command line reports (timing, sink, URL)."""
     from telerecon.engine import RemoteCache, run_cases, scenario_cases
-    from telerecon.sinks import Sink, has_display
 
     viewer = viewer or Viewer()
     cases = cases if cases is not None else scenario_cases(sc)
     save, spawn = viewer.save, viewer.spawn
+    if spawn:  # the sinks import Rerun (0.5 s): a headless run never loads them
+        from telerecon.sinks import has_display
     if spawn and not has_display():
         save = viewer.fallback_save or fresh_recording(sc.name)
         spawn = False
@@ -199,6 +200,7 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     info = Run([], 0.0)
     if save or spawn or viewer.serve or viewer.connect:
         from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
+        from telerecon.sinks import Sink
 
         sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
                     connect=viewer.connect, web_port=viewer.web_port,

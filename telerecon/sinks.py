@@ -34,12 +34,14 @@ import time
 import urllib.parse
 import uuid
 from pathlib import Path
-
-import rerun as rr
-import rerun.blueprint as rrb
+from typing import TYPE_CHECKING
 
 from telerecon.config import ConfigError
 from telerecon.files import AtomicFile
+
+if TYPE_CHECKING:  # pragma: no cover - Rerun loads in Sink.open: checks and headless runs skip it
+    import rerun as rr
+    import rerun.blueprint as rrb
 
 APP_ID = "telerecon"
 WEB_PORT = 9090
@@ -341,6 +343,8 @@ class Sink:
                                       "--web-port/--grpc-port") from None
 
     def open(self, bp: rrb.Blueprint) -> rr.RecordingStream:
+        import rerun as rr
+
         self.check()
         rec = rr.RecordingStream(APP_ID, recording_id=f"{self.name}-{uuid.uuid4().hex[:8]}")
         if self.save:
