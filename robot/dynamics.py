@@ -8,7 +8,8 @@ implementations exist and the observers never know which one they hold:
 * :class:`TwoLinkModel`: the paper's analytic point-mass arm (Section 4),
   compiled with numba; the fast path.
 * :class:`MujocoModel`: computed by MuJoCo from any MJCF (``mj_fullM`` for M,
-  ``qfrc_bias`` for C qd + G).
+  ``qfrc_bias`` for C qd + G), through only the stages of ``mj_forward`` that
+  give those two (see :data:`MINIMAL_STAGES`).
 
 Hot loops call :attr:`Dynamics.accel_kernel`, a function
 ``accel(q, qd, u, params, out)`` that writes ``qdd`` into ``out``.  For the
@@ -139,28 +140,46 @@ def _twolink_accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
 
 
 # MuJoCo's forward dynamics from compiled code.  The model is data: p holds
-# the addresses (exact in float64, which holds integers up to 2^53) of
-# mj_forward, the mjModel, the mjData and its qpos, qvel, qfrc_applied and
-# qacc buffers, after a leading tag.  Passing functions or pointers as
-# objects instead would defeat numba's disk cache.
+# addresses (exact in float64, which holds integers up to 2^53) after a leading
+# tag: the mjModel, the mjData, its qpos, qvel and qfrc_applied buffers, the
+# buffer the result is read from, then the MuJoCo stages to call, in order
+# (ACCEL_STAGES0 onwards, their count at ACCEL_NSTAGES).  Passing functions or
+# pointers as objects instead would defeat numba's disk cache.
 MUJOCO = 1.0
+ACCEL_NSTAGES, ACCEL_STAGES0 = 7, 8
+
+#: the stages of ``mj_forward`` that M^-1 (u - b) depends on, for a model without
+#: constraints, tendons or actuator forces at zero control (:func:`minimal_blocker`):
+#: kinematics and com frames, M and its factor, then the velocity stage
+#: (``qfrc_bias`` by RNE, passive forces) and ``mj_fwdAcceleration``, which forms
+#: qacc_smooth = M^-1 (passive - bias + applied) exactly as ``mj_forward`` does.
+#: Left out: collision, constraints, islands, transmission, actuation, sensors,
+#: energy; ``mj_forward`` then copies qacc_smooth to qacc unchanged (no constraint).
+MINIMAL_STAGES = ("mj_kinematics", "mj_comPos", "mj_makeM", "mj_factorM", "mj_fwdVelocity",
+                  "mj_fwdAcceleration")
+#: the stages M alone needs (the SMDO's batch of mass matrices)
+MASS_STAGES = ("mj_kinematics", "mj_comPos", "mj_makeM")
+#: how :class:`MujocoModel` evaluates the dynamics
+EVALUATIONS = ("auto", "minimal", "forward")
 
 
 @njit(cache=True)
 def mujoco_accel(q, qd, u, p, out):  # pragma: no cover - compiled
-    """Through mj_forward: MuJoCo's qacc with u as the applied generalised force."""
+    """MuJoCo's acceleration with u as the applied generalised force, stages as p lists them."""
     n = q.shape[0]
-    qpos = carray(f64_pointer(np.intp(p[4])), n)
-    qvel = carray(f64_pointer(np.intp(p[5])), n)
-    frc = carray(f64_pointer(np.intp(p[6])), n)
-    qacc = carray(f64_pointer(np.intp(p[7])), n)
+    m, d = np.intp(p[1]), np.intp(p[2])
+    qpos = carray(f64_pointer(np.intp(p[3])), n)
+    qvel = carray(f64_pointer(np.intp(p[4])), n)
+    frc = carray(f64_pointer(np.intp(p[5])), n)
+    acc = carray(f64_pointer(np.intp(p[6])), n)
     for j in range(n):
         qpos[j] = q[j]
         qvel[j] = qd[j]
         frc[j] = u[j]
-    call2(np.intp(p[1]), np.intp(p[2]), np.intp(p[3]))
+    for k in range(int(p[ACCEL_NSTAGES])):
+        call2(np.intp(p[ACCEL_STAGES0 + k]), m, d)
     for j in range(n):
-        out[j] = qacc[j]
+        out[j] = acc[j]
 
 
 @njit(cache=True)
@@ -240,53 +259,116 @@ class TwoLinkModel(Dynamics):
 
 
 @njit(cache=True)
-def _mj_mass_batch(fwd_position, full_m, m_addr, d_addr, qpos, q, out):  # pragma: no cover
-    """M(q_i) for each row: mj_fwdPosition, then mj_fullM into out[i]."""
+def _mj_mass_batch(stages, full_m, m_addr, d_addr, qpos, q, out):  # pragma: no cover
+    """M(q_i) for each row: the position stages listed, then mj_fullM into out[i]."""
     nv = out.shape[1]
     for i in range(q.shape[0]):
         for j in range(q.shape[1]):
             qpos[j] = q[i, j]
-        call2(fwd_position, m_addr, d_addr)
+        for k in range(stages.shape[0]):
+            call2(stages[k], m_addr, d_addr)
         call3(full_m, m_addr, d_addr, out.ctypes.data + i * nv * nv * 8)
+
+
+def minimal_blocker(model: mujoco.MjModel) -> str | None:
+    """What could make ``mj_forward``'s qacc differ from :data:`MINIMAL_STAGES`' (None: nothing).
+
+    The minimal stages skip constraints, tendons and actuation.  That gives
+    MuJoCo's own qacc bit for bit when no constraint can be active (no
+    contact, limit, friction loss or equality), no tendon or flex adds to M
+    or the bias, and every actuator's force is zero at zero control (the
+    observers apply u through ``qfrc_applied``).  Decided once from the model.
+    """
+    D, E = mujoco.mjtDisableBit, mujoco.mjtEnableBit
+
+    def off(bit) -> bool:
+        return bool(model.opt.disableflags & bit)
+
+    if model.ntendon or model.nflex:
+        return "tendons or flexes"
+    if model.nplugin or model.opt.enableflags & E.mjENBL_SLEEP:
+        return "plugins or sleeping"
+    if not off(D.mjDSBL_CONSTRAINT):
+        if model.neq and not off(D.mjDSBL_EQUALITY):
+            return "equality constraints"
+        if not off(D.mjDSBL_CONTACT) and (model.npair or (
+                model.geom_contype.any() and model.geom_conaffinity.any())):
+            return "contacts"
+        if not off(D.mjDSBL_LIMIT) and model.jnt_limited.any():
+            return "joint limits"
+        if not off(D.mjDSBL_FRICTIONLOSS) and (model.dof_frictionloss > 0).any():
+            return "friction loss"
+    if model.nu and not off(D.mjDSBL_ACTUATION) and (
+            model.actuator_biastype.any() or model.actuator_dyntype.any()
+            or model.actuator_gaintype.any() or model.jnt_actgravcomp.any()):
+        return "actuators with a bias, a state or a gain that is not fixed"
+    return None
 
 
 class MujocoModel(Dynamics):
     """Dynamics computed by MuJoCo from a compiled ``MjModel``.
 
-    ``M`` comes from ``mj_fullM`` and ``C qd + G`` from ``qfrc_bias`` after
-    ``mj_forward`` at the requested state, so any MJCF with hinge or slide
-    joints works.  The model owns a private ``MjData``; it never touches the
-    plant's.  Controls are held at zero and the generalized force ``u`` enters
-    through ``qfrc_applied``, so ``qacc`` is exactly ``M^-1 (u - b)`` as long
-    as the model has no passive forces or constraints (the arm has none).
+    ``M`` comes from ``mj_fullM`` and ``C qd + G`` from ``qfrc_bias``, so any
+    MJCF with hinge or slide joints works.  The model owns a private
+    ``MjData``; it never touches the plant's.  Controls are held at zero and
+    the generalized force ``u`` enters through ``qfrc_applied``, so the
+    acceleration is exactly ``M^-1 (u - b)`` as long as the model has no
+    passive forces or constraints (the arm has none).
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+        The compiled model (nq == nv).
+    evaluation : {"auto", "minimal", "forward"}
+        How the compiled accel evaluates the dynamics.  ``"minimal"``: only
+        :data:`MINIMAL_STAGES` (about 0.6 of ``mj_forward``'s cost at n = 7),
+        which gives ``mj_forward``'s qacc bit for bit on a model that
+        :func:`minimal_blocker` passes (``ValueError`` otherwise).
+        ``"forward"``: the full ``mj_forward`` per evaluation.  ``"auto"``
+        (default): minimal where the model allows it, else forward.
     """
 
-    def __init__(self, model: mujoco.MjModel) -> None:
+    def __init__(self, model: mujoco.MjModel, evaluation: str = "auto") -> None:
         if model.nq != model.nv:
             raise ValueError("only hinge and slide joints are supported (nq == nv)")
+        if evaluation not in EVALUATIONS:
+            raise ValueError(f"evaluation is one of {', '.join(EVALUATIONS)}, "
+                             f"not {evaluation!r}")
+        blocker = minimal_blocker(model)
+        if evaluation == "minimal" and blocker is not None:
+            raise ValueError(f"the minimal evaluation needs a model without {blocker}")
+        if evaluation == "auto":
+            evaluation = "forward" if blocker is not None else "minimal"
+        #: ``"minimal"`` or ``"forward"``: what the compiled accel calls
+        self.evaluation = evaluation
         self.model = model
         self.data = mujoco.MjData(model)
         self.n = model.nv
         self._M = np.zeros((self.n, self.n))
-        fwd = address("mj_forward")
+        minimal = evaluation == "minimal"
+        stages = [address(s) for s in (MINIMAL_STAGES if minimal else ("mj_forward",))]
         d = self.data
-        # MuJoCo's own buffers, written and read by the compiled accel
-        self._kernel_params = None if fwd is None else np.array(
-            [MUJOCO, fwd, model._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data,
-             d.qfrc_applied.ctypes.data, d.qacc.ctypes.data], dtype=float)
+        # MuJoCo's own buffers, written and read by the compiled accel; the
+        # minimal stages leave their result in qacc_smooth (mj_forward copies it to qacc)
+        result = d.qacc_smooth if minimal else d.qacc
+        self._kernel_params = None if None in stages else np.array(
+            [MUJOCO, model._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data,
+             d.qfrc_applied.ctypes.data, result.ctypes.data, len(stages), *stages],
+            dtype=float)
         if self._kernel_params is not None:
             assert all(float(int(v)) == v for v in self._kernel_params)
 
     def clone(self) -> MujocoModel:
         """The same model with its own MjData (one per thread that steps it)."""
-        return MujocoModel(self.model)
+        return MujocoModel(self.model, self.evaluation)
 
     @property
     def compiled(self) -> bool:
         return self._kernel_params is not None
 
     def __repr__(self) -> str:
-        return f"MujocoModel(nv={self.n}, gravity={self.model.opt.gravity.tolist()})"
+        return (f"MujocoModel(nv={self.n}, gravity={self.model.opt.gravity.tolist()}, "
+                f"evaluation={self.evaluation!r})")
 
     def _forward(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray | None = None) -> None:
         d = self.data
@@ -305,12 +387,14 @@ class MujocoModel(Dynamics):
         return self.data.qfrc_bias.copy()
 
     def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
-        fwd, full = address("mj_fwdPosition"), address("mj_fullM")
-        if fwd is None or full is None or self.model.nq != self.n:
+        names = MASS_STAGES if self.evaluation == "minimal" else ("mj_fwdPosition",)
+        stages, full = [address(s) for s in names], address("mj_fullM")
+        if None in stages or full is None:
             return super().mass_matrix_batch(q)
         out = np.empty((len(q), self.n, self.n))
-        _mj_mass_batch(fwd, full, self.model._address, self.data._address, self.data.qpos,
-                       np.ascontiguousarray(q, dtype=float), out)
+        _mj_mass_batch(np.array(stages, dtype=np.intp), full, self.model._address,
+                       self.data._address, self.data.qpos, np.ascontiguousarray(q, dtype=float),
+                       out)
         return out
 
     def _accel(self, q, qd, u, params, out) -> None:

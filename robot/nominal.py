@@ -14,6 +14,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: the two-link arm's nominal parameters: the keys that describe only that arm
 TWO_LINK_KEYS = ("m_a", "m_b", "l_a", "l_b")
+#: how a MuJoCo-computed nominal model evaluates its dynamics
+#: (:class:`~telerecon.robot.dynamics.MujocoModel`); "forward" is the full mj_forward,
+#: the same numbers at about 1.6 times the cost
+EVALUATION = "auto"
 
 
 def build_nominal(cfg: Config) -> Dynamics:
@@ -48,4 +52,4 @@ def build_nominal(cfg: Config) -> Dynamics:
         spec = scale_masses(spec, n.mass_scale, n.body_mass_scale)
     model = compile_model(spec, cfg.sim.gravity, cfg.sim.dt)
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
-    return MujocoModel(model)
+    return MujocoModel(model, EVALUATION)

@@ -115,3 +115,98 @@ def test_arm_mismatches_are_one_line_errors(cli, args, message):
     p = cli("run", *args, "--headless")
     assert p.returncode == 2, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and message in p.stderr
+
+
+# ------------------------------------------- the minimal MuJoCo evaluation (issue #17)
+
+
+@pytest.mark.parametrize("preset", ["arm3_ideal", "arm7_hard"])
+def test_minimal_evaluation_gives_mj_forwards_numbers(preset, monkeypatch):
+    """The whole preset, every method and the SMDO, on the minimal stages and on mj_forward."""
+    from telerecon.robot import nominal
+
+    cfg = load_scenario(preset, {}).config
+    assert build_nominal(cfg).evaluation == "minimal"  # the default on the bundled arms
+    runs = {}
+    for evaluation in ("forward", "minimal"):
+        monkeypatch.setattr(nominal, "EVALUATION", evaluation)
+        assert build_nominal(cfg).evaluation == evaluation
+        runs[evaluation] = run_scenario(load_scenario(preset, {}))[0]
+    old, new = runs["forward"], runs["minimal"]
+    assert set(old.local.x1) == set(new.local.x1) == set(cfg.local.methods)
+    for m in cfg.local.methods:
+        for a, b in ((old.local.x1[m], new.local.x1[m]), (old.local.x2[m], new.local.x2[m])):
+            assert np.isfinite(a).all() and np.abs(a - b).max() <= 1e-12, m
+        for key, v in old.metrics[m].items():
+            if isinstance(v, float) and np.isfinite(v):
+                assert abs(new.metrics[m][key] - v) <= 1e-12 * max(1.0, abs(v)), (m, key)
+            else:
+                assert new.metrics[m][key] == v, (m, key)
+    for key in ("tau_hat", "eta_hat", "q", "qd"):
+        assert np.abs(getattr(old.remote, key) - getattr(new.remote, key)).max() <= 1e-12, key
+
+
+def _arm7(edit=None, limits_off=True) -> mujoco.MjModel:
+    spec = load_spec("arm7.xml")
+    if edit is not None:
+        edit(spec)
+    model = compile_model(spec, 9.81, 0.001)
+    if limits_off:
+        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
+    return model
+
+
+def _damped(spec):
+    for j in spec.joints:  # MuJoCo 4: (linear, and two nonlinear coefficients)
+        j.damping = [0.3, 0.0, 0.0]
+        j.stiffness = [2.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("edit", [None, _damped], ids=["arm7", "arm7_damped_sprung"])
+def test_minimal_accel_and_mass_match_mj_forward_at_random_states(edit, rng):
+    """qacc and M from the minimal stages against a fresh mj_forward, passive forces included."""
+    from telerecon.robot.dynamics import MujocoModel
+
+    model = _arm7(edit)
+    fast, full = MujocoModel(model, "minimal"), MujocoModel(model, "forward")
+    n = model.nv
+    q, qd, u = (rng.uniform(-2, 2, (200, n)) for _ in range(3))
+    acc = fast.accel_batch(q, qd, u)
+    assert np.array_equal(acc, full.accel_batch(q, qd, u))
+    d = mujoco.MjData(model)
+    for i in range(len(q)):  # and against the bindings' own mj_forward
+        d.qpos[:], d.qvel[:], d.qfrc_applied[:] = q[i], qd[i], u[i]
+        mujoco.mj_forward(model, d)
+        assert np.array_equal(acc[i], d.qacc)
+    assert np.array_equal(fast.mass_matrix_batch(q), full.mass_matrix_batch(q))
+    if edit is not None:  # the passive forces are in it: without them qacc would differ
+        d.qpos[:], d.qvel[:], d.qfrc_applied[:] = q[0], qd[0], u[0]
+        mujoco.mj_forward(model, d)
+        assert np.abs(d.qfrc_passive).max() > 0.1
+
+
+def _position_actuators(spec):
+    for a in spec.actuators:
+        a.set_to_position(kp=10.0)
+
+
+def _contacts(spec):
+    spec.option.disableflags = 0  # the MJCF disables contacts; and geoms that can touch
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 1, 1
+
+
+@pytest.mark.parametrize(("edit", "limits_off", "blocker"), [
+    (None, False, "joint limits"),
+    (_contacts, True, "contacts"),
+    (_position_actuators, True, "actuators"),
+])
+def test_models_the_minimal_stages_do_not_cover_keep_mj_forward(edit, limits_off, blocker):
+    from telerecon.robot.dynamics import MujocoModel, minimal_blocker
+
+    model = _arm7(edit, limits_off)
+    assert blocker in minimal_blocker(model)
+    assert MujocoModel(model).evaluation == "forward"
+    with pytest.raises(ValueError, match="minimal evaluation needs a model without"):
+        MujocoModel(model, "minimal")
+    assert minimal_blocker(_arm7()) is None
