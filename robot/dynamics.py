@@ -12,10 +12,11 @@ implementations exist and the observers never know which one they hold:
   give those two (see :data:`MINIMAL_STAGES`).
 
 Hot loops call :attr:`Dynamics.accel_kernel`, a function
-``accel(q, qd, u, params, out)`` that writes ``qdd`` into ``out``.  For the
-analytic model it is a numba function, so the observer loops compile; for the
-MuJoCo model it is a plain Python callable and the same loop source runs
-interpreted (slower, identical arithmetic path through the observer).
+``accel(q, qd, u, params, out)`` that writes ``qdd`` into ``out``.  For both
+models it is a numba function, so the observer loops compile (the MuJoCo one
+calls MuJoCo's C API by address, :mod:`telerecon.robot.mjc`); where MuJoCo's
+library cannot be found it is a plain Python callable and the same loop source
+runs interpreted (slower, identical arithmetic path through the observer).
 """
 
 from __future__ import annotations
