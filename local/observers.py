@@ -76,8 +76,10 @@ sees a NaN.
 
 from __future__ import annotations
 
+import hashlib
 import types
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -294,9 +296,29 @@ def _bound(accel, name: str, python: bool = False):
     return fn
 
 
-_observe_jit = njit(cache=True, error_model="numpy", nogil=True)(_observe)
+def sources_tag() -> str:
+    """A digest of the files the compiled loops call into: the models' accels, the PD law.
+
+    numba's disk cache checks only the time stamp of the file that defines a
+    function, not of the functions it calls: a loop cached against an older
+    accel in robot/dynamics.py would load and run that old code (with
+    MuJoCo's addresses laid out differently: a crash).  The digest is part of
+    each compiled loop's name, so the cache is keyed by those files too.
+    """
+    from telerecon.remote import pd
+    from telerecon.robot import dynamics, mjc
+
+    h = hashlib.sha1(usedforsecurity=False)
+    for module in (dynamics, mjc, pd):
+        h.update(Path(module.__file__).read_bytes())
+    return h.hexdigest()[:12]
+
+
+_TAG = sources_tag()
+_observe_jit = njit(cache=True, error_model="numpy", nogil=True)(
+    _bound(twolink_accel, f"_observe_{_TAG}"))
 _observe_mujoco_jit = njit(cache=True, error_model="numpy", nogil=True)(
-    _bound(mujoco_accel, "_observe_mujoco"))
+    _bound(mujoco_accel, f"_observe_mujoco_{_TAG}"))
 #: the compiled observer loop for each compiled accel
 COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit}
 
