@@ -195,9 +195,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     # the command line prints metrics only: keep no trajectories, so memory does not grow
     # with sim.T (the recording, if any, is logged chunk by chunk as the run goes)
-    done = _stopped_by_sigterm(lambda: run_logged(scenario, viewer=viewer, chunk=args.chunk,
-                                                  cache=args.cache, on_open=opened,
-                                                  keep=False))
+    done = _interruptible(lambda check: run_logged(
+        scenario, viewer=viewer, chunk=args.chunk, cache=args.cache, on_open=opened,
+        on_chunk=lambda *_: check(), keep=False))
     results = done.results
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,
@@ -310,26 +310,43 @@ def _error(message: str) -> int:
     return 2
 
 
-def _stopped_by_sigterm(fn):
-    """``fn()``, with SIGTERM (``kill``, ``timeout``) stopping it as Ctrl-C does.
+def _interruptible(fn):
+    """``fn(check)``, stopped by Ctrl-C (SIGINT) or SIGTERM (``kill``, ``timeout``) alike.
 
     The run then unwinds: a recording being written is removed, a served
-    viewer is stopped, rather than a hidden ``.partial`` file left behind.
+    viewer is stopped, rather than a hidden ``.partial`` file left behind.  A
+    signal raises KeyboardInterrupt wherever Python is; where that is inside a
+    callback that swallows it (numba's compiler calls back into Python through
+    ctypes), ``check``, called at every chunk, stops the run at the next one,
+    and the swallowed exception is not printed as a traceback.
     """
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return fn()
+        return fn(lambda *_: None)
+    got: list[int] = []
 
     def interrupt(signum, frame):
+        got.append(signum)
         raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, interrupt)
+    def check(*_):
+        if got:
+            raise KeyboardInterrupt
+
+    def unraisable(u):
+        if not isinstance(u.exc_value, KeyboardInterrupt):
+            hook(u)
+
+    old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    hook, sys.unraisablehook = sys.unraisablehook, unraisable
     try:
-        return fn()
+        return fn(check)
     finally:
-        signal.signal(signal.SIGTERM, old)
+        sys.unraisablehook = hook
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def _serve_forever(done) -> int:

@@ -238,12 +238,20 @@ def test_connect_to_a_viewer_that_went_away_is_an_error(tmp_path):
     assert "Traceback" not in err and "recording sent" not in err and out == ""
 
 
-def test_sigterm_during_a_saved_run_leaves_no_file(tmp_path):
+@pytest.mark.parametrize("numba_cache", ["warm", "cold"])
+def test_sigterm_during_a_saved_run_leaves_no_file(tmp_path, tmp_path_factory, numba_cache):
+    env = dict(os.environ)
+    if numba_cache == "cold":
+        # an empty numba cache: the signal lands while numba compiles, inside callbacks that
+        # swallow exceptions (as on a fresh clone), and must still stop the run
+        env["NUMBA_CACHE_DIR"] = str(tmp_path_factory.mktemp("numba"))
     proc = subprocess.Popen([sys.executable, "-m", "telerecon", "run", "ideal", "--set",
-                             "sim.T=400", "--save", "run.rrd"], cwd=tmp_path,
+                             "sim.T=400", "--save", "run.rrd"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # the recording is open (its temporary file is there) and the run is going
     assert wait_until(lambda: any(tmp_path.glob(".run.partial.rrd")), 120)
+    if numba_cache == "cold":
+        time.sleep(1.0)  # into the compiling (about 3 s from an empty cache)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
