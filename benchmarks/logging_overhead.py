@@ -63,7 +63,11 @@ def download(grpc_url: str, out: Path, settle: float = 1.0) -> int:
         still = still + 0.2 if new == size and new > 0 else 0.0
         size = new
     client.send_signal(signal.SIGINT)
-    client.wait(10)
+    try:
+        client.wait(10)
+    except subprocess.TimeoutExpired:  # seen once on a loaded machine: the file is complete
+        client.kill()
+        client.wait()
     return out.stat().st_size
 
 
