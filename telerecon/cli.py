@@ -343,6 +343,10 @@ def _interruptible(fn):
     hook, sys.unraisablehook = sys.unraisablehook, unraisable
     try:
         return fn(check)
+    except BaseException:
+        if got:  # what failed after a signal failed because of it (numba, swallowing the
+            raise KeyboardInterrupt from None  # interrupt mid-compile, then fails itself)
+        raise
     finally:
         sys.unraisablehook = hook
         for sig, handler in old.items():
