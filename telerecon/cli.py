@@ -336,7 +336,10 @@ def _interruptible(fn):
             raise KeyboardInterrupt
 
     def unraisable(u):
-        if not isinstance(u.exc_value, KeyboardInterrupt):
+        # after an interrupt, numba's compiler objects left half-built fail in their
+        # destructors at exit; that is the interrupt's echo, not a new error
+        echo = got and getattr(u.object, "__module__", "").startswith(("llvmlite", "numba"))
+        if not (isinstance(u.exc_value, KeyboardInterrupt) or echo):
             hook(u)
 
     old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -348,7 +351,8 @@ def _interruptible(fn):
             raise KeyboardInterrupt from None  # interrupt mid-compile, then fails itself)
         raise
     finally:
-        sys.unraisablehook = hook
+        if not got:  # interrupted, the filter stays for the destructors at exit
+            sys.unraisablehook = hook
         for sig, handler in old.items():
             signal.signal(sig, handler)
 
