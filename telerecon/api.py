@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from telerecon._lazy import lazy_names
-from telerecon.config import Config, ConfigError, Scenario, apply_overrides, load_scenario
+from telerecon.config import Config, ConfigError, Scenario, apply_overrides, cut, load_scenario
 from telerecon.local.registry import register_observer, registered_observers
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -410,14 +410,14 @@ def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
     from telerecon.sinks import check_connect_url, check_port, has_display
 
     if args.save is not None and not args.save.endswith(".rrd"):
-        raise ConfigError(f"--save expects a .rrd file name, got {_cut(args.save)!r}")
+        raise ConfigError(f"--save expects a .rrd file name, got {cut(args.save)!r}")
     check_port(args.web_port, "--web-port")
     check_port(args.grpc_port, "--grpc-port")
     try:
         ipaddress.ip_address(args.bind)
     except ValueError:
         raise ConfigError(f"--bind expects an IP address such as 127.0.0.1, got "
-                          f"{_cut(args.bind)!r}") from None
+                          f"{cut(args.bind)!r}") from None
     if args.connect is not None:
         check_connect_url(args.connect)
     if args.serve:
@@ -433,10 +433,6 @@ def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
         else:
             v.save = fresh_recording(name)
     return v
-
-
-def _cut(s: str, n: int = 120) -> str:
-    return s if len(s) <= n else f"{s[:n]}... ({len(s)} characters)"
 
 
 def _serve_at_exit() -> None:

@@ -53,7 +53,7 @@ _ONE_LINE = {ord(c): c.encode("unicode_escape").decode() for c in
              "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
 
 
-def _cut(text: str, tail: bool = False) -> str:
+def cut(text: str, tail: bool = False) -> str:
     """``text`` as an error message echoes it: one line of at most about :data:`ECHO_MAX`
     characters.
 
@@ -75,7 +75,7 @@ def shown(value: Any) -> str:
         text = repr(value)
     except RecursionError:  # pragma: no cover - a value nested deeper than Python recurses
         text = f"<{type(value).__name__} nested too deeply>"
-    return _cut(text)
+    return cut(text)
 
 
 def _opt(default: Any, doc: str) -> Any:
@@ -430,7 +430,7 @@ def _hint(word: str, candidates: list[str] | tuple[str, ...]) -> str:
 
 
 def _unknown(key: str, candidates: list[str]) -> ConfigError:
-    return ConfigError(f"unknown config key '{_cut(key)}'{_hint(key, candidates)}")
+    return ConfigError(f"unknown config key '{cut(key)}'{_hint(key, candidates)}")
 
 
 def _field_types(cls: type) -> dict[str, Any]:
@@ -480,7 +480,7 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
         kt, vt = typing.get_args(typ)
         if not isinstance(value, dict):
             raise ConfigError(f"{key} must be a table, e.g. {{name = 1.0}}, got {shown(value)}")
-        return {_check_value(f"{key} key", k, kt): _check_value(f"{key}.{_cut(str(k))}", v, vt)
+        return {_check_value(f"{key} key", k, kt): _check_value(f"{key}.{cut(str(k))}", v, vt)
                 for k, v in value.items()}
     if origin is list:
         (item,) = typing.get_args(typ)
@@ -495,10 +495,10 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
 def _build(data: dict[str, Any], where: str) -> Config:
     sections = _sections()
     kwargs = {}
-    at = f"{_cut(where, tail=True)}: " if where else ""
+    at = f"{cut(where, tail=True)}: " if where else ""
     for sec, body in data.items():
         if sec not in sections:
-            raise ConfigError(f"{at}unknown section [{_cut(str(sec))}]"
+            raise ConfigError(f"{at}unknown section [{cut(str(sec))}]"
                               f"{_hint(str(sec), list(sections))}")
         if not isinstance(body, dict):
             raise ConfigError(f"{at}[{sec}] must be a table")
@@ -517,7 +517,7 @@ def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
             raise _unknown(key, valid_keys())
         if dataclasses.is_dataclass(hints[k]):
             if not isinstance(v, dict):
-                raise ConfigError(f"{_cut(where, tail=True)}: [{key}] must be a table" if where
+                raise ConfigError(f"{cut(where, tail=True)}: [{key}] must be a table" if where
                                   else f"{key} must be a table")
             vals[k] = _build_table(key, hints[k], v, where)
         else:
@@ -612,7 +612,7 @@ def validate(cfg: Config) -> None:
     known = methods()
     for m in cfg.local.methods:
         if m not in known:
-            raise ConfigError(f"unknown method '{_cut(m)}' in local.methods (known: "
+            raise ConfigError(f"unknown method '{cut(m)}' in local.methods (known: "
                               f"{', '.join(known)}){_hint(m, known)}")
     if len(set(cfg.local.methods)) != len(cfg.local.methods):
         raise ConfigError("local.methods lists a method twice")
@@ -656,10 +656,10 @@ def _import_plugins(modules: list[str]) -> None:
         except ImportError as e:
             why = e.__context__ if e.__context__ is not None else e
             raise ConfigError(f"local.plugins: cannot import {shown(mod)} "
-                              f"({_cut(str(why))})") from None
+                              f"({cut(str(why))})") from None
         except Exception as e:  # the plug-in's own code failed as it was imported
             raise ConfigError(f"local.plugins: importing {shown(mod)} raised "
-                              f"{type(e).__name__}: {_cut(str(e))}") from None
+                              f"{type(e).__name__}: {cut(str(e))}") from None
 
 
 # --------------------------------------------------------------------------
@@ -704,11 +704,11 @@ def _mjcf_path(name: str, folder: Path | None, where: str) -> str:
     bundled = bundled_mjcf()
     if name in bundled:
         return name
-    at = f"{_cut(where, tail=True)}: " if where else ""
+    at = f"{cut(where, tail=True)}: " if where else ""
     what = "is a directory" if _is_dir(cand) else "not found"
     cand = Path(os.path.abspath(cand))
     raise ConfigError(f"{at}robot.mjcf {shown(name)} {what}: looked for "
-                      f"{_cut(str(cand), tail=True)} and among the bundled assets "
+                      f"{cut(str(cand), tail=True)} and among the bundled assets "
                       f"({', '.join(bundled)})")
 
 
@@ -797,7 +797,7 @@ def _decode(raw: bytes, where: str) -> str:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
         line = raw.count(b"\n", 0, e.start) + 1
-        raise ConfigError(f"{_cut(where, tail=True)} is not UTF-8: byte 0x{raw[e.start]:02x} "
+        raise ConfigError(f"{cut(where, tail=True)} is not UTF-8: byte 0x{raw[e.start]:02x} "
                           f"at byte offset {e.start} (line {line}); TOML files are UTF-8"
                           ) from None
     return text.removeprefix("\ufeff")  # a byte-order mark is not TOML, but harmless
@@ -816,7 +816,7 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None
         p = relative_to / p
     entry = (None if _path_like(name_or_path) or not name_or_path
              else preset_dir().joinpath(f"{name_or_path}.toml"))
-    shown_p = _cut(str(p), tail=True)
+    shown_p = cut(str(p), tail=True)
     if _is_file(p):
         try:
             raw = p.read_bytes()
@@ -838,9 +838,9 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{_cut(where, tail=True)}: malformed TOML: {e}") from None
+        raise ConfigError(f"{cut(where, tail=True)}: malformed TOML: {e}") from None
     except RecursionError:
-        raise ConfigError(f"{_cut(where, tail=True)}: malformed TOML: nested too deeply"
+        raise ConfigError(f"{cut(where, tail=True)}: malformed TOML: nested too deeply"
                           ) from None
     return data, where, name, folder
 
@@ -866,7 +866,7 @@ def _load_data(name_or_path: str, relative_to: Path | None = None,
     """
     data, where, name, folder = _read_toml(name_or_path, relative_to)
     meta = data.get("scenario", {})
-    at = _cut(where, tail=True)
+    at = cut(where, tail=True)
     if not isinstance(meta, dict) or not isinstance(data.get("cases", {}), dict):
         raise ConfigError(f"{at}: [scenario] and [cases] must be tables")
     _resolve_mjcf_in(data, folder, where)
@@ -877,7 +877,7 @@ def _load_data(name_or_path: str, relative_to: Path | None = None,
         raise ConfigError(f"{at}: [scenario] extend must be a preset name or a TOML path")
     if where in chain:
         raise ConfigError(f"{at}: extend goes round in a circle "
-                          f"({_cut(' -> '.join(chain), tail=True)})")
+                          f"({cut(' -> '.join(chain), tail=True)})")
     base, _, _ = _load_data(base_name, folder, (*chain, where))
     own = {k: v for k, v in data.items() if k != "scenario"}
     merged = _merged({k: v for k, v in base.items() if k not in ("scenario", "cases")}, own)
@@ -905,7 +905,7 @@ def load_scenario(name_or_path: str, overrides: dict[str, Any] | None = None,
         if key not in valid_keys():
             raise _unknown(key, valid_keys())
         if not isinstance(values, list) or not values:
-            raise ConfigError(f"{_cut(where, tail=True)}: [cases] '{key}' must be a non-empty "
+            raise ConfigError(f"{cut(where, tail=True)}: [cases] '{key}' must be a non-empty "
                               "list")
     cfg = apply_overrides(cfg, overrides) if overrides else cfg
     scenario = Scenario(

@@ -36,7 +36,7 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from telerecon.config import ConfigError
+from telerecon.config import ConfigError, cut
 from telerecon.files import AtomicFile
 
 if TYPE_CHECKING:  # pragma: no cover - Rerun loads in Sink.open: checks and headless runs skip it
@@ -78,11 +78,11 @@ def check_save_path(save: str) -> None:
     creatable.  Nothing is left behind by the check.
     """
     if not save.endswith(".rrd"):
-        raise ConfigError(f"--save expects a .rrd file name, got {_cut(save)!r}")
+        raise ConfigError(f"--save expects a .rrd file name, got {cut(save)!r}")
     try:
         _check_save_path(save)
     except OSError as e:  # a stat that the file system refuses (a folder we may not read)
-        raise ConfigError(f"--save: cannot write {_cut(save)!r}: {e.strerror}") from None
+        raise ConfigError(f"--save: cannot write {cut(save)!r}: {e.strerror}") from None
 
 
 def _check_save_path(save: str) -> None:
@@ -91,15 +91,15 @@ def _check_save_path(save: str) -> None:
     limit = _name_max(path.parent)
     for part in path.parent.parts:
         if len(os.fsencode(part)) > limit:
-            raise ConfigError(f"--save: a folder name in {_cut(save)!r} is too long "
+            raise ConfigError(f"--save: a folder name in {cut(save)!r} is too long "
                               f"({len(os.fsencode(part))} bytes; this file system allows {limit})")
     if len(os.fsencode(tmp_name)) > limit:
-        raise ConfigError(f"--save: the file name in {_cut(save)!r} is too long "
+        raise ConfigError(f"--save: the file name in {cut(save)!r} is too long "
                           f"({len(os.fsencode(path.name))} bytes, {len(os.fsencode(tmp_name))} "
                           f"with the temporary name it is written under; this file system "
                           f"allows {limit})")
     if path.is_dir():
-        raise ConfigError(f"--save: {_cut(save)!r} is a directory")
+        raise ConfigError(f"--save: {cut(save)!r} is a directory")
     created = _make_parents(path, save)
     try:
         fd = os.open(path.with_name(tmp_name), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -107,15 +107,11 @@ def _check_save_path(save: str) -> None:
         fd = None
     except OSError as e:
         _remove_dirs(created)
-        raise ConfigError(f"--save: cannot write {_cut(save)!r}: {e.strerror}") from None
+        raise ConfigError(f"--save: cannot write {cut(save)!r}: {e.strerror}") from None
     if fd is not None:
         os.close(fd)
         os.unlink(path.with_name(tmp_name))
     _remove_dirs(created)
-
-
-def _cut(s: str, n: int = 120) -> str:
-    return s if len(s) <= n else f"{s[:n]}... ({len(s)} characters)"
 
 
 def _name_max(directory: Path) -> int:
@@ -143,7 +139,7 @@ def _make_parents(path: Path, save: str) -> list[Path]:
             m.mkdir()
         except OSError as e:
             _remove_dirs(created)
-            raise ConfigError(f"--save: cannot create {_cut(str(m))!r}: {e.strerror}") from None
+            raise ConfigError(f"--save: cannot create {cut(str(m))!r}: {e.strerror}") from None
         created.insert(0, m)
     return created
 
@@ -164,7 +160,7 @@ def check_connect_url(url: str) -> tuple[str, int]:
     if (u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname
             or u.path != "/proxy" or port == -1):
         raise ConfigError(f"--connect expects a viewer URL like rerun+http://127.0.0.1:9876/proxy"
-                          f", got {_cut(url)!r}")
+                          f", got {cut(url)!r}")
     return u.hostname, port if port is not None else (80 if u.scheme == "rerun+http" else 443)
 
 
@@ -321,7 +317,7 @@ class Sink:
             _, port = check_connect_url(self.connect)
             why = probe_viewer(self.connect)
             if why is not None:
-                raise ConfigError(f"--connect: no viewer answers at {_cut(self.connect)} "
+                raise ConfigError(f"--connect: no viewer answers at {cut(self.connect)} "
                                   f"({why}); start one with: {viewer_command()} --port {port}")
         if self.serve:
             import ipaddress
@@ -330,7 +326,7 @@ class Sink:
                 ipaddress.ip_address(self.bind)
             except ValueError:
                 raise ConfigError(f"--bind expects an IP address such as 127.0.0.1, got "
-                                  f"{_cut(self.bind)!r}") from None
+                                  f"{cut(self.bind)!r}") from None
             check_port(self.web_port, "--web-port")
             check_port(self.grpc_port, "--grpc-port")
             if self.web_port == self.grpc_port:
@@ -461,7 +457,7 @@ class Sink:
             except OSError as e:
                 self._file.abort()
                 _remove_dirs(self._dirs)
-                raise ConfigError(f"--save: could not write {_cut(self.save)!r}: "
+                raise ConfigError(f"--save: could not write {cut(self.save)!r}: "
                                   f"{e.strerror}") from None
             detail = f" ({self.detail})" if self.detail else ""
             return (f"recording saved to {self.save}{detail}; open it with: "

@@ -51,6 +51,7 @@ from telerecon.config import (
     ConfigError,
     Scenario,
     apply_overrides,
+    cut,
     parse_value,
     valid_keys,
 )
@@ -558,18 +559,18 @@ def _check_scheduler(scheduler: str) -> None:
     try:
         host, port = u.hostname, u.port
     except ValueError:
-        raise ConfigError(f"--scheduler {scheduler[:200]!r}: not an address "
+        raise ConfigError(f"--scheduler {cut(scheduler)!r}: not an address "
                           "like tcp://HOST:8786") from None
     if u.scheme not in ("tcp", "tls"):
         return  # another of Dask's transports (inproc, ucx, ws): Dask's own check, below
     if not host:
-        raise ConfigError(f"--scheduler {scheduler[:200]!r}: not an address like "
+        raise ConfigError(f"--scheduler {cut(scheduler)!r}: not an address like "
                           "tcp://HOST:8786")
     try:
         with socket.create_connection((host, port or 8786), timeout=5):
             pass
     except OSError as e:
-        raise ConfigError(f"--scheduler {scheduler[:200]}: cannot reach a Dask scheduler "
+        raise ConfigError(f"--scheduler {cut(scheduler)}: cannot reach a Dask scheduler "
                           f"({e.strerror or e})") from None
 
 
@@ -581,7 +582,7 @@ def _dask_client(scheduler: str | None, workers: int):
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as e:  # reachable, but not a scheduler
-            raise ConfigError(f"--scheduler {scheduler[:200]}: no Dask scheduler answered "
+            raise ConfigError(f"--scheduler {cut(scheduler)}: no Dask scheduler answered "
                               f"({str(e).splitlines()[0][:200]})") from None
     # The cluster's processes inherit SIGINT ignored (a disposition survives exec; a
     # signal mask does not survive multiprocessing's spawn).  So a Ctrl-C reaches this

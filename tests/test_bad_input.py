@@ -15,7 +15,7 @@ from importlib.resources import files
 
 import pytest
 
-from telerecon.config import ECHO_MAX, MAX_STEPS, _cut, shown
+from telerecon.config import ECHO_MAX, MAX_STEPS, cut, shown
 
 HUGE = "x" * 100_000
 #: an error line's longest expected length: a message plus one cut value or two
@@ -182,15 +182,15 @@ def test_a_value_nested_too_deeply_is_one_line(cli, cwd):
 
 
 def test_cut_keeps_short_text_and_marks_long_text():
-    assert _cut("short") == "short"
+    assert cut("short") == "short"
     assert shown("short") == "'short'"
-    long = _cut("a" * 1000)
+    long = cut("a" * 1000)
     assert long.startswith("a" * (ECHO_MAX - 20) + "...") and long.endswith("(1000 chars)")
     assert len(long) < ECHO_MAX + 20
-    tail = _cut("/d" * 500 + "/file.toml", tail=True)
+    tail = cut("/d" * 500 + "/file.toml", tail=True)
     assert tail.startswith("...") and tail.endswith("/file.toml (1010 chars)")
-    assert _cut("x" * ECHO_MAX) == "x" * ECHO_MAX  # the limit itself is not cut
-    assert "\n" not in _cut("a\nb") and "\u2028" not in shown("a\u2028b")
+    assert cut("x" * ECHO_MAX) == "x" * ECHO_MAX  # the limit itself is not cut
+    assert "\n" not in cut("a\nb") and "\u2028" not in shown("a\u2028b")
 
 
 # ---------------------------------------------------------------------------------------

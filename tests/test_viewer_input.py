@@ -48,7 +48,7 @@ def silent_port():
     ("rerun+http://127.0.0.1:9876/", ["--connect expects"]),
     ("rerun+http://127.0.0.1:99999/proxy", ["--connect expects"]),
     ("rerun+http:///proxy", ["--connect expects"]),
-    ("rerun+http://x/" + "p" * 100_000, ["--connect expects", "characters)"]),
+    ("rerun+http://x/" + "p" * 100_000, ["--connect expects", "chars)"]),
 ])
 def test_connect_url_that_is_not_a_viewer_url(cli, url, words):
     one_line_error(cli(*RUN, "--connect", url), *words)
@@ -89,7 +89,7 @@ def test_serve_on_a_port_taken_on_loopback(cli):
     ("/proc/x.rrd", ["cannot write", "/proc/x.rrd"]),
     ("/proc/newdir/x.rrd", ["cannot create", "/proc/newdir"]),
     ("/sys/x.rrd", ["cannot write", "/sys/x.rrd"]),
-    (f"{LONG}.rrd", ["file name", "too long", "characters)"]),
+    (f"{LONG}.rrd", ["file name", "too long", "chars)"]),
     (f"{'b' * 250}.rrd", ["file name", "temporary name"]),  # fits, but its .partial name does not
     (f"new/{LONG}/x.rrd", ["folder name", "too long"]),
     ("afile/x.rrd", ["'afile' is not a directory"]),
