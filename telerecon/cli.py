@@ -183,7 +183,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("--chunk must be a positive number of steps")
     viewer = viewer_from_args(args, scenario.name)
-    steps = max(c.steps for _, _, c in scenario.expand())
+    from telerecon.engine import scenario_cases  # a run loads the engine anyway
+
+    cases = scenario_cases(scenario)  # each case validated once, here
+    steps = max(c.config.steps for c in cases)
     if steps >= LONG_RUN_STEPS:
         print(f"telerecon: a long run ({steps:,} steps): it streams in chunks and keeps only "
               "the metrics, so its memory does not grow with sim.T; Ctrl-C stops it",
@@ -197,7 +200,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # with sim.T (the recording, if any, is logged chunk by chunk as the run goes)
     done = _interruptible(lambda check: run_logged(
         scenario, viewer=viewer, chunk=args.chunk, cache=args.cache, on_open=opened,
-        on_chunk=lambda *_: check(), keep=False))
+        on_chunk=lambda *_: check(), cases=cases, keep=False))
     results = done.results
     if args.json:
         out: dict[str, Any] = {"scenario": scenario.name,

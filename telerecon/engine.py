@@ -175,21 +175,22 @@ STREAM_CHUNK = 65_536
 
 
 def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
-               chunked: bool = False) -> int:
+               chunked: bool = False, keys: list[str] | None = None) -> int:
     """Bytes of trajectory that :func:`run_cases` would hold at its peak.
 
     Per step: a remote trajectory has t and 8 arrays of n joints; a case's
     local side has ``valid``, ``age``, 3 received arrays and x1, x2 per
     method.  A chunked run concatenates its chunks at the end, so its peak
     holds them twice (``tests/test_memory.py`` checks the estimate against a
-    real run).
+    real run).  ``keys`` are the cases' :func:`remote_key` where the caller has them.
     """
+    keys = keys if keys is not None else [remote_key(c.config) for c in cases]
     remote: dict[str, Config] = {}
     local = 0
-    for c in cases:
+    for c, k in zip(cases, keys, strict=True):
         cfg = c.config
         n = len(cfg.sim.q0)
-        remote.setdefault(remote_key(cfg), cfg)
+        remote.setdefault(k, cfg)
         if keep:
             local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods))
     rem = sum(cfg.steps * (8 + 64 * len(cfg.sim.q0)) for cfg in remote.values())
@@ -208,10 +209,12 @@ def _available_bytes() -> int | None:
     return None
 
 
-def _check_memory(cases: list[Case], keep: bool, cache: bool, chunk: int | None) -> None:
+def _check_memory(cases: list[Case], keys: list[str], keep: bool, cache: bool,
+                  chunk: int | None) -> None:
     """Refuse up front a run whose kept trajectories would not fit in memory."""
     steps = max(c.config.steps for c in cases)
-    need = kept_bytes(cases, keep, cache, chunked=chunk is not None and chunk < steps)
+    need = kept_bytes(cases, keep, cache, chunked=chunk is not None and chunk < steps,
+                      keys=keys)
     have = _available_bytes()
     if have is None or need <= 0.8 * have:
         return
@@ -325,10 +328,10 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     trajectories would not fit in this machine's memory is refused up front
     (:class:`ConfigError`, with the estimate).
     """
-    _check_memory(cases, keep, cache is not None, chunk)
+    keys = [remote_key(c.config) for c in cases]  # each reads and hashes the MJCF: once
+    _check_memory(cases, keys, keep, cache is not None, chunk)
     if chunk is None and not keep:
         chunk = STREAM_CHUNK
-    keys = [remote_key(c.config) for c in cases]
     remotes: dict[str, RemotePipeline | RemoteReplay] = {}
     sources: dict[str, str] = {}
     for k, c in zip(keys, cases, strict=True):
