@@ -96,6 +96,77 @@ class LinkStats:
                 "max_age_s": round(self.max_age_steps * dt, 9)}
 
 
+class LinkFates:
+    """What the link does to each packet, drawn packet by packet from its own stream.
+
+    One implementation for the simulated channel (:meth:`arrivals`, in whole
+    steps) and the live relay (:meth:`delays`, in seconds, and
+    :meth:`arrivals` in lockstep), so both draw the same fates from the same
+    seed.  ``stats`` counts sent, lost and duplicated packets.
+    """
+
+    def __init__(self, model: LinkModel, dt: float, rng: np.random.Generator) -> None:
+        self.m = model
+        self.dt = dt
+        self.rng = rng
+        self.stats = LinkStats()
+        self._ge = np.zeros(1, np.int64)
+        self._last_arrival = -1  # FIFO: no packet arrives before this step
+
+    def delays(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(send step, delay in s) of every copy that survives, for packets sent at ``sends``.
+
+        Lost packets are left out; a duplicated one appears twice, its copy
+        after all the originals.  FIFO is not applied here (see :meth:`arrivals`).
+        """
+        m = self.m
+        k = len(sends)
+        # four uniforms per packet, packet by packet: the stream does not depend on chunking
+        u = self.rng.random((k, 4))
+        if m.loss <= 0:
+            lost = np.zeros(k, bool)
+        elif m.loss_burst <= 1:
+            lost = u[:, 0] < m.loss
+        else:
+            p_bg = 1.0 / m.loss_burst
+            p_gb = min(1.0, m.loss * p_bg / (1.0 - m.loss)) if m.loss < 1 else 1.0
+            lost = _gilbert_elliott(u[:, 0].copy(), p_gb, p_bg, self._ge)
+        t = sends * self.dt
+        base = m.delay + m.amplitude * np.sin(m.frequency * t)
+        jit = -m.jitter * np.log1p(-u[:, 1]) if m.jitter > 0 else 0.0
+        # never before it was sent, even where a sinusoid dips below zero
+        delay = np.maximum(base + jit, 0.0)
+        dup = u[:, 2] < m.duplicate
+        jit2 = -m.jitter * np.log1p(-u[:, 3]) if m.jitter > 0 else 0.0
+        delay2 = np.maximum(base + jit2, 0.0)
+        keep = ~lost
+        self.stats.sent += k
+        self.stats.lost += int(lost.sum())
+        self.stats.duplicated += int((dup & keep).sum())
+        delay = np.broadcast_to(delay, (k,))
+        delay2 = np.broadcast_to(delay2, (k,))
+        return (np.concatenate([sends[keep], sends[keep & dup]]).astype(np.int64),
+                np.concatenate([delay[keep], delay2[keep & dup]]))
+
+    def arrivals(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(send step, arrival step) of every surviving copy: the first step at or after arrival.
+
+        With ``reorder = false`` the link is FIFO: no packet arrives before
+        one sent earlier.
+        """
+        s_out, delay = self.delays(sends)
+        a_out = s_out + np.ceil(delay / self.dt - 1e-9).astype(np.int64)
+        if not self.m.reorder:
+            # FIFO, in send order: a packet never arrives before one sent earlier
+            order = np.argsort(s_out, kind="stable")
+            a_sorted = np.maximum.accumulate(np.maximum(a_out[order], self._last_arrival))
+            if len(a_sorted):
+                self._last_arrival = int(a_sorted[-1])
+            a_out = np.empty_like(a_sorted)
+            a_out[order] = a_sorted
+        return s_out, a_out
+
+
 @dataclass
 class _Pending:
     arrival: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -122,12 +193,11 @@ class PacketChannel:
         self.dt = dt
         self.max_age = int(max_age_steps)
         self.rng = rng
-        self.stats = LinkStats()
+        self.fates = LinkFates(model, dt, rng)
+        self.stats = self.fates.stats
         self._pending = _Pending()
-        self._last_arrival = -1  # FIFO: no packet arrives before this step
         self._newest = -1  # send step of the newest sample delivered so far
         self._arrived_ids: set[int] = set()
-        self._ge = np.zeros(1, np.int64)
         self._k = 0  # first step of the next chunk
         self._store: dict[str, np.ndarray] | None = None  # samples by send step
         self._store_base = 0
@@ -145,41 +215,7 @@ class PacketChannel:
 
     def _draw(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arrival steps of the packets sent at ``sends`` (lost ones left out), with copies."""
-        m, dt = self.m, self.dt
-        k = len(sends)
-        # four uniforms per packet, packet by packet: the stream does not depend on chunking
-        u = self.rng.random((k, 4))
-        if m.loss <= 0:
-            lost = np.zeros(k, bool)
-        elif m.loss_burst <= 1:
-            lost = u[:, 0] < m.loss
-        else:
-            p_bg = 1.0 / m.loss_burst
-            p_gb = min(1.0, m.loss * p_bg / (1.0 - m.loss)) if m.loss < 1 else 1.0
-            lost = _gilbert_elliott(u[:, 0].copy(), p_gb, p_bg, self._ge)
-        t = sends * dt
-        base = m.delay + m.amplitude * np.sin(m.frequency * t)
-        jit = -m.jitter * np.log1p(-u[:, 1]) if m.jitter > 0 else 0.0
-        # never before it was sent, even where a sinusoid dips below zero
-        arrive = sends + np.ceil(np.maximum(base + jit, 0.0) / dt - 1e-9).astype(np.int64)
-        dup = u[:, 2] < m.duplicate
-        jit2 = -m.jitter * np.log1p(-u[:, 3]) if m.jitter > 0 else 0.0
-        arrive2 = sends + np.ceil(np.maximum(base + jit2, 0.0) / dt - 1e-9).astype(np.int64)
-        keep = ~lost
-        self.stats.sent += k
-        self.stats.lost += int(lost.sum())
-        self.stats.duplicated += int((dup & keep).sum())
-        s_out = np.concatenate([sends[keep], sends[keep & dup]])
-        a_out = np.concatenate([arrive[keep], arrive2[keep & dup]])
-        if not m.reorder:
-            # FIFO, in send order: a packet never arrives before one sent earlier
-            order = np.argsort(s_out, kind="stable")
-            a_sorted = np.maximum.accumulate(np.maximum(a_out[order], self._last_arrival))
-            if len(a_sorted):
-                self._last_arrival = int(a_sorted[-1])
-            a_out = np.empty_like(a_sorted)
-            a_out[order] = a_sorted
-        return s_out.astype(np.int64), a_out
+        return self.fates.arrivals(sends)
 
     def step(self, samples: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Send a chunk of samples; return what the local side has at each of those steps.

@@ -66,9 +66,15 @@ def max_age_steps(cfg: Config) -> int:
     return min(cfg.steps, cfg.channel.link_model(cfg.sim.dt).default_max_age(cfg.sim.dt))
 
 
-def make_observer(method: str, cfg: Config, model: Dynamics
-                  ) -> Observer | Cascade | Extrapolation:
-    """The local method ``method`` of ``cfg``, on the nominal ``model``."""
+def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | None = None,
+                  reference=None) -> Observer | Cascade | Extrapolation:
+    """The local method ``method`` of ``cfg``, on the nominal ``model``.
+
+    ``max_age`` (steps) overrides :func:`max_age_steps` (the live local allows
+    for the sockets' own latency); ``reference`` overrides what the twin and
+    the predicted cascade take as commanded (the live local's record of what
+    its operator actually sent).
+    """
     import_plugins(cfg.local.plugins)  # a worker process may not have them yet
     plugin = factory(method)
     if plugin is not None:
@@ -78,10 +84,10 @@ def make_observer(method: str, cfg: Config, model: Dynamics
         return Extrapolation(ORDERS[method], s.dt, s.q0, s.qd0)
     common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
                   c2=loc.hgp_c2, torque_input=loc.torque_input,
-                  max_age_steps=max_age_steps(cfg))
+                  max_age_steps=max_age_steps(cfg) if max_age is None else max_age)
     # what the local side itself commanded, as the remote receives it (the forward
     # link's delay is the local side's own to know), and the remote's PD law
-    ref = commanded_reference(cfg)
+    ref = commanded_reference(cfg) if reference is None else reference
     pd = PDLaw(cfg.controller.kp, cfg.controller.kd, model.n)
     if method == "cascade" and loc.cascade_input == "predicted":
         return PredictedCascade(loc.cascade_stages, model, cfg.delay_steps, s.dt, s.q0, s.qd0,

@@ -102,8 +102,14 @@ class RemotePipeline:
         keep = rx["valid"][:, None]
         return np.where(keep, rx["q"], q0), np.where(keep, rx["qd"], qd0)
 
-    def step(self, n: int) -> RemoteChunk:
-        p = self.plant.step(n, None if self.forward is None else self._received_reference(n))
+    def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None
+             ) -> RemoteChunk:
+        """Advance ``n`` steps.  ``reference`` (q_r, qd_r), each (n, joints), is what the
+        remote received over them (the live remote's commands); by default the
+        scenario's reference, across the forward link as configured."""
+        if reference is None and self.forward is not None:
+            reference = self._received_reference(n)
+        p = self.plant.step(n, reference)
         e = self.smdo.step(p.q, p.qd)
         return RemoteChunk(t=p.t, q=p.q, qd=p.qd, tau=p.tau, q_ref=p.q_ref, w=p.w,
                            eta_hat=e.eta_hat, tau_hat=e.tau_hat, qd_hat=e.qd_hat)

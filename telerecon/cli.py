@@ -111,6 +111,8 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="applied to every run (e.g. sim.T=10 for a quick look)")
 
+    _live_parsers(sub)
+
     sm = sub.add_parser("summarize", help="summary table (and plot) of sweep results")
     sm.add_argument("results", metavar="RESULTS.parquet")
     sm.add_argument("--by", metavar="KEY[,KEY...]", help="swept key(s) to group by (default: "
@@ -118,6 +120,77 @@ def _parser() -> argparse.ArgumentParser:
     sm.add_argument("--plot", metavar="FILE.png", help="plot ISE against the key per method")
     sm.add_argument("--save", metavar="FILE.rrd", help="log the summary to a Rerun recording")
     return ap
+
+
+def _live_parsers(sub) -> None:
+    """``remote``, ``local``, ``link`` and ``live`` (telerecon/live.py)."""
+    def common(p, listen=True):
+        p.add_argument("scenario", help="preset name or path to a TOML file")
+        p.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="KEY=VALUE")
+        if listen:
+            p.add_argument("--listen", required=True, metavar="HOST:PORT",
+                           help="UDP address this process receives on")
+            p.add_argument("--peer", required=True, metavar="HOST:PORT",
+                           help="UDP address this process sends to")
+        p.add_argument("--lockstep", action="store_true",
+                       help="advance on the link's TICKs, not the wall clock")
+        p.add_argument("--json", action="store_true",
+                       help="print this process's statistics as one JSON object when it ends")
+        p.add_argument("--duration", type=float, default=None, metavar="S",
+                       help="run this long (s; default sim.T)")
+        p.add_argument("--control", action="store_true", help=argparse.SUPPRESS)
+
+    def viewer(p):
+        g = p.add_mutually_exclusive_group()
+        g.add_argument("--save", metavar="FILE.rrd", help="save this side's recording")
+        g.add_argument("--connect", metavar="URL", help="stream to a running viewer")
+        g.add_argument("--headless", action="store_true", help="no recording (default)")
+        p.add_argument("--recording-id", default=None,
+                       help="log into this recording (the other side uses the same id)")
+
+    rm = sub.add_parser("remote", help="the remote robot live: plant + SMDO at wall-clock "
+                        "rate, state packets out, commands in (UDP)")
+    common(rm)
+    viewer(rm)
+    rm.add_argument("--truth", metavar="FILE", help="write the true trajectory here")
+    rm.add_argument("--cmd-log", metavar="FILE", help=argparse.SUPPRESS)
+    rm.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
+                    help="add this to every time stamp (tests: a second host's clock)")
+
+    lo = sub.add_parser("local", help="the observers live on their own clock: state packets "
+                        "in, commands out (UDP)")
+    common(lo)
+    viewer(lo)
+    lo.add_argument("--estimates", metavar="FILE", help="write every tick's estimates here")
+    lo.add_argument("--rx-log", metavar="FILE", help=argparse.SUPPRESS)
+    lo.add_argument("--operator", choices=["keyboard"], default=None,
+                    help="keys in this terminal nudge the target of a joint")
+    lo.add_argument("--clock", choices=["shared", "sync"], default="shared",
+                    help="shared: one host's monotonic clock; sync: estimate the remote's "
+                    "offset from the command/state exchange (NTP's four time stamps)")
+
+    lk = sub.add_parser("link", help="user-space link emulator: a UDP relay both ways with "
+                        "the scenario's seeded link models")
+    common(lk, listen=False)
+    lk.add_argument("--up", required=True, metavar="LISTEN,TARGET",
+                    help="local -> remote: listen here, forward there (HOST:PORT,HOST:PORT)")
+    lk.add_argument("--down", required=True, metavar="LISTEN,TARGET",
+                    help="remote -> local: listen here, forward there")
+    lk.add_argument("--packet-log", metavar="PREFIX", help=argparse.SUPPRESS)
+
+    lv = sub.add_parser("live", help="remote, link and local as three processes on loopback, "
+                        "in real time (or --lockstep)")
+    lv.add_argument("scenario", help="preset name or path to a TOML file")
+    lv.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="KEY=VALUE")
+    lv.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    lv.add_argument("--lockstep", action="store_true", help="no wall clock: ticks advance when "
+                    "the link has delivered what is due (equals `run` bit for bit)")
+    lv.add_argument("--clock", choices=["shared", "sync"], default="shared")
+    lv.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
+                    help="give the remote's clock this offset (to test --clock sync)")
+    add_viewer_args(lv)
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:
@@ -145,7 +218,7 @@ def format_table(name: str, description: str, cases: list) -> str:
         lines.append(f"  {'method':<{w}} {'ISE q':>12} {'ISE qd':>12} {'peak|e1| t>2d':>14}  "
                      "status")
         for m, met in res.metrics.items():
-            if m in ("smdo", "link"):
+            if m in ("smdo", "link", "realtime"):
                 continue
             status = (f"failed: {met['failed']}" if met.get("failed")
                       else f"diverged at t = {met['diverged_at']:.3f} s" if met["diverged"]
@@ -360,6 +433,117 @@ def _interruptible(fn):
             signal.signal(sig, handler)
 
 
+def _live_error():
+    from telerecon.channel.realtime import LiveError
+
+    return LiveError
+
+
+def _cmd_process(args: argparse.Namespace) -> int:
+    from telerecon import live
+
+    sc = load_scenario(args.scenario, parse_set(args.overrides))
+    if sc.cases:
+        raise ConfigError(f"scenario {sc.name!r} has cases; a live process runs one case")
+    return {"remote": live.cmd_remote, "local": live.cmd_local,
+            "link": live.cmd_link}[args.command](args, sc)
+
+
+def _cmd_live(args: argparse.Namespace) -> int:
+    import uuid
+
+    from telerecon import live
+
+    sc = load_scenario(args.scenario, parse_set(args.overrides))
+    if sc.cases:
+        raise ConfigError(f"scenario {sc.name!r} has cases; live runs one case")
+    viewer = viewer_from_args(args, sc.name)
+    if args.realtime:
+        raise ConfigError("--realtime: a live run is real time already")
+    sink = None
+    save_parts = None
+    rid = f"{sc.name}-live-{uuid.uuid4().hex[:8]}"
+    connect = None
+    from telerecon.sinks import check_save_path, has_display
+
+    save = viewer.save
+    if viewer.spawn and not has_display():
+        from telerecon.api import fresh_recording
+
+        save = viewer.fallback_save or fresh_recording(sc.name)
+        print(f"telerecon: no display for --spawn; saving to {save} instead", file=sys.stderr)
+    if save:
+        check_save_path(save)
+    elif viewer.spawn or viewer.serve or viewer.connect:
+        from telerecon.engine import Case
+        from telerecon.rrlog import ArmKinematics, blueprint
+        from telerecon.sinks import Sink
+
+        sink = Sink(sc.name, spawn=viewer.spawn, serve=viewer.serve, connect=viewer.connect,
+                    web_port=viewer.web_port, grpc_port=viewer.grpc_port, bind=viewer.bind)
+        case = Case("", {}, sc.config)
+        sink.open(blueprint([case], ArmKinematics(sc.config).joint_names), recording_id=rid)
+        connect = sink.grpc_url
+    ok = False
+    out = None
+    try:
+        out = _interruptible(lambda check: live.run_live(
+            args.scenario, args.overrides, sc, lockstep=args.lockstep, save=save,
+            connect=connect, recording_id=rid, clock_offset=args.clock_offset,
+            clock=args.clock, stop=lambda: check() or False))
+        if save or sink is not None:
+            live.log_errors(out, sc, save=save, sink=sink, recording_id=rid)
+        ok = True
+    finally:
+        where = sink.close(ok) if sink is not None else None
+        if out is not None:
+            live.cleanup(out)
+    out["scenario"] = sc.name
+    out["config"] = sc.config.to_dict()
+    out = {k: v for k, v in out.items() if not k.startswith("_")}
+    if args.json:
+        print(json.dumps(_json_safe(out)))
+    else:
+        from types import SimpleNamespace
+
+        res = SimpleNamespace(label="", config=sc.config, metrics=out["metrics"])
+        print(format_table(sc.name, sc.description, [res]))
+        print(format_realtime(out["metrics"]))
+        print(f"  ran in {out['elapsed_s']:.2f} s", flush=True)
+    if save:
+        from telerecon.sinks import viewer_command
+
+        print(f"recording saved to {save}; open it with: {viewer_command()} {save}",
+              file=sys.stderr)
+    if where:
+        print(where, file=sys.stderr, flush=True)
+    if args.serve and sink is not None:
+        from telerecon.api import Run
+
+        done = Run([], 0.0)
+        done.sink = sink
+        return _serve_forever(done)
+    del save_parts
+    return 0
+
+
+def format_realtime(m: dict) -> str:
+    """The live run's timing lines."""
+    r = m["realtime"]
+    lines = [f"  live ({r['mode']}): aligned {r['aligned_ticks']} ticks"]
+    for side in ("remote", "local"):
+        s = r[side]
+        lines.append(f"    {side:<6} {s['ticks']} ticks, {s['deadline_misses']} deadline misses, "
+                     f"lateness p50 {s['lateness_p50_ms']} ms, p99 {s['lateness_p99_ms']} ms, "
+                     f"{s['malformed_dropped']} malformed dropped")
+    for d in ("down", "up"):
+        x = r.get(f"transport_added_{d}")
+        if x:
+            lines.append(f"    transport added beyond the emulated delay ({d}): p50 "
+                         f"{x['p50_ms']} ms, p99 {x['p99_ms']} ms")
+    return "\n".join(lines)
+
+
 def _serve_forever(done) -> int:
     """Keep the web viewer and its data up until Ctrl-C (SIGINT) or SIGTERM; then stop it.
 
@@ -395,10 +579,16 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_summarize(args)
         if args.command == "report":
             return _cmd_report(args)
+        if args.command in ("remote", "local", "link"):
+            return _cmd_process(args)
+        if args.command == "live":
+            return _cmd_live(args)
         return _cmd_run(args)
     except _Exit as e:
         return e.status
     except (ConfigError, FileNotFoundError) as e:
+        return _error(str(e))
+    except _live_error() as e:
         return _error(str(e))
     except MemoryError as e:  # a last guard: the config's bounds should have said so first
         return _error(f"out of memory ({e or 'an allocation failed'}); shorten sim.T or "

@@ -315,37 +315,115 @@ class RerunLogger:
             self._send_rows(cl, {k: v[lo:lo + self.max_rows] for k, v in rows.items()})
 
     def _send_rows(self, cl: _CaseLog, r: dict[str, np.ndarray]) -> None:
+        # a live process logs only its own side (its rows lack the other's keys); the
+        # errors eps need both and come from whoever has both
         cfg = cl.config
         p, J = cl.prefix, cl.joints
-        t, q = r["t"], r["q"]
-        self._send_joints(f"{p}remote/q", t, q, J)
-        self._send_joints(f"{p}remote/qd", t, r["qd"], J)
-        self._send_joints(f"{p}remote/q_ref", t, r["q_ref"], J)
-        self._send_joints(f"{p}remote/tau", t, r["tau"], J)
-        self._send_joints(f"{p}smdo/tau_hat", t, r["tau_hat"], J)
-        self._send_joints(f"{p}smdo/eta_hat", t, r["eta_hat"], J)
-        M = cl.plant.mass_matrix_batch(q)
-        eta = np.linalg.solve(M, r["tau"][..., None])[..., 0] / cfg.smdo.k
-        self._send_joints(f"{p}smdo/e2", t, eta - r["eta_hat"], J)
-        # Before the first arrival nothing was received: leave those samples out
-        # rather than draw zeros that were never sent.
-        got = r["valid"]
-        if got.any():
-            tg = t[got]
-            self._send_joints(f"{p}channel/q_d", tg, r["q_d"][got], J)
-            self._send_joints(f"{p}channel/qd_d", tg, r["qd_d"][got], J)
-            self._send_joints(f"{p}channel/eta_d", tg, r["eta_d"][got], J)
-            self._send_arm(f"{p}world/received", tg, cl.kin.points(r["q_d"][got]))
-            self._send(f"{p}channel/age", tg, r["age"][got] * cfg.sim.dt)
-        self._send_arm(f"{p}world/true", t, cl.kin.points(q))
-        self._send_arm(f"{p}world/ref", t, cl.kin.points(r["q_ref"]))
+        t = r["t"]
+        if "q" in r:
+            q = r["q"]
+            self._send_joints(f"{p}remote/q", t, q, J)
+            self._send_joints(f"{p}remote/qd", t, r["qd"], J)
+            self._send_joints(f"{p}remote/q_ref", t, r["q_ref"], J)
+            self._send_joints(f"{p}remote/tau", t, r["tau"], J)
+            self._send_joints(f"{p}smdo/tau_hat", t, r["tau_hat"], J)
+            self._send_joints(f"{p}smdo/eta_hat", t, r["eta_hat"], J)
+            M = cl.plant.mass_matrix_batch(q)
+            eta = np.linalg.solve(M, r["tau"][..., None])[..., 0] / cfg.smdo.k
+            self._send_joints(f"{p}smdo/e2", t, eta - r["eta_hat"], J)
+            self._send_arm(f"{p}world/true", t, cl.kin.points(q))
+            self._send_arm(f"{p}world/ref", t, cl.kin.points(r["q_ref"]))
+        if "valid" in r:
+            # Before the first arrival nothing was received: leave those samples out
+            # rather than draw zeros that were never sent.
+            got = r["valid"]
+            if got.any():
+                tg = t[got]
+                self._send_joints(f"{p}channel/q_d", tg, r["q_d"][got], J)
+                self._send_joints(f"{p}channel/qd_d", tg, r["qd_d"][got], J)
+                self._send_joints(f"{p}channel/eta_d", tg, r["eta_d"][got], J)
+                self._send_arm(f"{p}world/received", tg, cl.kin.points(r["q_d"][got]))
+                self._send(f"{p}channel/age", tg, r["age"][got] * cfg.sim.dt)
+        if "operator_q_r" in r:
+            self._send_joints(f"{p}operator/q_r", t, r["operator_q_r"], J)
         for m in (k[3:] for k in r if k.startswith("x1/")):
             x1s, x2s = r[f"x1/{m}"], r[f"x2/{m}"]
-            self._send_joints(f"{p}local/{m}/x1", t, x1s, J)
-            self._send_joints(f"{p}local/{m}/x2", t, x2s, J)
-            self._send_joints(f"{p}local/{m}/eps1", t, q - x1s, J)
-            self._send_joints(f"{p}local/{m}/eps2", t, r["qd"] - x2s, J)
-            self._send_arm(f"{p}world/{m}", t, cl.kin.points(x1s))
+            if "valid" in r:
+                self._send_joints(f"{p}local/{m}/x1", t, x1s, J)
+                self._send_joints(f"{p}local/{m}/x2", t, x2s, J)
+                self._send_arm(f"{p}world/{m}", t, cl.kin.points(x1s))
+            if "q" in r:
+                self._send_joints(f"{p}local/{m}/eps1", t, r["q"] - x1s, J)
+                self._send_joints(f"{p}local/{m}/eps2", t, r["qd"] - x2s, J)
+
+    # ------------------------------------------------------------------ live: one side each
+
+    def _keep(self, cl: _CaseLog, start: int, rows: dict[str, np.ndarray]) -> None:
+        """Buffer the kept rows (global index ``start + i``) of one side's chunk."""
+        n = len(rows["t"])
+        sel = (start + np.arange(n)) % cl.config.log.every == 0
+        if sel.any():
+            cl.buffer.append({k: v[sel] for k, v in rows.items()})
+            cl.buffered += int(sel.sum())
+            if cl.buffered >= self.max_rows:
+                self._flush_case(cl)
+        if self.interval_s is not None:
+            waited = self.clock() - self._last
+            if waited >= self.max_wait_s or (waited >= self.interval_s and cl.buffered
+                                              >= self.live_rows):
+                self.flush()
+
+    def on_remote(self, start: int, remote: RemoteChunk) -> None:
+        """The live remote's chunk (ticks ``start`` ...): the plant and the SMDO."""
+        self._keep(self.logs[0], start, {
+            "t": remote.t, "q": remote.q, "qd": remote.qd, "q_ref": remote.q_ref,
+            "tau": remote.tau, "tau_hat": remote.tau_hat, "eta_hat": remote.eta_hat})
+
+    def on_local(self, t: np.ndarray, local: LocalChunk, q_ref: np.ndarray | None = None
+                 ) -> None:
+        """The live local side's chunk at sim times ``t``: what arrived and the estimates."""
+        cl = self.logs[0]
+        start = int(round(t[0] / cl.config.sim.dt))
+        got = np.flatnonzero(local.valid)
+        if not cl.received_first and got.size:
+            cl.received_first = True
+            i = got[0]
+            tt, age = float(t[i]), float(local.age[i]) * cl.config.sim.dt
+            self._event(cl, tt, f"first sample received at t = {tt:g} s (sent at t = "
+                        f"{tt - age:g} s)", "INFO")
+        rows = {"t": t, "valid": local.valid, "q_d": local.q_d, "qd_d": local.qd_d,
+                "eta_d": local.eta_d, "age": local.age,
+                **{f"x1/{m}": x for m, x in local.x1.items()},
+                **{f"x2/{m}": x for m, x in local.x2.items()}}
+        if q_ref is not None:
+            rows["operator_q_r"] = q_ref
+        self._keep(cl, start, rows)
+
+    def link_event(self, t: float, down: bool, max_age_s: float) -> None:
+        """The link went down (no sample younger than ``max_age_s``) or came back."""
+        cl = self.logs[0]
+        if down:
+            self._event(cl, t, f"link down at t = {t:.3f} s: the newest sample is older than "
+                        f"local.max_age = {max_age_s:g} s; the observers run on their models",
+                        "WARN")
+        else:
+            self._event(cl, t, f"link up again at t = {t:.3f} s", "INFO")
+        self.rec.set_time("sim_time", duration=np.timedelta64(round(t * 1e9), "ns"))
+        self.rec.log(f"{cl.prefix}channel/link_up", rr.Scalars(0.0 if down else 1.0))
+        self.rec.reset_time()
+
+    def on_errors(self, start: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                  x1: dict[str, np.ndarray], x2: dict[str, np.ndarray]) -> None:
+        """eps1, eps2 of a live run, aligned after it (the local side never had the truth)."""
+        rows = {"t": t, "q": q, "qd": qd, **{f"x1/{m}": v for m, v in x1.items()},
+                **{f"x2/{m}": v for m, v in x2.items()}}
+        cl = self.logs[0]
+        J, p = cl.joints, cl.prefix
+        n = len(t)
+        sel = (start + np.arange(n)) % cl.config.log.every == 0
+        for m in x1:
+            self._send_joints(f"{p}local/{m}/eps1", t[sel], (q - rows[f"x1/{m}"])[sel], J)
+            self._send_joints(f"{p}local/{m}/eps2", t[sel], (qd - rows[f"x2/{m}"])[sel], J)
 
     def _event(self, cl: _CaseLog, t: float, text: str, level: str) -> None:
         self.rec.set_time("sim_time", duration=np.timedelta64(round(t * 1e9), "ns"))

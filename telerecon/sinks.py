@@ -307,6 +307,8 @@ class Sink:
         self._server: subprocess.Popen | None = None
         self._closed = False
         self.url: str | None = None
+        #: where other processes send their part of this recording (a live run's sides)
+        self.grpc_url: str | None = None
         self.detail = ""  #: said with the saved file's name, e.g. how it was decimated
 
     def check(self) -> None:
@@ -339,11 +341,13 @@ class Sink:
                                       f"({e.strerror}); choose another with "
                                       "--web-port/--grpc-port") from None
 
-    def open(self, bp: rrb.Blueprint) -> rr.RecordingStream:
+    def open(self, bp: rrb.Blueprint, recording_id: str | None = None) -> rr.RecordingStream:
+        """Open the recording (``recording_id``: share one with other processes)."""
         import rerun as rr
 
         self.check()
-        rec = rr.RecordingStream(APP_ID, recording_id=f"{self.name}-{uuid.uuid4().hex[:8]}")
+        rec = rr.RecordingStream(APP_ID, recording_id=recording_id
+                                 or f"{self.name}-{uuid.uuid4().hex[:8]}")
         self.rec = rec
         try:
             if self.save:
@@ -356,11 +360,14 @@ class Sink:
                 viewer = Path(sys.executable).with_name("rerun")
                 rec.spawn(default_blueprint=bp,
                           executable_path=str(viewer) if viewer.exists() else None)
+                self.grpc_url = f"rerun+http://127.0.0.1:{GRPC_PORT}/proxy"
             elif self.connect:
                 rec.connect_grpc(self.connect, default_blueprint=bp)
+                self.grpc_url = self.connect
             elif self.serve:
                 grpc_url = self._start_server()
                 rec.connect_grpc(grpc_url, default_blueprint=bp)
+                self.grpc_url = grpc_url
         except BaseException:  # Ctrl-C or SIGTERM while opening: leave nothing behind
             self.close(False)
             raise

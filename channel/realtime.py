@@ -1,0 +1,244 @@
+"""What every live process shares: its socket, its tick clock, and bounded statistics.
+
+On one host the processes share ``time.monotonic`` (CLOCK_MONOTONIC), so a
+time stamp one of them writes into a datagram means the same instant to the
+others; across hosts ``--clock sync`` estimates the offset
+(:mod:`telerecon.channel.clocksync`).  Nothing here grows with the length of
+a run: latencies go into a fixed histogram, not a list.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from telerecon.channel import wire
+
+clock = time.monotonic
+
+
+class LiveError(Exception):
+    """A live process cannot go on (a busy port, an address that does not parse): exit 2."""
+
+
+def parse_address(text: str, flag: str) -> tuple[str, int]:
+    """``HOST:PORT`` (IPv4 or a name; ``[v6]:port``) as a (host, port) pair, or LiveError."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise LiveError(f"{flag} wants HOST:PORT, got {text!r}")
+    host = host.strip("[]")
+    try:
+        p = int(port)
+    except ValueError:
+        raise LiveError(f"{flag} wants HOST:PORT with a numeric port, got {text!r}") from None
+    if not 0 <= p <= 65535:
+        raise LiveError(f"{flag}: port {p} is not in 0..65535")
+    return host, p
+
+
+def udp_socket(host: str, port: int, flag: str) -> socket.socket:
+    """A non-blocking UDP socket bound to (host, port); a busy port is a LiveError."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    s = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        # room for a few seconds of 1 kHz traffic when a process stalls
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        s.bind((host, port))
+    except OSError as e:
+        s.close()
+        why = "is in use" if e.errno == errno.EADDRINUSE else f"cannot be bound ({e.strerror})"
+        raise LiveError(f"{flag} {host}:{port} {why}") from None
+    s.setblocking(False)
+    return s
+
+
+def free_udp_ports(host: str, count: int) -> list[int]:
+    """``count`` UDP ports free on ``host`` right now (bound once, then released)."""
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind((host, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def drain(sock: socket.socket, limit: int = 10_000) -> list[tuple[bytes, float]]:
+    """Every datagram waiting on ``sock`` (at most ``limit``), each with its receive time."""
+    out = []
+    for _ in range(limit):
+        try:
+            data = sock.recv(wire.MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            break
+        except ConnectionRefusedError:  # an ICMP error from an earlier send: not data
+            continue
+        out.append((data, clock()))
+    return out
+
+
+def send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:
+    """Send, never raise: a peer that is not there yet (or any more) is not an error."""
+    try:
+        sock.sendto(data, addr)
+        return True
+    except (BlockingIOError, ConnectionRefusedError, InterruptedError):
+        return False
+    except OSError:
+        return False
+
+
+class Histogram:
+    """Quantiles of a latency stream in bounded memory: 10 µs bins up to 1 s, log bins above."""
+
+    BIN = 1e-5  # s
+    FINE = 100_000  # bins of BIN: up to 1 s
+
+    def __init__(self) -> None:
+        self.fine = np.zeros(self.FINE, np.int64)
+        self.coarse = np.zeros(64, np.int64)  # decades of ms above 1 s (for stalls)
+        self.count = 0
+        self.max = 0.0
+
+    def add(self, seconds: float) -> None:
+        if not math.isfinite(seconds):
+            return
+        b = int(max(seconds, 0.0) / self.BIN)
+        if b < self.FINE:
+            self.fine[b] += 1
+        else:
+            self.coarse[min(63, int(math.log2(seconds)))] += 1
+        self.count += 1
+        self.max = max(self.max, seconds)
+
+    def quantile(self, p: float) -> float | None:
+        """The p-quantile (s): the middle of its 10 µs bin below 1 s; None before any value."""
+        if self.count == 0:
+            return None
+        rank = math.ceil(p * self.count)
+        c = np.cumsum(self.fine)
+        if c[-1] >= rank:
+            return (float(np.searchsorted(c, rank)) + 0.5) * self.BIN
+        c2 = np.cumsum(self.coarse) + c[-1]
+        return float(2.0 ** (np.searchsorted(c2, rank) + 1))
+
+    def summary_ms(self) -> dict[str, float | None]:
+        """p50, p99 and max in ms (to 10 µs; the max exact)."""
+        def ms(v):
+            return None if v is None else round(v * 1e3, 3)
+        return {"p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
+                "max_ms": ms(self.max if self.count else None)}
+
+
+@dataclass
+class TickStats:
+    """How a process kept time: ticks run, deadlines missed, lateness of each tick's start."""
+
+    ticks: int = 0
+    deadline_misses: int = 0  #: ticks whose work ended after the next tick was due
+    lateness: Histogram = field(default_factory=Histogram)
+
+    def to_dict(self) -> dict:
+        late = self.lateness.summary_ms()
+        return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
+                "lateness_p50_ms": late["p50_ms"], "lateness_p99_ms": late["p99_ms"],
+                "lateness_max_ms": late["max_ms"]}
+
+
+class Ticker:
+    """Wall-clock ticks of ``dt`` from ``epoch``: sleep to each, measure how late it began.
+
+    It sleeps (never spins: three live processes share two cores) to
+    ``spin_s`` before the tick and then yields until it is due, which on
+    Linux keeps the start of a tick within tens of microseconds.  A tick that
+    is already late is not waited for; :meth:`due` says how many ticks are due
+    now, so a process that fell behind catches up in one chunk instead of
+    drifting.
+    """
+
+    def __init__(self, dt: float, epoch: float) -> None:
+        self.dt = dt
+        self.epoch = epoch
+        self.stats = TickStats()
+
+    def time_of(self, tick: int) -> float:
+        return self.epoch + tick * self.dt
+
+    def wait(self, tick: int, stop=lambda: False) -> float:
+        """Sleep until ``tick`` is due; return how late it began (s)."""
+        due = self.time_of(tick)
+        while True:
+            now = clock()
+            ahead = due - now
+            if ahead <= 0 or stop():
+                break
+            # sleep most of the way; the last ~0.2 ms in short sleeps (the timer slack)
+            time.sleep(ahead - 2e-4 if ahead > 4e-4 else min(ahead, 5e-5))
+        late = max(0.0, clock() - due)
+        return late
+
+    def due(self) -> int:
+        """The newest tick whose time has come (-1 before the epoch)."""
+        return math.floor((clock() - self.epoch) / self.dt)
+
+    def record(self, tick: int, late: float, ticks_run: int = 1) -> None:
+        """Count ``ticks_run`` ticks begun ``late`` s after ``tick`` was due; a miss if the
+        work ended after tick + 1 was due."""
+        self.stats.ticks += ticks_run
+        self.stats.lateness.add(late)
+        if clock() > self.time_of(tick + ticks_run):
+            self.stats.deadline_misses += 1
+
+
+class RowFile:
+    """Append fixed-width float64 rows to a file, a block at a time (bounded memory).
+
+    The file is raw little-endian float64, ``width`` columns; a ``.json``
+    beside it (written by the owner) names them.
+    """
+
+    def __init__(self, path: str, width: int, block: int = 1024) -> None:
+        self.path = path
+        self.width = width
+        self.buf = np.empty((block, width))
+        self.n = 0
+        self.rows = 0
+        self.f = open(path, "wb")  # noqa: SIM115 - closed in close()
+
+    def add(self, row) -> None:
+        self.buf[self.n] = row
+        self.n += 1
+        if self.n == len(self.buf):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.n:
+            self.f.write(self.buf[: self.n].astype("<f8").tobytes())
+            self.rows += self.n
+            self.n = 0
+            self.f.flush()
+
+    def close(self) -> None:
+        if not self.f.closed:
+            self.flush()
+            self.f.close()
+
+
+def read_rows(path: str, width: int) -> np.ndarray:
+    """The rows a :class:`RowFile` wrote (a torn last row, from a kill, is left out)."""
+    raw = np.fromfile(path, dtype="<f8")
+    return raw[: len(raw) // width * width].reshape(-1, width)
+
+
+def session_id() -> int:
+    """A fresh 32-bit session id for a sender (a restarted process gets another)."""
+    return int.from_bytes(os.urandom(4), "little") or 1

@@ -1,0 +1,242 @@
+"""``telerecon link``: a user-space link emulator, a UDP relay in both directions.
+
+*up* carries the local side's commands to the remote under
+``channel.forward.*``; *down* carries the remote's state packets to the local
+side under ``channel.*``.  Each direction draws every packet's fate (lost,
+delayed, duplicated) from :class:`~telerecon.channel.packets.LinkFates`
+seeded as the simulated channel's, packet by packet from its sequence
+number, so a live run and a simulated one meet the same link.  It is netem
+without root (README shows the ``tc qdisc ... netem`` equivalent).
+
+In real time a packet is forwarded when its delay has passed (to the
+microsecond, not to the step); with ``reorder = false`` never before one that
+came in earlier.  ``channel.rate`` is the sender's (the remote sends every
+n-th tick); the relay also forwards only every n-th sequence number, so a
+driver that sends every tick meets the same rate.
+
+In lockstep the relay is the clock: step k begins when the local side's
+command k has come in; it delivers the commands due at step k, then a TICK
+to the remote; when the remote's TICK for k comes back (after its state
+packet), it delivers the states due and a TICK to the local side.  The
+arrival steps are the simulated channel's to the bit.
+
+Datagrams that do not decode are counted per reason and dropped.
+"""
+
+from __future__ import annotations
+
+import heapq
+import select
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from telerecon.channel import realtime as rt
+from telerecon.channel import wire
+from telerecon.channel.packets import LinkFates, LinkModel
+
+if TYPE_CHECKING:  # pragma: no cover
+    import socket
+
+    from telerecon.config import Config
+
+
+@dataclass
+class Direction:
+    """One direction of the relay: its socket, target, link model and what it did."""
+
+    name: str
+    sock: socket.socket
+    target: tuple[str, int]
+    kind: int  #: the datagram kind it carries
+    fates: LinkFates
+    period: int
+    heap: list = field(default_factory=list)  #: (release time, order, datagram) in real time
+    pending: list = field(default_factory=list)  #: (arrival step, order, datagram) in lockstep
+    received: int = 0
+    forwarded: int = 0
+    rate_dropped: int = 0
+    malformed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(wire.REASONS, 0))
+    late: rt.Histogram = field(default_factory=rt.Histogram)  #: release - due (s)
+    last_release: float = -np.inf  #: FIFO in real time
+    order: int = 0
+    log: rt.RowFile | None = None  #: seq, t_send, delay, t_out of every forwarded copy
+
+    def stats(self) -> dict:
+        s = self.fates.stats
+        late = self.late.summary_ms()
+        return {"received": self.received, "sent": s.sent, "lost": s.lost,
+                "duplicated": s.duplicated, "forwarded": self.forwarded,
+                "in_flight": len(self.heap) + len(self.pending),
+                "rate_dropped": self.rate_dropped,
+                "malformed_dropped": sum(self.malformed.values()),
+                "malformed": {k: v for k, v in self.malformed.items() if v},
+                "release_late_p50_ms": late["p50_ms"], "release_late_p99_ms": late["p99_ms"]}
+
+
+def link_models(cfg: Config) -> tuple[LinkModel, LinkModel]:
+    """(up, down): the forward link's model and the state link's."""
+    dt = cfg.sim.dt
+    return cfg.channel.forward.link_model(dt), cfg.channel.link_model(dt)
+
+
+class Relay:
+    """The link emulator.
+
+    Parameters
+    ----------
+    cfg : Config
+        ``channel.*`` (down), ``channel.forward.*`` (up), ``sim.seed``, ``sim.dt``.
+    up, down : ((host, port), (host, port))
+        Each direction's (listen, target).
+    lockstep : bool
+        Be the lockstep clock instead of a real-time relay.
+    """
+
+    def __init__(self, cfg: Config, up: tuple, down: tuple, *, lockstep: bool = False,
+                 packet_log: str | None = None) -> None:
+        self.cfg = cfg
+        self.dt = cfg.sim.dt
+        self.n = len(cfg.sim.q0)
+        self.lockstep = lockstep
+        m_up, m_down = link_models(cfg)
+        seed = cfg.sim.seed
+        # the simulated channel's streams: the state link's and the forward link's
+        rng_down = np.random.default_rng([seed, 0x11CC])
+        rng_up = np.random.default_rng([seed, 0xF0F0])
+        self.session = rt.session_id()
+        s_up = rt.udp_socket(*up[0], "--up")
+        try:
+            s_down = rt.udp_socket(*down[0], "--down")
+        except rt.LiveError:
+            s_up.close()
+            raise
+        self.up = Direction("up", s_up, up[1], wire.COMMAND, LinkFates(m_up, self.dt, rng_up),
+                            max(m_up.period, 1))
+        self.down = Direction("down", s_down, down[1], wire.STATE,
+                              LinkFates(m_down, self.dt, rng_down), max(m_down.period, 1))
+        if packet_log:
+            self.up.log = rt.RowFile(packet_log + ".up", 4)
+            self.down.log = rt.RowFile(packet_log + ".down", 4)
+        self._tick_in: dict[int, bool] = {}
+
+    # ------------------------------------------------------------------ real time
+
+    def _admit(self, d: Direction, data: bytes, t_in: float) -> None:
+        p = wire.decode(data, self.n, (d.kind,))
+        if isinstance(p, str):
+            d.malformed[p] += 1
+            return
+        d.received += 1
+        if p.seq % d.period:
+            d.rate_dropped += 1
+            return
+        _, delays = d.fates.delays(np.array([p.seq], np.int64))
+        for delay in delays.tolist():
+            due = t_in + delay
+            if not d.fates.m.reorder:
+                due = max(due, d.last_release)
+                d.last_release = due
+            d.order += 1
+            heapq.heappush(d.heap, (due, d.order, data, p.seq, p.t_send, delay))
+
+    def _release(self, d: Direction) -> None:
+        while d.heap and d.heap[0][0] <= rt.clock():
+            due, _, data, seq, t_send, delay = heapq.heappop(d.heap)
+            rt.send(d.sock, data, d.target)
+            t_out = rt.clock()
+            d.late.add(t_out - due)
+            d.forwarded += 1
+            if d.log is not None:
+                d.log.add((seq, t_send, delay, t_out))
+
+    def run(self, stop=lambda: False, steps: int | None = None) -> None:
+        """Relay until ``stop()`` (real time), or for ``steps`` steps (lockstep)."""
+        if self.lockstep:
+            self._run_lockstep(steps or 0, stop)
+            return
+        socks = {self.up.sock: self.up, self.down.sock: self.down}
+        while not stop():
+            nxt = min((d.heap[0][0] for d in (self.up, self.down) if d.heap), default=None)
+            timeout = 0.05 if nxt is None else min(0.05, max(0.0, nxt - rt.clock()))
+            r, _, _ = select.select(list(socks), [], [], timeout)
+            for s in r:
+                d = socks[s]
+                for data, t_in in rt.drain(s):
+                    self._admit(d, data, t_in)
+            self._release(self.up)
+            self._release(self.down)
+
+    # ------------------------------------------------------------------ lockstep
+
+    def _wait(self, d: Direction, want, what: str, stop) -> wire.Packet | None:
+        """Read ``d``'s socket until a packet satisfies ``want``; the others are kept."""
+        t0 = time.monotonic()
+        while not stop():
+            for data, _ in rt.drain(d.sock):
+                p = wire.decode(data, self.n, (d.kind, wire.TICK))
+                if isinstance(p, str):
+                    d.malformed[p] += 1
+                    continue
+                if want(p):
+                    return p
+                self._lockstep_data(d, p, data)
+            select.select([d.sock], [], [], 0.2)
+            if time.monotonic() - t0 > LOCKSTEP_TIMEOUT_S:
+                raise rt.LiveError(f"lockstep: no {what} in {LOCKSTEP_TIMEOUT_S:g} s")
+        return None
+
+    def _lockstep_data(self, d: Direction, p: wire.Packet, data: bytes) -> None:
+        if p.kind != d.kind:
+            return
+        d.received += 1
+        if p.seq % d.period:
+            d.rate_dropped += 1
+            return
+        sends, arrivals = d.fates.arrivals(np.array([p.seq], np.int64))
+        for a in arrivals.tolist():
+            d.order += 1
+            d.pending.append((a, d.order, data))
+
+    def _deliver(self, d: Direction, k: int) -> None:
+        due = sorted(x for x in d.pending if x[0] <= k)
+        d.pending = [x for x in d.pending if x[0] > k]
+        for _, _, data in due:
+            rt.send(d.sock, data, d.target)
+            d.forwarded += 1
+        rt.send(d.sock, wire.tick(self.session, k, k * self.dt, len(due)), d.target)
+
+    def _run_lockstep(self, steps: int, stop) -> None:
+        for k in range(steps):
+            p = self._wait(self.up, lambda p, k=k: p.kind == wire.COMMAND and p.seq == k,
+                           f"command for step {k} from the local side", stop)
+            if p is None:
+                return
+            self._lockstep_data(self.up, p, p_bytes(p))
+            self._deliver(self.up, k)
+            p = self._wait(self.down, lambda p, k=k: p.kind == wire.TICK and p.seq == k,
+                           f"TICK for step {k} from the remote", stop)
+            if p is None:
+                return
+            self._deliver(self.down, k)
+
+    def close(self) -> None:
+        for d in (self.up, self.down):
+            if d.log is not None:
+                d.log.close()
+            d.sock.close()
+
+    def stats(self) -> dict:
+        return {"process": "link", "up": self.up.stats(), "down": self.down.stats()}
+
+
+def p_bytes(p: wire.Packet) -> bytes:
+    """The datagram of a decoded packet (lockstep re-sends the command it waited for)."""
+    head = wire.HEADER.pack(wire.MAGIC, wire.VERSION, p.kind, p.n, p.session, p.seq, p.t_send)
+    return head + np.asarray(p.values, dtype="<f8").tobytes()
+
+
+#: a lockstep relay gives up when a peer is silent this long
+LOCKSTEP_TIMEOUT_S = 20.0

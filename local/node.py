@@ -1,0 +1,243 @@
+"""The local side live: ``telerecon local``, an :class:`~telerecon.local.online.OnlineLocal`
+on a socket and its own clock.
+
+Each tick i (local time ``epoch + i dt``) it
+
+1. sends the command for this tick: the reference at t = i dt (plus what the
+   operator added), stamped with its send time t1;
+2. feeds every datagram that has arrived to the observers' front end (the
+   newest state sample and its age; malformed ones counted and dropped) and,
+   with ``--clock sync``, every clock exchange to the offset estimate;
+3. steps the observers to this tick and writes (and logs) their estimates.
+
+A late tick is caught up in one chunk of the ticks that are due.  In
+lockstep, tick i waits for the relay's TICK for step i instead of the clock.
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from telerecon.channel import realtime as rt
+from telerecon.channel import wire
+from telerecon.local.online import OnlineLocal, RecordedReference
+from telerecon.remote.pipeline import sent_reference
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.config import Config
+
+#: a lockstep local gives up when the relay is silent this long
+LOCKSTEP_TIMEOUT_S = 20.0
+
+
+def estimate_columns(methods: list[str]) -> tuple[str, ...]:
+    return ("tick", "t", "valid", "age", "q_ref[n]",
+            *(f"{q}/{m}[n]" for m in methods for q in ("x1", "x2")))
+
+
+def estimate_width(n: int, methods: list[str]) -> int:
+    return 4 + n + 2 * n * len(methods)
+
+
+class LocalNode:
+    """The local process (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config
+    listen, peer : (host, port)
+        Where state packets arrive; where commands go.
+    epoch : float, optional
+        Clock time of tick 0 (default: when :meth:`run` starts).
+    lockstep : bool
+    estimates : str, optional
+        Write every tick's estimates here (for the metrics after the run).
+    operator : object, optional
+        A :class:`~telerecon.local.operator.KeyboardOperator`: its offsets are
+        added to the reference, and the twin is told what was really sent.
+    clock_sync : ClockSync, optional
+        Estimate the remote clock's offset from the command/state exchange.
+    """
+
+    def __init__(self, cfg: Config, listen: tuple[str, int], peer: tuple[str, int], *,
+                 epoch: float | None = None, lockstep: bool = False,
+                 estimates: str | None = None, operator=None, clock_sync=None,
+                 logger=None, rx_log: str | None = None) -> None:
+        self.cfg = cfg
+        self.dt = cfg.sim.dt
+        self.n = len(cfg.sim.q0)
+        self.lockstep = lockstep
+        self.sock = rt.udp_socket(*listen, "--listen")
+        self.peer = peer
+        self.epoch = epoch
+        self.session = rt.session_id()
+        self.base_ref = sent_reference(cfg)
+        self.operator = operator
+        self.recorded = None
+        if operator is not None:
+            from telerecon.local.online import live_max_age
+            from telerecon.local.pipeline import max_age_steps  # noqa: F401 - same package
+            keep = live_max_age(cfg) + round(cfg.channel.forward.delay / self.dt) + 16
+            self.recorded = RecordedReference(self.n, self.dt, keep)
+        ref = self.recorded
+        if ref is not None and cfg.channel.forward.delay > 0:
+            from telerecon.remote.reference import LaggedReference
+            ref = LaggedReference(ref, cfg.channel.forward.delay)
+        self.online = OnlineLocal(cfg, epoch=0.0 if lockstep else (epoch or 0.0),
+                                  reference=ref, exact=lockstep)
+        self.sync = clock_sync
+        self.estimates = (rt.RowFile(estimates, estimate_width(self.n, self.online.methods))
+                          if estimates else None)
+        self.rx_log = rt.RowFile(rx_log, 3) if rx_log else None  # seq, t_send, t_recv
+        self.logger = logger
+        self.ticks = rt.TickStats()
+        self.latency = rt.Histogram()  # t4 - t_send: the one-way time as this side sees it
+        self.commands_sent = 0
+        self._log_parts: list = []
+        self._log_t: list = []
+        self._log_ref: list = []
+        self._log_rows = 0
+        self._was_down = False
+
+    # ------------------------------------------------------------------ pieces
+
+    def _command(self, i: int, t_ref: float) -> None:
+        q_r, qd_r = self.base_ref(np.array([t_ref]))
+        q_r, qd_r = q_r[0], qd_r[0]
+        if self.operator is not None:
+            self.operator.poll()
+            q_r = q_r + self.operator.offsets
+        if self.recorded is not None:
+            self.recorded.add(q_r, qd_r)
+        t1 = rt.clock()
+        rt.send(self.sock, wire.command(self.session, i, t1 if not self.lockstep else t_ref,
+                                        t_ref, q_r, qd_r), self.peer)
+        self.commands_sent += 1
+        self._q_ref = q_r
+
+    def _feed(self, data: bytes, t4: float) -> wire.Packet | None:
+        p = wire.decode(data, self.n, (wire.STATE, wire.TICK))
+        if isinstance(p, str):
+            self.online.stats.datagrams += 1
+            self.online.stats.malformed[p] += 1
+            return None
+        if p.kind == wire.TICK:
+            return p
+        if not self.lockstep:
+            self.latency.add(t4 - (p.t_send - self.online.offset))
+            if self.sync is not None and p.echo_t1 > 0:
+                self.sync.add(p.echo_t1, p.echo_t2, p.t_send, t4)
+                if self.sync.offset is not None:
+                    self.online.offset = self.sync.offset
+        if self.rx_log is not None:
+            self.rx_log.add((p.seq, p.t_send, t4))
+        self.online.feed(p, t4)
+        return p
+
+    def _estimate(self, i0: int, times: np.ndarray) -> None:
+        chunk = self.online.step(times)
+        m = len(times)
+        if self.estimates is not None:
+            for j in range(m):
+                row = [i0 + j, times[j] if not self.lockstep else (i0 + j) * self.dt,
+                       chunk.valid[j], chunk.age[j], *self._q_ref]
+                for meth in self.online.methods:
+                    row += [*chunk.x1[meth][j], *chunk.x2[meth][j]]
+                self.estimates.add(row)
+        if self.logger is not None:
+            self._log_parts.append(chunk)
+            self._log_t.append((i0 + np.arange(m)) * self.dt)
+            self._log_ref.append(np.tile(self._q_ref, (m, 1)))
+            self._log_rows += m
+            down = self.online.link_down
+            if down != self._was_down:
+                self.logger.link_event(float((i0 + m - 1) * self.dt), down,
+                                       self.online.max_age * self.dt)
+                self._was_down = down
+            if self._log_rows >= 50:
+                self._flush_log()
+
+    def _flush_log(self) -> None:
+        if self._log_parts:
+            from telerecon.local.pipeline import LocalChunk
+
+            self.logger.on_local(np.concatenate(self._log_t), LocalChunk.concat(self._log_parts),
+                                 np.concatenate(self._log_ref))
+            self._log_parts, self._log_t, self._log_ref, self._log_rows = [], [], [], 0
+
+    # ------------------------------------------------------------------ loops
+
+    def run(self, steps: int, stop=lambda: False) -> None:
+        if self.lockstep:
+            self._run_lockstep(steps, stop)
+            return
+        if self.epoch is None:
+            self.epoch = rt.clock()
+        self.online.epoch = self.epoch
+        ticker = rt.Ticker(self.dt, self.epoch)
+        self.ticks = ticker.stats
+        i = 0
+        while i < steps and not stop():
+            late = ticker.wait(i, stop)
+            if stop():
+                break
+            self._command(i, i * self.dt)
+            for data, t4 in rt.drain(self.sock):
+                self._feed(data, t4)
+            m = min(max(ticker.due() - i + 1, 1), steps - i)
+            self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
+            ticker.record(i, late, m)
+            i += m
+            if self.operator is not None and getattr(self.operator, "quit_requested", False):
+                break
+
+    def _run_lockstep(self, steps: int, stop) -> None:
+        i = 0
+        while i < steps and not stop():
+            self._command(i, i * self.dt)
+            t0 = time.monotonic()
+            done = False
+            while not done and not stop():
+                r, _, _ = select.select([self.sock], [], [], 0.2)
+                if not r and time.monotonic() - t0 > LOCKSTEP_TIMEOUT_S:
+                    raise rt.LiveError(f"lockstep: no TICK for step {i} from the link in "
+                                       f"{LOCKSTEP_TIMEOUT_S:g} s")
+                for data, t4 in rt.drain(self.sock):
+                    p = self._feed(data, t4)
+                    if p is not None and p.kind == wire.TICK and p.seq == i:
+                        done = True
+            if not done:
+                break
+            self._estimate(i, np.array([i * self.dt]))
+            self.ticks.ticks += 1
+            i += 1
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self._flush_log()
+        for f in (self.estimates, self.rx_log):
+            if f is not None:
+                f.close()
+        self.sock.close()
+
+    def stats(self) -> dict:
+        rx = self.online.stats.to_dict(self.dt)
+        out = {"process": "local", **self.ticks.to_dict(), "commands_sent": self.commands_sent,
+               "packets_received": rx["packets"], "malformed_dropped": rx["malformed_dropped"],
+               "receive": rx, "latency": self.latency.summary_ms()}
+        if self.sync is not None:
+            out["clock"] = {"offset_s": self.sync.offset, "delay_s": self.sync.delay,
+                            "exchanges": self.sync.samples}
+        return out
+
+    def write_meta(self, path: str) -> None:
+        with open(path, "w") as f:
+            json.dump({"epoch": self.epoch, "dt": self.dt, "n": self.n,
+                       "methods": self.online.methods,
+                       "offset": self.online.offset,
+                       "columns": estimate_columns(self.online.methods)}, f)

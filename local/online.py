@@ -1,0 +1,249 @@
+"""The local side online: feed it state packets as they arrive, ask it for the present.
+
+:class:`OnlineLocal` is what ``telerecon local`` runs, with no socket and no
+clock of its own, so a user can drive the observers from a real robot's
+stream in their own loop (docs/API.md)::
+
+    from telerecon import scenario
+    from telerecon.local.online import OnlineLocal
+
+    live = OnlineLocal(scenario("ideal").config, epoch=t0)
+    while running:
+        for datagram, t_rx in my_socket_reader():
+            live.feed(datagram, t_rx)            # bytes in the wire format, or a Packet
+        est = live.step(t0 + tick * dt)          # the estimate for this tick's time
+        show(est.x1["proposed"][0])
+
+At every tick it uses the newest sample that has arrived (by its time stamp,
+so a restarted sender whose sequence numbers start again is still newer) and
+its actual age, ``round((t_now - t_sample + offset) / dt)`` steps, exactly as
+the simulated packet channel hands the observers the newest sample and its
+age.  A sample older than ``max_age`` steps is not used: the link is *down*
+and the observers run on their models until a fresh one comes.  A datagram
+that does not decode is counted in ``stats.malformed`` and dropped; none
+reaches an observer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from telerecon.channel import wire
+from telerecon.local.pipeline import LocalChunk, LocalPipeline, make_observer, max_age_steps
+from telerecon.robot.nominal import build_nominal
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.config import Config
+
+
+def live_max_age(cfg: Config) -> int:
+    """The oldest sample (steps) a live local uses: ``local.max_age``, else the link's default.
+
+    Unlike the simulated constant link (exactly D), a live sample is a tick
+    or two older now and then: what the sockets and the scheduler add.
+    """
+    dt = cfg.sim.dt
+    if cfg.local.max_age > 0:
+        return max(1, round(cfg.local.max_age / dt))
+    return cfg.channel.link_model(dt).default_max_age(dt)
+
+
+@dataclass
+class ReceiveStats:
+    """What the local side received (``metrics.link``'s receiving half, and ``malformed``)."""
+
+    datagrams: int = 0  #: every datagram fed, good or bad
+    packets: int = 0  #: state packets accepted (copies included)
+    delivered: int = 0  #: distinct samples that arrived
+    reordered: int = 0  #: arrived older than the sample already in use, not used
+    future: int = 0  #: stamped later than the tick that used them (clock error), aged 0
+    max_age_steps: int = 0  #: the oldest sample in use at any tick
+    down_ticks: int = 0  #: ticks with no usable sample after the first had arrived
+    link_downs: int = 0  #: times the link went down (newest sample older than max_age)
+    malformed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(wire.REASONS, 0))
+
+    @property
+    def dropped(self) -> int:
+        return sum(self.malformed.values())
+
+    def to_dict(self, dt: float) -> dict:
+        return {"datagrams": self.datagrams, "packets": self.packets,
+                "delivered": self.delivered, "reordered": self.reordered,
+                "future": self.future, "max_age_s": round(self.max_age_steps * dt, 9),
+                "down_ticks": self.down_ticks, "link_downs": self.link_downs,
+                "malformed_dropped": self.dropped,
+                "malformed": {k: v for k, v in self.malformed.items() if v}}
+
+
+class RecordedReference:
+    """What the local side actually sent, tick by tick, as a reference ``ref(t)``.
+
+    The twin models the remote following the commands it received; with an
+    operator (or any reference the local side changes as it goes) that is the
+    record, not a formula.  Times fall on the ticks (t = k dt); a time before
+    the first tick holds the first command, one after the last the last.
+    Memory: ``keep`` ticks.
+    """
+
+    def __init__(self, n: int, dt: float, keep: int) -> None:
+        self.dt = dt
+        self.q = np.zeros((keep, n))
+        self.qd = np.zeros((keep, n))
+        self.k = 0  # ticks recorded
+
+    def add(self, q_r: np.ndarray, qd_r: np.ndarray) -> None:
+        i = self.k % len(self.q)
+        self.q[i], self.qd[i] = q_r, qd_r
+        self.k += 1
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.rint(np.asarray(t, dtype=float) / self.dt).astype(np.int64)
+        k = np.clip(k, max(0, self.k - len(self.q)), max(self.k - 1, 0)) % len(self.q)
+        return self.q[k], self.qd[k]
+
+
+class OnlineLocal:
+    """Every selected observer of a scenario, online.
+
+    Parameters
+    ----------
+    cfg : Config
+        The scenario (its ``local.*``, ``nominal.*``, ``sim.dt``, ``sim.q0``...).
+    epoch : float
+        The local clock's time of tick 0 (s): the observers' t = 0, when the
+        reference started.
+    max_age : int, optional
+        Oldest usable sample (steps); default :func:`live_max_age`.
+    reference : callable, optional
+        What the twin takes as commanded (default: the scenario's reference).
+    exact : bool
+        Lockstep: age samples as the simulated channel does (its ``max_age``
+        too), so the numbers equal ``telerecon run`` bit for bit.
+
+    Attributes
+    ----------
+    offset : float
+        The remote clock minus this one (s), subtracted from every sample's
+        stamp (0 on one host; ``--clock sync`` keeps it estimated).
+    stats : ReceiveStats
+    """
+
+    def __init__(self, cfg: Config, epoch: float = 0.0, max_age: int | None = None,
+                 reference=None, exact: bool = False) -> None:
+        self.cfg = cfg
+        self.dt = cfg.sim.dt
+        self.epoch = float(epoch)
+        self.n = len(cfg.sim.q0)
+        self.max_age = (max_age_steps(cfg) if exact else live_max_age(cfg)) \
+            if max_age is None else int(max_age)
+        model = build_nominal(cfg)
+        self.methods = list(cfg.local.methods)
+        self.observers = {m: make_observer(m, cfg, model.clone(), max_age=self.max_age,
+                                           reference=reference) for m in self.methods}
+        self.offset = 0.0
+        self.stats = ReceiveStats()
+        self.tick = 0  # the next tick to estimate
+        self._new: wire.Packet | None = None  # newest sample arrived
+        self._stamp = -np.inf  # its time stamp, this clock (s)
+        self._stamp_prev_tick = -np.inf  # the newest in use at the last tick (for "reordered")
+        self._seen: dict[tuple[int, int], float] = {}  # (session, seq) of recent samples
+        self._down = False
+        self._had = False
+
+    # ---------------------------------------------------------------- input
+
+    def feed(self, datagram: bytes | wire.Packet, t_arrival: float | None = None) -> bool:
+        """Take one datagram (bytes in the wire format, or a decoded STATE Packet).
+
+        Returns whether it was a usable state packet; anything else is counted
+        (``stats.malformed``) and dropped.  ``t_arrival`` is unused by the
+        estimate (the age comes from the stamp) and kept for the caller's
+        latency statistics.
+        """
+        st = self.stats
+        st.datagrams += 1
+        if isinstance(datagram, wire.Packet):
+            p = datagram
+            if p.kind != wire.STATE or p.n != self.n:
+                st.malformed["unexpected" if p.kind != wire.STATE else "joints"] += 1
+                return False
+        else:
+            p = wire.decode(bytes(datagram), self.n, (wire.STATE,))
+            if isinstance(p, str):
+                st.malformed[p] += 1
+                return False
+        st.packets += 1
+        key = (p.session, p.seq)
+        stamp = p.t_sample - self.offset
+        if key not in self._seen:
+            self._seen[key] = stamp
+            st.delivered += 1
+        if stamp < self._stamp_prev_tick:
+            st.reordered += 1  # older than what was in use: never used
+            return True
+        if stamp > self._stamp:
+            self._new, self._stamp = p, stamp
+        return True
+
+    # ---------------------------------------------------------------- output
+
+    def step(self, t_now: float | np.ndarray) -> LocalChunk:
+        """Advance the observers to the tick(s) at local time(s) ``t_now`` (s).
+
+        One time is one tick; an array of times is several ticks at once (a
+        process that fell behind catches up in one chunk).  Returns the
+        :class:`~telerecon.local.pipeline.LocalChunk` of those ticks.
+        """
+        t = np.atleast_1d(np.asarray(t_now, dtype=float))
+        n_t = len(t)
+        n = self.n
+        if self._new is not None:
+            q, qd, eta, tau = self._new.arrays()
+            age = np.rint((t - self._stamp) / self.dt).astype(np.int64)
+            fut = age < 0
+            if fut.any():
+                self.stats.future += int(fut.sum())
+                age[fut] = 0
+            valid = age <= self.max_age
+        else:
+            q = qd = eta = tau = np.zeros(n)
+            age = np.zeros(n_t, np.int64)
+            valid = np.zeros(n_t, bool)
+        age = np.where(valid, age, 0)
+
+        def rows(a):
+            out = np.empty((n_t, n))
+            out[:] = a
+            out[~valid] = 0.0
+            return out
+
+        rx = {"q": rows(q), "qd": rows(qd), "eta_hat": rows(eta), "tau_hat": rows(tau),
+              "valid": valid, "age": age}
+        if valid.any():
+            self.stats.max_age_steps = max(self.stats.max_age_steps, int(age[valid].max()))
+            self._had = True
+        if self._had:
+            down = ~valid
+            self.stats.down_ticks += int(down.sum())
+            if down[-1] and not self._down:
+                self.stats.link_downs += 1
+            self._down = bool(down[-1])
+        outs = {m: o.step(rx) for m, o in self.observers.items()}
+        self.tick += n_t
+        self._stamp_prev_tick = self._stamp
+        self._prune()
+        return LocalPipeline.assemble(rx, outs)
+
+    @property
+    def link_down(self) -> bool:
+        """No usable sample at the last tick, though one had arrived before."""
+        return self._down
+
+    def _prune(self) -> None:
+        # duplicates are recognised within max_age (plus a margin): memory stays bounded
+        if len(self._seen) > 2 * self.max_age + 1024:
+            horizon = self._stamp - (self.max_age + 512) * self.dt
+            self._seen = {k: s for k, s in self._seen.items() if s >= horizon}

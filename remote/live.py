@@ -1,0 +1,225 @@
+"""The remote side live: plant and SMDO at wall-clock rate, state packets out, commands in.
+
+``telerecon remote`` runs :class:`RemoteNode`.  Each tick (one ``sim.dt``) it
+
+1. reads every command datagram that has arrived and keeps the newest (by its
+   send time, so a restarted local side is newer whatever its sequence);
+2. steps the plant under the newest command, holding the last one; before the
+   first, the scenario's reference at t = 0 (what the simulated forward link
+   holds);
+3. sends a state packet (every tick, or every ``1 / (channel.rate dt)``): its
+   tick, the sample's time stamp ``epoch + k dt`` on this clock, q, q̇, η̂, τ̂,
+   and the echo of the newest command's send and receive times (the clock
+   exchange of ``--clock sync``).
+
+A late tick is not dropped: the ticks that are due run as one chunk, each
+sample with its own stamp, so the plant never drifts from the wall clock.
+
+In lockstep (``--lockstep``) there is no wall clock: tick k runs when the
+relay says (a TICK datagram) that everything due at step k has been
+delivered, and the numbers equal the simulated run's bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from telerecon.channel import realtime as rt
+from telerecon.channel import wire
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline, sent_reference
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.config import Config
+
+#: the columns of the truth file, per joint where marked [n]
+TRUTH_COLUMNS = ("tick", "t_sample", "q[n]", "qd[n]", "tau[n]", "tau_hat[n]", "q_ref[n]",
+                 "eta_hat[n]")
+
+
+def truth_width(n: int) -> int:
+    return 2 + 6 * n
+
+
+class RemoteNode:
+    """The remote process.
+
+    Parameters
+    ----------
+    cfg : Config
+    listen, peer : (host, port)
+        Where commands arrive; where state packets go.
+    epoch : float, optional
+        Clock time of tick 0 (s, ``time.monotonic``); default: when :meth:`run` starts.
+    lockstep : bool
+        Advance on the relay's TICKs instead of the wall clock.
+    truth : str, optional
+        Write every tick's true state here (the metrics' ground truth; the
+        local side never reads it).
+    clock_offset : float
+        Added to every time stamp this process writes (s): a test stands a
+        second host's clock in with it.
+    """
+
+    def __init__(self, cfg: Config, listen: tuple[str, int], peer: tuple[str, int], *,
+                 epoch: float | None = None, lockstep: bool = False, truth: str | None = None,
+                 clock_offset: float = 0.0, logger=None, cmd_log: str | None = None) -> None:
+        self.cfg = cfg
+        self.dt = cfg.sim.dt
+        self.n = len(cfg.sim.q0)
+        self.pipe = RemotePipeline(cfg)
+        self.sock = rt.udp_socket(*listen, "--listen")
+        self.peer = peer
+        self.lockstep = lockstep
+        self.epoch = epoch
+        self.offset = clock_offset
+        self.session = rt.session_id()
+        q0, qd0 = sent_reference(cfg)(np.zeros(1))
+        self.ref0 = (q0[0], qd0[0])  # held until the first command arrives
+        self.cmd: tuple[np.ndarray, np.ndarray] | None = None
+        self.cmd_t1 = 0.0  # newest command's send time (local clock)
+        self.cmd_t2 = 0.0  # when it arrived (this clock)
+        self.cmd_seq = -1
+        fwd = cfg.channel.forward
+        # the simulated forward packet link falls back to the first reference when its
+        # newest command is older than this many steps; so does the live remote
+        self.cmd_max_age = (None if fwd.is_constant
+                            else fwd.link_model(self.dt).default_max_age(self.dt) * 10)
+        self.period = max(cfg.channel.link_model(self.dt).period, 1)
+        self.truth = rt.RowFile(truth, truth_width(self.n)) if truth else None
+        self.cmd_log = rt.RowFile(cmd_log, 3) if cmd_log else None  # seq, t_send, t_recv
+        self.logger = logger
+        self.ticks = rt.TickStats()
+        self.commands = 0
+        self.malformed = dict.fromkeys(wire.REASONS, 0)
+        self.sent = 0
+        self._log_parts: list[RemoteChunk] = []
+        self._log_rows = 0
+
+    def now(self) -> float:
+        return rt.clock() + self.offset
+
+    # ------------------------------------------------------------------ input
+
+    def _take(self, data: bytes, t_rx: float) -> wire.Packet | None:
+        p = wire.decode(data, self.n, (wire.COMMAND, wire.TICK))
+        if isinstance(p, str):
+            self.malformed[p] += 1
+            return None
+        if p.kind == wire.COMMAND:
+            self.commands += 1
+            if self.cmd_log is not None:
+                self.cmd_log.add((p.seq, p.t_send, t_rx + self.offset))
+            if self.cmd is None or p.t_send > self.cmd_t1:
+                q_r, qd_r = p.arrays()
+                self.cmd = (q_r.copy(), qd_r.copy())
+                self.cmd_t1, self.cmd_t2, self.cmd_seq = p.t_send, t_rx + self.offset, p.seq
+        return p
+
+    def _reference(self, t_tick: float) -> tuple[np.ndarray, np.ndarray]:
+        if self.cmd is None:
+            return self.ref0
+        if self.cmd_max_age is not None and round((t_tick - self.cmd_t1) / self.dt) > \
+                self.cmd_max_age:
+            return self.ref0
+        return self.cmd
+
+    # ------------------------------------------------------------------ ticks
+
+    def _run_ticks(self, k0: int, m: int, t_ticks: np.ndarray) -> None:
+        """Step ``m`` ticks from ``k0`` under the command in force; send their samples."""
+        q_r, qd_r = self._reference(float(t_ticks[0]))
+        ref = (np.tile(q_r, (m, 1)), np.tile(qd_r, (m, 1)))
+        c = self.pipe.step(m, ref)
+        for j in range(m):
+            k = k0 + j
+            if k % self.period == 0:
+                rt.send(self.sock, wire.state(
+                    self.session, k, self.now(), float(t_ticks[j]), self.cmd_t1, self.cmd_t2,
+                    self.cmd_seq, c.q[j], c.qd[j], c.eta_hat[j], c.tau_hat[j]), self.peer)
+                self.sent += 1
+            if self.truth is not None:
+                self.truth.add(np.concatenate([[k, t_ticks[j]], c.q[j], c.qd[j], c.tau[j],
+                                               c.tau_hat[j], c.q_ref[j], c.eta_hat[j]]))
+        if self.logger is not None:
+            self._log_parts.append(c)
+            self._log_rows += m
+            if self._log_rows >= 50:
+                self._flush_log()
+
+    def _flush_log(self) -> None:
+        if self._log_parts:
+            chunk = RemoteChunk.concat(self._log_parts)
+            self.logger.on_remote(int(round(chunk.t[0] / self.dt)), chunk)
+            self._log_parts, self._log_rows = [], 0
+
+    def run(self, steps: int, stop=lambda: False) -> None:
+        """Run ``steps`` ticks (or until ``stop()``)."""
+        if self.lockstep:
+            self._run_lockstep(steps, stop)
+            return
+        if self.epoch is None:
+            self.epoch = rt.clock()
+        ticker = rt.Ticker(self.dt, self.epoch)
+        self.ticks = ticker.stats
+        k = 0
+        while k < steps and not stop():
+            late = ticker.wait(k, stop)
+            if stop():
+                break
+            for data, t_rx in rt.drain(self.sock):
+                self._take(data, t_rx)
+            m = min(max(ticker.due() - k + 1, 1), steps - k)
+            t_ticks = self.epoch + self.offset + (k + np.arange(m)) * self.dt
+            self._run_ticks(k, m, t_ticks)
+            ticker.record(k, late, m)
+            k += m
+
+    def _run_lockstep(self, steps: int, stop) -> None:
+        import select
+
+        k = 0
+        idle = time.monotonic()
+        while k < steps and not stop():
+            r, _, _ = select.select([self.sock], [], [], 0.2)
+            if not r:
+                if time.monotonic() - idle > LOCKSTEP_TIMEOUT_S:
+                    raise rt.LiveError(f"lockstep: no TICK for step {k} from the link in "
+                                       f"{LOCKSTEP_TIMEOUT_S:g} s")
+                continue
+            for data, t_rx in rt.drain(self.sock):
+                p = self._take(data, t_rx)
+                if p is not None and p.kind == wire.TICK and p.seq == k:
+                    self._run_ticks(k, 1, np.array([k * self.dt]))
+                    # the step's packets are out: tell the link this step is done
+                    rt.send(self.sock, wire.tick(self.session, k, k * self.dt, 0), self.peer)
+                    self.ticks.ticks += 1
+                    k += 1
+                    idle = time.monotonic()
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self._flush_log()
+        for f in (self.truth, self.cmd_log):
+            if f is not None:
+                f.close()
+        self.sock.close()
+
+    def stats(self) -> dict:
+        return {"process": "remote", **self.ticks.to_dict(), "state_packets_sent": self.sent,
+                "commands_received": self.commands,
+                "malformed_dropped": sum(self.malformed.values()),
+                "malformed": {k: v for k, v in self.malformed.items() if v},
+                "session": self.session}
+
+    def write_meta(self, path: str) -> None:
+        with open(path, "w") as f:
+            json.dump({"epoch": self.epoch, "dt": self.dt, "n": self.n,
+                       "offset": self.offset, "columns": TRUTH_COLUMNS}, f)
+
+
+#: a lockstep process gives up when the one before it in the chain is silent this long
+LOCKSTEP_TIMEOUT_S = 20.0
