@@ -2,9 +2,9 @@
 
 ``plant`` (MuJoCo under a zero-order-hold PD law with a seeded disturbance),
 ``pd`` (that PD law, which the local twin and cascade model too),
-``reference`` (what the local side commands), ``smdo`` (the super-twisting
-torque observer) and ``pipeline`` (the remote side assembled from a
-scenario).  Names load on first use.
+``reference`` (what the local side commands: the paper's, sines, a recorded
+file), ``smdo`` (the super-twisting torque observer) and ``pipeline`` (the
+remote side assembled from a scenario).  Names load on first use.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from telerecon._lazy import lazy_names
 
 _NAMES = {
+    "FileReference": "telerecon.remote.reference",
     "LaggedReference": "telerecon.remote.reference",
     "PDLaw": "telerecon.remote.pd",
     "PaperReference": "telerecon.remote.reference",
@@ -26,11 +27,14 @@ _NAMES = {
     "SinesReference": "telerecon.remote.reference",
     "SmdoChunk": "telerecon.remote.smdo",
     "commanded_reference": "telerecon.remote.pipeline",
+    "load_reference_file": "telerecon.remote.reference",
+    "read_reference_file": "telerecon.remote.reference",
     "sent_reference": "telerecon.remote.pipeline",
 }
-__all__ = ["LaggedReference", "PDLaw", "PaperReference", "Plant", "PlantChunk", "Reference",
-           "RemoteChunk", "RemotePipeline", "SMDO", "SinesReference", "SmdoChunk",
-           "commanded_reference", "sent_reference"]
+__all__ = ["FileReference", "LaggedReference", "PDLaw", "PaperReference", "Plant", "PlantChunk",
+           "Reference", "RemoteChunk", "RemotePipeline", "SMDO", "SinesReference", "SmdoChunk",
+           "commanded_reference", "load_reference_file", "read_reference_file",
+           "sent_reference"]
 __getattr__ = lazy_names(__name__, _NAMES)
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -43,9 +47,12 @@ if TYPE_CHECKING:  # pragma: no cover
     )
     from telerecon.remote.plant import Plant, PlantChunk
     from telerecon.remote.reference import (
+        FileReference,
         LaggedReference,
         PaperReference,
         Reference,
         SinesReference,
+        load_reference_file,
+        read_reference_file,
     )
     from telerecon.remote.smdo import SMDO, SmdoChunk

@@ -15,7 +15,13 @@ import numpy as np
 
 from telerecon.channel import PacketChannel
 from telerecon.remote.plant import Plant
-from telerecon.remote.reference import LaggedReference, PaperReference, SinesReference
+from telerecon.remote.reference import (
+    FileReference,
+    LaggedReference,
+    PaperReference,
+    SinesReference,
+    load_reference_file,
+)
 from telerecon.remote.smdo import SMDO
 from telerecon.robot.nominal import build_nominal
 
@@ -50,12 +56,18 @@ class RemoteChunk:
                               for f in dataclasses.fields(RemoteChunk)})
 
 
-def sent_reference(cfg: Config) -> PaperReference | SinesReference:
-    """The reference the local side commands."""
+def sent_reference(cfg: Config) -> PaperReference | SinesReference | FileReference:
+    """The reference the local side commands.
+
+    ``kind = "file"`` reads ``reference.file`` once per path, modification time
+    and size (:func:`~telerecon.remote.reference.load_reference_file`).
+    """
     r = cfg.reference
     if r.kind == "sines":
         return SinesReference(tuple(r.offset), tuple(r.amplitude), tuple(r.omega),
                               tuple(r.phase))
+    if r.kind == "file":
+        return load_reference_file(r.file)
     return PaperReference(r.ramp_rate, r.ramp_end, r.amplitude_b, r.omega_b)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -66,3 +68,207 @@ class LaggedReference:
 
     def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.reference(np.maximum(np.asarray(t, dtype=float) - self.lag, 0.0))
+
+
+#: the first bytes of every Parquet file
+_PARQUET_MAGIC = b"PAR1"
+
+
+@dataclass(frozen=True, eq=False)
+class FileReference:
+    """A recorded reference: samples ``(t_k, q_r[k])`` linearly interpolated.
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        Sample times (s), shape (M,), finite and strictly increasing, M >= 1.
+    q : numpy.ndarray
+        q_r at those times (rad), shape (M, n), finite.
+
+    Notes
+    -----
+    Between ``t_k <= t < t_{k+1}``, ``q_r`` is the straight line between the two
+    samples and ``qd_r`` that segment's slope (rad/s), right-continuous at the
+    samples.  The slope is chosen, rather than a smoothed or central difference,
+    because it is the exact derivative of the ``q_r`` actually commanded: the PD's
+    damping term ``kd (qd_r - qd)`` then agrees with its stiffness term, and the
+    twin, which models the PD, sees the same pair.  Before ``t_0`` the first
+    sample is held and after ``t_{M-1}`` the last, both with ``qd_r = 0``.
+
+    Each output element depends only on its own time, through IEEE-exact
+    elementwise operations, so evaluating a whole array or one time at a time
+    gives the same bits (the live local side evaluates tick by tick, ``run``
+    whole chunks).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.ascontiguousarray(self.t, dtype=float)
+        q = np.ascontiguousarray(self.q, dtype=float)
+        if q.ndim == 1:
+            q = q[:, None]
+        if t.ndim != 1 or q.ndim != 2 or len(t) != len(q) or len(t) == 0 or q.shape[1] == 0:
+            raise ValueError(f"a file reference needs t (M,) and q (M, n) with M, n >= 1, got "
+                             f"t {t.shape} and q {q.shape}")
+        if not (np.isfinite(t).all() and np.isfinite(q).all()):
+            raise ValueError("a file reference's t and q must be finite")
+        if (np.diff(t) <= 0).any():
+            raise ValueError("a file reference's t must be strictly increasing")
+        # Segment j of the lookup: j = 0 before t_0, j = k + 1 on [t_k, t_{k+1}), j = M
+        # after t_{M-1}.  The two held ends get a zero slope, so one expression serves all.
+        m, n = q.shape
+        slope = np.zeros((m + 1, n))
+        slope[1:m] = np.diff(q, axis=0) / np.diff(t)[:, None]
+        base = np.concatenate([[0], np.arange(m)])
+        for name, v in (("t", t), ("q", q), ("_slope", slope), ("_t0", t[base]),
+                        ("_q0", q[base])):
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints the file commands."""
+        return self.q.shape[1]
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_r, qd_r)`` at times ``t`` (s, shape (N,)), each (N, n) (rad, rad/s)."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        j = np.searchsorted(self.t, t, side="right")
+        slope = self._slope[j]
+        # at a held end slope is 0 and the product is +-0: q stays the sample's bits
+        return self._q0[j] + slope * (t - self._t0[j])[:, None], slope
+
+
+def read_reference_file(path: str) -> FileReference:
+    """Read a recorded reference: a CSV or Parquet file of ``t`` and ``q_r0, q_r1, ...``.
+
+    Parameters
+    ----------
+    path : str
+        The file.  Parquet is recognised by its magic bytes, anything else is
+        read as CSV: a header line of column names, then one row per sample,
+        comma-separated.
+
+    Returns
+    -------
+    FileReference
+        Its samples: column ``t`` (s), and joint ``j``'s q_r (rad) from column
+        ``q_r{j}``, ``j = 0 .. n-1`` consecutive; other columns are ignored.
+
+    Raises
+    ------
+    ValueError
+        One line saying what is wrong: unreadable, not a table, no ``t``, no
+        or non-consecutive ``q_r`` columns, non-numeric or missing values, NaN
+        or inf, ``t`` not strictly increasing, no rows.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        raise ValueError(f"cannot read it: {e.strerror or e}") from None
+    columns = _read_parquet(path) if head == _PARQUET_MAGIC else _read_csv(path)
+    if "t" not in columns:
+        raise ValueError(f"it has no column 't' (columns: {_names(columns)})")
+    joints = sorted(int(k[3:]) for k in columns if k.startswith("q_r") and k[3:].isdigit()
+                     and k[3:] == str(int(k[3:])))
+    if not joints:
+        raise ValueError(f"it has no joint column q_r0 (columns: {_names(columns)})")
+    if joints != list(range(len(joints))):
+        missing = min(set(range(joints[-1] + 1)) - set(joints))
+        raise ValueError(f"it has joint columns up to q_r{joints[-1]} but no q_r{missing}")
+    t = columns["t"]
+    if len(t) == 0:
+        raise ValueError("it has no rows")
+    q = np.column_stack([columns[f"q_r{j}"] for j in joints])
+    for name, v in (("t", t), *((f"q_r{j}", q[:, j]) for j in joints)):
+        bad = ~np.isfinite(v)
+        if bad.any():
+            raise ValueError(f"column {name!r} holds {float(v[bad][0])!r} in row "
+                             f"{int(bad.argmax()) + 1}; every value must be finite")
+    step = np.diff(t)
+    if (step <= 0).any():
+        k = int((step <= 0).argmax())
+        raise ValueError(f"column 't' must be strictly increasing: row {k + 2} has t = "
+                         f"{float(t[k + 1])!r} after {float(t[k])!r}")
+    return FileReference(t, q)
+
+
+def _names(columns: dict[str, np.ndarray]) -> str:
+    text = ", ".join(columns) or "none"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _read_csv(path: str) -> dict[str, np.ndarray]:
+    # numpy and not pyarrow.csv: a headless run stays free of pyarrow; loadtxt rounds
+    # each decimal to the nearest double, so the CSV and a Parquet of it agree bit for bit
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            header = f.readline()
+            names = [c.strip().strip('"') for c in header.rstrip("\r\n").split(",")]
+            if not header.strip():
+                raise ValueError("it is empty: a CSV needs a header line t,q_r0,q_r1,...")
+            if len(set(names)) != len(names):
+                raise ValueError("its header names a column twice "
+                                 f"({_names(dict.fromkeys(names))})")
+            try:
+                with warnings.catch_warnings():  # "no data": said below, as an error
+                    warnings.simplefilter("ignore", UserWarning)
+                    data = np.loadtxt(f, delimiter=",", ndmin=2, dtype=float)
+            except ValueError as e:
+                raise ValueError(f"not a CSV of numbers: {str(e).splitlines()[0][:120]}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"not a CSV or Parquet file (byte 0x{e.object[e.start]:02x} is not "
+                         "UTF-8)") from None
+    except OSError as e:
+        raise ValueError(f"cannot read it: {e.strerror or e}") from None
+    if data.size == 0:
+        data = np.empty((0, len(names)))
+    if data.shape[1] != len(names):
+        raise ValueError(f"its rows have {data.shape[1]} values and its header {len(names)} names")
+    return {k: data[:, i] for i, k in enumerate(names)}
+
+
+def _read_parquet(path: str) -> dict[str, np.ndarray]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as e:
+        raise ValueError(f"not a readable Parquet file: {str(e).splitlines()[0][:120]}"
+                         ) from None
+    out = {}
+    for name in table.column_names:
+        col = table.column(name)
+        wanted = name == "t" or (name.startswith("q_r") and name[3:].isdigit())
+        if not wanted:
+            continue
+        if col.null_count:
+            raise ValueError(f"column {name!r} has {col.null_count} missing values")
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
+            raise ValueError(f"column {name!r} is {col.type}, not numbers")
+        out[name] = col.cast(pa.float64()).to_numpy()
+    # every column named, for the messages, in the file's order
+    return {name: out.get(name, np.empty(0)) for name in table.column_names}
+
+
+_CACHE: dict[tuple[str, int, int], FileReference] = {}
+
+
+def load_reference_file(path: str) -> FileReference:
+    """:func:`read_reference_file`, read once per path, modification time and size."""
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise ValueError(f"cannot read it: {e.strerror or e}") from None
+    key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    ref = _CACHE.get(key)
+    if ref is None:
+        ref = read_reference_file(path)
+        if len(_CACHE) > 16:  # a sweep over many files must not keep them all
+            _CACHE.clear()
+        _CACHE[key] = ref
+    return ref

@@ -27,13 +27,16 @@ def remote_key(cfg: Config) -> str:
     """Everything the remote trajectory depends on (channel and local excluded).
 
     Includes the MJCF's content, not just its name, so an edited robot file
-    is a different key.
+    is a different key; the same for a ``reference.file``.
     """
     d = cfg.to_dict()
     for k in ("channel", "local", "metrics", "log"):
         d.pop(k)
     d["robot"]["mjcf_sha256"] = hashlib.sha256(resolve_mjcf(cfg.robot.mjcf).read_bytes()
                                                ).hexdigest()
+    if cfg.reference.kind == "file":  # an edited reference file is a different key too
+        d["reference"]["file_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()
+                                                       ).hexdigest()
     d["format"] = REMOTE_FORMAT
     return json.dumps(d, sort_keys=True)
 

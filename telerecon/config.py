@@ -125,11 +125,19 @@ class ReferenceConfig:
 
     ``paper``: q_ra = ramp_rate t up to ramp_end, then held; q_rb = amplitude_b
     sin(omega_b t).  ``sines`` (any arm): q_rj = offset_j + amplitude_j sin(omega_j t
-    + phase_j), one entry per joint.
+    + phase_j), one entry per joint.  ``file`` (any arm): a recorded reference,
+    ``reference.file``, a CSV (header line, comma-separated) or Parquet table with
+    a column ``t`` (s, finite, strictly increasing) and one column ``q_r0``,
+    ``q_r1``, ... per joint (rad; other columns are ignored), linearly
+    interpolated (:class:`~telerecon.remote.reference.FileReference`).
     """
 
-    kind: Literal["paper", "sines"] = _opt("paper", "paper: ramp and sine of Section 4; "
-                                           "sines: one sine per joint (any arm)")
+    kind: Literal["paper", "sines", "file"] = _opt(
+        "paper", "paper: ramp and sine of Section 4; sines: one sine per joint (any arm); "
+        "file: recorded in reference.file")
+    file: str = _opt("", "file: CSV or Parquet with columns t (s, increasing) and q_r0, q_r1, "
+                     "... (rad), interpolated linearly; a path relative to the TOML file that "
+                     "names it (to the cwd in --set)")
     offset: list[float] = _opt([], "sines: offset per joint (rad)")
     amplitude: list[float] = _opt([], "sines: amplitude per joint (rad)")
     omega: list[float] = _opt([], "sines: angular frequency per joint (rad/s)")
@@ -628,6 +636,8 @@ def validate(cfg: Config) -> None:
                                   == len(r.phase) == len(s.q0)):
         raise ConfigError("reference.offset, amplitude, omega and phase need one entry per "
                           "joint of sim.q0")
+    if r.kind == "file":
+        _check_reference_file(r.file, len(s.q0))
     if cfg.nominal.mass_scale <= 0 or any(v <= 0 for v in cfg.nominal.body_mass_scale.values()):
         raise ConfigError("nominal.mass_scale and nominal.body_mass_scale must be positive")
     for key in ("m_a", "m_b", "l_a", "l_b"):
@@ -723,6 +733,50 @@ def _resolve_mjcf_in(data: dict[str, Any], folder: Path | None, where: str) -> N
                                for v in cases["robot.mjcf"]]
 
 
+def _reference_path(name: str, folder: Path | None) -> str:
+    """``reference.file`` as the run uses it: absolute, from ``folder`` (the TOML file's
+    own) or the current directory when None (``--set``, the API); "" stays "".
+
+    Whether it exists is checked by :func:`validate`, and only for ``kind = "file"``.
+    """
+    if not name:
+        return name
+    try:
+        p = Path(name).expanduser()
+    except (RuntimeError, ValueError):  # "~user" of no one
+        p = Path(name)
+    return os.path.abspath(p if p.is_absolute() else
+                           (folder if folder is not None else Path.cwd()) / p)
+
+
+def _resolve_reference_in(data: dict[str, Any], folder: Path | None) -> None:
+    """Resolve ``reference.file`` (and a ``[cases]`` list of them) of one file's tables."""
+    ref = data.get("reference")
+    if isinstance(ref, dict) and isinstance(ref.get("file"), str):
+        ref["file"] = _reference_path(ref["file"], folder)
+    cases = data.get("cases")
+    if isinstance(cases, dict) and isinstance(cases.get("reference.file"), list):
+        cases["reference.file"] = [_reference_path(v, folder) if isinstance(v, str) else v
+                                   for v in cases["reference.file"]]
+
+
+def _check_reference_file(path: str, n_joints: int) -> None:
+    """``reference.file`` can be read and commands ``n_joints`` joints, or a ConfigError."""
+    if not path:
+        raise ConfigError("reference.kind = 'file' needs reference.file: a CSV or Parquet "
+                          "file with columns t and q_r0, q_r1, ...")
+    from telerecon.remote.reference import load_reference_file
+
+    at = f"reference.file {cut(path, tail=True)!r}"
+    try:
+        ref = load_reference_file(path)
+    except ValueError as e:
+        raise ConfigError(f"{at}: {e}") from None
+    if ref.n_joints != n_joints:
+        raise ConfigError(f"{at} commands {ref.n_joints} joints (q_r0 .. q_r{ref.n_joints - 1})"
+                          f"; sim.q0 has {n_joints}")
+
+
 # --------------------------------------------------------------------------
 # overrides
 
@@ -751,7 +805,8 @@ def parse_set(items: list[str]) -> dict[str, Any]:
 def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     """A copy of ``cfg`` with dotted-key overrides applied and validated.
 
-    A relative ``robot.mjcf`` here is taken from the current directory.
+    A relative ``robot.mjcf`` or ``reference.file`` here is taken from the current
+    directory.
     """
     data = cfg.to_dict()
     keys = valid_keys()
@@ -760,6 +815,8 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
             raise _unknown(key, keys)
         if key == "robot.mjcf" and isinstance(value, str):
             value = _mjcf_path(value, None, "")
+        if key == "reference.file" and isinstance(value, str):
+            value = _reference_path(value, None)
         *tables, name = key.split(".")
         node = data
         for t in tables:
@@ -870,6 +927,7 @@ def _load_data(name_or_path: str, relative_to: Path | None = None,
     if not isinstance(meta, dict) or not isinstance(data.get("cases", {}), dict):
         raise ConfigError(f"{at}: [scenario] and [cases] must be tables")
     _resolve_mjcf_in(data, folder, where)
+    _resolve_reference_in(data, folder)
     base_name = meta.get("extend")
     if base_name is None:
         return data, where, name
