@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -197,7 +198,7 @@ def read_reference_file(path: str) -> FileReference:
 
 
 def _names(columns: dict[str, np.ndarray]) -> str:
-    text = ", ".join(columns) or "none"
+    text = ", ".join(repr(c) for c in columns) or "none"  # repr: a name stays on one line
     return text if len(text) <= 60 else text[:57] + "..."
 
 
@@ -262,8 +263,12 @@ def load_reference_file(path: str) -> FileReference:
     """:func:`read_reference_file`, read once per path, modification time and size."""
     try:
         st = os.stat(path)
-    except OSError as e:
-        raise ValueError(f"cannot read it: {e.strerror or e}") from None
+    except (OSError, ValueError) as e:  # ValueError: a NUL in the name
+        raise ValueError(f"cannot read it: {getattr(e, 'strerror', None) or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError("it is a directory, not a CSV or Parquet file")
+    if not stat.S_ISREG(st.st_mode):  # a FIFO or a device would block or never end
+        raise ValueError("it is not a regular file")
     key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
     ref = _CACHE.get(key)
     if ref is None:

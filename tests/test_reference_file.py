@@ -7,6 +7,7 @@ through MuJoCo, and the command-line ones run as real processes.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -113,6 +114,13 @@ def test_the_samples_are_reproduced_exactly():
     t = np.cumsum(rng.uniform(0.01, 1, 50))
     q = rng.normal(size=(50, 2))
     assert bits(FileReference(t, q)(t)[0]) == bits(q)
+
+
+def test_crlf_line_ends_comments_spaces_and_integers_are_read(tmp_path):
+    p = tmp_path / "r.csv"
+    p.write_bytes(b"\xef\xbb\xbft, q_r0\r\n# a comment\r\n0, 1\r\n 2 ,1.5e-1\r\n")
+    ref = read_reference_file(str(p))
+    assert ref.t.tolist() == [0.0, 2.0] and ref.q.tolist() == [[1.0], [0.15]]
 
 
 def test_other_columns_are_ignored_and_joint_columns_may_come_in_any_order(tmp_path):
@@ -255,6 +263,19 @@ def _bad(tmp_path: Path, name: str, content: bytes | str | None) -> Path:
     p = tmp_path / name
     if content is None:
         return p
+    if content == "DIR":
+        p.mkdir()
+        return p
+    if content == "FIFO":  # opening it would block: refused on what stat says
+        os.mkfifo(p)
+        return p
+    if content == "PARQUET":  # a column name with a newline, echoed on one line
+        write_parquet(p, [0.0, 1.0], [0.0, 1.0])
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(p).rename_columns(["a\nb", "q_r0"])
+        pq.write_table(table, p)
+        return p
     if isinstance(content, str):
         content = content.encode()
     p.write_bytes(content)
@@ -263,6 +284,9 @@ def _bad(tmp_path: Path, name: str, content: bytes | str | None) -> Path:
 
 BAD = [
     ("missing.csv", None, "cannot read it: No such file"),
+    ("a_dir", "DIR", "it is a directory"),
+    ("fifo.csv", "FIFO", "it is not a regular file"),
+    ("newline.parquet", "PARQUET", r"no column 't' (columns: 'a\nb', 'q_r0')"),
     ("empty.csv", "", "it is empty"),
     ("no_t.csv", "time,q_r0,q_r1\n0,0,0\n1,1,1\n", "no column 't'"),
     ("no_joint.csv", "t,a,b\n0,0,0\n1,1,1\n", "no joint column q_r0"),
