@@ -198,7 +198,7 @@ def test_run_with_a_file_sampled_from_the_paper_reference_follows_the_paper_run(
     Interpolating the sine at h = 10 ms errs by at most h^2/8 * 0.02 rad/s^2 = 2.5e-7 rad
     in q_r and h/2 * 0.02 = 1e-4 rad/s in qd_r; through the PD the arm's angle moves by
     about 1e-6 rad (1.1e-6 when written): we assert below 1e-5 rad, and every method's
-    ISE within 1e-3 relative of the formula's run.
+    ISE within 1e-4 relative (5.9e-6 at most when written) of the formula's run.
     """
     from telerecon.remote.pipeline import RemotePipeline
 
@@ -220,7 +220,7 @@ def test_run_with_a_file_sampled_from_the_paper_reference_follows_the_paper_run(
             continue
         for key in ("ise_q", "ise_qd"):
             assert np.isfinite(m[key]), (method, key)
-            assert abs(m[key] - want[method][key]) <= 1e-3 * abs(want[method][key]), \
+            assert abs(m[key] - want[method][key]) <= 1e-4 * abs(want[method][key]), \
                 (method, key, m[key], want[method][key])
     # the arm itself: the true trajectories of the two references
     base = {"sim.T": 2.0, "channel.delay": 0.5}
