@@ -150,7 +150,7 @@ def read_reference_file(path: str) -> FileReference:
     path : str
         The file.  Parquet is recognised by its magic bytes, anything else is
         read as CSV: a header line of column names, then one row per sample,
-        comma-separated.
+        comma-separated; lines starting with ``#`` are comments.
 
     Returns
     -------
@@ -208,6 +208,8 @@ def _read_csv(path: str) -> dict[str, np.ndarray]:
     try:
         with open(path, encoding="utf-8-sig") as f:
             header = f.readline()
+            while header.lstrip().startswith("#"):  # comment lines, as loadtxt skips below
+                header = f.readline()
             names = [c.strip().strip('"') for c in header.rstrip("\r\n").split(",")]
             if not header.strip():
                 raise ValueError("it is empty: a CSV needs a header line t,q_r0,q_r1,...")

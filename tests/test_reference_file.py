@@ -123,6 +123,26 @@ def test_crlf_line_ends_comments_spaces_and_integers_are_read(tmp_path):
     assert ref.t.tolist() == [0.0, 2.0] and ref.q.tolist() == [[1.0], [0.15]]
 
 
+EXAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "references" / "wave.csv"
+
+
+def test_the_example_file_runs_from_the_repository_root():
+    """The command the README shows, with the example file, for real."""
+    r = telerecon("run", "ideal", "--headless", "--json", "--set", "sim.T=20", "--set",
+                  "channel.delay=1", "--set", "sim.gravity=0", "--set",
+                  "local.methods=proposed,extrapolate,twin", "--set", "reference.kind=file",
+                  "--set", "reference.file=scenarios/references/wave.csv", cwd=EXAMPLE.parents[2])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["config"]["reference"]["file"] == str(EXAMPLE)
+    ref = read_reference_file(str(EXAMPLE))
+    assert ref.t[0] == 0 and ref.t[-1] == 20 and ref.n_joints == 2
+    m = out["metrics"]
+    assert all(np.isfinite(m[k]["ise_q"]) for k in ("proposed", "extrapolate", "twin"))
+    # the twin models the PD following this very file: far ahead of the baseline
+    assert m["twin"]["ise_q"] < 0.01 * m["extrapolate"]["ise_q"]
+
+
 def test_other_columns_are_ignored_and_joint_columns_may_come_in_any_order(tmp_path):
     p = tmp_path / "r.csv"
     p.write_text("q_r1,note,t,q_r0\n5,7,0,1\n6,7,1,2\n")
