@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from telerecon.channel.clocksync import ClockSync, offsets
 from telerecon.channel.delay import ConstantDelay, delay_steps
 from telerecon.channel.packets import LinkModel, LinkStats, PacketChannel
 
@@ -26,5 +27,5 @@ def make_channel(model: LinkModel, dt: float, max_age_steps: int,
     return PacketChannel(model, dt, max_age_steps, rng)
 
 
-__all__ = ["Channel", "ConstantDelay", "LinkModel", "LinkStats", "PacketChannel", "delay_steps",
-           "make_channel"]
+__all__ = ["Channel", "ClockSync", "ConstantDelay", "LinkModel", "LinkStats", "PacketChannel",
+           "delay_steps", "make_channel", "offsets"]
