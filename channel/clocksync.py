@@ -110,7 +110,11 @@ class ClockSync:
     ----------
     window : int, optional
         Exchanges the minimum is taken over (the last ``window`` accepted ones).
-        At one exchange per 1 ms tick the default is the last 64 ms.
+        At one exchange per 1 ms tick the default is the last 64 ms.  The error
+        left is about half the smallest delay in the window, ~ J / (2 window)
+        for an exponential jitter of mean J: a jittery link wants ~1 s of
+        exchanges (1024 at 1 kHz keeps J = 0.2 s under 1 ms), at the price
+        of following a clock step that much later.
     tolerance : float, optional
         A round-trip delay below ``-tolerance`` (s) is rejected as impossible;
         between ``-tolerance`` and 0 it is time-stamp rounding and accepted.

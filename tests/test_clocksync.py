@@ -86,6 +86,23 @@ def test_a_window_of_one_is_the_raw_exchange():
     assert np.abs(est - 5.0).max() > 1e-3
 
 
+def test_a_jittery_link_needs_a_longer_window():
+    """The README's jitter of 0.2 s one way: the minimum of 64 exchanges still carries ms of it.
+
+    The error is about half the smallest delay in the window, ~ jitter / (2 window)
+    for exponential jitter; a window of ~1 s of exchanges brings it under 1 ms.
+    """
+    t1, t2, t3, t4, _ = exchanges(5.0, n=20000, down=0.2, outliers=0.0, seed=5)
+    short, long_ = ClockSync(window=64), ClockSync(window=1024)
+    err_s = np.abs(feed(short, t1, t2, t3, t4) - 5.0)[1024:]
+    err_l = np.abs(feed(long_, t1, t2, t3, t4) - 5.0)[1024:]
+    print(f"\njitter 0.2 s down: |error| median {np.median(err_s) * 1e6:.0f} us, max "
+          f"{err_s.max() * 1e6:.0f} us with 64; median {np.median(err_l) * 1e6:.0f} us, max "
+          f"{err_l.max() * 1e6:.0f} us with 1024")
+    assert err_s.max() > 1e-3
+    assert err_l.max() < 1e-3
+
+
 def test_the_minimum_is_over_the_last_window_exchanges_only():
     sync = ClockSync(window=3)
 
