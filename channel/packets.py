@@ -148,6 +148,47 @@ class LinkFates:
         return (np.concatenate([sends[keep], sends[keep & dup]]).astype(np.int64),
                 np.concatenate([delay[keep], delay2[keep & dup]]))
 
+    def delays_one(self, seq: int) -> list[float]:
+        """:meth:`delays` of one packet, in scalar code (the live relay's per-packet path).
+
+        Its uniforms come from the same stream in the same order (drawn a
+        block at a time), so it decides loss and duplicates exactly as
+        :meth:`delays` does; a delay may differ from the vectorised one in
+        its last bit (``math.sin``), which a real-time relay cannot resolve.
+        Do not mix it with :meth:`delays` on one instance.
+        """
+        if not hasattr(self, "_block") or self._pos >= len(self._block):
+            self._block = self.rng.random((1024, 4)).tolist()
+            self._pos = 0
+        u0, u1, u2, u3 = self._block[self._pos]
+        self._pos += 1
+        m = self.m
+        if m.loss <= 0:
+            lost = False
+        elif m.loss_burst <= 1:
+            lost = u0 < m.loss
+        else:  # the Gilbert-Elliott chain, one step
+            p_bg = 1.0 / m.loss_burst
+            p_gb = min(1.0, m.loss * p_bg / (1.0 - m.loss)) if m.loss < 1 else 1.0
+            s = int(self._ge[0])
+            if s == 0:
+                if u0 < p_gb:
+                    s = 1
+            elif u0 < p_bg:
+                s = 0
+            self._ge[0] = s
+            lost = s == 1
+        self.stats.sent += 1
+        if lost:
+            self.stats.lost += 1
+            return []
+        base = m.delay + m.amplitude * math.sin(m.frequency * (seq * self.dt))
+        out = [max(base + (-m.jitter * math.log1p(-u1) if m.jitter > 0 else 0.0), 0.0)]
+        if u2 < m.duplicate:
+            self.stats.duplicated += 1
+            out.append(max(base + (-m.jitter * math.log1p(-u3) if m.jitter > 0 else 0.0), 0.0))
+        return out
+
     def arrivals(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(send step, arrival step) of every surviving copy: the first step at or after arrival.
 

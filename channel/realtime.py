@@ -9,10 +9,14 @@ a run: latencies go into a fixed histogram, not a list.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import os
+import select
 import socket
+import struct
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -42,13 +46,25 @@ def parse_address(text: str, flag: str) -> tuple[str, int]:
     return host, p
 
 
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS): the kernel stamps each datagram on arrival
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+
+
 def udp_socket(host: str, port: int, flag: str) -> socket.socket:
-    """A non-blocking UDP socket bound to (host, port); a busy port is a LiveError."""
+    """A non-blocking UDP socket bound to (host, port); a busy port is a LiveError.
+
+    The kernel stamps every datagram when it arrives (``SO_TIMESTAMPNS``), so
+    :func:`drain` reports the arrival, not when this process got round to
+    reading it: a receiver busy with its tick does not count as transport.
+    """
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     s = socket.socket(family, socket.SOCK_DGRAM)
     try:
         # room for a few seconds of 1 kHz traffic when a process stalls
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        with contextlib.suppress(OSError):
+            s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
         s.bind((host, port))
     except OSError as e:
         s.close()
@@ -73,16 +89,30 @@ def free_udp_ports(host: str, count: int) -> list[int]:
 
 
 def drain(sock: socket.socket, limit: int = 10_000) -> list[tuple[bytes, float]]:
-    """Every datagram waiting on ``sock`` (at most ``limit``), each with its receive time."""
+    """Every datagram waiting on ``sock`` (at most ``limit``), each with its arrival time.
+
+    The arrival time is the kernel's stamp (wall clock, taken back to the
+    monotonic clock), or the time of reading where there is none.
+    """
     out = []
+    # the kernel stamps in CLOCK_REALTIME: one reading of both clocks converts them
+    shift = None
     for _ in range(limit):
         try:
-            data = sock.recv(wire.MAX_DATAGRAM)
+            data, anc, _, _ = sock.recvmsg(wire.MAX_DATAGRAM, 64)
         except (BlockingIOError, InterruptedError):
             break
         except ConnectionRefusedError:  # an ICMP error from an earlier send: not data
             continue
-        out.append((data, clock()))
+        t = None
+        for level, kind, payload in anc:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
+                    len(payload) >= _TIMESPEC.size:
+                sec, ns = _TIMESPEC.unpack_from(payload)
+                if shift is None:
+                    shift = time.monotonic_ns() - time.time_ns()
+                t = (sec * 1_000_000_000 + ns + shift) * 1e-9
+        out.append((data, clock() if t is None else t))
     return out
 
 
@@ -169,22 +199,37 @@ class Ticker:
         self.dt = dt
         self.epoch = epoch
         self.stats = TickStats()
+        precise_timers()
 
     def time_of(self, tick: int) -> float:
         return self.epoch + tick * self.dt
 
-    def wait(self, tick: int, stop=lambda: False) -> float:
-        """Sleep until ``tick`` is due; return how late it began (s)."""
+    def wait(self, tick: int, stop=lambda: False, sock: socket.socket | None = None,
+             inbox: list | None = None) -> float:
+        """Sleep until ``tick`` is due; return how late it began (s).
+
+        With ``sock``, the sleep is a ``select`` on it: datagrams are read (into
+        ``inbox``, with their receive times) the moment they arrive, so a
+        receive time stamp is the arrival's, not the next tick's.
+        """
         due = self.time_of(tick)
         while True:
             now = clock()
             ahead = due - now
             if ahead <= 0 or stop():
                 break
-            # sleep most of the way; the last ~0.2 ms in short sleeps (the timer slack)
-            time.sleep(ahead - 2e-4 if ahead > 4e-4 else min(ahead, 5e-5))
-        late = max(0.0, clock() - due)
-        return late
+            # with 1 µs timer slack one sleep lands within tens of µs (the scheduler's
+            # wake-up); a select woken by a datagram goes round again
+            pause = ahead
+            if sock is None:
+                time.sleep(pause)
+            else:
+                r, _, _ = select.select([sock], [], [], pause)
+                if r:
+                    inbox.extend(drain(sock))
+        if sock is not None:
+            inbox.extend(drain(sock))
+        return max(0.0, clock() - due)
 
     def due(self) -> int:
         """The newest tick whose time has come (-1 before the epoch)."""
@@ -237,6 +282,15 @@ def read_rows(path: str, width: int) -> np.ndarray:
     """The rows a :class:`RowFile` wrote (a torn last row, from a kill, is left out)."""
     raw = np.fromfile(path, dtype="<f8")
     return raw[: len(raw) // width * width].reshape(-1, width)
+
+
+def precise_timers() -> None:
+    """Ask Linux for 1 µs timer slack (default 50 µs): a sleep then ends when it should."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
 
 
 def session_id() -> int:

@@ -120,7 +120,7 @@ class Relay:
         if packet_log:
             self.up.log = rt.RowFile(packet_log + ".up", 4)
             self.down.log = rt.RowFile(packet_log + ".down", 4)
-        self._tick_in: dict[int, bool] = {}
+        rt.precise_timers()  # a release is due to the microsecond
 
     # ------------------------------------------------------------------ real time
 
@@ -133,8 +133,7 @@ class Relay:
         if p.seq % d.period:
             d.rate_dropped += 1
             return
-        _, delays = d.fates.delays(np.array([p.seq], np.int64))
-        for delay in delays.tolist():
+        for delay in d.fates.delays_one(p.seq):
             due = t_in + delay
             if not d.fates.m.reorder:
                 due = max(due, d.last_release)

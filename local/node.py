@@ -104,6 +104,20 @@ class LocalNode:
         self._log_rows = 0
         self._was_down = False
 
+    def warm_up(self) -> None:
+        """Run every compiled path once on a throwaway copy, before tick 0 (see
+        :meth:`telerecon.remote.live.RemoteNode.warm_up`)."""
+        scratch = OnlineLocal(self.cfg, exact=self.lockstep)
+        q0 = np.asarray(self.cfg.sim.q0, dtype=float)
+        z = np.zeros(self.n)
+        scratch.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, q0, z, z, z))
+        c = scratch.step(np.array([0.0, self.dt]))
+        self.base_ref(np.array([0.0]))
+        if self.logger is not None:
+            cl = self.logger.logs[0]
+            for x in c.x1.values():
+                cl.kin.points(x)
+
     # ------------------------------------------------------------------ pieces
 
     def _command(self, i: int, t_ref: float) -> None:
@@ -182,13 +196,15 @@ class LocalNode:
         ticker = rt.Ticker(self.dt, self.epoch)
         self.ticks = ticker.stats
         i = 0
+        inbox: list = []
         while i < steps and not stop():
-            late = ticker.wait(i, stop)
+            late = ticker.wait(i, stop, self.sock, inbox)
             if stop():
                 break
             self._command(i, i * self.dt)
-            for data, t4 in rt.drain(self.sock):
+            for data, t4 in inbox:
                 self._feed(data, t4)
+            inbox.clear()
             m = min(max(ticker.due() - i + 1, 1), steps - i)
             self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
             ticker.record(i, late, m)
@@ -230,6 +246,11 @@ class LocalNode:
         out = {"process": "local", **self.ticks.to_dict(), "commands_sent": self.commands_sent,
                "packets_received": rx["packets"], "malformed_dropped": rx["malformed_dropped"],
                "receive": rx, "latency": self.latency.summary_ms()}
+        if self.operator is not None:
+            op = self.operator
+            out["operator"] = {"offsets": [float(x) for x in op.offsets],
+                               "selected": int(op.selected), "keys": int(op.keys_read),
+                               "quit": bool(op.quit_requested)}
         if self.sync is not None:
             out["clock"] = {"offset_s": self.sync.offset, "delay_s": self.sync.delay,
                             "exchanges": self.sync.samples}

@@ -99,6 +99,21 @@ class RemoteNode:
         self._log_parts: list[RemoteChunk] = []
         self._log_rows = 0
 
+    def warm_up(self) -> None:
+        """Run every compiled path once on a throwaway copy, before tick 0.
+
+        numba loads its cached machine code on a function's first call (tens
+        to hundreds of ms): done here, it does not land in the first ticks.
+        """
+        scratch = RemotePipeline(self.cfg)
+        c = scratch.step(2, (np.tile(self.ref0[0], (2, 1)), np.tile(self.ref0[1], (2, 1))))
+        wire.decode(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, c.q[0], c.qd[0], c.eta_hat[0],
+                               c.tau_hat[0]), self.n, (wire.STATE,))
+        if self.logger is not None:
+            cl = self.logger.logs[0]
+            cl.kin.points(c.q)
+            cl.plant.mass_matrix_batch(c.q)
+
     def now(self) -> float:
         return rt.clock() + self.offset
 
@@ -166,12 +181,14 @@ class RemoteNode:
         ticker = rt.Ticker(self.dt, self.epoch)
         self.ticks = ticker.stats
         k = 0
+        inbox: list = []
         while k < steps and not stop():
-            late = ticker.wait(k, stop)
+            late = ticker.wait(k, stop, self.sock, inbox)
             if stop():
                 break
-            for data, t_rx in rt.drain(self.sock):
+            for data, t_rx in inbox:
                 self._take(data, t_rx)
+            inbox.clear()
             m = min(max(ticker.due() - k + 1, 1), steps - k)
             t_ticks = self.epoch + self.offset + (k + np.arange(m)) * self.dt
             self._run_ticks(k, m, t_ticks)

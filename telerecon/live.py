@@ -150,6 +150,7 @@ def cmd_remote(args, sc: Scenario) -> int:
     try:
         node = RemoteNode(cfg, listen, peer, lockstep=args.lockstep, truth=args.truth,
                           clock_offset=args.clock_offset, logger=logger, cmd_log=args.cmd_log)
+        node.warm_up()
         # before the handler: a signal while waiting for GO ends the process at once
         node.epoch = _handshake(args.control, args.lockstep)
         with _Stop() as stop:
@@ -192,6 +193,7 @@ def cmd_local(args, sc: Scenario) -> int:
         node = LocalNode(cfg, listen, peer, lockstep=args.lockstep, estimates=args.estimates,
                          operator=operator, clock_sync=sync, logger=logger,
                          rx_log=args.rx_log)
+        node.warm_up()
         node.epoch = _handshake(args.control, args.lockstep)
         with _Stop() as stop:
             node.run(_steps(cfg, args.duration), stop)
