@@ -103,6 +103,8 @@ class LocalNode:
         self._log_ref: list = []
         self._log_rows = 0
         self._was_down = False
+        self.unsynced = 0  # state packets dropped before the first clock exchange
+        self.probes = 0  # replies to clock probes, stamped before tick 0
 
     def warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0 (see
@@ -148,8 +150,15 @@ class LocalNode:
                 self.sync.add(p.echo_t1, p.echo_t2, p.t_send, t4)
                 if self.sync.offset is not None:
                     self.online.offset = self.sync.offset
+            if self.sync is not None and self.sync.offset is None:
+                # the remote's clock is not known yet: its stamps would give any age
+                self.unsynced += 1
+                return p
         if self.rx_log is not None:
             self.rx_log.add((p.seq, p.t_send, t4))
+        if not self.lockstep and p.t_sample - self.online.offset < self.epoch - self.dt / 2:
+            self.probes += 1  # a clock probe's reply (stamped before tick 0): not a sample
+            return p
         self.online.feed(p, t4)
         return p
 
@@ -180,8 +189,10 @@ class LocalNode:
         if self._log_parts:
             from telerecon.local.pipeline import LocalChunk
 
+            # the operator's commands are shown (what the scenario commands is remote/q_ref)
+            ref = np.concatenate(self._log_ref) if self.operator is not None else None
             self.logger.on_local(np.concatenate(self._log_t), LocalChunk.concat(self._log_parts),
-                                 np.concatenate(self._log_ref))
+                                 ref)
             self._log_parts, self._log_t, self._log_ref, self._log_rows = [], [], [], 0
 
     # ------------------------------------------------------------------ loops
@@ -195,6 +206,8 @@ class LocalNode:
         self.online.epoch = self.epoch
         ticker = rt.Ticker(self.dt, self.epoch)
         self.ticks = ticker.stats
+        if self.sync is not None:
+            self._probe_clock(stop)
         i = 0
         inbox: list = []
         while i < steps and not stop():
@@ -211,6 +224,26 @@ class LocalNode:
             i += m
             if self.operator is not None and getattr(self.operator, "quit_requested", False):
                 break
+
+    def _probe_clock(self, stop) -> None:
+        """``--clock sync``: before tick 0, exchange commands (the reference at t = 0, what
+        the remote holds anyway) for state replies, every 10 ms, so the remote's clock is
+        known before the first real sample arrives."""
+        q_r, qd_r = self.base_ref(np.array([0.0]))
+        nxt = rt.clock()
+        while not stop():
+            now = rt.clock()
+            if now >= self.epoch - 2e-3:
+                return
+            if now >= nxt:
+                rt.send(self.sock, wire.command(self.session, 0, rt.clock(), 0.0, q_r[0],
+                                                qd_r[0]), self.peer)
+                nxt = now + 0.01
+            r, _, _ = select.select([self.sock], [], [], max(0.0, min(nxt, self.epoch - 2e-3)
+                                                               - rt.clock()))
+            if r:
+                for data, t4 in rt.drain(self.sock):
+                    self._feed(data, t4)
 
     def _run_lockstep(self, steps: int, stop) -> None:
         i = 0
@@ -253,7 +286,9 @@ class LocalNode:
                                "quit": bool(op.quit_requested)}
         if self.sync is not None:
             out["clock"] = {"offset_s": self.sync.offset, "delay_s": self.sync.delay,
-                            "exchanges": self.sync.samples}
+                            "exchanges": self.sync.samples, "rejected": self.sync.rejected,
+                            "probe_replies": self.probes,
+                            "unsynced_dropped": self.unsynced}
         return out
 
     def write_meta(self, path: str) -> None:

@@ -96,6 +96,7 @@ class RemoteNode:
         self.commands = 0
         self.malformed = dict.fromkeys(wire.REASONS, 0)
         self.sent = 0
+        self.probes = 0  # clock probes answered before tick 0
         self._log_parts: list[RemoteChunk] = []
         self._log_rows = 0
 
@@ -180,6 +181,7 @@ class RemoteNode:
             self.epoch = rt.clock()
         ticker = rt.Ticker(self.dt, self.epoch)
         self.ticks = ticker.stats
+        self._answer_probes(stop)
         k = 0
         inbox: list = []
         while k < steps and not stop():
@@ -194,6 +196,35 @@ class RemoteNode:
             self._run_ticks(k, m, t_ticks)
             ticker.record(k, late, m)
             k += m
+
+    def _answer_probes(self, stop) -> None:
+        """Before tick 0: answer each command with a state packet of the robot at rest.
+
+        The local side's ``--clock sync`` probes the clock before the run
+        (its first commands are the reference at t = 0, which the remote holds
+        anyway); these replies, stamped before tick 0, serve the clock
+        exchange only: the local side never hands them to an observer.
+        """
+        q0 = np.asarray(self.cfg.sim.q0, dtype=float)
+        qd0 = np.asarray(self.cfg.sim.qd0, dtype=float)
+        z = np.zeros(self.n)
+        import select
+
+        while not stop():
+            ahead = self.epoch - rt.clock()
+            if ahead <= 2e-3:
+                return
+            r, _, _ = select.select([self.sock], [], [], ahead - 2e-3)
+            if not r:
+                continue
+            for data, t_rx in rt.drain(self.sock):
+                p = self._take(data, t_rx)
+                if p is not None and p.kind == wire.COMMAND:
+                    now = self.now()
+                    rt.send(self.sock, wire.state(self.session, 0, now, now, self.cmd_t1,
+                                                  self.cmd_t2, self.cmd_seq, q0, qd0, z, z),
+                            self.peer)
+                    self.probes += 1
 
     def _run_lockstep(self, steps: int, stop) -> None:
         import select
@@ -228,6 +259,7 @@ class RemoteNode:
     def stats(self) -> dict:
         return {"process": "remote", **self.ticks.to_dict(), "state_packets_sent": self.sent,
                 "commands_received": self.commands,
+                "clock_probes_answered": self.probes,
                 "malformed_dropped": sum(self.malformed.values()),
                 "malformed": {k: v for k, v in self.malformed.items() if v},
                 "session": self.session}

@@ -363,7 +363,13 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
             c.ready(deadline)
             if stop():
                 raise KeyboardInterrupt
-        epoch = rt.clock() + GO_LEAD_S
+        lead = GO_LEAD_S
+        if clock == "sync" and not lockstep:
+            # time for clock probes to cross the emulated link both ways a few times
+            c = cfg.channel
+            lead += 3 * (c.delay + abs(c.delay_amplitude) + c.forward.delay
+                         + abs(c.forward.delay_amplitude)) + 0.2
+        epoch = rt.clock() + lead
         for c in children:
             c.go(epoch)
         wall = 0.0 if lockstep else cfg.sim.T
@@ -512,7 +518,7 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
                                       "lateness_p99_ms", "lateness_max_ms", "malformed_dropped")}
 
     out = {"mode": "lockstep" if lockstep else "realtime", "remote": proc(remote),
-           "local": proc(local),
+           "local": {**proc(local), **({"clock": local["clock"]} if "clock" in local else {})},
            "link": {"malformed_dropped": link["up"]["malformed_dropped"]
                     + link["down"]["malformed_dropped"],
                     "release_late_p50_ms": link["down"]["release_late_p50_ms"],

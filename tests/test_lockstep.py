@@ -1,0 +1,78 @@
+"""Lockstep: the three live processes over real loopback sockets, clocked by the relay,
+give ``telerecon run``'s numbers bit for bit; and a live run's one recording."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from telerecon import rrread
+
+TELERECON = [sys.executable, "-m", "telerecon"]
+
+ALL = '["proposed","no_torque","hgp","cascade","twin","hold","extrapolate","extrapolate2"]'
+CONSTANT = ["--set", "sim.T=2.5", "--set", "channel.delay=0.5", "--set", "sim.gravity=0",
+            "--set", f"local.methods={ALL}"]
+LOSSY = ["--set", "sim.T=3", "--set", "channel.delay=0.4", "--set", "channel.jitter=0.03",
+         "--set", "channel.loss=0.2", "--set", "channel.loss_burst=3",
+         "--set", "channel.duplicate=0.1", "--set", "channel.delay_amplitude=0.1",
+         "--set", "channel.delay_frequency=1", "--set", "channel.forward.jitter=0.01",
+         "--set", "channel.forward.loss=0.1", "--set", "channel.rate=500",
+         "--set", 'local.methods=["proposed","hgp","twin","extrapolate2"]']
+FIFO = ["--set", "sim.T=2", "--set", "channel.delay=0.3", "--set", "channel.jitter=0.05",
+        "--set", "channel.reorder=false", "--set", "disturbance.amplitude=0.5",
+        "--set", 'local.methods=["proposed","twin","hold"]']
+
+
+def _json(args: list[str], timeout: float = 240) -> dict:
+    r = subprocess.run([*TELERECON, *args, "--json"], capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO], ids=["constant", "lossy", "fifo"])
+def test_lockstep_equals_run_bit_for_bit(sets):
+    live = _json(["live", "ideal", *sets, "--lockstep", "--headless"])["metrics"]
+    run = _json(["run", "ideal", *sets, "--headless"])["metrics"]
+    # every method, the SMDO and the link: the same JSON numbers, i.e. the same floats
+    for key, value in run.items():
+        assert live[key] == value, key
+    rt = live["realtime"]
+    steps = round(float(sets[1].split("=")[1]) / 0.001)
+    assert rt["mode"] == "lockstep"
+    assert rt["remote"]["ticks"] == rt["local"]["ticks"] == rt["aligned_ticks"] == steps
+    if sets is LOSSY:  # the faults did happen, on both links
+        assert run["link"]["lost"] > 0 and run["link"]["duplicated"] > 0
+        assert run["link"]["sent"] == steps // 2  # channel.rate = 500 at dt = 1 ms
+
+
+def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
+    out = tmp_path / "live.rrd"
+    r = subprocess.run([*TELERECON, "live", "ideal", "--set", "sim.T=2", "--set",
+                        "channel.delay=0.5", "--set", 'local.methods=["proposed","twin"]',
+                        "--lockstep", "--save", str(out)], capture_output=True, text=True,
+                       timeout=240)
+    assert r.returncode == 0, r.stderr
+    code, line = rrread.verify(out)
+    assert code == 0, line
+    assert rrread.has_blueprint(out)
+    ents = set(rrread.entity_paths(out))
+    # the remote's truth, the local's reconstructions, and the errors aligned after the run
+    for e in ("remote/q/a", "smdo/tau_hat/a", "channel/q_d/a", "local/proposed/x1/a",
+              "local/twin/x2/b", "local/proposed/eps1/a", "world/true", "world/twin"):
+        assert "/" + e in ents, e
+    # one recording: every part shares its id
+    from rerun.chunk import RrdReader
+
+    recs = RrdReader(str(out)).recordings()
+    assert len(recs) == 1 and recs[0].recording_id.startswith("ideal-live-"), recs
+    # the errors are truth - estimate on the same ticks: at t = 0 both start at q0
+    t, e = rrread.read_scalars(out, "local/twin/eps1/a")
+    assert len(t) > 100 and np.all(np.isfinite(e))
+    assert not list(tmp_path.glob(".*partial*"))
+
