@@ -13,7 +13,6 @@ import contextlib
 import errno
 import math
 import os
-import select
 import socket
 import struct
 import sys
@@ -43,6 +42,10 @@ def parse_address(text: str, flag: str) -> tuple[str, int]:
         raise LiveError(f"{flag} wants HOST:PORT with a numeric port, got {text!r}") from None
     if not 0 <= p <= 65535:
         raise LiveError(f"{flag}: port {p} is not in 0..65535")
+    try:  # a name is resolved once, here: a send to a name that does not resolve is silent
+        host = socket.getaddrinfo(host, p, type=socket.SOCK_DGRAM)[0][4][0]
+    except (socket.gaierror, UnicodeError) as e:
+        raise LiveError(f"{flag}: cannot resolve {host!r} ({e})") from None
     return host, p
 
 
@@ -208,25 +211,19 @@ class Ticker:
              inbox: list | None = None) -> float:
         """Sleep until ``tick`` is due; return how late it began (s).
 
-        With ``sock``, the sleep is a ``select`` on it: datagrams are read (into
-        ``inbox``, with their receive times) the moment they arrive, so a
-        receive time stamp is the arrival's, not the next tick's.
+        With ``sock``, what arrived meanwhile is then read into ``inbox``, each
+        datagram with the kernel's arrival stamp (:func:`drain`): the process
+        need not wake for every datagram to know when it came, so it wakes
+        once a tick (on two shared cores every wake-up costs a deadline's
+        margin).
         """
         due = self.time_of(tick)
-        while True:
-            now = clock()
-            ahead = due - now
-            if ahead <= 0 or stop():
+        while not stop():
+            ahead = due - clock()
+            if ahead <= 0:
                 break
-            # with 1 µs timer slack one sleep lands within tens of µs (the scheduler's
-            # wake-up); a select woken by a datagram goes round again
-            pause = ahead
-            if sock is None:
-                time.sleep(pause)
-            else:
-                r, _, _ = select.select([sock], [], [], pause)
-                if r:
-                    inbox.extend(drain(sock))
+            # with 1 µs timer slack one sleep lands within tens of µs (the scheduler's)
+            time.sleep(min(ahead, 0.05))
         if sock is not None:
             inbox.extend(drain(sock))
         return max(0.0, clock() - due)

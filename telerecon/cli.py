@@ -445,6 +445,7 @@ def _cmd_process(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, parse_set(args.overrides))
     if sc.cases:
         raise ConfigError(f"scenario {sc.name!r} has cases; a live process runs one case")
+    _check_live_numbers(args)
     return {"remote": live.cmd_remote, "local": live.cmd_local,
             "link": live.cmd_link}[args.command](args, sc)
 
@@ -457,6 +458,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, parse_set(args.overrides))
     if sc.cases:
         raise ConfigError(f"scenario {sc.name!r} has cases; live runs one case")
+    _check_live_numbers(args)
     viewer = viewer_from_args(args, sc.name)
     if args.realtime:
         raise ConfigError("--realtime: a live run is real time already")
@@ -525,6 +527,16 @@ def _cmd_live(args: argparse.Namespace) -> int:
         return _serve_forever(done)
     del save_parts
     return 0
+
+
+def _check_live_numbers(args: argparse.Namespace) -> None:
+    d = getattr(args, "duration", None)
+    if d is not None and not (math.isfinite(d) and d > 0):
+        raise ConfigError(f"--duration must be a positive number of seconds, got {d!r}")
+    off = getattr(args, "clock_offset", 0.0)
+    if not math.isfinite(off) or abs(off) > 1e6:
+        raise ConfigError(f"--clock-offset must be a finite number of seconds (|x| <= 1e6), "
+                          f"got {off!r}")
 
 
 def format_realtime(m: dict) -> str:

@@ -238,7 +238,7 @@ def _split_pair(text: str, flag: str) -> tuple[str, str, str]:
     """``LISTEN:TARGET`` as host:port:host:port (the issue's spelling) or ``A,B``."""
     parts = text.split(":")
     if len(parts) != 4:
-        raise rt.LiveError(f"{flag} wants LISTEN_HOST:PORT:TARGET_HOST:PORT, got {text!r}")
+        raise rt.LiveError(f"{flag} wants LISTEN,TARGET as HOST:PORT,HOST:PORT, got {text!r}")
     return f"{parts[0]}:{parts[1]}", ":", f"{parts[2]}:{parts[3]}"
 
 
