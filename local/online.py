@@ -147,7 +147,9 @@ class OnlineLocal:
         self.stats = ReceiveStats()
         self.tick = 0  # the next tick to estimate
         self._new: wire.Packet | None = None  # newest sample arrived
-        self._stamp = -np.inf  # its time stamp, this clock (s)
+        # stamps are kept on the sender's clock: an offset estimate that moves (--clock
+        # sync's first exchange) must not make newer samples look older than a stale one
+        self._stamp = -np.inf  # its time stamp, sender's clock (s)
         self._stamp_prev_tick = -np.inf  # the newest in use at the last tick (for "reordered")
         self._seen: dict[tuple[int, int], float] = {}  # (session, seq) of recent samples
         self._down = False
@@ -177,7 +179,7 @@ class OnlineLocal:
                 return False
         st.packets += 1
         key = (p.session, p.seq)
-        stamp = p.t_sample - self.offset
+        stamp = p.t_sample
         if key not in self._seen:
             self._seen[key] = stamp
             st.delivered += 1
@@ -202,7 +204,7 @@ class OnlineLocal:
         n = self.n
         if self._new is not None:
             q, qd, eta, tau = self._new.arrays()
-            age = np.rint((t - self._stamp) / self.dt).astype(np.int64)
+            age = np.rint((t - (self._stamp - self.offset)) / self.dt).astype(np.int64)
             fut = age < 0
             if fut.any():
                 self.stats.future += int(fut.sum())
