@@ -3,8 +3,10 @@
 ``observers`` (the compiled loop of every built-in method), ``cascade``
 (chains of those observers, each bridging part of the delay), ``registry``
 (the method names and plug-ins) and ``pipeline`` (the local side assembled
-from a scenario: the channel's output and every selected observer).  Names
-load on first use, so reading the registry costs no compilation.
+from a scenario: the channel's output and every selected observer) and
+``online`` (:class:`OnlineLocal`: the observers fed packet by packet, as
+``telerecon local`` runs them).  Names load on first use, so reading the
+registry costs no compilation.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ _NAMES = {
     "LocalChunk": "telerecon.local.pipeline",
     "LocalPipeline": "telerecon.local.pipeline",
     "Observer": "telerecon.local.observers",
+    "OnlineLocal": "telerecon.local.online",
+    "ReceiveStats": "telerecon.local.online",
     "ObserverChunk": "telerecon.local.observers",
     "PAPER": "telerecon.local.registry",
     "PredictedCascade": "telerecon.local.cascade",
@@ -30,12 +34,13 @@ _NAMES = {
     "register_observer": "telerecon.local.registry",
 }
 __all__ = ["BASELINES", "BUILT_IN", "Cascade", "Extrapolation", "HeldCascade", "LocalChunk",
-           "LocalPipeline", "Observer", "ObserverChunk", "PAPER", "PredictedCascade",
-           "make_observer", "methods", "register_observer"]
+           "LocalPipeline", "Observer", "ObserverChunk", "OnlineLocal", "PAPER",
+           "PredictedCascade", "ReceiveStats", "make_observer", "methods", "register_observer"]
 __getattr__ = lazy_names(__name__, _NAMES)
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
     from telerecon.local.observers import Observer, ObserverChunk
+    from telerecon.local.online import OnlineLocal, ReceiveStats
     from telerecon.local.pipeline import LocalChunk, LocalPipeline, make_observer
     from telerecon.local.registry import BUILT_IN, PAPER, methods, register_observer

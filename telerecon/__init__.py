@@ -47,11 +47,12 @@ _PUBLIC = {
     "register_observer": "telerecon.local.registry",
     "registered_observers": "telerecon.local.registry",
     "methods": "telerecon.local.registry",
+    "OnlineLocal": "telerecon.local.online",
 }
 
-__all__ = ["CaseResult", "Config", "ConfigError", "Scenario", "Viewer", "__version__",
-           "add_viewer_args", "methods", "register_observer", "registered_observers", "run",
-           "scenario", "script_args", "sweep", "viewer_from_args"]
+__all__ = ["CaseResult", "Config", "ConfigError", "OnlineLocal", "Scenario", "Viewer",
+           "__version__", "add_viewer_args", "methods", "register_observer",
+           "registered_observers", "run", "scenario", "script_args", "sweep", "viewer_from_args"]
 
 __getattr__ = lazy_names(__name__, _PUBLIC)
 
@@ -67,6 +68,7 @@ if TYPE_CHECKING:  # pragma: no cover
     )
     from telerecon.config import Config, ConfigError, Scenario
     from telerecon.engine import CaseResult
+    from telerecon.local.online import OnlineLocal
     from telerecon.local.registry import methods, register_observer, registered_observers
 
 
