@@ -28,6 +28,7 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/logging_overhead.py
 	$(BIN)/python benchmarks/sweep_scaling.py
 	$(BIN)/python benchmarks/startup.py
+	$(BIN)/python benchmarks/live.py
 
 # every preset's metrics and the delay_sweep rows, against those recorded before the
 # package move (this machine's numbers: a refactor must reproduce them bit for bit)

@@ -1,0 +1,227 @@
+"""The live mode's goals (issue 15), measured, against what this machine allows at all.
+
+    python benchmarks/live.py [--quick] [--out FILE.json]
+
+L1  ``telerecon live ideal`` at 1 kHz with proposed, no_torque, hgp and twin,
+    T = 60 s: per process, deadline misses as a fraction of ticks (goal
+    <= 0.1 %) and tick lateness p99 (goal <= 1 ms); the transport the
+    sockets and the relay add on loopback beyond the emulated delay, p99,
+    each way (goal <= 0.5 ms).
+L2  the same for ``arm7_hard`` (its methods cut to those four, T = 60 s).
+B   the baseline: three bare Python 1 kHz tick loops
+    (``telerecon.channel.realtime.Ticker`` with no work, the loop the nodes
+    run), concurrently, for the same T. That is what the scheduler of this
+    machine allows three processes at all. Ratios are ours / the baseline's.
+L3  the ISE of a live run against ``telerecon run`` (g = 0, d = 1 s,
+    T = 30 s), per method (goal within 5 %); and ``--lockstep`` against
+    ``run``: identical, bit for bit.
+
+``--quick`` runs everything with T = 10 s. This is a measurement: it prints
+the table and exits 0 whether the goals are met or not. The figures depend
+on what else runs on the machine (say so when you quote them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+FOUR = 'local.methods=["proposed","no_torque","hgp","twin"]'
+METHODS = ("proposed", "no_torque", "hgp", "twin")
+GOAL_MISS = 0.001  # fraction of ticks
+GOAL_LATE_MS = 1.0
+GOAL_TRANSPORT_MS = 0.5
+GOAL_ISE = 0.05  # relative
+
+#: the nodes' tick loop (remote/live.py, local/node.py) with the work taken out
+BARE_LOOP = r"""
+import json, sys
+from telerecon.channel import realtime as rt
+dt, T, epoch = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+ticker = rt.Ticker(dt, epoch)
+steps, k = round(T / dt), 0
+while k < steps:
+    late = ticker.wait(k)
+    m = min(max(ticker.due() - k + 1, 1), steps - k)
+    ticker.record(k, late, m)
+    k += m
+print(json.dumps(ticker.stats.to_dict()))
+"""
+
+
+def telerecon(*args: str, timeout: float) -> dict:
+    """``python -m telerecon ARGS --json``: its JSON object, or {"error": ...}."""
+    cmd = [sys.executable, "-m", "telerecon", *args, "--json"]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:g} s"}
+    if r.returncode != 0:
+        lines = r.stderr.strip().splitlines()
+        return {"error": lines[-1] if lines else f"exit status {r.returncode}"}
+    return json.loads(r.stdout)
+
+
+def baseline(T: float, procs: int = 3) -> list[dict]:
+    """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch."""
+    epoch = time.monotonic() + 1.0  # past every interpreter's start-up
+    ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, "0.001", repr(T), repr(epoch)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+          for _ in range(procs)]
+    out = []
+    for p in ps:
+        o, e = p.communicate(timeout=T + 60)
+        out.append(json.loads(o) if p.returncode == 0 else {"error": e.strip()[-200:]})
+    for s in out:
+        if "ticks" in s:
+            s["deadline_miss_fraction"] = s["deadline_misses"] / s["ticks"]
+    return out
+
+
+def live_timing(scenario: str, T: float, extra: list[str]) -> dict:
+    sets = ["--set", FOUR, "--set", f"sim.T={T:g}", *extra]
+    return telerecon("live", scenario, *sets, "--headless", timeout=T + 400)
+
+
+def ise_check(T: float) -> dict:
+    sets = ["--set", "sim.gravity=0", "--set", "channel.delay=1", "--set", f"sim.T={T:g}",
+            "--set", FOUR, "--headless"]
+    return {"run": telerecon("run", "ideal", *sets, timeout=600),
+            "live": telerecon("live", "ideal", *sets, timeout=T + 400),
+            "lockstep": telerecon("live", "ideal", *sets, "--lockstep", timeout=30 * T + 600)}
+
+
+# ---------------------------------------------------------------------- the table
+
+
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.3f} %"
+
+
+def ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f} ms"
+
+
+def ratio(a: float | None, b: float | None) -> str:
+    if a is None or b is None:
+        return "-"
+    if b == 0:
+        return "inf" if a > 0 else "1.00"
+    return f"{a / b:.2f}"
+
+
+def met(x: float | None, goal: float) -> str:
+    return "-" if x is None else ("yes" if x <= goal else "NO")
+
+
+def timing_rows(name: str, out: dict, base: dict) -> list[list[str]]:
+    if "error" in out:
+        return [[name, "failed", out["error"], "", "", "", ""]]
+    rt = out["metrics"]["realtime"]
+    rows = []
+    for side in ("remote", "local"):
+        s = rt[side]
+        rows.append([name, f"{side} deadline misses", f"<= {pct(GOAL_MISS)}",
+                     pct(s["deadline_miss_fraction"]), pct(base["miss"]),
+                     ratio(s["deadline_miss_fraction"], base["miss"]),
+                     met(s["deadline_miss_fraction"], GOAL_MISS)])
+        rows.append([name, f"{side} tick lateness p99", f"<= {ms(GOAL_LATE_MS)}",
+                     ms(s["lateness_p99_ms"]), ms(base["p99"]),
+                     ratio(s["lateness_p99_ms"], base["p99"]),
+                     met(s["lateness_p99_ms"], GOAL_LATE_MS)])
+    rows.append([name, "link release lateness p99", "-",
+                 ms(rt["link"]["release_late_p99_ms"]), ms(base["p99"]),
+                 ratio(rt["link"]["release_late_p99_ms"], base["p99"]), "-"])
+    for way in ("down", "up"):
+        x = rt[f"transport_added_{way}"]["p99_ms"]
+        rows.append([name, f"transport added {way} p99", f"<= {ms(GOAL_TRANSPORT_MS)}", ms(x),
+                     "-", "-", met(x, GOAL_TRANSPORT_MS)])
+    return rows
+
+
+def ise_rows(res: dict) -> list[list[str]]:
+    run, live, lock = res["run"], res["live"], res["lockstep"]
+    rows = []
+    for name, r in (("run", run), ("live", live), ("lockstep", lock)):
+        if "error" in r:
+            rows.append(["ISE", f"{name} failed", "", r["error"], "", "", ""])
+    if "error" in run:
+        return rows
+    for m in METHODS:
+        a = run["metrics"][m]["ise_q"]
+        if "error" not in live:
+            b = live["metrics"][m]["ise_q"]
+            rel = abs(b - a) / a
+            rows.append(["ISE", f"{m}: live vs run", f"<= {pct(GOAL_ISE)}",
+                         f"{pct(rel)} ({b:.6g} vs {a:.6g})", "-", "-", met(rel, GOAL_ISE)])
+    if "error" not in lock:
+        keys = (*METHODS, "smdo")
+        same = all(lock["metrics"][k] == run["metrics"][k] for k in keys)
+        diff = [k for k in keys if lock["metrics"][k] != run["metrics"][k]]
+        rows.append(["ISE", "lockstep vs run, every metric", "identical",
+                     "identical" if same else f"differs: {', '.join(diff)}", "-", "-",
+                     "yes" if same else "NO"])
+    return rows
+
+
+def summarize_baseline(b: list[dict]) -> dict:
+    ok = [s for s in b if "ticks" in s]
+    if not ok:
+        return {"miss": None, "p99": None}
+    # the worst of the three, as each of our processes is judged alone
+    return {"miss": max(s["deadline_miss_fraction"] for s in ok),
+            "p99": max(s["lateness_p99_ms"] for s in ok)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="T = 10 s everywhere (to try it)")
+    ap.add_argument("--out", metavar="FILE.json", help="also write every figure here")
+    args = ap.parse_args()
+    T_rt, T_ise = (10.0, 10.0) if args.quick else (60.0, 30.0)
+    print(f"live benchmark: T = {T_rt:g} s at 1 kHz (ISE: T = {T_ise:g} s), "
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start", flush=True)
+    t0 = time.perf_counter()
+    base = baseline(T_rt)
+    print(f"  baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    ideal = live_timing("ideal", T_rt, [])
+    print(f"  ideal done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    arm7 = live_timing("arm7_hard", T_rt, [])
+    print(f"  arm7_hard done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    ise = ise_check(T_ise)
+    print(f"  ISE runs done ({time.perf_counter() - t0:.0f} s); load average "
+          f"{os.getloadavg()[0]:.2f}", flush=True)
+
+    b = summarize_baseline(base)
+    print("\nbaseline: three bare 1 kHz Ticker loops, concurrently, "
+          f"T = {T_rt:g} s (ratios below are against the worst of the three)")
+    for i, s in enumerate(base):
+        if "ticks" in s:
+            print(f"  loop {i}: {s['ticks']} ticks, misses {pct(s['deadline_miss_fraction'])}, "
+                  f"lateness p50 {ms(s['lateness_p50_ms'])}, p99 {ms(s['lateness_p99_ms'])}, "
+                  f"max {ms(s['lateness_max_ms'])}")
+        else:
+            print(f"  loop {i}: failed: {s['error']}")
+    rows = [["run", "figure", "goal", "measured", "baseline", "ratio", "met?"]]
+    rows += timing_rows("ideal", ideal, b)
+    rows += timing_rows("arm7_hard", arm7, b)
+    rows += ise_rows(ise)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    print()
+    for j, r in enumerate(rows):
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+        if j == 0:
+            print("  ".join("-" * w for w in widths))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base, "ideal": ideal,
+                       "arm7_hard": arm7, "ise": ise}, f, indent=1, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
