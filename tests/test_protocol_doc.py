@@ -206,12 +206,14 @@ def _check_used(stats: dict, dstats: dict, rows: np.ndarray) -> None:
     # the driver heard the local side's commands and echoed them
     assert dstats["commands_received"] > 1000 and dstats["malformed"] == 0
     assert dstats["state_sent"] >= rx["delivered"]
-    # used: once the first sample came, every tick had a fresh one (typically 0-1 steps
-    # old; a stall of the shared machine may age it by a few ms, far below max_age = 5 s)
+    # used: once the first sample came, every tick had one within max_age (5 s), and a
+    # fresh one: 0-1 steps old (a stall of this shared machine, up to ~0.2 s seen, ages a
+    # few ticks' samples: hence quantiles, not the maximum)
     valid = rows[:, 2].astype(bool)
     first = int(np.argmax(valid))
     assert valid.any() and valid[first:].all()
-    assert np.median(rows[first:, 3]) <= 1 and rows[first:, 3].max() <= 50
+    age = rows[first:, 3]
+    assert np.median(age) <= 1 and np.quantile(age, 0.9) <= 10
     # the loop closed: the local commanded, the driver's robot followed, the local saw
     # it follow (hold = the received q); the fake robot settles in ~1 s under its PD law
     q_ref, hold = rows[:, 4:6], rows[:, 6:8]
