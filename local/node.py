@@ -91,6 +91,9 @@ class LocalNode:
         self.online = OnlineLocal(cfg, epoch=0.0 if lockstep else (epoch or 0.0),
                                   reference=ref, exact=lockstep)
         self.sync = clock_sync
+        if clock_sync is not None:
+            # the remote's stamps mean nothing here until the first exchange gives the offset
+            self.online.offset = None
         self.estimates = (rt.RowFile(estimates, estimate_width(self.n, self.online.methods))
                           if estimates else None)
         self.rx_log = rt.RowFile(rx_log, 3) if rx_log else None  # seq, t_send, t_recv
@@ -134,8 +137,22 @@ class LocalNode:
         self.commands_sent += 1
         self._q_ref = q_r
 
+    def _ping(self) -> None:
+        """With ``--clock sync``, a command before tick 0: the reference of t = 0, what the
+        remote holds until its first command anyway.
+
+        The remote echoes it in its first state packets, so the offset is known
+        when the first sample arrives; without it no sample can be aged until a
+        whole round trip (u + w) after tick 0.  ``live`` starts tick 0 late
+        enough for it to arrive (:func:`telerecon.live.go_lead`).
+        """
+        q_r, qd_r = self.base_ref(np.array([0.0]))
+        rt.send(self.sock, wire.command(self.session, 0, rt.clock(), 0.0, q_r[0], qd_r[0]),
+                self.peer)
+
     def _feed(self, data: bytes, t4: float) -> wire.Packet | None:
-        p = wire.decode(data, self.n, (wire.STATE, wire.TICK))
+        # a TICK is the lockstep relay's; in real time it is as unexpected as a command
+        p = wire.decode(data, self.n, (wire.STATE, wire.TICK) if self.lockstep else (wire.STATE,))
         if isinstance(p, str):
             self.online.stats.datagrams += 1
             self.online.stats.malformed[p] += 1
@@ -143,11 +160,12 @@ class LocalNode:
         if p.kind == wire.TICK:
             return p
         if not self.lockstep:
-            self.latency.add(t4 - (p.t_send - self.online.offset))
             if self.sync is not None and p.echo_t1 > 0:
                 self.sync.add(p.echo_t1, p.echo_t2, p.t_send, t4)
                 if self.sync.offset is not None:
                     self.online.offset = self.sync.offset
+            if self.online.offset is not None:
+                self.latency.add(t4 - (p.t_send - self.online.offset))
         if self.rx_log is not None:
             self.rx_log.add((p.seq, p.t_send, t4))
         self.online.feed(p, t4)
@@ -195,6 +213,8 @@ class LocalNode:
         self.online.epoch = self.epoch
         ticker = rt.Ticker(self.dt, self.epoch)
         self.ticks = ticker.stats
+        if self.sync is not None:
+            self._ping()
         i = 0
         inbox: list = []
         while i < steps and not stop():

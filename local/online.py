@@ -125,9 +125,12 @@ class OnlineLocal:
 
     Attributes
     ----------
-    offset : float
+    offset : float or None
         The remote clock minus this one (s), subtracted from every sample's
-        stamp (0 on one host; ``--clock sync`` keeps it estimated).
+        stamp (0 on one host; ``--clock sync`` keeps it estimated).  It is
+        applied when a tick is estimated, not when a sample arrives, so a
+        refined estimate ages the sample in use correctly.  None: not known
+        yet; samples are kept but none is used until it is set.
     stats : ReceiveStats
     """
 
@@ -147,7 +150,9 @@ class OnlineLocal:
         self.stats = ReceiveStats()
         self.tick = 0  # the next tick to estimate
         self._new: wire.Packet | None = None  # newest sample arrived
-        self._stamp = -np.inf  # its time stamp, this clock (s)
+        # stamps on the sender's clock: ordering them needs no offset, and an offset
+        # that changes (clock sync converging) cannot make fresh samples look stale
+        self._stamp = -np.inf  # its time stamp, the sender's clock (s)
         self._stamp_prev_tick = -np.inf  # the newest in use at the last tick (for "reordered")
         self._seen: dict[tuple[int, int], float] = {}  # (session, seq) of recent samples
         self._down = False
@@ -177,7 +182,7 @@ class OnlineLocal:
                 return False
         st.packets += 1
         key = (p.session, p.seq)
-        stamp = p.t_sample - self.offset
+        stamp = p.t_sample
         if key not in self._seen:
             self._seen[key] = stamp
             st.delivered += 1
@@ -200,9 +205,9 @@ class OnlineLocal:
         t = np.atleast_1d(np.asarray(t_now, dtype=float))
         n_t = len(t)
         n = self.n
-        if self._new is not None:
+        if self._new is not None and self.offset is not None:
             q, qd, eta, tau = self._new.arrays()
-            age = np.rint((t - self._stamp) / self.dt).astype(np.int64)
+            age = np.rint((t - (self._stamp - self.offset)) / self.dt).astype(np.int64)
             fut = age < 0
             if fut.any():
                 self.stats.future += int(fut.sum())

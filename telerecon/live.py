@@ -310,6 +310,20 @@ def _readline(proc: subprocess.Popen, deadline: float) -> str:
     raise rt.LiveError("a live process did not get ready in time")
 
 
+def go_lead(cfg: Config, clock: str) -> float:
+    """The wall-clock time from GO to tick 0 (s).
+
+    With ``--clock sync`` the local side's first command (sent at GO) has to
+    reach the remote before tick 0, so that the first state packets carry its
+    echo and the first samples can be aged (the forward link's largest delay
+    plus a margin).
+    """
+    if clock != "sync":
+        return GO_LEAD_S
+    f = cfg.channel.forward
+    return GO_LEAD_S + f.delay + abs(f.delay_amplitude) + 5 * f.jitter + 0.2
+
+
 def _sets(overrides: list[str]) -> list[str]:
     out = []
     for s in overrides:
@@ -363,7 +377,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
             c.ready(deadline)
             if stop():
                 raise KeyboardInterrupt
-        epoch = rt.clock() + GO_LEAD_S
+        epoch = rt.clock() + go_lead(cfg, clock)
         for c in children:
             c.go(epoch)
         wall = 0.0 if lockstep else cfg.sim.T
@@ -517,6 +531,8 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
                     + link["down"]["malformed_dropped"],
                     "release_late_p50_ms": link["down"]["release_late_p50_ms"],
                     "release_late_p99_ms": link["down"]["release_late_p99_ms"]}}
+    if local.get("clock") is not None:  # --clock sync: the offset the local side estimated
+        out["local"]["clock"] = local["clock"]
     if not lockstep:
         out["transport_added_down"] = _excess(tmp / "relay.down", tmp / "states.f64")
         out["transport_added_up"] = _excess(tmp / "relay.up", tmp / "commands.f64")
