@@ -346,6 +346,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
     view = []
     children: list[_Child] = []
     t_start = time.perf_counter()
+    done = False
     try:
         def viewer(name):
             if save:
@@ -394,6 +395,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
         if save:
             out["_parts"] = [str(tmp / "remote.rrd"), str(tmp / "local.rrd")]
         out["_dir"] = str(tmp)
+        done = True
         return out
     finally:
         for c in children:
@@ -406,6 +408,8 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
             for f in (c.proc.stdin, c.proc.stdout, c.proc.stderr):
                 with contextlib.suppress(Exception):
                     f.close()
+        if not done and not keep_dir:  # Ctrl-C or an error: no trajectories left in /tmp
+            shutil.rmtree(tmp, ignore_errors=True)
         del view
 
 
