@@ -1,0 +1,570 @@
+"""The live mode for real: three processes, real loopback sockets, real signals, a real pty.
+
+Every test starts ``telerecon`` processes (``python -m telerecon``), talks to
+them over UDP on 127.0.0.1 and reads what they print and write.  Runs are a
+few seconds of wall-clock time each; every process is killed in ``finally``
+so a failing test leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import select
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from telerecon.channel import realtime as rt
+from telerecon.channel import wire
+from telerecon.local.node import estimate_width
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="live mode: Linux sockets, signals and ptys")
+
+HOST = "127.0.0.1"
+G0 = ["--set", "sim.gravity=0"]
+
+
+def tl(*args: str) -> list[str]:
+    return [sys.executable, "-m", "telerecon", *args]
+
+
+def addr(port: int) -> str:
+    return f"{HOST}:{port}"
+
+
+def start(argv: list[str], **kw) -> subprocess.Popen:
+    kw.setdefault("stdout", subprocess.PIPE)
+    kw.setdefault("stderr", subprocess.PIPE)
+    return subprocess.Popen(argv, start_new_session=True, **kw)
+
+
+def kill(*procs: subprocess.Popen | None) -> None:
+    """SIGKILL each process group still there, and reap it."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def finish(p: subprocess.Popen, timeout: float = 60) -> tuple[int, str, str]:
+    out, err = p.communicate(timeout=timeout)
+    return p.returncode, out.decode() if isinstance(out, bytes) else out, \
+        err.decode() if isinstance(err, bytes) else err
+
+
+def last_json(text: str) -> dict:
+    lines = [x for x in text.splitlines() if x.startswith("{")]
+    assert lines, f"no JSON line in {text!r}"
+    return json.loads(lines[-1])
+
+
+def wait_rows(path, width: int, rows: int, timeout: float = 60) -> None:
+    """Until the RowFile at ``path`` holds ``rows`` rows (it writes 1024 at a time)."""
+    deadline = time.monotonic() + timeout
+    while not (os.path.exists(path) and os.path.getsize(path) >= rows * width * 8):
+        assert time.monotonic() < deadline, f"{path} never reached {rows} rows"
+        time.sleep(0.02)
+
+
+def rel(a: float, b: float) -> float:
+    return abs(a - b) / abs(b)
+
+
+# ---------------------------------------------------------------------- 1. a 10 s live run
+
+
+METHODS4 = '["proposed","twin","hold","extrapolate"]'
+SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", *G0,
+          "--set", f"local.methods={METHODS4}"]
+#: live against run, relative ISE difference, T = 10 s.  Measured 0.1-0.5 % for proposed,
+#: hold and extrapolate; the twin (ISE 7e-5 rad^2 s, 500 times below hold's) 1.3-1.5 % on a
+#: quiet machine and 9.9 % on a loaded one (1,200 deadline misses: a late tick is caught
+#: up in one chunk under one command, which only the twin, modelling the commands, sees)
+ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2}
+
+
+def test_a_10_s_live_run_over_loopback_matches_run():
+    live = subprocess.run(tl("live", "ideal", *SCEN10, "--headless", "--json"),
+                          capture_output=True, text=True, timeout=120)
+    assert live.returncode == 0, live.stderr
+    sim = subprocess.run(tl("run", "ideal", *SCEN10, "--headless", "--json"),
+                         capture_output=True, text=True, timeout=120)
+    assert sim.returncode == 0, sim.stderr
+    lm, sm = json.loads(live.stdout)["metrics"], json.loads(sim.stdout)["metrics"]
+    rtm = lm["realtime"]
+    assert rtm["mode"] == "realtime"
+    assert rtm["remote"]["ticks"] == 10_000 and rtm["local"]["ticks"] == 10_000
+    assert 9_990 <= rtm["aligned_ticks"] <= 10_000
+    for side in ("remote", "local"):
+        assert rtm[side]["malformed_dropped"] == 0
+    diffs = {}
+    for m in ("proposed", "twin", "hold", "extrapolate"):
+        a, b = lm[m]["ise_q"], sm[m]["ise_q"]
+        assert math.isfinite(a) and not lm[m]["diverged"], m
+        diffs[m] = rel(a, b)
+    print("live vs run, relative ISE difference:", diffs)
+    assert all(diffs[m] < ISE_REL_TOL[m] for m in diffs), diffs
+    # the link: every sample sent is delivered, lost or still in flight at the end, and
+    # the split is the simulated channel's (d = 1 s: the last second is in flight)
+    link, slink = lm["link"], sm["link"]
+    assert link["sent"] == slink["sent"] == 10_000
+    assert link["sent"] == link["delivered"] + link["lost"] + link["in_flight"]
+    assert link["lost"] == 0 and link["duplicated"] == 0
+    assert abs(link["delivered"] - slink["delivered"]) <= 10, (link, slink)
+    assert 1.0 <= link["max_age_s"] < 1.5  # never younger than d; a stall adds (80 ms seen)
+    # the transport the sockets and the relay add is measured, packet by packet
+    assert rtm["transport_added_down"]["packets"] == link["delivered"]
+
+
+# ---------------------------------------------------------------------- 3. 10 000 bad datagrams
+
+
+def _datagrams(rng: np.random.Generator, total: int) -> tuple[list[bytes], dict, int]:
+    """A shuffled mix of every kind of bad datagram and some good ones.
+
+    Returns (datagrams, expected malformed count per reason, good ones).  The
+    reason of each is known from how it was made, not from the decoder.
+    """
+    n = 2
+    now = time.monotonic()
+    made: list[tuple[bytes, str | None]] = []
+
+    def good(seq: int) -> bytes:
+        q = rng.uniform(-0.5, 0.5, n)
+        z = np.zeros(n)
+        return wire.state(7, seq, time.monotonic(), time.monotonic(), 0.0, 0.0, -1, q, z, z, z)
+
+    def with_header(data: bytes, **field) -> bytes:
+        head = list(wire.HEADER.unpack_from(data))
+        names = ("magic", "version", "kind", "joints", "session", "seq", "t_send")
+        for k, v in field.items():
+            head[names.index(k)] = v
+        return wire.HEADER.pack(*head) + data[wire.HEADER_SIZE:]
+
+    template = wire.state(7, 0, now, now, 0.0, 0.0, -1, *(np.zeros(n),) * 4)
+    full = len(template)
+    kinds = ["random", "truncated", "magic", "version", "kind", "unexpected", "joints",
+             "length", "nan_payload", "inf_payload", "nan_t_send", "inf_t_send", "good"]
+    seq = 0
+    for i in range(total):
+        what = kinds[i % len(kinds)]
+        if what == "random":
+            length = int(rng.integers(0, 400))
+            data = rng.bytes(length)
+            if length >= 4 and data[:4] == wire.MAGIC:  # pragma: no cover - 2^-32
+                data = b"XXXX" + data[4:]
+            made.append((data, "short" if length < wire.HEADER_SIZE else "magic"))
+        elif what == "truncated":
+            cut = int(rng.integers(0, full))
+            made.append((good(0)[:cut], "short" if cut < wire.HEADER_SIZE else "length"))
+        elif what == "magic":
+            made.append((with_header(good(0), magic=rng.bytes(3) + b"\x00"), "magic"))
+        elif what == "version":
+            made.append((with_header(good(0), version=int(rng.integers(2, 256))), "version"))
+        elif what == "kind":
+            made.append((with_header(good(0), kind=int(rng.choice([0, *range(4, 256)]))),
+                         "kind"))
+        elif what == "unexpected":  # a command, or a lockstep TICK, sent to the local side
+            data = (wire.command(3, i, now, 0.0, np.zeros(n), np.zeros(n)) if i % 2
+                    else wire.tick(3, i, now, 1))
+            made.append((data, "unexpected"))
+        elif what == "joints":
+            m = int(rng.choice([0, 1, 3, 7]))
+            z = np.zeros(m)
+            made.append((wire.state(7, 0, now, now, 0.0, 0.0, -1, z, z, z, z), "joints"))
+        elif what == "length":
+            data = good(0)
+            extra = int(rng.integers(1, 64))
+            made.append((data + rng.bytes(extra) if i % 2 else data[:-extra], "length"))
+        elif what in ("nan_payload", "inf_payload"):
+            data = bytearray(good(0))
+            k = int(rng.integers(0, (full - wire.HEADER_SIZE) // 8))
+            bad = math.nan if what == "nan_payload" else -math.inf if i % 2 else math.inf
+            struct.pack_into("<d", data, wire.HEADER_SIZE + 8 * k, bad)
+            made.append((bytes(data), "nonfinite"))
+        elif what in ("nan_t_send", "inf_t_send"):
+            bad = math.nan if what == "nan_t_send" else math.inf
+            made.append((with_header(good(0), t_send=bad), "nonfinite"))
+        else:
+            seq += 1
+            made.append((good(seq), None))
+    order = rng.permutation(len(made))
+    made = [made[j] for j in order]
+    expected = dict.fromkeys(wire.REASONS, 0)
+    for _, why in made:
+        if why is not None:
+            expected[why] += 1
+    return [d for d, _ in made], {k: v for k, v in expected.items() if v}, seq
+
+
+def test_10000_random_datagrams_are_all_counted_and_none_reaches_an_estimate(tmp_path):
+    total = 10_000
+    rng = np.random.default_rng(15)
+    lport, pport = rt.free_udp_ports(HOST, 2)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind((HOST, pport))  # where the local side sends its commands: we see it run
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    est = tmp_path / "est.f64"
+    methods = '["proposed","twin","hold","extrapolate"]'
+    p = None
+    try:
+        p = start(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
+                     "--duration", "4", "--json", "--estimates", str(est), *G0,
+                     "--set", f"local.methods={methods}"))
+        r, _, _ = select.select([peer], [], [], 60)
+        assert r, "the local process never sent a command"
+        datagrams, expected, good = _datagrams(rng, total)
+        for lo in range(0, total, 50):
+            for d in datagrams[lo:lo + 50]:
+                sender.sendto(d, (HOST, lport))
+            # 10 000 a second: a 100 ms stall of the reader queues 1 MB, a quarter of
+            # its receive buffer, so the kernel drops none
+            time.sleep(0.005)
+        code, out, err = finish(p)
+    finally:
+        kill(p)
+        peer.close()
+        sender.close()
+    assert code == 0, err
+    assert "Traceback" not in err
+    stats = last_json(out)
+    rx = stats["receive"]
+    assert rx["datagrams"] == total
+    assert rx["malformed"] == expected
+    assert rx["malformed_dropped"] == stats["malformed_dropped"] == total - good
+    assert rx["packets"] == rx["delivered"] == good
+    rows = rt.read_rows(str(est), estimate_width(2, json.loads(methods)))
+    assert len(rows) == stats["ticks"]
+    assert np.isfinite(rows).all()
+    assert rows[:, 2].any()  # the good samples were used: the check above is not vacuous
+
+
+# ---------------------------------------------------------------------- 4. remote killed
+
+
+def test_the_remote_killed_and_restarted_mid_run(tmp_path):
+    up, down, rport, lport = rt.free_udp_ports(HOST, 4)
+    scen = ["ideal", "--set", "channel.delay=0.1", *G0,
+            "--set", 'local.methods=["proposed","twin"]']
+    remote_argv = [*scen, "--listen", addr(rport), "--peer", addr(down), "--duration", "15",
+                   "--json"]
+    est = tmp_path / "est.f64"
+    width = estimate_width(2, ["proposed", "twin"])
+    link = remote = remote2 = local = None
+    try:
+        link = start(tl("link", *scen, "--up", f"{addr(up)},{addr(rport)}",
+                        "--down", f"{addr(down)},{addr(lport)}", "--json"))
+        remote = start(tl("remote", *remote_argv, "--truth", str(tmp_path / "t1.f64")))
+        local = start(tl("local", *scen, "--listen", addr(lport), "--peer", addr(up),
+                         "--duration", "60", "--json", "--estimates", str(est),
+                         "--set", "local.max_age=0.3"))
+        wait_rows(est, width, 1024)  # the local side has run for a second
+        time.sleep(1.0)
+        assert remote.poll() is None
+        os.kill(remote.pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        remote.wait()
+        time.sleep(1.0)
+        remote2 = start(tl("remote", *remote_argv, "--truth", str(tmp_path / "t2.f64")))
+        wait_rows(tmp_path / "t2.f64", 2 + 6 * 2, 1024)  # the new remote has run a second
+        assert local.poll() is None  # the local side kept running all along
+        local.send_signal(signal.SIGTERM)  # ends it cleanly, statistics printed
+        code, out, err = finish(local)
+        assert code == 0, err
+        assert remote2.poll() is None
+        remote2.send_signal(signal.SIGTERM)
+        code2, out2, err2 = finish(remote2)
+        assert code2 == 0, err2
+        link.send_signal(signal.SIGTERM)
+        code3, out3, err3 = finish(link)
+        assert code3 == 0, err3
+    finally:
+        kill(link, remote, remote2, local)
+    stats = last_json(out)
+    rx = stats["receive"]
+    assert rx["link_downs"] == 1
+    rows = rt.read_rows(str(est), width)
+    assert len(rows) == stats["ticks"] > 4000
+    valid = rows[:, 2] > 0
+    first = int(np.argmax(valid))
+    assert valid[first]
+    assert rx["down_ticks"] == int((~valid[first:]).sum())
+    # the outage: from the killed remote's last sample aged past max_age, to the
+    # restarted remote's first sample arriving (its tick 0 stamp plus the link's 0.1 s)
+    t2 = rt.read_rows(str(tmp_path / "t2.f64"), 2 + 6 * 2)
+    expected = (t2[0, 1] + 0.1) - (t_kill + 0.3)
+    print("down ticks", rx["down_ticks"], "expected from the kill and the restart (s)", expected)
+    assert expected > 0.5
+    assert abs(rx["down_ticks"] * 1e-3 - expected) < 0.03, (rx["down_ticks"], expected)
+    # the restarted remote (sequence from 0, a new session) is used: valid again at the end
+    assert valid[-500:].all()
+    remote2_stats = last_json(out2)
+    assert remote2_stats["commands_received"] > 0  # the local side went on commanding
+    assert rx["delivered"] >= 0.9 * valid.sum()  # a fresh sample nearly every valid tick
+    assert last_json(out3)["down"]["forwarded"] >= rx["delivered"]
+
+
+# ---------------------------------------------------------------------- 5. local killed
+
+
+def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_path):
+    rport, lport = rt.free_udp_ports(HOST, 2)
+    scen = ["ideal", "--set", "channel.delay=0.1", *G0, "--set", 'local.methods=["hold"]']
+    truth = tmp_path / "truth.f64"
+    width = 2 + 6 * 2
+    remote = local = None
+    try:
+        remote = start(tl("remote", *scen, "--listen", addr(rport), "--peer", addr(lport),
+                          "--duration", "4", "--json", "--truth", str(truth)))
+        local = start(tl("local", *scen, "--listen", addr(lport), "--peer", addr(rport),
+                         "--duration", "30"))
+        wait_rows(truth, width, 1024)
+        assert local.poll() is None
+        os.kill(local.pid, signal.SIGKILL)
+        local.wait()
+        code, out, err = finish(remote)
+    finally:
+        kill(remote, local)
+    assert code == 0, err
+    stats = last_json(out)
+    assert stats["ticks"] == 4000 and stats["state_packets_sent"] == 4000
+    assert stats["commands_received"] > 0
+    tr = rt.read_rows(str(truth), width)
+    assert len(tr) == 4000
+    q_ref = tr[:, 2 + 4 * 2: 2 + 5 * 2]
+    # the reference moves while commands come, and is the last one held after the kill
+    assert not np.array_equal(q_ref[0], q_ref[1000])
+    assert (q_ref[-1500:] == q_ref[-1]).all()
+
+
+# ---------------------------------------------------------------------- 6. busy port
+
+
+@pytest.mark.parametrize("which", ["remote", "local", "link --up", "link --down"])
+def test_a_busy_port_is_one_line_and_exit_2(which, tmp_path):
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind((HOST, 0))
+    port = busy.getsockname()[1]
+    free, free2 = rt.free_udp_ports(HOST, 2)
+    out = tmp_path / "out.f64"
+    if which.startswith("link"):
+        ports = (port, free2) if which.endswith("up") else (free2, port)
+        args = ["link", "--up", f"{addr(ports[0])},{addr(free)}",
+                "--down", f"{addr(ports[1])},{addr(free)}", "--packet-log", str(out)]
+    else:
+        args = [which, "--listen", addr(port), "--peer", addr(free),
+                "--truth" if which == "remote" else "--estimates", str(out)]
+    try:
+        r = subprocess.run(tl(*args[:1], "ideal", *args[1:], "--duration", "1", "--json"),
+                           capture_output=True, text=True, timeout=60)
+    finally:
+        busy.close()
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("telerecon: error:"), r.stderr
+    flag = which.split()[-1] if which.startswith("link") else "--listen"
+    assert lines[0] == f"telerecon: error: {flag} {HOST}:{port} is in use"
+    assert r.stdout == ""
+    assert list(tmp_path.iterdir()) == []  # no output file begun
+
+
+# ---------------------------------------------------------------------- 7. Ctrl-C of live
+
+
+def _children(pid: int, want: int, timeout: float = 60) -> list[psutil.Process]:
+    deadline = time.monotonic() + timeout
+    while True:
+        kids = psutil.Process(pid).children(recursive=True)
+        if len(kids) >= want:
+            return kids
+        assert time.monotonic() < deadline, f"only {len(kids)} children"
+        time.sleep(0.05)
+
+
+def _run_dir(kids: list[psutil.Process]) -> str:
+    """The temporary folder ``live`` gave its children (the remote's ``--truth FILE``)."""
+    for k in kids:
+        argv = k.cmdline()
+        if "--truth" in argv:
+            return os.path.dirname(argv[argv.index("--truth") + 1])
+    raise AssertionError("no child with --truth")
+
+
+def _gone(procs: list[psutil.Process], timeout: float) -> list[psutil.Process]:
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = []
+        for p in procs:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                    alive.append(p)
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.05)
+
+
+LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G0,
+          "--set", 'local.methods=["hold"]', "--headless", "--json"]
+
+
+def test_ctrl_c_of_live_leaves_no_process():
+    p = start(tl(*LIVE30))
+    kids = []
+    try:
+        kids = _children(p.pid, 3)
+        names = sorted(next(a for a in k.cmdline() if a in ("remote", "local", "link"))
+                       for k in kids)
+        assert names == ["link", "local", "remote"]
+        time.sleep(3.0)  # built, bound, past GO: running
+        assert p.poll() is None
+        kids = psutil.Process(p.pid).children(recursive=True)  # any grandchild too
+        tmp = _run_dir(kids)
+        assert os.path.isdir(tmp)
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        code, out, err = finish(p, timeout=20)
+        took = time.monotonic() - t0
+    finally:
+        kill(p)
+        for k in _gone(kids, 0):
+            k.kill()
+    assert code == 130, err
+    assert took < 8
+    assert err.splitlines() == ["telerecon: interrupted"], err
+    assert out == ""
+    assert _gone(kids, 5) == []
+    assert not os.path.exists(tmp)  # nor its trajectories
+
+
+def test_sigkill_of_live_takes_its_children_down():
+    p = start(tl(*LIVE30))
+    kids, tmp = [], None
+    try:
+        kids = _children(p.pid, 3)
+        time.sleep(3.0)
+        kids = psutil.Process(p.pid).children(recursive=True)
+        tmp = _run_dir(kids)
+        p.kill()
+        p.wait()
+        alive = _gone(kids, 8)
+    finally:
+        kill(p)
+        for k in _gone(kids, 0):
+            k.kill()
+        if tmp:  # a killed live cannot remove its folder: the test does
+            shutil.rmtree(tmp, ignore_errors=True)
+    assert alive == [], alive
+
+
+# ---------------------------------------------------------------------- 8. the keyboard
+
+
+UP = b"\x1b[A"
+
+
+def _read_until(master: int, buf: bytearray, needle: bytes, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while needle not in buf:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        r, _, _ = select.select([master], [], [], left)
+        if r:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # EIO: the other side closed
+                return needle in buf
+            if not chunk:
+                return needle in buf
+            buf += chunk
+    return True
+
+
+def test_the_keyboard_operator_through_a_pty():
+    lport, pport = rt.free_udp_ports(HOST, 2)
+    master, slave = os.openpty()
+    buf = bytearray()
+    p = None
+    try:
+        p = start(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
+                     "--duration", "5", "--operator", "keyboard", "--json",
+                     "--set", 'local.methods=["hold"]'),
+                  stdin=slave, stdout=slave, stderr=slave)
+        os.close(slave)
+        slave = None
+        assert _read_until(master, buf, b"operator keys", 60), bytes(buf)
+        time.sleep(0.3)
+        for k in (b"2", UP, UP, UP):
+            os.write(master, k)
+            time.sleep(0.05)
+        os.write(master, b"q")
+        t_q = time.monotonic()
+        assert _read_until(master, buf, b"}", 30), bytes(buf)
+        code = p.wait(30)
+        took = time.monotonic() - t_q
+    finally:
+        kill(p)
+        os.close(master)
+        if slave is not None:
+            os.close(slave)
+    assert code == 0, bytes(buf)
+    text = bytes(buf).decode().replace("\r\n", "\n")
+    stats = last_json(text)
+    op = stats["operator"]
+    assert op["offsets"] == [0.0, 3 * 0.05]
+    assert op["selected"] == 1 and op["keys"] == 5 and op["quit"] is True
+    assert stats["ticks"] < 5000 and took < 3  # q ended it early
+    assert "Traceback" not in text
+
+
+def test_the_keyboard_operator_without_a_terminal_is_exit_2():
+    lport, pport = rt.free_udp_ports(HOST, 2)
+    r = subprocess.run(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
+                          "--duration", "2", "--operator", "keyboard", "--json"),
+                       stdin=subprocess.PIPE, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.splitlines() == [
+        "telerecon: error: --operator keyboard needs a terminal; stdin is not one"], r.stderr
+    assert r.stdout == ""
+
+
+# ---------------------------------------------------------------------- 9. clock offset
+
+
+CLOCK6 = ["live", "ideal", "--set", "sim.T=6", "--set", "channel.delay=0.5",
+          "--set", "channel.forward.delay=0.5", *G0,
+          "--set", 'local.methods=["proposed","no_torque","hgp","hold","extrapolate"]',
+          "--headless", "--json"]
+#: sync against shared, relative ISE difference: measured at most 0.12 % (T = 6 s)
+CLOCK_REL_TOL = 0.02
+
+
+def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged():
+    sync = subprocess.run(tl(*CLOCK6, "--clock", "sync", "--clock-offset", "5.0"),
+                          capture_output=True, text=True, timeout=120)
+    assert sync.returncode == 0, sync.stderr
+    shared = subprocess.run(tl(*CLOCK6), capture_output=True, text=True, timeout=120)
+    assert shared.returncode == 0, shared.stderr
+    a, b = json.loads(sync.stdout)["metrics"], json.loads(shared.stdout)["metrics"]
+    clock = a["realtime"]["local"]["clock"]
+    assert abs(clock["offset_s"] - 5.0) < 1e-3, clock
+    assert abs(clock["delay_s"] - 1.0) < 0.01  # the round trip: 0.5 s each way
+    assert "clock" not in b["realtime"]["local"]
+    assert a["link"]["max_age_s"] >= 0.5 and a["link"]["reordered"] == 0
+    diffs = {m: rel(a[m]["ise_q"], b[m]["ise_q"])
+             for m in ("proposed", "no_torque", "hgp", "hold", "extrapolate")}
+    print("sync vs shared, relative ISE difference:", diffs)
+    assert max(diffs.values()) < CLOCK_REL_TOL, diffs
