@@ -120,7 +120,9 @@ class RemoteNode:
     # ------------------------------------------------------------------ input
 
     def _take(self, data: bytes, t_rx: float) -> wire.Packet | None:
-        p = wire.decode(data, self.n, (wire.COMMAND, wire.TICK))
+        # a TICK is the lockstep relay's; in real time it is counted and dropped
+        p = wire.decode(data, self.n, (wire.COMMAND, wire.TICK) if self.lockstep
+                        else (wire.COMMAND,))
         if isinstance(p, str):
             self.malformed[p] += 1
             return None
