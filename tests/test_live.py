@@ -132,8 +132,10 @@ def test_a_10_s_live_run_over_loopback_matches_run():
 # ---------------------------------------------------------------------- 3. 10 000 bad datagrams
 
 
-def _datagrams(rng: np.random.Generator, total: int) -> tuple[list[bytes], dict, int]:
-    """A shuffled mix of every kind of bad datagram and some good ones.
+def _datagrams(rng: np.random.Generator, total: int, to: str = "local"
+               ) -> tuple[list[bytes], dict, int]:
+    """A shuffled mix of every kind of bad datagram and some good ones, for a receiver
+    of STATE packets (``to="local"``, or the link's down socket) or of COMMANDs (``"remote"``).
 
     Returns (datagrams, expected malformed count per reason, good ones).  The
     reason of each is known from how it was made, not from the decoder.
@@ -142,10 +144,16 @@ def _datagrams(rng: np.random.Generator, total: int) -> tuple[list[bytes], dict,
     now = time.monotonic()
     made: list[tuple[bytes, str | None]] = []
 
-    def good(seq: int) -> bytes:
+    def state(seq: int) -> bytes:
         q = rng.uniform(-0.5, 0.5, n)
         z = np.zeros(n)
         return wire.state(7, seq, time.monotonic(), time.monotonic(), 0.0, 0.0, -1, q, z, z, z)
+
+    def command(seq: int) -> bytes:
+        q = rng.uniform(-0.5, 0.5, n)
+        return wire.command(9, seq, time.monotonic(), 0.0, q, np.zeros(n))
+
+    good, other = (state, command) if to == "local" else (command, state)
 
     def with_header(data: bytes, **field) -> bytes:
         head = list(wire.HEADER.unpack_from(data))
@@ -154,8 +162,7 @@ def _datagrams(rng: np.random.Generator, total: int) -> tuple[list[bytes], dict,
             head[names.index(k)] = v
         return wire.HEADER.pack(*head) + data[wire.HEADER_SIZE:]
 
-    template = wire.state(7, 0, now, now, 0.0, 0.0, -1, *(np.zeros(n),) * 4)
-    full = len(template)
+    full = len(good(0))
     kinds = ["random", "truncated", "magic", "version", "kind", "unexpected", "joints",
              "length", "nan_payload", "inf_payload", "nan_t_send", "inf_t_send", "good"]
     seq = 0
@@ -177,17 +184,16 @@ def _datagrams(rng: np.random.Generator, total: int) -> tuple[list[bytes], dict,
         elif what == "kind":
             made.append((with_header(good(0), kind=int(rng.choice([0, *range(4, 256)]))),
                          "kind"))
-        elif what == "unexpected":  # a command, or a lockstep TICK, sent to the local side
-            data = (wire.command(3, i, now, 0.0, np.zeros(n), np.zeros(n)) if i % 2
-                    else wire.tick(3, i, now, 1))
-            made.append((data, "unexpected"))
+        elif what == "unexpected":  # the other direction's kind, or a lockstep TICK
+            made.append((other(i) if i % 2 else wire.tick(3, i, now, 1), "unexpected"))
         elif what == "joints":
             m = int(rng.choice([0, 1, 3, 7]))
             z = np.zeros(m)
-            made.append((wire.state(7, 0, now, now, 0.0, 0.0, -1, z, z, z, z), "joints"))
+            made.append((wire.state(7, 0, now, now, 0.0, 0.0, -1, z, z, z, z) if to == "local"
+                         else wire.command(9, 0, now, 0.0, z, z), "joints"))
         elif what == "length":
             data = good(0)
-            extra = int(rng.integers(1, 64))
+            extra = int(rng.integers(1, full - wire.HEADER_SIZE))  # cut: still a header
             made.append((data + rng.bytes(extra) if i % 2 else data[:-extra], "length"))
         elif what in ("nan_payload", "inf_payload"):
             data = bytearray(good(0))
@@ -250,6 +256,61 @@ def test_10000_random_datagrams_are_all_counted_and_none_reaches_an_estimate(tmp
     assert len(rows) == stats["ticks"]
     assert np.isfinite(rows).all()
     assert rows[:, 2].any()  # the good samples were used: the check above is not vacuous
+
+
+def _bound(port: int, timeout: float = 60) -> None:
+    """Until a process has bound UDP ``port`` on HOST (binding it ourselves fails)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((HOST, port))
+        except OSError:
+            return
+        finally:
+            s.close()
+        assert time.monotonic() < deadline, f"nothing bound {port}"
+        time.sleep(0.02)
+
+
+def test_bad_datagrams_to_the_remote_and_the_link_are_counted_too():
+    rng = np.random.default_rng(16)
+    rport, peer_port, up, down, target = rt.free_udp_ports(HOST, 5)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind((HOST, peer_port))  # the remote's state packets: we see it run
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    remote = link = None
+    try:
+        remote = start(tl("remote", "ideal", "--listen", addr(rport), "--peer",
+                          addr(peer_port), "--duration", "3", "--json", *G0))
+        link = start(tl("link", "ideal", "--up", f"{addr(up)},{addr(target)}",
+                        "--down", f"{addr(down)},{addr(target)}", "--json"))
+        r, _, _ = select.select([peer], [], [], 60)
+        assert r, "the remote never sent a state packet"
+        _bound(down)
+        time.sleep(0.3)
+        to_remote, want_remote, good_remote = _datagrams(rng, 2000, "remote")
+        to_link, want_link, good_link = _datagrams(rng, 2000, "local")
+        for lo in range(0, 2000, 50):
+            for d in to_remote[lo:lo + 50]:
+                sender.sendto(d, (HOST, rport))
+            for d in to_link[lo:lo + 50]:
+                sender.sendto(d, (HOST, down))
+            time.sleep(0.01)
+        code, out, err = finish(remote)
+        link.send_signal(signal.SIGTERM)
+        code2, out2, err2 = finish(link)
+    finally:
+        kill(remote, link)
+        peer.close()
+        sender.close()
+    assert code == 0 and code2 == 0, err + err2
+    rs, ls = last_json(out), last_json(out2)["down"]
+    assert rs["ticks"] == 3000
+    assert rs["malformed"] == want_remote and rs["commands_received"] == good_remote
+    assert rs["malformed_dropped"] == 2000 - good_remote
+    assert ls["malformed"] == want_link and ls["received"] == good_link
+    assert ls["malformed_dropped"] == 2000 - good_link
 
 
 # ---------------------------------------------------------------------- 4. remote killed
