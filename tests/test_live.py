@@ -331,7 +331,7 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
         remote = start(tl("remote", *remote_argv, "--truth", str(tmp_path / "t1.f64")))
         local = start(tl("local", *scen, "--listen", addr(lport), "--peer", addr(up),
                          "--duration", "60", "--json", "--estimates", str(est),
-                         "--set", "local.max_age=0.3"))
+                         "--set", "local.max_age=0.3", "--save", str(tmp_path / "local.rrd")))
         wait_rows(est, width, 1024)  # the local side has run for a second
         time.sleep(1.0)
         assert remote.poll() is None
@@ -376,6 +376,17 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
     assert remote2_stats["commands_received"] > 0  # the local side went on commanding
     assert rx["delivered"] >= 0.9 * valid.sum()  # a fresh sample nearly every valid tick
     assert last_json(out3)["down"]["forwarded"] >= rx["delivered"]
+    # and the recording marks it: link_up 0 when it went down, 1 when it came back
+    from telerecon import rrread
+
+    ups = {e: v for e, v in rrread.read_all_scalars(tmp_path / "local.rrd").items()
+           if e.endswith("channel/link_up")}
+    assert len(ups) == 1, list(rrread.read_all_scalars(tmp_path / "local.rrd"))
+    t_up, v_up = next(iter(ups.values()))
+    assert v_up.ravel().tolist() == [0.0, 1.0]
+    went_down = first + int(np.argmax(~valid[first:]))
+    came_back = went_down + int(np.argmax(valid[went_down:]))
+    np.testing.assert_allclose(t_up, [went_down * 1e-3, came_back * 1e-3], atol=0.06)
 
 
 # ---------------------------------------------------------------------- 5. local killed
