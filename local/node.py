@@ -91,6 +91,9 @@ class LocalNode:
         self.online = OnlineLocal(cfg, epoch=0.0 if lockstep else (epoch or 0.0),
                                   reference=ref, exact=lockstep)
         self.sync = clock_sync
+        if clock_sync is not None:
+            # the remote's stamps mean nothing here until the first exchange gives the offset
+            self.online.offset = None
         self.estimates = (rt.RowFile(estimates, estimate_width(self.n, self.online.methods))
                           if estimates else None)
         self.rx_log = rt.RowFile(rx_log, 3) if rx_log else None  # seq, t_send, t_recv
@@ -103,7 +106,6 @@ class LocalNode:
         self._log_ref: list = []
         self._log_rows = 0
         self._was_down = False
-        self.unsynced = 0  # state packets dropped before the first clock exchange
         self.probes = 0  # replies to clock probes, stamped before tick 0
 
     def warm_up(self) -> None:
@@ -136,8 +138,22 @@ class LocalNode:
         self.commands_sent += 1
         self._q_ref = q_r
 
+    def _ping(self) -> None:
+        """With ``--clock sync``, a command before tick 0: the reference of t = 0, what the
+        remote holds until its first command anyway.
+
+        The remote echoes it in its first state packets, so the offset is known
+        when the first sample arrives; without it no sample can be aged until a
+        whole round trip (u + w) after tick 0.  ``live`` starts tick 0 late
+        enough for it to arrive (:func:`telerecon.live.go_lead`).
+        """
+        q_r, qd_r = self.base_ref(np.array([0.0]))
+        rt.send(self.sock, wire.command(self.session, 0, rt.clock(), 0.0, q_r[0], qd_r[0]),
+                self.peer)
+
     def _feed(self, data: bytes, t4: float) -> wire.Packet | None:
-        p = wire.decode(data, self.n, (wire.STATE, wire.TICK))
+        # a TICK is the lockstep relay's; in real time it is as unexpected as a command
+        p = wire.decode(data, self.n, (wire.STATE, wire.TICK) if self.lockstep else (wire.STATE,))
         if isinstance(p, str):
             self.online.stats.datagrams += 1
             self.online.stats.malformed[p] += 1
@@ -145,18 +161,16 @@ class LocalNode:
         if p.kind == wire.TICK:
             return p
         if not self.lockstep:
-            self.latency.add(t4 - (p.t_send - self.online.offset))
             if self.sync is not None and p.echo_t1 > 0:
                 self.sync.add(p.echo_t1, p.echo_t2, p.t_send, t4)
                 if self.sync.offset is not None:
                     self.online.offset = self.sync.offset
-            if self.sync is not None and self.sync.offset is None:
-                # the remote's clock is not known yet: its stamps would give any age
-                self.unsynced += 1
-                return p
+            if self.online.offset is not None:
+                self.latency.add(t4 - (p.t_send - self.online.offset))
         if self.rx_log is not None:
             self.rx_log.add((p.seq, p.t_send, t4))
-        if not self.lockstep and p.t_sample - self.online.offset < self.epoch - self.dt / 2:
+        off = self.online.offset
+        if not self.lockstep and off is not None and p.t_sample - off < self.epoch - self.dt / 2:
             self.probes += 1  # a clock probe's reply (stamped before tick 0): not a sample
             return p
         self.online.feed(p, t4)
@@ -207,7 +221,9 @@ class LocalNode:
         ticker = rt.Ticker(self.dt, self.epoch)
         self.ticks = ticker.stats
         if self.sync is not None:
-            self._probe_clock(stop)
+            # probes until tick 0 where there is time (live leads with it), one at least
+            if not self._probe_clock(stop):
+                self._ping()
         i = 0
         inbox: list = []
         while i < steps and not stop():
@@ -225,17 +241,20 @@ class LocalNode:
             if self.operator is not None and getattr(self.operator, "quit_requested", False):
                 break
 
-    def _probe_clock(self, stop) -> None:
-        """``--clock sync``: before tick 0, exchange commands (the reference at t = 0, what
-        the remote holds anyway) for state replies, every 10 ms, so the remote's clock is
-        known before the first real sample arrives."""
+    def _probe_clock(self, stop) -> bool:
+        """``--clock sync``: until tick 0, exchange commands (the reference at t = 0, what
+        the remote holds anyway) for state replies every 10 ms (the remote answers
+        commands before its tick 0 with the robot at rest, stamped before tick 0: those
+        are never samples).  Returns whether there was time for one."""
         q_r, qd_r = self.base_ref(np.array([0.0]))
         nxt = rt.clock()
+        sent = False
         while not stop():
             now = rt.clock()
             if now >= self.epoch - 2e-3:
-                return
+                return sent
             if now >= nxt:
+                sent = True
                 rt.send(self.sock, wire.command(self.session, 0, rt.clock(), 0.0, q_r[0],
                                                 qd_r[0]), self.peer)
                 nxt = now + 0.01
@@ -287,8 +306,7 @@ class LocalNode:
         if self.sync is not None:
             out["clock"] = {"offset_s": self.sync.offset, "delay_s": self.sync.delay,
                             "exchanges": self.sync.samples, "rejected": self.sync.rejected,
-                            "probe_replies": self.probes,
-                            "unsynced_dropped": self.unsynced}
+                            "probe_replies": self.probes}
         return out
 
     def write_meta(self, path: str) -> None:
