@@ -124,14 +124,22 @@ class LocalNode:
 
     # ------------------------------------------------------------------ pieces
 
-    def _command(self, i: int, t_ref: float) -> None:
-        q_r, qd_r = self.base_ref(np.array([t_ref]))
-        q_r, qd_r = q_r[0], qd_r[0]
+    def _command(self, i: int, t_ref: float, m: int = 1) -> None:
+        """Send the command of tick ``i + m - 1``; record those of ticks ``i ... i + m - 1``.
+
+        A late process catches ``m`` ticks up at once and sends only the newest
+        command, but the twin's record needs one row per tick (it is indexed by tick).
+        """
+        ts = t_ref + np.arange(m) * self.dt if m > 1 else np.array([t_ref])
+        q_all, qd_all = self.base_ref(ts)
         if self.operator is not None:
             self.operator.poll()
-            q_r = q_r + self.operator.offsets
+            q_all = q_all + self.operator.offsets
         if self.recorded is not None:
-            self.recorded.add(q_r, qd_r)
+            for j in range(m):
+                self.recorded.add(q_all[j], qd_all[j])
+        q_r, qd_r = q_all[-1], qd_all[-1]
+        i, t_ref = i + m - 1, float(ts[-1])
         t1 = rt.clock()
         rt.send(self.sock, wire.command(self.session, i, t1 if not self.lockstep else t_ref,
                                         t_ref, q_r, qd_r), self.peer)
@@ -230,11 +238,11 @@ class LocalNode:
             late = ticker.wait(i, stop, self.sock, inbox)
             if stop():
                 break
-            self._command(i, i * self.dt)
+            m = min(max(ticker.due() - i + 1, 1), steps - i)
+            self._command(i, i * self.dt, m)
             for data, t4 in inbox:
                 self._feed(data, t4)
             inbox.clear()
-            m = min(max(ticker.due() - i + 1, 1), steps - i)
             self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
             ticker.record(i, late, m)
             i += m
