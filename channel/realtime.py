@@ -233,12 +233,16 @@ class Ticker:
         return math.floor((clock() - self.epoch) / self.dt)
 
     def record(self, tick: int, late: float, ticks_run: int = 1) -> None:
-        """Count ``ticks_run`` ticks begun ``late`` s after ``tick`` was due; a miss if the
-        work ended after tick + 1 was due."""
+        """Count ``ticks_run`` ticks from ``tick``, begun ``late`` s after ``tick`` was due.
+
+        A tick misses its deadline when its work ends after the next tick was
+        due: every tick of a catch-up chunk whose deadline has passed by the
+        end of the chunk counts, so a stall of 8 ms is about 8 misses, not one.
+        """
         self.stats.ticks += ticks_run
         self.stats.lateness.add(late)
-        if clock() > self.time_of(tick + ticks_run):
-            self.stats.deadline_misses += 1
+        passed = math.floor((clock() - self.epoch) / self.dt)  # ticks whose deadline passed
+        self.stats.deadline_misses += max(0, min(ticks_run, passed - tick))
 
 
 class RowFile:
@@ -279,6 +283,20 @@ def read_rows(path: str, width: int) -> np.ndarray:
     """The rows a :class:`RowFile` wrote (a torn last row, from a kill, is left out)."""
     raw = np.fromfile(path, dtype="<f8")
     return raw[: len(raw) // width * width].reshape(-1, width)
+
+
+def quiet_gc() -> None:
+    """Before tick 0: move every object built so far out of the collector's sight.
+
+    numba, llvmlite, MuJoCo and Rerun leave about a million objects behind; a
+    full collection walks them all (tens of ms, a burst of missed ticks) while
+    the ticks themselves allocate only short-lived arrays.  ``gc.freeze`` keeps
+    the collector for those and spares it the rest.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def precise_timers() -> None:

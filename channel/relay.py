@@ -121,6 +121,7 @@ class Relay:
             self.up.log = rt.RowFile(packet_log + ".up", 4)
             self.down.log = rt.RowFile(packet_log + ".down", 4)
         rt.precise_timers()  # a release is due to the microsecond
+        rt.quiet_gc()
 
     # ------------------------------------------------------------------ real time
 

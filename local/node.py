@@ -109,6 +109,13 @@ class LocalNode:
         self.probes = 0  # replies to clock probes, stamped before tick 0
 
     def warm_up(self) -> None:
+        """Make tick 0 like any other: compiled paths loaded, the collector quiet, the
+        timers precise (call after building, before the epoch)."""
+        self._warm_up()
+        rt.quiet_gc()  # after everything is built, before tick 0 (a full collection: ~40 ms)
+        rt.precise_timers()
+
+    def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0 (see
         :meth:`telerecon.remote.live.RemoteNode.warm_up`)."""
         scratch = OnlineLocal(self.cfg, exact=self.lockstep)

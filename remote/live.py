@@ -101,6 +101,13 @@ class RemoteNode:
         self._log_rows = 0
 
     def warm_up(self) -> None:
+        """Make tick 0 like any other: compiled paths loaded, the collector quiet, the
+        timers precise (call after building, before the epoch)."""
+        self._warm_up()
+        rt.quiet_gc()  # after everything is built, before tick 0 (a full collection: ~40 ms)
+        rt.precise_timers()
+
+    def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0.
 
         numba loads its cached machine code on a function's first call (tens
