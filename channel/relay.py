@@ -158,7 +158,8 @@ class Relay:
             self._run_lockstep(steps or 0, stop)
             return
         socks = {self.up.sock: self.up, self.down.sock: self.down}
-        while not stop():
+        end = None if steps is None else rt.clock() + steps * self.dt  # --duration
+        while not stop() and (end is None or rt.clock() < end):
             nxt = min((d.heap[0][0] for d in (self.up, self.down) if d.heap), default=None)
             timeout = 0.05 if nxt is None else min(0.05, max(0.0, nxt - rt.clock()))
             r, _, _ = select.select(list(socks), [], [], timeout)

@@ -224,7 +224,8 @@ def cmd_link(args, sc: Scenario) -> int:
     try:
         _handshake(args.control, args.lockstep)
         with _Stop() as stop:
-            relay.run(stop, _steps(cfg, args.duration) if args.lockstep else None)
+            relay.run(stop, _steps(cfg, args.duration) if args.lockstep or args.duration
+                      else None)
         stats = relay.stats()
     finally:
         relay.close()
