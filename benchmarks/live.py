@@ -8,6 +8,9 @@ L1  ``telerecon live ideal`` at 1 kHz with proposed, no_torque, hgp and twin,
     sockets and the relay add on loopback beyond the emulated delay, p99,
     each way (goal <= 0.5 ms).
 L2  the same for ``arm7_hard`` (its methods cut to those four, T = 60 s).
+B2  the transport baseline: a bare sender loop, a bare Python relay and a bare
+    receiver loop (kernel arrival stamps), concurrently: what loopback and a
+    Python relay add here with nothing emulated.
 B   the baseline: three bare Python 1 kHz tick loops
     (``telerecon.channel.realtime.Ticker`` with no work, the loop the nodes
     run), concurrently, for the same T. That is what the scheduler of this
@@ -37,19 +40,45 @@ GOAL_LATE_MS = 1.0
 GOAL_TRANSPORT_MS = 0.5
 GOAL_ISE = 0.05  # relative
 
-#: the nodes' tick loop (remote/live.py, local/node.py) with the work taken out
+#: the nodes' tick loop (remote/live.py, local/node.py) with the work taken out; with
+#: ports, loop 0 sends a stamped datagram a tick through loop 2 (a bare relay: receive,
+#: send on at once) to loop 1, which takes the kernel's arrival stamps as the nodes do:
+#: the transport on loopback through a Python relay, with nothing emulated
 BARE_LOOP = r"""
-import json, sys
+import json, select, socket, struct, sys
 from telerecon.channel import realtime as rt
 dt, T, epoch = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+role, ports = (sys.argv[4], [int(x) for x in sys.argv[5:8]]) if len(sys.argv) > 4 else (None, [])
+H = "127.0.0.1"
+rt.precise_timers()
+rt.quiet_gc()
+if role == "relay":
+    s = rt.udp_socket(H, ports[2], "relay")
+    end = epoch + T + 0.5
+    while rt.clock() < end:
+        r, _, _ = select.select([s], [], [], 0.05)
+        for data, _ in rt.drain(s):
+            rt.send(s, data, (H, ports[1]))
+    print(json.dumps({"relay": True}))
+    sys.exit(0)
+sock = rt.udp_socket(H, ports[0] if role == "send" else ports[1], role) if role else None
+lat = rt.Histogram()
 ticker = rt.Ticker(dt, epoch)
-steps, k = round(T / dt), 0
+steps, k, inbox = round(T / dt), 0, []
 while k < steps:
-    late = ticker.wait(k)
+    late = ticker.wait(k, sock=sock if role == "recv" else None, inbox=inbox)
+    if role == "send":
+        rt.send(sock, struct.pack("<d", rt.clock()) + bytes(92), (H, ports[2]))
+    for data, t_rx in inbox:
+        lat.add(t_rx - struct.unpack_from("<d", data)[0])
+    inbox.clear()
     m = min(max(ticker.due() - k + 1, 1), steps - k)
     ticker.record(k, late, m)
     k += m
-print(json.dumps(ticker.stats.to_dict()))
+out = ticker.stats.to_dict()
+if role == "recv":
+    out["transport"] = lat.summary_ms()
+print(json.dumps(out))
 """
 
 
@@ -66,16 +95,26 @@ def telerecon(*args: str, timeout: float) -> dict:
     return json.loads(r.stdout)
 
 
-def baseline(T: float, procs: int = 3) -> list[dict]:
-    """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch."""
+def baseline(T: float, procs: int = 3, transport: bool = False) -> list[dict]:
+    """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch.
+
+    With ``transport``: a sender loop, a receiver loop and a bare relay (see BARE_LOOP).
+    """
+    from telerecon.channel.realtime import free_udp_ports
+
     epoch = time.monotonic() + 1.0  # past every interpreter's start-up
-    ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, "0.001", repr(T), repr(epoch)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-          for _ in range(procs)]
+    roles = [[]] * procs
+    if transport:
+        ports = [str(p) for p in free_udp_ports("127.0.0.1", 3)]
+        roles = [["send", *ports], ["recv", *ports], ["relay", *ports]]
+    ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, "0.001", repr(T), repr(epoch),
+                            *role], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+          for role in roles]
     out = []
     for p in ps:
         o, e = p.communicate(timeout=T + 60)
         out.append(json.loads(o) if p.returncode == 0 else {"error": e.strip()[-200:]})
+    out = [s for s in out if "relay" not in s]
     for s in out:
         if "ticks" in s:
             s["deadline_miss_fraction"] = s["deadline_misses"] / s["ticks"]
@@ -138,8 +177,9 @@ def timing_rows(name: str, out: dict, base: dict) -> list[list[str]]:
                  ratio(rt["link"]["release_late_p99_ms"], base["p99"]), "-"])
     for way in ("down", "up"):
         x = rt[f"transport_added_{way}"]["p99_ms"]
+        tb = base.get("transport_p99")
         rows.append([name, f"transport added {way} p99", f"<= {ms(GOAL_TRANSPORT_MS)}", ms(x),
-                     "-", "-", met(x, GOAL_TRANSPORT_MS)])
+                     ms(tb), ratio(x, tb), met(x, GOAL_TRANSPORT_MS)])
     return rows
 
 
@@ -188,6 +228,8 @@ def main() -> int:
     t0 = time.perf_counter()
     base = baseline(T_rt)
     print(f"  baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    tbase = baseline(T_rt, transport=True)
+    print(f"  transport baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
     ideal = live_timing("ideal", T_rt, [])
     print(f"  ideal done ({time.perf_counter() - t0:.0f} s)", flush=True)
     arm7 = live_timing("arm7_hard", T_rt, [])
@@ -206,6 +248,12 @@ def main() -> int:
                   f"max {ms(s['lateness_max_ms'])}")
         else:
             print(f"  loop {i}: failed: {s['error']}")
+    tb = next((x["transport"] for x in tbase if "transport" in x), None)
+    if tb:
+        print("transport baseline: a stamped datagram a tick, sender loop -> bare Python relay "
+              f"-> receiver loop, concurrently: p50 {ms(tb['p50_ms'])}, p99 {ms(tb['p99_ms'])}, "
+              f"max {ms(tb['max_ms'])}")
+    b["transport_p99"] = tb["p99_ms"] if tb else None
     rows = [["run", "figure", "goal", "measured", "baseline", "ratio", "met?"]]
     rows += timing_rows("ideal", ideal, b)
     rows += timing_rows("arm7_hard", arm7, b)
@@ -218,7 +266,8 @@ def main() -> int:
             print("  ".join("-" * w for w in widths))
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base, "ideal": ideal,
+            json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base,
+                       "transport_baseline": tbase, "ideal": ideal,
                        "arm7_hard": arm7, "ise": ise}, f, indent=1, default=str)
     return 0
 
