@@ -463,7 +463,6 @@ def _cmd_live(args: argparse.Namespace) -> int:
     if args.realtime:
         raise ConfigError("--realtime: a live run is real time already")
     sink = None
-    save_parts = None
     rid = f"{sc.name}-live-{uuid.uuid4().hex[:8]}"
     connect = None
     from telerecon.sinks import check_save_path, has_display
@@ -525,7 +524,6 @@ def _cmd_live(args: argparse.Namespace) -> int:
         done = Run([], 0.0)
         done.sink = sink
         return _serve_forever(done)
-    del save_parts
     return 0
 
 

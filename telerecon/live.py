@@ -26,7 +26,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -344,7 +343,6 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
     up_l, down_l, remote_l, local_l = rt.free_udp_ports(HOST, 4)
     addr = f"{HOST}:{{}}".format
     rid = recording_id
-    view = []
     children: list[_Child] = []
     t_start = time.perf_counter()
     done = False
@@ -389,7 +387,6 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
             time.sleep(0.05)
             link.terminate()
         link_stats = link.finish(FINISH_MARGIN_S)
-        view = []
         elapsed = time.perf_counter() - t_start
         out = score_live(cfg, tmp, remote_stats, local_stats, link_stats, lockstep)
         out["elapsed_s"] = round(elapsed, 3)
@@ -411,7 +408,6 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
                     f.close()
         if not done and not keep_dir:  # Ctrl-C or an error: no trajectories left in /tmp
             shutil.rmtree(tmp, ignore_errors=True)
-        del view
 
 
 def cleanup(out: dict) -> None:
@@ -547,13 +543,6 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
                                        if s.get("ticks") else None)
     return out
 
-
-def live_config(sc: Scenario, overrides: dict) -> Scenario:
-    """The scenario as live runs it (one case; a preset with [cases] is refused)."""
-    if sc.cases:
-        raise ConfigError(f"scenario {sc.name!r} has cases; live runs one case: pick one "
-                          "with --set")
-    return replace(sc)
 
 
 # ---------------------------------------------------------------------- the recording
