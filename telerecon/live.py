@@ -492,30 +492,26 @@ def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
     """What the sockets and the relay added beyond the emulated delay (ms), per packet.
 
     The relay logs (seq, t_send, emulated delay, t_out) of each copy it
-    forwards; the receiver (seq, t_send, t_rx).  A packet forwarded once is
-    matched by (seq, t_send): excess = t_rx - t_send - delay.  Duplicated ones
-    are left out (which copy arrived is not known).
+    forwards; the receiver (seq, t_send, t_rx), t_rx the kernel's arrival
+    stamp.  A packet's send time is its own (the sender's clock read as it
+    sent), so it is the key: excess = t_rx - t_send - delay.  Packets the
+    relay forwarded twice (duplicates) are left out: which copy came is not known.
     """
+    none = {"p50_ms": None, "p99_ms": None}
     if not (relay_log.exists() and rx_log.exists()):
-        return {"p50_ms": None, "p99_ms": None}
+        return none
     r = rt.read_rows(str(relay_log), 4)
     x = rt.read_rows(str(rx_log), 3)
     if not len(r) or not len(x):
-        return {"p50_ms": None, "p99_ms": None}
-    key_r = r[:, 0] * 1e-3 + r[:, 1]  # seq and send time together
-    u, counts = np.unique(key_r, return_counts=True)
-    single = np.isin(key_r, u[counts == 1])
-    r = r[single]
-    order = np.argsort(r[:, 1] + r[:, 0] * 1e-3)
-    r = r[order]
-    key_r = r[:, 1] + r[:, 0] * 1e-3
-    key_x = x[:, 1] + x[:, 0] * 1e-3
-    pos = np.searchsorted(key_r, key_x)
-    pos = np.clip(pos, 0, len(key_r) - 1)
-    hit = key_r[pos] == key_x
-    ex = x[hit, 2] - x[hit, 1] - r[pos[hit], 2]
+        return none
+    keys, counts = np.unique(r[:, 1], return_counts=True)
+    once = r[np.isin(r[:, 1], keys[counts == 1])]
+    once = once[np.argsort(once[:, 1])]
+    pos = np.clip(np.searchsorted(once[:, 1], x[:, 1]), 0, len(once) - 1)
+    hit = once[pos, 1] == x[:, 1]
+    ex = x[hit, 2] - x[hit, 1] - once[pos[hit], 2]
     if not len(ex):
-        return {"p50_ms": None, "p99_ms": None}
+        return none
     return {"p50_ms": round(float(np.quantile(ex, 0.5)) * 1e3, 3),
             "p99_ms": round(float(np.quantile(ex, 0.99)) * 1e3, 3),
             "max_ms": round(float(ex.max()) * 1e3, 3), "packets": int(len(ex))}
