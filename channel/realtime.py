@@ -280,9 +280,14 @@ class RowFile:
 
 
 def read_rows(path: str, width: int) -> np.ndarray:
-    """The rows a :class:`RowFile` wrote (a torn last row, from a kill, is left out)."""
-    raw = np.fromfile(path, dtype="<f8")
-    return raw[: len(raw) // width * width].reshape(-1, width)
+    """The rows a :class:`RowFile` wrote (a torn last row, from a kill, is left out).
+
+    Memory-mapped: a long run's file is paged in as it is read, not loaded whole.
+    """
+    rows = os.path.getsize(path) // (8 * width)
+    if rows == 0:
+        return np.zeros((0, width))
+    return np.memmap(path, dtype="<f8", mode="r", shape=(rows, width))
 
 
 def quiet_gc() -> None:

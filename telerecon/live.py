@@ -424,51 +424,61 @@ def _meta(path: Path) -> dict:
         return json.load(f)
 
 
-def aligned(cfg: Config, tmp: Path) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(truth rows, estimate rows) on common ticks, matched by time stamp."""
+def aligned(cfg: Config, tmp: Path, chunk: int | None = None):
+    """(truth rows, estimate rows) on common ticks, matched by time stamp, a chunk of
+    estimates at a time (memory bounded by ``chunk``, whatever the run's length).
+
+    Yields (truth, estimates) pairs; the files are memory-mapped.
+    """
+    from telerecon.engine import STREAM_CHUNK
     from telerecon.local.node import estimate_width
     from telerecon.remote.live import truth_width
 
+    chunk = chunk or STREAM_CHUNK
     n = len(cfg.sim.q0)
     mt, me = _meta(tmp / "truth.f64"), _meta(tmp / "estimates.f64")
     truth = rt.read_rows(str(tmp / "truth.f64"), truth_width(n))
     est = rt.read_rows(str(tmp / "estimates.f64"), estimate_width(n, me["methods"]))
+    if not len(truth):
+        return
     dt = cfg.sim.dt
     # the truth's tick for each estimate: the same instant on the shared clock (the
     # remote's stamps are on its clock: its offset, known here, takes them back)
-    t_est = est[:, 1]
-    t_true0 = truth[0, 1] - mt.get("offset", 0.0) if len(truth) else 0.0
-    k = np.rint((t_est - t_true0) / dt).astype(np.int64) + (int(truth[0, 0]) if len(truth)
-                                                            else 0)
-    ok = (k >= truth[0, 0]) & (k <= truth[-1, 0]) if len(truth) else np.zeros(len(est), bool)
-    idx = k[ok] - int(truth[0, 0]) if len(truth) else k[ok]
-    return truth[idx], est[ok], me
+    k0, k1 = int(truth[0, 0]), int(truth[-1, 0])
+    t_true0 = truth[0, 1] - mt.get("offset", 0.0)
+    for lo in range(0, len(est), chunk):
+        e = np.asarray(est[lo:lo + chunk])
+        k = np.rint((e[:, 1] - t_true0) / dt).astype(np.int64) + k0
+        ok = (k >= k0) & (k <= k1)
+        if ok.any():
+            yield np.asarray(truth[k[ok] - k0]), e[ok]
+
+
+def estimate_methods(tmp: Path) -> list[str]:
+    return _meta(tmp / "estimates.f64")["methods"]
 
 
 def score_live(cfg: Config, tmp: Path, remote_stats: dict, local_stats: dict,
                link_stats: dict, lockstep: bool) -> dict[str, Any]:
-    from telerecon.engine import STREAM_CHUNK
     from telerecon.metrics import MethodScore, SMDOScore
 
     n = len(cfg.sim.q0)
-    truth, est, me = aligned(cfg, tmp)
-    methods = me["methods"]
+    methods = estimate_methods(tmp)
     dt, d = cfg.sim.dt, cfg.channel.delay
     scores = {m: MethodScore(dt, d, cfg.metrics.diverge_threshold) for m in methods}
     smdo = SMDOScore(n, dt, d)
-    t = truth[:, 0] * dt  # the sim time of each tick, as run's t = i dt
     cols = _truth_cols(n)
-    for lo in range(0, len(truth), STREAM_CHUNK):
-        sl = slice(lo, lo + STREAM_CHUNK)
-        tr = truth[sl]
-        q, qd = tr[:, cols["q"]], tr[:, cols["qd"]]
+    ticks = 0
+    for tr, est in aligned(cfg, tmp):
+        t = tr[:, 0] * dt  # the sim time of each tick, as run's t = i dt
+        q, qd = np.ascontiguousarray(tr[:, cols["q"]]), np.ascontiguousarray(tr[:, cols["qd"]])
         for j, m in enumerate(methods):
             b = 4 + n + 2 * n * j
-            scores[m].add(t[sl], np.ascontiguousarray(q), np.ascontiguousarray(qd),
-                          np.ascontiguousarray(est[sl, b:b + n]),
-                          np.ascontiguousarray(est[sl, b + n:b + 2 * n]))
-        smdo.add(t[sl], np.ascontiguousarray(tr[:, cols["tau"]]),
+            scores[m].add(t, q, qd, np.ascontiguousarray(est[:, b:b + n]),
+                          np.ascontiguousarray(est[:, b + n:b + 2 * n]))
+        smdo.add(t, np.ascontiguousarray(tr[:, cols["tau"]]),
                  np.ascontiguousarray(tr[:, cols["tau_hat"]]))
+        ticks += len(tr)
     metrics: dict[str, Any] = {m: s.result() for m, s in scores.items()}
     metrics["smdo"] = smdo.result()
     down = link_stats["down"]
@@ -479,13 +489,17 @@ def score_live(cfg: Config, tmp: Path, remote_stats: dict, local_stats: dict,
                        "max_age_s": rx["max_age_s"]}
     metrics["realtime"] = realtime_metrics(tmp, remote_stats, local_stats, link_stats,
                                            lockstep)
-    metrics["realtime"]["aligned_ticks"] = int(len(truth))
+    metrics["realtime"]["aligned_ticks"] = ticks
     return {"scenario": None, "metrics": metrics}
 
 
 def _truth_cols(n: int) -> dict[str, slice]:
     return {"q": slice(2, 2 + n), "qd": slice(2 + n, 2 + 2 * n),
             "tau": slice(2 + 2 * n, 2 + 3 * n), "tau_hat": slice(2 + 3 * n, 2 + 4 * n)}
+
+
+#: the transport join looks at no more packets than this
+EXCESS_SAMPLE = 1_000_000
 
 
 def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
@@ -504,6 +518,15 @@ def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
     x = rt.read_rows(str(rx_log), 3)
     if not len(r) or not len(x):
         return none
+    # a long run is judged on every k-th sequence number (at most ~1e6 packets): memory
+    # stays bounded, and the quantiles of a million packets are the run's to 0.1 %
+    stride = -(-len(x) // EXCESS_SAMPLE)
+    if stride > 1:
+        def every(a):
+            return np.concatenate([c[c[:, 0] % stride == 0]
+                                   for c in (np.asarray(a[i:i + EXCESS_SAMPLE])
+                                             for i in range(0, len(a), EXCESS_SAMPLE))])
+        r, x = every(r), every(x)
     keys, counts = np.unique(r[:, 1], return_counts=True)
     once = r[np.isin(r[:, 1], keys[counts == 1])]
     once = once[np.argsort(once[:, 1])]
@@ -556,8 +579,8 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
 
     cfg = sc.config
     tmp = Path(out["_dir"])
-    truth, est, me = aligned(cfg, tmp)
     n = len(cfg.sim.q0)
+    methods = estimate_methods(tmp)
     case = Case("", {}, cfg)
     if save:
         rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -567,11 +590,11 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
         rec = sink.rec
     logger = RerunLogger(rec, [case])
     cols = _truth_cols(n)
-    t = truth[:, 0] * cfg.sim.dt
-    x1 = {m: est[:, 4 + n + 2 * n * j: 4 + n + 2 * n * j + n] for j, m in enumerate(me["methods"])}
-    x2 = {m: est[:, 4 + 2 * n + 2 * n * j: 4 + 2 * n + 2 * n * j + n]
-          for j, m in enumerate(me["methods"])}
-    if len(t):
+    for truth, est in aligned(cfg, tmp):
+        t = truth[:, 0] * cfg.sim.dt
+        x1 = {m: est[:, 4 + n + 2 * n * j: 4 + 2 * n + 2 * n * j] for j, m in enumerate(methods)}
+        x2 = {m: est[:, 4 + 2 * n + 2 * n * j: 4 + 3 * n + 2 * n * j]
+              for j, m in enumerate(methods)}
         logger.on_errors(int(truth[0, 0]), t, truth[:, cols["q"]], truth[:, cols["qd"]], x1, x2)
     if not save:
         return
