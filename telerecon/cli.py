@@ -140,6 +140,7 @@ def _live_parsers(sub) -> None:
         p.add_argument("--duration", type=float, default=None, metavar="S",
                        help="run this long (s; default sim.T)")
         p.add_argument("--control", action="store_true", help=argparse.SUPPRESS)
+        p.add_argument("--control-fd", type=int, default=None, help=argparse.SUPPRESS)
 
     def viewer(p):
         g = p.add_mutually_exclusive_group()
@@ -190,6 +191,8 @@ def _live_parsers(sub) -> None:
     lv.add_argument("--clock", choices=["shared", "sync"], default="shared")
     lv.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
                     help="give the remote's clock this offset (to test --clock sync)")
+    lv.add_argument("--operator", choices=["keyboard"], default=None,
+                    help="keys in this terminal nudge the target of a joint (the local side)")
     add_viewer_args(lv)
 
 
@@ -462,6 +465,10 @@ def _cmd_live(args: argparse.Namespace) -> int:
     viewer = viewer_from_args(args, sc.name)
     if args.realtime:
         raise ConfigError("--realtime: a live run is real time already")
+    if args.operator and not (sys.stdin.isatty()):
+        raise ConfigError("--operator keyboard needs a terminal; stdin is not one")
+    if args.operator and args.lockstep:
+        raise ConfigError("--operator: a lockstep run has no wall clock to steer by")
     sink = None
     rid = f"{sc.name}-live-{uuid.uuid4().hex[:8]}"
     connect = None
@@ -491,7 +498,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         out = _interruptible(lambda check: live.run_live(
             args.scenario, args.overrides, sc, lockstep=args.lockstep, save=save,
             connect=connect, recording_id=rid, clock_offset=args.clock_offset,
-            clock=args.clock, stop=lambda: check() or False))
+            clock=args.clock, stop=lambda: check() or False, operator=args.operator))
         if save or sink is not None:
             live.log_errors(out, sc, save=save, sink=sink, recording_id=rid)
         ok = True

@@ -86,12 +86,13 @@ def die_with_parent() -> None:  # pragma: no cover - runs in the forked child
             os._exit(1)
 
 
-def _handshake(control: bool, lockstep: bool) -> float | None:
-    """With ``--control``: say READY, wait for GO; return the epoch (None: start now)."""
+def _handshake(control: bool, lockstep: bool, fd: int | None = None) -> float | None:
+    """With ``--control``: say READY, wait for GO (on stdin, or on ``fd``); return the
+    epoch (None: start now)."""
     if not control:
         return None
     print("READY", flush=True)
-    line = sys.stdin.readline().split()
+    line = (os.fdopen(fd).readline() if fd is not None else sys.stdin.readline()).split()
     if len(line) != 2 or line[0] != "GO":
         raise rt.LiveError("--control: expected 'GO <epoch>' on stdin")
     return float(line[1])
@@ -193,7 +194,7 @@ def cmd_local(args, sc: Scenario) -> int:
                          operator=operator, clock_sync=sync, logger=logger,
                          rx_log=args.rx_log)
         node.warm_up()
-        node.epoch = _handshake(args.control, args.lockstep)
+        node.epoch = _handshake(args.control, args.lockstep, args.control_fd)
         with _Stop() as stop:
             node.run(_steps(cfg, args.duration), stop)
         if args.estimates:
@@ -246,12 +247,27 @@ def _split_pair(text: str, flag: str) -> tuple[str, str, str]:
 
 
 class _Child:
-    def __init__(self, name: str, argv: list[str]) -> None:
+    """One of the three processes.  ``terminal``: it keeps this terminal as its stdin
+    and stderr (the keyboard operator), and takes GO on a pipe of its own instead."""
+
+    def __init__(self, name: str, argv: list[str], terminal: bool = False) -> None:
         self.name = name
         _PARENT[0] = os.getpid()
-        self.proc = subprocess.Popen(
-            argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, preexec_fn=die_with_parent, start_new_session=True)
+        self.ctl = None
+        if terminal:
+            r, w = os.pipe()
+            try:
+                self.proc = subprocess.Popen(
+                    [*argv, "--control-fd", str(r)], stdin=None, stdout=subprocess.PIPE,
+                    stderr=None, text=True, preexec_fn=die_with_parent,
+                    start_new_session=True, pass_fds=(r,))
+            finally:
+                os.close(r)
+            self.ctl = os.fdopen(w, "w")
+        else:
+            self.proc = subprocess.Popen(
+                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True, preexec_fn=die_with_parent, start_new_session=True)
         self.stats: dict | None = None
 
     def ready(self, deadline: float) -> None:
@@ -260,13 +276,15 @@ class _Child:
             raise rt.LiveError(f"the {self.name} process did not start: {self.error(line)}")
 
     def go(self, epoch: float) -> None:
-        self.proc.stdin.write(f"GO {epoch!r}\n")
-        self.proc.stdin.flush()
+        f = self.ctl or self.proc.stdin
+        f.write(f"GO {epoch!r}\n")
+        f.flush()
 
     def error(self, line: str = "") -> str:
         with contextlib.suppress(Exception):
             self.proc.wait(2)
-        err = (self.proc.stderr.read() if self.proc.poll() is not None else "") or line
+        err = (self.proc.stderr.read() if self.proc.stderr is not None
+               and self.proc.poll() is not None else "") or line
         lines = [x for x in err.strip().splitlines() if x.strip()]
         return lines[-1][-300:] if lines else f"exit status {self.proc.poll()}"
 
@@ -277,7 +295,7 @@ class _Child:
             self.kill()
             raise rt.LiveError(f"the {self.name} process did not finish in time") from None
         if self.proc.returncode != 0:
-            lines = [x for x in err.strip().splitlines() if x.strip()]
+            lines = [x for x in (err or "").strip().splitlines() if x.strip()]
             raise rt.LiveError(f"the {self.name} process failed: "
                                f"{lines[-1][-300:] if lines else self.proc.returncode}")
         lines = [x for x in out.strip().splitlines() if x.startswith("{")]
@@ -334,7 +352,8 @@ def _sets(overrides: list[str]) -> list[str]:
 def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bool = False,
              save: str | None = None, connect: str | None = None, recording_id: str | None =
              None, clock_offset: float = 0.0, clock: str = "shared",
-             keep_dir: str | None = None, stop=lambda: False) -> dict[str, Any]:
+             keep_dir: str | None = None, stop=lambda: False,
+             operator: str | None = None) -> dict[str, Any]:
     """Run the three processes, score the run; return the ``--json`` object."""
     cfg = sc.config
     base = [sys.executable, "-m", "telerecon"]
@@ -370,7 +389,9 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
         local = _Child("local", [*base, "local", sc_source, *sets, "--listen", addr(local_l),
                                  "--peer", addr(up_l), "--control", *lk, "--estimates",
                                  str(tmp / "estimates.f64"), "--rx-log",
-                                 str(tmp / "states.f64"), "--clock", clock, *viewer("local")])
+                                 str(tmp / "states.f64"), "--clock", clock, *viewer("local"),
+                                 *(["--operator", operator] if operator else [])],
+                       terminal=operator is not None)
         children.append(local)
         deadline = time.monotonic() + READY_TIMEOUT_S
         for c in children:
@@ -403,7 +424,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
                 c.proc.wait(5)
             except subprocess.TimeoutExpired:
                 c.kill()
-            for f in (c.proc.stdin, c.proc.stdout, c.proc.stderr):
+            for f in (c.proc.stdin, c.proc.stdout, c.proc.stderr, c.ctl):
                 with contextlib.suppress(Exception):
                     f.close()
         if not done and not keep_dir:  # Ctrl-C or an error: no trajectories left in /tmp
@@ -546,7 +567,8 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
                                       "lateness_p99_ms", "lateness_max_ms", "malformed_dropped")}
 
     out = {"mode": "lockstep" if lockstep else "realtime", "remote": proc(remote),
-           "local": {**proc(local), **({"clock": local["clock"]} if "clock" in local else {})},
+           "local": {**proc(local), **{k: local[k] for k in ("clock", "operator")
+                                        if k in local}},
            "link": {"malformed_dropped": link["up"]["malformed_dropped"]
                     + link["down"]["malformed_dropped"],
                     "release_late_p50_ms": link["down"]["release_late_p50_ms"],

@@ -667,3 +667,43 @@ def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
     assert live.feed(sample(2, 5.200))  # older than the one in use: reordered
     assert live.stats.reordered == 1 and live.step(0.304).age[0] == 54
     assert live.stats.delivered == 3
+
+
+def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
+    """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
+    the remote really follows the nudged target, and the twin, told what was sent, tracks."""
+    master, slave = os.openpty()
+    buf = bytearray()
+    p = None
+    out = tmp_path / "live.rrd"
+    try:
+        p = start(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
+                     *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
+                     "--json", "--save", str(out)),
+                  stdin=slave, stdout=slave, stderr=slave)
+        os.close(slave)
+        slave = None
+        assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
+        for k in (b"2", UP, UP, UP):
+            os.write(master, k)
+            time.sleep(0.05)
+        assert _read_until(master, buf, b"recording saved", 90), bytes(buf)
+        code = p.wait(60)
+    finally:
+        kill(p)
+        os.close(master)
+        if slave is not None:
+            os.close(slave)
+    assert code == 0, bytes(buf)
+    text = bytes(buf).decode().replace("\r\n", "\n")
+    assert "Traceback" not in text
+    m = last_json(text)["metrics"]
+    assert m["realtime"]["local"]["operator"]["offsets"] == [0.0, 3 * 0.05]
+    # the remote followed the nudged target: its applied reference, in the recording,
+    # ends 0.15 rad above the scenario's (joint b: 0.5 sin(0.2 t))
+    from telerecon import rrread
+
+    t, q_ref = rrread.read_scalars(out, "remote/q_ref/b")
+    assert abs(q_ref[-1, 0] - (0.5 * np.sin(0.2 * t[-1]) + 0.15)) < 2e-3
+    # the twin models what was sent (the record), so it still tracks the nudged arm
+    assert m["twin"]["ise_q"] is not None and m["twin"]["ise_q"] < m["hold"]["ise_q"]
