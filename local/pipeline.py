@@ -97,8 +97,20 @@ def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | N
                            s.q0, s.qd0, Kp=loc.Kp, **common)
     if method == "twin":
         return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
-                        **common, pd=pd, reference=ref)
+                        **common, pd=believed_pd(cfg, model.n), reference=ref)
     return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)
+
+
+def believed_pd(cfg: Config, n: int) -> PDLaw:
+    """The remote PD law as the local side believes it: ``local.assumed_kp/kd``.
+
+    An empty list (the default) is the remote's true gain, ``controller.kp/kd``.
+    """
+    kp = cfg.local.assumed_kp
+    kd = cfg.local.assumed_kd
+    kp = cfg.controller.kp if isinstance(kp, list) and not kp else kp
+    kd = cfg.controller.kd if isinstance(kd, list) and not kd else kd
+    return PDLaw(kp, kd, n)
 
 
 class LocalPipeline:

@@ -266,6 +266,12 @@ class LocalConfig:
     cascade_input: Literal["held", "predicted"] = _opt(
         "held", "cascade: held, the torque that arrived; predicted, each stage models the PD")
     twin_Kp: Gain = _opt(1.0, "twin: gain of its delayed-error correction (1/s)")
+    # [] (not a number) is "no belief given": the true gains, so every existing
+    # config keeps its numbers bit for bit
+    assumed_kp: Gain = _opt([], "twin, adaptive: the remote's PD stiffness the local side "
+                            "believes (N m/rad; one value or one per joint); [] = controller.kp")
+    assumed_kd: Gain = _opt([], "twin, adaptive: the remote's PD damping the local side "
+                            "believes (N m s/rad; one value or one per joint); [] = controller.kd")
     max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
                           "nominal delay + 1 s")
     plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")
@@ -609,6 +615,14 @@ def validate(cfg: Config) -> None:
                           f"sim.T ({s.T} s)")
     if cfg.local.max_age < 0:
         raise ConfigError("local.max_age must be non-negative")
+    for key in ("assumed_kp", "assumed_kd"):
+        v = getattr(cfg.local, key)
+        vals = v if isinstance(v, list) else [v]
+        if not all(math.isfinite(x) and x >= 0 for x in vals):
+            raise ConfigError(f"local.{key} must be finite and non-negative, got {shown(v)}")
+        if isinstance(v, list) and len(v) not in (0, 1, len(s.q0)):
+            raise ConfigError(f"local.{key} has {len(v)} values for {len(s.q0)} joints "
+                              "(one value, one per joint, or [] for the remote's own)")
     if cfg.local.cascade_stages < 1:
         raise ConfigError(f"local.cascade_stages must be at least 1, got "
                           f"{shown(cfg.local.cascade_stages)}")
