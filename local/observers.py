@@ -86,6 +86,7 @@ from numba import njit
 
 from telerecon.remote.pd import PDLaw, pd_residual, pd_torque
 from telerecon.robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
+from telerecon.robot.regressor import base_accel
 
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}
@@ -306,10 +307,10 @@ def sources_tag() -> str:
     each compiled loop's name, so the cache is keyed by those files too.
     """
     from telerecon.remote import pd
-    from telerecon.robot import dynamics, mjc
+    from telerecon.robot import dynamics, mjc, regressor
 
     h = hashlib.sha1(usedforsecurity=False)
-    for module in (dynamics, mjc, pd):
+    for module in (dynamics, mjc, pd, regressor):
         h.update(Path(module.__file__).read_bytes())
     return h.hexdigest()[:12]
 
@@ -319,8 +320,12 @@ _observe_jit = njit(cache=True, error_model="numpy", nogil=True)(
     _bound(twolink_accel, f"_observe_{_TAG}"))
 _observe_mujoco_jit = njit(cache=True, error_model="numpy", nogil=True)(
     _bound(mujoco_accel, f"_observe_mujoco_{_TAG}"))
+# the two-link arm in its base parameters (the adaptive twin's model)
+_observe_base_jit = njit(cache=True, error_model="numpy", nogil=True)(
+    _bound(base_accel, f"_observe_base_{_TAG}"))
 #: the compiled observer loop for each compiled accel
-COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit}
+COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit,
+            base_accel: _observe_base_jit}
 
 
 def interpreted(accel):

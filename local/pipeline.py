@@ -13,14 +13,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telerecon.channel import Channel, make_channel
+from telerecon.local.adaptive import AdaptiveTwin
 from telerecon.local.baselines import ORDERS, Extrapolation
 from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
 from telerecon.local.observers import Observer, ObserverChunk
 from telerecon.local.registry import factory, import_plugins
 from telerecon.remote.pd import PDLaw
 from telerecon.remote.pipeline import RemoteChunk, commanded_reference
-from telerecon.robot import Dynamics
+from telerecon.robot import Dynamics, TwoLinkModel
 from telerecon.robot.nominal import build_nominal
+from telerecon.robot.regressor import TwoLinkBaseModel
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
@@ -67,7 +69,7 @@ def max_age_steps(cfg: Config) -> int:
 
 
 def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | None = None,
-                  reference=None) -> Observer | Cascade | Extrapolation:
+                  reference=None) -> Observer | Cascade | Extrapolation | AdaptiveTwin:
     """The local method ``method`` of ``cfg``, on the nominal ``model``.
 
     ``max_age`` (steps) overrides :func:`max_age_steps` (the live local allows
@@ -98,6 +100,15 @@ def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | N
     if method == "twin":
         return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
                         **common, pd=believed_pd(cfg, model.n), reference=ref)
+    if method == "adaptive":
+        if not isinstance(model, TwoLinkModel):
+            raise ValueError("local.methods: adaptive identifies the analytic two-link arm "
+                             "(nominal.backend = 'analytic'); the MJCF regressor is not done")
+        return AdaptiveTwin(TwoLinkBaseModel.of(model), cfg.delay_steps, s.dt, s.q0, s.qd0,
+                            gain=loc.adaptive_gain, forgetting=loc.adaptive_forgetting,
+                            every=loc.adaptive_every, filter_rate=loc.adaptive_filter,
+                            Kp=loc.twin_Kp, **common, pd=believed_pd(cfg, model.n),
+                            reference=ref)
     return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)
 
 

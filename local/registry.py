@@ -34,7 +34,7 @@ PAPER = ("proposed", "no_torque", "hgp")
 BASELINES = ("hold", "extrapolate", "extrapolate2")
 #: every built-in method: the one list of names the config, the report, the logging and
 #: the tests read
-BUILT_IN = (*PAPER, "cascade", "twin", *BASELINES)
+BUILT_IN = (*PAPER, "cascade", "twin", "adaptive", *BASELINES)
 
 Factory = Callable[[Any, Any], Any]
 _REGISTRY: dict[str, Factory] = {}

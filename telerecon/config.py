@@ -272,6 +272,13 @@ class LocalConfig:
                             "believes (N m/rad; one value or one per joint); [] = controller.kp")
     assumed_kd: Gain = _opt([], "twin, adaptive: the remote's PD damping the local side "
                             "believes (N m s/rad; one value or one per joint); [] = controller.kd")
+    adaptive_gain: float = _opt(100.0, "adaptive: RLS start covariance, relative to the nominal "
+                                "parameters (0 = identification off: the twin)")
+    adaptive_forgetting: float = _opt(0.9995, "adaptive: RLS forgetting factor per update, "
+                                      "in (0, 1]")
+    adaptive_every: int = _opt(10, "adaptive: steps between identification updates")
+    adaptive_filter: float = _opt(20.0, "adaptive: bandwidth of the regression's low-pass "
+                                  "filter (1/s)")
     max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
                           "nominal delay + 1 s")
     plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")
@@ -615,6 +622,19 @@ def validate(cfg: Config) -> None:
                           f"sim.T ({s.T} s)")
     if cfg.local.max_age < 0:
         raise ConfigError("local.max_age must be non-negative")
+    a = cfg.local
+    if not (math.isfinite(a.adaptive_gain) and a.adaptive_gain >= 0):
+        raise ConfigError(f"local.adaptive_gain must be finite and non-negative, got "
+                          f"{shown(a.adaptive_gain)}")
+    if not 0 < a.adaptive_forgetting <= 1:
+        raise ConfigError(f"local.adaptive_forgetting must be in (0, 1], got "
+                          f"{shown(a.adaptive_forgetting)}")
+    if a.adaptive_every < 1:
+        raise ConfigError(f"local.adaptive_every must be at least 1, got "
+                          f"{shown(a.adaptive_every)}")
+    if not (math.isfinite(a.adaptive_filter) and a.adaptive_filter > 0):
+        raise ConfigError(f"local.adaptive_filter must be positive, got "
+                          f"{shown(a.adaptive_filter)}")
     for key in ("assumed_kp", "assumed_kd"):
         v = getattr(cfg.local, key)
         vals = v if isinstance(v, list) else [v]

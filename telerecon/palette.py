@@ -22,6 +22,8 @@ BUILT_IN_COLORS: dict[str, RGB] = {
     "no_torque": (213, 94, 0),  # vermillion
     "hgp": (0, 158, 115),  # bluish green
     "twin": (204, 121, 167),  # reddish purple
+    # the twin that learns: a dark purple, 25 (CIELAB, every vision) from every colour here
+    "adaptive": (68, 0, 85),
     "cascade": (86, 180, 233),  # sky blue
     "extrapolate": (240, 228, 66),  # yellow
     # Okabe-Ito's eighth, black, is the true arm's (TRUE_COLOR, and the report's true

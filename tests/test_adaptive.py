@@ -61,3 +61,159 @@ def test_bad_beliefs_are_one_line_errors(value, says, tmp_path):
         assert len(lines) == 1 and lines[0].startswith("telerecon: error: ") and says in lines[0]
         assert key in lines[0]
         assert not any(tmp_path.iterdir())
+
+
+# --------------------------------------------------------------------------
+# the regressor of the analytic arm
+
+
+def test_regressor_is_the_analytic_model():
+    from telerecon.robot.dynamics import TwoLinkModel
+    from telerecon.robot.regressor import (
+        TwoLinkBaseModel,
+        base_parameters,
+        momentum_regressor,
+        regressor,
+    )
+
+    rng = np.random.default_rng(3)
+    model = TwoLinkModel(1.3, 0.4, 0.55, 0.45, 9.81)
+    pi = base_parameters(*model.params)
+    base = TwoLinkBaseModel(pi)
+    for _ in range(20):
+        q, qd, u = rng.normal(size=(3, 2))
+        qdd = model.accel(q, qd, u)
+        # Y pi = M qdd + C qd + G
+        np.testing.assert_allclose(regressor(q, qd, qdd) @ pi, u, rtol=0, atol=1e-12)
+        # the same arm in base parameters: bit for bit
+        np.testing.assert_array_equal(base.accel(q, qd, u), qdd)
+        np.testing.assert_array_equal(base.mass_matrix(q), model.mass_matrix(q))
+        # tau = d/dt (P pi) + W pi, the derivative along the motion by central differences
+        P, W = momentum_regressor(q, qd)
+        np.testing.assert_allclose(P @ pi, model.mass_matrix(q) @ qd, atol=1e-14)
+        h = 1e-6
+        Pp, _ = momentum_regressor(q + h * qd, qd + h * qdd)
+        Pm, _ = momentum_regressor(q - h * qd, qd - h * qdd)
+        np.testing.assert_allclose((Pp - Pm) / (2 * h) @ pi + W @ pi, u, atol=1e-7)
+
+
+# --------------------------------------------------------------------------
+# the adaptive twin
+
+
+def _adaptive(cfg, remote, chunk=None):
+    """The adaptive observer of ``cfg`` after it has consumed the whole link."""
+    from telerecon.local.pipeline import LocalPipeline
+
+    lp = LocalPipeline(cfg)
+    from telerecon.engine import chunk_sizes
+
+    done = 0
+    for n in chunk_sizes(cfg.steps, chunk):
+        sub = type(remote)(**{f: getattr(remote, f)[done:done + n]
+                              for f in remote.__dataclass_fields__})
+        lp.step(sub)
+        done += n
+    return lp.observers["adaptive"]
+
+
+def test_identification_recovers_the_true_arm_and_gains_from_noise_free_data():
+    from telerecon.robot.regressor import base_parameters
+
+    # no disturbance, a reference that moves both joints, a wrong belief about kp
+    cfg = load_scenario("hard", {"sim.T": 30.0, "disturbance.amplitude": 0.0,
+                                 "reference.kind": "sines", "reference.offset": [0.3, 0.2],
+                                 "reference.amplitude": [0.6, 0.8],
+                                 "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
+                                 "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
+                                 "local.adaptive_forgetting": 1.0}).config
+    ad = _adaptive(cfg, simulate_remote(cfg))
+    truth = np.r_[base_parameters(1.0, 0.5, 0.5, 0.5, 9.81), 30.0, 30.0]
+    start = ad.nominal
+    assert np.abs(start / truth - 1).min() > 0.2  # the nominal model and belief are far off
+    np.testing.assert_allclose(ad.used, truth, rtol=2e-3)
+    assert ad.excited.all()
+
+
+def test_guard_holds_without_excitation():
+    """A constant reference: the inertia is not excited and gravity is collinear with the
+    stiffness; the model in use stays an arm's at every chunk and predicts no worse."""
+    from telerecon.local.pipeline import LocalPipeline
+    from telerecon.robot.regressor import NPI, is_consistent
+
+    cfg = load_scenario("hard", {"sim.T": 20.0, "reference.kind": "sines",
+                                 "reference.offset": [0.4, -0.3], "reference.amplitude": [0, 0],
+                                 "reference.omega": [0, 0], "reference.phase": [0, 0],
+                                 "sim.q0": [0.4, -0.3],
+                                 "local.methods": ["twin", "adaptive"]}).config
+    remote = simulate_remote(cfg)
+    lp = LocalPipeline(cfg)
+    ad = lp.observers["adaptive"]
+    x1 = {"twin": [], "adaptive": []}
+    for k in range(0, cfg.steps, 500):
+        sub = type(remote)(**{f: getattr(remote, f)[k:k + 500]
+                              for f in remote.__dataclass_fields__})
+        out = lp.step(sub)
+        for m in x1:
+            x1[m].append(out.x1[m])
+        assert is_consistent(ad.model.pi, ad.nominal[:NPI])
+        assert np.all(ad.twin.gains[-2] > 0)
+    assert not ad.excited[0]  # the first link's inertia is not seen at rest
+    ise = {m: np.sum((remote.q - np.concatenate(v)) ** 2) for m, v in x1.items()}
+    assert ise["adaptive"] <= ise["twin"]
+
+
+def test_adaptive_with_identification_off_is_the_twin_bit_for_bit(hard_short):
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {"local.methods": ["twin", "adaptive"],
+                                "local.adaptive_gain": 0.0})
+    out = observe(cfg, remote)
+    np.testing.assert_array_equal(out.x1["adaptive"], out.x1["twin"])
+    np.testing.assert_array_equal(out.x2["adaptive"], out.x2["twin"])
+    # and with it on, it is not (the test can fail)
+    on = observe(apply_overrides(cfg, {"local.adaptive_gain": 100.0}), remote)
+    assert np.abs(on.x1["adaptive"] - out.x1["twin"]).max() > 1e-4
+
+
+def test_adaptive_does_not_depend_on_the_chunking(hard_short):
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {"local.methods": ["adaptive"]})
+    a = observe(cfg, remote)
+    b = observe(cfg, remote, chunk=777)
+    np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
+    np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
+
+
+def test_adaptive_beats_the_twin_on_hard(hard_short):
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {"local.methods": ["twin", "adaptive"]})
+    out = observe(cfg, remote)
+    k = 3 * cfg.delay_steps  # after identification (t > 3 d)
+    err = {m: np.sum((remote.q[k:] - out.x1[m][k:]) ** 2) for m in out.x1}
+    assert err["adaptive"] < 0.1 * err["twin"]
+
+
+@pytest.mark.parametrize(("key", "value", "says"), [
+    ("local.adaptive_gain", "-1", "must be finite and non-negative"),
+    ("local.adaptive_forgetting", "0", "must be in (0, 1]"),
+    ("local.adaptive_forgetting", "1.5", "must be in (0, 1]"),
+    ("local.adaptive_every", "0", "must be at least 1"),
+    ("local.adaptive_filter", "0", "must be positive"),
+])
+def test_bad_adaptive_keys_are_one_line_errors(key, value, says, tmp_path):
+    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "hard", "--headless",
+                        "--set", "local.methods=adaptive", "--set", f"{key}={value}"],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("telerecon: error: ") and says in lines[0]
+    assert not any(tmp_path.iterdir())
+
+
+def test_adaptive_on_a_mujoco_model_is_a_one_line_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "arm3_ideal", "--headless",
+                        "--set", "local.methods=adaptive"], capture_output=True, text=True,
+                       cwd=tmp_path)
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.splitlines()
+    assert len(lines) == 1 and "adaptive identifies the analytic two-link arm" in lines[0]

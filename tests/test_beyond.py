@@ -1,4 +1,4 @@
-"""The methods beyond the paper: twin and cascade. No leak of future samples; limits."""
+"""The methods beyond the paper: twin, adaptive and cascade. No leak of future samples; limits."""
 
 import dataclasses
 
@@ -8,7 +8,7 @@ import pytest
 from telerecon.config import Config, apply_overrides, load_scenario
 from telerecon.engine import RemoteChunk, observe, simulate_remote
 
-ALL = ["proposed", "no_torque", "hgp", "cascade", "twin"]
+ALL = ["proposed", "no_torque", "hgp", "cascade", "twin", "adaptive"]
 
 
 @pytest.fixture(scope="module")
