@@ -60,6 +60,8 @@ def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
 
 #: identified parameters: the five base parameters, then the PD stiffness of each joint
 NP = NPI + 2
+#: the relative change of an estimate that is passed on to the twin (smaller ones wait)
+MOVE = 1e-3
 
 
 @njit(cache=True)
@@ -144,8 +146,16 @@ def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, t
                         excited[k] = True
                     phi[k] = theta[k] * nominal[k]
                 ok = _consistent(phi, nominal) and phi[NPI] > 0.0 and phi[NPI + 1] > 0.0
+                # a new estimate replaces the one in use only when some parameter has moved
+                # by more than MOVE of itself: each change costs the twin a segment
+                moved = False
                 for k in range(NP):
-                    used[k] = phi[k] if ok else nominal[k]
+                    moved = moved or abs(phi[k] - used[k]) > MOVE * abs(used[k])
+                for k in range(NP):
+                    if not ok:
+                        used[k] = nominal[k]
+                    elif moved:
+                        used[k] = phi[k]
         for k in range(NP):
             out[i, k] = used[k]
 
