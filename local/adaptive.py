@@ -1,25 +1,23 @@
-"""``adaptive``: the twin with a model of the arm identified online from the delayed stream.
+"""``adaptive``: the twin on a model of the arm and a PD stiffness identified online from
+the delayed stream (docs/BEYOND.md has the equations and the results).
 
-The analytic two-link arm is linear in five base parameters,
-``tau = Y(q, qd, qdd) pi`` (:mod:`telerecon.robot.regressor`).  The local side
-receives q, qd and tauhat (the SMDO's torque estimate) d late, and that is all
-identification reads.  No qdd is received, so every signal is passed through
-the same first-order low-pass filter F(s) = lam / (s + lam), and the filtered
-acceleration is the derivative of the filtered velocity (exact for an LTI
-filter: F[qdd] = d/dt F[qd] = lam (qd - F[qd])).  The regression, one row per
-joint, normalised by the nominal parameters (theta = pi / pi_nom)::
-
-    F[tauhat] = Y_M(q) F[qdd] + F[Y_C(q, qd)] + F[Y_G(q)]  .  pi   (+ the disturbance)
-
-is solved by recursive least squares with forgetting mu every ``every`` steps
-(P0 = gain I; gain 0 switches identification off).  The covariance is not
-inflated by forgetting beyond its start (no wind-up while nothing excites).
-The twin runs on the estimate only when it is a point-mass arm's (positive
-inertias, M(q) positive definite for every q, gravity terms of the right sign)
-and the data have excited it (trace P below half its start); else on the
-nominal model.  An estimate made from data through step i is used from step
-i + 1.  Per step the cost is the filter (O(1), compiled); the twin's loop then
-runs segment by segment between parameter changes.
+The analytic two-link arm is linear in five base parameters, ``tau = Y pi``
+(:mod:`telerecon.robot.regressor`).  No qdd is received, so the regression uses
+the momentum form ``tau = d/dt(P(q, qd) pi) + W(q, qd) pi`` through one
+first-order low-pass filter F = lam / (s + lam), which needs no derivative of
+anything measured: ``F[tau] = (lam (P - F[P]) + F[W]) pi``.  The torque is not
+the SMDO's tauhat (made with the nominal model, it fits the nominal model) but
+the remote's PD law on the received sample and the reference the local side
+sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for pi and kp (kd
+stays at its belief: only ratios are identifiable, and only ratios matter) by
+recursive least squares with forgetting, relative to the nominal start, every
+``every`` steps.  The twin runs on the estimate while it is a point-mass arm's
+(positive inertias, M(q) positive definite for every q, gravity terms of the
+nominal's sign, kp > 0), else on the nominal model; on the estimate it takes
+the disturbance as unknown (w_d = 0).  An estimate made from data through step
+i is used from step i + 1, and only once it has moved by :data:`MOVE`.  Per
+step the cost is the filters (O(1), compiled); the twin's loop then runs
+segment by segment between parameter changes.
 """
 
 from __future__ import annotations
