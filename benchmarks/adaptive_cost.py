@@ -1,0 +1,27 @@
+"""Wall time of one ``adaptive`` observer over ``hard`` (100 s) against one ``twin``.
+
+Both consume the same received stream in the same process; the best of three
+runs each.  ``python benchmarks/adaptive_cost.py [EVERY]`` (EVERY sets
+``local.adaptive_every``).
+"""
+
+import sys
+import time
+
+from telerecon.config import load_scenario
+from telerecon.engine import simulate_remote
+from telerecon.local.pipeline import LocalPipeline
+
+extra = {"local.adaptive_every": int(sys.argv[1])} if len(sys.argv) > 1 else {}
+for d in (2.0, 4.0):
+    cfg = load_scenario("hard", {"local.methods": ["twin", "adaptive"], "channel.delay": d,
+                                 **extra}).config
+    rx = LocalPipeline(cfg).receive(simulate_remote(cfg))
+    best: dict[str, float] = {}
+    for _ in range(3):
+        for m, o in LocalPipeline(cfg).observers.items():  # fresh observers
+            t0 = time.perf_counter()
+            o.step(rx)
+            best[m] = min(best.get(m, 1e9), time.perf_counter() - t0)
+    print(f"d = {d:g} s: twin {best['twin']:.3f} s, adaptive {best['adaptive']:.3f} s, "
+          f"ratio {best['adaptive'] / best['twin']:.2f}")
