@@ -277,27 +277,15 @@ class RerunLogger:
     def on_chunk(self, case: int, start: int, remote: RemoteChunk, local: LocalChunk) -> None:
         """Take one chunk of case ``case`` whose first sample has global index ``start``."""
         cl = self.logs[case]
-        n = len(remote.t)
         self._events(cl, start, remote, local)
-        sel = (start + np.arange(n)) % cl.config.log.every == 0
-        if sel.any():
-            # copies of the kept rows only: the engine's chunk is not held
-            cl.buffer.append({
-                "t": remote.t[sel], "q": remote.q[sel], "qd": remote.qd[sel],
-                "q_ref": remote.q_ref[sel], "tau": remote.tau[sel],
-                "tau_hat": remote.tau_hat[sel], "eta_hat": remote.eta_hat[sel],
-                "valid": local.valid[sel], "q_d": local.q_d[sel], "qd_d": local.qd_d[sel],
-                "eta_d": local.eta_d[sel], "age": local.age[sel],
-                **{f"x1/{m}": x[sel] for m, x in local.x1.items()},
-                **{f"x2/{m}": x[sel] for m, x in local.x2.items()}})
-            cl.buffered += int(sel.sum())
-            if cl.buffered >= self.max_rows:
-                self._flush_case(cl)
-        if self.interval_s is not None:
-            waited = self.clock() - self._last
-            if waited >= self.max_wait_s or (waited >= self.interval_s and cl.buffered
-                                              >= self.live_rows):
-                self.flush()
+        # copies of the kept rows only (_keep selects them): the engine's chunk is not held
+        self._keep(cl, start, {
+            "t": remote.t, "q": remote.q, "qd": remote.qd, "q_ref": remote.q_ref,
+            "tau": remote.tau, "tau_hat": remote.tau_hat, "eta_hat": remote.eta_hat,
+            "valid": local.valid, "q_d": local.q_d, "qd_d": local.qd_d,
+            "eta_d": local.eta_d, "age": local.age,
+            **{f"x1/{m}": x for m, x in local.x1.items()},
+            **{f"x2/{m}": x for m, x in local.x2.items()}})
 
     def flush(self) -> None:
         """Send everything buffered (call once after the run)."""
