@@ -138,32 +138,41 @@ def _emit(stats: dict, args) -> None:
         print(json.dumps(stats), flush=True)
 
 
+def _run_node(args, cfg: Config, name: str, build, data_file: str | None,
+              on_close=lambda: None) -> int:
+    """Build a side's node (``build(logger)``), warm it up, wait for GO, run it, and
+    report: the one life of ``telerecon remote`` and ``telerecon local``."""
+    logger, rec = _part_logger(cfg, name, args.save, args.connect, args.recording_id,
+                               not args.control)
+    node = None
+    try:
+        node = build(logger)
+        node.warm_up()
+        # before the handler: a signal while waiting for GO ends the process at once
+        node.epoch = _handshake(args.control, args.lockstep, getattr(args, "control_fd", None))
+        with _Stop() as stop:
+            node.run(_steps(cfg, args.duration), stop)
+        if data_file:
+            node.write_meta(data_file + ".json")
+        stats = node.stats()
+    finally:
+        on_close()
+        if node is not None:
+            node.close()
+        _finish_logger(logger, rec)
+    _emit(stats, args)
+    return 0
+
+
 def cmd_remote(args, sc: Scenario) -> int:
     from telerecon.remote.live import RemoteNode
 
     cfg = sc.config
     listen = rt.parse_address(args.listen, "--listen")
     peer = rt.parse_address(args.peer, "--peer")
-    logger, rec = _part_logger(cfg, "remote", args.save, args.connect, args.recording_id,
-                               not args.control)
-    node = None
-    try:
-        node = RemoteNode(cfg, listen, peer, lockstep=args.lockstep, truth=args.truth,
-                          clock_offset=args.clock_offset, logger=logger, cmd_log=args.cmd_log)
-        node.warm_up()
-        # before the handler: a signal while waiting for GO ends the process at once
-        node.epoch = _handshake(args.control, args.lockstep)
-        with _Stop() as stop:
-            node.run(_steps(cfg, args.duration), stop)
-        if args.truth:
-            node.write_meta(args.truth + ".json")
-        stats = node.stats()
-    finally:
-        if node is not None:
-            node.close()
-        _finish_logger(logger, rec)
-    _emit(stats, args)
-    return 0
+    return _run_node(args, cfg, "remote", lambda logger: RemoteNode(
+        cfg, listen, peer, lockstep=args.lockstep, truth=args.truth,
+        clock_offset=args.clock_offset, logger=logger, cmd_log=args.cmd_log), args.truth)
 
 
 def cmd_local(args, sc: Scenario) -> int:
@@ -186,28 +195,10 @@ def cmd_local(args, sc: Scenario) -> int:
         from telerecon.channel.clocksync import ClockSync
 
         sync = ClockSync()
-    logger, rec = _part_logger(cfg, "local", args.save, args.connect, args.recording_id,
-                               not args.control)
-    node = None
-    try:
-        node = LocalNode(cfg, listen, peer, lockstep=args.lockstep, estimates=args.estimates,
-                         operator=operator, clock_sync=sync, logger=logger,
-                         rx_log=args.rx_log)
-        node.warm_up()
-        node.epoch = _handshake(args.control, args.lockstep, args.control_fd)
-        with _Stop() as stop:
-            node.run(_steps(cfg, args.duration), stop)
-        if args.estimates:
-            node.write_meta(args.estimates + ".json")
-        stats = node.stats()
-    finally:
-        if operator is not None:
-            operator.close()
-        if node is not None:
-            node.close()
-        _finish_logger(logger, rec)
-    _emit(stats, args)
-    return 0
+    return _run_node(args, cfg, "local", lambda logger: LocalNode(
+        cfg, listen, peer, lockstep=args.lockstep, estimates=args.estimates, operator=operator,
+        clock_sync=sync, logger=logger, rx_log=args.rx_log), args.estimates,
+        on_close=operator.close if operator is not None else lambda: None)
 
 
 def cmd_link(args, sc: Scenario) -> int:
