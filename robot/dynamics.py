@@ -108,24 +108,41 @@ class Dynamics(ABC):
 # error_model="numpy": no zero-division check on the determinant (M is positive
 # definite); the check is a branch per call and changes no result.
 @njit(cache=True, error_model="numpy", inline="always")
-def _twolink(q, qd, u, p, o, out):  # pragma: no cover - compiled
-    """qdd = M^-1 (u - C qd - G) for the point-mass arm; p[o:o+5] = (m_a, m_b, l_a, l_b, g)."""
-    ma, mb, la, lb, g = p[o], p[o + 1], p[o + 2], p[o + 3], p[o + 4]
+def twolink_base(q, qd, u, p0, p1, p2, p3, p4, out):  # pragma: no cover - compiled
+    """qdd = M^-1 (u - C qd - G) of the two-link arm from its five base parameters.
+
+    M, C and G are linear in (p0 ... p4) = ((m_a + m_b) l_a^2, m_b l_b^2, m_b l_a l_b,
+    (m_a + m_b) g l_a, m_b g l_b) (kg m^2, kg m^2, kg m^2, N m, N m): the one body of
+    both the nominal arm (:func:`_twolink`) and the identified one
+    (``robot.regressor.base_accel``).
+    """
     cb = np.cos(q[1])
-    h = mb * la * lb * np.sin(q[1])
-    m11 = (ma + mb) * la * la + mb * lb * lb + 2.0 * mb * la * lb * cb
-    m12 = mb * lb * lb + mb * la * lb * cb
-    m22 = mb * lb * lb
+    h = p2 * np.sin(q[1])
+    m11 = p0 + p1 + 2.0 * p2 * cb
+    m12 = p1 + p2 * cb
+    m22 = p1
     s_ab = np.sin(q[0] + q[1])
     # C qd with C11 = -h qd_b, C12 = -h (qd_a + qd_b), C21 = h qd_a, C22 = 0
     b1 = -h * qd[1] * qd[0] - h * (qd[0] + qd[1]) * qd[1]
-    b1 += (ma + mb) * g * la * np.sin(q[0]) + mb * g * lb * s_ab
-    b2 = h * qd[0] * qd[0] + mb * g * lb * s_ab
+    b1 += p3 * np.sin(q[0]) + p4 * s_ab
+    b2 = h * qd[0] * qd[0] + p4 * s_ab
     r1 = u[0] - b1
     r2 = u[1] - b2
     det = m11 * m22 - m12 * m12
     out[0] = (m22 * r1 - m12 * r2) / det
     out[1] = (m11 * r2 - m12 * r1) / det
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _twolink(q, qd, u, p, o, out):  # pragma: no cover - compiled
+    """qdd = M^-1 (u - C qd - G) for the point-mass arm; p[o:o+5] = (m_a, m_b, l_a, l_b, g).
+
+    The base parameters are formed in the order this function always used (2 m_b l_a
+    l_b cb = 2 (m_b l_a l_b) cb exactly), so its numbers are the same bit for bit.
+    """
+    ma, mb, la, lb, g = p[o], p[o + 1], p[o + 2], p[o + 3], p[o + 4]
+    twolink_base(q, qd, u, (ma + mb) * la * la, mb * lb * lb, mb * la * lb,
+                 (ma + mb) * g * la, mb * g * lb, out)
 
 
 @njit(cache=True, error_model="numpy")

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from telerecon.robot.dynamics import AccelFn, Dynamics, TwoLinkModel
+from telerecon.robot.dynamics import AccelFn, Dynamics, TwoLinkModel, twolink_base
 
 #: number of base parameters of the two-link arm
 NPI = 5
@@ -40,20 +40,7 @@ def base_parameters(m_a: float, m_b: float, l_a: float, l_b: float, g: float) ->
 @njit(cache=True, error_model="numpy")
 def base_accel(q, qd, u, p, out):  # pragma: no cover - compiled
     """qdd = M^-1 (u - C qd - G) with M, C, G linear in p = pi (five base parameters)."""
-    cb = np.cos(q[1])
-    h = p[2] * np.sin(q[1])
-    m11 = p[0] + p[1] + 2.0 * p[2] * cb
-    m12 = p[1] + p[2] * cb
-    m22 = p[1]
-    s_ab = np.sin(q[0] + q[1])
-    b1 = -h * qd[1] * qd[0] - h * (qd[0] + qd[1]) * qd[1]
-    b1 += p[3] * np.sin(q[0]) + p[4] * s_ab
-    b2 = h * qd[0] * qd[0] + p[4] * s_ab
-    r1 = u[0] - b1
-    r2 = u[1] - b2
-    det = m11 * m22 - m12 * m12
-    out[0] = (m22 * r1 - m12 * r2) / det
-    out[1] = (m11 * r2 - m12 * r1) / det
+    twolink_base(q, qd, u, p[0], p[1], p[2], p[3], p[4], out)
 
 
 @njit(cache=True, inline="always")
