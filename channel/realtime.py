@@ -245,6 +245,29 @@ class Ticker:
         self.stats.deadline_misses += max(0, min(ticks_run, passed - tick))
 
 
+class Node:
+    """What a live side's node shares: the start before tick 0 and the end.
+
+    A node sets ``sock``, ``logger`` and ``files`` (its :class:`RowFile` s, or
+    None) and defines ``_warm_up`` and ``_flush_log``.
+    """
+
+    def warm_up(self) -> None:
+        """Make tick 0 like any other: compiled paths loaded, the collector quiet, the
+        timers precise (call after building, before the epoch)."""
+        self._warm_up()
+        quiet_gc()  # after everything is built, before tick 0 (a full collection: ~40 ms)
+        precise_timers()
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self._flush_log()
+        for f in self.files:
+            if f is not None:
+                f.close()
+        self.sock.close()
+
+
 class RowFile:
     """Append fixed-width float64 rows to a file, a block at a time (bounded memory).
 

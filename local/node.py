@@ -44,7 +44,7 @@ def estimate_width(n: int, methods: list[str]) -> int:
     return 4 + n + 2 * n * len(methods)
 
 
-class LocalNode:
+class LocalNode(rt.Node):
     """The local process (see the module docstring).
 
     Parameters
@@ -107,13 +107,6 @@ class LocalNode:
         self._log_rows = 0
         self._was_down = False
         self.probes = 0  # replies to clock probes, stamped before tick 0
-
-    def warm_up(self) -> None:
-        """Make tick 0 like any other: compiled paths loaded, the collector quiet, the
-        timers precise (call after building, before the epoch)."""
-        self._warm_up()
-        rt.quiet_gc()  # after everything is built, before tick 0 (a full collection: ~40 ms)
-        rt.precise_timers()
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0 (see
@@ -300,13 +293,9 @@ class LocalNode:
             self.ticks.ticks += 1
             i += 1
 
-    def close(self) -> None:
-        if self.logger is not None:
-            self._flush_log()
-        for f in (self.estimates, self.rx_log):
-            if f is not None:
-                f.close()
-        self.sock.close()
+    @property
+    def files(self) -> tuple:
+        return (self.estimates, self.rx_log)
 
     def stats(self) -> dict:
         rx = self.online.stats.to_dict(self.dt)

@@ -44,7 +44,7 @@ def truth_width(n: int) -> int:
     return 2 + 6 * n
 
 
-class RemoteNode:
+class RemoteNode(rt.Node):
     """The remote process.
 
     Parameters
@@ -99,13 +99,6 @@ class RemoteNode:
         self.probes = 0  # clock probes answered before tick 0
         self._log_parts: list[RemoteChunk] = []
         self._log_rows = 0
-
-    def warm_up(self) -> None:
-        """Make tick 0 like any other: compiled paths loaded, the collector quiet, the
-        timers precise (call after building, before the epoch)."""
-        self._warm_up()
-        rt.quiet_gc()  # after everything is built, before tick 0 (a full collection: ~40 ms)
-        rt.precise_timers()
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0.
@@ -257,13 +250,9 @@ class RemoteNode:
                     k += 1
                     idle = time.monotonic()
 
-    def close(self) -> None:
-        if self.logger is not None:
-            self._flush_log()
-        for f in (self.truth, self.cmd_log):
-            if f is not None:
-                f.close()
-        self.sock.close()
+    @property
+    def files(self) -> tuple:
+        return (self.truth, self.cmd_log)
 
     def stats(self) -> dict:
         return {"process": "remote", **self.ticks.to_dict(), "state_packets_sent": self.sent,
