@@ -8,9 +8,13 @@ L1  ``telerecon live ideal`` at 1 kHz with proposed, no_torque, hgp and twin,
     sockets and the relay add on loopback beyond the emulated delay, p99,
     each way (goal <= 0.5 ms).
 L2  the same for ``arm7_hard`` (its methods cut to those four, T = 60 s).
+L1f, L2f  the same with ``--rt-priority 10``: the link relays under SCHED_FIFO
+    (where this machine permits it).
 B2  the transport baseline: a bare sender loop, a bare Python relay and a bare
     receiver loop (kernel arrival stamps), concurrently: what loopback and a
-    Python relay add here with nothing emulated.
+    Python relay add here with nothing emulated; B2f the same with the bare
+    relay under SCHED_FIFO.  Their two loops' deadline misses are printed too:
+    what a relay's wake-ups alone cost two tick loops on this machine.
 B   the baseline: three bare Python 1 kHz tick loops
     (``telerecon.channel.realtime.Ticker`` with no work, the loop the nodes
     run), concurrently, for the same T. That is what the scheduler of this
@@ -52,6 +56,9 @@ role, ports = (sys.argv[4], [int(x) for x in sys.argv[5:8]]) if len(sys.argv) > 
 H = "127.0.0.1"
 rt.precise_timers()
 rt.quiet_gc()
+if role == "relay-fifo":
+    rt.realtime_priority(10)
+    role = "relay"
 if role == "relay":
     s = rt.udp_socket(H, ports[2], "relay")
     end = epoch + T + 0.5
@@ -95,10 +102,12 @@ def telerecon(*args: str, timeout: float) -> dict:
     return json.loads(r.stdout)
 
 
-def baseline(T: float, procs: int = 3, transport: bool = False) -> list[dict]:
+def baseline(T: float, procs: int = 3, transport: bool = False,
+             fifo: bool = False) -> list[dict]:
     """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch.
 
-    With ``transport``: a sender loop, a receiver loop and a bare relay (see BARE_LOOP).
+    With ``transport``: a sender loop, a receiver loop and a bare relay (see
+    BARE_LOOP), the relay under SCHED_FIFO with ``fifo``.
     """
     from telerecon.channel.realtime import free_udp_ports
 
@@ -106,7 +115,8 @@ def baseline(T: float, procs: int = 3, transport: bool = False) -> list[dict]:
     roles = [[]] * procs
     if transport:
         ports = [str(p) for p in free_udp_ports("127.0.0.1", 3)]
-        roles = [["send", *ports], ["recv", *ports], ["relay", *ports]]
+        roles = [["send", *ports], ["recv", *ports],
+                 ["relay-fifo" if fifo else "relay", *ports]]
     ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, "0.001", repr(T), repr(epoch),
                             *role], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
           for role in roles]
@@ -119,6 +129,12 @@ def baseline(T: float, procs: int = 3, transport: bool = False) -> list[dict]:
         if "ticks" in s:
             s["deadline_miss_fraction"] = s["deadline_misses"] / s["ticks"]
     return out
+
+
+def fifo_permitted() -> bool:
+    r = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, "
+                        "os.SCHED_FIFO, os.sched_param(10))"], capture_output=True)
+    return r.returncode == 0
 
 
 def live_timing(scenario: str, T: float, extra: list[str]) -> dict:
@@ -139,6 +155,10 @@ def ise_check(T: float) -> dict:
 
 def pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.3f} %"
+
+
+def share(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
 
 
 def ms(x: float | None) -> str:
@@ -172,12 +192,16 @@ def timing_rows(name: str, out: dict, base: dict) -> list[list[str]]:
                      ms(s["lateness_p99_ms"]), ms(base["p99"]),
                      ratio(s["lateness_p99_ms"], base["p99"]),
                      met(s["lateness_p99_ms"], GOAL_LATE_MS)])
+        rows.append([name, f"{side} CPU, share of one core", "-", share(s["cpu_fraction"]),
+                     share(base["cpu"]), ratio(s["cpu_fraction"], base["cpu"]), "-"])
+    rows.append([name, "link CPU, share of one core", "-", share(rt["link"]["cpu_fraction"]),
+                 "-", "-", "-"])
     rows.append([name, "link release lateness p99", "-",
                  ms(rt["link"]["release_late_p99_ms"]), ms(base["p99"]),
                  ratio(rt["link"]["release_late_p99_ms"], base["p99"]), "-"])
     for way in ("down", "up"):
         x = rt[f"transport_added_{way}"]["p99_ms"]
-        tb = base.get("transport_p99")
+        tb = base.get("transport_p99_fifo" if rt["link"].get("rt_priority") else "transport_p99")
         rows.append([name, f"transport added {way} p99", f"<= {ms(GOAL_TRANSPORT_MS)}", ms(x),
                      ms(tb), ratio(x, tb), met(x, GOAL_TRANSPORT_MS)])
     return rows
@@ -211,10 +235,11 @@ def ise_rows(res: dict) -> list[list[str]]:
 def summarize_baseline(b: list[dict]) -> dict:
     ok = [s for s in b if "ticks" in s]
     if not ok:
-        return {"miss": None, "p99": None}
+        return {"miss": None, "p99": None, "cpu": None}
     # the worst of the three, as each of our processes is judged alone
     return {"miss": max(s["deadline_miss_fraction"] for s in ok),
-            "p99": max(s["lateness_p99_ms"] for s in ok)}
+            "p99": max(s["lateness_p99_ms"] for s in ok),
+            "cpu": max(s["cpu_fraction"] for s in ok)}
 
 
 def main() -> int:
@@ -230,10 +255,16 @@ def main() -> int:
     print(f"  baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
     tbase = baseline(T_rt, transport=True)
     print(f"  transport baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    ideal = live_timing("ideal", T_rt, [])
-    print(f"  ideal done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    arm7 = live_timing("arm7_hard", T_rt, [])
-    print(f"  arm7_hard done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    fifo = fifo_permitted()
+    no_fifo = {"error": "SCHED_FIFO is not permitted here"}
+    tbase_f = baseline(T_rt, transport=True, fifo=True) if fifo else []
+    runs = {}
+    for sc in ("ideal", "arm7_hard"):
+        runs[sc] = live_timing(sc, T_rt, [])
+        print(f"  {sc} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+        runs[sc + " fifo"] = live_timing(sc, T_rt, ["--rt-priority", "10"]) if fifo else no_fifo
+        print(f"  {sc} with the link under SCHED_FIFO done ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
     ise = ise_check(T_ise)
     print(f"  ISE runs done ({time.perf_counter() - t0:.0f} s); load average "
           f"{os.getloadavg()[0]:.2f}", flush=True)
@@ -248,15 +279,19 @@ def main() -> int:
                   f"max {ms(s['lateness_max_ms'])}")
         else:
             print(f"  loop {i}: failed: {s['error']}")
-    tb = next((x["transport"] for x in tbase if "transport" in x), None)
-    if tb:
-        print("transport baseline: a stamped datagram a tick, sender loop -> bare Python relay "
-              f"-> receiver loop, concurrently: p50 {ms(tb['p50_ms'])}, p99 {ms(tb['p99_ms'])}, "
-              f"max {ms(tb['max_ms'])}")
-    b["transport_p99"] = tb["p99_ms"] if tb else None
+    for key, tbs, how in (("transport_p99", tbase, "bare Python relay"),
+                          ("transport_p99_fifo", tbase_f, "bare Python relay under SCHED_FIFO")):
+        tb = next((x["transport"] for x in tbs if "transport" in x), None)
+        b[key] = tb["p99_ms"] if tb else None
+        if tb:
+            miss = ", ".join(pct(x.get("deadline_miss_fraction")) for x in tbs)
+            print(f"transport baseline: a stamped datagram a tick, sender loop -> {how} "
+                  f"-> receiver loop, concurrently: p50 {ms(tb['p50_ms'])}, "
+                  f"p99 {ms(tb['p99_ms'])}, max {ms(tb['max_ms'])}; the two loops' "
+                  f"deadline misses {miss}")
     rows = [["run", "figure", "goal", "measured", "baseline", "ratio", "met?"]]
-    rows += timing_rows("ideal", ideal, b)
-    rows += timing_rows("arm7_hard", arm7, b)
+    for name, out in runs.items():
+        rows += timing_rows(name, out, b)
     rows += ise_rows(ise)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print()
@@ -267,8 +302,8 @@ def main() -> int:
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base,
-                       "transport_baseline": tbase, "ideal": ideal,
-                       "arm7_hard": arm7, "ise": ise}, f, indent=1, default=str)
+                       "transport_baseline": tbase, "transport_baseline_fifo": tbase_f,
+                       **runs, "ise": ise}, f, indent=1, default=str)
     return 0
 
 

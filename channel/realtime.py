@@ -179,12 +179,28 @@ class TickStats:
     ticks: int = 0
     deadline_misses: int = 0  #: ticks whose work ended after the next tick was due
     lateness: Histogram = field(default_factory=Histogram)
+    cpu: CpuShare = field(default_factory=lambda: CpuShare())
 
     def to_dict(self) -> dict:
         late = self.lateness.summary_ms()
         return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
                 "lateness_p50_ms": late["p50_ms"], "lateness_p99_ms": late["p99_ms"],
-                "lateness_max_ms": late["max_ms"]}
+                "lateness_max_ms": late["max_ms"], "cpu_fraction": self.cpu.fraction()}
+
+
+class CpuShare:
+    """The share of one core this process has used since it was made (all its threads).
+
+    On two cores shared by three live processes this is what decides the
+    deadline misses: a process's every wake-up and send costs CPU here too.
+    """
+
+    def __init__(self) -> None:
+        self.cpu0, self.wall0 = time.process_time(), clock()
+
+    def fraction(self) -> float | None:
+        wall = clock() - self.wall0
+        return round((time.process_time() - self.cpu0) / wall, 4) if wall > 0 else None
 
 
 class Ticker:
@@ -334,6 +350,30 @@ def precise_timers() -> None:
             import ctypes
 
             ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
+
+
+def realtime_priority(priority: int | None) -> int | None:
+    """Run this process under ``SCHED_FIFO`` at ``priority`` (1-99); None leaves it as is.
+
+    The link emulator's job is to release each packet when it is due; under
+    the default scheduler it waits behind the nodes' ticks on two shared
+    cores, under ``SCHED_FIFO`` it preempts them (as the kernel's netem does
+    from its soft interrupt).  Returns the priority in force.  Needs root,
+    ``CAP_SYS_NICE`` or an ``rtprio`` limit: otherwise a :class:`LiveError`.
+    """
+    if priority is None:
+        return None
+    if not hasattr(os, "SCHED_FIFO"):
+        raise LiveError("--rt-priority: this system has no SCHED_FIFO")
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        raise LiveError(f"--rt-priority must be {lo} to {hi}, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise LiveError("--rt-priority: SCHED_FIFO is not permitted here (it needs root, "
+                        "CAP_SYS_NICE or an rtprio limit)") from None
+    return os.sched_getparam(0).sched_priority
 
 
 def session_id() -> int:

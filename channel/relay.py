@@ -76,6 +76,11 @@ class Direction:
                 "release_late_p50_ms": late["p50_ms"], "release_late_p99_ms": late["p99_ms"]}
 
 
+def min_delay(m: LinkModel) -> float:
+    """The shortest delay ``m`` gives any packet (s): jitter only adds."""
+    return max(0.0, m.delay - abs(m.amplitude))
+
+
 def link_models(cfg: Config) -> tuple[LinkModel, LinkModel]:
     """(up, down): the forward link's model and the state link's."""
     dt = cfg.sim.dt
@@ -93,10 +98,12 @@ class Relay:
         Each direction's (listen, target).
     lockstep : bool
         Be the lockstep clock instead of a real-time relay.
+    rt_priority : int, optional
+        Relay under ``SCHED_FIFO`` at this priority (:func:`realtime.realtime_priority`).
     """
 
     def __init__(self, cfg: Config, up: tuple, down: tuple, *, lockstep: bool = False,
-                 packet_log: str | None = None) -> None:
+                 packet_log: str | None = None, rt_priority: int | None = None) -> None:
         self.cfg = cfg
         self.dt = cfg.sim.dt
         self.n = len(cfg.sim.q0)
@@ -107,6 +114,7 @@ class Relay:
         rng_down = np.random.default_rng([seed, 0x11CC])
         rng_up = np.random.default_rng([seed, 0xF0F0])
         self.session = rt.session_id()
+        self.rt_priority = rt.realtime_priority(rt_priority)  # before any socket is open
         s_up = rt.udp_socket(*up[0], "--up")
         try:
             s_down = rt.udp_socket(*down[0], "--down")
@@ -157,15 +165,27 @@ class Relay:
         if self.lockstep:
             self._run_lockstep(steps or 0, stop)
             return
-        socks = {self.up.sock: self.up, self.down.sock: self.down}
+        self.cpu = rt.CpuShare()
+        dirs = (self.up, self.down)
+        # A datagram sent to a socket somebody waits on wakes that process from the
+        # sender's own send, which costs the sender tens of µs on a VM (an IPI) and the
+        # relay a wake-up.  A direction none of whose packets can be due sooner than
+        # 2 POLL_S after it came in is not waited on: its socket is read, with the
+        # kernel's arrival stamps, each time the relay wakes, at least every POLL_S,
+        # so each packet is still queued well before it is due.
+        waited = [d.sock for d in dirs if min_delay(d.fates.m) < 2 * POLL_S]
+        self.waits_on = [d.name for d in dirs if d.sock in waited]
+        cap = 0.05 if len(waited) == len(dirs) else POLL_S
         end = None if steps is None else rt.clock() + steps * self.dt  # --duration
         while not stop() and (end is None or rt.clock() < end):
-            nxt = min((d.heap[0][0] for d in (self.up, self.down) if d.heap), default=None)
-            timeout = 0.05 if nxt is None else min(0.05, max(0.0, nxt - rt.clock()))
-            r, _, _ = select.select(list(socks), [], [], timeout)
-            for s in r:
-                d = socks[s]
-                for data, t_in in rt.drain(s):
+            nxt = min((d.heap[0][0] for d in dirs if d.heap), default=None)
+            timeout = cap if nxt is None else min(cap, max(0.0, nxt - rt.clock()))
+            if waited:
+                select.select(waited, [], [], timeout)
+            elif timeout > 0:
+                time.sleep(timeout)
+            for d in dirs:
+                for data, t_in in rt.drain(d.sock):
                     self._admit(d, data, t_in)
             self._release(self.up)
             self._release(self.down)
@@ -230,7 +250,11 @@ class Relay:
             d.sock.close()
 
     def stats(self) -> dict:
-        return {"process": "link", "up": self.up.stats(), "down": self.down.stats()}
+        cpu = getattr(self, "cpu", None)
+        return {"process": "link", "rt_priority": self.rt_priority,
+                "cpu_fraction": cpu.fraction() if cpu else None,
+                "waits_on": getattr(self, "waits_on", None), "up": self.up.stats(),
+                "down": self.down.stats()}
 
 
 def p_bytes(p: wire.Packet) -> bytes:
@@ -238,6 +262,9 @@ def p_bytes(p: wire.Packet) -> bytes:
     head = wire.HEADER.pack(wire.MAGIC, wire.VERSION, p.kind, p.n, p.session, p.seq, p.t_send)
     return head + np.asarray(p.values, dtype="<f8").tobytes()
 
+
+#: a direction the relay does not wait on is read at least this often (s)
+POLL_S = 0.001
 
 #: a lockstep relay gives up when a peer is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0

@@ -179,6 +179,7 @@ def _live_parsers(sub) -> None:
     lk.add_argument("--down", required=True, metavar="LISTEN,TARGET",
                     help="remote -> local: listen here, forward there")
     lk.add_argument("--packet-log", metavar="PREFIX", help=argparse.SUPPRESS)
+    lk.add_argument("--rt-priority", type=int, default=None, metavar="N", help=RT_PRIORITY_HELP)
 
     lv = sub.add_parser("live", help="remote, link and local as three processes on loopback, "
                         "in real time (or --lockstep)")
@@ -193,7 +194,13 @@ def _live_parsers(sub) -> None:
                     help="give the remote's clock this offset (to test --clock sync)")
     lv.add_argument("--operator", choices=["keyboard"], default=None,
                     help="keys in this terminal nudge the target of a joint (the local side)")
+    lv.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="the link's " + RT_PRIORITY_HELP)
     add_viewer_args(lv)
+
+
+RT_PRIORITY_HELP = ("relay under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE): "
+                    "packets leave on time, the nodes' ticks wait for it")
 
 
 def _fmt(v: float | None, spec: str = ".4f") -> str:
@@ -498,7 +505,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
         out = _interruptible(lambda check: live.run_live(
             args.scenario, args.overrides, sc, lockstep=args.lockstep, save=save,
             connect=connect, recording_id=rid, clock_offset=args.clock_offset,
-            clock=args.clock, stop=lambda: check() or False, operator=args.operator))
+            clock=args.clock, stop=lambda: check() or False, operator=args.operator,
+            rt_priority=args.rt_priority))
         if save or sink is not None:
             live.log_errors(out, sc, save=save, sink=sink, recording_id=rid)
         ok = True
@@ -542,6 +550,9 @@ def _check_live_numbers(args: argparse.Namespace) -> None:
     if not math.isfinite(off) or abs(off) > 1e6:
         raise ConfigError(f"--clock-offset must be a finite number of seconds (|x| <= 1e6), "
                           f"got {off!r}")
+    prio = getattr(args, "rt_priority", None)
+    if prio is not None and not 1 <= prio <= 99:
+        raise ConfigError(f"--rt-priority must be 1 to 99, got {prio}")
 
 
 def format_realtime(m: dict) -> str:
@@ -558,6 +569,9 @@ def format_realtime(m: dict) -> str:
         if x:
             lines.append(f"    transport added beyond the emulated delay ({d}): p50 "
                          f"{x['p50_ms']} ms, p99 {x['p99_ms']} ms")
+    prio = r["link"].get("rt_priority")
+    lines.append(f"    link release lateness p99 {r['link']['release_late_p99_ms']} ms, "
+                 + (f"SCHED_FIFO priority {prio}" if prio else "default scheduler"))
     return "\n".join(lines)
 
 

@@ -211,7 +211,8 @@ def cmd_link(args, sc: Scenario) -> int:
         return rt.parse_address(a, flag), rt.parse_address(b, flag)
 
     relay = Relay(cfg, pair(args.up, "--up"), pair(args.down, "--down"),
-                  lockstep=args.lockstep, packet_log=args.packet_log)
+                  lockstep=args.lockstep, packet_log=args.packet_log,
+                  rt_priority=args.rt_priority)
     try:
         _handshake(args.control, args.lockstep)
         with _Stop() as stop:
@@ -344,7 +345,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
              save: str | None = None, connect: str | None = None, recording_id: str | None =
              None, clock_offset: float = 0.0, clock: str = "shared",
              keep_dir: str | None = None, stop=lambda: False,
-             operator: str | None = None) -> dict[str, Any]:
+             operator: str | None = None, rt_priority: int | None = None) -> dict[str, Any]:
     """Run the three processes, score the run; return the ``--json`` object."""
     cfg = sc.config
     base = [sys.executable, "-m", "telerecon"]
@@ -369,7 +370,9 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
         link = _Child("link", [*base, "link", sc_source, *sets, "--up",
                                f"{addr(up_l)},{addr(remote_l)}", "--down",
                                f"{addr(down_l)},{addr(local_l)}", "--control", *lk,
-                               "--packet-log", str(tmp / "relay")])
+                               "--packet-log", str(tmp / "relay"),
+                               *([] if rt_priority is None else ["--rt-priority",
+                                                                 str(rt_priority)])])
         children.append(link)
         remote = _Child("remote", [*base, "remote", sc_source, *sets, "--listen",
                                    addr(remote_l), "--peer", addr(down_l), "--control", *lk,
@@ -555,12 +558,15 @@ def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
 def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep: bool) -> dict:
     def proc(s: dict) -> dict:
         return {k: s.get(k) for k in ("ticks", "deadline_misses", "lateness_p50_ms",
-                                      "lateness_p99_ms", "lateness_max_ms", "malformed_dropped")}
+                                      "lateness_p99_ms", "lateness_max_ms", "cpu_fraction",
+                                      "malformed_dropped")}
 
     out = {"mode": "lockstep" if lockstep else "realtime", "remote": proc(remote),
            "local": {**proc(local), **{k: local[k] for k in ("clock", "operator")
                                         if k in local}},
-           "link": {"malformed_dropped": link["up"]["malformed_dropped"]
+           "link": {"rt_priority": link.get("rt_priority"),
+                    "cpu_fraction": link.get("cpu_fraction"),
+                    "malformed_dropped": link["up"]["malformed_dropped"]
                     + link["down"]["malformed_dropped"],
                     "release_late_p50_ms": link["down"]["release_late_p50_ms"],
                     "release_late_p99_ms": link["down"]["release_late_p99_ms"]}}
@@ -613,6 +619,11 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
         return
     rec.disconnect()
     target = AtomicFile(Path(save))
+    try:  # as `run --save` does: a new folder is made (the default one, recordings/, too)
+        target.path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--save: cannot make the folder {str(target.path.parent)!r} "
+                          f"({e.strerror})") from None
     parts = [str(tmp / "errors.rrd"), *out["_parts"]]
     r = subprocess.run([rerun_binary(), "rrd", "merge", *parts, "-o", str(target.tmp)],
                        capture_output=True, text=True)

@@ -12,6 +12,7 @@ import contextlib
 import json
 import math
 import os
+import resource
 import select
 import shutil
 import signal
@@ -707,3 +708,118 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     assert abs(q_ref[-1, 0] - (0.5 * np.sin(0.2 * t[-1]) + 0.15)) < 2e-3
     # the twin models what was sent (the record), so it still tracks the nudged arm
     assert m["twin"]["ise_q"] is not None and m["twin"]["ise_q"] < m["hold"]["ise_q"]
+
+
+# ---------------------------------------------------------------------- the link under SCHED_FIFO
+
+
+def _fifo_permitted() -> bool:
+    r = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, "
+                        "os.SCHED_FIFO, os.sched_param(10))"], capture_output=True)
+    return r.returncode == 0
+
+
+@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO is not permitted here")
+def test_the_link_relays_under_sched_fifo_when_asked():
+    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--rt-priority", "10",
+                          "--headless", "--json"), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    link = json.loads(r.stdout)["metrics"]["realtime"]["link"]
+    assert link["rt_priority"] == 10  # read back from the kernel by the link process
+    assert link["release_late_p99_ms"] is not None
+    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--headless", "--json"),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0
+                    or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] != 0,
+                    reason="needs root, setpriv and no rtprio limit, to take CAP_SYS_NICE away")
+def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
+    # without CAP_SYS_NICE (and with no rtprio limit) the kernel refuses SCHED_FIFO
+    r = subprocess.run(["setpriv", "--bounding-set=-sys_nice", "--inh-caps=-sys_nice",
+                        *tl("live", "ideal", "--set", "sim.T=3", "--rt-priority", "10",
+                            "--headless", "--json")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and "SCHED_FIFO is not permitted" in lines[0], r.stderr
+    assert r.stdout == ""
+    assert not [p for p in psutil.process_iter(["cmdline"])
+                if "--rt-priority" in (p.info["cmdline"] or []) and p.pid != os.getpid()]
+
+
+@pytest.mark.parametrize("cmd", ["live", "link"])
+@pytest.mark.parametrize("prio", ["0", "100"])
+def test_an_rt_priority_out_of_range_is_one_line_and_exit_2(cmd, prio):
+    a, b = rt.free_udp_ports(HOST, 2)
+    extra = ["--up", f"{addr(a)},{addr(b)}", "--down", f"{addr(b)},{addr(a)}"] \
+        if cmd == "link" else ["--headless"]
+    r = subprocess.run(tl(cmd, "ideal", *extra, "--rt-priority", prio, "--json"),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.splitlines() == [f"telerecon: error: --rt-priority must be 1 to 99, "
+                                     f"got {prio}"]
+    assert r.stdout == ""
+
+
+def test_live_with_no_viewer_and_no_display_saves_into_a_new_recordings_folder(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3"), capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path, env=env)
+    assert r.returncode == 0, r.stderr
+    files = list((tmp_path / "recordings").iterdir())
+    assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
+    assert f"recording saved to recordings/{files[0].name}" in r.stderr
+
+
+@pytest.mark.parametrize(("delay", "waits_on"), [(0.005, ["up"]), (0.001, ["up", "down"])])
+def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(delay, waits_on,
+                                                                          tmp_path):
+    """With every delay >= 2 ms the relay does not wait on the state socket (a send
+    wakes nobody) and reads it when it wakes: still no packet leaves before its delay
+    has passed since it came in, and none is lost."""
+    up, down, target = rt.free_udp_ports(HOST, 3)
+    rx = rt.udp_socket(HOST, target, "test")
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    link = None
+    z = np.zeros(2)
+    N = 1500
+    got = {}
+    try:
+        link = start(tl("link", "ideal", "--up", f"{addr(up)},{addr(target)}", "--down",
+                        f"{addr(down)},{addr(target)}", "--set", f"channel.delay={delay}",
+                        "--set", "channel.jitter=0.002", "--packet-log",
+                        str(tmp_path / "relay"), "--json"))
+        _bound(down)
+        sent = {}
+        for k in range(N):
+            t = rt.clock()
+            tx.sendto(wire.state(7, k, t, t, 0.0, 0.0, -1, z, z, z, z), (HOST, down))
+            sent[k] = t
+            if k % 4 == 3:
+                time.sleep(0.002)  # ~2 kHz on average, bursts of four
+            for data, t_rx in rt.drain(rx):
+                p = wire.decode(data, 2, (wire.STATE,))
+                got[p.seq] = t_rx
+        t_end = time.monotonic() + 5
+        while len(got) < N and time.monotonic() < t_end:
+            select.select([rx], [], [], 0.1)
+            for data, t_rx in rt.drain(rx):
+                got[wire.decode(data, 2, (wire.STATE,)).seq] = t_rx
+        link.send_signal(signal.SIGTERM)
+        code, out, err = finish(link)
+    finally:
+        kill(link)
+        rx.close()
+        tx.close()
+    assert code == 0, err
+    stats = last_json(out)
+    assert stats["waits_on"] == waits_on
+    assert stats["down"]["lost"] == 0 and sorted(got) == list(range(N))
+    log = rt.read_rows(str(tmp_path / "relay.down"), 4)  # seq, t_send, delay, t_out
+    assert len(log) == N
+    delay_of = dict(zip(log[:, 0].astype(int).tolist(), log[:, 2].tolist(), strict=True))
+    assert min(delay_of.values()) >= delay  # the emulated delay: d0 plus jitter
+    early = [k for k in range(N) if got[k] - sent[k] < delay_of[k]]
+    assert early == []
