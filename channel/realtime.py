@@ -113,10 +113,29 @@ def drain(sock: socket.socket, limit: int = 10_000) -> list[tuple[bytes, float]]
                     len(payload) >= _TIMESPEC.size:
                 sec, ns = _TIMESPEC.unpack_from(payload)
                 if shift is None:
-                    shift = time.monotonic_ns() - time.time_ns()
+                    shift = realtime_to_monotonic_ns()
                 t = (sec * 1_000_000_000 + ns + shift) * 1e-9
         out.append((data, clock() if t is None else t))
     return out
+
+
+def realtime_to_monotonic_ns() -> int:
+    """``CLOCK_MONOTONIC - CLOCK_REALTIME`` (ns), read so that a preemption cannot skew it.
+
+    The two clocks cannot be read at one instant: read monotonic, realtime,
+    monotonic, and take the realtime reading against the middle of the
+    tightest of a few such brackets.  A process preempted between two plain
+    reads would otherwise shift every stamp of that drain by the preemption
+    (a relay would release packets early by as much).
+    """
+    best = None
+    for _ in range(5):
+        a, w, b = time.monotonic_ns(), time.time_ns(), time.monotonic_ns()
+        if best is None or b - a < best[0]:
+            best = (b - a, (a + b) // 2 - w)
+        if b - a < 5_000:
+            break
+    return best[1]
 
 
 def send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:

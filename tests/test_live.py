@@ -816,10 +816,13 @@ def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(dela
     assert code == 0, err
     stats = last_json(out)
     assert stats["waits_on"] == waits_on
-    assert stats["down"]["lost"] == 0 and sorted(got) == list(range(N))
+    assert stats["down"]["lost"] == 0
+    missing = sorted(set(range(N)) - set(got))
+    assert missing == [], f"{len(missing)} never came: {stats['down']}"
     log = rt.read_rows(str(tmp_path / "relay.down"), 4)  # seq, t_send, delay, t_out
     assert len(log) == N
     delay_of = dict(zip(log[:, 0].astype(int).tolist(), log[:, 2].tolist(), strict=True))
     assert min(delay_of.values()) >= delay  # the emulated delay: d0 plus jitter
-    early = [k for k in range(N) if got[k] - sent[k] < delay_of[k]]
-    assert early == []
+    early = [(k, got[k] - sent[k] - delay_of[k]) for k in range(N)
+             if got[k] - sent[k] < delay_of[k]]
+    assert early == [], f"{len(early)} early, the first by {early[0][1] * 1e6:.1f} µs"
