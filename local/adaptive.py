@@ -64,14 +64,15 @@ MOVE = 1e-3
 
 @njit(cache=True)
 def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, theta, P, P0tr,
-             filt, count, excited, used, out):  # pragma: no cover - compiled
+             filt, count, excited, used, out, changed, at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
-    from step i + 1 (module docstring).  ``err`` is the PD law's angle error q_r - q and
-    ``tau`` its damping torque kd (qd_r - qd) on each received sample.  State arrays
-    change in place: ``filt`` holds F[P] (2 x 5), F[W] (2 x 5), F[tau] (2) and F[err]
-    (2), flattened; ``count`` (1,) the valid samples
-    so far; ``excited`` (NPI,) bool, which parameters the data have excited; ``used``
-    (NPI,) the pi in use."""
+    from step i + 1 (module docstring), ``changed[i]`` whether it differs from
+    ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
+    ``err`` is the PD law's angle error q_r - q and ``tau`` its damping torque
+    kd (qd_r - qd) on each received sample.  State arrays change in place:
+    ``filt`` holds F[P] (2 x 5), F[W] (2 x 5), F[tau] (2) and F[err] (2),
+    flattened; ``count`` (1,) the valid samples so far; ``excited`` (NPI,) bool,
+    which parameters the data have excited; ``used`` (NPI,) the pi in use."""
     a = 1.0 - np.exp(-lam * dt)
     Pm = np.empty((2, NPI))
     W = np.empty((2, NPI))
@@ -154,8 +155,16 @@ def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, t
                         used[k] = nominal[k]
                     elif moved:
                         used[k] = phi[k]
+        same = True
+        nom = True
         for k in range(NP):
             out[i, k] = used[k]
+            if i > 0 and used[k] != out[i - 1, k]:
+                same = False
+            if used[k] != nominal[k]:
+                nom = False
+        changed[i] = not same
+        at_nominal[i] = nom
 
 
 class AdaptiveTwin:
@@ -228,33 +237,46 @@ class AdaptiveTwin:
         q = np.ascontiguousarray(received["q"], dtype=float)
         qd = np.ascontiguousarray(received["qd"], dtype=float)
         age = received.get("age")
-        age = np.full(N, self.twin.delay_steps) if age is None else np.asarray(age)
+        age = (np.full(N, self.twin.delay_steps, dtype=np.int64) if age is None
+               else np.ascontiguousarray(age, dtype=np.int64))
+        # the references the twin needs, for the whole chunk at once (each of its segments
+        # below takes its slice: one evaluation, not two per segment)
+        refs = self.twin.references(N, age)
         # the PD law the remote applied to the sample it sent, with the reference the local
         # side sent (as the remote received it): the true torque but for the disturbance
-        t = (self.twin.status[0] + np.arange(N)) * self.dt
-        qr_d, qdr_d = self.twin.reference(np.maximum(t - age * self.dt, 0.0))
+        if self.twin.reference_lag == 0.0:
+            qr_d, qdr_d = refs[2], refs[3]
+        else:
+            t = (self.twin.status[0] + np.arange(N)) * self.dt
+            qr_d, qdr_d = self.twin.reference(np.maximum(t - age * self.dt, 0.0))
         err = np.ascontiguousarray(qr_d - q)
         damp = np.ascontiguousarray(self.kd * (qdr_d - qd))
         pis = np.empty((N, NP))
+        changed = np.empty(N, np.bool_)
+        at_nominal = np.empty(N, np.bool_)
         identify(valid, q, qd, err, damp, int(self.twin.status[0]), self.dt, self.lam, self.mu,
                  self.every, self.warm, self.nominal, self.theta, self.P, self.P0tr, self.filt,
-                 self.count, self.excited, self.used, pis)
+                 self.count, self.excited, self.used, pis, changed, at_nominal)
         gains = self.twin.gains
         # step i runs on what step i - 1's data gave: the first row is what is in use now
-        prev = np.vstack([np.r_[self.model.pi, gains[PD_KP]][None], pis[:-1]])
-        cuts = np.flatnonzero(np.any(prev[1:] != prev[:-1], axis=1)) + 1
+        now = np.r_[self.model.pi, gains[PD_KP]]
+        prev = np.vstack([now[None], pis[:-1]])
+        changed[0] = bool(np.any(pis[0] != now))
+        cuts = np.flatnonzero(changed[:-1]) + 1
         x1 = np.empty((N, 2))
         x2 = np.empty((N, 2))
         # tauhat is the SMDO's, made with the nominal model: tauhat - PD is the nominal
         # model's error, not the identified one's.  Once identified, the twin takes the
         # disturbance as unknown (w_d = 0: the torque it is fed is the PD law's own)
-        ident = np.any(prev != self.nominal, axis=1)
+        ident = np.r_[bool(np.any(now != self.nominal)), ~at_nominal[:-1]]
         fed = prev[:, NPI:] * err + damp
         rx = {**received, "tau_hat": np.where(ident[:, None], fed, received["tau_hat"])}
         for a, b in zip(np.r_[0, cuts], np.r_[cuts, N], strict=True):
             self.model.pi[:] = prev[a, :NPI]
             gains[PD_KP] = prev[a, NPI:]
-            out = self.twin.step({k: v[a:b] for k, v in rx.items()})
+            seg = {k: v[a:b] for k, v in rx.items()}
+            seg["reference"] = tuple(r[a:b] for r in refs)
+            out = self.twin.step(seg)
             x1[a:b] = out.x1
             x2[a:b] = out.x2
         self.model.pi[:] = pis[-1, :NPI]

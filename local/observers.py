@@ -457,8 +457,18 @@ class Observer:
         """Step at which the state blew up and was frozen, or None."""
         return None if self.status[1] < 0 else int(self.status[1])
 
+    def references(self, N: int, age: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(q_r, qd_r) now and (q_r, qd_r) when each of the next ``N`` steps' sample was
+        taken (``age`` steps before): what the local side commanded, its own record."""
+        t = (self.status[0] + np.arange(N)) * self.dt
+        # a cascade stage's present lags the real one: it sees the reference late
+        qr, qdr = self.reference(np.maximum(t - self.reference_lag, 0.0))
+        qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt - self.reference_lag, 0.0))
+        return qr, qdr, qr_d, qdr_d
+
     def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
-        """Consume received samples: ``valid``, ``q``, ``qd``, ``eta_hat``, ``tau_hat``."""
+        """Consume received samples: ``valid``, ``q``, ``qd``, ``eta_hat``, ``tau_hat``
+        (and optionally ``reference``: :meth:`references` of these steps)."""
         valid = received["valid"]
         N, n = len(valid), self.model.n
         out1 = np.empty((N, n))
@@ -471,12 +481,10 @@ class Observer:
         age = received.get("age")
         age = (np.full(N, self.delay_steps, dtype=np.int64) if age is None
                else np.ascontiguousarray(age, dtype=np.int64))
-        if self.reference is not None:
-            # what the local side commanded: its own record, not a remote sample
-            t = (self.status[0] + np.arange(N)) * self.dt
-            # a cascade stage's present lags the real one: it sees the reference late
-            qr, qdr = self.reference(np.maximum(t - self.reference_lag, 0.0))
-            qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt - self.reference_lag, 0.0))
+        if "reference" in received:  # evaluated by the caller for a longer chunk, sliced
+            qr, qdr, qr_d, qdr_d = received["reference"]
+        elif self.reference is not None:
+            qr, qdr, qr_d, qdr_d = self.references(N, age)
         else:
             qr = qdr = qr_d = qdr_d = np.zeros((0, n))
         self._kernel(self.kind, np.ascontiguousarray(valid, dtype=np.bool_), age, c(received["q"]),

@@ -184,6 +184,26 @@ def test_adaptive_does_not_depend_on_the_chunking(hard_short):
     np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
 
 
+def test_the_twin_on_references_sliced_from_one_evaluation_is_the_same_bit_for_bit(hard_short):
+    """adaptive's segments take slices of the references of the whole chunk."""
+    from telerecon.local.pipeline import LocalPipeline
+
+    cfg, remote = hard_short
+    rx = LocalPipeline(cfg).receive(remote)
+    a, b = (LocalPipeline(cfg).observers["twin"] for _ in range(2))
+    whole = a.step(rx)
+    N = len(rx["valid"])
+    age = np.ascontiguousarray(rx["age"], dtype=np.int64)
+    refs = b.references(N, age)
+    parts = []
+    for lo, hi in ((0, 1234), (1234, 1235), (1235, N)):
+        seg = {k: v[lo:hi] for k, v in rx.items()}
+        seg["reference"] = tuple(r[lo:hi] for r in refs)
+        parts.append(b.step(seg).x1)
+    np.testing.assert_array_equal(np.vstack(parts), whole.x1)
+    assert np.abs(whole.x1).max() > 0.1  # it moved
+
+
 def test_adaptive_beats_the_twin_on_hard(hard_short):
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {"local.methods": ["twin", "adaptive"]})
