@@ -371,6 +371,14 @@ def precise_timers() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
 
 
+def check_rt_priority(priority: int) -> None:
+    """A :class:`LiveError` unless ``priority`` is one ``SCHED_FIFO`` has (1-99 on Linux)."""
+    lo, hi = ((os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO))
+              if hasattr(os, "SCHED_FIFO") else (1, 99))
+    if not lo <= priority <= hi:
+        raise LiveError(f"--rt-priority must be {lo} to {hi}, got {priority}")
+
+
 def realtime_priority(priority: int | None) -> int | None:
     """Run this process under ``SCHED_FIFO`` at ``priority`` (1-99); None leaves it as is.
 
@@ -382,11 +390,9 @@ def realtime_priority(priority: int | None) -> int | None:
     """
     if priority is None:
         return None
+    check_rt_priority(priority)
     if not hasattr(os, "SCHED_FIFO"):
         raise LiveError("--rt-priority: this system has no SCHED_FIFO")
-    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
-    if not lo <= priority <= hi:
-        raise LiveError(f"--rt-priority must be {lo} to {hi}, got {priority}")
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:

@@ -550,9 +550,10 @@ def _check_live_numbers(args: argparse.Namespace) -> None:
     if not math.isfinite(off) or abs(off) > 1e6:
         raise ConfigError(f"--clock-offset must be a finite number of seconds (|x| <= 1e6), "
                           f"got {off!r}")
-    prio = getattr(args, "rt_priority", None)
-    if prio is not None and not 1 <= prio <= 99:
-        raise ConfigError(f"--rt-priority must be 1 to 99, got {prio}")
+    if getattr(args, "rt_priority", None) is not None:  # before any process is started
+        from telerecon.channel.realtime import check_rt_priority
+
+        check_rt_priority(args.rt_priority)
 
 
 def format_realtime(m: dict) -> str:
