@@ -422,9 +422,11 @@ def _interruptible(fn):
             raise KeyboardInterrupt
 
     def unraisable(u):
-        # after an interrupt, numba's compiler objects left half-built fail in their
-        # destructors at exit; that is the interrupt's echo, not a new error
-        echo = got and getattr(u.object, "__module__", "").startswith(("llvmlite", "numba"))
+        # after an interrupt, numba's compiler objects, or a Rerun stream the signal caught
+        # in its __init__, left half-built fail in their destructors: that is the
+        # interrupt's echo, not a new error
+        echo = got and getattr(u.object, "__module__", "").startswith(("llvmlite", "numba",
+                                                                        "rerun"))
         if not (isinstance(u.exc_value, KeyboardInterrupt) or echo):
             hook(u)
 

@@ -292,3 +292,30 @@ def test_the_api_serves_until_stop():
         run.stop()
     assert not run.serving
     assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
+
+
+def test_a_rerun_stream_half_built_by_the_signal_is_not_a_traceback():
+    """The signal can land inside a RecordingStream's __init__ (seen once in a fresh
+    clone's SIGTERM test): its destructor then fails, which is the interrupt's echo."""
+    code = r'''
+import os, signal, sys, time
+import rerun as rr
+from telerecon.cli import _interruptible
+
+def fn(check):
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+    except KeyboardInterrupt:
+        x = rr.RecordingStream.__new__(rr.RecordingStream)  # as the signal leaves it
+        del x  # its __del__ fails: it has no 'inner'
+        raise
+
+try:
+    _interruptible(fn)
+except KeyboardInterrupt:
+    print("interrupted", file=sys.stderr)
+'''
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert r.stderr == "interrupted\n"
