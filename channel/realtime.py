@@ -191,22 +191,6 @@ class Histogram:
                 "max_ms": ms(self.max if self.count else None)}
 
 
-@dataclass
-class TickStats:
-    """How a process kept time: ticks run, deadlines missed, lateness of each tick's start."""
-
-    ticks: int = 0
-    deadline_misses: int = 0  #: ticks whose work ended after the next tick was due
-    lateness: Histogram = field(default_factory=Histogram)
-    cpu: CpuShare = field(default_factory=lambda: CpuShare())
-
-    def to_dict(self) -> dict:
-        late = self.lateness.summary_ms()
-        return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
-                "lateness_p50_ms": late["p50_ms"], "lateness_p99_ms": late["p99_ms"],
-                "lateness_max_ms": late["max_ms"], "cpu_fraction": self.cpu.fraction()}
-
-
 class CpuShare:
     """The share of one core this process has used since it was made (all its threads).
 
@@ -220,6 +204,22 @@ class CpuShare:
     def fraction(self) -> float | None:
         wall = clock() - self.wall0
         return round((time.process_time() - self.cpu0) / wall, 4) if wall > 0 else None
+
+
+@dataclass
+class TickStats:
+    """How a process kept time: ticks run, deadlines missed, lateness of each tick's start."""
+
+    ticks: int = 0
+    deadline_misses: int = 0  #: ticks whose work ended after the next tick was due
+    lateness: Histogram = field(default_factory=Histogram)
+    cpu: CpuShare = field(default_factory=CpuShare)
+
+    def to_dict(self) -> dict:
+        late = self.lateness.summary_ms()
+        return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
+                "lateness_p50_ms": late["p50_ms"], "lateness_p99_ms": late["p99_ms"],
+                "lateness_max_ms": late["max_ms"], "cpu_fraction": self.cpu.fraction()}
 
 
 class Ticker:
@@ -281,11 +281,43 @@ class Ticker:
 
 
 class Node:
-    """What a live side's node shares: the start before tick 0 and the end.
+    """What a live side's node shares: the start before tick 0, the tick loop and the end.
 
-    A node sets ``sock``, ``logger`` and ``files`` (its :class:`RowFile` s, or
-    None) and defines ``_warm_up`` and ``_flush_log``.
+    A node sets ``sock``, ``logger``, ``files`` (its :class:`RowFile` s, or
+    None), ``dt``, ``lockstep`` and ``epoch`` (None: now), and defines
+    ``_warm_up``, ``_before_ticks``, ``_ticks``, ``_run_lockstep`` and ``_flush_log``.
     """
+
+    def run(self, steps: int, stop=lambda: False) -> None:
+        """Run ``steps`` ticks (or until ``stop()``): on the wall clock from ``epoch``, or
+        on the link's TICKs in lockstep.
+
+        A process that fell behind runs every tick due in one chunk
+        (``_ticks(k, m, inbox)`` for ticks k ... k + m - 1, with what arrived
+        meanwhile), so it catches up instead of drifting.  ``_ticks`` returns
+        False to end the run.
+        """
+        if self.lockstep:
+            self._run_lockstep(steps, stop)
+            return
+        if self.epoch is None:
+            self.epoch = clock()
+        ticker = Ticker(self.dt, self.epoch)
+        self.ticks = ticker.stats
+        self._before_ticks(stop)
+        k = 0
+        inbox: list = []
+        while k < steps and not stop():
+            late = ticker.wait(k, stop, self.sock, inbox)
+            if stop():
+                break
+            m = min(max(ticker.due() - k + 1, 1), steps - k)
+            go_on = self._ticks(k, m, inbox)
+            inbox.clear()
+            ticker.record(k, late, m)
+            k += m
+            if not go_on:
+                break
 
     def warm_up(self) -> None:
         """Make tick 0 like any other: compiled paths loaded, the collector quiet, the

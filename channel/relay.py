@@ -115,6 +115,8 @@ class Relay:
         rng_up = np.random.default_rng([seed, 0xF0F0])
         self.session = rt.session_id()
         self.rt_priority = rt.realtime_priority(rt_priority)  # before any socket is open
+        self.cpu: rt.CpuShare | None = None  #: from the start of the run
+        self.waits_on: list[str] | None = None  #: the directions whose sockets it waits on
         s_up = rt.udp_socket(*up[0], "--up")
         try:
             s_down = rt.udp_socket(*down[0], "--down")
@@ -250,10 +252,9 @@ class Relay:
             d.sock.close()
 
     def stats(self) -> dict:
-        cpu = getattr(self, "cpu", None)
         return {"process": "link", "rt_priority": self.rt_priority,
-                "cpu_fraction": cpu.fraction() if cpu else None,
-                "waits_on": getattr(self, "waits_on", None), "up": self.up.stats(),
+                "cpu_fraction": self.cpu.fraction() if self.cpu else None,
+                "waits_on": self.waits_on, "up": self.up.stats(),
                 "down": self.down.stats()}
 
 

@@ -219,35 +219,20 @@ class LocalNode(rt.Node):
 
     # ------------------------------------------------------------------ loops
 
-    def run(self, steps: int, stop=lambda: False) -> None:
-        if self.lockstep:
-            self._run_lockstep(steps, stop)
-            return
-        if self.epoch is None:
-            self.epoch = rt.clock()
+    def _before_ticks(self, stop) -> None:
         self.online.epoch = self.epoch
-        ticker = rt.Ticker(self.dt, self.epoch)
-        self.ticks = ticker.stats
         if self.sync is not None:
             # probes until tick 0 where there is time (live leads with it), one at least
             if not self._probe_clock(stop):
                 self._ping()
-        i = 0
-        inbox: list = []
-        while i < steps and not stop():
-            late = ticker.wait(i, stop, self.sock, inbox)
-            if stop():
-                break
-            m = min(max(ticker.due() - i + 1, 1), steps - i)
-            self._command(i, i * self.dt, m)
-            for data, t4 in inbox:
-                self._feed(data, t4)
-            inbox.clear()
-            self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
-            ticker.record(i, late, m)
-            i += m
-            if self.operator is not None and getattr(self.operator, "quit_requested", False):
-                break
+
+    def _ticks(self, i: int, m: int, inbox: list) -> bool:
+        self._command(i, i * self.dt, m)
+        for data, t4 in inbox:
+            self._feed(data, t4)
+        self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
+        return not (self.operator is not None and getattr(self.operator, "quit_requested",
+                                                          False))
 
     def _probe_clock(self, stop) -> bool:
         """``--clock sync``: until tick 0, exchange commands (the reference at t = 0, what

@@ -174,30 +174,14 @@ class RemoteNode(rt.Node):
             self.logger.on_remote(int(round(chunk.t[0] / self.dt)), chunk)
             self._log_parts, self._log_rows = [], 0
 
-    def run(self, steps: int, stop=lambda: False) -> None:
-        """Run ``steps`` ticks (or until ``stop()``)."""
-        if self.lockstep:
-            self._run_lockstep(steps, stop)
-            return
-        if self.epoch is None:
-            self.epoch = rt.clock()
-        ticker = rt.Ticker(self.dt, self.epoch)
-        self.ticks = ticker.stats
+    def _before_ticks(self, stop) -> None:
         self._answer_probes(stop)
-        k = 0
-        inbox: list = []
-        while k < steps and not stop():
-            late = ticker.wait(k, stop, self.sock, inbox)
-            if stop():
-                break
-            for data, t_rx in inbox:
-                self._take(data, t_rx)
-            inbox.clear()
-            m = min(max(ticker.due() - k + 1, 1), steps - k)
-            t_ticks = self.epoch + self.offset + (k + np.arange(m)) * self.dt
-            self._run_ticks(k, m, t_ticks)
-            ticker.record(k, late, m)
-            k += m
+
+    def _ticks(self, k: int, m: int, inbox: list) -> bool:
+        for data, t_rx in inbox:
+            self._take(data, t_rx)
+        self._run_ticks(k, m, self.epoch + self.offset + (k + np.arange(m)) * self.dt)
+        return True
 
     def _answer_probes(self, stop) -> None:
         """Before tick 0: answer each command with a state packet of the robot at rest.
