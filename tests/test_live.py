@@ -548,6 +548,25 @@ def test_sigkill_of_live_takes_its_children_down():
 UP = b"\x1b[A"
 
 
+@contextlib.contextmanager
+def on_a_pty(argv: list[str]):
+    """Run ``argv`` on a pseudo-terminal (its stdin, stdout and stderr): yields the
+    process, the terminal's master side and a buffer for what it printed; kills the
+    process and closes the terminal on the way out."""
+    master, slave = os.openpty()
+    p = None
+    try:
+        p = start(argv, stdin=slave, stdout=slave, stderr=slave)
+        os.close(slave)
+        slave = None
+        yield p, master, bytearray()
+    finally:
+        kill(p)
+        os.close(master)
+        if slave is not None:
+            os.close(slave)
+
+
 def _read_until(master: int, buf: bytearray, needle: bytes, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while needle not in buf:
@@ -568,16 +587,9 @@ def _read_until(master: int, buf: bytearray, needle: bytes, timeout: float) -> b
 
 def test_the_keyboard_operator_through_a_pty():
     lport, pport = rt.free_udp_ports(HOST, 2)
-    master, slave = os.openpty()
-    buf = bytearray()
-    p = None
-    try:
-        p = start(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
+    with on_a_pty(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
                      "--duration", "5", "--operator", "keyboard", "--json",
-                     "--set", 'local.methods=["hold"]'),
-                  stdin=slave, stdout=slave, stderr=slave)
-        os.close(slave)
-        slave = None
+                     "--set", 'local.methods=["hold"]')) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 60), bytes(buf)
         time.sleep(0.3)
         for k in (b"2", UP, UP, UP):
@@ -588,11 +600,6 @@ def test_the_keyboard_operator_through_a_pty():
         assert _read_until(master, buf, b"}", 30), bytes(buf)
         code = p.wait(30)
         took = time.monotonic() - t_q
-    finally:
-        kill(p)
-        os.close(master)
-        if slave is not None:
-            os.close(slave)
     assert code == 0, bytes(buf)
     text = bytes(buf).decode().replace("\r\n", "\n")
     stats = last_json(text)
@@ -673,28 +680,16 @@ def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
 def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
     the remote really follows the nudged target, and the twin, told what was sent, tracks."""
-    master, slave = os.openpty()
-    buf = bytearray()
-    p = None
     out = tmp_path / "live.rrd"
-    try:
-        p = start(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
+    with on_a_pty(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
                      *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
-                     "--json", "--save", str(out)),
-                  stdin=slave, stdout=slave, stderr=slave)
-        os.close(slave)
-        slave = None
+                     "--json", "--save", str(out))) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
         for k in (b"2", UP, UP, UP):
             os.write(master, k)
             time.sleep(0.05)
         assert _read_until(master, buf, b"recording saved", 90), bytes(buf)
         code = p.wait(60)
-    finally:
-        kill(p)
-        os.close(master)
-        if slave is not None:
-            os.close(slave)
     assert code == 0, bytes(buf)
     text = bytes(buf).decode().replace("\r\n", "\n")
     assert "Traceback" not in text
