@@ -594,7 +594,7 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
     from telerecon.engine import Case
     from telerecon.files import AtomicFile
     from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
-    from telerecon.sinks import APP_ID, rerun_binary
+    from telerecon.sinks import APP_ID, _make_parents, _remove_dirs, rerun_binary
 
     cfg = sc.config
     tmp = Path(out["_dir"])
@@ -619,16 +619,15 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
         return
     rec.disconnect()
     target = AtomicFile(Path(save))
-    try:  # as `run --save` does: a new folder is made (the default one, recordings/, too)
-        target.path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"--save: cannot make the folder {str(target.path.parent)!r} "
-                          f"({e.strerror})") from None
+    # as `run --save` does: missing folders are made (recordings/ too), and removed again
+    # if the merge fails
+    made = _make_parents(target.path, save)
     parts = [str(tmp / "errors.rrd"), *out["_parts"]]
     r = subprocess.run([rerun_binary(), "rrd", "merge", *parts, "-o", str(target.tmp)],
                        capture_output=True, text=True)
     if r.returncode != 0:
         target.abort()
+        _remove_dirs(made)
         lines = (r.stderr or r.stdout).strip().splitlines()
         raise ConfigError(f"--save: merging the recording failed ({lines[-1] if lines else ''})")
     target.commit()
