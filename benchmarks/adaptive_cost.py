@@ -1,4 +1,5 @@
-"""Wall time of one ``adaptive`` observer over ``hard`` (100 s) against one ``twin``.
+"""Wall time of one ``adaptive`` observer against one ``twin``: over ``hard`` (100 s, the
+analytic two-link arm) and ``arm7_hard`` (60 s, seven joints through MuJoCo).
 
 Both consume the same received stream in the same process; the best of three
 runs each.  ``python benchmarks/adaptive_cost.py [EVERY]`` (EVERY sets
@@ -13,8 +14,8 @@ from telerecon.engine import simulate_remote
 from telerecon.local.pipeline import LocalPipeline
 
 extra = {"local.adaptive_every": int(sys.argv[1])} if len(sys.argv) > 1 else {}
-for d in (2.0, 4.0):
-    cfg = load_scenario("hard", {"local.methods": ["twin", "adaptive"], "channel.delay": d,
+for preset, d in (("hard", 2.0), ("hard", 4.0), ("arm7_hard", 2.0)):
+    cfg = load_scenario(preset, {"local.methods": ["twin", "adaptive"], "channel.delay": d,
                                  **extra}).config
     rx = LocalPipeline(cfg).receive(simulate_remote(cfg))
     best: dict[str, float] = {}
@@ -23,5 +24,5 @@ for d in (2.0, 4.0):
             t0 = time.perf_counter()
             o.step(rx)
             best[m] = min(best.get(m, 1e9), time.perf_counter() - t0)
-    print(f"d = {d:g} s: twin {best['twin']:.3f} s, adaptive {best['adaptive']:.3f} s, "
+    print(f"{preset}, d = {d:g} s: twin {best['twin']:.3f} s, adaptive {best['adaptive']:.3f} s, "
           f"ratio {best['adaptive'] / best['twin']:.2f}")

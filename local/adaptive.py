@@ -26,6 +26,9 @@ import numpy as np
 from numba import njit
 
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk
+from telerecon.robot.dynamics import MujocoModel
+from telerecon.robot.mjc import address, call2
+from telerecon.robot.mjregressor import NB, MjcfParameters, consistent, rows_at
 from telerecon.robot.regressor import NPI, TwoLinkBaseModel, momentum_rows
 
 
@@ -62,6 +65,88 @@ NP = NPI + 2
 MOVE = 1e-3
 
 
+@njit(cache=True, inline="always")
+def _filter_rows(Pm, W, tau, err, filt, first, a, dt, mid):  # pragma: no cover - compiled
+    """One step of the regression's filters, for the step from the previous sample to this.
+
+    Over one step the held torque tau_{i-1} moves the momentum by
+    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  The same
+    first-order filter (``a`` = 1 - exp(-lam dt) per step, zero at the first sample)
+    runs on each term, so the filtered equation holds as exactly, from the first step
+    on and whatever the arm did before it.  ``filt`` holds the filtered
+    (P_i - P_{i-1}) / dt and (W_{i-1} + W_i) / 2 (n x npi each), tau and err (n each),
+    then the previous sample's P, W, tau, err; flattened.  ``Pm`` becomes the filtered
+    regressor row, ``mid`` the filtered tau then err."""
+    n, npi = Pm.shape
+    m = n * npi
+    GX, GW, GT, GE = 0, m, 2 * m, 2 * m + n
+    PX, PW, PT, PE = 2 * m + 2 * n, 3 * m + 2 * n, 4 * m + 2 * n, 4 * m + 3 * n
+    for r in range(n):
+        for k in range(npi):
+            s = r * npi + k
+            if not first:
+                x = (Pm[r, k] - filt[PX + s]) / dt
+                w = 0.5 * (filt[PW + s] + W[r, k])
+                filt[GX + s] += a * (x - filt[GX + s])
+                filt[GW + s] += a * (w - filt[GW + s])
+            filt[PX + s] = Pm[r, k]
+            filt[PW + s] = W[r, k]
+            Pm[r, k] = filt[GX + s] + filt[GW + s]
+        if not first:
+            filt[GT + r] += a * (filt[PT + r] - filt[GT + r])
+            filt[GE + r] += a * (filt[PE + r] - filt[GE + r])
+        filt[PT + r] = tau[r]
+        filt[PE + r] = err[r]
+        mid[r] = filt[GT + r]
+        mid[n + r] = filt[GE + r]
+
+
+@njit(cache=True, inline="always")
+def _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi):  # pragma: no cover - compiled
+    """RLS on theta = (pi, kp) / scale, one row per joint:
+    Y pi - kp (q_r - q) = kd (qd_r - qd) (+ passive forces)."""
+    n, npi = Pm.shape
+    NPT = theta.shape[0]
+    for r in range(n):
+        for k in range(npi):
+            phi[k] = Pm[r, k] * scale[k]
+        for j in range(n):
+            phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
+        e = mid[r]
+        den = 0.0
+        for k in range(NPT):
+            e -= phi[k] * theta[k]
+            Pphi[k] = 0.0
+            for m in range(NPT):
+                Pphi[k] += P[k, m] * phi[m]
+            den += phi[k] * Pphi[k]
+        tr = 0.0
+        for k in range(NPT):
+            tr += P[k, k]
+        # forgetting only while the covariance is below its start: no wind-up
+        f = mu if tr < P0tr else 1.0
+        den += f
+        for k in range(NPT):
+            theta[k] += Pphi[k] / den * e
+        for k in range(NPT):
+            for m in range(NPT):
+                P[k, m] = (P[k, m] - Pphi[k] * Pphi[m] / den) / f
+
+
+@njit(cache=True, inline="always")
+def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - compiled
+    same = True
+    nom = True
+    for k in range(used.shape[0]):
+        out[i, k] = used[k]
+        if i > 0 and used[k] != out[i - 1, k]:
+            same = False
+        if used[k] != nominal[k]:
+            nom = False
+    changed[i] = not same
+    at_nominal[i] = nom
+
+
 @njit(cache=True)
 def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, theta, P, P0tr,
              filt, count, excited, used, out, changed, at_nominal):  # pragma: no cover
@@ -70,71 +155,22 @@ def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, t
     ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
     ``err`` is the PD law's angle error q_r - q and ``tau`` its damping torque
     kd (qd_r - qd) on each received sample.  State arrays change in place:
-    ``filt`` holds F[P] (2 x 5), F[W] (2 x 5), F[tau] (2) and F[err] (2),
-    flattened; ``count`` (1,) the valid samples so far; ``excited`` (NPI,) bool,
-    which parameters the data have excited; ``used`` (NPI,) the pi in use."""
+    ``filt`` (:func:`_filter_rows`); ``count`` (1,) the valid samples so far;
+    ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
+    the pi in use."""
     a = 1.0 - np.exp(-lam * dt)
     Pm = np.empty((2, NPI))
     W = np.empty((2, NPI))
     phi = np.empty(NP)
     Pphi = np.empty(NP)
     mid = np.empty(4)  # F[tau], F[err] at i + 1/2
-    FP, FW, FT, FE = 0, 2 * NPI, 4 * NPI, 4 * NPI + 2
     for i in range(valid.shape[0]):
         if valid[i]:
             _rows(q, qd, i, Pm, W)
-            if count[0] == 0:  # the filters start at the first sample: no start-up step
-                for r in range(2):
-                    for k in range(NPI):
-                        filt[FP + r * NPI + k] = Pm[r, k]
-                        filt[FW + r * NPI + k] = W[r, k]
-                    filt[FT + r] = tau[i, r]
-                    filt[FE + r] = err[i, r]
-            for r in range(2):
-                for k in range(NPI):
-                    # F[d/dt P] as the filter's own step, (F[P]_{i+1} - F[P]_i) / dt, a
-                    # derivative at i + 1/2; the other filtered signals are taken there too
-                    # (the mean of i and i + 1): exact to O(dt^2), not O(lam dt)
-                    s = FP + r * NPI + k
-                    step = a * (Pm[r, k] - filt[s])
-                    filt[s] += step
-                    s = FW + r * NPI + k
-                    old = filt[s]
-                    filt[s] += a * (W[r, k] - filt[s])
-                    Pm[r, k] = step / dt + 0.5 * (old + filt[s])  # the filtered regressor row
-                old = filt[FT + r]
-                filt[FT + r] += a * (tau[i, r] - filt[FT + r])
-                mid[r] = 0.5 * (old + filt[FT + r])
-                old = filt[FE + r]
-                filt[FE + r] += a * (err[i, r] - filt[FE + r])
-                mid[2 + r] = 0.5 * (old + filt[FE + r])
+            _filter_rows(Pm, W, tau[i], err[i], filt, count[0] == 0, a, dt, mid)
             count[0] += 1
             if count[0] > warm and (step0 + i) % every == 0:
-                for r in range(2):
-                    # theta = (pi, kp) / nominal: Y pi - kp (q_r - q) = kd (qd_r - qd)
-                    for k in range(NPI):
-                        phi[k] = Pm[r, k] * nominal[k]
-                    for j in range(2):
-                        phi[NPI + j] = -mid[2 + r] * nominal[NPI + j] if j == r else 0.0
-                    e = mid[r]
-                    den = 0.0
-                    for k in range(NP):
-                        e -= phi[k] * theta[k]
-                        Pphi[k] = 0.0
-                        for m in range(NP):
-                            Pphi[k] += P[k, m] * phi[m]
-                        den += phi[k] * Pphi[k]
-                    tr = 0.0
-                    for k in range(NP):
-                        tr += P[k, k]
-                    # forgetting only while the covariance is below its start: no wind-up
-                    f = mu if tr < P0tr else 1.0
-                    den += f
-                    for k in range(NP):
-                        theta[k] += Pphi[k] / den * e
-                    for k in range(NP):
-                        for m in range(NP):
-                            P[k, m] = (P[k, m] - Pphi[k] * Pphi[m] / den) / f
+                _regress(Pm, mid, nominal, theta, P, P0tr, mu, phi, Pphi)
                 # the estimate is used while it is an arm's, else the nominal model.  Where
                 # the data do not excite a parameter its estimate does not move from the
                 # nominal start (the covariance only grows there, up to its start); which
@@ -155,16 +191,205 @@ def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, t
                         used[k] = nominal[k]
                     elif moved:
                         used[k] = phi[k]
-        same = True
-        nom = True
-        for k in range(NP):
-            out[i, k] = used[k]
-            if i > 0 and used[k] != out[i - 1, k]:
-                same = False
-            if used[k] != nominal[k]:
-                nom = False
-        changed[i] = not same
-        at_nominal[i] = nom
+        _record(i, used, nominal, out, changed, at_nominal)
+
+
+#: how far inside the set of rigid bodies an MJCF body's estimate must be to be used
+#: (relative Cholesky pivot of its pseudo-inertia, :func:`robot.mjregressor.consistent`)
+MARGIN = 1e-6
+
+
+#: bisection steps towards an estimate that is not a rigid arm's (2^-20 of the way)
+BISECTIONS = 20
+
+
+@njit(cache=True)
+def _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):  # pragma: no cover - compiled
+    """Whether rho = phi[:nr] (pi = B rho) is a rigid arm's and the stiffnesses
+    phi[nr:] are above zero: every body's pseudo-inertia positive definite, every
+    armature at least zero."""
+    for k in range(npi):
+        pif[k] = 0.0
+    for c in range(nr):
+        for k in range(bptr[c], bptr[c + 1]):
+            pif[bidx[k]] += bval[k] * phi[c]
+    for blk in range(nblocks):
+        if not consistent(pif, NB * blk, MARGIN):
+            return False
+    for k in range(NB * nblocks, npi):
+        if not pif[k] >= 0.0:
+            return False
+    for k in range(nr, phi.shape[0]):
+        if not phi[k] > 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scale, nominal, theta,
+                  P, P0tr, filt, count, excited, used, out, changed, at_nominal, bptr, bidx, bval,
+                  stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
+                  cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
+    """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
+    rho with pi = B rho (B in compressed columns: ``bptr``, ``bidx``, ``bval``) and
+    theta = rho / scale.  The rows come from MuJoCo's kinematics at each received
+    sample (its buffers, by address); the passive forces (``passive``: mj_passive's
+    address, 0 for none) are the nominal model's.  The model in use is always a rigid
+    arm's (:func:`_arm`): an estimate that is not is used only as far towards it as
+    the arm stays one."""
+    n = q.shape[1]
+    NPT = theta.shape[0]
+    nr = NPT - n
+    npi = NB * nblocks + n
+    a = 1.0 - np.exp(-lam * dt)
+    Pf = np.empty((n, npi))
+    Wf = np.empty((n, npi))
+    Pm = np.empty((n, nr))
+    W = np.empty((n, nr))
+    phi = np.empty(NPT)
+    Pphi = np.empty(NPT)
+    pif = np.empty(npi)
+    cand = np.empty(NPT)
+    mid = np.empty(2 * n)
+    rhs = np.empty(n)
+    for i in range(valid.shape[0]):
+        if valid[i]:
+            rows_at(stages, m_addr, d_addr, qpos, qvel, q[i], qd[i], topo, gravity, xpos, xmat,
+                    com, cdof, cvel, cdof_dot, Pf, Wf)
+            for r in range(n):
+                for c in range(nr):
+                    sp = 0.0
+                    sw = 0.0
+                    for k in range(bptr[c], bptr[c + 1]):
+                        sp += Pf[r, bidx[k]] * bval[k]
+                        sw += Wf[r, bidx[k]] * bval[k]
+                    Pm[r, c] = sp
+                    W[r, c] = sw
+                rhs[r] = tau[i, r]
+            if passive != 0:  # M qdd + bias = tau + passive: the passive part is known
+                call2(passive, m_addr, d_addr)
+                for r in range(n):
+                    rhs[r] += qfrc_passive[r]
+            _filter_rows(Pm, W, rhs, err[i], filt, count[0] == 0, a, dt, mid)
+            count[0] += 1
+            if count[0] > warm and (step0 + i) % every == 0:
+                _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi)
+                for k in range(NPT):
+                    if P[k, k] < 0.9 * P0tr / NPT:
+                        excited[k] = True
+                    phi[k] = theta[k] * scale[k]
+                # the set of rigid arms is convex and the estimate in use is in it: where the
+                # new one is not, go as far towards it as the set allows (bisection)
+                if not _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):
+                    lo, hi = 0.0, 1.0
+                    for _ in range(BISECTIONS):
+                        t = 0.5 * (lo + hi)
+                        for k in range(NPT):
+                            cand[k] = used[k] + t * (phi[k] - used[k])
+                        if _arm(cand, nr, npi, nblocks, bptr, bidx, bval, pif):
+                            lo = t
+                        else:
+                            hi = t
+                    for k in range(NPT):
+                        phi[k] = used[k] + lo * (phi[k] - used[k])
+                moved = False
+                for k in range(NPT):
+                    moved = moved or abs(phi[k] - used[k]) > MOVE * scale[k]
+                if moved:
+                    for k in range(NPT):
+                        used[k] = phi[k]
+        _record(i, used, nominal, out, changed, at_nominal)
+
+
+class _Identification:
+    """The RLS state shared by both arms (theta relative to ``scale``, from ``nominal``)."""
+
+    def __init__(self, nominal: np.ndarray, scale: np.ndarray, n: int, npi: int, *, gain: float,
+                 forgetting: float, every: int, filter_rate: float, dt: float) -> None:
+        self.nominal = np.array(nominal, dtype=float)
+        self.scale = np.array(scale, dtype=float)
+        self.n, self.npi = n, npi
+        self.gain = float(gain)
+        self.mu = float(forgetting)
+        self.every = int(every)
+        self.lam = float(filter_rate)
+        self.dt = float(dt)
+        # the filtered regression is exact from the first step (_filter_rows): only the
+        # first sample, which only starts the filters, is not a row
+        self.warm = 1
+        self.theta = self.nominal / self.scale
+        NPT = len(self.nominal)
+        self.P = np.eye(NPT) * self.gain
+        self.P0tr = NPT * self.gain
+        self.filt = np.zeros(4 * n * npi + 4 * n)
+        self.count = np.zeros(1, dtype=np.int64)
+        self.excited = np.zeros(NPT, dtype=np.bool_)
+        self.used = self.nominal.copy()
+
+    def _state(self) -> tuple:
+        return (self.theta, self.P, self.P0tr, self.filt, self.count, self.excited, self.used)
+
+
+class TwoLinkIdentification(_Identification):
+    """The analytic two-link arm's five base parameters (:func:`identify`)."""
+
+    def __init__(self, base: TwoLinkBaseModel, kp: np.ndarray, **kwargs) -> None:
+        nominal = np.r_[base.pi, kp]
+        # theta = (pi, kp) / nominal: each parameter relative to where it starts
+        super().__init__(nominal, nominal, 2, NPI, **kwargs)
+        self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
+
+    def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
+        identify(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
+                 self.warm, self.nominal, self.theta, self.P, self.P0tr, self.filt, self.count,
+                 self.excited, self.used, out, changed, at_nominal)
+
+    @staticmethod
+    def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
+        model.pi[:] = pi
+
+    @staticmethod
+    def current(model: TwoLinkBaseModel) -> np.ndarray:
+        return model.pi
+
+
+class MjcfIdentification(_Identification):
+    """Any MJCF arm (:func:`identify_mjcf`): its inertial parameters and armature through a
+    basis (:meth:`~telerecon.robot.mjregressor.MjcfParameters.basis`), ``kind``
+    ``"inertial"`` (ten per body) or ``"scale"`` (one per body)."""
+
+    def __init__(self, params: MjcfParameters, kp: np.ndarray, kind: str, **kwargs) -> None:
+        self.params = params
+        self.B, rho0, sigma, self.names = params.basis(kind)
+        B = self.B
+        cols = [np.flatnonzero(B[:, c]) for c in range(B.shape[1])]
+        self._basis = (np.cumsum([0] + [len(c) for c in cols]).astype(np.int64),
+                       np.concatenate(cols).astype(np.int64),
+                       np.concatenate([B[c, k] for k, c in enumerate(cols)]))
+        super().__init__(np.r_[rho0, kp], np.r_[sigma, np.where(kp > 0, kp, 1.0)], params.nv,
+                         B.shape[1], **kwargs)
+        d = params.data
+        self._rho = rho0.copy()
+        passive = address("mj_passive") if params.passive else 0
+        if params.stages is None or passive is None:
+            raise ValueError("adaptive on an MJCF arm needs MuJoCo's C library")
+        self._mj = (*self._basis, params.stages, params.kinematics._address, d._address,
+                    d.qpos, d.qvel, params.topo, len(params.bodies),
+                    params.kinematics.opt.gravity, d.xpos,
+                    d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive)
+
+    def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
+        identify_mjcf(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
+                      self.warm, self.scale, self.nominal, *self._state(), out, changed,
+                      at_nominal, *self._mj)
+
+    def apply(self, model: MujocoModel, rho: np.ndarray) -> None:
+        if not np.array_equal(rho, self._rho):
+            self.params.apply(self.B @ rho)
+            self._rho[:] = rho
+
+    def current(self, model: MujocoModel) -> np.ndarray:
+        return self._rho
 
 
 class AdaptiveTwin:
@@ -173,8 +398,9 @@ class AdaptiveTwin:
 
     Parameters
     ----------
-    base : TwoLinkBaseModel
-        The nominal model, where identification starts; the twin's copy changes.
+    base : TwoLinkBaseModel or MujocoModel
+        The nominal model, where identification starts; the twin's copy changes (for an
+        MJCF arm a copy of its ``MjModel``).
     delay_steps, dt, x0, xd0, Kp, kwargs
         As for the twin.
     gain : float
@@ -186,31 +412,31 @@ class AdaptiveTwin:
         Steps between updates.
     filter_rate : float
         The low-pass filter's bandwidth lam (1/s).
+    parameters : {"scale", "inertial"}
+        For an MJCF arm, what is identified besides the armature: one scale per body
+        (its mass, first moment and inertia together) or all ten of each body's
+        inertial parameters.
     """
 
-    def __init__(self, base: TwoLinkBaseModel, delay_steps: int, dt: float, x0, xd0, *,
-                 gain: float, forgetting: float, every: int, filter_rate: float,
-                 **kwargs) -> None:
-        self.model = base.clone()
-        self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
-        # the believed stiffness is where the gains' identification starts
-        self.nominal = np.r_[base.pi, self.twin.pd.kp]
+    def __init__(self, base: TwoLinkBaseModel | MujocoModel, delay_steps: int, dt: float, x0,
+                 xd0, *, gain: float, forgetting: float, every: int, filter_rate: float,
+                 parameters: str = "scale", **kwargs) -> None:
+        rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
+                   dt=dt)
+        if isinstance(base, TwoLinkBaseModel):
+            self.model = base.clone()
+            self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
+            # the believed stiffness is where the gains' identification starts
+            self.ident = TwoLinkIdentification(base, self.twin.pd.kp, **rls)
+        else:
+            params = MjcfParameters(base.model)  # a copy of the model, the twin's to change
+            self.model = MujocoModel(params.model, base.evaluation)
+            self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
+            self.ident = MjcfIdentification(params, self.twin.pd.kp, parameters, **rls)
+        self.nominal = self.ident.nominal
         self.kd = self.twin.pd.kd.copy()
         self.dt = float(dt)
         self.gain = float(gain)
-        self.mu = float(forgetting)
-        self.every = int(every)
-        self.lam = float(filter_rate)
-        # the filters start at the first sample, off by d/dt(P) pi there; that decays as
-        # exp(-lam t): ten time constants leave 5e-5 of it
-        self.warm = int(round(10.0 / self.lam / self.dt))
-        self.theta = np.ones(NP)
-        self.P = np.eye(NP) * self.gain
-        self.P0tr = NP * self.gain
-        self.filt = np.zeros(4 * NPI + 4)
-        self.count = np.zeros(1, dtype=np.int64)
-        self.excited = np.zeros(NP, dtype=np.bool_)
-        self.used = self.nominal.copy()
 
     @property
     def compiled(self) -> bool:
@@ -225,9 +451,19 @@ class AdaptiveTwin:
         return self.twin.blown_at
 
     @property
+    def excited(self) -> np.ndarray:
+        """Which parameters the data have excited so far (bool, one per parameter)."""
+        return self.ident.excited
+
+    @property
+    def used(self) -> np.ndarray:
+        """The latest estimate that passed the guard (parameters, then stiffnesses)."""
+        return self.ident.used
+
+    @property
     def estimate(self) -> np.ndarray:
-        """The base parameters the twin runs on now."""
-        return self.model.pi.copy()
+        """The inertial (base) parameters the twin runs on now."""
+        return self.ident.current(self.model).copy()
 
     def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
         valid = np.ascontiguousarray(received["valid"], dtype=np.bool_)
@@ -251,34 +487,36 @@ class AdaptiveTwin:
             qr_d, qdr_d = self.twin.reference(np.maximum(t - age * self.dt, 0.0))
         err = np.ascontiguousarray(qr_d - q)
         damp = np.ascontiguousarray(self.kd * (qdr_d - qd))
-        pis = np.empty((N, NP))
+        NPT = len(self.nominal)
+        npi = self.ident.npi
+        pis = np.empty((N, NPT))
         changed = np.empty(N, np.bool_)
         at_nominal = np.empty(N, np.bool_)
-        identify(valid, q, qd, err, damp, int(self.twin.status[0]), self.dt, self.lam, self.mu,
-                 self.every, self.warm, self.nominal, self.theta, self.P, self.P0tr, self.filt,
-                 self.count, self.excited, self.used, pis, changed, at_nominal)
+        self.ident.run(valid, q, qd, err, damp, int(self.twin.status[0]), pis, changed,
+                       at_nominal)
         gains = self.twin.gains
         # step i runs on what step i - 1's data gave: the first row is what is in use now
-        now = np.r_[self.model.pi, gains[PD_KP]]
+        now = np.r_[self.ident.current(self.model), gains[PD_KP]]
         prev = np.vstack([now[None], pis[:-1]])
         changed[0] = bool(np.any(pis[0] != now))
         cuts = np.flatnonzero(changed[:-1]) + 1
-        x1 = np.empty((N, 2))
-        x2 = np.empty((N, 2))
+        n = self.model.n
+        x1 = np.empty((N, n))
+        x2 = np.empty((N, n))
         # tauhat is the SMDO's, made with the nominal model: tauhat - PD is the nominal
         # model's error, not the identified one's.  Once identified, the twin takes the
         # disturbance as unknown (w_d = 0: the torque it is fed is the PD law's own)
         ident = np.r_[bool(np.any(now != self.nominal)), ~at_nominal[:-1]]
-        fed = prev[:, NPI:] * err + damp
+        fed = prev[:, npi:] * err + damp
         rx = {**received, "tau_hat": np.where(ident[:, None], fed, received["tau_hat"])}
         for a, b in zip(np.r_[0, cuts], np.r_[cuts, N], strict=True):
-            self.model.pi[:] = prev[a, :NPI]
-            gains[PD_KP] = prev[a, NPI:]
+            self.ident.apply(self.model, prev[a, :npi])
+            gains[PD_KP] = prev[a, npi:]
             seg = {k: v[a:b] for k, v in rx.items()}
             seg["reference"] = tuple(r[a:b] for r in refs)
             out = self.twin.step(seg)
             x1[a:b] = out.x1
             x2[a:b] = out.x2
-        self.model.pi[:] = pis[-1, :NPI]
-        gains[PD_KP] = pis[-1, NPI:]
+        self.ident.apply(self.model, pis[-1, :npi])
+        gains[PD_KP] = pis[-1, npi:]
         return ObserverChunk(x1=x1, x2=x2)

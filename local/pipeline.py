@@ -101,12 +101,11 @@ def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | N
         return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
                         **common, pd=believed_pd(cfg, model.n), reference=ref)
     if method == "adaptive":
-        if not isinstance(model, TwoLinkModel):
-            raise ValueError("local.methods: adaptive identifies the analytic two-link arm "
-                             "(nominal.backend = 'analytic'); the MJCF regressor is not done")
-        return AdaptiveTwin(TwoLinkBaseModel.of(model), cfg.delay_steps, s.dt, s.q0, s.qd0,
+        base = TwoLinkBaseModel.of(model) if isinstance(model, TwoLinkModel) else model
+        return AdaptiveTwin(base, cfg.delay_steps, s.dt, s.q0, s.qd0,
                             gain=loc.adaptive_gain, forgetting=loc.adaptive_forgetting,
                             every=loc.adaptive_every, filter_rate=loc.adaptive_filter,
+                            parameters=loc.adaptive_parameters,
                             Kp=loc.twin_Kp, **common, pd=believed_pd(cfg, model.n),
                             reference=ref)
     return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)

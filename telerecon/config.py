@@ -279,6 +279,9 @@ class LocalConfig:
     adaptive_every: int = _opt(10, "adaptive: steps between identification updates")
     adaptive_filter: float = _opt(20.0, "adaptive: bandwidth of the regression's low-pass "
                                   "filter (1/s)")
+    adaptive_parameters: Literal["scale", "inertial"] = _opt(
+        "scale", "adaptive on an MJCF arm: one scale per body (mass, first moment and inertia "
+        "together) or each body's ten inertial parameters; with the armatures")
     max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
                           "nominal delay + 1 s")
     plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")

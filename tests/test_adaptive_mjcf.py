@@ -1,0 +1,213 @@
+"""The adaptive twin on MJCF arms: the regressor against MuJoCo, identification, the guard,
+no leak, and identification off is the twin."""
+
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from telerecon.config import apply_overrides, load_scenario
+from telerecon.engine import chunk_sizes, observe, simulate_remote
+from telerecon.local.pipeline import LocalPipeline
+from telerecon.robot.mjcf import compile_model, load_spec
+from telerecon.robot.mjregressor import NB, MjcfParameters, body_fields, body_vector, consistent
+from tests.test_beyond import _perturbed
+
+
+def _model(name):
+    m = mujoco.MjModel.from_xml_path(f"assets/{name}.xml")
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
+    return m
+
+
+def _mass(p, q):
+    d = mujoco.MjData(p.model)
+    d.qpos[:] = q
+    mujoco.mj_forward(p.model, d)
+    M = np.zeros((p.nv, p.nv))
+    mujoco.mj_fullM(p.model, d, M)
+    return M
+
+
+@pytest.mark.parametrize("name", ["arm3", "arm7"])
+def test_momentum_and_the_rest_of_the_torque_are_linear_in_the_parameters(name):
+    """P pi = M(q) qd (mj_fullM) and W pi = qfrc_bias - Mdot qd (MuJoCo's bias, Mdot by a
+    central difference along qd), at random states, with gravity."""
+    p = MjcfParameters(_model(name))
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q, v = rng.uniform(-1.5, 1.5, p.nv), rng.uniform(-2, 2, p.nv)
+        P, W = p.rows(q, v)
+        M = _mass(p, q)
+        np.testing.assert_allclose(P @ p.nominal, M @ v, rtol=0, atol=1e-13 * np.abs(M @ v).max())
+        d = mujoco.MjData(p.model)
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_forward(p.model, d)
+        h = 1e-6
+        Mdot = (_mass(p, q + h * v) - _mass(p, q - h * v)) / (2 * h)
+        ref = d.qfrc_bias - Mdot @ v
+        np.testing.assert_allclose(W @ p.nominal, ref, rtol=0, atol=1e-8 * np.abs(ref).max())
+        assert np.abs(ref).max() > 0.1  # gravity and motion: the check is not trivially 0
+
+
+def test_fields_and_parameters_are_one_map_and_its_inverse():
+    p = MjcfParameters(_model("arm7"))
+    m = p.model
+    for b in p.bodies:
+        v = body_vector(m.body_mass[b], m.body_ipos[b], m.body_iquat[b], m.body_inertia[b])
+        # a body turned and shifted: the inverse gives its fields, the map gives it back
+        v2 = v * 1.3 + np.r_[0, 0.01, -0.02, 0.005, 0.002, 0.001, 0.003, 1e-4, -2e-4, 5e-5] * v[0]
+        assert consistent(v2, 0, 1e-6)
+        mass, ipos, iquat, inertia = body_fields(v2)
+        np.testing.assert_allclose(body_vector(mass, ipos, iquat, inertia), v2, rtol=1e-12,
+                                   atol=1e-15)
+    bad = p.nominal[:NB].copy()
+    bad[4:7] = [1e-4, 1e-4, 1.0]  # breaks the triangle inequality of the principal moments
+    assert not consistent(bad, 0, 1e-6)
+    bad = p.nominal[:NB].copy()
+    bad[0] = -bad[0]
+    assert not consistent(bad, 0, 1e-6)
+
+
+def _run(cfg, remote, chunk=None):
+    lp = LocalPipeline(cfg)
+    done = 0
+    for n in chunk_sizes(cfg.steps, chunk):
+        lp.step(remote.slice(slice(done, done + n)))
+        done += n
+    return lp.observers["adaptive"]
+
+
+def _truth(cfg):
+    """The parameters of the arm the remote simulates."""
+    return MjcfParameters(compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity, cfg.sim.dt))
+
+
+ARM3 = {"sim.T": 30.0, "sim.gravity": 9.81, "disturbance.amplitude": 0.0,
+        "nominal.mass_scale": 0.8, "nominal.body_mass_scale": {"link2": 1.4},
+        "local.methods": ["adaptive"], "local.assumed_kp": [45.0, 50.0, 14.0],
+        "local.adaptive_forgetting": 1.0,
+        # a reference that excites the inertias (and the armatures) as well as gravity
+        "reference.omega": [1.1, 1.7, 2.3], "reference.phase": [0.0, 1.0, 2.0]}
+
+
+def test_identification_recovers_a_three_link_arm_and_its_gains_from_noise_free_data():
+    """arm3 with gravity, no disturbance, masses believed 0.8 and (link2) 1.12 of the truth,
+    kp believed wrong on every joint: the scales, armatures and stiffnesses come out."""
+    cfg = load_scenario("arm3_ideal", ARM3).config
+    ad = _run(cfg, simulate_remote(cfg))
+    p = ad.ident.params
+    truth = _truth(cfg).nominal
+    nb = len(p.bodies)
+    true_scale = truth[0:NB * nb:NB] / p.nominal[0:NB * nb:NB]
+    want = np.r_[true_scale, truth[NB * nb:], cfg.controller.kp]
+    assert np.abs(ad.nominal / want - 1).max() > 0.2  # it starts far off
+    np.testing.assert_allclose(ad.used, want, rtol=2e-3)
+    assert ad.excited.all()
+
+
+def test_inertial_parameters_predict_the_true_torque_from_noise_free_data():
+    """With all ten parameters per body only the combinations that move the arm are
+    identifiable: the estimate's momentum and torque match the true arm's, and the model
+    in use is a rigid arm's (on this planar arm the axes that never turn stay at their
+    nominal inertia, which breaks the triangle inequality of the estimate: the model in
+    use stops at the edge of the rigid arms, docs/BEYOND.md)."""
+    cfg = load_scenario("arm3_ideal", {**ARM3, "local.adaptive_parameters": "inertial",
+                                       "local.assumed_kp": []}).config
+    ad = _run(cfg, simulate_remote(cfg))
+    truth = _truth(cfg)
+    p = ad.ident.params
+    raw = (ad.ident.theta * ad.ident.scale)[:p.npi]
+    rng = np.random.default_rng(5)
+    worst, nominal_worst = 0.0, 0.0
+    for _ in range(20):
+        q, v = rng.uniform(-0.5, 0.8, p.nv), rng.uniform(-1, 1, p.nv)
+        P, W = truth.rows(q, v)
+        ref = np.r_[P @ truth.nominal, W @ truth.nominal]
+        size = np.abs(ref).max()
+        worst = max(worst, np.abs(np.r_[P @ raw, W @ raw] - ref).max() / size)
+        nominal_worst = max(nominal_worst,
+                            np.abs(np.r_[P @ p.nominal, W @ p.nominal] - ref).max() / size)
+    assert nominal_worst > 0.05
+    assert worst < 1e-3
+    used = p.vector()
+    assert all(consistent(used, NB * b, 1e-6) for b in range(len(p.bodies)))
+
+
+def test_guard_holds_without_excitation_on_a_mujoco_arm():
+    """A constant reference on arm7 with gravity: the arm only sags to where its PD holds
+    it, the model in use stays a rigid arm's at every chunk and, once settled, predicts no
+    worse than the twin."""
+    q0 = [0.0, 0.3, 0.0, 0.6, 0.0, 0.2, 0.0]
+    cfg = load_scenario("arm7_hard", {"sim.T": 12.0, "reference.amplitude": [0.0] * 7,
+                                      "sim.q0": q0, "reference.offset": q0,
+                                      "local.methods": ["twin", "adaptive"]}).config
+    remote = simulate_remote(cfg)
+    lp = LocalPipeline(cfg)
+    ad = lp.observers["adaptive"]
+    p = ad.ident.params
+    x1 = {"twin": [], "adaptive": []}
+    for k in range(0, cfg.steps, 1000):
+        out = lp.step(remote.slice(slice(k, k + 1000)))
+        for m in x1:
+            x1[m].append(out.x1[m])
+        pi = p.vector()
+        assert all(consistent(pi, NB * b, 1e-6) for b in range(len(p.bodies)))
+        assert np.all(p.model.dof_armature >= 0) and np.all(ad.twin.gains[-2] > 0)
+    k = cfg.steps // 2  # once its first estimates have settled, as on the two-link arm
+    ise = {m: np.sum((remote.q[k:] - np.concatenate(v)[k:]) ** 2) for m, v in x1.items()}
+    assert ise["adaptive"] <= ise["twin"]
+
+
+@pytest.fixture(scope="module")
+def arm3_short():
+    cfg = load_scenario("arm3_ideal", {"sim.T": 6.0, "sim.gravity": 9.81,
+                                       "nominal.mass_scale": 0.8, "disturbance.amplitude": 0.02,
+                                       "local.methods": ["twin", "adaptive"]}).config
+    return cfg, simulate_remote(cfg)
+
+
+def test_adaptive_on_mujoco_with_identification_off_is_the_twin_bit_for_bit(arm3_short):
+    cfg, remote = arm3_short
+    off = observe(apply_overrides(cfg, {"local.adaptive_gain": 0.0}), remote)
+    np.testing.assert_array_equal(off.x1["adaptive"], off.x1["twin"])
+    np.testing.assert_array_equal(off.x2["adaptive"], off.x2["twin"])
+    on = observe(cfg, remote)
+    assert np.abs(on.x1["adaptive"] - off.x1["twin"]).max() > 1e-4
+
+
+def test_adaptive_on_mujoco_does_not_depend_on_the_chunking_and_does_not_leak(arm3_short):
+    cfg, remote = arm3_short
+    a = observe(cfg, remote)
+    b = observe(cfg, remote, chunk=777)
+    np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
+    np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
+    k0, D = 3000, cfg.delay_steps
+    c = observe(cfg, _perturbed(remote, k0), chunk=333)
+    np.testing.assert_array_equal(a.x1["adaptive"][:k0 + D + 1], c.x1["adaptive"][:k0 + D + 1])
+    np.testing.assert_array_equal(a.x2["adaptive"][:k0 + D + 1], c.x2["adaptive"][:k0 + D + 1])
+    assert np.abs(a.x1["adaptive"][k0 + D + 2:] - c.x1["adaptive"][k0 + D + 2:]).max() > 1e-6
+
+
+def test_adaptive_beats_the_twin_on_arm7_hard():
+    cfg = load_scenario("arm7_hard", {"sim.T": 12.0,
+                                      "local.methods": ["twin", "adaptive"]}).config
+    remote = simulate_remote(cfg)
+    out = observe(cfg, remote)
+    k = 2 * cfg.delay_steps
+    err = {m: np.sum((remote.q[k:] - out.x1[m][k:]) ** 2) for m in out.x1}
+    assert err["adaptive"] < 0.1 * err["twin"]
+
+
+def test_a_bad_parameter_kind_is_a_one_line_error(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "arm3_ideal", "--headless",
+                        "--set", "local.methods=adaptive",
+                        "--set", "local.adaptive_parameters=masses"], capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("telerecon: error: ")
+    assert "local.adaptive_parameters" in lines[0] and "scale" in lines[0]
+    assert not any(tmp_path.iterdir())
