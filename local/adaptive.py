@@ -22,10 +22,12 @@ segment by segment between parameter changes.
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 from numba import njit
 
-from telerecon.local.observers import PD_KP, Observer, ObserverChunk
+from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.robot.dynamics import MujocoModel
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjregressor import NB, MjcfParameters, consistent, rows_at
@@ -62,7 +64,14 @@ def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
 #: identified parameters: the five base parameters, then the PD stiffness of each joint
 NP = NPI + 2
 #: the relative change of an estimate that is passed on to the twin (smaller ones wait)
-MOVE = 1e-3
+MOVE = 2e-3
+#: the change of the model in use (in units of each parameter's scale) that re-anchors
+#: the twin (AdaptiveTwin._reanchor)
+ANCHOR_MOVE = 0.1
+#: the shortest stretch of arrived samples (steps) a model is tested on before it re-anchors
+ANCHOR_TEST = 50
+#: the longest such test, as a fraction 1/ANCHOR_SPAN of the sample's age
+ANCHOR_SPAN = 4
 
 
 @njit(cache=True, inline="always")
@@ -72,26 +81,24 @@ def _filter_rows(Pm, W, tau, err, filt, first, a, dt, mid):  # pragma: no cover 
     Over one step the held torque tau_{i-1} moves the momentum by
     p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  The same
     first-order filter (``a`` = 1 - exp(-lam dt) per step, zero at the first sample)
-    runs on each term, so the filtered equation holds as exactly, from the first step
-    on and whatever the arm did before it.  ``filt`` holds the filtered
-    (P_i - P_{i-1}) / dt and (W_{i-1} + W_i) / 2 (n x npi each), tau and err (n each),
-    then the previous sample's P, W, tau, err; flattened.  ``Pm`` becomes the filtered
-    regressor row, ``mid`` the filtered tau then err."""
+    runs on each side, so the filtered equation holds as exactly, from the first step
+    on and whatever the arm did before it.  ``filt`` holds the filtered regressor row
+    (P_i - P_{i-1}) / dt + (W_{i-1} + W_i) / 2 (n x npi), the filtered tau and err (n
+    each), then the previous sample's P, W (n x npi each), tau, err; flattened.  ``Pm``
+    becomes the filtered row, ``mid`` the filtered tau then err."""
     n, npi = Pm.shape
     m = n * npi
-    GX, GW, GT, GE = 0, m, 2 * m, 2 * m + n
-    PX, PW, PT, PE = 2 * m + 2 * n, 3 * m + 2 * n, 4 * m + 2 * n, 4 * m + 3 * n
+    GZ, GT, GE = 0, m, m + n
+    PX, PW, PT, PE = m + 2 * n, 2 * m + 2 * n, 3 * m + 2 * n, 3 * m + 3 * n
     for r in range(n):
         for k in range(npi):
             s = r * npi + k
             if not first:
-                x = (Pm[r, k] - filt[PX + s]) / dt
-                w = 0.5 * (filt[PW + s] + W[r, k])
-                filt[GX + s] += a * (x - filt[GX + s])
-                filt[GW + s] += a * (w - filt[GW + s])
+                z = (Pm[r, k] - filt[PX + s]) / dt + 0.5 * (filt[PW + s] + W[r, k])
+                filt[GZ + s] += a * (z - filt[GZ + s])
             filt[PX + s] = Pm[r, k]
             filt[PW + s] = W[r, k]
-            Pm[r, k] = filt[GX + s] + filt[GW + s]
+            Pm[r, k] = filt[GZ + s]
         if not first:
             filt[GT + r] += a * (filt[PT + r] - filt[GT + r])
             filt[GE + r] += a * (filt[PE + r] - filt[GE + r])
@@ -147,8 +154,7 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
     at_nominal[i] = nom
 
 
-@njit(cache=True)
-def identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, theta, P, P0tr,
+def _identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, theta, P, P0tr,
              filt, count, excited, used, out, changed, at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
@@ -225,8 +231,7 @@ def _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):  # pragma: no cover - co
     return True
 
 
-@njit(cache=True)
-def identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scale, nominal, theta,
+def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scale, nominal, theta,
                   P, P0tr, filt, count, excited, used, out, changed, at_nominal, bptr, bidx, bval,
                   stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
                   cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
@@ -301,6 +306,22 @@ def identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scale
         _record(i, used, nominal, out, changed, at_nominal)
 
 
+def _tagged(fn, name: str):
+    """``fn`` compiled and cached under a name that carries the digest of the files it calls
+    into (:func:`~telerecon.local.observers.sources_tag`): numba's disk cache checks only
+    the file that defines a function, so an edited regressor is a new kernel, not a stale
+    one."""
+    g = types.FunctionType(fn.__code__, fn.__globals__, name)
+    g.__qualname__ = name
+    g.__doc__ = fn.__doc__
+    return njit(cache=True)(g)
+
+
+_TAG = sources_tag()
+identify = _tagged(_identify, f"identify_{_TAG}")
+identify_mjcf = _tagged(_identify_mjcf, f"identify_mjcf_{_TAG}")
+
+
 class _Identification:
     """The RLS state shared by both arms (theta relative to ``scale``, from ``nominal``)."""
 
@@ -321,7 +342,7 @@ class _Identification:
         NPT = len(self.nominal)
         self.P = np.eye(NPT) * self.gain
         self.P0tr = NPT * self.gain
-        self.filt = np.zeros(4 * n * npi + 4 * n)
+        self.filt = np.zeros(3 * n * npi + 4 * n)
         self.count = np.zeros(1, dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
         self.used = self.nominal.copy()
@@ -416,11 +437,14 @@ class AdaptiveTwin:
         For an MJCF arm, what is identified besides the armature: one scale per body
         (its mass, first moment and inertia together) or all ten of each body's
         inertial parameters.
+    reanchor : bool
+        Whether the twin's present is recomputed from the sample that has just
+        arrived when the model in use has moved (:meth:`_reanchor`).
     """
 
     def __init__(self, base: TwoLinkBaseModel | MujocoModel, delay_steps: int, dt: float, x0,
                  xd0, *, gain: float, forgetting: float, every: int, filter_rate: float,
-                 parameters: str = "scale", **kwargs) -> None:
+                 parameters: str = "scale", reanchor: bool = True, **kwargs) -> None:
         rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
                    dt=dt)
         if isinstance(base, TwoLinkBaseModel):
@@ -437,6 +461,17 @@ class AdaptiveTwin:
         self.kd = self.twin.pd.kd.copy()
         self.dt = float(dt)
         self.gain = float(gain)
+        self.reanchor = bool(reanchor)
+        self._kwargs = {k: v for k, v in kwargs.items() if k != "max_age_steps"}
+        #: re-anchorings so far: (step, parameters in use then)
+        self.anchors: list[tuple[int, np.ndarray]] = []
+        # the last model tried (step, parameters): the next try needs a move from it
+        self._tried = (-(1 << 62), self.nominal)
+        # the samples that have arrived, by the step they were taken at (for the test)
+        H = self.twin.h1.shape[0]
+        self._rx_step = np.full(H, -1, dtype=np.int64)
+        self._rx_q = np.zeros((H, self.model.n))
+        self._rx_qd = np.zeros((H, self.model.n))
 
     @property
     def compiled(self) -> bool:
@@ -509,14 +544,131 @@ class AdaptiveTwin:
         ident = np.r_[bool(np.any(now != self.nominal)), ~at_nominal[:-1]]
         fed = prev[:, npi:] * err + damp
         rx = {**received, "tau_hat": np.where(ident[:, None], fed, received["tau_hat"])}
-        for a, b in zip(np.r_[0, cuts], np.r_[cuts, N], strict=True):
+        starts = np.r_[0, cuts]
+        step0 = int(self.twin.status[0])
+        # the segments where a re-anchoring may be tried (_reanchor's first two tests, here
+        # for all of them at once): one at a time, as each try moves the next
+        cand = starts[ident[starts] & valid[starts]] if self.reanchor else starts[:0]
+        nxt = self._next_try(cand, prev, step0)
+        for a, b in zip(starts, np.r_[cuts, N], strict=True):
             self.ident.apply(self.model, prev[a, :npi])
             gains[PD_KP] = prev[a, npi:]
+            if a == nxt:
+                self._reanchor(prev[a], a, valid, q, qd, age)
+                cand = cand[cand > a]
+                nxt = self._next_try(cand, prev, step0)
             seg = {k: v[a:b] for k, v in rx.items()}
             seg["reference"] = tuple(r[a:b] for r in refs)
-            out = self.twin.step(seg)
-            x1[a:b] = out.x1
-            x2[a:b] = out.x2
+            self.twin.step(seg, out=(x1[a:b], x2[a:b]))
         self.ident.apply(self.model, pis[-1, :npi])
         gains[PD_KP] = pis[-1, npi:]
+        if self.reanchor:
+            self._keep(valid, q, qd, age, int(self.twin.status[0]) - N)
         return ObserverChunk(x1=x1, x2=x2)
+
+    def _run(self, q: np.ndarray, qd: np.ndarray, start: int, A: int):
+        """The twin's model from (q, qd) at step ``start`` over ``A`` steps under the PD law and
+        the reference sent, no disturbance and no correction: the states at each step, the
+        state after, or None if it blew up."""
+        run = Observer("twin", self.model, self.twin.delay_steps, self.dt, q, qd,
+                       max_age_steps=0, **self._kwargs)
+        run.gains[:] = self.twin.gains
+        run.status[0] = start
+        none = np.zeros((A, self.model.n))
+        out = run.step({"valid": np.zeros(A, np.bool_), "age": np.zeros(A, np.int64), "q": none,
+                        "qd": none, "eta_hat": none, "tau_hat": none})
+        return None if run.status[1] >= 0 else (out, run.x1, run.x2)
+
+    def _keep(self, valid, q, qd, age, first: int) -> None:
+        """Record the samples that arrived over these steps (step ``first`` on), by the
+        step they were taken at."""
+        # a later test needs samples taken at most 2 A <= 2 H steps before a later step,
+        # which arrived no earlier: the last 2 H rows hold every one of them
+        start = max(len(valid) - 2 * len(self._rx_step), 0)
+        k = start + np.flatnonzero(valid[start:])
+        taken = first + k - age[k]
+        slot = taken % len(self._rx_step)
+        self._rx_step[slot] = taken
+        self._rx_q[slot] = q[k]
+        self._rx_qd[slot] = qd[k]
+
+    def _next_try(self, cand: np.ndarray, prev: np.ndarray, step0: int) -> int:
+        """The first of the rows ``cand`` at which a re-anchoring is tried: a delay after
+        the last try, with some parameter moved by :data:`ANCHOR_MOVE` since; -1 if none."""
+        at, tried = self._tried
+        ok = step0 + cand - at >= self.twin.delay_steps
+        ok &= (np.abs(prev[cand] - tried) / self.ident.scale).max(axis=1, initial=0.0) > ANCHOR_MOVE
+        k = np.flatnonzero(ok)
+        return int(cand[k[0]]) if len(k) else -1
+
+    def _reanchor(self, params: np.ndarray, a: int, valid: np.ndarray, qs: np.ndarray,
+                  qds: np.ndarray, ages: np.ndarray) -> None:
+        """Recompute the twin's present from the sample that arrived now (row ``a`` of this
+        chunk's ``valid``, ``qs``, ``qds``, ``ages``; ``A`` steps old),
+        run forward under the model in use and the reference sent, with no disturbance:
+        what the twin would hold had it had this model all along.  Its record of the last
+        ``A`` steps becomes that run, with no correction injected over it, so its delayed
+        error starts from zero.
+
+        Tried (:meth:`_next_try`) when some parameter has moved by more than
+        :data:`ANCHOR_MOVE` (in units of its scale) since the last try, at most once per
+        delay; done only if
+        the model passes a test on what has arrived: run the same way from the sample
+        taken V = min(A, all there is) steps before this one (V at least
+        :data:`ANCHOR_TEST`), it lands closer to this one than the model of the last
+        re-anchoring (at first the nominal) does.  An early estimate from a few samples
+        can be worse than the model it would replace; this keeps it out.  Cost: at
+        most three runs of the twin over d per d, O(1) per step; in practice a few runs
+        in all.
+        """
+        tw = self.twin
+        now = int(tw.status[0])
+        H = tw.h1.shape[0]
+        A = int(ages[a])
+        q, qd = qs[a], qds[a]
+        if A <= 0 or A >= H or tw.status[1] >= 0:
+            return
+        last = self.anchors[-1][1] if self.anchors else self.nominal
+        taken = now - A
+        # the oldest sample within A steps before this one that has arrived: in earlier
+        # chunks (the record) or in this one before row a
+        lo = max(taken - max(A // ANCHOR_SPAN, ANCHOR_TEST), 0)
+        steps = self._rx_step
+        have = (steps >= lo) & (steps < taken)
+        here = np.flatnonzero(valid[:a])
+        here_taken = now - a + here - ages[here]
+        here = here[(here_taken >= lo) & (here_taken < taken)]
+        here_taken = now - a + here - ages[here]
+        best = int(steps[have].min()) if have.any() else taken
+        if len(here) and int(here_taken.min()) < best:
+            k = here[np.argmin(here_taken)]
+            best, q_old, qd_old = int(now - a + k - ages[k]), qs[k], qds[k]
+        elif have.any():
+            slot = int(np.flatnonzero(have)[np.argmin(steps[have])])
+            q_old, qd_old = self._rx_q[slot], self._rx_qd[slot]
+        else:
+            return
+        V = taken - best
+        if V < ANCHOR_TEST:
+            return
+        self._tried = (now, params.copy())
+        errs = []
+        for p in (params, last):  # the model in use, then the last one anchored
+            self.ident.apply(self.model, p[:self.ident.npi])
+            tw.gains[PD_KP] = p[self.ident.npi:]
+            test = self._run(q_old, qd_old, best, V)
+            errs.append(np.inf if test is None else np.abs(test[1] - q).max())
+        self.ident.apply(self.model, params[:self.ident.npi])
+        tw.gains[PD_KP] = params[self.ident.npi:]
+        if not errs[0] < errs[1]:
+            return
+        run = self._run(q, qd, taken, A)
+        if run is None:  # the model in use does not hold the arm up: keep the twin's
+            return
+        slots = (tw.pos[0] - A + np.arange(A)) % H
+        tw.h1[slots] = run[0].x1
+        tw.h2[slots] = run[0].x2
+        tw.hp[slots] = tw.P
+        tw.x1[:] = run[1]
+        tw.x2[:] = run[2]
+        self.anchors.append((now, params.copy()))

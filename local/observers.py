@@ -307,10 +307,10 @@ def sources_tag() -> str:
     each compiled loop's name, so the cache is keyed by those files too.
     """
     from telerecon.remote import pd
-    from telerecon.robot import dynamics, mjc, regressor
+    from telerecon.robot import dynamics, mjc, mjregressor, regressor
 
     h = hashlib.sha1(usedforsecurity=False)
-    for module in (dynamics, mjc, pd, regressor):
+    for module in (dynamics, mjc, mjregressor, pd, regressor):
         h.update(Path(module.__file__).read_bytes())
     return h.hexdigest()[:12]
 
@@ -466,13 +466,14 @@ class Observer:
         qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt - self.reference_lag, 0.0))
         return qr, qdr, qr_d, qdr_d
 
-    def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
+    def step(self, received: dict[str, np.ndarray],
+             out: tuple[np.ndarray, np.ndarray] | None = None) -> ObserverChunk:
         """Consume received samples: ``valid``, ``q``, ``qd``, ``eta_hat``, ``tau_hat``
-        (and optionally ``reference``: :meth:`references` of these steps)."""
+        (and optionally ``reference``: :meth:`references` of these steps).  ``out``: two
+        C-contiguous (N, n) arrays to write the estimates into (else new ones)."""
         valid = received["valid"]
         N, n = len(valid), self.model.n
-        out1 = np.empty((N, n))
-        out2 = np.empty((N, n))
+        out1, out2 = (np.empty((N, n)), np.empty((N, n))) if out is None else out
         _, p = self.model.accel_kernel
 
         def c(a):

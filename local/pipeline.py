@@ -106,6 +106,7 @@ def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | N
                             gain=loc.adaptive_gain, forgetting=loc.adaptive_forgetting,
                             every=loc.adaptive_every, filter_rate=loc.adaptive_filter,
                             parameters=loc.adaptive_parameters,
+                            reanchor=loc.adaptive_reanchor,
                             Kp=loc.twin_Kp, **common, pd=believed_pd(cfg, model.n),
                             reference=ref)
     return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)

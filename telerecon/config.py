@@ -279,6 +279,8 @@ class LocalConfig:
     adaptive_every: int = _opt(10, "adaptive: steps between identification updates")
     adaptive_filter: float = _opt(20.0, "adaptive: bandwidth of the regression's low-pass "
                                   "filter (1/s)")
+    adaptive_reanchor: bool = _opt(True, "adaptive: recompute the twin's present from the "
+                                   "newest sample when the identified model has moved")
     adaptive_parameters: Literal["scale", "inertial"] = _opt(
         "scale", "adaptive on an MJCF arm: one scale per body (mass, first moment and inertia "
         "together) or each body's ten inertial parameters; with the armatures")

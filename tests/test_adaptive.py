@@ -242,3 +242,19 @@ def test_bad_adaptive_keys_are_one_line_errors(key, value, says, tmp_path):
     lines = p.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("telerecon: error: ") and says in lines[0]
     assert not any(tmp_path.iterdir())
+
+
+def test_reanchoring_brings_the_twin_to_the_new_model_sooner(hard_short):
+    """Re-anchored on the newest sample when the model in use moves, the twin's error over
+    [d, 2d] falls (it otherwise works off the nominal model's open-loop error through its
+    slow correction), at most once per delay."""
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {"local.methods": ["adaptive"]})
+    on = _adaptive(cfg, remote)
+    D = cfg.delay_steps
+    assert 1 <= len(on.anchors) <= cfg.steps // D
+    assert all(b - a >= D for (a, _), (b, _) in zip(on.anchors, on.anchors[1:], strict=False))
+    x = {r: observe(apply_overrides(cfg, {"local.adaptive_reanchor": r}), remote).x1["adaptive"]
+         for r in (True, False)}
+    ise = {r: np.sum((remote.q[D:2 * D] - v[D:2 * D]) ** 2) for r, v in x.items()}
+    assert ise[True] < 0.9 * ise[False]  # 0.035 against 0.046 when written
