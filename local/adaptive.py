@@ -22,11 +22,17 @@ segment by segment between parameter changes.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk
+from telerecon.remote.pd import PDLaw
 from telerecon.robot.regressor import NPI, TwoLinkBaseModel, momentum_rows
+
+if TYPE_CHECKING:  # pragma: no cover
+    from telerecon.config import Config
 
 
 @njit(cache=True)
@@ -58,6 +64,11 @@ def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
 
 #: identified parameters: the five base parameters, then the PD stiffness of each joint
 NP = NPI + 2
+#: what each of the NP identified values is, with its unit (the one list the logs, the
+#: metrics and the docs name them by)
+PARAMETER_NAMES: tuple[str, ...] = (
+    "pi0 (m_a+m_b) l_a^2 [kg m^2]", "pi1 m_b l_b^2 [kg m^2]", "pi2 m_b l_a l_b [kg m^2]",
+    "pi3 (m_a+m_b) g l_a [N m]", "pi4 m_b g l_b [N m]", "kp[0] [N m/rad]", "kp[1] [N m/rad]")
 #: the relative change of an estimate that is passed on to the twin (smaller ones wait)
 MOVE = 1e-3
 
@@ -188,6 +199,15 @@ class AdaptiveTwin:
         The low-pass filter's bandwidth lam (1/s).
     """
 
+    #: the columns of :attr:`ObserverChunk.params <telerecon.local.observers.ObserverChunk>`
+    parameter_names: tuple[str, ...] = PARAMETER_NAMES
+
+    @staticmethod
+    def true_parameters(cfg: Config) -> np.ndarray:
+        """The remote's true values (module-level :func:`true_parameters`): for the
+        logger and the metrics, never called by the observer."""
+        return true_parameters(cfg)
+
     def __init__(self, base: TwoLinkBaseModel, delay_steps: int, dt: float, x0, xd0, *,
                  gain: float, forgetting: float, every: int, filter_rate: float,
                  **kwargs) -> None:
@@ -233,7 +253,8 @@ class AdaptiveTwin:
         valid = np.ascontiguousarray(received["valid"], dtype=np.bool_)
         N = len(valid)
         if self.gain == 0.0:  # identification off: the twin on the nominal model
-            return self.twin.step(received)
+            out = self.twin.step(received)
+            return ObserverChunk(x1=out.x1, x2=out.x2, params=np.tile(self.nominal, (N, 1)))
         q = np.ascontiguousarray(received["q"], dtype=float)
         qd = np.ascontiguousarray(received["qd"], dtype=float)
         age = received.get("age")
@@ -281,4 +302,52 @@ class AdaptiveTwin:
             x2[a:b] = out.x2
         self.model.pi[:] = pis[-1, :NPI]
         gains[PD_KP] = pis[-1, NPI:]
-        return ObserverChunk(x1=x1, x2=x2)
+        return ObserverChunk(x1=x1, x2=x2, params=prev)
+
+
+def true_parameters(cfg: Config) -> np.ndarray:
+    """The values the remote really has of what ``adaptive`` identifies, (P,).
+
+    For the logs and the metrics only: the observer never calls it (it knows
+    only what has arrived).  For the two-link arm, the base parameters of the
+    arm the remote simulates, ``cfg.robot.mjcf`` (kg m^2, kg m^2, kg m^2, N m,
+    N m, in :data:`PARAMETER_NAMES`' order), with each link's own inertia about
+    its hinge and the hinge-a armature included, then the remote's PD
+    stiffness ``controller.kp`` per joint (N m/rad).  Raises ``ValueError``
+    for a robot with no truth here.
+    """
+    import mujoco
+
+    from telerecon.robot.mjcf import compile_model, is_two_link, load_spec
+
+    spec = load_spec(cfg.robot.mjcf)
+    if not is_two_link(spec):
+        raise ValueError(f"no true parameters of {cfg.robot.mjcf} for 'adaptive': it "
+                         "identifies the two-link arm")
+    m = compile_model(spec, cfg.sim.gravity, cfg.sim.dt)
+    a, b = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("link_a", "link_b"))
+    along = np.array([0.0, 0.0, -1.0])  # each link hangs along -z at q = 0, hinges about y
+    for v in (m.body_ipos[a], m.body_ipos[b], m.body_pos[b]):
+        if np.abs(v - along * (v @ along)).max() > 1e-12:
+            raise ValueError(f"{cfg.robot.mjcf}: the base parameters need each mass centre "
+                             "and link b's hinge on the link's axis (-z at q = 0)")
+    dof_b = m.jnt_dofadr[m.body_jntadr[b]]
+    if m.dof_armature[dof_b] != 0.0:
+        raise ValueError(f"{cfg.robot.mjcf}: an armature on hinge b is not in the base "
+                         "parameters of the two-link arm")
+
+    def inertia_y(body: int) -> float:  # the body's inertia about its centre, hinge axis y
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, m.body_iquat[body])
+        R = R.reshape(3, 3)
+        return float((R @ np.diag(m.body_inertia[body]) @ R.T)[1, 1])
+
+    m_a, m_b = float(m.body_mass[a]), float(m.body_mass[b])
+    r_a, r_b = float(m.body_ipos[a] @ along), float(m.body_ipos[b] @ along)
+    l_a = float(m.body_pos[b] @ along)
+    g = float(cfg.sim.gravity)
+    arm_a = float(m.dof_armature[m.jnt_dofadr[m.body_jntadr[a]]])
+    pi = [inertia_y(a) + arm_a + m_a * r_a * r_a + m_b * l_a * l_a,
+          inertia_y(b) + m_b * r_b * r_b, m_b * l_a * r_b, (m_a * r_a + m_b * l_a) * g,
+          m_b * g * r_b]
+    return np.r_[pi, PDLaw(cfg.controller.kp, cfg.controller.kd, 2).kp]

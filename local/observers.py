@@ -361,6 +361,9 @@ class ObserverChunk:
 
     x1: np.ndarray  #: reconstructed angles, (N, n) (rad)
     x2: np.ndarray  #: reconstructed velocities, (N, n) (rad/s)
+    #: (N, P) the parameters in use at each step, for an observer that identifies some
+    #: (its ``parameter_names`` name the columns, with their units); None otherwise
+    params: np.ndarray | None = None
 
 
 class Observer:

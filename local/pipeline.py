@@ -7,7 +7,7 @@ sees anything of the remote but what the channel delivers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -39,6 +39,9 @@ class LocalChunk:
     age: np.ndarray  #: (N,) age of the sample in use, in steps (0 where there is none)
     x1: dict[str, np.ndarray]  #: per method, reconstructed angles
     x2: dict[str, np.ndarray]  #: per method, reconstructed velocities
+    #: per method that identifies parameters (its chunks have ``params``), the (N, P)
+    #: values in use at each step, named by the observer's ``parameter_names``
+    params: dict[str, np.ndarray] = field(default_factory=dict)
 
     @staticmethod
     def concat(chunks: list[LocalChunk]) -> LocalChunk:
@@ -46,13 +49,18 @@ class LocalChunk:
             return chunks[0]
         cat = np.concatenate
         methods = chunks[0].x1.keys()
+        # a method whose observer failed has no params from then on: NaN rows there
+        width = {m: v.shape[1] for c in chunks for m, v in c.params.items()}
         return LocalChunk(valid=cat([c.valid for c in chunks]),
                           q_d=cat([c.q_d for c in chunks]),
                           qd_d=cat([c.qd_d for c in chunks]),
                           eta_d=cat([c.eta_d for c in chunks]),
                           age=cat([c.age for c in chunks]),
                           x1={m: cat([c.x1[m] for c in chunks]) for m in methods},
-                          x2={m: cat([c.x2[m] for c in chunks]) for m in methods})
+                          x2={m: cat([c.x2[m] for c in chunks]) for m in methods},
+                          params={m: cat([c.params[m] if m in c.params
+                                          else np.full((len(c.valid), p), np.nan)
+                                          for c in chunks]) for m, p in width.items()})
 
 
 def max_age_steps(cfg: Config) -> int:
@@ -140,6 +148,26 @@ class LocalPipeline:
         # one model per observer: a MuJoCo model holds an MjData, and observers run in threads
         self.observers = {m: make_observer(m, cfg, model.clone()) for m in cfg.local.methods}
 
+    @property
+    def parameter_names(self) -> dict[str, tuple[str, ...]]:
+        """Per method whose observer identifies parameters, their names (with units)."""
+        return {m: tuple(names) for m, o in self.observers.items()
+                if (names := getattr(o, "parameter_names", None)) is not None}
+
+    @property
+    def parameter_truth(self) -> dict[str, np.ndarray | None]:
+        """Per method of :attr:`parameter_names`, the remote's true values (P,), from the
+        observer class's ``true_parameters(cfg)`` (None where it has none, or none for
+        this robot).  For the logs and the metrics only: no observer calls it."""
+        out: dict[str, np.ndarray | None] = {}
+        for m in self.parameter_names:
+            truth = getattr(self.observers[m], "true_parameters", None)
+            try:
+                out[m] = None if truth is None else np.asarray(truth(self.cfg), dtype=float)
+            except ValueError:
+                out[m] = None
+        return out
+
     def link_stats(self) -> dict[str, Any]:
         """``metrics.link``: what the link did over the run so far."""
         return self.channel.link_stats(self.cfg.sim.dt)
@@ -153,7 +181,9 @@ class LocalPipeline:
     def assemble(rx: dict[str, np.ndarray], outs: dict[str, ObserverChunk]) -> LocalChunk:
         return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
                           age=rx["age"], x1={m: o.x1 for m, o in outs.items()},
-                          x2={m: o.x2 for m, o in outs.items()})
+                          x2={m: o.x2 for m, o in outs.items()},
+                          params={m: o.params for m, o in outs.items()
+                                  if getattr(o, "params", None) is not None})
 
     def step(self, remote: RemoteChunk) -> LocalChunk:
         rx = self.receive(remote)
