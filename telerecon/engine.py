@@ -23,7 +23,14 @@ from telerecon.cache import RemoteCache, RemoteReplay, remote_key
 from telerecon.config import Config, ConfigError, Scenario
 from telerecon.local.observers import Observer, ObserverChunk
 from telerecon.local.pipeline import LocalChunk, LocalPipeline
-from telerecon.metrics import MethodScore, SMDOScore, method_metrics, smdo_metrics
+from telerecon.metrics import (
+    MethodScore,
+    ParamScore,
+    SMDOScore,
+    method_metrics,
+    param_metrics,
+    smdo_metrics,
+)
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 
 __all__ = ["Case", "CaseResult", "ChunkCallback", "LocalChunk", "RemoteCache", "RemoteChunk",
@@ -93,7 +100,19 @@ def _checked_step(name: str, obs: Any, rx: dict, n: int, n_joints: int) -> Obser
     if x1.shape != want or x2.shape != want:
         raise ObserverFault(f"{who} returned x1 of shape {x1.shape} and x2 of shape "
                             f"{x2.shape}; expected {want} (samples, joints) each")
-    return out if (x1 is out.x1 and x2 is out.x2) else ObserverChunk(x1=x1, x2=x2)
+    params = getattr(out, "params", None)
+    if params is not None:
+        try:
+            params = np.asarray(params, dtype=float)
+        except (TypeError, ValueError) as e:
+            raise ObserverFault(f"{who} returned params that are not a float array ({e})"
+                                ) from None
+        if params.ndim != 2 or len(params) != n:
+            raise ObserverFault(f"{who} returned params of shape {params.shape}; expected "
+                                f"({n}, parameters)")
+    if x1 is out.x1 and x2 is out.x2 and params is getattr(out, "params", None):
+        return out
+    return ObserverChunk(x1=x1, x2=x2, params=params)
 
 
 class _Broken:
@@ -289,6 +308,12 @@ def score(cfg: Config, remote: RemoteChunk, local: LocalChunk) -> dict[str, Any]
     for m in local.x1:
         out[m] = method_metrics(remote.t, remote.q, remote.qd, local.x1[m], local.x2[m],
                                 cfg.sim.dt, cfg.channel.delay, cfg.metrics.diverge_threshold)
+    if local.params:
+        pipe = _built(LocalPipeline, cfg)  # the names and the truth, not the observers' state
+        names, truth = pipe.parameter_names, pipe.parameter_truth
+        for m, params in local.params.items():
+            if m in out and m in names:
+                out[m]["params"] = param_metrics(names[m], truth[m], remote.t, params)
     out["smdo"] = smdo_metrics(remote.t, remote.tau, remote.tau_hat, cfg.channel.delay)
     return out
 
@@ -345,7 +370,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
                    for k in remotes}
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
-    scores = [_scores(c.config) for c in cases]
+    scores = [_scores(c.config, loc) for c, loc in zip(cases, locals_, strict=True)]
     steps = {k: remotes[k].cfg.steps for k in remotes}
     failed: dict[int, dict[str, str]] = {}  # case -> method -> why its observer failed
     start = 0
@@ -378,8 +403,10 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             cache.put(k, traj)
     results = []
     for i, (c, k) in enumerate(zip(cases, keys, strict=True)):
-        methods, smdo = scores[i]
+        methods, smdo, params = scores[i]
         metrics: dict[str, Any] = {m: s.result() for m, s in methods.items()}
+        for m, ps in params.items():
+            metrics[m]["params"] = ps.result()
         metrics["smdo"] = smdo.result()
         metrics["link"] = locals_[i].link_stats()
         results.append(CaseResult(c.label, c.overrides, c.config,
@@ -392,20 +419,30 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     return results
 
 
-def _scores(cfg: Config) -> tuple[dict[str, MethodScore], SMDOScore]:
-    """The running metrics of one case: one per method, and the SMDO's."""
+_Scores = tuple[dict[str, MethodScore], SMDOScore, dict[str, ParamScore]]
+
+
+def _scores(cfg: Config, local: LocalPipeline) -> _Scores:
+    """The running metrics of one case: one per method, the SMDO's, and one per method
+    that identifies parameters (against the truth, which only the metrics see)."""
     s = cfg.sim
     methods = {m: MethodScore(s.dt, cfg.channel.delay, cfg.metrics.diverge_threshold)
                for m in cfg.local.methods}
-    return methods, SMDOScore(len(s.q0), s.dt, cfg.channel.delay)
+    truth = local.parameter_truth
+    params = {m: ParamScore(names, truth[m]) for m, names in local.parameter_names.items()}
+    return methods, SMDOScore(len(s.q0), s.dt, cfg.channel.delay), params
 
 
-def _score_chunk(scores: tuple[dict[str, MethodScore], SMDOScore], remote: RemoteChunk,
-                 local: LocalChunk) -> None:
-    methods, smdo = scores
+def _score_chunk(scores: _Scores, remote: RemoteChunk, local: LocalChunk) -> None:
+    methods, smdo, params = scores
     for m, sc in methods.items():
         sc.add(remote.t, remote.q, remote.qd, local.x1[m], local.x2[m])
     smdo.add(remote.t, remote.tau, remote.tau_hat)
+    for m, ps in params.items():
+        if m in local.params:
+            ps.add(remote.t, local.params[m])
+        else:  # its observer failed: NaN, outside every tolerance
+            ps.add(remote.t, np.full((len(remote.t), len(ps.names)), np.nan))
 
 
 def scenario_cases(scenario: Scenario) -> list[Case]:

@@ -13,6 +13,12 @@ All integrals are left-rectangle sums over the samples ``t_i = i dt``,
   half a turn from the truth).  A diverged method has ``ise_q``, ``ise_qd`` and
   ``peak_q_err`` of None: the number would describe the blow-up, not the
   observer.
+* ``params`` (a method that identifies parameters, e.g. ``adaptive``): ``names``,
+  the ``identified`` values in use at the last step, the remote's ``true``
+  ones, their ``rel_error`` ``|identified - true| / |true|`` there, and
+  ``converged_at`` (s), the first time after which the relative error stays
+  within ``tolerance`` (5 %) to the end of the run (None if it does not end
+  within it; with a truth of 0 only the exact value is within).
 * SMDO ``tau_rel_rmse``: per joint, ``rms(tau - tauhat) / rms(tau)`` over the
   whole run; ``tau_rel_rmse_settled`` the same for ``t >= 2d``, which leaves
   out the start-up torque spike that the rate-limited estimator cannot follow.
@@ -139,6 +145,84 @@ class SMDOScore:
         s = self.sums
         return {"tau_rel_rmse": _ratio(s[0], s[1]),
                 "tau_rel_rmse_settled": _ratio(s[2], s[3]) if self.settled else None}
+
+
+#: relative error within which an identified parameter counts as converged
+PARAM_TOLERANCE = 0.05
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+class ParamScore:
+    """How one method's identified parameters approach the truth, chunk by chunk.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The parameters, with their units (the observer's ``parameter_names``).
+    truth : array_like or None
+        The remote's true values (P,), in the same units; None where unknown
+        (only the identified values are then reported).
+    tolerance : float
+        Relative error within which a parameter counts as converged.
+    """
+
+    def __init__(self, names, truth, tolerance: float = PARAM_TOLERANCE) -> None:
+        self.names = [str(n) for n in names]
+        self.truth = None if truth is None else np.asarray(truth, dtype=float)
+        if self.truth is not None and self.truth.shape != (len(self.names),):
+            raise ValueError(f"{len(self.names)} parameter names but a truth of shape "
+                             f"{self.truth.shape}")
+        self.tolerance = tolerance
+        self.last: np.ndarray | None = None
+        #: per parameter, the time from which it has stayed within tolerance (None: it
+        #: was outside at the last row so far)
+        self.since: list[float | None] = [None] * len(self.names)
+
+    def add(self, t: np.ndarray, params: np.ndarray) -> None:
+        """Score the next chunk: sample times ``t`` (N,) s, the values in use (N, P)."""
+        if len(t) == 0:
+            return
+        self.last = np.array(params[-1], dtype=float)
+        if self.truth is None:
+            return
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel = np.abs(params - self.truth) / np.abs(self.truth)
+        rel[params == self.truth] = 0.0  # a truth of 0 identified exactly
+        bad = ~(rel <= self.tolerance)  # NaN (a failed method, 0/0) is outside
+        # per parameter the last row outside (-1: none in this chunk)
+        last_bad = np.where(bad.any(axis=0), len(t) - 1 - np.argmax(bad[::-1], axis=0), -1)
+        for k, b in enumerate(last_bad):
+            if b < 0:
+                if self.since[k] is None:
+                    self.since[k] = round(float(t[0]), 9)
+            else:
+                self.since[k] = round(float(t[b + 1]), 9) if b + 1 < len(t) else None
+
+    def result(self) -> dict[str, Any]:
+        ident = None if self.last is None else self.last
+        out: dict[str, Any] = {
+            "names": self.names,
+            "identified": None if ident is None else [_finite(v) for v in ident],
+            "true": None if self.truth is None else self.truth.tolist(),
+            "rel_error": None, "converged_at": None, "tolerance": self.tolerance}
+        if self.truth is not None and ident is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.abs(ident - self.truth) / np.abs(self.truth)
+            rel[ident == self.truth] = 0.0  # a truth of 0 identified exactly
+            out["rel_error"] = [_finite(v) for v in rel]
+            out["converged_at"] = list(self.since)
+        return out
+
+
+def param_metrics(names, truth, t: np.ndarray, params: np.ndarray,
+                  tolerance: float = PARAM_TOLERANCE) -> dict[str, Any]:
+    """``params`` of one method over a whole run (see :class:`ParamScore`)."""
+    score = ParamScore(names, truth, tolerance)
+    score.add(t, params)
+    return score.result()
 
 
 def method_metrics(t: np.ndarray, q: np.ndarray, qd: np.ndarray, x1: np.ndarray,
