@@ -14,11 +14,19 @@ path when a scenario has several cases)::
     smdo/tau_hat/<j>  smdo/eta_hat/<j>  smdo/e2/<j>                   the torque estimator
     channel/q_d/<j>  channel/qd_d/<j>  channel/eta_d/<j>              what arrived, from t = d
     local/<m>/x1/<j>  local/<m>/x2/<j>  local/<m>/eps1/<j>  local/<m>/eps2/<j>
+    params/<m>/<p>  params/<m>/<p>/true                               what <m> identifies
     world/true  world/received  world/ref  world/<m>                 3D arms (line strips)
     world/<arm>/joints                                                their joints (points)
     events                                                            text log
 
 ``e2 = eta - etahat`` with ``eta = k^-1 M^-1(q) tau`` of the true plant.
+``params/<m>/<p>`` is the value of parameter ``p`` (``pi0``, ``kp_0``, ...: the
+first word of the observer's ``parameter_names``) that method ``m`` has in use
+at each step, in its physical unit, and ``params/<m>/<p>/true`` the remote's
+true value beside it, a thin black line (black is the truth everywhere here).
+Physical values rather than identified/true ratios: the units stay readable,
+the nominal start shows where it is, and a truth of 0 (gravity off) has no
+ratio.
 Arms are drawn from MuJoCo's body poses (``mj_kinematics``), so any serial
 MJCF arm draws correctly.
 """
@@ -129,6 +137,27 @@ class ArmKinematics:
         return out
 
 
+def identified(cfg: Config) -> dict[str, tuple[tuple[str, ...], np.ndarray | None]]:
+    """Per method of ``cfg`` that identifies parameters: their names, and the remote's
+    true values (None where unknown), as the observers and their classes give them."""
+    from telerecon.engine import _local_pipeline
+
+    pipe = _local_pipeline(cfg)
+    names, truth = pipe.parameter_names, pipe.parameter_truth
+    return {m: (names[m], truth[m]) for m in names}
+
+
+def param_parts(names: tuple[str, ...]) -> list[str]:
+    """The entity-path part of each parameter: its name's first word, made path-safe
+    (``kp[0] [N m/rad]`` is ``kp_0``), numbered where two would be the same."""
+    out: list[str] = []
+    for k, name in enumerate(names):
+        part = re.sub(r"[^A-Za-z0-9_.-]+", "_", name.split()[0] if name.split() else "p")
+        part = part.strip("_") or "p"
+        out.append(part if part not in out else f"{part}_{k}")
+    return out
+
+
 @dataclass
 class _CaseLog:
     prefix: str
@@ -141,6 +170,8 @@ class _CaseLog:
     diverged: set[str] = field(default_factory=set)
     received_first: bool = False  #: the first sample has arrived (and its event is logged)
     buffer: list[dict[str, np.ndarray]] = field(default_factory=list)  #: kept rows not yet sent
+    #: per method that identifies parameters: their names and the truth (see :func:`identified`)
+    params: dict[str, tuple[tuple[str, ...], np.ndarray | None]] = field(default_factory=dict)
     buffered: int = 0  #: how many
 
 
@@ -198,7 +229,8 @@ class RerunLogger:
             plant = MujocoModel(kin.model)
             prefix = f"{case_path(c.label)}/" if many else ""
             self.logs.append(_CaseLog(prefix, c.label if many else "", c.config, kin, plant,
-                                      kin.joint_names, method_colors(c.config.local.methods)))
+                                      kin.joint_names, method_colors(c.config.local.methods),
+                                      params=identified(c.config)))
         for cl in self.logs:
             self._log_styles(cl)
 
@@ -216,7 +248,9 @@ class RerunLogger:
             cfg, n, m = cl.config, len(cl.joints), len(cl.config.local.methods)
             rows = -(-cfg.steps // cfg.log.every)
             points = cl.kin.model.nbody - 1 + (cl.kin.tip is not None)
-            total += rows * (24 * (10 * n + 4 * m * n + 1) + (3 + m) * (24 + 20 * points))
+            npar = sum(len(names) for names, _ in cl.params.values())
+            total += rows * (24 * (10 * n + 4 * m * n + 1 + 2 * npar)
+                             + (3 + m) * (24 + 20 * points))
         return total
 
     # ------------------------------------------------------------------ styles
@@ -244,6 +278,16 @@ class RerunLogger:
                     self._series_style(f"{p}local/{m}/{q}/{jn}", f"{q}_{jn} {m}{tag}", c)
         self._series_style(f"{p}channel/age", f"age of the sample in use (s){tag}",
                            RECEIVED_COLOR)
+        for m, (names, truth) in cl.params.items():
+            for part, name in zip(param_parts(names), names, strict=True):
+                path = f"{p}params/{m}/{part}"
+                self.rec.log(path, rr.SeriesLines(names=[f"{name} {m}{tag}"],
+                                                  colors=[cl.colors[m]], widths=[2.0]),
+                             static=True)
+                if truth is not None:
+                    self.rec.log(f"{path}/true", rr.SeriesLines(
+                        names=[f"{name} true{tag}"], colors=[TRUE_COLOR], widths=[1.0]),
+                        static=True)
         arms = [("true", TRUE_COLOR, 255, 0.012), ("received", RECEIVED_COLOR, 110, 0.010),
                 ("ref", REF_COLOR, 200, 0.003)]
         arms += [(m, cl.colors[m], 160, 0.008) for m in cl.config.local.methods]
@@ -285,7 +329,16 @@ class RerunLogger:
             "valid": local.valid, "q_d": local.q_d, "qd_d": local.qd_d,
             "eta_d": local.eta_d, "age": local.age,
             **{f"x1/{m}": x for m, x in local.x1.items()},
-            **{f"x2/{m}": x for m, x in local.x2.items()}})
+            **{f"x2/{m}": x for m, x in local.x2.items()},
+            **self._param_rows(cl, local)})
+
+    @staticmethod
+    def _param_rows(cl: _CaseLog, local: LocalChunk) -> dict[str, np.ndarray]:
+        # every chunk has the same keys (the buffer concatenates them): a method whose
+        # observer failed logs NaN, a gap, from then on
+        n = len(local.valid)
+        return {f"params/{m}": local.params[m] if m in local.params
+                else np.full((n, len(names)), np.nan) for m, (names, _) in cl.params.items()}
 
     def flush(self) -> None:
         """Send everything buffered (call once after the run)."""
@@ -343,6 +396,13 @@ class RerunLogger:
             if "q" in r:
                 self._send_joints(f"{p}local/{m}/eps1", t, r["q"] - x1s, J)
                 self._send_joints(f"{p}local/{m}/eps2", t, r["qd"] - x2s, J)
+        for m in (k[7:] for k in r if k.startswith("params/")):
+            names, truth = cl.params[m]
+            vals = r[f"params/{m}"]
+            for k, part in enumerate(param_parts(names)):
+                self._send(f"{p}params/{m}/{part}", t, vals[:, k])
+                if truth is not None:  # the same rows: a flat line under the estimate
+                    self._send(f"{p}params/{m}/{part}/true", t, np.full(len(t), truth[k]))
 
     # ------------------------------------------------------------------ live: one side each
 
@@ -382,7 +442,8 @@ class RerunLogger:
         rows = {"t": t, "valid": local.valid, "q_d": local.q_d, "qd_d": local.qd_d,
                 "eta_d": local.eta_d, "age": local.age,
                 **{f"x1/{m}": x for m, x in local.x1.items()},
-                **{f"x2/{m}": x for m, x in local.x2.items()}}
+                **{f"x2/{m}": x for m, x in local.x2.items()},
+                **self._param_rows(cl, local)}
         if q_ref is not None:
             rows["operator_q_r"] = q_ref
         self._keep(cl, start, rows)
@@ -467,6 +528,29 @@ def _case_specs(prefix: str, cfg: Config, joints: list[str]) -> list[tuple[str, 
     return specs
 
 
+def _params_specs(prefix: str, cfg: Config) -> list[tuple[str, list[str]]]:
+    """``(panel name, entity paths)``: one panel per identified parameter, each method's
+    value and the truth (none when no method of the case identifies any)."""
+    p = f"/{prefix}".rstrip("/")
+    panels: dict[str, list[str]] = {}
+    for m, (names, truth) in identified(cfg).items():
+        for part, name in zip(param_parts(names), names, strict=True):
+            paths = panels.setdefault(name, [])
+            paths.append(f"{p}/params/{m}/{part}")
+            if truth is not None:
+                paths.append(f"{p}/params/{m}/{part}/true")
+    return [(f"{name}: identified, true", paths) for name, paths in panels.items()]
+
+
+def _params_layout(prefix: str, cfg: Config, name: str) -> rrb.Container | None:
+    specs = _params_specs(prefix, cfg)
+    if not specs:
+        return None
+    origin = f"/{prefix}".rstrip("/") or "/"
+    return rrb.Grid(*(rrb.TimeSeriesView(name=n, origin=origin, contents=c) for n, c in specs),
+                    name=name)
+
+
 def _e2_spec(prefix: str, joints: list[str]) -> tuple[str, list[str]]:
     p = f"/{prefix}".rstrip("/")
     return ("SMDO error e2 = eta - eta_hat", [f"{p}/smdo/e2/{jn}" for jn in joints])
@@ -502,6 +586,10 @@ def blueprint(cases: list[Case], joints: list[str] | None = None) -> rrb.Bluepri
     joints = joints or ["a", "b"]
     if len(cases) == 1:
         root: rrb.Container = _case_layout("", cases[0].config, joints, "run")
+        # a tab of the identified parameters, only where a method identifies some
+        params = _params_layout("", cases[0].config, "parameters")
+        if params is not None:
+            root = rrb.Tabs(root, params)
     else:
         prefixes = [case_path(c.label) for c in cases]
         overlay = []
@@ -514,8 +602,13 @@ def blueprint(cases: list[Case], joints: list[str] | None = None) -> rrb.Bluepri
             rrb.Spatial3DView(name="every case", origin="/",
                               contents=[f"/{pre}/world/**" for pre in prefixes]),
             rrb.Grid(*overlay, grid_columns=len(joints)), column_shares=[2, 3], name="compare")
-        root = rrb.Tabs(compare, *(_case_layout(pre, c.config, joints, c.label)
-                                   for pre, c in zip(prefixes, cases, strict=True)))
+        tabs = [compare]
+        for pre, c in zip(prefixes, cases, strict=True):
+            tabs.append(_case_layout(pre, c.config, joints, c.label))
+            params = _params_layout(pre, c.config, f"{c.label}: parameters")
+            if params is not None:
+                tabs.append(params)
+        root = rrb.Tabs(*tabs)
     return rrb.Blueprint(root, rrb.TimePanel(state="collapsed"), collapse_panels=True)
 
 
@@ -525,6 +618,7 @@ def blueprint_entities(cases: list[Case], joints: list[str]) -> list[str]:
     out = []
     for c in cases:
         pre = case_path(c.label) if many else ""
-        for _, contents in [*_case_specs(pre, c.config, joints), _e2_spec(pre, joints)]:
+        for _, contents in [*_case_specs(pre, c.config, joints), _e2_spec(pre, joints),
+                            *_params_specs(pre, c.config)]:
             out += contents
     return out
