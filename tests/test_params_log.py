@@ -262,3 +262,18 @@ def test_param_score_chunk_by_chunk_is_the_whole():
     # a truth that is not known: the identified values only
     blind = param_metrics(["x", "y", "z"], None, t, vals)
     assert blind["identified"] == vals[-1].tolist() and blind["converged_at"] is None
+
+
+def test_a_lockstep_live_run_logs_the_same_params(tmp_path):
+    """The live local node's chunks (OnlineLocal, concatenated for the logger) carry them."""
+    path = tmp_path / "live.rrd"
+    out = run_cli("live", "hard", "--lockstep", *SET[:2], "--set", "sim.T=3", "--save",
+                  str(path))
+    assert out.returncode == 0, out.stderr
+    res = tr.run("hard", {**OVERRIDES, "sim.T": 3.0})[0]
+    p = res.local.params["adaptive"][:: res.config.log.every]
+    series = rrread.read_all_scalars(path)
+    for k, part in enumerate(PARTS):
+        t, v = series[f"/params/adaptive/{part}"]
+        assert len(t) == len(p)
+        np.testing.assert_array_equal(v[:, 0], p[:, k])
