@@ -199,9 +199,10 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
 
     Per step: a remote trajectory has t and 8 arrays of n joints; a case's
     local side has ``valid``, ``age``, 3 received arrays and x1, x2 per
-    method.  A chunked run concatenates its chunks at the end, so its peak
-    holds them twice (``tests/test_memory.py`` checks the estimate against a
-    real run).  ``keys`` are the cases' :func:`remote_key` where the caller has them.
+    method, and P values per method that identifies P parameters.  A chunked
+    run concatenates its chunks at the end, so its peak holds them twice
+    (``tests/test_memory.py`` checks the estimate against a real run).
+    ``keys`` are the cases' :func:`remote_key` where the caller has them.
     """
     keys = keys if keys is not None else [remote_key(c.config) for c in cases]
     remote: dict[str, Config] = {}
@@ -211,7 +212,8 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
         n = len(cfg.sim.q0)
         remote.setdefault(k, cfg)
         if keep:
-            local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods))
+            npar = sum(map(len, _local_pipeline(cfg).parameter_names.values()))
+            local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods) + 8 * npar)
     rem = sum(cfg.steps * (8 + 64 * len(cfg.sim.q0)) for cfg in remote.values())
     return (2 if chunked else 1) * (local + (rem if keep or cache else 0))
 

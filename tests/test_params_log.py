@@ -13,6 +13,7 @@ from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import (
     ObserverFault,
     _checked_step,
+    kept_bytes,
     observe,
     run_cases,
     scenario_cases,
@@ -277,3 +278,12 @@ def test_a_lockstep_live_run_logs_the_same_params(tmp_path):
         t, v = series[f"/params/adaptive/{part}"]
         assert len(t) == len(p)
         np.testing.assert_array_equal(v[:, 0], p[:, k])
+
+
+def test_the_memory_estimate_counts_the_params():
+    def need(methods):
+        return kept_bytes(scenario_cases(load_scenario("hard", {"local.methods": methods})))
+
+    steps = load_scenario("hard").config.steps
+    # an adaptive twin holds what a twin holds, and its NP values per step
+    assert need(["adaptive"]) - need(["twin"]) == steps * 8 * NP
