@@ -40,6 +40,7 @@ from telerecon.robot.mjc import address, call2
 #: inertial parameters per body, in this order
 BODY_PARAMS = ("m", "hx", "hy", "hz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz")
 NB = len(BODY_PARAMS)
+BODY_UNITS = ("kg", "kg m", "kg m", "kg m", *["kg m^2"] * 6)
 #: MuJoCo's stages that give every quantity P and W need
 STAGES = ("mj_kinematics", "mj_comPos", "mj_comVel")
 
@@ -230,9 +231,11 @@ class MjcfParameters:
                         m.body_inertia.copy(), m.dof_armature.copy())
         #: the parameters the model was built with (where identification starts)
         self.nominal = self.vector()
-        self.names = tuple(f"{m.body(b).name or f'body{b}'}.{p}" for b in self.bodies
-                           for p in BODY_PARAMS) + tuple(
-            f"{m.joint(m.dof_jntid[j]).name or f'dof{j}'}.armature" for j in range(m.nv))
+        #: each parameter's name and unit ("forearm.m [kg]", "elbow.armature [kg m^2]")
+        self.names = tuple(f"{m.body(b).name or f'body{b}'}.{p} [{u}]" for b in self.bodies
+                           for p, u in zip(BODY_PARAMS, BODY_UNITS, strict=True)) + tuple(
+            f"{m.joint(m.dof_jntid[j]).name or f'dof{j}'}.armature [kg m^2]"
+            for j in range(m.nv))
         s = [address(n) for n in STAGES]
         self.stages = None if None in s else np.array(s, dtype=np.intp)
         # passive forces are the nominal model's, computed where there are any
@@ -283,7 +286,7 @@ class MjcfParameters:
         for blk in range(nb):
             B[NB * blk:NB * (blk + 1), blk] = self.nominal[NB * blk:NB * (blk + 1)]
         B[NB * nb:, nb:] = np.eye(nv)
-        names = tuple(n.split(".")[0] + ".scale" for n in self.names[:NB * nb:NB])
+        names = tuple(n.split(".")[0] + ".scale [1]" for n in self.names[:NB * nb:NB])
         return (B, np.r_[np.ones(nb), self.nominal[NB * nb:]], np.r_[np.ones(nb), sigma[NB * nb:]],
                 names + self.names[NB * nb:])
 
