@@ -64,8 +64,16 @@ def test_true_parameters_are_the_simulated_arms():
     t2 = true_parameters(other)
     np.testing.assert_array_equal(t2[5:], [20.0, 40.0])
     np.testing.assert_array_equal(t2[3:5], [0.0, 0.0])
-    with pytest.raises(ValueError, match="two-link"):
-        true_parameters(load_scenario("arm7_hard").config)
+    # an MJCF arm, per-body scales: the nominal masses are 0.8 of the truth (one 1.4 more)
+    arm7 = load_scenario("arm7_hard", {"nominal.body_mass_scale": {"forearm": 1.4}}).config
+    t7 = true_parameters(arm7)
+    want = np.full(7, 1 / 0.8)
+    want[3] = 1 / (0.8 * 1.4)  # the forearm is the fourth body
+    np.testing.assert_allclose(t7[:7], want, rtol=1e-12)
+    np.testing.assert_array_equal(t7[7:14], [0.02] * 7)
+    np.testing.assert_array_equal(t7[14:], arm7.controller.kp)
+    full = true_parameters(apply_overrides(arm7, {"local.adaptive_parameters": "inertial"}))
+    assert len(full) == 7 * 10 + 7 + 7 and full[10] == 1.5  # upper_arm's mass (kg)
 
 
 def test_true_parameters_read_the_remotes_mjcf(tmp_path):
