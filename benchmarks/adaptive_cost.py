@@ -1,9 +1,9 @@
 """Wall time of one ``adaptive`` observer against one ``twin``: over ``hard`` (100 s, the
 analytic two-link arm) and ``arm7_hard`` (60 s, seven joints through MuJoCo).
 
-Both consume the same received stream in the same process; the best of three
-runs each.  ``python benchmarks/adaptive_cost.py [EVERY]`` (EVERY sets
-``local.adaptive_every``).
+Both consume the same received stream in the same process; the best of five
+runs each, after one run each that loads the compiled kernels.
+``python benchmarks/adaptive_cost.py [EVERY]`` (EVERY sets ``local.adaptive_every``).
 """
 
 import sys
@@ -18,8 +18,10 @@ for preset, d in (("hard", 2.0), ("hard", 4.0), ("arm7_hard", 2.0)):
     cfg = load_scenario(preset, {"local.methods": ["twin", "adaptive"], "channel.delay": d,
                                  **extra}).config
     rx = LocalPipeline(cfg).receive(simulate_remote(cfg))
+    for o in LocalPipeline(cfg).observers.values():  # load the compiled kernels first
+        o.step(rx)
     best: dict[str, float] = {}
-    for _ in range(3):
+    for _ in range(5):
         for m, o in LocalPipeline(cfg).observers.items():  # fresh observers
             t0 = time.perf_counter()
             o.step(rx)

@@ -81,7 +81,7 @@ ANCHOR_MOVE = 0.1
 #: the shortest stretch of arrived samples (steps) a model is tested on before it re-anchors
 ANCHOR_TEST = 50
 #: the longest such test, as a fraction 1/ANCHOR_SPAN of the sample's age
-ANCHOR_SPAN = 4
+ANCHOR_SPAN = 8
 
 
 @njit(cache=True, inline="always")

@@ -234,7 +234,9 @@ def method_metrics(t: np.ndarray, q: np.ndarray, qd: np.ndarray, x1: np.ndarray,
 
 
 def _ratio(num: np.ndarray, den: np.ndarray) -> list[float | None]:
-    return [math.sqrt(a / b) if b > 0 else None for a, b in zip(num, den, strict=True)]
+    # None where there is no ratio: no signal, or sums that overflowed (a diverged run)
+    return [math.sqrt(a / b) if b > 0 and math.isfinite(a) and math.isfinite(b) else None
+            for a, b in zip(num, den, strict=True)]
 
 
 def smdo_metrics(t: np.ndarray, tau: np.ndarray, tau_hat: np.ndarray,
