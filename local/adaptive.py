@@ -151,6 +151,19 @@ def _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi):  # pragma: no cover
 
 
 @njit(cache=True, inline="always")
+def _estimate(theta, scale, P, P0tr, excited, phi):  # pragma: no cover - compiled
+    """The estimate in its own units, phi = theta scale, and which parameters the data have
+    excited (variance once below 0.9 of its start; for the logs and the tests).  Where
+    the data do not excite a parameter its estimate does not move from the nominal
+    start: the covariance only grows there, up to its start."""
+    NPT = theta.shape[0]
+    for k in range(NPT):
+        if P[k, k] < 0.9 * P0tr / NPT:
+            excited[k] = True
+        phi[k] = theta[k] * scale[k]
+
+
+@njit(cache=True, inline="always")
 def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - compiled
     same = True
     nom = True
@@ -179,7 +192,7 @@ def _identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, 
     W = np.empty((2, NPI))
     phi = np.empty(NP)
     Pphi = np.empty(NP)
-    mid = np.empty(4)  # F[tau], F[err] at i + 1/2
+    mid = np.empty(4)  # F[tau], F[err] over the last step
     for i in range(valid.shape[0]):
         if valid[i]:
             _rows(q, qd, i, Pm, W)
@@ -187,15 +200,8 @@ def _identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, 
             count[0] += 1
             if count[0] > warm and (step0 + i) % every == 0:
                 _regress(Pm, mid, nominal, theta, P, P0tr, mu, phi, Pphi)
-                # the estimate is used while it is an arm's, else the nominal model.  Where
-                # the data do not excite a parameter its estimate does not move from the
-                # nominal start (the covariance only grows there, up to its start); which
-                # parameters the data have excited is recorded (variance once below 0.9 of
-                # its start) for the logs and the tests
-                for k in range(NP):
-                    if P[k, k] < 0.9 * P0tr / NP:
-                        excited[k] = True
-                    phi[k] = theta[k] * nominal[k]
+                # the estimate is used while it is an arm's, else the nominal model
+                _estimate(theta, nominal, P, P0tr, excited, phi)
                 ok = _consistent(phi, nominal) and phi[NPI] > 0.0 and phi[NPI + 1] > 0.0
                 # a new estimate replaces the one in use only when some parameter has moved
                 # by more than MOVE of itself: each change costs the twin a segment
@@ -289,10 +295,7 @@ def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scal
             count[0] += 1
             if count[0] > warm and (step0 + i) % every == 0:
                 _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi)
-                for k in range(NPT):
-                    if P[k, k] < 0.9 * P0tr / NPT:
-                        excited[k] = True
-                    phi[k] = theta[k] * scale[k]
+                _estimate(theta, scale, P, P0tr, excited, phi)
                 # the set of rigid arms is convex and the estimate in use is in it: where the
                 # new one is not, go as far towards it as the set allows (bisection)
                 if not _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):
