@@ -638,14 +638,13 @@ class AdaptiveTwin:
 
         Tried (:meth:`_next_try`) when some parameter has moved by more than
         :data:`ANCHOR_MOVE` (in units of its scale) since the last try, at most once per
-        delay; done only if
-        the model passes a test on what has arrived: run the same way from the sample
-        taken V = min(A, all there is) steps before this one (V at least
-        :data:`ANCHOR_TEST`), it lands closer to this one than the model of the last
-        re-anchoring (at first the nominal) does.  An early estimate from a few samples
-        can be worse than the model it would replace; this keeps it out.  Cost: at
-        most three runs of the twin over d per d, O(1) per step; in practice a few runs
-        in all.
+        delay; done only if the model passes a test on what has arrived: run the same
+        way from the oldest sample taken at most max(A / ANCHOR_SPAN, ANCHOR_TEST) steps
+        before this one (and at least :data:`ANCHOR_TEST`), it lands closer to this one
+        than the model of the last re-anchoring (at first the nominal) does.  An early
+        estimate from a few samples can be worse than the model it would replace; this
+        keeps it out.  Cost: per delay at most one run of the twin over d and two over
+        d / ANCHOR_SPAN, O(1) per step; in practice a few runs in all.
         """
         tw = self.twin
         now = int(tw.status[0])
@@ -656,24 +655,23 @@ class AdaptiveTwin:
             return
         last = self.anchors[-1][1] if self.anchors else self.nominal
         taken = now - A
-        # the oldest sample within A steps before this one that has arrived: in earlier
-        # chunks (the record) or in this one before row a
+        # the oldest sample taken in [lo, taken) that has arrived: in earlier chunks (the
+        # record) or in this one before row a
         lo = max(taken - max(A // ANCHOR_SPAN, ANCHOR_TEST), 0)
-        steps = self._rx_step
-        have = (steps >= lo) & (steps < taken)
-        here = np.flatnonzero(valid[:a])
-        here_taken = now - a + here - ages[here]
-        here = here[(here_taken >= lo) & (here_taken < taken)]
-        here_taken = now - a + here - ages[here]
-        best = int(steps[have].min()) if have.any() else taken
-        if len(here) and int(here_taken.min()) < best:
-            k = here[np.argmin(here_taken)]
-            best, q_old, qd_old = int(now - a + k - ages[k]), qs[k], qds[k]
-        elif have.any():
-            slot = int(np.flatnonzero(have)[np.argmin(steps[have])])
-            q_old, qd_old = self._rx_q[slot], self._rx_qd[slot]
-        else:
+        found = []  # (step taken, q, qd)
+        rec = np.flatnonzero((self._rx_step >= lo) & (self._rx_step < taken))
+        if len(rec):
+            k = rec[np.argmin(self._rx_step[rec])]
+            found.append((int(self._rx_step[k]), self._rx_q[k], self._rx_qd[k]))
+        rows = np.flatnonzero(valid[:a])
+        when = now - a + rows - ages[rows]
+        rows, when = rows[(when >= lo) & (when < taken)], when[(when >= lo) & (when < taken)]
+        if len(rows):
+            k = int(np.argmin(when))
+            found.append((int(when[k]), qs[rows[k]], qds[rows[k]]))
+        if not found:
             return
+        best, q_old, qd_old = min(found, key=lambda f: f[0])  # a tie: the record's
         V = taken - best
         if V < ANCHOR_TEST:
             return
