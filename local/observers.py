@@ -307,11 +307,14 @@ def sources_tag() -> str:
     each compiled loop's name, so the cache is keyed by those files too.
     """
     from telerecon.remote import pd
-    from telerecon.robot import dynamics, mjc, mjregressor, regressor
+    from telerecon.robot import dynamics, mjc, regressor
 
+    robot = Path(dynamics.__file__).parent
     h = hashlib.sha1(usedforsecurity=False)
-    for module in (dynamics, mjc, mjregressor, pd, regressor):
-        h.update(Path(module.__file__).read_bytes())
+    # mjregressor (the adaptive twin's) by its file: importing it costs a run without it
+    for path in (dynamics.__file__, mjc.__file__, robot / "mjregressor.py", pd.__file__,
+                 regressor.__file__):
+        h.update(Path(path).read_bytes())
     return h.hexdigest()[:12]
 
 

@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telerecon.channel import Channel, make_channel
-from telerecon.local.adaptive import AdaptiveTwin
 from telerecon.local.baselines import ORDERS, Extrapolation
 from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
 from telerecon.local.observers import Observer, ObserverChunk
@@ -22,10 +21,10 @@ from telerecon.remote.pd import PDLaw
 from telerecon.remote.pipeline import RemoteChunk, commanded_reference
 from telerecon.robot import Dynamics, TwoLinkModel
 from telerecon.robot.nominal import build_nominal
-from telerecon.robot.regressor import TwoLinkBaseModel
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
+    from telerecon.local.adaptive import AdaptiveTwin
 
 
 @dataclass
@@ -109,6 +108,10 @@ def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | N
         return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
                         **common, pd=believed_pd(cfg, model.n), reference=ref)
     if method == "adaptive":
+        # imported here: its kernels and MuJoCo regressor cost a run that does not use it
+        from telerecon.local.adaptive import AdaptiveTwin
+        from telerecon.robot.regressor import TwoLinkBaseModel
+
         base = TwoLinkBaseModel.of(model) if isinstance(model, TwoLinkModel) else model
         return AdaptiveTwin(base, cfg.delay_steps, s.dt, s.q0, s.qd0,
                             gain=loc.adaptive_gain, forgetting=loc.adaptive_forgetting,

@@ -21,15 +21,9 @@ The public names are loaded on first use, so ``import telerecon`` (and
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
 from telerecon._lazy import lazy_names
-
-try:
-    __version__ = version("telerecon")
-except PackageNotFoundError:  # pragma: no cover - a source tree that was never installed
-    __version__ = "0+unknown"
 
 #: public name -> the module that defines it
 _PUBLIC = {
@@ -54,7 +48,20 @@ __all__ = ["CaseResult", "Config", "ConfigError", "OnlineLocal", "Scenario", "Vi
            "__version__", "add_viewer_args", "methods", "register_observer",
            "registered_observers", "run", "scenario", "script_args", "sweep", "viewer_from_args"]
 
-__getattr__ = lazy_names(__name__, _PUBLIC)
+_public = lazy_names(__name__, _PUBLIC)
+
+
+def __getattr__(name: str):
+    if name == "__version__":  # importlib.metadata costs 30 ms: only when asked
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            v = version("telerecon")
+        except PackageNotFoundError:  # pragma: no cover - a source tree never installed
+            v = "0+unknown"
+        globals()["__version__"] = v
+        return v
+    return _public(name)
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.api import (

@@ -23,7 +23,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from telerecon import __version__
+# The command line never renders with MuJoCo, whose import otherwise loads an OpenGL
+# library (40 ms); a user's own MUJOCO_GL wins, and the processes it starts inherit it
+os.environ.setdefault("MUJOCO_GL", "disable")
+
 from telerecon.api import add_viewer_args, plan_sweep, run_logged, viewer_from_args
 from telerecon.config import (
     ECHO_MAX,
@@ -69,10 +72,21 @@ class _Parser(argparse.ArgumentParser):
         raise _Exit(status)
 
 
+
+class _Version(argparse.Action):
+    """argparse's version action, with the version looked up only when asked for."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        import telerecon
+
+        print(f"telerecon {telerecon.__version__}")
+        parser.exit()
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="telerecon", description="Reconstruct a remote robot's present state "
                  "from delayed measurements (Shen & Jin 2024 and beyond).")
-    ap.add_argument("--version", action="version", version=f"telerecon {__version__}")
+    ap.add_argument("--version", action=_Version, nargs=0, help="show the version and exit")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("list", help="list the bundled scenario presets")
     keys = sub.add_parser("keys", help="every config key --set accepts: type, default, meaning")
