@@ -30,7 +30,7 @@ from telerecon.robot.mjcf import compile_model, load_spec
 # the bindings, with identical results.
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the plant runs beside the observers (engine.run_cases)
 def _pd_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
              q, qd, tau):  # pragma: no cover - compiled
     n = qpos.shape[0]

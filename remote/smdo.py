@@ -28,7 +28,7 @@ from numba import njit
 from telerecon.robot.dynamics import Dynamics, per_joint
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # beside the observers, as the plant (engine.run_cases)
 def _smdo_run(f, qd, lam, k, k_scaled, dt, qd_hat, eta_hat, out_qd_hat, out_eta):
     n = qd.shape[1]
     for i in range(qd.shape[0]):

@@ -187,7 +187,11 @@ class CaseResult:
 
 
 #: observers are stepped on a thread pool when a chunk has at least this many samples
-PARALLEL_MIN_STEPS = 20_000
+PARALLEL_MIN_STEPS = 4_096
+#: a lean run is cut into PIPELINE_CHUNKS chunks of at least this many steps (and at most
+#: STREAM_CHUNK), the plant one chunk ahead of the observers (run_cases)
+PIPELINE_MIN_STEPS = 4_096
+PIPELINE_CHUNKS = 8
 #: steps per chunk of a run that keeps only its metrics: memory is then bounded by the
 #: chunk, not by T (about 65 s of sim time at 1 ms; large enough for the thread pool)
 STREAM_CHUNK = 65_536
@@ -357,8 +361,14 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     """
     keys = [remote_key(c.config) for c in cases]  # each reads and hashes the MJCF: once
     _check_memory(cases, keys, keep, cache is not None, chunk)
+    total = max(c.config.steps for c in cases)
     if chunk is None and not keep:
-        chunk = STREAM_CHUNK
+        # a lean run in chunks, and in a few of them, so that the plant's next chunk is
+        # simulated while the observers take this one: on two cores the observers' time
+        # hides behind the plant's (a kept run stays whole: its parts and their
+        # concatenation would double its memory).  Any chunking gives the same numbers.
+        chunk = (min(STREAM_CHUNK, max(PIPELINE_MIN_STEPS, -(-total // PIPELINE_CHUNKS)))
+                 if threads else STREAM_CHUNK)
     remotes: dict[str, RemotePipeline | RemoteReplay] = {}
     sources: dict[str, str] = {}
     for k, c in zip(keys, cases, strict=True):
@@ -375,30 +385,43 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     scores = [_scores(c.config, loc) for c, loc in zip(cases, locals_, strict=True)]
     steps = {k: remotes[k].cfg.steps for k in remotes}
     failed: dict[int, dict[str, str]] = {}  # case -> method -> why its observer failed
+    sizes = list(chunk_sizes(total, chunk))
+
+    def simulate(start: int, n: int) -> dict[str, RemoteChunk]:
+        return {k: pipe.step(min(n, steps[k] - start)) for k, pipe in remotes.items()
+                if steps[k] > start}
+
+    # one thread simulates the plants, chunk after chunk in order, one chunk ahead of
+    # the rest; everything else (links, observers, scores, callbacks) stays on this one
+    ahead = ThreadPoolExecutor(max_workers=1) if threads and len(sizes) > 1 else None
+    nxt = ahead.submit(simulate, 0, sizes[0]) if ahead is not None else None
     start = 0
-    for n in chunk_sizes(max(steps.values()), chunk):
-        fresh = {}
-        for k, pipe in remotes.items():
-            m = min(n, steps[k] - start)
-            if m > 0:
-                fresh[k] = pipe.step(m)
+    try:
+        for idx, n in enumerate(sizes):
+            fresh = nxt.result() if nxt is not None else simulate(start, n)
+            if ahead is not None and idx + 1 < len(sizes):
+                nxt = ahead.submit(simulate, start + n, sizes[idx + 1])
+            for k, part in fresh.items():
                 if keep_remote[k]:
-                    remote_parts[k].append(fresh[k])
-        active = [(i, k, loc) for i, (k, loc) in enumerate(zip(keys, locals_, strict=True))
-                  if k in fresh]
-        rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
-        jobs = [(i, m, obs) for i, _, loc in active for m, obs in loc.observers.items()]
-        outs = _step_observers(jobs, rxs, n, threads, failed)
-        for i, k, loc in active:
-            part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
-            _score_chunk(scores[i], fresh[k], part)
-            if keep:
-                local_parts[i].append(part)
-            if on_chunk is not None:
-                on_chunk(i, start, fresh[k], part)
-        start += n
-        # let this chunk go before the next is made: a lean run holds one chunk at a time
-        fresh = rxs = outs = part = None
+                    remote_parts[k].append(part)
+            active = [(i, k, loc) for i, (k, loc) in enumerate(zip(keys, locals_, strict=True))
+                      if k in fresh]
+            rxs = {i: loc.receive(fresh[k]) for i, k, loc in active}
+            jobs = [(i, m, obs) for i, _, loc in active for m, obs in loc.observers.items()]
+            outs = _step_observers(jobs, rxs, n, threads, failed)
+            for i, k, loc in active:
+                part = loc.assemble(rxs[i], {m: outs[i, m] for m in loc.observers})
+                _score_chunk(scores[i], fresh[k], part)
+                if keep:
+                    local_parts[i].append(part)
+                if on_chunk is not None:
+                    on_chunk(i, start, fresh[k], part)
+            start += n
+            # let this chunk go before the next is made: a lean run holds at most two
+            fresh = rxs = outs = part = None
+    finally:
+        if ahead is not None:  # an error or an interrupt: the next chunk is not wanted
+            ahead.shutdown(wait=True, cancel_futures=True)
     remote_all = {k: RemoteChunk.concat(v) for k, v in remote_parts.items() if v}
     if cache is not None:
         for k, traj in remote_all.items():
