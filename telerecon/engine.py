@@ -188,8 +188,8 @@ class CaseResult:
 
 #: observers are stepped on a thread pool when a chunk has at least this many samples
 PARALLEL_MIN_STEPS = 4_096
-#: a lean run is cut into PIPELINE_CHUNKS chunks of at least this many steps (and at most
-#: STREAM_CHUNK), the plant one chunk ahead of the observers (run_cases)
+#: a lean run of one case is cut into PIPELINE_CHUNKS chunks of at least this many steps
+#: (and at most STREAM_CHUNK), the plant one chunk ahead of the observers (run_cases)
 PIPELINE_MIN_STEPS = 4_096
 PIPELINE_CHUNKS = 8
 #: steps per chunk of a run that keeps only its metrics: memory is then bounded by the
@@ -363,12 +363,15 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     _check_memory(cases, keys, keep, cache is not None, chunk)
     total = max(c.config.steps for c in cases)
     if chunk is None and not keep:
-        # a lean run in chunks, and in a few of them, so that the plant's next chunk is
+        # a lean run of one case in a few chunks, so that the plant's next chunk is
         # simulated while the observers take this one: on two cores the observers' time
-        # hides behind the plant's (a kept run stays whole: its parts and their
-        # concatenation would double its memory).  Any chunking gives the same numbers.
+        # hides behind the plant's.  Not a kept run (its parts and their concatenation
+        # would double its memory), nor several cases (a sweep's task: there the
+        # observers outweigh the one plant, and more chunks cost more than they hide:
+        # benchmarks/sweep_scaling.py's one worker took 4.7 s against 4.1 s).  Any
+        # chunking gives the same numbers bit for bit.
         chunk = (min(STREAM_CHUNK, max(PIPELINE_MIN_STEPS, -(-total // PIPELINE_CHUNKS)))
-                 if threads else STREAM_CHUNK)
+                 if threads and len(cases) == 1 else STREAM_CHUNK)
     remotes: dict[str, RemotePipeline | RemoteReplay] = {}
     sources: dict[str, str] = {}
     for k, c in zip(keys, cases, strict=True):
