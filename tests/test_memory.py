@@ -105,3 +105,33 @@ def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
     # received samples and the observers' inputs, so somewhat more)
     kept_grown = (kept_long["rss_kb"] - kept_short["rss_kb"]) * 1024
     assert 0.7 * kept < kept_grown < 2 * kept, (runs, kept)
+
+
+def test_a_lean_run_of_one_case_runs_its_plant_ahead_with_the_same_numbers():
+    """A lean run of one case is cut into PIPELINE_CHUNKS chunks, its plant simulated on a
+    thread of its own one chunk ahead of the observers; the metrics are the batch run's
+    bit for bit, with the disturbance and a packet link making every boundary matter."""
+    import threading
+
+    from telerecon.engine import PIPELINE_CHUNKS, Case
+    from telerecon.remote.pipeline import RemotePipeline
+
+    cfg = load_scenario("compare", {"sim.T": 40.0, "disturbance.amplitude": 0.05,
+                                    "channel.jitter": 0.05, "channel.loss": 0.1}).config
+    cases = [Case("", {}, cfg)]
+    batch = run_cases(cases)[0]
+    starts, threads = [], set()
+    step = RemotePipeline.step
+
+    def spy(self, n):
+        threads.add(threading.get_ident())
+        return step(self, n)
+
+    RemotePipeline.step = spy
+    try:
+        lean = run_cases(cases, keep=False, on_chunk=lambda i, s, r, loc: starts.append(s))[0]
+    finally:
+        RemotePipeline.step = step
+    assert len(starts) == PIPELINE_CHUNKS and starts == sorted(starts)
+    assert threads and threading.get_ident() not in threads  # not on the caller's thread
+    assert lean.metrics == batch.metrics
