@@ -2,22 +2,26 @@
 the delayed stream (docs/BEYOND.md has the equations and the results).
 
 The analytic two-link arm is linear in five base parameters, ``tau = Y pi``
-(:mod:`telerecon.robot.regressor`).  No qdd is received, so the regression uses
-the momentum form ``tau = d/dt(P(q, qd) pi) + W(q, qd) pi`` through one
-first-order low-pass filter F = lam / (s + lam), which needs no derivative of
-anything measured: ``F[tau] = (lam (P - F[P]) + F[W]) pi``.  The torque is not
-the SMDO's tauhat (made with the nominal model, it fits the nominal model) but
-the remote's PD law on the received sample and the reference the local side
-sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for pi and kp (kd
+(:mod:`telerecon.robot.regressor`); any MJCF arm in each body's ten inertial
+parameters and its joints' armatures (:mod:`telerecon.robot.mjregressor`), of which
+:class:`MjcfIdentification` identifies one scale per body (or all ten).  No qdd is
+received, so the regression uses the momentum form ``tau = d/dt(P(q, qd) pi) +
+W(q, qd) pi``, over each step and through one first-order low-pass filter
+(:func:`_filter_rows`), which needs no derivative of anything measured.  The
+torque is not the SMDO's tauhat (made with the nominal model, it fits the nominal
+model) but the remote's PD law on the received sample and the reference the local
+side sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for pi and kp (kd
 stays at its belief: only ratios are identifiable, and only ratios matter) by
-recursive least squares with forgetting, relative to the nominal start, every
-``every`` steps.  The twin runs on the estimate while it is a point-mass arm's
-(positive inertias, M(q) positive definite for every q, gravity terms of the
-nominal's sign, kp > 0), else on the nominal model; on the estimate it takes
-the disturbance as unknown (w_d = 0).  An estimate made from data through step
-i is used from step i + 1, and only once it has moved by :data:`MOVE`.  Per
-step the cost is the filters (O(1), compiled); the twin's loop then runs
-segment by segment between parameter changes.
+recursive least squares with forgetting, relative to a scale, every ``every``
+steps.  The twin runs on the estimate while it is an arm's (two-link: positive
+inertias, M(q) positive definite for every q, gravity terms of the nominal's sign,
+kp > 0, else the nominal model; MJCF: every body a rigid body's, else as far
+towards it as that holds), and on the estimate it takes the disturbance as unknown
+(w_d = 0).  An estimate made from data through step i is used from step i + 1, and
+only once it has moved by :data:`MOVE`.  When the model in use has moved and passes
+a test on what has arrived, the twin's present is recomputed from the newest sample
+(:meth:`AdaptiveTwin._reanchor`).  Per step the cost is the filters (O(1),
+compiled); the twin's loop then runs segment by segment between parameter changes.
 """
 
 from __future__ import annotations
