@@ -346,8 +346,7 @@ class _Identification:
                  forgetting: float, every: int, filter_rate: float, dt: float) -> None:
         self.nominal = np.array(nominal, dtype=float)
         self.scale = np.array(scale, dtype=float)
-        self.n, self.npi = n, npi
-        self.gain = float(gain)
+        self.npi = npi
         self.mu = float(forgetting)
         self.every = int(every)
         self.lam = float(filter_rate)
@@ -357,8 +356,8 @@ class _Identification:
         self.warm = 1
         self.theta = self.nominal / self.scale
         NPT = len(self.nominal)
-        self.P = np.eye(NPT) * self.gain
-        self.P0tr = NPT * self.gain
+        self.P = np.eye(NPT) * float(gain)
+        self.P0tr = NPT * float(gain)
         self.filt = np.zeros(3 * n * npi + 4 * n)
         self.count = np.zeros(1, dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
@@ -379,8 +378,7 @@ class TwoLinkIdentification(_Identification):
 
     def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
         identify(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
-                 self.warm, self.nominal, self.theta, self.P, self.P0tr, self.filt, self.count,
-                 self.excited, self.used, out, changed, at_nominal)
+                 self.warm, self.nominal, *self._state(), out, changed, at_nominal)
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:

@@ -307,16 +307,24 @@ class MjcfParameters:
         m.dof_armature[:] = np.where(a == self.nominal[NB * len(self.bodies):], arm, a)
 
     def rows(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(P, W)`` (nv, npi) at one state (rad or m, and their rates)."""
+        """``(P, W)`` (nv, npi) at one state (rad or m, and their rates), by the compiled
+        :func:`rows_at` the identification calls (the bindings where MuJoCo's library
+        cannot be found)."""
         m, d = self.kinematics, self.data
+        P = np.empty((self.nv, self.npi))
+        W = np.empty((self.nv, self.npi))
+        q = np.ascontiguousarray(q, dtype=float)
+        qd = np.ascontiguousarray(qd, dtype=float)
+        buffers = (self.topo, m.opt.gravity, d.xpos, d.xmat, d.subtree_com, d.cdof, d.cvel,
+                   d.cdof_dot)
+        if self.stages is not None:
+            rows_at(self.stages, m._address, d._address, d.qpos, d.qvel, q, qd, *buffers, P, W)
+            return P, W
         d.qpos[:] = q
         d.qvel[:] = qd
         for s in STAGES:
             getattr(mujoco, s)(m, d)
-        P = np.empty((self.nv, self.npi))
-        W = np.empty((self.nv, self.npi))
-        momentum_rows(self.topo, m.opt.gravity, d.xpos, d.xmat, d.subtree_com, d.cdof, d.cvel,
-                      d.cdof_dot, d.qvel, P, W)
+        momentum_rows(*buffers, d.qvel, P, W)
         return P, W
 
 

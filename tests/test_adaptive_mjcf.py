@@ -50,6 +50,14 @@ def test_momentum_and_the_rest_of_the_torque_are_linear_in_the_parameters(name):
         ref = d.qfrc_bias - Mdot @ v
         np.testing.assert_allclose(W @ p.nominal, ref, rtol=0, atol=1e-8 * np.abs(ref).max())
         assert np.abs(ref).max() > 0.1  # gravity and motion: the check is not trivially 0
+        # the bindings' path (where MuJoCo's library cannot be found) gives the same rows
+        stages, p.stages = p.stages, None
+        try:
+            P2, W2 = p.rows(q, v)
+        finally:
+            p.stages = stages
+        np.testing.assert_array_equal(P2, P)
+        np.testing.assert_array_equal(W2, W)
 
 
 def test_fields_and_parameters_are_one_map_and_its_inverse():
