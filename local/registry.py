@@ -35,6 +35,8 @@ BASELINES = ("hold", "extrapolate", "extrapolate2")
 #: every built-in method: the one list of names the config, the report, the logging and
 #: the tests read
 BUILT_IN = (*PAPER, "cascade", "twin", "adaptive", *BASELINES)
+#: the built-in methods whose observers identify parameters (``parameter_names``)
+IDENTIFYING = ("adaptive",)
 
 Factory = Callable[[Any, Any], Any]
 _REGISTRY: dict[str, Factory] = {}

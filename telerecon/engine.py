@@ -23,6 +23,7 @@ from telerecon.cache import RemoteCache, RemoteReplay, remote_key
 from telerecon.config import Config, ConfigError, Scenario
 from telerecon.local.observers import Observer, ObserverChunk
 from telerecon.local.pipeline import LocalChunk, LocalPipeline
+from telerecon.local.registry import BUILT_IN, IDENTIFYING
 from telerecon.metrics import (
     MethodScore,
     ParamScore,
@@ -216,7 +217,11 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
         n = len(cfg.sim.q0)
         remote.setdefault(k, cfg)
         if keep:
-            npar = sum(map(len, _local_pipeline(cfg).parameter_names.values()))
+            # the observers name their parameters; only build them where one may have any
+            # (a sweep of many cases would otherwise build every pipeline twice)
+            npar = (sum(map(len, _local_pipeline(cfg).parameter_names.values()))
+                    if any(m in IDENTIFYING or m not in BUILT_IN for m in cfg.local.methods)
+                    else 0)
             local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods) + 8 * npar)
     rem = sum(cfg.steps * (8 + 64 * len(cfg.sim.q0)) for cfg in remote.values())
     return (2 if chunked else 1) * (local + (rem if keep or cache else 0))
