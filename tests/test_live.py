@@ -458,10 +458,14 @@ def test_a_busy_port_is_one_line_and_exit_2(which, tmp_path):
 
 
 def _children(pid: int, want: int, timeout: float = 60) -> list[psutil.Process]:
+    """At least ``want`` children of ``pid``, each past its exec: between fork and exec a
+    child still shows its parent's command line (a fresh clone's run once caught one)."""
     deadline = time.monotonic() + timeout
+    parent = psutil.Process(pid)
+    argv = parent.cmdline()
     while True:
-        kids = psutil.Process(pid).children(recursive=True)
-        if len(kids) >= want:
+        kids = parent.children(recursive=True)
+        if len(kids) >= want and all(k.cmdline() != argv for k in kids):
             return kids
         assert time.monotonic() < deadline, f"only {len(kids)} children"
         time.sleep(0.05)
