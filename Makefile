@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench report same-numbers clean
+.PHONY: demo test bench report same-numbers bytecode clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,18 +12,28 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
-demo: $(BIN)/.installed
+# The package's bytecode, compiled here (only what is stale): a machine may set
+# PYTHONDONTWRITEBYTECODE (this one does), and every process would then compile
+# the package's modules again, 60 ms of each command's start-up.  Its folders are
+# pyproject.toml's package-dir.
+bytecode: $(BIN)/.installed
+	@$(BIN)/python -c "import compileall, tomllib; \
+	dirs = tomllib.load(open('pyproject.toml', 'rb'))['tool']['setuptools']['package-dir']; \
+	ok = [compileall.compile_dir(d, quiet=1) for d in sorted(set(dirs.values()))]; \
+	raise SystemExit(0 if all(ok) else 1)"
+
+demo: bytecode
 	$(BIN)/telerecon run ideal --save recordings/ideal.rrd
 	$(BIN)/telerecon run ideal --set sim.gravity=0 --save recordings/ideal_g0.rrd
 
-test: $(BIN)/.installed
+test: bytecode
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-report: $(BIN)/.installed
+report: bytecode
 	$(BIN)/telerecon report --out docs
 
-bench: $(BIN)/.installed
+bench: bytecode
 	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/logging_overhead.py
 	$(BIN)/python benchmarks/sweep_scaling.py
@@ -32,7 +42,7 @@ bench: $(BIN)/.installed
 
 # every preset's metrics and the delay_sweep rows, against those recorded before the
 # package move (this machine's numbers: a refactor must reproduce them bit for bit)
-same-numbers: $(BIN)/.installed
+same-numbers: bytecode
 	$(BIN)/python benchmarks/same_numbers.py --check benchmarks/same_numbers_ref.json
 
 clean:

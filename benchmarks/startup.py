@@ -81,6 +81,31 @@ def plain_cmd(preset: str, sets: dict, folder: Path) -> list[str]:
     return [sys.executable, "-c", PLAIN, json.dumps(args)]
 
 
+def stale_bytecode() -> list[str]:
+    """The package's modules with no up-to-date .pyc, which every process compiles again.
+
+    A machine may set PYTHONDONTWRITEBYTECODE (this one does): then nothing
+    writes them but ``make bytecode``, and the figures would include compiling.
+    """
+    import importlib.util
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    dirs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    stale = []
+    for folder in sorted(set(dirs["package-dir"].values())):
+        for src in (root / folder).glob("*.py"):
+            pyc = Path(importlib.util.cache_from_source(str(src)))
+            head = pyc.read_bytes()[:16] if pyc.is_file() else b""
+            st = src.stat()
+            fresh = (len(head) == 16 and int.from_bytes(head[4:8], "little") == 0
+                     and int.from_bytes(head[8:12], "little") == int(st.st_mtime) & 0xFFFFFFFF
+                     and int.from_bytes(head[12:16], "little") == st.st_size & 0xFFFFFFFF)
+            if not fresh:
+                stale.append(str(src.relative_to(root)))
+    return stale
+
+
 def wall(cmd: list[str]) -> float:
     """Seconds from spawn to exit of ``cmd`` (which must succeed)."""
     t0 = time.perf_counter()
@@ -121,6 +146,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     tr = telerecon_cmd()
+    stale = stale_bytecode()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         cmds = {
@@ -132,7 +158,7 @@ def main() -> None:
             "plain_arm7": plain_cmd("arm7_hard", {"sim.T": 30.0}, folder),
             "arm7": [*tr, "run", "arm7_hard", "--headless", "--set", "sim.T=30", "--set", THREE],
         }
-        for cmd in cmds.values():  # warm-up: numba cache, page cache, .pyc files
+        for cmd in cmds.values():  # warm-up: numba cache, page cache
             wall(cmd)
         load = [os.getloadavg()[0]]
         times: dict[str, list[float]] = {k: [] for k in cmds}
@@ -149,6 +175,9 @@ def main() -> None:
     print(f"telerecon start-up benchmark: whole processes, best of {args.repeat} "
           f"(load average during the rounds {min(load):.2f}-{max(load):.2f} on "
           f"{os.cpu_count()} cores)")
+    if stale:
+        print(f"note: {len(stale)} of the package's modules have no up-to-date .pyc "
+              f"(e.g. {stale[0]}): every process compiled them; `make bytecode` writes them")
     r1 = b["ideal3"] / b["plain_ideal"]
     row("S1", "run ideal --headless --json (3 methods) / plain", r1, "<= 1.2", r1 <= 1.2,
         f"{b['ideal3']:.2f} s / {b['plain_ideal']:.2f} s")

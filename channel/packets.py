@@ -31,7 +31,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+
+from telerecon.jit import njit
 
 
 @njit(cache=True)

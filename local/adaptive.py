@@ -30,8 +30,8 @@ import types
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.remote.pd import PDLaw
 from telerecon.robot.dynamics import MujocoModel

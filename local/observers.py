@@ -82,8 +82,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.remote.pd import PDLaw, pd_residual, pd_torque
 from telerecon.robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
 from telerecon.robot.regressor import base_accel

@@ -34,8 +34,8 @@ this one, clear the ``__pycache__`` of the modules that use it.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.robot.dynamics import per_joint
 
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.remote.pd import PDLaw, pd_torque
 from telerecon.remote.reference import Reference
 from telerecon.robot.mjc import address, call2

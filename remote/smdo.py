@@ -23,8 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.robot.dynamics import Dynamics, per_joint
 
 

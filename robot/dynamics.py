@@ -26,8 +26,9 @@ from collections.abc import Callable
 
 import mujoco
 import numpy as np
-from numba import carray, njit
+from numba import carray
 
+from telerecon.jit import njit
 from telerecon.robot.mjc import address, call2, call3, f64_pointer
 
 

@@ -33,8 +33,8 @@ import copy
 
 import mujoco
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.robot.mjc import address, call2
 
 #: inertial parameters per body, in this order

@@ -23,8 +23,8 @@ same numbers bit for bit: an adaptive twin whose identification is off is the tw
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from telerecon.jit import njit
 from telerecon.robot.dynamics import AccelFn, Dynamics, TwoLinkModel, twolink_base
 
 #: number of base parameters of the two-link arm

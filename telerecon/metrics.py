@@ -30,7 +30,8 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+
+from telerecon.jit import njit
 
 
 @njit(cache=True, error_model="numpy")

@@ -42,10 +42,10 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
-from numba import njit
 
 from telerecon.config import Config
 from telerecon.engine import Case, LocalChunk, RemoteChunk
+from telerecon.jit import njit
 from telerecon.palette import (
     E2_COLOR,
     RECEIVED_COLOR,
