@@ -4,9 +4,10 @@ numba's own ``njit``, after one change to how a kernel is loaded from numba's
 disk cache.  Before loading a cached kernel numba refreshes its compiler: it
 imports every module that implements a type or an operation and installs their
 typing and lowering registries, about 0.1 s of a ``telerecon run`` that takes
-about 1 s (``benchmarks/startup.py``), which only compiling needs.  Loading needs the machine code, its environment
-and numba's runtime (NRT, which the loops allocate with); so a cached kernel is
-loaded after initialising only the runtime.  A kernel that is not in the cache
+about 1 s (``benchmarks/startup.py``), which only compiling needs.  Loading
+needs the machine code, its environment and numba's runtime (NRT, which the
+loops allocate with); so a cached kernel is loaded after initialising only the
+runtime.  A kernel that is not in the cache
 (or does not load) is compiled as numba always does, and numba's compiler then
 refreshes itself first (``CompilerBase.__init__``), so nothing it compiles
 misses a registry.  The loaded code is the same machine code either way: the
