@@ -7,11 +7,11 @@ typing and lowering registries, about 0.1 s of a ``telerecon run`` that takes
 about 1 s (``benchmarks/startup.py``), which only compiling needs.  Loading
 needs the machine code, its environment and numba's runtime (NRT, which the
 loops allocate with); so a cached kernel is loaded after initialising only the
-runtime.  A kernel that is not in the cache
-(or does not load) is compiled as numba always does, and numba's compiler then
-refreshes itself first (``CompilerBase.__init__``), so nothing it compiles
-misses a registry.  The loaded code is the same machine code either way: the
-numbers do not change (tests/test_jit.py).
+runtime.  A kernel that is not in the cache (or does not load) is compiled as
+numba always does, and numba's compiler then refreshes itself first
+(``CompilerBase.__init__``), so nothing it compiles misses a registry.  The
+loaded code is the same machine code either way: the numbers do not change
+(tests/test_jit.py).
 
 If this numba's cache does not have the methods relied on here, nothing is
 changed and numba loads as it always does (:data:`LEAN_LOADING` is then False).
