@@ -32,10 +32,8 @@ NUMBA_LOAD = getattr(NUMBA_LOAD, "_telerecon_full", NUMBA_LOAD)  # on a re-impor
 
 
 def _install() -> bool:
-    cache = _cache
-    if cache is None or NUMBA_LOAD is None:
-        return False
-    if not all(hasattr(cache, a) for a in ("_load_overload", "_guard_against_spurious_io_errors")):
+    needs = ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")
+    if not all(hasattr(_cache, a) for a in needs):
         return False
     full = NUMBA_LOAD
 
@@ -50,7 +48,7 @@ def _install() -> bool:
 
     load_overload._telerecon_full = full
     load_overload.__doc__ = full.__doc__
-    cache.load_overload = load_overload
+    _cache.load_overload = load_overload
     return True
 
 
