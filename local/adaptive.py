@@ -354,7 +354,9 @@ class _Identification:
         # the filtered regression is exact from the first step (_filter_rows): only the
         # first sample, which only starts the filters, is not a row
         self.warm = 1
-        self.theta = self.nominal / self.scale
+        # where a scale is 0 the parameter cannot move (phi = theta scale): theta 1 there
+        self.theta = np.divide(self.nominal, self.scale, out=np.ones_like(self.nominal),
+                               where=self.scale != 0)
         NPT = len(self.nominal)
         self.P = np.eye(NPT) * float(gain)
         self.P0tr = NPT * float(gain)
@@ -625,7 +627,10 @@ class AdaptiveTwin:
         the last try, with some parameter moved by :data:`ANCHOR_MOVE` since; -1 if none."""
         at, tried = self._tried
         ok = step0 + cand - at >= self.twin.delay_steps
-        ok &= (np.abs(prev[cand] - tried) / self.ident.scale).max(axis=1, initial=0.0) > ANCHOR_MOVE
+        # a parameter of scale 0 (a two-link base parameter that is 0, e.g. without
+        # gravity) never moves: it counts 0, not the 0/0 = NaN that would hide the others
+        scale = np.where(self.ident.scale != 0, self.ident.scale, np.inf)
+        ok &= (np.abs(prev[cand] - tried) / scale).max(axis=1, initial=0.0) > ANCHOR_MOVE
         k = np.flatnonzero(ok)
         return int(cand[k[0]]) if len(k) else -1
 

@@ -87,7 +87,7 @@ class LocalNode(rt.Node):
         ref = self.recorded
         if ref is not None and cfg.channel.forward.delay > 0:
             from telerecon.remote.reference import LaggedReference
-            ref = LaggedReference(ref, cfg.channel.forward.delay)
+            ref = LaggedReference(ref, cfg.channel.forward.delay, self.dt)
         self.online = OnlineLocal(cfg, epoch=0.0 if lockstep else (epoch or 0.0),
                                   reference=ref, exact=lockstep)
         self.sync = clock_sync

@@ -2,14 +2,24 @@
 
 :class:`RemotePipeline` depends on nothing local, so the engine computes its
 trajectory once per remote config and reuses it for every case that differs
-only in the channel or the local side.
+only in what the remote does not read.  What it reads is declared here, once:
+:data:`READS` (config tables, whole) and :data:`FILES` (files whose content it
+reads).  The pipeline is built from :func:`remote_view`, which holds those
+tables and nothing else, so it cannot read an undeclared one; the cache key
+(:func:`remote_inputs`, :func:`telerecon.cache.remote_key`) is made of the same
+tables, so a field added to any of them is in the key without anyone adding it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,10 +33,97 @@ from telerecon.remote.reference import (
     load_reference_file,
 )
 from telerecon.remote.smdo import SMDO
+from telerecon.robot import resolve_mjcf
 from telerecon.robot.nominal import build_nominal
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
+
+
+#: Every part of a config the remote side reads (dotted table names), each read whole.
+#: ``channel.forward`` is here because the commands reach the robot across it: the
+#: trajectory depends on that link, not on the measurements' link (the rest of
+#: ``channel``).  ``nominal`` is the SMDO's model.  A whole table, not a field list, so
+#: a field added to one of these is read and keyed without anyone remembering to.
+READS: tuple[str, ...] = ("sim", "robot", "controller", "reference", "disturbance", "smdo",
+                          "nominal", "channel.forward")
+
+
+def _mjcf_file(v: Any) -> Path:
+    return resolve_mjcf(v.robot.mjcf)
+
+
+def _reference_file(v: Any) -> Path | None:
+    return Path(v.reference.file) if v.reference.kind == "file" else None
+
+
+#: The files the remote side reads, by the key that names them, each from a
+#: :func:`remote_view` (None when not read): their content is in the cache key, so
+#: an edited robot or reference file is a different trajectory.
+FILES: dict[str, Callable[[Any], Path | None]] = {"robot.mjcf": _mjcf_file,
+                                                   "reference.file": _reference_file}
+
+
+def _table(cfg: Any, path: str) -> Any:
+    return functools.reduce(getattr, path.split("."), cfg)
+
+
+def remote_view(cfg: Config) -> SimpleNamespace:
+    """The tables of :data:`READS` and nothing else, at their usual attribute paths.
+
+    ``view.channel`` holds only ``forward``; reading ``view.local`` or
+    ``view.channel.delay`` is an ``AttributeError``.  The tables are the
+    config's own (not copies): a view costs nothing.
+    """
+    root = SimpleNamespace()
+    for path in READS:
+        *parents, leaf = path.split(".")
+        node = root
+        for p in parents:
+            if not hasattr(node, p):
+                setattr(node, p, SimpleNamespace())
+            node = getattr(node, p)
+        setattr(node, leaf, _table(cfg, path))
+    return root
+
+
+def remote_inputs(cfg: Config) -> dict[str, Any]:
+    """Everything the remote trajectory of ``cfg`` depends on, as plain data.
+
+    The tables of :data:`READS` (every field), the SHA-256 of each file of
+    :data:`FILES` it reads, and :func:`code_digest`.  Equal inputs give the same
+    trajectory bit for bit; that is what lets the engine, the sweeps and the
+    cache simulate a plant once and observe it many times.
+    """
+    view = remote_view(cfg)
+    out: dict[str, Any] = {path: dataclasses.asdict(_table(view, path)) for path in READS}
+    files = {}
+    for key, where in FILES.items():
+        path = where(view)
+        if path is not None:
+            files[key] = hashlib.sha256(path.read_bytes()).hexdigest()
+    out["files"] = files
+    out["code"] = code_digest()
+    return out
+
+
+@functools.cache
+def code_digest() -> str:
+    """A digest of the code a remote trajectory comes from: this package's remote,
+    robot and channel modules and its compiled-loop set-up, and the versions of
+    MuJoCo, numpy and numba.  A disk cache written by other code is not replayed."""
+    import mujoco
+    import numba
+
+    from telerecon import channel, jit, robot
+
+    h = hashlib.sha256()
+    for v in (mujoco.__version__, np.__version__, numba.__version__):
+        h.update(v.encode() + b"\0")
+    folders = [Path(m.__file__).parent for m in (channel, robot)] + [Path(__file__).parent]
+    for f in sorted(p for d in folders for p in d.glob("*.py")) + [Path(jit.__file__)]:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 @dataclass
@@ -75,38 +172,43 @@ def commanded_reference(cfg: Config):
     """The reference as the remote receives it: delayed by the forward link, if at all."""
     ref = sent_reference(cfg)
     d_f = cfg.channel.forward.delay
-    return LaggedReference(ref, d_f) if d_f > 0 else ref
+    # the commands are ticks, sent at j dt and held from their arrival (LaggedReference)
+    return LaggedReference(ref, d_f, cfg.sim.dt) if d_f > 0 else ref
 
 
 class RemotePipeline:
     """Plant and SMDO: the remote side as one stage.
 
-    ``step(n)`` advances ``n`` steps and returns their :class:`RemoteChunk`.
-    Raises ``ValueError`` when the config does not fit the robot.
+    Built from :func:`remote_view` of the config: it reads :data:`READS` and
+    nothing else.  ``step(n)`` advances ``n`` steps and returns their
+    :class:`RemoteChunk`.  Raises ``ValueError`` when the config does not fit
+    the robot.
     """
 
     def __init__(self, cfg: Config) -> None:
-        self.cfg = cfg
-        s = cfg.sim
+        v = remote_view(cfg)
+        self.cfg = v
+        s = v.sim
+        self.dt = s.dt
         self.plant = Plant(
-            cfg.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, cfg.controller.kp, cfg.controller.kd,
-            commanded_reference(cfg), cfg.disturbance.amplitude, np.random.default_rng(s.seed))
-        m = cfg.smdo
-        self.smdo = SMDO(build_nominal(cfg), [m.lambda1, m.lambda2, m.lambda3, m.lambda4,
-                                              m.lambda5], m.k, m.variant, s.dt, s.qd0)
-        fwd = cfg.channel.forward
+            v.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, v.controller.kp, v.controller.kd,
+            commanded_reference(v), v.disturbance.amplitude, np.random.default_rng(s.seed))
+        m = v.smdo
+        self.smdo = SMDO(build_nominal(v), [m.lambda1, m.lambda2, m.lambda3, m.lambda4,
+                                            m.lambda5], m.k, m.variant, s.dt, s.qd0)
+        fwd = v.channel.forward
         self.forward = None
         if not fwd.is_constant:
             # commands cross a packet link of their own: the PD follows what has arrived,
             # and holds the first reference until then
-            self.sent = sent_reference(cfg)
+            self.sent = sent_reference(v)
             model = fwd.link_model(s.dt)
             self.forward = PacketChannel(model, s.dt, model.default_max_age(s.dt) * 10,
                                          np.random.default_rng([s.seed, 0xF0F0]))
             self._k = 0
 
     def _received_reference(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        t = (self._k + np.arange(n)) * self.cfg.sim.dt
+        t = (self._k + np.arange(n)) * self.dt
         self._k += n
         q, qd = self.sent(t)
         rx = self.forward.step({"q": q, "qd": qd})

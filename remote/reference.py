@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -61,14 +63,28 @@ class LaggedReference:
     """A reference seen ``lag`` seconds late, held at its start before t = lag.
 
     What the remote follows when commands cross a delayed forward link, and
-    what the local side models it as following.
+    what the local side models it as following.  With ``dt`` (the command
+    period, s) it is what the remote receives: one command per tick, sent at
+    ``t = j dt`` and evaluated there, held from its arrival (``j dt + lag``)
+    until the next one arrives.  That is what the live remote follows, to the
+    bit: ``reference(k dt - lag)`` is not ``reference((k - L) dt)`` in floating
+    point (they differ in the last bit at a third of the ticks), and a ``lag``
+    that is not a whole number of ticks is not the continuous signal's value.
+    ``dt = 0`` is the continuous signal seen late.
     """
 
     reference: Reference
     lag: float
+    dt: float = 0.0
 
     def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.reference(np.maximum(np.asarray(t, dtype=float) - self.lag, 0.0))
+        t = np.asarray(t, dtype=float)
+        if self.dt <= 0:
+            return self.reference(np.maximum(t - self.lag, 0.0))
+        # the newest command that has arrived by t; 1e-9 of a tick absorbs the rounding
+        # of t and lag, far below the smallest tick anyone runs
+        j = np.floor((t - self.lag) / self.dt + 1e-9)
+        return self.reference(np.maximum(j, 0.0) * self.dt)
 
 
 #: the first bytes of every Parquet file
@@ -258,11 +274,17 @@ def _read_parquet(path: str) -> dict[str, np.ndarray]:
     return {name: out.get(name, np.empty(0)) for name in table.column_names}
 
 
-_CACHE: dict[tuple[str, int, int], FileReference] = {}
+_CACHE: dict[tuple[str, str], FileReference] = {}
 
 
 def load_reference_file(path: str) -> FileReference:
-    """:func:`read_reference_file`, read once per path, modification time and size."""
+    """:func:`read_reference_file`, read once per path and content.
+
+    Keyed on the content's SHA-256, as the remote cache key is
+    (:data:`~telerecon.remote.pipeline.FILES`), not on the modification time
+    and size: a file rewritten with the same size within the file system's
+    time-stamp tick (a few ms) would otherwise be served as it was before.
+    """
     try:
         st = os.stat(path)
     except (OSError, ValueError) as e:  # ValueError: a NUL in the name
@@ -271,7 +293,11 @@ def load_reference_file(path: str) -> FileReference:
         raise ValueError("it is a directory, not a CSV or Parquet file")
     if not stat.S_ISREG(st.st_mode):  # a FIFO or a device would block or never end
         raise ValueError("it is not a regular file")
-    key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    try:
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as e:
+        raise ValueError(f"cannot read it: {e.strerror or e}") from None
+    key = (os.path.abspath(path), digest)
     ref = _CACHE.get(key)
     if ref is None:
         ref = read_reference_file(path)

@@ -47,6 +47,19 @@ def compile_model(spec: mujoco.MjSpec, gravity: float, dt: float) -> mujoco.MjMo
     return model
 
 
+def check_bodies(per_body: dict[str, float], names: set[str] | list[str]) -> None:
+    """``nominal.body_mass_scale`` names only bodies of the arm (``ValueError`` if not,
+    with the nearest name): a misspelt body would otherwise scale nothing, silently."""
+    import difflib
+
+    unknown = sorted(set(per_body) - set(names))
+    if unknown:
+        near = difflib.get_close_matches(unknown[0], sorted(names), n=1, cutoff=0.5)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise ValueError(f"nominal.body_mass_scale names no body {unknown[0][:80]!r} "
+                         f"(bodies: {', '.join(sorted(names))}){hint}")
+
+
 def scale_masses(spec: mujoco.MjSpec, scale: float = 1.0,
                  per_body: dict[str, float] | None = None) -> mujoco.MjSpec:
     """Scale every body's mass and inertia by ``scale`` (times ``per_body[name]``).
@@ -59,10 +72,7 @@ def scale_masses(spec: mujoco.MjSpec, scale: float = 1.0,
     per_body = dict(per_body or {})
     model = spec.compile()
     names = {model.body(i).name for i in range(1, model.nbody)}
-    unknown = set(per_body) - names
-    if unknown:
-        raise ValueError(f"nominal.body_mass_scale names no body {sorted(unknown)[0]!r} "
-                         f"(bodies: {', '.join(sorted(names))})")
+    check_bodies(per_body, names)
     for i in range(1, model.nbody):
         b = spec.body(model.body(i).name)
         f = scale * per_body.get(model.body(i).name, 1.0)

@@ -7,7 +7,14 @@ from typing import TYPE_CHECKING
 import mujoco
 
 from telerecon.robot.dynamics import Dynamics, MujocoModel, TwoLinkModel
-from telerecon.robot.mjcf import compile_model, is_two_link, load_spec, scale_masses, two_link_spec
+from telerecon.robot.mjcf import (
+    check_bodies,
+    compile_model,
+    is_two_link,
+    load_spec,
+    scale_masses,
+    two_link_spec,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
@@ -43,6 +50,7 @@ def build_nominal(cfg: Config) -> Dynamics:
             raise ValueError(f"nominal.backend = 'analytic' is the two-link arm's model; "
                              f"{cfg.robot.mjcf} needs nominal.backend = 'mujoco'")
         f = n.body_mass_scale
+        check_bodies(f, ("link_a", "link_b"))  # the analytic model's two bodies
         return TwoLinkModel(n.m_a * n.mass_scale * f.get("link_a", 1.0),
                             n.m_b * n.mass_scale * f.get("link_b", 1.0), n.l_a, n.l_b,
                             cfg.sim.gravity)

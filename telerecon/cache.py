@@ -12,33 +12,25 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from telerecon.files import atomic_path
-from telerecon.remote.pipeline import RemoteChunk
-from telerecon.robot import resolve_mjcf
+from telerecon.remote.pipeline import RemoteChunk, remote_inputs
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
 
 
-#: bump when the remote side's numerics change, so old disk caches are not reused
-REMOTE_FORMAT = 1
-
-
 def remote_key(cfg: Config) -> str:
-    """Everything the remote trajectory depends on (channel and local excluded).
+    """Everything the remote trajectory of ``cfg`` depends on, as one string.
 
-    Includes the MJCF's content, not just its name, so an edited robot file
-    is a different key; the same for a ``reference.file``.
+    Made of :func:`telerecon.remote.pipeline.remote_inputs`: the config tables
+    the remote side declares it reads (:data:`~telerecon.remote.pipeline.READS`,
+    every field of each, ``channel.forward`` among them), the content of the
+    files it reads (an edited robot or reference file is a different key), and
+    a digest of its code and of MuJoCo's, numpy's and numba's versions (a disk
+    cache written by other code is not replayed).  Nothing else: cases that
+    differ only in the measurements' link, the local side, the metrics or the
+    logging share one plant run.
     """
-    d = cfg.to_dict()
-    for k in ("channel", "local", "metrics", "log"):
-        d.pop(k)
-    d["robot"]["mjcf_sha256"] = hashlib.sha256(resolve_mjcf(cfg.robot.mjcf).read_bytes()
-                                               ).hexdigest()
-    if cfg.reference.kind == "file":  # an edited reference file is a different key too
-        d["reference"]["file_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()
-                                                       ).hexdigest()
-    d["format"] = REMOTE_FORMAT
-    return json.dumps(d, sort_keys=True)
+    return json.dumps(remote_inputs(cfg), sort_keys=True)
 
 
 class RemoteReplay:
@@ -58,9 +50,8 @@ class RemoteReplay:
 class RemoteCache:
     """Finished remote trajectories by :func:`remote_key`: in memory, and on disk if asked.
 
-    The remote trajectory depends only on the robot, controller, reference,
-    disturbance, SMDO, nominal model, seed, dt and T, so any later run with
-    the same remote config replays it instead of simulating again.  Files are
+    The remote trajectory depends only on what :func:`remote_key` holds, so
+    any later run with the same key replays it instead of simulating again.  Files are
     ``<sha256 of the key>.npz`` under ``directory``; the key is stored inside
     and checked on load, so a collision or a stale file is never used.
     """

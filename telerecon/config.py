@@ -950,6 +950,25 @@ def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+#: the keys of a preset's ``[scenario]`` table, and what each must be
+SCENARIO_KEYS = {"name": "a string", "description": "a string",
+                 "extend": "a preset name or a TOML path"}
+
+
+def _check_meta(meta: dict[str, Any], at: str) -> None:
+    """``[scenario]`` names only :data:`SCENARIO_KEYS`, each a string.
+
+    A misspelt key (``extends`` for ``extend``) would otherwise be ignored: the
+    file would run without its base and give other numbers without a word.
+    """
+    for k, v in meta.items():
+        if k not in SCENARIO_KEYS:
+            raise ConfigError(f"{at}: unknown key '{cut(str(k))}' in [scenario] (known: "
+                              f"{', '.join(SCENARIO_KEYS)}){_hint(str(k), list(SCENARIO_KEYS))}")
+        if not isinstance(v, str):
+            raise ConfigError(f"{at}: [scenario] {k} must be {SCENARIO_KEYS[k]}, got {shown(v)}")
+
+
 def _load_data(name_or_path: str, relative_to: Path | None = None,
                chain: tuple[str, ...] = ()) -> tuple[dict[str, Any], str, str]:
     """A preset's tables with its ``extend`` chain resolved: ``(data, where, name)``.
@@ -965,13 +984,12 @@ def _load_data(name_or_path: str, relative_to: Path | None = None,
     at = cut(where, tail=True)
     if not isinstance(meta, dict) or not isinstance(data.get("cases", {}), dict):
         raise ConfigError(f"{at}: [scenario] and [cases] must be tables")
+    _check_meta(meta, at)
     _resolve_mjcf_in(data, folder, where)
     _resolve_reference_in(data, folder)
     base_name = meta.get("extend")
     if base_name is None:
         return data, where, name
-    if not isinstance(base_name, str):
-        raise ConfigError(f"{at}: [scenario] extend must be a preset name or a TOML path")
     if where in chain:
         raise ConfigError(f"{at}: extend goes round in a circle "
                           f"({cut(' -> '.join(chain), tail=True)})")

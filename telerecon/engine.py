@@ -271,15 +271,16 @@ def _step_observers(jobs: list[tuple[int, str, Observer]], rxs: dict[int, dict],
     failed = {} if failed is None else failed
 
     def one(i: int, m: str, o: Any) -> tuple[ObserverChunk, str | None]:
-        nj = rxs[i]["q"].shape[1]
+        # a case's own length: a case with a shorter sim.T has fewer samples left
+        ni, nj = rxs[i]["q"].shape
         if m not in failed.get(i, {}):
             try:
-                return _checked_step(m, o, rxs[i], n, nj), None
+                return _checked_step(m, o, rxs[i], ni, nj), None
             except ObserverFault as e:
                 err = str(e)
         else:
             err = None
-        nan = np.full((n, nj), np.nan)
+        nan = np.full((ni, nj), np.nan)
         return ObserverChunk(x1=nan, x2=nan.copy()), err
 
     workers = min(len(jobs), os.cpu_count() or 1)
@@ -391,7 +392,7 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     remote_parts: dict[str, list[RemoteChunk]] = {k: [] for k in remotes}
     local_parts: list[list[LocalChunk]] = [[] for _ in cases]
     scores = [_scores(c.config, loc) for c, loc in zip(cases, locals_, strict=True)]
-    steps = {k: remotes[k].cfg.steps for k in remotes}
+    steps = {k: c.config.steps for k, c in zip(keys, cases, strict=True)}  # T is keyed
     failed: dict[int, dict[str, str]] = {}  # case -> method -> why its observer failed
     sizes = list(chunk_sizes(total, chunk))
 

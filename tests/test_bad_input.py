@@ -443,3 +443,35 @@ def test_an_unstable_simulation_leaves_no_mujoco_log_and_keeps_stdout_json(cli, 
     assert json.loads(out.stdout)["scenario"] == "ideal"  # stdout is the JSON object alone
     assert "telerecon: MuJoCo: Nan, Inf or huge value" in out.stderr
     assert not (cwd / "MUJOCO_LOG.TXT").exists()
+
+
+# --------------------------------------------------------------- [scenario] keys (issue 25)
+
+
+@pytest.mark.parametrize("body, needles", [
+    ('extends = "ideal"', ["unknown key 'extends' in [scenario]", "did you mean 'extend'?"]),
+    ('descriptoin = "mine"', ["unknown key 'descriptoin'", "did you mean 'description'?"]),
+    ('name = "x"\nseed = 3', ["unknown key 'seed' in [scenario]", "name, description, extend"]),
+    ("name = 3", ["[scenario] name must be a string, got 3"]),
+    ("extend = 1", ["[scenario] extend must be a preset name or a TOML path"]),
+])
+def test_a_misspelt_or_mistyped_scenario_key_is_refused(cli, cwd, body, needles):
+    """A misspelt ``extend`` used to run the file without its base, silently."""
+    f = cwd / "mine.toml"
+    f.write_text(f"[scenario]\n{body}\n[sim]\nT = 3.0\n")
+    _one_line(_bad(cli, cwd, "run", "mine.toml", "--headless"), "mine.toml", *needles)
+
+
+def test_a_misspelt_scenario_key_in_a_base_file_is_refused_too(cli, cwd):
+    (cwd / "base.toml").write_text('[scenario]\nextend = "ideal"\ndescripton = "b"\n')
+    (cwd / "top.toml").write_text('[scenario]\nextend = "base.toml"\n')
+    _one_line(_bad(cli, cwd, "run", "top.toml", "--headless"), "base.toml",
+              "did you mean 'description'?")
+
+
+@pytest.mark.parametrize("backend", ["analytic", "mujoco"])
+def test_a_misspelt_body_is_refused_on_either_backend(cli, cwd, backend):
+    """The analytic two-link model ignored a body it does not have (``linka``)."""
+    _one_line(_bad(cli, cwd, "run", "ideal", "--headless", "--set", "sim.T=3", "--set",
+                   f"nominal.backend={backend}", "--set", "nominal.body_mass_scale={linka=0.8}"),
+              "names no body 'linka'", "did you mean 'link_a'?")

@@ -27,6 +27,12 @@ FIFO = ["--set", "sim.T=2", "--set", "channel.delay=0.3", "--set", "channel.jitt
         "--set", "channel.reorder=false", "--set", "disturbance.amplitude=0.5",
         "--set", 'local.methods=["proposed","twin","hold"]']
 
+#: commands late on a constant forward delay that is not a whole number of ticks: the
+#: remote holds each command from its arrival, in run (LaggedReference) as live
+FORWARD = ["--set", "sim.T=2", "--set", "channel.delay=0.3",
+           "--set", "channel.forward.delay=0.2005", "--set", "local.cascade_input=predicted",
+           "--set", 'local.methods=["proposed","twin","cascade","hold"]']
+
 
 def _json(args: list[str], timeout: float = 240) -> dict:
     r = subprocess.run([*TELERECON, *args, "--json"], capture_output=True, text=True,
@@ -35,7 +41,8 @@ def _json(args: list[str], timeout: float = 240) -> dict:
     return json.loads(r.stdout)
 
 
-@pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO], ids=["constant", "lossy", "fifo"])
+@pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO, FORWARD],
+                         ids=["constant", "lossy", "fifo", "forward"])
 def test_lockstep_equals_run_bit_for_bit(sets):
     live = _json(["live", "ideal", *sets, "--lockstep", "--headless"])["metrics"]
     run = _json(["run", "ideal", *sets, "--headless"])["metrics"]

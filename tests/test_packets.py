@@ -182,8 +182,10 @@ def test_forward_link_delays_the_reference_the_remote_follows():
     now = run_cases([Case("", {}, apply_overrides(Config(), base))])[0]
     late = run_cases([Case("", {}, apply_overrides(Config(), {**base,
                                                               "channel.forward.delay": 0.5}))])[0]
-    t = late.remote.t
-    expected, _ = PaperReference()(np.maximum(t - 0.5, 0.0))
+    # at step k the remote follows the command sent at step k - 500, as sent (at its own
+    # time (k - 500) dt, not k dt - 0.5: another float at a tenth of the steps)
+    k = np.arange(len(late.remote.t))
+    expected, _ = PaperReference()(np.maximum(k - 500, 0) * 0.001)
     np.testing.assert_array_equal(late.remote.q_ref, expected)
     assert not np.array_equal(late.remote.q, now.remote.q)
     # the twin knows the forward delay it commands through, and stays as good

@@ -201,6 +201,28 @@ def test_the_cache_key_changes_when_the_file_does(tmp_path):
     assert remote_key(cfg) != k1
 
 
+def test_a_file_rewritten_with_the_same_size_and_time_stamp_is_read_again(tmp_path):
+    """The loaded reference is keyed on the content, as the cache key is: a rewrite of the
+    same size within the file system's time-stamp tick is not served as it was."""
+    from telerecon.engine import Case, run_cases
+    from telerecon.remote.reference import load_reference_file
+
+    p = write_csv(tmp_path / "r.csv", [0.0, 1.0], [[0.0, 0.0], [1.0, 1.0]])
+    st = os.stat(p)
+    first = load_reference_file(str(p))
+    write_csv(p, [0.0, 1.0], [[0.0, 0.0], [1.0, 2.0]])  # the same number of bytes
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert os.stat(p).st_size == st.st_size and os.stat(p).st_mtime_ns == st.st_mtime_ns
+    again = load_reference_file(str(p))
+    assert again is not first and again(np.array([1.0]))[0][0, 1] == 2.0
+    # and a run after the rewrite follows the new file, as one with a fresh process would
+    cfg = apply_overrides(load_scenario("ideal").config,
+                          {"reference.kind": "file", "reference.file": str(p), "sim.T": 1.0,
+                           "channel.delay": 0.1, "local.methods": ["twin"]})
+    run = run_cases([Case("", {}, cfg)])[0]
+    assert run.remote.q_ref[-1, 1] == again(np.array([run.remote.t[-1]]))[0][0, 1]
+
+
 # ----------------------------------------------------------------- real runs
 
 

@@ -416,3 +416,25 @@ def test_a_gain_set_through_overrides_changes_the_sentences():
     assert "Kp = 1, theta = 0.5) the proposed ISE" in f5 and f3 != f5
     # the proposed observer does not see theta
     assert c3["fig8"] == c5["fig8"] and c3["fig2"] == c5["fig2"]
+
+
+def test_the_reports_shared_cache_gives_every_run_the_plant_it_reads():
+    """The report runs every experiment through one RemoteCache: a run that differs from an
+    earlier one only in what the remote reads (the forward link here) is simulated, not
+    replayed, and each equals the same run with no cache, bit for bit."""
+    import json
+
+    from telerecon.config import load_scenario
+    from telerecon.engine import run_cases, scenario_cases
+
+    cache = RemoteCache(keep=8)
+    sources: dict[float, list[str]] = {}
+    for fwd in (0.0, 0.5, 0.0):
+        base = {"sim.T": 3, "channel.forward.delay": fwd}
+        res = Experiments(base, cache).run(Exp("compare", 0.0, "printed"),
+                                           {"sim.gravity": 0.0, "smdo.variant": "printed"})
+        alone = run_cases(scenario_cases(load_scenario("compare", {
+            **base, "sim.gravity": 0.0, "smdo.variant": "printed"})))
+        assert [json.dumps(r.metrics) for r in res] == [json.dumps(r.metrics) for r in alone]
+        sources.setdefault(fwd, []).append(res[0].remote_source)
+    assert sources == {0.0: ["simulated", "memory"], 0.5: ["simulated"]}

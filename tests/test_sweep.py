@@ -90,6 +90,19 @@ def test_seeds_and_ranges_expand():
         sw.parse_grid(["channel.delay=2:1:0.5"])
 
 
+def test_a_sweep_simulates_one_plant_per_remote_config():
+    """delay_sweep's 32 cases are two plants (one per gravity), as before the remote key
+    was made of what the remote reads; link and local keys add none, the forward link
+    does (the commands reach the robot across it)."""
+    sc = load_scenario("delay_sweep", validate_cases=False)
+    assert [len(t.cases) for t in sw.group(sw.expand(sc, {}, None))] == [16, 16]
+    link_local = {"channel.jitter": [0.0, 0.01], "channel.loss": [0.0, 0.1],
+                  "local.Kp": [1.0, 20.0], "local.methods": [["twin"], ["hold"]]}
+    assert len(sw.group(sw.expand(sc, link_local, None))) == 2
+    assert len(sw.group(sw.expand(sc, {"channel.forward.delay": [0.0, 0.5]}, None))) == 4
+    assert len(sw.group(sw.expand(sc, {}, 3))) == 6
+
+
 def test_failed_case_is_a_row_and_the_rest_finish(cli, tmp_path):
     out = tmp_path / "res.parquet"
     p = cli("sweep", "compare", "--grid", "channel.delay=0.5,-1,abc", "--set", "sim.T=3",
