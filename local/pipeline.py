@@ -177,8 +177,9 @@ class LocalPipeline:
 
     def receive(self, remote: RemoteChunk) -> dict[str, np.ndarray]:
         """What the channel delivers over this chunk."""
-        return self.channel.step({"q": remote.q, "qd": remote.qd, "eta_hat": remote.eta_hat,
-                                  "tau_hat": remote.tau_hat})
+        # what the remote sends is what its sensors measured, not the true state
+        return self.channel.step({"q": remote.q_m, "qd": remote.qd_m,
+                                  "eta_hat": remote.eta_hat, "tau_hat": remote.tau_hat})
 
     @staticmethod
     def assemble(rx: dict[str, np.ndarray], outs: dict[str, ObserverChunk]) -> LocalChunk:

@@ -157,7 +157,7 @@ class RemoteNode(rt.Node):
             if k % self.period == 0:
                 rt.send(self.sock, wire.state(
                     self.session, k, self.now(), float(t_ticks[j]), self.cmd_t1, self.cmd_t2,
-                    self.cmd_seq, c.q[j], c.qd[j], c.eta_hat[j], c.tau_hat[j]), self.peer)
+                    self.cmd_seq, c.q_m[j], c.qd_m[j], c.eta_hat[j], c.tau_hat[j]), self.peer)
                 self.sent += 1
             if self.truth is not None:
                 self.truth.add(np.concatenate([[k, t_ticks[j]], c.q[j], c.qd[j], c.tau[j],

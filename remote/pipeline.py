@@ -32,6 +32,7 @@ from telerecon.remote.reference import (
     SinesReference,
     load_reference_file,
 )
+from telerecon.remote.sensor import SENSOR_STREAM, SensorModel, Sensors
 from telerecon.remote.smdo import SMDO
 from telerecon.robot import resolve_mjcf
 from telerecon.robot.nominal import build_nominal
@@ -45,8 +46,8 @@ if TYPE_CHECKING:  # pragma: no cover
 #: trajectory depends on that link, not on the measurements' link (the rest of
 #: ``channel``).  ``nominal`` is the SMDO's model.  A whole table, not a field list, so
 #: a field added to one of these is read and keyed without anyone remembering to.
-READS: tuple[str, ...] = ("sim", "robot", "controller", "reference", "disturbance", "smdo",
-                          "nominal", "channel.forward")
+READS: tuple[str, ...] = ("sim", "robot", "controller", "reference", "disturbance", "sensor",
+                          "smdo", "nominal", "channel.forward")
 
 
 def _mjcf_file(v: Any) -> Path:
@@ -139,18 +140,43 @@ class RemoteChunk:
     eta_hat: np.ndarray  #: the SMDO's etahat
     tau_hat: np.ndarray  #: the SMDO's torque estimate (N m)
     qd_hat: np.ndarray  #: the SMDO's velocity estimate (rad/s)
+    #: what the sensors measured (rad, rad/s): what the PD law and the SMDO used and what
+    #: is sent; with perfect sensors ``q`` and ``qd`` themselves (the same arrays)
+    q_m: np.ndarray | None = None
+    qd_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.q_m is None:
+            self.q_m = self.q
+        if self.qd_m is None:
+            self.qd_m = self.qd
+
+    @property
+    def sensed(self) -> bool:
+        """Whether the measurements are other arrays than the true state."""
+        return self.q_m is not self.q or self.qd_m is not self.qd
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every array by field name; the measured ones only when they are not the true
+        state's own (so a copy, a concatenation or a file holds them once)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(RemoteChunk)}
+        if out["q_m"] is self.q and out["qd_m"] is self.qd:
+            del out["q_m"], out["qd_m"]
+        return out
 
     @staticmethod
     def concat(chunks: list[RemoteChunk]) -> RemoteChunk:
         if len(chunks) == 1:
             return chunks[0]
-        return RemoteChunk(**{f.name: np.concatenate([getattr(c, f.name) for c in chunks])
-                              for f in dataclasses.fields(RemoteChunk)})
+        parts = [c.arrays() for c in chunks]
+        names = parts[0].keys() if all(p.keys() == parts[0].keys() for p in parts) else [
+            f.name for f in dataclasses.fields(RemoteChunk)]
+        return RemoteChunk(**{k: np.concatenate([getattr(c, k) for c in chunks])
+                              for k in names})
 
     def slice(self, sl: slice) -> RemoteChunk:
         """The samples ``sl`` of this chunk (views, no copy)."""
-        return RemoteChunk(**{f.name: getattr(self, f.name)[sl]
-                              for f in dataclasses.fields(RemoteChunk)})
+        return RemoteChunk(**{k: v[sl] for k, v in self.arrays().items()})
 
 
 def sent_reference(cfg: Config) -> PaperReference | SinesReference | FileReference:
@@ -190,9 +216,14 @@ class RemotePipeline:
         self.cfg = v
         s = v.sim
         self.dt = s.dt
+        sc = v.sensor
+        sensors = Sensors(SensorModel(sc.q_noise, sc.qd_noise, sc.resolution, sc.velocity,
+                                      sc.velocity_cutoff), len(s.qd0), s.dt, s.qd0,
+                          np.random.default_rng([s.seed, SENSOR_STREAM]))
         self.plant = Plant(
             v.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, v.controller.kp, v.controller.kd,
-            commanded_reference(v), v.disturbance.amplitude, np.random.default_rng(s.seed))
+            commanded_reference(v), v.disturbance.amplitude, np.random.default_rng(s.seed),
+            sensors=sensors)
         m = v.smdo
         self.smdo = SMDO(build_nominal(v), [m.lambda1, m.lambda2, m.lambda3, m.lambda4,
                                             m.lambda5], m.k, m.variant, s.dt, s.qd0)
@@ -224,6 +255,7 @@ class RemotePipeline:
         if reference is None and self.forward is not None:
             reference = self._received_reference(n)
         p = self.plant.step(n, reference)
-        e = self.smdo.step(p.q, p.qd)
+        e = self.smdo.step(p.q_m, p.qd_m)  # the SMDO has what the sensors measured
         return RemoteChunk(t=p.t, q=p.q, qd=p.qd, tau=p.tau, q_ref=p.q_ref, w=p.w,
-                           eta_hat=e.eta_hat, tau_hat=e.tau_hat, qd_hat=e.qd_hat)
+                           eta_hat=e.eta_hat, tau_hat=e.tau_hat, qd_hat=e.qd_hat, q_m=p.q_m,
+                           qd_m=p.qd_m)

@@ -21,6 +21,7 @@ import numpy as np
 from telerecon.jit import njit
 from telerecon.remote.pd import PDLaw, pd_torque
 from telerecon.remote.reference import Reference
+from telerecon.remote.sensor import Sensors, _sense
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjcf import compile_model, load_spec
 
@@ -44,6 +45,26 @@ def _pd_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
         call2(step, m_addr, d_addr)
 
 
+@njit(cache=True, nogil=True)
+def _pd_sensed_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
+                    q, qd, tau, noise, res, mode, a, dt, last, vel, first, q_m, qd_m
+                    ):  # pragma: no cover - compiled
+    """:func:`_pd_loop` on what the sensors measure (:mod:`telerecon.remote.sensor`): the
+    PD law reads q_m, qd_m; q, qd keep the true state."""
+    n = qpos.shape[0]
+    for i in range(q.shape[0]):
+        for j in range(n):
+            q[i, j] = qpos[j]
+            qd[i, j] = qvel[j]
+        _sense(qpos, qvel, noise[i], res, mode, a, dt, last, vel, first[0], q_m[i], qd_m[i])
+        first[0] = False
+        for j in range(n):
+            tau[i, j] = pd_torque(kp[j], kd[j], q_ref[i, j], q_m[i, j], qd_ref[i, j],
+                                  qd_m[i, j]) + w[i, j]
+            ctrl[j] = tau[i, j]
+        call2(step, m_addr, d_addr)
+
+
 @dataclass
 class PlantChunk:
     """Samples produced by :meth:`Plant.step`; arrays of shape (N,) or (N, n)."""
@@ -54,6 +75,16 @@ class PlantChunk:
     tau: np.ndarray  #: total input torque held over the step, PD + disturbance (N m)
     q_ref: np.ndarray  #: reference angles (rad)
     w: np.ndarray  #: disturbance part of tau (N m)
+    #: the measured angles and velocities the PD law used (rad, rad/s): ``q`` and ``qd``
+    #: themselves (the same arrays) with perfect sensors
+    q_m: np.ndarray | None = None
+    qd_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.q_m is None:
+            self.q_m = self.q
+        if self.qd_m is None:
+            self.qd_m = self.qd
 
 
 class Plant:
@@ -78,11 +109,15 @@ class Plant:
         Half-width of the uniform disturbance torque (N m).
     rng : numpy.random.Generator
         Source of the disturbance; injected, never global.
+    sensors : Sensors, optional
+        What the PD law reads (:mod:`telerecon.remote.sensor`); None, or perfect
+        sensors, is the true state.
     """
 
     def __init__(self, mjcf: str, dt: float, gravity: float, q0, qd0, kp: float, kd: float,
                  reference: Reference, disturbance: float,
-                 rng: np.random.Generator, compiled: bool = True) -> None:
+                 rng: np.random.Generator, compiled: bool = True,
+                 sensors: Sensors | None = None) -> None:
         self.model = compile_model(load_spec(mjcf), gravity, dt)
         self._step_addr = address("mj_step") if compiled else None
         self.data = mujoco.MjData(self.model)
@@ -104,6 +139,7 @@ class Plant:
         self.reference = reference
         self.disturbance = disturbance
         self.rng = rng
+        self.sensors = None if sensors is None or sensors.model.perfect else sensors
         self.k = 0  # index of the next sample
 
     def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None
@@ -126,6 +162,8 @@ class Plant:
         tau = np.empty((n, self.n))
         pd = self.pd
         qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
+        if self.sensors is not None:
+            return self._step_sensed(n, t, q_ref, qd_ref, w, q, qd, tau)
         if self._step_addr is not None:
             _pd_loop(self._step_addr, m._address, d._address, qpos, qvel, ctrl, q_ref, qd_ref, w,
                      pd.kp, pd.kd, q, qd, tau)
@@ -138,3 +176,29 @@ class Plant:
                 mujoco.mj_step(m, d)
         self.k += n
         return PlantChunk(t=t, q=q, qd=qd, tau=tau, q_ref=q_ref, w=w)
+
+    def _step_sensed(self, n, t, q_ref, qd_ref, w, q, qd, tau) -> PlantChunk:
+        """:meth:`step` with the PD law on the sensors' readings (their own loop, so perfect
+        sensing keeps the plain one and its numbers)."""
+        m, d, s, pd = self.model, self.data, self.sensors, self.pd
+        noise = s.noise(n)
+        q_m = np.empty((n, self.n))
+        qd_m = np.empty((n, self.n))
+        res = float(s.model.resolution)
+        args = (noise, res, s.mode, s.a, s.dt, s.last, s.vel, s.first, q_m, qd_m)
+        if self._step_addr is not None:
+            _pd_sensed_loop(self._step_addr, m._address, d._address, d.qpos, d.qvel, d.ctrl,
+                            q_ref, qd_ref, w, pd.kp, pd.kd, q, qd, tau, *args)
+        else:
+            sense = _sense.py_func
+            for i in range(n):
+                q[i] = d.qpos
+                qd[i] = d.qvel
+                sense(d.qpos, d.qvel, noise[i], res, s.mode, s.a, s.dt, s.last, s.vel,
+                      bool(s.first[0]), q_m[i], qd_m[i])
+                s.first[0] = False
+                tau[i] = pd.torque(q_ref[i], q_m[i], qd_ref[i], qd_m[i]) + w[i]
+                d.ctrl[:] = tau[i]
+                mujoco.mj_step(m, d)
+        self.k += n
+        return PlantChunk(t=t, q=q, qd=qd, tau=tau, q_ref=q_ref, w=w, q_m=q_m, qd_m=qd_m)

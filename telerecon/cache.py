@@ -71,9 +71,10 @@ class RemoteCache:
             return self._mem[key], "memory"
         if self.directory is not None and self._path(key).is_file():
             with np.load(self._path(key)) as f:
-                if str(f["key"]) == key:
+                if str(f["key"]) == key:  # q_m, qd_m are there only when sensed
                     traj = RemoteChunk(**{fl.name: f[fl.name]
-                                          for fl in dataclasses.fields(RemoteChunk)})
+                                          for fl in dataclasses.fields(RemoteChunk)
+                                          if fl.name in f.files})
                     self._remember(key, traj)
                     return traj, "disk"
         return None, "simulated"
@@ -88,5 +89,4 @@ class RemoteCache:
         if self.directory is not None and not self._path(key).is_file():
             self.directory.mkdir(parents=True, exist_ok=True)
             with atomic_path(self._path(key)) as tmp:
-                np.savez(tmp, key=np.array(key), **{f.name: getattr(traj, f.name)
-                                                    for f in dataclasses.fields(RemoteChunk)})
+                np.savez(tmp, key=np.array(key), **traj.arrays())

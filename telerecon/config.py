@@ -158,6 +158,24 @@ class DisturbanceConfig:
 
 
 @dataclass
+class SensorConfig:
+    """What the remote's drive measures: its PD law, its SMDO and everything it sends use
+    the measured values, the metrics the true state (remote/sensor.py).  The defaults are
+    perfect sensing."""
+
+    q_noise: float = _opt(0.0, "standard deviation of the angle noise (rad)")
+    qd_noise: float = _opt(0.0, "standard deviation of the velocity noise (rad/s)")
+    resolution: float = _opt(0.0, "rad per encoder count, the angle truncated to a count "
+                             "(2 pi / 2^17 for 17 bits); 0 = exact")
+    velocity: Literal["true", "difference", "filtered"] = _opt(
+        "true", "true: the velocity itself (plus qd_noise); difference: of successive "
+        "measured angles over sim.dt, as a drive; filtered: that difference through a "
+        "first-order low-pass at sensor.velocity_cutoff")
+    velocity_cutoff: float = _opt(50.0, "filtered: the low-pass cut-off (Hz), at most half "
+                                  "the sample rate 1/(2 sim.dt)")
+
+
+@dataclass
 class SmdoConfig:
     """Super-twisting sliding-mode disturbance observer (paper eqs. 4-7)."""
 
@@ -313,6 +331,7 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
     smdo: SmdoConfig = field(default_factory=SmdoConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     nominal: NominalConfig = field(default_factory=NominalConfig)
@@ -686,11 +705,24 @@ def validate(cfg: Config) -> None:
         raise ConfigError("smdo.k must be positive")
     if cfg.disturbance.amplitude < 0:
         raise ConfigError("disturbance.amplitude must be non-negative")
+    _validate_sensor(cfg.sensor, s.dt)
     if cfg.metrics.diverge_threshold <= 0:
         raise ConfigError("metrics.diverge_threshold must be positive")
     if cfg.log.every < 1:
         raise ConfigError("log.every must be at least 1")
     _mjcf_path(cfg.robot.mjcf, None, "")  # it exists, before anything is built
+
+
+def _validate_sensor(c: SensorConfig, dt: float) -> None:
+    for key in ("q_noise", "qd_noise", "resolution"):
+        if getattr(c, key) < 0:
+            raise ConfigError(f"sensor.{key} must be non-negative, got {shown(getattr(c, key))}")
+    if c.velocity == "filtered":
+        nyquist = 0.5 / dt
+        if not 0 < c.velocity_cutoff <= nyquist:
+            raise ConfigError(f"sensor.velocity_cutoff ({c.velocity_cutoff:g} Hz) must be "
+                              f"above 0 and at most half the sample rate, 1/(2 sim.dt) = "
+                              f"{nyquist:g} Hz")
 
 
 def _import_plugins(modules: list[str]) -> None:

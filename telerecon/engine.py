@@ -202,7 +202,8 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
                chunked: bool = False, keys: list[str] | None = None) -> int:
     """Bytes of trajectory that :func:`run_cases` would hold at its peak.
 
-    Per step: a remote trajectory has t and 8 arrays of n joints; a case's
+    Per step: a remote trajectory has t and 8 arrays of n joints (10 when its sensors
+    are not perfect); a case's
     local side has ``valid``, ``age``, 3 received arrays and x1, x2 per
     method, and P values per method that identifies P parameters.  A chunked
     run concatenates its chunks at the end, so its peak holds them twice
@@ -223,8 +224,18 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
                     if any(m in IDENTIFYING or m not in BUILT_IN for m in cfg.local.methods)
                     else 0)
             local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods) + 8 * npar)
-    rem = sum(cfg.steps * (8 + 64 * len(cfg.sim.q0)) for cfg in remote.values())
+    # 8 arrays of n joints, and 2 more (what the sensors measured) unless they are perfect
+    rem = sum(cfg.steps * (8 + (64 + (0 if _perfect(cfg) else 16)) * len(cfg.sim.q0))
+              for cfg in remote.values())
     return (2 if chunked else 1) * (local + (rem if keep or cache else 0))
+
+
+def _perfect(cfg: Config) -> bool:
+    import dataclasses
+
+    from telerecon.remote.sensor import SensorModel
+
+    return SensorModel(**dataclasses.asdict(cfg.sensor)).perfect
 
 
 def _available_bytes() -> int | None:

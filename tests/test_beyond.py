@@ -22,11 +22,11 @@ def _perturbed(remote: RemoteChunk, k0: int) -> RemoteChunk:
     """The same remote trajectory up to sample k0, a different one after."""
     rng = np.random.default_rng(1)
     out = {}
-    for f in dataclasses.fields(RemoteChunk):
-        v = getattr(remote, f.name).copy()
-        if f.name != "t":
+    for name, v in remote.arrays().items():  # the measured state is the true one's
+        v = v.copy()
+        if name != "t":
             v[k0:] += rng.normal(scale=0.05, size=v[k0:].shape)
-        out[f.name] = v
+        out[name] = v
     return RemoteChunk(**out)
 
 

@@ -33,6 +33,13 @@ FORWARD = ["--set", "sim.T=2", "--set", "channel.delay=0.3",
            "--set", "channel.forward.delay=0.2005", "--set", "local.cascade_input=predicted",
            "--set", 'local.methods=["proposed","twin","cascade","hold"]']
 
+#: a 17-bit encoder, noise, and velocities through a low-pass of the angle's differences:
+#: the PD law, the SMDO and the link use the measurement, live as in run
+SENSOR = ["--set", "sim.T=2", "--set", "channel.delay=0.3", "--set", "sensor.resolution=4.79e-5",
+          "--set", "sensor.velocity=filtered", "--set", "sensor.q_noise=1e-4",
+          "--set", "sensor.qd_noise=1e-3", "--set", "channel.rate=500",
+          "--set", 'local.methods=["proposed","twin","hold","extrapolate"]']
+
 
 def _json(args: list[str], timeout: float = 240) -> dict:
     r = subprocess.run([*TELERECON, *args, "--json"], capture_output=True, text=True,
@@ -41,8 +48,8 @@ def _json(args: list[str], timeout: float = 240) -> dict:
     return json.loads(r.stdout)
 
 
-@pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO, FORWARD],
-                         ids=["constant", "lossy", "fifo", "forward"])
+@pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO, FORWARD, SENSOR],
+                         ids=["constant", "lossy", "fifo", "forward", "sensor"])
 def test_lockstep_equals_run_bit_for_bit(sets):
     live = _json(["live", "ideal", *sets, "--lockstep", "--headless"])["metrics"]
     run = _json(["run", "ideal", *sets, "--headless"])["metrics"]

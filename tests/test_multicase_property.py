@@ -99,6 +99,10 @@ def _ranged(n: int) -> dict[str, st.SearchStrategy]:
         "disturbance.amplitude": st.floats(0.0, 2.0),
         **{f"smdo.lambda{i}": st.floats(0.01, 50.0) for i in range(1, 6)},
         "smdo.k": st.floats(0.01, 2.0),
+        "sensor.q_noise": st.sampled_from([0.0, 1e-5, 1e-4, 1e-3]),
+        "sensor.qd_noise": st.sampled_from([0.0, 1e-3, 1e-2]),
+        "sensor.resolution": st.sampled_from([0.0, 2 * math.pi / 2**17, 1e-3]),
+        "sensor.velocity_cutoff": st.floats(5.0, 400.0),
         **_link("channel"), **_link("channel.forward"),
         "nominal.mass_scale": st.floats(0.5, 1.5),
         "nominal.body_mass_scale": st.dictionaries(
