@@ -723,12 +723,20 @@ def true_parameters(cfg: Config) -> np.ndarray:
     from telerecon.robot.mjcf import compile_model, load_spec
     from telerecon.robot.nominal import build_nominal
 
+    # the truth is the remote's own file, whatever nominal.mjcf the observer starts from
     true = MjcfParameters(compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity,
                                         cfg.sim.dt))
     kp = PDLaw(cfg.controller.kp, cfg.controller.kd, true.nv).kp
+    nominal = None
+    if cfg.local.adaptive_parameters == "scale" or cfg.nominal.mjcf:
+        nominal = MjcfParameters(build_nominal(cfg).model)
+        # body i of one is body i of the other: a nominal.mjcf of another body count
+        # identifies parameters the remote's arm has no values of
+        if len(nominal.bodies) != len(true.bodies):
+            raise ValueError(f"nominal.mjcf has {len(nominal.bodies)} moving bodies, the "
+                             f"remote's robot {len(true.bodies)}: no true parameters")
     if cfg.local.adaptive_parameters == "inertial":
         return np.r_[true.nominal, kp]
-    nominal = MjcfParameters(build_nominal(cfg).model)
     nb = len(true.bodies)
     mass = slice(0, NB * nb, NB)
     with np.errstate(divide="ignore", invalid="ignore"):

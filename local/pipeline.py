@@ -161,13 +161,15 @@ class LocalPipeline:
     def parameter_truth(self) -> dict[str, np.ndarray | None]:
         """Per method of :attr:`parameter_names`, the remote's true values (P,), from the
         observer class's ``true_parameters(cfg)`` (None where it has none, or none for
-        this robot).  For the logs and the metrics only: no observer calls it."""
+        this robot, or the remote's robot.mjcf is not at hand: a local side with a
+        nominal.mjcf of its own need not have it).  For the logs and the metrics
+        only: no observer calls it."""
         out: dict[str, np.ndarray | None] = {}
         for m in self.parameter_names:
             truth = getattr(self.observers[m], "true_parameters", None)
             try:
                 out[m] = None if truth is None else np.asarray(truth(self.cfg), dtype=float)
-            except ValueError:
+            except (ValueError, OSError):
                 out[m] = None
         return out
 

@@ -53,14 +53,20 @@ def _mjcf_file(v: Any) -> Path:
     return resolve_mjcf(v.robot.mjcf)
 
 
+def _nominal_file(v: Any) -> Path | None:
+    # the SMDO's model is built from it (build_nominal); "" is robot.mjcf, keyed above
+    return resolve_mjcf(v.nominal.mjcf) if v.nominal.mjcf else None
+
+
 def _reference_file(v: Any) -> Path | None:
     return Path(v.reference.file) if v.reference.kind == "file" else None
 
 
 #: The files the remote side reads, by the key that names them, each from a
 #: :func:`remote_view` (None when not read): their content is in the cache key, so
-#: an edited robot or reference file is a different trajectory.
+#: an edited robot, nominal model or reference file is a different trajectory.
 FILES: dict[str, Callable[[Any], Path | None]] = {"robot.mjcf": _mjcf_file,
+                                                   "nominal.mjcf": _nominal_file,
                                                    "reference.file": _reference_file}
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
@@ -82,6 +83,36 @@ def scale_masses(spec: mujoco.MjSpec, scale: float = 1.0,
         b.iquat = model.body_iquat[i].copy()
         b.inertia = model.body_inertia[i] * f
     return spec
+
+
+def joints(model: mujoco.MjModel) -> list[tuple[str, str]]:
+    """``(name, type)`` of each joint of ``model`` in its order (type ``hinge``, ``slide``,
+    ``ball`` or ``free``; a joint without a name is ``joint<i>``)."""
+    return [(model.joint(j).name or f"joint{j}",
+             mujoco.mjtJoint(int(model.jnt_type[j])).name.removeprefix("mjJNT_").lower())
+            for j in range(model.njnt)]
+
+
+def joint_mismatch(robot: Sequence[tuple[str, str]], nominal: Sequence[tuple[str, str]]
+                   ) -> str | None:
+    """How the nominal model's joints (:func:`joints`) differ from the robot's, or None.
+
+    What "the same robot" means here: as many joints, of the same types, in the
+    same order, so that joint i of one is joint i of the other.  The observers
+    take the remote's q, qd and torques by index and integrate them through the
+    nominal model, so nothing else is required: names may differ (a vendor's
+    file names its joints its own way), and so may bodies, masses, lengths,
+    axes, limits and actuators (they are what a nominal model gets wrong).
+    The answer names the first difference: the counts, or the first joint (by
+    index) whose type differs, with both names and types.
+    """
+    if len(robot) != len(nominal):
+        return f"has {len(nominal)} joints, the remote's robot {len(robot)}"
+    for i, ((rn, rt), (nn, nt)) in enumerate(zip(robot, nominal, strict=True)):
+        if rt != nt:
+            return (f"joint {i} {nn[:80]!r} is a {nt} joint, the remote's robot's joint {i} "
+                    f"{rn[:80]!r} a {rt} joint")
+    return None
 
 
 def is_two_link(spec: mujoco.MjSpec) -> bool:

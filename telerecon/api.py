@@ -203,14 +203,14 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
     # closes it: a recording being written is removed, a served viewer is stopped
     try:
         if save or spawn or viewer.serve or viewer.connect:
-            from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
+            from telerecon.rrlog import RerunLogger, blueprint, joint_names
             from telerecon.sinks import Sink
 
             sink = Sink(sc.name, save=save, spawn=spawn, serve=viewer.serve,
                         connect=viewer.connect, web_port=viewer.web_port,
                         grpc_port=viewer.grpc_port, bind=viewer.bind)
             info.sink = sink
-            rec = sink.open(blueprint(cases, ArmKinematics(cases[0].config).joint_names))
+            rec = sink.open(blueprint(cases, joint_names(cases[0].config)))
             info.url = sink.url
             every = sorted({c.config.log.every for c in cases})
             if save and every != [1]:

@@ -507,13 +507,13 @@ def _cmd_live(args: argparse.Namespace) -> int:
         check_save_path(save)
     elif viewer.spawn or viewer.serve or viewer.connect:
         from telerecon.engine import Case
-        from telerecon.rrlog import ArmKinematics, blueprint
+        from telerecon.rrlog import blueprint, joint_names
         from telerecon.sinks import Sink
 
         sink = Sink(sc.name, spawn=viewer.spawn, serve=viewer.serve, connect=viewer.connect,
                     web_port=viewer.web_port, grpc_port=viewer.grpc_port, bind=viewer.bind)
         case = Case("", {}, sc.config)
-        sink.open(blueprint([case], ArmKinematics(sc.config).joint_names), recording_id=rid)
+        sink.open(blueprint([case], joint_names(sc.config)), recording_id=rid)
         connect = sink.grpc_url
     ok = False
     out = None

@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import functools
 import itertools
 import math
 import os
@@ -231,8 +232,14 @@ class ChannelConfig(LinkConfig):
 class NominalConfig:
     """The model the observers use (equal to the plant in the ideal case)."""
 
+    # "" keeps every existing config's numbers: the nominal model is then built from
+    # the remote's own file, as it always was
+    mjcf: str = _opt("", "the local side's own MJCF of the robot (same joints): bundled name "
+                     "or path, relative to the TOML file that names it (to the cwd in --set);"
+                     " \"\" = robot.mjcf")
     backend: Literal["analytic", "mujoco"] = _opt(
-        "analytic", "analytic: compiled two-link model; mujoco: MuJoCo from the MJCF")
+        "analytic", "analytic: compiled two-link model; mujoco: MuJoCo from the MJCF "
+        "(nominal.mjcf, else robot.mjcf)")
     mass_scale: float = _opt(1.0, "every body's mass and inertia times this (mujoco backend)")
     body_mass_scale: dict[str, float] = _opt(
         {}, "per-body factors on top, e.g. {link3 = 0.8} (mujoco backend)")
@@ -691,6 +698,9 @@ def validate(cfg: Config) -> None:
     if cfg.log.every < 1:
         raise ConfigError("log.every must be at least 1")
     _mjcf_path(cfg.robot.mjcf, None, "")  # it exists, before anything is built
+    if cfg.nominal.mjcf:
+        _mjcf_path(cfg.nominal.mjcf, None, "", "nominal.mjcf")
+        _check_nominal_joints(cfg.robot.mjcf, cfg.nominal.mjcf)
 
 
 def _import_plugins(modules: list[str]) -> None:
@@ -735,14 +745,23 @@ def _is_dir(p: Any) -> bool:
         return False
 
 
-def _mjcf_path(name: str, folder: Path | None, where: str) -> str:
-    """``robot.mjcf`` as the run uses it: an absolute path, or a bundled asset's name.
+#: the keys that name an MJCF file: the remote's robot and the local side's own model of
+#: it; both are resolved alike (:func:`_mjcf_path`), in a TOML file, [cases] and --set
+MJCF_KEYS = ("robot.mjcf", "nominal.mjcf")
+
+
+def _mjcf_path(name: str, folder: Path | None, where: str, key: str = "robot.mjcf") -> str:
+    """``robot.mjcf`` (or the MJCF key ``key``) as the run uses it: an absolute path, or a
+    bundled asset's name.
 
     A relative path is taken from ``folder`` (the TOML file's own folder), or
     from the current directory when ``folder`` is None (``--set``, the API);
     failing that it may name a bundled asset.  Not found anywhere is a
-    :class:`ConfigError` that says every place it looked.
+    :class:`ConfigError` that says every place it looked.  ``nominal.mjcf``'s
+    "" (the remote's file) stays "".
     """
+    if key == "nominal.mjcf" and name == "":
+        return name
     try:
         p = Path(name).expanduser()
     except (RuntimeError, ValueError):  # "~user" of no one
@@ -756,20 +775,61 @@ def _mjcf_path(name: str, folder: Path | None, where: str) -> str:
     at = f"{cut(where, tail=True)}: " if where else ""
     what = "is a directory" if _is_dir(cand) else "not found"
     cand = Path(os.path.abspath(cand))
-    raise ConfigError(f"{at}robot.mjcf {shown(name)} {what}: looked for "
+    raise ConfigError(f"{at}{key} {shown(name)} {what}: looked for "
                       f"{cut(str(cand), tail=True)} and among the bundled assets "
                       f"({', '.join(bundled)})")
 
 
 def _resolve_mjcf_in(data: dict[str, Any], folder: Path | None, where: str) -> None:
-    """Resolve ``robot.mjcf`` (and a ``[cases]`` list of them) of one file's tables in place."""
-    robot = data.get("robot")
-    if isinstance(robot, dict) and isinstance(robot.get("mjcf"), str):
-        robot["mjcf"] = _mjcf_path(robot["mjcf"], folder, where)
+    """Resolve each key of :data:`MJCF_KEYS` (and a ``[cases]`` list of them) of one file's
+    tables in place."""
     cases = data.get("cases")
-    if isinstance(cases, dict) and isinstance(cases.get("robot.mjcf"), list):
-        cases["robot.mjcf"] = [_mjcf_path(v, folder, where) if isinstance(v, str) else v
-                               for v in cases["robot.mjcf"]]
+    for key in MJCF_KEYS:
+        table, name = key.split(".")
+        body = data.get(table)
+        if isinstance(body, dict) and isinstance(body.get(name), str):
+            body[name] = _mjcf_path(body[name], folder, where, key)
+        if isinstance(cases, dict) and isinstance(cases.get(key), list):
+            cases[key] = [_mjcf_path(v, folder, where, key) if isinstance(v, str) else v
+                          for v in cases[key]]
+
+
+def _check_nominal_joints(robot: str, nominal: str) -> None:
+    """``nominal.mjcf`` has the remote robot's joints (what that means:
+    :func:`telerecon.robot.mjcf.joint_mismatch`), or one ConfigError line naming the
+    first difference.  Both files compile (cached on each file's path, size and time)."""
+    from telerecon.robot.mjcf import joint_mismatch
+
+    why = joint_mismatch(_joints_of(robot, "robot.mjcf"), _joints_of(nominal, "nominal.mjcf"))
+    if why is not None:
+        raise ConfigError(f"nominal.mjcf {cut(nominal, tail=True)!r} {why} (robot.mjcf "
+                          f"{cut(robot, tail=True)!r}): the local model needs the robot's "
+                          "joints, of the same types, in the same order")
+
+
+def _joints_of(name: str, key: str) -> tuple[tuple[str, str], ...]:
+    """The joints of the MJCF ``name`` (a resolved ``key``), compiled once per file version."""
+    from telerecon.robot.mjcf import resolve_mjcf
+
+    path = resolve_mjcf(name)
+    st = path.stat()
+    return _compiled_joints(str(path), st.st_size, st.st_mtime_ns, key)
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_joints(path: str, size: int, mtime_ns: int, key: str
+                     ) -> tuple[tuple[str, str], ...]:
+    # size and mtime_ns are the cache key only: an edited file is compiled again.
+    # A sweep validates every case, so each pair of files is compiled once, not per case.
+    from telerecon.robot.mjcf import joints, load_spec
+
+    try:
+        model = load_spec(path).compile()
+    except Exception as e:  # noqa: BLE001 - MuJoCo's parse or compile error, of any kind
+        why = " ".join(str(e).split()) or type(e).__name__  # MuJoCo's lines, as one
+        raise ConfigError(f"{key} {cut(path, tail=True)!r}: MuJoCo cannot load it "
+                          f"({cut(why)})") from None
+    return tuple(joints(model))  # a tuple: the cache hands the same one to every caller
 
 
 def _reference_path(name: str, folder: Path | None) -> str:
@@ -844,16 +904,16 @@ def parse_set(items: list[str]) -> dict[str, Any]:
 def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     """A copy of ``cfg`` with dotted-key overrides applied and validated.
 
-    A relative ``robot.mjcf`` or ``reference.file`` here is taken from the current
-    directory.
+    A relative ``robot.mjcf``, ``nominal.mjcf`` or ``reference.file`` here is taken
+    from the current directory.
     """
     data = cfg.to_dict()
     keys = valid_keys()
     for key, value in overrides.items():
         if key not in keys:
             raise _unknown(key, keys)
-        if key == "robot.mjcf" and isinstance(value, str):
-            value = _mjcf_path(value, None, "")
+        if key in MJCF_KEYS and isinstance(value, str):
+            value = _mjcf_path(value, None, "", key)
         if key == "reference.file" and isinstance(value, str):
             value = _reference_path(value, None)
         *tables, name = key.split(".")

@@ -107,12 +107,12 @@ def _part_logger(cfg: Config, name: str, save: str | None, connect: str | None,
 
     from telerecon.api import LIVE_INTERVAL_S
     from telerecon.engine import Case
-    from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
+    from telerecon.rrlog import RerunLogger, blueprint, joint_names
     from telerecon.sinks import APP_ID
 
     case = Case("", {}, cfg)
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id or f"{name}-{os.getpid()}")
-    bp = blueprint([case], ArmKinematics(cfg).joint_names) if blueprint_too else None
+    bp = blueprint([case], joint_names(cfg)) if blueprint_too else None
     if save:
         rec.save(save, default_blueprint=bp)
     else:
@@ -593,7 +593,7 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
 
     from telerecon.engine import Case
     from telerecon.files import AtomicFile
-    from telerecon.rrlog import ArmKinematics, RerunLogger, blueprint
+    from telerecon.rrlog import RerunLogger, blueprint, joint_names
     from telerecon.sinks import APP_ID, _make_parents, _remove_dirs, rerun_binary
 
     cfg = sc.config
@@ -604,7 +604,7 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
     if save:
         rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
         rec.save(str(tmp / "errors.rrd"),
-                 default_blueprint=blueprint([case], ArmKinematics(cfg).joint_names))
+                 default_blueprint=blueprint([case], joint_names(cfg)))
     else:
         rec = sink.rec
     logger = RerunLogger(rec, [case])

@@ -28,11 +28,14 @@ Physical values rather than identified/true ratios: the units stay readable,
 the nominal start shows where it is, and a truth of 0 (gravity off) has no
 ratio.
 Arms are drawn from MuJoCo's body poses (``mj_kinematics``), so any serial
-MJCF arm draws correctly.
+MJCF arm draws correctly: the true arm and the reference from the remote's
+``robot.mjcf``, what arrived and the estimates from the local side's model
+(``nominal.mjcf``, else ``robot.mjcf``).
 """
 
 from __future__ import annotations
 
+import functools
 import re
 import time
 from dataclasses import dataclass, field
@@ -56,6 +59,7 @@ from telerecon.palette import (
 )
 from telerecon.robot import MujocoModel, compile_model, load_spec
 from telerecon.robot.mjc import address, call2
+from telerecon.robot.nominal import nominal_mjcf
 
 
 def case_path(label: str) -> str:
@@ -108,10 +112,15 @@ def _fk_batch(kinematics, m_addr, d_addr, qpos, xpos, site_xpos, tip, q, out):  
 
 
 class ArmKinematics:
-    """Joint and tip positions of a serial MJCF arm, from MuJoCo's body poses."""
+    """Joint and tip positions of a serial MJCF arm, from MuJoCo's body poses.
 
-    def __init__(self, cfg: Config) -> None:
-        self.model = compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity, cfg.sim.dt)
+    ``mjcf`` is the file drawn: the remote's ``robot.mjcf`` when None (the true
+    arm); the local side's arms are drawn from :func:`nominal_mjcf`.
+    """
+
+    def __init__(self, cfg: Config, mjcf: str | None = None) -> None:
+        mjcf = cfg.robot.mjcf if mjcf is None else mjcf
+        self.model = compile_model(load_spec(mjcf), cfg.sim.gravity, cfg.sim.dt)
         self.data = mujoco.MjData(self.model)
         tip = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "tip")
         self.tip = tip if tip >= 0 else None
@@ -135,6 +144,13 @@ class ArmKinematics:
             if self.tip is not None:
                 out[i, -1] = d.site_xpos[self.tip]
         return out
+
+
+def joint_names(cfg: Config) -> list[str]:
+    """The joints' names every entity path and panel of ``cfg`` uses, remote and local
+    alike (eps1 = q - x1 pairs them): the nominal model's (:func:`nominal_mjcf`), the
+    file both sides read; they are the robot's own unless ``nominal.mjcf`` is set."""
+    return ArmKinematics(cfg, nominal_mjcf(cfg)).joint_names
 
 
 def identified(cfg: Config) -> dict[str, tuple[tuple[str, ...], np.ndarray | None]]:
@@ -163,8 +179,9 @@ class _CaseLog:
     prefix: str
     label: str
     config: Config
+    #: the local side's arm (:func:`nominal_mjcf`): what arrived and the estimates are
+    #: drawn with it, and its joint names are every path's
     kin: ArmKinematics
-    plant: MujocoModel
     joints: list[str]
     colors: dict[str, tuple[int, int, int]]
     diverged: set[str] = field(default_factory=set)
@@ -173,6 +190,19 @@ class _CaseLog:
     #: per method that identifies parameters: their names and the truth (see :func:`identified`)
     params: dict[str, tuple[tuple[str, ...], np.ndarray | None]] = field(default_factory=dict)
     buffered: int = 0  #: how many
+
+    # The remote's rows (the true arm, the reference, e2 from the true plant) use the
+    # remote's robot.mjcf, built when the first of them comes: a live local process
+    # logs none and never reads the remote's file.
+    @functools.cached_property
+    def kin_true(self) -> ArmKinematics:
+        """The remote's arm, ``robot.mjcf`` (the local one when nominal.mjcf is "")."""
+        return self.kin if not self.config.nominal.mjcf else ArmKinematics(self.config)
+
+    @functools.cached_property
+    def plant(self) -> MujocoModel:
+        """The true plant's model: its mass matrix gives eta for e2."""
+        return MujocoModel(self.kin_true.model)
 
 
 def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
@@ -225,10 +255,9 @@ class RerunLogger:
         many = len(cases) > 1
         self.logs: list[_CaseLog] = []
         for c in cases:
-            kin = ArmKinematics(c.config)
-            plant = MujocoModel(kin.model)
+            kin = ArmKinematics(c.config, nominal_mjcf(c.config))
             prefix = f"{case_path(c.label)}/" if many else ""
-            self.logs.append(_CaseLog(prefix, c.label if many else "", c.config, kin, plant,
+            self.logs.append(_CaseLog(prefix, c.label if many else "", c.config, kin,
                                       kin.joint_names, method_colors(c.config.local.methods),
                                       params=identified(c.config)))
         for cl in self.logs:
@@ -247,10 +276,13 @@ class RerunLogger:
         for cl in self.logs:
             cfg, n, m = cl.config, len(cl.joints), len(cl.config.local.methods)
             rows = -(-cfg.steps // cfg.log.every)
-            points = cl.kin.model.nbody - 1 + (cl.kin.tip is not None)
+            true = cl.kin_true.model.nbody - 1 + (cl.kin_true.tip is not None)
+            local = cl.kin.model.nbody - 1 + (cl.kin.tip is not None)
             npar = sum(len(names) for names, _ in cl.params.values())
+            # the true arm and the reference on the remote's model; what arrived and each
+            # method's estimate on the local one
             total += rows * (24 * (10 * n + 4 * m * n + 1 + 2 * npar)
-                             + (3 + m) * (24 + 20 * points))
+                             + 2 * (24 + 20 * true) + (1 + m) * (24 + 20 * local))
         return total
 
     # ------------------------------------------------------------------ styles
@@ -372,8 +404,8 @@ class RerunLogger:
             M = cl.plant.mass_matrix_batch(q)
             eta = np.linalg.solve(M, r["tau"][..., None])[..., 0] / cfg.smdo.k
             self._send_joints(f"{p}smdo/e2", t, eta - r["eta_hat"], J)
-            self._send_arm(f"{p}world/true", t, cl.kin.points(q))
-            self._send_arm(f"{p}world/ref", t, cl.kin.points(r["q_ref"]))
+            self._send_arm(f"{p}world/true", t, cl.kin_true.points(q))
+            self._send_arm(f"{p}world/ref", t, cl.kin_true.points(r["q_ref"]))
         if "valid" in r:
             # Before the first arrival nothing was received: leave those samples out
             # rather than draw zeros that were never sent.

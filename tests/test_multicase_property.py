@@ -45,6 +45,15 @@ with open(WAVE_B, "w") as _f:
     _f.write("t,q_r0,q_r1\n")
     for _t in range(41):
         _f.write(f"{_t * 0.05:.2f},{0.1 + 0.02 * _t:.4f},{0.1 - 0.01 * _t:.4f}\n")
+#: the local side's own model files (nominal.mjcf), copies removed at exit: the two-link
+#: arm in other bytes (its nominal masses and lengths are nominal.m_a ... l_b) and arm3
+#: with link2 heavier; on the other arm each is refused (another joint count)
+NOMINAL_B = []
+for _name, _old, _new in (("two_link_arm.xml", 'name="link_b"', 'name="link_b" '),
+                          ("arm3.xml", 'mass="0.7"', 'mass="0.9"')):
+    NOMINAL_B.append(os.path.join(_TMP.name, f"nominal_{_name}"))
+    with open(NOMINAL_B[-1], "w") as _f:
+        _f.write(files("telerecon.assets").joinpath(_name).read_text().replace(_old, _new, 1))
 #: what the drawn keys vary around: the two-link arm and the three-link (MuJoCo nominal),
 #: 300 steps each, every built-in method
 BASES = {
@@ -100,6 +109,7 @@ def _ranged(n: int) -> dict[str, st.SearchStrategy]:
         **{f"smdo.lambda{i}": st.floats(0.01, 50.0) for i in range(1, 6)},
         "smdo.k": st.floats(0.01, 2.0),
         **_link("channel"), **_link("channel.forward"),
+        "nominal.mjcf": st.sampled_from(["", *bundled_mjcf(), *NOMINAL_B]),
         "nominal.mass_scale": st.floats(0.5, 1.5),
         "nominal.body_mass_scale": st.dictionaries(
             st.sampled_from(["link_a", "link_b", "link1", "link2", "link3"]),
