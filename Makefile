@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench report same-numbers bytecode clean
+.PHONY: demo test bench report robustness same-numbers bytecode clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,10 @@ test: bytecode
 
 report: bytecode
 	$(BIN)/telerecon report --out docs
+
+# every method on 4 links x 5 model errors x 2 arms x 3 seeds: docs/robustness.{md,png,csv}
+robustness: bytecode
+	$(BIN)/python scripts/robustness.py --out docs
 
 bench: bytecode
 	$(BIN)/python benchmarks/bench.py
