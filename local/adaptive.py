@@ -6,14 +6,19 @@ The analytic two-link arm is linear in five base parameters, ``tau = Y pi``
 parameters and its joints' armatures (:mod:`telerecon.robot.mjregressor`), of which
 :class:`MjcfIdentification` identifies one scale per body (or all ten).  No qdd is
 received, so the regression uses the momentum form ``tau = d/dt(P(q, qd) pi) +
-W(q, qd) pi``, over each step and through one first-order low-pass filter
-(:func:`_filter_rows`), which needs no derivative of anything measured.  The
-torque is not the SMDO's tauhat (made with the nominal model, it fits the nominal
-model) but the remote's PD law on the received sample and the reference the local
-side sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for pi and kp (kd
-stays at its belief: only ratios are identifiable, and only ratios matter) by
-recursive least squares with forgetting, relative to a scale, every ``every``
-steps.  The twin runs on the estimate while it is an arm's (two-link: positive
+W(q, qd) pi``, over the gap between each two samples used and through one first-order
+low-pass filter (:func:`_filter_rows`), which needs no derivative of anything measured.
+Whatever the link does (loss, jitter, reordering, duplicates, a varying delay, a low
+rate), each sample enters once, at the remote step it was taken at, if it is newer than
+every sample used so far (:func:`_new_sample`); the equation over a gap of k steps takes
+the PD torque linear between its two ends, and none is made across a gap above
+:data:`GAP_MAX`.  The torque is not the SMDO's tauhat (made with the nominal model, it
+fits the nominal model) but the remote's PD law on the received sample and the
+reference the local side sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for
+pi and kp (kd stays at its belief: only ratios are identifiable, and only ratios
+matter) by recursive least squares with forgetting, relative to a scale, every
+``every`` steps of the remote's time (a sample that passes several such times forgets
+as much).  The twin runs on the estimate while it is an arm's (two-link: positive
 inertias, M(q) positive definite for every q, gravity terms of the nominal's sign,
 kp > 0, else the nominal model; MJCF: every body a rigid body's, else as far
 towards it as that holds), and on the estimate it takes the disturbance as unknown
@@ -21,7 +26,8 @@ towards it as that holds), and on the estimate it takes the disturbance as unkno
 only once it has moved by :data:`MOVE`.  When the model in use has moved and passes
 a test on what has arrived, the twin's present is recomputed from the newest sample
 (:meth:`AdaptiveTwin._reanchor`).  Per step the cost is the filters (O(1),
-compiled); the twin's loop then runs segment by segment between parameter changes.
+compiled; only for a new sample); the twin's loop then runs segment by segment between
+parameter changes.
 """
 
 from __future__ import annotations
@@ -77,6 +83,10 @@ NP = NPI + 2
 PARAMETER_NAMES: tuple[str, ...] = (
     "pi0 (m_a+m_b) l_a^2 [kg m^2]", "pi1 m_b l_b^2 [kg m^2]", "pi2 m_b l_a l_b [kg m^2]",
     "pi3 (m_a+m_b) g l_a [N m]", "pi4 m_b g l_b [N m]", "kp[0] [N m/rad]", "kp[1] [N m/rad]")
+#: the longest gap (s) between two samples taken by the remote across which the regression
+#: makes an equation (_filter_rows bridges it with the PD torque linear between its ends,
+#: to O(gap^3)); after a longer one the filters start from the next sample
+GAP_MAX = 0.1
 #: the relative change of an estimate that is passed on to the twin (smaller ones wait)
 MOVE = 2e-3
 #: the change of the model in use (in units of each parameter's scale) that re-anchors
@@ -89,37 +99,81 @@ ANCHOR_SPAN = 8
 
 
 @njit(cache=True, inline="always")
-def _filter_rows(Pm, W, tau, err, filt, first, a, dt, mid):  # pragma: no cover - compiled
-    """One step of the regression's filters, for the step from the previous sample to this.
+def _filter_rows(Pm, W, tau, err, filt, first, a, dt, k, mid):  # pragma: no cover - compiled
+    """One step of the regression's filters, over the ``k`` >= 1 remote steps from the
+    previous sample used to this one (:func:`_identify` says which samples are used).
 
     Over one step the held torque tau_{i-1} moves the momentum by
-    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  The same
-    first-order filter (``a`` = 1 - exp(-lam dt) per step, zero at the first sample)
-    runs on each side, so the filtered equation holds as exactly, from the first step
-    on and whatever the arm did before it.  ``filt`` holds the filtered regressor row
-    (P_i - P_{i-1}) / dt + (W_{i-1} + W_i) / 2 (n x npi), the filtered tau and err (n
-    each), then the previous sample's P, W (n x npi each), tau, err; flattened.  ``Pm``
-    becomes the filtered row, ``mid`` the filtered tau then err."""
+    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  Over k steps
+    the remote held the PD torque of each of its own states in between, which have not
+    arrived; taken linear between the two ends, the sum of the k held torques is
+    h tau_bar with h = k dt and tau_bar = ((k + 1) tau_{i-k} + (k - 1) tau_i) / (2 k)
+    (exactly the held tau_{i-1} at k = 1; to O(h^3) else), and the momentum moves by
+    p_i - p_{i-k} = h tau_bar - h (W_{i-k} + W_i) / 2.  The same first-order filter
+    runs on each side, its gain ``a`` = 1 - exp(-lam h) the gap's (zero at the first
+    sample), so the filtered equation holds as exactly, from the first sample on and
+    whatever the arm did before it, however unevenly the samples are spaced.  ``filt``
+    holds the filtered regressor row (P_i - P_{i-k}) / h + (W_{i-k} + W_i) / 2
+    (n x npi), the filtered tau_bar and err_bar (n each), then the previous sample's
+    P, W (n x npi each), tau, err; flattened.  ``Pm`` becomes the filtered row, ``mid``
+    the filtered tau then err.  With ``first`` only the previous sample is replaced:
+    the filters keep what they hold, and no equation joins them."""
     n, npi = Pm.shape
     m = n * npi
     GZ, GT, GE = 0, m, m + n
     PX, PW, PT, PE = m + 2 * n, 2 * m + 2 * n, 3 * m + 2 * n, 3 * m + 3 * n
+    h = k * dt
+    # the weights of the two ends in tau_bar: 1 and 0 at k = 1, exactly
+    w0 = 0.5 * (k + 1) / k
+    w1 = 0.5 * (k - 1) / k
     for r in range(n):
-        for k in range(npi):
-            s = r * npi + k
+        for c in range(npi):
+            s = r * npi + c
             if not first:
-                z = (Pm[r, k] - filt[PX + s]) / dt + 0.5 * (filt[PW + s] + W[r, k])
+                z = (Pm[r, c] - filt[PX + s]) / h + 0.5 * (filt[PW + s] + W[r, c])
                 filt[GZ + s] += a * (z - filt[GZ + s])
-            filt[PX + s] = Pm[r, k]
-            filt[PW + s] = W[r, k]
-            Pm[r, k] = filt[GZ + s]
+            filt[PX + s] = Pm[r, c]
+            filt[PW + s] = W[r, c]
+            Pm[r, c] = filt[GZ + s]
         if not first:
-            filt[GT + r] += a * (filt[PT + r] - filt[GT + r])
-            filt[GE + r] += a * (filt[PE + r] - filt[GE + r])
+            filt[GT + r] += a * (w0 * filt[PT + r] + w1 * tau[r] - filt[GT + r])
+            filt[GE + r] += a * (w0 * filt[PE + r] + w1 * err[r] - filt[GE + r])
         filt[PT + r] = tau[r]
         filt[PE + r] = err[r]
         mid[r] = filt[GT + r]
         mid[n + r] = filt[GE + r]
+
+
+@njit(cache=True, inline="always")
+def _new_sample(valid, age, step0, i, count, every, phase, gap_max):  # pragma: no cover
+    """Whether row i brings a sample the regression has not used; (new, k, first, updates).
+
+    The sample in use at local step ``step0 + i`` was taken at remote step
+    s = step0 + i - age[i].  A packet link hands on the newest sample that has arrived
+    and holds it until a newer one does (channel/packets.py: a packet older than the one
+    in use, overtaken, never reaches the observer), so a row may repeat the last sample
+    (held, or a duplicate), skip remote steps (a lower rate, loss, a packet overtaken)
+    or have none (``valid`` False).  A sample enters the regression once, at its own
+    time stamp s, and only if it is newer than every sample used so far: the filters
+    run forward in the remote's time.  ``count`` is (samples used, remote step of the
+    newest used, -1 before any), updated here.  For a new sample: k = s - last, the
+    remote steps since the last sample used; ``first``, whether it starts the filters
+    afresh (the first sample, or a gap above ``gap_max`` steps, across which no equation
+    is made); ``updates``, how many update times it passes (multiples of ``every`` of
+    s + ``phase``: on a constant link of D = ``phase`` steps, the local steps that are
+    multiples of ``every``), each of which costs one forgetting step."""
+    if not valid[i]:
+        return False, 0, False, 0
+    s = step0 + i - age[i]
+    last = count[1]
+    if s <= last:
+        return False, 0, False, 0
+    k = s - last
+    first = count[0] == 0 or k > gap_max
+    updates = (s + phase) // every - (last + phase) // every
+    count[0] += 1
+    count[1] = s
+    return True, k, first, updates
 
 
 @njit(cache=True, inline="always")
@@ -181,29 +235,36 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
     at_nominal[i] = nom
 
 
-def _identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, theta, P, P0tr,
-             filt, count, excited, used, out, changed, at_nominal):  # pragma: no cover
+def _identify(valid, age, q, qd, err, tau, step0, phase, gap_max, dt, lam, mu, every, warm,
+              nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
+              at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
     ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
     ``err`` is the PD law's angle error q_r - q and ``tau`` its damping torque
-    kd (qd_r - qd) on each received sample.  State arrays change in place:
-    ``filt`` (:func:`_filter_rows`); ``count`` (1,) the valid samples so far;
+    kd (qd_r - qd) on each received sample, ``age`` its age (steps).  Each sample is
+    used once, at the remote step it was taken at (:func:`_new_sample`), over the gap
+    from the last one used (:func:`_filter_rows`).  State arrays change in place:
+    ``filt`` (:func:`_filter_rows`); ``count`` (2,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
     the pi in use."""
-    a = 1.0 - np.exp(-lam * dt)
+    a1 = 1.0 - np.exp(-lam * dt)
     Pm = np.empty((2, NPI))
     W = np.empty((2, NPI))
     phi = np.empty(NP)
     Pphi = np.empty(NP)
-    mid = np.empty(4)  # F[tau], F[err] over the last step
+    mid = np.empty(4)  # F[tau], F[err] over the last gap
     for i in range(valid.shape[0]):
-        if valid[i]:
+        new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
+                                             gap_max)
+        if new:
             _rows(q, qd, i, Pm, W)
-            _filter_rows(Pm, W, tau[i], err[i], filt, count[0] == 0, a, dt, mid)
-            count[0] += 1
-            if count[0] > warm and (step0 + i) % every == 0:
-                _regress(Pm, mid, nominal, theta, P, P0tr, mu, phi, Pphi)
+            a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
+            _filter_rows(Pm, W, tau[i], err[i], filt, first, a, dt, gap, mid)
+            if not first and count[0] > warm and updates > 0:
+                # forgetting by the remote's time: once per update time the gap passed
+                _regress(Pm, mid, nominal, theta, P, P0tr, mu if updates == 1 else
+                         mu ** updates, phi, Pphi)
                 # the estimate is used while it is an arm's, else the nominal model
                 _estimate(theta, nominal, P, P0tr, excited, phi)
                 ok = _consistent(phi, nominal) and phi[NPI] > 0.0 and phi[NPI + 1] > 0.0
@@ -251,8 +312,9 @@ def _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):  # pragma: no cover - co
     return True
 
 
-def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scale, nominal, theta,
-                  P, P0tr, filt, count, excited, used, out, changed, at_nominal, bptr, bidx, bval,
+def _identify_mjcf(valid, age, q, qd, err, tau, step0, phase, gap_max, dt, lam, mu, every, warm,
+                   scale, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
+                   at_nominal, bptr, bidx, bval,
                   stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
                   cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
     """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
@@ -261,12 +323,13 @@ def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scal
     sample (its buffers, by address); the passive forces (``passive``: mj_passive's
     address, 0 for none) are the nominal model's.  The model in use is always a rigid
     arm's (:func:`_arm`): an estimate that is not is used only as far towards it as
-    the arm stays one."""
+    the arm stays one.  The samples used, and the gaps between them, are
+    :func:`_identify`'s."""
     n = q.shape[1]
     NPT = theta.shape[0]
     nr = NPT - n
     npi = NB * nblocks + n
-    a = 1.0 - np.exp(-lam * dt)
+    a1 = 1.0 - np.exp(-lam * dt)
     Pf = np.empty((n, npi))
     Wf = np.empty((n, npi))
     Pm = np.empty((n, nr))
@@ -278,7 +341,9 @@ def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scal
     mid = np.empty(2 * n)
     rhs = np.empty(n)
     for i in range(valid.shape[0]):
-        if valid[i]:
+        new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
+                                             gap_max)
+        if new:
             rows_at(stages, m_addr, d_addr, qpos, qvel, q[i], qd[i], topo, gravity, xpos, xmat,
                     com, cdof, cvel, cdof_dot, Pf, Wf)
             for r in range(n):
@@ -295,10 +360,11 @@ def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scal
                 call2(passive, m_addr, d_addr)
                 for r in range(n):
                     rhs[r] += qfrc_passive[r]
-            _filter_rows(Pm, W, rhs, err[i], filt, count[0] == 0, a, dt, mid)
-            count[0] += 1
-            if count[0] > warm and (step0 + i) % every == 0:
-                _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi)
+            a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
+            _filter_rows(Pm, W, rhs, err[i], filt, first, a, dt, gap, mid)
+            if not first and count[0] > warm and updates > 0:
+                _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
+                         mu ** updates, phi, Pphi)
                 _estimate(theta, scale, P, P0tr, excited, phi)
                 # the set of rigid arms is convex and the estimate in use is in it: where the
                 # new one is not, go as far towards it as the set allows (bisection)
@@ -343,7 +409,8 @@ class _Identification:
     """The RLS state shared by both arms (theta relative to ``scale``, from ``nominal``)."""
 
     def __init__(self, nominal: np.ndarray, scale: np.ndarray, n: int, npi: int, *, gain: float,
-                 forgetting: float, every: int, filter_rate: float, dt: float) -> None:
+                 forgetting: float, every: int, filter_rate: float, dt: float,
+                 delay_steps: int) -> None:
         self.nominal = np.array(nominal, dtype=float)
         self.scale = np.array(scale, dtype=float)
         self.npi = npi
@@ -351,6 +418,11 @@ class _Identification:
         self.every = int(every)
         self.lam = float(filter_rate)
         self.dt = float(dt)
+        # updates at the remote steps s with s + D a multiple of ``every``: on a constant
+        # link of D steps the local steps that are (_new_sample)
+        self.phase = int(delay_steps)
+        # no equation across a gap between samples longer than GAP_MAX
+        self.gap_max = max(int(round(GAP_MAX / self.dt)), 1)
         # the filtered regression is exact from the first step (_filter_rows): only the
         # first sample, which only starts the filters, is not a row
         self.warm = 1
@@ -361,9 +433,13 @@ class _Identification:
         self.P = np.eye(NPT) * float(gain)
         self.P0tr = NPT * float(gain)
         self.filt = np.zeros(3 * n * npi + 4 * n)
-        self.count = np.zeros(1, dtype=np.int64)
+        # samples used, remote step of the newest used (_new_sample)
+        self.count = np.array([0, -1], dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
         self.used = self.nominal.copy()
+
+    def _schedule(self) -> tuple:
+        return (self.phase, self.gap_max, self.dt, self.lam, self.mu, self.every, self.warm)
 
     def _state(self) -> tuple:
         return (self.theta, self.P, self.P0tr, self.filt, self.count, self.excited, self.used)
@@ -378,9 +454,9 @@ class TwoLinkIdentification(_Identification):
         super().__init__(nominal, nominal, 2, NPI, **kwargs)
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
 
-    def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
-        identify(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
-                 self.warm, self.nominal, *self._state(), out, changed, at_nominal)
+    def run(self, valid, age, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
+        identify(valid, age, q, qd, err, damp, step0, *self._schedule(), self.nominal,
+                 *self._state(), out, changed, at_nominal)
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
@@ -416,10 +492,9 @@ class MjcfIdentification(_Identification):
                     params.kinematics.opt.gravity, d.xpos,
                     d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive)
 
-    def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
-        identify_mjcf(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
-                      self.warm, self.scale, self.nominal, *self._state(), out, changed,
-                      at_nominal, *self._mj)
+    def run(self, valid, age, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
+        identify_mjcf(valid, age, q, qd, err, damp, step0, *self._schedule(), self.scale,
+                      self.nominal, *self._state(), out, changed, at_nominal, *self._mj)
 
     def apply(self, model: MujocoModel, rho: np.ndarray) -> None:
         if not np.array_equal(rho, self._rho):
@@ -473,7 +548,7 @@ class AdaptiveTwin:
                  xd0, *, gain: float, forgetting: float, every: int, filter_rate: float,
                  parameters: str = "scale", reanchor: bool = True, **kwargs) -> None:
         rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
-                   dt=dt)
+                   dt=dt, delay_steps=delay_steps)
         if isinstance(base, TwoLinkBaseModel):
             self.model = base.clone()
             self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
@@ -557,7 +632,7 @@ class AdaptiveTwin:
         pis = np.empty((N, NPT))
         changed = np.empty(N, np.bool_)
         at_nominal = np.empty(N, np.bool_)
-        self.ident.run(valid, q, qd, err, damp, int(self.twin.status[0]), pis, changed,
+        self.ident.run(valid, age, q, qd, err, damp, int(self.twin.status[0]), pis, changed,
                        at_nominal)
         gains = self.twin.gains
         # step i runs on what step i - 1's data gave: the first row is what is in use now
