@@ -84,8 +84,12 @@ PARAMETER_NAMES: tuple[str, ...] = (
     "pi0 (m_a+m_b) l_a^2 [kg m^2]", "pi1 m_b l_b^2 [kg m^2]", "pi2 m_b l_a l_b [kg m^2]",
     "pi3 (m_a+m_b) g l_a [N m]", "pi4 m_b g l_b [N m]", "kp[0] [N m/rad]", "kp[1] [N m/rad]")
 #: the longest gap (s) between two samples taken by the remote across which the regression
-#: makes an equation (_filter_rows bridges it with the PD torque linear between its ends,
-#: to O(gap^3)); after a longer one the filters start from the next sample
+#: makes an equation (_filter_rows); after a longer one the filters start afresh from the
+#: next sample.  Across a gap the remote's W (Coriolis, gravity) is taken on the trapezoid
+#: of its two ends, O(gap^3): measured (hard T = 40 s, arm7_hard T = 20 s, a link of one
+#: packet per gap), gaps of 0.1 s still help on both arms (ISE 0.00029 against the twin's
+#: 0.0026 on hard, 0.0055 against 0.023 on arm7), but from 0.2 s arm7's estimate is worse
+#: than the nominal model (0.085 against 0.077) while hard's still gains up to 0.5 s
 GAP_MAX = 0.1
 #: the relative change of an estimate that is passed on to the twin (smaller ones wait)
 MOVE = 2e-3
@@ -99,31 +103,48 @@ ANCHOR_SPAN = 8
 
 
 @njit(cache=True, inline="always")
-def _filter_rows(Pm, W, tau, err, filt, first, a, dt, k, mid):  # pragma: no cover - compiled
+def _filter_rows(Pm, W, tau, err, q, qd, ed, kd, filt, first, a, dt, k,
+                 mid):  # pragma: no cover - compiled
     """One step of the regression's filters, over the ``k`` >= 1 remote steps from the
-    previous sample used to this one (:func:`_identify` says which samples are used).
+    previous sample used to this one (:func:`_new_sample` says which samples are used).
 
     Over one step the held torque tau_{i-1} moves the momentum by
-    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  Over k steps
-    the remote held the PD torque of each of its own states in between, which have not
-    arrived; taken linear between the two ends, the sum of the k held torques is
-    h tau_bar with h = k dt and tau_bar = ((k + 1) tau_{i-k} + (k - 1) tau_i) / (2 k)
-    (exactly the held tau_{i-1} at k = 1; to O(h^3) else), and the momentum moves by
-    p_i - p_{i-k} = h tau_bar - h (W_{i-k} + W_i) / 2.  The same first-order filter
+    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  Over k steps,
+    h = k dt, it moves by p_i - p_{i-k} = dt sum_m tau_m - h (W_{i-k} + W_i) / 2 (the
+    trapezoid, to O(h^3)), the sum over the k torques the remote held in between, each
+    its PD law kp e + kd e' on a state that has not arrived (e = q_r - q, e' =
+    qd_r - qd).  Divided by h (a rate, as at k = 1), the sum is that of the line between
+    the two ends, w0 x_{i-k} + w1 x_i with w0 = (k + 1) / (2 k), w1 = (k - 1) / (2 k)
+    (1 and 0 at k = 1: the held torque), corrected where the ends say more:
+
+    * kd e': the line misses a light joint's quick moves in the gap (on arm7 at 50 Hz
+      the mean PD torque over a gap was 16 % off).  The arm integrates its own
+      velocity: dt sum qd_m = q_i - q_{i-k} - dt (qd_i - qd_{i-k}) / 2 to O(dt^2); the
+      reference's velocity, which moves slowly, stays on the line;
+    * kp e: the cubic through both ends' e and e' (Hermite, O(h^5)), the line's sum
+      minus dt (k - 1/k) (e'_i - e'_{i-k}) / 12; on e, not on q alone, where the
+      reference's curvature and the arm's, which tracks it, cancel.
+
+    Measured on hard and arm7_hard (the mean PD torque over gaps of 10 to 100 steps,
+    against the remote's own): 0.15-0.2 % (hard) and 9-20 % (arm7) off on the line,
+    0.0006-0.009 % and 0.08-2 % with both corrections.  The same first-order filter
     runs on each side, its gain ``a`` = 1 - exp(-lam h) the gap's (zero at the first
     sample), so the filtered equation holds as exactly, from the first sample on and
-    whatever the arm did before it, however unevenly the samples are spaced.  ``filt``
-    holds the filtered regressor row (P_i - P_{i-k}) / h + (W_{i-k} + W_i) / 2
-    (n x npi), the filtered tau_bar and err_bar (n each), then the previous sample's
-    P, W (n x npi each), tau, err; flattened.  ``Pm`` becomes the filtered row, ``mid``
-    the filtered tau then err.  With ``first`` only the previous sample is replaced:
-    the filters keep what they hold, and no equation joins them."""
+    whatever the arm did before it, however unevenly the samples are spaced.
+
+    ``tau`` is the damping torque kd e' of this sample (with any known passive force),
+    ``err`` its e, ``q``, ``qd`` its state, ``ed`` its e'.  ``filt`` holds the filtered
+    regressor row (P_i - P_{i-k}) / h + (W_{i-k} + W_i) / 2 (n x npi), the filtered tau
+    and err over the gap (n each), then the previous sample's P, W (n x npi each), tau,
+    err, q, qd, ed (n each); flattened.  ``Pm`` becomes the filtered row, ``mid`` the
+    filtered tau then err.  With ``first`` only the previous sample is replaced: the
+    filters keep what they hold, and no equation joins them."""
     n, npi = Pm.shape
     m = n * npi
     GZ, GT, GE = 0, m, m + n
     PX, PW, PT, PE = m + 2 * n, 2 * m + 2 * n, 3 * m + 2 * n, 3 * m + 3 * n
+    PQ, PV, PD = 3 * m + 4 * n, 3 * m + 5 * n, 3 * m + 6 * n
     h = k * dt
-    # the weights of the two ends in tau_bar: 1 and 0 at k = 1, exactly
     w0 = 0.5 * (k + 1) / k
     w1 = 0.5 * (k - 1) / k
     for r in range(n):
@@ -136,10 +157,21 @@ def _filter_rows(Pm, W, tau, err, filt, first, a, dt, k, mid):  # pragma: no cov
             filt[PW + s] = W[r, c]
             Pm[r, c] = filt[GZ + s]
         if not first:
-            filt[GT + r] += a * (w0 * filt[PT + r] + w1 * tau[r] - filt[GT + r])
-            filt[GE + r] += a * (w0 * filt[PE + r] + w1 * err[r] - filt[GE + r])
+            if k == 1:  # the torque held over the step, known exactly
+                tb = filt[PT + r]
+                eb = filt[PE + r]
+            else:
+                tb = (w0 * filt[PT + r] + w1 * tau[r]
+                      + kd[r] * (0.5 * (filt[PV + r] + qd[r]) - (q[r] - filt[PQ + r]) / h))
+                eb = (w0 * filt[PE + r] + w1 * err[r]
+                      - dt * (k - 1.0 / k) * (ed[r] - filt[PD + r]) / 12.0)
+            filt[GT + r] += a * (tb - filt[GT + r])
+            filt[GE + r] += a * (eb - filt[GE + r])
         filt[PT + r] = tau[r]
         filt[PE + r] = err[r]
+        filt[PQ + r] = q[r]
+        filt[PV + r] = qd[r]
+        filt[PD + r] = ed[r]
         mid[r] = filt[GT + r]
         mid[n + r] = filt[GE + r]
 
@@ -235,16 +267,17 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
     at_nominal[i] = nom
 
 
-def _identify(valid, age, q, qd, err, tau, step0, phase, gap_max, dt, lam, mu, every, warm,
-              nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
+def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
+              warm, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
               at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
     ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
-    ``err`` is the PD law's angle error q_r - q and ``tau`` its damping torque
-    kd (qd_r - qd) on each received sample, ``age`` its age (steps).  Each sample is
-    used once, at the remote step it was taken at (:func:`_new_sample`), over the gap
-    from the last one used (:func:`_filter_rows`).  State arrays change in place:
+    ``err`` is the PD law's angle error q_r - q, ``ed`` its rate qd_r - qd and ``tau``
+    its damping torque kd (qd_r - qd) on each received sample (``kd`` the believed
+    damping), ``age`` its age (steps).  Each sample is used once, at the remote step it
+    was taken at (:func:`_new_sample`), over the gap from the last one used
+    (:func:`_filter_rows`).  State arrays change in place:
     ``filt`` (:func:`_filter_rows`); ``count`` (2,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
     the pi in use."""
@@ -260,7 +293,8 @@ def _identify(valid, age, q, qd, err, tau, step0, phase, gap_max, dt, lam, mu, e
         if new:
             _rows(q, qd, i, Pm, W)
             a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
-            _filter_rows(Pm, W, tau[i], err[i], filt, first, a, dt, gap, mid)
+            _filter_rows(Pm, W, tau[i], err[i], q[i], qd[i], ed[i], kd, filt, first, a, dt,
+                         gap, mid)
             if not first and count[0] > warm and updates > 0:
                 # forgetting by the remote's time: once per update time the gap passed
                 _regress(Pm, mid, nominal, theta, P, P0tr, mu if updates == 1 else
@@ -312,11 +346,11 @@ def _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):  # pragma: no cover - co
     return True
 
 
-def _identify_mjcf(valid, age, q, qd, err, tau, step0, phase, gap_max, dt, lam, mu, every, warm,
-                   scale, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
-                   at_nominal, bptr, bidx, bval,
-                  stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
-                  cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
+def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
+                   warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out,
+                   changed, at_nominal, bptr, bidx, bval,
+                   stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
+                   cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
     """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
     rho with pi = B rho (B in compressed columns: ``bptr``, ``bidx``, ``bval``) and
     theta = rho / scale.  The rows come from MuJoCo's kinematics at each received
@@ -361,7 +395,8 @@ def _identify_mjcf(valid, age, q, qd, err, tau, step0, phase, gap_max, dt, lam, 
                 for r in range(n):
                     rhs[r] += qfrc_passive[r]
             a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
-            _filter_rows(Pm, W, rhs, err[i], filt, first, a, dt, gap, mid)
+            _filter_rows(Pm, W, rhs, err[i], q[i], qd[i], ed[i], kd, filt, first, a, dt, gap,
+                         mid)
             if not first and count[0] > warm and updates > 0:
                 _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
                          mu ** updates, phi, Pphi)
@@ -432,7 +467,7 @@ class _Identification:
         NPT = len(self.nominal)
         self.P = np.eye(NPT) * float(gain)
         self.P0tr = NPT * float(gain)
-        self.filt = np.zeros(3 * n * npi + 4 * n)
+        self.filt = np.zeros(3 * n * npi + 7 * n)
         # samples used, remote step of the newest used (_new_sample)
         self.count = np.array([0, -1], dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
@@ -454,8 +489,9 @@ class TwoLinkIdentification(_Identification):
         super().__init__(nominal, nominal, 2, NPI, **kwargs)
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
 
-    def run(self, valid, age, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
-        identify(valid, age, q, qd, err, damp, step0, *self._schedule(), self.nominal,
+    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
+            at_nominal) -> None:
+        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.nominal,
                  *self._state(), out, changed, at_nominal)
 
     @staticmethod
@@ -492,8 +528,9 @@ class MjcfIdentification(_Identification):
                     params.kinematics.opt.gravity, d.xpos,
                     d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive)
 
-    def run(self, valid, age, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
-        identify_mjcf(valid, age, q, qd, err, damp, step0, *self._schedule(), self.scale,
+    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
+            at_nominal) -> None:
+        identify_mjcf(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
                       self.nominal, *self._state(), out, changed, at_nominal, *self._mj)
 
     def apply(self, model: MujocoModel, rho: np.ndarray) -> None:
@@ -626,14 +663,15 @@ class AdaptiveTwin:
             t = (self.twin.status[0] + np.arange(N)) * self.dt
             qr_d, qdr_d = self.twin.reference(np.maximum(t - age * self.dt, 0.0))
         err = np.ascontiguousarray(qr_d - q)
-        damp = np.ascontiguousarray(self.kd * (qdr_d - qd))
+        ed = np.ascontiguousarray(qdr_d - qd)
+        damp = self.kd * ed
         NPT = len(self.nominal)
         npi = self.ident.npi
         pis = np.empty((N, NPT))
         changed = np.empty(N, np.bool_)
         at_nominal = np.empty(N, np.bool_)
-        self.ident.run(valid, age, q, qd, err, damp, int(self.twin.status[0]), pis, changed,
-                       at_nominal)
+        self.ident.run(valid, age, q, qd, err, ed, damp, self.kd, int(self.twin.status[0]), pis,
+                       changed, at_nominal)
         gains = self.twin.gains
         # step i runs on what step i - 1's data gave: the first row is what is in use now
         now = np.r_[self.ident.current(self.model), gains[PD_KP]]
