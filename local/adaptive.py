@@ -608,6 +608,9 @@ class AdaptiveTwin:
         self.anchors: list[tuple[int, np.ndarray]] = []
         # the last model tried (step, parameters): the next try needs a move from it
         self._tried = (-(1 << 62), self.nominal)
+        # whether the model in use changes at the next chunk's first step (the last step of
+        # this one changed it)
+        self._cut_next = False
         # the samples that have arrived, by the step they were taken at (for the test)
         H = self.twin.h1.shape[0]
         self._rx_step = np.full(H, -1, dtype=np.int64)
@@ -678,6 +681,10 @@ class AdaptiveTwin:
         prev = np.vstack([now[None], pis[:-1]])
         changed[0] = bool(np.any(pis[0] != now))
         cuts = np.flatnonzero(changed[:-1]) + 1
+        # the segments start where the model in use changes, and at the chunk's first step,
+        # which is a change only if the last chunk's last step changed it
+        is_cut = np.r_[self._cut_next, np.ones(len(cuts), np.bool_)]
+        self._cut_next = bool(changed[-1])
         n = self.model.n
         x1 = np.empty((N, n))
         x2 = np.empty((N, n))
@@ -690,8 +697,11 @@ class AdaptiveTwin:
         starts = np.r_[0, cuts]
         step0 = int(self.twin.status[0])
         # the segments where a re-anchoring may be tried (_reanchor's first two tests, here
-        # for all of them at once): one at a time, as each try moves the next
-        cand = starts[ident[starts] & valid[starts]] if self.reanchor else starts[:0]
+        # for all of them at once): one at a time, as each try moves the next.  Only where
+        # the model changes: a chunk's boundary is none (the batch has no segment there), so
+        # the tries, and the numbers, do not depend on the chunking
+        ok = is_cut & ident[starts] & valid[starts]
+        cand = starts[ok] if self.reanchor else starts[:0]
         nxt = self._next_try(cand, prev, step0)
         for a, b in zip(starts, np.r_[cuts, N], strict=True):
             self.ident.apply(self.model, prev[a, :npi])

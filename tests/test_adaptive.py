@@ -258,3 +258,93 @@ def test_reanchoring_brings_the_twin_to_the_new_model_sooner(hard_short):
          for r in (True, False)}
     ise = {r: np.sum((remote.q[D:2 * D] - v[D:2 * D]) ** 2) for r, v in x.items()}
     assert ise[True] < 0.9 * ise[False]  # 0.035 against 0.046 when written
+
+
+# --------------------------------------------------------------------------
+# the adaptive twin on packet links: each sample once, at its own time stamp
+
+#: a 100 Hz link whose jitter reorders about half the packets: only the newest sample
+#: reaches the observer, and consecutive ones are 10 to 80 ms apart
+JITTERY = {"channel.rate": 100, "channel.jitter": 0.05}
+#: every fault at once, on a 100 Hz link
+FAULTY = {"channel.rate": 100, "channel.jitter": 0.03, "channel.loss": 0.1,
+          "channel.loss_burst": 3, "channel.duplicate": 0.1, "channel.delay_amplitude": 0.2,
+          "channel.delay_frequency": 1.0}
+
+
+def test_adaptive_beats_the_twin_on_a_jittery_100hz_link(hard_short):
+    """Before each sample entered at its own time stamp, adaptive's ISE here was 4.97
+    against the twin's 0.00025 (the regression took a held sample for a static arm, and a
+    sample 10-80 ms after the last for one step later); when written 0.00013."""
+    from telerecon.local.pipeline import LocalPipeline
+
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {**JITTERY, "local.methods": ["twin", "adaptive"]})
+    lp = LocalPipeline(cfg)
+    out = lp.step(remote)
+    assert lp.link_stats()["reordered"] > 0.3 * lp.link_stats()["sent"]
+    ise = {m: np.sum((remote.q - out.x1[m]) ** 2) * cfg.sim.dt for m in out.x1}
+    assert ise["adaptive"] < 0.7 * ise["twin"]
+
+
+def test_each_sample_enters_the_regression_once(hard_short):
+    """Held samples, duplicates and overtaken packets: the regression has used each
+    remote step that reached the observer once, the newest last."""
+    from telerecon.local.pipeline import LocalPipeline
+
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {**FAULTY, "local.methods": ["adaptive"]})
+    lp = LocalPipeline(cfg)
+    rx = lp.receive(remote)
+    ad = lp.observers["adaptive"]
+    ad.step(rx)
+    taken = (np.arange(cfg.steps) - rx["age"])[rx["valid"]]
+    assert len(taken) > 3 * len(np.unique(taken))  # most rows hold a sample already used
+    assert ad.ident.count.tolist() == [len(np.unique(taken)), taken.max()]
+    stats = lp.link_stats()
+    assert stats["duplicated"] > 0 and stats["lost"] > 0 and stats["reordered"] > 0
+
+
+@pytest.mark.parametrize("link", [JITTERY, FAULTY], ids=["jittery", "faulty"])
+@pytest.mark.parametrize("chunk", [777, 1])
+def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, link, chunk):
+    """Batch, chunks of 777 steps and chunks of one step (as the live local runs it)."""
+    cfg, remote = hard_short
+    cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
+                                "sim.T": 6.0 if chunk > 1 else 2.5})
+    remote = remote.slice(slice(0, cfg.steps))
+    a = observe(cfg, remote)
+    b = observe(cfg, remote, chunk=chunk)
+    np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
+    np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
+    np.testing.assert_array_equal(a.params["adaptive"], b.params["adaptive"])
+    assert np.any(a.params["adaptive"][-1] != a.params["adaptive"][0])  # it identified
+
+
+@pytest.fixture(scope="module")
+def noise_free():
+    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
+    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
+            "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
+            "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
+            "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
+            "local.adaptive_forgetting": 1.0}
+    cfg = load_scenario("hard", over).config
+    return over, simulate_remote(cfg)
+
+
+@pytest.mark.parametrize("link", [JITTERY, {"channel.rate": 50},
+                                  {"channel.jitter": 0.03, "channel.duplicate": 0.1}],
+                         ids=["100Hz-jitter", "50Hz", "jitter-duplicates"])
+def test_identification_recovers_the_true_arm_over_a_packet_link(noise_free, link):
+    """As on the constant link (0.14 % when written), whatever the gaps between samples:
+    0.16 %, 0.14 %, 0.20 % when written.  With each held or skipped sample taken for one
+    step, 34 %, 37 % and 2.7 %; with the gaps' torque linear between their ends, the
+    50 Hz link gave 16 %."""
+    from telerecon.robot.regressor import base_parameters
+
+    over, remote = noise_free
+    cfg = load_scenario("hard", {**over, **link}).config
+    ad = _adaptive(cfg, remote)
+    truth = np.r_[base_parameters(1.0, 0.5, 0.5, 0.5, 9.81), 30.0, 30.0]
+    np.testing.assert_allclose(ad.used, truth, rtol=3e-3)

@@ -219,3 +219,58 @@ def test_a_bad_parameter_kind_is_a_one_line_error(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("telerecon: error: ")
     assert "local.adaptive_parameters" in lines[0] and "scale" in lines[0]
     assert not any(tmp_path.iterdir())
+
+
+# --------------------------------------------------------------------------
+# on packet links: each sample once, at its own time stamp (tests/test_adaptive.py)
+
+JITTERY = {"channel.rate": 100, "channel.jitter": 0.05}
+
+
+@pytest.fixture(scope="module")
+def arm3_noise_free():
+    cfg = load_scenario("arm3_ideal", ARM3).config
+    return simulate_remote(cfg)
+
+
+@pytest.mark.parametrize("link", [JITTERY, {"channel.rate": 50}], ids=["100Hz-jitter", "50Hz"])
+def test_identification_recovers_a_three_link_arm_over_a_packet_link(arm3_noise_free, link):
+    """The noise-free arm3 run of the constant link (0.18 % when written) over a 100 Hz
+    link that reorders and a 50 Hz one: 2.3 % and 1.3 % when written (the trapezoid of the
+    gravity and Coriolis terms over 10-80 ms).  With each held or skipped sample taken
+    for one step, 580 % and 420 %; with the gaps' torque linear between their ends, 27 %
+    and 200 %."""
+    cfg = load_scenario("arm3_ideal", {**ARM3, **link}).config
+    ad = _run(cfg, arm3_noise_free)
+    p = ad.ident.params
+    truth = _truth(cfg).nominal
+    nb = len(p.bodies)
+    want = np.r_[truth[0:NB * nb:NB] / p.nominal[0:NB * nb:NB], truth[NB * nb:],
+                 cfg.controller.kp]
+    np.testing.assert_allclose(ad.used, want, rtol=5e-2)
+
+
+@pytest.mark.parametrize("chunk", [777, 1])
+def test_adaptive_on_mujoco_over_a_packet_link_does_not_depend_on_the_chunking(arm3_short,
+                                                                             chunk):
+    cfg, remote = arm3_short
+    cfg = apply_overrides(cfg, {**JITTERY, "channel.duplicate": 0.1, "channel.loss": 0.05,
+                                "sim.T": 6.0 if chunk > 1 else 3.0})
+    remote = remote.slice(slice(0, cfg.steps))
+    a = observe(cfg, remote)
+    b = observe(cfg, remote, chunk=chunk)
+    np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
+    np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
+    np.testing.assert_array_equal(a.params["adaptive"], b.params["adaptive"])
+    assert np.any(a.params["adaptive"][-1] != a.params["adaptive"][0])  # it identified
+
+
+def test_adaptive_beats_the_twin_on_arm7_over_a_jittery_100hz_link():
+    """ISE 0.0239 against the twin's 0.0028 before each sample entered at its own time
+    stamp; 0.0005 when written."""
+    cfg = load_scenario("arm7_hard", {"sim.T": 6.0, "channel.delay": 1.0, **JITTERY,
+                                      "local.methods": ["twin", "adaptive"]}).config
+    remote = simulate_remote(cfg)
+    out = observe(cfg, remote)
+    ise = {m: np.sum((remote.q - out.x1[m]) ** 2) * cfg.sim.dt for m in out.x1}
+    assert ise["adaptive"] < 0.5 * ise["twin"]

@@ -83,3 +83,37 @@ def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
     assert len(t) > 100 and np.all(np.isfinite(e))
     assert not list(tmp_path.glob(".*partial*"))
 
+
+
+#: adaptive (and the twin beside it) on a 100 Hz link that reorders, loses and duplicates
+ADAPTIVE = ["--set", "sim.T=3", "--set", "channel.delay=0.5", "--set", "channel.rate=100",
+            "--set", "channel.jitter=0.05", "--set", "channel.loss=0.1",
+            "--set", "channel.duplicate=0.1", "--set", 'local.methods=["adaptive","twin"]']
+
+
+def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
+    """The live local steps its observers a tick at a time: adaptive's regression and its
+    re-anchoring give the batch's numbers, and the parameters it logs are the batch's."""
+    import telerecon as tr
+    from telerecon.local.adaptive import PARAMETER_NAMES
+    from telerecon.rrlog import param_parts
+
+    path = tmp_path / "live.rrd"
+    live = _json(["live", "hard", *ADAPTIVE, "--lockstep", "--save",
+                  str(path)])["metrics"]
+    run = _json(["run", "hard", *ADAPTIVE, "--headless"])["metrics"]
+    for key, value in run.items():
+        if key == "adaptive":  # the live run scores no parameters: they are compared below
+            value = {k: v for k, v in value.items() if k != "params"}
+        assert live[key] == value, key
+    assert run["link"]["reordered"] > 0 and run["link"]["duplicated"] > 0
+    assert run["adaptive"]["ise_q"] < run["twin"]["ise_q"]
+    over = {a.split("=", 1)[0]: json.loads(a.split("=", 1)[1]) for a in ADAPTIVE[1::2]}
+    res = tr.run("hard", over)[0]
+    p = res.local.params["adaptive"][:: res.config.log.every]
+    assert np.any(p[-1] != p[0])  # it identified
+    series = rrread.read_all_scalars(path)
+    for k, part in enumerate(param_parts(PARAMETER_NAMES)):
+        t, v = series[f"/params/adaptive/{part}"]
+        assert len(t) == len(p)
+        np.testing.assert_array_equal(v[:, 0], p[:, k])
