@@ -1,5 +1,6 @@
 """Wall time of one ``adaptive`` observer against one ``twin``: over ``hard`` (100 s, the
-analytic two-link arm) and ``arm7_hard`` (60 s, seven joints through MuJoCo).
+analytic two-link arm) and ``arm7_hard`` (60 s, seven joints through MuJoCo), on the
+constant link and on a 100 Hz link whose jitter reorders about half the packets.
 
 Both consume the same received stream in the same process; the best of five
 runs each, after one run each that loads the compiled kernels.
@@ -14,9 +15,11 @@ from telerecon.engine import simulate_remote
 from telerecon.local.pipeline import LocalPipeline
 
 extra = {"local.adaptive_every": int(sys.argv[1])} if len(sys.argv) > 1 else {}
-for preset, d in (("hard", 2.0), ("hard", 4.0), ("arm7_hard", 2.0)):
+JITTERY = {"channel.rate": 100, "channel.jitter": 0.05}
+for preset, d, link in (("hard", 2.0, {}), ("hard", 4.0, {}), ("arm7_hard", 2.0, {}),
+                        ("hard", 2.0, JITTERY), ("arm7_hard", 2.0, JITTERY)):
     cfg = load_scenario(preset, {"local.methods": ["twin", "adaptive"], "channel.delay": d,
-                                 **extra}).config
+                                 **link, **extra}).config
     rx = LocalPipeline(cfg).receive(simulate_remote(cfg))
     for o in LocalPipeline(cfg).observers.values():  # load the compiled kernels first
         o.step(rx)
@@ -26,5 +29,6 @@ for preset, d in (("hard", 2.0), ("hard", 4.0), ("arm7_hard", 2.0)):
             t0 = time.perf_counter()
             o.step(rx)
             best[m] = min(best.get(m, 1e9), time.perf_counter() - t0)
-    print(f"{preset}, d = {d:g} s: twin {best['twin']:.3f} s, adaptive {best['adaptive']:.3f} s, "
-          f"ratio {best['adaptive'] / best['twin']:.2f}")
+    where = "constant link" if not link else "100 Hz, jitter 0.05 s"
+    print(f"{preset}, d = {d:g} s, {where}: twin {best['twin']:.3f} s, "
+          f"adaptive {best['adaptive']:.3f} s, ratio {best['adaptive'] / best['twin']:.2f}")

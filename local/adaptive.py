@@ -188,12 +188,13 @@ def _new_sample(valid, age, step0, i, count, every, phase, gap_max):  # pragma: 
     or have none (``valid`` False).  A sample enters the regression once, at its own
     time stamp s, and only if it is newer than every sample used so far: the filters
     run forward in the remote's time.  ``count`` is (samples used, remote step of the
-    newest used, -1 before any), updated here.  For a new sample: k = s - last, the
-    remote steps since the last sample used; ``first``, whether it starts the filters
-    afresh (the first sample, or a gap above ``gap_max`` steps, across which no equation
-    is made); ``updates``, how many update times it passes (multiples of ``every`` of
-    s + ``phase``: on a constant link of D = ``phase`` steps, the local steps that are
-    multiples of ``every``), each of which costs one forgetting step."""
+    newest used, -1 before any, and (that + ``phase``) // ``every``), updated here.  For
+    a new sample: k = s - last, the remote steps since the last sample used; ``first``,
+    whether it starts the filters afresh (the first sample, or a gap above ``gap_max``
+    steps, across which no equation is made); ``updates``, how many update times it
+    passes (multiples of ``every`` of s + ``phase``: on a constant link of D = ``phase``
+    steps, the local steps that are multiples of ``every``), each of which costs one
+    forgetting step."""
     if not valid[i]:
         return False, 0, False, 0
     s = step0 + i - age[i]
@@ -202,9 +203,11 @@ def _new_sample(valid, age, step0, i, count, every, phase, gap_max):  # pragma: 
         return False, 0, False, 0
     k = s - last
     first = count[0] == 0 or k > gap_max
-    updates = (s + phase) // every - (last + phase) // every
+    u = (s + phase) // every
+    updates = u - count[2]
     count[0] += 1
     count[1] = s
+    count[2] = u
     return True, k, first, updates
 
 
@@ -468,8 +471,8 @@ class _Identification:
         self.P = np.eye(NPT) * float(gain)
         self.P0tr = NPT * float(gain)
         self.filt = np.zeros(3 * n * npi + 7 * n)
-        # samples used, remote step of the newest used (_new_sample)
-        self.count = np.array([0, -1], dtype=np.int64)
+        # samples used, remote step of the newest used, its update period (_new_sample)
+        self.count = np.array([0, -1, (self.phase - 1) // self.every], dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
         self.used = self.nominal.copy()
 

@@ -300,7 +300,7 @@ def test_each_sample_enters_the_regression_once(hard_short):
     ad.step(rx)
     taken = (np.arange(cfg.steps) - rx["age"])[rx["valid"]]
     assert len(taken) > 3 * len(np.unique(taken))  # most rows hold a sample already used
-    assert ad.ident.count.tolist() == [len(np.unique(taken)), taken.max()]
+    assert ad.ident.count[:2].tolist() == [len(np.unique(taken)), taken.max()]
     stats = lp.link_stats()
     assert stats["duplicated"] > 0 and stats["lost"] > 0 and stats["reordered"] > 0
 
