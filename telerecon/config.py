@@ -274,9 +274,10 @@ class LocalConfig:
                             "believes (N m s/rad; one value or one per joint); [] = controller.kd")
     adaptive_gain: float = _opt(100.0, "adaptive: RLS start covariance, relative to the nominal "
                                 "parameters (0 = identification off: the twin)")
-    adaptive_forgetting: float = _opt(0.9995, "adaptive: RLS forgetting factor per update, "
-                                      "in (0, 1]")
-    adaptive_every: int = _opt(10, "adaptive: steps between identification updates")
+    adaptive_forgetting: float = _opt(0.9995, "adaptive: RLS forgetting factor per update "
+                                      "time (local.adaptive_every), in (0, 1]")
+    adaptive_every: int = _opt(10, "adaptive: steps of the remote's clock between "
+                               "identification updates")
     adaptive_filter: float = _opt(20.0, "adaptive: bandwidth of the regression's low-pass "
                                   "filter (1/s)")
     adaptive_reanchor: bool = _opt(True, "adaptive: recompute the twin's present from the "
