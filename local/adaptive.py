@@ -11,8 +11,9 @@ low-pass filter (:func:`_filter_rows`), which needs no derivative of anything me
 Whatever the link does (loss, jitter, reordering, duplicates, a varying delay, a low
 rate), each sample enters once, at the remote step it was taken at, if it is newer than
 every sample used so far (:func:`_new_sample`); the equation over a gap of k steps takes
-the PD torque linear between its two ends, and none is made across a gap above
-:data:`GAP_MAX`.  The torque is not the SMDO's tauhat (made with the nominal model, it
+the PD torques the remote held in it from what both ends say (the arm's own integral of
+its velocity, a cubic through the error and its rate), and none is made across a gap
+above :data:`GAP_MAX`.  The torque is not the SMDO's tauhat (made with the nominal model, it
 fits the nominal model) but the remote's PD law on the received sample and the
 reference the local side sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for
 pi and kp (kd stays at its belief: only ratios are identifiable, and only ratios
@@ -281,7 +282,7 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
     damping), ``age`` its age (steps).  Each sample is used once, at the remote step it
     was taken at (:func:`_new_sample`), over the gap from the last one used
     (:func:`_filter_rows`).  State arrays change in place:
-    ``filt`` (:func:`_filter_rows`); ``count`` (2,) (:func:`_new_sample`);
+    ``filt`` (:func:`_filter_rows`); ``count`` (3,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
     the pi in use."""
     a1 = 1.0 - np.exp(-lam * dt)
