@@ -2,7 +2,7 @@
 ISE q (rad^2 s) per link, on ``hard`` (its T, 100 s, unless ``--T``) and ``arm7_hard``
 (``--arm7-T``, 30 s by default), and whether adaptive is at most the twin on each.
 
-``.venv/bin/python scripts/adaptive_links.py`` (about five minutes on two cores);
+``.venv/bin/python scripts/adaptive_links.py`` (under a minute on two cores);
 ``--only hard`` or ``--only arm7_hard`` for one preset.  Markdown on stdout.  The
 first two rows of ``hard`` are the issue's goal 1: adaptive on a 100 Hz link whose
 jitter reorders about half the packets, against its clean-link ISE.
