@@ -6,14 +6,20 @@ The analytic two-link arm is linear in five base parameters, ``tau = Y pi``
 parameters and its joints' armatures (:mod:`telerecon.robot.mjregressor`), of which
 :class:`MjcfIdentification` identifies one scale per body (or all ten).  No qdd is
 received, so the regression uses the momentum form ``tau = d/dt(P(q, qd) pi) +
-W(q, qd) pi``, over each step and through one first-order low-pass filter
-(:func:`_filter_rows`), which needs no derivative of anything measured.  The
-torque is not the SMDO's tauhat (made with the nominal model, it fits the nominal
-model) but the remote's PD law on the received sample and the reference the local
-side sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for pi and kp (kd
-stays at its belief: only ratios are identifiable, and only ratios matter) by
-recursive least squares with forgetting, relative to a scale, every ``every``
-steps.  The twin runs on the estimate while it is an arm's (two-link: positive
+W(q, qd) pi``, over the gap between each two samples used and through one first-order
+low-pass filter (:func:`_filter_rows`), which needs no derivative of anything measured.
+Whatever the link does (loss, jitter, reordering, duplicates, a varying delay, a low
+rate), each sample enters once, at the remote step it was taken at, if it is newer than
+every sample used so far (:func:`_new_sample`); the equation over a gap of k steps takes
+the PD torques the remote held in it from what both ends say (the arm's own integral of
+its velocity, a cubic through the error and its rate), and none is made across a gap
+above :data:`GAP_MAX`.  The torque is not the SMDO's tauhat (made with the nominal model, it
+fits the nominal model) but the remote's PD law on the received sample and the
+reference the local side sent: ``Y pi - kp (q_r - q) = kd (qd_r - qd) + w``, solved for
+pi and kp (kd stays at its belief: only ratios are identifiable, and only ratios
+matter) by recursive least squares with forgetting, relative to a scale, every
+``every`` steps of the remote's time (a sample that passes several such times forgets
+as much).  The twin runs on the estimate while it is an arm's (two-link: positive
 inertias, M(q) positive definite for every q, gravity terms of the nominal's sign,
 kp > 0, else the nominal model; MJCF: every body a rigid body's, else as far
 towards it as that holds), and on the estimate it takes the disturbance as unknown
@@ -21,7 +27,8 @@ towards it as that holds), and on the estimate it takes the disturbance as unkno
 only once it has moved by :data:`MOVE`.  When the model in use has moved and passes
 a test on what has arrived, the twin's present is recomputed from the newest sample
 (:meth:`AdaptiveTwin._reanchor`).  Per step the cost is the filters (O(1),
-compiled); the twin's loop then runs segment by segment between parameter changes.
+compiled; only for a new sample); the twin's loop then runs segment by segment between
+parameter changes.
 """
 
 from __future__ import annotations
@@ -77,6 +84,14 @@ NP = NPI + 2
 PARAMETER_NAMES: tuple[str, ...] = (
     "pi0 (m_a+m_b) l_a^2 [kg m^2]", "pi1 m_b l_b^2 [kg m^2]", "pi2 m_b l_a l_b [kg m^2]",
     "pi3 (m_a+m_b) g l_a [N m]", "pi4 m_b g l_b [N m]", "kp[0] [N m/rad]", "kp[1] [N m/rad]")
+#: the longest gap (s) between two samples taken by the remote across which the regression
+#: makes an equation (_filter_rows); after a longer one the filters start afresh from the
+#: next sample.  Across a gap the remote's W (Coriolis, gravity) is taken on the trapezoid
+#: of its two ends, O(gap^3): measured (hard T = 40 s, arm7_hard T = 20 s, a link of one
+#: packet per gap), gaps of 0.1 s still help on both arms (ISE 0.00029 against the twin's
+#: 0.0026 on hard, 0.0055 against 0.023 on arm7), but from 0.2 s arm7's estimate is worse
+#: than the nominal model (0.085 against 0.077) while hard's still gains up to 0.5 s
+GAP_MAX = 0.1
 #: the relative change of an estimate that is passed on to the twin (smaller ones wait)
 MOVE = 2e-3
 #: the change of the model in use (in units of each parameter's scale) that re-anchors
@@ -89,37 +104,112 @@ ANCHOR_SPAN = 8
 
 
 @njit(cache=True, inline="always")
-def _filter_rows(Pm, W, tau, err, filt, first, a, dt, mid):  # pragma: no cover - compiled
-    """One step of the regression's filters, for the step from the previous sample to this.
+def _filter_rows(Pm, W, tau, err, q, qd, ed, kd, filt, first, a, dt, k,
+                 mid):  # pragma: no cover - compiled
+    """One step of the regression's filters, over the ``k`` >= 1 remote steps from the
+    previous sample used to this one (:func:`_new_sample` says which samples are used).
 
     Over one step the held torque tau_{i-1} moves the momentum by
-    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  The same
-    first-order filter (``a`` = 1 - exp(-lam dt) per step, zero at the first sample)
-    runs on each side, so the filtered equation holds as exactly, from the first step
-    on and whatever the arm did before it.  ``filt`` holds the filtered regressor row
-    (P_i - P_{i-1}) / dt + (W_{i-1} + W_i) / 2 (n x npi), the filtered tau and err (n
-    each), then the previous sample's P, W (n x npi each), tau, err; flattened.  ``Pm``
-    becomes the filtered row, ``mid`` the filtered tau then err."""
+    p_i - p_{i-1} = dt tau_{i-1} - dt (W_{i-1} + W_i) / 2, to O(dt^3).  Over k steps,
+    h = k dt, it moves by p_i - p_{i-k} = dt sum_m tau_m - h (W_{i-k} + W_i) / 2 (the
+    trapezoid, to O(h^3)), the sum over the k torques the remote held in between, each
+    its PD law kp e + kd e' on a state that has not arrived (e = q_r - q, e' =
+    qd_r - qd).  Divided by h (a rate, as at k = 1), the sum is that of the line between
+    the two ends, w0 x_{i-k} + w1 x_i with w0 = (k + 1) / (2 k), w1 = (k - 1) / (2 k)
+    (1 and 0 at k = 1: the held torque), corrected where the ends say more:
+
+    * kd e': the line misses a light joint's quick moves in the gap (on arm7 at 50 Hz
+      the mean PD torque over a gap was 16 % off).  The arm integrates its own
+      velocity: dt sum qd_m = q_i - q_{i-k} - dt (qd_i - qd_{i-k}) / 2 to O(dt^2); the
+      reference's velocity, which moves slowly, stays on the line;
+    * kp e: the cubic through both ends' e and e' (Hermite, O(h^5)), the line's sum
+      minus dt (k - 1/k) (e'_i - e'_{i-k}) / 12; on e, not on q alone, where the
+      reference's curvature and the arm's, which tracks it, cancel.
+
+    Measured on hard and arm7_hard (the mean PD torque over gaps of 10 to 100 steps,
+    against the remote's own): 0.15-0.2 % (hard) and 9-20 % (arm7) off on the line,
+    0.0006-0.009 % and 0.08-2 % with both corrections.  The same first-order filter
+    runs on each side, its gain ``a`` = 1 - exp(-lam h) the gap's (zero at the first
+    sample), so the filtered equation holds as exactly, from the first sample on and
+    whatever the arm did before it, however unevenly the samples are spaced.
+
+    ``tau`` is the damping torque kd e' of this sample (with any known passive force),
+    ``err`` its e, ``q``, ``qd`` its state, ``ed`` its e'.  ``filt`` holds the filtered
+    regressor row (P_i - P_{i-k}) / h + (W_{i-k} + W_i) / 2 (n x npi), the filtered tau
+    and err over the gap (n each), then the previous sample's P, W (n x npi each), tau,
+    err, q, qd, ed (n each); flattened.  ``Pm`` becomes the filtered row, ``mid`` the
+    filtered tau then err.  With ``first`` only the previous sample is replaced: the
+    filters keep what they hold, and no equation joins them."""
     n, npi = Pm.shape
     m = n * npi
     GZ, GT, GE = 0, m, m + n
     PX, PW, PT, PE = m + 2 * n, 2 * m + 2 * n, 3 * m + 2 * n, 3 * m + 3 * n
+    PQ, PV, PD = 3 * m + 4 * n, 3 * m + 5 * n, 3 * m + 6 * n
+    h = k * dt
+    w0 = 0.5 * (k + 1) / k
+    w1 = 0.5 * (k - 1) / k
     for r in range(n):
-        for k in range(npi):
-            s = r * npi + k
+        for c in range(npi):
+            s = r * npi + c
             if not first:
-                z = (Pm[r, k] - filt[PX + s]) / dt + 0.5 * (filt[PW + s] + W[r, k])
+                z = (Pm[r, c] - filt[PX + s]) / h + 0.5 * (filt[PW + s] + W[r, c])
                 filt[GZ + s] += a * (z - filt[GZ + s])
-            filt[PX + s] = Pm[r, k]
-            filt[PW + s] = W[r, k]
-            Pm[r, k] = filt[GZ + s]
+            filt[PX + s] = Pm[r, c]
+            filt[PW + s] = W[r, c]
+            Pm[r, c] = filt[GZ + s]
         if not first:
-            filt[GT + r] += a * (filt[PT + r] - filt[GT + r])
-            filt[GE + r] += a * (filt[PE + r] - filt[GE + r])
+            if k == 1:  # the torque held over the step, known exactly
+                tb = filt[PT + r]
+                eb = filt[PE + r]
+            else:
+                tb = (w0 * filt[PT + r] + w1 * tau[r]
+                      + kd[r] * (0.5 * (filt[PV + r] + qd[r]) - (q[r] - filt[PQ + r]) / h))
+                eb = (w0 * filt[PE + r] + w1 * err[r]
+                      - dt * (k - 1.0 / k) * (ed[r] - filt[PD + r]) / 12.0)
+            filt[GT + r] += a * (tb - filt[GT + r])
+            filt[GE + r] += a * (eb - filt[GE + r])
         filt[PT + r] = tau[r]
         filt[PE + r] = err[r]
+        filt[PQ + r] = q[r]
+        filt[PV + r] = qd[r]
+        filt[PD + r] = ed[r]
         mid[r] = filt[GT + r]
         mid[n + r] = filt[GE + r]
+
+
+@njit(cache=True, inline="always")
+def _new_sample(valid, age, step0, i, count, every, phase, gap_max):  # pragma: no cover
+    """Whether row i brings a sample the regression has not used; (new, k, first, updates).
+
+    The sample in use at local step ``step0 + i`` was taken at remote step
+    s = step0 + i - age[i].  A packet link hands on the newest sample that has arrived
+    and holds it until a newer one does (channel/packets.py: a packet older than the one
+    in use, overtaken, never reaches the observer), so a row may repeat the last sample
+    (held, or a duplicate), skip remote steps (a lower rate, loss, a packet overtaken)
+    or have none (``valid`` False).  A sample enters the regression once, at its own
+    time stamp s, and only if it is newer than every sample used so far: the filters
+    run forward in the remote's time.  ``count`` is (samples used, remote step of the
+    newest used, -1 before any, and (that + ``phase``) // ``every``), updated here.  For
+    a new sample: k = s - last, the remote steps since the last sample used; ``first``,
+    whether it starts the filters afresh (the first sample, or a gap above ``gap_max``
+    steps, across which no equation is made); ``updates``, how many update times it
+    passes (multiples of ``every`` of s + ``phase``: on a constant link of D = ``phase``
+    steps, the local steps that are multiples of ``every``), each of which costs one
+    forgetting step."""
+    if not valid[i]:
+        return False, 0, False, 0
+    s = step0 + i - age[i]
+    last = count[1]
+    if s <= last:
+        return False, 0, False, 0
+    k = s - last
+    first = count[0] == 0 or k > gap_max
+    u = (s + phase) // every
+    updates = u - count[2]
+    count[0] += 1
+    count[1] = s
+    count[2] = u
+    return True, k, first, updates
 
 
 @njit(cache=True, inline="always")
@@ -181,29 +271,38 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
     at_nominal[i] = nom
 
 
-def _identify(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, nominal, theta, P, P0tr,
-             filt, count, excited, used, out, changed, at_nominal):  # pragma: no cover
+def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
+              warm, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
+              at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
     ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
-    ``err`` is the PD law's angle error q_r - q and ``tau`` its damping torque
-    kd (qd_r - qd) on each received sample.  State arrays change in place:
-    ``filt`` (:func:`_filter_rows`); ``count`` (1,) the valid samples so far;
+    ``err`` is the PD law's angle error q_r - q, ``ed`` its rate qd_r - qd and ``tau``
+    its damping torque kd (qd_r - qd) on each received sample (``kd`` the believed
+    damping), ``age`` its age (steps).  Each sample is used once, at the remote step it
+    was taken at (:func:`_new_sample`), over the gap from the last one used
+    (:func:`_filter_rows`).  State arrays change in place:
+    ``filt`` (:func:`_filter_rows`); ``count`` (3,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
     the pi in use."""
-    a = 1.0 - np.exp(-lam * dt)
+    a1 = 1.0 - np.exp(-lam * dt)
     Pm = np.empty((2, NPI))
     W = np.empty((2, NPI))
     phi = np.empty(NP)
     Pphi = np.empty(NP)
-    mid = np.empty(4)  # F[tau], F[err] over the last step
+    mid = np.empty(4)  # F[tau], F[err] over the last gap
     for i in range(valid.shape[0]):
-        if valid[i]:
+        new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
+                                             gap_max)
+        if new:
             _rows(q, qd, i, Pm, W)
-            _filter_rows(Pm, W, tau[i], err[i], filt, count[0] == 0, a, dt, mid)
-            count[0] += 1
-            if count[0] > warm and (step0 + i) % every == 0:
-                _regress(Pm, mid, nominal, theta, P, P0tr, mu, phi, Pphi)
+            a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
+            _filter_rows(Pm, W, tau[i], err[i], q[i], qd[i], ed[i], kd, filt, first, a, dt,
+                         gap, mid)
+            if not first and count[0] > warm and updates > 0:
+                # forgetting by the remote's time: once per update time the gap passed
+                _regress(Pm, mid, nominal, theta, P, P0tr, mu if updates == 1 else
+                         mu ** updates, phi, Pphi)
                 # the estimate is used while it is an arm's, else the nominal model
                 _estimate(theta, nominal, P, P0tr, excited, phi)
                 ok = _consistent(phi, nominal) and phi[NPI] > 0.0 and phi[NPI + 1] > 0.0
@@ -251,22 +350,24 @@ def _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):  # pragma: no cover - co
     return True
 
 
-def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scale, nominal, theta,
-                  P, P0tr, filt, count, excited, used, out, changed, at_nominal, bptr, bidx, bval,
-                  stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
-                  cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
+def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
+                   warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out,
+                   changed, at_nominal, bptr, bidx, bval,
+                   stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
+                   cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
     """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
     rho with pi = B rho (B in compressed columns: ``bptr``, ``bidx``, ``bval``) and
     theta = rho / scale.  The rows come from MuJoCo's kinematics at each received
     sample (its buffers, by address); the passive forces (``passive``: mj_passive's
     address, 0 for none) are the nominal model's.  The model in use is always a rigid
     arm's (:func:`_arm`): an estimate that is not is used only as far towards it as
-    the arm stays one."""
+    the arm stays one.  The samples used, and the gaps between them, are
+    :func:`_identify`'s."""
     n = q.shape[1]
     NPT = theta.shape[0]
     nr = NPT - n
     npi = NB * nblocks + n
-    a = 1.0 - np.exp(-lam * dt)
+    a1 = 1.0 - np.exp(-lam * dt)
     Pf = np.empty((n, npi))
     Wf = np.empty((n, npi))
     Pm = np.empty((n, nr))
@@ -278,7 +379,9 @@ def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scal
     mid = np.empty(2 * n)
     rhs = np.empty(n)
     for i in range(valid.shape[0]):
-        if valid[i]:
+        new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
+                                             gap_max)
+        if new:
             rows_at(stages, m_addr, d_addr, qpos, qvel, q[i], qd[i], topo, gravity, xpos, xmat,
                     com, cdof, cvel, cdof_dot, Pf, Wf)
             for r in range(n):
@@ -295,10 +398,12 @@ def _identify_mjcf(valid, q, qd, err, tau, step0, dt, lam, mu, every, warm, scal
                 call2(passive, m_addr, d_addr)
                 for r in range(n):
                     rhs[r] += qfrc_passive[r]
-            _filter_rows(Pm, W, rhs, err[i], filt, count[0] == 0, a, dt, mid)
-            count[0] += 1
-            if count[0] > warm and (step0 + i) % every == 0:
-                _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi)
+            a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
+            _filter_rows(Pm, W, rhs, err[i], q[i], qd[i], ed[i], kd, filt, first, a, dt, gap,
+                         mid)
+            if not first and count[0] > warm and updates > 0:
+                _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
+                         mu ** updates, phi, Pphi)
                 _estimate(theta, scale, P, P0tr, excited, phi)
                 # the set of rigid arms is convex and the estimate in use is in it: where the
                 # new one is not, go as far towards it as the set allows (bisection)
@@ -343,7 +448,8 @@ class _Identification:
     """The RLS state shared by both arms (theta relative to ``scale``, from ``nominal``)."""
 
     def __init__(self, nominal: np.ndarray, scale: np.ndarray, n: int, npi: int, *, gain: float,
-                 forgetting: float, every: int, filter_rate: float, dt: float) -> None:
+                 forgetting: float, every: int, filter_rate: float, dt: float,
+                 delay_steps: int) -> None:
         self.nominal = np.array(nominal, dtype=float)
         self.scale = np.array(scale, dtype=float)
         self.npi = npi
@@ -351,6 +457,11 @@ class _Identification:
         self.every = int(every)
         self.lam = float(filter_rate)
         self.dt = float(dt)
+        # updates at the remote steps s with s + D a multiple of ``every``: on a constant
+        # link of D steps the local steps that are (_new_sample)
+        self.phase = int(delay_steps)
+        # no equation across a gap between samples longer than GAP_MAX
+        self.gap_max = max(int(round(GAP_MAX / self.dt)), 1)
         # the filtered regression is exact from the first step (_filter_rows): only the
         # first sample, which only starts the filters, is not a row
         self.warm = 1
@@ -360,10 +471,14 @@ class _Identification:
         NPT = len(self.nominal)
         self.P = np.eye(NPT) * float(gain)
         self.P0tr = NPT * float(gain)
-        self.filt = np.zeros(3 * n * npi + 4 * n)
-        self.count = np.zeros(1, dtype=np.int64)
+        self.filt = np.zeros(3 * n * npi + 7 * n)
+        # samples used, remote step of the newest used, its update period (_new_sample)
+        self.count = np.array([0, -1, (self.phase - 1) // self.every], dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
         self.used = self.nominal.copy()
+
+    def _schedule(self) -> tuple:
+        return (self.phase, self.gap_max, self.dt, self.lam, self.mu, self.every, self.warm)
 
     def _state(self) -> tuple:
         return (self.theta, self.P, self.P0tr, self.filt, self.count, self.excited, self.used)
@@ -378,9 +493,10 @@ class TwoLinkIdentification(_Identification):
         super().__init__(nominal, nominal, 2, NPI, **kwargs)
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
 
-    def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
-        identify(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
-                 self.warm, self.nominal, *self._state(), out, changed, at_nominal)
+    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
+            at_nominal) -> None:
+        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.nominal,
+                 *self._state(), out, changed, at_nominal)
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
@@ -416,10 +532,10 @@ class MjcfIdentification(_Identification):
                     params.kinematics.opt.gravity, d.xpos,
                     d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive)
 
-    def run(self, valid, q, qd, err, damp, step0, out, changed, at_nominal) -> None:
-        identify_mjcf(valid, q, qd, err, damp, step0, self.dt, self.lam, self.mu, self.every,
-                      self.warm, self.scale, self.nominal, *self._state(), out, changed,
-                      at_nominal, *self._mj)
+    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
+            at_nominal) -> None:
+        identify_mjcf(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
+                      self.nominal, *self._state(), out, changed, at_nominal, *self._mj)
 
     def apply(self, model: MujocoModel, rho: np.ndarray) -> None:
         if not np.array_equal(rho, self._rho):
@@ -473,7 +589,7 @@ class AdaptiveTwin:
                  xd0, *, gain: float, forgetting: float, every: int, filter_rate: float,
                  parameters: str = "scale", reanchor: bool = True, **kwargs) -> None:
         rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
-                   dt=dt)
+                   dt=dt, delay_steps=delay_steps)
         if isinstance(base, TwoLinkBaseModel):
             self.model = base.clone()
             self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
@@ -496,6 +612,9 @@ class AdaptiveTwin:
         self.anchors: list[tuple[int, np.ndarray]] = []
         # the last model tried (step, parameters): the next try needs a move from it
         self._tried = (-(1 << 62), self.nominal)
+        # whether the model in use changes at the next chunk's first step (the last step of
+        # this one changed it)
+        self._cut_next = False
         # the samples that have arrived, by the step they were taken at (for the test)
         H = self.twin.h1.shape[0]
         self._rx_step = np.full(H, -1, dtype=np.int64)
@@ -551,20 +670,25 @@ class AdaptiveTwin:
             t = (self.twin.status[0] + np.arange(N)) * self.dt
             qr_d, qdr_d = self.twin.reference(np.maximum(t - age * self.dt, 0.0))
         err = np.ascontiguousarray(qr_d - q)
-        damp = np.ascontiguousarray(self.kd * (qdr_d - qd))
+        ed = np.ascontiguousarray(qdr_d - qd)
+        damp = self.kd * ed
         NPT = len(self.nominal)
         npi = self.ident.npi
         pis = np.empty((N, NPT))
         changed = np.empty(N, np.bool_)
         at_nominal = np.empty(N, np.bool_)
-        self.ident.run(valid, q, qd, err, damp, int(self.twin.status[0]), pis, changed,
-                       at_nominal)
+        self.ident.run(valid, age, q, qd, err, ed, damp, self.kd, int(self.twin.status[0]), pis,
+                       changed, at_nominal)
         gains = self.twin.gains
         # step i runs on what step i - 1's data gave: the first row is what is in use now
         now = np.r_[self.ident.current(self.model), gains[PD_KP]]
         prev = np.vstack([now[None], pis[:-1]])
         changed[0] = bool(np.any(pis[0] != now))
         cuts = np.flatnonzero(changed[:-1]) + 1
+        # the segments start where the model in use changes, and at the chunk's first step,
+        # which is a change only if the last chunk's last step changed it
+        is_cut = np.r_[self._cut_next, np.ones(len(cuts), np.bool_)]
+        self._cut_next = bool(changed[-1])
         n = self.model.n
         x1 = np.empty((N, n))
         x2 = np.empty((N, n))
@@ -577,8 +701,11 @@ class AdaptiveTwin:
         starts = np.r_[0, cuts]
         step0 = int(self.twin.status[0])
         # the segments where a re-anchoring may be tried (_reanchor's first two tests, here
-        # for all of them at once): one at a time, as each try moves the next
-        cand = starts[ident[starts] & valid[starts]] if self.reanchor else starts[:0]
+        # for all of them at once): one at a time, as each try moves the next.  Only where
+        # the model changes: a chunk's boundary is none (the batch has no segment there), so
+        # the tries, and the numbers, do not depend on the chunking
+        ok = is_cut & ident[starts] & valid[starts]
+        cand = starts[ok] if self.reanchor else starts[:0]
         nxt = self._next_try(cand, prev, step0)
         for a, b in zip(starts, np.r_[cuts, N], strict=True):
             self.ident.apply(self.model, prev[a, :npi])
