@@ -444,6 +444,29 @@ identify = _tagged(_identify, f"identify_{_TAG}")
 identify_mjcf = _tagged(_identify_mjcf, f"identify_mjcf_{_TAG}")
 
 
+#: the time constant of the running mean of each twin's squared error on what arrives (s)
+SELECT_TAU = 1.0
+
+
+@njit(cache=True)
+def _select(valid, taken, e_id, e_nom, decay, state, out):  # pragma: no cover - compiled
+    """Which twin's present to give at each step: the identified model's, unless the
+    nominal model's twin has predicted what has arrived better (``out[i]`` True: the
+    identified one).  ``e_id``, ``e_nom``: each twin's squared error on the sample in use
+    at step i, against its own estimate for the step the sample was taken at; only a
+    sample newer than every one before counts (each once, at its own time).  ``state``:
+    the two running means, the newest sample's step, whether any has counted.  The
+    running means decay by ``decay`` per remote step between counted samples."""
+    for i in range(valid.shape[0]):
+        if valid[i] and taken[i] > state[2]:
+            f = decay ** (taken[i] - state[2]) if state[3] > 0.0 else 0.0
+            state[0] = f * state[0] + (1.0 - f) * e_id[i]
+            state[1] = f * state[1] + (1.0 - f) * e_nom[i]
+            state[2] = taken[i]
+            state[3] = 1.0
+        out[i] = state[3] > 0.0 and state[0] <= state[1]
+
+
 class _Identification:
     """The RLS state shared by both arms (theta relative to ``scale``, from ``nominal``)."""
 
@@ -602,6 +625,17 @@ class AdaptiveTwin:
             self.ident = MjcfIdentification(params, self.twin.pd.kp, parameters, **rls)
             self.parameter_names = self.ident.names + tuple(
                 f"kp[{j}] [N m/rad]" for j in range(self.model.n))
+        # the twin on the nominal model beside it (the ``twin`` method's), and the running
+        # means that choose between the two (_select): an identified model that predicts
+        # what arrives worse than the nominal one (biased by friction it cannot model,
+        # misled by noisy velocities) is not given out
+        self.plain = Observer("twin", base.clone(), delay_steps, dt, x0, xd0, **kwargs)
+        H = self.twin.h1.shape[0]
+        self._past = np.tile(np.asarray(x0, dtype=float), (2, H, 1))  # both twins' x1 by step
+        self._sel = np.array([0.0, 0.0, -1.0, 0.0])
+        self._decay = float(np.exp(-dt / SELECT_TAU))
+        #: per step of the last chunk: whether the identified model's twin was given out
+        self.chosen = np.zeros(0, np.bool_)
         self.nominal = self.ident.nominal
         self.kd = self.twin.pd.kd.copy()
         self.dt = float(dt)
@@ -721,7 +755,31 @@ class AdaptiveTwin:
         gains[PD_KP] = pis[-1, npi:]
         if self.reanchor:
             self._keep(valid, q, qd, age, int(self.twin.status[0]) - N)
+        x1, x2 = self._choose(received, valid, q, age, step0, x1, x2)
         return ObserverChunk(x1=x1, x2=x2, params=prev)
+
+    def _choose(self, received, valid, q, age, step0, x1, x2):
+        """The present of the twin that has predicted what arrived better (:func:`_select`):
+        the identified model's, or the nominal model's (run beside it on the same samples,
+        as the ``twin`` method)."""
+        plain = self.plain.step(received)
+        N, H = len(valid), self._past.shape[1]
+        # each twin's x1 over the last H steps and this chunk, by step: the estimate for
+        # the step a sample was taken at (at most H - 1 steps old, the observers' own limit)
+        span = np.concatenate([np.roll(self._past, -(step0 % H), axis=1),
+                               np.stack([x1, plain.x1])], axis=1)
+        taken = step0 + np.arange(N) - age
+        idx = np.clip(taken - (step0 - H), 0, span.shape[1] - 1)
+        e_id = np.sum((q - span[0, idx]) ** 2, axis=1)
+        e_nom = np.sum((q - span[1, idx]) ** 2, axis=1)
+        self.chosen = np.empty(N, np.bool_)
+        _select(valid & (age < H), taken, e_id, e_nom, self._decay, self._sel, self.chosen)
+        keep = span[:, -H:]  # the last H steps, back in their ring places
+        self._past = np.roll(keep, (step0 + N) % H, axis=1)
+        if self.chosen.all():
+            return x1, x2
+        c = self.chosen[:, None]
+        return np.where(c, x1, plain.x1), np.where(c, x2, plain.x2)
 
     def _run(self, q: np.ndarray, qd: np.ndarray, start: int, A: int):
         """The twin's model from (q, qd) at step ``start`` over ``A`` steps under the PD law and
