@@ -50,6 +50,11 @@ if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
 
 
+#: the most an identified two-link base parameter or PD stiffness may differ from the
+#: nominal model's, as a factor either way
+PRIOR = 4.0
+
+
 @njit(cache=True)
 def _consistent(pi, nominal):  # pragma: no cover - compiled
     """robot.regressor.is_consistent, compiled."""
@@ -62,6 +67,12 @@ def _consistent(pi, nominal):  # pragma: no cover - compiled
         return False
     for k in range(3, NPI):
         if pi[k] * np.sign(nominal[k]) < 0.0:
+            return False
+    # a vendor's model is not off by more than PRIOR either way: an estimate that is has
+    # been misled (by friction, noisy velocities) and would drive the twin off
+    for k in range(NPI):
+        if nominal[k] != 0.0 and not (nominal[k] / PRIOR <= pi[k] * np.sign(nominal[k])
+                                      <= abs(nominal[k]) * PRIOR):
             return False
     return True
 
@@ -305,7 +316,9 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
                          mu ** updates, phi, Pphi)
                 # the estimate is used while it is an arm's, else the nominal model
                 _estimate(theta, nominal, P, P0tr, excited, phi)
-                ok = _consistent(phi, nominal) and phi[NPI] > 0.0 and phi[NPI + 1] > 0.0
+                ok = (_consistent(phi, nominal) and nominal[NPI] / PRIOR < phi[NPI]
+                      < nominal[NPI] * PRIOR and nominal[NPI + 1] / PRIOR < phi[NPI + 1]
+                      < nominal[NPI + 1] * PRIOR)
                 # a new estimate replaces the one in use only when some parameter has moved
                 # by more than MOVE of itself: each change costs the twin a segment
                 moved = False

@@ -348,3 +348,30 @@ def test_identification_recovers_the_true_arm_over_a_packet_link(noise_free, lin
     ad = _adaptive(cfg, remote)
     truth = np.r_[base_parameters(1.0, 0.5, 0.5, 0.5, 9.81), 30.0, 30.0]
     np.testing.assert_allclose(ad.used, truth, rtol=3e-3)
+
+
+def test_adaptive_gives_out_the_nominal_twin_where_that_one_predicts_better():
+    """hard_real: friction the regression cannot model drove its estimate to a nonsense
+    model at t = 31.6 s and the twin on it off (ISE 15.1 against the twin's 0.0038).
+    The bounds of a vendor's model (PRIOR) refuse that estimate, and the choice of the
+    twin that has predicted what arrived better keeps adaptive at or below the twin."""
+    from telerecon.engine import Case, run_cases
+    from telerecon.local import adaptive as ad
+
+    cfg = load_scenario("hard_real", {"sim.T": 40.0, "local.methods": ["twin", "adaptive"]}
+                        ).config
+    res = run_cases([Case("", {}, cfg)])[0]
+    m = res.metrics
+    assert m["adaptive"]["ise_q"] <= m["twin"]["ise_q"], (m["adaptive"], m["twin"])
+    # the choice is made from the samples alone: a stream where the nominal twin was
+    # nearer picks it, one where the identified twin was nearer picks that
+    state = np.array([0.0, 0.0, -1.0, 0.0])
+    out = np.empty(4, np.bool_)
+    valid = np.array([False, True, True, True])
+    taken = np.array([0, 5, 5, 9])  # a held sample counts once
+    ad._select(valid, taken, np.array([0, 1.0, 9.0, 1.0]), np.array([0, 2.0, 0.0, 2.0]),
+               0.99, state, out)
+    assert out.tolist() == [False, True, True, True]
+    ad._select(np.ones(1, np.bool_), np.array([10]), np.array([50.0]), np.array([0.0]),
+               0.5, state, out[:1])
+    assert not out[0]
