@@ -44,7 +44,7 @@ from telerecon.remote.pd import PDLaw
 from telerecon.robot.dynamics import MujocoModel
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjregressor import NB, MjcfParameters, consistent, rows_at
-from telerecon.robot.regressor import NPI, TwoLinkBaseModel, momentum_rows
+from telerecon.robot.regressor import NFR, NPI, V0, TwoLinkBaseModel, momentum_rows
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
@@ -75,6 +75,13 @@ def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
     W[0, 4] = s01
     W[1, 3] = 0.0
     W[1, 4] = s01
+    if Pm.shape[1] > NPI:  # the joints' friction (b qd + f tanh(qd / V0)): no momentum
+        for r in range(2):
+            for j in range(2):
+                Pm[r, NPI + j] = 0.0
+                Pm[r, NPI + 2 + j] = 0.0
+                W[r, NPI + j] = qd[i, j] if j == r else 0.0
+                W[r, NPI + 2 + j] = np.tanh(qd[i, j] / V0) if j == r else 0.0
 
 
 #: identified parameters: the five base parameters, then the PD stiffness of each joint
@@ -84,6 +91,15 @@ NP = NPI + 2
 PARAMETER_NAMES: tuple[str, ...] = (
     "pi0 (m_a+m_b) l_a^2 [kg m^2]", "pi1 m_b l_b^2 [kg m^2]", "pi2 m_b l_a l_b [kg m^2]",
     "pi3 (m_a+m_b) g l_a [N m]", "pi4 m_b g l_b [N m]", "kp[0] [N m/rad]", "kp[1] [N m/rad]")
+#: local.adaptive_parameters = "friction": the base parameters, each joint's viscous
+#: friction b and Coulomb friction f (robot.regressor.V0's smooth sign), the stiffnesses
+FRICTION_NAMES: tuple[str, ...] = (
+    *PARAMETER_NAMES[:NPI], "b[0] viscous [N m s/rad]", "b[1] viscous [N m s/rad]",
+    "f[0] Coulomb [N m]", "f[1] Coulomb [N m]", *PARAMETER_NAMES[NPI:])
+#: the scales the friction is identified relative to (its nominal is 0): b (N m s/rad),
+#: f (N m), about 1 % of the believed kd = 10 and of the gravity torque (~7 N m) on hard;
+#: with the default gain (100) a prior of ~1 N m s/rad, ~1 N m, wide against any joint's
+FRICTION_SCALE = (0.1, 0.1)
 #: the longest gap (s) between two samples taken by the remote across which the regression
 #: makes an equation (_filter_rows); after a longer one the filters start afresh from the
 #: next sample.  Across a gap the remote's W (Coriolis, gravity) is taken on the trapezoid
@@ -272,7 +288,7 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
 
 
 def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
-              warm, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
+              warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
               at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
@@ -284,12 +300,17 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
     (:func:`_filter_rows`).  State arrays change in place:
     ``filt`` (:func:`_filter_rows`); ``count`` (3,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
-    the pi in use."""
+    the pi in use.  theta is relative to ``scale`` (the nominal, but where that is 0).
+    With nine model parameters (local.adaptive_parameters = "friction") the four after
+    the base parameters are the joints' friction b, f (:func:`_rows`); an estimate of
+    them below 0 is used as 0 (the nearest friction that dissipates)."""
+    NPT = theta.shape[0]
+    npi = NPT - 2
     a1 = 1.0 - np.exp(-lam * dt)
-    Pm = np.empty((2, NPI))
-    W = np.empty((2, NPI))
-    phi = np.empty(NP)
-    Pphi = np.empty(NP)
+    Pm = np.empty((2, npi))
+    W = np.empty((2, npi))
+    phi = np.empty(NPT)
+    Pphi = np.empty(NPT)
     mid = np.empty(4)  # F[tau], F[err] over the last gap
     for i in range(valid.shape[0]):
         new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
@@ -301,17 +322,24 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
                          gap, mid)
             if not first and count[0] > warm and updates > 0:
                 # forgetting by the remote's time: once per update time the gap passed
-                _regress(Pm, mid, nominal, theta, P, P0tr, mu if updates == 1 else
+                _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
                          mu ** updates, phi, Pphi)
                 # the estimate is used while it is an arm's, else the nominal model
-                _estimate(theta, nominal, P, P0tr, excited, phi)
-                ok = _consistent(phi, nominal) and phi[NPI] > 0.0 and phi[NPI + 1] > 0.0
+                _estimate(theta, scale, P, P0tr, excited, phi)
+                for k in range(NPI, npi):  # friction: at least 0 (projected, not refused)
+                    if phi[k] < 0.0:
+                        phi[k] = 0.0
+                ok = _consistent(phi, nominal) and phi[npi] > 0.0 and phi[npi + 1] > 0.0
                 # a new estimate replaces the one in use only when some parameter has moved
-                # by more than MOVE of itself: each change costs the twin a segment
+                # by more than MOVE of itself (friction, which starts at 0: of its scale):
+                # each change costs the twin a segment
                 moved = False
-                for k in range(NP):
-                    moved = moved or abs(phi[k] - used[k]) > MOVE * abs(used[k])
-                for k in range(NP):
+                for k in range(NPT):
+                    thr = MOVE * abs(used[k])
+                    if NPI <= k < npi:
+                        thr = max(thr, MOVE * scale[k])
+                    moved = moved or abs(phi[k] - used[k]) > thr
+                for k in range(NPT):
                     if not ok:
                         used[k] = nominal[k]
                     elif moved:
@@ -508,18 +536,28 @@ class _Identification:
 
 
 class TwoLinkIdentification(_Identification):
-    """The analytic two-link arm's five base parameters (:func:`identify`)."""
+    """The analytic two-link arm's five base parameters (:func:`identify`), with
+    ``friction`` each joint's viscous and Coulomb friction after them (from 0)."""
 
-    def __init__(self, base: TwoLinkBaseModel, kp: np.ndarray, **kwargs) -> None:
-        nominal = np.r_[base.pi, kp]
+    def __init__(self, base: TwoLinkBaseModel, kp: np.ndarray, friction: bool = False,
+                 **kwargs) -> None:
+        pi = base.pi[:NPI]
+        if friction:
+            fr = np.repeat(FRICTION_SCALE, 2)
+            nominal = np.r_[pi, np.zeros(NFR), kp]
+            scale = np.r_[pi, fr, kp]
+        else:
+            nominal = scale = np.r_[pi, kp]
         # theta = (pi, kp) / nominal: each parameter relative to where it starts
-        super().__init__(nominal, nominal, 2, NPI, **kwargs)
+        super().__init__(nominal, scale, 2, len(nominal) - 2, **kwargs)
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
+        if friction:
+            self.theta[NPI:NPI + NFR] = 0.0  # no friction to start from
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
-        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.nominal,
-                 *self._state(), out, changed, at_nominal)
+        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
+                 self.nominal, *self._state(), out, changed, at_nominal)
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
@@ -589,10 +627,13 @@ class AdaptiveTwin:
         Steps between updates.
     filter_rate : float
         The low-pass filter's bandwidth lam (1/s).
-    parameters : {"scale", "inertial"}
+    parameters : {"scale", "inertial", "friction"}
         For an MJCF arm, what is identified besides the armature: one scale per body
         (its mass, first moment and inertia together) or all ten of each body's
-        inertial parameters.
+        inertial parameters; the two-link arm identifies its base parameters with
+        either.  ``"friction"`` (two-link arm only): the base parameters and each
+        joint's viscous friction b (N m s/rad) and Coulomb friction f (N m,
+        f tanh(qd / V0)), which the twin's model then carries (:data:`FRICTION_NAMES`).
     reanchor : bool
         Whether the twin's present is recomputed from the sample that has just
         arrived when the model in use has moved (:meth:`_reanchor`).
@@ -613,11 +654,23 @@ class AdaptiveTwin:
                  parameters: str = "scale", reanchor: bool = True, **kwargs) -> None:
         rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
                    dt=dt, delay_steps=delay_steps)
+        if parameters not in ("scale", "inertial", "friction"):
+            raise ValueError(f"adaptive identifies 'scale', 'inertial' or 'friction', not "
+                             f"{parameters!r}")
         if isinstance(base, TwoLinkBaseModel):
-            self.model = base.clone()
+            # "scale" and "inertial" are the MJCF arm's: the two-link arm's base parameters
+            # are each
+            friction = parameters == "friction"
+            self.model = (TwoLinkBaseModel(np.r_[base.pi[:NPI], np.zeros(NFR)]) if friction
+                          else base.clone())
             self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
             # the believed stiffness is where the gains' identification starts
-            self.ident = TwoLinkIdentification(base, self.twin.pd.kp, **rls)
+            self.ident = TwoLinkIdentification(base, self.twin.pd.kp, friction, **rls)
+            if friction:
+                self.parameter_names = FRICTION_NAMES
+        elif parameters == "friction":
+            raise ValueError("adaptive identifies friction on the analytic two-link arm "
+                             "only (nominal.backend = 'analytic'), not on an MJCF arm yet")
         else:
             params = MjcfParameters(base.model)  # a copy of the model, the twin's to change
             self.model = MujocoModel(params.model, base.evaluation)
@@ -937,8 +990,13 @@ def _two_link_truth(cfg: Config) -> np.ndarray:
     arm the remote simulates, ``cfg.robot.mjcf`` (kg m^2, kg m^2, kg m^2, N m,
     N m, in :data:`PARAMETER_NAMES`' order), with each link's own inertia about
     its hinge and the hinge-a armature included, then the remote's PD
-    stiffness ``controller.kp`` per joint (N m/rad).  Raises ``ValueError``
-    for a robot with no truth here.
+    stiffness ``controller.kp`` per joint (N m/rad).  With
+    ``local.adaptive_parameters = "friction"``, between the two: each hinge's
+    ``damping`` (b, N m s/rad) and ``frictionloss`` (f, N m).  The f is
+    approximate as a truth: MuJoCo's frictionloss is a soft constraint (a force up
+    to f, with the solver's regularisation, that lets the joint creep), the model's
+    f tanh(qd / V0) a smooth sign; both are f sign(qd) away from rest.  Raises
+    ``ValueError`` for a robot with no truth here.
     """
     import mujoco
 
@@ -974,4 +1032,8 @@ def _two_link_truth(cfg: Config) -> np.ndarray:
     pi = [inertia_y(a) + arm_a + m_a * r_a * r_a + m_b * l_a * l_a,
           inertia_y(b) + m_b * r_b * r_b, m_b * l_a * r_b, (m_a * r_a + m_b * l_a) * g,
           m_b * g * r_b]
-    return np.r_[pi, PDLaw(cfg.controller.kp, cfg.controller.kd, 2).kp]
+    kp = PDLaw(cfg.controller.kp, cfg.controller.kd, 2).kp
+    if cfg.local.adaptive_parameters != "friction":
+        return np.r_[pi, kp]
+    dofs = [m.jnt_dofadr[m.body_jntadr[k]] for k in (a, b)]
+    return np.r_[pi, m.dof_damping[dofs], m.dof_frictionloss[dofs], kp]

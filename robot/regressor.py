@@ -29,6 +29,19 @@ from telerecon.robot.dynamics import AccelFn, Dynamics, TwoLinkModel, twolink_ba
 
 #: number of base parameters of the two-link arm
 NPI = 5
+#: the joint friction a :class:`TwoLinkBaseModel` may carry after its base parameters:
+#: viscous b_a, b_b (N m s/rad), then Coulomb f_a, f_b (N m)
+NFR = 4
+#: the velocity (rad/s) of the smooth sign tanh(qd / V0) the Coulomb friction is modelled
+#: with.  Small against the arm's speeds under the PD law (~0.3-3 rad/s on hard), so the
+#: friction is f sign(qd) but within a few V0 of a reversal; large enough that (i) the
+#: measured velocity's noise (17-bit encoders, difference velocities filtered at 100 Hz:
+#: ~1e-3-1e-2 rad/s on hard_real) does not flip the regression's sign column at rest, and
+#: (ii) the twin's RK4 at dt = 1 ms stays far from stiff: the slope f / V0 (at most
+#: 0.2 / 0.02 = 10 N m s/rad on two_link_real.xml) over the smallest inertia (m_b l_b^2
+#: = 0.125 kg m^2) is ~100/s, |lambda dt| ~ 0.1 against RK4's limit 2.8.  MuJoCo's own
+#: frictionloss is smooth too (a soft constraint), over a width of the same order.
+V0 = 0.02
 
 
 def base_parameters(m_a: float, m_b: float, l_a: float, l_b: float, g: float) -> np.ndarray:
@@ -39,8 +52,16 @@ def base_parameters(m_a: float, m_b: float, l_a: float, l_b: float, g: float) ->
 
 @njit(cache=True, error_model="numpy")
 def base_accel(q, qd, u, p, out):  # pragma: no cover - compiled
-    """qdd = M^-1 (u - C qd - G) with M, C, G linear in p = pi (five base parameters)."""
-    twolink_base(q, qd, u, p[0], p[1], p[2], p[3], p[4], out)
+    """qdd = M^-1 (u - C qd - G) with M, C, G linear in p = pi (five base parameters);
+    with nine, the joints' friction too: u - b qd - f tanh(qd / V0), p[5:7] = b,
+    p[7:9] = f (five: the torque as it is, the numbers of old bit for bit)."""
+    if p.shape[0] > NPI:
+        ue = np.empty(2)
+        for j in range(2):
+            ue[j] = u[j] - p[NPI + j] * qd[j] - p[NPI + 2 + j] * np.tanh(qd[j] / V0)
+        twolink_base(q, qd, ue, p[0], p[1], p[2], p[3], p[4], out)
+    else:
+        twolink_base(q, qd, u, p[0], p[1], p[2], p[3], p[4], out)
 
 
 @njit(cache=True, inline="always")
@@ -119,15 +140,23 @@ class TwoLinkBaseModel(Dynamics):
     Parameters
     ----------
     pi : array_like
-        The five base parameters (:func:`base_parameters`).
+        The five base parameters (:func:`base_parameters`), optionally followed by
+        the joints' viscous friction b_a, b_b (N m s/rad) and Coulomb friction f_a,
+        f_b (N m): the torque that moves the arm is u - b qd - f tanh(qd / V0).
     """
 
     n = 2
 
     def __init__(self, pi) -> None:
         self.pi = np.array(pi, dtype=float)
-        if self.pi.shape != (NPI,):
-            raise ValueError(f"the two-link arm has {NPI} base parameters")
+        if self.pi.shape not in ((NPI,), (NPI + NFR,)):
+            raise ValueError(f"the two-link arm has {NPI} base parameters (and {NFR} of "
+                             "friction)")
+
+    @property
+    def friction(self) -> bool:
+        """Whether the model carries joint friction (nine parameters)."""
+        return self.pi.shape[0] > NPI
 
     @classmethod
     def of(cls, model: TwoLinkModel) -> TwoLinkBaseModel:
@@ -155,4 +184,8 @@ class TwoLinkBaseModel(Dynamics):
         return np.array([[p[0] + p[1] + 2.0 * p[2] * c, m12], [m12, p[1]]])
 
     def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        return regressor(q, qd, np.zeros(2)) @ self.pi
+        b = regressor(q, qd, np.zeros(2)) @ self.pi[:NPI]
+        if self.friction:
+            qd = np.asarray(qd, float)
+            b = b + self.pi[NPI:NPI + 2] * qd + self.pi[NPI + 2:] * np.tanh(qd / V0)
+        return b

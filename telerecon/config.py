@@ -307,9 +307,13 @@ class LocalConfig:
                                   "filter (1/s)")
     adaptive_reanchor: bool = _opt(True, "adaptive: recompute the twin's present from the "
                                    "newest sample when the identified model has moved")
-    adaptive_parameters: Literal["scale", "inertial"] = _opt(
-        "scale", "adaptive on an MJCF arm: one scale per body (mass, first moment and inertia "
-        "together) or each body's ten inertial parameters; with the armatures")
+    adaptive_parameters: Literal["scale", "inertial", "friction"] = _opt(
+        "scale", "what adaptive identifies (with the PD stiffnesses): \"scale\" one scale per "
+        "body of an MJCF arm (mass, first moment and inertia together), with the armatures; "
+        "\"inertial\" each MJCF body's ten inertial parameters, with the armatures (the "
+        "two-link arm: its five base parameters with either); \"friction\" (two-link arm "
+        "only) the five base parameters and each joint's viscous b (N m s/rad) and "
+        "Coulomb f (N m) friction")
     max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
                           "nominal delay + 1 s")
     plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")

@@ -1,0 +1,83 @@
+"""``adaptive`` with ``local.adaptive_parameters = "friction"``: the two-link arm's base
+parameters and each joint's viscous and Coulomb friction (docs/BEYOND.md)."""
+
+import numpy as np
+import pytest
+
+import telerecon as tr
+from telerecon.config import load_scenario
+from telerecon.local.adaptive import FRICTION_NAMES, AdaptiveTwin, true_parameters
+from telerecon.robot.regressor import NPI, V0, TwoLinkBaseModel, base_accel, base_parameters
+
+#: hard_real's arm (two_link_real.xml: damping 0.5, 0.3; frictionloss 0.2, 0.06) with
+#: perfect sensors and a clean link: what is left between the nominal model and the
+#: remote is the arm's parameters and its friction
+CLEAN = {"sensor.resolution": 0.0, "sensor.velocity": "true", "channel.rate": 0.0,
+         "channel.loss": 0.0, "channel.jitter": 0.0, "sim.T": 20.0}
+
+
+def _run(parameters: str, methods=("adaptive",)):
+    r = tr.run("hard_real", {**CLEAN, "local.methods": list(methods),
+                             "local.adaptive_parameters": parameters})[0]
+    return r
+
+
+@pytest.fixture(scope="module")
+def friction():
+    return _run("friction", ("twin", "adaptive"))
+
+
+def test_friction_makes_adaptive_beat_the_twin_where_scale_cannot(friction):
+    twin = friction.metrics["twin"]["ise_q"]
+    with_friction = friction.metrics["adaptive"]["ise_q"]
+    without = _run("scale").metrics["adaptive"]["ise_q"]
+    assert without > twin  # the unmodelled friction misleads the base parameters
+    assert with_friction <= 0.5 * twin
+
+
+def test_the_friction_identified_dissipates_and_is_of_the_right_size(friction):
+    p = friction.local.params["adaptive"]
+    truth = true_parameters(friction.config)
+    assert p.shape[1] == len(FRICTION_NAMES) == len(truth) == NPI + 4 + 2
+    np.testing.assert_array_equal(truth[NPI:NPI + 4], [0.5, 0.3, 0.2, 0.06])
+    last = p[-1]
+    assert np.all(last[NPI:NPI + 4] >= 0.0)  # b, f >= 0 whatever the data say
+    f = last[NPI + 2:NPI + 4]
+    # the Coulomb friction is found on both joints (MuJoCo's frictionloss is a soft
+    # constraint, the model's a smooth sign: the same size, not the same number)
+    assert np.all(f > 0.4 * truth[NPI + 2:NPI + 4]) and np.all(f < 2.5 * truth[NPI + 2:NPI + 4])
+    # and the base parameters come closer to the truth than the nominal's
+    nominal = friction.local.params["adaptive"][0]
+    err = np.abs(last[:NPI] - truth[:NPI]) / truth[:NPI]
+    err0 = np.abs(nominal[:NPI] - truth[:NPI]) / truth[:NPI]
+    assert err.max() < err0.max()
+
+
+def test_friction_is_a_parameter_of_the_model_only_when_asked():
+    pi = base_parameters(1.0, 0.5, 0.5, 0.5, 9.81)
+    q, qd, u = np.array([0.3, -0.7]), np.array([1.1, -0.4]), np.array([2.0, -1.5])
+    old, zero, fr = np.empty(2), np.empty(2), np.empty(2)
+    base_accel(q, qd, u, pi, old)
+    base_accel(q, qd, u, np.r_[pi, 0.0, 0.0, 0.0, 0.0], zero)
+    np.testing.assert_array_equal(zero, old)  # no friction: the same numbers bit for bit
+    b, f = np.array([0.5, 0.3]), np.array([0.2, 0.06])
+    base_accel(q, qd, u, np.r_[pi, b, f], fr)
+    base_accel(q, qd, u - b * qd - f * np.tanh(qd / V0), pi, old)
+    np.testing.assert_allclose(fr, old, rtol=1e-13)
+    m = TwoLinkBaseModel(np.r_[pi, b, f])
+    assert m.friction and not TwoLinkBaseModel(pi).friction
+    with pytest.raises(ValueError):
+        TwoLinkBaseModel(pi[:4])
+
+
+def test_friction_truth_and_the_default_stay_as_they_were():
+    cfg = load_scenario("hard_real").config
+    assert len(true_parameters(cfg)) == NPI + 2  # "scale": no friction columns
+    base = TwoLinkBaseModel(base_parameters(1.0, 0.5, 0.5, 0.5, 9.81))
+    kw = dict(gain=100.0, forgetting=0.9995, every=10, filter_rate=20.0)
+    a = AdaptiveTwin(base, 100, 1e-3, np.zeros(2), np.zeros(2), parameters="friction", **kw)
+    assert a.parameter_names == FRICTION_NAMES and len(a.nominal) == NPI + 4 + 2
+    np.testing.assert_array_equal(a.nominal[NPI:NPI + 4], 0.0)
+    assert AdaptiveTwin(base, 100, 1e-3, np.zeros(2), np.zeros(2), **kw).model.pi.shape == (NPI,)
+    with pytest.raises(ValueError):
+        AdaptiveTwin(base, 100, 1e-3, np.zeros(2), np.zeros(2), parameters="masses", **kw)
