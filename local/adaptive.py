@@ -66,6 +66,37 @@ def _consistent(pi, nominal):  # pragma: no cover - compiled
     return True
 
 
+#: the largest |lambda dt| of the twin's stiffest mode an estimate with friction may give
+#: (:func:`_stiff`): RK4's stability interval on the negative real axis ends at 2.785
+STIFF_MAX = 2.0
+
+
+@njit(cache=True)
+def _stiff(pi, kd, dt):  # pragma: no cover - compiled
+    """Whether the twin's RK4 at ``dt`` would be unstable on the arm ``pi`` (nine: base
+    parameters then friction b, f) under the PD law's damping ``kd``: the largest
+    eigenvalue of M(q)^-1 D, D = diag(kd + b + f / V0) (the velocity gain, the smooth
+    sign at its steepest), times dt, above :data:`STIFF_MAX` at some q_b.  An estimate
+    near the edge of the consistent set (pi0 pi1 ~ pi2^2: an almost singular M) has a
+    tiny inertia in some direction, and the damping over it a rate RK4 at 1 ms cannot
+    follow: the twin blows up (measured on hard_real with its lossy link: at 15.5 s,
+    pi0 pi1 - pi2^2 = 0.0026 kg^2 m^4)."""
+    d1 = kd[0] + pi[NPI] + pi[NPI + 2] / V0
+    d2 = kd[1] + pi[NPI + 1] + pi[NPI + 3] / V0
+    for k in range(9):
+        c = -1.0 + 0.25 * k
+        m11 = pi[0] + pi[1] + 2.0 * pi[2] * c
+        m12 = pi[1] + pi[2] * c
+        m22 = pi[1]
+        det = m11 * m22 - m12 * m12
+        tr = d1 * m22 + d2 * m11
+        disc = tr * tr - 4.0 * det * d1 * d2
+        lam = (tr + np.sqrt(max(disc, 0.0))) / (2.0 * det)
+        if not lam * dt <= STIFF_MAX:
+            return True
+    return False
+
+
 @njit(cache=True)
 def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
     """P (momentum) and W (the rest) of the received sample i: tau = d/dt(P pi) + W pi."""
@@ -330,6 +361,8 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
                     if phi[k] < 0.0:
                         phi[k] = 0.0
                 ok = _consistent(phi, nominal) and phi[npi] > 0.0 and phi[npi + 1] > 0.0
+                if ok and npi > NPI:  # with friction: and one the twin can integrate
+                    ok = not _stiff(phi, kd, dt)
                 # a new estimate replaces the one in use only when some parameter has moved
                 # by more than MOVE of itself (friction, which starts at 0: of its scale):
                 # each change costs the twin a segment

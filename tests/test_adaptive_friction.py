@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import telerecon as tr
-from telerecon.config import load_scenario
-from telerecon.local.adaptive import FRICTION_NAMES, AdaptiveTwin, true_parameters
+from telerecon.config import ConfigError, apply_overrides, load_scenario
+from telerecon.local.adaptive import FRICTION_NAMES, true_parameters
+from telerecon.local.pipeline import LocalPipeline
 from telerecon.robot.regressor import NPI, V0, TwoLinkBaseModel, base_accel, base_parameters
 
 #: hard_real's arm (two_link_real.xml: damping 0.5, 0.3; frictionloss 0.2, 0.06) with
@@ -73,11 +74,13 @@ def test_friction_is_a_parameter_of_the_model_only_when_asked():
 def test_friction_truth_and_the_default_stay_as_they_were():
     cfg = load_scenario("hard_real").config
     assert len(true_parameters(cfg)) == NPI + 2  # "scale": no friction columns
-    base = TwoLinkBaseModel(base_parameters(1.0, 0.5, 0.5, 0.5, 9.81))
-    kw = dict(gain=100.0, forgetting=0.9995, every=10, filter_rate=20.0)
-    a = AdaptiveTwin(base, 100, 1e-3, np.zeros(2), np.zeros(2), parameters="friction", **kw)
+    obs = LocalPipeline(apply_overrides(cfg, {"local.methods": ["adaptive"]})).observers
+    assert obs["adaptive"].model.pi.shape == (NPI,)
+    fr = apply_overrides(cfg, {"local.methods": ["adaptive"],
+                               "local.adaptive_parameters": "friction"})
+    a = LocalPipeline(fr).observers["adaptive"]
     assert a.parameter_names == FRICTION_NAMES and len(a.nominal) == NPI + 4 + 2
     np.testing.assert_array_equal(a.nominal[NPI:NPI + 4], 0.0)
-    assert AdaptiveTwin(base, 100, 1e-3, np.zeros(2), np.zeros(2), **kw).model.pi.shape == (NPI,)
-    with pytest.raises(ValueError):
-        AdaptiveTwin(base, 100, 1e-3, np.zeros(2), np.zeros(2), parameters="masses", **kw)
+    assert a.model.pi.shape == (NPI + 4,) and len(true_parameters(fr)) == NPI + 4 + 2
+    with pytest.raises(ConfigError):
+        apply_overrides(cfg, {"local.adaptive_parameters": "masses"})
