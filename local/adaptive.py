@@ -44,7 +44,7 @@ from telerecon.remote.pd import PDLaw
 from telerecon.robot.dynamics import MujocoModel
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjregressor import NB, MjcfParameters, consistent, rows_at
-from telerecon.robot.regressor import NPI, TwoLinkBaseModel, momentum_rows
+from telerecon.robot.regressor import NFR, NPI, V0, TwoLinkBaseModel, momentum_rows
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
@@ -77,6 +77,37 @@ def _consistent(pi, nominal):  # pragma: no cover - compiled
     return True
 
 
+#: the largest |lambda dt| of the twin's stiffest mode an estimate with friction may give
+#: (:func:`_stiff`): RK4's stability interval on the negative real axis ends at 2.785
+STIFF_MAX = 2.0
+
+
+@njit(cache=True)
+def _stiff(pi, kd, dt):  # pragma: no cover - compiled
+    """Whether the twin's RK4 at ``dt`` would be unstable on the arm ``pi`` (nine: base
+    parameters then friction b, f) under the PD law's damping ``kd``: the largest
+    eigenvalue of M(q)^-1 D, D = diag(kd + b + f / V0) (the velocity gain, the smooth
+    sign at its steepest), times dt, above :data:`STIFF_MAX` at some q_b.  An estimate
+    near the edge of the consistent set (pi0 pi1 ~ pi2^2: an almost singular M) has a
+    tiny inertia in some direction, and the damping over it a rate RK4 at 1 ms cannot
+    follow: the twin blows up (measured on hard_real with its lossy link: at 15.5 s,
+    pi0 pi1 - pi2^2 = 0.0026 kg^2 m^4)."""
+    d1 = kd[0] + pi[NPI] + pi[NPI + 2] / V0
+    d2 = kd[1] + pi[NPI + 1] + pi[NPI + 3] / V0
+    for k in range(9):
+        c = -1.0 + 0.25 * k
+        m11 = pi[0] + pi[1] + 2.0 * pi[2] * c
+        m12 = pi[1] + pi[2] * c
+        m22 = pi[1]
+        det = m11 * m22 - m12 * m12
+        tr = d1 * m22 + d2 * m11
+        disc = tr * tr - 4.0 * det * d1 * d2
+        lam = (tr + np.sqrt(max(disc, 0.0))) / (2.0 * det)
+        if not lam * dt <= STIFF_MAX:
+            return True
+    return False
+
+
 @njit(cache=True)
 def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
     """P (momentum) and W (the rest) of the received sample i: tau = d/dt(P pi) + W pi."""
@@ -86,6 +117,13 @@ def _rows(q, qd, i, Pm, W):  # pragma: no cover - compiled
     W[0, 4] = s01
     W[1, 3] = 0.0
     W[1, 4] = s01
+    if Pm.shape[1] > NPI:  # the joints' friction (b qd + f tanh(qd / V0)): no momentum
+        for r in range(2):
+            for j in range(2):
+                Pm[r, NPI + j] = 0.0
+                Pm[r, NPI + 2 + j] = 0.0
+                W[r, NPI + j] = qd[i, j] if j == r else 0.0
+                W[r, NPI + 2 + j] = np.tanh(qd[i, j] / V0) if j == r else 0.0
 
 
 #: identified parameters: the five base parameters, then the PD stiffness of each joint
@@ -95,6 +133,15 @@ NP = NPI + 2
 PARAMETER_NAMES: tuple[str, ...] = (
     "pi0 (m_a+m_b) l_a^2 [kg m^2]", "pi1 m_b l_b^2 [kg m^2]", "pi2 m_b l_a l_b [kg m^2]",
     "pi3 (m_a+m_b) g l_a [N m]", "pi4 m_b g l_b [N m]", "kp[0] [N m/rad]", "kp[1] [N m/rad]")
+#: local.adaptive_parameters = "friction": the base parameters, each joint's viscous
+#: friction b and Coulomb friction f (robot.regressor.V0's smooth sign), the stiffnesses
+FRICTION_NAMES: tuple[str, ...] = (
+    *PARAMETER_NAMES[:NPI], "b[0] viscous [N m s/rad]", "b[1] viscous [N m s/rad]",
+    "f[0] Coulomb [N m]", "f[1] Coulomb [N m]", *PARAMETER_NAMES[NPI:])
+#: the scales the friction is identified relative to (its nominal is 0): b (N m s/rad),
+#: f (N m), about 1 % of the believed kd = 10 and of the gravity torque (~7 N m) on hard;
+#: with the default gain (100) a prior of ~1 N m s/rad, ~1 N m, wide against any joint's
+FRICTION_SCALE = (0.1, 0.1)
 #: the longest gap (s) between two samples taken by the remote across which the regression
 #: makes an equation (_filter_rows); after a longer one the filters start afresh from the
 #: next sample.  Across a gap the remote's W (Coriolis, gravity) is taken on the trapezoid
@@ -283,7 +330,7 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
 
 
 def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
-              warm, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
+              warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
               at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
@@ -295,12 +342,17 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
     (:func:`_filter_rows`).  State arrays change in place:
     ``filt`` (:func:`_filter_rows`); ``count`` (3,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
-    the pi in use."""
+    the pi in use.  theta is relative to ``scale`` (the nominal, but where that is 0).
+    With nine model parameters (local.adaptive_parameters = "friction") the four after
+    the base parameters are the joints' friction b, f (:func:`_rows`); an estimate of
+    them below 0 is used as 0 (the nearest friction that dissipates)."""
+    NPT = theta.shape[0]
+    npi = NPT - 2
     a1 = 1.0 - np.exp(-lam * dt)
-    Pm = np.empty((2, NPI))
-    W = np.empty((2, NPI))
-    phi = np.empty(NP)
-    Pphi = np.empty(NP)
+    Pm = np.empty((2, npi))
+    W = np.empty((2, npi))
+    phi = np.empty(NPT)
+    Pphi = np.empty(NPT)
     mid = np.empty(4)  # F[tau], F[err] over the last gap
     for i in range(valid.shape[0]):
         new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
@@ -312,19 +364,29 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
                          gap, mid)
             if not first and count[0] > warm and updates > 0:
                 # forgetting by the remote's time: once per update time the gap passed
-                _regress(Pm, mid, nominal, theta, P, P0tr, mu if updates == 1 else
+                _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
                          mu ** updates, phi, Pphi)
                 # the estimate is used while it is an arm's, else the nominal model
-                _estimate(theta, nominal, P, P0tr, excited, phi)
-                ok = (_consistent(phi, nominal) and nominal[NPI] / PRIOR < phi[NPI]
-                      < nominal[NPI] * PRIOR and nominal[NPI + 1] / PRIOR < phi[NPI + 1]
-                      < nominal[NPI + 1] * PRIOR)
+                _estimate(theta, scale, P, P0tr, excited, phi)
+                for k in range(NPI, npi):  # friction: at least 0 (projected, not refused)
+                    if phi[k] < 0.0:
+                        phi[k] = 0.0
+                # an arm's, with stiffnesses within PRIOR of the believed ones
+                ok = (_consistent(phi, nominal) and nominal[npi] / PRIOR < phi[npi]
+                      < nominal[npi] * PRIOR and nominal[npi + 1] / PRIOR < phi[npi + 1]
+                      < nominal[npi + 1] * PRIOR)
+                if ok and npi > NPI:  # with friction: and one the twin can integrate
+                    ok = not _stiff(phi, kd, dt)
                 # a new estimate replaces the one in use only when some parameter has moved
-                # by more than MOVE of itself: each change costs the twin a segment
+                # by more than MOVE of itself (friction, which starts at 0: of its scale):
+                # each change costs the twin a segment
                 moved = False
-                for k in range(NP):
-                    moved = moved or abs(phi[k] - used[k]) > MOVE * abs(used[k])
-                for k in range(NP):
+                for k in range(NPT):
+                    thr = MOVE * abs(used[k])
+                    if NPI <= k < npi:
+                        thr = max(thr, MOVE * scale[k])
+                    moved = moved or abs(phi[k] - used[k]) > thr
+                for k in range(NPT):
                     if not ok:
                         used[k] = nominal[k]
                     elif moved:
@@ -521,18 +583,28 @@ class _Identification:
 
 
 class TwoLinkIdentification(_Identification):
-    """The analytic two-link arm's five base parameters (:func:`identify`)."""
+    """The analytic two-link arm's five base parameters (:func:`identify`), with
+    ``friction`` each joint's viscous and Coulomb friction after them (from 0)."""
 
-    def __init__(self, base: TwoLinkBaseModel, kp: np.ndarray, **kwargs) -> None:
-        nominal = np.r_[base.pi, kp]
+    def __init__(self, base: TwoLinkBaseModel, kp: np.ndarray, friction: bool = False,
+                 **kwargs) -> None:
+        pi = base.pi[:NPI]
+        if friction:
+            fr = np.repeat(FRICTION_SCALE, 2)
+            nominal = np.r_[pi, np.zeros(NFR), kp]
+            scale = np.r_[pi, fr, kp]
+        else:
+            nominal = scale = np.r_[pi, kp]
         # theta = (pi, kp) / nominal: each parameter relative to where it starts
-        super().__init__(nominal, nominal, 2, NPI, **kwargs)
+        super().__init__(nominal, scale, 2, len(nominal) - 2, **kwargs)
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
+        if friction:
+            self.theta[NPI:NPI + NFR] = 0.0  # no friction to start from
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
-        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.nominal,
-                 *self._state(), out, changed, at_nominal)
+        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
+                 self.nominal, *self._state(), out, changed, at_nominal)
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
@@ -602,10 +674,13 @@ class AdaptiveTwin:
         Steps between updates.
     filter_rate : float
         The low-pass filter's bandwidth lam (1/s).
-    parameters : {"scale", "inertial"}
+    parameters : {"scale", "inertial", "friction"}
         For an MJCF arm, what is identified besides the armature: one scale per body
         (its mass, first moment and inertia together) or all ten of each body's
-        inertial parameters.
+        inertial parameters; the two-link arm identifies its base parameters with
+        either.  ``"friction"`` (two-link arm only): the base parameters and each
+        joint's viscous friction b (N m s/rad) and Coulomb friction f (N m,
+        f tanh(qd / V0)), which the twin's model then carries (:data:`FRICTION_NAMES`).
     reanchor : bool
         Whether the twin's present is recomputed from the sample that has just
         arrived when the model in use has moved (:meth:`_reanchor`).
@@ -626,11 +701,23 @@ class AdaptiveTwin:
                  parameters: str = "scale", reanchor: bool = True, **kwargs) -> None:
         rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
                    dt=dt, delay_steps=delay_steps)
+        if parameters not in ("scale", "inertial", "friction"):
+            raise ValueError(f"adaptive identifies 'scale', 'inertial' or 'friction', not "
+                             f"{parameters!r}")
         if isinstance(base, TwoLinkBaseModel):
-            self.model = base.clone()
+            # "scale" and "inertial" are the MJCF arm's: the two-link arm's base parameters
+            # are each
+            friction = parameters == "friction"
+            self.model = (TwoLinkBaseModel(np.r_[base.pi[:NPI], np.zeros(NFR)]) if friction
+                          else base.clone())
             self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
             # the believed stiffness is where the gains' identification starts
-            self.ident = TwoLinkIdentification(base, self.twin.pd.kp, **rls)
+            self.ident = TwoLinkIdentification(base, self.twin.pd.kp, friction, **rls)
+            if friction:
+                self.parameter_names = FRICTION_NAMES
+        elif parameters == "friction":
+            raise ValueError("adaptive identifies friction on the analytic two-link arm "
+                             "only (nominal.backend = 'analytic'), not on an MJCF arm yet")
         else:
             params = MjcfParameters(base.model)  # a copy of the model, the twin's to change
             self.model = MujocoModel(params.model, base.evaluation)
@@ -950,8 +1037,13 @@ def _two_link_truth(cfg: Config) -> np.ndarray:
     arm the remote simulates, ``cfg.robot.mjcf`` (kg m^2, kg m^2, kg m^2, N m,
     N m, in :data:`PARAMETER_NAMES`' order), with each link's own inertia about
     its hinge and the hinge-a armature included, then the remote's PD
-    stiffness ``controller.kp`` per joint (N m/rad).  Raises ``ValueError``
-    for a robot with no truth here.
+    stiffness ``controller.kp`` per joint (N m/rad).  With
+    ``local.adaptive_parameters = "friction"``, between the two: each hinge's
+    ``damping`` (b, N m s/rad) and ``frictionloss`` (f, N m).  The f is
+    approximate as a truth: MuJoCo's frictionloss is a soft constraint (a force up
+    to f, with the solver's regularisation, that lets the joint creep), the model's
+    f tanh(qd / V0) a smooth sign; both are f sign(qd) away from rest.  Raises
+    ``ValueError`` for a robot with no truth here.
     """
     import mujoco
 
@@ -987,4 +1079,8 @@ def _two_link_truth(cfg: Config) -> np.ndarray:
     pi = [inertia_y(a) + arm_a + m_a * r_a * r_a + m_b * l_a * l_a,
           inertia_y(b) + m_b * r_b * r_b, m_b * l_a * r_b, (m_a * r_a + m_b * l_a) * g,
           m_b * g * r_b]
-    return np.r_[pi, PDLaw(cfg.controller.kp, cfg.controller.kd, 2).kp]
+    kp = PDLaw(cfg.controller.kp, cfg.controller.kd, 2).kp
+    if cfg.local.adaptive_parameters != "friction":
+        return np.r_[pi, kp]
+    dofs = [m.jnt_dofadr[m.body_jntadr[k]] for k in (a, b)]
+    return np.r_[pi, m.dof_damping[dofs], m.dof_frictionloss[dofs], kp]
