@@ -521,6 +521,10 @@ identify_mjcf = _tagged(_identify_mjcf, f"identify_mjcf_{_TAG}")
 
 #: the time constant of the running mean of each twin's squared error on what arrives (s)
 SELECT_TAU = 1.0
+#: the nominal twin is given out only once its running mean is this many times below the
+#: identified one's: their delayed errors are both corrected towards what arrives, so a
+#: small difference between them says little about their presents
+SELECT_MARGIN = 2.0
 
 
 @njit(cache=True)
@@ -539,7 +543,7 @@ def _select(valid, taken, e_id, e_nom, decay, state, out):  # pragma: no cover -
             state[1] = f * state[1] + (1.0 - f) * e_nom[i]
             state[2] = taken[i]
             state[3] = 1.0
-        out[i] = state[3] > 0.0 and state[0] <= state[1]
+        out[i] = state[3] > 0.0 and state[0] <= SELECT_MARGIN * state[1]
 
 
 class _Identification:
