@@ -72,8 +72,10 @@ def test_friction_is_a_parameter_of_the_model_only_when_asked():
 
 
 def test_friction_truth_and_the_default_stay_as_they_were():
-    cfg = load_scenario("hard_real").config
-    assert len(true_parameters(cfg)) == NPI + 2  # "scale": no friction columns
+    # the preset identifies friction; the default ("scale") has no friction columns
+    assert load_scenario("hard_real").config.local.adaptive_parameters == "friction"
+    cfg = load_scenario("hard_real", {"local.adaptive_parameters": "scale"}).config
+    assert len(true_parameters(cfg)) == NPI + 2
     obs = LocalPipeline(apply_overrides(cfg, {"local.methods": ["adaptive"]})).observers
     assert obs["adaptive"].model.pi.shape == (NPI,)
     fr = apply_overrides(cfg, {"local.methods": ["adaptive"],
