@@ -124,3 +124,16 @@ def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
         t, v = series[f"/params/adaptive/{part}"]
         assert len(t) == len(p)
         np.testing.assert_array_equal(v[:, 0], p[:, k])
+
+
+def test_lockstep_arm7_real_equals_run_bit_for_bit():
+    """The real 7-DOF arm beside the vendor's model: 17-bit encoders with filtered
+    difference velocities, a 100 Hz lossy reordering link, the adaptive twin."""
+    sets = ["--set", "sim.T=2.5", "--set", 'local.methods=["twin","adaptive","hold"]']
+    live = _json(["live", "arm7_real", *sets, "--lockstep", "--headless"])["metrics"]
+    run = _json(["run", "arm7_real", *sets, "--headless"])["metrics"]
+    for key, value in run.items():
+        if isinstance(value, dict):  # a live run does not score identified parameters
+            value = {k: v for k, v in value.items() if k != "params"}
+        assert live[key] == value, key
+    assert run["link"]["reordered"] > 0 and run["link"]["lost"] > 0
