@@ -32,7 +32,7 @@ from telerecon.remote.reference import (
     SinesReference,
     load_reference_file,
 )
-from telerecon.remote.sensor import SENSOR_STREAM, SensorModel, Sensors
+from telerecon.remote.sensor import SENSOR_STREAM, Measured, SensorModel, Sensors
 from telerecon.remote.smdo import SMDO
 from telerecon.robot import resolve_mjcf
 from telerecon.robot.nominal import build_nominal
@@ -134,7 +134,7 @@ def code_digest() -> str:
 
 
 @dataclass
-class RemoteChunk:
+class RemoteChunk(Measured):
     """What the remote side produced over a chunk (all (N,) or (N, n))."""
 
     t: np.ndarray  #: sample times (s)
@@ -150,12 +150,6 @@ class RemoteChunk:
     #: is sent; with perfect sensors ``q`` and ``qd`` themselves (the same arrays)
     q_m: np.ndarray | None = None
     qd_m: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        if self.q_m is None:
-            self.q_m = self.q
-        if self.qd_m is None:
-            self.qd_m = self.qd
 
     @property
     def sensed(self) -> bool:

@@ -21,7 +21,7 @@ import numpy as np
 from telerecon.jit import njit
 from telerecon.remote.pd import PDLaw, pd_torque
 from telerecon.remote.reference import Reference
-from telerecon.remote.sensor import Sensors, _sense
+from telerecon.remote.sensor import Measured, Sensors, _sense
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjcf import compile_model, load_spec
 
@@ -66,7 +66,7 @@ def _pd_sensed_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp
 
 
 @dataclass
-class PlantChunk:
+class PlantChunk(Measured):
     """Samples produced by :meth:`Plant.step`; arrays of shape (N,) or (N, n)."""
 
     t: np.ndarray  #: sample times (s)
@@ -79,12 +79,6 @@ class PlantChunk:
     #: themselves (the same arrays) with perfect sensors
     q_m: np.ndarray | None = None
     qd_m: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        if self.q_m is None:
-            self.q_m = self.q
-        if self.qd_m is None:
-            self.qd_m = self.qd
 
 
 class Plant:

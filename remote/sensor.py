@@ -70,6 +70,18 @@ def _sense(q, qd, noise, res, mode, a, dt, last, vel, first, q_m, qd_m):  # prag
         qd_m[j] = v + noise[1, j]
 
 
+class Measured:
+    """A chunk of the true state ``q``, ``qd`` and the measured ``q_m``, ``qd_m``: a
+    measurement not given is the true state itself (perfect sensors), the same array,
+    so it costs no memory and a copy or a file holds it once."""
+
+    def __post_init__(self) -> None:
+        if self.q_m is None:
+            self.q_m = self.q
+        if self.qd_m is None:
+            self.qd_m = self.qd
+
+
 @dataclass
 class SensorModel:
     """The sensors' settings (a validated ``[sensor]`` table), and whether they are perfect.
