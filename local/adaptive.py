@@ -868,18 +868,20 @@ class AdaptiveTwin:
         as the ``twin`` method)."""
         plain = self.plain.step(received)
         N, H = len(valid), self._past.shape[1]
-        # each twin's x1 over the last H steps and this chunk, by step: the estimate for
-        # the step a sample was taken at (at most H - 1 steps old, the observers' own limit)
-        span = np.concatenate([np.roll(self._past, -(step0 % H), axis=1),
-                               np.stack([x1, plain.x1])], axis=1)
+        # each twin's x1 for the step a sample was taken at: in this chunk, or in the ring
+        # of the last H steps (slot = step % H; at most H - 1 steps old, the observers' own
+        # limit); the ring stays in place, so a chunk of one tick costs O(1), not O(H)
+        now = np.stack([x1, plain.x1])
         taken = step0 + np.arange(N) - age
-        idx = np.clip(taken - (step0 - H), 0, span.shape[1] - 1)
-        e_id = np.sum((q - span[0, idx]) ** 2, axis=1)
-        e_nom = np.sum((q - span[1, idx]) ** 2, axis=1)
+        k = taken - step0
+        est = np.where((k >= 0)[None, :, None], now[:, np.clip(k, 0, N - 1)],
+                       self._past[:, taken % H])
+        e_id = np.sum((q - est[0]) ** 2, axis=1)
+        e_nom = np.sum((q - est[1]) ** 2, axis=1)
         self.chosen = np.empty(N, np.bool_)
         _select(valid & (age < H), taken, e_id, e_nom, self._decay, self._sel, self.chosen)
-        keep = span[:, -H:]  # the last H steps, back in their ring places
-        self._past = np.roll(keep, (step0 + N) % H, axis=1)
+        m = min(N, H)  # this chunk's last steps into their ring slots
+        self._past[:, (step0 + np.arange(N - m, N)) % H] = now[:, N - m:]
         if self.chosen.all():
             return x1, x2
         c = self.chosen[:, None]
