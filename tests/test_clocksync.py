@@ -87,7 +87,7 @@ def test_a_window_of_one_is_the_raw_exchange():
 
 
 def test_a_jittery_link_needs_a_longer_window():
-    """The jitter of 0.2 s one way that docs/LIVE.md quotes: the minimum of 64 exchanges still carries ms of it.
+    """docs/LIVE.md's jitter of 0.2 s one way: the minimum of 64 exchanges still carries ms of it.
 
     The error is about half the smallest delay in the window, ~ jitter / (2 window)
     for exponential jitter; a window of ~1 s of exchanges brings it under 1 ms.
