@@ -32,7 +32,7 @@ from telerecon.remote.reference import (
     SinesReference,
     load_reference_file,
 )
-from telerecon.remote.sensor import SENSOR_STREAM, Measured, SensorModel, Sensors
+from telerecon.remote.sensor import SENSOR_STREAM, Measured, Sensors
 from telerecon.remote.smdo import SMDO
 from telerecon.robot import resolve_mjcf
 from telerecon.robot.nominal import build_nominal
@@ -216,9 +216,7 @@ class RemotePipeline:
         self.cfg = v
         s = v.sim
         self.dt = s.dt
-        sc = v.sensor
-        sensors = Sensors(SensorModel(sc.q_noise, sc.qd_noise, sc.resolution, sc.velocity,
-                                      sc.velocity_cutoff), len(s.qd0), s.dt, s.qd0,
+        sensors = Sensors(v.sensor, len(s.qd0), s.dt, s.qd0,
                           np.random.default_rng([s.seed, SENSOR_STREAM]))
         self.plant = Plant(
             v.robot.mjcf, s.dt, s.gravity, s.q0, s.qd0, v.controller.kp, v.controller.kd,

@@ -21,7 +21,7 @@ import numpy as np
 from telerecon.jit import njit
 from telerecon.remote.pd import PDLaw, pd_torque
 from telerecon.remote.reference import Reference
-from telerecon.remote.sensor import Measured, Sensors, _sense
+from telerecon.remote.sensor import Measured, Sensors, _sense, perfect
 from telerecon.robot.mjc import address, call2
 from telerecon.robot.mjcf import compile_model, load_spec
 
@@ -133,7 +133,7 @@ class Plant:
         self.reference = reference
         self.disturbance = disturbance
         self.rng = rng
-        self.sensors = None if sensors is None or sensors.model.perfect else sensors
+        self.sensors = None if sensors is None or perfect(sensors.model) else sensors
         self.k = 0  # index of the next sample
 
     def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None

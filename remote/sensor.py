@@ -34,7 +34,7 @@ existed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -82,44 +82,21 @@ class Measured:
             self.qd_m = self.qd
 
 
-@dataclass
-class SensorModel:
-    """The sensors' settings (a validated ``[sensor]`` table), and whether they are perfect.
-
-    Parameters
-    ----------
-    q_noise : float
-        Standard deviation of the angle noise (rad).
-    qd_noise : float
-        Standard deviation of the velocity noise (rad/s).
-    resolution : float
-        Radians per encoder count; 0 = exact angles.
-    velocity : {"true", "difference", "filtered"}
-        Where the velocity comes from (module docstring).
-    velocity_cutoff : float
-        The cut-off of the ``filtered`` velocity's first-order low-pass (Hz).
-    """
-
-    q_noise: float = 0.0
-    qd_noise: float = 0.0
-    resolution: float = 0.0
-    velocity: str = "true"
-    velocity_cutoff: float = 50.0
-
-    @property
-    def perfect(self) -> bool:
-        """Measurements equal the true state (the plant's loop runs unchanged)."""
-        return (self.q_noise == 0 and self.qd_noise == 0 and self.resolution == 0
-                and self.velocity == "true")
+def perfect(sensor: Any) -> bool:
+    """Whether the measurements equal the true state (the plant's own loop then runs).
+    ``sensor`` is a ``[sensor]`` table (:class:`telerecon.config.SensorConfig`)."""
+    return (sensor.q_noise == 0 and sensor.qd_noise == 0 and sensor.resolution == 0
+            and sensor.velocity == "true")
 
 
 class Sensors:
     """The sensors as a stage with explicit state: the last reading, the velocity held,
-    the random stream.  :meth:`noise` draws a chunk's noise; the compiled plant loop
+    the random stream.  ``model`` is a ``[sensor]`` table
+    (:class:`telerecon.config.SensorConfig`: q_noise, qd_noise, resolution, velocity,
+    velocity_cutoff).  :meth:`noise` draws a chunk's noise; the compiled plant loop
     calls ``_sense`` per step with :attr:`state`."""
 
-    def __init__(self, model: SensorModel, n: int, dt: float, qd0, rng: np.random.Generator
-                 ) -> None:
+    def __init__(self, model: Any, n: int, dt: float, qd0, rng: np.random.Generator) -> None:
         if model.velocity not in VELOCITY:
             raise ValueError(f"sensor.velocity is one of {VELOCITY}, not {model.velocity!r}")
         self.model = model

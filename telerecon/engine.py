@@ -225,17 +225,11 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
                     else 0)
             local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods) + 8 * npar)
     # 8 arrays of n joints, and 2 more (what the sensors measured) unless they are perfect
-    rem = sum(cfg.steps * (8 + (64 + (0 if _perfect(cfg) else 16)) * len(cfg.sim.q0))
+    from telerecon.remote.sensor import perfect
+
+    rem = sum(cfg.steps * (8 + (64 + (0 if perfect(cfg.sensor) else 16)) * len(cfg.sim.q0))
               for cfg in remote.values())
     return (2 if chunked else 1) * (local + (rem if keep or cache else 0))
-
-
-def _perfect(cfg: Config) -> bool:
-    import dataclasses
-
-    from telerecon.remote.sensor import SensorModel
-
-    return SensorModel(**dataclasses.asdict(cfg.sensor)).perfect
 
 
 def _available_bytes() -> int | None:

@@ -107,12 +107,13 @@ def test_any_chunking_gives_the_same_numbers_bit_for_bit(chunk):
 
 
 def test_the_python_loop_equals_the_compiled_one():
+    from telerecon.config import SensorConfig
     from telerecon.remote.plant import Plant
     from telerecon.remote.reference import PaperReference
-    from telerecon.remote.sensor import SENSOR_STREAM, SensorModel, Sensors
+    from telerecon.remote.sensor import SENSOR_STREAM, Sensors
 
     def plant(compiled):
-        s = Sensors(SensorModel(1e-4, 1e-3, RES, "filtered", 30.0), 2, 0.001, [0.0, 0.0],
+        s = Sensors(SensorConfig(1e-4, 1e-3, RES, "filtered", 30.0), 2, 0.001, [0.0, 0.0],
                     np.random.default_rng([0, SENSOR_STREAM]))
         return Plant("two_link_arm.xml", 0.001, 9.81, [0.1, 0.1], [0.0, 0.0], 30.0, 10.0,
                      PaperReference(), 0.1, np.random.default_rng(0), compiled=compiled,
