@@ -151,11 +151,6 @@ class RemoteChunk(Measured):
     q_m: np.ndarray | None = None
     qd_m: np.ndarray | None = None
 
-    @property
-    def sensed(self) -> bool:
-        """Whether the measurements are other arrays than the true state."""
-        return self.q_m is not self.q or self.qd_m is not self.qd
-
     def arrays(self) -> dict[str, np.ndarray]:
         """Every array by field name; the measured ones only when they are not the true
         state's own (so a copy, a concatenation or a file holds them once)."""
@@ -168,9 +163,8 @@ class RemoteChunk(Measured):
     def concat(chunks: list[RemoteChunk]) -> RemoteChunk:
         if len(chunks) == 1:
             return chunks[0]
-        parts = [c.arrays() for c in chunks]
-        names = parts[0].keys() if all(p.keys() == parts[0].keys() for p in parts) else [
-            f.name for f in dataclasses.fields(RemoteChunk)]
+        # the measured fields once any chunk has its own (a perfect chunk's are its q, qd)
+        names = set().union(*(c.arrays() for c in chunks))
         return RemoteChunk(**{k: np.concatenate([getattr(c, k) for c in chunks])
                               for k in names})
 

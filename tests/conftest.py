@@ -47,3 +47,16 @@ def run_cli(*args: str) -> Ran:
 @pytest.fixture(scope="session")
 def cli():
     return run_cli
+
+
+def assert_observe_chunking_invariant(cfg: Config, remote, chunk: int, method: str) -> None:
+    """``method`` observing ``remote`` in one chunk and in chunks of ``chunk`` steps gives the
+    same x1, x2 and params bit for bit, and it identified something (its params moved)."""
+    from telerecon.engine import observe
+
+    a = observe(cfg, remote)
+    b = observe(cfg, remote, chunk=chunk)
+    np.testing.assert_array_equal(a.x1[method], b.x1[method])
+    np.testing.assert_array_equal(a.x2[method], b.x2[method])
+    np.testing.assert_array_equal(a.params[method], b.params[method])
+    assert np.any(a.params[method][-1] != a.params[method][0])  # it identified

@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import assert_observe_chunking_invariant
 
 from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import observe, simulate_remote
@@ -312,13 +313,7 @@ def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, l
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
                                 "sim.T": 6.0 if chunk > 1 else 2.5})
-    remote = remote.slice(slice(0, cfg.steps))
-    a = observe(cfg, remote)
-    b = observe(cfg, remote, chunk=chunk)
-    np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
-    np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
-    np.testing.assert_array_equal(a.params["adaptive"], b.params["adaptive"])
-    assert np.any(a.params["adaptive"][-1] != a.params["adaptive"][0])  # it identified
+    assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,7 @@ import sys
 import mujoco
 import numpy as np
 import pytest
+from conftest import assert_observe_chunking_invariant
 
 from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import chunk_sizes, observe, simulate_remote
@@ -256,13 +257,7 @@ def test_adaptive_on_mujoco_over_a_packet_link_does_not_depend_on_the_chunking(a
     cfg, remote = arm3_short
     cfg = apply_overrides(cfg, {**JITTERY, "channel.duplicate": 0.1, "channel.loss": 0.05,
                                 "sim.T": 6.0 if chunk > 1 else 3.0})
-    remote = remote.slice(slice(0, cfg.steps))
-    a = observe(cfg, remote)
-    b = observe(cfg, remote, chunk=chunk)
-    np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
-    np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
-    np.testing.assert_array_equal(a.params["adaptive"], b.params["adaptive"])
-    assert np.any(a.params["adaptive"][-1] != a.params["adaptive"][0])  # it identified
+    assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
 
 
 def test_adaptive_beats_the_twin_on_arm7_over_a_jittery_100hz_link():

@@ -24,7 +24,7 @@ def _cfg(**sensor) -> Config:
 
 def test_perfect_sensors_are_the_true_state_itself():
     r = simulate_remote(_cfg())
-    assert r.q_m is r.q and r.qd_m is r.qd and not r.sensed
+    assert r.q_m is r.q and r.qd_m is r.qd
 
 
 def test_an_encoder_truncates_the_angle_to_its_count():
