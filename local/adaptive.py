@@ -24,7 +24,11 @@ inertias, M(q) positive definite for every q, gravity terms of the nominal's sig
 kp > 0, else the nominal model; MJCF: every body a rigid body's, else as far
 towards it as that holds), and on the estimate it takes the disturbance as unknown
 (w_d = 0).  An estimate made from data through step i is used from step i + 1, and
-only once it has moved by :data:`MOVE`.  When the model in use has moved and passes
+only once it has moved by :data:`MOVE` and while it predicts the regression's rows it
+has not seen better than the nominal model does (:func:`_gate`); the twin on the nominal
+model runs beside it and is given out wherever it has predicted what arrived better
+(:func:`_select`), and when the estimate falls back to the nominal model the twin takes
+that twin's state (:meth:`AdaptiveTwin._sync`).  When the model in use has moved and passes
 a test on what has arrived, the twin's present is recomputed from the newest sample
 (:meth:`AdaptiveTwin._reanchor`).  Per step the cost is the filters (O(1),
 compiled; only for a new sample); the twin's loop then runs segment by segment between
@@ -84,16 +88,19 @@ STIFF_MAX = 2.0
 
 @njit(cache=True)
 def _stiff(pi, kd, dt):  # pragma: no cover - compiled
-    """Whether the twin's RK4 at ``dt`` would be unstable on the arm ``pi`` (nine: base
-    parameters then friction b, f) under the PD law's damping ``kd``: the largest
+    """Whether the twin's RK4 at ``dt`` would be unstable on the arm ``pi`` (the base
+    parameters, then friction b, f if there are nine) under the PD law's damping ``kd``: the largest
     eigenvalue of M(q)^-1 D, D = diag(kd + b + f / V0) (the velocity gain, the smooth
     sign at its steepest), times dt, above :data:`STIFF_MAX` at some q_b.  An estimate
     near the edge of the consistent set (pi0 pi1 ~ pi2^2: an almost singular M) has a
     tiny inertia in some direction, and the damping over it a rate RK4 at 1 ms cannot
     follow: the twin blows up (measured on hard_real with its lossy link: at 15.5 s,
     pi0 pi1 - pi2^2 = 0.0026 kg^2 m^4)."""
-    d1 = kd[0] + pi[NPI] + pi[NPI + 2] / V0
-    d2 = kd[1] + pi[NPI + 1] + pi[NPI + 3] / V0
+    d1 = kd[0]
+    d2 = kd[1]
+    if pi.shape[0] >= NPI + NFR:  # with friction
+        d1 += pi[NPI] + pi[NPI + 2] / V0
+        d2 += pi[NPI + 1] + pi[NPI + 3] / V0
     for k in range(9):
         c = -1.0 + 0.25 * k
         m11 = pi[0] + pi[1] + 2.0 * pi[2] * c
@@ -155,6 +162,23 @@ MOVE = 2e-3
 #: the change of the model in use (in units of each parameter's scale) that re-anchors
 #: the twin (AdaptiveTwin._reanchor)
 ANCHOR_MOVE = 0.1
+#: the time constant (s) of the running sums of the regression's a priori squared errors,
+#: the estimate's and the nominal model's, that gate the estimate (:func:`_gate`)
+GATE_TAU = 1.0
+#: the rows (joints x update times) counted before the gate lets an estimate through
+GATE_ROWS = 20
+#: the factor by which the estimate's sum must be below the nominal model's to get
+#: through: noisy velocities bias an estimate towards the noise, and an exact nominal's
+#: a priori error is the noise's (hard, 17-bit encoder, jittery 100 Hz link: through at
+#: 1, 1.009 x twin; at 2 the first estimates on a clean jittery link wait too long,
+#: 0.70 x twin against 0.62 x at 1 and 1.5)
+GATE_MARGIN = 1.5
+#: once through, the estimate stays until its sum is above this times the nominal's
+GATE_KEEP = 2.0
+#: the most re-anchorings tried per delay: the first estimates come in steps, and each
+#: waits for a try (hard on a jittery 100 Hz link, T = 6 s, d = 1 s: 0.62 x twin against
+#: 0.71 x with one try per delay)
+ANCHOR_RATE = 4
 #: the shortest stretch of arrived samples (steps) a model is tested on before it re-anchors
 ANCHOR_TEST = 50
 #: the longest such test, as a fraction 1/ANCHOR_SPAN of the sample's age
@@ -303,6 +327,65 @@ def _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi):  # pragma: no cover
 
 
 @njit(cache=True, inline="always")
+def _gate(Pm, mid, scale, theta, nominal, P, gate, f, phi):  # pragma: no cover - compiled
+    """Add this update time's rows to the gate's running sums, each first decayed by ``f``:
+    ``gate`` = (the estimate's a priori squared error, the nominal model's, rows counted,
+    their decayed count, the rows' phi' P phi, then the gate's settings: the rows it needs,
+    :data:`GATE_MARGIN`; then whether the estimate is through, :func:`_gated`). The errors
+    are those of the regression's equation (:func:`_regress`, N m) on rows the estimate has
+    not yet seen; phi' P phi times the estimate's mean squared error is the part of it the
+    estimate's own uncertainty explains. The estimate is passed on only while its error, and
+    its uncertainty, are both below the nominal model's error (:func:`_gated`): an
+    out-of-sample test on what has arrived, at once, where the twins' own test
+    (:func:`_select`) waits a delay for the present they predicted. With noisy velocities
+    the first updates fit the noise (hard with a 17-bit encoder: kp 30 -> 22.6 N m/rad at
+    the first update); they fail this, as the first estimates from a model error the
+    parameters cannot take (joint friction) do, whose twin drove off (hard with every error
+    class at once: diverged)."""
+    n, npi = Pm.shape
+    NPT = theta.shape[0]
+    for k in range(5):
+        if k != 2:
+            gate[k] *= f
+    for r in range(n):
+        for k in range(npi):
+            phi[k] = Pm[r, k] * scale[k]
+        for j in range(n):
+            phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
+        e = mid[r]
+        e0 = mid[r]
+        v = 0.0
+        for k in range(NPT):
+            e -= phi[k] * theta[k]
+            e0 -= phi[k] * (nominal[k] / scale[k] if scale[k] != 0.0 else 1.0)
+            s = 0.0
+            for m in range(NPT):
+                s += P[k, m] * phi[m]
+            v += phi[k] * s
+        gate[0] += e * e
+        gate[1] += e0 * e0
+        gate[2] += 1.0
+        gate[3] += 1.0
+        gate[4] += v
+
+
+@njit(cache=True, inline="always")
+def _gated(gate):  # pragma: no cover - compiled
+    """Whether the estimate passes :func:`_gate`'s test, with hysteresis: once through,
+    it stays until its error is above :data:`GATE_KEEP` times the nominal model's (each
+    fall back to the nominal model costs the twin its re-anchored present: flapping at
+    the edge cost hard on a jittery link 0.71 against 0.51 x twin)."""
+    if gate[2] < gate[5]:
+        ok = False
+    elif gate[7] > 0.0:
+        ok = gate[0] < GATE_KEEP * gate[1]
+    else:
+        ok = gate[6] * gate[0] < gate[1] and gate[6] * gate[4] * gate[0] / gate[3] < gate[1]
+    gate[7] = 1.0 if ok else 0.0
+    return ok
+
+
+@njit(cache=True, inline="always")
 def _estimate(theta, scale, P, P0tr, excited, phi):  # pragma: no cover - compiled
     """The estimate in its own units, phi = theta scale, and which parameters the data have
     excited (variance once below 0.9 of its start; for the logs and the tests).  Where
@@ -330,8 +413,8 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
 
 
 def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
-              warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out, changed,
-              at_nominal):  # pragma: no cover
+              warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, gate, out,
+              changed, at_nominal):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
     ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
@@ -342,7 +425,8 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
     (:func:`_filter_rows`).  State arrays change in place:
     ``filt`` (:func:`_filter_rows`); ``count`` (3,) (:func:`_new_sample`);
     ``excited`` (NP,) bool, which parameters the data have excited; ``used`` (NP,)
-    the pi in use.  theta is relative to ``scale`` (the nominal, but where that is 0).
+    the pi in use; ``gate`` (3,) :func:`_gate`'s sums.  theta is relative to ``scale``
+    (the nominal, but where that is 0).
     With nine model parameters (local.adaptive_parameters = "friction") the four after
     the base parameters are the joints' friction b, f (:func:`_rows`); an estimate of
     them below 0 is used as 0 (the nearest friction that dissipates)."""
@@ -363,6 +447,7 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
             _filter_rows(Pm, W, tau[i], err[i], q[i], qd[i], ed[i], kd, filt, first, a, dt,
                          gap, mid)
             if not first and count[0] > warm and updates > 0:
+                _gate(Pm, mid, scale, theta, nominal, P, gate, np.exp(-gap * dt / GATE_TAU), phi)
                 # forgetting by the remote's time: once per update time the gap passed
                 _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
                          mu ** updates, phi, Pphi)
@@ -375,8 +460,13 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
                 ok = (_consistent(phi, nominal) and nominal[npi] / PRIOR < phi[npi]
                       < nominal[npi] * PRIOR and nominal[npi + 1] / PRIOR < phi[npi + 1]
                       < nominal[npi + 1] * PRIOR)
-                if ok and npi > NPI:  # with friction: and one the twin can integrate
-                    ok = not _stiff(phi, kd, dt)
+                # and one the twin can integrate (an almost singular M under the PD law's
+                # damping, with or without friction: hard_real's scale parameters blew
+                # the twin up at 12.2 s, pi0 pi1 - pi2^2 = 0.0013 kg^2 m^4)
+                if ok:
+                    ok = not _stiff(phi[:npi], kd, dt)
+                # and one that predicts the equation better than the nominal model
+                ok = ok and _gated(gate)
                 # a new estimate replaces the one in use only when some parameter has moved
                 # by more than MOVE of itself (friction, which starts at 0: of its scale):
                 # each change costs the twin a segment
@@ -520,15 +610,18 @@ identify_mjcf = _tagged(_identify_mjcf, f"identify_mjcf_{_TAG}")
 
 
 #: the time constant of the running mean of each twin's squared error on what arrives (s)
-SELECT_TAU = 1.0
-#: the nominal twin is given out only once its running mean is this many times below the
-#: identified one's: their delayed errors are both corrected towards what arrives, so a
-#: small difference between them says little about their presents
-SELECT_MARGIN = 2.0
+SELECT_TAU = 0.5
+#: the nominal twin is given out once its running mean is below the identified one's
+#: divided by this.  Measured over the robustness matrix (docs/robustness.md; 1 and 0.5 s
+#: against 2 and 1 s before): hard with unmodelled friction 0.95-0.97 x twin (was
+#: 1.0-1.2 x), arm7's cells within 1 % or better, the mass cells of hard 0.15 x twin
+#: (0.13 x); favouring the nominal one (0.5) lost arm7's gains (0.29 -> 0.95 x twin),
+#: which come before a delay has verified anything
+SELECT_MARGIN = 1.0
 
 
 @njit(cache=True)
-def _select(valid, taken, e_id, e_nom, decay, state, out):  # pragma: no cover - compiled
+def _select(valid, taken, e_id, e_nom, decay, margin, state, out):  # pragma: no cover - compiled
     """Which twin's present to give at each step: the identified model's, unless the
     nominal model's twin has predicted what has arrived better (``out[i]`` True: the
     identified one).  ``e_id``, ``e_nom``: each twin's squared error on the sample in use
@@ -543,7 +636,7 @@ def _select(valid, taken, e_id, e_nom, decay, state, out):  # pragma: no cover -
             state[1] = f * state[1] + (1.0 - f) * e_nom[i]
             state[2] = taken[i]
             state[3] = 1.0
-        out[i] = state[3] > 0.0 and state[0] <= SELECT_MARGIN * state[1]
+        out[i] = state[3] > 0.0 and state[0] <= margin * state[1]
 
 
 class _Identification:
@@ -604,11 +697,14 @@ class TwoLinkIdentification(_Identification):
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
         if friction:
             self.theta[NPI:NPI + NFR] = 0.0  # no friction to start from
+        # _gate's running sums, the rows it needs and the factor by which the estimate's
+        # must be below the nominal's
+        self.gate = np.array([0.0, 0.0, 0.0, 0.0, 0.0, GATE_ROWS, GATE_MARGIN, 0.0])
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
         identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
-                 self.nominal, *self._state(), out, changed, at_nominal)
+                 self.nominal, *self._state(), self.gate, out, changed, at_nominal)
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
@@ -734,10 +830,13 @@ class AdaptiveTwin:
         # what arrives worse than the nominal one (biased by friction it cannot model,
         # misled by noisy velocities) is not given out
         self.plain = Observer("twin", base.clone(), delay_steps, dt, x0, xd0, **kwargs)
+        self._synced = True  # whether the twin holds the nominal twin's state (_sync)
         H = self.twin.h1.shape[0]
         self._past = np.tile(np.asarray(x0, dtype=float), (2, H, 1))  # both twins' x1 by step
         self._sel = np.array([0.0, 0.0, -1.0, 0.0])
         self._decay = float(np.exp(-dt / SELECT_TAU))
+        self._margin = SELECT_MARGIN
+        self._redo: list = []  # this chunk's re-anchorings for the choice: (row, step, x1)
         #: per step of the last chunk: whether the identified model's twin was given out
         self.chosen = np.zeros(0, np.bool_)
         self.nominal = self.ident.nominal
@@ -845,6 +944,9 @@ class AdaptiveTwin:
         ok = is_cut & ident[starts] & valid[starts]
         cand = starts[ok] if self.reanchor else starts[:0]
         nxt = self._next_try(cand, prev, step0)
+        p1 = np.empty((N, n))
+        p2 = np.empty((N, n))
+        done = 0  # the nominal twin has taken this chunk's steps before this one
         for a, b in zip(starts, np.r_[cuts, N], strict=True):
             self.ident.apply(self.model, prev[a, :npi])
             gains[PD_KP] = prev[a, npi:]
@@ -854,38 +956,83 @@ class AdaptiveTwin:
                 nxt = self._next_try(cand, prev, step0)
             seg = {k: v[a:b] for k, v in rx.items()}
             seg["reference"] = tuple(r[a:b] for r in refs)
+            if ident[a]:
+                self._synced = False
+            elif not self._synced:  # the nominal twin up to here, then its state
+                self._plain(received, refs, done, a, p1, p2)
+                done = a
+                self._sync()
             self.twin.step(seg, out=(x1[a:b], x2[a:b]))
+        self._plain(received, refs, done, N, p1, p2)
         self.ident.apply(self.model, pis[-1, :npi])
         gains[PD_KP] = pis[-1, npi:]
         if self.reanchor:
             self._keep(valid, q, qd, age, int(self.twin.status[0]) - N)
-        x1, x2 = self._choose(received, valid, q, age, step0, x1, x2)
+        x1, x2 = self._choose(valid, q, age, step0, x1, x2, p1, p2)
         return ObserverChunk(x1=x1, x2=x2, params=prev)
 
-    def _choose(self, received, valid, q, age, step0, x1, x2):
+    def _plain(self, received, refs, a: int, b: int, p1, p2) -> None:
+        """The nominal twin over rows [a, b) of this chunk, into ``p1``, ``p2``."""
+        if b > a:
+            seg = {k: v[a:b] for k, v in received.items()}
+            seg["reference"] = tuple(r[a:b] for r in refs)
+            self.plain.step(seg, out=(p1[a:b], p2[a:b]))
+
+    def _sync(self) -> None:
+        """The identification is back at the nominal model: the twin on it takes the
+        nominal twin's state (its present, its record of the last steps and its
+        corrections), which it would have had with this model all along.  Without this a
+        twin that a misled estimate drove off stays off on the nominal model too (hard
+        with friction the scale parameters cannot model: 0.7 rad after 40 s)."""
+        tw, pl = self.twin, self.plain
+        for name in ("x1", "x2", "h1", "h2", "hp", "P", "pos", "status"):
+            getattr(tw, name)[...] = getattr(pl, name)
+        self._synced = True
+
+    def _choose(self, valid, q, age, step0, x1, x2, p1, p2):
         """The present of the twin that has predicted what arrived better (:func:`_select`):
-        the identified model's, or the nominal model's (run beside it on the same samples,
-        as the ``twin`` method)."""
-        plain = self.plain.step(received)
+        the identified model's (``x1``, ``x2``), or the nominal model's (``p1``, ``p2``:
+        run beside it on the same samples, as the ``twin`` method).  From a re-anchoring
+        on (:meth:`_reanchor`, at row a), the identified twin's predictions for the steps
+        since its sample was taken are the re-anchored run's: a model that has replaced
+        the twin's present is judged by what it predicts, not by what the model before it
+        did (which on ``hard`` kept the nominal twin out for 0.6 s after the first
+        re-anchoring, at 3e4 times the identified one's error).  Rows before a are judged
+        as they were, so the choice does not depend on the chunking."""
         N, H = len(valid), self._past.shape[1]
         # each twin's x1 for the step a sample was taken at: in this chunk, or in the ring
         # of the last H steps (slot = step % H; at most H - 1 steps old, the observers' own
         # limit); the ring stays in place, so a chunk of one tick costs O(1), not O(H)
-        now = np.stack([x1, plain.x1])
+        pred = np.stack([x1, p1])
         taken = step0 + np.arange(N) - age
         k = taken - step0
-        est = np.where((k >= 0)[None, :, None], now[:, np.clip(k, 0, N - 1)],
-                       self._past[:, taken % H])
-        e_id = np.sum((q - est[0]) ** 2, axis=1)
-        e_nom = np.sum((q - est[1]) ** 2, axis=1)
         self.chosen = np.empty(N, np.bool_)
-        _select(valid & (age < H), taken, e_id, e_nom, self._decay, self._sel, self.chosen)
+        redo = self._redo
+        self._redo = []
+        cuts = [a for a, _, _ in redo]
+        for c0, c1 in zip([0, *cuts], [*cuts, N], strict=True):
+            while redo and redo[0][0] == c0:  # the re-anchoring at row c0
+                _, t0, xs = redo.pop(0)
+                steps = t0 + np.arange(len(xs))
+                here = steps >= step0
+                pred[0, steps[here] - step0] = xs[here]
+                self._past[0, steps[~here] % H] = xs[~here]
+            if c1 <= c0:
+                continue
+            r = slice(c0, c1)
+            kk = k[r]
+            est = np.where((kk >= 0)[None, :, None], pred[:, np.clip(kk, 0, N - 1)],
+                           self._past[:, taken[r] % H])
+            e_id = np.sum((q[r] - est[0]) ** 2, axis=1)
+            e_nom = np.sum((q[r] - est[1]) ** 2, axis=1)
+            _select((valid[r] & (age[r] < H)), taken[r], e_id, e_nom, self._decay, self._margin,
+                    self._sel, self.chosen[r])
         m = min(N, H)  # this chunk's last steps into their ring slots
-        self._past[:, (step0 + np.arange(N - m, N)) % H] = now[:, N - m:]
+        self._past[:, (step0 + np.arange(N - m, N)) % H] = pred[:, N - m:]
         if self.chosen.all():
             return x1, x2
         c = self.chosen[:, None]
-        return np.where(c, x1, plain.x1), np.where(c, x2, plain.x2)
+        return np.where(c, x1, p1), np.where(c, x2, p2)
 
     def _run(self, q: np.ndarray, qd: np.ndarray, start: int, A: int):
         """The twin's model from (q, qd) at step ``start`` over ``A`` steps under the PD law and
@@ -914,10 +1061,11 @@ class AdaptiveTwin:
         self._rx_qd[slot] = qd[k]
 
     def _next_try(self, cand: np.ndarray, prev: np.ndarray, step0: int) -> int:
-        """The first of the rows ``cand`` at which a re-anchoring is tried: a delay after
-        the last try, with some parameter moved by :data:`ANCHOR_MOVE` since; -1 if none."""
+        """The first of the rows ``cand`` at which a re-anchoring is tried: a delay /
+        :data:`ANCHOR_RATE` after the last try, with some parameter moved by
+        :data:`ANCHOR_MOVE` since; -1 if none."""
         at, tried = self._tried
-        ok = step0 + cand - at >= self.twin.delay_steps
+        ok = step0 + cand - at >= self.twin.delay_steps // ANCHOR_RATE
         # a parameter of scale 0 (a two-link base parameter that is 0, e.g. without
         # gravity) never moves: it counts 0, not the 0/0 = NaN that would hide the others
         scale = np.where(self.ident.scale != 0, self.ident.scale, np.inf)
@@ -934,15 +1082,16 @@ class AdaptiveTwin:
         ``A`` steps becomes that run, with no correction injected over it, so its delayed
         error starts from zero.
 
-        Tried (:meth:`_next_try`) when some parameter has moved by more than
-        :data:`ANCHOR_MOVE` (in units of its scale) since the last try, at most once per
-        delay; done only if the model passes a test on what has arrived: run the same
-        way from the oldest sample taken at most max(A / ANCHOR_SPAN, ANCHOR_TEST) steps
-        before this one (and at least :data:`ANCHOR_TEST`), it lands closer to this one
-        than the model of the last re-anchoring (at first the nominal) does.  An early
-        estimate from a few samples can be worse than the model it would replace; this
-        keeps it out.  Cost: per delay at most one run of the twin over d and two over
-        d / ANCHOR_SPAN, O(1) per step; in practice a few runs in all.
+        Tried (:meth:`_next_try`) when some parameter has moved by more than :data:`ANCHOR_MOVE`
+        (in units of its scale) since the last try, at most :data:`ANCHOR_RATE` times
+        per delay; done only if the model passes a test on what has arrived: run the
+        same way from the oldest sample taken at most max(A / ANCHOR_SPAN, ANCHOR_TEST)
+        steps before this one (and at least :data:`ANCHOR_TEST`), it lands closer to
+        this one than the model of the last re-anchoring (at first the nominal) does. An
+        early estimate from a few samples can be worse than the model it would replace;
+        this keeps it out. Cost: per delay at most ANCHOR_RATE runs of the twin over d
+        and twice as many over d / ANCHOR_SPAN, O(1) per step; in practice a few runs in
+        all.
         """
         tw = self.twin
         now = int(tw.status[0])
@@ -994,6 +1143,9 @@ class AdaptiveTwin:
         tw.x1[:] = run[1]
         tw.x2[:] = run[2]
         self.anchors.append((now, params.copy()))
+        # what the twin now says it would have predicted for the steps since the sample
+        # was taken: the choice of twin judges the model from here on by these (_choose)
+        self._redo.append((a, taken, run[0].x1))
 
 
 def true_parameters(cfg: Config) -> np.ndarray:

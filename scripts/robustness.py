@@ -19,10 +19,13 @@ local side does not know:
 * ``all``: the four together.
 
 The two-link arm is ``hard`` with the exact nominal model (its own model error is the
-``mass`` class here) at T = 40 s; arm7 is ``arm7_hard`` with the exact nominal masses
-and the stiffer gains arm7_real needs to track its payload, at T = 30 s.  The robot
+``mass`` class here) at T = 40 s, its ``adaptive`` identifying friction besides the base
+parameters (``local.adaptive_parameters = "friction"``, what one picks for a real arm: the
+base parameters alone cannot take friction, and their estimate, biased by it, drove the twin
+off in the friction cells, 4-300 x twin); arm7 is ``arm7_hard`` with the exact nominal
+masses and the stiffer gains arm7_real needs to track its payload, at T = 30 s. The robot
 files of the error classes are made from the shipped ones with MjSpec into a temporary
-folder.  Each (arm, error, seed) simulates its plant once for its four links.
+folder. Each (arm, error, seed) simulates its plant once for its four links.
 
 Writes ``robustness.csv`` (one row per arm, error, link, seed and method),
 ``robustness.md`` (per cell: each method's mean ISE over the seeds, the best method, the
@@ -62,7 +65,8 @@ ARM7_KD = [8.0, 13.0, 4.0, 6.5, 1.0, 1.8, 0.8]
 METHODS = list(BUILT_IN)
 ARMS = {
     "two_link": ("hard", {"sim.T": 40.0, "nominal.m_a": 1.0, "nominal.m_b": 0.5,
-                          "nominal.l_a": 0.5, "nominal.l_b": 0.5}),
+                          "nominal.l_a": 0.5, "nominal.l_b": 0.5,
+                          "local.adaptive_parameters": "friction"}),
     "arm7": ("arm7_hard", {"sim.T": 30.0, "nominal.mass_scale": 1.0, "controller.kp": ARM7_KP,
                            "controller.kd": ARM7_KD}),
 }

@@ -9,6 +9,7 @@ from conftest import assert_observe_chunking_invariant
 
 from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import observe, simulate_remote
+from telerecon.local.adaptive import ANCHOR_RATE
 
 
 @pytest.fixture(scope="module")
@@ -248,13 +249,14 @@ def test_bad_adaptive_keys_are_one_line_errors(key, value, says, tmp_path):
 def test_reanchoring_brings_the_twin_to_the_new_model_sooner(hard_short):
     """Re-anchored on the newest sample when the model in use moves, the twin's error over
     [d, 2d] falls (it otherwise works off the nominal model's open-loop error through its
-    slow correction), at most once per delay."""
+    slow correction), at most ANCHOR_RATE times per delay."""
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {"local.methods": ["adaptive"]})
     on = _adaptive(cfg, remote)
     D = cfg.delay_steps
-    assert 1 <= len(on.anchors) <= cfg.steps // D
-    assert all(b - a >= D for (a, _), (b, _) in zip(on.anchors, on.anchors[1:], strict=False))
+    assert 1 <= len(on.anchors) <= ANCHOR_RATE * cfg.steps // D
+    assert all(b - a >= D // ANCHOR_RATE
+               for (a, _), (b, _) in zip(on.anchors, on.anchors[1:], strict=False))
     x = {r: observe(apply_overrides(cfg, {"local.adaptive_reanchor": r}), remote).x1["adaptive"]
          for r in (True, False)}
     ise = {r: np.sum((remote.q[D:2 * D] - v[D:2 * D]) ** 2) for r, v in x.items()}
@@ -345,6 +347,72 @@ def test_identification_recovers_the_true_arm_over_a_packet_link(noise_free, lin
     np.testing.assert_allclose(ad.used, truth, rtol=3e-3)
 
 
+#: a 17-bit encoder, angle noise and the velocity from its differences through a 100 Hz
+#: low-pass (the robustness matrix's sensor class), with the exact nominal two-link model
+NOISY_EXACT = {"sensor.resolution": 2 * np.pi / 2**17, "sensor.q_noise": 1e-5,
+               "sensor.velocity": "filtered", "sensor.velocity_cutoff": 100.0,
+               "nominal.m_a": 1.0, "nominal.m_b": 0.5, "nominal.l_a": 0.5, "nominal.l_b": 0.5}
+
+
+def test_the_gate_keeps_out_estimates_that_fit_the_noise():
+    """With an exact nominal and noisy velocities the first updates fit the noise (kp 30 ->
+    22.6 N m/rad at the first one); before the gate on the estimate's a priori error the
+    twin on them reached 0.56 rad^2 per step at t = 4 s, and adaptive's ISE over 8 s was
+    over 100 times the twin's.  Gated, the estimate never gets through here, and adaptive
+    is the twin bit for bit."""
+    cfg = load_scenario("hard", {**NOISY_EXACT, "sim.T": 8.0,
+                                 "local.methods": ["twin", "adaptive"]}).config
+    from telerecon.local.pipeline import LocalPipeline
+
+    remote = simulate_remote(cfg)
+    lp = LocalPipeline(cfg)
+    out = lp.step(remote)
+    ad = lp.observers["adaptive"]
+    assert ad.ident.gate[2] > 100  # rows were tested
+    assert ad.ident.gate[0] > ad.ident.gate[1] / 1.5  # and the estimate never beat nominal
+    np.testing.assert_array_equal(out.x1["adaptive"], out.x1["twin"])
+
+
+@pytest.fixture(scope="module")
+def misled():
+    """hard_real with perfect sensors and a clean link, the base parameters alone: the
+    friction they cannot take moves the estimate, and the guard sends it back to the
+    nominal model, more than once."""
+    cfg = load_scenario("hard_real", {"sensor.resolution": 0.0, "sensor.velocity": "true",
+                                      "channel.rate": 0.0, "channel.loss": 0.0,
+                                      "channel.jitter": 0.0, "sim.T": 20.0,
+                                      "local.adaptive_parameters": "scale",
+                                      "local.methods": ["twin", "adaptive"]}).config
+    return cfg, simulate_remote(cfg)
+
+
+def test_back_at_the_nominal_model_adaptive_is_the_twin(misled):
+    """Once the identification falls back to the nominal model, its twin takes the nominal
+    twin's state (_sync): from the next step on adaptive gives the twin's numbers bit for
+    bit until the estimate moves again.  Without it a twin a misled estimate had driven off
+    stayed off on the nominal model (0.7 rad after 40 s on hard with friction)."""
+    cfg, remote = misled
+    out = observe(cfg, remote)
+    p = out.params["adaptive"]
+    at = np.all(p == p[0], axis=1)  # params[i]: the model step i ran on
+    back = np.flatnonzero(at[1:] & ~at[:-1]) + 1  # steps that fall back to nominal
+    assert len(back) >= 1
+    for b in back:
+        end = b + np.argmax(~at[b:]) if not at[b:].all() else len(at)
+        np.testing.assert_array_equal(out.x1["adaptive"][b:end], out.x1["twin"][b:end])
+    assert np.any(out.x1["adaptive"][:back[0]] != out.x1["twin"][:back[0]])
+
+
+def test_falling_back_does_not_depend_on_the_chunking(misled):
+    cfg, remote = misled
+    a = observe(cfg, remote)
+    b = observe(cfg, remote, chunk=777)
+    for name in ("x1", "x2", "params"):
+        np.testing.assert_array_equal(getattr(a, name)["adaptive"], getattr(b, name)["adaptive"])
+    p = a.params["adaptive"]
+    assert np.any(p != p[0]) and np.all(p[-1] == p[0])  # it moved, and came back
+
+
 def test_adaptive_gives_out_the_nominal_twin_where_that_one_predicts_better():
     """hard_real: friction the regression cannot model drove its estimate to a nonsense
     model at t = 31.6 s and the twin on it off (ISE 15.1 against the twin's 0.0038).
@@ -365,8 +433,8 @@ def test_adaptive_gives_out_the_nominal_twin_where_that_one_predicts_better():
     valid = np.array([False, True, True, True])
     taken = np.array([0, 5, 5, 9])  # a held sample counts once
     ad._select(valid, taken, np.array([0, 1.0, 9.0, 1.0]), np.array([0, 2.0, 0.0, 2.0]),
-               0.99, state, out)
+               0.99, ad.SELECT_MARGIN, state, out)
     assert out.tolist() == [False, True, True, True]
     ad._select(np.ones(1, np.bool_), np.array([10]), np.array([50.0]), np.array([0.0]),
-               0.5, state, out[:1])
+               0.5, ad.SELECT_MARGIN, state, out[:1])
     assert not out[0]

@@ -28,12 +28,18 @@ def friction():
     return _run("friction", ("twin", "adaptive"))
 
 
-def test_friction_makes_adaptive_beat_the_twin_where_scale_cannot(friction):
+def test_friction_makes_adaptive_beat_the_twin_more_than_scale_can(friction):
+    """The base parameters alone are misled by the friction they cannot take (before the
+    gate on their a priori error and the stiffness check, their twin drove off: 1.3 x
+    twin, then diverged at 12.4 s); gated, they no longer do worse than the twin, and
+    with friction identified adaptive halves the twin's error (0.00060 against 0.00122
+    and 0.00092 for scale alone when written)."""
     twin = friction.metrics["twin"]["ise_q"]
     with_friction = friction.metrics["adaptive"]["ise_q"]
-    without = _run("scale").metrics["adaptive"]["ise_q"]
-    assert without > twin  # the unmodelled friction misleads the base parameters
+    without = _run("scale").metrics["adaptive"]
+    assert not without["diverged"] and without["ise_q"] <= twin
     assert with_friction <= 0.5 * twin
+    assert with_friction < 0.8 * without["ise_q"]
 
 
 def test_the_friction_identified_dissipates_and_is_of_the_right_size(friction):
