@@ -630,12 +630,45 @@ def _select(valid, taken, e_id, e_nom, decay, margin, state, out):  # pragma: no
     the two running means, the newest sample's step, whether any has counted.  The
     running means decay by ``decay`` per remote step between counted samples."""
     for i in range(valid.shape[0]):
-        if valid[i] and taken[i] > state[2]:
-            f = decay ** (taken[i] - state[2]) if state[3] > 0.0 else 0.0
-            state[0] = f * state[0] + (1.0 - f) * e_id[i]
-            state[1] = f * state[1] + (1.0 - f) * e_nom[i]
-            state[2] = taken[i]
-            state[3] = 1.0
+        _count(valid[i], taken[i], e_id[i], e_nom[i], decay, state)
+        out[i] = state[3] > 0.0 and state[0] <= margin * state[1]
+
+
+@njit(cache=True, inline="always")
+def _count(valid, taken, e_id, e_nom, decay, state):  # pragma: no cover - compiled
+    if valid and taken > state[2]:
+        f = decay ** (taken - state[2]) if state[3] > 0.0 else 0.0
+        state[0] = f * state[0] + (1.0 - f) * e_id
+        state[1] = f * state[1] + (1.0 - f) * e_nom
+        state[2] = taken
+        state[3] = 1.0
+
+
+@njit(cache=True)
+def _choose_rows(c0, c1, valid, age, step0, q, pred, past, decay, margin, state,
+                 out):  # pragma: no cover - compiled
+    """:func:`_select` over rows [c0, c1) of a chunk, each twin's estimate for the step a
+    sample was taken at read from this chunk's ``pred`` (2, N, n) or the ring ``past``
+    (2, H, n; slot = step % H), the squared errors summed joint by joint."""
+    H = past.shape[1]
+    n = q.shape[1]
+    for i in range(c0, c1):
+        t = step0 + i - age[i]
+        k = t - step0
+        e0 = 0.0
+        e1 = 0.0
+        ok = valid[i] and age[i] < H
+        if ok:
+            for j in range(n):
+                if k >= 0:
+                    a = q[i, j] - pred[0, k, j]
+                    b = q[i, j] - pred[1, k, j]
+                else:
+                    a = q[i, j] - past[0, t % H, j]
+                    b = q[i, j] - past[1, t % H, j]
+                e0 += a * a
+                e1 += b * b
+        _count(ok, t, e0, e1, decay, state)
         out[i] = state[3] > 0.0 and state[0] <= margin * state[1]
 
 
@@ -1004,8 +1037,6 @@ class AdaptiveTwin:
         # of the last H steps (slot = step % H; at most H - 1 steps old, the observers' own
         # limit); the ring stays in place, so a chunk of one tick costs O(1), not O(H)
         pred = np.stack([x1, p1])
-        taken = step0 + np.arange(N) - age
-        k = taken - step0
         self.chosen = np.empty(N, np.bool_)
         redo = self._redo
         self._redo = []
@@ -1017,16 +1048,8 @@ class AdaptiveTwin:
                 here = steps >= step0
                 pred[0, steps[here] - step0] = xs[here]
                 self._past[0, steps[~here] % H] = xs[~here]
-            if c1 <= c0:
-                continue
-            r = slice(c0, c1)
-            kk = k[r]
-            est = np.where((kk >= 0)[None, :, None], pred[:, np.clip(kk, 0, N - 1)],
-                           self._past[:, taken[r] % H])
-            e_id = np.sum((q[r] - est[0]) ** 2, axis=1)
-            e_nom = np.sum((q[r] - est[1]) ** 2, axis=1)
-            _select((valid[r] & (age[r] < H)), taken[r], e_id, e_nom, self._decay, self._margin,
-                    self._sel, self.chosen[r])
+            _choose_rows(c0, c1, valid, age, step0, q, pred, self._past, self._decay,
+                         self._margin, self._sel, self.chosen)
         m = min(N, H)  # this chunk's last steps into their ring slots
         self._past[:, (step0 + np.arange(N - m, N)) % H] = pred[:, N - m:]
         if self.chosen.all():
