@@ -192,6 +192,22 @@ def rows_at(stages, m_addr, d_addr, qpos, qvel, q, qd, topo, gravity, xpos, xmat
     momentum_rows(topo, gravity, xpos, xmat, com, cdof, cvel, cdof_dot, qvel, Pm, W)
 
 
+@njit(cache=True)
+def pseudo_inertia(p, off, J):  # pragma: no cover - compiled
+    """J (4 x 4) of ``p[off:off + 10]``: ``[[tr(I)/2 E - I, h], [h^T, m]]`` (Wensing et al.
+    2017; linear in pi_b), the matrix :func:`consistent` checks."""
+    tr = 0.5 * (p[off + 4] + p[off + 5] + p[off + 6])
+    J[0, 0] = tr - p[off + 4]
+    J[1, 1] = tr - p[off + 5]
+    J[2, 2] = tr - p[off + 6]
+    J[0, 1] = J[1, 0] = -p[off + 7]
+    J[0, 2] = J[2, 0] = -p[off + 8]
+    J[1, 2] = J[2, 1] = -p[off + 9]
+    for r in range(3):
+        J[r, 3] = J[3, r] = p[off + 1 + r]
+    J[3, 3] = p[off]
+
+
 class MjcfParameters:
     """The inertial parameters of a MuJoCo arm (module docstring) and the way back to its
     fields.
@@ -268,20 +284,30 @@ class MjcfParameters:
         return np.array(out)
 
     def basis(self, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
-        """The parameters identified, rho, with pi = B rho: ``(B, rho0, sigma, names)``.
+        """The parameters identified, rho, with pi = B rho + :meth:`fixed`:
+        ``(B, rho0, sigma, names)``.
 
         ``"inertial"``: rho = pi, every body's ten and every armature (sigma:
         :meth:`scale`).  ``"scale"``: one factor per body that multiplies its
         nominal mass, first moment and inertia together (it stays a rigid body's
         for any factor above zero, and the centre of mass stays), then the
-        armatures; rho0 = (1, ..., 1, armature).
+        armatures; rho0 = (1, ..., 1, armature).  ``"payload"``: the last body's ten
+        (on a serial arm the one at the flange, which carries whatever tool or load
+        the arm holds: MuJoCo numbers bodies depth first, so the last is a leaf), then
+        the armatures; every other body is its nominal (:meth:`fixed`).
         """
         nb, nv = len(self.bodies), self.nv
         sigma = self.scale()
         if kind == "inertial":
             return np.eye(self.npi), self.nominal.copy(), sigma, self.names
+        if kind == "payload":
+            keep = np.r_[np.arange(NB * (nb - 1), NB * nb), np.arange(NB * nb, self.npi)]
+            B = np.zeros((self.npi, len(keep)))
+            B[keep, np.arange(len(keep))] = 1.0
+            return B, self.nominal[keep], sigma[keep], tuple(self.names[k] for k in keep)
         if kind != "scale":
-            raise ValueError(f"the parameters are 'scale' or 'inertial', not {kind!r}")
+            raise ValueError(f"the parameters are 'scale', 'inertial' or 'payload', not "
+                             f"{kind!r}")
         B = np.zeros((self.npi, nb + nv))
         for blk in range(nb):
             B[NB * blk:NB * (blk + 1), blk] = self.nominal[NB * blk:NB * (blk + 1)]
@@ -289,6 +315,27 @@ class MjcfParameters:
         names = tuple(n.split(".")[0] + ".scale [1]" for n in self.names[:NB * nb:NB])
         return (B, np.r_[np.ones(nb), self.nominal[NB * nb:]], np.r_[np.ones(nb), sigma[NB * nb:]],
                 names + self.names[NB * nb:])
+
+    def fixed(self, kind: str) -> np.ndarray:
+        """The part of pi that ``kind`` does not identify (pi = B rho + this): the nominal
+        of every body but the last for ``"payload"``, else 0."""
+        out = np.zeros(self.npi)
+        if kind == "payload":
+            k = NB * (len(self.bodies) - 1)
+            out[:k] = self.nominal[:k]
+        return out
+
+    def bodies_in(self, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        """Where ``kind``'s rho holds whole bodies (``"inertial"``, ``"payload"``): the
+        first rho index of each ten-parameter block, and the index into :attr:`bodies`
+        of the body it is; then the rho indices of the armatures (at least 0).  Empty for
+        ``"scale"``."""
+        nb = len(self.bodies)
+        if kind == "inertial":
+            return (NB * np.arange(nb), np.arange(nb)), NB * nb + np.arange(self.nv)
+        if kind == "payload":
+            return (np.array([0]), np.array([nb - 1])), NB + np.arange(self.nv)
+        return (np.zeros(0, np.int64), np.zeros(0, np.int64)), np.zeros(0, np.int64)
 
     def apply(self, pi: np.ndarray) -> None:
         """Write ``pi`` into :attr:`model`'s fields; a body (or armature) at its nominal value
@@ -328,5 +375,31 @@ class MjcfParameters:
         return P, W
 
 
+def merged_vector(model: mujoco.MjModel) -> np.ndarray:
+    """pi of ``model`` with every body welded to a moving one (no joint: a payload, a tool)
+    merged into it, in its frame: ten per moving body that has a joint, then the armatures.
+
+    The arm as a model without those bodies identifies it (``adaptive``'s truth when the
+    remote's file has a payload the local side's lacks).  ``model`` is not changed."""
+    m = model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    roots = [b for b in range(1, m.nbody) if m.body_weldid[b] == b]
+    out = []
+    for r in roots:
+        R = d.xmat[r].reshape(3, 3)
+        total = np.zeros(NB)
+        for b in range(1, m.nbody):
+            if m.body_weldid[b] != r or m.body_mass[b] == 0.0:
+                continue
+            Rb = R.T @ d.ximat[b].reshape(3, 3)  # the body's principal axes in r's frame
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, Rb.ravel())
+            total += body_vector(m.body_mass[b], R.T @ (d.xipos[b] - d.xpos[r]), quat,
+                                 m.body_inertia[b])
+        out.append(total)
+    return np.concatenate([*out, m.dof_armature.copy()])
+
+
 __all__ = ["BODY_PARAMS", "MjcfParameters", "body_fields", "body_vector", "consistent",
-           "momentum_rows", "rows_at"]
+           "merged_vector", "momentum_rows", "pseudo_inertia", "rows_at"]
