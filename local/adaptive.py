@@ -4,7 +4,8 @@ the delayed stream (docs/BEYOND.md has the equations and the results).
 The analytic two-link arm is linear in five base parameters, ``tau = Y pi``
 (:mod:`telerecon.robot.regressor`); any MJCF arm in each body's ten inertial
 parameters and its joints' armatures (:mod:`telerecon.robot.mjregressor`), of which
-:class:`MjcfIdentification` identifies one scale per body (or all ten).  No qdd is
+:class:`MjcfIdentification` identifies one scale per body (or all ten, or the last
+body's ten).  No qdd is
 received, so the regression uses the momentum form ``tau = d/dt(P(q, qd) pi) +
 W(q, qd) pi``, over the gap between each two samples used and through one first-order
 low-pass filter (:func:`_filter_rows`), which needs no derivative of anything measured.
@@ -21,8 +22,10 @@ matter) by recursive least squares with forgetting, relative to a scale, every
 ``every`` steps of the remote's time (a sample that passes several such times forgets
 as much).  The twin runs on the estimate while it is an arm's (two-link: positive
 inertias, M(q) positive definite for every q, gravity terms of the nominal's sign,
-kp > 0, else the nominal model; MJCF: every body a rigid body's, else as far
-towards it as that holds), and on the estimate it takes the disturbance as unknown
+kp > 0, else the nominal model; MJCF: every body a rigid body's, else, for
+``"scale"``, as far towards it as that holds and, with whole bodies identified, the
+rigid arm nearest it in the RLS's metric, :func:`_project`), and on the estimate it
+takes the disturbance as unknown
 (w_d = 0).  An estimate made from data through step i is used from step i + 1, and
 only once it has moved by :data:`MOVE`.  When the model in use has moved and passes
 a test on what has arrived, the twin's present is recomputed from the newest sample
@@ -34,16 +37,25 @@ parameter changes.
 from __future__ import annotations
 
 import types
+import typing
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from telerecon.config import AdaptiveParameters
 from telerecon.jit import njit
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.remote.pd import PDLaw
 from telerecon.robot.dynamics import MujocoModel
 from telerecon.robot.mjc import address, call2
-from telerecon.robot.mjregressor import NB, MjcfParameters, consistent, rows_at
+from telerecon.robot.mjregressor import (
+    NB,
+    MjcfParameters,
+    consistent,
+    merged_vector,
+    pseudo_inertia,
+    rows_at,
+)
 from telerecon.robot.regressor import NFR, NPI, V0, TwoLinkBaseModel, momentum_rows
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -425,19 +437,297 @@ def _arm(phi, nr, npi, nblocks, bptr, bidx, bval, pif):  # pragma: no cover - co
     return True
 
 
+#: the margin of every body the projection makes (:func:`_project`): its pseudo-inertia
+#: J - EPS J_nominal stays positive definite.  A body may then not shrink to a point or
+#: a plane (J singular), where the twin's M(q) would be singular along a joint with no
+#: armature left; EPS = 1e-3 is a body 3 % of the nominal's size along its thinnest axis
+#: (J is a second moment), far below any real error of a vendor's model (arm7_hard's
+#: truth is 1.25 J_nominal, arm7_real's flange and payload 8 J_nominal in mass)
+EPS = 1e-3
+#: the projection's log-barrier (:func:`_project`), relative: each call weights it by
+#: BARRIER q / nu, q the least-squares cost where it starts and nu the barrier's order
+#: (4 per body, 1 per armature), so the answer's cost is within BARRIER q of the
+#: constrained minimum's (the log-barrier's duality gap, nu times its weight) and the
+#: answer keeps off the set's edge in proportion: a fixed weight is either too small
+#: for a large cost (the answer at the edge to rounding, where Newton's step stalls) or
+#: too large for a small one
+BARRIER = 1e-4
+#: Newton steps of the projection per update (:func:`_project`): it starts from the
+#: last update's answer, which the RLS moves little per update, and Newton converges
+#: quadratically near it
+PROJECT_STEPS = 3
+#: how far towards the nominal the projection's next start is moved from an RLS
+#: estimate that is inside the set (:func:`_project`)
+CENTRE = 1e-3
+
+
+@njit(cache=True, inline="always")
+def _regress_info(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi,
+                  Lam):  # pragma: no cover - compiled
+    """:func:`_regress`, and the information matrix Lam = P^-1 kept beside P: a row phi
+    with forgetting f makes P' = (P - P phi phi^T P / (f + phi^T P phi)) / f, so
+    Lam' = f Lam + phi phi^T.  (theta - theta_rls)^T Lam (theta - theta_rls) is then the
+    least-squares cost of theta up to a constant: what :func:`_project` minimises."""
+    n, npi = Pm.shape
+    NPT = theta.shape[0]
+    for r in range(n):
+        for k in range(npi):
+            phi[k] = Pm[r, k] * scale[k]
+        for j in range(n):
+            phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
+        e = mid[r]
+        den = 0.0
+        for k in range(NPT):
+            e -= phi[k] * theta[k]
+            Pphi[k] = 0.0
+            for m in range(NPT):
+                Pphi[k] += P[k, m] * phi[m]
+            den += phi[k] * Pphi[k]
+        tr = 0.0
+        for k in range(NPT):
+            tr += P[k, k]
+        f = mu if tr < P0tr else 1.0
+        den += f
+        for k in range(NPT):
+            theta[k] += Pphi[k] / den * e
+        for k in range(NPT):
+            for m in range(NPT):
+                P[k, m] = (P[k, m] - Pphi[k] * Pphi[m] / den) / f
+                Lam[k, m] = f * Lam[k, m] + phi[k] * phi[m]
+
+
+@njit(cache=True)
+def _cholesky(A, L):  # pragma: no cover - compiled
+    """L L^T = A (lower, into ``L``; A unchanged); False if A is not positive definite."""
+    n = A.shape[0]
+    for k in range(n):
+        d = A[k, k]
+        for m in range(k):
+            d -= L[k, m] * L[k, m]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        L[k, k] = d
+        for r in range(k + 1, n):
+            s = A[r, k]
+            for m in range(k):
+                s -= L[r, m] * L[k, m]
+            L[r, k] = s / d
+        for r in range(k):
+            L[r, k] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _chol_solve(L, b, out):  # pragma: no cover - compiled
+    """out = (L L^T)^-1 b."""
+    n = L.shape[0]
+    for k in range(n):
+        s = b[k]
+        for m in range(k):
+            s -= L[k, m] * out[m]
+        out[k] = s / L[k, k]
+    for k in range(n - 1, -1, -1):
+        s = out[k]
+        for m in range(k + 1, n):
+            s -= L[m, k] * out[m]
+        out[k] = s / L[k, k]
+
+
+@njit(cache=True)
+def _merit(t, traw, Lam, kind, starts, base, scale, M, L, mu):  # pragma: no cover - compiled
+    """The cost :func:`_project` minimises at theta = ``t``: (t - traw)^T Lam (t - traw)
+    + ``mu`` (-log det of every body's J(t scale) - J(base), -log of every armature);
+    inf outside the set (a body's J - J(base) not positive definite, an
+    armature not above 0)."""
+    NPT = t.shape[0]
+    c = 0.0
+    for j in range(NPT):
+        if kind[j] == 1:
+            if not t[j] > 0.0:
+                return np.inf
+            c -= mu * np.log(t[j])
+    d = np.empty(NB)
+    for s in starts:
+        for k in range(NB):
+            d[k] = t[s + k] * scale[s + k] - base[s + k]
+        pseudo_inertia(d, 0, M)
+        if not _cholesky(M, L):
+            return np.inf
+        for k in range(4):
+            c -= 2.0 * mu * np.log(L[k, k])
+    q = 0.0
+    for j in range(NPT):
+        s = 0.0
+        for m in range(NPT):
+            s += Lam[j, m] * (t[m] - traw[m])
+        q += (t[j] - traw[j]) * s
+    return c + q
+
+
+@njit(cache=True)
+def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
+             t):  # pragma: no cover - compiled
+    """The rigid arm nearest the RLS estimate ``traw`` in the RLS's own metric, into
+    ``t``: theta minimising (theta - traw)^T Lam (theta - traw) (Lam the information
+    matrix, :func:`_regress_info`) over the arms whose bodies (``kind`` 2, blocks from
+    ``starts``) have J(theta scale) - J(base) positive definite and whose armatures
+    (``kind`` 1) are at least 0; the stiffnesses (``kind`` 0) are free.  That is the
+    least-squares estimate among the rigid arms: a direction the data have not excited
+    (a large P, a small Lam) costs almost nothing to move along, so the estimate
+    becomes a body's by moving where the data say nothing, not by stopping short
+    where they do.  The problem is convex (a quadratic over a convex set: J is linear
+    in pi), with one minimum.
+
+    If ``traw`` is inside the set it is the answer, exactly.  Else interior-point
+    steps: :data:`PROJECT_STEPS` Newton steps (halved until the cost falls, Armijo)
+    on the cost plus mu times -log det of every body's M = J - J(base) and -log of
+    every armature (:func:`_merit`), from the last answer ``x`` (inside, and
+    updated): the barrier is inf outside, so every answer is inside.  mu follows
+    the barrier method's path, kept in ``bar[0]`` from call to call: from q / nu
+    (q the least-squares cost at ``x``, nu the barrier's order) down by 10 each time
+    Newton has centred on it, to :data:`BARRIER` q / nu.  Each body's barrier Hessian
+    is tr(M^-1 A_i M^-1 A_j), ``A[i]`` the pseudo-inertia of parameter i's unit
+    vector; the function is self-concordant, and Newton's method on it converges from
+    anywhere inside, quadratically near the answer (Nesterov & Nemirovski).
+
+    (Tried first: Gauss-Newton on the ten log-Cholesky coordinates of each body,
+    Rucker & Wensing 2022, a rigid body for every value.  Where the minimum is on the
+    set's edge, as it is for any body the data do not fully excite, it lies at
+    infinity in those coordinates (a log of 0); the steps shrank with the Jacobian
+    there and stalled, from different starts at costs up to 3 times apart.)"""
+    NPT = x.shape[0]
+    M = np.empty((4, 4))
+    L4 = np.empty((4, 4))
+    inside = np.isfinite(_merit(traw, traw, Lam, kind, starts, base, scale, M, L4, 1.0))
+    if inside:
+        # the next call starts from it, a hair towards ``center`` (the nominal): raw may
+        # be inside by a rounding error, where the barrier's Hessian is too large for
+        # Newton's step; M is linear in theta, so this point's M is at least
+        # CENTRE M(center) whatever raw's is
+        for j in range(NPT):
+            t[j] = traw[j]
+            x[j] = (1.0 - CENTRE) * traw[j] + CENTRE * center[j]
+        bar[0] = np.inf  # when it leaves the set, the path starts afresh
+        return
+    H = np.empty((NPT, NPT))
+    L = np.empty((NPT, NPT))
+    g = np.empty(NPT)
+    dx = np.empty(NPT)
+    Mi = np.empty((4, 4))
+    C = np.empty((NB, 4, 4))
+    d = np.empty(NB)
+    e = np.zeros(4)
+    col = np.empty(4)
+    nu = 4.0 * starts.shape[0]
+    for j in range(NPT):
+        if kind[j] == 1:
+            nu += 1.0
+    q = max(_merit(x, traw, Lam, kind, starts, base, scale, M, L4, 0.0), 1e-300)
+    mu = max(min(bar[0], q / nu), BARRIER * q / nu)
+    for _ in range(PROJECT_STEPS):
+        for j in range(NPT):  # the cost's gradient and Hessian: 2 Lam (x - traw), 2 Lam
+            s = 0.0
+            for m in range(NPT):
+                s += Lam[j, m] * (x[m] - traw[m])
+                H[j, m] = 2.0 * Lam[j, m]
+            g[j] = 2.0 * s
+            if kind[j] == 1:  # -mu log(x_j)
+                g[j] -= mu / x[j]
+                H[j, j] += mu / (x[j] * x[j])
+        for s0 in starts:  # -mu log det M, M = J(x scale) - J(base)
+            for k in range(NB):
+                d[k] = x[s0 + k] * scale[s0 + k] - base[s0 + k]
+            pseudo_inertia(d, 0, M)
+            _cholesky(M, L4)
+            for c in range(4):  # M^-1, a column at a time
+                for r in range(4):
+                    e[r] = 1.0 if r == c else 0.0
+                _chol_solve(L4, e, col)
+                for r in range(4):
+                    Mi[r, c] = col[r]
+            for i in range(NB):  # C_i = M^-1 A_i scale_i
+                for r in range(4):
+                    for c in range(4):
+                        v = 0.0
+                        for k in range(4):
+                            v += Mi[r, k] * A[i, k, c]
+                        C[i, r, c] = v * scale[s0 + i]
+            for i in range(NB):
+                tr = 0.0
+                for r in range(4):
+                    tr += C[i, r, r]
+                g[s0 + i] -= mu * tr
+                for j in range(i, NB):
+                    v = 0.0
+                    for r in range(4):
+                        for c in range(4):
+                            v += C[i, r, c] * C[j, c, r]
+                    H[s0 + i, s0 + j] += mu * v
+                    if j != i:
+                        H[s0 + j, s0 + i] += mu * v
+        # H is positive definite (Lam is, the barrier's Hessian is semidefinite); where
+        # rounding says otherwise (an answer very near the edge), Levenberg's damping
+        damp = 1e-12
+        factored = _cholesky(H, L)
+        while not factored and damp < 1.0:  # pragma: no cover - rounding only
+            for j in range(NPT):
+                H[j, j] *= 1.0 + damp
+            damp *= 10.0
+            factored = _cholesky(H, L)
+        if not factored:  # pragma: no cover
+            break
+        _chol_solve(L, g, dx)
+        dec = 0.0  # the Newton decrement, squared (g^T H^-1 g)
+        for j in range(NPT):
+            dec += g[j] * dx[j]
+        # Newton's step, halved until the cost falls enough (Armijo); outside the set
+        # the cost is inf, so every answer is inside
+        c0 = _merit(x, traw, Lam, kind, starts, base, scale, M, L4, mu)
+        if dec < 1e-13 * abs(c0):  # at the minimum, to rounding
+            if mu == BARRIER * q / nu:
+                break
+            mu = max(0.1 * mu, BARRIER * q / nu)
+            continue
+        a = 1.0
+        ok = False
+        for _half in range(60):
+            for j in range(NPT):
+                t[j] = x[j] - a * dx[j]
+            if _merit(t, traw, Lam, kind, starts, base, scale, M, L4, mu) <= c0 - 0.25 * a * dec:
+                ok = True
+                break
+            a *= 0.5
+        if not ok:  # no step lowers the cost (rounding, at the minimum): keep the answer
+            break
+        for j in range(NPT):
+            x[j] = t[j]
+        if dec < mu / 16.0:  # centred (Newton decrement of cost / mu below 1/4): on
+            mu = max(0.1 * mu, BARRIER * q / nu)
+    bar[0] = mu
+    for j in range(NPT):
+        t[j] = x[j]
+
+
 def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
                    warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out,
                    changed, at_nominal, bptr, bidx, bval,
                    stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
-                   cdof, cvel, cdof_dot, passive, qfrc_passive):  # pragma: no cover - compiled
+                   cdof, cvel, cdof_dot, passive, qfrc_passive, fixed, has_fixed, project, kind,
+                   starts, base, A, center, Lam, x, bar):  # pragma: no cover - compiled
     """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
     rho with pi = B rho (B in compressed columns: ``bptr``, ``bidx``, ``bval``) and
     theta = rho / scale.  The rows come from MuJoCo's kinematics at each received
     sample (its buffers, by address); the passive forces (``passive``: mj_passive's
     address, 0 for none) are the nominal model's.  The model in use is always a rigid
-    arm's (:func:`_arm`): an estimate that is not is used only as far towards it as
-    the arm stays one.  The samples used, and the gaps between them, are
-    :func:`_identify`'s."""
+    arm's (:func:`_arm`).  With ``project`` (rho whole bodies: ``"inertial"``,
+    ``"payload"``) the estimate used is the RLS estimate's projection onto the rigid
+    arms in the RLS's metric (:func:`_project`; state ``Lam``, ``x``, ``bar``; ``kind``,
+    ``starts``, ``base``, ``A``, ``center`` its set), a rigid arm's by
+    construction; else (``"scale"``) an estimate that is not one is used only as far
+    towards it as the arm stays one.  With ``has_fixed``, pi = B rho + ``fixed``: the
+    fixed part's torque is known and moves to the equation's other side.  The samples
+    used, and the gaps between them, are :func:`_identify`'s."""
     n = q.shape[1]
     NPT = theta.shape[0]
     nr = NPT - n
@@ -445,8 +735,12 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
     a1 = 1.0 - np.exp(-lam * dt)
     Pf = np.empty((n, npi))
     Wf = np.empty((n, npi))
-    Pm = np.empty((n, nr))
-    W = np.empty((n, nr))
+    # with a fixed part one more column, its (filtered) torque: pi = B rho + fixed
+    nc = nr + 1 if has_fixed else nr
+    Pm = np.empty((n, nc))
+    W = np.empty((n, nc))
+    Preg = np.empty((n, nr))
+    traw = np.empty(NPT)
     phi = np.empty(NPT)
     Pphi = np.empty(NPT)
     pif = np.empty(npi)
@@ -468,6 +762,14 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                         sw += Wf[r, bidx[k]] * bval[k]
                     Pm[r, c] = sp
                     W[r, c] = sw
+                if has_fixed:
+                    sp = 0.0
+                    sw = 0.0
+                    for k in range(npi):
+                        sp += Pf[r, k] * fixed[k]
+                        sw += Wf[r, k] * fixed[k]
+                    Pm[r, nr] = sp
+                    W[r, nr] = sw
                 rhs[r] = tau[i, r]
             if passive != 0:  # M qdd + bias = tau + passive: the passive part is known
                 call2(passive, m_addr, d_addr)
@@ -476,7 +778,33 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
             a = a1 if gap == 1 else 1.0 - np.exp(-lam * (gap * dt))
             _filter_rows(Pm, W, rhs, err[i], q[i], qd[i], ed[i], kd, filt, first, a, dt, gap,
                          mid)
-            if not first and count[0] > warm and updates > 0:
+            if not first and count[0] > warm and updates > 0 and project:
+                if has_fixed:  # the fixed bodies' torque is known: to the other side
+                    for r in range(n):
+                        mid[r] -= Pm[r, nr]
+                        for c in range(nr):
+                            Preg[r, c] = Pm[r, c]
+                    _regress_info(Preg, mid, scale, theta, P, P0tr, mu if updates == 1 else
+                                  mu ** updates, phi, Pphi, Lam)
+                else:
+                    _regress_info(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
+                                  mu ** updates, phi, Pphi, Lam)
+                _estimate(theta, scale, P, P0tr, excited, phi)
+                for k in range(NPT):
+                    traw[k] = theta[k]
+                _project(traw, Lam, x, bar, kind, starts, base, scale, A, center, cand)
+                for k in range(NPT):
+                    phi[k] = cand[k] * scale[k]
+                ok = True  # a rigid arm by construction; the stiffnesses must be above 0
+                for k in range(nr, NPT):
+                    ok = ok and phi[k] > 0.0
+                moved = False
+                for k in range(NPT):
+                    moved = moved or abs(phi[k] - used[k]) > MOVE * scale[k]
+                if ok and moved:
+                    for k in range(NPT):
+                        used[k] = phi[k]
+            elif not first and count[0] > warm and updates > 0:
                 _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
                          mu ** updates, phi, Pphi)
                 _estimate(theta, scale, P, P0tr, excited, phi)
@@ -622,7 +950,9 @@ class TwoLinkIdentification(_Identification):
 class MjcfIdentification(_Identification):
     """Any MJCF arm (:func:`identify_mjcf`): its inertial parameters and armature through a
     basis (:meth:`~telerecon.robot.mjregressor.MjcfParameters.basis`), ``kind``
-    ``"inertial"`` (ten per body) or ``"scale"`` (one per body)."""
+    ``"inertial"`` (ten per body), ``"payload"`` (the last body's ten, the others
+    nominal) or ``"scale"`` (one per body).  With whole bodies the estimate used is the
+    RLS estimate projected onto the rigid arms (:func:`_project`)."""
 
     def __init__(self, params: MjcfParameters, kp: np.ndarray, kind: str, **kwargs) -> None:
         self.params = params
@@ -639,10 +969,37 @@ class MjcfIdentification(_Identification):
         passive = address("mj_passive") if params.passive else 0
         if params.stages is None or passive is None:
             raise ValueError("adaptive on an MJCF arm needs MuJoCo's C library")
+        self.fixed = params.fixed(kind)
+        has_fixed = self._has_fixed = bool(np.any(self.fixed))
+        (starts, _), arms = params.bodies_in(kind)
+        NPT = len(self.nominal)
+        project = len(starts) > 0
+        # the projection's set (_project): 2 a body block's, 1 an armature's (at least 0),
+        # 0 a stiffness's (free); each body's margin, EPS of its nominal
+        coord = np.zeros(NPT, np.int64)
+        base = np.zeros(NPT)
+        for s in starts:
+            coord[s:s + NB] = 2
+            base[s:s + NB] = EPS * rho0[s:s + NB]
+        coord[arms] = 1
+        unit = np.empty((NB, 4, 4))  # the pseudo-inertia of each parameter's unit vector
+        for i in range(NB):
+            pseudo_inertia(np.eye(NB)[i], 0, unit[i])
+        if has_fixed:  # one more filtered column, the fixed bodies' torque
+            self.filt = np.zeros(3 * params.nv * (B.shape[1] + 1) + 7 * params.nv)
+        # the RLS's information matrix (P^-1, P = gain I to start) and the projection's
+        # last answer: the nominal, an armature of 0 just inside (the barrier's log)
+        self.Lam = np.linalg.inv(self.P) if project else np.zeros((1, 1))
+        self.x = self.theta.copy()
+        self.x[arms] = np.maximum(self.x[arms], 1e-3)
+        self.bar = np.array([np.inf])  # the barrier's weight (_project)
+        center = self.x.copy()
         self._mj = (*self._basis, params.stages, params.kinematics._address, d._address,
                     d.qpos, d.qvel, params.topo, len(params.bodies),
                     params.kinematics.opt.gravity, d.xpos,
-                    d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive)
+                    d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive,
+                    self.fixed, has_fixed, project, coord, np.asarray(starts, np.int64), base,
+                    unit, center, self.Lam, self.x, self.bar)
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
@@ -651,7 +1008,10 @@ class MjcfIdentification(_Identification):
 
     def apply(self, model: MujocoModel, rho: np.ndarray) -> None:
         if not np.array_equal(rho, self._rho):
-            self.params.apply(self.B @ rho)
+            pi = self.B @ rho
+            if self._has_fixed:  # (only then: + 0 would turn a -0.0 into 0.0)
+                pi += self.fixed
+            self.params.apply(pi)
             self._rho[:] = rho
 
     def current(self, model: MujocoModel) -> np.ndarray:
@@ -678,11 +1038,12 @@ class AdaptiveTwin:
         Steps between updates.
     filter_rate : float
         The low-pass filter's bandwidth lam (1/s).
-    parameters : {"scale", "inertial", "friction"}
+    parameters : {"scale", "inertial", "payload", "friction"}
         For an MJCF arm, what is identified besides the armature: one scale per body
-        (its mass, first moment and inertia together) or all ten of each body's
-        inertial parameters; the two-link arm identifies its base parameters with
-        either.  ``"friction"`` (two-link arm only): the base parameters and each
+        (its mass, first moment and inertia together), all ten of each body's
+        inertial parameters, or (``"payload"``) the last body's ten, the others kept
+        nominal; the two-link arm identifies its base parameters with ``"scale"`` or
+        ``"inertial"``.  ``"friction"`` (two-link arm only): the base parameters and each
         joint's viscous friction b (N m s/rad) and Coulomb friction f (N m,
         f tanh(qd / V0)), which the twin's model then carries (:data:`FRICTION_NAMES`).
     reanchor : bool
@@ -705,9 +1066,14 @@ class AdaptiveTwin:
                  parameters: str = "scale", reanchor: bool = True, **kwargs) -> None:
         rls = dict(gain=gain, forgetting=forgetting, every=every, filter_rate=filter_rate,
                    dt=dt, delay_steps=delay_steps)
-        if parameters not in ("scale", "inertial", "friction"):
-            raise ValueError(f"adaptive identifies 'scale', 'inertial' or 'friction', not "
+        kinds = typing.get_args(AdaptiveParameters)  # config's list, the one list
+        if parameters not in kinds:
+            raise ValueError(f"adaptive identifies {', '.join(map(repr, kinds))}, not "
                              f"{parameters!r}")
+        if isinstance(base, TwoLinkBaseModel) and parameters == "payload":
+            raise ValueError("adaptive identifies a payload on an MJCF arm only "
+                             "(nominal.backend = 'mujoco'): the two-link arm's base "
+                             "parameters mix both links")
         if isinstance(base, TwoLinkBaseModel):
             # "scale" and "inertial" are the MJCF arm's: the two-link arm's base parameters
             # are each
@@ -1005,9 +1371,13 @@ def true_parameters(cfg: Config) -> np.ndarray:
     parameters (:func:`_two_link_truth`); with ``"mujoco"`` the parameters of
     ``local.adaptive_parameters`` (:meth:`~telerecon.robot.mjregressor.MjcfParameters.basis`)
     of the arm the remote simulates: each body's true mass over its nominal one
-    (``"scale"``; the nominal's scales scale mass, first moment and inertia alike) or
-    its ten true parameters (``"inertial"``), then the true armatures; then the
-    remote's PD stiffness ``controller.kp`` per joint (N m/rad).
+    (``"scale"``; the nominal's scales scale mass, first moment and inertia alike),
+    its ten true parameters (``"inertial"``) or the last body's (``"payload"``), then
+    the true armatures; then the remote's PD stiffness ``controller.kp`` per joint
+    (N m/rad).  For ``"inertial"`` and ``"payload"`` a body the remote's file welds to
+    a moving one (a payload, with no joint) is part of that body
+    (:func:`~telerecon.robot.mjregressor.merged_vector`): what a model without it
+    identifies.
     """
     if cfg.nominal.backend == "analytic":
         return _two_link_truth(cfg)
@@ -1015,19 +1385,29 @@ def true_parameters(cfg: Config) -> np.ndarray:
     from telerecon.robot.nominal import build_nominal
 
     # the truth is the remote's own file, whatever nominal.mjcf the observer starts from
-    true = MjcfParameters(compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity,
-                                        cfg.sim.dt))
+    remote = compile_model(load_spec(cfg.robot.mjcf), cfg.sim.gravity, cfg.sim.dt)
+    true = MjcfParameters(remote)
     kp = PDLaw(cfg.controller.kp, cfg.controller.kd, true.nv).kp
+    kind = cfg.local.adaptive_parameters
+    if kind in ("inertial", "payload"):
+        pi = merged_vector(remote)
+        nb = (len(pi) - true.nv) // NB
+        if cfg.nominal.mjcf:
+            have = len(MjcfParameters(build_nominal(cfg).model).bodies)
+            if have != nb:
+                raise ValueError(f"nominal.mjcf has {have} moving bodies, the remote's "
+                                 f"robot {nb}: no true parameters")
+        if kind == "payload":
+            return np.r_[pi[NB * (nb - 1):], kp]
+        return np.r_[pi, kp]
     nominal = None
-    if cfg.local.adaptive_parameters == "scale" or cfg.nominal.mjcf:
+    if kind == "scale" or cfg.nominal.mjcf:
         nominal = MjcfParameters(build_nominal(cfg).model)
         # body i of one is body i of the other: a nominal.mjcf of another body count
         # identifies parameters the remote's arm has no values of
         if len(nominal.bodies) != len(true.bodies):
             raise ValueError(f"nominal.mjcf has {len(nominal.bodies)} moving bodies, the "
                              f"remote's robot {len(true.bodies)}: no true parameters")
-    if cfg.local.adaptive_parameters == "inertial":
-        return np.r_[true.nominal, kp]
     nb = len(true.bodies)
     mass = slice(0, NB * nb, NB)
     with np.errstate(divide="ignore", invalid="ignore"):

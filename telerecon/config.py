@@ -33,6 +33,10 @@ from typing import Any, Literal
 
 from telerecon.local.registry import PAPER
 
+#: what ``adaptive`` identifies (``local.adaptive_parameters``): the one list of its
+#: names, which the observer checks against too (local/adaptive.py)
+AdaptiveParameters = Literal["scale", "inertial", "payload", "friction"]
+
 #: a gain: one value for every joint, or a list with one per joint
 Gain = float | list[float]
 
@@ -307,13 +311,14 @@ class LocalConfig:
                                   "filter (1/s)")
     adaptive_reanchor: bool = _opt(True, "adaptive: recompute the twin's present from the "
                                    "newest sample when the identified model has moved")
-    adaptive_parameters: Literal["scale", "inertial", "friction"] = _opt(
+    adaptive_parameters: AdaptiveParameters = _opt(
         "scale", "what adaptive identifies (with the PD stiffnesses): \"scale\" one scale per "
         "body of an MJCF arm (mass, first moment and inertia together), with the armatures; "
-        "\"inertial\" each MJCF body's ten inertial parameters, with the armatures (the "
-        "two-link arm: its five base parameters with either); \"friction\" (two-link arm "
-        "only) the five base parameters and each joint's viscous b (N m s/rad) and "
-        "Coulomb f (N m) friction")
+        "\"inertial\" each MJCF body's ten inertial parameters, a rigid body's by "
+        "construction (log-Cholesky), with the armatures (the two-link arm: its five base "
+        "parameters with either); \"payload\" (MJCF arm only) the last body's ten, the "
+        "others nominal, with the armatures; \"friction\" (two-link arm only) the five base "
+        "parameters and each joint's viscous b (N m s/rad) and Coulomb f (N m) friction")
     max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
                           "nominal delay + 1 s")
     plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")

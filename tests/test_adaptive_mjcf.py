@@ -119,10 +119,12 @@ def test_identification_recovers_a_three_link_arm_and_its_gains_from_noise_free_
 
 def test_inertial_parameters_predict_the_true_torque_from_noise_free_data():
     """With all ten parameters per body only the combinations that move the arm are
-    identifiable: the estimate's momentum and torque match the true arm's, and the model
-    in use is a rigid arm's (on this planar arm the axes that never turn stay at their
-    nominal inertia, which breaks the triangle inequality of the estimate: the model in
-    use stops at the edge of the rigid arms, docs/BEYOND.md)."""
+    identifiable: the estimate's momentum and torque match the true arm's, and so do the
+    model in use's, a rigid arm's (on this planar arm the axes that never turn stay at
+    their nominal inertia, which breaks the triangle inequality of the RLS estimate; its
+    projection onto the rigid arms moves them instead, docs/BEYOND.md).  When written:
+    1.0e-4 (the RLS estimate) and 1.4e-4 (the model in use) of the torque's size; 0.5
+    for the model in use when the bisection stopped it at the edge."""
     cfg = load_scenario("arm3_ideal", {**ARM3, "local.adaptive_parameters": "inertial",
                                        "local.assumed_kp": []}).config
     ad = _run(cfg, simulate_remote(cfg))
@@ -130,18 +132,20 @@ def test_inertial_parameters_predict_the_true_torque_from_noise_free_data():
     p = ad.ident.params
     raw = (ad.ident.theta * ad.ident.scale)[:p.npi]
     rng = np.random.default_rng(5)
-    worst, nominal_worst = 0.0, 0.0
+    used = p.vector()
+    worst, used_worst, nominal_worst = 0.0, 0.0, 0.0
     for _ in range(20):
         q, v = rng.uniform(-0.5, 0.8, p.nv), rng.uniform(-1, 1, p.nv)
         P, W = truth.rows(q, v)
         ref = np.r_[P @ truth.nominal, W @ truth.nominal]
         size = np.abs(ref).max()
         worst = max(worst, np.abs(np.r_[P @ raw, W @ raw] - ref).max() / size)
+        used_worst = max(used_worst, np.abs(np.r_[P @ used, W @ used] - ref).max() / size)
         nominal_worst = max(nominal_worst,
                             np.abs(np.r_[P @ p.nominal, W @ p.nominal] - ref).max() / size)
     assert nominal_worst > 0.05
     assert worst < 1e-3
-    used = p.vector()
+    assert used_worst < 1e-3
     assert all(consistent(used, NB * b, 1e-6) for b in range(len(p.bodies)))
 
 
