@@ -85,7 +85,13 @@ import numpy as np
 
 from telerecon.jit import njit
 from telerecon.remote.pd import PDLaw, pd_residual, pd_torque
-from telerecon.robot.dynamics import Dynamics, mujoco_accel, per_joint, twolink_accel
+from telerecon.robot.dynamics import (
+    Dynamics,
+    mujoco_accel,
+    mujoco_friction_accel,
+    per_joint,
+    twolink_accel,
+)
 from telerecon.robot.regressor import base_accel
 
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
@@ -326,9 +332,12 @@ _observe_mujoco_jit = njit(cache=True, error_model="numpy", nogil=True)(
 # the two-link arm in its base parameters (the adaptive twin's model)
 _observe_base_jit = njit(cache=True, error_model="numpy", nogil=True)(
     _bound(base_accel, f"_observe_base_{_TAG}"))
+# an MJCF arm with its joints' identified friction (the adaptive twin's "friction")
+_observe_mujoco_friction_jit = njit(cache=True, error_model="numpy", nogil=True)(
+    _bound(mujoco_friction_accel, f"_observe_mujoco_friction_{_TAG}"))
 #: the compiled observer loop for each compiled accel
 COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit,
-            base_accel: _observe_base_jit}
+            base_accel: _observe_base_jit, mujoco_friction_accel: _observe_mujoco_friction_jit}
 
 
 def interpreted(accel):

@@ -207,6 +207,37 @@ def _accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
         mujoco_accel(q[i], qd[i], u[i], p, out[i])
 
 
+@njit(cache=True)
+def mujoco_friction_accel(q, qd, u, p, out):  # pragma: no cover - compiled
+    """:func:`mujoco_accel` with each joint's viscous and Coulomb friction taken from u:
+    u_j - b_j qd_j - f_j tanh(qd_j / V0), with V0, then b, then f (n each) after the
+    stages in p (:class:`MujocoModel` ``friction``).  A smooth sign: MuJoCo's own
+    frictionloss is a constraint, which its minimal stages (and RK4 at the twin's
+    step, without the solver) do not have."""
+    n = q.shape[0]
+    m, d = np.intp(p[1]), np.intp(p[2])
+    qpos = carray(f64_pointer(np.intp(p[3])), n)
+    qvel = carray(f64_pointer(np.intp(p[4])), n)
+    frc = carray(f64_pointer(np.intp(p[5])), n)
+    acc = carray(f64_pointer(np.intp(p[6])), n)
+    k = ACCEL_STAGES0 + int(p[ACCEL_NSTAGES])
+    v0 = p[k]
+    for j in range(n):
+        qpos[j] = q[j]
+        qvel[j] = qd[j]
+        frc[j] = u[j] - p[k + 1 + j] * qd[j] - p[k + 1 + n + j] * np.tanh(qd[j] / v0)
+    for s in range(int(p[ACCEL_NSTAGES])):
+        call2(np.intp(p[ACCEL_STAGES0 + s]), m, d)
+    for j in range(n):
+        out[j] = acc[j]
+
+
+@njit(cache=True)
+def _friction_accel_batch(q, qd, u, p, out):  # pragma: no cover - compiled
+    for i in range(q.shape[0]):
+        mujoco_friction_accel(q[i], qd[i], u[i], p, out[i])
+
+
 class TwoLinkModel(Dynamics):
     """The paper's analytic two-link arm (point masses at the link tips).
 
@@ -345,9 +376,15 @@ class MujocoModel(Dynamics):
         :func:`minimal_blocker` passes (``ValueError`` otherwise).
         ``"forward"``: the full ``mj_forward`` per evaluation.  ``"auto"``
         (default): minimal where the model allows it, else forward.
+    friction : float or None
+        With a V0 (rad/s or m/s), each joint also has a viscous friction b and a
+        Coulomb friction f tanh(qd / V0) (:func:`mujoco_friction_accel`), both 0 until
+        :meth:`set_friction` (the adaptive twin's identified friction).  None
+        (default): none but the model's own passive forces.
     """
 
-    def __init__(self, model: mujoco.MjModel, evaluation: str = "auto") -> None:
+    def __init__(self, model: mujoco.MjModel, evaluation: str = "auto",
+                 friction: float | None = None) -> None:
         if model.nq != model.nv:
             raise ValueError("only hinge and slide joints are supported (nq == nv)")
         if evaluation not in EVALUATIONS:
@@ -376,10 +413,35 @@ class MujocoModel(Dynamics):
             dtype=float)
         if self._kernel_params is not None:
             assert all(float(int(v)) == v for v in self._kernel_params)
+        #: V0 of the joints' friction, or None (``friction``)
+        self.v0 = None if friction is None else float(friction)
+        #: each joint's viscous b then Coulomb f (2 n; empty without ``friction``)
+        self.joint_friction = np.zeros(0 if friction is None else 2 * self.n)
+        if friction is not None and self._kernel_params is not None:
+            self._kernel_params = np.r_[self._kernel_params, self.v0, self.joint_friction]
+
+    def set_friction(self, b: np.ndarray, f: np.ndarray) -> None:
+        """Each joint's viscous b and Coulomb f from now on (a model made with
+        ``friction``); in place, where the compiled loops read them."""
+        self.joint_friction[:self.n] = b
+        self.joint_friction[self.n:] = f
+        if self._kernel_params is not None:
+            self._kernel_params[-2 * self.n:] = self.joint_friction
+
+    def _friction_force(self, qd: np.ndarray) -> np.ndarray:
+        """b qd + f tanh(qd / V0) (0 without ``friction``)."""
+        if self.v0 is None:
+            return np.zeros(self.n)
+        qd = np.asarray(qd, float)
+        b, f = self.joint_friction[:self.n], self.joint_friction[self.n:]
+        return b * qd + f * np.tanh(qd / self.v0)
 
     def clone(self) -> MujocoModel:
         """The same model with its own MjData (one per thread that steps it)."""
-        return MujocoModel(self.model, self.evaluation)
+        out = MujocoModel(self.model, self.evaluation, self.v0)
+        if self.v0 is not None:
+            out.set_friction(self.joint_friction[:self.n], self.joint_friction[self.n:])
+        return out
 
     @property
     def compiled(self) -> bool:
@@ -403,6 +465,8 @@ class MujocoModel(Dynamics):
 
     def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         self._forward(q, qd)
+        if self.v0 is not None:
+            return self.data.qfrc_bias + self._friction_force(qd)
         return self.data.qfrc_bias.copy()
 
     def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
@@ -417,19 +481,23 @@ class MujocoModel(Dynamics):
         return out
 
     def _accel(self, q, qd, u, params, out) -> None:
+        if self.v0 is not None:
+            u = np.asarray(u, float) - self._friction_force(qd)
         self._forward(q, qd, u)
         out[:] = self.data.qacc
 
     @property
     def accel_kernel(self) -> tuple[AccelFn, np.ndarray]:
         if self._kernel_params is not None:
-            return mujoco_accel, self._kernel_params
+            fn = mujoco_accel if self.v0 is None else mujoco_friction_accel
+            return fn, self._kernel_params
         return self._accel, np.zeros(0)
 
     def accel_batch(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> np.ndarray:
         if self._kernel_params is None:
             return super().accel_batch(q, qd, u)
         out = np.empty((len(q), self.n))
-        _accel_batch(np.ascontiguousarray(q, float), np.ascontiguousarray(qd, float),
-                     np.ascontiguousarray(u, float), self._kernel_params, out)
+        batch = _accel_batch if self.v0 is None else _friction_accel_batch
+        batch(np.ascontiguousarray(q, float), np.ascontiguousarray(qd, float),
+              np.ascontiguousarray(u, float), self._kernel_params, out)
         return out
