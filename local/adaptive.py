@@ -154,6 +154,11 @@ FRICTION_NAMES: tuple[str, ...] = (
 #: f (N m), about 1 % of the believed kd = 10 and of the gravity torque (~7 N m) on hard;
 #: with the default gain (100) a prior of ~1 N m s/rad, ~1 N m, wide against any joint's
 FRICTION_SCALE = (0.1, 0.1)
+#: an MJCF arm's friction scales (local.adaptive_parameters = "friction"), per joint as a
+#: fraction of the believed kd: b (N m s/rad) and f (N m, per rad/s of kd); arm7_real's
+#: true b are 2-4 % of its kd.  Only the prior (gain times this, squared) and where the
+#: projection starts depend on it
+MJCF_FRICTION_SCALE = 0.05
 #: the longest gap (s) between two samples taken by the remote across which the regression
 #: makes an equation (_filter_rows); after a longer one the filters start afresh from the
 #: next sample.  Across a gap the remote's W (Coriolis, gravity) is taken on the trapezoid
@@ -534,19 +539,31 @@ def _chol_solve(L, b, out):  # pragma: no cover - compiled
         out[k] = s / L[k, k]
 
 
+@njit(cache=True, inline="always")
+def _slack(t, cidx, cval, coff, k):  # pragma: no cover - compiled
+    """Linear constraint k of the projection's set at theta = ``t``: sum of ``cval[k]``
+    times t at ``cidx[k]`` (-1: none) minus ``coff[k]``; the set has it above 0."""
+    v = -coff[k]
+    for m in range(cidx.shape[1]):
+        if cidx[k, m] >= 0:
+            v += cval[k, m] * t[cidx[k, m]]
+    return v
+
+
 @njit(cache=True)
-def _merit(t, traw, Lam, kind, starts, base, scale, M, L, mu):  # pragma: no cover - compiled
+def _merit(t, traw, Lam, cidx, cval, coff, starts, base, scale, M, L,
+           mu):  # pragma: no cover - compiled
     """The cost :func:`_project` minimises at theta = ``t``: (t - traw)^T Lam (t - traw)
-    + ``mu`` (-log det of every body's J(t scale) - J(base), -log of every armature);
-    inf outside the set (a body's J - J(base) not positive definite, an
-    armature not above 0)."""
+    + ``mu`` (-log det of every body's J(t scale) - J(base), -log of every linear
+    constraint's slack, :func:`_slack`); inf outside the set (a body's J - J(base) not
+    positive definite, a slack not above 0)."""
     NPT = t.shape[0]
     c = 0.0
-    for j in range(NPT):
-        if kind[j] == 1:
-            if not t[j] > 0.0:
-                return np.inf
-            c -= mu * np.log(t[j])
+    for k in range(coff.shape[0]):
+        v = _slack(t, cidx, cval, coff, k)
+        if not v > 0.0:
+            return np.inf
+        c -= mu * np.log(v)
     d = np.empty(NB)
     for s in starts:
         for k in range(NB):
@@ -566,13 +583,14 @@ def _merit(t, traw, Lam, kind, starts, base, scale, M, L, mu):  # pragma: no cov
 
 
 @njit(cache=True)
-def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
+def _project(traw, Lam, x, bar, cidx, cval, coff, starts, base, scale, A, center,
              t):  # pragma: no cover - compiled
     """The rigid arm nearest the RLS estimate ``traw`` in the RLS's own metric, into
     ``t``: theta minimising (theta - traw)^T Lam (theta - traw) (Lam the information
-    matrix, :func:`_regress_info`) over the arms whose bodies (``kind`` 2, blocks from
-    ``starts``) have J(theta scale) - J(base) positive definite and whose armatures
-    (``kind`` 1) are at least 0; the stiffnesses (``kind`` 0) are free.  That is the
+    matrix, :func:`_regress_info`) over the arms whose bodies (blocks from ``starts``)
+    have J(theta scale) - J(base) positive definite and that meet the linear
+    constraints (:func:`_slack`: each armature and friction at least 0, an armature
+    at least what RK4 needs); the stiffnesses are free.  That is the
     least-squares estimate among the rigid arms: a direction the data have not excited
     (a large P, a small Lam) costs almost nothing to move along, so the estimate
     becomes a body's by moving where the data say nothing, not by stopping short
@@ -582,7 +600,7 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
     If ``traw`` is inside the set it is the answer, exactly.  Else interior-point
     steps: :data:`PROJECT_STEPS` Newton steps (halved until the cost falls, Armijo)
     on the cost plus mu times -log det of every body's M = J - J(base) and -log of
-    every armature (:func:`_merit`), from the last answer ``x`` (inside, and
+    every constraint's slack (:func:`_merit`), from the last answer ``x`` (inside, and
     updated): the barrier is inf outside, so every answer is inside.  mu follows
     the barrier method's path, kept in ``bar[0]`` from call to call: from q / nu
     (q the least-squares cost at ``x``, nu the barrier's order) down by 10 each time
@@ -599,7 +617,8 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
     NPT = x.shape[0]
     M = np.empty((4, 4))
     L4 = np.empty((4, 4))
-    inside = np.isfinite(_merit(traw, traw, Lam, kind, starts, base, scale, M, L4, 1.0))
+    inside = np.isfinite(_merit(traw, traw, Lam, cidx, cval, coff, starts, base, scale, M, L4,
+                                1.0))
     if inside:
         # the next call starts from it, a hair towards ``center`` (the nominal): raw may
         # be inside by a rounding error, where the barrier's Hessian is too large for
@@ -619,11 +638,8 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
     d = np.empty(NB)
     e = np.zeros(4)
     col = np.empty(4)
-    nu = 4.0 * starts.shape[0]
-    for j in range(NPT):
-        if kind[j] == 1:
-            nu += 1.0
-    q = max(_merit(x, traw, Lam, kind, starts, base, scale, M, L4, 0.0), 1e-300)
+    nu = 4.0 * starts.shape[0] + coff.shape[0]
+    q = max(_merit(x, traw, Lam, cidx, cval, coff, starts, base, scale, M, L4, 0.0), 1e-300)
     mu = max(min(bar[0], q / nu), BARRIER * q / nu)
     for _ in range(PROJECT_STEPS):
         for j in range(NPT):  # the cost's gradient and Hessian: 2 Lam (x - traw), 2 Lam
@@ -632,9 +648,17 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
                 s += Lam[j, m] * (x[m] - traw[m])
                 H[j, m] = 2.0 * Lam[j, m]
             g[j] = 2.0 * s
-            if kind[j] == 1:  # -mu log(x_j)
-                g[j] -= mu / x[j]
-                H[j, j] += mu / (x[j] * x[j])
+        for k in range(coff.shape[0]):  # -mu log(slack_k), the slack linear in x
+            v = _slack(x, cidx, cval, coff, k)
+            for m1 in range(cidx.shape[1]):
+                a = cidx[k, m1]
+                if a < 0:
+                    continue
+                g[a] -= mu * cval[k, m1] / v
+                for m2 in range(cidx.shape[1]):
+                    b = cidx[k, m2]
+                    if b >= 0:
+                        H[a, b] += mu * cval[k, m1] * cval[k, m2] / (v * v)
         for s0 in starts:  # -mu log det M, M = J(x scale) - J(base)
             for k in range(NB):
                 d[k] = x[s0 + k] * scale[s0 + k] - base[s0 + k]
@@ -683,7 +707,7 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
             dec += g[j] * dx[j]
         # Newton's step, halved until the cost falls enough (Armijo); outside the set
         # the cost is inf, so every answer is inside
-        c0 = _merit(x, traw, Lam, kind, starts, base, scale, M, L4, mu)
+        c0 = _merit(x, traw, Lam, cidx, cval, coff, starts, base, scale, M, L4, mu)
         if dec < 1e-13 * abs(c0):  # at the minimum, to rounding
             if mu == BARRIER * q / nu:
                 break
@@ -694,7 +718,8 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
         for _half in range(60):
             for j in range(NPT):
                 t[j] = x[j] - a * dx[j]
-            if _merit(t, traw, Lam, kind, starts, base, scale, M, L4, mu) <= c0 - 0.25 * a * dec:
+            if (_merit(t, traw, Lam, cidx, cval, coff, starts, base, scale, M, L4, mu)
+                    <= c0 - 0.25 * a * dec):
                 ok = True
                 break
             a *= 0.5
@@ -709,12 +734,64 @@ def _project(traw, Lam, x, bar, kind, starts, base, scale, A, center,
         t[j] = x[j]
 
 
+@njit(cache=True)
+def _stiff_mjcf(pi, phi, nr, nfr, kd, v0, dt, q, stages, m_addr, d_addr, qpos, qvel, topo,
+                gravity, xpos, xmat, com, cdof, cvel, cdof_dot, Pf,
+                Wf):  # pragma: no cover - compiled
+    """:func:`_stiff` for an MJCF arm with the inertial parameters ``pi`` (and, the last
+    ``nfr`` of rho = ``phi[:nr]``, each joint's b then f): whether the largest eigenvalue
+    of M(q)^-1 D, D = diag(kd + b + f / V0), times dt is above :data:`STIFF_MAX` at the
+    sample's ``q``.  M's column j is P(q, e_j) pi (the momentum rows at a unit
+    velocity); the eigenvalue by 40 power iterations (M^-1 D is similar to the positive
+    definite D^1/2 M^-1 D^1/2).  A body the data do not excite may drift to where the
+    inertia about a joint is tiny (measured on arm7_real with "friction": the shoulder
+    and elbow roll's armatures to 0, lambda dt from 0.4 to 5 over 45-51 s, and the twin
+    blew up); the model in use then stays the last one that passes."""
+    n = q.shape[0]
+    M = np.empty((n, n))
+    e = np.zeros(n)
+    for j in range(n):
+        e[j] = 1.0
+        rows_at(stages, m_addr, d_addr, qpos, qvel, q, e, topo, gravity, xpos, xmat, com,
+                cdof, cvel, cdof_dot, Pf, Wf)
+        e[j] = 0.0
+        for r in range(n):
+            s = 0.0
+            for k in range(pi.shape[0]):
+                s += Pf[r, k] * pi[k]
+            M[r, j] = s
+    L = np.empty((n, n))
+    if not _cholesky(M, L):
+        return True
+    D = np.empty(n)
+    for j in range(n):
+        D[j] = kd[j]
+        if nfr > 0:
+            D[j] += phi[nr - nfr + j] + phi[nr - nfr // 2 + j] / v0
+    x = np.ones(n)
+    y = np.empty(n)
+    lam = 0.0
+    for _ in range(40):
+        for j in range(n):
+            y[j] = D[j] * x[j]
+        _chol_solve(L, y, x)
+        lam = 0.0
+        for j in range(n):
+            lam = max(lam, abs(x[j]))
+        if not lam > 0.0 or not np.isfinite(lam):
+            return True
+        for j in range(n):
+            x[j] /= lam
+    return not lam * dt <= STIFF_MAX
+
+
 def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
                    warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, out,
                    changed, at_nominal, bptr, bidx, bval,
                    stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
-                   cdof, cvel, cdof_dot, passive, qfrc_passive, fixed, has_fixed, project, kind,
-                   starts, base, A, center, Lam, x, bar):  # pragma: no cover - compiled
+                   cdof, cvel, cdof_dot, passive, qfrc_passive, fixed, has_fixed, project, cidx,
+                   cval, coff, starts, base, A, center, Lam, x, bar, nfr,
+                   v0):  # pragma: no cover - compiled
     """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
     rho with pi = B rho (B in compressed columns: ``bptr``, ``bidx``, ``bval``) and
     theta = rho / scale.  The rows come from MuJoCo's kinematics at each received
@@ -722,10 +799,12 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
     address, 0 for none) are the nominal model's.  The model in use is always a rigid
     arm's (:func:`_arm`).  With ``project`` (rho whole bodies: ``"inertial"``,
     ``"payload"``) the estimate used is the RLS estimate's projection onto the rigid
-    arms in the RLS's metric (:func:`_project`; state ``Lam``, ``x``, ``bar``; ``kind``,
-    ``starts``, ``base``, ``A``, ``center`` its set), a rigid arm's by
+    arms in the RLS's metric (:func:`_project`; state ``Lam``, ``x``, ``bar``; ``cidx``,
+    ``cval``, ``coff``, ``starts``, ``base``, ``A``, ``center`` its set), a rigid arm's by
     construction; else (``"scale"``) an estimate that is not one is used only as far
-    towards it as the arm stays one.  With ``has_fixed``, pi = B rho + ``fixed``: the
+    towards it as the arm stays one.  The last ``nfr`` (0 or 2 n) of rho are each
+    joint's viscous b then Coulomb f (W columns qd_j and tanh(qd_j / ``v0``), no
+    momentum; B has no entries there).  With ``has_fixed``, pi = B rho + ``fixed``: the
     fixed part's torque is known and moves to the equation's other side.  The samples
     used, and the gaps between them, are :func:`_identify`'s."""
     n = q.shape[1]
@@ -762,6 +841,9 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                         sw += Wf[r, bidx[k]] * bval[k]
                     Pm[r, c] = sp
                     W[r, c] = sw
+                for j in range(nfr // 2):  # friction: b qd_j + f tanh(qd_j / V0) on row j
+                    W[r, nr - nfr + j] = qd[i, j] if j == r else 0.0
+                    W[r, nr - nfr // 2 + j] = np.tanh(qd[i, j] / v0) if j == r else 0.0
                 if has_fixed:
                     sp = 0.0
                     sw = 0.0
@@ -792,7 +874,7 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                 _estimate(theta, scale, P, P0tr, excited, phi)
                 for k in range(NPT):
                     traw[k] = theta[k]
-                _project(traw, Lam, x, bar, kind, starts, base, scale, A, center, cand)
+                _project(traw, Lam, x, bar, cidx, cval, coff, starts, base, scale, A, center, cand)
                 for k in range(NPT):
                     phi[k] = cand[k] * scale[k]
                 ok = True  # a rigid arm by construction; the stiffnesses must be above 0
@@ -801,6 +883,15 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                 moved = False
                 for k in range(NPT):
                     moved = moved or abs(phi[k] - used[k]) > MOVE * scale[k]
+                if ok and moved:  # and one the twin's RK4 can integrate
+                    for k in range(npi):
+                        pif[k] = fixed[k] if has_fixed else 0.0
+                    for c in range(nr):
+                        for k in range(bptr[c], bptr[c + 1]):
+                            pif[bidx[k]] += bval[k] * phi[c]
+                    ok = not _stiff_mjcf(pif, phi, nr, nfr, kd, v0, dt, q[i], stages, m_addr,
+                                         d_addr, qpos, qvel, topo, gravity, xpos, xmat, com,
+                                         cdof, cvel, cdof_dot, Pf, Wf)
                 if ok and moved:
                     for k in range(NPT):
                         used[k] = phi[k]
@@ -954,9 +1045,22 @@ class MjcfIdentification(_Identification):
     nominal) or ``"scale"`` (one per body).  With whole bodies the estimate used is the
     RLS estimate projected onto the rigid arms (:func:`_project`)."""
 
-    def __init__(self, params: MjcfParameters, kp: np.ndarray, kind: str, **kwargs) -> None:
+    def __init__(self, params: MjcfParameters, kp: np.ndarray, kind: str,
+                 kd: np.ndarray | None = None, **kwargs) -> None:
         self.params = params
-        self.B, rho0, sigma, self.names = params.basis(kind)
+        # "friction": the payload's parameters, then each joint's b and f (from 0), which
+        # the twin's model carries (MujocoModel friction); B has no entries for them
+        self.nfr = 2 * params.nv if kind == "friction" else 0
+        bodies = "payload" if kind == "friction" else kind
+        self.B, rho0, sigma, self.names = params.basis(bodies)
+        if self.nfr:
+            kd = np.ones(params.nv) if kd is None else np.asarray(kd, float)
+            joints = [n.split(".")[0] for n in params.names[-params.nv:]]
+            self.B = np.c_[self.B, np.zeros((params.npi, self.nfr))]
+            rho0 = np.r_[rho0, np.zeros(self.nfr)]
+            sigma = np.r_[sigma, np.tile(MJCF_FRICTION_SCALE * np.where(kd > 0, kd, 1.0), 2)]
+            self.names = self.names + tuple(f"{j}.b viscous [N m s/rad]" for j in joints) + \
+                tuple(f"{j}.f Coulomb [N m]" for j in joints)
         B = self.B
         cols = [np.flatnonzero(B[:, c]) for c in range(B.shape[1])]
         self._basis = (np.cumsum([0] + [len(c) for c in cols]).astype(np.int64),
@@ -969,37 +1073,71 @@ class MjcfIdentification(_Identification):
         passive = address("mj_passive") if params.passive else 0
         if params.stages is None or passive is None:
             raise ValueError("adaptive on an MJCF arm needs MuJoCo's C library")
-        self.fixed = params.fixed(kind)
+        self.fixed = params.fixed(bodies)
         has_fixed = self._has_fixed = bool(np.any(self.fixed))
-        (starts, _), arms = params.bodies_in(kind)
+        (starts, _), arms = params.bodies_in(bodies)
         NPT = len(self.nominal)
         project = len(starts) > 0
-        # the projection's set (_project): 2 a body block's, 1 an armature's (at least 0),
-        # 0 a stiffness's (free); each body's margin, EPS of its nominal
-        coord = np.zeros(NPT, np.int64)
+        # the projection's set (_project): each body above EPS of its nominal (base), and
+        # linear constraints: each friction at least 0, each armature at least 0 or, on a
+        # joint whose nominal has one, at least what keeps the twin's RK4 stable at any q
         base = np.zeros(NPT)
         for s in starts:
-            coord[s:s + NB] = 2
             base[s:s + NB] = EPS * rho0[s:s + NB]
-        coord[arms] = 1
+        self.constraints = self._constraints(arms, rho0, self.scale,
+                                             np.zeros(params.nv) if kd is None else kd)
         unit = np.empty((NB, 4, 4))  # the pseudo-inertia of each parameter's unit vector
         for i in range(NB):
             pseudo_inertia(np.eye(NB)[i], 0, unit[i])
         if has_fixed:  # one more filtered column, the fixed bodies' torque
             self.filt = np.zeros(3 * params.nv * (B.shape[1] + 1) + 7 * params.nv)
         # the RLS's information matrix (P^-1, P = gain I to start) and the projection's
-        # last answer: the nominal, an armature of 0 just inside (the barrier's log)
+        # last answer: the nominal, an armature or a friction of 0 just inside
         self.Lam = np.linalg.inv(self.P) if project else np.zeros((1, 1))
         self.x = self.theta.copy()
-        self.x[arms] = np.maximum(self.x[arms], 1e-3)
+        held = np.r_[arms, B.shape[1] - self.nfr + np.arange(self.nfr)].astype(np.int64)
+        self.x[held] = np.maximum(self.x[held], 1e-3)
         self.bar = np.array([np.inf])  # the barrier's weight (_project)
         center = self.x.copy()
         self._mj = (*self._basis, params.stages, params.kinematics._address, d._address,
                     d.qpos, d.qvel, params.topo, len(params.bodies),
                     params.kinematics.opt.gravity, d.xpos,
                     d.xmat, d.subtree_com, d.cdof, d.cvel, d.cdof_dot, passive, d.qfrc_passive,
-                    self.fixed, has_fixed, project, coord, np.asarray(starts, np.int64), base,
-                    unit, center, self.Lam, self.x, self.bar)
+                    self.fixed, has_fixed, project, *self.constraints,
+                    np.asarray(starts, np.int64), base, unit, center, self.Lam, self.x,
+                    self.bar, self.nfr, V0)
+
+    def _constraints(self, arms, rho0, scale, kd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The projection's linear constraints (:func:`_slack`), in theta: (cidx, cval,
+        coff), one row per armature, then per friction.
+
+        A friction b or f: above 0.  An armature a_j: above 0 or, where the nominal's is
+        well above it, above (kd_j + b_j + f_j / V0) dt / STIFF_MAX.  M(q) is diag(a) plus
+        the bodies' part, positive semidefinite for rigid bodies at every q, so then
+        lambda_max(M(q)^-1 D) dt <= max_j D_j dt / a_j <= STIFF_MAX for
+        D = diag(kd + b + f / V0) at every q (:func:`_stiff`'s test, which a rigid arm
+        whose data excite no inertia about a joint would otherwise fail: measured on
+        arm7_real with "friction", the shoulder yaw's armature, which its slow motion
+        does not excite, went to 0 and the twin blew up where the arm hangs straight).
+        """
+        nv, nfr = self.params.nv, self.nfr
+        k0 = len(rho0) - nfr
+        rows = []
+        for j, a in enumerate(arms):
+            floor = self.dt * float(kd[j]) / STIFF_MAX
+            if rho0[a] > 2.0 * floor:  # in units of the armature's scale
+                c = self.dt / (STIFF_MAX * scale[a])
+                idx = [a, k0 + j, k0 + nv + j] if nfr else [a, -1, -1]
+                val = ([1.0, -c * scale[k0 + j], -c * scale[k0 + nv + j] / V0] if nfr
+                       else [1.0, 0.0, 0.0])
+                rows.append((idx, val, floor / scale[a]))
+            else:
+                rows.append(([a, -1, -1], [1.0, 0.0, 0.0], 0.0))
+        for k in range(k0, k0 + nfr):
+            rows.append(([k, -1, -1], [1.0, 0.0, 0.0], 0.0))
+        return (np.array([r[0] for r in rows], np.int64).reshape(-1, 3),
+                np.array([r[1] for r in rows], float).reshape(-1, 3),
+                np.array([r[2] for r in rows], float))
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
@@ -1012,6 +1150,9 @@ class MjcfIdentification(_Identification):
             if self._has_fixed:  # (only then: + 0 would turn a -0.0 into 0.0)
                 pi += self.fixed
             self.params.apply(pi)
+            if self.nfr:
+                k = len(rho) - self.nfr
+                model.set_friction(rho[k:k + self.nfr // 2], rho[k + self.nfr // 2:])
             self._rho[:] = rho
 
     def current(self, model: MujocoModel) -> np.ndarray:
@@ -1045,7 +1186,8 @@ class AdaptiveTwin:
         nominal; the two-link arm identifies its base parameters with ``"scale"`` or
         ``"inertial"``.  ``"friction"`` (two-link arm only): the base parameters and each
         joint's viscous friction b (N m s/rad) and Coulomb friction f (N m,
-        f tanh(qd / V0)), which the twin's model then carries (:data:`FRICTION_NAMES`).
+        f tanh(qd / V0)), which the twin's model then carries (:data:`FRICTION_NAMES`);
+        on an MJCF arm ``"payload"``'s parameters and each joint's b and f.
     reanchor : bool
         Whether the twin's present is recomputed from the sample that has just
         arrived when the model in use has moved (:meth:`_reanchor`).
@@ -1085,14 +1227,14 @@ class AdaptiveTwin:
             self.ident = TwoLinkIdentification(base, self.twin.pd.kp, friction, **rls)
             if friction:
                 self.parameter_names = FRICTION_NAMES
-        elif parameters == "friction":
-            raise ValueError("adaptive identifies friction on the analytic two-link arm "
-                             "only (nominal.backend = 'analytic'), not on an MJCF arm yet")
         else:
             params = MjcfParameters(base.model)  # a copy of the model, the twin's to change
-            self.model = MujocoModel(params.model, base.evaluation)
+            # with "friction" the twin's model carries each joint's identified b and f
+            self.model = MujocoModel(params.model, base.evaluation,
+                                     V0 if parameters == "friction" else None)
             self.twin = Observer("twin", self.model, delay_steps, dt, x0, xd0, **kwargs)
-            self.ident = MjcfIdentification(params, self.twin.pd.kp, parameters, **rls)
+            self.ident = MjcfIdentification(params, self.twin.pd.kp, parameters,
+                                            self.twin.pd.kd, **rls)
             self.parameter_names = self.ident.names + tuple(
                 f"kp[{j}] [N m/rad]" for j in range(self.model.n))
         # the twin on the nominal model beside it (the ``twin`` method's), and the running
@@ -1374,9 +1516,11 @@ def true_parameters(cfg: Config) -> np.ndarray:
     (``"scale"``; the nominal's scales scale mass, first moment and inertia alike),
     its ten true parameters (``"inertial"``) or the last body's (``"payload"``), then
     the true armatures; then the remote's PD stiffness ``controller.kp`` per joint
-    (N m/rad).  For ``"inertial"`` and ``"payload"`` a body the remote's file welds to
-    a moving one (a payload, with no joint) is part of that body
-    (:func:`~telerecon.robot.mjregressor.merged_vector`): what a model without it
+    (N m/rad); ``"friction"``: ``"payload"``'s, then each joint's ``dof_damping`` (b) and
+    ``dof_frictionloss`` (f; MuJoCo's is a soft constraint, the model's f tanh(qd / V0):
+    both f sign(qd) away from rest).  For ``"inertial"`` and ``"payload"`` a body the
+    remote's file welds to a moving one (a payload, with no joint) is part of that
+    body (:func:`~telerecon.robot.mjregressor.merged_vector`): what a model without it
     identifies.
     """
     if cfg.nominal.backend == "analytic":
@@ -1389,6 +1533,12 @@ def true_parameters(cfg: Config) -> np.ndarray:
     true = MjcfParameters(remote)
     kp = PDLaw(cfg.controller.kp, cfg.controller.kd, true.nv).kp
     kind = cfg.local.adaptive_parameters
+    if kind == "friction":  # the payload's, then the joints' damping and frictionloss
+        fr = np.r_[remote.dof_damping, remote.dof_frictionloss]
+        from telerecon.config import apply_overrides
+
+        payload = apply_overrides(cfg, {"local.adaptive_parameters": "payload"})
+        return np.r_[true_parameters(payload)[:-len(kp)], fr, kp]
     if kind in ("inertial", "payload"):
         pi = merged_vector(remote)
         nb = (len(pi) - true.nv) // NB

@@ -41,6 +41,10 @@ from telerecon.robot.mjc import address, call2
 BODY_PARAMS = ("m", "hx", "hy", "hz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz")
 NB = len(BODY_PARAMS)
 BODY_UNITS = ("kg", "kg m", "kg m", "kg m", *["kg m^2"] * 6)
+#: the scales of a payload (``basis("payload")``): its mass as a fraction of the arm's
+#: moving mass, and its radius of gyration about the last body's origin (m)
+PAYLOAD_MASS = 0.1
+PAYLOAD_REACH = 0.1
 #: MuJoCo's stages that give every quantity P and W need
 STAGES = ("mj_kinematics", "mj_comPos", "mj_comVel")
 
@@ -294,7 +298,8 @@ class MjcfParameters:
         armatures; rho0 = (1, ..., 1, armature).  ``"payload"``: the last body's ten
         (on a serial arm the one at the flange, which carries whatever tool or load
         the arm holds: MuJoCo numbers bodies depth first, so the last is a leaf), then
-        the armatures; every other body is its nominal (:meth:`fixed`).
+        the armatures; every other body is its nominal (:meth:`fixed`); its scales are a
+        payload's (:data:`PAYLOAD_MASS`, :data:`PAYLOAD_REACH`).
         """
         nb, nv = len(self.bodies), self.nv
         sigma = self.scale()
@@ -304,6 +309,15 @@ class MjcfParameters:
             keep = np.r_[np.arange(NB * (nb - 1), NB * nb), np.arange(NB * nb, self.npi)]
             B = np.zeros((self.npi, len(keep)))
             B[keep, np.arange(len(keep))] = 1.0
+            # the last body's scales are a payload's, not its nominal's: a flange is light
+            # and small, what it carries need not be, and the scales are the RLS's prior
+            # widths (measured on arm7_real, "friction", 10 s: the first moment's error
+            # 0.79 of the nominal's with the flange's scales, 0.21 with these)
+            sigma = sigma.copy()
+            m0 = sigma[NB * (nb - 1)]
+            m = max(m0, PAYLOAD_MASS * sum(self.nominal[NB * b] for b in range(nb)))
+            r = max(sigma[NB * (nb - 1) + 1] / m0, PAYLOAD_REACH)
+            sigma[NB * (nb - 1):NB * nb] = [m, m * r, m * r, m * r] + [m * r * r] * 6
             return B, self.nominal[keep], sigma[keep], tuple(self.names[k] for k in keep)
         if kind != "scale":
             raise ValueError(f"the parameters are 'scale', 'inertial' or 'payload', not "
