@@ -744,9 +744,11 @@ def _stiff_mjcf(pi, phi, nr, nfr, kd, v0, dt, q, stages, m_addr, d_addr, qpos, q
     sample's ``q``.  M's column j is P(q, e_j) pi (the momentum rows at a unit
     velocity); the eigenvalue by 40 power iterations (M^-1 D is similar to the positive
     definite D^1/2 M^-1 D^1/2).  A body the data do not excite may drift to where the
-    inertia about a joint is tiny (measured on arm7_real with "friction": the shoulder
-    and elbow roll's armatures to 0, lambda dt from 0.4 to 5 over 45-51 s, and the twin
-    blew up); the model in use then stays the last one that passes."""
+    inertia about a joint is tiny; the armatures' floor in the projection
+    (:meth:`MjcfIdentification._constraints`) rules that out at every q where every
+    joint has an armature, and this test, at the one q, where one has none.  An
+    estimate that fails it is not used: the model in use stays the last one that
+    passed."""
     n = q.shape[0]
     M = np.empty((n, n))
     e = np.zeros(n)
