@@ -5,6 +5,7 @@ RLS estimate onto the rigid arms in the RLS's metric, and the estimates a run gi
 import mujoco
 import numpy as np
 import pytest
+from conftest import assert_observe_chunking_invariant
 
 from telerecon.config import load_scenario
 from telerecon.engine import observe, simulate_remote
@@ -274,3 +275,15 @@ def test_a_payload_on_the_two_link_arm_is_an_error():
                                  "local.adaptive_parameters": "payload"}).config
     with pytest.raises(ValueError, match="payload on an MJCF arm only"):
         LocalPipeline(cfg)
+
+
+@pytest.mark.parametrize("kind", ["inertial", "payload", "friction"])
+def test_whole_bodies_do_not_depend_on_the_chunking(kind):
+    """The projection's state (the information matrix, its last answer, the barrier's
+    weight) carries from chunk to chunk: chunks of 777 steps give the one chunk's numbers
+    bit for bit, over a jittery link."""
+    cfg = load_scenario("arm3_ideal", {"sim.T": 4.0, "sim.gravity": 9.81,
+                                       "nominal.mass_scale": 0.8, "channel.rate": 100,
+                                       "channel.jitter": 0.05, "local.methods": ["adaptive"],
+                                       "local.adaptive_parameters": kind}).config
+    assert_observe_chunking_invariant(cfg, simulate_remote(cfg), 777, "adaptive")
