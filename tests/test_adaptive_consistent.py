@@ -246,7 +246,8 @@ def test_an_mjcf_model_with_friction_integrates_u_minus_the_friction():
     fn, p = fr.accel_kernel
     fn(q, qd, u, p, got)
     np.testing.assert_array_equal(got, want)
-    fn, p = fr.clone().accel_kernel
+    clone = fr.clone()  # kept: its params are addresses into its own MjData
+    fn, p = clone.accel_kernel
     fn(q, qd, u, p, twin)
     np.testing.assert_array_equal(twin, want)
     np.testing.assert_allclose(fr.accel_batch(q[None], qd[None], u[None])[0], want, rtol=1e-14)
