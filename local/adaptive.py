@@ -187,14 +187,16 @@ GATE_ROWS = 20
 #: the factor by which the estimate's sum must be below the nominal model's to get
 #: through: noisy velocities bias an estimate towards the noise, and an exact nominal's
 #: a priori error is the noise's (hard, 17-bit encoder, jittery 100 Hz link: through at
-#: 1, 1.009 x twin; at 2 the first estimates on a clean jittery link wait too long,
-#: 0.70 x twin against 0.62 x at 1 and 1.5)
+#: 1, 1.009 x twin); at 2 the first estimates on a clean jittery link wait too long
+#: (hard, T = 6 s, d = 1 s: 0.70 x twin against 0.60 x at 1 and 1.5)
 GATE_MARGIN = 1.5
 #: once through, the estimate stays until its sum is above this times the nominal's
 GATE_KEEP = 2.0
 #: the most re-anchorings tried per delay: the first estimates come in steps, and each
-#: waits for a try (hard on a jittery 100 Hz link, T = 6 s, d = 1 s: 0.62 x twin against
-#: 0.71 x with one try per delay)
+#: waits for a try.  Measured (adaptive / twin, and its cost in twins, at 1, 2, 4): hard
+#: 0.092, 0.077, 0.075 (3.1, 3.5, 3.6), at d = 4 s 0.098 at 2 against 0.080 at 4; on a
+#: jittery 100 Hz link, T = 6 s, d = 1 s, 0.71, 0.62, 0.60; arm7_real 0.318 at each,
+#: but 17, 37, 53 re-anchorings (5.9, 5.7, 7.5 twins)
 ANCHOR_RATE = 4
 #: the shortest stretch of arrived samples (steps) a model is tested on before it re-anchors
 ANCHOR_TEST = 50

@@ -314,12 +314,13 @@ class LocalConfig:
     adaptive_parameters: AdaptiveParameters = _opt(
         "scale", "what adaptive identifies (with the PD stiffnesses): \"scale\" one scale per "
         "body of an MJCF arm (mass, first moment and inertia together), with the armatures; "
-        "\"inertial\" each MJCF body's ten inertial parameters, a rigid body's by "
-        "construction (log-Cholesky), with the armatures (the two-link arm: its five base "
-        "parameters with either); \"payload\" (MJCF arm only) the last body's ten, the "
-        "others nominal, with the armatures; \"friction\" each joint's viscous b "
-        "(N m s/rad) and Coulomb f (N m) friction, which the twin then carries, after the "
-        "two-link arm's five base parameters or an MJCF arm's \"payload\" parameters")
+        "\"inertial\" each MJCF body's ten inertial parameters, the least-squares estimate "
+        "among rigid bodies (a projection in the RLS's metric), with the armatures (the "
+        "two-link arm: its five base parameters with either); \"payload\" (MJCF arm only) "
+        "the last body's ten, the others nominal, with the armatures; \"friction\" each "
+        "joint's viscous b (N m s/rad) and Coulomb f (N m) friction, which the twin then "
+        "carries, after the two-link arm's five base parameters or an MJCF arm's "
+        "\"payload\" parameters")
     max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
                           "nominal delay + 1 s")
     plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")
