@@ -184,7 +184,8 @@ class _CaseLog:
     kin: ArmKinematics
     joints: list[str]
     colors: dict[str, tuple[int, int, int]]
-    diverged: set[str] = field(default_factory=set)
+    #: per method that diverged, the time it did (s): its series end there (_send_rows)
+    diverged: dict[str, float] = field(default_factory=dict)
     received_first: bool = False  #: the first sample has arrived (and its event is logged)
     buffer: list[dict[str, np.ndarray]] = field(default_factory=list)  #: kept rows not yet sent
     #: per method that identifies parameters: their names and the truth (see :func:`identified`)
@@ -270,7 +271,8 @@ class RerunLogger:
         two-link arm with one and three methods, and the 7-DOF arm with
         five): 24 bytes per scalar series and kept step, and 24 + 20 per point
         for each arm drawn.  At ``log.every = 1`` files are about 10 % smaller
-        (closer samples compress better).
+        (closer samples compress better).  A method that diverges logs only up to
+        its divergence, so with one the file is smaller still: this is a bound.
         """
         total = 0
         for cl in self.logs:
@@ -420,14 +422,19 @@ class RerunLogger:
         if "operator_q_r" in r:
             self._send_joints(f"{p}operator/q_r", t, r["operator_q_r"], J)
         for m in (k[3:] for k in r if k.startswith("x1/")):
-            x1s, x2s = r[f"x1/{m}"], r[f"x2/{m}"]
+            # a method's series end where it diverged (the event says when): its estimate
+            # beyond that runs off to several rad and would squash every other curve
+            keep = slice(None) if m not in cl.diverged else t < cl.diverged[m]
+            tm, x1s, x2s = t[keep], r[f"x1/{m}"][keep], r[f"x2/{m}"][keep]
+            if not len(tm):
+                continue
             if "valid" in r:
-                self._send_joints(f"{p}local/{m}/x1", t, x1s, J)
-                self._send_joints(f"{p}local/{m}/x2", t, x2s, J)
-                self._send_arm(f"{p}world/{m}", t, cl.kin.points(x1s))
+                self._send_joints(f"{p}local/{m}/x1", tm, x1s, J)
+                self._send_joints(f"{p}local/{m}/x2", tm, x2s, J)
+                self._send_arm(f"{p}world/{m}", tm, cl.kin.points(x1s))
             if "q" in r:
-                self._send_joints(f"{p}local/{m}/eps1", t, r["q"] - x1s, J)
-                self._send_joints(f"{p}local/{m}/eps2", t, r["qd"] - x2s, J)
+                self._send_joints(f"{p}local/{m}/eps1", tm, r["q"][keep] - x1s, J)
+                self._send_joints(f"{p}local/{m}/eps2", tm, r["qd"][keep] - x2s, J)
         for m in (k[7:] for k in r if k.startswith("params/")):
             names, truth = cl.params[m]
             vals = r[f"params/{m}"]
@@ -503,8 +510,16 @@ class RerunLogger:
         n = len(t)
         sel = (start + np.arange(n)) % cl.config.log.every == 0
         for m in x1:
-            self._send_joints(f"{p}local/{m}/eps1", t[sel], (q - rows[f"x1/{m}"])[sel], J)
-            self._send_joints(f"{p}local/{m}/eps2", t[sel], (qd - rows[f"x2/{m}"])[sel], J)
+            # as in a run: the errors of a method that diverged end where it did
+            bad = np.flatnonzero(np.any(~(np.abs(q - rows[f"x1/{m}"])
+                                          <= cl.config.metrics.diverge_threshold), axis=1))
+            keep = sel & (np.arange(n) < (bad[0] if bad.size else n))
+            if bad.size and m not in cl.diverged:
+                cl.diverged[m] = float(t[bad[0]])
+                self._event(cl, float(t[bad[0]]), f"{m} diverged at t = {t[bad[0]]:.3f} s; "
+                            "its series end there", "WARN")
+            self._send_joints(f"{p}local/{m}/eps1", t[keep], (q - rows[f"x1/{m}"])[keep], J)
+            self._send_joints(f"{p}local/{m}/eps2", t[keep], (qd - rows[f"x2/{m}"])[keep], J)
 
     def _event(self, cl: _CaseLog, t: float, text: str, level: str) -> None:
         self.rec.set_time("sim_time", duration=np.timedelta64(round(t * 1e9), "ns"))
@@ -530,9 +545,10 @@ class RerunLogger:
             bad = np.flatnonzero(np.any(~(np.abs(remote.q - x1) <= cfg.metrics.
                                           diverge_threshold), axis=1))
             if bad.size:
-                cl.diverged.add(m)
                 t = float(remote.t[bad[0]])
-                self._event(cl, t, f"{m} diverged at t = {t:.3f} s", "WARN")
+                cl.diverged[m] = t
+                self._event(cl, t, f"{m} diverged at t = {t:.3f} s; its series end there",
+                            "WARN")
 
 
 # ---------------------------------------------------------------------- blueprint

@@ -140,6 +140,14 @@ def test_events_mark_first_sample_and_divergence(tmp_path):
     assert logs[0][0] == pytest.approx(1.0) and "first sample" in logs[0][2]
     t_div = data["metrics"]["hgp"]["diverged_at"]
     assert any("hgp diverged" in text and ts == pytest.approx(t_div) for ts, _, text in logs)
+    # the diverged method's series end where it diverged, so the others keep the plots'
+    # scale; a method that did not diverge runs to the end
+    assert t_div < 4.0
+    for entity in ("x1", "x2", "eps1"):
+        t, v = _joints(path, f"local/hgp/{entity}")
+        assert t.max() < t_div and np.all(np.isfinite(v)) and len(t) > 100
+        t_ok, _ = _joints(path, f"local/proposed/{entity}")
+        assert t_ok.max() > 4.9
 
 
 def test_streamed_and_one_shot_recordings_hold_the_same_data(tmp_path):
@@ -200,16 +208,29 @@ def test_a_live_run_sends_few_large_chunks_with_the_same_data(tmp_path):
         np.testing.assert_array_equal(va, sb[e][1])
 
 
-def test_the_size_estimate_matches_saved_files(saved, saved_default):
+#: compare's methods but extrapolate2, which diverges at t = d: a diverged method's series
+#: end there, and the estimate is of a run where every series runs to T
+BOUNDED = '["proposed", "no_torque", "hgp", "hold", "extrapolate"]'
+
+
+def test_the_size_estimate_matches_saved_files(tmp_path):
     import rerun as rr
 
     from telerecon.rrlog import RerunLogger
 
+    full, default = tmp_path / "compare.rrd", tmp_path / "ideal.rrd"
+    _run(full, "compare", "--set", "sim.T=5", "--set", "log.every=1",
+         "--set", f"local.methods={BOUNDED}")
+    _run(default, "ideal", "--set", "sim.T=20", "--set", "sim.gravity=0",
+         "--set", f"local.methods={BOUNDED}")
+    methods = json.loads(BOUNDED)
     # the fit is to the default log.every = 10 (within 5 %); at full rate the file is about
     # 10 % smaller than the estimate (closer samples compress better)
-    for (path, _), name, sets, lo, hi in (
-            (saved, "compare", {"sim.T": 5.0, "log.every": 1}, 0.85, 0.95),
-            (saved_default, "ideal", {"sim.T": 20.0, "sim.gravity": 0.0}, 0.95, 1.05)):
+    for path, name, sets, lo, hi in (
+            (full, "compare", {"sim.T": 5.0, "log.every": 1, "local.methods": methods},
+             0.85, 0.95),
+            (default, "ideal", {"sim.T": 20.0, "sim.gravity": 0.0, "local.methods": methods},
+             0.95, 1.05)):
         cases = scenario_cases(load_scenario(name, sets))
         est = RerunLogger(rr.RecordingStream("estimate"), cases).estimated_bytes()
         assert lo < path.stat().st_size / est < hi, (name, path.stat().st_size, est)
