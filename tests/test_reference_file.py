@@ -127,7 +127,7 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "references" / "wa
 
 
 def test_the_example_file_runs_from_the_repository_root():
-    """The command the README shows, with the example file, for real."""
+    """The command docs/GUIDE.md shows ("Any arm"), with the example file, for real."""
     r = telerecon("run", "ideal", "--headless", "--json", "--set", "sim.T=20", "--set",
                   "channel.delay=1", "--set", "sim.gravity=0", "--set",
                   "local.methods=proposed,extrapolate,twin", "--set", "reference.kind=file",
