@@ -6,7 +6,7 @@ side under ``channel.*``.  Each direction draws every packet's fate (lost,
 delayed, duplicated) from :class:`~telerecon.channel.packets.LinkFates`
 seeded as the simulated channel's, packet by packet from its sequence
 number, so a live run and a simulated one meet the same link.  It is netem
-without root (README shows the ``tc qdisc ... netem`` equivalent).
+without root (docs/LIVE.md shows the ``tc qdisc ... netem`` equivalent).
 
 In real time a packet is forwarded when its delay has passed (to the
 microsecond, not to the step); with ``reorder = false`` never before one that
