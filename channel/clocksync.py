@@ -90,7 +90,16 @@ def offsets(t1, t2, t3, t4) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _theil_sen(x: list[float], y: list[float]) -> float:
-    """Median of the slopes between every two points with distinct x."""
+    """Median of the slopes between every two points with distinct x.
+
+    The estimator of ``scipy.stats.theilslopes(y, x).slope``, bit for bit
+    (tests/test_clocksync.py checks it): scipy takes the pairs with
+    ``x_j > x_i``, and a pair's slope is the same quotient either way round.
+    Kept by hand because it runs inside a live node's 1 ms tick, when a drift
+    block closes: on 16 points this takes ~55 us, scipy's ~500 us (it also
+    computes the intercept and a confidence interval, with ``norm.ppf``), half
+    a tick, and importing scipy.stats would add ~0.3 s to a node's start.
+    """
     xa, ya = np.asarray(x), np.asarray(y)
     i, j = np.triu_indices(xa.size, k=1)
     dx = xa[j] - xa[i]

@@ -305,3 +305,19 @@ def test_real_processes_over_udp_loopback(offset):
     assert abs(err) <= sync.delay / 2 + 1e-9
     assert abs(np.mean(raw) - offset) > 1e-3  # the queueing was real, and the filter mattered
     assert sync.samples == 300 and sync.rejected == 0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_drift_slope_is_scipys_theil_sen_bit_for_bit(seed):
+    """clocksync's hand-written slope (kept for the live tick's budget) is scipy's estimator."""
+    from scipy.stats import theilslopes
+
+    from telerecon.channel.clocksync import _theil_sen
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 17))
+    x = 1e5 + np.sort(rng.uniform(0, 20, n)) if seed % 2 else rng.uniform(-5, 5, n)
+    if seed % 3 == 0 and n > 2:
+        x[1] = x[0]  # a tie in x: that pair has no slope
+    y = 3.2 + 5e-5 * x + rng.normal(0, 1e-4, n)
+    assert _theil_sen(list(x), list(y)) == float(theilslopes(y, x).slope)
