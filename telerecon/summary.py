@@ -14,14 +14,52 @@ from telerecon.config import ConfigError
 from telerecon.files import atomic_path
 from telerecon.sweeps import METRIC_COLUMNS, SMDO_COLUMNS
 
+#: bootstrap resamples for the 95 % interval of the mean over a group's cases (seeds)
+BOOTSTRAP_RESAMPLES = 9999
+#: the bootstrap's seed: the same results give the same interval, bit for bit
+BOOTSTRAP_SEED = 0
+
+
+def mean_interval(values: list[float], confidence: float = 0.95) -> tuple[float, float] | None:
+    """A bootstrap interval (BCa, seeded) for the mean of ``values``; None below two values.
+
+    ``scipy.stats.bootstrap`` with :data:`BOOTSTRAP_RESAMPLES` resamples and a
+    generator seeded with :data:`BOOTSTRAP_SEED` afresh for each call, so a
+    group's interval depends on its own values only.  Values that are all equal
+    have the interval ``(v, v)`` (BCa's acceleration is undefined there).
+    """
+    if len(values) < 2:
+        return None
+    x = np.asarray(values, dtype=np.float64)
+    if np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    from scipy.stats import bootstrap
+
+    res = bootstrap((x,), np.mean, confidence_level=confidence,
+                    n_resamples=BOOTSTRAP_RESAMPLES, method="BCa",
+                    rng=np.random.default_rng(BOOTSTRAP_SEED))
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa degenerate: the plain percentiles
+        res = bootstrap((x,), np.mean, confidence_level=confidence,
+                        n_resamples=BOOTSTRAP_RESAMPLES, method="percentile",
+                        rng=np.random.default_rng(BOOTSTRAP_SEED))
+        lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return lo, hi
+
 
 def summarize(table, by: str | list[str] | None = None) -> tuple[list[str], list[dict]]:
-    """Mean / median / worst ISE per method per value of the ``by`` key(s).
+    """Mean (with a 95 % interval) / median / worst ISE per method per value of the ``by`` key(s).
 
     ``by`` is one dotted key or several (``channel.delay,sim.gravity``); the
-    first is the x axis of the plot, the others split the series.
+    first is the x axis of the plot, the others split the series.  The groups
+    are pyarrow's (``Table.group_by(...).aggregate``); the ISE statistics are
+    over the cases that converged, the interval a seeded bootstrap over them
+    (:func:`mean_interval`; None with fewer than two).
     Returns ``(keys, rows)``.
     """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     names = table.column_names
     fixed = {"seed", "method", "case", "case_id", "elapsed_s", "status", "error",
              *METRIC_COLUMNS, *SMDO_COLUMNS}
@@ -36,24 +74,44 @@ def summarize(table, by: str | list[str] | None = None) -> tuple[list[str], list
         if k not in names:
             raise ConfigError(f"--by {k}: not a column of the results "
                               f"(swept: {', '.join(swept) or 'none'})")
-    groups: dict[tuple, list[dict[str, Any]]] = {}
-    for r in table.to_pylist():
-        groups.setdefault((*(r[k] for k in keys), r["method"]), []).append(r)
+    status = table.column("status")
+    ok = pc.equal(status, "ok")
+    cols = {f"k{i}": table.column(k) for i, k in enumerate(keys)}
+    cols.update({
+        "method": table.column("method"),
+        "ok": pc.cast(ok, pa.int64()),
+        "diverged": pc.cast(pc.equal(status, "diverged"), pa.int64()),
+        "failed": pc.cast(pc.equal(status, "failed"), pa.int64()),
+        # the ISE of a case that converged, else null (left out of the list below)
+        "ise": pc.if_else(ok, pc.cast(table.column("ise_q"), pa.float64()),
+                          pa.scalar(None, pa.float64())),
+    })
+    group = [*(f"k{i}" for i in range(len(keys))), "method"]
+    # use_threads=False: the groups and each list keep the rows' order (the numbers
+    # below are then the same, bit for bit, as over the rows in file order)
+    agg = pa.table(cols).group_by(group, use_threads=False).aggregate([
+        ("method", "count", pc.CountOptions(mode="all")), ("ok", "sum"),
+        ("diverged", "sum"), ("failed", "sum"), ("ise", "list"),
+    ]).to_pylist()
 
     def order(v):
         return (0, v, "") if isinstance(v, int | float) else (1, 0, str(v))
 
+    def sort_key(g):
+        vals = [g[f"k{i}"] for i in range(len(keys))]
+        return (*(order(v) for v in vals[1:]), order(vals[0]), g["method"])
+
     out = []
-    for g in sorted(groups, key=lambda g: (*(order(v) for v in g[1:-1]), order(g[0]), g[-1])):
-        rs = groups[g]
-        ise = [r["ise_q"] for r in rs if r["status"] == "ok" and r["ise_q"] is not None]
-        row = dict(zip(keys, g[:-1], strict=True))
+    for g in sorted(agg, key=sort_key):
+        ise = [v for v in g["ise_list"] if v is not None]
+        row = {k: g[f"k{i}"] for i, k in enumerate(keys)}
+        ci = mean_interval(ise)
         row.update({
-            "method": g[-1], "n": len(rs),
-            "ok": sum(r["status"] == "ok" for r in rs),
-            "diverged": sum(r["status"] == "diverged" for r in rs),
-            "failed": sum(r["status"] == "failed" for r in rs),
+            "method": g["method"], "n": g["method_count"],
+            "ok": g["ok_sum"], "diverged": g["diverged_sum"], "failed": g["failed_sum"],
             "mean_ise_q": float(np.mean(ise)) if ise else None,
+            "ci95_lo_ise_q": ci[0] if ci else None,
+            "ci95_hi_ise_q": ci[1] if ci else None,
             "median_ise_q": float(np.median(ise)) if ise else None,
             "worst_ise_q": float(np.max(ise)) if ise else None,
         })
@@ -62,19 +120,28 @@ def summarize(table, by: str | list[str] | None = None) -> tuple[list[str], list
 
 
 def format_summary(keys: list[str], rows: list[dict[str, Any]]) -> str:
+    """The summary as a text table, one line per method and setting, its columns aligned."""
     def f(v):
         return "-" if v is None else f"{v:.4g}"
 
+    def ci(r):
+        lo, hi = r.get("ci95_lo_ise_q"), r.get("ci95_hi_ise_q")
+        return "-" if lo is None else f"{f(lo)}..{f(hi)}"
+
     widths = [max(len(k), *(len(str(r[k])) for r in rows)) if rows else len(k) for k in keys]
+    # every column as wide as its widest cell: a long name (extrapolate2) shifts no column
+    mw = max([10, *(len(r["method"]) for r in rows)])
+    cw = max([len("95% CI of mean"), *(len(ci(r)) for r in rows)])
     head = "  ".join(f"{k:<{w}}" for k, w in zip(keys, widths, strict=True))
-    lines = [f"{head}  {'method':<10} {'n':>4} {'ok':>4} {'div':>4} {'fail':>4} "
-             f"{'mean ISE q':>11} {'median':>11} {'worst':>11}"]
+    lines = [f"{head}  {'method':<{mw}} {'n':>4} {'ok':>4} {'div':>4} {'fail':>4} "
+             f"{'mean ISE q':>11} {'95% CI of mean':>{cw}} {'median':>11} {'worst':>11}"]
     for r in rows:
         cells = "  ".join(f"{str(r[k]):<{w}}" for k, w in zip(keys, widths, strict=True))
-        lines.append(f"{cells}  {r['method']:<10} {r['n']:>4} {r['ok']:>4} "
+        lines.append(f"{cells}  {r['method']:<{mw}} {r['n']:>4} {r['ok']:>4} "
                      f"{r['diverged']:>4} {r['failed']:>4} {f(r['mean_ise_q']):>11} "
-                     f"{f(r['median_ise_q']):>11} {f(r['worst_ise_q']):>11}")
-    lines.append("(ISE of q in rad^2 s, over the cases that converged; div = diverged cases)")
+                     f"{ci(r):>{cw}} {f(r['median_ise_q']):>11} {f(r['worst_ise_q']):>11}")
+    lines.append("(ISE of q in rad^2 s, over the cases that converged; div = diverged cases; "
+                 "95% CI: a seeded bootstrap of the mean over those cases, e.g. the seeds)")
     return "\n".join(lines)
 
 

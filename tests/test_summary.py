@@ -1,5 +1,6 @@
 """Summaries of sweep results, on a small table made by hand."""
 
+import numpy as np
 import pyarrow as pa
 import pytest
 
@@ -94,14 +95,80 @@ def test_format_summary_prints_one_line_per_group(table):
     text = format_summary(keys, rows)
     lines = text.splitlines()
     assert lines[0].split() == ["channel.delay", "method", "n", "ok", "div", "fail",
-                                "mean", "ISE", "q", "median", "worst"]
+                                "mean", "ISE", "q", "95%", "CI", "of", "mean", "median", "worst"]
     assert len(lines) == 1 + len(rows) + 1 and lines[-1].startswith("(ISE of q in rad^2 s")
-    assert lines[2].split() == ["0.5", "proposed", "4", "2", "1", "1", "0.375", "0.375", "0.5"]
-    assert lines[4].split() == ["1.0", "proposed", "3", "3", "0", "0", "3", "2", "6"]
-    assert lines[3].split() == ["1.0", "hgp", "2", "0", "2", "0", "-", "-", "-"]
+    lo, hi = rows[1]["ci95_lo_ise_q"], rows[1]["ci95_hi_ise_q"]
+    assert lines[2].split() == ["0.5", "proposed", "4", "2", "1", "1", "0.375",
+                                f"{lo:.4g}..{hi:.4g}", "0.375", "0.5"]
+    lo, hi = rows[3]["ci95_lo_ise_q"], rows[3]["ci95_hi_ise_q"]
+    assert lines[4].split() == ["1.0", "proposed", "3", "3", "0", "0", "3",
+                                f"{lo:.4g}..{hi:.4g}", "2", "6"]
+    assert lines[3].split() == ["1.0", "hgp", "2", "0", "2", "0", "-", "-", "-", "-"]
     # the columns line up
     assert len({line.index("proposed") for line in lines if "proposed" in line}) == 1
     assert format_summary(keys, []).splitlines()[0] == lines[0]
+
+
+def _column_ends(line: str) -> list[int]:
+    """Where the right-aligned cells of a line (n ... worst, the last eight) end."""
+    import re
+
+    for title in ("mean ISE q", "95% CI of mean"):  # the header's two titles of several words
+        line = line.replace(title, title.replace(" ", "_"))
+    return [m.end() for m in re.finditer(r"\S+", line)][-8:]
+
+
+def test_long_method_names_shift_no_column():
+    """extrapolate2 (12 characters) pushed its row's numbers two places right of the header."""
+    names = ["proposed", "hold", "extrapolate", "extrapolate2", "hgp"]
+    rows = [_row(d, 9.81, s, m, 0.1 * (1 + s) * (1 + i)) for d in (0.5, 1.0)
+            for i, m in enumerate(names) for s in range(3)]
+    rows += [_row(2.0, 9.81, 0, "extrapolate2", None, "diverged"), _row(2.0, 9.81, 0, "hgp", 1.0)]
+    lines = format_summary(*summarize(pa.Table.from_pylist(rows), "channel.delay")).splitlines()
+    table = lines[:-1]
+    assert len(table) == 1 + 2 * len(names) + 2
+    # every row's cells end where the header's do: the numbers sit under their titles
+    ends = [_column_ends(line) for line in table]
+    assert all(e == ends[0] for e in ends), "\n".join(table)
+    assert {line.index(" ", line.index("extrapolate2")) for line in table
+            if "extrapolate2" in line} == {table[0].index("method") + len("extrapolate2")}
+
+
+def test_a_real_sweep_with_extrapolate2_prints_aligned_columns(cli, tmp_path):
+    out = tmp_path / "r.parquet"
+    p = cli("sweep", "ideal", "--set", "sim.T=3", "--set",
+            'local.methods=["proposed","extrapolate2"]', "--grid", "channel.delay=0.5,1",
+            "--seeds", "2", "--workers", "1", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    p = cli("summarize", str(out))
+    assert p.returncode == 0, p.stderr
+    table = p.stdout.splitlines()[:-1]
+    assert sum("extrapolate2" in line for line in table) == 2 and len(table) == 5
+    ends = [_column_ends(line) for line in table]
+    assert all(e == ends[0] for e in ends), p.stdout
+
+
+def test_the_mean_has_a_seeded_bootstrap_interval_over_the_seeds(table):
+    from scipy.stats import bootstrap
+
+    keys, rows = summarize(table, "channel.delay")
+    by = {(r["channel.delay"], r["method"]): r for r in rows}
+    p = by[1.0, "proposed"]  # ISE 1, 2, 6 over three seeds
+    assert p["ci95_lo_ise_q"] <= p["mean_ise_q"] <= p["ci95_hi_ise_q"]
+    assert 1.0 <= p["ci95_lo_ise_q"] < p["ci95_hi_ise_q"] <= 6.0
+    ref = bootstrap((np.array([1.0, 2.0, 6.0]),), np.mean, n_resamples=9999, method="BCa",
+                    rng=np.random.default_rng(0)).confidence_interval
+    assert (p["ci95_lo_ise_q"], p["ci95_hi_ise_q"]) == (ref.low, ref.high)
+    # deterministic: the same results, the same numbers bit for bit (also in another order)
+    assert summarize(table, "channel.delay") == (keys, rows)
+    again = summarize(pa.Table.from_pylist(ROWS[::-1]), "channel.delay")[1]
+    assert [(r["ci95_lo_ise_q"], r["ci95_hi_ise_q"]) for r in again if r["ok"] > 1] == [
+        (r["ci95_lo_ise_q"], r["ci95_hi_ise_q"]) for r in rows if r["ok"] > 1]
+    # fewer than two converged cases: no interval; equal values: the value itself
+    assert by[0.5, "hgp"]["ci95_lo_ise_q"] is None and by[1.0, "hgp"]["ci95_hi_ise_q"] is None
+    same = pa.Table.from_pylist([_row(1.0, 0.0, s, "hold", 0.5) for s in range(4)])
+    (r,) = summarize(same, "channel.delay")[1]
+    assert (r["ci95_lo_ise_q"], r["ci95_hi_ise_q"]) == (0.5, 0.5)
 
 
 def _strip_marks(fig):
