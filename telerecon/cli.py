@@ -138,7 +138,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _live_parsers(sub) -> None:
     """``remote``, ``local``, ``link`` and ``live`` (telerecon/live.py)."""
-    def common(p, listen=True):
+    def common(p, listen=True, duration="run this long (s; default sim.T)"):
         p.add_argument("scenario", help="preset name or path to a TOML file")
         p.add_argument("--set", dest="overrides", action="append", default=[],
                        metavar="KEY=VALUE")
@@ -151,8 +151,7 @@ def _live_parsers(sub) -> None:
                        help="advance on the link's TICKs, not the wall clock")
         p.add_argument("--json", action="store_true",
                        help="print this process's statistics as one JSON object when it ends")
-        p.add_argument("--duration", type=float, default=None, metavar="S",
-                       help="run this long (s; default sim.T)")
+        p.add_argument("--duration", type=float, default=None, metavar="S", help=duration)
         p.add_argument("--control", action="store_true", help=argparse.SUPPRESS)
         p.add_argument("--control-fd", type=int, default=None, help=argparse.SUPPRESS)
 
@@ -187,7 +186,10 @@ def _live_parsers(sub) -> None:
 
     lk = sub.add_parser("link", help="user-space link emulator: a UDP relay both ways with "
                         "the scenario's seeded link models")
-    common(lk, listen=False)
+    # the relay outlives its two sides (they end first, and `live` stops it): in real
+    # time it runs until a signal unless told a duration; in lockstep it counts sim.T's TICKs
+    common(lk, listen=False, duration="run this long (s); default: until Ctrl-C (SIGINT) or "
+           "SIGTERM, or sim.T with --lockstep")
     lk.add_argument("--up", required=True, metavar="LISTEN,TARGET",
                     help="local -> remote: listen here, forward there (HOST:PORT,HOST:PORT)")
     lk.add_argument("--down", required=True, metavar="LISTEN,TARGET",

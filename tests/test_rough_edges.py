@@ -1,0 +1,55 @@
+"""Small promises of the command line and the build, each seen from outside (issue 27)."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+
+def _udp_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _link(*extra: str) -> subprocess.Popen:
+    a, b, c, d = (f"127.0.0.1:{p}" for p in _udp_ports(4))
+    return subprocess.Popen([sys.executable, "-m", "telerecon", "link", "ideal",
+                             "--set", "sim.T=0.5", "--set", "channel.delay=0.1",
+                             "--up", f"{a},{b}", "--down", f"{c},{d}", "--json", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_link_help_says_what_the_link_does_without_duration(cli):
+    out = cli("link", "--help")
+    assert out.returncode == 0
+    text = " ".join(out.stdout.split())
+    assert "--duration S run this long (s); default: until Ctrl-C (SIGINT) or SIGTERM, " \
+           "or sim.T with --lockstep" in text
+    # the two sides do stop after sim.T
+    assert "run this long (s; default sim.T)" in " ".join(cli("remote", "--help").stdout.split())
+
+
+def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
+    proc = _link()
+    try:
+        time.sleep(4.0)  # start-up (~1 s) and well past sim.T = 0.5 s
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    proc = _link("--duration", "0.3")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
