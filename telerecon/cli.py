@@ -291,8 +291,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "the metrics, so its memory does not grow with sim.T; Ctrl-C stops it",
               file=sys.stderr, flush=True)
 
+    shown = []  # the URL, printed when the server is up (a long run can be watched live)
+
     def opened(info):
         if info.url:
+            shown.append(info.url)
             print(f"telerecon: web viewer at {info.url}", file=sys.stderr, flush=True)
 
     # the command line prints metrics only: keep no trajectories, so memory does not grow
@@ -314,8 +317,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         print(format_table(scenario.name, scenario.description, results))
         print(f"  ran in {done.elapsed_s:.2f} s", flush=True)
-    if done.where:
-        print(done.where, file=sys.stderr, flush=True)
+    where = done.where
+    if where and args.serve and any(url in where for url in shown):
+        where = "telerecon: run done; serving the web viewer above (Ctrl-C to stop)"  # once
+    if where:
+        print(where, file=sys.stderr, flush=True)
     if args.serve:
         return _serve_forever(done)
     return 0

@@ -20,6 +20,17 @@ def _udp_ports(n: int) -> list[int]:
             s.close()
 
 
+def _tcp_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def _link(*extra: str) -> subprocess.Popen:
     a, b, c, d = (f"127.0.0.1:{p}" for p in _udp_ports(4))
     return subprocess.Popen([sys.executable, "-m", "telerecon", "link", "ideal",
@@ -53,3 +64,28 @@ def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
     proc = _link("--duration", "0.3")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
+
+
+def test_serve_prints_its_url_once(tmp_path):
+    web, grpc = _tcp_ports(2)
+    err = tmp_path / "stderr.txt"
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon", "run", "ideal", "--set",
+                             "sim.T=3", "--serve", "--web-port", str(web), "--grpc-port",
+                             str(grpc)], stdout=subprocess.DEVNULL, stderr=err.open("w"))
+    try:
+        end = time.monotonic() + 120
+        while ("serving the web viewer" not in err.read_text() and proc.poll() is None
+               and time.monotonic() < end):
+            time.sleep(0.1)
+        assert proc.poll() is None, err.read_text()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(20)
+    text = err.read_text()
+    assert proc.returncode == 0, text
+    url = f"http://127.0.0.1:{web}/"
+    assert text.count(url) == 1, text
+    lines = text.splitlines()
+    assert lines[0].startswith(f"telerecon: web viewer at {url}")
+    assert "serving the web viewer above (Ctrl-C to stop)" in lines[1]
+    assert lines[-1] == "telerecon: stopped serving"
