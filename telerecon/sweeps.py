@@ -37,8 +37,10 @@ import itertools
 import json
 import math
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -576,6 +578,7 @@ def _check_scheduler(scheduler: str) -> None:
 
 def _dask_client(scheduler: str | None, workers: int):
     check_dask(scheduler)
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -591,13 +594,29 @@ def _dask_client(scheduler: str | None, workers: int):
     # the second the cluster takes to start is not seen.
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    # the workers' scratch space (Dask's default: ./dask-scratch-space, left behind in
+    # the user's folder) in a temporary folder, removed by _remove_scratch once closed
+    # (Dask's temporary-directory too: the scheduler makes its own scratch space from it)
+    scratch = tempfile.mkdtemp(prefix="telerecon-dask-")
     try:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        with dask.config.set({"temporary-directory": scratch}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, local_directory=scratch)
+    except BaseException:
+        shutil.rmtree(scratch, ignore_errors=True)
+        raise
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
+    cluster.telerecon_scratch = scratch
     return Client(cluster), cluster
+
+
+def _remove_scratch(cluster) -> None:
+    """Remove the closed LocalCluster's temporary scratch folder (see _dask_client)."""
+    scratch = getattr(cluster, "telerecon_scratch", None)
+    if scratch:
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _end_cluster(cluster) -> None:
@@ -661,7 +680,10 @@ def run_sweep(tasks: list[Task], swept: list[str], methods: list[str], store: Re
         finally:
             client.close()
             if cluster is not None:
-                cluster.close()
+                try:
+                    cluster.close()
+                finally:
+                    _remove_scratch(cluster)
     elif workers <= 1:
         store.open()
         for t in todo:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+
+import pytest
 
 
 def _udp_ports(n: int) -> list[int]:
@@ -89,3 +92,21 @@ def test_serve_prints_its_url_once(tmp_path):
     assert lines[0].startswith(f"telerecon: web viewer at {url}")
     assert "serving the web viewer above (Ctrl-C to stop)" in lines[1]
     assert lines[-1] == "telerecon: stopped serving"
+
+
+def test_a_dask_sweep_leaves_no_scratch_space_behind(tmp_path):
+    pytest.importorskip("distributed")
+    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
+    cwd.mkdir()
+    tmp.mkdir()
+    # Dask's scratch space goes to its temporary-directory, else TMPDIR; set to the
+    # working directory (where a newcomer found it), it must still not be used
+    env = {**os.environ, "TMPDIR": str(tmp), "DASK_TEMPORARY_DIRECTORY": str(cwd)}
+    p = subprocess.run([sys.executable, "-m", "telerecon", "sweep", "compare", "--set",
+                        "sim.T=2", "--grid", "channel.delay=0.5", "--executor", "dask",
+                        "--workers", "1", "--out", "r.parquet"],
+                       cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert sorted(q.name for q in cwd.iterdir()) == ["r.parquet"]  # no dask-scratch-space
+    # the workers' scratch folder was made in TMPDIR, and removed
+    assert not list(tmp.iterdir()), list(tmp.iterdir())
