@@ -107,6 +107,17 @@ def test_the_wheel_holds_one_top_level_package_with_its_data(wheel):
     assert presets == {f"telerecon/scenarios/presets/{p.name}"
                        for p in (REPO / "scenarios" / "presets").glob("*.toml")}
     assert {f"telerecon/scenarios/presets/{p}.toml" for p in PRESETS} <= presets
+    # the reference files a preset or a user's --set reference.file can name
+    refs = {n for n in files if n.startswith("telerecon/scenarios/references/")}
+    assert refs == {f"telerecon/scenarios/references/{p.name}"
+                    for p in (REPO / "scenarios" / "references").glob("*.csv")}
+    assert "telerecon/scenarios/references/wave.csv" in refs
+    # license = "MIT" ships its text (PEP 639: the wheel's .dist-info/licenses/)
+    assert f"{info}/licenses/LICENSE" in names
+    with zipfile.ZipFile(wheel) as z:
+        assert z.read(f"{info}/licenses/LICENSE") == (REPO / "LICENSE").read_bytes()
+        meta = z.read(f"{info}/METADATA").decode()
+    assert "License-Expression: MIT" in meta and "License-File: LICENSE" in meta
 
 
 SCRIPT = """
@@ -125,6 +136,8 @@ arm = asset_path("two_link_arm.xml")
 assert arm.is_file() and "<shadowed/>" not in arm.read_text(), arm
 assert arm.read_text() == files("telerecon.assets").joinpath("two_link_arm.xml").read_text()
 print(arm.resolve())
+wave = files("telerecon.scenarios").joinpath("references", "wave.csv")
+assert wave.is_file() and "<shadowed/>" not in wave.read_text(), wave
 r = tr.run("compare", {"sim.T": 2.0, "local.methods": ["proposed"]})
 print(r[0].metrics["proposed"]["ise_q"])
 print(sorted(m for m in sys.modules if m.split(".")[0] in ("assets", "robot", "local")))
