@@ -4,11 +4,18 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench report robustness same-numbers bytecode clean
+.PHONY: demo test bench report robustness same-numbers bytecode bytecode-core clean
 
-$(BIN)/.installed: pyproject.toml
+# the package and its dependencies only: all `make demo` needs
+$(BIN)/.installed-core: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+# and the test extra: everything the tests, the report and the benchmarks need
+# (CI's `make test` starts from a bare machine)
+$(BIN)/.installed: $(BIN)/.installed-core
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
@@ -16,13 +23,18 @@ $(BIN)/.installed: pyproject.toml
 # PYTHONDONTWRITEBYTECODE (this one does), and every process would then compile
 # the package's modules again, 60 ms of each command's start-up.  Its folders are
 # pyproject.toml's package-dir.
-bytecode: $(BIN)/.installed
-	@$(BIN)/python -c "import compileall, tomllib; \
+COMPILE = $(BIN)/python -c "import compileall, tomllib; \
 	dirs = tomllib.load(open('pyproject.toml', 'rb'))['tool']['setuptools']['package-dir']; \
 	ok = [compileall.compile_dir(d, quiet=1) for d in sorted(set(dirs.values()))]; \
 	raise SystemExit(0 if all(ok) else 1)"
 
-demo: bytecode
+bytecode: $(BIN)/.installed
+	@$(COMPILE)
+
+bytecode-core: $(BIN)/.installed-core
+	@$(COMPILE)
+
+demo: bytecode-core
 	$(BIN)/telerecon run ideal --save recordings/ideal.rrd
 	$(BIN)/telerecon run ideal --set sim.gravity=0 --save recordings/ideal_g0.rrd
 

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _udp_ports(n: int) -> list[int]:
@@ -110,3 +114,61 @@ def test_a_dask_sweep_leaves_no_scratch_space_behind(tmp_path):
     assert sorted(q.name for q in cwd.iterdir()) == ["r.parquet"]  # no dask-scratch-space
     # the workers' scratch folder was made in TMPDIR, and removed
     assert not list(tmp.iterdir()), list(tmp.iterdir())
+
+
+def _fake_report(number: float):
+    """A REPRODUCTION.md from the plan's own "generated" and "made" lines, and one number."""
+    from telerecon.scenarios.report_plan import TEXT
+
+    def render(date: str, secs: float) -> str:
+        return "\n".join([
+            "# title",
+            TEXT["generated"].format(command="telerecon report", date=date, elapsed=secs,
+                                     mujoco="4.0.1", numpy="2.4.6", python="3.11.7",
+                                     machine="x86_64"),
+            f"ISE {number:.4g}, verdict: partly",
+            TEXT["made"].format(command="telerecon report", elapsed=secs)])
+    return render
+
+
+def test_make_report_leaves_the_report_alone_when_only_the_date_changed(tmp_path):
+    from telerecon.report import write_if_changed, write_unless_only_the_date_changed
+
+    path = tmp_path / "REPRODUCTION.md"
+    assert write_unless_only_the_date_changed(path, _fake_report(0.5715), "2026-12-13", 37.2)
+    first = path.read_bytes()
+    assert b"on 2026-12-13 in 37 s" in first
+    # another day, another run time, the same numbers: the file is not touched
+    mtime = path.stat().st_mtime_ns
+    assert not write_unless_only_the_date_changed(path, _fake_report(0.5715), "2026-12-20",
+                                                  41.9)
+    assert path.read_bytes() == first and path.stat().st_mtime_ns == mtime
+    # a number changed: the new text, with today's date and run time
+    assert write_unless_only_the_date_changed(path, _fake_report(0.5716), "2026-12-20", 41.9)
+    text = path.read_text()
+    assert "on 2026-12-20 in 42 s" in text and "ISE 0.5716" in text
+    # reproduction.json (no date in it) is written only when it differs
+    js = tmp_path / "reproduction.json"
+    assert write_if_changed(js, "{}") and not write_if_changed(js, "{}")
+    assert write_if_changed(js, '{"a": 1}') and js.read_text() == '{"a": 1}'
+
+
+def _make_n(target: str, venv) -> list[str]:
+    make = shutil.which("make")
+    if make is None:
+        pytest.skip("no make here")
+    p = subprocess.run([make, "-n", target, f"VENV={venv}"], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    return p.stdout.splitlines()
+
+
+def test_make_demo_installs_the_package_without_the_test_extra(tmp_path):
+    """From a bare machine: demo installs only the package's dependencies, test all."""
+    venv = tmp_path / "venv"  # not there: make plans every step
+    demo = [line for line in _make_n("demo", venv) if "pip install" in line]
+    assert demo and all("[" not in line for line in demo), demo
+    assert any(line.endswith("pip install --quiet -e .") for line in demo), demo
+    assert any("telerecon run ideal" in line for line in _make_n("demo", venv))
+    test = [line for line in _make_n("test", venv) if "pip install" in line]
+    assert any("-e '.[test]'" in line for line in test), test
