@@ -1,0 +1,174 @@
+"""Small promises of the command line and the build, each seen from outside (issue 27)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _udp_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _tcp_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _link(*extra: str) -> subprocess.Popen:
+    a, b, c, d = (f"127.0.0.1:{p}" for p in _udp_ports(4))
+    return subprocess.Popen([sys.executable, "-m", "telerecon", "link", "ideal",
+                             "--set", "sim.T=0.5", "--set", "channel.delay=0.1",
+                             "--up", f"{a},{b}", "--down", f"{c},{d}", "--json", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_link_help_says_what_the_link_does_without_duration(cli):
+    out = cli("link", "--help")
+    assert out.returncode == 0
+    text = " ".join(out.stdout.split())
+    assert "--duration S run this long (s); default: until Ctrl-C (SIGINT) or SIGTERM, " \
+           "or sim.T with --lockstep" in text
+    # the two sides do stop after sim.T
+    assert "run this long (s; default sim.T)" in " ".join(cli("remote", "--help").stdout.split())
+
+
+def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
+    proc = _link()
+    try:
+        time.sleep(4.0)  # start-up (~1 s) and well past sim.T = 0.5 s
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    proc = _link("--duration", "0.3")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+
+
+def test_serve_prints_its_url_once(tmp_path):
+    web, grpc = _tcp_ports(2)
+    err = tmp_path / "stderr.txt"
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon", "run", "ideal", "--set",
+                             "sim.T=3", "--serve", "--web-port", str(web), "--grpc-port",
+                             str(grpc)], stdout=subprocess.DEVNULL, stderr=err.open("w"))
+    try:
+        end = time.monotonic() + 120
+        while ("serving the web viewer" not in err.read_text() and proc.poll() is None
+               and time.monotonic() < end):
+            time.sleep(0.1)
+        assert proc.poll() is None, err.read_text()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(20)
+    text = err.read_text()
+    assert proc.returncode == 0, text
+    url = f"http://127.0.0.1:{web}/"
+    assert text.count(url) == 1, text
+    lines = text.splitlines()
+    assert lines[0].startswith(f"telerecon: web viewer at {url}")
+    assert "serving the web viewer above (Ctrl-C to stop)" in lines[1]
+    assert lines[-1] == "telerecon: stopped serving"
+
+
+def test_a_dask_sweep_leaves_no_scratch_space_behind(tmp_path):
+    pytest.importorskip("distributed")
+    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
+    cwd.mkdir()
+    tmp.mkdir()
+    # Dask's scratch space goes to its temporary-directory, else TMPDIR; set to the
+    # working directory (where a newcomer found it), it must still not be used
+    env = {**os.environ, "TMPDIR": str(tmp), "DASK_TEMPORARY_DIRECTORY": str(cwd)}
+    p = subprocess.run([sys.executable, "-m", "telerecon", "sweep", "compare", "--set",
+                        "sim.T=2", "--grid", "channel.delay=0.5", "--executor", "dask",
+                        "--workers", "1", "--out", "r.parquet"],
+                       cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert sorted(q.name for q in cwd.iterdir()) == ["r.parquet"]  # no dask-scratch-space
+    # the workers' scratch folder was made in TMPDIR, and removed
+    assert not list(tmp.iterdir()), list(tmp.iterdir())
+
+
+def _fake_report(number: float):
+    """A REPRODUCTION.md from the plan's own "generated" and "made" lines, and one number."""
+    from telerecon.scenarios.report_plan import TEXT
+
+    def render(date: str, secs: float) -> str:
+        return "\n".join([
+            "# title",
+            TEXT["generated"].format(command="telerecon report", date=date, elapsed=secs,
+                                     mujoco="4.0.1", numpy="2.4.6", python="3.11.7",
+                                     machine="x86_64"),
+            f"ISE {number:.4g}, verdict: partly",
+            TEXT["made"].format(command="telerecon report", elapsed=secs)])
+    return render
+
+
+def test_make_report_leaves_the_report_alone_when_only_the_date_changed(tmp_path):
+    from telerecon.report import write_if_changed, write_unless_only_the_date_changed
+
+    path = tmp_path / "REPRODUCTION.md"
+    assert write_unless_only_the_date_changed(path, _fake_report(0.5715), "2026-12-13", 37.2)
+    first = path.read_bytes()
+    assert b"on 2026-12-13 in 37 s" in first
+    # another day, another run time, the same numbers: the file is not touched
+    mtime = path.stat().st_mtime_ns
+    assert not write_unless_only_the_date_changed(path, _fake_report(0.5715), "2026-12-20",
+                                                  41.9)
+    assert path.read_bytes() == first and path.stat().st_mtime_ns == mtime
+    # a number changed: the new text, with today's date and run time
+    assert write_unless_only_the_date_changed(path, _fake_report(0.5716), "2026-12-20", 41.9)
+    text = path.read_text()
+    assert "on 2026-12-20 in 42 s" in text and "ISE 0.5716" in text
+    # reproduction.json (no date in it) is written only when it differs
+    js = tmp_path / "reproduction.json"
+    assert write_if_changed(js, "{}") and not write_if_changed(js, "{}")
+    assert write_if_changed(js, '{"a": 1}') and js.read_text() == '{"a": 1}'
+
+
+def _make_n(target: str, venv) -> list[str]:
+    make = shutil.which("make")
+    if make is None:
+        pytest.skip("no make here")
+    p = subprocess.run([make, "-n", target, f"VENV={venv}"], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    return p.stdout.splitlines()
+
+
+def test_make_demo_installs_the_package_without_the_test_extra(tmp_path):
+    """From a bare machine: demo installs only the package's dependencies, test all."""
+    venv = tmp_path / "venv"  # not there: make plans every step
+    demo = [line for line in _make_n("demo", venv) if "pip install" in line]
+    assert demo and all("[" not in line for line in demo), demo
+    assert any(line.endswith("pip install --quiet -e .") for line in demo), demo
+    assert any("telerecon run ideal" in line for line in _make_n("demo", venv))
+    test = [line for line in _make_n("test", venv) if "pip install" in line]
+    assert any("-e '.[test]'" in line for line in test), test
