@@ -335,6 +335,47 @@ class Node:
         self.sock.close()
 
 
+class RowSchema:
+    """The columns of a :class:`RowFile`, by name: what its writer declares and its readers
+    look up, so that no reader re-derives the layout from offsets.
+
+    ``columns`` are names; a name ending in ``[n]`` is one column per joint (``n``
+    of them), any other one column.  :meth:`layout` gives, for a given ``n``,
+    each name (without the ``[n]``) its place in a row: an ``int`` for a single
+    column, a ``slice`` for a per-joint block, in the order of ``columns`` and
+    without gaps.
+    """
+
+    PER_JOINT = "[n]"
+
+    def __init__(self, columns) -> None:
+        self.columns = tuple(columns)
+        self.names = tuple(c.removesuffix(self.PER_JOINT) for c in self.columns)
+        if len(set(self.names)) != len(self.names):
+            dup = sorted({x for x in self.names if self.names.count(x) > 1})
+            raise ValueError(f"row schema: repeated column names {dup}")
+
+    def width(self, n: int) -> int:
+        return sum(n if c.endswith(self.PER_JOINT) else 1 for c in self.columns)
+
+    def layout(self, n: int) -> dict[str, int | slice]:
+        out: dict[str, int | slice] = {}
+        at = 0
+        for c, name in zip(self.columns, self.names, strict=True):
+            if c.endswith(self.PER_JOINT):
+                out[name] = slice(at, at + n)
+                at += n
+            else:
+                out[name] = at
+                at += 1
+        return out
+
+
+#: the log of each datagram a receiver took (the local's ``--rx-log``, the remote's
+#: ``--cmd-log``): its sequence number, its send time stamp, its arrival (kernel) time
+RX_LOG = RowSchema(("seq", "t_send", "t_recv"))
+
+
 class RowFile:
     """Append fixed-width float64 rows to a file, a block at a time (bounded memory).
 

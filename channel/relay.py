@@ -42,6 +42,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from telerecon.config import Config
 
+#: ``--packet-log FILE``: a row per copy the relay forwards, in ``FILE.up`` and ``FILE.down``
+#: (the emulated delay it drew; when it let the copy out, on this host's clock)
+PACKET_LOG = rt.RowSchema(("seq", "t_send", "delay", "t_out"))
+
 
 @dataclass
 class Direction:
@@ -128,8 +132,8 @@ class Relay:
         self.down = Direction("down", s_down, down[1], wire.STATE,
                               LinkFates(m_down, self.dt, rng_down), max(m_down.period, 1))
         if packet_log:
-            self.up.log = rt.RowFile(packet_log + ".up", 4)
-            self.down.log = rt.RowFile(packet_log + ".down", 4)
+            self.up.log = rt.RowFile(packet_log + ".up", PACKET_LOG.width(self.n))
+            self.down.log = rt.RowFile(packet_log + ".down", PACKET_LOG.width(self.n))
         rt.precise_timers()  # a release is due to the microsecond
         rt.quiet_gc()
 

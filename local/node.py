@@ -36,12 +36,29 @@ LOCKSTEP_TIMEOUT_S = 20.0
 
 
 def estimate_columns(methods: list[str]) -> tuple[str, ...]:
+    """The columns of the ``--estimates`` file, per joint where marked [n]: each tick's
+    time stamp, whether a sample was in use and its age (ticks), the reference the
+    local side commanded, and every method's x1 (q) and x2 (q̇) estimates."""
     return ("tick", "t", "valid", "age", "q_ref[n]",
             *(f"{q}/{m}[n]" for m in methods for q in ("x1", "x2")))
 
 
+def estimate_schema(methods: list[str]) -> rt.RowSchema:
+    """The ``--estimates`` file's schema: the scoring reads its columns by these names."""
+    return rt.RowSchema(estimate_columns(methods))
+
+
 def estimate_width(n: int, methods: list[str]) -> int:
-    return 4 + n + 2 * n * len(methods)
+    return estimate_schema(methods).width(n)
+
+
+def estimate_row(tick: int, t: float, q_ref, chunk, j: int, methods: list[str]) -> list:
+    """Tick ``tick``'s row of the estimates file (row ``j`` of ``chunk``, a
+    :class:`~telerecon.local.pipeline.LocalChunk`), in :func:`estimate_columns`' order."""
+    row = [tick, t, chunk.valid[j], chunk.age[j], *q_ref]
+    for meth in methods:
+        row += [*chunk.x1[meth][j], *chunk.x2[meth][j]]
+    return row
 
 
 class LocalNode(rt.Node):
@@ -96,7 +113,7 @@ class LocalNode(rt.Node):
             self.online.offset = None
         self.estimates = (rt.RowFile(estimates, estimate_width(self.n, self.online.methods))
                           if estimates else None)
-        self.rx_log = rt.RowFile(rx_log, 3) if rx_log else None  # seq, t_send, t_recv
+        self.rx_log = rt.RowFile(rx_log, rt.RX_LOG.width(self.n)) if rx_log else None
         self.logger = logger
         self.ticks = rt.TickStats()
         self.latency = rt.Histogram()  # t4 - t_send: the one-way time as this side sees it
@@ -189,11 +206,9 @@ class LocalNode(rt.Node):
         m = len(times)
         if self.estimates is not None:
             for j in range(m):
-                row = [i0 + j, times[j] if not self.lockstep else (i0 + j) * self.dt,
-                       chunk.valid[j], chunk.age[j], *self._q_ref]
-                for meth in self.online.methods:
-                    row += [*chunk.x1[meth][j], *chunk.x2[meth][j]]
-                self.estimates.add(row)
+                self.estimates.add(estimate_row(
+                    i0 + j, times[j] if not self.lockstep else (i0 + j) * self.dt,
+                    self._q_ref, chunk, j, self.online.methods))
         if self.logger is not None:
             self._log_parts.append(chunk)
             self._log_t.append((i0 + np.arange(m)) * self.dt)

@@ -40,8 +40,18 @@ TRUTH_COLUMNS = ("tick", "t_sample", "q[n]", "qd[n]", "tau[n]", "tau_hat[n]", "q
                  "eta_hat[n]")
 
 
+#: the truth file's schema: the scoring reads its columns by these names
+TRUTH = rt.RowSchema(TRUTH_COLUMNS)
+
+
 def truth_width(n: int) -> int:
-    return 2 + 6 * n
+    return TRUTH.width(n)
+
+
+def truth_row(k: int, t_sample: float, c: RemoteChunk, j: int) -> np.ndarray:
+    """Tick ``k``'s row of the truth file (row ``j`` of chunk ``c``), in :data:`TRUTH`'s order."""
+    return np.concatenate([[k, t_sample], c.q[j], c.qd[j], c.tau[j], c.tau_hat[j], c.q_ref[j],
+                           c.eta_hat[j]])
 
 
 class RemoteNode(rt.Node):
@@ -90,7 +100,7 @@ class RemoteNode(rt.Node):
                             else fwd.link_model(self.dt).default_max_age(self.dt) * 10)
         self.period = max(cfg.channel.link_model(self.dt).period, 1)
         self.truth = rt.RowFile(truth, truth_width(self.n)) if truth else None
-        self.cmd_log = rt.RowFile(cmd_log, 3) if cmd_log else None  # seq, t_send, t_recv
+        self.cmd_log = rt.RowFile(cmd_log, rt.RX_LOG.width(self.n)) if cmd_log else None
         self.logger = logger
         self.ticks = rt.TickStats()
         self.commands = 0
@@ -160,8 +170,7 @@ class RemoteNode(rt.Node):
                     self.cmd_seq, c.q_m[j], c.qd_m[j], c.eta_hat[j], c.tau_hat[j]), self.peer)
                 self.sent += 1
             if self.truth is not None:
-                self.truth.add(np.concatenate([[k, t_ticks[j]], c.q[j], c.qd[j], c.tau[j],
-                                               c.tau_hat[j], c.q_ref[j], c.eta_hat[j]]))
+                self.truth.add(truth_row(k, t_ticks[j], c, j))
         if self.logger is not None:
             self._log_parts.append(c)
             self._log_rows += m
