@@ -13,6 +13,12 @@ Start-up handshake (``--control``, used by ``live``): a process prints
 <epoch>`` on stdin (the shared clock's time of tick 0) and, when it ends,
 prints its statistics as one JSON line.  Without ``--control`` a process
 starts at once (tick 0 = now) and prints its statistics with ``--json``.
+
+This module is the commands and their wiring: what each process is given
+(its arguments, ports and files) and in what order it is started and
+stopped.  Starting, watching and stopping processes is
+:mod:`telerecon.supervisor`'s (with both sides of the handshake); scoring
+the files they wrote is :mod:`telerecon.livescore`'s.
 """
 
 from __future__ import annotations
@@ -21,7 +27,6 @@ import contextlib
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -29,10 +34,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from telerecon.channel import realtime as rt
 from telerecon.config import Config, ConfigError, Scenario
+from telerecon.livescore import aligned, estimate_methods, layouts, score_live
+from telerecon.supervisor import Stop, Supervisor, handshake
 
 #: how long ``live`` waits for its three processes to be built (a cold numba cache compiles)
 READY_TIMEOUT_S = 180.0
@@ -41,61 +46,11 @@ FINISH_MARGIN_S = 30.0
 #: the wall-clock time between GO and tick 0, for the GO lines to reach every process
 GO_LEAD_S = 0.3
 HOST = "127.0.0.1"
+#: how long a process ``live`` stops has to end after SIGTERM before its group is SIGKILLed
+STOP_GRACE_S = 5.0
 
 
 # ---------------------------------------------------------------------- one process
-
-
-class _Stop:
-    """SIGINT/SIGTERM set a flag the loops check every tick: they end cleanly."""
-
-    def __init__(self) -> None:
-        self.got: list[int] = []
-        self.old = {}
-
-    def __enter__(self) -> _Stop:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self.old[sig] = signal.signal(sig, lambda s, f: self.got.append(s))
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, h in self.old.items():
-            signal.signal(sig, h)
-
-    def __call__(self) -> bool:
-        return bool(self.got)
-
-
-def _prctl():
-    import ctypes
-
-    with contextlib.suppress(OSError, AttributeError):
-        return ctypes.CDLL(None, use_errno=True).prctl  # looked up before any fork
-    return None
-
-
-_PRCTL = _prctl() if sys.platform.startswith("linux") else None
-_PARENT = [0]
-
-
-def die_with_parent() -> None:  # pragma: no cover - runs in the forked child
-    """In the child before exec: SIGTERM when ``live`` dies, even by SIGKILL."""
-    if _PRCTL is not None:
-        _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        if os.getppid() != _PARENT[0]:  # the parent died before the line above
-            os._exit(1)
-
-
-def _handshake(control: bool, lockstep: bool, fd: int | None = None) -> float | None:
-    """With ``--control``: say READY, wait for GO (on stdin, or on ``fd``); return the
-    epoch (None: start now)."""
-    if not control:
-        return None
-    print("READY", flush=True)
-    line = (os.fdopen(fd).readline() if fd is not None else sys.stdin.readline()).split()
-    if len(line) != 2 or line[0] != "GO":
-        raise rt.LiveError("--control: expected 'GO <epoch>' on stdin")
-    return float(line[1])
 
 
 def _part_logger(cfg: Config, name: str, save: str | None, connect: str | None,
@@ -149,8 +104,8 @@ def _run_node(args, cfg: Config, name: str, build, data_file: str | None,
         node = build(logger)
         node.warm_up()
         # before the handler: a signal while waiting for GO ends the process at once
-        node.epoch = _handshake(args.control, args.lockstep, getattr(args, "control_fd", None))
-        with _Stop() as stop:
+        node.epoch = handshake(args.control, getattr(args, "control_fd", None))
+        with Stop() as stop:
             node.run(_steps(cfg, args.duration), stop)
         if data_file:
             node.write_meta(data_file + ".json")
@@ -214,8 +169,8 @@ def cmd_link(args, sc: Scenario) -> int:
                   lockstep=args.lockstep, packet_log=args.packet_log,
                   rt_priority=args.rt_priority)
     try:
-        _handshake(args.control, args.lockstep)
-        with _Stop() as stop:
+        handshake(args.control)
+        with Stop() as stop:
             relay.run(stop, _steps(cfg, args.duration) if args.lockstep or args.duration
                       else None)
         stats = relay.stats()
@@ -236,88 +191,6 @@ def _split_pair(text: str, flag: str) -> tuple[str, str, str]:
 
 
 # ---------------------------------------------------------------------- live: all three
-
-
-class _Child:
-    """One of the three processes.  ``terminal``: it keeps this terminal as its stdin
-    and stderr (the keyboard operator), and takes GO on a pipe of its own instead."""
-
-    def __init__(self, name: str, argv: list[str], terminal: bool = False) -> None:
-        self.name = name
-        _PARENT[0] = os.getpid()
-        self.ctl = None
-        if terminal:
-            r, w = os.pipe()
-            try:
-                self.proc = subprocess.Popen(
-                    [*argv, "--control-fd", str(r)], stdin=None, stdout=subprocess.PIPE,
-                    stderr=None, text=True, preexec_fn=die_with_parent,
-                    start_new_session=True, pass_fds=(r,))
-            finally:
-                os.close(r)
-            self.ctl = os.fdopen(w, "w")
-        else:
-            self.proc = subprocess.Popen(
-                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                text=True, preexec_fn=die_with_parent, start_new_session=True)
-        self.stats: dict | None = None
-
-    def ready(self, deadline: float) -> None:
-        line = _readline(self.proc, deadline)
-        if line.strip() != "READY":
-            raise rt.LiveError(f"the {self.name} process did not start: {self.error(line)}")
-
-    def go(self, epoch: float) -> None:
-        f = self.ctl or self.proc.stdin
-        f.write(f"GO {epoch!r}\n")
-        f.flush()
-
-    def error(self, line: str = "") -> str:
-        with contextlib.suppress(Exception):
-            self.proc.wait(2)
-        err = (self.proc.stderr.read() if self.proc.stderr is not None
-               and self.proc.poll() is not None else "") or line
-        lines = [x for x in err.strip().splitlines() if x.strip()]
-        return lines[-1][-300:] if lines else f"exit status {self.proc.poll()}"
-
-    def finish(self, timeout: float) -> dict:
-        try:
-            out, err = self.proc.communicate(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.kill()
-            raise rt.LiveError(f"the {self.name} process did not finish in time") from None
-        if self.proc.returncode != 0:
-            lines = [x for x in (err or "").strip().splitlines() if x.strip()]
-            raise rt.LiveError(f"the {self.name} process failed: "
-                               f"{lines[-1][-300:] if lines else self.proc.returncode}")
-        lines = [x for x in out.strip().splitlines() if x.startswith("{")]
-        if not lines:
-            raise rt.LiveError(f"the {self.name} process printed no statistics")
-        self.stats = json.loads(lines[-1])
-        return self.stats
-
-    def terminate(self) -> None:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-
-
-def _readline(proc: subprocess.Popen, deadline: float) -> str:
-    import select
-
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            return proc.stdout.readline()
-        r, _, _ = select.select([proc.stdout], [], [], 0.1)
-        if r:
-            return proc.stdout.readline()
-    raise rt.LiveError("a live process did not get ready in time")
 
 
 def go_lead(cfg: Config, clock: str) -> float:
@@ -354,7 +227,6 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
     up_l, down_l, remote_l, local_l = rt.free_udp_ports(HOST, 4)
     addr = f"{HOST}:{{}}".format
     rid = recording_id
-    children: list[_Child] = []
     t_start = time.perf_counter()
     done = False
     try:
@@ -367,42 +239,36 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
 
         sets = _sets(overrides)
         lk = ["--lockstep"] if lockstep else []
-        link = _Child("link", [*base, "link", sc_source, *sets, "--up",
-                               f"{addr(up_l)},{addr(remote_l)}", "--down",
-                               f"{addr(down_l)},{addr(local_l)}", "--control", *lk,
-                               "--packet-log", str(tmp / "relay"),
-                               *([] if rt_priority is None else ["--rt-priority",
-                                                                 str(rt_priority)])])
-        children.append(link)
-        remote = _Child("remote", [*base, "remote", sc_source, *sets, "--listen",
-                                   addr(remote_l), "--peer", addr(down_l), "--control", *lk,
-                                   "--truth", str(tmp / "truth.f64"), "--cmd-log",
-                                   str(tmp / "commands.f64"), "--clock-offset",
-                                   repr(clock_offset), *viewer("remote")])
-        children.append(remote)
-        local = _Child("local", [*base, "local", sc_source, *sets, "--listen", addr(local_l),
-                                 "--peer", addr(up_l), "--control", *lk, "--estimates",
-                                 str(tmp / "estimates.f64"), "--rx-log",
-                                 str(tmp / "states.f64"), "--clock", clock, *viewer("local"),
-                                 *(["--operator", operator] if operator else [])],
-                       terminal=operator is not None)
-        children.append(local)
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        for c in children:
-            c.ready(deadline)
-            if stop():
-                raise KeyboardInterrupt
-        epoch = rt.clock() + go_lead(cfg, clock)
-        for c in children:
-            c.go(epoch)
-        wall = 0.0 if lockstep else cfg.sim.T
-        remote_stats = remote.finish(wall + FINISH_MARGIN_S + (600 if lockstep else 0))
-        local_stats = local.finish(FINISH_MARGIN_S)
-        if not lockstep:
-            time.sleep(0.05)
-            link.terminate()
-        link_stats = link.finish(FINISH_MARGIN_S)
-        elapsed = time.perf_counter() - t_start
+        # every way out of this block (an error, Ctrl-C) ends the processes still running
+        with Supervisor(grace=STOP_GRACE_S) as sup:
+            link = sup.start("link", [*base, "link", sc_source, *sets, "--up",
+                                      f"{addr(up_l)},{addr(remote_l)}", "--down",
+                                      f"{addr(down_l)},{addr(local_l)}", "--control", *lk,
+                                      "--packet-log", str(tmp / "relay"),
+                                      *([] if rt_priority is None else ["--rt-priority",
+                                                                        str(rt_priority)])])
+            remote = sup.start("remote", [*base, "remote", sc_source, *sets, "--listen",
+                                          addr(remote_l), "--peer", addr(down_l), "--control",
+                                          *lk, "--truth", str(tmp / "truth.f64"), "--cmd-log",
+                                          str(tmp / "commands.f64"), "--clock-offset",
+                                          repr(clock_offset), *viewer("remote")])
+            local = sup.start("local", [*base, "local", sc_source, *sets, "--listen",
+                                        addr(local_l), "--peer", addr(up_l), "--control", *lk,
+                                        "--estimates", str(tmp / "estimates.f64"), "--rx-log",
+                                        str(tmp / "states.f64"), "--clock", clock,
+                                        *viewer("local"),
+                                        *(["--operator", operator] if operator else [])],
+                              terminal=operator is not None)
+            sup.ready(READY_TIMEOUT_S, stop)
+            sup.go(rt.clock() + go_lead(cfg, clock))
+            wall = 0.0 if lockstep else cfg.sim.T
+            remote_stats = remote.finish(wall + FINISH_MARGIN_S + (600 if lockstep else 0))
+            local_stats = local.finish(FINISH_MARGIN_S)
+            if not lockstep:
+                time.sleep(0.05)
+                link.terminate()
+            link_stats = link.finish(FINISH_MARGIN_S)
+            elapsed = time.perf_counter() - t_start
         out = score_live(cfg, tmp, remote_stats, local_stats, link_stats, lockstep)
         out["elapsed_s"] = round(elapsed, 3)
         if save:
@@ -411,16 +277,6 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
         done = True
         return out
     finally:
-        for c in children:
-            c.terminate()
-        for c in children:
-            try:
-                c.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                c.kill()
-            for f in (c.proc.stdin, c.proc.stdout, c.proc.stderr, c.ctl):
-                with contextlib.suppress(Exception):
-                    f.close()
         if not done and not keep_dir:  # Ctrl-C or an error: no trajectories left in /tmp
             shutil.rmtree(tmp, ignore_errors=True)
 
@@ -429,158 +285,6 @@ def cleanup(out: dict) -> None:
     d = out.get("_dir")
     if d:
         shutil.rmtree(d, ignore_errors=True)
-
-
-# ---------------------------------------------------------------------- scoring
-
-
-def _meta(path: Path) -> dict:
-    with open(str(path) + ".json") as f:
-        return json.load(f)
-
-
-def aligned(cfg: Config, tmp: Path, chunk: int | None = None):
-    """(truth rows, estimate rows) on common ticks, matched by time stamp, a chunk of
-    estimates at a time (memory bounded by ``chunk``, whatever the run's length).
-
-    Yields (truth, estimates) pairs; the files are memory-mapped.
-    """
-    from telerecon.engine import STREAM_CHUNK
-    from telerecon.local.node import estimate_width
-    from telerecon.remote.live import truth_width
-
-    chunk = chunk or STREAM_CHUNK
-    n = len(cfg.sim.q0)
-    mt, me = _meta(tmp / "truth.f64"), _meta(tmp / "estimates.f64")
-    truth = rt.read_rows(str(tmp / "truth.f64"), truth_width(n))
-    est = rt.read_rows(str(tmp / "estimates.f64"), estimate_width(n, me["methods"]))
-    if not len(truth):
-        return
-    dt = cfg.sim.dt
-    # the truth's tick for each estimate: the same instant on the shared clock (the
-    # remote's stamps are on its clock: its offset, known here, takes them back)
-    k0, k1 = int(truth[0, 0]), int(truth[-1, 0])
-    t_true0 = truth[0, 1] - mt.get("offset", 0.0)
-    for lo in range(0, len(est), chunk):
-        e = np.asarray(est[lo:lo + chunk])
-        k = np.rint((e[:, 1] - t_true0) / dt).astype(np.int64) + k0
-        ok = (k >= k0) & (k <= k1)
-        if ok.any():
-            yield np.asarray(truth[k[ok] - k0]), e[ok]
-
-
-def estimate_methods(tmp: Path) -> list[str]:
-    return _meta(tmp / "estimates.f64")["methods"]
-
-
-def score_live(cfg: Config, tmp: Path, remote_stats: dict, local_stats: dict,
-               link_stats: dict, lockstep: bool) -> dict[str, Any]:
-    from telerecon.metrics import MethodScore, SMDOScore
-
-    n = len(cfg.sim.q0)
-    methods = estimate_methods(tmp)
-    dt, d = cfg.sim.dt, cfg.channel.delay
-    scores = {m: MethodScore(dt, d, cfg.metrics.diverge_threshold) for m in methods}
-    smdo = SMDOScore(n, dt, d)
-    cols = _truth_cols(n)
-    ticks = 0
-    for tr, est in aligned(cfg, tmp):
-        t = tr[:, 0] * dt  # the sim time of each tick, as run's t = i dt
-        q, qd = np.ascontiguousarray(tr[:, cols["q"]]), np.ascontiguousarray(tr[:, cols["qd"]])
-        for j, m in enumerate(methods):
-            b = 4 + n + 2 * n * j
-            scores[m].add(t, q, qd, np.ascontiguousarray(est[:, b:b + n]),
-                          np.ascontiguousarray(est[:, b + n:b + 2 * n]))
-        smdo.add(t, np.ascontiguousarray(tr[:, cols["tau"]]),
-                 np.ascontiguousarray(tr[:, cols["tau_hat"]]))
-        ticks += len(tr)
-    metrics: dict[str, Any] = {m: s.result() for m, s in scores.items()}
-    metrics["smdo"] = smdo.result()
-    down = link_stats["down"]
-    rx = local_stats["receive"]
-    metrics["link"] = {"sent": down["sent"], "delivered": rx["delivered"], "lost": down["lost"],
-                       "in_flight": down["sent"] - rx["delivered"] - down["lost"],
-                       "duplicated": down["duplicated"], "reordered": rx["reordered"],
-                       "max_age_s": rx["max_age_s"]}
-    metrics["realtime"] = realtime_metrics(tmp, remote_stats, local_stats, link_stats,
-                                           lockstep)
-    metrics["realtime"]["aligned_ticks"] = ticks
-    return {"scenario": None, "metrics": metrics}
-
-
-def _truth_cols(n: int) -> dict[str, slice]:
-    return {"q": slice(2, 2 + n), "qd": slice(2 + n, 2 + 2 * n),
-            "tau": slice(2 + 2 * n, 2 + 3 * n), "tau_hat": slice(2 + 3 * n, 2 + 4 * n)}
-
-
-#: the transport join looks at no more packets than this
-EXCESS_SAMPLE = 1_000_000
-
-
-def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
-    """What the sockets and the relay added beyond the emulated delay (ms), per packet.
-
-    The relay logs (seq, t_send, emulated delay, t_out) of each copy it
-    forwards; the receiver (seq, t_send, t_rx), t_rx the kernel's arrival
-    stamp.  A packet's send time is its own (the sender's clock read as it
-    sent), so it is the key: excess = t_rx - t_send - delay.  Packets the
-    relay forwarded twice (duplicates) are left out: which copy came is not known.
-    """
-    none = {"p50_ms": None, "p99_ms": None}
-    if not (relay_log.exists() and rx_log.exists()):
-        return none
-    r = rt.read_rows(str(relay_log), 4)
-    x = rt.read_rows(str(rx_log), 3)
-    if not len(r) or not len(x):
-        return none
-    # a long run is judged on every k-th sequence number (at most ~1e6 packets): memory
-    # stays bounded, and the quantiles of a million packets are the run's to 0.1 %
-    stride = -(-len(x) // EXCESS_SAMPLE)
-    if stride > 1:
-        def every(a):
-            return np.concatenate([c[c[:, 0] % stride == 0]
-                                   for c in (np.asarray(a[i:i + EXCESS_SAMPLE])
-                                             for i in range(0, len(a), EXCESS_SAMPLE))])
-        r, x = every(r), every(x)
-    keys, counts = np.unique(r[:, 1], return_counts=True)
-    once = r[np.isin(r[:, 1], keys[counts == 1])]
-    once = once[np.argsort(once[:, 1])]
-    pos = np.clip(np.searchsorted(once[:, 1], x[:, 1]), 0, len(once) - 1)
-    hit = once[pos, 1] == x[:, 1]
-    ex = x[hit, 2] - x[hit, 1] - once[pos[hit], 2]
-    if not len(ex):
-        return none
-    return {"p50_ms": round(float(np.quantile(ex, 0.5)) * 1e3, 3),
-            "p99_ms": round(float(np.quantile(ex, 0.99)) * 1e3, 3),
-            "max_ms": round(float(ex.max()) * 1e3, 3), "packets": int(len(ex))}
-
-
-def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep: bool) -> dict:
-    def proc(s: dict) -> dict:
-        return {k: s.get(k) for k in ("ticks", "deadline_misses", "lateness_p50_ms",
-                                      "lateness_p99_ms", "lateness_max_ms", "cpu_fraction",
-                                      "malformed_dropped")}
-
-    out = {"mode": "lockstep" if lockstep else "realtime", "remote": proc(remote),
-           "local": {**proc(local), **{k: local[k] for k in ("clock", "operator")
-                                        if k in local}},
-           "link": {"rt_priority": link.get("rt_priority"),
-                    "cpu_fraction": link.get("cpu_fraction"),
-                    "malformed_dropped": link["up"]["malformed_dropped"]
-                    + link["down"]["malformed_dropped"],
-                    "release_late_p50_ms": link["down"]["release_late_p50_ms"],
-                    "release_late_p99_ms": link["down"]["release_late_p99_ms"]}}
-    if local.get("clock") is not None:  # --clock sync: the offset the local side estimated
-        out["local"]["clock"] = local["clock"]
-    if not lockstep:
-        out["transport_added_down"] = _excess(tmp / "relay.down", tmp / "states.f64")
-        out["transport_added_up"] = _excess(tmp / "relay.up", tmp / "commands.f64")
-    for side in ("remote", "local"):
-        s = out[side]
-        s["deadline_miss_fraction"] = (round(s["deadline_misses"] / s["ticks"], 6)
-                                       if s.get("ticks") else None)
-    return out
-
 
 
 # ---------------------------------------------------------------------- the recording
@@ -594,12 +298,12 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
     from telerecon.engine import Case
     from telerecon.files import AtomicFile
     from telerecon.rrlog import RerunLogger, blueprint, joint_names
-    from telerecon.sinks import APP_ID, _make_parents, _remove_dirs, rerun_binary
+    from telerecon.sinks import APP_ID, make_parents, remove_dirs, rerun_binary
 
     cfg = sc.config
     tmp = Path(out["_dir"])
-    n = len(cfg.sim.q0)
     methods = estimate_methods(tmp)
+    tc, ec = layouts(cfg, methods)
     case = Case("", {}, cfg)
     if save:
         rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -608,26 +312,25 @@ def log_errors(out: dict, sc: Scenario, *, save: str | None, sink, recording_id:
     else:
         rec = sink.rec
     logger = RerunLogger(rec, [case])
-    cols = _truth_cols(n)
     for truth, est in aligned(cfg, tmp):
-        t = truth[:, 0] * cfg.sim.dt
-        x1 = {m: est[:, 4 + n + 2 * n * j: 4 + 2 * n + 2 * n * j] for j, m in enumerate(methods)}
-        x2 = {m: est[:, 4 + 2 * n + 2 * n * j: 4 + 3 * n + 2 * n * j]
-              for j, m in enumerate(methods)}
-        logger.on_errors(int(truth[0, 0]), t, truth[:, cols["q"]], truth[:, cols["qd"]], x1, x2)
+        t = truth[:, tc["tick"]] * cfg.sim.dt
+        x1 = {m: est[:, ec[f"x1/{m}"]] for m in methods}
+        x2 = {m: est[:, ec[f"x2/{m}"]] for m in methods}
+        logger.on_errors(int(truth[0, tc["tick"]]), t, truth[:, tc["q"]], truth[:, tc["qd"]],
+                         x1, x2)
     if not save:
         return
     rec.disconnect()
     target = AtomicFile(Path(save))
     # as `run --save` does: missing folders are made (recordings/ too), and removed again
     # if the merge fails
-    made = _make_parents(target.path, save)
+    made = make_parents(target.path, save)
     parts = [str(tmp / "errors.rrd"), *out["_parts"]]
     r = subprocess.run([rerun_binary(), "rrd", "merge", *parts, "-o", str(target.tmp)],
                        capture_output=True, text=True)
     if r.returncode != 0:
         target.abort()
-        _remove_dirs(made)
+        remove_dirs(made)
         lines = (r.stderr or r.stdout).strip().splitlines()
         raise ConfigError(f"--save: merging the recording failed ({lines[-1] if lines else ''})")
     target.commit()

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import ctypes
 import os
 import shutil
 import signal
@@ -38,6 +37,7 @@ from typing import TYPE_CHECKING
 
 from telerecon.config import ConfigError, cut
 from telerecon.files import AtomicFile
+from telerecon.supervisor import dies_with_this_process
 
 if TYPE_CHECKING:  # pragma: no cover - Rerun loads in Sink.open: checks and headless runs skip it
     import rerun as rr
@@ -100,18 +100,18 @@ def _check_save_path(save: str) -> None:
                           f"allows {limit})")
     if path.is_dir():
         raise ConfigError(f"--save: {cut(save)!r} is a directory")
-    created = _make_parents(path, save)
+    created = make_parents(path, save)
     try:
         fd = os.open(path.with_name(tmp_name), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     except FileExistsError:  # a stale temporary file of a killed run: writable if removable
         fd = None
     except OSError as e:
-        _remove_dirs(created)
+        remove_dirs(created)
         raise ConfigError(f"--save: cannot write {cut(save)!r}: {e.strerror}") from None
     if fd is not None:
         os.close(fd)
         os.unlink(path.with_name(tmp_name))
-    _remove_dirs(created)
+    remove_dirs(created)
 
 
 def _name_max(directory: Path) -> int:
@@ -124,7 +124,7 @@ def _name_max(directory: Path) -> int:
         return 255
 
 
-def _make_parents(path: Path, save: str) -> list[Path]:
+def make_parents(path: Path, save: str) -> list[Path]:
     """Create ``path``'s missing directories; return them, deepest first."""
     missing = []
     d = path.parent
@@ -138,13 +138,13 @@ def _make_parents(path: Path, save: str) -> list[Path]:
         try:
             m.mkdir()
         except OSError as e:
-            _remove_dirs(created)
+            remove_dirs(created)
             raise ConfigError(f"--save: cannot create {cut(str(m))!r}: {e.strerror}") from None
         created.insert(0, m)
     return created
 
 
-def _remove_dirs(dirs: list[Path]) -> None:
+def remove_dirs(dirs: list[Path]) -> None:
     for d in dirs:  # deepest first; only if still empty
         with contextlib.suppress(OSError):
             d.rmdir()
@@ -237,19 +237,6 @@ def rerun_binary() -> str:
         pass
     return shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
 
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the forked child
-    """In the child before exec: get SIGTERM when the parent dies, even by SIGKILL."""
-    _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if os.getppid() != _PARENT[0]:  # the parent died before the line above
-        os._exit(1)
-
-
-_PARENT = [0]
-_PRCTL = None
-if sys.platform.startswith("linux"):
-    with contextlib.suppress(OSError, AttributeError):
-        _PRCTL = ctypes.CDLL(None, use_errno=True).prctl  # looked up before any fork
 
 _SERVING: list[Sink] = []
 
@@ -352,7 +339,7 @@ class Sink:
         try:
             if self.save:
                 path = Path(self.save)
-                self._dirs = _make_parents(path, self.save)
+                self._dirs = make_parents(path, self.save)
                 self._file = AtomicFile(path)
                 rec.save(self._file.tmp, default_blueprint=bp)
             elif self.spawn:
@@ -385,14 +372,13 @@ class Sink:
         grpc_url = f"rerun+http://{host}:{self.grpc_port}/proxy"
         self.url = f"http://{host}:{self.web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
         log = tempfile.TemporaryFile()
-        _PARENT[0] = os.getpid()
         self._server = subprocess.Popen(
             [rerun_binary(), "--serve-web", "--bind", self.bind, "--port", str(self.grpc_port),
              "--web-viewer-port", str(self.web_port), "--server-memory-limit",
              SERVER_MEMORY_LIMIT],
             stdin=subprocess.DEVNULL, stdout=log, stderr=log,
             # its own session: Ctrl-C reaches telerecon, which stops the server in order
-            start_new_session=True, preexec_fn=_die_with_parent if _PRCTL else None)
+            start_new_session=True, preexec_fn=dies_with_this_process(signal.SIGTERM))
         _SERVING.append(self)
         deadline = time.monotonic() + SERVE_START_TIMEOUT_S
         bare = host.strip("[]")
@@ -453,17 +439,17 @@ class Sink:
         rec.disconnect()  # flushes, and writes the file's footer
         if self.save:
             if self._file is None:  # interrupted before the file was made
-                _remove_dirs(self._dirs)
+                remove_dirs(self._dirs)
                 return None
             if not ok:
                 self._file.abort()
-                _remove_dirs(self._dirs)
+                remove_dirs(self._dirs)
                 return None
             try:
                 self._file.commit()
             except OSError as e:
                 self._file.abort()
-                _remove_dirs(self._dirs)
+                remove_dirs(self._dirs)
                 raise ConfigError(f"--save: could not write {cut(self.save)!r}: "
                                   f"{e.strerror}") from None
             detail = f" ({self.detail})" if self.detail else ""

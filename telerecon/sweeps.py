@@ -29,7 +29,6 @@ time shared over its cases), ``status`` (``ok``, ``diverged``, ``failed``) and
 
 from __future__ import annotations
 
-import ctypes
 import errno
 import functools
 import hashlib
@@ -56,6 +55,7 @@ from telerecon.config import (
     valid_keys,
 )
 from telerecon.files import atomic_path, atomic_write_text
+from telerecon.supervisor import die_with_parent
 
 METRIC_COLUMNS = ["ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"]
 SMDO_COLUMNS = ["tau_rel_rmse", "tau_rel_rmse_settled"]
@@ -466,7 +466,6 @@ def _warm_up() -> None:
 
 #: how often a worker checks that its parent is alive where the OS cannot tell it (s)
 PARENT_POLL_S = 0.5
-_PR_SET_PDEATHSIG = 1
 
 
 def _watch_parent(parent: int) -> None:
@@ -482,18 +481,16 @@ def _worker_init(parent: int, deathsig: bool = True) -> None:
 
     A SIGKILLed sweep runs no cleanup, so its workers would live on under
     init, computing rows nobody writes.  On Linux the kernel sends them
-    SIGKILL when the parent dies (PR_SET_PDEATHSIG); everywhere a daemon
-    thread also polls the parent.  Ctrl-C is the parent's to handle: it
-    stops the workers itself, so they ignore SIGINT instead of each printing
-    a traceback.  ``deathsig=False`` leaves the thread alone (to test it).
+    SIGKILL when the parent dies (PR_SET_PDEATHSIG, through
+    :func:`~telerecon.supervisor.die_with_parent`); everywhere a daemon thread
+    also polls the parent.  Ctrl-C is the parent's to handle: it stops the
+    workers itself, so they ignore SIGINT instead of each printing a traceback.
+    ``deathsig=False`` leaves the thread alone (to test it).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if deathsig and sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-        except (OSError, AttributeError):  # no prctl: the thread below still watches
-            pass
-    if os.getppid() != parent:  # the parent died before the kernel was told
+    if deathsig:  # no prctl (not Linux): the thread below still watches
+        die_with_parent(parent, signal.SIGKILL)
+    elif os.getppid() != parent:  # the parent died before this worker started
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
                      name="telerecon-watch-parent").start()
