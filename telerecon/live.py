@@ -224,12 +224,12 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
     base = [sys.executable, "-m", "telerecon"]
     tmp = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="telerecon-live-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    up_l, down_l, remote_l, local_l = rt.free_udp_ports(HOST, 4)
     addr = f"{HOST}:{{}}".format
     rid = recording_id
     t_start = time.perf_counter()
     done = False
     try:
+        up_l, down_l, remote_l, local_l = rt.free_udp_ports(HOST, 4)  # a failure: no folder left
         def viewer(name):
             if save:
                 return ["--save", str(tmp / f"{name}.rrd"), "--recording-id", rid]
