@@ -399,8 +399,10 @@ def _one_line_errors(kind, exc, tb):
 def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
     """The :class:`Viewer` the flags ask for.
 
-    With none of them: the native viewer where there is a display, else a new
-    file under ``recordings/`` (:func:`fresh_recording`), said on stderr.
+    With none of them: the native viewer where there is a display, else nothing
+    is recorded, said on stderr (a run leaves a file only when asked: ``--save``,
+    or ``--spawn`` without a display, which saves a new file under
+    ``recordings/``, :func:`fresh_recording`).
     Flags that cannot work (a port out of range, a bind address that is not
     one, a URL that is not a viewer's) are a :class:`ConfigError` here,
     before anything runs.
@@ -431,7 +433,9 @@ def viewer_from_args(args: argparse.Namespace, name: str) -> Viewer:
         if has_display():
             v.spawn = True
         else:
-            v.save = fresh_recording(name)
+            print("telerecon: no display and no viewer flag: nothing recorded (--save "
+                  "FILE.rrd keeps the recording, --serve serves the web viewer)",
+                  file=sys.stderr)
     return v
 
 
