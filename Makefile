@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench report robustness same-numbers bytecode clean
+.PHONY: demo test test-fast bench report robustness same-numbers bytecode clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,9 +26,18 @@ demo: bytecode
 	$(BIN)/telerecon run ideal --save recordings/ideal.rrd
 	$(BIN)/telerecon run ideal --set sim.gravity=0 --save recordings/ideal_g0.rrd
 
+# everything: the tests that may share the machine on two pytest-xdist workers (a file's
+# tests stay on one worker, sharing its module fixtures), then the realtime ones alone
+# (they wait on the wall clock: nothing else may run beside them)
 test: bytecode
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not realtime" -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -m realtime
+
+# the base of the pyramid: no process started, no wall clock waited on
+test-fast: bytecode
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -m "not process and not realtime"
 
 report: bytecode
 	$(BIN)/telerecon report --out docs

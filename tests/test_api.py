@@ -52,12 +52,14 @@ def test_every_scenario_script_runs_headless(script, tmp_path, monkeypatch, caps
     assert rrread.verify(rrd)[0] == 0
 
 
+@pytest.mark.process
 def test_a_script_runs_as_a_process():
     p = _py(str(SCRIPTS[0]), "--headless", "--set", "sim.T=3", "--set", "sim.gravity=0")
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip()
 
 
+@pytest.mark.process
 def test_a_script_reports_bad_input_in_one_line():
     p = _py(str(SCRIPTS[0]), "--headless", "--set", "channel.dealy=1")
     assert p.returncode == 2
@@ -100,6 +102,7 @@ def test_plugin_runs_beside_the_built_ins_in_run_and_rerun(cli, tmp_path, plugin
     assert "/local/smith/x1/a" in rrread.entity_paths(rrd)
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_plugin_runs_in_the_workers_of_a_sweep(tmp_path, executor):
     # real processes: forked (local) and spawned (dask) workers must load the plug-in

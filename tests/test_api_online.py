@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import telerecon as tr
 from telerecon.channel import realtime as rt
@@ -25,6 +26,7 @@ def example() -> str:
     return m.group(1)
 
 
+@pytest.mark.process
 def test_online_local_is_public_and_lazy():
     from telerecon.local import OnlineLocal, ReceiveStats
     from telerecon.local.online import OnlineLocal as Defined
@@ -41,6 +43,8 @@ def test_online_local_is_public_and_lazy():
     assert out.strip() == "[]"
 
 
+@pytest.mark.process
+@pytest.mark.realtime
 def test_the_documented_loop_tracks_a_real_remote(tmp_path, capsys):
     code = example()
     assert code.count(PORTS_LINE) == 1 and "SECONDS = 3.0" in code

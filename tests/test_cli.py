@@ -16,6 +16,7 @@ def telerecon(*args, cwd=None):
                           text=True, cwd=cwd, timeout=600)
 
 
+@pytest.mark.process
 def test_python_dash_m_telerecon_lists_every_paper_preset():
     out = telerecon("list")
     assert out.returncode == 0 and out.stderr == ""
@@ -131,6 +132,7 @@ def test_bad_input_exits_2_with_one_line(cli, args, message, tmp_path):
 SHELL = [BAD[0], BAD[2], BAD[-1]]
 
 
+@pytest.mark.process
 @pytest.mark.parametrize(("args", "message"), SHELL, ids=[" ".join(a) for a, _ in SHELL])
 def test_bad_input_in_a_real_process_is_status_2_one_line_no_traceback(args, message,
                                                                        tmp_path):
@@ -173,6 +175,7 @@ def test_pacer_holds_sim_time_to_wall_time():
     assert slept == pytest.approx([0.1, 0.4])
 
 
+@pytest.mark.process
 def test_serve_on_a_busy_port_is_a_clear_error():
     import socket
 

@@ -264,6 +264,8 @@ REMOTE = textwrap.dedent("""
 """)
 
 
+@pytest.mark.process
+@pytest.mark.realtime
 @pytest.mark.parametrize("offset", [5.0, -3.7])
 def test_real_processes_over_udp_loopback(offset):
     """A remote process whose clock is ``offset`` s off answers over UDP; the estimate is < 1 ms.

@@ -12,6 +12,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.process
+
 #: the heavy packages a command must not import unless it uses them
 NOTHING_HEAVY = {"mujoco", "numba", "llvmlite", "rerun", "pyarrow", "scipy", "matplotlib",
                  "dask", "distributed", "pandas", "polars", "duckdb"}

@@ -12,6 +12,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.process
+
 RUN = """
 import json, sys
 import numba.core.caching as caching

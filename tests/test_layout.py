@@ -28,6 +28,7 @@ def test_no_module_imports_a_bare_top_level_name():
     assert offenders == []
 
 
+@pytest.mark.process
 def test_cli_and_config_import_nothing_heavy():
     code = ("import sys, telerecon, telerecon.cli, telerecon.config, telerecon.local.registry; "
             "print(sorted(m for m in ('mujoco', 'numba', 'rerun', 'pyarrow', 'matplotlib', "

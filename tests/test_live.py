@@ -30,8 +30,9 @@ from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.local.node import estimate_width
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
-                                reason="live mode: Linux sockets, signals and ptys")
+pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                 reason="live mode: Linux sockets, signals and ptys"),
+              pytest.mark.process]
 
 HOST = "127.0.0.1"
 G0 = ["--set", "sim.gravity=0"]
@@ -97,6 +98,7 @@ SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", *G0,
 ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2}
 
 
+@pytest.mark.realtime
 def test_a_10_s_live_run_over_loopback_matches_run():
     live = subprocess.run(tl("live", "ideal", *SCEN10, "--headless", "--json"),
                           capture_output=True, text=True, timeout=120)
@@ -217,6 +219,7 @@ def _datagrams(rng: np.random.Generator, total: int, to: str = "local"
     return [d for d, _ in made], {k: v for k, v in expected.items() if v}, seq
 
 
+@pytest.mark.realtime
 def test_10000_random_datagrams_are_all_counted_and_none_reaches_an_estimate(tmp_path):
     total = 10_000
     rng = np.random.default_rng(15)
@@ -274,6 +277,7 @@ def _bound(port: int, timeout: float = 60) -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.realtime
 def test_bad_datagrams_to_the_remote_and_the_link_are_counted_too():
     rng = np.random.default_rng(16)
     rport, peer_port, up, down, target = rt.free_udp_ports(HOST, 5)
@@ -317,6 +321,7 @@ def test_bad_datagrams_to_the_remote_and_the_link_are_counted_too():
 # ---------------------------------------------------------------------- 4. remote killed
 
 
+@pytest.mark.realtime
 def test_the_remote_killed_and_restarted_mid_run(tmp_path):
     up, down, rport, lport = rt.free_udp_ports(HOST, 4)
     scen = ["ideal", "--set", "channel.delay=0.1", *G0,
@@ -393,6 +398,7 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
 # ---------------------------------------------------------------------- 5. local killed
 
 
+@pytest.mark.realtime
 def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_path):
     rport, lport = rt.free_udp_ports(HOST, 2)
     scen = ["ideal", "--set", "channel.delay=0.1", *G0, "--set", 'local.methods=["hold"]']
@@ -497,6 +503,7 @@ LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G
           "--set", 'local.methods=["hold"]', "--headless", "--json"]
 
 
+@pytest.mark.realtime
 def test_ctrl_c_of_live_leaves_no_process():
     p = start(tl(*LIVE30))
     kids = []
@@ -526,6 +533,7 @@ def test_ctrl_c_of_live_leaves_no_process():
     assert not os.path.exists(tmp)  # nor its trajectories
 
 
+@pytest.mark.realtime
 def test_sigkill_of_live_takes_its_children_down():
     p = start(tl(*LIVE30))
     kids, tmp = [], None
@@ -589,6 +597,7 @@ def _read_until(master: int, buf: bytearray, needle: bytes, timeout: float) -> b
     return True
 
 
+@pytest.mark.realtime
 def test_the_keyboard_operator_through_a_pty():
     lport, pport = rt.free_udp_ports(HOST, 2)
     with on_a_pty(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
@@ -636,6 +645,7 @@ CLOCK6 = ["live", "ideal", "--set", "sim.T=6", "--set", "channel.delay=0.5",
 CLOCK_REL_TOL = 0.02
 
 
+@pytest.mark.realtime
 def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged():
     sync = subprocess.run(tl(*CLOCK6, "--clock", "sync", "--clock-offset", "5.0"),
                           capture_output=True, text=True, timeout=120)
@@ -681,6 +691,7 @@ def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
     assert live.stats.delivered == 3
 
 
+@pytest.mark.realtime
 def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
     the remote really follows the nudged target, and the twin, told what was sent, tracks."""
@@ -718,6 +729,7 @@ def _fifo_permitted() -> bool:
     return r.returncode == 0
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO is not permitted here")
 def test_the_link_relays_under_sched_fifo_when_asked():
     r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--rt-priority", "10",
@@ -762,6 +774,7 @@ def test_an_rt_priority_out_of_range_is_one_line_and_exit_2(cmd, prio):
     assert r.stdout == ""
 
 
+@pytest.mark.realtime
 def test_live_with_no_viewer_and_no_display_saves_into_a_new_recordings_folder(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3"), capture_output=True, text=True,
@@ -772,6 +785,7 @@ def test_live_with_no_viewer_and_no_display_saves_into_a_new_recordings_folder(t
     assert f"recording saved to recordings/{files[0].name}" in r.stderr
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(("delay", "waits_on"), [(0.005, ["up"]), (0.001, ["up", "down"])])
 def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(delay, waits_on,
                                                                           tmp_path):

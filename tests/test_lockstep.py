@@ -12,6 +12,8 @@ import pytest
 
 from telerecon import rrread
 
+pytestmark = pytest.mark.process
+
 TELERECON = [sys.executable, "-m", "telerecon"]
 
 ALL = '["proposed","no_torque","hgp","cascade","twin","hold","extrapolate","extrapolate2"]'

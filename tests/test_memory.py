@@ -88,6 +88,7 @@ def _peaks(*runs: tuple[float, str, int]) -> list[dict]:
     return [json.loads(o) for o in outs]
 
 
+@pytest.mark.process
 def test_peak_memory_of_a_lean_run_does_not_grow_with_T():
     # lean runs in chunks of 4096 steps: 15 and 59 chunks, so both peaks hold the same chunks
     # in flight (the command line's STREAM_CHUNK makes the same true from two chunks on)

@@ -24,6 +24,7 @@ import typing
 from importlib.resources import files
 from pathlib import Path
 
+import pytest
 from conftest import run_cli
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -264,6 +265,7 @@ def _same(a, b) -> bool:
 _SOAK = int(os.environ.get("TELERECON_MULTICASE_EXAMPLES", "0"))
 
 
+@pytest.mark.process
 @settings(max_examples=_SOAK or 12, derandomize=not _SOAK, database=None, deadline=None,
           suppress_health_check=list(HealthCheck))
 @given(grids())
@@ -275,6 +277,7 @@ def test_every_case_of_a_multi_case_run_equals_its_single_run(grid):
         event(f"table {key.rsplit('.', 1)[0]}")
 
 
+@pytest.mark.process
 def test_the_property_reaches_the_keys_of_the_defect():
     """The grids above include the forward link, and on it the cases differ: the example
     the old remote key got wrong (cases that shared the first one's plant)."""

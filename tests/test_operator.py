@@ -199,6 +199,7 @@ def test_a_fd_that_is_not_a_terminal_is_a_clear_value_error(tmp_path):
         KeyboardOperator(2, fd=f.fileno())
 
 
+@pytest.mark.process
 def test_stdin_that_is_not_a_terminal_says_stdin():
     code = ("from telerecon.local.operator import KeyboardOperator\n"
             "try:\n    KeyboardOperator(2)\nexcept ValueError as e:\n    print(e)\n")
@@ -309,6 +310,7 @@ def run_child(keys: list[bytes], controlling: bool = False) -> tuple[dict, str, 
     return json.loads(out), err.decode(), p.returncode
 
 
+@pytest.mark.process
 def test_a_child_process_reads_its_stdin_terminal_until_q():
     res, err, code = run_child([b"2", b"+", b"\x1b", b"[A", UP, b"3", DOWN + b"x", b"q"])
     assert code == 0, err
@@ -320,6 +322,7 @@ def test_a_child_process_reads_its_stdin_terminal_until_q():
     assert "operator keys: 1-3 select a joint" in err
 
 
+@pytest.mark.process
 def test_ctrl_c_in_the_terminal_interrupts_the_child_and_restores_the_terminal():
     res, err, code = run_child([b"w", b"\x03"], controlling=True)
     assert code == 0, err

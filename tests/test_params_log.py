@@ -273,6 +273,7 @@ def test_param_score_chunk_by_chunk_is_the_whole():
     assert blind["identified"] == vals[-1].tolist() and blind["converged_at"] is None
 
 
+@pytest.mark.process
 def test_a_lockstep_live_run_logs_the_same_params(tmp_path):
     """The live local node's chunks (OnlineLocal, concatenated for the logger) carry them."""
     path = tmp_path / "live.rrd"

@@ -148,7 +148,7 @@ def test_checked_step_accepts_array_likes_and_names_what_is_wrong():
     assert _checked_step("same", Same(), rx, 4, 2) is arr  # built-ins pass through, no copy
 
 
-@pytest.mark.parametrize("workers", ["1", "2"])
+@pytest.mark.parametrize("workers", ["1", pytest.param("2", marks=pytest.mark.process)])
 def test_in_a_sweep_only_the_plugins_rows_fail(cli, tmp_path, workers):
     out = tmp_path / "res.parquet"
     args = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--set", "sim.T=3", "--set",

@@ -222,11 +222,15 @@ def _check_used(stats: dict, dstats: dict, rows: np.ndarray) -> None:
     assert np.abs(hold[late & valid] - q_ref[late & valid]).max() < 0.05
 
 
+@pytest.mark.process
+@pytest.mark.realtime
 def test_the_reference_driver_feeds_a_real_local(tmp_path):
     stats, dstats, rows = _run_driver_against_local(tmp_path, [], [])
     _check_used(stats, dstats, rows)
 
 
+@pytest.mark.process
+@pytest.mark.realtime
 def test_the_reference_driver_clock_exchange_gives_its_offset(tmp_path):
     """The driver's clock 5 s ahead (a second host): --clock sync finds it from the echoes."""
     stats, dstats, rows = _run_driver_against_local(

@@ -126,6 +126,7 @@ def test_crlf_line_ends_comments_spaces_and_integers_are_read(tmp_path):
 EXAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "references" / "wave.csv"
 
 
+@pytest.mark.process
 def test_the_example_file_runs_from_the_repository_root():
     """The command the README shows, with the example file, for real."""
     r = telerecon("run", "ideal", "--headless", "--json", "--set", "sim.T=20", "--set",
@@ -234,6 +235,7 @@ def telerecon(*args: str, cwd: Path | None = None) -> subprocess.CompletedProces
 SHORT = ["--set", "sim.T=2", "--set", "channel.delay=0.5"]
 
 
+@pytest.mark.process
 def test_run_with_a_file_sampled_from_the_paper_reference_follows_the_paper_run(tmp_path):
     """A 10 ms CSV of the paper's reference, interpolated, drives the arm where the formula does.
 
@@ -286,6 +288,7 @@ def test_the_file_reference_drives_the_arm_where_the_file_says(tmp_path):
     np.testing.assert_allclose(out.q[-1], [0.3, -0.2], atol=2e-3)
 
 
+@pytest.mark.process
 def test_a_parquet_reference_from_a_toml_file_runs(tmp_path):
     t, q = paper_samples(2.0, 0.05)
     write_parquet(tmp_path / "wave.parquet", t, q)
@@ -378,6 +381,7 @@ def test_kind_file_without_a_file_is_an_error():
         load_scenario("ideal", {"reference.kind": "file"})
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("case", ["missing", "nan", "none", "directory"])
 def test_a_bad_file_in_a_real_process_is_one_line_and_exit_2(tmp_path, case):
     out = tmp_path / "out"

@@ -10,6 +10,8 @@ from telerecon.local.registry import BASELINES, PAPER
 from telerecon.report import REPRODUCED, rule_ratio
 from telerecon.scenarios.report_plan import CLAIMS, FAIR_DELAYS, GRAVITY, VARIANTS
 
+pytestmark = pytest.mark.process
+
 FILES = ["REPRODUCTION.md", "reproduction.json", "fig2_torque.png", "fig2_tuned.png",
          "fig3_angles.png", "fig4_velocities.png", "fig5_e2.png", "fig6_eps1.png",
          "fig7_eps2.png", "fig8_delays.png", "fig9_methods.png"]

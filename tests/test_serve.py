@@ -23,6 +23,7 @@ from telerecon.config import load_scenario
 from telerecon.sinks import rerun_binary
 
 pytestmark = [
+    pytest.mark.process,
     pytest.mark.skipif(not sys.platform.startswith("linux"),
                        reason="reads /proc for listening sockets and children"),
     # what a client saves from a stream has no footer; read_all_scalars streams it

@@ -57,6 +57,7 @@ def single_runs(cli):
     return out
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
     out = tmp_path / "res.parquet"
@@ -121,6 +122,7 @@ def test_failed_case_is_a_row_and_the_rest_finish(cli, tmp_path):
     assert "channel.delay must be a number" in by["abc", "hgp"]["error"]
 
 
+@pytest.mark.process
 def test_kill_and_resume_completes_without_duplicates(cli, tmp_path):
     out = tmp_path / "res.parquet"
     # 6 seeds with a disturbance: 6 plant trajectories, 6 tasks, run one at a time
@@ -182,6 +184,7 @@ def test_summary_is_computed_from_the_file(cli, tmp_path):
     assert p.returncode == 2 and "no results" in p.stderr
 
 
+@pytest.mark.process
 def test_dask_without_the_extra_is_a_clear_error(tmp_path):
     code = ("import sys, builtins; real = builtins.__import__\n"
             "def fake(name, *a, **k):\n"
@@ -196,6 +199,7 @@ def test_dask_without_the_extra_is_a_clear_error(tmp_path):
     assert "pip install -e '.[dask]'" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.process
 def test_ctrl_c_stops_cleanly_and_leaves_readable_results(tmp_path):
     out = tmp_path / "res.parquet"
     args = [sys.executable, "-m", "telerecon", "sweep", "compare", "--seeds", "8", "--set",

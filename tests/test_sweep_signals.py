@@ -17,6 +17,8 @@ import pytest
 
 from telerecon import sweeps as sw
 
+pytestmark = pytest.mark.process
+
 # 6 seeds with a disturbance: 6 plant trajectories, 6 tasks of about a second each
 ARGS = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
         "sim.T=30", "--set", "disturbance.amplitude=0.02"]
@@ -105,6 +107,7 @@ def _ctrl_c(proc):
     return time.perf_counter() - t0, err
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     # two tasks of about 9 s each (300 s of plant, 4 delays x 3 methods): a sweep that
@@ -143,6 +146,7 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     assert not list(out.glob(".*partial*"))
 
 
+@pytest.mark.realtime
 def test_ctrl_c_keeps_what_is_done_and_resume_is_exact(cli, tmp_path, uninterrupted):
     out = tmp_path / "res.parquet"
     proc = _start(out)

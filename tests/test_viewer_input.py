@@ -128,6 +128,7 @@ def test_a_run_that_fails_midway_leaves_no_file_and_no_folder(tmp_path):
     assert tree(tmp_path) == []
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("flags", [
     ["--connect", "notaurl"],
     ["--serve", "--web-port", "99999"],

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.process
+
 REPO = Path(__file__).resolve().parents[1]
 PRESETS = {"ideal", "disturbance", "uncertainty", "uncertainty_disturbance", "delays", "compare"}
 
