@@ -1,8 +1,5 @@
 """The local side's belief about the remote (local.assumed_kp/kd) and the adaptive twin."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from conftest import assert_observe_chunking_invariant
@@ -37,9 +34,10 @@ def test_a_wrong_belief_changes_the_twin(hard_short, key):
     assert np.abs(a.x1["twin"] - b.x1["twin"]).max() > 1e-4
 
 
-def test_keys_lists_the_beliefs():
-    out = subprocess.run([sys.executable, "-m", "telerecon", "keys"], capture_output=True,
-                         text=True, check=True).stdout
+def test_keys_lists_the_beliefs(cli):
+    ran = cli("keys")
+    assert ran.returncode == 0, ran.stderr
+    out = ran.stdout
     for key in ("local.assumed_kp", "local.assumed_kd"):
         line = next(ln for ln in out.splitlines() if ln.startswith(key))
         assert "number or list" in line and "[]" in line and "believes" in line
@@ -52,11 +50,10 @@ def test_keys_lists_the_beliefs():
     ("[30, -2]", "must be finite and non-negative"),
     ("abc", "must be a number or a list of numbers"),
 ])
-def test_bad_beliefs_are_one_line_errors(value, says, tmp_path):
+def test_bad_beliefs_are_one_line_errors(value, says, cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     for key in ("local.assumed_kp", "local.assumed_kd"):
-        p = subprocess.run([sys.executable, "-m", "telerecon", "run", "hard", "--headless",
-                            "--set", f"{key}={value}"], capture_output=True, text=True,
-                           cwd=tmp_path)
+        p = cli("run", "hard", "--headless", "--set", f"{key}={value}")
         assert p.returncode == 2
         assert p.stdout == ""
         lines = p.stderr.splitlines()
@@ -236,10 +233,10 @@ def test_adaptive_beats_the_twin_on_hard(hard_short):
     ("local.adaptive_every", "0", "must be at least 1"),
     ("local.adaptive_filter", "0", "must be positive"),
 ])
-def test_bad_adaptive_keys_are_one_line_errors(key, value, says, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "hard", "--headless",
-                        "--set", "local.methods=adaptive", "--set", f"{key}={value}"],
-                       capture_output=True, text=True, cwd=tmp_path)
+def test_bad_adaptive_keys_are_one_line_errors(key, value, says, cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    p = cli("run", "hard", "--headless", "--set", "local.methods=adaptive", "--set",
+            f"{key}={value}")
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("telerecon: error: ") and says in lines[0]

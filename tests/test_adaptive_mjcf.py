@@ -1,8 +1,6 @@
 """The adaptive twin on MJCF arms: the regressor against MuJoCo, identification, the guard,
 no leak, and identification off is the twin."""
 
-import subprocess
-import sys
 
 import mujoco
 import numpy as np
@@ -214,11 +212,10 @@ def test_adaptive_beats_the_twin_on_arm7_hard():
     assert err["adaptive"] < 0.1 * err["twin"]
 
 
-def test_a_bad_parameter_kind_is_a_one_line_error(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "arm3_ideal", "--headless",
-                        "--set", "local.methods=adaptive",
-                        "--set", "local.adaptive_parameters=masses"], capture_output=True,
-                       text=True, cwd=tmp_path)
+def test_a_bad_parameter_kind_is_a_one_line_error(cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    p = cli("run", "arm3_ideal", "--headless", "--set", "local.methods=adaptive",
+            "--set", "local.adaptive_parameters=masses")
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("telerecon: error: ")

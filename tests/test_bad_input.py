@@ -1,9 +1,9 @@
 """Every bad input of issue #14 (section 3, config side): exit status 2, one stderr line that
 says what is wrong, no traceback, nothing left behind; and the echoed values cut short.
 
-Most run ``telerecon.cli.main`` in process; a few start a real process for the shell's view
-(status, stderr, no traceback).  The viewer's and the sweep's bad inputs are in their own
-tests.
+Most run ``telerecon.cli.main`` in process; two start a real process (marked ``process``):
+a 100 000-character argument through a real exec, and a fresh interpreter's imports.  The
+viewer's and the sweep's bad inputs are in their own tests.
 """
 
 import json
@@ -68,11 +68,13 @@ def test_a_toml_file_that_is_not_utf8_says_so_and_where(cli, cwd):
     assert "UnicodeDecodeError" not in line
 
 
-def test_a_toml_file_that_is_not_utf8_in_a_real_process(tmp_path):
-    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe[\x00s\x00i\x00m\x00]\x00")  # UTF-16
-    out = _shell("run", "bin.toml", "--headless", cwd=tmp_path)
+def test_a_utf16_toml_file_is_not_utf8(cli, cwd):
+    """In process (it started one before): the shell's view of a bad input, status 2 and
+    one line without a traceback, is test_cli's and the 100 000-character name's below."""
+    (cwd / "bin.toml").write_bytes(b"\xff\xfe[\x00s\x00i\x00m\x00]\x00")  # UTF-16
+    out = cli("run", "bin.toml", "--headless")
     _one_line(out, "bin.toml is not UTF-8", "byte 0xff at byte offset 0")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bin.toml"]
+    assert sorted(p.name for p in cwd.iterdir()) == ["bin.toml"]
 
 
 def test_an_extended_file_that_is_not_utf8_is_named(cli, cwd):
@@ -95,7 +97,9 @@ def test_a_100000_character_scenario_name_is_one_short_line(cli, cwd):
     assert HUGE not in line
 
 
+@pytest.mark.process
 def test_a_100000_character_scenario_name_in_a_real_process(tmp_path):
+    """A real exec: the 100 000-character argument goes through the kernel's argv."""
     _one_line(_shell("run", HUGE, "--headless", cwd=tmp_path), "unknown scenario")
     assert not list(tmp_path.iterdir())
 
@@ -396,6 +400,7 @@ def test_help_returns_from_main(cli):
     assert cli("run", "--help").returncode == 0
 
 
+@pytest.mark.process
 def test_version_and_keys_import_nothing_heavy():
     code = ("import sys, io, contextlib\nfrom telerecon.cli import main\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
