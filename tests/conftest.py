@@ -5,6 +5,7 @@ import os
 import subprocess
 from dataclasses import dataclass
 
+import mujoco  # noqa: F401  (its first import probes GLFW in a child process: here, before the guard)
 import numpy as np
 import pytest
 

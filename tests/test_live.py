@@ -17,7 +17,6 @@ import select
 import shutil
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import time
@@ -132,134 +131,8 @@ def test_a_10_s_live_run_over_loopback_matches_run():
     assert rtm["transport_added_down"]["packets"] == link["delivered"]
 
 
-# ---------------------------------------------------------------------- 3. 10 000 bad datagrams
-
-
-def _datagrams(rng: np.random.Generator, total: int, to: str = "local"
-               ) -> tuple[list[bytes], dict, int]:
-    """A shuffled mix of every kind of bad datagram and some good ones, for a receiver
-    of STATE packets (``to="local"``, or the link's down socket) or of COMMANDs (``"remote"``).
-
-    Returns (datagrams, expected malformed count per reason, good ones).  The
-    reason of each is known from how it was made, not from the decoder.
-    """
-    n = 2
-    now = time.monotonic()
-    made: list[tuple[bytes, str | None]] = []
-
-    def state(seq: int) -> bytes:
-        q = rng.uniform(-0.5, 0.5, n)
-        z = np.zeros(n)
-        return wire.state(7, seq, time.monotonic(), time.monotonic(), 0.0, 0.0, -1, q, z, z, z)
-
-    def command(seq: int) -> bytes:
-        q = rng.uniform(-0.5, 0.5, n)
-        return wire.command(9, seq, time.monotonic(), 0.0, q, np.zeros(n))
-
-    good, other = (state, command) if to == "local" else (command, state)
-
-    def with_header(data: bytes, **field) -> bytes:
-        head = list(wire.HEADER.unpack_from(data))
-        names = ("magic", "version", "kind", "joints", "session", "seq", "t_send")
-        for k, v in field.items():
-            head[names.index(k)] = v
-        return wire.HEADER.pack(*head) + data[wire.HEADER_SIZE:]
-
-    full = len(good(0))
-    kinds = ["random", "truncated", "magic", "version", "kind", "unexpected", "joints",
-             "length", "nan_payload", "inf_payload", "nan_t_send", "inf_t_send", "good"]
-    seq = 0
-    for i in range(total):
-        what = kinds[i % len(kinds)]
-        if what == "random":
-            length = int(rng.integers(0, 400))
-            data = rng.bytes(length)
-            if length >= 4 and data[:4] == wire.MAGIC:  # pragma: no cover - 2^-32
-                data = b"XXXX" + data[4:]
-            made.append((data, "short" if length < wire.HEADER_SIZE else "magic"))
-        elif what == "truncated":
-            cut = int(rng.integers(0, full))
-            made.append((good(0)[:cut], "short" if cut < wire.HEADER_SIZE else "length"))
-        elif what == "magic":
-            made.append((with_header(good(0), magic=rng.bytes(3) + b"\x00"), "magic"))
-        elif what == "version":
-            made.append((with_header(good(0), version=int(rng.integers(2, 256))), "version"))
-        elif what == "kind":
-            made.append((with_header(good(0), kind=int(rng.choice([0, *range(4, 256)]))),
-                         "kind"))
-        elif what == "unexpected":  # the other direction's kind, or a lockstep TICK
-            made.append((other(i) if i % 2 else wire.tick(3, i, now, 1), "unexpected"))
-        elif what == "joints":
-            m = int(rng.choice([0, 1, 3, 7]))
-            z = np.zeros(m)
-            made.append((wire.state(7, 0, now, now, 0.0, 0.0, -1, z, z, z, z) if to == "local"
-                         else wire.command(9, 0, now, 0.0, z, z), "joints"))
-        elif what == "length":
-            data = good(0)
-            extra = int(rng.integers(1, full - wire.HEADER_SIZE))  # cut: still a header
-            made.append((data + rng.bytes(extra) if i % 2 else data[:-extra], "length"))
-        elif what in ("nan_payload", "inf_payload"):
-            data = bytearray(good(0))
-            k = int(rng.integers(0, (full - wire.HEADER_SIZE) // 8))
-            bad = math.nan if what == "nan_payload" else -math.inf if i % 2 else math.inf
-            struct.pack_into("<d", data, wire.HEADER_SIZE + 8 * k, bad)
-            made.append((bytes(data), "nonfinite"))
-        elif what in ("nan_t_send", "inf_t_send"):
-            bad = math.nan if what == "nan_t_send" else math.inf
-            made.append((with_header(good(0), t_send=bad), "nonfinite"))
-        else:
-            seq += 1
-            made.append((good(seq), None))
-    order = rng.permutation(len(made))
-    made = [made[j] for j in order]
-    expected = dict.fromkeys(wire.REASONS, 0)
-    for _, why in made:
-        if why is not None:
-            expected[why] += 1
-    return [d for d, _ in made], {k: v for k, v in expected.items() if v}, seq
-
-
-@pytest.mark.realtime
-def test_10000_random_datagrams_are_all_counted_and_none_reaches_an_estimate(tmp_path):
-    total = 10_000
-    rng = np.random.default_rng(15)
-    lport, pport = rt.free_udp_ports(HOST, 2)
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind((HOST, pport))  # where the local side sends its commands: we see it run
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    est = tmp_path / "est.f64"
-    methods = '["proposed","twin","hold","extrapolate"]'
-    p = None
-    try:
-        p = start(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
-                     "--duration", "4", "--json", "--estimates", str(est), *G0,
-                     "--set", f"local.methods={methods}"))
-        r, _, _ = select.select([peer], [], [], 60)
-        assert r, "the local process never sent a command"
-        datagrams, expected, good = _datagrams(rng, total)
-        for lo in range(0, total, 50):
-            for d in datagrams[lo:lo + 50]:
-                sender.sendto(d, (HOST, lport))
-            # 10 000 a second: a 100 ms stall of the reader queues 1 MB, a quarter of
-            # its receive buffer, so the kernel drops none
-            time.sleep(0.005)
-        code, out, err = finish(p)
-    finally:
-        kill(p)
-        peer.close()
-        sender.close()
-    assert code == 0, err
-    assert "Traceback" not in err
-    stats = last_json(out)
-    rx = stats["receive"]
-    assert rx["datagrams"] == total
-    assert rx["malformed"] == expected
-    assert rx["malformed_dropped"] == stats["malformed_dropped"] == total - good
-    assert rx["packets"] == rx["delivered"] == good
-    rows = rt.read_rows(str(est), estimate_width(2, json.loads(methods)))
-    assert len(rows) == stats["ticks"]
-    assert np.isfinite(rows).all()
-    assert rows[:, 2].any()  # the good samples were used: the check above is not vacuous
+# ---------------------------------------------------------------------- 3. bad datagrams
+# in process: tests/test_datagrams.py (the nodes' own receive code, on real sockets)
 
 
 def _bound(port: int, timeout: float = 60) -> None:
@@ -275,47 +148,6 @@ def _bound(port: int, timeout: float = 60) -> None:
             s.close()
         assert time.monotonic() < deadline, f"nothing bound {port}"
         time.sleep(0.02)
-
-
-@pytest.mark.realtime
-def test_bad_datagrams_to_the_remote_and_the_link_are_counted_too():
-    rng = np.random.default_rng(16)
-    rport, peer_port, up, down, target = rt.free_udp_ports(HOST, 5)
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind((HOST, peer_port))  # the remote's state packets: we see it run
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    remote = link = None
-    try:
-        remote = start(tl("remote", "ideal", "--listen", addr(rport), "--peer",
-                          addr(peer_port), "--duration", "3", "--json", *G0))
-        link = start(tl("link", "ideal", "--up", f"{addr(up)},{addr(target)}",
-                        "--down", f"{addr(down)},{addr(target)}", "--json"))
-        r, _, _ = select.select([peer], [], [], 60)
-        assert r, "the remote never sent a state packet"
-        _bound(down)
-        time.sleep(0.3)
-        to_remote, want_remote, good_remote = _datagrams(rng, 2000, "remote")
-        to_link, want_link, good_link = _datagrams(rng, 2000, "local")
-        for lo in range(0, 2000, 50):
-            for d in to_remote[lo:lo + 50]:
-                sender.sendto(d, (HOST, rport))
-            for d in to_link[lo:lo + 50]:
-                sender.sendto(d, (HOST, down))
-            time.sleep(0.01)
-        code, out, err = finish(remote)
-        link.send_signal(signal.SIGTERM)
-        code2, out2, err2 = finish(link)
-    finally:
-        kill(remote, link)
-        peer.close()
-        sender.close()
-    assert code == 0 and code2 == 0, err + err2
-    rs, ls = last_json(out), last_json(out2)["down"]
-    assert rs["ticks"] == 3000
-    assert rs["malformed"] == want_remote and rs["commands_received"] == good_remote
-    assert rs["malformed_dropped"] == 2000 - good_remote
-    assert ls["malformed"] == want_link and ls["received"] == good_link
-    assert ls["malformed_dropped"] == 2000 - good_link
 
 
 # ---------------------------------------------------------------------- 4. remote killed
