@@ -122,16 +122,21 @@ def test_arm_mismatches_are_one_line_errors(cli, args, message):
 
 @pytest.mark.parametrize("preset", ["arm3_ideal", "arm7_hard"])
 def test_minimal_evaluation_gives_mj_forwards_numbers(preset, monkeypatch):
-    """The whole preset, every method and the SMDO, on the minimal stages and on mj_forward."""
+    """The preset, every method and the SMDO, on the minimal stages and on mj_forward.
+
+    On 20 s of the preset's 60 (20 and 10 delays, every method long past its start-up
+    after d): the two evaluations must agree at every step, which a third of the run
+    shows as well as the whole (4.5 s each where the whole took 9 s)."""
     from telerecon.robot import nominal
 
-    cfg = load_scenario(preset, {}).config
+    short = {"sim.T": 20.0}
+    cfg = load_scenario(preset, short).config
     assert build_nominal(cfg).evaluation == "minimal"  # the default on the bundled arms
     runs = {}
     for evaluation in ("forward", "minimal"):
         monkeypatch.setattr(nominal, "EVALUATION", evaluation)
         assert build_nominal(cfg).evaluation == evaluation
-        runs[evaluation] = run_scenario(load_scenario(preset, {}))[0]
+        runs[evaluation] = run_scenario(load_scenario(preset, short))[0]
     old, new = runs["forward"], runs["minimal"]
     assert set(old.local.x1) == set(new.local.x1) == set(cfg.local.methods)
     for m in cfg.local.methods:
