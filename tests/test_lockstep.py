@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from telerecon import rrread
 
@@ -50,11 +51,18 @@ def _json(args: list[str], timeout: float = 240) -> dict:
     return json.loads(r.stdout)
 
 
+def _run_json(args: list[str]) -> dict:
+    """``telerecon run ARGS --json`` in this process (the live side is the processes)."""
+    r = run_cli("run", *args, "--json")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
 @pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO, FORWARD, SENSOR],
                          ids=["constant", "lossy", "fifo", "forward", "sensor"])
 def test_lockstep_equals_run_bit_for_bit(sets):
     live = _json(["live", "ideal", *sets, "--lockstep", "--headless"])["metrics"]
-    run = _json(["run", "ideal", *sets, "--headless"])["metrics"]
+    run = _run_json(["ideal", *sets, "--headless"])["metrics"]
     # every method, the SMDO and the link: the same JSON numbers, i.e. the same floats
     for key, value in run.items():
         assert live[key] == value, key
@@ -110,7 +118,7 @@ def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
     path = tmp_path / "live.rrd"
     live = _json(["live", "hard", *ADAPTIVE, "--lockstep", "--save",
                   str(path)])["metrics"]
-    run = _json(["run", "hard", *ADAPTIVE, "--headless"])["metrics"]
+    run = _run_json(["hard", *ADAPTIVE, "--headless"])["metrics"]
     for key, value in run.items():
         if key == "adaptive":  # the live run scores no parameters: they are compared below
             value = {k: v for k, v in value.items() if k != "params"}
@@ -133,7 +141,7 @@ def test_lockstep_arm7_real_equals_run_bit_for_bit():
     difference velocities, a 100 Hz lossy reordering link, the adaptive twin."""
     sets = ["--set", "sim.T=2.5", "--set", 'local.methods=["twin","adaptive","hold"]']
     live = _json(["live", "arm7_real", *sets, "--lockstep", "--headless"])["metrics"]
-    run = _json(["run", "arm7_real", *sets, "--headless"])["metrics"]
+    run = _run_json(["arm7_real", *sets, "--headless"])["metrics"]
     for key, value in run.items():
         if isinstance(value, dict):  # a live run does not score identified parameters
             value = {k: v for k, v in value.items() if k != "params"}
