@@ -44,6 +44,17 @@ def _unmarked_tests_start_no_process(request, monkeypatch):
 
 
 @pytest.fixture
+def tmp_path(tmp_path_factory):
+    """A fresh empty directory per test, with a short name (``t0``, ``t1``...).
+
+    Error messages echo a path whole up to ECHO_MAX (80) characters, and tests
+    compare them whole: pytest's own ``tmp_path`` (the test's name under the base
+    directory) left a few characters to spare, and under pytest-xdist (one more
+    level, ``popen-gwN``) it passed the limit."""
+    return tmp_path_factory.mktemp("t")
+
+
+@pytest.fixture
 def short_cfg() -> Config:
     """The compare setting on a 6 s horizon, without gravity."""
     return apply_overrides(Config(), {"sim.T": 6.0, "sim.gravity": 0.0, "channel.delay": 1.0,
