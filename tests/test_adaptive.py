@@ -116,17 +116,26 @@ def _adaptive(cfg, remote, chunk=None):
     return lp.observers["adaptive"]
 
 
-def test_identification_recovers_the_true_arm_and_gains_from_noise_free_data():
+@pytest.fixture(scope="module")
+def noise_free():
+    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
+    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
+            "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
+            "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
+            "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
+            "local.adaptive_forgetting": 1.0}
+    cfg = load_scenario("hard", over).config
+    return over, simulate_remote(cfg)
+
+
+def test_identification_recovers_the_true_arm_and_gains_from_noise_free_data(noise_free):
+    """No disturbance, a reference that moves both joints, a wrong belief about kp: the
+    plant of ``noise_free`` (below), simulated once for this test and the packet links'."""
     from telerecon.robot.regressor import base_parameters
 
-    # no disturbance, a reference that moves both joints, a wrong belief about kp
-    cfg = load_scenario("hard", {"sim.T": 30.0, "disturbance.amplitude": 0.0,
-                                 "reference.kind": "sines", "reference.offset": [0.3, 0.2],
-                                 "reference.amplitude": [0.6, 0.8],
-                                 "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
-                                 "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
-                                 "local.adaptive_forgetting": 1.0}).config
-    ad = _adaptive(cfg, simulate_remote(cfg))
+    over, remote = noise_free
+    cfg = load_scenario("hard", over).config
+    ad = _adaptive(cfg, remote)
     truth = np.r_[base_parameters(1.0, 0.5, 0.5, 0.5, 9.81), 30.0, 30.0]
     start = ad.nominal
     assert np.abs(start / truth - 1).min() > 0.2  # the nominal model and belief are far off
@@ -313,18 +322,6 @@ def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, l
     cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
                                 "sim.T": 6.0 if chunk > 1 else 2.5})
     assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
-
-
-@pytest.fixture(scope="module")
-def noise_free():
-    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
-    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
-            "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
-            "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
-            "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
-            "local.adaptive_forgetting": 1.0}
-    cfg = load_scenario("hard", over).config
-    return over, simulate_remote(cfg)
 
 
 @pytest.mark.parametrize("link", [JITTERY, {"channel.rate": 50},
