@@ -6,14 +6,14 @@ through MuJoCo, and the command-line ones run as real processes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from telerecon.config import ConfigError, apply_overrides, load_scenario
 from telerecon.remote.reference import FileReference, PaperReference, read_reference_file
@@ -126,7 +126,6 @@ def test_crlf_line_ends_comments_spaces_and_integers_are_read(tmp_path):
 EXAMPLE = Path(__file__).resolve().parents[1] / "scenarios" / "references" / "wave.csv"
 
 
-@pytest.mark.process
 def test_the_example_file_runs_from_the_repository_root():
     """The command the README shows, with the example file, for real."""
     r = telerecon("run", "ideal", "--headless", "--json", "--set", "sim.T=20", "--set",
@@ -227,15 +226,17 @@ def test_a_file_rewritten_with_the_same_size_and_time_stamp_is_read_again(tmp_pa
 # ----------------------------------------------------------------- real runs
 
 
-def telerecon(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
-                          text=True, timeout=300, cwd=cwd)
+def telerecon(*args: str, cwd: Path | None = None):
+    """``telerecon ARGS`` run in ``cwd``, in this process (conftest's ``run_cli``): the
+    status, stdout and stderr a real process gives (the shell's own view of an exit
+    status is tests/test_cli.py's)."""
+    with contextlib.chdir(cwd) if cwd is not None else contextlib.nullcontext():
+        return run_cli(*args)
 
 
 SHORT = ["--set", "sim.T=2", "--set", "channel.delay=0.5"]
 
 
-@pytest.mark.process
 def test_run_with_a_file_sampled_from_the_paper_reference_follows_the_paper_run(tmp_path):
     """A 10 ms CSV of the paper's reference, interpolated, drives the arm where the formula does.
 
@@ -288,7 +289,6 @@ def test_the_file_reference_drives_the_arm_where_the_file_says(tmp_path):
     np.testing.assert_allclose(out.q[-1], [0.3, -0.2], atol=2e-3)
 
 
-@pytest.mark.process
 def test_a_parquet_reference_from_a_toml_file_runs(tmp_path):
     t, q = paper_samples(2.0, 0.05)
     write_parquet(tmp_path / "wave.parquet", t, q)
@@ -381,9 +381,8 @@ def test_kind_file_without_a_file_is_an_error():
         load_scenario("ideal", {"reference.kind": "file"})
 
 
-@pytest.mark.process
 @pytest.mark.parametrize("case", ["missing", "nan", "none", "directory"])
-def test_a_bad_file_in_a_real_process_is_one_line_and_exit_2(tmp_path, case):
+def test_a_bad_file_is_one_line_and_exit_2(tmp_path, case):
     out = tmp_path / "out"
     out.mkdir()
     if case == "nan":
