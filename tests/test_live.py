@@ -264,32 +264,7 @@ def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_pa
 # ---------------------------------------------------------------------- 6. busy port
 
 
-@pytest.mark.parametrize("which", ["remote", "local", "link --up", "link --down"])
-def test_a_busy_port_is_one_line_and_exit_2(which, tmp_path):
-    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    busy.bind((HOST, 0))
-    port = busy.getsockname()[1]
-    free, free2 = rt.free_udp_ports(HOST, 2)
-    out = tmp_path / "out.f64"
-    if which.startswith("link"):
-        ports = (port, free2) if which.endswith("up") else (free2, port)
-        args = ["link", "--up", f"{addr(ports[0])},{addr(free)}",
-                "--down", f"{addr(ports[1])},{addr(free)}", "--packet-log", str(out)]
-    else:
-        args = [which, "--listen", addr(port), "--peer", addr(free),
-                "--truth" if which == "remote" else "--estimates", str(out)]
-    try:
-        r = subprocess.run(tl(*args[:1], "ideal", *args[1:], "--duration", "1", "--json"),
-                           capture_output=True, text=True, timeout=60)
-    finally:
-        busy.close()
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("telerecon: error:"), r.stderr
-    flag = which.split()[-1] if which.startswith("link") else "--listen"
-    assert lines[0] == f"telerecon: error: {flag} {HOST}:{port} is in use"
-    assert r.stdout == ""
-    assert list(tmp_path.iterdir()) == []  # no output file begun
+# in process: tests/test_live_errors.py
 
 
 # ---------------------------------------------------------------------- 7. Ctrl-C of live
@@ -592,18 +567,7 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
                 if "--rt-priority" in (p.info["cmdline"] or []) and p.pid != os.getpid()]
 
 
-@pytest.mark.parametrize("cmd", ["live", "link"])
-@pytest.mark.parametrize("prio", ["0", "100"])
-def test_an_rt_priority_out_of_range_is_one_line_and_exit_2(cmd, prio):
-    a, b = rt.free_udp_ports(HOST, 2)
-    extra = ["--up", f"{addr(a)},{addr(b)}", "--down", f"{addr(b)},{addr(a)}"] \
-        if cmd == "link" else ["--headless"]
-    r = subprocess.run(tl(cmd, "ideal", *extra, "--rt-priority", prio, "--json"),
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2
-    assert r.stderr.splitlines() == [f"telerecon: error: --rt-priority must be 1 to 99, "
-                                     f"got {prio}"]
-    assert r.stdout == ""
+# an --rt-priority out of range: in process, tests/test_live_errors.py
 
 
 @pytest.mark.realtime
