@@ -1,7 +1,6 @@
 import contextlib
 import io
 import multiprocessing.process
-import os
 import subprocess
 from dataclasses import dataclass
 
@@ -12,29 +11,20 @@ import pytest
 from telerecon.config import Config, apply_overrides
 
 
-def _is_rerun_tool(argv) -> bool:
-    """``rerun rrd verify|merge ...``: the Rerun SDK's own tool on a file, which
-    rrread.verify and a saved recording's merge run; not telerecon, not a node."""
-    args = [argv] if isinstance(argv, (str, bytes, os.PathLike)) else list(argv)
-    return len(args) > 1 and os.path.basename(str(args[0])) == "rerun" and args[1] == "rrd"
-
-
 @pytest.fixture(autouse=True)
 def _unmarked_tests_start_no_process(request, monkeypatch):
     """The pyramid's guard: a test that starts a real process (subprocess, a pool worker,
-    a live node) must be marked ``process`` (pyproject's markers), so that
-    ``make test-fast`` (``-m "not process and not realtime"``) leaves it out.  An
-    unmarked test that starts one fails here, naming itself."""
+    a live node, the Rerun SDK's ``rerun rrd`` tool) must be marked ``process``
+    (pyproject's markers), so that ``make test-fast`` (``-m "not process and not
+    realtime"``) leaves it out.  An unmarked test that starts one fails here, naming
+    itself."""
     if request.node.get_closest_marker("process"):
         return
     who = request.node.nodeid
-    execute = subprocess.Popen._execute_child
 
     def execute_child(self, args, *rest, **kw):
-        if not _is_rerun_tool(args):
-            raise AssertionError(f"{who} starts a process ({args!r:.200}): mark it "
-                                 "@pytest.mark.process")
-        return execute(self, args, *rest, **kw)
+        raise AssertionError(f"{who} starts a process ({args!r:.200}): mark it "
+                             "@pytest.mark.process")
 
     def start(self):
         raise AssertionError(f"{who} starts a worker process: mark it @pytest.mark.process")

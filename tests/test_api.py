@@ -39,6 +39,7 @@ def _script(script, *args, monkeypatch, capsys):
     return capsys.readouterr().out
 
 
+@pytest.mark.process  # rerun rrd verify: the Rerun SDK's tool, a process
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.name for s in SCRIPTS])
 def test_every_scenario_script_runs_headless(script, tmp_path, monkeypatch, capsys, plugins):
     assert len(script.read_text().splitlines()) < 60

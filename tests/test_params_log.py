@@ -191,6 +191,7 @@ def test_only_identifying_methods_log_params(saved, tmp_path):
                    for v in rrread.blueprint_views(other))
 
 
+@pytest.mark.process  # rerun rrd verify: the Rerun SDK's tool, a process
 def test_blueprint_has_a_panel_per_parameter_and_the_file_verifies(saved):
     path, _ = saved
     views = rrread.blueprint_views(path)

@@ -45,6 +45,7 @@ def saved_default(tmp_path_factory):
     return path, _run(path, "ideal", "--set", "sim.T=20", "--set", "sim.gravity=0")
 
 
+@pytest.mark.process  # rerun rrd verify: the Rerun SDK's tool, a process
 def test_file_verifies_and_holds_a_blueprint(saved, saved_default, tmp_path):
     # `rerun rrd verify` takes time superlinear in the rows of a file (7 s for `saved`):
     # it checks a decimated file and a short one at full rate (log.every = 1)
