@@ -1,5 +1,5 @@
 # telerecon: `make demo` sets up .venv and runs the paper's main scenario;
-# `make test` sets up .venv and runs the test suite.
+# `make test` sets up .venv and runs the test suite (`make test-fast`: its in-process part).
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
