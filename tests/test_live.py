@@ -24,6 +24,7 @@ import time
 import numpy as np
 import psutil
 import pytest
+from conftest import run_cli
 
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
@@ -102,8 +103,7 @@ def test_a_10_s_live_run_over_loopback_matches_run():
     live = subprocess.run(tl("live", "ideal", *SCEN10, "--headless", "--json"),
                           capture_output=True, text=True, timeout=120)
     assert live.returncode == 0, live.stderr
-    sim = subprocess.run(tl("run", "ideal", *SCEN10, "--headless", "--json"),
-                         capture_output=True, text=True, timeout=120)
+    sim = run_cli("run", "ideal", *SCEN10, "--headless", "--json")  # the batch: in process
     assert sim.returncode == 0, sim.stderr
     lm, sm = json.loads(live.stdout)["metrics"], json.loads(sim.stdout)["metrics"]
     rtm = lm["realtime"]
