@@ -1,11 +1,47 @@
 import contextlib
 import io
+import multiprocessing.process
+import subprocess
 from dataclasses import dataclass
 
+import mujoco  # noqa: F401  (its first import probes GLFW in a child process: here, before the guard)
 import numpy as np
 import pytest
 
 from telerecon.config import Config, apply_overrides
+
+
+@pytest.fixture(autouse=True)
+def _unmarked_tests_start_no_process(request, monkeypatch):
+    """The pyramid's guard: a test that starts a real process (subprocess, a pool worker,
+    a live node, the Rerun SDK's ``rerun rrd`` tool) must be marked ``process``
+    (pyproject's markers), so that ``make test-fast`` (``-m "not process and not
+    realtime"``) leaves it out.  An unmarked test that starts one fails here, naming
+    itself."""
+    if request.node.get_closest_marker("process"):
+        return
+    who = request.node.nodeid
+
+    def execute_child(self, args, *rest, **kw):
+        raise AssertionError(f"{who} starts a process ({args!r:.200}): mark it "
+                             "@pytest.mark.process")
+
+    def start(self):
+        raise AssertionError(f"{who} starts a worker process: mark it @pytest.mark.process")
+
+    monkeypatch.setattr(subprocess.Popen, "_execute_child", execute_child)
+    monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", start)
+
+
+@pytest.fixture
+def tmp_path(tmp_path_factory):
+    """A fresh empty directory per test, with a short name (``t0``, ``t1``...).
+
+    Error messages echo a path whole up to ECHO_MAX (80) characters, and tests
+    compare them whole: pytest's own ``tmp_path`` (the test's name under the base
+    directory) left a few characters to spare, and under pytest-xdist (one more
+    level, ``popen-gwN``) it passed the limit."""
+    return tmp_path_factory.mktemp("t")
 
 
 @pytest.fixture

@@ -1,8 +1,5 @@
 """The local side's belief about the remote (local.assumed_kp/kd) and the adaptive twin."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from conftest import assert_observe_chunking_invariant
@@ -37,9 +34,10 @@ def test_a_wrong_belief_changes_the_twin(hard_short, key):
     assert np.abs(a.x1["twin"] - b.x1["twin"]).max() > 1e-4
 
 
-def test_keys_lists_the_beliefs():
-    out = subprocess.run([sys.executable, "-m", "telerecon", "keys"], capture_output=True,
-                         text=True, check=True).stdout
+def test_keys_lists_the_beliefs(cli):
+    ran = cli("keys")
+    assert ran.returncode == 0, ran.stderr
+    out = ran.stdout
     for key in ("local.assumed_kp", "local.assumed_kd"):
         line = next(ln for ln in out.splitlines() if ln.startswith(key))
         assert "number or list" in line and "[]" in line and "believes" in line
@@ -52,11 +50,10 @@ def test_keys_lists_the_beliefs():
     ("[30, -2]", "must be finite and non-negative"),
     ("abc", "must be a number or a list of numbers"),
 ])
-def test_bad_beliefs_are_one_line_errors(value, says, tmp_path):
+def test_bad_beliefs_are_one_line_errors(value, says, cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     for key in ("local.assumed_kp", "local.assumed_kd"):
-        p = subprocess.run([sys.executable, "-m", "telerecon", "run", "hard", "--headless",
-                            "--set", f"{key}={value}"], capture_output=True, text=True,
-                           cwd=tmp_path)
+        p = cli("run", "hard", "--headless", "--set", f"{key}={value}")
         assert p.returncode == 2
         assert p.stdout == ""
         lines = p.stderr.splitlines()
@@ -119,17 +116,26 @@ def _adaptive(cfg, remote, chunk=None):
     return lp.observers["adaptive"]
 
 
-def test_identification_recovers_the_true_arm_and_gains_from_noise_free_data():
+@pytest.fixture(scope="module")
+def noise_free():
+    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
+    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
+            "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
+            "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
+            "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
+            "local.adaptive_forgetting": 1.0}
+    cfg = load_scenario("hard", over).config
+    return over, simulate_remote(cfg)
+
+
+def test_identification_recovers_the_true_arm_and_gains_from_noise_free_data(noise_free):
+    """No disturbance, a reference that moves both joints, a wrong belief about kp: the
+    plant of ``noise_free`` (below), simulated once for this test and the packet links'."""
     from telerecon.robot.regressor import base_parameters
 
-    # no disturbance, a reference that moves both joints, a wrong belief about kp
-    cfg = load_scenario("hard", {"sim.T": 30.0, "disturbance.amplitude": 0.0,
-                                 "reference.kind": "sines", "reference.offset": [0.3, 0.2],
-                                 "reference.amplitude": [0.6, 0.8],
-                                 "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
-                                 "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
-                                 "local.adaptive_forgetting": 1.0}).config
-    ad = _adaptive(cfg, simulate_remote(cfg))
+    over, remote = noise_free
+    cfg = load_scenario("hard", over).config
+    ad = _adaptive(cfg, remote)
     truth = np.r_[base_parameters(1.0, 0.5, 0.5, 0.5, 9.81), 30.0, 30.0]
     start = ad.nominal
     assert np.abs(start / truth - 1).min() > 0.2  # the nominal model and belief are far off
@@ -236,10 +242,10 @@ def test_adaptive_beats_the_twin_on_hard(hard_short):
     ("local.adaptive_every", "0", "must be at least 1"),
     ("local.adaptive_filter", "0", "must be positive"),
 ])
-def test_bad_adaptive_keys_are_one_line_errors(key, value, says, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "telerecon", "run", "hard", "--headless",
-                        "--set", "local.methods=adaptive", "--set", f"{key}={value}"],
-                       capture_output=True, text=True, cwd=tmp_path)
+def test_bad_adaptive_keys_are_one_line_errors(key, value, says, cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    p = cli("run", "hard", "--headless", "--set", "local.methods=adaptive", "--set",
+            f"{key}={value}")
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("telerecon: error: ") and says in lines[0]
@@ -316,18 +322,6 @@ def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, l
     cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
                                 "sim.T": 6.0 if chunk > 1 else 2.5})
     assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
-
-
-@pytest.fixture(scope="module")
-def noise_free():
-    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
-    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
-            "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
-            "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
-            "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
-            "local.adaptive_forgetting": 1.0}
-    cfg = load_scenario("hard", over).config
-    return over, simulate_remote(cfg)
 
 
 @pytest.mark.parametrize("link", [JITTERY, {"channel.rate": 50},

@@ -17,7 +17,6 @@ import select
 import shutil
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import time
@@ -25,13 +24,15 @@ import time
 import numpy as np
 import psutil
 import pytest
+from conftest import run_cli
 
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.local.node import estimate_width
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
-                                reason="live mode: Linux sockets, signals and ptys")
+pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                 reason="live mode: Linux sockets, signals and ptys"),
+              pytest.mark.process]
 
 HOST = "127.0.0.1"
 G0 = ["--set", "sim.gravity=0"]
@@ -97,12 +98,12 @@ SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", *G0,
 ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2}
 
 
+@pytest.mark.realtime
 def test_a_10_s_live_run_over_loopback_matches_run():
     live = subprocess.run(tl("live", "ideal", *SCEN10, "--headless", "--json"),
                           capture_output=True, text=True, timeout=120)
     assert live.returncode == 0, live.stderr
-    sim = subprocess.run(tl("run", "ideal", *SCEN10, "--headless", "--json"),
-                         capture_output=True, text=True, timeout=120)
+    sim = run_cli("run", "ideal", *SCEN10, "--headless", "--json")  # the batch: in process
     assert sim.returncode == 0, sim.stderr
     lm, sm = json.loads(live.stdout)["metrics"], json.loads(sim.stdout)["metrics"]
     rtm = lm["realtime"]
@@ -130,133 +131,8 @@ def test_a_10_s_live_run_over_loopback_matches_run():
     assert rtm["transport_added_down"]["packets"] == link["delivered"]
 
 
-# ---------------------------------------------------------------------- 3. 10 000 bad datagrams
-
-
-def _datagrams(rng: np.random.Generator, total: int, to: str = "local"
-               ) -> tuple[list[bytes], dict, int]:
-    """A shuffled mix of every kind of bad datagram and some good ones, for a receiver
-    of STATE packets (``to="local"``, or the link's down socket) or of COMMANDs (``"remote"``).
-
-    Returns (datagrams, expected malformed count per reason, good ones).  The
-    reason of each is known from how it was made, not from the decoder.
-    """
-    n = 2
-    now = time.monotonic()
-    made: list[tuple[bytes, str | None]] = []
-
-    def state(seq: int) -> bytes:
-        q = rng.uniform(-0.5, 0.5, n)
-        z = np.zeros(n)
-        return wire.state(7, seq, time.monotonic(), time.monotonic(), 0.0, 0.0, -1, q, z, z, z)
-
-    def command(seq: int) -> bytes:
-        q = rng.uniform(-0.5, 0.5, n)
-        return wire.command(9, seq, time.monotonic(), 0.0, q, np.zeros(n))
-
-    good, other = (state, command) if to == "local" else (command, state)
-
-    def with_header(data: bytes, **field) -> bytes:
-        head = list(wire.HEADER.unpack_from(data))
-        names = ("magic", "version", "kind", "joints", "session", "seq", "t_send")
-        for k, v in field.items():
-            head[names.index(k)] = v
-        return wire.HEADER.pack(*head) + data[wire.HEADER_SIZE:]
-
-    full = len(good(0))
-    kinds = ["random", "truncated", "magic", "version", "kind", "unexpected", "joints",
-             "length", "nan_payload", "inf_payload", "nan_t_send", "inf_t_send", "good"]
-    seq = 0
-    for i in range(total):
-        what = kinds[i % len(kinds)]
-        if what == "random":
-            length = int(rng.integers(0, 400))
-            data = rng.bytes(length)
-            if length >= 4 and data[:4] == wire.MAGIC:  # pragma: no cover - 2^-32
-                data = b"XXXX" + data[4:]
-            made.append((data, "short" if length < wire.HEADER_SIZE else "magic"))
-        elif what == "truncated":
-            cut = int(rng.integers(0, full))
-            made.append((good(0)[:cut], "short" if cut < wire.HEADER_SIZE else "length"))
-        elif what == "magic":
-            made.append((with_header(good(0), magic=rng.bytes(3) + b"\x00"), "magic"))
-        elif what == "version":
-            made.append((with_header(good(0), version=int(rng.integers(2, 256))), "version"))
-        elif what == "kind":
-            made.append((with_header(good(0), kind=int(rng.choice([0, *range(4, 256)]))),
-                         "kind"))
-        elif what == "unexpected":  # the other direction's kind, or a lockstep TICK
-            made.append((other(i) if i % 2 else wire.tick(3, i, now, 1), "unexpected"))
-        elif what == "joints":
-            m = int(rng.choice([0, 1, 3, 7]))
-            z = np.zeros(m)
-            made.append((wire.state(7, 0, now, now, 0.0, 0.0, -1, z, z, z, z) if to == "local"
-                         else wire.command(9, 0, now, 0.0, z, z), "joints"))
-        elif what == "length":
-            data = good(0)
-            extra = int(rng.integers(1, full - wire.HEADER_SIZE))  # cut: still a header
-            made.append((data + rng.bytes(extra) if i % 2 else data[:-extra], "length"))
-        elif what in ("nan_payload", "inf_payload"):
-            data = bytearray(good(0))
-            k = int(rng.integers(0, (full - wire.HEADER_SIZE) // 8))
-            bad = math.nan if what == "nan_payload" else -math.inf if i % 2 else math.inf
-            struct.pack_into("<d", data, wire.HEADER_SIZE + 8 * k, bad)
-            made.append((bytes(data), "nonfinite"))
-        elif what in ("nan_t_send", "inf_t_send"):
-            bad = math.nan if what == "nan_t_send" else math.inf
-            made.append((with_header(good(0), t_send=bad), "nonfinite"))
-        else:
-            seq += 1
-            made.append((good(seq), None))
-    order = rng.permutation(len(made))
-    made = [made[j] for j in order]
-    expected = dict.fromkeys(wire.REASONS, 0)
-    for _, why in made:
-        if why is not None:
-            expected[why] += 1
-    return [d for d, _ in made], {k: v for k, v in expected.items() if v}, seq
-
-
-def test_10000_random_datagrams_are_all_counted_and_none_reaches_an_estimate(tmp_path):
-    total = 10_000
-    rng = np.random.default_rng(15)
-    lport, pport = rt.free_udp_ports(HOST, 2)
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind((HOST, pport))  # where the local side sends its commands: we see it run
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    est = tmp_path / "est.f64"
-    methods = '["proposed","twin","hold","extrapolate"]'
-    p = None
-    try:
-        p = start(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
-                     "--duration", "4", "--json", "--estimates", str(est), *G0,
-                     "--set", f"local.methods={methods}"))
-        r, _, _ = select.select([peer], [], [], 60)
-        assert r, "the local process never sent a command"
-        datagrams, expected, good = _datagrams(rng, total)
-        for lo in range(0, total, 50):
-            for d in datagrams[lo:lo + 50]:
-                sender.sendto(d, (HOST, lport))
-            # 10 000 a second: a 100 ms stall of the reader queues 1 MB, a quarter of
-            # its receive buffer, so the kernel drops none
-            time.sleep(0.005)
-        code, out, err = finish(p)
-    finally:
-        kill(p)
-        peer.close()
-        sender.close()
-    assert code == 0, err
-    assert "Traceback" not in err
-    stats = last_json(out)
-    rx = stats["receive"]
-    assert rx["datagrams"] == total
-    assert rx["malformed"] == expected
-    assert rx["malformed_dropped"] == stats["malformed_dropped"] == total - good
-    assert rx["packets"] == rx["delivered"] == good
-    rows = rt.read_rows(str(est), estimate_width(2, json.loads(methods)))
-    assert len(rows) == stats["ticks"]
-    assert np.isfinite(rows).all()
-    assert rows[:, 2].any()  # the good samples were used: the check above is not vacuous
+# ---------------------------------------------------------------------- 3. bad datagrams
+# in process: tests/test_datagrams.py (the nodes' own receive code, on real sockets)
 
 
 def _bound(port: int, timeout: float = 60) -> None:
@@ -274,49 +150,10 @@ def _bound(port: int, timeout: float = 60) -> None:
         time.sleep(0.02)
 
 
-def test_bad_datagrams_to_the_remote_and_the_link_are_counted_too():
-    rng = np.random.default_rng(16)
-    rport, peer_port, up, down, target = rt.free_udp_ports(HOST, 5)
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind((HOST, peer_port))  # the remote's state packets: we see it run
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    remote = link = None
-    try:
-        remote = start(tl("remote", "ideal", "--listen", addr(rport), "--peer",
-                          addr(peer_port), "--duration", "3", "--json", *G0))
-        link = start(tl("link", "ideal", "--up", f"{addr(up)},{addr(target)}",
-                        "--down", f"{addr(down)},{addr(target)}", "--json"))
-        r, _, _ = select.select([peer], [], [], 60)
-        assert r, "the remote never sent a state packet"
-        _bound(down)
-        time.sleep(0.3)
-        to_remote, want_remote, good_remote = _datagrams(rng, 2000, "remote")
-        to_link, want_link, good_link = _datagrams(rng, 2000, "local")
-        for lo in range(0, 2000, 50):
-            for d in to_remote[lo:lo + 50]:
-                sender.sendto(d, (HOST, rport))
-            for d in to_link[lo:lo + 50]:
-                sender.sendto(d, (HOST, down))
-            time.sleep(0.01)
-        code, out, err = finish(remote)
-        link.send_signal(signal.SIGTERM)
-        code2, out2, err2 = finish(link)
-    finally:
-        kill(remote, link)
-        peer.close()
-        sender.close()
-    assert code == 0 and code2 == 0, err + err2
-    rs, ls = last_json(out), last_json(out2)["down"]
-    assert rs["ticks"] == 3000
-    assert rs["malformed"] == want_remote and rs["commands_received"] == good_remote
-    assert rs["malformed_dropped"] == 2000 - good_remote
-    assert ls["malformed"] == want_link and ls["received"] == good_link
-    assert ls["malformed_dropped"] == 2000 - good_link
-
-
 # ---------------------------------------------------------------------- 4. remote killed
 
 
+@pytest.mark.realtime
 def test_the_remote_killed_and_restarted_mid_run(tmp_path):
     up, down, rport, lport = rt.free_udp_ports(HOST, 4)
     scen = ["ideal", "--set", "channel.delay=0.1", *G0,
@@ -393,6 +230,7 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
 # ---------------------------------------------------------------------- 5. local killed
 
 
+@pytest.mark.realtime
 def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_path):
     rport, lport = rt.free_udp_ports(HOST, 2)
     scen = ["ideal", "--set", "channel.delay=0.1", *G0, "--set", 'local.methods=["hold"]']
@@ -426,32 +264,7 @@ def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_pa
 # ---------------------------------------------------------------------- 6. busy port
 
 
-@pytest.mark.parametrize("which", ["remote", "local", "link --up", "link --down"])
-def test_a_busy_port_is_one_line_and_exit_2(which, tmp_path):
-    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    busy.bind((HOST, 0))
-    port = busy.getsockname()[1]
-    free, free2 = rt.free_udp_ports(HOST, 2)
-    out = tmp_path / "out.f64"
-    if which.startswith("link"):
-        ports = (port, free2) if which.endswith("up") else (free2, port)
-        args = ["link", "--up", f"{addr(ports[0])},{addr(free)}",
-                "--down", f"{addr(ports[1])},{addr(free)}", "--packet-log", str(out)]
-    else:
-        args = [which, "--listen", addr(port), "--peer", addr(free),
-                "--truth" if which == "remote" else "--estimates", str(out)]
-    try:
-        r = subprocess.run(tl(*args[:1], "ideal", *args[1:], "--duration", "1", "--json"),
-                           capture_output=True, text=True, timeout=60)
-    finally:
-        busy.close()
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("telerecon: error:"), r.stderr
-    flag = which.split()[-1] if which.startswith("link") else "--listen"
-    assert lines[0] == f"telerecon: error: {flag} {HOST}:{port} is in use"
-    assert r.stdout == ""
-    assert list(tmp_path.iterdir()) == []  # no output file begun
+# in process: tests/test_live_errors.py
 
 
 # ---------------------------------------------------------------------- 7. Ctrl-C of live
@@ -497,6 +310,7 @@ LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G
           "--set", 'local.methods=["hold"]', "--headless", "--json"]
 
 
+@pytest.mark.realtime
 def test_ctrl_c_of_live_leaves_no_process():
     p = start(tl(*LIVE30))
     kids = []
@@ -526,6 +340,7 @@ def test_ctrl_c_of_live_leaves_no_process():
     assert not os.path.exists(tmp)  # nor its trajectories
 
 
+@pytest.mark.realtime
 def test_sigkill_of_live_takes_its_children_down():
     p = start(tl(*LIVE30))
     kids, tmp = [], None
@@ -589,6 +404,7 @@ def _read_until(master: int, buf: bytearray, needle: bytes, timeout: float) -> b
     return True
 
 
+@pytest.mark.realtime
 def test_the_keyboard_operator_through_a_pty():
     lport, pport = rt.free_udp_ports(HOST, 2)
     with on_a_pty(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
@@ -636,6 +452,7 @@ CLOCK6 = ["live", "ideal", "--set", "sim.T=6", "--set", "channel.delay=0.5",
 CLOCK_REL_TOL = 0.02
 
 
+@pytest.mark.realtime
 def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged():
     sync = subprocess.run(tl(*CLOCK6, "--clock", "sync", "--clock-offset", "5.0"),
                           capture_output=True, text=True, timeout=120)
@@ -681,6 +498,7 @@ def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
     assert live.stats.delivered == 3
 
 
+@pytest.mark.realtime
 def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
     the remote really follows the nudged target, and the twin, told what was sent, tracks."""
@@ -718,6 +536,7 @@ def _fifo_permitted() -> bool:
     return r.returncode == 0
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO is not permitted here")
 def test_the_link_relays_under_sched_fifo_when_asked():
     r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--rt-priority", "10",
@@ -748,20 +567,10 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
                 if "--rt-priority" in (p.info["cmdline"] or []) and p.pid != os.getpid()]
 
 
-@pytest.mark.parametrize("cmd", ["live", "link"])
-@pytest.mark.parametrize("prio", ["0", "100"])
-def test_an_rt_priority_out_of_range_is_one_line_and_exit_2(cmd, prio):
-    a, b = rt.free_udp_ports(HOST, 2)
-    extra = ["--up", f"{addr(a)},{addr(b)}", "--down", f"{addr(b)},{addr(a)}"] \
-        if cmd == "link" else ["--headless"]
-    r = subprocess.run(tl(cmd, "ideal", *extra, "--rt-priority", prio, "--json"),
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2
-    assert r.stderr.splitlines() == [f"telerecon: error: --rt-priority must be 1 to 99, "
-                                     f"got {prio}"]
-    assert r.stdout == ""
+# an --rt-priority out of range: in process, tests/test_live_errors.py
 
 
+@pytest.mark.realtime
 def test_live_with_no_viewer_and_no_display_saves_into_a_new_recordings_folder(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3"), capture_output=True, text=True,
@@ -772,6 +581,7 @@ def test_live_with_no_viewer_and_no_display_saves_into_a_new_recordings_folder(t
     assert f"recording saved to recordings/{files[0].name}" in r.stderr
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(("delay", "waits_on"), [(0.005, ["up"]), (0.001, ["up", "down"])])
 def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(delay, waits_on,
                                                                           tmp_path):

@@ -191,6 +191,7 @@ def test_only_identifying_methods_log_params(saved, tmp_path):
                    for v in rrread.blueprint_views(other))
 
 
+@pytest.mark.process  # rerun rrd verify: the Rerun SDK's tool, a process
 def test_blueprint_has_a_panel_per_parameter_and_the_file_verifies(saved):
     path, _ = saved
     views = rrread.blueprint_views(path)
@@ -273,6 +274,7 @@ def test_param_score_chunk_by_chunk_is_the_whole():
     assert blind["identified"] == vals[-1].tolist() and blind["converged_at"] is None
 
 
+@pytest.mark.process
 def test_a_lockstep_live_run_logs_the_same_params(tmp_path):
     """The live local node's chunks (OnlineLocal, concatenated for the logger) carry them."""
     path = tmp_path / "live.rrd"

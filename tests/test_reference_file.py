@@ -6,14 +6,14 @@ through MuJoCo, and the command-line ones run as real processes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from telerecon.config import ConfigError, apply_overrides, load_scenario
 from telerecon.remote.reference import FileReference, PaperReference, read_reference_file
@@ -226,9 +226,12 @@ def test_a_file_rewritten_with_the_same_size_and_time_stamp_is_read_again(tmp_pa
 # ----------------------------------------------------------------- real runs
 
 
-def telerecon(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
-                          text=True, timeout=300, cwd=cwd)
+def telerecon(*args: str, cwd: Path | None = None):
+    """``telerecon ARGS`` run in ``cwd``, in this process (conftest's ``run_cli``): the
+    status, stdout and stderr a real process gives (the shell's own view of an exit
+    status is tests/test_cli.py's)."""
+    with contextlib.chdir(cwd) if cwd is not None else contextlib.nullcontext():
+        return run_cli(*args)
 
 
 SHORT = ["--set", "sim.T=2", "--set", "channel.delay=0.5"]
@@ -379,7 +382,7 @@ def test_kind_file_without_a_file_is_an_error():
 
 
 @pytest.mark.parametrize("case", ["missing", "nan", "none", "directory"])
-def test_a_bad_file_in_a_real_process_is_one_line_and_exit_2(tmp_path, case):
+def test_a_bad_file_is_one_line_and_exit_2(tmp_path, case):
     out = tmp_path / "out"
     out.mkdir()
     if case == "nan":
