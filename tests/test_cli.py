@@ -59,21 +59,27 @@ def test_run_json_prints_one_object_with_every_metric(cli):
     assert data["metrics"]["proposed"]["ise_q"] < data["metrics"]["no_torque"]["ise_q"]
 
 
-def test_run_table_and_default_save_without_display(cli, tmp_path, monkeypatch):
+def test_run_records_only_when_asked(cli, tmp_path, monkeypatch):
+    """No viewer flag and no display: the table, nothing recorded, said on stderr (every
+    such run used to leave a new 22 MB file).  --spawn without a display saves a new file
+    of its own under recordings/, never the demo's, and the next one does not replace it."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    demo = tmp_path / "recordings" / "ideal.rrd"  # as `make demo` leaves it
-    demo.parent.mkdir()
-    demo.write_bytes(b"make demo's recording")
     out = cli("run", "ideal", "--set", "sim.T=3")
     assert out.returncode == 0, out.stderr
     assert "proposed" in out.stdout and "ISE q" in out.stdout
-    # a file of its own, named on stderr; the demo's recording is left alone
+    assert "nothing recorded" in out.stderr and "--save" in out.stderr
+    assert list(tmp_path.iterdir()) == []
+    demo = tmp_path / "recordings" / "ideal.rrd"  # as `make demo` leaves it
+    demo.parent.mkdir()
+    demo.write_bytes(b"make demo's recording")
+    out = cli("run", "ideal", "--set", "sim.T=3", "--spawn")
+    assert out.returncode == 0, out.stderr
     assert demo.read_bytes() == b"make demo's recording"
     (new,) = set(demo.parent.glob("ideal-*.rrd"))
-    assert f"recordings/{new.name}" in out.stderr and "rerun " in out.stderr
-    assert cli("run", "ideal", "--set", "sim.T=3").returncode == 0
+    assert "no display for --spawn" in out.stderr and f"recordings/{new.name}" in out.stderr
+    assert cli("run", "ideal", "--set", "sim.T=3", "--spawn").returncode == 0
     assert len(set(demo.parent.glob("ideal-*.rrd"))) == 2  # the next run does not replace it
 
 

@@ -571,10 +571,16 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
 
 
 @pytest.mark.realtime
-def test_live_with_no_viewer_and_no_display_saves_into_a_new_recordings_folder(tmp_path):
+def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(tmp_path):
+    """As a run: a live run leaves a recording only when asked (--save, or --spawn
+    without a display, which saves into a new recordings/ file)."""
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3"), capture_output=True, text=True,
                        timeout=120, cwd=tmp_path, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "nothing recorded" in r.stderr and list(tmp_path.iterdir()) == []
+    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--spawn"), capture_output=True,
+                       text=True, timeout=120, cwd=tmp_path, env=env)
     assert r.returncode == 0, r.stderr
     files = list((tmp_path / "recordings").iterdir())
     assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
