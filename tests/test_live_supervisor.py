@@ -13,6 +13,9 @@ import pytest
 from telerecon import supervisor
 from telerecon.channel.realtime import LiveError
 
+#: every test here starts real child processes
+pytestmark = pytest.mark.process
+
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
                            reason="PR_SET_PDEATHSIG is Linux's")
 

@@ -56,6 +56,7 @@ def test_link_help_says_what_the_link_does_without_duration(cli):
     assert "run this long (s; default sim.T)" in " ".join(cli("remote", "--help").stdout.split())
 
 
+@pytest.mark.process
 def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
     proc = _link()
     try:
@@ -73,6 +74,7 @@ def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
     assert proc.returncode == 0, err
 
 
+@pytest.mark.process
 def test_serve_prints_its_url_once(tmp_path):
     web, grpc = _tcp_ports(2)
     err = tmp_path / "stderr.txt"
@@ -98,6 +100,7 @@ def test_serve_prints_its_url_once(tmp_path):
     assert lines[-1] == "telerecon: stopped serving"
 
 
+@pytest.mark.process
 def test_a_dask_sweep_leaves_no_scratch_space_behind(tmp_path):
     pytest.importorskip("distributed")
     cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
@@ -163,6 +166,7 @@ def _make_n(target: str, venv) -> list[str]:
     return p.stdout.splitlines()
 
 
+@pytest.mark.process
 def test_make_demo_installs_the_package_without_the_test_extra(tmp_path):
     """From a bare machine: demo installs only the package's dependencies, test all."""
     venv = tmp_path / "venv"  # not there: make plans every step
