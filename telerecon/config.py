@@ -497,7 +497,11 @@ def _unknown(key: str, candidates: list[str]) -> ConfigError:
     return ConfigError(f"unknown config key '{cut(key)}'{_hint(key, candidates)}")
 
 
+@functools.cache
 def _field_types(cls: type) -> dict[str, Any]:
+    # resolving a dataclass's string annotations costs ~0.1 ms a class, on every
+    # --set and every case of a sweep; the classes never change after import.  The
+    # callers only read the dict.
     return typing.get_type_hints(cls)
 
 
