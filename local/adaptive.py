@@ -314,16 +314,28 @@ def _new_sample(valid, age, step0, i, count, every, phase, gap_max):  # pragma: 
 
 
 @njit(cache=True, inline="always")
-def _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi):  # pragma: no cover - compiled
-    """RLS on theta = (pi, kp) / scale, one row per joint:
-    Y pi - kp (q_r - q) = kd (qd_r - qd) (+ passive forces)."""
+def _phi_row(Pm, mid, scale, r, phi):  # pragma: no cover - compiled
+    """Row r of the regression in theta's units: phi = (Pm[r] scale, -err_r at kp_r)."""
     n, npi = Pm.shape
+    for k in range(npi):
+        phi[k] = Pm[r, k] * scale[k]
+    for j in range(n):
+        phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
+
+
+@njit(cache=True, inline="always")
+def _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi, Lam):  # pragma: no cover - compiled
+    """RLS on theta = (pi, kp) / scale, one row per joint:
+    Y pi - kp (q_r - q) = kd (qd_r - qd) (+ passive forces).  With a ``Lam`` of P's
+    shape (not 0 x 0) the information matrix Lam = P^-1 is kept beside P: a row phi
+    with forgetting f makes P' = (P - P phi phi^T P / (f + phi^T P phi)) / f, so
+    Lam' = f Lam + phi phi^T.  (theta - theta_rls)^T Lam (theta - theta_rls) is then the
+    least-squares cost of theta up to a constant: what :func:`_project` minimises."""
+    n = Pm.shape[0]
     NPT = theta.shape[0]
+    info = Lam.shape[0] > 0
     for r in range(n):
-        for k in range(npi):
-            phi[k] = Pm[r, k] * scale[k]
-        for j in range(n):
-            phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
+        _phi_row(Pm, mid, scale, r, phi)
         e = mid[r]
         den = 0.0
         for k in range(NPT):
@@ -343,34 +355,32 @@ def _regress(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi):  # pragma: no cover
         for k in range(NPT):
             for m in range(NPT):
                 P[k, m] = (P[k, m] - Pphi[k] * Pphi[m] / den) / f
+                if info:
+                    Lam[k, m] = f * Lam[k, m] + phi[k] * phi[m]
 
 
 @njit(cache=True, inline="always")
 def _gate(Pm, mid, scale, theta, nominal, P, gate, f, phi):  # pragma: no cover - compiled
     """Add this update time's rows to the gate's running sums, each first decayed by ``f``:
     ``gate`` = (the estimate's a priori squared error, the nominal model's, rows counted,
-    their decayed count, the rows' phi' P phi, then the gate's settings: the rows it needs,
-    :data:`GATE_MARGIN`; then whether the estimate is through, :func:`_gated`). The errors
-    are those of the regression's equation (:func:`_regress`, N m) on rows the estimate has
-    not yet seen; phi' P phi times the estimate's mean squared error is the part of it the
-    estimate's own uncertainty explains. The estimate is passed on only while its error, and
-    its uncertainty, are both below the nominal model's error (:func:`_gated`): an
-    out-of-sample test on what has arrived, at once, where the twins' own test
-    (:func:`_select`) waits a delay for the present they predicted. With noisy velocities
-    the first updates fit the noise (hard with a 17-bit encoder: kp 30 -> 22.6 N m/rad at
-    the first update); they fail this, as the first estimates from a model error the
-    parameters cannot take (joint friction) do, whose twin drove off (hard with every error
-    class at once: diverged)."""
-    n, npi = Pm.shape
+    their decayed count, the rows' phi' P phi; then whether the estimate is through,
+    :func:`_gated`). The errors are those of the regression's equation (:func:`_regress`,
+    N m) on rows the estimate has not yet seen; phi' P phi times the estimate's mean
+    squared error is the part of it the estimate's own uncertainty explains. The estimate
+    is passed on only while its error, and its uncertainty, are both below the nominal
+    model's error (:func:`_gated`): an out-of-sample test on what has arrived, at once,
+    where the twins' own test (:func:`_select`) waits a delay for the present they
+    predicted. With noisy velocities the first updates fit the noise (hard with a 17-bit
+    encoder: kp 30 -> 22.6 N m/rad at the first update); they fail this, as the first
+    estimates from a model error the parameters cannot take (joint friction) do, whose
+    twin drove off (hard with every error class at once: diverged)."""
+    n = Pm.shape[0]
     NPT = theta.shape[0]
     for k in range(5):
         if k != 2:
             gate[k] *= f
     for r in range(n):
-        for k in range(npi):
-            phi[k] = Pm[r, k] * scale[k]
-        for j in range(n):
-            phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
+        _phi_row(Pm, mid, scale, r, phi)
         e = mid[r]
         e0 = mid[r]
         v = 0.0
@@ -394,13 +404,14 @@ def _gated(gate):  # pragma: no cover - compiled
     it stays until its error is above :data:`GATE_KEEP` times the nominal model's (each
     fall back to the nominal model costs the twin its re-anchored present: flapping at
     the edge cost hard on a jittery link 0.71 against 0.51 x twin)."""
-    if gate[2] < gate[5]:
+    if gate[2] < GATE_ROWS:
         ok = False
-    elif gate[7] > 0.0:
+    elif gate[5] > 0.0:
         ok = gate[0] < GATE_KEEP * gate[1]
     else:
-        ok = gate[6] * gate[0] < gate[1] and gate[6] * gate[4] * gate[0] / gate[3] < gate[1]
-    gate[7] = 1.0 if ok else 0.0
+        ok = (GATE_MARGIN * gate[0] < gate[1]
+              and GATE_MARGIN * gate[4] * gate[0] / gate[3] < gate[1])
+    gate[5] = 1.0 if ok else 0.0
     return ok
 
 
@@ -452,6 +463,7 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
     NPT = theta.shape[0]
     npi = NPT - 2
     a1 = 1.0 - np.exp(-lam * dt)
+    no_info = np.empty((0, 0))  # _regress keeps no information matrix
     Pm = np.empty((2, npi))
     W = np.empty((2, npi))
     phi = np.empty(NPT)
@@ -469,7 +481,7 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
                 _gate(Pm, mid, scale, theta, nominal, P, gate, np.exp(-gap * dt / GATE_TAU), phi)
                 # forgetting by the remote's time: once per update time the gap passed
                 _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
-                         mu ** updates, phi, Pphi)
+                         mu ** updates, phi, Pphi, no_info)
                 # the estimate is used while it is an arm's, else the nominal model
                 _estimate(theta, scale, P, P0tr, excited, phi)
                 for k in range(NPI, npi):  # friction: at least 0 (projected, not refused)
@@ -558,41 +570,6 @@ PROJECT_STEPS = 3
 CENTRE = 1e-3
 
 
-@njit(cache=True, inline="always")
-def _regress_info(Pm, mid, scale, theta, P, P0tr, mu, phi, Pphi,
-                  Lam):  # pragma: no cover - compiled
-    """:func:`_regress`, and the information matrix Lam = P^-1 kept beside P: a row phi
-    with forgetting f makes P' = (P - P phi phi^T P / (f + phi^T P phi)) / f, so
-    Lam' = f Lam + phi phi^T.  (theta - theta_rls)^T Lam (theta - theta_rls) is then the
-    least-squares cost of theta up to a constant: what :func:`_project` minimises."""
-    n, npi = Pm.shape
-    NPT = theta.shape[0]
-    for r in range(n):
-        for k in range(npi):
-            phi[k] = Pm[r, k] * scale[k]
-        for j in range(n):
-            phi[npi + j] = -mid[n + r] * scale[npi + j] if j == r else 0.0
-        e = mid[r]
-        den = 0.0
-        for k in range(NPT):
-            e -= phi[k] * theta[k]
-            Pphi[k] = 0.0
-            for m in range(NPT):
-                Pphi[k] += P[k, m] * phi[m]
-            den += phi[k] * Pphi[k]
-        tr = 0.0
-        for k in range(NPT):
-            tr += P[k, k]
-        f = mu if tr < P0tr else 1.0
-        den += f
-        for k in range(NPT):
-            theta[k] += Pphi[k] / den * e
-        for k in range(NPT):
-            for m in range(NPT):
-                P[k, m] = (P[k, m] - Pphi[k] * Pphi[m] / den) / f
-                Lam[k, m] = f * Lam[k, m] + phi[k] * phi[m]
-
-
 @njit(cache=True)
 def _cholesky(A, L):  # pragma: no cover - compiled
     """L L^T = A (lower, into ``L``; A unchanged); False if A is not positive definite."""
@@ -679,7 +656,7 @@ def _project(traw, Lam, x, bar, cidx, cval, coff, starts, base, scale, A, center
              t):  # pragma: no cover - compiled
     """The rigid arm nearest the RLS estimate ``traw`` in the RLS's own metric, into
     ``t``: theta minimising (theta - traw)^T Lam (theta - traw) (Lam the information
-    matrix, :func:`_regress_info`) over the arms whose bodies (blocks from ``starts``)
+    matrix, :func:`_regress`) over the arms whose bodies (blocks from ``starts``)
     have J(theta scale) - J(base) positive definite and that meet the linear
     constraints (:func:`_slack`: each armature and friction at least 0, an armature
     at least what RK4 needs); the stiffnesses are free.  That is the
@@ -906,6 +883,7 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
     nr = NPT - n
     npi = NB * nblocks + n
     a1 = 1.0 - np.exp(-lam * dt)
+    no_info = np.empty((0, 0))  # _regress keeps no information matrix
     Pf = np.empty((n, npi))
     Wf = np.empty((n, npi))
     # with a fixed part one more column, its (filtered) torque: pi = B rho + fixed
@@ -960,11 +938,11 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                         mid[r] -= Pm[r, nr]
                         for c in range(nr):
                             Preg[r, c] = Pm[r, c]
-                    _regress_info(Preg, mid, scale, theta, P, P0tr, mu if updates == 1 else
-                                  mu ** updates, phi, Pphi, Lam)
+                    _regress(Preg, mid, scale, theta, P, P0tr, mu if updates == 1 else
+                             mu ** updates, phi, Pphi, Lam)
                 else:
-                    _regress_info(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
-                                  mu ** updates, phi, Pphi, Lam)
+                    _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
+                             mu ** updates, phi, Pphi, Lam)
                 _estimate(theta, scale, P, P0tr, excited, phi)
                 for k in range(NPT):
                     traw[k] = theta[k]
@@ -991,7 +969,7 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                         used[k] = phi[k]
             elif not first and count[0] > warm and updates > 0:
                 _regress(Pm, mid, scale, theta, P, P0tr, mu if updates == 1 else
-                         mu ** updates, phi, Pphi)
+                         mu ** updates, phi, Pphi, no_info)
                 _estimate(theta, scale, P, P0tr, excited, phi)
                 # the set of rigid arms is convex and the estimate in use is in it: where the
                 # new one is not, go as far towards it as the set allows (bisection)
@@ -1044,7 +1022,7 @@ SELECT_MARGIN = 1.0
 
 
 @njit(cache=True)
-def _select(valid, taken, e_id, e_nom, decay, margin, state, out):  # pragma: no cover - compiled
+def _select(valid, taken, e_id, e_nom, decay, state, out):  # pragma: no cover - compiled
     """Which twin's present to give at each step: the identified model's, unless the
     nominal model's twin has predicted what has arrived better (``out[i]`` True: the
     identified one).  ``e_id``, ``e_nom``: each twin's squared error on the sample in use
@@ -1053,22 +1031,23 @@ def _select(valid, taken, e_id, e_nom, decay, margin, state, out):  # pragma: no
     the two running means, the newest sample's step, whether any has counted.  The
     running means decay by ``decay`` per remote step between counted samples."""
     for i in range(valid.shape[0]):
-        _count(valid[i], taken[i], e_id[i], e_nom[i], decay, state)
-        out[i] = state[3] > 0.0 and state[0] <= margin * state[1]
+        out[i] = _count(valid[i], taken[i], e_id[i], e_nom[i], decay, state)
 
 
 @njit(cache=True, inline="always")
 def _count(valid, taken, e_id, e_nom, decay, state):  # pragma: no cover - compiled
+    """:func:`_select` at one step: count the sample, then the choice."""
     if valid and taken > state[2]:
         f = decay ** (taken - state[2]) if state[3] > 0.0 else 0.0
         state[0] = f * state[0] + (1.0 - f) * e_id
         state[1] = f * state[1] + (1.0 - f) * e_nom
         state[2] = taken
         state[3] = 1.0
+    return state[3] > 0.0 and state[0] <= SELECT_MARGIN * state[1]
 
 
 @njit(cache=True)
-def _choose_rows(c0, c1, valid, age, step0, q, pred, past, decay, margin, state,
+def _choose_rows(c0, c1, valid, age, step0, q, pred, past, decay, state,
                  out):  # pragma: no cover - compiled
     """:func:`_select` over rows [c0, c1) of a chunk, each twin's estimate for the step a
     sample was taken at read from this chunk's ``pred`` (2, N, n) or the ring ``past``
@@ -1091,8 +1070,7 @@ def _choose_rows(c0, c1, valid, age, step0, q, pred, past, decay, margin, state,
                     b = q[i, j] - past[1, t % H, j]
                 e0 += a * a
                 e1 += b * b
-        _count(ok, t, e0, e1, decay, state)
-        out[i] = state[3] > 0.0 and state[0] <= margin * state[1]
+        out[i] = _count(ok, t, e0, e1, decay, state)
 
 
 class _Identification:
@@ -1153,9 +1131,7 @@ class TwoLinkIdentification(_Identification):
         self.theta = np.ones(len(nominal))  # exactly one, also where a nominal is 0
         if friction:
             self.theta[NPI:NPI + NFR] = 0.0  # no friction to start from
-        # _gate's running sums, the rows it needs and the factor by which the estimate's
-        # must be below the nominal's
-        self.gate = np.array([0.0, 0.0, 0.0, 0.0, 0.0, GATE_ROWS, GATE_MARGIN, 0.0])
+        self.gate = np.zeros(6)  # _gate's running sums and whether the estimate is through
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
@@ -1380,7 +1356,6 @@ class AdaptiveTwin:
         self._past = np.tile(np.asarray(x0, dtype=float), (2, H, 1))  # both twins' x1 by step
         self._sel = np.array([0.0, 0.0, -1.0, 0.0])
         self._decay = float(np.exp(-dt / SELECT_TAU))
-        self._margin = SELECT_MARGIN
         self._redo: list = []  # this chunk's re-anchorings for the choice: (row, step, x1)
         #: per step of the last chunk: whether the identified model's twin was given out
         self.chosen = np.zeros(0, np.bool_)
@@ -1561,7 +1536,7 @@ class AdaptiveTwin:
                 pred[0, steps[here] - step0] = xs[here]
                 self._past[0, steps[~here] % H] = xs[~here]
             _choose_rows(c0, c1, valid, age, step0, q, pred, self._past, self._decay,
-                         self._margin, self._sel, self.chosen)
+                         self._sel, self.chosen)
         m = min(N, H)  # this chunk's last steps into their ring slots
         self._past[:, (step0 + np.arange(N - m, N)) % H] = pred[:, N - m:]
         if self.chosen.all():

@@ -6,7 +6,7 @@ from conftest import assert_observe_chunking_invariant
 
 from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import observe, simulate_remote
-from telerecon.local.adaptive import ANCHOR_RATE
+from telerecon.local.adaptive import ANCHOR_RATE, GATE_MARGIN
 
 
 @pytest.fixture(scope="module")
@@ -363,7 +363,8 @@ def test_the_gate_keeps_out_estimates_that_fit_the_noise():
     out = lp.step(remote)
     ad = lp.observers["adaptive"]
     assert ad.ident.gate[2] > 100  # rows were tested
-    assert ad.ident.gate[0] > ad.ident.gate[1] / 1.5  # and the estimate never beat nominal
+    # and the estimate never beat nominal
+    assert GATE_MARGIN * ad.ident.gate[0] > ad.ident.gate[1]
     np.testing.assert_array_equal(out.x1["adaptive"], out.x1["twin"])
 
 
@@ -427,8 +428,8 @@ def test_adaptive_gives_out_the_nominal_twin_where_that_one_predicts_better():
     valid = np.array([False, True, True, True])
     taken = np.array([0, 5, 5, 9])  # a held sample counts once
     ad._select(valid, taken, np.array([0, 1.0, 9.0, 1.0]), np.array([0, 2.0, 0.0, 2.0]),
-               0.99, ad.SELECT_MARGIN, state, out)
+               0.99, state, out)
     assert out.tolist() == [False, True, True, True]
     ad._select(np.ones(1, np.bool_), np.array([10]), np.array([50.0]), np.array([0.0]),
-               0.5, ad.SELECT_MARGIN, state, out[:1])
+               0.5, state, out[:1])
     assert not out[0]
