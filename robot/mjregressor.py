@@ -76,12 +76,9 @@ def body_fields(p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarra
 
 
 @njit(cache=True)
-def consistent(p, off, margin):  # pragma: no cover - compiled
-    """Whether ``p[off:off + 10]`` is a rigid body's: the pseudo-inertia
-    ``[[tr(I)/2 E - I, h], [h^T, m]]`` positive definite (positive mass, a centre of
-    mass, principal moments that satisfy the triangle inequality; Wensing et al.
-    2017), each Cholesky pivot above ``margin`` times its diagonal entry."""
-    J = np.empty((4, 4))
+def pseudo_inertia(p, off, J):  # pragma: no cover - compiled
+    """J (4 x 4) of ``p[off:off + 10]``: ``[[tr(I)/2 E - I, h], [h^T, m]]`` (Wensing et al.
+    2017; linear in pi_b), the matrix :func:`consistent` checks."""
     tr = 0.5 * (p[off + 4] + p[off + 5] + p[off + 6])
     J[0, 0] = tr - p[off + 4]
     J[1, 1] = tr - p[off + 5]
@@ -92,6 +89,16 @@ def consistent(p, off, margin):  # pragma: no cover - compiled
     for r in range(3):
         J[r, 3] = J[3, r] = p[off + 1 + r]
     J[3, 3] = p[off]
+
+
+@njit(cache=True)
+def consistent(p, off, margin):  # pragma: no cover - compiled
+    """Whether ``p[off:off + 10]`` is a rigid body's: the pseudo-inertia
+    ``[[tr(I)/2 E - I, h], [h^T, m]]`` positive definite (positive mass, a centre of
+    mass, principal moments that satisfy the triangle inequality; Wensing et al.
+    2017), each Cholesky pivot above ``margin`` times its diagonal entry."""
+    J = np.empty((4, 4))
+    pseudo_inertia(p, off, J)
     for k in range(4):
         if not np.isfinite(J[k, k]):
             return False
@@ -194,22 +201,6 @@ def rows_at(stages, m_addr, d_addr, qpos, qvel, q, qd, topo, gravity, xpos, xmat
     for k in range(stages.shape[0]):
         call2(stages[k], m_addr, d_addr)
     momentum_rows(topo, gravity, xpos, xmat, com, cdof, cvel, cdof_dot, qvel, Pm, W)
-
-
-@njit(cache=True)
-def pseudo_inertia(p, off, J):  # pragma: no cover - compiled
-    """J (4 x 4) of ``p[off:off + 10]``: ``[[tr(I)/2 E - I, h], [h^T, m]]`` (Wensing et al.
-    2017; linear in pi_b), the matrix :func:`consistent` checks."""
-    tr = 0.5 * (p[off + 4] + p[off + 5] + p[off + 6])
-    J[0, 0] = tr - p[off + 4]
-    J[1, 1] = tr - p[off + 5]
-    J[2, 2] = tr - p[off + 6]
-    J[0, 1] = J[1, 0] = -p[off + 7]
-    J[0, 2] = J[2, 0] = -p[off + 8]
-    J[1, 2] = J[2, 1] = -p[off + 9]
-    for r in range(3):
-        J[r, 3] = J[3, r] = p[off + 1 + r]
-    J[3, 3] = p[off]
 
 
 class MjcfParameters:
