@@ -182,23 +182,33 @@ MASS_STAGES = ("mj_kinematics", "mj_comPos", "mj_makeM")
 EVALUATIONS = ("auto", "minimal", "forward")
 
 
+@njit(cache=True, inline="always")
+def _accel_buffers(p, n):  # pragma: no cover - compiled
+    """The model, the data and the qpos, qvel, qfrc_applied and qacc views p points to."""
+    return (np.intp(p[1]), np.intp(p[2]), carray(f64_pointer(np.intp(p[3])), n),
+            carray(f64_pointer(np.intp(p[4])), n), carray(f64_pointer(np.intp(p[5])), n),
+            carray(f64_pointer(np.intp(p[6])), n))
+
+
+@njit(cache=True, inline="always")
+def _accel_stages(p, m, d, acc, out):  # pragma: no cover - compiled
+    """Run the stages p lists and read the acceleration into ``out``."""
+    for k in range(int(p[ACCEL_NSTAGES])):
+        call2(np.intp(p[ACCEL_STAGES0 + k]), m, d)
+    for j in range(out.shape[0]):
+        out[j] = acc[j]
+
+
 @njit(cache=True)
 def mujoco_accel(q, qd, u, p, out):  # pragma: no cover - compiled
     """MuJoCo's acceleration with u as the applied generalised force, stages as p lists them."""
     n = q.shape[0]
-    m, d = np.intp(p[1]), np.intp(p[2])
-    qpos = carray(f64_pointer(np.intp(p[3])), n)
-    qvel = carray(f64_pointer(np.intp(p[4])), n)
-    frc = carray(f64_pointer(np.intp(p[5])), n)
-    acc = carray(f64_pointer(np.intp(p[6])), n)
+    m, d, qpos, qvel, frc, acc = _accel_buffers(p, n)
     for j in range(n):
         qpos[j] = q[j]
         qvel[j] = qd[j]
         frc[j] = u[j]
-    for k in range(int(p[ACCEL_NSTAGES])):
-        call2(np.intp(p[ACCEL_STAGES0 + k]), m, d)
-    for j in range(n):
-        out[j] = acc[j]
+    _accel_stages(p, m, d, acc, out)
 
 
 @njit(cache=True)
@@ -215,21 +225,14 @@ def mujoco_friction_accel(q, qd, u, p, out):  # pragma: no cover - compiled
     frictionloss is a constraint, which its minimal stages (and RK4 at the twin's
     step, without the solver) do not have."""
     n = q.shape[0]
-    m, d = np.intp(p[1]), np.intp(p[2])
-    qpos = carray(f64_pointer(np.intp(p[3])), n)
-    qvel = carray(f64_pointer(np.intp(p[4])), n)
-    frc = carray(f64_pointer(np.intp(p[5])), n)
-    acc = carray(f64_pointer(np.intp(p[6])), n)
+    m, d, qpos, qvel, frc, acc = _accel_buffers(p, n)
     k = ACCEL_STAGES0 + int(p[ACCEL_NSTAGES])
     v0 = p[k]
     for j in range(n):
         qpos[j] = q[j]
         qvel[j] = qd[j]
         frc[j] = u[j] - p[k + 1 + j] * qd[j] - p[k + 1 + n + j] * np.tanh(qd[j] / v0)
-    for s in range(int(p[ACCEL_NSTAGES])):
-        call2(np.intp(p[ACCEL_STAGES0 + s]), m, d)
-    for j in range(n):
-        out[j] = acc[j]
+    _accel_stages(p, m, d, acc, out)
 
 
 @njit(cache=True)
