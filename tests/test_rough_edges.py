@@ -13,18 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from telerecon.channel.realtime import free_udp_ports
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _udp_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def _tcp_ports(n: int) -> list[int]:
@@ -39,7 +30,7 @@ def _tcp_ports(n: int) -> list[int]:
 
 
 def _link(*extra: str) -> subprocess.Popen:
-    a, b, c, d = (f"127.0.0.1:{p}" for p in _udp_ports(4))
+    a, b, c, d = (f"127.0.0.1:{p}" for p in free_udp_ports("127.0.0.1", 4))
     return subprocess.Popen([sys.executable, "-m", "telerecon", "link", "ideal",
                              "--set", "sim.T=0.5", "--set", "channel.delay=0.1",
                              "--up", f"{a},{b}", "--down", f"{c},{d}", "--json", *extra],
