@@ -511,13 +511,8 @@ class RerunLogger:
         sel = (start + np.arange(n)) % cl.config.log.every == 0
         for m in x1:
             # as in a run: the errors of a method that diverged end where it did
-            bad = np.flatnonzero(np.any(~(np.abs(q - rows[f"x1/{m}"])
-                                          <= cl.config.metrics.diverge_threshold), axis=1))
-            keep = sel & (np.arange(n) < (bad[0] if bad.size else n))
-            if bad.size and m not in cl.diverged:
-                cl.diverged[m] = float(t[bad[0]])
-                self._event(cl, float(t[bad[0]]), f"{m} diverged at t = {t[bad[0]]:.3f} s; "
-                            "its series end there", "WARN")
+            self._diverges(cl, m, t, q, rows[f"x1/{m}"])
+            keep = sel & (t < cl.diverged.get(m, np.inf))
             self._send_joints(f"{p}local/{m}/eps1", t[keep], (q - rows[f"x1/{m}"])[keep], J)
             self._send_joints(f"{p}local/{m}/eps2", t[keep], (qd - rows[f"x2/{m}"])[keep], J)
 
@@ -538,17 +533,21 @@ class RerunLogger:
             t, age = float(remote.t[i]), float(local.age[i]) * cfg.sim.dt
             self._event(cl, t, f"first sample received at t = {t:g} s (sent at t = "
                         f"{t - age:g} s)", "INFO")
-        # the same rule as the metrics: any joint's angle error beyond the threshold
         for m, x1 in local.x1.items():
-            if m in cl.diverged:
-                continue
-            bad = np.flatnonzero(np.any(~(np.abs(remote.q - x1) <= cfg.metrics.
-                                          diverge_threshold), axis=1))
-            if bad.size:
-                t = float(remote.t[bad[0]])
-                cl.diverged[m] = t
-                self._event(cl, t, f"{m} diverged at t = {t:.3f} s; its series end there",
-                            "WARN")
+            self._diverges(cl, m, remote.t, remote.q, x1)
+
+    def _diverges(self, cl: _CaseLog, m: str, t: np.ndarray, q: np.ndarray,
+                  x1: np.ndarray) -> None:
+        """Note when method ``m`` first diverged over these rows (the same rule as the
+        metrics: any joint's angle error beyond the threshold), with its event, once."""
+        if m in cl.diverged:
+            return
+        bad = np.flatnonzero(np.any(~(np.abs(q - x1) <= cl.config.metrics.diverge_threshold),
+                                    axis=1))
+        if bad.size:
+            cl.diverged[m] = float(t[bad[0]])
+            self._event(cl, cl.diverged[m], f"{m} diverged at t = {cl.diverged[m]:.3f} s; "
+                        "its series end there", "WARN")
 
 
 # ---------------------------------------------------------------------- blueprint
