@@ -8,7 +8,7 @@ import telerecon as tr
 
 
 def main() -> None:
-    from telerecon.report import e2_rms
+    from telerecon.scenarios.reproduction.results import e2_rms
 
     args, overrides = tr.script_args(__doc__)
     # The three situations of Section 4, each the ideal run (d = 2 s, Kp = 20) with one

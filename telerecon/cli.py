@@ -384,7 +384,8 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from telerecon.report import generate
+    # the reproduction is content (telerecon.scenarios), imported only when asked for
+    from telerecon.scenarios.reproduction.report import generate
 
     sets = parse_set(args.overrides)
     load_scenario("ideal", sets)  # bad overrides fail here, before anything runs

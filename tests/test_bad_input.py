@@ -139,8 +139,8 @@ def test_a_preset_name_wins_over_a_directory_of_that_name(cli, cwd):
 
 
 def test_a_preset_name_cannot_climb_out_of_the_presets(cli, cwd):
-    # "../report_plan" is not a preset; as a path it names no TOML file
-    _one_line(_bad(cli, cwd, "run", "../report_plan", "--headless"), "config file not found")
+    # "../paper_fig8" (a script beside presets/) is not a preset; as a path it names no TOML file
+    _one_line(_bad(cli, cwd, "run", "../paper_fig8", "--headless"), "config file not found")
 
 
 # ---------------------------------------------------------------------------------------

@@ -7,8 +7,8 @@ import sys
 import pytest
 
 from telerecon.local.registry import BASELINES, PAPER
-from telerecon.report import REPRODUCED, rule_ratio
-from telerecon.scenarios.report_plan import CLAIMS, FAIR_DELAYS, GRAVITY, VARIANTS
+from telerecon.scenarios.reproduction.plan import CLAIMS, FAIR_DELAYS, GRAVITY, VARIANTS
+from telerecon.scenarios.reproduction.rules import REPRODUCED, rule_ratio
 
 pytestmark = pytest.mark.process
 

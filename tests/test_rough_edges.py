@@ -112,7 +112,7 @@ def test_a_dask_sweep_leaves_no_scratch_space_behind(tmp_path):
 
 def _fake_report(number: float):
     """A REPRODUCTION.md from the plan's own "generated" and "made" lines, and one number."""
-    from telerecon.scenarios.report_plan import TEXT
+    from telerecon.scenarios.reproduction.plan import TEXT
 
     def render(date: str, secs: float) -> str:
         return "\n".join([
@@ -126,7 +126,10 @@ def _fake_report(number: float):
 
 
 def test_make_report_leaves_the_report_alone_when_only_the_date_changed(tmp_path):
-    from telerecon.report import write_if_changed, write_unless_only_the_date_changed
+    from telerecon.scenarios.reproduction.report import (
+        write_if_changed,
+        write_unless_only_the_date_changed,
+    )
 
     path = tmp_path / "REPRODUCTION.md"
     assert write_unless_only_the_date_changed(path, _fake_report(0.5715), "2026-12-13", 37.2)

@@ -1,4 +1,4 @@
-"""The reproduction report's plan and its words: content only, ``telerecon/report.py`` runs it.
+"""The reproduction report's plan and its words: the other modules of this package run it.
 
 The plan is which experiments run (presets, settings, search budgets), the
 paper's printed values, each claim's text and rule thresholds, and the text
