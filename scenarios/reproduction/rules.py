@@ -118,7 +118,8 @@ def best_baseline(baselines: Mapping[str, MethodNumbers]) -> tuple[str, float] |
     return (min(conv)[1], min(conv)[0]) if conv else None
 
 
-def ises(methods: Mapping[str, MethodNumbers]) -> dict[str, float | None]:
+def ise_of(methods: Mapping[str, MethodNumbers]) -> dict[str, float | None]:
+    """Each method's ISE, as the rules take them (None: diverged)."""
     return {k: m.ise_q for k, m in methods.items()}
 
 
@@ -334,7 +335,7 @@ def claim_table1_baselines(s: SettingNumbers, fair: Sequence[FairRow] | None) ->
         won, lost = fair_wins(fair, s.gravity)
         if won or lost:
             why.append(CELLS["baselines_fair"].format(text=fair_sentence(won, lost)))
-    return _claim("table1_baselines", ours, rule_beats_baselines(ip, ises(bl)), why)
+    return _claim("table1_baselines", ours, rule_beats_baselines(ip, ise_of(bl)), why)
 
 
 def claims(s: SettingNumbers, tuned: TunedResult | None = None,

@@ -49,7 +49,7 @@ from .rules import (
     fair_pair,
     fair_sentence,
     fair_wins,
-    ises,
+    ise_of,
     rule_beats_baselines,
     tally,
 )
@@ -164,7 +164,7 @@ def baselines_fact(settings: Mapping[Setting, SettingNumbers], keys: Sequence[Se
         c = settings[k].compare
         p, bl = c.methods["proposed"], c.baselines
         best = best_baseline(bl)
-        if rule_beats_baselines(p.ise_q, ises(bl)) == REPRODUCED:
+        if rule_beats_baselines(p.ise_q, ise_of(bl)) == REPRODUCED:
             items.append(TEXT["bl_beats"].format(variant=k[1]))
         elif p.diverged:
             items.append(TEXT["bl_diverges"].format(
