@@ -150,41 +150,58 @@ def send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:
 
 
 class Histogram:
-    """Quantiles of a latency stream in bounded memory: 10 µs bins up to 1 s, log bins above."""
+    """Quantiles of a latency stream in bounded memory, to a bounded relative error.
 
-    BIN = 1e-5  # s
-    FINE = 100_000  # bins of BIN: up to 1 s
+    Log-spaced bins: bin ``k`` holds ``[LO g^k, LO g^(k+1))`` with ``g = 1 + 2 REL``,
+    and a quantile is its bin's geometric middle, so it is within ``REL`` (relative)
+    of the sample it stands for (numpy's ``inverted_cdf`` percentile), at every scale
+    from ``LO`` (1 µs) to ``HI`` (11.6 days).  Below ``LO`` (zero, or a clock that
+    runs a little ahead) is one bin, read as the smallest value seen; every quantile
+    is clipped to [min, max] seen, so ``p50 <= p99 <= max`` always holds.  2,800 bins
+    of int64: 22 KB, whatever the run's length.
+    """
+
+    REL = 0.005  # relative error of a quantile
+    LO, HI = 1e-6, 1e6  # s
+    _G = math.log1p(2 * REL)
+    BINS = math.ceil(math.log(HI / LO) / _G) + 2  # below LO, LO ... HI, above HI
 
     def __init__(self) -> None:
-        self.fine = np.zeros(self.FINE, np.int64)
-        self.coarse = np.zeros(64, np.int64)  # decades of ms above 1 s (for stalls)
+        self.bins = np.zeros(self.BINS, np.int64)
         self.count = 0
-        self.max = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+
+    def _bin(self, seconds: float) -> int:
+        if seconds < self.LO:
+            return 0
+        return min(self.BINS - 1, 1 + int(math.log(seconds / self.LO) / self._G))
 
     def add(self, seconds: float) -> None:
+        """One latency (s); NaN and infinities are not latencies and are left out."""
         if not math.isfinite(seconds):
             return
-        b = int(max(seconds, 0.0) / self.BIN)
-        if b < self.FINE:
-            self.fine[b] += 1
-        else:
-            self.coarse[min(63, int(math.log2(seconds)))] += 1
+        self.bins[self._bin(seconds)] += 1
         self.count += 1
+        self.min = min(self.min, seconds)
         self.max = max(self.max, seconds)
 
     def quantile(self, p: float) -> float | None:
-        """The p-quantile (s): the middle of its 10 µs bin below 1 s; None before any value."""
+        """The p-quantile (s), within REL of the sample of rank ceil(p n); None before
+        any value."""
         if self.count == 0:
             return None
-        rank = math.ceil(p * self.count)
-        c = np.cumsum(self.fine)
-        if c[-1] >= rank:
-            return (float(np.searchsorted(c, rank)) + 0.5) * self.BIN
-        c2 = np.cumsum(self.coarse) + c[-1]
-        return float(2.0 ** (np.searchsorted(c2, rank) + 1))
+        rank = max(1, math.ceil(p * self.count))
+        if rank == 1 or rank >= self.count:  # the extremes are kept exactly
+            return self.min if rank == 1 else self.max
+        k = int(np.searchsorted(np.cumsum(self.bins), rank))
+        # the bin's geometric middle; the one below LO (and the one above HI) by the
+        # extreme seen, which clipping gives
+        v = self.LO * math.exp((k - 0.5) * self._G) if k > 0 else self.min
+        return min(max(v, self.min), self.max)
 
     def summary_ms(self) -> dict[str, float | None]:
-        """p50, p99 and max in ms (to 10 µs; the max exact)."""
+        """p50, p99 and max in ms (to 1 µs; the max exact)."""
         def ms(v):
             return None if v is None else round(v * 1e3, 3)
         return {"p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
