@@ -40,7 +40,7 @@ def main() -> int:
     try:
         url = None
         for line in server.stderr:
-            if m := re.search(r"(http://localhost:\d+/\S*)", line):
+            if m := re.search(r"(http://(?:localhost|127\.0\.0\.1|\[::1\]):\d+/\S*)", line):
                 url = m.group(1)
                 break
         if url is None:

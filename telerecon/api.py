@@ -245,6 +245,8 @@ def run_logged(sc: Scenario, *, viewer: Viewer | None = None, chunk: int | None 
         results = run_cases(cases, chunk, each if callbacks else None, cache, keep=keep)
         if logger is not None:
             logger.flush()
+            # the legends move to the corners the curves left free, now that they are known
+            rec.send_blueprint(logger.final_blueprint())
         ok = True
     finally:
         info.where = info.sink.close(ok) if info.sink is not None else None

@@ -206,6 +206,68 @@ class _CaseLog:
         return MujocoModel(self.kin_true.model)
 
 
+#: the share of a plot's width and height its legend covers: Rerun lists one line per
+#: series, 17 px each, so in the default layout at 1920 x 1080 the five to eight lines of
+#: an angle panel take a quarter of its width and 60 % of its height (docs/viewer.png)
+LEGEND_BOX = (0.3, 0.6)
+#: the corners a legend may take, best first when two hide as little: Rerun's own default
+CORNERS = (rrb.Corner2D.RightTop, rrb.Corner2D.LeftTop, rrb.Corner2D.RightBottom,
+           rrb.Corner2D.LeftBottom)
+
+
+class LegendTally:
+    """Where one time-series panel's curves leave room for its legend.
+
+    Each series' envelope (its min and max) in ``BINS`` equal bins of sim time over
+    ``[0, t_end]``: bounded memory whatever the run's length, and enough to tell
+    which corner of the plot the curves cross least.  Rerun fits a panel's
+    y-axis to its data and its time axis to the run, so the plot's box is the
+    envelope's own range over ``[0, t_end]``.
+    """
+
+    BINS = 64
+
+    def __init__(self, n_series: int, t_end: float) -> None:
+        self.lo = np.full((n_series, self.BINS), np.inf)
+        self.hi = np.full((n_series, self.BINS), -np.inf)
+        self.t_end = t_end
+
+    def add(self, k: int, t: np.ndarray, v: np.ndarray) -> None:
+        """Series ``k``'s samples ``v`` at sim times ``t`` (s)."""
+        ok = np.isfinite(v)
+        b = np.clip((t[ok] * (self.BINS / self.t_end)).astype(np.int64), 0, self.BINS - 1)
+        np.minimum.at(self.lo[k], b, v[ok])
+        np.maximum.at(self.hi[k], b, v[ok])
+
+    def occupancy(self, box: tuple[float, float] = LEGEND_BOX) -> dict[rrb.Corner2D, float]:
+        """Per corner, how much curve the legend's box would hide: the mean over its
+        time bins of the summed share of its height each series' envelope covers."""
+        seen = self.lo <= self.hi
+        if not seen.any():
+            return dict.fromkeys(CORNERS, 0.0)
+        y0, y1 = self.lo[seen].min(), self.hi[seen].max()
+        span = (y1 - y0) or 1.0
+        pad = 0.01  # a line is drawn a few pixels wide: 2 % of the height at least
+        lo = np.where(seen, (self.lo - y0) / span - pad, 0.0)
+        hi = np.where(seen, (self.hi - y0) / span + pad, 0.0)
+        w, h = box
+        mid = (np.arange(self.BINS) + 0.5) / self.BINS
+        out = {}
+        for c in CORNERS:
+            right = c in (rrb.Corner2D.RightTop, rrb.Corner2D.RightBottom)
+            top = c in (rrb.Corner2D.RightTop, rrb.Corner2D.LeftTop)
+            cols = mid > 1 - w if right else mid < w
+            ylo, yhi = (1 - h, 1.0) if top else (0.0, h)
+            cover = np.clip(np.minimum(hi, yhi) - np.maximum(lo, ylo), 0.0, None) / h
+            out[c] = float(np.where(seen, cover, 0.0)[:, cols].sum(axis=0).mean())
+        return out
+
+    def corner(self) -> rrb.Corner2D:
+        """The corner that hides the least (the first of :data:`CORNERS` on a tie)."""
+        occ = self.occupancy()
+        return min(CORNERS, key=lambda c: occ[c])
+
+
 def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
     # later joints a lighter shade of the same hue, so a method keeps its colour
     f = min(0.6, 0.35 * j)
@@ -263,6 +325,15 @@ class RerunLogger:
                                       params=identified(c.config)))
         for cl in self.logs:
             self._log_styles(cl)
+        # per panel, where its curves leave room for the legend (legend_corners)
+        self._tallies: dict[tuple[str, str], LegendTally] = {}
+        self._series: dict[str, list[tuple[LegendTally, int]]] = {}
+        for cl in self.logs:
+            pre = cl.prefix.rstrip("/")
+            for name, paths in _panel_specs(pre, cl.config, cl.joints):
+                tally = self._tallies[pre, name] = LegendTally(len(paths), cl.config.sim.T)
+                for k, path in enumerate(paths):
+                    self._series.setdefault(path.lstrip("/"), []).append((tally, k))
 
     def estimated_bytes(self) -> int:
         """About how large the recording will be (bytes), from what one kept step costs.
@@ -334,7 +405,20 @@ class RerunLogger:
 
     # ------------------------------------------------------------------ data
 
+    def legend_corners(self) -> dict[tuple[str, str], rrb.Corner2D]:
+        """Per panel (case prefix, panel name), the corner whose legend hides the least
+        of what was logged so far (:class:`LegendTally`)."""
+        return {key: tally.corner() for key, tally in self._tallies.items()}
+
+    def final_blueprint(self) -> rrb.Blueprint:
+        """:func:`blueprint` with every legend where the logged curves leave room, and
+        every time axis over the whole run."""
+        t_end = max(c.config.sim.T for c in self.cases)
+        return blueprint(self.cases, self.logs[0].joints, Fit(self.legend_corners(), t_end))
+
     def _send(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
+        for tally, k in self._series.get(path, ()):
+            tally.add(k, t, values)
         rr.send_columns(path, indexes=[sim_time(t)],
                         columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)),
                         recording=self.rec)
@@ -589,13 +673,38 @@ def _params_specs(prefix: str, cfg: Config) -> list[tuple[str, list[str]]]:
     return [(f"{name}: identified, true", paths) for name, paths in panels.items()]
 
 
-def _params_layout(prefix: str, cfg: Config, name: str) -> rrb.Container | None:
+@dataclass(frozen=True)
+class Fit:
+    """What a finished run's blueprint knows: each panel's legend corner, keyed by
+    (case prefix, panel name) (:meth:`RerunLogger.legend_corners`), and the run's
+    end (s), so every time axis shows the whole run rather than follow the last
+    samples as they came."""
+
+    corners: dict[tuple[str, str], rrb.Corner2D]
+    t_end: float
+
+
+def _series_view(prefix: str, name: str, contents: list[str], fit: Fit | None
+                 ) -> rrb.TimeSeriesView:
+    """One time-series panel; Rerun's default legend and time axis until ``fit``."""
+    origin = f"/{prefix}".rstrip("/") or "/"
+    if fit is None:
+        return rrb.TimeSeriesView(name=name, origin=origin, contents=contents)
+    whole = rr.encodings.TimeRange(start=rr.encodings.TimeRangeBoundary.absolute(seconds=0.0),
+                                   end=rr.encodings.TimeRangeBoundary.absolute(
+                                       seconds=fit.t_end))
+    corner = fit.corners.get((prefix, name))
+    return rrb.TimeSeriesView(name=name, origin=origin, contents=contents,
+                              plot_legend=None if corner is None else rrb.PlotLegend(corner),
+                              axis_x=rrb.TimeAxis(view_range=whole))
+
+
+def _params_layout(prefix: str, cfg: Config, name: str, fit: Fit | None
+                   ) -> rrb.Container | None:
     specs = _params_specs(prefix, cfg)
     if not specs:
         return None
-    origin = f"/{prefix}".rstrip("/") or "/"
-    return rrb.Grid(*(rrb.TimeSeriesView(name=n, origin=origin, contents=c) for n, c in specs),
-                    name=name)
+    return rrb.Grid(*(_series_view(prefix, n, c, fit) for n, c in specs), name=name)
 
 
 def _e2_spec(prefix: str, joints: list[str]) -> tuple[str, list[str]]:
@@ -603,38 +712,45 @@ def _e2_spec(prefix: str, joints: list[str]) -> tuple[str, list[str]]:
     return ("SMDO error e2 = eta - eta_hat", [f"{p}/smdo/e2/{jn}" for jn in joints])
 
 
-def _case_views(prefix: str, cfg: Config, joints: list[str]) -> list[rrb.View]:
-    origin = f"/{prefix}".rstrip("/") or "/"
-    return [rrb.TimeSeriesView(name=name, origin=origin, contents=contents)
-            for name, contents in _case_specs(prefix, cfg, joints)]
+def _age_spec(prefix: str) -> tuple[str, list[str]]:
+    return ("link: age of the sample in use (s)", [f"/{prefix}".rstrip("/") + "/channel/age"])
 
 
-def _case_layout(prefix: str, cfg: Config, joints: list[str], name: str) -> rrb.Container:
+def _panel_specs(prefix: str, cfg: Config, joints: list[str]) -> list[tuple[str, list[str]]]:
+    """Every time-series panel of a case's tabs: ``(name, entity paths)``."""
+    return [*_case_specs(prefix, cfg, joints), _e2_spec(prefix, joints), _age_spec(prefix),
+            *_params_specs(prefix, cfg)]
+
+
+def _case_layout(prefix: str, cfg: Config, joints: list[str], name: str, fit: Fit | None
+                 ) -> rrb.Container:
     p = f"/{prefix}".rstrip("/")
-    e2_name, e2_contents = _e2_spec(prefix, joints)
     left = rrb.Vertical(
         rrb.Spatial3DView(name="arm: true (solid), received (faded), reconstructed",
                           origin=f"{p}/world"),
-        rrb.TimeSeriesView(name=e2_name, origin=p or "/", contents=e2_contents),
-        rrb.TimeSeriesView(name="link: age of the sample in use (s)", origin=p or "/",
-                           contents=[f"{p}/channel/age"]),
+        _series_view(prefix, *_e2_spec(prefix, joints), fit),
+        _series_view(prefix, *_age_spec(prefix), fit),
         rrb.TextLogView(name="events", origin=f"{p}/events"),
         row_shares=[5, 2, 1, 1])
-    grid = rrb.Grid(*_case_views(prefix, cfg, joints), grid_columns=len(joints))
+    grid = rrb.Grid(*(_series_view(prefix, n, c, fit)
+                      for n, c in _case_specs(prefix, cfg, joints)), grid_columns=len(joints))
     return rrb.Horizontal(left, grid, column_shares=[2, 3], name=name)
 
 
-def blueprint(cases: list[Case], joints: list[str] | None = None) -> rrb.Blueprint:
+def blueprint(cases: list[Case], joints: list[str] | None = None, fit: Fit | None = None
+              ) -> rrb.Blueprint:
     """The default layout: the 3D arm beside one time-series panel per quantity and joint.
 
     With several cases, a first tab overlays every case's errors and arms, and
-    each case has a tab of its own.
+    each case has a tab of its own.  ``fit``, once the data is known
+    (:meth:`RerunLogger.final_blueprint`), places each panel's legend and shows
+    the whole run; without it, Rerun's defaults (legend at the top right).
     """
     joints = joints or ["a", "b"]
     if len(cases) == 1:
-        root: rrb.Container = _case_layout("", cases[0].config, joints, "run")
+        root: rrb.Container = _case_layout("", cases[0].config, joints, "run", fit)
         # a tab of the identified parameters, only where a method identifies some
-        params = _params_layout("", cases[0].config, "parameters")
+        params = _params_layout("", cases[0].config, "parameters", fit)
         if params is not None:
             root = rrb.Tabs(root, params)
     else:
@@ -651,8 +767,8 @@ def blueprint(cases: list[Case], joints: list[str] | None = None) -> rrb.Bluepri
             rrb.Grid(*overlay, grid_columns=len(joints)), column_shares=[2, 3], name="compare")
         tabs = [compare]
         for pre, c in zip(prefixes, cases, strict=True):
-            tabs.append(_case_layout(pre, c.config, joints, c.label))
-            params = _params_layout(pre, c.config, f"{c.label}: parameters")
+            tabs.append(_case_layout(pre, c.config, joints, c.label, fit))
+            params = _params_layout(pre, c.config, f"{c.label}: parameters", fit)
             if params is not None:
                 tabs.append(params)
         root = rrb.Tabs(*tabs)

@@ -98,11 +98,22 @@ def read_text_logs(path: str | Path, entity: str,
     return sorted(out, key=lambda row: row[0])
 
 
+def _active_blueprint(reader: RrdReader) -> list:
+    """The file's blueprint store the viewer shows, the last one sent (none or one).
+
+    A run sends its blueprint when it starts and again at its end with the
+    legends placed (rrlog.RerunLogger.final_blueprint).  A chunk's id is a TUID,
+    which starts with the time it was made.
+    """
+    bps = reader.blueprints()
+    return sorted(bps, key=lambda bp: min(str(c.id) for c in reader.stream(store=bp)))[-1:]
+
+
 def blueprint_views(path: str | Path) -> list[tuple[str, str, str | None]]:
-    """``(view class, origin, name)`` of every view in the file's blueprint."""
+    """``(view class, origin, name)`` of every view in the file's active blueprint."""
     reader = RrdReader(path)
     views = []
-    for bp in reader.blueprints():
+    for bp in _active_blueprint(reader):
         for chunk in reader.stream(store=bp).filter(content="/view/**"):
             rb = chunk.to_record_batch()
             names = rb.schema.names
@@ -117,6 +128,44 @@ def blueprint_views(path: str | Path) -> list[tuple[str, str, str | None]]:
                         if "ViewBlueprint:display_name" in names else None)
                 views.append((cls[0], origin[0] if origin else "", name[0] if name else None))
     return views
+
+
+def _view_property(path: str | Path, component: str) -> dict[str, object]:
+    """Per view of the file's active blueprint, by name, the value of one of its
+    properties' components (``"PlotLegend:corner"``, ...); views without it left out."""
+    reader = RrdReader(path)
+    names: dict[str, str] = {}
+    values: dict[str, object] = {}
+    for chunk in (c for bp in _active_blueprint(reader)
+                  for c in reader.stream(store=bp).filter(content="/view/**")):
+        rb = chunk.to_record_batch()
+        entity = str(chunk.entity_path)
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            for v in rb.column("ViewBlueprint:display_name").to_pylist():
+                if v:
+                    names[entity] = v[0]
+        if component in rb.schema.names:
+            for v in rb.column(component).to_pylist():
+                if v:
+                    values[entity.rsplit("/", 1)[0]] = v[0]  # /view/<id>/<property>
+    return {names[view]: v for view, v in values.items() if view in names}
+
+
+def legend_corners(path: str | Path) -> dict[str, str]:
+    """Per time-series view of the file's active blueprint, by name, the corner its
+    legend is in: ``"LeftTop"``, ``"RightTop"``, ``"LeftBottom"`` or ``"RightBottom"``
+    (views that leave it to the viewer are left out)."""
+    import rerun.blueprint as rrb
+
+    return {name: rrb.Corner2D(c).name
+            for name, c in _view_property(path, "PlotLegend:corner").items()}
+
+
+def time_axes(path: str | Path) -> dict[str, tuple[float, float]]:
+    """Per time-series view of the file's active blueprint that sets one, by name, its
+    time axis' range ``(start, end)`` (s)."""
+    return {name: (r["start"] / 1e9, r["end"] / 1e9)
+            for name, r in _view_property(path, "TimeAxis:view_range").items()}
 
 
 def entity_paths(path: str | Path) -> list[str]:
