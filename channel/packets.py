@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from telerecon.channel.delay import ConstantDelay
 from telerecon.jit import njit
 
 
@@ -322,3 +323,8 @@ class PacketChannel:
             self.stats.max_age_steps = max(self.stats.max_age_steps, int(age[valid].max()))
         self._k += n
         return out
+
+
+#: a link as a stage: ``step(samples) -> received`` and ``link_stats(dt)``; the exact
+#: constant delay or this (channel/links/ chooses)
+Channel = ConstantDelay | PacketChannel

@@ -46,9 +46,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from telerecon.config import AdaptiveParameters
 from telerecon.jit import njit
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
+from telerecon.local.stages.adaptive import AdaptiveParameters
 from telerecon.remote.pd import PDLaw
 from telerecon.robot.dynamics import MujocoModel
 from telerecon.robot.mjc import address, call2

@@ -13,18 +13,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telerecon.channel import Channel, make_channel
-from telerecon.local.baselines import ORDERS, Extrapolation
-from telerecon.local.cascade import Cascade, HeldCascade, PredictedCascade
-from telerecon.local.observers import Observer, ObserverChunk
-from telerecon.local.registry import factory, import_plugins
-from telerecon.remote.pd import PDLaw
-from telerecon.remote.pipeline import RemoteChunk, commanded_reference
-from telerecon.robot import Dynamics, TwoLinkModel
+from telerecon.local.observers import ObserverChunk
+from telerecon.local.registry import Build, import_plugins, stage
+from telerecon.local.stages.twin import believed_pd as believed_pd
+from telerecon.remote.pipeline import RemoteChunk
+from telerecon.robot import Dynamics
 from telerecon.robot.nominal import build_nominal
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
-    from telerecon.local.adaptive import AdaptiveTwin
 
 
 @dataclass
@@ -76,8 +73,9 @@ def max_age_steps(cfg: Config) -> int:
 
 
 def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | None = None,
-                  reference=None) -> Observer | Cascade | Extrapolation | AdaptiveTwin:
-    """The local method ``method`` of ``cfg``, on the nominal ``model``.
+                  reference=None) -> Any:
+    """The local method ``method`` of ``cfg``, on the nominal ``model``: what its
+    registered stage's factory builds (:mod:`telerecon.local.registry`).
 
     ``max_age`` (steps) overrides :func:`max_age_steps` (the live local allows
     for the sockets' own latency); ``reference`` overrides what the twin and
@@ -85,54 +83,10 @@ def make_observer(method: str, cfg: Config, model: Dynamics, *, max_age: int | N
     its operator actually sent).
     """
     import_plugins(cfg.local.plugins)  # a worker process may not have them yet
-    plugin = factory(method)
-    if plugin is not None:
-        return plugin(cfg, model)
-    s, loc = cfg.sim, cfg.local
-    if method in ORDERS:
-        return Extrapolation(ORDERS[method], s.dt, s.q0, s.qd0)
-    common = dict(alpha=loc.alpha, k=cfg.smdo.k, theta=loc.hgp_theta, c1=loc.hgp_c1,
-                  c2=loc.hgp_c2, torque_input=loc.torque_input,
-                  max_age_steps=max_age_steps(cfg) if max_age is None else max_age)
-    # what the local side itself commanded, as the remote receives it (the forward
-    # link's delay is the local side's own to know), and the remote's PD law
-    ref = commanded_reference(cfg) if reference is None else reference
-    pd = PDLaw(cfg.controller.kp, cfg.controller.kd, model.n)
-    if method == "cascade" and loc.cascade_input == "predicted":
-        return PredictedCascade(loc.cascade_stages, model, cfg.delay_steps, s.dt, s.q0, s.qd0,
-                                pd=pd, reference=ref, Kp=loc.twin_Kp, **common)
-    if method == "cascade":
-        return HeldCascade(loc.cascade_stages, loc.cascade_stage, model, cfg.delay_steps, s.dt,
-                           s.q0, s.qd0, Kp=loc.Kp, **common)
-    if method == "twin":
-        return Observer("twin", model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.twin_Kp,
-                        **common, pd=believed_pd(cfg, model.n), reference=ref)
-    if method == "adaptive":
-        # imported here: its kernels and MuJoCo regressor cost a run that does not use it
-        from telerecon.local.adaptive import AdaptiveTwin
-        from telerecon.robot.regressor import TwoLinkBaseModel
-
-        base = TwoLinkBaseModel.of(model) if isinstance(model, TwoLinkModel) else model
-        return AdaptiveTwin(base, cfg.delay_steps, s.dt, s.q0, s.qd0,
-                            gain=loc.adaptive_gain, forgetting=loc.adaptive_forgetting,
-                            every=loc.adaptive_every, filter_rate=loc.adaptive_filter,
-                            parameters=loc.adaptive_parameters,
-                            reanchor=loc.adaptive_reanchor,
-                            Kp=loc.twin_Kp, **common, pd=believed_pd(cfg, model.n),
-                            reference=ref)
-    return Observer(method, model, cfg.delay_steps, s.dt, s.q0, s.qd0, Kp=loc.Kp, **common)
-
-
-def believed_pd(cfg: Config, n: int) -> PDLaw:
-    """The remote PD law as the local side believes it: ``local.assumed_kp/kd``.
-
-    An empty list (the default) is the remote's true gain, ``controller.kp/kd``.
-    """
-    kp = cfg.local.assumed_kp
-    kd = cfg.local.assumed_kd
-    kp = cfg.controller.kp if isinstance(kp, list) and not kp else kp
-    kd = cfg.controller.kd if isinstance(kd, list) and not kd else kd
-    return PDLaw(kp, kd, n)
+    s = stage(method)
+    if s is None:
+        raise ValueError(f"unknown local method {method!r}")
+    return s.factory(Build(cfg, model, max_age, reference))
 
 
 class LocalPipeline:

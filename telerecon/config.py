@@ -16,7 +16,6 @@ line turns it into exit status 2.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import difflib
 import functools
@@ -31,69 +30,21 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any, Literal
 
-from telerecon.local.registry import PAPER
+from telerecon.channel.links import ChannelConfig, validate_channel
+from telerecon.channel.links import ForwardConfig as ForwardConfig
+from telerecon.channel.links import LinkConfig as LinkConfig
+from telerecon.local.stages import local_config, validate_local
+from telerecon.local.stages.adaptive import AdaptiveParameters as AdaptiveParameters
+from telerecon.options import _ONE_LINE as _ONE_LINE
+from telerecon.options import ECHO_MAX, ConfigError, Gain, cut, shown
+from telerecon.options import opt as _opt
 
-#: what ``adaptive`` identifies (``local.adaptive_parameters``): the one list of its
-#: names, which the observer checks against too (local/adaptive.py)
-AdaptiveParameters = Literal["scale", "inertial", "payload", "friction"]
-
-#: a gain: one value for every joint, or a list with one per joint
-Gain = float | list[float]
-
-
-class ConfigError(ValueError):
-    """Bad user input: an unknown key, a wrong type, an impossible value."""
-
-
-#: the longest user value an error message echoes whole (characters)
-ECHO_MAX = 80
+# LinkConfig, ForwardConfig, AdaptiveParameters and the options' names are imported from
+# here as they always were; they live beside their code now
 
 #: the most steps (sim.T / sim.dt) a run may have: 1e9 is 11.6 simulated days at 1 ms,
 #: hours of computing; beyond it a run is a typo (sim.T=1e7 meant 1e3?) more often than a plan
 MAX_STEPS = 10**9
-
-
-#: every character str.splitlines() breaks at, escaped: an echoed value stays on one line
-_ONE_LINE = {ord(c): c.encode("unicode_escape").decode() for c in
-             "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
-
-
-def cut(text: str, tail: bool = False) -> str:
-    """``text`` as an error message echoes it: one line of at most about :data:`ECHO_MAX`
-    characters.
-
-    A longer one is cut, marked with an ellipsis and its full length, so a
-    100 000-character name or value gives a short line.  ``tail`` keeps the
-    end instead of the start (for paths, whose file name is the part that tells).
-    """
-    text = text.translate(_ONE_LINE)
-    if len(text) <= ECHO_MAX:
-        return text
-    keep = ECHO_MAX - 20
-    cut = f"...{text[-keep:]}" if tail else f"{text[:keep]}..."
-    return f"{cut} ({len(text)} chars)"
-
-
-def shown(value: Any) -> str:
-    """A user's value as every error message echoes it: its ``repr``, cut by :func:`_cut`."""
-    try:
-        text = repr(value)
-    except RecursionError:  # pragma: no cover - a value nested deeper than Python recurses
-        text = f"<{type(value).__name__} nested too deeply>"
-    return cut(text)
-
-
-def _opt(default: Any, doc: str) -> Any:
-    """A config field with its one-line meaning, the one ``telerecon keys`` prints.
-
-    A list or table default is copied for every instance.
-    """
-    meta = {"doc": doc}
-    if isinstance(default, list | dict):
-        return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
-    if isinstance(default, type):  # a nested table (a dataclass)
-        return field(default_factory=default, metadata=meta)
-    return field(default=default, metadata=meta)
 
 
 @dataclass
@@ -197,60 +148,6 @@ class SmdoConfig:
 
 
 @dataclass
-class LinkConfig:
-    """One direction of the link (see channel/packets.py for the packet model)."""
-
-    delay: float = _opt(0.0, "constant (or mean) delay d0 (s); a multiple of sim.dt on a "
-                        "constant link")
-    delay_amplitude: float = _opt(0.0, "a of d(t) = d0 + a sin(omega t) (s); |a| < sim.T")
-    delay_frequency: float = _opt(0.0, "omega of d(t) (rad/s); a * omega < 1 (Remark 3)")
-    jitter: float = _opt(0.0, "mean of the exponential extra delay per packet (s); < sim.T")
-    loss: float = _opt(0.0, "long-run probability that a packet is lost, in [0, 1)")
-    loss_burst: float = _opt(1.0, "mean burst length of losses (packets); 1 = Bernoulli")
-    reorder: bool = _opt(True, "may packets overtake each other (false = FIFO)")
-    duplicate: float = _opt(0.0, "probability that a packet arrives twice, in [0, 1]")
-    rate: float = _opt(0.0, "packets per second, 1/(n sim.dt) for a whole n, from 1/sim.T "
-                       "to 1/sim.dt; 0 = one per step")
-
-    @property
-    def is_constant(self) -> bool:
-        """A constant delay without faults: the exact constant-delay path."""
-        return (self.delay_amplitude == 0 and self.jitter == 0 and self.loss == 0
-                and self.duplicate == 0 and self.rate == 0)
-
-    def period(self, dt: float) -> int:
-        """Steps between packets at step ``dt`` (s); 0 = one per step, no rate given.
-
-        :func:`validate` has checked that ``rate`` is 0 or a whole number of
-        steps per packet between 1 and sim.T / sim.dt.
-        """
-        return 0 if self.rate <= 0 else max(1, round(1.0 / (self.rate * dt)))
-
-    def link_model(self, dt: float):
-        """This direction as a :class:`telerecon.channel.LinkModel` at step ``dt`` (s)."""
-        from telerecon.channel import LinkModel
-
-        return LinkModel(delay=self.delay, amplitude=self.delay_amplitude,
-                         frequency=self.delay_frequency, jitter=self.jitter, loss=self.loss,
-                         loss_burst=self.loss_burst, reorder=self.reorder,
-                         duplicate=self.duplicate, period=self.period(dt))
-
-
-@dataclass
-class ForwardConfig(LinkConfig):
-    """Local -> remote link of the commands (the reference); no delay, as in the paper."""
-
-
-@dataclass
-class ChannelConfig(LinkConfig):
-    """Remote -> local link of the measurements and torque estimates."""
-
-    delay: float = _opt(2.0, "constant (or mean) delay d0 (s); a multiple of sim.dt on a "
-                        "constant link")
-    forward: ForwardConfig = _opt(ForwardConfig, "the local -> remote link of the commands")
-
-
-@dataclass
 class NominalConfig:
     """The model the observers use (equal to the plant in the ideal case)."""
 
@@ -271,59 +168,10 @@ class NominalConfig:
     l_b: float = _opt(0.5, "analytic: length of the second link (m)")
 
 
-@dataclass
-class LocalConfig:
-    """Local-side observers."""
-
-    methods: list[str] = _opt(list(PAPER), "local methods to run (built-in or plug-in names)")
-    Kp: Gain = _opt(20.0, "gain of the predictive observer (1/s; one value or one per joint)")
-    alpha: Gain = _opt(0.4, "weight of the angle error in r_d (1/s)")
-    # the paper does not print it; 0.3 sits inside the range where it converges without
-    # gravity at d = 1 and 2 s (it blows up from about 0.7 at d = 1 s and 0.5 at d = 2 s)
-    hgp_theta: Gain = _opt(0.3, "high-gain parameter of the predictor baseline (1/s)")
-    hgp_c1: float = _opt(2.0, "high-gain predictor coefficient c1")
-    hgp_c2: float = _opt(1.0, "high-gain predictor coefficient c2")
-    torque_input: Literal["eta", "tau"] = _opt(
-        "eta", "eta: k eta_hat_d (eq. 16); tau: M^-1(x1) tau_hat_d (Remark 3)")
-    cascade_stages: int = _opt(4, "cascade: number of stages m, each bridging d/m; "
-                               "at most d/sim.dt")
-    cascade_stage: Literal["proposed", "hgp"] = _opt(
-        "proposed", "cascade: the structure of each stage")
-    # held: every stage takes the torque that arrived (the paper's information);
-    # predicted: every stage models the remote PD at its own time (twin stages;
-    # cascade_stage is then not used)
-    cascade_input: Literal["held", "predicted"] = _opt(
-        "held", "cascade: held, the torque that arrived; predicted, each stage models the PD")
-    twin_Kp: Gain = _opt(1.0, "twin: gain of its delayed-error correction (1/s)")
-    # [] (not a number) is "no belief given": the true gains, so every existing
-    # config keeps its numbers bit for bit
-    assumed_kp: Gain = _opt([], "twin, adaptive: the remote's PD stiffness the local side "
-                            "believes (N m/rad; one value or one per joint); [] = controller.kp")
-    assumed_kd: Gain = _opt([], "twin, adaptive: the remote's PD damping the local side "
-                            "believes (N m s/rad; one value or one per joint); [] = controller.kd")
-    adaptive_gain: float = _opt(100.0, "adaptive: RLS start covariance, relative to the nominal "
-                                "parameters (0 = identification off: the twin)")
-    adaptive_forgetting: float = _opt(0.9995, "adaptive: RLS forgetting factor per update "
-                                      "time (local.adaptive_every), in (0, 1]")
-    adaptive_every: int = _opt(10, "adaptive: steps of the remote's clock between "
-                               "identification updates")
-    adaptive_filter: float = _opt(20.0, "adaptive: bandwidth of the regression's low-pass "
-                                  "filter (1/s)")
-    adaptive_reanchor: bool = _opt(True, "adaptive: recompute the twin's present from the "
-                                   "newest sample when the identified model has moved")
-    adaptive_parameters: AdaptiveParameters = _opt(
-        "scale", "what adaptive identifies (with the PD stiffnesses): \"scale\" one scale per "
-        "body of an MJCF arm (mass, first moment and inertia together), with the armatures; "
-        "\"inertial\" each MJCF body's ten inertial parameters, the least-squares estimate "
-        "among rigid bodies (a projection in the RLS's metric), with the armatures (the "
-        "two-link arm: its five base parameters with either); \"payload\" (MJCF arm only) "
-        "the last body's ten, the others nominal, with the armatures; \"friction\" each "
-        "joint's viscous b (N m s/rad) and Coulomb f (N m) friction, which the twin then "
-        "carries, after the two-link arm's five base parameters or an MJCF arm's "
-        "\"payload\" parameters")
-    max_age: float = _opt(0.0, "oldest sample an observer uses (s); 0 = twice the worst "
-                          "nominal delay + 1 s")
-    plugins: list[str] = _opt([], "modules to import first; they register plug-in observers")
+#: ``[local]``: the local side's own keys and every built-in stage's, flat, in the order
+#: of telerecon.local.registry.BUILT_IN_MODULES; each stage declares its own beside its
+#: code (local/stages/), and an instance is one of each stage's config class
+LocalConfig = local_config()
 
 
 @dataclass
@@ -593,42 +441,6 @@ def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
     return cls(**vals)
 
 
-def _validate_link(name: str, c: LinkConfig, s: SimConfig) -> None:
-    if not 0 <= c.loss < 1:
-        raise ConfigError(f"{name}.loss must be in [0, 1), got {c.loss}")
-    if c.loss_burst < 1:
-        raise ConfigError(f"{name}.loss_burst must be at least 1 packet, got {c.loss_burst}")
-    if c.jitter < 0 or c.rate < 0 or c.delay_frequency < 0:
-        raise ConfigError(f"{name}.jitter, {name}.rate and {name}.delay_frequency must be "
-                          "non-negative")
-    if not 0 <= c.duplicate <= 1:
-        raise ConfigError(f"{name}.duplicate must be in [0, 1], got {c.duplicate}")
-    if abs(c.delay_amplitude) * c.delay_frequency >= 1:
-        raise ConfigError(f"{name}.delay_amplitude * {name}.delay_frequency must be below 1 "
-                          "(the delay's rate, Remark 3)")
-    # the oldest sample the observers keep grows with these: bounded by the run, so is it
-    for part, v in (("jitter", c.jitter), ("delay_amplitude", abs(c.delay_amplitude))):
-        if v >= s.T:
-            raise ConfigError(f"{name}.{part} ({v:g} s) must be shorter than sim.T ({s.T:g} s)")
-    if c.rate > 0:
-        # the link sends every n-th step: a rate that is not 1/(n dt) would be rounded
-        # to one, and one above 1/dt capped at a packet per step, so both are refused
-        if c.rate * s.T < 1:
-            raise ConfigError(f"{name}.rate ({c.rate:g} /s) sends one packet in the whole run; "
-                              f"it must be at least 1/sim.T = {1 / s.T:g} /s (0 = one per "
-                              "step)")
-        per = 1.0 / (c.rate * s.dt)  # steps between packets
-        if per < 1 - 1e-9:
-            raise ConfigError(f"{name}.rate ({c.rate:g} /s) is above one packet per step: at "
-                              f"most 1/sim.dt = {1 / s.dt:g} /s (0 = one per step)")
-        if abs(per - round(per)) > 1e-6 * per:
-            lo, hi = math.floor(per), math.ceil(per)
-            raise ConfigError(
-                f"{name}.rate ({c.rate:g} /s) is one packet every {per:.4g} steps; the link "
-                f"sends every n-th step, so it must be 1/(n sim.dt), e.g. "
-                f"{1 / (hi * s.dt):.10g} or {1 / (lo * s.dt):.10g} /s")
-
-
 def validate(cfg: Config) -> None:
     """Check the values make sense together; raise :class:`ConfigError` if not."""
     s = cfg.sim
@@ -648,68 +460,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"sim.seed must be non-negative, got {s.seed}")
     if s.seed >= 2**63:  # a seed is an int64 column in sweep results
         raise ConfigError(f"sim.seed must be below 2**63, got {shown(s.seed)}")
-    d = cfg.channel.delay
-    if d < 0:
-        raise ConfigError(f"channel.delay must be non-negative, got {d}")
-    c = cfg.channel
-    # The constant-delay channel shifts whole samples and does not interpolate;
-    # a packet link delivers at the first step after arrival, so any delay works.
-    if c.is_constant and abs(d / s.dt - round(d / s.dt)) > 1e-6:
-        raise ConfigError(
-            f"channel.delay ({d} s) must be a multiple of sim.dt ({s.dt} s): "
-            "the constant-delay channel does not interpolate")
-    if d >= s.T:
-        raise ConfigError(f"channel.delay ({d} s) must be shorter than sim.T ({s.T} s)")
-    for name, link in (("channel", c), ("channel.forward", c.forward)):
-        _validate_link(name, link, s)
-    if c.forward.delay < 0:
-        raise ConfigError(f"channel.forward.delay must be non-negative, got {c.forward.delay}")
-    if c.forward.delay >= s.T:
-        raise ConfigError(f"channel.forward.delay ({c.forward.delay} s) must be shorter than "
-                          f"sim.T ({s.T} s)")
-    if cfg.local.max_age < 0:
-        raise ConfigError("local.max_age must be non-negative")
-    a = cfg.local
-    if not (math.isfinite(a.adaptive_gain) and a.adaptive_gain >= 0):
-        raise ConfigError(f"local.adaptive_gain must be finite and non-negative, got "
-                          f"{shown(a.adaptive_gain)}")
-    if not 0 < a.adaptive_forgetting <= 1:
-        raise ConfigError(f"local.adaptive_forgetting must be in (0, 1], got "
-                          f"{shown(a.adaptive_forgetting)}")
-    if a.adaptive_every < 1:
-        raise ConfigError(f"local.adaptive_every must be at least 1, got "
-                          f"{shown(a.adaptive_every)}")
-    if not (math.isfinite(a.adaptive_filter) and a.adaptive_filter > 0):
-        raise ConfigError(f"local.adaptive_filter must be positive, got "
-                          f"{shown(a.adaptive_filter)}")
-    for key in ("assumed_kp", "assumed_kd"):
-        v = getattr(cfg.local, key)
-        vals = v if isinstance(v, list) else [v]
-        if not all(math.isfinite(x) and x >= 0 for x in vals):
-            raise ConfigError(f"local.{key} must be finite and non-negative, got {shown(v)}")
-        if isinstance(v, list) and len(v) not in (0, 1, len(s.q0)):
-            raise ConfigError(f"local.{key} has {len(v)} values for {len(s.q0)} joints "
-                              "(one value, one per joint, or [] for the remote's own)")
-    if cfg.local.cascade_stages < 1:
-        raise ConfigError(f"local.cascade_stages must be at least 1, got "
-                          f"{shown(cfg.local.cascade_stages)}")
-    if not cfg.local.methods:
-        raise ConfigError("local.methods must name at least one method")
-    _import_plugins(cfg.local.plugins)
-    from telerecon.local.registry import methods
-
-    known = methods()
-    for m in cfg.local.methods:
-        if m not in known:
-            raise ConfigError(f"unknown method '{cut(m)}' in local.methods (known: "
-                              f"{', '.join(known)}){_hint(m, known)}")
-    if len(set(cfg.local.methods)) != len(cfg.local.methods):
-        raise ConfigError("local.methods lists a method twice")
-    D = max(1, cfg.delay_steps)
-    if "cascade" in cfg.local.methods and cfg.local.cascade_stages > D:
-        raise ConfigError(f"local.cascade_stages ({shown(cfg.local.cascade_stages)}) must be "
-                          f"at most channel.delay / sim.dt = {D}: each stage bridges at least "
-                          "one step")
+    validate_channel(cfg)
+    validate_local(cfg)
     if len(s.q0) != len(s.qd0):
         raise ConfigError("sim.q0 and sim.qd0 must have one entry per joint")
     r = cfg.reference
@@ -749,24 +501,6 @@ def _validate_sensor(c: SensorConfig, dt: float) -> None:
             raise ConfigError(f"sensor.velocity_cutoff ({c.velocity_cutoff:g} Hz) must be "
                               f"above 0 and at most half the sample rate, 1/(2 sim.dt) = "
                               f"{nyquist:g} Hz")
-
-
-def _import_plugins(modules: list[str]) -> None:
-    """Import ``local.plugins``; any failure is a :class:`ConfigError` naming the module."""
-    from telerecon.local.registry import import_plugins
-
-    for mod in modules:
-        if not all(part.isidentifier() for part in mod.split(".")):
-            raise ConfigError(f"local.plugins: {shown(mod)} is not a module name")
-        try:
-            import_plugins([mod])
-        except ImportError as e:
-            why = e.__context__ if e.__context__ is not None else e
-            raise ConfigError(f"local.plugins: cannot import {shown(mod)} "
-                              f"({cut(str(why))})") from None
-        except Exception as e:  # the plug-in's own code failed as it was imported
-            raise ConfigError(f"local.plugins: importing {shown(mod)} raised "
-                              f"{type(e).__name__}: {cut(str(e))}") from None
 
 
 # --------------------------------------------------------------------------

@@ -14,24 +14,13 @@ from __future__ import annotations
 
 import hashlib
 
+from telerecon.local.registry import built_in_stages
+
 RGB = tuple[int, int, int]
 
-#: the built-in methods (Okabe & Ito 2008)
-BUILT_IN_COLORS: dict[str, RGB] = {
-    "proposed": (0, 114, 178),  # blue
-    "no_torque": (213, 94, 0),  # vermillion
-    "hgp": (0, 158, 115),  # bluish green
-    "twin": (204, 121, 167),  # reddish purple
-    # the twin that learns: a dark purple, 25 (CIELAB, every vision) from every colour here
-    "adaptive": (68, 0, 85),
-    "cascade": (86, 180, 233),  # sky blue
-    "extrapolate": (240, 228, 66),  # yellow
-    # Okabe-Ito's eighth, black, is the true arm's (TRUE_COLOR, and the report's true
-    # lines), so hold and extrapolate2 take the colours farthest (CIELAB, in normal vision
-    # and simulated protan/deutan/tritan vision) from every other colour of the plots
-    "hold": (119, 34, 0),  # dark brown
-    "extrapolate2": (136, 0, 238),  # violet
-}
+#: the built-in methods (Okabe & Ito 2008): each stage carries its own (local/stages/)
+BUILT_IN_COLORS: dict[str, RGB] = {n: s.color for n, s in built_in_stages().items()
+                                   if s.color is not None}
 #: plug-ins (Tol's "muted" scheme)
 PLUGIN_COLORS: tuple[RGB, ...] = (
     (51, 34, 136), (136, 204, 238), (68, 170, 153), (17, 119, 51), (153, 153, 51),
