@@ -59,6 +59,26 @@ class LocalChunk:
                                           for c in chunks]) for m, p in width.items()})
 
 
+#: The config tables the local pipeline reads itself, besides each selected stage's
+#: (``Stage.reads``, :func:`reads`): the measurements' link and its own timing
+#: (``channel``, with the commands' link, whose delay the local side knows), its model of
+#: the robot (``nominal``, built from ``robot.mjcf`` unless it names its own) and ``local``.
+#: The remote side's declaration is :data:`telerecon.remote.pipeline.READS`.
+READS: tuple[str, ...] = ("sim", "channel", "nominal", "robot", "local")
+
+
+def reads(methods: list[str] | tuple[str, ...]) -> tuple[str, ...] | None:
+    """Every config table the local side of ``methods`` reads: :data:`READS` and each
+    stage's ``reads``, in that order; None when a plug-in runs (it gets the whole config)."""
+    out = list(READS)
+    for m in methods:
+        s = stage(m)
+        if s is None or s.reads is None:
+            return None
+        out += [t for t in s.reads if t not in out]
+    return tuple(out)
+
+
 def max_age_steps(cfg: Config) -> int:
     """The oldest sample the observers use, in steps.
 

@@ -110,6 +110,10 @@ class Stage:
         Its colour in every plot (0-255 RGB); None: a plug-in's, from its name.
     identifies : bool
         Whether its observer identifies parameters (has ``parameter_names``).
+    reads : tuple of str
+        The config tables beyond ``[local]`` and the local pipeline's own
+        (:data:`telerecon.local.pipeline.READS`) its factory reads, dotted
+        (``"controller"``); a plug-in's is None: it gets the whole config.
     plugin : callable or None
         A plug-in's own ``factory(cfg, model)``; None for a built-in.
     """
@@ -120,6 +124,7 @@ class Stage:
     validate: Callable[[Config], None] | None = None
     color: RGB | None = None
     identifies: bool = False
+    reads: tuple[str, ...] | None = ()
     plugin: Factory | None = None
 
 
@@ -162,7 +167,7 @@ def register_observer(name: str, factory: Factory | None = None):
         raise ValueError(f"{name!r} is a built-in method")
 
     def add(f: Factory) -> Factory:
-        _REGISTRY[name] = Stage(name, lambda b: f(b.cfg, b.model), plugin=f)
+        _REGISTRY[name] = Stage(name, lambda b: f(b.cfg, b.model), reads=None, plugin=f)
         return f
 
     return add if factory is None else add(factory)

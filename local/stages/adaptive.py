@@ -86,4 +86,5 @@ def make(b: Build) -> AdaptiveTwin:
 
 # the twin that learns: a dark purple, 25 (CIELAB, every vision) from every colour of
 # the palette (telerecon/palette.py)
-STAGES = (Stage("adaptive", make, color=(68, 0, 85), identifies=True),)
+STAGES = (Stage("adaptive", make, color=(68, 0, 85), identifies=True,
+                reads=("smdo", "controller", "reference")),)

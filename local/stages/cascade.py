@@ -58,4 +58,6 @@ def make(b: Build) -> Cascade:
                        s.q0, s.qd0, Kp=loc.Kp, **loop_args(b))
 
 
-STAGES = (Stage("cascade", make, color=(86, 180, 233)),)  # Okabe-Ito sky blue
+# predicted: the remote's PD law and the commanded reference, as the twin's
+STAGES = (Stage("cascade", make, color=(86, 180, 233),  # Okabe-Ito sky blue
+                reads=("smdo", "controller", "reference")),)

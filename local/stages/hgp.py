@@ -23,4 +23,4 @@ class HgpConfig:
 
 CONFIG = HgpConfig
 
-STAGES = (Stage("hgp", observer("hgp"), color=(0, 158, 115)),)  # Okabe-Ito bluish green
+STAGES = (Stage("hgp", observer("hgp"), color=(0, 158, 115), reads=("smdo",)),)  # bluish green

@@ -41,5 +41,7 @@ def observer(method: str) -> Callable[[Build], Observer]:
 
 
 # Okabe & Ito's palette (telerecon/palette.py)
-STAGES = (Stage("proposed", observer("proposed"), color=(0, 114, 178)),  # blue
-          Stage("no_torque", observer("no_torque"), color=(213, 94, 0)))  # vermillion
+# (the SMDO's k, for its torque estimate: loop_args)
+STAGES = (Stage("proposed", observer("proposed"), color=(0, 114, 178), reads=("smdo",)),  # blue
+          Stage("no_torque", observer("no_torque"), color=(213, 94, 0),  # vermillion
+                reads=("smdo",)))

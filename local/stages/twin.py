@@ -68,4 +68,6 @@ def make(b: Build) -> Observer:
                     **loop_args(b), pd=believed_pd(cfg, b.model.n), reference=commanded(b))
 
 
-STAGES = (Stage("twin", make, color=(204, 121, 167)),)  # Okabe-Ito reddish purple
+# the remote's PD law (its true gains where none is believed) and the commanded reference
+STAGES = (Stage("twin", make, color=(204, 121, 167),  # Okabe-Ito reddish purple
+                reads=("smdo", "controller", "reference")),)
