@@ -1,8 +1,10 @@
 """The local side: observers that reconstruct the present remote state from what arrived.
 
 ``observers`` (the compiled loop of every built-in method), ``cascade``
-(chains of those observers, each bridging part of the delay), ``registry``
-(the method names and plug-ins) and ``pipeline`` (the local side assembled
+(chains of those observers, each bridging part of the delay), ``stages``
+(each built-in method's keys, their checks, its factory and colour, one module
+each), ``registry`` (every method by name, built-in or plug-in) and
+``pipeline`` (the local side assembled
 from a scenario: the channel's output and every selected observer) and
 ``online`` (:class:`OnlineLocal`: the observers fed packet by packet, as
 ``telerecon local`` runs them).  Names load on first use, so reading the

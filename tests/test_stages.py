@@ -183,3 +183,26 @@ def test_an_observer_in_one_file_runs_end_to_end(tmp_path, monkeypatch):
     np.testing.assert_array_equal(res.local.x1["toy_held"], res.local.x1["hold"])
     assert res.metrics["toy_held"]["ise_q"] == res.metrics["hold"]["ise_q"]
     assert palette.method_color("toy_held") in palette.PLUGIN_COLORS
+
+
+#: what a stage or link module may import at module level: importing the config
+#: imports every one of them, and that stays free of numpy, numba and MuJoCo
+LIGHT = ("__future__", "collections", "dataclasses", "functools", "importlib", "math",
+         "typing", "telerecon.options", "telerecon.local.registry", "telerecon.local.stages",
+         "telerecon.channel.links")
+
+
+@pytest.mark.parametrize("module", [*BUILT_IN_MODULES, "telerecon.local.stages",
+                                    *LINK_MODULES, "telerecon.channel.links",
+                                    "telerecon.channel.links.registry"])
+def test_stage_and_link_modules_import_nothing_heavy_at_module_level(module):
+    import ast
+    import importlib
+
+    tree = ast.parse(open(importlib.import_module(module).__file__).read())
+    for node in tree.body:  # module level only: an `if TYPE_CHECKING:` block is not run
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module])
+            for name in names:
+                assert name.startswith(LIGHT), f"{module} imports {name} at module level"
