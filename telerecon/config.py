@@ -4,7 +4,10 @@ A preset is a TOML file whose tables mirror the dataclasses below
 (``[sim]``, ``[controller]``, ``[smdo]``, ...).  Every field has a default, so a
 preset only states what differs.  ``--set key=value`` overrides any field by
 its dotted key (``channel.delay=1``); values are parsed as TOML, and a bare word
-is taken as a string (``smdo.variant=k_scaled``).
+is taken as a string (``smdo.variant=k_scaled``).  ``[local]`` and the link tables
+``[channel]`` and ``[channel.forward]`` are assembled from the keys that each built-in
+method and each link model declares beside its code (``local/stages/``,
+``channel/links/``), with their checks.
 
 A preset may also carry a ``[cases]`` table, ``"dotted.key" = [v1, v2, ...]``:
 the scenario then runs once per value (the Cartesian product when several
@@ -17,7 +20,6 @@ line turns it into exit status 2.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import functools
 import itertools
 import math
@@ -36,7 +38,9 @@ from telerecon.channel.links import LinkConfig as LinkConfig
 from telerecon.local.stages import local_config, validate_local
 from telerecon.local.stages.adaptive import AdaptiveParameters as AdaptiveParameters
 from telerecon.options import _ONE_LINE as _ONE_LINE
-from telerecon.options import ECHO_MAX, ConfigError, Gain, cut, shown
+from telerecon.options import ECHO_MAX as ECHO_MAX
+from telerecon.options import ConfigError, Gain, cut, shown
+from telerecon.options import hint as _hint
 from telerecon.options import opt as _opt
 
 # LinkConfig, ForwardConfig, AdaptiveParameters and the options' names are imported from
@@ -332,13 +336,6 @@ def describe_keys() -> list[KeyInfo]:
 
     walk("", Config())
     return out
-
-
-def _hint(word: str, candidates: list[str] | tuple[str, ...]) -> str:
-    if len(word) > 4 * ECHO_MAX:  # nothing that long is a typo of a name
-        return ""
-    near = difflib.get_close_matches(word, candidates, n=1, cutoff=0.5)
-    return f"; did you mean '{near[0]}'?" if near else ""
 
 
 def _unknown(key: str, candidates: list[str]) -> ConfigError:

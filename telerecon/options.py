@@ -8,6 +8,7 @@ importing the config must stay cheap.  :mod:`telerecon.config` re-exports all of
 from __future__ import annotations
 
 import copy
+import difflib
 from dataclasses import field
 from typing import Any
 
@@ -63,3 +64,11 @@ def opt(default: Any, doc: str) -> Any:
     if isinstance(default, type):  # a nested table (a dataclass)
         return field(default_factory=default, metadata=meta)
     return field(default=default, metadata=meta)
+
+
+def hint(word: str, candidates: list[str] | tuple[str, ...]) -> str:
+    """``"; did you mean 'x'?"`` for the candidate nearest ``word``, or "" if none is near."""
+    if len(word) > 4 * ECHO_MAX:  # nothing that long is a typo of a name
+        return ""
+    near = difflib.get_close_matches(word, candidates, n=1, cutoff=0.5)
+    return f"; did you mean '{near[0]}'?" if near else ""

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from telerecon.local.registry import PAPER, config_parts, import_plugins, methods
-from telerecon.options import ConfigError, cut, opt, shown
+from telerecon.options import ConfigError, cut, hint, opt, shown
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
@@ -71,15 +71,9 @@ def validate_local(cfg: Config) -> None:
     for m in cfg.local.methods:
         if m not in known:
             raise ConfigError(f"unknown method '{cut(m)}' in local.methods (known: "
-                              f"{', '.join(known)}){_hint(m, known)}")
+                              f"{', '.join(known)}){hint(m, known)}")
     if len(set(cfg.local.methods)) != len(cfg.local.methods):
         raise ConfigError("local.methods lists a method twice")
-
-
-def _hint(word: str, candidates: tuple[str, ...]) -> str:
-    from telerecon.config import _hint
-
-    return _hint(word, candidates)
 
 
 def _import_plugins(modules: list[str]) -> None:
