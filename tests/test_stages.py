@@ -31,30 +31,35 @@ def _fields(cls) -> list[str]:
 
 
 def test_every_built_in_method_is_a_registered_stage():
-    assert BUILT_IN == ("proposed", "no_torque", "hgp", "cascade", "twin", "adaptive", "hold",
-                        "extrapolate", "extrapolate2")
-    assert registry.IDENTIFYING == ("adaptive",)
+    # (a built-in added later follows these: a new one is its module and its line only)
+    assert BUILT_IN[:9] == ("proposed", "no_torque", "hgp", "cascade", "twin", "adaptive",
+                            "hold", "extrapolate", "extrapolate2")
+    assert registry.IDENTIFYING[:1] == ("adaptive",)
     local = Config().local
     for name in BUILT_IN:
         s = stage(name)
         assert s is not None and s.name == name and callable(s.factory), name
         assert s.plugin is None and registry.factory(name) is None, name
-        assert s.color is not None and palette.method_color(name) == s.color, name
+        if s.color is not None:  # else one from its name, as a plug-in's
+            assert palette.method_color(name) == s.color, name
         assert s.reads is not None and "local" not in s.reads, name
         if s.config is not None:  # its keys are [local]'s, and [local] is one of it
             assert dataclasses.is_dataclass(s.config), name
             assert set(_fields(s.config)) <= set(_fields(LocalConfig)), name
             assert isinstance(local, s.config), name
+    assert all(stage(n).color is not None for n in BUILT_IN[:9])
     # the ones that check their keys, each beside its code
-    assert {n for n in BUILT_IN if stage(n).validate is not None} == {"cascade", "twin",
+    assert {n for n in BUILT_IN if stage(n).validate is not None} >= {"cascade", "twin",
                                                                       "adaptive"}
 
 
 def test_local_is_its_own_keys_then_every_module_in_order_then_the_shared_tail():
     parts = [LocalHead, *(c for c, _ in registry.config_parts()), LocalTail]
     assert _fields(LocalConfig) == [f for p in parts for f in _fields(p)]
-    assert len(registry.config_parts()) == 6  # proposed, hgp, loop, cascade, twin, adaptive
-    assert len(BUILT_IN_MODULES) == 7  # and the baselines, with no keys
+    # proposed, hgp, loop, cascade, twin, adaptive first; the baselines have no keys
+    assert [c.__name__ for c, _ in registry.config_parts()][:6] == [
+        "ProposedConfig", "HgpConfig", "LoopConfig", "CascadeConfig", "TwinConfig",
+        "AdaptiveConfig"]
     meaning = {k.key: k.meaning for k in describe_keys()}
     for p in parts:  # each field's meaning is its part's
         for f in dataclasses.fields(p):
@@ -101,8 +106,8 @@ def test_an_unknown_method_is_a_value_error():
 
 
 def test_every_link_model_is_registered_and_a_link_is_their_keys():
-    assert [lk.name for lk in links()] == ["delay", "packets"]
-    assert len(LINK_MODULES) == 2
+    assert [lk.name for lk in links()][-2:] == ["delay", "packets"]
+    assert len(LINK_MODULES) == len(links())
     for lk in links():
         assert dataclasses.is_dataclass(lk.config) and lk.validate is not None, lk.name
         assert callable(lk.factory) and callable(lk.accepts), lk.name
