@@ -28,7 +28,9 @@ def main() -> int:
     ap.add_argument("--scenario", default="ideal")
     ap.add_argument("--set", dest="overrides", action="append", default=["sim.gravity=0"])
     ap.add_argument("--out", default="docs/viewer.png")
-    ap.add_argument("--wait", type=float, default=25.0, help="seconds to let the viewer load")
+    ap.add_argument("--wait", type=float, default=240.0,
+                    help="seconds to let the viewer load the whole run: the legends and time axes"
+                    " move when the run has ended (200 s were needed here, software-rendered)")
     ap.add_argument("--chromium", default="/usr/bin/chromium")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
