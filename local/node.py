@@ -84,8 +84,9 @@ class LocalNode(rt.Node):
     def __init__(self, cfg: Config, listen: tuple[str, int], peer: tuple[str, int], *,
                  epoch: float | None = None, lockstep: bool = False,
                  estimates: str | None = None, operator=None, clock_sync=None,
-                 logger=None, rx_log: str | None = None) -> None:
+                 logger=None, rx_log: str | None = None, console=None) -> None:
         self.cfg = cfg
+        self.console = console  # the operator's console (telerecon/console.py), or None
         self.dt = cfg.sim.dt
         self.n = len(cfg.sim.q0)
         self.lockstep = lockstep
@@ -204,6 +205,8 @@ class LocalNode(rt.Node):
     def _estimate(self, i0: int, times: np.ndarray) -> None:
         chunk = self.online.step(times)
         m = len(times)
+        if self.console is not None:  # reads the status every 0.1 s, prints off the tick
+            self.console.poll(lambda: self.console.status_of(self, chunk, float(times[-1])))
         if self.estimates is not None:
             for j in range(m):
                 self.estimates.add(estimate_row(

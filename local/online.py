@@ -247,6 +247,12 @@ class OnlineLocal:
         """No usable sample at the last tick, though one had arrived before."""
         return self._down
 
+    @property
+    def newest(self) -> wire.Packet | None:
+        """The newest sample that has arrived (by its stamp), or None (the console reads
+        its session and sequence)."""
+        return self._new
+
     def _prune(self) -> None:
         # duplicates are recognised within max_age (plus a margin): memory stays bounded
         if len(self._seen) > 2 * self.max_age + 1024:

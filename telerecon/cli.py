@@ -183,6 +183,8 @@ def _live_parsers(sub) -> None:
     lo.add_argument("--clock", choices=["shared", "sync"], default="shared",
                     help="shared: one host's monotonic clock; sync: estimate the remote's "
                     "offset from the command/state exchange (NTP's four time stamps)")
+    lo.add_argument("--quiet", action="store_true", help=QUIET_HELP)
+    lo.add_argument("--console-fd", type=int, default=None, help=argparse.SUPPRESS)
 
     lk = sub.add_parser("link", help="user-space link emulator: a UDP relay both ways with "
                         "the scenario's seeded link models")
@@ -212,9 +214,13 @@ def _live_parsers(sub) -> None:
                     help="keys in this terminal nudge the target of a joint (the local side)")
     lv.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="the link's " + RT_PRIORITY_HELP)
+    lv.add_argument("--quiet", action="store_true", help=QUIET_HELP)
     add_viewer_args(lv)
 
 
+QUIET_HELP = ("no status line on stderr (by default the local side's link, packets per "
+              "second, loss, clock offset and deadline misses, updated in place on a "
+              "terminal, a line a second otherwise, and its events as they happen)")
 RT_PRIORITY_HELP = ("relay under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE): "
                     "packets leave on time, the nodes' ticks wait for it")
 
@@ -531,7 +537,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
             args.scenario, args.overrides, sc, lockstep=args.lockstep, save=save,
             connect=connect, recording_id=rid, clock_offset=args.clock_offset,
             clock=args.clock, stop=lambda: check() or False, operator=args.operator,
-            rt_priority=args.rt_priority))
+            rt_priority=args.rt_priority, quiet=args.quiet))
         if save or sink is not None:
             live.log_errors(out, sc, save=save, sink=sink, recording_id=rid)
         ok = True

@@ -72,7 +72,10 @@ def _part_logger(cfg: Config, name: str, save: str | None, connect: str | None,
         rec.save(save, default_blueprint=bp)
     else:
         rec.connect_grpc(connect, default_blueprint=bp)
-    return RerunLogger(rec, [case], interval_s=LIVE_INTERVAL_S), rec
+    from telerecon.logthread import off_the_tick
+
+    # the logging thread's (telerecon/logthread.py): the ticks never wait for Rerun
+    return off_the_tick(RerunLogger(rec, [case], interval_s=LIVE_INTERVAL_S)), rec
 
 
 def _finish_logger(logger, rec) -> None:
@@ -115,6 +118,11 @@ def _run_node(args, cfg: Config, name: str, build, data_file: str | None,
         if node is not None:
             node.close()
         _finish_logger(logger, rec)
+    if logger is not None:  # what the logging thread dropped, if anything: said at the end
+        stats["logging"] = logger.stats()
+        note = logger.report(name)
+        if note:
+            print(note, file=sys.stderr, flush=True)
     _emit(stats, args)
     return 0
 
@@ -150,10 +158,39 @@ def cmd_local(args, sc: Scenario) -> int:
         from telerecon.channel.clocksync import ClockSync
 
         sync = ClockSync()
+    console = _console(args, cfg)
+
+    def close():
+        if operator is not None:
+            operator.close()
+        if console is not None:
+            console.close()
+
     return _run_node(args, cfg, "local", lambda logger: LocalNode(
         cfg, listen, peer, lockstep=args.lockstep, estimates=args.estimates, operator=operator,
-        clock_sync=sync, logger=logger, rx_log=args.rx_log), args.estimates,
-        on_close=operator.close if operator is not None else lambda: None)
+        clock_sync=sync, logger=logger, rx_log=args.rx_log, console=console), args.estimates,
+        on_close=close)
+
+
+def _console(args, cfg: Config):
+    """The local side's status line and events (telerecon/console.py): on stderr, or on
+    ``--console-fd`` (``live`` hands its own stderr over); none with ``--quiet`` or under
+    ``--control`` without a console fd."""
+    if getattr(args, "quiet", False):
+        return None
+    fd = getattr(args, "console_fd", None)
+    if fd is not None:
+        try:
+            stream = os.fdopen(fd, "w", buffering=1, closefd=True)
+        except OSError as e:
+            raise rt.LiveError(f"--console-fd {fd}: {e.strerror}") from None
+    elif args.control:
+        return None
+    else:
+        stream = sys.stderr
+    from telerecon.console import for_local
+
+    return for_local(cfg, args.clock, stream, lockstep=args.lockstep)
 
 
 def cmd_link(args, sc: Scenario) -> int:
@@ -218,8 +255,12 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
              save: str | None = None, connect: str | None = None, recording_id: str | None =
              None, clock_offset: float = 0.0, clock: str = "shared",
              keep_dir: str | None = None, stop=lambda: False,
-             operator: str | None = None, rt_priority: int | None = None) -> dict[str, Any]:
-    """Run the three processes, score the run; return the ``--json`` object."""
+             operator: str | None = None, rt_priority: int | None = None,
+             quiet: bool = False) -> dict[str, Any]:
+    """Run the three processes, score the run; return the ``--json`` object.
+
+    Unless ``quiet``, the local process prints its console (telerecon/console.py) on
+    this process's stderr, when it has one."""
     cfg = sc.config
     base = [sys.executable, "-m", "telerecon"]
     tmp = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="telerecon-live-"))
@@ -228,6 +269,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
     rid = recording_id
     t_start = time.perf_counter()
     done = False
+    cfd = None
     try:
         up_l, down_l, remote_l, local_l = rt.free_udp_ports(HOST, 4)  # a failure: no folder left
         def viewer(name):
@@ -239,6 +281,8 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
 
         sets = _sets(overrides)
         lk = ["--lockstep"] if lockstep else []
+        cfd = None if quiet else _stderr_copy()
+        console = ["--quiet"] if cfd is None else ["--console-fd", str(cfd)]
         # every way out of this block (an error, Ctrl-C) ends the processes still running
         with Supervisor(grace=STOP_GRACE_S) as sup:
             link = sup.start("link", [*base, "link", sc_source, *sets, "--up",
@@ -256,9 +300,13 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
                                         addr(local_l), "--peer", addr(up_l), "--control", *lk,
                                         "--estimates", str(tmp / "estimates.f64"), "--rx-log",
                                         str(tmp / "states.f64"), "--clock", clock,
-                                        *viewer("local"),
+                                        *viewer("local"), *console,
                                         *(["--operator", operator] if operator else [])],
-                              terminal=operator is not None)
+                              terminal=operator is not None,
+                              pass_fds=() if cfd is None else (cfd,))
+            if cfd is not None:
+                os.close(cfd)
+                cfd = None
             sup.ready(READY_TIMEOUT_S, stop)
             sup.go(rt.clock() + go_lead(cfg, clock))
             wall = 0.0 if lockstep else cfg.sim.T
@@ -277,8 +325,19 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
         done = True
         return out
     finally:
+        if cfd is not None:  # a process failed to start before the local one took it
+            os.close(cfd)
         if not done and not keep_dir:  # Ctrl-C or an error: no trajectories left in /tmp
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _stderr_copy() -> int | None:
+    """A copy of this process's stderr for the local process's console (None: there is no
+    file descriptor behind sys.stderr, as in a test that captures it)."""
+    try:
+        return os.dup(sys.stderr.fileno())
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def cleanup(out: dict) -> None:

@@ -155,9 +155,12 @@ def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
 
 def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep: bool) -> dict:
     def proc(s: dict) -> dict:
-        return {k: s.get(k) for k in ("ticks", "deadline_misses", "lateness_p50_ms",
-                                      "lateness_p99_ms", "lateness_max_ms", "cpu_fraction",
-                                      "malformed_dropped")}
+        out = {k: s.get(k) for k in ("ticks", "deadline_misses", "lateness_p50_ms",
+                                     "lateness_p99_ms", "lateness_max_ms", "cpu_fraction",
+                                     "malformed_dropped")}
+        if "logging" in s:  # a side that logged to Rerun: what its logging thread dropped
+            out["logging"] = s["logging"]
+        return out
 
     out = {"mode": "lockstep" if lockstep else "realtime", "remote": proc(remote),
            "local": {**proc(local), **{k: local[k] for k in ("clock", "operator")

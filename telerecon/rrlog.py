@@ -39,6 +39,7 @@ import functools
 import re
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -95,7 +96,7 @@ def _strips(pts: np.ndarray) -> pa.Array:
     return pa.ListArray.from_arrays(offsets, inner, type=typ)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the logging thread lets the tick run meanwhile
 def _fk_batch(kinematics, m_addr, d_addr, qpos, xpos, site_xpos, tip, q, out):  # pragma: no cover
     """Body origins (and the tip site) for each row of q, through MuJoCo's mj_kinematics."""
     nbody = xpos.shape[0]
@@ -266,6 +267,18 @@ class LegendTally:
         """The corner that hides the least (the first of :data:`CORNERS` on a tie)."""
         occ = self.occupancy()
         return min(CORNERS, key=lambda c: occ[c])
+
+
+class Kept(NamedTuple):
+    """One live chunk's kept rows (copies; None: none kept) and the event it brings
+    (``(t, text)``, or None), taken on the tick thread and logged by :meth:`RerunLogger.take`."""
+
+    rows: dict[str, np.ndarray] | None
+    event: tuple[float, str] | None = None
+
+    @property
+    def samples(self) -> int:
+        return 0 if self.rows is None else len(self.rows["t"])
 
 
 def _shade(c: tuple[int, int, int], j: int) -> tuple[int, int, int]:
@@ -529,13 +542,22 @@ class RerunLogger:
 
     # ------------------------------------------------------------------ live: one side each
 
-    def _keep(self, cl: _CaseLog, start: int, rows: dict[str, np.ndarray]) -> None:
-        """Buffer the kept rows (global index ``start + i``) of one side's chunk."""
+    def _select(self, cl: _CaseLog, start: int, rows: dict[str, np.ndarray]
+                ) -> dict[str, np.ndarray] | None:
+        """The kept rows (global index ``start + i``) of one side's chunk, as copies (None:
+        none kept): what is logged does not depend on how the run was chunked."""
         n = len(rows["t"])
         sel = (start + np.arange(n)) % cl.config.log.every == 0
-        if sel.any():
-            cl.buffer.append({k: v[sel] for k, v in rows.items()})
-            cl.buffered += int(sel.sum())
+        return {k: v[sel] for k, v in rows.items()} if sel.any() else None
+
+    def _keep(self, cl: _CaseLog, start: int, rows: dict[str, np.ndarray]) -> None:
+        """Buffer the kept rows (global index ``start + i``) of one side's chunk."""
+        self._buffer(cl, self._select(cl, start, rows))
+
+    def _buffer(self, cl: _CaseLog, kept: dict[str, np.ndarray] | None) -> None:
+        if kept is not None:
+            cl.buffer.append(kept)
+            cl.buffered += len(kept["t"])
             if cl.buffered >= self.max_rows:
                 self._flush_case(cl)
         if self.interval_s is not None:
@@ -544,24 +566,30 @@ class RerunLogger:
                                               >= self.live_rows):
                 self.flush()
 
-    def on_remote(self, start: int, remote: RemoteChunk) -> None:
-        """The live remote's chunk (ticks ``start`` ...): the plant and the SMDO."""
-        self._keep(self.logs[0], start, {
-            "t": remote.t, "q": remote.q, "qd": remote.qd, "q_ref": remote.q_ref,
-            "tau": remote.tau, "tau_hat": remote.tau_hat, "eta_hat": remote.eta_hat})
+    # A live process logs in two halves (telerecon.logthread): the tick thread takes the
+    # kept rows of its chunk (copies, a few per 50 ticks: *_rows), the logging thread
+    # buffers and sends them (take).  on_remote and on_local do both at once.
 
-    def on_local(self, t: np.ndarray, local: LocalChunk, q_ref: np.ndarray | None = None
-                 ) -> None:
-        """The live local side's chunk at sim times ``t``: what arrived and the estimates."""
+    def remote_rows(self, start: int, remote: RemoteChunk) -> Kept:
+        """The kept rows of the live remote's chunk (ticks ``start`` ...), to :meth:`take`."""
+        return Kept(self._select(self.logs[0], start, {
+            "t": remote.t, "q": remote.q, "qd": remote.qd, "q_ref": remote.q_ref,
+            "tau": remote.tau, "tau_hat": remote.tau_hat, "eta_hat": remote.eta_hat}))
+
+    def local_rows(self, t: np.ndarray, local: LocalChunk, q_ref: np.ndarray | None = None
+                   ) -> Kept:
+        """The kept rows of the live local side's chunk at sim times ``t``, to :meth:`take`
+        (with the first arrival's event, once)."""
         cl = self.logs[0]
         start = int(round(t[0] / cl.config.sim.dt))
+        event = None
         got = np.flatnonzero(local.valid)
         if not cl.received_first and got.size:
             cl.received_first = True
             i = got[0]
             tt, age = float(t[i]), float(local.age[i]) * cl.config.sim.dt
-            self._event(cl, tt, f"first sample received at t = {tt:g} s (sent at t = "
-                        f"{tt - age:g} s)", "INFO")
+            event = (tt, f"first sample received at t = {tt:g} s (sent at t = "
+                     f"{tt - age:g} s)")
         rows = {"t": t, "valid": local.valid, "q_d": local.q_d, "qd_d": local.qd_d,
                 "eta_d": local.eta_d, "age": local.age,
                 **{f"x1/{m}": x for m, x in local.x1.items()},
@@ -569,7 +597,24 @@ class RerunLogger:
                 **self._param_rows(cl, local)}
         if q_ref is not None:
             rows["operator_q_r"] = q_ref
-        self._keep(cl, start, rows)
+        return Kept(self._select(cl, start, rows), event)
+
+    def take(self, kept: Kept) -> None:
+        """Log what :meth:`remote_rows` or :meth:`local_rows` kept: its event, then its rows
+        into the buffer (sent about once a second, ``interval_s``)."""
+        cl = self.logs[0]
+        if kept.event is not None:
+            self._event(cl, *kept.event, "INFO")
+        self._buffer(cl, kept.rows)
+
+    def on_remote(self, start: int, remote: RemoteChunk) -> None:
+        """The live remote's chunk (ticks ``start`` ...): the plant and the SMDO."""
+        self.take(self.remote_rows(start, remote))
+
+    def on_local(self, t: np.ndarray, local: LocalChunk, q_ref: np.ndarray | None = None
+                 ) -> None:
+        """The live local side's chunk at sim times ``t``: what arrived and the estimates."""
+        self.take(self.local_rows(t, local, q_ref))
 
     def link_event(self, t: float, down: bool, max_age_s: float) -> None:
         """The link went down (no sample younger than ``max_age_s``) or came back."""

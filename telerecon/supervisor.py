@@ -81,7 +81,8 @@ class Child:
     operator), and takes GO on a pipe of its own (``--control-fd FD``) instead.
     """
 
-    def __init__(self, name: str, argv: list[str], terminal: bool = False) -> None:
+    def __init__(self, name: str, argv: list[str], terminal: bool = False,
+                 pass_fds: tuple[int, ...] = ()) -> None:
         self.name = name
         self.ctl = None
         preexec = dies_with_this_process(signal.SIGTERM)
@@ -91,7 +92,7 @@ class Child:
                 self.proc = subprocess.Popen(
                     [*argv, "--control-fd", str(r)], stdin=None, stdout=subprocess.PIPE,
                     stderr=None, text=True, preexec_fn=preexec,
-                    start_new_session=True, pass_fds=(r,))
+                    start_new_session=True, pass_fds=(r, *pass_fds))
             except BaseException:
                 os.close(w)
                 raise
@@ -101,7 +102,7 @@ class Child:
         else:
             self.proc = subprocess.Popen(
                 argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                text=True, preexec_fn=preexec, start_new_session=True)
+                text=True, preexec_fn=preexec, start_new_session=True, pass_fds=pass_fds)
         self.stats: dict | None = None
 
     def ready(self, deadline: float) -> None:
@@ -189,8 +190,9 @@ class Supervisor:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def start(self, name: str, argv: list[str], terminal: bool = False) -> Child:
-        c = Child(name, argv, terminal)  # a Popen that fails leaves nothing to stop
+    def start(self, name: str, argv: list[str], terminal: bool = False,
+              pass_fds: tuple[int, ...] = ()) -> Child:
+        c = Child(name, argv, terminal, pass_fds)  # a Popen that fails leaves nothing to stop
         self.children.append(c)
         return c
 

@@ -1,0 +1,184 @@
+"""Logging off the tick: what a live process logs to Rerun leaves its tick thread at once.
+
+A live node (``local/node.py``, ``remote/live.py``) hands its logger a chunk of
+about 50 ticks at a time.  :class:`QueuedLogger` takes from it, on the tick
+thread, only the kept rows (every ``log.every``-th sample, copies: a few
+rows, tens of µs) and puts them on a bounded queue; a logging thread buffers
+them and sends them with ``send_columns`` about once a second
+(:class:`~telerecon.rrlog.RerunLogger` does the batching, as it always did).
+The 3D arms' kinematics, the Arrow conversion and the sends all run there.
+
+**Never a stall.** The queue holds :data:`CAPACITY` batches (about 12 s of a
+1 kHz run: the logger is seconds behind before anything is lost).  A batch
+that finds it full is dropped whole, counted, and the tick goes on: the
+recording has a gap there, nothing else changes.  When the process ends the
+logging thread sends what is queued, and the process says in its final JSON
+(``"logging"``) and on stderr how many kept samples of how many it dropped.
+
+:class:`BoundedWorker` is the queue and its thread, for any consumer (the
+operator's console writes its lines through one too).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import sys
+import threading
+
+#: batches the logging queue holds (a node sends one per ~50 ticks: 12.8 s at 1 kHz)
+CAPACITY = 256
+#: the interpreter's switch interval in a live process that logs (s; Python's default is
+#: 5 ms): when the logging thread holds the GIL, a tick thread that wakes waits this long
+#: at most before the logging thread must hand it over
+SWITCH_INTERVAL_S = 2e-4
+_STOP = object()
+
+
+class BoundedWorker:
+    """A daemon thread that calls ``handle(item)`` for each item :meth:`put` on a queue of
+    ``capacity`` items; :meth:`put` never blocks: an item that finds the queue full is
+    refused (False).  An exception in ``handle`` stops the handling (kept in ``error``);
+    the items after it are counted in ``lost``."""
+
+    def __init__(self, handle, capacity: int, name: str) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.handle = handle
+        self.capacity = capacity
+        self.error: BaseException | None = None
+        self.lost = 0
+        self.high_water = 0  #: the most items ever waiting
+        self._q: queue.Queue = queue.Queue(capacity)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+        self._closed = False
+
+    def put(self, item) -> bool:
+        """Queue ``item`` for the thread; False (and nothing queued) when the queue is full."""
+        if self._closed:
+            return False
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            return False
+        n = self._q.qsize()
+        if n > self.high_water:
+            self.high_water = n
+        return True
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            if self.error is not None:
+                self.lost += 1
+                continue
+            try:
+                self.handle(item)
+            except BaseException as e:  # noqa: BLE001 - reported by close()'s caller
+                self.error = e
+
+    def close(self, timeout: float | None = 60.0) -> bool:
+        """Let the thread handle what is queued, then end it; False if it did not end in
+        ``timeout`` s (it is a daemon: it dies with the process)."""
+        if not self._closed:
+            self._closed = True
+            with contextlib.suppress(queue.Full):
+                self._q.put(_STOP, timeout=timeout)
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
+class QueuedLogger:
+    """A :class:`~telerecon.rrlog.RerunLogger` for a live node, fed off its tick thread.
+
+    The node calls what it calls on a RerunLogger (``on_remote``, ``on_local``,
+    ``link_event``, ``flush``, ``logs``); see the module's text.  ``on_remote``
+    and ``on_local`` return whether the chunk's rows were queued (False: dropped).
+
+    Counted, in kept samples (the rows the recording would have had): ``offered``
+    and ``dropped``; ``batches`` and ``batches_dropped`` in chunks; link events
+    dropped in ``events_dropped``.
+    """
+
+    def __init__(self, logger, capacity: int = CAPACITY) -> None:
+        self.logger = logger
+        self.logs = logger.logs
+        self.capacity = capacity
+        self.offered = self.dropped = 0
+        self.batches = self.batches_dropped = 0
+        self.events_dropped = 0
+        self._worker = BoundedWorker(self._handle, capacity, "telerecon-rerun-log")
+        self._closed = False
+
+    def _handle(self, item) -> None:
+        kind, x = item
+        if kind == "rows":
+            self.logger.take(x)
+        else:
+            self.logger.link_event(*x)
+
+    def _put_rows(self, kept) -> bool:
+        self.batches += 1
+        self.offered += kept.samples
+        if kept.rows is None and kept.event is None:
+            return True  # nothing of this chunk is kept
+        if self._worker.put(("rows", kept)):
+            return True
+        self.batches_dropped += 1
+        self.dropped += kept.samples
+        return False
+
+    def on_remote(self, start: int, remote) -> bool:
+        return self._put_rows(self.logger.remote_rows(start, remote))
+
+    def on_local(self, t, local, q_ref=None) -> bool:
+        return self._put_rows(self.logger.local_rows(t, local, q_ref))
+
+    def link_event(self, t: float, down: bool, max_age_s: float) -> bool:
+        ok = self._worker.put(("event", (t, down, max_age_s)))
+        self.events_dropped += not ok
+        return ok
+
+    def flush(self) -> None:
+        """At the end: the thread sends what is queued and stops; then the buffer is sent.
+        An error the logging thread met is raised here."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self._worker.close():
+            print("telerecon: the Rerun logging thread did not finish in 60 s; what it "
+                  "still held is not in the recording", file=sys.stderr)
+            return
+        if self._worker.error is not None:
+            raise self._worker.error
+        self.logger.flush()
+
+    def stats(self) -> dict:
+        """What the process's final JSON says under ``"logging"``."""
+        lost = self._worker.lost
+        return {"queue_capacity": self.capacity, "queue_high_water": self._worker.high_water,
+                "batches": self.batches, "batches_dropped": self.batches_dropped,
+                "samples": self.offered, "samples_dropped": self.dropped,
+                "dropped_fraction": round(self.dropped / self.offered, 6) if self.offered
+                else 0.0, "events_dropped": self.events_dropped, "lost_after_error": lost}
+
+    def report(self, who: str) -> str | None:
+        """The stderr line at the end when the recording misses samples (None: it has all)."""
+        if not (self.dropped or self.events_dropped):
+            return None
+        frac = self.dropped / self.offered if self.offered else 0.0
+        return (f"telerecon {who}: the Rerun logger fell behind: dropped {self.dropped} of "
+                f"{self.offered} kept samples ({100 * frac:.1f} %) and {self.events_dropped} "
+                f"events from the recording; the run itself was not affected")
+
+
+def off_the_tick(logger, capacity: int = CAPACITY) -> QueuedLogger | None:
+    """A live process's logger on its own thread (None stays None), with the switch
+    interval of :data:`SWITCH_INTERVAL_S`."""
+    if logger is None:
+        return None
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    return QueuedLogger(logger, capacity)
