@@ -1,0 +1,213 @@
+"""Logging off the tick (telerecon/logthread.py): a bounded queue to a logging thread.
+
+In process, no socket: a slow consumer makes the queue drop whole batches and count
+them, and never blocks the producer; what the recording holds is what was not
+dropped; with a consumer that keeps up nothing is dropped and the .rrd holds what the
+synchronous RerunLogger logged (read back with telerecon/rrread.py).
+"""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from telerecon import rrread
+from telerecon.config import load_scenario
+from telerecon.engine import Case, observe
+from telerecon.local.pipeline import LocalChunk
+from telerecon.logthread import BoundedWorker, QueuedLogger
+from telerecon.remote.pipeline import RemotePipeline
+from telerecon.rrlog import Kept, RerunLogger
+
+BATCH = 50  # ticks per call, as the nodes send them
+
+
+class FakeClock:
+    """perf_counter for the logger: 0.02 s a call, the same sequence in both loggers."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 0.02
+        return self.t
+
+
+@pytest.fixture(scope="module")
+def run():
+    """2 s of ``ideal`` (d = 0.5 s, g = 0): the remote's and the local side's chunks."""
+    cfg = load_scenario("ideal", {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
+                                  "local.methods": ["proposed", "hold"]}).config
+    remote = RemotePipeline(cfg).step(cfg.steps)
+    return cfg, remote, observe(cfg, remote)
+
+
+def _local_slice(c: LocalChunk, sl: slice) -> LocalChunk:
+    return LocalChunk(valid=c.valid[sl], q_d=c.q_d[sl], qd_d=c.qd_d[sl], eta_d=c.eta_d[sl],
+                      age=c.age[sl], x1={m: v[sl] for m, v in c.x1.items()},
+                      x2={m: v[sl] for m, v in c.x2.items()},
+                      params={m: v[sl] for m, v in c.params.items()})
+
+
+def _logger(cfg, path):
+    rec = rr.RecordingStream("telerecon-test", recording_id=path.stem)
+    rec.save(str(path))
+    return RerunLogger(rec, [Case("", {}, cfg)], interval_s=0.1, clock=FakeClock()), rec
+
+
+def _feed(logger, cfg, remote, local, side) -> None:
+    """What a live node hands its logger (one side each, as one process logs one): 50-tick
+    chunks, and on the local side a link event."""
+    for lo in range(0, cfg.steps, BATCH):
+        sl = slice(lo, lo + BATCH)
+        if side == "remote":
+            logger.on_remote(lo, remote.slice(sl))
+        else:
+            logger.on_local(remote.t[sl], _local_slice(local, sl))
+            if lo == 1000:
+                logger.link_event(lo * cfg.sim.dt, True, 0.6)
+
+
+def _close(logger, rec):
+    logger.flush()
+    rec.flush(timeout_sec=10)
+    rec.disconnect()
+
+
+def _same_scalars(a, b):
+    sa, sb = rrread.read_all_scalars(a), rrread.read_all_scalars(b)
+    assert sa.keys() == sb.keys() and len(sa) >= 10
+    for e, (ta, va) in sa.items():
+        np.testing.assert_array_equal(ta, sb[e][0], err_msg=e)
+        np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
+
+
+@pytest.mark.parametrize("side", ["remote", "local"])
+def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(run, tmp_path,
+                                                                              side):
+    cfg, remote, local = run
+    old, new = tmp_path / "sync.rrd", tmp_path / "queued.rrd"
+    sync, rec = _logger(cfg, old)
+    _feed(sync, cfg, remote, local, side)
+    _close(sync, rec)
+    inner, rec = _logger(cfg, new)
+    q = QueuedLogger(inner, capacity=4096)
+    assert q.logs is inner.logs  # what a node's warm-up reads
+    _feed(q, cfg, remote, local, side)
+    _close(q, rec)
+    st = q.stats()
+    assert st["samples"] == cfg.steps // cfg.log.every and st["samples_dropped"] == 0
+    assert st["batches_dropped"] == 0 and st["batches"] == cfg.steps // BATCH
+    assert st["dropped_fraction"] == 0.0 and st["events_dropped"] == 0
+    assert q.report(side) is None
+    _same_scalars(old, new)
+    arms = ("world/true", "world/ref") if side == "remote" else ("world/proposed",
+                                                                 "world/received")
+    for ent in arms:
+        sa, sb = rrread.read_strips(old, ent), rrread.read_strips(new, ent)
+        assert len(sa) == len(sb) > 0
+        for (t1, p1), (t2, p2) in zip(sa, sb, strict=True):
+            assert t1 == t2
+            np.testing.assert_array_equal(p1, p2)
+    if side == "local":
+        ev_old, ev_new = (rrread.read_text_logs(p, "events") for p in (old, new))
+        assert ev_old == ev_new and any("first sample" in e[2] for e in ev_new)
+        assert any("link down" in e[2] for e in ev_new)
+        assert rrread.read_scalars(new, "channel/link_up")[1][:, 0].tolist() == [0.0]
+
+
+class Gate:
+    """A consumer that blocks until released (a logger far behind)."""
+
+    def __init__(self):
+        self.open = threading.Event()
+        self.got = []
+
+    def __call__(self, item):
+        self.open.wait(30)
+        self.got.append(item)
+
+
+def test_a_full_queue_refuses_at_once_and_the_producer_never_waits():
+    gate = Gate()
+    w = BoundedWorker(gate, capacity=8, name="test")
+    took = []
+
+    def produce():
+        for i in range(1000):
+            t0 = time.perf_counter()
+            took.append((w.put(i), time.perf_counter() - t0))
+
+    p = threading.Thread(target=produce)
+    p.start()
+    p.join(10)
+    assert not p.is_alive(), "put blocked on a full queue"
+    ok = [i for i, (accepted, _) in enumerate(took) if accepted]
+    # the queue's 8, and the one the consumer holds if it took it before the queue filled
+    assert 8 <= len(ok) <= 9 and ok == list(range(len(ok)))
+    assert w.high_water == 8
+    gate.open.set()
+    assert w.close(10)
+    assert gate.got == ok  # what was queued, in order, and nothing else
+    assert not w.put(5)  # closed
+
+
+def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(run, tmp_path):
+    cfg, remote, local = run
+    inner, rec = _logger(cfg, tmp_path / "slow.rrd")
+    gate = threading.Event()
+    take = inner.take
+
+    def slow_take(kept):  # far behind until the producer is done
+        gate.wait(30)
+        take(kept)
+
+    inner.take = slow_take
+    q = QueuedLogger(inner, capacity=6)
+    t0 = time.perf_counter()
+    queued = []
+    for lo in range(0, cfg.steps, BATCH):
+        queued.append(q.on_remote(lo, remote.slice(slice(lo, lo + BATCH))))
+    producing = time.perf_counter() - t0
+    gate.set()
+    _close(q, rec)
+    n = len(queued)
+    assert n == cfg.steps // BATCH and 6 <= sum(queued) <= 7 and not all(queued)
+    st = q.stats()
+    per = BATCH // cfg.log.every
+    assert st["batches"] == n and st["batches_dropped"] == n - sum(queued)
+    assert st["samples"] == n * per and st["samples_dropped"] == (n - sum(queued)) * per
+    assert st["dropped_fraction"] == pytest.approx(1 - sum(queued) / n)
+    assert st["queue_high_water"] == 6 and st["queue_capacity"] == 6
+    note = q.report("remote")
+    assert note.startswith("telerecon remote: the Rerun logger fell behind: dropped "
+                           f"{st['samples_dropped']} of {st['samples']} kept samples")
+    assert producing < 5.0  # 40 chunks taken at once, none waited for the logger
+    # the recording holds exactly the batches that were queued
+    ref, rec = _logger(cfg, tmp_path / "ref.rrd")
+    for k, lo in enumerate(range(0, cfg.steps, BATCH)):
+        if queued[k]:
+            ref.on_remote(lo, remote.slice(slice(lo, lo + BATCH)))
+    _close(ref, rec)
+    _same_scalars(tmp_path / "ref.rrd", tmp_path / "slow.rrd")
+
+
+def test_an_error_in_the_logging_thread_is_raised_at_the_end_not_in_a_tick():
+    class Broken:
+        logs = []
+
+        def remote_rows(self, start, remote):
+            return Kept({"t": np.zeros(2)})
+
+        def take(self, kept):
+            raise RuntimeError("rerun went away")
+
+        def flush(self):
+            pass
+
+    q = QueuedLogger(Broken(), capacity=4)
+    assert q.on_remote(0, None) in (True, False)  # the tick goes on
+    with pytest.raises(RuntimeError, match="rerun went away"):
+        q.flush()
