@@ -297,15 +297,18 @@ class Printer:
 
     def _write(self, lines: list[Line]) -> None:
         out = []
+        redraw = False
         for ln in lines:
             if not self.tty:
                 out.append(ln.text + "\n")
             elif ln.kind == "status":
-                self._shown = ln.text
+                self._shown, redraw = ln.text, False
                 out.append("\r" + ln.text + self.CLEAR)
-            else:  # above the status line, which is drawn again below it
-                out.append("\r" + ln.text + self.CLEAR + "\r\n"
-                           + ("" if self._shown is None else self._shown))
+            else:  # above the status line, drawn again below it unless a new one follows
+                out.append("\r" + ln.text + self.CLEAR + "\r\n")
+                redraw = True
+        if redraw and self._shown is not None:
+            out.append(self._shown)
         self.stream.write("".join(out))
         self.stream.flush()
 

@@ -130,9 +130,11 @@ def test_a_terminal_gets_the_line_in_place_a_pipe_plain_lines():
         p([Line("status", "s1")])
         p([Line("status", "s2")])
         p([Line("event", "link down"), Line("status", "s3")])
+        p([Line("event", "link up")])  # alone: the status line is drawn again below it
         p.close()
-    assert tty.getvalue() == ("\rs1\x1b[K\rs2\x1b[K\rlink down\x1b[K\r\ns2\rs3\x1b[K\r\n")
-    assert plain.getvalue() == "s1\ns2\nlink down\ns3\n"
+    assert tty.getvalue() == ("\rs1\x1b[K\rs2\x1b[K\rlink down\x1b[K\r\n\rs3\x1b[K"
+                              "\rlink up\x1b[K\r\ns3\r\n")
+    assert plain.getvalue() == "s1\ns2\nlink down\ns3\nlink up\n"
     assert Printer(io.StringIO(), background=False).tty is False  # StringIO is no terminal
 
 
