@@ -39,6 +39,9 @@ TTY_EVERY_S, PLAIN_EVERY_S = 0.2, 1.0
 WINDOW_S = 1.0
 #: an estimated clock offset that moves more than this between two polls has jumped (s)
 OFFSET_JUMP_S = 1e-3
+#: samples from the future are a clock error when the newest is ahead by more than this
+#: (s): a late tick that catches up may use a sample a few ticks "ahead" of its own time
+FUTURE_MARGIN_S = 0.01
 #: lines the printer's queue holds before it drops them
 PRINTER_CAPACITY = 64
 
@@ -201,11 +204,10 @@ class Console:
                 ev.append(f"remote restarted: its sequence went back from {prev.seq} to "
                           f"{st.seq}")
         # the clock
-        fut = st.future > prev.future
+        fut = (st.future > prev.future and st.newest_age_s is not None
+               and st.newest_age_s < -FUTURE_MARGIN_S)
         if fut and not self._future:
-            ahead = (f" {-st.newest_age_s:.3f} s" if st.newest_age_s is not None
-                     and st.newest_age_s < 0 else "")
-            ev.append(f"CLOCK LOOKS WRONG: samples stamped{ahead} in the future "
+            ev.append(f"CLOCK LOOKS WRONG: samples stamped {-st.newest_age_s:.3f} s in the future "
                       f"({st.future} ticks so far)"
                       + ("; on two hosts use --clock sync" if self.clock == "shared" else ""))
         elif self._future and not fut:
