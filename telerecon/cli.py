@@ -557,6 +557,14 @@ def _cmd_live(args: argparse.Namespace) -> int:
         print(format_table(sc.name, sc.description, [res]))
         print(format_realtime(out["metrics"]))
         print(f"  ran in {out['elapsed_s']:.2f} s", flush=True)
+    for side in ("remote", "local"):  # a process's own stderr line is not shown by live
+        logged = out["metrics"]["realtime"][side].get("logging")
+        if logged:
+            from telerecon.logthread import drop_note
+
+            note = drop_note(f"telerecon: the {side} process", logged)
+            if note:
+                print(note, file=sys.stderr)
     if save:
         from telerecon.sinks import viewer_command
 

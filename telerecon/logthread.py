@@ -167,12 +167,18 @@ class QueuedLogger:
 
     def report(self, who: str) -> str | None:
         """The stderr line at the end when the recording misses samples (None: it has all)."""
-        if not (self.dropped or self.events_dropped):
-            return None
-        frac = self.dropped / self.offered if self.offered else 0.0
-        return (f"telerecon {who}: the Rerun logger fell behind: dropped {self.dropped} of "
-                f"{self.offered} kept samples ({100 * frac:.1f} %) and {self.events_dropped} "
-                f"events from the recording; the run itself was not affected")
+        return drop_note(f"telerecon {who}", self.stats())
+
+
+def drop_note(who: str, stats: dict) -> str | None:
+    """What ``who`` says on stderr when its logging thread dropped anything (``stats``:
+    :meth:`QueuedLogger.stats`); None when the recording has everything."""
+    if not (stats["samples_dropped"] or stats["events_dropped"]):
+        return None
+    return (f"{who}: the Rerun logger fell behind: dropped {stats['samples_dropped']} of "
+            f"{stats['samples']} kept samples ({100 * stats['dropped_fraction']:.1f} %) and "
+            f"{stats['events_dropped']} events from the recording; the run itself was not "
+            "affected")
 
 
 def off_the_tick(logger, capacity: int = CAPACITY) -> QueuedLogger | None:

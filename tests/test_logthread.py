@@ -145,8 +145,8 @@ def test_a_full_queue_refuses_at_once_and_the_producer_never_waits():
     p.join(10)
     assert not p.is_alive(), "put blocked on a full queue"
     ok = [i for i, (accepted, _) in enumerate(took) if accepted]
-    # the queue's 8, and the one the consumer holds if it took it before the queue filled
-    assert 8 <= len(ok) <= 9 and ok == list(range(len(ok)))
+    # the queue's 8, and one more once the consumer took the first out (then it blocks)
+    assert 8 <= len(ok) <= 9 and ok[:8] == list(range(8))
     assert w.high_water == 8
     gate.open.set()
     assert w.close(10)
@@ -211,3 +211,15 @@ def test_an_error_in_the_logging_thread_is_raised_at_the_end_not_in_a_tick():
     assert q.on_remote(0, None) in (True, False)  # the tick goes on
     with pytest.raises(RuntimeError, match="rerun went away"):
         q.flush()
+
+
+def test_the_note_says_what_was_dropped_and_nothing_when_nothing_was():
+    from telerecon.logthread import drop_note
+
+    st = {"samples": 6000, "samples_dropped": 1200, "dropped_fraction": 0.2,
+          "events_dropped": 0}
+    assert drop_note("telerecon: the local process", st) == (
+        "telerecon: the local process: the Rerun logger fell behind: dropped 1200 of 6000 "
+        "kept samples (20.0 %) and 0 events from the recording; the run itself was not "
+        "affected")
+    assert drop_note("x", {**st, "samples_dropped": 0, "dropped_fraction": 0.0}) is None
