@@ -244,6 +244,8 @@ class Console:
                                   if st.newest_age_s is not None else "")
         else:
             link = "link up" + (f", age {_ms(st.age_s)}" if st.age_s is not None else "")
+            if self._future and st.newest_age_s is not None:  # aged 0: the age means nothing
+                link += f" (stamped {-st.newest_age_s:.3f} s ahead)"
         pps, loss = self.rates()
         if self.clock == "lockstep":
             off = "lockstep clock"

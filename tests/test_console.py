@@ -89,6 +89,7 @@ def test_samples_from_the_future_and_offset_jumps_are_announced():
     assert events(fut) == ["local t=0.1s  CLOCK LOOKS WRONG: samples stamped 5.000 s in the "
                            "future (100 ticks so far); on two hosts use --clock sync"]
     assert events(c.feed(0.2, up(0.2, future=200, newest_age_s=-5.0))) == []  # once
+    assert "link up, age 1000 ms (stamped 5.000 s ahead)" in c.status_text(c.last)
     late = Console(dt=1e-3)  # a late tick caught up on a 0-delay link: a tick "ahead"
     late.feed(0.0, up(0.05))
     assert events(late.feed(0.1, up(0.1, future=3, newest_age_s=-0.002))) == []
