@@ -334,7 +334,9 @@ def test_ctrl_c_of_live_leaves_no_process():
             k.kill()
     assert code == 130, err
     assert took < 8
-    assert err.splitlines() == ["telerecon: interrupted"], err
+    # the local process's console (its status lines, "local t=...") and then the one line
+    assert [x for x in err.splitlines() if not x.startswith("local t=")] == [
+        "telerecon: interrupted"], err
     assert out == ""
     assert _gone(kids, 5) == []
     assert not os.path.exists(tmp)  # nor its trajectories
