@@ -28,7 +28,18 @@ COMPILE = $(BIN)/python -c "import compileall, tomllib; \
 	ok = [compileall.compile_dir(d, quiet=1) for d in sorted(set(dirs.values()))]; \
 	raise SystemExit(0 if all(ok) else 1)"
 
-bytecode: $(BIN)/.installed
+# numba's disk cache, warmed once for every cached kernel (scripts/warm_kernels.py): in a
+# fresh clone each test worker, and each process a test starts before a worker has
+# written the cache, would otherwise compile the same kernels again (about 30 s of CPU
+# each).  numba keys an entry on its source file and recompiles a stale one by itself;
+# the stamp only spares the warm-up when no source file changed.
+KERNEL_SRC := $(wildcard telerecon/*.py robot/*.py remote/*.py channel/*.py local/*.py)
+
+$(VENV)/.kernels: $(BIN)/.installed $(KERNEL_SRC) scripts/warm_kernels.py
+	$(BIN)/python scripts/warm_kernels.py
+	touch $@
+
+bytecode: $(BIN)/.installed $(VENV)/.kernels
 	@$(COMPILE)
 
 bytecode-core: $(BIN)/.installed-core

@@ -1,0 +1,52 @@
+"""Compile every cached numba kernel once, into numba's disk cache (``make bytecode``).
+
+    python scripts/warm_kernels.py
+
+numba keys each kernel's cache entry on its source file (path, modification
+time, size) and the argument types, and recompiles by itself whenever one of
+them changes: warming it here only moves the first compilation out of the first
+process that would have paid it (in ``make test`` each test worker, and every
+process a test starts before a worker has written the cache).  Every preset runs
+for a fraction of a second (each observer, plant, link and arm its presets use),
+then the adaptive method on the two-link arm and a saved recording.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from telerecon.config import list_presets, load_scenario
+from telerecon.engine import run_scenario
+
+SHORT = {"sim.T": 0.3, "channel.delay": 0.1}
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    for name, _ in list_presets():
+        try:
+            scen = load_scenario(name, SHORT)
+        except Exception as e:  # noqa: BLE001  (a preset this warm-up cannot shorten)
+            print(f"warm_kernels: {name} skipped: {e}", file=sys.stderr)
+            continue
+        run_scenario(scen, keep=False)
+    # the adaptive method on the two-link arm (the presets that run it use other arms)
+    run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
+    # and a saved recording (its forward kinematics)
+    from telerecon.cli import main as cli
+
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()), \
+            contextlib.redirect_stderr(io.StringIO()):
+        cli(["run", "ideal", "--set", "sim.T=0.3", "--set", "channel.delay=0.1", "--save",
+             str(Path(tmp) / "warm.rrd")])
+    print(f"warm_kernels: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
