@@ -310,16 +310,31 @@ LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G
           "--set", 'local.methods=["hold"]', "--headless", "--json"]
 
 
+@pytest.fixture(scope="module")
+def two_lives():
+    """Two ``live`` runs started at once and running (built, bound, past GO), one for
+    Ctrl-C and one for SIGKILL: the two tests below share the wait."""
+    procs = {}
+    try:
+        for name in ("ctrl_c", "sigkill"):
+            procs[name] = start(tl(*LIVE30))
+        for p in procs.values():
+            _children(p.pid, 3)
+        time.sleep(3.0)  # built, bound, past GO: running
+        yield procs
+    finally:
+        kill(*procs.values())
+
+
 @pytest.mark.realtime
-def test_ctrl_c_of_live_leaves_no_process():
-    p = start(tl(*LIVE30))
+def test_ctrl_c_of_live_leaves_no_process(two_lives):
+    p = two_lives["ctrl_c"]
     kids = []
     try:
         kids = _children(p.pid, 3)
         names = sorted(next(a for a in k.cmdline() if a in ("remote", "local", "link"))
                        for k in kids)
         assert names == ["link", "local", "remote"]
-        time.sleep(3.0)  # built, bound, past GO: running
         assert p.poll() is None
         kids = psutil.Process(p.pid).children(recursive=True)  # any grandchild too
         tmp = _run_dir(kids)
@@ -341,12 +356,12 @@ def test_ctrl_c_of_live_leaves_no_process():
 
 
 @pytest.mark.realtime
-def test_sigkill_of_live_takes_its_children_down():
-    p = start(tl(*LIVE30))
+def test_sigkill_of_live_takes_its_children_down(two_lives):
+    p = two_lives["sigkill"]
     kids, tmp = [], None
     try:
         kids = _children(p.pid, 3)
-        time.sleep(3.0)
+        assert p.poll() is None
         kids = psutil.Process(p.pid).children(recursive=True)
         tmp = _run_dir(kids)
         p.kill()
@@ -368,14 +383,14 @@ UP = b"\x1b[A"
 
 
 @contextlib.contextmanager
-def on_a_pty(argv: list[str]):
-    """Run ``argv`` on a pseudo-terminal (its stdin, stdout and stderr): yields the
-    process, the terminal's master side and a buffer for what it printed; kills the
-    process and closes the terminal on the way out."""
+def on_a_pty(argv: list[str], **kw):
+    """Run ``argv`` on a pseudo-terminal (its stdin, stdout and stderr; ``kw`` to Popen):
+    yields the process, the terminal's master side and a buffer for what it printed;
+    kills the process and closes the terminal on the way out."""
     master, slave = os.openpty()
     p = None
     try:
-        p = start(argv, stdin=slave, stdout=slave, stderr=slave)
+        p = start(argv, stdin=slave, stdout=slave, stderr=slave, **kw)
         os.close(slave)
         slave = None
         yield p, master, bytearray()
@@ -501,11 +516,15 @@ def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
 @pytest.mark.realtime
 def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
-    the remote really follows the nudged target, and the twin, told what was sent, tracks."""
-    out = tmp_path / "live.rrd"
+    the remote really follows the nudged target, and the twin, told what was sent, tracks.
+
+    The run asks for a viewer (``--spawn``) where no display exists, so it also shows
+    the other half of :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`:
+    it saves into a new ``recordings/`` file and says so."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     with on_a_pty(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
                      *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
-                     "--json", "--save", str(out))) as (p, master, buf):
+                     "--json", "--spawn"), cwd=tmp_path, env=env) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
         for k in (b"2", UP, UP, UP):
             os.write(master, k)
@@ -515,6 +534,10 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     assert code == 0, bytes(buf)
     text = bytes(buf).decode().replace("\r\n", "\n")
     assert "Traceback" not in text
+    files = list((tmp_path / "recordings").iterdir())
+    assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
+    assert f"recording saved to recordings/{files[0].name}" in text
+    out = files[0]
     m = last_json(text)["metrics"]
     assert m["realtime"]["local"]["operator"]["offsets"] == [0.0, 3 * 0.05]
     # the remote followed the nudged target: its applied reference, in the recording,
@@ -545,10 +568,7 @@ def test_the_link_relays_under_sched_fifo_when_asked():
     link = json.loads(r.stdout)["metrics"]["realtime"]["link"]
     assert link["rt_priority"] == 10  # read back from the kernel by the link process
     assert link["release_late_p99_ms"] is not None
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--headless", "--json"),
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
+    # not asked, no priority: test_live_with_no_viewer_and_no_display_records_nothing_and_says_so
 
 
 @pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0
@@ -573,18 +593,17 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
 @pytest.mark.realtime
 def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(tmp_path):
     """As a run: a live run leaves a recording only when asked (--save, or --spawn
-    without a display, which saves into a new recordings/ file)."""
+    without a display, which saves into a new recordings/ file: that half in
+    :func:`test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty`).
+
+    The same run shows that the link runs at no real-time priority unless asked
+    (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks)."""
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3"), capture_output=True, text=True,
-                       timeout=120, cwd=tmp_path, env=env)
-    assert r.returncode == 0, r.stderr
-    assert "nothing recorded" in r.stderr and list(tmp_path.iterdir()) == []
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--spawn"), capture_output=True,
+    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--json"), capture_output=True,
                        text=True, timeout=120, cwd=tmp_path, env=env)
     assert r.returncode == 0, r.stderr
-    files = list((tmp_path / "recordings").iterdir())
-    assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
-    assert f"recording saved to recordings/{files[0].name}" in r.stderr
+    assert "nothing recorded" in r.stderr and list(tmp_path.iterdir()) == []
+    assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
 
 
 @pytest.mark.realtime
