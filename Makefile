@@ -57,10 +57,11 @@ test: bytecode
 	$(BIN)/python -m pytest -q -m "not realtime" -n 2 --dist loadfile
 	$(BIN)/python -m pytest -q -m realtime
 
-# the base of the pyramid: no process started, no wall clock waited on (two workers too)
+# the base of the pyramid: no process started, no wall clock waited on, no live nodes run
+# in threads (two workers too)
 test-fast: bytecode
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -m "not process and not realtime" -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -m "not process and not realtime and not slow" -n 2 --dist loadfile
 
 report: bytecode
 	$(BIN)/telerecon report --out docs

@@ -96,3 +96,81 @@ def assert_observe_chunking_invariant(cfg: Config, remote, chunk: int, method: s
     np.testing.assert_array_equal(a.x2[method], b.x2[method])
     np.testing.assert_array_equal(a.params[method], b.params[method])
     assert np.any(a.params[method][-1] != a.params[method][0])  # it identified
+
+
+def lockstep_in_threads(source: str, sets: list[str], tmp, save_local=None) -> dict:
+    """``telerecon live SOURCE SETS --lockstep --headless --json``'s object, its three nodes
+    (remote, link, local) run as threads of this process over real loopback sockets.
+
+    They are the objects the three processes build (``telerecon.live``'s ``cmd_remote``,
+    ``cmd_link``, ``cmd_local``) with the files ``run_live`` gives them, each warmed
+    up, run for sim.T's steps and scored by ``score_live``; only the processes, the
+    READY/GO handshake and the statistics' JSON lines on stdout are left out (the
+    statistics go through ``json`` as they would).  Lockstep waits on no clock, so the
+    threads give the numbers the processes give; tests/test_lockstep.py keeps one run
+    through the processes themselves.  ``save_local``: the local node's part of the
+    recording (what ``live --save`` merges with the remote's), saved there.
+    """
+    import json
+    import threading
+    from pathlib import Path
+
+    from telerecon.channel import realtime as rt
+    from telerecon.channel.relay import Relay
+    from telerecon.cli import _json_safe
+    from telerecon.config import load_scenario, parse_set
+    from telerecon.live import HOST, _finish_logger, _part_logger, _steps
+    from telerecon.livescore import score_live
+    from telerecon.local.node import LocalNode
+    from telerecon.remote.live import RemoteNode
+
+    assert all(a == "--set" for a in sets[::2]), sets
+    cfg = load_scenario(source, parse_set(sets[1::2])).config
+    tmp = Path(tmp)
+    up, down, remote_l, local_l = rt.free_udp_ports(HOST, 4)
+    relay = Relay(cfg, ((HOST, up), (HOST, remote_l)), ((HOST, down), (HOST, local_l)),
+                  lockstep=True, packet_log=str(tmp / "relay"))
+    remote = RemoteNode(cfg, (HOST, remote_l), (HOST, down), lockstep=True,
+                        truth=str(tmp / "truth.f64"), cmd_log=str(tmp / "commands.f64"))
+    logger, rec = _part_logger(cfg, "local", str(save_local) if save_local else None, None,
+                               None, True)
+    local = LocalNode(cfg, (HOST, local_l), (HOST, up), lockstep=True,
+                      estimates=str(tmp / "estimates.f64"), rx_log=str(tmp / "states.f64"),
+                      logger=logger)
+    steps = _steps(cfg, None)
+    errors: list[BaseException] = []
+    done = threading.Event()
+
+    def stop() -> bool:
+        return done.is_set()
+
+    def life(run) -> None:
+        try:
+            run()
+        except BaseException as e:  # noqa: BLE001  (raised again below, in the test)
+            errors.append(e)
+            done.set()
+
+    try:
+        for node in (remote, local):
+            node._warm_up()  # warm_up's numeric part (not gc.freeze: this is pytest's process)
+        threads = [threading.Thread(target=life, args=(lambda: relay.run(stop, steps),)),
+                   threading.Thread(target=life, args=(lambda: remote.run(steps, stop),)),
+                   threading.Thread(target=life, args=(lambda: local.run(steps, stop),))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(600)
+        assert not any(t.is_alive() for t in threads), "a lockstep thread never ended"
+        if errors:
+            raise errors[0]
+        remote.write_meta(str(tmp / "truth.f64") + ".json")
+        local.write_meta(str(tmp / "estimates.f64") + ".json")
+        stats = [json.loads(json.dumps(s.stats())) for s in (remote, local, relay)]
+    finally:
+        done.set()
+        for node in (remote, local, relay):
+            node.close()
+        _finish_logger(logger, rec)
+    out = score_live(cfg, tmp, *stats, True)
+    return json.loads(json.dumps(_json_safe(out)))

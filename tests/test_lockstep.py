@@ -1,5 +1,11 @@
-"""Lockstep: the three live processes over real loopback sockets, clocked by the relay,
-give ``telerecon run``'s numbers bit for bit; and a live run's one recording."""
+"""Lockstep: the three live nodes over real loopback sockets, clocked by the relay,
+give ``telerecon run``'s numbers bit for bit; and a live run's one recording.
+
+The nodes run as threads of the test's process (conftest's ``lockstep_in_threads``:
+the objects the three processes build, on the same sockets and files), lockstep
+waiting on no clock; one run goes through the three processes themselves
+(:func:`test_a_live_run_saves_one_recording_with_both_sides`, which also checks
+its numbers against ``run``)."""
 
 from __future__ import annotations
 
@@ -9,11 +15,11 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import lockstep_in_threads, run_cli
 
 from telerecon import rrread
 
-pytestmark = pytest.mark.process
+pytestmark = pytest.mark.slow
 
 TELERECON = [sys.executable, "-m", "telerecon"]
 
@@ -60,8 +66,8 @@ def _run_json(args: list[str]) -> dict:
 
 @pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO, FORWARD, SENSOR],
                          ids=["constant", "lossy", "fifo", "forward", "sensor"])
-def test_lockstep_equals_run_bit_for_bit(sets):
-    live = _json(["live", "ideal", *sets, "--lockstep", "--headless"])["metrics"]
+def test_lockstep_equals_run_bit_for_bit(sets, tmp_path):
+    live = lockstep_in_threads("ideal", sets, tmp_path)["metrics"]
     run = _run_json(["ideal", *sets, "--headless"])["metrics"]
     # every method, the SMDO and the link: the same JSON numbers, i.e. the same floats
     for key, value in run.items():
@@ -75,13 +81,21 @@ def test_lockstep_equals_run_bit_for_bit(sets):
         assert run["link"]["sent"] == steps // 2  # channel.rate = 500 at dt = 1 ms
 
 
+@pytest.mark.process
 def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
+    """The three processes themselves, in lockstep: ``run``'s numbers bit for bit (as
+    :func:`test_lockstep_equals_run_bit_for_bit` checks on the nodes in threads), and
+    one recording of both sides."""
     out = tmp_path / "live.rrd"
-    r = subprocess.run([*TELERECON, "live", "ideal", "--set", "sim.T=2", "--set",
-                        "channel.delay=0.5", "--set", 'local.methods=["proposed","twin"]',
-                        "--lockstep", "--save", str(out)], capture_output=True, text=True,
-                       timeout=240)
-    assert r.returncode == 0, r.stderr
+    sets = ["--set", "sim.T=2", "--set", "channel.delay=0.5",
+            "--set", 'local.methods=["proposed","twin"]']
+    live = _json(["live", "ideal", *sets, "--lockstep", "--save", str(out)])
+    run = _run_json(["ideal", *sets, "--headless"])["metrics"]
+    for key, value in run.items():
+        assert live["metrics"][key] == value, key
+    rt = live["metrics"]["realtime"]
+    assert rt["mode"] == "lockstep"
+    assert rt["remote"]["ticks"] == rt["local"]["ticks"] == rt["aligned_ticks"] == 2000
     code, line = rrread.verify(out)
     assert code == 0, line
     assert rrread.has_blueprint(out)
@@ -115,9 +129,8 @@ def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
     from telerecon.local.adaptive import PARAMETER_NAMES
     from telerecon.rrlog import param_parts
 
-    path = tmp_path / "live.rrd"
-    live = _json(["live", "hard", *ADAPTIVE, "--lockstep", "--save",
-                  str(path)])["metrics"]
+    path = tmp_path / "local.rrd"  # the local node's part of the recording: its params
+    live = lockstep_in_threads("hard", ADAPTIVE, tmp_path, save_local=path)["metrics"]
     run = _run_json(["hard", *ADAPTIVE, "--headless"])["metrics"]
     for key, value in run.items():
         if key == "adaptive":  # the live run scores no parameters: they are compared below
@@ -136,11 +149,11 @@ def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
         np.testing.assert_array_equal(v[:, 0], p[:, k])
 
 
-def test_lockstep_arm7_real_equals_run_bit_for_bit():
+def test_lockstep_arm7_real_equals_run_bit_for_bit(tmp_path):
     """The real 7-DOF arm beside the vendor's model: 17-bit encoders with filtered
     difference velocities, a 100 Hz lossy reordering link, the adaptive twin."""
     sets = ["--set", "sim.T=2.5", "--set", 'local.methods=["twin","adaptive","hold"]']
-    live = _json(["live", "arm7_real", *sets, "--lockstep", "--headless"])["metrics"]
+    live = lockstep_in_threads("arm7_real", sets, tmp_path)["metrics"]
     run = _run_json(["arm7_real", *sets, "--headless"])["metrics"]
     for key, value in run.items():
         if isinstance(value, dict):  # a live run does not score identified parameters
