@@ -22,11 +22,14 @@ from telerecon import jit
 from telerecon.config import load_scenario
 from telerecon.engine import run_scenario
 
-if sys.argv[2] == "numba":  # numba's own loading, as without telerecon.jit
+if sys.argv[1] == "numba":  # numba's own loading, as without telerecon.jit
     caching.Cache.load_overload = jit.NUMBA_LOAD
-cfg = {"sim.T": 3.0, "channel.delay": 0.5, "local.methods": sys.argv[3].split(",")}
-results = run_scenario(load_scenario(sys.argv[1], cfg), keep=False)
-metrics = {r.label: {m: r.metrics[m] for m in cfg["local.methods"]} for r in results}
+metrics = {}
+for preset, methods in zip(sys.argv[2::2], sys.argv[3::2]):  # one process, every preset
+    cfg = {"sim.T": 3.0, "channel.delay": 0.5, "local.methods": methods.split(",")}
+    results = run_scenario(load_scenario(preset, cfg), keep=False)
+    metrics[preset] = {r.label: {m: r.metrics[m] for m in cfg["local.methods"]}
+                       for r in results}
 # numba's lowering registries are installed only when it refreshes its compiler
 refreshed = len(cpu_target.target_context._registries) > 0
 print(json.dumps({"lean": jit.LEAN_LOADING, "refreshed": refreshed,
@@ -34,24 +37,32 @@ print(json.dumps({"lean": jit.LEAN_LOADING, "refreshed": refreshed,
 """
 
 
-def _run(preset: str, mode: str, methods: str) -> dict:
-    out = subprocess.run([sys.executable, "-c", RUN, preset, mode, methods],
+#: each preset and its methods, run one after the other in each process
+PRESETS = [("ideal", "proposed,no_torque,hgp,twin"),
+           ("arm3_ideal", "proposed,no_torque,hgp,cascade")]
+
+
+def _run(mode: str) -> dict:
+    args = [a for pm in PRESETS for a in pm]
+    out = subprocess.run([sys.executable, "-c", RUN, mode, *args],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.splitlines()[-1])
 
 
-@pytest.mark.parametrize(("preset", "methods"), [("ideal", "proposed,no_torque,hgp,twin"),
-                                                 ("arm3_ideal", "proposed,no_torque,hgp,cascade")])
-def test_a_lean_load_gives_numbas_numbers_without_its_refresh(preset, methods):
-    _run(preset, "lean", methods)  # compiles what the cache lacks (and refreshes then)
-    lean, full = _run(preset, "lean", methods), _run(preset, "numba", methods)
+def test_a_lean_load_gives_numbas_numbers_without_its_refresh():
+    """Both presets in each process (the two-link and the MuJoCo arm's kernels): no
+    refresh after all of them ran, in the lean process, is none for each."""
+    _run("lean")  # compiles what the cache lacks (and refreshes then)
+    lean, full = _run("lean"), _run("numba")
     assert lean["lean"] is True
     assert lean["refreshed"] is False  # every kernel came from the cache, no refresh
     assert full["refreshed"] is True  # numba's own path does refresh: the check can fail
     # floats through json.dumps are repr: equal strings are equal bits
+    assert lean["metrics"].keys() == {p for p, _ in PRESETS}
     assert json.dumps(lean["metrics"]) == json.dumps(full["metrics"])
-    assert any(v["ise_q"] is not None for m in lean["metrics"].values() for v in m.values())
+    for preset in lean["metrics"].values():
+        assert any(v["ise_q"] is not None for m in preset.values() for v in m.values())
 
 
 COMPILE_AFTER = """

@@ -462,18 +462,32 @@ def test_the_keyboard_operator_without_a_terminal_is_exit_2():
 CLOCK6 = ["live", "ideal", "--set", "sim.T=6", "--set", "channel.delay=0.5",
           "--set", "channel.forward.delay=0.5", *G0,
           "--set", 'local.methods=["proposed","no_torque","hgp","hold","extrapolate"]',
-          "--headless", "--json"]
+          "--json"]
 #: sync against shared, relative ISE difference: measured at most 0.12 % (T = 6 s)
 CLOCK_REL_TOL = 0.02
 
 
+def _no_display() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+
+
+@pytest.fixture(scope="module")
+def shared_clock_run(tmp_path_factory):
+    """``live`` on the shared clock, with no viewer flag where there is no display (in a
+    folder of its own): the clock test's reference and the no-display test's run."""
+    cwd = tmp_path_factory.mktemp("shared")
+    r = subprocess.run(tl(*CLOCK6), capture_output=True, text=True, timeout=120, cwd=cwd,
+                       env=_no_display())
+    assert r.returncode == 0, r.stderr
+    return r, cwd
+
+
 @pytest.mark.realtime
-def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged():
-    sync = subprocess.run(tl(*CLOCK6, "--clock", "sync", "--clock-offset", "5.0"),
+def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(shared_clock_run):
+    sync = subprocess.run(tl(*CLOCK6, "--headless", "--clock", "sync", "--clock-offset", "5.0"),
                           capture_output=True, text=True, timeout=120)
     assert sync.returncode == 0, sync.stderr
-    shared = subprocess.run(tl(*CLOCK6), capture_output=True, text=True, timeout=120)
-    assert shared.returncode == 0, shared.stderr
+    shared, _ = shared_clock_run
     a, b = json.loads(sync.stdout)["metrics"], json.loads(shared.stdout)["metrics"]
     clock = a["realtime"]["local"]["clock"]
     assert abs(clock["offset_s"] - 5.0) < 1e-3, clock
@@ -521,10 +535,9 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     The run asks for a viewer (``--spawn``) where no display exists, so it also shows
     the other half of :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`:
     it saves into a new ``recordings/`` file and says so."""
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     with on_a_pty(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
                      *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
-                     "--json", "--spawn"), cwd=tmp_path, env=env) as (p, master, buf):
+                     "--json", "--spawn"), cwd=tmp_path, env=_no_display()) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
         for k in (b"2", UP, UP, UP):
             os.write(master, k)
@@ -591,18 +604,16 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
 
 
 @pytest.mark.realtime
-def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(tmp_path):
+def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(shared_clock_run):
     """As a run: a live run leaves a recording only when asked (--save, or --spawn
     without a display, which saves into a new recordings/ file: that half in
     :func:`test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty`).
 
-    The same run shows that the link runs at no real-time priority unless asked
+    The run is the clock test's shared-clock one (no viewer flag, no display), and it
+    also shows that the link runs at no real-time priority unless asked
     (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks)."""
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--json"), capture_output=True,
-                       text=True, timeout=120, cwd=tmp_path, env=env)
-    assert r.returncode == 0, r.stderr
-    assert "nothing recorded" in r.stderr and list(tmp_path.iterdir()) == []
+    r, cwd = shared_clock_run
+    assert "nothing recorded" in r.stderr and list(cwd.iterdir()) == []
     assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
 
 

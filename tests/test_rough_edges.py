@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
 import socket
@@ -29,12 +28,28 @@ def _tcp_ports(n: int) -> list[int]:
             s.close()
 
 
-def _link(*extra: str) -> subprocess.Popen:
-    a, b, c, d = (f"127.0.0.1:{p}" for p in free_udp_ports("127.0.0.1", 4))
+def _link(*extra: str) -> tuple[subprocess.Popen, int]:
+    """A ``telerecon link`` process, and the UDP port it listens on for states."""
+    ports = free_udp_ports("127.0.0.1", 4)
+    a, b, c, d = (f"127.0.0.1:{p}" for p in ports)
     return subprocess.Popen([sys.executable, "-m", "telerecon", "link", "ideal",
                              "--set", "sim.T=0.5", "--set", "channel.delay=0.1",
                              "--up", f"{a},{b}", "--down", f"{c},{d}", "--json", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), ports[2]
+
+
+def _bound(port: int, proc: subprocess.Popen, timeout: float = 60) -> None:
+    """Until ``proc`` has bound UDP ``port`` on 127.0.0.1 (binding it ourselves fails)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"nothing bound {port}"
+        time.sleep(0.02)
 
 
 def test_link_help_says_what_the_link_does_without_duration(cli):
@@ -49,9 +64,10 @@ def test_link_help_says_what_the_link_does_without_duration(cli):
 
 @pytest.mark.process
 def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
-    proc = _link()
+    proc, port = _link()
     try:
-        time.sleep(4.0)  # start-up (~1 s) and well past sim.T = 0.5 s
+        _bound(port, proc)  # started: it binds its sockets, then relays
+        time.sleep(1.5)  # three times sim.T = 0.5 s past that
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
@@ -60,7 +76,7 @@ def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    proc = _link("--duration", "0.3")
+    proc, _ = _link("--duration", "0.3")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
 
@@ -91,23 +107,8 @@ def test_serve_prints_its_url_once(tmp_path):
     assert lines[-1] == "telerecon: stopped serving"
 
 
-@pytest.mark.process
-def test_a_dask_sweep_leaves_no_scratch_space_behind(tmp_path):
-    pytest.importorskip("distributed")
-    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
-    cwd.mkdir()
-    tmp.mkdir()
-    # Dask's scratch space goes to its temporary-directory, else TMPDIR; set to the
-    # working directory (where a newcomer found it), it must still not be used
-    env = {**os.environ, "TMPDIR": str(tmp), "DASK_TEMPORARY_DIRECTORY": str(cwd)}
-    p = subprocess.run([sys.executable, "-m", "telerecon", "sweep", "compare", "--set",
-                        "sim.T=2", "--grid", "channel.delay=0.5", "--executor", "dask",
-                        "--workers", "1", "--out", "r.parquet"],
-                       cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    assert sorted(q.name for q in cwd.iterdir()) == ["r.parquet"]  # no dask-scratch-space
-    # the workers' scratch folder was made in TMPDIR, and removed
-    assert not list(tmp.iterdir()), list(tmp.iterdir())
+# a Dask sweep leaves no scratch space behind: tests/test_sweep.py's
+# test_sweep_rows_equal_single_runs[dask] (its one Dask cluster)
 
 
 def _fake_report(number: float):

@@ -25,9 +25,9 @@ SETS = ["sim.T=4", "disturbance.amplitude=0.02"]
 N_METHODS = len(load_scenario("compare").config.local.methods)
 
 
-def proc(*args, timeout=600):
+def proc(*args, timeout=600, **kw):
     return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, **kw)
 
 
 def _sweep_args(out, *extra):
@@ -60,10 +60,22 @@ def single_runs(cli):
 @pytest.mark.process
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
-    out = tmp_path / "res.parquet"
+    """And a Dask sweep leaves no scratch space behind (the rough edge a newcomer found):
+    Dask's scratch space goes to its temporary-directory, else TMPDIR; set to the
+    working directory (where it was found), it must still not be used."""
+    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
+    cwd.mkdir()
+    tmp.mkdir()
+    env = ({**os.environ, "TMPDIR": str(tmp), "DASK_TEMPORARY_DIRECTORY": str(cwd)}
+           if executor == "dask" else None)
+    out = cwd / "res.parquet"
     p = proc(*_sweep_args(out, "--workers", "2", "--executor", executor, "--csv",
-                         str(tmp_path / "res.csv")))
+                         str(cwd / "res.csv")), cwd=cwd, env=env)
     assert p.returncode == 0, p.stderr
+    if executor == "dask":
+        assert sorted(q.name for q in cwd.iterdir()) == ["res.csv", "res.parquet"]  # no scratch
+        # the workers' scratch folder was made in TMPDIR, and removed
+        assert not list(tmp.iterdir()), list(tmp.iterdir())
     rows = _rows(out)
     assert len(rows) == 4 * N_METHODS  # 4 cases x the methods, no duplicates
     for (d, seed, m), r in rows.items():
@@ -73,7 +85,7 @@ def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
         assert r["tau_rel_rmse"] == single_runs[d, seed]["smdo"]["tau_rel_rmse"]
         assert r["status"] == ("diverged" if met["diverged"] else "ok")
         assert r["error"] is None and r["elapsed_s"] > 0
-    assert (tmp_path / "res.csv").read_text().count("\n") == len(rows) + 1  # and a header
+    assert (cwd / "res.csv").read_text().count("\n") == len(rows) + 1  # and a header
 
 
 def test_seeds_and_ranges_expand():
