@@ -323,3 +323,31 @@ def test_the_drift_slope_is_scipys_theil_sen_bit_for_bit(seed):
         x[1] = x[0]  # a tie in x: that pair has no slope
     y = 3.2 + 5e-5 * x + rng.normal(0, 1e-4, n)
     assert _theil_sen(list(x), list(y)) == float(theilslopes(y, x).slope)
+
+
+def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
+    """The unit under the clock test: stamps stay on the sender's clock."""
+    from telerecon import scenario
+    from telerecon.channel import wire
+    from telerecon.local.online import OnlineLocal
+
+    cfg = scenario("ideal").config
+    live = OnlineLocal(cfg, epoch=0.0, max_age=600)
+    live.offset = None  # --clock sync before the first exchange
+    z = np.zeros(2)
+
+    def sample(seq, t_remote):
+        return wire.state(1, seq, t_remote, t_remote, 0.0, 0.0, -1, z + 0.1, z, z, z)
+
+    assert live.feed(sample(0, 5.100))  # the remote's clock is 5 s ahead
+    assert not live.step(0.3).valid[0]  # its age cannot be known yet: not used
+    live.offset = 4.0  # a first, poor estimate: the sample looks 0.8 s in the future
+    c = live.step(0.301)
+    assert c.valid[0] and c.age[0] == 0 and live.stats.future == 1
+    live.offset = 5.0  # refined: the same sample is re-aged, 0.202 s old
+    assert live.step(0.302).age[0] == 202
+    assert live.feed(sample(1, 5.250))  # newer on the remote's clock: used, not "reordered"
+    assert live.step(0.303).age[0] == 53
+    assert live.feed(sample(2, 5.200))  # older than the one in use: reordered
+    assert live.stats.reordered == 1 and live.step(0.304).age[0] == 54
+    assert live.stats.delivered == 3

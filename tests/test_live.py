@@ -445,15 +445,7 @@ def test_the_keyboard_operator_through_a_pty():
     assert "Traceback" not in text
 
 
-def test_the_keyboard_operator_without_a_terminal_is_exit_2():
-    lport, pport = rt.free_udp_ports(HOST, 2)
-    r = subprocess.run(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
-                          "--duration", "2", "--operator", "keyboard", "--json"),
-                       stdin=subprocess.PIPE, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2
-    assert r.stderr.splitlines() == [
-        "telerecon: error: --operator keyboard needs a terminal; stdin is not one"], r.stderr
-    assert r.stdout == ""
+# the keyboard operator without a terminal: in process, tests/test_live_errors.py
 
 
 # ---------------------------------------------------------------------- 9. clock offset
@@ -500,31 +492,8 @@ def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(shar
     assert max(diffs.values()) < CLOCK_REL_TOL, diffs
 
 
-def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
-    """The unit under the clock test: stamps stay on the sender's clock."""
-    from telerecon import scenario
-    from telerecon.local.online import OnlineLocal
-
-    cfg = scenario("ideal").config
-    live = OnlineLocal(cfg, epoch=0.0, max_age=600)
-    live.offset = None  # --clock sync before the first exchange
-    z = np.zeros(2)
-
-    def sample(seq, t_remote):
-        return wire.state(1, seq, t_remote, t_remote, 0.0, 0.0, -1, z + 0.1, z, z, z)
-
-    assert live.feed(sample(0, 5.100))  # the remote's clock is 5 s ahead
-    assert not live.step(0.3).valid[0]  # its age cannot be known yet: not used
-    live.offset = 4.0  # a first, poor estimate: the sample looks 0.8 s in the future
-    c = live.step(0.301)
-    assert c.valid[0] and c.age[0] == 0 and live.stats.future == 1
-    live.offset = 5.0  # refined: the same sample is re-aged, 0.202 s old
-    assert live.step(0.302).age[0] == 202
-    assert live.feed(sample(1, 5.250))  # newer on the remote's clock: used, not "reordered"
-    assert live.step(0.303).age[0] == 53
-    assert live.feed(sample(2, 5.200))  # older than the one in use: reordered
-    assert live.stats.reordered == 1 and live.step(0.304).age[0] == 54
-    assert live.stats.delivered == 3
+# the unit under the clock test (OnlineLocal ages with the tick's offset): in process,
+# tests/test_clocksync.py
 
 
 @pytest.mark.realtime

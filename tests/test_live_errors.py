@@ -7,6 +7,7 @@ the shell's view of a status-2 line is tests/test_cli.py's process test.
 
 from __future__ import annotations
 
+import os
 import socket
 import sys
 
@@ -62,4 +63,20 @@ def test_an_rt_priority_out_of_range_is_one_line_and_exit_2(cmd, prio):
     assert r.returncode == 2
     assert r.stderr.splitlines() == [f"telerecon: error: --rt-priority must be 1 to 99, "
                                      f"got {prio}"]
+    assert r.stdout == ""
+
+
+def test_the_keyboard_operator_without_a_terminal_is_exit_2(monkeypatch):
+    """In process (``telerecon.cli.main``, stdin a pipe): the status as the shell sees it
+    is tests/test_cli.py's real-process check."""
+    lport, pport = rt.free_udp_ports(HOST, 2)
+    r_fd, w_fd = os.pipe()
+    os.close(w_fd)
+    with os.fdopen(r_fd) as pipe:
+        monkeypatch.setattr(sys, "stdin", pipe)
+        r = run_cli("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
+                    "--duration", "2", "--operator", "keyboard", "--json")
+    assert r.returncode == 2
+    assert r.stderr.splitlines() == [
+        "telerecon: error: --operator keyboard needs a terminal; stdin is not one"], r.stderr
     assert r.stdout == ""

@@ -199,13 +199,12 @@ def test_a_fd_that_is_not_a_terminal_is_a_clear_value_error(tmp_path):
         KeyboardOperator(2, fd=f.fileno())
 
 
-@pytest.mark.process
-def test_stdin_that_is_not_a_terminal_says_stdin():
-    code = ("from telerecon.local.operator import KeyboardOperator\n"
-            "try:\n    KeyboardOperator(2)\nexcept ValueError as e:\n    print(e)\n")
-    out = subprocess.run([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
-                         capture_output=True, text=True, timeout=60)
-    assert out.stdout == "--operator keyboard needs a terminal; stdin is not one\n", out.stderr
+def test_stdin_that_is_not_a_terminal_says_stdin(monkeypatch):
+    with open(os.devnull) as null:  # what a process started with stdin=DEVNULL has
+        monkeypatch.setattr(sys, "stdin", null)
+        with pytest.raises(ValueError) as e:
+            KeyboardOperator(2)
+    assert str(e.value) == "--operator keyboard needs a terminal; stdin is not one"
 
 
 def test_bad_joint_count_or_step_is_a_value_error(pty_pair):
