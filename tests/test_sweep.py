@@ -196,17 +196,20 @@ def test_summary_is_computed_from_the_file(cli, tmp_path):
     assert p.returncode == 2 and "no results" in p.stderr
 
 
-@pytest.mark.process
-def test_dask_without_the_extra_is_a_clear_error(tmp_path):
-    code = ("import sys, builtins; real = builtins.__import__\n"
-            "def fake(name, *a, **k):\n"
-            "    if name.startswith('distributed'): raise ImportError(name)\n"
-            "    return real(name, *a, **k)\n"
-            "builtins.__import__ = fake\n"
-            "from telerecon.cli import main\n"
-            f"sys.exit(main(['sweep', 'compare', '--set', 'sim.T=2', '--executor', 'dask',"
-            f" '--out', r'{tmp_path / 'r'}']))\n")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+def test_dask_without_the_extra_is_a_clear_error(tmp_path, monkeypatch, cli):
+    """In process: every import of ``distributed`` fails, as where the extra is missing."""
+    import builtins
+
+    real = builtins.__import__
+
+    def fake(name, *a, **k):
+        if name.startswith("distributed"):
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", fake)
+    p = cli("sweep", "compare", "--set", "sim.T=2", "--executor", "dask", "--out",
+            str(tmp_path / "r"))
     assert p.returncode == 2
     assert "pip install -e '.[dask]'" in p.stderr and "Traceback" not in p.stderr
 
