@@ -400,17 +400,8 @@ def test_help_returns_from_main(cli):
     assert cli("run", "--help").returncode == 0
 
 
-@pytest.mark.process
-def test_version_and_keys_import_nothing_heavy():
-    code = ("import sys, io, contextlib\nfrom telerecon.cli import main\n"
-            "with contextlib.redirect_stdout(io.StringIO()):\n"
-            "    assert main(['--version']) == 0 and main(['keys']) == 0\n"
-            "heavy = {'numba', 'mujoco', 'rerun', 'pyarrow', 'scipy'} & set(sys.modules)\n"
-            "print(sorted(heavy))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]"
+# --version and keys import nothing heavy: tests/test_imports.py's
+# test_listing_commands_import_nothing_heavy (every import, by -X importtime)
 
 
 def test_keys_shows_each_keys_type_default_and_meaning(cli):

@@ -98,17 +98,42 @@ def wait_until(cond, timeout: float, step: float = 0.1) -> bool:
     return cond()
 
 
-def start_serving(tmp_path, *extra):
-    """``telerecon run ... --serve`` as a real process, once it says it is serving."""
+def _spawn_serving(tmp_path, *extra):
+    """``telerecon run ... --serve`` as a real process, just started."""
     web, grpc = free_port(), free_port()
     err = tmp_path / "stderr.txt"
     proc = subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, "--serve", "--web-port",
                              str(web), "--grpc-port", str(grpc), *extra],
                             stdout=subprocess.DEVNULL, stderr=err.open("w"))
+    return proc, web, grpc, err
+
+
+def _serving(started):
+    """``started`` once it says it is serving."""
+    proc, _, _, err = started
     ok = wait_until(lambda: "serving the web viewer" in err.read_text() or proc.poll() is not None,
                     120)
     assert ok and proc.poll() is None, err.read_text()
-    return proc, web, grpc, err
+    return started
+
+
+#: the serving processes the tests below signal, one each (extra arguments)
+SERVERS = {"ctrl_c": (), "sigterm": (), "sigkill": (), "bind": ("--bind", "0.0.0.0")}
+
+
+@pytest.fixture(scope="module")
+def servers(tmp_path_factory):
+    """Every process of SERVERS, started at once (their start-ups and runs overlap, and
+    with the 6 s the first test waits); each test takes its own once it serves."""
+    started = {name: _spawn_serving(tmp_path_factory.mktemp(name), *extra)
+               for name, extra in SERVERS.items()}
+    try:
+        yield lambda name: _serving(started[name])
+    finally:
+        for proc, *_ in started.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
 
 
 def download(grpc: int, out: Path) -> None:
@@ -134,8 +159,8 @@ def saved(tmp_path_factory):
     return path
 
 
-def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved):
-    proc, web, grpc, err = start_serving(tmp_path)
+def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved, servers):
+    proc, web, grpc, err = servers("ctrl_c")
     try:
         (server,) = children(proc.pid)
         time.sleep(6)  # the old in-process server closed about 4 s after the run
@@ -165,8 +190,8 @@ def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved):
     assert not listening(grpc) and not listening(web)
 
 
-def test_sigterm_stops_serving_cleanly(tmp_path):
-    proc, web, grpc, err = start_serving(tmp_path)
+def test_sigterm_stops_serving_cleanly(servers):
+    proc, web, grpc, err = servers("sigterm")
     (server,) = children(proc.pid)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(15) == 0
@@ -175,8 +200,8 @@ def test_sigterm_stops_serving_cleanly(tmp_path):
     assert not listening(grpc) and not listening(web)
 
 
-def test_the_server_dies_with_a_sigkilled_telerecon(tmp_path):
-    proc, web, grpc, _ = start_serving(tmp_path)
+def test_the_server_dies_with_a_sigkilled_telerecon(servers):
+    proc, web, grpc, _ = servers("sigkill")
     (server,) = children(proc.pid)
     proc.kill()
     proc.wait(10)
@@ -184,8 +209,8 @@ def test_the_server_dies_with_a_sigkilled_telerecon(tmp_path):
     assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
 
 
-def test_bind_every_interface_on_request(tmp_path):
-    proc, web, grpc, err = start_serving(tmp_path, "--bind", "0.0.0.0")
+def test_bind_every_interface_on_request(servers):
+    proc, web, grpc, err = servers("bind")
     try:
         assert listening(grpc) == {"0.0.0.0"} and listening(web) == {"0.0.0.0"}
     finally:
