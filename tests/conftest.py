@@ -16,8 +16,8 @@ def _unmarked_tests_start_no_process(request, monkeypatch):
     """The pyramid's guard: a test that starts a real process (subprocess, a pool worker,
     a live node, the Rerun SDK's ``rerun rrd`` tool) must be marked ``process``
     (pyproject's markers), so that ``make test-fast`` (``-m "not process and not
-    realtime"``) leaves it out.  An unmarked test that starts one fails here, naming
-    itself."""
+    realtime and not slow"``) leaves it out.  An unmarked test that starts one fails
+    here, naming itself."""
     if request.node.get_closest_marker("process"):
         return
     who = request.node.nodeid
