@@ -28,7 +28,18 @@ COMPILE = $(BIN)/python -c "import compileall, tomllib; \
 	ok = [compileall.compile_dir(d, quiet=1) for d in sorted(set(dirs.values()))]; \
 	raise SystemExit(0 if all(ok) else 1)"
 
-bytecode: $(BIN)/.installed
+# numba's disk cache, warmed once for every cached kernel (scripts/warm_kernels.py): in a
+# fresh clone each test worker, and each process a test starts before a worker has
+# written the cache, would otherwise compile the same kernels again (about 30 s of CPU
+# each).  numba keys an entry on its source file and recompiles a stale one by itself;
+# the stamp only spares the warm-up when no source file changed.
+KERNEL_SRC := $(wildcard telerecon/*.py robot/*.py remote/*.py channel/*.py local/*.py)
+
+$(VENV)/.kernels: $(BIN)/.installed $(KERNEL_SRC) scripts/warm_kernels.py
+	$(BIN)/python scripts/warm_kernels.py
+	touch $@
+
+bytecode: $(BIN)/.installed $(VENV)/.kernels
 	@$(COMPILE)
 
 bytecode-core: $(BIN)/.installed-core
@@ -46,10 +57,11 @@ test: bytecode
 	$(BIN)/python -m pytest -q -m "not realtime" -n 2 --dist loadfile
 	$(BIN)/python -m pytest -q -m realtime
 
-# the base of the pyramid: no process started, no wall clock waited on (two workers too)
+# the base of the pyramid: no process started, no wall clock waited on, no live nodes run
+# in threads (two workers too)
 test-fast: bytecode
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -m "not process and not realtime" -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -m "not process and not realtime and not slow" -n 2 --dist loadfile
 
 report: bytecode
 	$(BIN)/telerecon report --out docs

@@ -310,16 +310,31 @@ LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G
           "--set", 'local.methods=["hold"]', "--headless", "--json"]
 
 
+@pytest.fixture(scope="module")
+def two_lives():
+    """Two ``live`` runs started at once and running (built, bound, past GO), one for
+    Ctrl-C and one for SIGKILL: the two tests below share the wait."""
+    procs = {}
+    try:
+        for name in ("ctrl_c", "sigkill"):
+            procs[name] = start(tl(*LIVE30))
+        for p in procs.values():
+            _children(p.pid, 3)
+        time.sleep(3.0)  # built, bound, past GO: running
+        yield procs
+    finally:
+        kill(*procs.values())
+
+
 @pytest.mark.realtime
-def test_ctrl_c_of_live_leaves_no_process():
-    p = start(tl(*LIVE30))
+def test_ctrl_c_of_live_leaves_no_process(two_lives):
+    p = two_lives["ctrl_c"]
     kids = []
     try:
         kids = _children(p.pid, 3)
         names = sorted(next(a for a in k.cmdline() if a in ("remote", "local", "link"))
                        for k in kids)
         assert names == ["link", "local", "remote"]
-        time.sleep(3.0)  # built, bound, past GO: running
         assert p.poll() is None
         kids = psutil.Process(p.pid).children(recursive=True)  # any grandchild too
         tmp = _run_dir(kids)
@@ -343,12 +358,12 @@ def test_ctrl_c_of_live_leaves_no_process():
 
 
 @pytest.mark.realtime
-def test_sigkill_of_live_takes_its_children_down():
-    p = start(tl(*LIVE30))
+def test_sigkill_of_live_takes_its_children_down(two_lives):
+    p = two_lives["sigkill"]
     kids, tmp = [], None
     try:
         kids = _children(p.pid, 3)
-        time.sleep(3.0)
+        assert p.poll() is None
         kids = psutil.Process(p.pid).children(recursive=True)
         tmp = _run_dir(kids)
         p.kill()
@@ -370,14 +385,14 @@ UP = b"\x1b[A"
 
 
 @contextlib.contextmanager
-def on_a_pty(argv: list[str]):
-    """Run ``argv`` on a pseudo-terminal (its stdin, stdout and stderr): yields the
-    process, the terminal's master side and a buffer for what it printed; kills the
-    process and closes the terminal on the way out."""
+def on_a_pty(argv: list[str], **kw):
+    """Run ``argv`` on a pseudo-terminal (its stdin, stdout and stderr; ``kw`` to Popen):
+    yields the process, the terminal's master side and a buffer for what it printed;
+    kills the process and closes the terminal on the way out."""
     master, slave = os.openpty()
     p = None
     try:
-        p = start(argv, stdin=slave, stdout=slave, stderr=slave)
+        p = start(argv, stdin=slave, stdout=slave, stderr=slave, **kw)
         os.close(slave)
         slave = None
         yield p, master, bytearray()
@@ -432,15 +447,7 @@ def test_the_keyboard_operator_through_a_pty():
     assert "Traceback" not in text
 
 
-def test_the_keyboard_operator_without_a_terminal_is_exit_2():
-    lport, pport = rt.free_udp_ports(HOST, 2)
-    r = subprocess.run(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
-                          "--duration", "2", "--operator", "keyboard", "--json"),
-                       stdin=subprocess.PIPE, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2
-    assert r.stderr.splitlines() == [
-        "telerecon: error: --operator keyboard needs a terminal; stdin is not one"], r.stderr
-    assert r.stdout == ""
+# the keyboard operator without a terminal: in process, tests/test_live_errors.py
 
 
 # ---------------------------------------------------------------------- 9. clock offset
@@ -449,18 +456,32 @@ def test_the_keyboard_operator_without_a_terminal_is_exit_2():
 CLOCK6 = ["live", "ideal", "--set", "sim.T=6", "--set", "channel.delay=0.5",
           "--set", "channel.forward.delay=0.5", *G0,
           "--set", 'local.methods=["proposed","no_torque","hgp","hold","extrapolate"]',
-          "--headless", "--json"]
+          "--json"]
 #: sync against shared, relative ISE difference: measured at most 0.12 % (T = 6 s)
 CLOCK_REL_TOL = 0.02
 
 
+def _no_display() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+
+
+@pytest.fixture(scope="module")
+def shared_clock_run(tmp_path_factory):
+    """``live`` on the shared clock, with no viewer flag where there is no display (in a
+    folder of its own): the clock test's reference and the no-display test's run."""
+    cwd = tmp_path_factory.mktemp("shared")
+    r = subprocess.run(tl(*CLOCK6), capture_output=True, text=True, timeout=120, cwd=cwd,
+                       env=_no_display())
+    assert r.returncode == 0, r.stderr
+    return r, cwd
+
+
 @pytest.mark.realtime
-def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged():
-    sync = subprocess.run(tl(*CLOCK6, "--clock", "sync", "--clock-offset", "5.0"),
+def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(shared_clock_run):
+    sync = subprocess.run(tl(*CLOCK6, "--headless", "--clock", "sync", "--clock-offset", "5.0"),
                           capture_output=True, text=True, timeout=120)
     assert sync.returncode == 0, sync.stderr
-    shared = subprocess.run(tl(*CLOCK6), capture_output=True, text=True, timeout=120)
-    assert shared.returncode == 0, shared.stderr
+    shared, _ = shared_clock_run
     a, b = json.loads(sync.stdout)["metrics"], json.loads(shared.stdout)["metrics"]
     clock = a["realtime"]["local"]["clock"]
     assert abs(clock["offset_s"] - 5.0) < 1e-3, clock
@@ -473,41 +494,21 @@ def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged():
     assert max(diffs.values()) < CLOCK_REL_TOL, diffs
 
 
-def test_online_local_ages_with_the_offset_of_the_tick_not_of_the_arrival():
-    """The unit under the clock test: stamps stay on the sender's clock."""
-    from telerecon import scenario
-    from telerecon.local.online import OnlineLocal
-
-    cfg = scenario("ideal").config
-    live = OnlineLocal(cfg, epoch=0.0, max_age=600)
-    live.offset = None  # --clock sync before the first exchange
-    z = np.zeros(2)
-
-    def sample(seq, t_remote):
-        return wire.state(1, seq, t_remote, t_remote, 0.0, 0.0, -1, z + 0.1, z, z, z)
-
-    assert live.feed(sample(0, 5.100))  # the remote's clock is 5 s ahead
-    assert not live.step(0.3).valid[0]  # its age cannot be known yet: not used
-    live.offset = 4.0  # a first, poor estimate: the sample looks 0.8 s in the future
-    c = live.step(0.301)
-    assert c.valid[0] and c.age[0] == 0 and live.stats.future == 1
-    live.offset = 5.0  # refined: the same sample is re-aged, 0.202 s old
-    assert live.step(0.302).age[0] == 202
-    assert live.feed(sample(1, 5.250))  # newer on the remote's clock: used, not "reordered"
-    assert live.step(0.303).age[0] == 53
-    assert live.feed(sample(2, 5.200))  # older than the one in use: reordered
-    assert live.stats.reordered == 1 and live.step(0.304).age[0] == 54
-    assert live.stats.delivered == 3
+# the unit under the clock test (OnlineLocal ages with the tick's offset): in process,
+# tests/test_clocksync.py
 
 
 @pytest.mark.realtime
 def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
-    the remote really follows the nudged target, and the twin, told what was sent, tracks."""
-    out = tmp_path / "live.rrd"
+    the remote really follows the nudged target, and the twin, told what was sent, tracks.
+
+    The run asks for a viewer (``--spawn``) where no display exists, so it also shows
+    the other half of :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`:
+    it saves into a new ``recordings/`` file and says so."""
     with on_a_pty(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
                      *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
-                     "--json", "--save", str(out))) as (p, master, buf):
+                     "--json", "--spawn"), cwd=tmp_path, env=_no_display()) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
         for k in (b"2", UP, UP, UP):
             os.write(master, k)
@@ -517,6 +518,10 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     assert code == 0, bytes(buf)
     text = bytes(buf).decode().replace("\r\n", "\n")
     assert "Traceback" not in text
+    files = list((tmp_path / "recordings").iterdir())
+    assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
+    assert f"recording saved to recordings/{files[0].name}" in text
+    out = files[0]
     m = last_json(text)["metrics"]
     assert m["realtime"]["local"]["operator"]["offsets"] == [0.0, 3 * 0.05]
     # the remote followed the nudged target: its applied reference, in the recording,
@@ -547,10 +552,7 @@ def test_the_link_relays_under_sched_fifo_when_asked():
     link = json.loads(r.stdout)["metrics"]["realtime"]["link"]
     assert link["rt_priority"] == 10  # read back from the kernel by the link process
     assert link["release_late_p99_ms"] is not None
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--headless", "--json"),
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
+    # not asked, no priority: test_live_with_no_viewer_and_no_display_records_nothing_and_says_so
 
 
 @pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0
@@ -573,20 +575,17 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
 
 
 @pytest.mark.realtime
-def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(tmp_path):
+def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(shared_clock_run):
     """As a run: a live run leaves a recording only when asked (--save, or --spawn
-    without a display, which saves into a new recordings/ file)."""
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3"), capture_output=True, text=True,
-                       timeout=120, cwd=tmp_path, env=env)
-    assert r.returncode == 0, r.stderr
-    assert "nothing recorded" in r.stderr and list(tmp_path.iterdir()) == []
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--spawn"), capture_output=True,
-                       text=True, timeout=120, cwd=tmp_path, env=env)
-    assert r.returncode == 0, r.stderr
-    files = list((tmp_path / "recordings").iterdir())
-    assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
-    assert f"recording saved to recordings/{files[0].name}" in r.stderr
+    without a display, which saves into a new recordings/ file: that half in
+    :func:`test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty`).
+
+    The run is the clock test's shared-clock one (no viewer flag, no display), and it
+    also shows that the link runs at no real-time priority unless asked
+    (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks)."""
+    r, cwd = shared_clock_run
+    assert "nothing recorded" in r.stderr and list(cwd.iterdir()) == []
+    assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
 
 
 @pytest.mark.realtime
