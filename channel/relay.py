@@ -218,36 +218,106 @@ class Relay:
     def _lockstep_data(self, d: Direction, p: wire.Packet, data: bytes) -> None:
         if p.kind != d.kind:
             return
-        d.received += 1
-        if p.seq % d.period:
-            d.rate_dropped += 1
+        self._lockstep_many(d, [(p, data)])
+
+    def _lockstep_many(self, d: Direction, packets: list) -> None:
+        """:meth:`_lockstep_data` of ``(packet, datagram)`` pairs in their order, drawing
+        their fates in one call: the stream is drawn packet by packet whatever the
+        chunking, and the copies are put in the order one call per packet gives (each
+        packet's own copies right after it), so the same copies get the same order."""
+        keep = []
+        for p, data in packets:
+            if p.kind != d.kind:
+                continue
+            d.received += 1
+            if p.seq % d.period:
+                d.rate_dropped += 1
+                continue
+            keep.append((p.seq, data))
+        if not keep:
             return
-        sends, arrivals = d.fates.arrivals(np.array([p.seq], np.int64))
-        for a in arrivals.tolist():
+        seqs = np.array([q for q, _ in keep], np.int64)
+        if len(keep) > 1 and not np.all(np.diff(seqs) > 0):  # not in order: one at a time
+            for q, data in keep:
+                self._lockstep_copies(d, np.array([q], np.int64), [data])
+            return
+        self._lockstep_copies(d, seqs, [data for _, data in keep])
+
+    def _lockstep_copies(self, d: Direction, seqs: np.ndarray, datas: list) -> None:
+        sends, arrivals = d.fates.arrivals(seqs)
+        # originals in order, then the copies: each packet's copies right after it
+        order = np.argsort(sends, kind="stable")
+        at = {int(q): i for i, q in enumerate(seqs.tolist())}
+        for j in order.tolist():
             d.order += 1
-            d.pending.append((a, d.order, data))
+            heapq.heappush(d.pending, (int(arrivals[j]), d.order, datas[at[int(sends[j])]]))
 
     def _deliver(self, d: Direction, k: int) -> None:
-        due = sorted(x for x in d.pending if x[0] <= k)
-        d.pending = [x for x in d.pending if x[0] > k]
-        for _, _, data in due:
-            rt.send(d.sock, data, d.target)
+        # the pending copies are a heap by (arrival step, order): the due ones in that order
+        due = 0
+        while d.pending and d.pending[0][0] <= k:
+            rt.send(d.sock, heapq.heappop(d.pending)[2], d.target)
             d.forwarded += 1
-        rt.send(d.sock, wire.tick(self.session, k, k * self.dt, len(due)), d.target)
+            due += 1
+        rt.send(d.sock, wire.tick(self.session, k, k * self.dt, due), d.target)
 
     def _run_lockstep(self, steps: int, stop) -> None:
-        for k in range(steps):
-            p = self._wait(self.up, lambda p, k=k: p.kind == wire.COMMAND and p.seq == k,
-                           f"command for step {k} from the local side", stop)
-            if p is None:
-                return
-            self._lockstep_data(self.up, p, p_bytes(p))
-            self._deliver(self.up, k)
-            p = self._wait(self.down, lambda p, k=k: p.kind == wire.TICK and p.seq == k,
-                           f"TICK for step {k} from the remote", stop)
-            if p is None:
-                return
-            self._deliver(self.down, k)
+        """Clock ``steps`` steps, pipelined: up to :data:`LOCKSTEP_WINDOW` steps' commands
+        are delivered to the remote ahead of the states delivered to the local side.
+
+        What each side receives, and in what order, is what one step at a time gives:
+        the commands due at step k then TICK k (up), the states due at step k then TICK
+        k (down), each direction's datagrams taken in the order they came.  Only the
+        waiting overlaps: the remote steps k + 1 while the local side takes step k.
+        (The remote never reads what the local side estimates, and the local side's
+        commands follow its reference, so neither waits on the other.)
+        """
+        up, down = self.up, self.down
+        k_up = k_down = 0  # the next step to deliver up, down
+        seen: set[int] = set()  # commands (seq) in, not yet delivered
+        idle = time.monotonic()
+        while k_down < steps and not stop():
+            moved = False
+            batch = []
+            for data, _ in rt.drain(up.sock):
+                p = wire.decode(data, self.n, (up.kind, wire.TICK))
+                if isinstance(p, str):
+                    up.malformed[p] += 1
+                    continue
+                if p.kind == wire.COMMAND:
+                    seen.add(p.seq)
+                    batch.append((p, data))
+            self._lockstep_many(up, batch)
+            while k_up < steps and k_up - k_down < LOCKSTEP_WINDOW and k_up in seen:
+                seen.discard(k_up)
+                self._deliver(up, k_up)
+                k_up += 1
+                moved = True
+            # the states first, then the TICKs in order: a state that came after TICK j
+            # was sent at a later step, so it cannot be due at step j
+            batch, ticks = [], []
+            for data, _ in rt.drain(down.sock):
+                p = wire.decode(data, self.n, (down.kind, wire.TICK))
+                if isinstance(p, str):
+                    down.malformed[p] += 1
+                elif p.kind == wire.TICK:
+                    ticks.append(p.seq)
+                else:
+                    batch.append((p, data))
+            self._lockstep_many(down, batch)
+            for seq in ticks:
+                if seq == k_down and k_down < k_up:
+                    self._deliver(down, k_down)
+                    k_down += 1
+                    moved = True
+            if moved:
+                idle = time.monotonic()
+                continue
+            if time.monotonic() - idle > LOCKSTEP_TIMEOUT_S:
+                what = (f"command for step {k_up} from the local side" if k_up <= k_down
+                        else f"TICK for step {k_down} from the remote")
+                raise rt.LiveError(f"lockstep: no {what} in {LOCKSTEP_TIMEOUT_S:g} s")
+            select.select([up.sock, down.sock], [], [], 0.2)
 
     def close(self) -> None:
         for d in (self.up, self.down):
@@ -273,3 +343,7 @@ POLL_S = 0.001
 
 #: a lockstep relay gives up when a peer is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
+
+#: how many steps a lockstep remote may run ahead of the local side (and the local
+#: side's commands ahead of its estimates): the waiting of the three overlaps
+LOCKSTEP_WINDOW = 64

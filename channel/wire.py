@@ -26,6 +26,7 @@ observer ever sees one from the network.
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 
@@ -93,13 +94,27 @@ class Packet:
         return int(self.values[0])
 
 
+@functools.cache
+def _packer(values: int) -> struct.Struct:
+    """The header and ``values`` float64, little-endian: one datagram in one ``pack``."""
+    return struct.Struct(f"{HEADER.format}{values}d")
+
+
 def encode(kind: int, session: int, seq: int, t_send: float, scalars, arrays=()) -> bytes:
-    """A datagram: the header, then ``scalars`` and the per-joint ``arrays`` as float64."""
+    """A datagram: the header, then ``scalars`` and the per-joint ``arrays`` as float64.
+
+    One ``struct`` pack of the header and the values (the bytes numpy's ``"<f8"``
+    would write, without building an array per datagram: a live process sends one
+    every tick).
+    """
     n = len(arrays[0]) if len(arrays) else 0
-    head = HEADER.pack(MAGIC, VERSION, kind, n, session & 0xFFFFFFFF, seq, t_send)
-    body = np.concatenate([np.asarray(scalars, dtype="<f8").ravel(),
-                           *(np.asarray(a, dtype="<f8").ravel() for a in arrays)])
-    return head + body.tobytes()
+    vals = [float(x) for x in np.ravel(scalars)] if not isinstance(scalars, tuple) \
+        else list(scalars)
+    for a in arrays:
+        vals += a.tolist() if isinstance(a, np.ndarray) and a.ndim == 1 \
+            else np.asarray(a, dtype=float).ravel().tolist()
+    return _packer(len(vals)).pack(MAGIC, VERSION, kind, n, session & 0xFFFFFFFF, seq, t_send,
+                                   *vals)
 
 
 def state(session: int, seq: int, t_send: float, t_sample: float, echo_t1: float,

@@ -35,11 +35,58 @@ from __future__ import annotations
 
 import numpy as np
 
+from telerecon.jit import njit
 from telerecon.local.observers import ObserverChunk
 
 #: method name -> order of the extrapolation (0: hold the sample, 1: constant velocity,
 #: 2: constant acceleration); the names are telerecon.local.registry.BASELINES
 ORDERS = {"hold": 0, "extrapolate": 1, "extrapolate2": 2}
+
+
+@njit(cache=True, nogil=True)
+def _extrapolate(order, k0, dt, valid, age, q, qd, x0, xd0, cur_s, cur_v, prev_s, prev_v,
+                 has, out1, out2):  # pragma: no cover - compiled
+    """:meth:`Extrapolation.step` sample by sample (the live local side's one tick).
+
+    The same operations, in the same order, as the vectorised step: ``a = age dt``,
+    ``x1 = q + a qd + 0.5 a a acc``, ``x2 = qd + a acc`` with ``acc = (qd_1 - qd_0) /
+    ((s_1 - s_0) dt)`` of the last two distinct samples in use.  ``has`` = (a sample in
+    use carried, the distinct one before it carried); ``cur_s``, ``prev_s`` their send
+    steps (one element), ``cur_v``, ``prev_v`` their velocities.
+    """
+    n = q.shape[1]
+    for i in range(valid.shape[0]):
+        if not valid[i]:
+            for j in range(n):
+                out1[i, j] = x0[j]
+                out2[i, j] = xd0[j]
+            continue
+        A = age[i]
+        a = A * dt
+        if order == 0:
+            for j in range(n):
+                out1[i, j] = q[i, j]
+                out2[i, j] = qd[i, j]
+        elif order == 1:
+            for j in range(n):
+                out1[i, j] = q[i, j] + a * qd[i, j]
+                out2[i, j] = qd[i, j]
+        else:
+            s = k0 + i - A  # the send step of the sample in use
+            if has[0] and s != cur_s[0]:  # a new distinct sample: the one in use is before it
+                prev_s[0] = cur_s[0]
+                for j in range(n):
+                    prev_v[j] = cur_v[j]
+                has[1] = True
+            ds = (float(s) - float(prev_s[0])) * dt
+            for j in range(n):
+                acc = (qd[i, j] - prev_v[j]) / ds if has[1] else 0.0
+                out1[i, j] = q[i, j] + a * qd[i, j] + 0.5 * a * a * acc
+                out2[i, j] = qd[i, j] + a * acc
+            cur_s[0] = s
+            for j in range(n):
+                cur_v[j] = qd[i, j]
+            has[0] = True
 
 
 class Extrapolation:
@@ -71,9 +118,40 @@ class Extrapolation:
         self.x0 = np.asarray(x0, dtype=float)
         self.xd0 = np.asarray(xd0, dtype=float)
         self._k = 0  # steps consumed so far: the step index of the next chunk's first row
-        # order 2: (send step, qd) of the sample in use and of the distinct one before it
-        self._cur: tuple[int, np.ndarray] | None = None
-        self._prev: tuple[int, np.ndarray] | None = None
+        # order 2: (send step, qd) of the sample in use and of the distinct one before it,
+        # in arrays the compiled one-tick path updates in place (_cur, _prev read them)
+        n = len(self.x0)
+        self._s = np.zeros(2, np.int64)
+        self._v = np.zeros((2, n))
+        self._has = np.zeros(2, np.bool_)
+
+    @property
+    def _cur(self) -> tuple[int, np.ndarray] | None:
+        return (int(self._s[0]), self._v[0].copy()) if self._has[0] else None
+
+    @_cur.setter
+    def _cur(self, v: tuple[int, np.ndarray]) -> None:
+        self._s[0], self._v[0], self._has[0] = v[0], v[1], True
+
+    @property
+    def _prev(self) -> tuple[int, np.ndarray] | None:
+        return (int(self._s[1]), self._v[1].copy()) if self._has[1] else None
+
+    @_prev.setter
+    def _prev(self, v: tuple[int, np.ndarray]) -> None:
+        self._s[1], self._v[1], self._has[1] = v[0], v[1], True
+
+    def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
+                  out2: np.ndarray) -> None:
+        """:meth:`step` for the live local side's tick, compiled, into ``out1``, ``out2``
+        (C-contiguous (N, n)); ``received`` as :meth:`Observer.step_into` takes it.  The
+        same numbers as :meth:`step`."""
+        valid = received["valid"]
+        s, v = self._s, self._v
+        _extrapolate(self.order, self._k, self.dt, valid, received["age"], received["q"],
+                     received["qd"], self.x0, self.xd0, s[0:1], v[0], s[1:2], v[1], self._has,
+                     out1, out2)
+        self._k += len(valid)
 
     def step(self, received: dict[str, np.ndarray]) -> ObserverChunk:
         """``valid``, ``age``, ``q``, ``qd`` of N steps to ``x1``, ``x2`` (N, n)."""

@@ -113,6 +113,21 @@ class LocalNode(rt.Node):
             self.online.offset = None
         self.estimates = (rt.RowFile(estimates, estimate_width(self.n, self.online.methods))
                           if estimates else None)
+        # the one-tick path: the estimates row, each method's estimates written into it,
+        # and the commands' reference from blocks (pure references only: local/fasttick.py)
+        self._row, self._row_x = None, None
+        if self.estimates is not None:
+            self._row = np.zeros(self.estimates.width)
+            at, n = 4 + self.n, self.n
+            self._row_x = {}
+            for m in self.online.methods:
+                self._row_x[m] = (self._row[at:at + n].reshape(1, n),
+                                  self._row[at + n:at + 2 * n].reshape(1, n))
+                at += 2 * n
+        from telerecon.local.fasttick import TickReference, is_pure
+
+        self._cmd_ref = (TickReference(self.base_ref, self.dt, clip=False)
+                         if operator is None and is_pure(self.base_ref) else None)
         self.rx_log = rt.RowFile(rx_log, rt.RX_LOG.width(self.n)) if rx_log else None
         self.logger = logger
         self.ticks = rt.TickStats()
@@ -147,8 +162,12 @@ class LocalNode(rt.Node):
         A late process catches ``m`` ticks up at once and sends only the newest
         command, but the twin's record needs one row per tick (it is indexed by tick).
         """
-        ts = t_ref + np.arange(m) * self.dt if m > 1 else np.array([t_ref])
-        q_all, qd_all = self.base_ref(ts)
+        if m == 1 and self._cmd_ref is not None and t_ref == i * self.dt:
+            q_all, qd_all = self._cmd_ref.at(i)  # the reference at i dt, evaluated ahead
+            ts = None
+        else:
+            ts = t_ref + np.arange(m) * self.dt if m > 1 else np.array([t_ref])
+            q_all, qd_all = self.base_ref(ts)
         if self.operator is not None:
             self.operator.poll()
             q_all = q_all + self.operator.offsets
@@ -156,7 +175,7 @@ class LocalNode(rt.Node):
             for j in range(m):
                 self.recorded.add(q_all[j], qd_all[j])
         q_r, qd_r = q_all[-1], qd_all[-1]
-        i, t_ref = i + m - 1, float(ts[-1])
+        i, t_ref = i + m - 1, (float(ts[-1]) if ts is not None else t_ref)
         t1 = rt.clock()
         rt.send(self.sock, wire.command(self.session, i, t1 if not self.lockstep else t_ref,
                                         t_ref, q_r, qd_r), self.peer)
@@ -201,10 +220,24 @@ class LocalNode(rt.Node):
         self.online.feed(p, t4)
         return p
 
-    def _estimate(self, i0: int, times: np.ndarray) -> None:
-        chunk = self.online.step(times)
-        m = len(times)
-        if self.estimates is not None:
+    def _estimate(self, i0: int, times: np.ndarray | float) -> None:
+        if isinstance(times, float):  # one tick: nothing allocated (OnlineLocal.step_one)
+            chunk = self.online.step_one(times, self._row_x)
+            if self.estimates is not None:
+                row = self._row
+                row[0] = i0
+                row[1] = times if not self.lockstep else i0 * self.dt
+                row[2] = chunk.valid[0]
+                row[3] = chunk.age[0]
+                row[4:4 + self.n] = self._q_ref
+                self.estimates.add(row)
+            if self.logger is None:
+                return
+            chunk, m = chunk.copy(), 1  # the logger keeps it: its own arrays
+        else:
+            chunk = self.online.step(times)
+            m = len(times)
+        if self.estimates is not None and not isinstance(times, float):
             for j in range(m):
                 self.estimates.add(estimate_row(
                     i0 + j, times[j] if not self.lockstep else (i0 + j) * self.dt,
@@ -245,7 +278,8 @@ class LocalNode(rt.Node):
         self._command(i, i * self.dt, m)
         for data, t4 in inbox:
             self._feed(data, t4)
-        self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
+        self._estimate(i, self.epoch + i * self.dt if m == 1
+                       else self.epoch + (i + np.arange(m)) * self.dt)
         return not (self.operator is not None and getattr(self.operator, "quit_requested",
                                                           False))
 
@@ -273,23 +307,41 @@ class LocalNode(rt.Node):
                     self._feed(data, t4)
 
     def _run_lockstep(self, steps: int, stop) -> None:
-        i = 0
+        """Tick i when the link's TICK i has come, feeding what came before it (and only
+        that: what came after waits for its own tick).  The commands go up to
+        :data:`~telerecon.channel.relay.LOCKSTEP_WINDOW` ticks ahead (they follow the
+        reference, not the estimates), so the three processes' waits overlap; with an
+        operator, whose keys are read when a command is made, one at a time."""
+        from collections import deque
+
+        from telerecon.channel.relay import LOCKSTEP_WINDOW
+
+        ahead = LOCKSTEP_WINDOW if self.operator is None else 0
+        inbox: deque = deque()
+        refs: deque = deque()  # the reference commanded at each tick sent, not yet estimated
+        i = sent = 0
         while i < steps and not stop():
-            self._command(i, i * self.dt)
+            while sent < steps and sent <= i + ahead:
+                self._command(sent, sent * self.dt)
+                refs.append(self._q_ref)
+                sent += 1
             t0 = time.monotonic()
             done = False
             while not done and not stop():
-                r, _, _ = select.select([self.sock], [], [], 0.2)
-                if not r and time.monotonic() - t0 > LOCKSTEP_TIMEOUT_S:
-                    raise rt.LiveError(f"lockstep: no TICK for step {i} from the link in "
-                                       f"{LOCKSTEP_TIMEOUT_S:g} s")
-                for data, t4 in rt.drain(self.sock):
-                    p = self._feed(data, t4)
+                if not inbox:
+                    r, _, _ = select.select([self.sock], [], [], 0.2)
+                    if not r and time.monotonic() - t0 > LOCKSTEP_TIMEOUT_S:
+                        raise rt.LiveError(f"lockstep: no TICK for step {i} from the link in "
+                                           f"{LOCKSTEP_TIMEOUT_S:g} s")
+                    inbox.extend(rt.drain(self.sock))
+                while inbox and not done:
+                    p = self._feed(*inbox.popleft())
                     if p is not None and p.kind == wire.TICK and p.seq == i:
                         done = True
             if not done:
                 break
-            self._estimate(i, np.array([i * self.dt]))
+            self._q_ref = refs.popleft()
+            self._estimate(i, float(i * self.dt))
             self.ticks.ticks += 1
             i += 1
 

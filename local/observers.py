@@ -456,6 +456,8 @@ class Observer:
         self.pos = np.zeros(1, dtype=np.int64)
         self.status = np.array([0, -1], dtype=np.int64)
         self._kernel = observe_kernel(model, kernel)
+        self._tick_ref = None  # the references of the one-tick path (step_into), from blocks
+        self._none = np.zeros((0, n))
 
     @property
     def compiled(self) -> bool:
@@ -475,11 +477,42 @@ class Observer:
     def references(self, N: int, age: np.ndarray) -> tuple[np.ndarray, ...]:
         """(q_r, qd_r) now and (q_r, qd_r) when each of the next ``N`` steps' sample was
         taken (``age`` steps before): what the local side commanded, its own record."""
+        if N == 1 and self._tick_reference() is not None:
+            # one tick: rows of blocks evaluated ahead, the same floats (local/fasttick.py)
+            k, A = int(self.status[0]), int(age[0])
+            return (*self._tick_ref.at(k), *self._tick_ref.at(k, A))
         t = (self.status[0] + np.arange(N)) * self.dt
         # a cascade stage's present lags the real one: it sees the reference late
         qr, qdr = self.reference(np.maximum(t - self.reference_lag, 0.0))
         qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt - self.reference_lag, 0.0))
         return qr, qdr, qr_d, qdr_d
+
+    def _tick_reference(self):
+        """The block-evaluated reference of the one-tick path, or None (not pure)."""
+        if self._tick_ref is None and self.reference is not None:
+            from telerecon.local.fasttick import TickReference, is_pure
+
+            self._tick_ref = (TickReference(self.reference, self.dt, self.reference_lag)
+                              if is_pure(self.reference) else False)
+        return self._tick_ref or None
+
+    def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
+                  out2: np.ndarray) -> None:
+        """:meth:`step` for the live local side's one tick, without its set-up: ``received``
+        holds C-contiguous arrays of the kernel's dtypes (``valid`` bool, ``age`` int64,
+        the rest float64, one row each), ``out1``, ``out2`` two C-contiguous (1, n) arrays
+        the estimates are written into.  The same kernel and arguments as :meth:`step`:
+        the same numbers."""
+        age = received["age"]
+        if self.reference is not None:
+            qr, qdr, qr_d, qdr_d = self.references(1, age)
+        else:
+            qr = qdr = qr_d = qdr_d = self._none
+        self._kernel(self.kind, received["valid"], age, received["q"], received["qd"],
+                     received["eta_hat"], received["tau_hat"], self.use_tau, self.gains,
+                     self.dt, self.model.accel_kernel[1], qr, qdr, qr_d, qdr_d, self.x1,
+                     self.x2, self.h1, self.h2, self.hp, self.P, self.pos, self.status,
+                     out1, out2)
 
     def step(self, received: dict[str, np.ndarray],
              out: tuple[np.ndarray, np.ndarray] | None = None) -> ObserverChunk:

@@ -157,6 +157,7 @@ class OnlineLocal:
         self._seen: dict[tuple[int, int], float] = {}  # (session, seq) of recent samples
         self._down = False
         self._had = False
+        self._one: LocalChunk | None = None  # the one-tick path's buffers (step_one)
 
     # ---------------------------------------------------------------- input
 
@@ -241,6 +242,76 @@ class OnlineLocal:
         self._stamp_prev_tick = self._stamp
         self._prune()
         return LocalPipeline.assemble(rx, outs)
+
+    def _one_tick_buffers(self) -> LocalChunk:
+        """The buffers :meth:`step_one` reuses: what arrived (one row each, the wire's
+        q, qd, eta_hat, tau_hat as views of one block) and every method's estimates."""
+        n = self.n
+        block = np.zeros(4 * n)
+        rx = {"q": block[:n].reshape(1, n), "qd": block[n:2 * n].reshape(1, n),
+              "eta_hat": block[2 * n:3 * n].reshape(1, n),
+              "tau_hat": block[3 * n:].reshape(1, n),
+              "valid": np.zeros(1, np.bool_), "age": np.zeros(1, np.int64)}
+        self._rx_block, self._rx = block, rx
+        x = {m: (np.zeros((1, n)), np.zeros((1, n))) for m in self.methods}
+        self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
+        return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
+                          age=rx["age"], x1={m: v[0] for m, v in x.items()},
+                          x2={m: v[1] for m, v in x.items()})
+
+    def step_one(self, t_now: float, out: dict | None = None) -> LocalChunk:
+        """:meth:`step` for one tick, with nothing allocated: the live local side's tick.
+
+        The same numbers as ``step(t_now)``, bit for bit.  The chunk returned, and
+        every array in it, is this object's own and is overwritten by the next call
+        (copy what you keep).  ``out``: per method, a pair of C-contiguous (1, n)
+        arrays to write that method's estimates into instead (the chunk then holds
+        them).
+        """
+        c = self._one
+        if c is None:
+            c = self._one = self._one_tick_buffers()
+        if out is not None:
+            for m, (a, b) in out.items():
+                c.x1[m], c.x2[m] = a, b
+        rx, st = self._rx, self.stats
+        valid = False
+        age = 0
+        if self._new is not None and self.offset is not None:
+            age = round((t_now - (self._stamp - self.offset)) / self.dt)  # np.rint: to even
+            if age < 0:
+                st.future += 1
+                age = 0
+            valid = age <= self.max_age
+        if valid:
+            self._rx_block[:] = self._new.values[4:]  # q, qd, eta_hat, tau_hat
+            st.max_age_steps = max(st.max_age_steps, age)
+            self._had = True
+        else:
+            self._rx_block[:] = 0.0
+            age = 0
+        rx["valid"][0] = valid
+        rx["age"][0] = age
+        if self._had:
+            if not valid:
+                st.down_ticks += 1
+                if not self._down:
+                    st.link_downs += 1
+            self._down = not valid
+        for m, o in self.observers.items():
+            fast = self._fast[m]
+            if fast is not None:
+                fast(rx, c.x1[m], c.x2[m])
+            else:  # a stage without the one-tick path (a plug-in's, adaptive): its own arrays
+                r = o.step({k: v.copy() for k, v in rx.items()})
+                c.x1[m][:] = r.x1
+                c.x2[m][:] = r.x2
+                if getattr(r, "params", None) is not None:
+                    c.params[m] = r.params
+        self.tick += 1
+        self._stamp_prev_tick = self._stamp
+        self._prune()
+        return c
 
     @property
     def link_down(self) -> bool:

@@ -39,6 +39,14 @@ class LocalChunk:
     #: values in use at each step, named by the observer's ``parameter_names``
     params: dict[str, np.ndarray] = field(default_factory=dict)
 
+    def copy(self) -> LocalChunk:
+        """A chunk with arrays of its own (the one-tick path's are reused)."""
+        return LocalChunk(valid=self.valid.copy(), q_d=self.q_d.copy(), qd_d=self.qd_d.copy(),
+                          eta_d=self.eta_d.copy(), age=self.age.copy(),
+                          x1={m: v.copy() for m, v in self.x1.items()},
+                          x2={m: v.copy() for m, v in self.x2.items()},
+                          params={m: v.copy() for m, v in self.params.items()})
+
     @staticmethod
     def concat(chunks: list[LocalChunk]) -> LocalChunk:
         if len(chunks) == 1:

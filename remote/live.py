@@ -109,6 +109,9 @@ class RemoteNode(rt.Node):
         self.probes = 0  # clock probes answered before tick 0
         self._log_parts: list[RemoteChunk] = []
         self._log_rows = 0
+        # the one-tick path: the pipeline's own buffers, the truth row written in place
+        self._one = self.pipe.one_tick
+        self._truth_row = np.zeros(self.truth.width) if self.truth is not None else None
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0.
@@ -157,8 +160,33 @@ class RemoteNode(rt.Node):
 
     # ------------------------------------------------------------------ ticks
 
-    def _run_ticks(self, k0: int, m: int, t_ticks: np.ndarray) -> None:
+    def _run_one(self, k: int, t_tick: float) -> None:
+        """:meth:`_run_ticks` of one tick, with nothing allocated (RemotePipeline.step_one)."""
+        q_r, qd_r = self._reference(t_tick)
+        c = self.pipe.step_one(q_r, qd_r)
+        if k % self.period == 0:
+            rt.send(self.sock, wire.state(
+                self.session, k, self.now(), t_tick, self.cmd_t1, self.cmd_t2,
+                self.cmd_seq, c.q_m[0], c.qd_m[0], c.eta_hat[0], c.tau_hat[0]), self.peer)
+            self.sent += 1
+        if self.truth is not None:
+            row, n = self._truth_row, self.n
+            row[0], row[1] = k, t_tick
+            for i, a in enumerate((c.q, c.qd, c.tau, c.tau_hat, c.q_ref, c.eta_hat)):
+                row[2 + i * n: 2 + (i + 1) * n] = a[0]
+            self.truth.add(row)
+        if self.logger is not None:
+            self._log_parts.append(RemoteChunk(**{f: v.copy() for f, v in c.arrays().items()}))
+            self._log_rows += 1
+            if self._log_rows >= 50:
+                self._flush_log()
+
+    def _run_ticks(self, k0: int, m: int, t_ticks: np.ndarray | float) -> None:
         """Step ``m`` ticks from ``k0`` under the command in force; send their samples."""
+        if m == 1 and self._one:
+            self._run_one(k0, float(t_ticks) if isinstance(t_ticks, float) else
+                          float(t_ticks[0]))
+            return
         q_r, qd_r = self._reference(float(t_ticks[0]))
         ref = (np.tile(q_r, (m, 1)), np.tile(qd_r, (m, 1)))
         c = self.pipe.step(m, ref)
@@ -189,7 +217,8 @@ class RemoteNode(rt.Node):
     def _ticks(self, k: int, m: int, inbox: list) -> bool:
         for data, t_rx in inbox:
             self._take(data, t_rx)
-        self._run_ticks(k, m, self.epoch + self.offset + (k + np.arange(m)) * self.dt)
+        self._run_ticks(k, m, self.epoch + self.offset + k * self.dt if m == 1 else
+                        self.epoch + self.offset + (k + np.arange(m)) * self.dt)
         return True
 
     def _answer_probes(self, stop) -> None:
@@ -236,7 +265,7 @@ class RemoteNode(rt.Node):
             for data, t_rx in rt.drain(self.sock):
                 p = self._take(data, t_rx)
                 if p is not None and p.kind == wire.TICK and p.seq == k:
-                    self._run_ticks(k, 1, np.array([k * self.dt]))
+                    self._run_ticks(k, 1, float(k * self.dt))
                     # the step's packets are out: tell the link this step is done
                     rt.send(self.sock, wire.tick(self.session, k, k * self.dt, 0), self.peer)
                     self.ticks.ticks += 1

@@ -239,6 +239,28 @@ class RemotePipeline:
         keep = rx["valid"][:, None]
         return np.where(keep, rx["q"], q0), np.where(keep, rx["qd"], qd0)
 
+    @property
+    def one_tick(self) -> bool:
+        """Whether :meth:`step_one` runs (the compiled plant loop, perfect sensors)."""
+        return self.plant.one_tick
+
+    def step_one(self, q_r: np.ndarray, qd_r: np.ndarray) -> RemoteChunk:
+        """One step under the received reference ``q_r``, ``qd_r`` (n,): :meth:`step`
+        with ``n = 1`` and nothing allocated (the live remote's tick).  The chunk and its
+        arrays are this pipeline's own, overwritten by the next call; the same numbers
+        as :meth:`step` bit for bit.  Needs :attr:`one_tick`."""
+        c = getattr(self, "_one", None)
+        if c is None:
+            p, e = self.plant.buffers(), self.smdo.buffers()
+            self._one = c = RemoteChunk(t=p.t, q=p.q, qd=p.qd, tau=p.tau, q_ref=p.q_ref, w=p.w,
+                                        eta_hat=e.eta_hat, tau_hat=e.tau_hat, qd_hat=e.qd_hat,
+                                        q_m=p.q_m, qd_m=p.qd_m)
+            self._one_parts = (p, e)
+        p, e = self._one_parts
+        self.plant.step_one(q_r, qd_r, p)
+        self.smdo.step_one(p.q_m, p.qd_m, e)
+        return c
+
     def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None
              ) -> RemoteChunk:
         """Advance ``n`` steps.  ``reference`` (q_r, qd_r), each (n, joints), is what the

@@ -171,6 +171,40 @@ class Plant:
         self.k += n
         return PlantChunk(t=t, q=q, qd=qd, tau=tau, q_ref=q_ref, w=w)
 
+    def buffers(self) -> PlantChunk:
+        """The one-row arrays :meth:`step_one` writes into (perfect sensors: q_m is q)."""
+        n = self.n
+        q, qd = np.zeros((1, n)), np.zeros((1, n))
+        self._one_args = (self._step_addr, self.model._address, self.data._address,
+                          self.data.qpos, self.data.qvel, self.data.ctrl)
+        self._qd_ref = np.zeros((1, n))
+        return PlantChunk(t=np.zeros(1), q=q, qd=qd, tau=np.zeros((1, n)),
+                          q_ref=np.zeros((1, n)), w=np.zeros((1, n)), q_m=q, qd_m=qd)
+
+    def step_one(self, q_r: np.ndarray, qd_r: np.ndarray, out: PlantChunk) -> PlantChunk:
+        """:meth:`step` of one step under the reference ``q_r``, ``qd_r`` (n,), into
+        :meth:`buffers`' arrays: nothing allocated, the same numbers (the same draws of
+        the disturbance stream, the same compiled loop).  Perfect sensors and the
+        compiled loop only (:attr:`one_tick`)."""
+        out.t[0] = self.k * self.dt
+        out.q_ref[0] = q_r
+        qd_ref = self._qd_ref
+        qd_ref[0] = qd_r
+        # Generator.uniform(low, high) is low + (high - low) * next_double: the same draw
+        lo = -self.disturbance
+        self.rng.random(out=out.w)
+        np.multiply(self.disturbance - lo, out.w, out=out.w)
+        np.add(lo, out.w, out=out.w)
+        pd = self.pd
+        _pd_loop(*self._one_args, out.q_ref, qd_ref, out.w, pd.kp, pd.kd, out.q, out.qd, out.tau)
+        self.k += 1
+        return out
+
+    @property
+    def one_tick(self) -> bool:
+        """Whether :meth:`step_one` can run (the compiled loop, perfect sensors)."""
+        return self._step_addr is not None and self.sensors is None
+
     def _step_sensed(self, n, t, q_ref, qd_ref, w, q, qd, tau) -> PlantChunk:
         """:meth:`step` with the PD law on the sensors' readings (their own loop, so perfect
         sensing keeps the plain one and its numbers)."""

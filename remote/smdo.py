@@ -99,3 +99,23 @@ class SMDO:
         M = self.model.mass_matrix_batch(q)
         tau_hat = self.k * np.einsum("nij,nj->ni", M, out_eta)
         return SmdoChunk(eta_hat=out_eta, tau_hat=tau_hat, qd_hat=out_qd)
+
+    def step_one(self, q: np.ndarray, qd: np.ndarray, out: SmdoChunk) -> SmdoChunk:
+        """:meth:`step` for one sample (the live remote's tick) into the (1, n) arrays of
+        ``out`` (and :meth:`buffers`' scratch): nothing allocated, the same numbers."""
+        f, zero, M, e = self._scratch
+        self.model.accel_batch_into(q, qd, zero, f)
+        _smdo_run(f, qd, self.lam, self.k, self.k_scaled, self.dt, self.qd_hat, self.eta_hat,
+                  out.qd_hat, out.eta_hat)
+        self.model.mass_matrix_batch_into(q, M)
+        np.einsum("nij,nj->ni", M, out.eta_hat, out=e)
+        np.multiply(self.k, e, out=out.tau_hat)
+        return out
+
+    def buffers(self) -> SmdoChunk:
+        """The (1, n) arrays :meth:`step_one` writes into."""
+        n = self.model.n
+        self._scratch = (np.zeros((1, n)), np.zeros((1, n)), np.zeros((1, n, n)),
+                         np.zeros((1, n)))
+        return SmdoChunk(eta_hat=np.zeros((1, n)), tau_hat=np.zeros((1, n)),
+                         qd_hat=np.zeros((1, n)))

@@ -101,6 +101,17 @@ class Dynamics(ABC):
             fn(q[i], qd[i], u[i], params, out[i])
         return out
 
+    # The same into arrays the caller owns (C-contiguous float64): the live remote's tick.
+    # Each is the batch form's own computation, so the numbers are the same bit for bit.
+    def mass_matrix_batch_into(self, q: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`mass_matrix_batch` written into ``out`` (N, n, n)."""
+        out[:] = self.mass_matrix_batch(q)
+
+    def accel_batch_into(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray,
+                         out: np.ndarray) -> None:
+        """:meth:`accel_batch` written into ``out`` (N, n)."""
+        out[:] = self.accel_batch(q, qd, u)
+
 
 # --------------------------------------------------------------------------
 # analytic two-link arm
@@ -284,6 +295,21 @@ class TwoLinkModel(Dynamics):
         out[:, 1, 1] = m_b * l_b**2
         return out
 
+    def mass_matrix_batch_into(self, q: np.ndarray, out: np.ndarray) -> None:
+        if len(q) != 1:
+            out[:] = self.mass_matrix_batch(q)
+            return
+        # one row: numpy's cos (the batch form's), the rest the same float operations
+        m_a, m_b, l_a, l_b, _ = self.params
+        cb = float(np.cos(q[:, 1])[0])
+        out[0, 0, 0] = (m_a + m_b) * l_a**2 + m_b * l_b**2 + 2 * m_b * l_a * l_b * cb
+        out[0, 0, 1] = out[0, 1, 0] = m_b * l_b**2 + m_b * l_a * l_b * cb
+        out[0, 1, 1] = m_b * l_b**2
+
+    def accel_batch_into(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray,
+                         out: np.ndarray) -> None:
+        _twolink_accel_batch(q, qd, u, self.params, out)
+
     def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         m_a, m_b, l_a, l_b, g = self.params
         qa, qb = q
@@ -404,6 +430,7 @@ class MujocoModel(Dynamics):
         self.data = mujoco.MjData(model)
         self.n = model.nv
         self._M = np.zeros((self.n, self.n))
+        self._mass_args = None  # mass_matrix_batch_into's kernel arguments, once
         minimal = evaluation == "minimal"
         stages = [address(s) for s in (MINIMAL_STAGES if minimal else ("mj_forward",))]
         d = self.data
@@ -482,6 +509,26 @@ class MujocoModel(Dynamics):
                        self.data._address, self.data.qpos, np.ascontiguousarray(q, dtype=float),
                        out)
         return out
+
+    def mass_matrix_batch_into(self, q: np.ndarray, out: np.ndarray) -> None:
+        if self._mass_args is None:
+            names = MASS_STAGES if self.evaluation == "minimal" else ("mj_fwdPosition",)
+            stages, full = [address(s) for s in names], address("mj_fullM")
+            self._mass_args = False if None in stages or full is None else (
+                np.array(stages, dtype=np.intp), full, self.model._address, self.data._address,
+                self.data.qpos)
+        if self._mass_args is False:
+            out[:] = self.mass_matrix_batch(q)
+            return
+        _mj_mass_batch(*self._mass_args, q, out)
+
+    def accel_batch_into(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray,
+                         out: np.ndarray) -> None:
+        if self._kernel_params is None:
+            out[:] = self.accel_batch(q, qd, u)
+            return
+        batch = _accel_batch if self.v0 is None else _friction_accel_batch
+        batch(q, qd, u, self._kernel_params, out)
 
     def _accel(self, q, qd, u, params, out) -> None:
         if self.v0 is not None:

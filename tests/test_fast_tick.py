@@ -1,0 +1,167 @@
+"""The live one-tick path (issue 28 item 1) gives the batch path's numbers bit for bit.
+
+``OnlineLocal.step_one`` (what ``telerecon local`` runs each tick: preallocated buffers,
+one compiled call per observer, references evaluated in blocks ahead) against
+``OnlineLocal.step`` on the same datagrams; the baselines' compiled tick against their
+vectorised chunk; the remote's ``RemotePipeline.step_one`` against ``step``; and the
+datagrams' encoder against numpy's bytes.  The end-to-end check (``--lockstep`` equals
+``run``) is tests/test_lockstep.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from telerecon import scenario
+from telerecon.channel import wire
+from telerecon.local.baselines import Extrapolation
+from telerecon.local.fasttick import TickReference, is_pure
+from telerecon.local.online import OnlineLocal, RecordedReference
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline, sent_reference
+from telerecon.remote.reference import LaggedReference, PaperReference, SinesReference
+
+ALL = ["proposed", "no_torque", "hgp", "cascade", "twin", "hold", "extrapolate",
+       "extrapolate2"]
+
+
+def _datagrams(cfg, steps: int) -> list[bytes]:
+    rp = RemotePipeline(cfg)
+    c = rp.step(steps)
+    return [wire.state(7, k, k * cfg.sim.dt, k * cfg.sim.dt, 0.0, 0.0, -1, c.q_m[k], c.qd_m[k],
+                       c.eta_hat[k], c.tau_hat[k]) for k in range(steps)]
+
+
+def _arrivals(steps: int, D: int, seed: int) -> list[list[int]]:
+    """Per tick, the samples that arrive: sample k at k + D + jitter, some lost, some
+    duplicated, some out of order (ages that vary, a link that goes down)."""
+    rng = np.random.default_rng(seed)
+    out: list[list[int]] = [[] for _ in range(steps)]
+    for k in range(steps):
+        if rng.random() < 0.15:
+            continue
+        if 300 <= k < 420:  # an outage longer than max_age
+            continue
+        for _ in range(2 if rng.random() < 0.05 else 1):
+            a = k + D + int(rng.exponential(3.0))
+            if a < steps:
+                out[a].append(k)
+    return out
+
+
+@pytest.mark.parametrize("name,sets", [
+    ("ideal", {"sim.T": 0.8, "channel.delay": 0.05, "local.max_age": 0.08}),
+    ("ideal", {"sim.T": 0.8, "channel.delay": 0.05, "channel.forward.delay": 0.0105,
+               "local.max_age": 0.08, "local.torque_input": "tau"}),
+    ("arm3_ideal", {"sim.T": 0.6, "channel.delay": 0.04, "local.max_age": 0.08}),
+])
+def test_step_one_equals_step_bit_for_bit(name, sets):
+    cfg = scenario(name, {**sets, "local.methods": ALL}).config
+    steps = cfg.steps
+    grams = _datagrams(cfg, steps)
+    arrive = _arrivals(steps, cfg.delay_steps, 3)
+    a = OnlineLocal(cfg, exact=True)
+    b = OnlineLocal(cfg, exact=True)
+    for i in range(steps):
+        for k in arrive[i]:
+            a.feed(grams[k])
+            b.feed(grams[k])
+        ca = a.step(np.array([i * cfg.sim.dt]))
+        cb = b.step_one(i * cfg.sim.dt)
+        assert ca.valid[0] == cb.valid[0] and ca.age[0] == cb.age[0], i
+        for f in ("q_d", "qd_d", "eta_d"):
+            assert np.array_equal(getattr(ca, f), getattr(cb, f)), (i, f)
+        for m in ALL:
+            assert np.array_equal(ca.x1[m], cb.x1[m]), (i, m)
+            assert np.array_equal(ca.x2[m], cb.x2[m]), (i, m)
+    assert a.stats == b.stats
+    assert b.stats.link_downs >= 1 and b.stats.reordered + b.stats.delivered > 0
+
+
+def test_step_one_and_chunks_mixed():
+    """A live local that falls behind catches up in a chunk, then goes on tick by tick:
+    the observers' state carries across both paths."""
+    cfg = scenario("ideal", {"sim.T": 0.5, "channel.delay": 0.03,
+                             "local.methods": ALL}).config
+    steps = cfg.steps
+    grams = _datagrams(cfg, steps)
+    arrive = _arrivals(steps, cfg.delay_steps, 5)
+    a = OnlineLocal(cfg, exact=True)
+    b = OnlineLocal(cfg, exact=True)
+    rng = np.random.default_rng(0)
+    i = 0
+    while i < steps:
+        m = int(min(rng.integers(1, 6), steps - i)) if rng.random() < 0.3 else 1
+        for j in range(i, i + m):
+            for k in arrive[j]:
+                a.feed(grams[k])
+                b.feed(grams[k])
+        ts = (i + np.arange(m)) * cfg.sim.dt
+        ca = a.step(ts)
+        cb = b.step(ts) if m > 1 else b.step_one(float(ts[0]))
+        for meth in ALL:
+            assert np.array_equal(ca.x1[meth][-1], cb.x1[meth][-1]), (i, meth)
+            assert np.array_equal(ca.x2[meth][-1], cb.x2[meth][-1]), (i, meth)
+        i += m
+
+
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_extrapolation_tick_equals_chunk(order):
+    rng = np.random.default_rng(order)
+    N, n, dt = 400, 3, 1e-3
+    valid = rng.random(N) < 0.8
+    age = rng.integers(0, 30, N).astype(np.int64)
+    age[~valid] = 0
+    qd = np.repeat(rng.normal(size=(N // 4, n)), 4, axis=0)  # samples in use for 4 ticks
+    q = rng.normal(size=(N, n))
+    a = Extrapolation(order, dt, np.ones(n), -np.ones(n))
+    b = Extrapolation(order, dt, np.ones(n), -np.ones(n))
+    ca = a.step({"valid": valid, "age": age, "q": q, "qd": qd})
+    o1, o2 = np.empty((1, n)), np.empty((1, n))
+    for i in range(N):
+        rx = {"valid": valid[i:i + 1].copy(), "age": age[i:i + 1].copy(),
+              "q": q[i:i + 1].copy(), "qd": qd[i:i + 1].copy()}
+        b.step_into(rx, o1, o2)
+        assert np.array_equal(o1[0], ca.x1[i]) and np.array_equal(o2[0], ca.x2[i]), i
+        if i == N // 2:  # and a chunk in the middle goes on from the ticks' state
+            b2 = Extrapolation(order, dt, np.ones(n), -np.ones(n))
+            b2._s[:], b2._v[:], b2._has[:], b2._k = b._s, b._v, b._has, b._k
+            c2 = b2.step({"valid": valid[i + 1:], "age": age[i + 1:], "q": q[i + 1:],
+                          "qd": qd[i + 1:]})
+            assert np.array_equal(c2.x1, ca.x1[i + 1:]) and np.array_equal(c2.x2, ca.x2[i + 1:])
+
+
+def test_tick_reference_rows_are_the_batch_floats():
+    dt = 1e-3
+    for ref in (PaperReference(), SinesReference((0.1, 0.0), (0.5, 0.2), (1.3, 7.0), (0.0, 1.0)),
+                LaggedReference(PaperReference(), 0.0105, dt)):
+        assert is_pure(ref)
+        for lag in (0.0, 0.0123):
+            tr = TickReference(ref, dt, lag, block=64)
+            for k in (0, 1, 63, 64, 65, 1000, 12345):
+                for A in (None, 0, 1, 7, 2000):
+                    t = (k + np.arange(1)) * dt
+                    tt = np.maximum(t - lag, 0.0) if A is None else \
+                        np.maximum(t - np.array([A]) * dt - lag, 0.0)
+                    q, qd = ref(tt)
+                    rq, rqd = tr.at(k, A)
+                    assert np.array_equal(q, rq) and np.array_equal(qd, rqd), (ref, k, A)
+    assert not is_pure(RecordedReference(2, dt, 10))
+
+
+@pytest.mark.parametrize("name,sets", [("ideal", {}), ("hard", {}), ("arm7_hard", {}),
+                                       ("ideal", {"disturbance.amplitude": 0.3})])
+def test_remote_step_one_equals_step(name, sets):
+    cfg = scenario(name, {"sim.T": 0.3, "channel.delay": 0.1, **sets}).config
+    a, b = RemotePipeline(cfg), RemotePipeline(cfg)
+    ref = sent_reference(cfg)
+    steps = cfg.steps
+    q_r, qd_r = ref(np.arange(steps) * cfg.sim.dt)
+    ca = a.step(steps, (q_r, qd_r))
+    rows = []
+    for k in range(steps):
+        c = b.step_one(q_r[k], qd_r[k])
+        rows.append(RemoteChunk(**{f: v.copy() for f, v in c.arrays().items()}))
+    cb = RemoteChunk.concat(rows)
+    for f, v in ca.arrays().items():
+        assert np.array_equal(v, getattr(cb, f)), f
