@@ -22,6 +22,13 @@ B   the baseline: three bare Python 1 kHz tick loops
 L3  the ISE of a live run against ``telerecon run`` (g = 0, d = 1 s,
     T = 30 s), per method (goal within 5 %); and ``--lockstep`` against
     ``run``: identical, bit for bit.
+L4  issue 28's goals: each process's share of a core at 1 kHz on ``ideal``
+    with the four methods (goal <= 0.10 remote and local, <= 0.08 link; from
+    L1); ``arm7_hard`` at 1 kHz with ``twin`` and ``adaptive`` (goal <= 0.2 per
+    process); ``ideal`` at 2 kHz (``sim.dt = 0.0005``) against three bare
+    2 kHz loops run just before it (goal: misses <= 2 x the bare loops');
+    ``--lockstep`` on ``ideal`` (its own methods), T = 20 s: wall time of the
+    whole command (goal <= 4 s), and equal to ``run`` bit for bit.
 
 ``--quick`` runs everything with T = 10 s. This is a measurement: it prints
 the table and exits 0 whether the goals are met or not. The figures depend
@@ -103,7 +110,7 @@ def telerecon(*args: str, timeout: float) -> dict:
 
 
 def baseline(T: float, procs: int = 3, transport: bool = False,
-             fifo: bool = False) -> list[dict]:
+             fifo: bool = False, dt: float = 0.001) -> list[dict]:
     """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch.
 
     With ``transport``: a sender loop, a receiver loop and a bare relay (see
@@ -117,7 +124,7 @@ def baseline(T: float, procs: int = 3, transport: bool = False,
         ports = [str(p) for p in free_udp_ports("127.0.0.1", 3)]
         roles = [["send", *ports], ["recv", *ports],
                  ["relay-fifo" if fifo else "relay", *ports]]
-    ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, "0.001", repr(T), repr(epoch),
+    ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, repr(dt), repr(T), repr(epoch),
                             *role], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
           for role in roles]
     out = []
@@ -140,6 +147,20 @@ def fifo_permitted() -> bool:
 def live_timing(scenario: str, T: float, extra: list[str]) -> dict:
     sets = ["--set", FOUR, "--set", f"sim.T={T:g}", *extra]
     return telerecon("live", scenario, *sets, "--headless", timeout=T + 400)
+
+
+def lockstep_wall(T: float = 20.0) -> dict:
+    """``live ideal --lockstep`` (its own methods) for T simulated seconds: the whole
+    command's wall time, and whether every metric equals ``run``'s."""
+    sets = ["--set", f"sim.T={T:g}", "--headless"]
+    t0 = time.perf_counter()
+    lock = telerecon("live", "ideal", *sets, "--lockstep", timeout=30 * T + 600)
+    wall = time.perf_counter() - t0
+    run = telerecon("run", "ideal", *sets, timeout=600)
+    if "error" in lock or "error" in run:
+        return {"error": lock.get("error") or run.get("error"), "wall_s": wall}
+    same = all(lock["metrics"][k] == v for k, v in run["metrics"].items())
+    return {"wall_s": wall, "T": T, "identical": same}
 
 
 def ise_check(T: float) -> dict:
@@ -232,6 +253,57 @@ def ise_rows(res: dict) -> list[list[str]]:
     return rows
 
 
+def goal_rows(runs: dict, b2k: dict, lock: dict) -> list[list[str]]:
+    """L4: issue 28's goals, each against its baseline of the same invocation."""
+    rows = []
+    GOALS = {"remote": 0.10, "local": 0.10, "link": 0.08}
+    ideal = runs.get("ideal", {})
+    if "error" not in ideal:
+        rt = ideal["metrics"]["realtime"]
+        for side, g in GOALS.items():
+            x = rt[side]["cpu_fraction"]
+            rows.append(["ideal 1 kHz", f"{side} CPU, share of one core", f"<= {g:.2f}",
+                         share(x), "-", "-", met(x, g)])
+    a7 = runs.get("arm7_hard twin+adaptive", {})
+    if "error" in a7:
+        rows.append(["arm7_hard twin+adaptive", "failed", "", a7["error"], "", "", ""])
+    elif a7:
+        rt = a7["metrics"]["realtime"]
+        for side in ("remote", "local", "link"):
+            x = rt[side]["cpu_fraction"]
+            rows.append(["arm7_hard twin+adaptive", f"{side} CPU, share of one core",
+                         "<= 0.20", share(x), "-", "-", met(x, 0.2)])
+        for side in ("remote", "local"):
+            x = rt[side]["deadline_miss_fraction"]
+            rows.append(["arm7_hard twin+adaptive", f"{side} deadline misses", "-", pct(x),
+                         "-", "-", "-"])
+    k2 = runs.get("ideal 2 kHz", {})
+    if "error" in k2:
+        rows.append(["ideal 2 kHz", "failed", "", k2["error"], "", "", ""])
+    elif k2:
+        rt = k2["metrics"]["realtime"]
+        for side in ("remote", "local"):
+            x = rt[side]["deadline_miss_fraction"]
+            r = None if b2k["miss"] is None or x is None else (
+                x / b2k["miss"] if b2k["miss"] else (0.0 if x == 0 else float("inf")))
+            rows.append(["ideal 2 kHz", f"{side} deadline misses", "<= 2 x bare", pct(x),
+                         pct(b2k["miss"]), ratio(x, b2k["miss"]), met(r, 2.0)])
+            rows.append(["ideal 2 kHz", f"{side} CPU, share of one core", "-",
+                         share(rt[side]["cpu_fraction"]), share(b2k["cpu"]),
+                         ratio(rt[side]["cpu_fraction"], b2k["cpu"]), "-"])
+        rows.append(["ideal 2 kHz", "link CPU, share of one core", "-",
+                     share(rt["link"]["cpu_fraction"]), "-", "-", "-"])
+    if "error" in lock:
+        rows.append(["lockstep", "failed", "", lock["error"], "", "", ""])
+    else:
+        rows.append(["lockstep", f"ideal T = {lock['T']:g} s, wall time", "<= 4 s",
+                     f"{lock['wall_s']:.2f} s", "-", "-", met(lock["wall_s"], 4.0)])
+        rows.append(["lockstep", "equal to run, every metric", "identical",
+                     "identical" if lock["identical"] else "DIFFERS", "-", "-",
+                     "yes" if lock["identical"] else "NO"])
+    return rows
+
+
 def summarize_baseline(b: list[dict]) -> dict:
     ok = [s for s in b if "ticks" in s]
     if not ok:
@@ -265,6 +337,16 @@ def main() -> int:
         runs[sc + " fifo"] = live_timing(sc, T_rt, ["--rt-priority", "10"]) if fifo else no_fifo
         print(f"  {sc} with the link under SCHED_FIFO done ({time.perf_counter() - t0:.0f} s)",
               flush=True)
+    runs["arm7_hard twin+adaptive"] = telerecon(
+        "live", "arm7_hard", "--set", 'local.methods=["twin","adaptive"]',
+        "--set", f"sim.T={T_rt:g}", "--headless", timeout=T_rt + 400)
+    print(f"  arm7_hard twin+adaptive done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    base2k = baseline(T_rt, dt=0.0005)
+    runs["ideal 2 kHz"] = live_timing("ideal", T_rt, ["--set", "sim.dt=0.0005"])
+    print(f"  2 kHz (bare loops, then ideal) done ({time.perf_counter() - t0:.0f} s)",
+          flush=True)
+    lock = lockstep_wall(20.0)
+    print(f"  lockstep T = 20 s done ({time.perf_counter() - t0:.0f} s)", flush=True)
     ise = ise_check(T_ise)
     print(f"  ISE runs done ({time.perf_counter() - t0:.0f} s); load average "
           f"{os.getloadavg()[0]:.2f}", flush=True)
@@ -289,10 +371,19 @@ def main() -> int:
                   f"-> receiver loop, concurrently: p50 {ms(tb['p50_ms'])}, "
                   f"p99 {ms(tb['p99_ms'])}, max {ms(tb['max_ms'])}; the two loops' "
                   f"deadline misses {miss}")
+    b2k = summarize_baseline(base2k)
+    for i, s in enumerate(base2k):
+        if "ticks" in s:
+            print(f"  2 kHz loop {i}: {s['ticks']} ticks, misses "
+                  f"{pct(s['deadline_miss_fraction'])}, lateness p99 "
+                  f"{ms(s['lateness_p99_ms'])}, CPU {share(s['cpu_fraction'])}")
     rows = [["run", "figure", "goal", "measured", "baseline", "ratio", "met?"]]
     for name, out in runs.items():
+        if name in ("arm7_hard twin+adaptive", "ideal 2 kHz"):
+            continue
         rows += timing_rows(name, out, b)
     rows += ise_rows(ise)
+    rows += goal_rows(runs, b2k, lock)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print()
     for j, r in enumerate(rows):
@@ -303,7 +394,8 @@ def main() -> int:
         with open(args.out, "w") as f:
             json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base,
                        "transport_baseline": tbase, "transport_baseline_fifo": tbase_f,
-                       **runs, "ise": ise}, f, indent=1, default=str)
+                       "baseline_2khz": base2k, **runs, "ise": ise, "lockstep_wall": lock,
+                       "loadavg_end": os.getloadavg()}, f, indent=1, default=str)
     return 0
 
 

@@ -27,6 +27,7 @@ observer ever sees one from the network.
 from __future__ import annotations
 
 import functools
+import math
 import struct
 from dataclasses import dataclass
 
@@ -157,6 +158,16 @@ def decode(data: bytes, n: int, expect: tuple[int, ...]) -> Packet | str:
     if len(data) != size(kind, joints):
         return "length"
     values = np.frombuffer(data, dtype="<f8", offset=HEADER_SIZE)
-    if not (np.isfinite(t_send) and np.isfinite(values).all()):
+    # x * 0 is 0 for every finite x and NaN for NaN and both infinities, and a sum of
+    # zeros is exact: the dot with zeros is 0 exactly when every value is finite (one
+    # call where isfinite and all were two; every process decodes a datagram a tick)
+    if not (math.isfinite(t_send) and values.dot(_zeros(len(values))) == 0.0):
         return "nonfinite"
     return Packet(kind, joints, session, seq, t_send, values)
+
+
+@functools.cache
+def _zeros(k: int) -> np.ndarray:
+    z = np.zeros(k)
+    z.flags.writeable = False
+    return z

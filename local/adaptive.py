@@ -1438,13 +1438,14 @@ class AdaptiveTwin:
                        changed, at_nominal)
         gains = self.twin.gains
         # step i runs on what step i - 1's data gave: the first row is what is in use now
-        now = np.r_[self.ident.current(self.model), gains[PD_KP]]
-        prev = np.vstack([now[None], pis[:-1]])
+        now = np.concatenate((self.ident.current(self.model), gains[PD_KP]))
+        prev = np.concatenate((now[None], pis[:-1]))
         changed[0] = bool(np.any(pis[0] != now))
         cuts = np.flatnonzero(changed[:-1]) + 1
         # the segments start where the model in use changes, and at the chunk's first step,
         # which is a change only if the last chunk's last step changed it
-        is_cut = np.r_[self._cut_next, np.ones(len(cuts), np.bool_)]
+        is_cut = np.ones(len(cuts) + 1, np.bool_)
+        is_cut[0] = self._cut_next
         self._cut_next = bool(changed[-1])
         n = self.model.n
         x1 = np.empty((N, n))
@@ -1452,10 +1453,12 @@ class AdaptiveTwin:
         # tauhat is the SMDO's, made with the nominal model: tauhat - PD is the nominal
         # model's error, not the identified one's.  Once identified, the twin takes the
         # disturbance as unknown (w_d = 0: the torque it is fed is the PD law's own)
-        ident = np.r_[bool(np.any(now != self.nominal)), ~at_nominal[:-1]]
+        ident = np.empty(N, np.bool_)
+        ident[0] = bool(np.any(now != self.nominal))
+        np.logical_not(at_nominal[:-1], out=ident[1:])
         fed = prev[:, npi:] * err + damp
         rx = {**received, "tau_hat": np.where(ident[:, None], fed, received["tau_hat"])}
-        starts = np.r_[0, cuts]
+        starts = np.concatenate((np.zeros(1, cuts.dtype), cuts))
         step0 = int(self.twin.status[0])
         # the segments where a re-anchoring may be tried (_reanchor's first two tests, here
         # for all of them at once): one at a time, as each try moves the next.  Only where
@@ -1467,7 +1470,7 @@ class AdaptiveTwin:
         p1 = np.empty((N, n))
         p2 = np.empty((N, n))
         done = 0  # the nominal twin has taken this chunk's steps before this one
-        for a, b in zip(starts, np.r_[cuts, N], strict=True):
+        for a, b in zip(starts, np.concatenate((cuts, np.full(1, N, cuts.dtype))), strict=True):
             self.ident.apply(self.model, prev[a, :npi])
             gains[PD_KP] = prev[a, npi:]
             if a == nxt:

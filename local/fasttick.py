@@ -69,7 +69,8 @@ class TickReference:
             t = np.maximum(t - self.lag, 0.0) if A is None else \
                 np.maximum(t - A * self.dt - self.lag, 0.0)
         q, qd = self.ref(t)
-        blk = (k, np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float))
+        # arrays of their own (writable, C-contiguous): what the compiled loops take
+        blk = (k, np.array(q, dtype=float, order="C"), np.array(qd, dtype=float, order="C"))
         if A not in self._blocks and len(self._blocks) >= self.keep:
             del self._blocks[next(iter(self._blocks))]
         self._blocks[A] = blk

@@ -340,6 +340,34 @@ COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit,
             base_accel: _observe_base_jit, mujoco_friction_accel: _observe_mujoco_friction_jit}
 
 
+# bound to each compiled loop in turn (_packed), as _ACCEL is in the loop itself
+_LOOP = None
+
+
+def _tick(kind, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs, hist, ints,
+          out1, out2):  # pragma: no cover - compiled
+    """The loop (``_LOOP``: a compiled :func:`_observe`) on an observer's state packed in a
+    few arrays: ``rx`` (4, N, n) the received q, qd, etahat, tauhat; ``xs`` (3, n) x1, x2,
+    P; ``hist`` (3, H, n) h1, h2, hp; ``ints`` pos then status.  The same call on views
+    of them, so the same numbers; a third of the arguments to convert on each call (the
+    live local side calls it once a tick, where converting them was most of the cost)."""
+    _LOOP(kind, valid, age, rx[0], rx[1], rx[2], rx[3], use_tau, gains, dt, p, qr, qdr, qr_d,
+          qdr_d, xs[0], xs[1], hist[0], hist[1], hist[2], xs[2], ints[0:1], ints[1:3], out1,
+          out2)
+
+
+def _packed(loop, name: str):
+    g = dict(_tick.__globals__)
+    g["_LOOP"] = loop
+    fn = types.FunctionType(_tick.__code__, g, name)
+    fn.__qualname__ = name
+    return njit(cache=True, error_model="numpy", nogil=True)(fn)
+
+
+#: the packed one-tick entry of each compiled loop (Observer.step_into)
+TICK = {loop: _packed(loop, f"_tick{i}_{_TAG}") for i, loop in enumerate(COMPILED.values())}
+
+
 def interpreted(accel):
     """The observer loop's source, run by Python, calling ``accel`` for the dynamics."""
     return _bound(accel, "_observe_interpreted", python=True)
@@ -445,17 +473,20 @@ class Observer:
             GAIN_ROWS, (Kp, alpha, k, theta, c1, c2, pd.kp, pd.kd), strict=True)])
         self.reference = reference
         self.reference_lag = float(reference_lag)
-        self.x1 = np.array(x0, dtype=float)
-        self.x2 = np.array(xd0, dtype=float)
+        # the state lives in three arrays (x1, x2, P; h1, h2, hp; pos, status), each
+        # attribute a view of one: the one-tick path passes the three (step_into)
+        self._xs = np.zeros((3, n))
+        self._xs[0], self._xs[1] = np.asarray(x0, dtype=float), np.asarray(xd0, dtype=float)
+        self.x1, self.x2, self.P = self._xs
         self.delay_steps = int(delay_steps)
         H = max(int(max_age_steps if max_age_steps is not None else delay_steps), 0) + 1
-        self.h1 = np.tile(self.x1, (H, 1))
-        self.h2 = np.tile(self.x2, (H, 1))
-        self.hp = np.zeros((H, n))
-        self.P = np.zeros(n)
-        self.pos = np.zeros(1, dtype=np.int64)
-        self.status = np.array([0, -1], dtype=np.int64)
+        self._hist = np.zeros((3, H, n))
+        self._hist[0], self._hist[1] = self.x1, self.x2
+        self.h1, self.h2, self.hp = self._hist
+        self._ints = np.array([0, 0, -1], dtype=np.int64)
+        self.pos, self.status = self._ints[0:1], self._ints[1:3]
         self._kernel = observe_kernel(model, kernel)
+        self._tick = TICK.get(self._kernel)
         self._tick_ref = None  # the references of the one-tick path (step_into), from blocks
         self._none = np.zeros((0, n))
 
@@ -508,6 +539,12 @@ class Observer:
             qr, qdr, qr_d, qdr_d = self.references(1, age)
         else:
             qr = qdr = qr_d = qdr_d = self._none
+        rx = received.get("block")
+        if self._tick is not None and rx is not None and self.x1.base is self._xs:
+            self._tick(self.kind, received["valid"], age, rx, self.use_tau, self.gains, self.dt,
+                       self.model.accel_kernel[1], qr, qdr, qr_d, qdr_d, self._xs, self._hist,
+                       self._ints, out1, out2)
+            return
         self._kernel(self.kind, received["valid"], age, received["q"], received["qd"],
                      received["eta_hat"], received["tau_hat"], self.use_tau, self.gains,
                      self.dt, self.model.accel_kernel[1], qr, qdr, qr_d, qdr_d, self.x1,

@@ -251,7 +251,8 @@ class OnlineLocal:
         rx = {"q": block[:n].reshape(1, n), "qd": block[n:2 * n].reshape(1, n),
               "eta_hat": block[2 * n:3 * n].reshape(1, n),
               "tau_hat": block[3 * n:].reshape(1, n),
-              "valid": np.zeros(1, np.bool_), "age": np.zeros(1, np.int64)}
+              "valid": np.zeros(1, np.bool_), "age": np.zeros(1, np.int64),
+              "block": block.reshape(4, 1, n)}  # the four as one array
         self._rx_block, self._rx = block, rx
         x = {m: (np.zeros((1, n)), np.zeros((1, n))) for m in self.methods}
         self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
@@ -303,7 +304,7 @@ class OnlineLocal:
             if fast is not None:
                 fast(rx, c.x1[m], c.x2[m])
             else:  # a stage without the one-tick path (a plug-in's, adaptive): its own arrays
-                r = o.step({k: v.copy() for k, v in rx.items()})
+                r = o.step({k: v.copy() for k, v in rx.items() if k != "block"})
                 c.x1[m][:] = r.x1
                 c.x2[m][:] = r.x2
                 if getattr(r, "params", None) is not None:

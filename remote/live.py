@@ -187,6 +187,8 @@ class RemoteNode(rt.Node):
             self._run_one(k0, float(t_ticks) if isinstance(t_ticks, float) else
                           float(t_ticks[0]))
             return
+        if isinstance(t_ticks, float):
+            t_ticks = np.array([t_ticks])
         q_r, qd_r = self._reference(float(t_ticks[0]))
         ref = (np.tile(q_r, (m, 1)), np.tile(qd_r, (m, 1)))
         c = self.pipe.step(m, ref)

@@ -31,6 +31,10 @@ from telerecon.robot.mjcf import compile_model, load_spec
 # the bindings, with identical results.
 
 
+#: steps of disturbance the one-step path draws at once (Plant.step_one)
+W_BLOCK = 256
+
+
 @njit(cache=True, nogil=True)  # the plant runs beside the observers (engine.run_cases)
 def _pd_loop(step, m_addr, d_addr, qpos, qvel, ctrl, q_ref, qd_ref, w, kp, kd,
              q, qd, tau):  # pragma: no cover - compiled
@@ -135,6 +139,8 @@ class Plant:
         self.rng = rng
         self.sensors = None if sensors is None or perfect(sensors.model) else sensors
         self.k = 0  # index of the next sample
+        self._wblock = np.zeros((0, self.n))  # disturbance drawn ahead (step_one), unused
+        self._wpos = 0
 
     def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None
              ) -> PlantChunk:
@@ -150,7 +156,7 @@ class Plant:
         qd_ref = np.ascontiguousarray(qd_ref, dtype=float)
         # One uniform draw per joint per step, in step order, so the stream does
         # not depend on how the run is chunked.
-        w = self.rng.uniform(-self.disturbance, self.disturbance, size=(n, self.n))
+        w = self._disturbance(n)
         q = np.empty((n, self.n))
         qd = np.empty((n, self.n))
         tau = np.empty((n, self.n))
@@ -171,6 +177,20 @@ class Plant:
         self.k += n
         return PlantChunk(t=t, q=q, qd=qd, tau=tau, q_ref=q_ref, w=w)
 
+    def _disturbance(self, n: int) -> np.ndarray:
+        """The next ``n`` steps' disturbance (n, joints): the draws :meth:`step_one` took
+        ahead first, then new ones."""
+        left = len(self._wblock) - self._wpos
+        if left <= 0:
+            return self.rng.uniform(-self.disturbance, self.disturbance, size=(n, self.n))
+        take = min(left, n)
+        head = self._wblock[self._wpos:self._wpos + take]
+        self._wpos += take
+        if take == n:
+            return head.copy()
+        tail = self.rng.uniform(-self.disturbance, self.disturbance, size=(n - take, self.n))
+        return np.concatenate([head, tail])
+
     def buffers(self) -> PlantChunk:
         """The one-row arrays :meth:`step_one` writes into (perfect sensors: q_m is q)."""
         n = self.n
@@ -190,11 +210,14 @@ class Plant:
         out.q_ref[0] = q_r
         qd_ref = self._qd_ref
         qd_ref[0] = qd_r
-        # Generator.uniform(low, high) is low + (high - low) * next_double: the same draw
-        lo = -self.disturbance
-        self.rng.random(out=out.w)
-        np.multiply(self.disturbance - lo, out.w, out=out.w)
-        np.add(lo, out.w, out=out.w)
+        if self._wpos >= len(self._wblock):
+            # the next W_BLOCK steps' draws at once, the same stream in the same order:
+            # Generator.uniform(low, high) is low + (high - low) * next_double
+            lo = -self.disturbance
+            self._wblock = lo + (self.disturbance - lo) * self.rng.random((W_BLOCK, self.n))
+            self._wpos = 0
+        out.w[0] = self._wblock[self._wpos]
+        self._wpos += 1
         pd = self.pd
         _pd_loop(*self._one_args, out.q_ref, qd_ref, out.w, pd.kp, pd.kd, out.q, out.qd, out.tau)
         self.k += 1

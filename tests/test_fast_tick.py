@@ -150,7 +150,8 @@ def test_tick_reference_rows_are_the_batch_floats():
 
 
 @pytest.mark.parametrize("name,sets", [("ideal", {}), ("hard", {}), ("arm7_hard", {}),
-                                       ("ideal", {"disturbance.amplitude": 0.3})])
+                                       ("ideal", {"disturbance.amplitude": 0.3,
+                                                  "sim.T": 0.7})])
 def test_remote_step_one_equals_step(name, sets):
     cfg = scenario(name, {"sim.T": 0.3, "channel.delay": 0.1, **sets}).config
     a, b = RemotePipeline(cfg), RemotePipeline(cfg)
@@ -159,9 +160,16 @@ def test_remote_step_one_equals_step(name, sets):
     q_r, qd_r = ref(np.arange(steps) * cfg.sim.dt)
     ca = a.step(steps, (q_r, qd_r))
     rows = []
-    for k in range(steps):
+    k = 0
+    while k < steps:  # ticks, and now and then a chunk (a late remote catching up)
+        if k % 97 == 50:
+            m = min(40, steps - k)
+            rows.append(b.step(m, (q_r[k:k + m], qd_r[k:k + m])))
+            k += m
+            continue
         c = b.step_one(q_r[k], qd_r[k])
         rows.append(RemoteChunk(**{f: v.copy() for f, v in c.arrays().items()}))
+        k += 1
     cb = RemoteChunk.concat(rows)
     for f, v in ca.arrays().items():
         assert np.array_equal(v, getattr(cb, f)), f
