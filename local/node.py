@@ -148,6 +148,9 @@ class LocalNode(rt.Node):
         z = np.zeros(self.n)
         scratch.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, q0, z, z, z))
         c = scratch.step(np.array([0.0, self.dt]))
+        scratch.step_one(2 * self.dt)  # the one-tick path's kernels too (packed, baselines)
+        if self._cmd_ref is not None:
+            self._cmd_ref.at(0)
         self.base_ref(np.array([0.0]))
         if self.logger is not None:
             cl = self.logger.logs[0]

@@ -121,6 +121,8 @@ class RemoteNode(rt.Node):
         """
         scratch = RemotePipeline(self.cfg)
         c = scratch.step(2, (np.tile(self.ref0[0], (2, 1)), np.tile(self.ref0[1], (2, 1))))
+        if scratch.one_tick:
+            scratch.step_one(*self.ref0)  # the one-tick path's first call, off the clock
         wire.decode(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, c.q[0], c.qd[0], c.eta_hat[0],
                                c.tau_hat[0]), self.n, (wire.STATE,))
         if self.logger is not None:
