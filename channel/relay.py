@@ -198,23 +198,6 @@ class Relay:
 
     # ------------------------------------------------------------------ lockstep
 
-    def _wait(self, d: Direction, want, what: str, stop) -> wire.Packet | None:
-        """Read ``d``'s socket until a packet satisfies ``want``; the others are kept."""
-        t0 = time.monotonic()
-        while not stop():
-            for data, _ in rt.drain(d.sock):
-                p = wire.decode(data, self.n, (d.kind, wire.TICK))
-                if isinstance(p, str):
-                    d.malformed[p] += 1
-                    continue
-                if want(p):
-                    return p
-                self._lockstep_data(d, p, data)
-            select.select([d.sock], [], [], 0.2)
-            if time.monotonic() - t0 > LOCKSTEP_TIMEOUT_S:
-                raise rt.LiveError(f"lockstep: no {what} in {LOCKSTEP_TIMEOUT_S:g} s")
-        return None
-
     def _lockstep_data(self, d: Direction, p: wire.Packet, data: bytes) -> None:
         if p.kind != d.kind:
             return
