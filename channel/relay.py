@@ -186,11 +186,16 @@ class Relay:
         while not stop() and (end is None or rt.clock() < end):
             nxt = min((d.heap[0][0] for d in dirs if d.heap), default=None)
             timeout = cap if nxt is None else min(cap, max(0.0, nxt - rt.clock()))
+            ready: list = []
             if waited:
-                select.select(waited, [], [], timeout)
+                ready, _, _ = select.select(waited, [], [], timeout)
             elif timeout > 0:
                 time.sleep(timeout)
             for d in dirs:
+                # a waited socket select found empty is not read (one recvmsg less a
+                # wake-up; what comes after select returned wakes the next select at once)
+                if d.sock in waited and d.sock not in ready:
+                    continue
                 for data, t_in in rt.drain(d.sock):
                     self._admit(d, data, t_in)
             self._release(self.up)
