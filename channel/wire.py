@@ -26,6 +26,8 @@ observer ever sees one from the network.
 
 from __future__ import annotations
 
+import functools
+import math
 import struct
 from dataclasses import dataclass
 
@@ -93,13 +95,27 @@ class Packet:
         return int(self.values[0])
 
 
+@functools.cache
+def _packer(values: int) -> struct.Struct:
+    """The header and ``values`` float64, little-endian: one datagram in one ``pack``."""
+    return struct.Struct(f"{HEADER.format}{values}d")
+
+
 def encode(kind: int, session: int, seq: int, t_send: float, scalars, arrays=()) -> bytes:
-    """A datagram: the header, then ``scalars`` and the per-joint ``arrays`` as float64."""
+    """A datagram: the header, then ``scalars`` and the per-joint ``arrays`` as float64.
+
+    One ``struct`` pack of the header and the values (the bytes numpy's ``"<f8"``
+    would write, without building an array per datagram: a live process sends one
+    every tick).
+    """
     n = len(arrays[0]) if len(arrays) else 0
-    head = HEADER.pack(MAGIC, VERSION, kind, n, session & 0xFFFFFFFF, seq, t_send)
-    body = np.concatenate([np.asarray(scalars, dtype="<f8").ravel(),
-                           *(np.asarray(a, dtype="<f8").ravel() for a in arrays)])
-    return head + body.tobytes()
+    vals = [float(x) for x in np.ravel(scalars)] if not isinstance(scalars, tuple) \
+        else list(scalars)
+    for a in arrays:
+        vals += a.tolist() if isinstance(a, np.ndarray) and a.ndim == 1 \
+            else np.asarray(a, dtype=float).ravel().tolist()
+    return _packer(len(vals)).pack(MAGIC, VERSION, kind, n, session & 0xFFFFFFFF, seq, t_send,
+                                   *vals)
 
 
 def state(session: int, seq: int, t_send: float, t_sample: float, echo_t1: float,
@@ -142,6 +158,16 @@ def decode(data: bytes, n: int, expect: tuple[int, ...]) -> Packet | str:
     if len(data) != size(kind, joints):
         return "length"
     values = np.frombuffer(data, dtype="<f8", offset=HEADER_SIZE)
-    if not (np.isfinite(t_send) and np.isfinite(values).all()):
+    # x * 0 is 0 for every finite x and NaN for NaN and both infinities, and a sum of
+    # zeros is exact: the dot with zeros is 0 exactly when every value is finite (one
+    # call where isfinite and all were two; every process decodes a datagram a tick)
+    if not (math.isfinite(t_send) and values.dot(_zeros(len(values))) == 0.0):
         return "nonfinite"
     return Packet(kind, joints, session, seq, t_send, values)
+
+
+@functools.cache
+def _zeros(k: int) -> np.ndarray:
+    z = np.zeros(k)
+    z.flags.writeable = False
+    return z
