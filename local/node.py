@@ -87,6 +87,7 @@ class LocalNode(rt.Node):
                  logger=None, rx_log: str | None = None, console=None) -> None:
         self.cfg = cfg
         self.console = console  # the operator's console (telerecon/console.py), or None
+        self._console_at: tuple | None = None  # the last tick's (chunk, t) the console saw
         self.dt = cfg.sim.dt
         self.n = len(cfg.sim.q0)
         self.lockstep = lockstep
@@ -226,7 +227,14 @@ class LocalNode(rt.Node):
 
     def _poll_console(self, chunk, t: float) -> None:
         if self.console is not None:  # reads the status every 0.1 s, prints off the tick
+            self._console_at = (chunk, t)
             self.console.poll(lambda: self.console.status_of(self, chunk, t))
+
+    def run(self, steps: int, stop=lambda: False) -> None:
+        super().run(steps, stop)
+        at = self._console_at
+        if at is not None:  # the last status is the run's end, not the last 0.1 s poll's
+            self.console.poll(lambda: self.console.status_of(self, *at), force=True)
 
     def _estimate(self, i0: int, times: np.ndarray | float) -> None:
         if isinstance(times, float):  # one tick: nothing allocated (OnlineLocal.step_one)

@@ -129,10 +129,11 @@ class Console:
 
     # ---------------------------------------------------------------- the node's hook
 
-    def poll(self, make_status) -> None:
-        """Once a tick: every :data:`POLL_S`, ``make_status()`` is fed and its lines emitted."""
+    def poll(self, make_status, force: bool = False) -> None:
+        """Once a tick: every :data:`POLL_S` (or now, ``force``), ``make_status()`` is fed
+        and its lines emitted."""
         now = self.now()
-        if now < self._next_poll:
+        if now < self._next_poll and not force:
             return
         self._next_poll = now + POLL_S
         lines = self.feed(now, make_status())
