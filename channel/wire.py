@@ -29,6 +29,7 @@ from __future__ import annotations
 import functools
 import math
 import struct
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,6 +165,12 @@ def decode(data: bytes, n: int, expect: tuple[int, ...]) -> Packet | str:
     if not (math.isfinite(t_send) and values.dot(_zeros(len(values))) == 0.0):
         return "nonfinite"
     return Packet(kind, joints, session, seq, t_send, values)
+
+
+# inf * 0 is NaN, as it should be, and numpy warns of it on stderr: a datagram with an
+# infinity is counted "nonfinite" and dropped, which is all there is to say about it
+warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning,
+                        module=__name__)
 
 
 @functools.cache
