@@ -225,21 +225,24 @@ class LocalNode(rt.Node):
         self.online.feed(p, t4)
         return p
 
-    def _poll_console(self, chunk, t: float) -> None:
+    def _poll_console(self, chunk, t: float, i: int) -> None:
         if self.console is not None:  # reads the status every 0.1 s, prints off the tick
-            self._console_at = (chunk, t)
-            self.console.poll(lambda: self.console.status_of(self, chunk, t))
+            # lockstep: every 0.1 s of its simulated time (tick i), however fast it runs
+            now = i * self.dt if self.lockstep else None
+            self._console_at = (chunk, t, now)
+            self.console.poll(lambda: self.console.status_of(self, chunk, t), now=now)
 
     def run(self, steps: int, stop=lambda: False) -> None:
         super().run(steps, stop)
-        at = self._console_at
-        if at is not None:  # the last status is the run's end, not the last 0.1 s poll's
-            self.console.poll(lambda: self.console.status_of(self, *at), force=True)
+        if self._console_at is not None:  # the last status is the run's end, not the last poll's
+            chunk, t, now = self._console_at
+            self.console.poll(lambda: self.console.status_of(self, chunk, t), force=True,
+                              now=now)
 
     def _estimate(self, i0: int, times: np.ndarray | float) -> None:
         if isinstance(times, float):  # one tick: nothing allocated (OnlineLocal.step_one)
             chunk = self.online.step_one(times, self._row_x)
-            self._poll_console(chunk, times)
+            self._poll_console(chunk, times, i0)
             if self.estimates is not None:
                 row = self._row
                 row[0] = i0
@@ -254,7 +257,7 @@ class LocalNode(rt.Node):
         else:
             chunk = self.online.step(times)
             m = len(times)
-            self._poll_console(chunk, float(times[-1]))
+            self._poll_console(chunk, float(times[-1]), i0 + m - 1)
         if self.estimates is not None and not isinstance(times, float):
             for j in range(m):
                 self.estimates.add(estimate_row(

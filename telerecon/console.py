@@ -129,10 +129,11 @@ class Console:
 
     # ---------------------------------------------------------------- the node's hook
 
-    def poll(self, make_status, force: bool = False) -> None:
+    def poll(self, make_status, force: bool = False, now: float | None = None) -> None:
         """Once a tick: every :data:`POLL_S` (or now, ``force``), ``make_status()`` is fed
-        and its lines emitted."""
-        now = self.now()
+        and its lines emitted.  ``now`` (s) overrides the console's clock: a lockstep run
+        polls on its simulated time, so it prints the same lines however fast it runs."""
+        now = self.now() if now is None else now
         if now < self._next_poll and not force:
             return
         self._next_poll = now + POLL_S
