@@ -118,28 +118,13 @@ class Extrapolation:
         self.x0 = np.asarray(x0, dtype=float)
         self.xd0 = np.asarray(xd0, dtype=float)
         self._k = 0  # steps consumed so far: the step index of the next chunk's first row
-        # order 2: (send step, qd) of the sample in use and of the distinct one before it,
-        # in arrays the compiled one-tick path updates in place (_cur, _prev read them)
+        # order 2: (send step, qd) of the sample in use [0] and of the distinct one before
+        # it [1], and whether each exists: arrays the compiled one-tick path and
+        # _acceleration both update in place
         n = len(self.x0)
         self._s = np.zeros(2, np.int64)
         self._v = np.zeros((2, n))
         self._has = np.zeros(2, np.bool_)
-
-    @property
-    def _cur(self) -> tuple[int, np.ndarray] | None:
-        return (int(self._s[0]), self._v[0].copy()) if self._has[0] else None
-
-    @_cur.setter
-    def _cur(self, v: tuple[int, np.ndarray]) -> None:
-        self._s[0], self._v[0], self._has[0] = v[0], v[1], True
-
-    @property
-    def _prev(self) -> tuple[int, np.ndarray] | None:
-        return (int(self._s[1]), self._v[1].copy()) if self._has[1] else None
-
-    @_prev.setter
-    def _prev(self, v: tuple[int, np.ndarray]) -> None:
-        self._s[1], self._v[1], self._has[1] = v[0], v[1], True
 
     def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
                   out2: np.ndarray) -> None:
@@ -180,10 +165,10 @@ class Extrapolation:
         sent = (self._k + rows - age[rows]).astype(np.int64)  # send step of the sample in use
         v = qd[rows]
         # the carried sample in use leads the sequence, so a change at row 0 is seen
-        if self._cur is not None:
-            sent = np.concatenate([[self._cur[0]], sent])
-            v = np.concatenate([self._cur[1][None], v])
-        lead = int(self._cur is not None)
+        lead = int(self._has[0])
+        if lead:
+            sent = np.concatenate([self._s[:1], sent])
+            v = np.concatenate([self._v[:1], v])
         new = np.zeros(len(sent), dtype=bool)
         new[1:] = sent[1:] != sent[:-1]
         # for each position, where the sample in use started (0: the first of the sequence)
@@ -191,16 +176,17 @@ class Extrapolation:
         has_prev = start > 0
         p = np.maximum(start - 1, 0)  # the position of the distinct sample before it
         s0, v0 = sent[p].astype(float), v[p]
-        if self._prev is not None:  # before any change here, it is the carried one
-            s0 = np.where(has_prev, s0, float(self._prev[0]))
-            v0 = np.where(has_prev[:, None], v0, self._prev[1])
+        if self._has[1]:  # before any change here, it is the carried one
+            s0 = np.where(has_prev, s0, float(self._s[1]))
+            v0 = np.where(has_prev[:, None], v0, self._v[1])
             has_prev = np.ones_like(has_prev)
         ds = (sent - s0) * self.dt
         a = np.where(has_prev[:, None], (v - v0) / np.where(has_prev, ds, 1.0)[:, None], 0.0)
         acc[rows] = a[lead:]
         # carry the sample in use and its predecessor to the next chunk
         last = len(sent) - 1
-        self._cur = (int(sent[last]), v[last].copy())
+        self._s[0], self._v[0], self._has[0] = sent[last], v[last], True
         if start[last] > 0:
-            self._prev = (int(sent[start[last] - 1]), v[start[last] - 1].copy())
+            k = start[last] - 1
+            self._s[1], self._v[1], self._has[1] = sent[k], v[k], True
         return acc
