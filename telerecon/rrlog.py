@@ -343,7 +343,7 @@ class RerunLogger:
         self._series: dict[str, list[tuple[LegendTally, int]]] = {}
         for cl in self.logs:
             pre = cl.prefix.rstrip("/")
-            for name, paths in _panel_specs(pre, cl.config, cl.joints):
+            for name, paths in _panel_specs(pre, cl.config, cl.joints, cl.params):
                 tally = self._tallies[pre, name] = LegendTally(len(paths), cl.config.sim.T)
                 for k, path in enumerate(paths):
                     self._series.setdefault(path.lstrip("/"), []).append((tally, k))
@@ -704,12 +704,14 @@ def _case_specs(prefix: str, cfg: Config, joints: list[str]) -> list[tuple[str, 
     return specs
 
 
-def _params_specs(prefix: str, cfg: Config) -> list[tuple[str, list[str]]]:
+def _params_specs(prefix: str, cfg: Config, params: dict | None = None
+                  ) -> list[tuple[str, list[str]]]:
     """``(panel name, entity paths)``: one panel per identified parameter, each method's
-    value and the truth (none when no method of the case identifies any)."""
+    value and the truth (none when no method of the case identifies any).  ``params``:
+    :func:`identified` of ``cfg`` where the caller has it (it builds the local side)."""
     p = f"/{prefix}".rstrip("/")
     panels: dict[str, list[str]] = {}
-    for m, (names, truth) in identified(cfg).items():
+    for m, (names, truth) in (identified(cfg) if params is None else params).items():
         for part, name in zip(param_parts(names), names, strict=True):
             paths = panels.setdefault(name, [])
             paths.append(f"{p}/params/{m}/{part}")
@@ -761,10 +763,11 @@ def _age_spec(prefix: str) -> tuple[str, list[str]]:
     return ("link: age of the sample in use (s)", [f"/{prefix}".rstrip("/") + "/channel/age"])
 
 
-def _panel_specs(prefix: str, cfg: Config, joints: list[str]) -> list[tuple[str, list[str]]]:
+def _panel_specs(prefix: str, cfg: Config, joints: list[str], params: dict | None = None
+                 ) -> list[tuple[str, list[str]]]:
     """Every time-series panel of a case's tabs: ``(name, entity paths)``."""
     return [*_case_specs(prefix, cfg, joints), _e2_spec(prefix, joints), _age_spec(prefix),
-            *_params_specs(prefix, cfg)]
+            *_params_specs(prefix, cfg, params)]
 
 
 def _case_layout(prefix: str, cfg: Config, joints: list[str], name: str, fit: Fit | None
@@ -826,7 +829,6 @@ def blueprint_entities(cases: list[Case], joints: list[str]) -> list[str]:
     out = []
     for c in cases:
         pre = case_path(c.label) if many else ""
-        for _, contents in [*_case_specs(pre, c.config, joints), _e2_spec(pre, joints),
-                            *_params_specs(pre, c.config)]:
+        for _, contents in _panel_specs(pre, c.config, joints):
             out += contents
     return out
