@@ -2,6 +2,7 @@ import contextlib
 import io
 import multiprocessing.process
 import subprocess
+import sys
 from dataclasses import dataclass
 
 import mujoco  # noqa: F401  (its first import probes GLFW in a child process: here, before the guard)
@@ -9,6 +10,14 @@ import numpy as np
 import pytest
 
 from telerecon.config import Config, apply_overrides
+
+# pytest rewrites every test module's asserts on import, and caches the result in
+# __pycache__ only where bytecode may be written: on a machine that sets
+# PYTHONDONTWRITEBYTECODE (this one does) each worker of each session rewrote all
+# of tests/ again, 2-3 s of every start.  The Makefile compiles the package's own
+# bytecode for the same reason; here the flag is lifted for this process only (the
+# processes the tests start keep the machine's setting).
+sys.dont_write_bytecode = False
 
 
 @pytest.fixture(autouse=True)
