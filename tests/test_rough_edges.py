@@ -17,23 +17,16 @@ from telerecon.channel.realtime import free_udp_ports
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _tcp_ports(n: int) -> list[int]:
-    socks = [socket.socket() for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+#: the links' sim.T (s)
+LINK_T = 0.2
 
 
-def _link(*extra: str) -> tuple[subprocess.Popen, int]:
-    """A ``telerecon link`` process, and the UDP port it listens on for states."""
-    ports = free_udp_ports("127.0.0.1", 4)
+def _link(ports: list[int], *extra: str) -> tuple[subprocess.Popen, int]:
+    """A ``telerecon link`` process on four of ``ports``, and the UDP port it listens on
+    for states."""
     a, b, c, d = (f"127.0.0.1:{p}" for p in ports)
     return subprocess.Popen([sys.executable, "-m", "telerecon", "link", "ideal",
-                             "--set", "sim.T=0.5", "--set", "channel.delay=0.1",
+                             "--set", f"sim.T={LINK_T}", "--set", "channel.delay=0.1",
                              "--up", f"{a},{b}", "--down", f"{c},{d}", "--json", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), ports[2]
 
@@ -64,47 +57,27 @@ def test_link_help_says_what_the_link_does_without_duration(cli):
 
 @pytest.mark.process
 def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
-    proc, port = _link()
+    ports = free_udp_ports("127.0.0.1", 8)  # distinct: the two links run side by side
+    timed, _ = _link(ports[4:], "--duration", "0.3")  # started beside the other, which waits
+    proc, port = _link(ports[:4])
     try:
         _bound(port, proc)  # started: it binds its sockets, then relays
-        time.sleep(1.5)  # three times sim.T = 0.5 s past that
+        time.sleep(3 * LINK_T)  # three times sim.T past that
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
         assert proc.returncode == 0, err
+        out, err = timed.communicate(timeout=60)
+        assert timed.returncode == 0, err
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    proc, _ = _link("--duration", "0.3")
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 0, err
+        for p in (proc, timed):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
 
 
-@pytest.mark.process
-def test_serve_prints_its_url_once(tmp_path):
-    web, grpc = _tcp_ports(2)
-    err = tmp_path / "stderr.txt"
-    proc = subprocess.Popen([sys.executable, "-m", "telerecon", "run", "ideal", "--set",
-                             "sim.T=3", "--serve", "--web-port", str(web), "--grpc-port",
-                             str(grpc)], stdout=subprocess.DEVNULL, stderr=err.open("w"))
-    try:
-        end = time.monotonic() + 120
-        while ("serving the web viewer" not in err.read_text() and proc.poll() is None
-               and time.monotonic() < end):
-            time.sleep(0.1)
-        assert proc.poll() is None, err.read_text()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(20)
-    text = err.read_text()
-    assert proc.returncode == 0, text
-    url = f"http://127.0.0.1:{web}/"
-    assert text.count(url) == 1, text
-    lines = text.splitlines()
-    assert lines[0].startswith(f"telerecon: web viewer at {url}")
-    assert "serving the web viewer above (Ctrl-C to stop)" in lines[1]
-    assert lines[-1] == "telerecon: stopped serving"
+# `run --serve` says its URL once: tests/test_serve.py's
+# test_served_data_outlives_the_run_until_ctrl_c (its serving process)
 
 
 # a Dask sweep leaves no scratch space behind: tests/test_sweep.py's

@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -31,6 +32,13 @@ pytestmark = [
 ]
 
 RUN = ("run", "ideal", "--set", "sim.T=3")  # ideal has d = 2 s
+#: a serving process that is only signalled: its run's length shows nothing
+SHORT = ("run", "ideal", "--set", "sim.T=0.5", "--set", "channel.delay=0.1")
+#: a paced run (--realtime) long enough to kill its viewer in the middle: 2 s of wall time
+PACED = ("run", "ideal", "--set", "sim.T=2", "--set", "channel.delay=1", "--realtime")
+#: how long after its run the served data must still be there: the SDK's in-process
+#: server, which telerecon used before, closed about 4 s after the run
+OUTLIVES_S = 6.0
 
 
 def free_port() -> int:
@@ -98,11 +106,11 @@ def wait_until(cond, timeout: float, step: float = 0.1) -> bool:
     return cond()
 
 
-def _spawn_serving(tmp_path, *extra):
-    """``telerecon run ... --serve`` as a real process, just started."""
+def _spawn_serving(tmp_path, run, *extra):
+    """``telerecon RUN... --serve`` as a real process, just started."""
     web, grpc = free_port(), free_port()
     err = tmp_path / "stderr.txt"
-    proc = subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, "--serve", "--web-port",
+    proc = subprocess.Popen([sys.executable, "-m", "telerecon", *run, "--serve", "--web-port",
                              str(web), "--grpc-port", str(grpc), *extra],
                             stdout=subprocess.DEVNULL, stderr=err.open("w"))
     return proc, web, grpc, err
@@ -117,16 +125,19 @@ def _serving(started):
     return started
 
 
-#: the serving processes the tests below signal, one each (extra arguments)
-SERVERS = {"ctrl_c": (), "sigterm": (), "sigkill": (), "bind": ("--bind", "0.0.0.0")}
+#: the serving processes the tests below signal, one each (what they run, extra arguments)
+SERVERS = {"ctrl_c": (RUN, ()), "sigterm_bind": (SHORT, ("--bind", "0.0.0.0")),
+           "sigkill": (SHORT, ())}
 
 
 @pytest.fixture(scope="module")
 def servers(tmp_path_factory):
-    """Every process of SERVERS, started at once (their start-ups and runs overlap, and
-    with the 6 s the first test waits); each test takes its own once it serves."""
-    started = {name: _spawn_serving(tmp_path_factory.mktemp(name), *extra)
-               for name, extra in SERVERS.items()}
+    """Every process of SERVERS, started at once by the module's first test (their start-ups
+    overlap); each test takes its own once it serves.  The Ctrl-C test, which must find the
+    data still served OUTLIVES_S after its run, is the module's last: its wait has passed by
+    then, while the other tests ran."""
+    started = {name: _spawn_serving(tmp_path_factory.mktemp(name), run, *extra)
+               for name, (run, extra) in SERVERS.items()}
     try:
         yield lambda name: _serving(started[name])
     finally:
@@ -136,16 +147,31 @@ def servers(tmp_path_factory):
                 proc.wait(10)
 
 
-def download(grpc: int, out: Path) -> None:
-    """What the server holds, saved by the real Rerun client (``rerun URL --save``)."""
+def download(grpc: int, out: Path, want: dict) -> None:
+    """What the server holds, saved by the real Rerun client (``rerun URL --save``).
+
+    The client saves for as long as it runs: it is stopped once the file holds every
+    series of ``want`` (a ``--save`` of the same run) with as many samples, and has not
+    grown for 0.3 s (the server sent its whole buffer), or after 60 s.  The caller then
+    compares the file with ``want`` value by value."""
     client = subprocess.Popen([rerun_binary(), f"rerun+http://127.0.0.1:{grpc}/proxy", "--save",
                                str(out), "--port", "0", "--bind", "127.0.0.1"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     sizes = []
+
+    def complete() -> bool:
+        sizes.append(out.stat().st_size if out.exists() else 0)
+        if len(sizes) < 4 or sizes[-1] == 0 or len(set(sizes[-4:])) != 1:
+            return False
+        try:
+            got = rrread.read_all_scalars(out)
+        except Exception:  # noqa: BLE001 - a message the client is still writing
+            return False
+        return got.keys() == want.keys() and all(len(got[e][0]) == len(t)
+                                                 for e, (t, _) in want.items())
+
     try:
-        # the stream is complete once the file stops growing (the server has sent its buffer)
-        wait_until(lambda: sizes.append(out.stat().st_size if out.exists() else 0)
-                   or (len(sizes) > 8 and sizes[-1] > 0 and len(set(sizes[-8:])) == 1), 60, 0.25)
+        wait_until(complete, 60)
     finally:
         client.send_signal(signal.SIGINT)
         client.wait(10)
@@ -159,42 +185,12 @@ def saved(tmp_path_factory):
     return path
 
 
-def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved, servers):
-    proc, web, grpc, err = servers("ctrl_c")
-    try:
-        (server,) = children(proc.pid)
-        time.sleep(6)  # the old in-process server closed about 4 s after the run
-        # this machine only: nothing on 0.0.0.0 or ::
-        assert listening(grpc) == {"127.0.0.1"} and listening(web) == {"127.0.0.1"}
-        page = urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10)
-        assert page.status == 200 and b"<html" in page.read(4096).lower()
-        got = tmp_path / "served.rrd"
-        download(grpc, got)
-        served, want = rrread.read_all_scalars(got), rrread.read_all_scalars(saved)
-        m = len(load_scenario("ideal").config.local.methods)
-        # 10 series per joint, 4 per method and joint, and e2's norm
-        assert served.keys() == want.keys() and len(want) == (10 + 4 * m) * 2 + 1
-        for entity, (t, v) in want.items():
-            np.testing.assert_array_equal(served[entity][0], t)
-            np.testing.assert_array_equal(served[entity][1], v)
-        assert len(want["/remote/q/a"][0]) == 300  # 3 s, every 10th step
-        assert len(rrread.read_strips(got, "world/proposed")) == 300
-        assert any("first sample" in text for _, _, text in rrread.read_text_logs(got, "events"))
-    finally:
-        proc.send_signal(signal.SIGINT)
-        code = proc.wait(15)
-    text = err.read_text()
-    assert code == 0, text
-    assert "Traceback" not in text and text.strip().splitlines()[-1] == "telerecon: stopped serving"
-    assert wait_until(lambda: not alive(server), 5)
-    assert not listening(grpc) and not listening(web)
-
-
-def test_sigterm_stops_serving_cleanly(servers):
-    proc, web, grpc, err = servers("sigterm")
+def test_bound_to_every_interface_on_request_and_stopped_cleanly_by_sigterm(servers):
+    proc, web, grpc, err = servers("sigterm_bind")
     (server,) = children(proc.pid)
+    assert listening(grpc) == {"0.0.0.0"} and listening(web) == {"0.0.0.0"}  # --bind 0.0.0.0
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(15) == 0
+    assert proc.wait(15) == 0, err.read_text()
     assert "Traceback" not in err.read_text()
     assert wait_until(lambda: not alive(server), 5)
     assert not listening(grpc) and not listening(web)
@@ -209,15 +205,6 @@ def test_the_server_dies_with_a_sigkilled_telerecon(servers):
     assert wait_until(lambda: not listening(grpc) and not listening(web), 5)
 
 
-def test_bind_every_interface_on_request(servers):
-    proc, web, grpc, err = servers("bind")
-    try:
-        assert listening(grpc) == {"0.0.0.0"} and listening(web) == {"0.0.0.0"}
-    finally:
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(15) == 0, err.read_text()
-
-
 def test_connect_streams_to_a_running_viewer(tmp_path, saved, cli):
     port = free_port()
     server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
@@ -228,8 +215,8 @@ def test_connect_streams_to_a_running_viewer(tmp_path, saved, cli):
         assert out.returncode == 0, out.stderr
         assert out.stderr.strip().splitlines()[-1] == "recording sent to the viewer"
         got = tmp_path / "viewer.rrd"
-        download(port, got)
         want = rrread.read_all_scalars(saved)
+        download(port, got, want)
         served = rrread.read_all_scalars(got)
         assert served.keys() == want.keys()
         for entity, (t, v) in want.items():
@@ -240,28 +227,37 @@ def test_connect_streams_to_a_running_viewer(tmp_path, saved, cli):
         server.wait(10)
 
 
-def test_connect_to_a_viewer_that_went_away_is_an_error(tmp_path):
-    """The viewer answers at the start and is killed during a paced run: one line, status 2."""
+def test_connect_to_a_viewer_that_went_away_is_an_error(cli):
+    """The viewer answers at the start and is killed during a paced run: one line, status 2.
+
+    The run is this process's (the ``cli`` fixture): what is checked is what the command
+    says and its status, and a thread kills the viewer once the run is connected to it."""
     port = free_port()
     server = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port",
                                str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    connected = []
+
+    def kill_once_connected():
+        connected.append(wait_until(lambda: connected_to(port), 60))
+        time.sleep(0.5)  # into the run
+        server.kill()
+
+    killer = threading.Thread(target=kill_once_connected, daemon=True)
     try:
         assert wait_until(lambda: "127.0.0.1" in listening(port), 15)
-        proc = subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, "--realtime",
-                                 "--connect", f"rerun+http://127.0.0.1:{port}/proxy"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert wait_until(lambda: connected_to(port), 60)
-        time.sleep(0.5)
-        server.kill()
-        server.wait(10)
-        out, err = proc.communicate(timeout=60)
+        killer.start()
+        out = cli(*PACED, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+        killer.join(60)
     finally:
         if server.poll() is None:
             server.kill()
-    assert proc.returncode == 2, err
+        server.wait(10)
+    assert connected == [True] and server.returncode == -signal.SIGKILL
+    err = out.stderr
+    assert out.returncode == 2, err
     ours = [ln for ln in err.splitlines() if ln.startswith("telerecon:")]
-    assert len(ours) == 1 and ours[0].startswith("telerecon: error: the viewer at ")
-    assert "Traceback" not in err and "recording sent" not in err and out == ""
+    assert len(ours) == 1 and ours[0].startswith("telerecon: error: the viewer at "), err
+    assert "Traceback" not in err and "recording sent" not in err and out.stdout == ""
 
 
 @pytest.mark.parametrize("numba_cache", ["warm", "cold"])
@@ -289,7 +285,7 @@ def test_a_scenario_script_keeps_serving_after_its_run(tmp_path):
     web, grpc = free_port(), free_port()
     err = tmp_path / "stderr.txt"
     proc = subprocess.Popen([sys.executable, "-m", "telerecon.scenarios.paper_fig9", "--set",
-                             "sim.T=3", "--serve", "--web-port", str(web), "--grpc-port",
+                             "sim.T=1.5", "--serve", "--web-port", str(web), "--grpc-port",
                              str(grpc)], stdout=subprocess.PIPE, stderr=err.open("w"), text=True)
     try:
         assert wait_until(lambda: "(Ctrl-C to stop)" in err.read_text() or
@@ -345,3 +341,44 @@ except KeyboardInterrupt:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=60)
     assert r.stderr == "interrupted\n"
+
+
+# the module's last test: see the servers fixture
+def test_served_data_outlives_the_run_until_ctrl_c(tmp_path, saved, servers):
+    proc, web, grpc, err = servers("ctrl_c")
+    try:
+        (server,) = children(proc.pid)
+        # its stderr's last line so far, "run done; serving ...", was written as its run
+        # ended: the other tests ran since, and the rest of OUTLIVES_S is waited here
+        time.sleep(max(0.0, OUTLIVES_S - (time.time() - err.stat().st_mtime)))
+        # this machine only: nothing on 0.0.0.0 or ::
+        assert listening(grpc) == {"127.0.0.1"} and listening(web) == {"127.0.0.1"}
+        page = urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10)
+        assert page.status == 200 and b"<html" in page.read(4096).lower()
+        got = tmp_path / "served.rrd"
+        want = rrread.read_all_scalars(saved)
+        download(grpc, got, want)
+        served = rrread.read_all_scalars(got)
+        m = len(load_scenario("ideal").config.local.methods)
+        # 10 series per joint, 4 per method and joint, and e2's norm
+        assert served.keys() == want.keys() and len(want) == (10 + 4 * m) * 2 + 1
+        for entity, (t, v) in want.items():
+            np.testing.assert_array_equal(served[entity][0], t)
+            np.testing.assert_array_equal(served[entity][1], v)
+        assert len(want["/remote/q/a"][0]) == 300  # 3 s, every 10th step
+        assert len(rrread.read_strips(got, "world/proposed")) == 300
+        assert any("first sample" in text for _, _, text in rrread.read_text_logs(got, "events"))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(15)
+    text = err.read_text()
+    assert code == 0, text
+    assert "Traceback" not in text
+    # the URL is said once, on the first line; the second says the run is done
+    url = f"http://127.0.0.1:{web}/"
+    lines = text.splitlines()
+    assert text.count(url) == 1 and lines[0].startswith(f"telerecon: web viewer at {url}"), text
+    assert "serving the web viewer above (Ctrl-C to stop)" in lines[1], text
+    assert lines[-1] == "telerecon: stopped serving", text
+    assert wait_until(lambda: not alive(server), 5)
+    assert not listening(grpc) and not listening(web)
