@@ -47,14 +47,18 @@ def saved_default(tmp_path_factory):
 
 @pytest.mark.process  # rerun rrd verify: the Rerun SDK's tool, a process
 def test_file_verifies_and_holds_a_blueprint(saved, saved_default, tmp_path):
-    # `rerun rrd verify` takes time superlinear in the rows of a file (7 s for `saved`):
-    # it checks a decimated file and a short one at full rate (log.every = 1)
-    full_rate = tmp_path / "short.rrd"
-    _run(full_rate, "compare", "--set", "sim.T=2", "--set", "log.every=1")
-    for path in (saved_default[0], full_rate):
+    # `rerun rrd verify` takes time superlinear in the rows of a file (7 s for `saved`,
+    # 4 s for `saved_default`, 3 s for compare over 2 s at full rate): it checks two short
+    # files of its own, one with the default decimation and one at full rate (log.every
+    # = 1), each past its delay (the first-sample and divergence events are in them)
+    decimated, full_rate = tmp_path / "decimated.rrd", tmp_path / "full_rate.rrd"
+    _run(decimated, "ideal", "--set", "sim.T=5")
+    _run(full_rate, "compare", "--set", "sim.T=1.2", "--set", "log.every=1")
+    for path in (decimated, full_rate):
         code, line = rrread.verify(path)
         assert code == 0, line
-    for path in (saved[0], saved_default[0], full_rate):
+        assert len(rrread.read_text_logs(path, "events")) >= 2
+    for path in (saved[0], saved_default[0], decimated, full_rate):
         assert rrread.has_blueprint(path)
         assert not list(path.parent.glob(".*.partial*"))
 
