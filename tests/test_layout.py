@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +26,8 @@ def test_no_module_imports_a_bare_top_level_name():
     assert offenders == []
 
 
-@pytest.mark.process
-def test_cli_and_config_import_nothing_heavy():
-    code = ("import sys, telerecon, telerecon.cli, telerecon.config, telerecon.local.registry; "
-            "print(sorted(m for m in ('mujoco', 'numba', 'rerun', 'pyarrow', 'matplotlib', "
-            "'dask') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout
-    assert out.strip() == "[]"
+# the package, its CLI and config import nothing heavy: tests/test_imports.py's
+# test_the_package_cli_and_config_import_nothing_heavy (every import, by -X importtime)
 
 
 def test_public_api_names():
