@@ -7,14 +7,12 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from telerecon import supervisor
 from telerecon.channel.realtime import LiveError
-
-#: every test here starts real child processes
-pytestmark = pytest.mark.process
 
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
                            reason="PR_SET_PDEATHSIG is Linux's")
@@ -28,10 +26,18 @@ POLITE = ("import json, sys; print('READY', flush=True); line = sys.stdin.readli
 
 
 def _alive(pid: int) -> bool:
+    """Whether ``pid`` still runs.  A zombie does not: it has exited, and only waits for
+    whoever adopted it to reap it (this machine's init takes about a second)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
+    if sys.platform.startswith("linux"):
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return False
+        return state not in ("Z", "X")
     return True
 
 
@@ -44,6 +50,7 @@ def _gone(pid: int, within: float) -> bool:
     return False
 
 
+@pytest.mark.process
 def test_the_protocol_ready_go_and_the_statistics():
     with supervisor.Supervisor(grace=1.0) as sup:
         a = sup.start("a", [sys.executable, "-c", POLITE])
@@ -53,9 +60,11 @@ def test_the_protocol_ready_go_and_the_statistics():
         assert a.finish(10) == {"go": ["GO", "12.5"]} and b.finish(10)["go"][1] == "12.5"
 
 
+@pytest.mark.process
 def test_an_error_in_the_block_ends_every_child_even_one_that_ignores_sigterm():
     t0 = time.monotonic()
-    with pytest.raises(RuntimeError), supervisor.Supervisor(grace=0.5) as sup:
+    # a short grace: it runs out all the same, for each child in turn
+    with pytest.raises(RuntimeError), supervisor.Supervisor(grace=0.2) as sup:
         kids = [sup.start(f"k{i}", [sys.executable, "-c", STUBBORN]) for i in range(2)]
         sup.ready(30)
         raise RuntimeError("boom")
@@ -65,6 +74,7 @@ def test_an_error_in_the_block_ends_every_child_even_one_that_ignores_sigterm():
     assert time.monotonic() - t0 < 30
 
 
+@pytest.mark.process
 def test_a_child_that_dies_before_ready_is_one_live_error_with_its_last_line():
     with pytest.raises(LiveError, match="did not start: no such port"), \
             supervisor.Supervisor(grace=0.5) as sup:
@@ -72,13 +82,15 @@ def test_a_child_that_dies_before_ready_is_one_live_error_with_its_last_line():
         sup.ready(30)
 
 
+@pytest.mark.process
 def test_stop_between_readies_is_a_keyboard_interrupt_and_leaves_nothing():
-    with pytest.raises(KeyboardInterrupt), supervisor.Supervisor(grace=0.5) as sup:
+    with pytest.raises(KeyboardInterrupt), supervisor.Supervisor(grace=0.2) as sup:
         k = sup.start("k", [sys.executable, "-c", STUBBORN])
         sup.ready(30, stop=lambda: True)
     assert k.proc.poll() is not None
 
 
+@pytest.mark.process
 @linux
 def test_a_child_dies_with_its_parent_even_when_the_parent_is_sigkilled():
     # the parent starts the child through dies_with_this_process and is then SIGKILLed:
