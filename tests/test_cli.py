@@ -11,16 +11,10 @@ PRESETS = {"ideal", "disturbance", "uncertainty", "uncertainty_disturbance", "de
            "compare"}
 
 
-def telerecon(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
-
-
-@pytest.mark.process
-def test_python_dash_m_telerecon_lists_every_paper_preset():
-    out = telerecon("list")
-    assert out.returncode == 0 and out.stderr == ""
-    assert PRESETS <= {line.split()[0] for line in out.stdout.splitlines()}
+def telerecon(*args, cwd=None) -> subprocess.Popen:
+    """``python -m telerecon ARGS``, a real process, just started."""
+    return subprocess.Popen([sys.executable, "-m", "telerecon", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=cwd)
 
 
 def test_list_names_every_paper_preset(cli):
@@ -139,17 +133,36 @@ SHELL = [BAD[0], BAD[2], BAD[-1]]
 
 
 @pytest.mark.process
-@pytest.mark.parametrize(("args", "message"), SHELL, ids=[" ".join(a) for a, _ in SHELL])
-def test_bad_input_in_a_real_process_is_status_2_one_line_no_traceback(args, message,
-                                                                       tmp_path):
-    out = telerecon(*_with_save(args, tmp_path))
-    assert out.returncode == 2
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1, out.stderr
-    assert message in lines[0]
-    assert "Traceback" not in out.stderr
-    assert out.stdout == ""
-    assert not list(tmp_path.iterdir())
+def test_the_shell_sees_the_command_line_contract(tmp_path):
+    """Real processes, started together: ``python -m telerecon list`` is the command line
+    (status 0, nothing on stderr), and bad input is status 2 and one stderr line, no
+    traceback, nothing on stdout and nothing left behind (SHELL, each in a folder of its
+    own)."""
+    started = []
+    try:
+        started.append((None, telerecon("list")))
+        for i, (args, message) in enumerate(SHELL):
+            cwd = tmp_path / str(i)
+            cwd.mkdir()
+            started.append(((args, message, cwd), telerecon(*_with_save(args, cwd), cwd=cwd)))
+        done = [(case, *proc.communicate(timeout=600)) for case, proc in started]
+        done = [(case, proc.returncode, out, err)
+                for (case, out, err), (_, proc) in zip(done, started, strict=True)]
+    finally:
+        for _, proc in started:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    (_, code, out, err), *bad = done
+    assert code == 0 and err == ""
+    assert PRESETS <= {line.split()[0] for line in out.splitlines()}
+    for (args, message, cwd), code, out, err in bad:
+        assert code == 2, (args, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, (args, err)
+        assert message in lines[0], (args, lines[0])
+        assert "Traceback" not in err and out == "", args
+        assert not list(cwd.iterdir()), args
 
 
 def test_malformed_toml_exits_2(cli, tmp_path):
@@ -181,15 +194,15 @@ def test_pacer_holds_sim_time_to_wall_time():
     assert slept == pytest.approx([0.1, 0.4])
 
 
-@pytest.mark.process
-def test_serve_on_a_busy_port_is_a_clear_error():
+def test_serve_on_a_busy_port_is_a_clear_error(cli):
     import socket
 
-    # a real process: were the port check broken, it would serve until the timeout
+    # in process: were the port check broken, the run would start the Rerun server, a
+    # process, which conftest's guard fails in a test that is not marked process
     with socket.socket() as s:
         s.bind(("0.0.0.0", 0))
         s.listen()
         port = s.getsockname()[1]
-        out = telerecon("run", "compare", "--set", "sim.T=2", "--serve", "--web-port", str(port))
+        out = cli("run", "compare", "--set", "sim.T=2", "--serve", "--web-port", str(port))
     assert out.returncode == 2
     assert f"port {port} is not free" in out.stderr and "Traceback" not in out.stderr
