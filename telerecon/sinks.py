@@ -176,15 +176,17 @@ def _reachable(host: str, port: int, timeout: float) -> OSError | None:
 _H2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
 
 
-def probe_viewer(url: str, timeout: float = CONNECT_TIMEOUT_S) -> str | None:
+def probe_viewer(url: str, timeout: float | None = None) -> str | None:
     """Why no Rerun viewer takes data at ``url``, or None if one could.
 
     A TCP connect, then (plain ``rerun+http``) the HTTP/2 greeting gRPC
     starts with: a Rerun viewer or server answers with its SETTINGS frame.
     Without this, Rerun's client retries in the background for as long as
     the run lasts and then hangs on anything that accepts but does not speak
-    gRPC.
+    gRPC.  ``timeout``: for the connect and for the answer (default
+    CONNECT_TIMEOUT_S, read at the call).
     """
+    timeout = CONNECT_TIMEOUT_S if timeout is None else timeout
     host, port = check_connect_url(url)
     try:
         s = socket.create_connection((host, port), timeout=timeout)

@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from telerecon import sinks
+
 RUN = ("run", "ideal", "--set", "sim.T=3")
 LONG = "a" * 300
 
@@ -59,7 +61,9 @@ def test_connect_to_a_port_nobody_listens_on(cli, closed_port):
     one_line_error(cli(*RUN, "--connect", url), "no viewer answers", "refused")
 
 
-def test_connect_to_something_that_is_not_a_viewer(cli, silent_port):
+def test_connect_to_something_that_is_not_a_viewer(cli, silent_port, monkeypatch):
+    # it never answers: the probe gives up after CONNECT_TIMEOUT_S (2 s), here 0.1 s
+    monkeypatch.setattr(sinks, "CONNECT_TIMEOUT_S", 0.1)
     url = f"rerun+http://127.0.0.1:{silent_port}/proxy"
     one_line_error(cli(*RUN, "--connect", url), "no viewer answers")
 
@@ -128,14 +132,29 @@ def test_a_run_that_fails_midway_leaves_no_file_and_no_folder(tmp_path):
     assert tree(tmp_path) == []
 
 
+#: one bad flag per kind of sink, for the real processes below
+SHELL = [["--connect", "notaurl"], ["--serve", "--web-port", "99999"], ["--save", "/proc/x.rrd"]]
+
+
 @pytest.mark.process
-@pytest.mark.parametrize("flags", [
-    ["--connect", "notaurl"],
-    ["--serve", "--web-port", "99999"],
-    ["--save", "/proc/x.rrd"],
-])
-def test_the_shell_sees_status_2_and_one_line(flags, tmp_path):
-    out = subprocess.run([sys.executable, "-m", "telerecon", *RUN, *flags], capture_output=True,
-                         text=True, timeout=120, cwd=tmp_path)
-    one_line_error(out)
-    assert tree(tmp_path) == []
+def test_the_shell_sees_status_2_and_one_line(tmp_path):
+    """A real process for each of SHELL (started together), each in a folder of its own:
+    the exit status as the shell sees it, one line on stderr (the file descriptor, where
+    the Rerun SDK would write too), nothing left behind."""
+    runs = []
+    try:
+        for i, flags in enumerate(SHELL):
+            cwd = tmp_path / str(i)
+            cwd.mkdir()
+            runs.append((cwd, subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, *flags],
+                                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                               text=True, cwd=cwd)))
+        for cwd, proc in runs:
+            out, err = proc.communicate(timeout=120)
+            one_line_error(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
+            assert tree(cwd) == [], proc.args
+    finally:
+        for _, proc in runs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
