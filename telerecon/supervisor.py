@@ -212,9 +212,12 @@ class Supervisor:
     def stop(self) -> None:
         for c in self.children:
             c.terminate()
+        # one grace period for them all (each child's wait takes what is left of it):
+        # n children that ignore SIGTERM waited n graces
+        end = time.monotonic() + self.grace
         for c in self.children:
             try:
-                c.proc.wait(self.grace)
+                c.proc.wait(max(end - time.monotonic(), 0.0))
             except subprocess.TimeoutExpired:
                 c.kill()
             c.close()

@@ -62,16 +62,18 @@ def test_the_protocol_ready_go_and_the_statistics():
 
 @pytest.mark.process
 def test_an_error_in_the_block_ends_every_child_even_one_that_ignores_sigterm():
-    t0 = time.monotonic()
-    # a short grace: it runs out all the same, for each child in turn
-    with pytest.raises(RuntimeError), supervisor.Supervisor(grace=0.2) as sup:
-        kids = [sup.start(f"k{i}", [sys.executable, "-c", STUBBORN]) for i in range(2)]
+    # three stubborn children: the grace runs out for them all, and it is one grace
+    # period in all (each waited a grace of its own in turn: 3 x 0.5 s)
+    with pytest.raises(RuntimeError), supervisor.Supervisor(grace=0.5) as sup:
+        kids = [sup.start(f"k{i}", [sys.executable, "-c", STUBBORN]) for i in range(3)]
         sup.ready(30)
+        t0 = time.monotonic()
         raise RuntimeError("boom")
+    stopped_in = time.monotonic() - t0
     for k in kids:
         assert k.proc.returncode == -signal.SIGKILL  # the grace ran out: its group was killed
         assert k.proc.stdout.closed
-    assert time.monotonic() - t0 < 30
+    assert 0.5 <= stopped_in < 1.0
 
 
 @pytest.mark.process
