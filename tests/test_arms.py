@@ -15,9 +15,23 @@ from telerecon.robot.nominal import build_nominal
 METHODS = ["proposed", "no_torque", "hgp", "cascade", "twin"]
 
 
+@pytest.fixture(scope="module")
+def default_runs():
+    """``run_scenario(preset, sim.T = 8)`` once per preset, for every test of this module
+    that reads that run (the default evaluation: ``minimal`` on the bundled arms)."""
+    runs = {}
+
+    def run(preset):
+        if preset not in runs:
+            runs[preset] = run_scenario(load_scenario(preset, {"sim.T": 8.0}))[0]
+        return runs[preset]
+
+    return run
+
+
 @pytest.mark.parametrize(("preset", "n"), [("arm3_ideal", 3), ("arm7_hard", 7)])
-def test_every_method_runs_on_the_arm(preset, n):
-    res = run_scenario(load_scenario(preset, {"sim.T": 8.0}))[0]
+def test_every_method_runs_on_the_arm(default_runs, preset, n):
+    res = default_runs(preset)
     assert res.remote.q.shape == (8000, n) and res.config.nominal.backend == "mujoco"
     assert set(METHODS) <= set(res.metrics)
     assert len(res.metrics["smdo"]["tau_rel_rmse"]) == n
@@ -121,22 +135,23 @@ def test_arm_mismatches_are_one_line_errors(cli, args, message):
 
 
 @pytest.mark.parametrize("preset", ["arm3_ideal", "arm7_hard"])
-def test_minimal_evaluation_gives_mj_forwards_numbers(preset, monkeypatch):
+def test_minimal_evaluation_gives_mj_forwards_numbers(default_runs, preset, monkeypatch):
     """The preset, every method and the SMDO, on the minimal stages and on mj_forward.
 
-    On 20 s of the preset's 60 (20 and 10 delays, every method long past its start-up
-    after d): the two evaluations must agree at every step, which a third of the run
-    shows as well as the whole (4.5 s each where the whole took 9 s)."""
+    On 8 s of the preset's 60 (4 and 8 delays, every method long past its start-up
+    after d, and the metrics' settled part [2d, T] seen): the two evaluations must
+    agree at every step, which a short run shows as well as the whole (the first 20 s
+    took 4.5 s each where 8 s take 1; the whole took 9 s).  The minimal run is the
+    default one, shared with test_every_method_runs_on_the_arm."""
     from telerecon.robot import nominal
 
-    short = {"sim.T": 20.0}
-    cfg = load_scenario(preset, short).config
+    cfg = load_scenario(preset, {"sim.T": 8.0}).config
     assert build_nominal(cfg).evaluation == "minimal"  # the default on the bundled arms
-    runs = {}
-    for evaluation in ("forward", "minimal"):
-        monkeypatch.setattr(nominal, "EVALUATION", evaluation)
-        assert build_nominal(cfg).evaluation == evaluation
-        runs[evaluation] = run_scenario(load_scenario(preset, short))[0]
+    runs = {"minimal": default_runs(preset)}
+    monkeypatch.setattr(nominal, "EVALUATION", "forward")
+    assert build_nominal(cfg).evaluation == "forward"
+    runs["forward"] = run_scenario(load_scenario(preset, {"sim.T": 8.0}))[0]
+    assert runs["forward"].config == runs["minimal"].config == cfg
     old, new = runs["forward"], runs["minimal"]
     assert set(old.local.x1) == set(new.local.x1) == set(cfg.local.methods)
     for m in cfg.local.methods:
