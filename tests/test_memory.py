@@ -14,18 +14,27 @@ from telerecon.engine import kept_bytes, run_cases, scenario_cases
 from telerecon.metrics import MethodScore, method_metrics
 
 
-@pytest.fixture(scope="module")
-def compare():
+def _compare(T: float):
     # the disturbance and a packet link make every chunk boundary matter
-    return load_scenario("compare", {"sim.T": 4.0, "disturbance.amplitude": 0.05,
+    return load_scenario("compare", {"sim.T": T, "disturbance.amplitude": 0.05,
                                      "sim.gravity": 0.0, "channel.jitter": 0.05,
                                      "channel.loss": 0.1})
 
 
-def test_streamed_metrics_equal_the_batch_ones_bit_for_bit(compare):
-    batch = tr.run(compare)[0]
-    for chunk in (None, 1, 333, 1024):
-        lean = tr.run(compare, chunk=chunk, keep=False)[0]
+@pytest.fixture(scope="module")
+def compare():
+    return _compare(4.0)
+
+
+@pytest.mark.parametrize(("T", "chunks"), [(4.0, (None, 333, 1024)), (2.5, (1,))])
+def test_streamed_metrics_equal_the_batch_ones_bit_for_bit(T, chunks):
+    """Chunks of one step (a Python pass per step) on 2.5 s: the settled part [2d, T]
+    of the metrics is seen there too, as it is on 4 s."""
+    sc = _compare(T)
+    batch = tr.run(sc)[0]
+    assert batch.metrics["proposed"]["peak_q_err"] is not None  # T > 2d
+    for chunk in chunks:
+        lean = tr.run(sc, chunk=chunk, keep=False)[0]
         assert lean.remote is None and lean.local is None
         assert lean.metrics == batch.metrics, chunk
 
