@@ -217,12 +217,14 @@ def test_forward_packet_link_delivers_commands_late_and_lossy():
     assert not res.metrics["twin"]["diverged"]
 
 
-@pytest.mark.parametrize("chunk", [1, 777])
-def test_packet_link_runs_are_the_same_in_any_chunking(chunk):
+@pytest.mark.parametrize(("chunk", "T"), [(1, 2.5), (777, 3.0)])
+def test_packet_link_runs_are_the_same_in_any_chunking(chunk, T):
+    """One-step chunks (a Python pass per step) on 2.5 s: past 2d, so the metrics'
+    settled part is compared too."""
     from telerecon.config import load_scenario
     from telerecon.engine import run_scenario
 
-    sc = load_scenario("compare", {"sim.T": 3.0, "sim.gravity": 0.0, "channel.jitter": 0.05,
+    sc = load_scenario("compare", {"sim.T": T, "sim.gravity": 0.0, "channel.jitter": 0.05,
                                    "channel.loss": 0.3, "channel.loss_burst": 4.0,
                                    "channel.duplicate": 0.1, "channel.rate": 200.0,
                                    "local.methods": ["proposed", "twin"]})
@@ -231,3 +233,4 @@ def test_packet_link_runs_are_the_same_in_any_chunking(chunk):
         np.testing.assert_array_equal(one.local.x1[m], many.local.x1[m])
     np.testing.assert_array_equal(one.local.age, many.local.age)
     assert one.metrics == many.metrics
+    assert one.metrics["twin"]["peak_q_err"] is not None  # T > 2d: the settled part seen
