@@ -36,17 +36,24 @@ def test_seed_changes_the_disturbance(noisy):
 
 @pytest.fixture(scope="module")
 def batch():
-    sc = load_scenario("compare", {"sim.T": 3.0, "disturbance.amplitude": 0.02})
-    return sc, run_scenario(sc)[0]
+    """The batch runs of ``compare`` on 3 s and on 2.5 s (both past 2d = 2 s)."""
+    out = {}
+    for T in (3.0, 2.5):
+        sc = load_scenario("compare", {"sim.T": T, "disturbance.amplitude": 0.02})
+        out[T] = sc, run_scenario(sc)[0]
+    return out
 
 
-@pytest.mark.parametrize("chunk", [1, 97, 1000])
-def test_chunked_run_equals_batch_run(batch, chunk):
-    sc, one = batch
+@pytest.mark.parametrize(("chunk", "T"), [(1, 2.5), (97, 3.0), (1000, 3.0)])
+def test_chunked_run_equals_batch_run(batch, chunk, T):
+    """One-step chunks (a Python pass per step) on 2.5 s, the others on 3 s: past 2d
+    both, so the metrics' settled part is compared too."""
+    sc, one = batch[T]
     many = run_scenario(sc, chunk=chunk)[0]
     for x, y in zip(_arrays(one), _arrays(many), strict=True):
         np.testing.assert_array_equal(x, y)
     assert one.metrics == many.metrics
+    assert one.metrics["proposed"]["peak_q_err"] is not None  # the settled part seen
 
 
 def test_delays_scenario_simulates_the_plant_once():
