@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import math
 import os
@@ -84,6 +85,15 @@ class _Version(argparse.Action):
 
 
 def _parser() -> argparse.ArgumentParser:
+    """The command line's parser, built once for each value of the two defaults it reads
+    from the machine ($TELERECON_CACHE, the cores): building it takes ~10 ms (argparse's
+    translation look-ups), which the tests that run ``main`` in process paid per call.
+    Parsing leaves a parser as it was."""
+    return _built_parser(os.environ.get("TELERECON_CACHE"), os.cpu_count() or 1)
+
+
+@functools.cache
+def _built_parser(cache: str | None, cores: int) -> argparse.ArgumentParser:
     ap = _Parser(prog="telerecon", description="Reconstruct a remote robot's present state "
                  "from delayed measurements (Shen & Jin 2024 and beyond).")
     ap.add_argument("--version", action=_Version, nargs=0, help="show the version and exit")
@@ -97,7 +107,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="override a config field, e.g. --set channel.delay=1 (TOML value)")
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     add_viewer_args(run)
-    run.add_argument("--cache", metavar="DIR", default=os.environ.get("TELERECON_CACHE"),
+    run.add_argument("--cache", metavar="DIR", default=cache,
                      help="keep remote trajectories here and replay them when the remote "
                      "config repeats (default: $TELERECON_CACHE, else none)")
     run.add_argument("--chunk", type=int, default=None, metavar="STEPS",
@@ -110,7 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("--seeds", type=int, default=None, metavar="N",
                     help="repeat every case for seeds sim.seed ... sim.seed + N - 1")
-    sw.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+    sw.add_argument("--workers", type=int, default=cores, metavar="N",
                     help="parallel workers (default: this machine's cores)")
     sw.add_argument("--executor", choices=["local", "dask"], default="local")
     sw.add_argument("--scheduler", metavar="ADDRESS", help="dask scheduler to connect to "

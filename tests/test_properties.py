@@ -87,6 +87,8 @@ def _toml(v) -> str:
             return "nan"
         return ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
     if isinstance(v, str):
+        if v.isprintable() and '"' not in v and "\\" not in v:  # nothing to escape
+            return f'"{v}"'
         esc = "".join(c if c.isprintable() and c not in '"\\' else f"\\u{ord(c):04x}"
                       if ord(c) < 0x10000 else f"\\U{ord(c):08x}" for c in v)
         return f'"{esc}"'
