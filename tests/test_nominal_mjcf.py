@@ -182,9 +182,10 @@ def test_the_local_side_never_reads_the_remote_file(tmp_path):
 
     pipe = LocalPipeline(cfg)
     local = pipe.step(remote)
+    chunked = observe(cfg, remote, chunk=500)  # every method at once
     for m in cfg.local.methods:
         np.testing.assert_array_equal(local.x1[m], before.x1[m])
-        np.testing.assert_array_equal(observe(cfg, remote, chunk=500).x1[m], before.x1[m])
+        np.testing.assert_array_equal(chunked.x1[m], before.x1[m])
     assert pipe.parameter_truth == {"adaptive": None}  # the truth is the remote's file
     metrics = score(cfg, remote, local)
     assert all(np.isfinite(metrics[m]["ise_q"]) for m in ("proposed", "twin", "adaptive"))
