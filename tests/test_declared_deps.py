@@ -9,6 +9,7 @@ distribution must be among the dependencies or an extra's.
 from __future__ import annotations
 
 import ast
+import functools
 import importlib.metadata
 import re
 import sys
@@ -29,8 +30,10 @@ def _declared() -> set[str]:
     return {_norm(re.match(r"[A-Za-z0-9._-]+", r).group()) for r in reqs}
 
 
+@functools.cache
 def _imported() -> dict[str, list[str]]:
-    """Top-level module -> files that import it, over the package's folders."""
+    """Top-level module -> files that import it, over the package's folders (parsed once
+    for both tests: neither changes it)."""
     dirs = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"][
         "package-dir"].values()
     out: dict[str, list[str]] = {}
