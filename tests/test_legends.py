@@ -44,15 +44,18 @@ def _ink(series: list[tuple[np.ndarray, np.ndarray]], t_end: float, w: int = 320
     vals = np.concatenate([v for _, v in series])
     lo, hi = vals.min(), vals.max()
     span = (hi - lo) or 1.0
-    img = np.zeros((h, w), dtype=bool)
+    cover = np.zeros((h + 1, w + 1), dtype=np.int64)  # how many segments ink each pixel
     for t, v in series:
         x = np.clip((t / t_end * w).astype(int), 0, w - 1)
         y = np.clip(((v - lo) / span * (h - 1)).round().astype(int), 0, h - 1)
-        # each segment inks the rows between its ends in its columns
-        for x0, x1, y0, y1 in zip(x[:-1], x[1:], y[:-1], y[1:], strict=True):
-            a, b = min(y0, y1), max(y0, y1)
-            img[a:b + 1, x0:x1 + 1] = True
-    return img
+        # each segment inks the rows between its ends in its columns: the rectangle
+        # [a, b] x [x0, x1], its corners added to a difference grid (summed below)
+        on = x[1:] >= x[:-1]  # (a segment back in time has no columns)
+        a, b = np.minimum(y[:-1], y[1:])[on], np.maximum(y[:-1], y[1:])[on] + 1
+        x0, x1 = x[:-1][on], x[1:][on] + 1
+        for rows, cols, sign in ((a, x0, 1), (b, x0, -1), (a, x1, -1), (b, x1, 1)):
+            np.add.at(cover, (rows, cols), sign)
+    return cover.cumsum(axis=0).cumsum(axis=1)[:h, :w] > 0
 
 
 def _hidden(img: np.ndarray, corner: str) -> float:
