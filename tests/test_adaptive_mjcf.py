@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import assert_observe_chunking_invariant
 
+from telerecon.cache import remote_key
 from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import chunk_sizes, observe, simulate_remote
 from telerecon.local.pipeline import LocalPipeline
@@ -100,11 +101,19 @@ ARM3 = {"sim.T": 30.0, "sim.gravity": 9.81, "disturbance.amplitude": 0.0,
         "reference.omega": [1.1, 1.7, 2.3], "reference.phase": [0.0, 1.0, 2.0]}
 
 
-def test_identification_recovers_a_three_link_arm_and_its_gains_from_noise_free_data():
+@pytest.fixture(scope="module")
+def arm3_noise_free():
+    """The remote of ARM3 (30 s), simulated once for every test that reads it."""
+    cfg = load_scenario("arm3_ideal", ARM3).config
+    return simulate_remote(cfg)
+
+
+def test_identification_recovers_a_three_link_arm_and_its_gains_from_noise_free_data(
+        arm3_noise_free):
     """arm3 with gravity, no disturbance, masses believed 0.8 and (link2) 1.12 of the truth,
     kp believed wrong on every joint: the scales, armatures and stiffnesses come out."""
     cfg = load_scenario("arm3_ideal", ARM3).config
-    ad = _run(cfg, simulate_remote(cfg))
+    ad = _run(cfg, arm3_noise_free)
     p = ad.ident.params
     truth = _truth(cfg).nominal
     nb = len(p.bodies)
@@ -115,7 +124,7 @@ def test_identification_recovers_a_three_link_arm_and_its_gains_from_noise_free_
     assert ad.excited.all()
 
 
-def test_inertial_parameters_predict_the_true_torque_from_noise_free_data():
+def test_inertial_parameters_predict_the_true_torque_from_noise_free_data(arm3_noise_free):
     """With all ten parameters per body only the combinations that move the arm are
     identifiable: the estimate's momentum and torque match the true arm's, and so do the
     model in use's, a rigid arm's (on this planar arm the axes that never turn stay at
@@ -125,7 +134,8 @@ def test_inertial_parameters_predict_the_true_torque_from_noise_free_data():
     for the model in use when the bisection stopped it at the edge."""
     cfg = load_scenario("arm3_ideal", {**ARM3, "local.adaptive_parameters": "inertial",
                                        "local.assumed_kp": []}).config
-    ad = _run(cfg, simulate_remote(cfg))
+    assert remote_key(cfg) == remote_key(load_scenario("arm3_ideal", ARM3).config)
+    ad = _run(cfg, arm3_noise_free)  # local keys only: the same plant run
     truth = _truth(cfg)
     p = ad.ident.params
     raw = (ad.ident.theta * ad.ident.scale)[:p.npi]
@@ -229,10 +239,6 @@ def test_a_bad_parameter_kind_is_a_one_line_error(cli, tmp_path, monkeypatch):
 JITTERY = {"channel.rate": 100, "channel.jitter": 0.05}
 
 
-@pytest.fixture(scope="module")
-def arm3_noise_free():
-    cfg = load_scenario("arm3_ideal", ARM3).config
-    return simulate_remote(cfg)
 
 
 @pytest.mark.parametrize("link", [JITTERY, {"channel.rate": 50}], ids=["100Hz-jitter", "50Hz"])
