@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import assert_observe_chunking_invariant
 
+from telerecon.cache import remote_key
 from telerecon.config import load_scenario
 from telerecon.engine import observe, simulate_remote
 from telerecon.local import adaptive as A
@@ -171,11 +172,19 @@ def test_the_truth_of_a_payload_is_the_flange_with_the_payload_welded_on():
     np.testing.assert_allclose(merged_vector(p.model), p.nominal, rtol=0, atol=1e-15)
 
 
+@pytest.fixture(scope="module")
+def arm7_real_remote():
+    """arm7_real's remote on 8 s, simulated once for both kinds of parameters below."""
+    cfg = load_scenario("arm7_real", {"sim.T": 8.0}).config
+    return cfg, simulate_remote(cfg)
+
+
 @pytest.fixture(scope="module", params=["payload", "friction"])
-def arm7_real_run(request):
+def arm7_real_run(request, arm7_real_remote):
     cfg = load_scenario("arm7_real", {"sim.T": 8.0, "local.methods": ["twin", "adaptive"],
                                       "local.adaptive_parameters": request.param}).config
-    remote = simulate_remote(cfg)
+    base, remote = arm7_real_remote
+    assert remote_key(cfg) == remote_key(base)  # local keys only: the same plant run
     lp = LocalPipeline(cfg)
     out = lp.step(remote.slice(slice(0, cfg.steps)))
     return request.param, cfg, remote, out, lp.observers["adaptive"]
