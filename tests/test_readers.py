@@ -7,11 +7,7 @@ in the metric columns; the ok parts hold only nulls in ``error``.
 
 import math
 
-import duckdb
-import pandas as pd
-import polars as pl
 import pyarrow as pa
-import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
 
@@ -78,6 +74,13 @@ def test_every_part_has_the_one_schema(results):
 
 
 def test_five_readers_agree(results):
+    # imported here, not at collection: each pytest-xdist worker collects every module,
+    # and these readers' imports took ~1 s of every worker's start
+    import duckdb
+    import pandas as pd
+    import polars as pl
+    import pyarrow.dataset as ds
+
     ref = _canon(sw.read_results(results).to_pylist())
     assert len(ref) == 16
     glob = str(results / "*.parquet")
