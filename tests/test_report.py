@@ -1,8 +1,12 @@
-"""The reproduction report end to end, on a short horizon: every file, numbers = run --json."""
+"""The reproduction report end to end, on a short horizon: every file, numbers = run --json.
+
+``telerecon report`` and ``telerecon run --json`` run in this process (conftest's ``cli``:
+the command line's ``main``): what is checked is the files and the numbers, not a
+process's behaviour.  Still about 20 s of simulation and figures: ``slow``, out of
+``make test-fast``.
+"""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -10,7 +14,7 @@ from telerecon.local.registry import BASELINES, PAPER
 from telerecon.scenarios.reproduction.plan import CLAIMS, FAIR_DELAYS, GRAVITY, VARIANTS
 from telerecon.scenarios.reproduction.rules import REPRODUCED, rule_ratio
 
-pytestmark = pytest.mark.process
+pytestmark = pytest.mark.slow
 
 FILES = ["REPRODUCTION.md", "reproduction.json", "fig2_torque.png", "fig2_tuned.png",
          "fig3_angles.png", "fig4_velocities.png", "fig5_e2.png", "fig6_eps1.png",
@@ -18,10 +22,9 @@ FILES = ["REPRODUCTION.md", "reproduction.json", "fig2_torque.png", "fig2_tuned.
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, cli):
     out = tmp_path_factory.mktemp("report")
-    p = subprocess.run([sys.executable, "-m", "telerecon", "report", "--out", str(out), "--set",
-                        "sim.T=8"], capture_output=True, text=True, timeout=900)
+    p = cli("report", "--out", str(out), "--set", "sim.T=8")
     assert p.returncode == 0, p.stderr
     return out, json.loads((out / "reproduction.json").read_text()), \
         (out / "REPRODUCTION.md").read_text()
@@ -37,14 +40,14 @@ def test_writes_every_file(report):
     assert "telerecon report --set sim.T=8" in text and "mujoco 4." in text
 
 
-def test_table1_numbers_equal_run_json(report):
+def test_table1_numbers_equal_run_json(report, cli):
     _, numbers, text = report
     run = numbers["runs"]["compare/g=0,printed"]
     assert run["preset"] == "compare"
-    args = [sys.executable, "-m", "telerecon", "run", "compare", "--json", "--headless"]
+    args = ["run", "compare", "--json", "--headless"]
     for k, v in run["set"].items():
         args += ["--set", f"{k}={json.dumps(v) if not isinstance(v, str) else v}"]
-    p = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    p = cli(*args)
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)["metrics"]
     assert metrics == run["metrics"]
