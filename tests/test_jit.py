@@ -1,7 +1,10 @@
 """Cached kernels load without refreshing numba's compiler, and give the same numbers.
 
 Each check runs in a fresh process, the only place where "loaded from the disk
-cache, nothing compiled yet" holds.  The first process warms the cache.
+cache, nothing compiled yet" holds.  One lean process runs every preset and then
+compiles a kernel of its own; a lean process that had to compile what the cache
+lacked (a cold cache: it refreshed, and wrote the cache) is run once more, and that
+second one is the one checked.  One process loads the way numba does.
 """
 
 from __future__ import annotations
@@ -32,8 +35,22 @@ for preset, methods in zip(sys.argv[2::2], sys.argv[3::2]):  # one process, ever
                        for r in results}
 # numba's lowering registries are installed only when it refreshes its compiler
 refreshed = len(cpu_target.target_context._registries) > 0
+fresh = None
+if sys.argv[1] == "lean":  # then a kernel that is not cached: numba refreshes itself
+    import math
+    import numpy as np
+
+    @jit.njit
+    def kernel(x):
+        y = np.sort(x)  # lowering implementations that only the refresh registers
+        return y, math.sin(y[0]) + np.sqrt((x * x).sum())
+
+    x = np.array([3.0, 1.0, 2.0])
+    y, s = kernel(x)
+    fresh = {"y": y.tolist(), "s": s, "want": math.sin(1.0) + float(np.sqrt(14.0)),
+             "refreshed": len(cpu_target.target_context._registries) > 0}
 print(json.dumps({"lean": jit.LEAN_LOADING, "refreshed": refreshed,
-                  "metrics": metrics}))
+                  "metrics": metrics, "fresh": fresh}))
 """
 
 
@@ -50,11 +67,18 @@ def _run(mode: str) -> dict:
     return json.loads(out.stdout.splitlines()[-1])
 
 
-def test_a_lean_load_gives_numbas_numbers_without_its_refresh():
+@pytest.fixture(scope="module")
+def lean() -> dict:
+    """A lean process whose every kernel came from the cache (if the first one compiled
+    what the cache lacked, it refreshed: the second one, on the cache it wrote)."""
+    out = _run("lean")
+    return _run("lean") if out["refreshed"] else out
+
+
+def test_a_lean_load_gives_numbas_numbers_without_its_refresh(lean):
     """Both presets in each process (the two-link and the MuJoCo arm's kernels): no
     refresh after all of them ran, in the lean process, is none for each."""
-    _run("lean")  # compiles what the cache lacks (and refreshes then)
-    lean, full = _run("lean"), _run("numba")
+    full = _run("numba")
     assert lean["lean"] is True
     assert lean["refreshed"] is False  # every kernel came from the cache, no refresh
     assert full["refreshed"] is True  # numba's own path does refresh: the check can fail
@@ -65,35 +89,11 @@ def test_a_lean_load_gives_numbas_numbers_without_its_refresh():
         assert any(v["ise_q"] is not None for m in preset.values() for v in m.values())
 
 
-COMPILE_AFTER = """
-import math
-import numpy as np
-from numba.core.registry import cpu_target
-from telerecon.jit import njit
-from telerecon.metrics import method_metrics
-
-# a cached kernel, loaded lean
-q = np.linspace(0.0, 1.0, 200).reshape(100, 2)
-method_metrics(np.arange(100) * 1e-3, q, q, q + 0.01, q, 1e-3, 0.01, 3.0)
-assert not cpu_target.target_context._registries
-
-@njit  # not cached: numba compiles, after refreshing its compiler itself
-def fresh(x):
-    y = np.sort(x)  # lowering implementations that only the refresh registers
-    return y, math.sin(y[0]) + np.sqrt((x * x).sum())
-
-x = np.array([3.0, 1.0, 2.0])
-y, s = fresh(x)
-assert list(y) == [1.0, 2.0, 3.0], y
-assert s == math.sin(1.0) + float(np.sqrt(14.0)), s
-assert cpu_target.target_context._registries
-print("ok")
-"""
-
-
-def test_numba_compiles_after_a_lean_load():
-    subprocess.run([sys.executable, "-c", COMPILE_AFTER.replace("assert not", "#")],
-                   capture_output=True, timeout=600)  # warms the cache
-    out = subprocess.run([sys.executable, "-c", COMPILE_AFTER], capture_output=True, text=True,
-                         timeout=600)
-    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-3000:]
+def test_numba_compiles_after_a_lean_load(lean):
+    """After the cached kernels loaded lean (no refresh), numba compiles a new kernel,
+    refreshing its compiler itself, and it gives the right numbers."""
+    assert lean["refreshed"] is False
+    fresh = lean["fresh"]
+    assert fresh["y"] == [1.0, 2.0, 3.0], fresh
+    assert fresh["s"] == fresh["want"], fresh
+    assert fresh["refreshed"] is True
