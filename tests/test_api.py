@@ -11,7 +11,6 @@ import pytest
 
 from telerecon import api, rrread
 from telerecon.local import registry
-from telerecon.sweeps import read_results
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted((ROOT / "scenarios").glob("paper_*.py")) + [ROOT / "scenarios" /
@@ -103,17 +102,9 @@ def test_plugin_runs_beside_the_built_ins_in_run_and_rerun(cli, tmp_path, plugin
     assert "/local/smith/x1/a" in rrread.entity_paths(rrd)
 
 
-@pytest.mark.process
-@pytest.mark.parametrize("executor", ["local", "dask"])
-def test_plugin_runs_in_the_workers_of_a_sweep(tmp_path, executor):
-    # real processes: forked (local) and spawned (dask) workers must load the plug-in
-    out = tmp_path / "s.parquet"
-    p = _py("-m", "telerecon", "sweep", "compare", *SETS, "--grid", "channel.delay=0.5,1",
-            "--workers", "2", "--executor", executor, "--out", str(out))
-    assert p.returncode == 0, p.stderr
-    rows = read_results(out).to_pylist()
-    smith = sorted(r["ise_q"] for r in rows if r["method"] == "smith")
-    assert len(smith) == 2 and all(v > 0 for v in smith)
+# A plug-in in the workers of a sweep (forked by the local pool, spawned by Dask): in
+# tests/test_sweep.py::test_sweep_rows_equal_single_runs, whose sweeps run smith beside
+# compare's methods, its rows equal to its single runs.
 
 
 def test_plugin_registry_guards_names(cli, plugins):

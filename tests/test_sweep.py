@@ -20,9 +20,14 @@ from telerecon import sweeps as sw
 from telerecon.config import ConfigError, load_scenario
 
 GRID = ["channel.delay=0.5,1", "sim.seed=0,1"]
-SETS = ["sim.T=4", "disturbance.amplitude=0.02"]
 #: rows per compare case: its methods, the paper's and the naive baselines
 N_METHODS = len(load_scenario("compare").config.local.methods)
+#: the rows-equal-single-runs sweeps run a plug-in observer beside compare's methods: the
+#: workers (forked for the local pool, spawned by Dask) must load it by its module's name
+PLUGIN = "telerecon.scenarios.plugin_smith"
+METHODS = [*load_scenario("compare").config.local.methods, "smith"]
+SETS = ["sim.T=4", "disturbance.amplitude=0.02", f"local.plugins={PLUGIN}",
+        f"local.methods={','.join(METHODS)}"]
 
 
 def proc(*args, timeout=600, **kw):
@@ -46,21 +51,29 @@ def _rows(out):
 
 @pytest.fixture(scope="module")
 def single_runs(cli):
-    """The four cases as single `run --json` calls."""
+    """The four cases as single `run --json` calls (the plug-in registered for them only,
+    as tests/test_api.py's ``plugins`` fixture does)."""
+    from telerecon.local import registry
+
     out = {}
-    for d in (0.5, 1.0):
-        for seed in (0, 1):
-            p = cli("run", "compare", "--json", "--headless", "--set", f"channel.delay={d}",
-                    "--set", f"sim.seed={seed}", *sum((["--set", s] for s in SETS), []))
-            assert p.returncode == 0, p.stderr
-            out[d, seed] = json.loads(p.stdout)["metrics"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+        mp.delitem(sys.modules, PLUGIN, raising=False)
+        for d in (0.5, 1.0):
+            for seed in (0, 1):
+                p = cli("run", "compare", "--json", "--headless", "--set",
+                        f"channel.delay={d}", "--set", f"sim.seed={seed}",
+                        *sum((["--set", s] for s in SETS), []))
+                assert p.returncode == 0, p.stderr
+                out[d, seed] = json.loads(p.stdout)["metrics"]
     return out
 
 
 @pytest.mark.process
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
-    """And a Dask sweep leaves no scratch space behind (the rough edge a newcomer found):
+    """With a plug-in beside the built-in methods: its rows too are its single runs'.
+    And a Dask sweep leaves no scratch space behind (the rough edge a newcomer found):
     Dask's scratch space goes to its temporary-directory, else TMPDIR; set to the
     working directory (where it was found), it must still not be used."""
     cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
@@ -77,7 +90,9 @@ def test_sweep_rows_equal_single_runs(tmp_path, single_runs, executor):
         # the workers' scratch folder was made in TMPDIR, and removed
         assert not list(tmp.iterdir()), list(tmp.iterdir())
     rows = _rows(out)
-    assert len(rows) == 4 * N_METHODS  # 4 cases x the methods, no duplicates
+    assert len(rows) == 4 * len(METHODS)  # 4 cases x the methods, no duplicates
+    # the plug-in ran in the workers: a row of numbers for each case
+    assert all(rows[d, seed, "smith"]["ise_q"] > 0 for d in (0.5, 1.0) for seed in (0, 1))
     for (d, seed, m), r in rows.items():
         met = single_runs[d, seed][m]
         for col in ("ise_q", "ise_qd", "peak_q_err", "diverged", "diverged_at"):
