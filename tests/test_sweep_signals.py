@@ -32,31 +32,16 @@ def _table(out):
     return sorted(rows, key=lambda r: (r["case_id"], r["method"]))
 
 
-#: the SIGKILL test's sweep: the same 6 tasks on half the horizon (about 0.3 s each; the
-#: first part is seen within a 20 ms poll, long before the sixth is written)
-KILL_ARGS = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
-             "sim.T=15", "--set", "disturbance.amplitude=0.02"]
-
-
-def _uninterrupted(cli, tmp_path_factory, args):
+@pytest.fixture(scope="module")
+def uninterrupted(cli, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "res.parquet"
-    p = cli(*args, "--out", str(out), "--workers", "1")
+    p = cli(*ARGS, "--out", str(out), "--workers", "1")
     assert p.returncode == 0, p.stderr
     return _table(out)
 
 
-@pytest.fixture(scope="module")
-def uninterrupted(cli, tmp_path_factory):
-    return _uninterrupted(cli, tmp_path_factory, ARGS)
-
-
-@pytest.fixture(scope="module")
-def uninterrupted_kill(cli, tmp_path_factory):
-    return _uninterrupted(cli, tmp_path_factory, KILL_ARGS)
-
-
-def _start(out, args=ARGS):
-    return subprocess.Popen([sys.executable, "-m", "telerecon", *args, "--out", str(out),
+def _start(out):
+    return subprocess.Popen([sys.executable, "-m", "telerecon", *ARGS, "--out", str(out),
                              "--workers", "2"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
 
@@ -96,9 +81,9 @@ def _workers_once_a_part_is_written(proc, out):
     raise AssertionError("no worker pool and no part within 300 s")
 
 
-def test_sigkill_ends_the_workers_and_resume_is_exact(cli, tmp_path, uninterrupted_kill):
+def test_sigkill_ends_the_workers_and_resume_is_exact(cli, tmp_path, uninterrupted):
     out = tmp_path / "res.parquet"
-    proc = _start(out, KILL_ARGS)
+    proc = _start(out)
     kids = _workers_once_a_part_is_written(proc, out)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -108,10 +93,10 @@ def test_sigkill_ends_the_workers_and_resume_is_exact(cli, tmp_path, uninterrupt
     assert not left, f"workers outlived their SIGKILLed parent: {left}"
     parts = len(list(out.glob("part-*.parquet")))
     assert 1 <= parts < 6, "the sweep finished before it could be killed"
-    p = cli(*KILL_ARGS, "--out", str(out), "--workers", "1")
+    p = cli(*ARGS, "--out", str(out), "--workers", "1")
     assert p.returncode == 0, p.stderr
     assert f"{6 - parts} task(s) run now, {parts} already there" in p.stderr
-    assert _table(out) == uninterrupted_kill
+    assert _table(out) == uninterrupted
 
 
 def _ctrl_c(proc):
