@@ -85,13 +85,21 @@ def test_lockstep_equals_run_bit_for_bit(sets, tmp_path):
 def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
     """The three processes themselves, in lockstep: ``run``'s numbers bit for bit (as
     :func:`test_lockstep_equals_run_bit_for_bit` checks on the nodes in threads), and
-    one recording of both sides."""
+    one recording of both sides; in it, the parameters adaptive identified on the live
+    local node (its chunks, concatenated for the logger) are the batch's, bit for bit."""
+    import telerecon as tr
+    from telerecon.local.adaptive import PARAMETER_NAMES
+    from telerecon.rrlog import param_parts
+
     out = tmp_path / "live.rrd"
-    sets = ["--set", "sim.T=2", "--set", "channel.delay=0.5",
-            "--set", 'local.methods=["proposed","twin"]']
+    # (a nominal model 20 % light: adaptive has parameters to identify)
+    sets = ["--set", "sim.T=2", "--set", "channel.delay=0.5", "--set", "nominal.mass_scale=0.8",
+            "--set", 'local.methods=["proposed","twin","adaptive"]']
     live = _json(["live", "ideal", *sets, "--lockstep", "--save", str(out)])
     run = _run_json(["ideal", *sets, "--headless"])["metrics"]
     for key, value in run.items():
+        if key == "adaptive":  # the live run scores no parameters: they are compared below
+            value = {k: v for k, v in value.items() if k != "params"}
         assert live["metrics"][key] == value, key
     rt = live["metrics"]["realtime"]
     assert rt["mode"] == "lockstep"
@@ -113,6 +121,15 @@ def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
     t, e = rrread.read_scalars(out, "local/twin/eps1/a")
     assert len(t) > 100 and np.all(np.isfinite(e))
     assert not list(tmp_path.glob(".*partial*"))
+    over = {a.split("=", 1)[0]: json.loads(a.split("=", 1)[1]) for a in sets[1::2]}
+    res = tr.run("ideal", over)[0]
+    p = res.local.params["adaptive"][:: res.config.log.every]
+    assert np.any(p[-1] != p[0])  # it identified
+    series = rrread.read_all_scalars(out)
+    for k, part in enumerate(param_parts(PARAMETER_NAMES)):
+        t, v = series[f"/params/adaptive/{part}"]
+        assert len(t) == len(p)
+        np.testing.assert_array_equal(v[:, 0], p[:, k])
 
 
 

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import lockstep_in_threads, run_cli
+from conftest import run_cli
 
 import telerecon as tr
 from telerecon import rrread
@@ -274,22 +274,10 @@ def test_param_score_chunk_by_chunk_is_the_whole():
     assert blind["identified"] == vals[-1].tolist() and blind["converged_at"] is None
 
 
-@pytest.mark.slow
-def test_a_lockstep_live_run_logs_the_same_params(tmp_path):
-    """The live local node's chunks (OnlineLocal, concatenated for the logger) carry them.
-
-    The three nodes in lockstep as threads (conftest's ``lockstep_in_threads``), the
-    local node's part of the recording read (``live --save`` merges it with the
-    remote's: tests/test_lockstep.py's process run)."""
-    path = tmp_path / "local.rrd"
-    lockstep_in_threads("hard", [*SET[:2], "--set", "sim.T=3"], tmp_path, save_local=path)
-    res = tr.run("hard", {**OVERRIDES, "sim.T": 3.0})[0]
-    p = res.local.params["adaptive"][:: res.config.log.every]
-    series = rrread.read_all_scalars(path)
-    for k, part in enumerate(PARTS):
-        t, v = series[f"/params/adaptive/{part}"]
-        assert len(t) == len(p)
-        np.testing.assert_array_equal(v[:, 0], p[:, k])
+# The live local node's chunks (OnlineLocal, concatenated for the logger) carry the same
+# params, bit for bit: tests/test_lockstep.py, in the recording of the one live run through
+# the three processes (test_a_live_run_saves_one_recording_with_both_sides), and on a
+# lossy packet link in threads (test_adaptive_over_a_packet_link_lockstep_equals_run...).
 
 
 def test_the_memory_estimate_counts_the_params():
