@@ -107,7 +107,10 @@ def _ctrl_c(proc):
     return time.perf_counter() - t0, err
 
 
-@pytest.mark.realtime
+# The Ctrl-C tests wait on the pool's CPU time (not the wall clock) and bound only the
+# exit, as the SIGKILL test above bounds its workers' end: measured 0.3-0.8 s against the
+# 4 s below on this 2-core machine at load 2 to 5.  Nothing in them is deadline-sensitive:
+# they share the machine with the other tests (marked process, not realtime).
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     # two tasks of about 9 s each (300 s of plant, 4 delays x 3 methods): a sweep that
@@ -146,7 +149,6 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     assert not list(out.glob(".*partial*"))
 
 
-@pytest.mark.realtime
 def test_ctrl_c_keeps_what_is_done_and_resume_is_exact(cli, tmp_path, uninterrupted):
     out = tmp_path / "res.parquet"
     proc = _start(out)
