@@ -222,19 +222,26 @@ def _check_used(stats: dict, dstats: dict, rows: np.ndarray) -> None:
     assert np.abs(hold[late & valid] - q_ref[late & valid]).max() < 0.05
 
 
-@pytest.mark.process
-@pytest.mark.realtime
-def test_the_reference_driver_feeds_a_real_local(tmp_path):
-    stats, dstats, rows = _run_driver_against_local(tmp_path, [], [])
-    _check_used(stats, dstats, rows)
+@pytest.fixture(scope="module")
+def driver_run(tmp_path_factory):
+    """One run of the driver against a real local, its clock 5 s ahead (a second host) and
+    the local side on ``--clock sync``: it feeds the local (the first test) and its echoes
+    give the offset (the second).  The clock exchange only reads the stamps the driver
+    sends anyway, so a driver on the local's own clock is the same run with no offset."""
+    return _run_driver_against_local(tmp_path_factory.mktemp("driver"),
+                                     ["--clock-offset", "5.0"], ["--clock", "sync"])
 
 
 @pytest.mark.process
 @pytest.mark.realtime
-def test_the_reference_driver_clock_exchange_gives_its_offset(tmp_path):
+def test_the_reference_driver_feeds_a_real_local(driver_run):
+    _check_used(*driver_run)
+
+
+@pytest.mark.process
+@pytest.mark.realtime
+def test_the_reference_driver_clock_exchange_gives_its_offset(driver_run):
     """The driver's clock 5 s ahead (a second host): --clock sync finds it from the echoes."""
-    stats, dstats, rows = _run_driver_against_local(
-        tmp_path, ["--clock-offset", "5.0"], ["--clock", "sync"])
+    stats = driver_run[0]
     assert stats["clock"]["exchanges"] > 1000
     assert stats["clock"]["offset_s"] == pytest.approx(5.0, abs=1e-3)
-    _check_used(stats, dstats, rows)
