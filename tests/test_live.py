@@ -81,6 +81,22 @@ def wait_rows(path, width: int, rows: int, timeout: float = 60) -> None:
         time.sleep(0.02)
 
 
+def _read_stderr_until(p: subprocess.Popen, needle: bytes, timeout: float = 120) -> bytes:
+    """What ``p`` wrote on stderr until ``needle`` came (read off its pipe, so that the
+    rest is still there for :func:`finish`)."""
+    fd, buf = p.stderr.fileno(), b""
+    deadline = time.monotonic() + timeout
+    while needle not in buf:
+        left = deadline - time.monotonic()
+        assert left > 0 and p.poll() is None, (p.poll(), buf)
+        r, _, _ = select.select([fd], [], [], left)
+        if r:
+            chunk = os.read(fd, 4096)
+            assert chunk, buf
+            buf += chunk
+    return buf
+
+
 def rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b)
 
@@ -88,24 +104,54 @@ def rel(a: float, b: float) -> float:
 # ---------------------------------------------------------------------- 1. a 10 s live run
 
 
-METHODS4 = '["proposed","twin","hold","extrapolate"]'
-SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", *G0,
-          "--set", f"local.methods={METHODS4}"]
+def _fifo_permitted() -> bool:
+    r = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, "
+                        "os.SCHED_FIFO, os.sched_param(10))"], capture_output=True)
+    return r.returncode == 0
+
+
+def _no_display() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+
+
+METHODS6 = ["proposed", "twin", "hold", "extrapolate", "no_torque", "hgp"]
+#: the forward link as long as the state link: the clock exchange assumes a symmetric
+#: round trip (an asymmetry of a would bias the offset by a / 2)
+SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", "--set",
+          "channel.forward.delay=1", *G0, "--set", f"local.methods={json.dumps(METHODS6)}"]
 #: live against run, relative ISE difference, T = 10 s.  Measured 0.1-0.5 % for proposed,
 #: hold and extrapolate; the twin (ISE 7e-5 rad^2 s, 500 times below hold's) 1.3-1.5 % on a
 #: quiet machine and 9.9 % on a loaded one (1,200 deadline misses: a late tick is caught
-#: up in one chunk under one command, which only the twin, modelling the commands, sees)
-ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2}
+#: up in one chunk under one command, which only the twin, modelling the commands, sees);
+#: no_torque and hgp as the clock test measured them (at most 0.12 %, T = 6 s): 2 %
+ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2,
+               "no_torque": 0.02, "hgp": 0.02}
+#: the local side's clock 5 s behind the remote's (as on a second host), found by the
+#: clock exchange; the link under SCHED_FIFO where the kernel permits it
+FIFO = _fifo_permitted()
+LIVE10 = ["live", "ideal", *SCEN10, "--clock", "sync", "--clock-offset", "5.0", "--json",
+          *(["--rt-priority", "10"] if FIFO else [])]
 
 
-@pytest.mark.realtime
-def test_a_10_s_live_run_over_loopback_matches_run():
-    live = subprocess.run(tl("live", "ideal", *SCEN10, "--headless", "--json"),
-                          capture_output=True, text=True, timeout=120)
+@pytest.fixture(scope="module")
+def live10(tmp_path_factory):
+    """One 10 s ``live`` run that shows four things at once (four tests below read it):
+    it matches ``run``; ``--clock sync`` finds the remote's clock 5 s ahead; the link
+    relays under SCHED_FIFO when asked; and with no viewer flag where there is no
+    display it records nothing and says so (it runs in a folder of its own).  The
+    batch ``run`` of the same scenario, in process, is its reference."""
+    cwd = tmp_path_factory.mktemp("live10")
+    live = subprocess.run(tl(*LIVE10), capture_output=True, text=True, timeout=120, cwd=cwd,
+                          env=_no_display())
     assert live.returncode == 0, live.stderr
     sim = run_cli("run", "ideal", *SCEN10, "--headless", "--json")  # the batch: in process
     assert sim.returncode == 0, sim.stderr
-    lm, sm = json.loads(live.stdout)["metrics"], json.loads(sim.stdout)["metrics"]
+    return live, json.loads(live.stdout)["metrics"], json.loads(sim.stdout)["metrics"], cwd
+
+
+@pytest.mark.realtime
+def test_a_10_s_live_run_over_loopback_matches_run(live10):
+    _, lm, sm, _ = live10
     rtm = lm["realtime"]
     assert rtm["mode"] == "realtime"
     assert rtm["remote"]["ticks"] == 10_000 and rtm["local"]["ticks"] == 10_000
@@ -113,22 +159,27 @@ def test_a_10_s_live_run_over_loopback_matches_run():
     for side in ("remote", "local"):
         assert rtm[side]["malformed_dropped"] == 0
     diffs = {}
-    for m in ("proposed", "twin", "hold", "extrapolate"):
+    for m in METHODS6:
         a, b = lm[m]["ise_q"], sm[m]["ise_q"]
         assert math.isfinite(a) and not lm[m]["diverged"], m
         diffs[m] = rel(a, b)
     print("live vs run, relative ISE difference:", diffs)
     assert all(diffs[m] < ISE_REL_TOL[m] for m in diffs), diffs
     # the link: every sample sent is delivered, lost or still in flight at the end, and
-    # the split is the simulated channel's (d = 1 s: the last second is in flight)
+    # the split is the simulated channel's (d = 1 s: the last second is in flight).  The
+    # remote also answered the clock probes before tick 0 (one state packet each, at
+    # rest): the local side got every one (no loss), and counted them apart
     link, slink = lm["link"], sm["link"]
-    assert link["sent"] == slink["sent"] == 10_000
+    probes = rtm["local"]["clock"]["probe_replies"]
+    assert probes > 0
+    assert slink["sent"] == 10_000 and link["sent"] == 10_000 + probes
     assert link["sent"] == link["delivered"] + link["lost"] + link["in_flight"]
     assert link["lost"] == 0 and link["duplicated"] == 0
     assert abs(link["delivered"] - slink["delivered"]) <= 10, (link, slink)
     assert 1.0 <= link["max_age_s"] < 1.5  # never younger than d; a stall adds (80 ms seen)
-    # the transport the sockets and the relay add is measured, packet by packet
-    assert rtm["transport_added_down"]["packets"] == link["delivered"]
+    # the transport the sockets and the relay add is measured, packet by packet (the
+    # probe replies too)
+    assert rtm["transport_added_down"]["packets"] == link["delivered"] + probes
 
 
 # ---------------------------------------------------------------------- 3. bad datagrams
@@ -170,15 +221,16 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
         local = start(tl("local", *scen, "--listen", addr(lport), "--peer", addr(up),
                          "--duration", "60", "--json", "--estimates", str(est),
                          "--set", "local.max_age=0.3", "--save", str(tmp_path / "local.rrd")))
-        wait_rows(est, width, 1024)  # the local side has run for a second
-        time.sleep(1.0)
+        # the local side's console (its stderr) says when the samples come
+        _read_stderr_until(local, b"first sample received")
         assert remote.poll() is None
         os.kill(remote.pid, signal.SIGKILL)
         t_kill = time.monotonic()
         remote.wait()
-        time.sleep(1.0)
+        time.sleep(0.3)  # the outage: this, the new remote's start and its first sample's trip
         remote2 = start(tl("remote", *remote_argv, "--truth", str(tmp_path / "t2.f64")))
-        wait_rows(tmp_path / "t2.f64", 2 + 6 * 2, 1024)  # the new remote has run a second
+        _read_stderr_until(local, b"remote restarted")  # its first sample came
+        time.sleep(0.6)  # and more: the local side uses them (the last 500 ticks, below)
         assert local.poll() is None  # the local side kept running all along
         local.send_signal(signal.SIGTERM)  # ends it cleanly, statistics printed
         code, out, err = finish(local)
@@ -196,7 +248,9 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
     rx = stats["receive"]
     assert rx["link_downs"] == 1
     rows = rt.read_rows(str(est), width)
-    assert len(rows) == stats["ticks"] > 4000
+    # every tick written, and it ran through it all: the outage (more than 0.5 s, below)
+    # and the new remote's samples (0.6 s)
+    assert len(rows) == stats["ticks"] > 500 + 600
     valid = rows[:, 2] > 0
     first = int(np.argmax(valid))
     assert valid[first]
@@ -212,7 +266,9 @@ def test_the_remote_killed_and_restarted_mid_run(tmp_path):
     assert valid[-500:].all()
     remote2_stats = last_json(out2)
     assert remote2_stats["commands_received"] > 0  # the local side went on commanding
-    assert rx["delivered"] >= 0.9 * valid.sum()  # a fresh sample nearly every valid tick
+    # a fresh sample nearly every valid tick, but those on which the killed remote's last
+    # sample aged until it was dropped (under max_age: 300 ticks)
+    assert rx["delivered"] >= 0.9 * (valid.sum() - 300)
     assert last_json(out3)["down"]["forwarded"] >= rx["delivered"]
     # and the recording marks it: link_up 0 when it went down, 1 when it came back
     from telerecon import rrread
@@ -239,7 +295,7 @@ def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_pa
     remote = local = None
     try:
         remote = start(tl("remote", *scen, "--listen", addr(rport), "--peer", addr(lport),
-                          "--duration", "4", "--json", "--truth", str(truth)))
+                          "--duration", "3.5", "--json", "--truth", str(truth)))
         local = start(tl("local", *scen, "--listen", addr(lport), "--peer", addr(rport),
                          "--duration", "30"))
         wait_rows(truth, width, 1024)
@@ -251,10 +307,10 @@ def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_pa
         kill(remote, local)
     assert code == 0, err
     stats = last_json(out)
-    assert stats["ticks"] == 4000 and stats["state_packets_sent"] == 4000
+    assert stats["ticks"] == 3500 and stats["state_packets_sent"] == 3500
     assert stats["commands_received"] > 0
     tr = rt.read_rows(str(truth), width)
-    assert len(tr) == 4000
+    assert len(tr) == 3500
     q_ref = tr[:, 2 + 4 * 2: 2 + 5 * 2]
     # the reference moves while commands come, and is the last one held after the kill
     assert not np.array_equal(q_ref[0], q_ref[1000])
@@ -312,23 +368,21 @@ LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G
 
 @pytest.fixture(scope="module")
 def two_lives():
-    """Two ``live`` runs started at once and running (built, bound, past GO), one for
-    Ctrl-C and one for SIGKILL: the two tests below share the wait."""
+    """Two ``live`` runs started at once and running (built, bound, past GO: the local
+    process's console has printed its status line of tick 0), one for Ctrl-C and one for
+    SIGKILL: the two tests below share the wait.  Each with what it wrote on stderr."""
     procs = {}
     try:
         for name in ("ctrl_c", "sigkill"):
             procs[name] = start(tl(*LIVE30))
-        for p in procs.values():
-            _children(p.pid, 3)
-        time.sleep(3.0)  # built, bound, past GO: running
-        yield procs
+        yield {name: (p, _read_stderr_until(p, b"local t=")) for name, p in procs.items()}
     finally:
         kill(*procs.values())
 
 
 @pytest.mark.realtime
 def test_ctrl_c_of_live_leaves_no_process(two_lives):
-    p = two_lives["ctrl_c"]
+    p, err0 = two_lives["ctrl_c"]
     kids = []
     try:
         kids = _children(p.pid, 3)
@@ -343,6 +397,7 @@ def test_ctrl_c_of_live_leaves_no_process(two_lives):
         p.send_signal(signal.SIGINT)
         code, out, err = finish(p, timeout=20)
         took = time.monotonic() - t0
+        err = err0.decode() + err
     finally:
         kill(p)
         for k in _gone(kids, 0):
@@ -359,7 +414,7 @@ def test_ctrl_c_of_live_leaves_no_process(two_lives):
 
 @pytest.mark.realtime
 def test_sigkill_of_live_takes_its_children_down(two_lives):
-    p = two_lives["sigkill"]
+    p, _ = two_lives["sigkill"]
     kids, tmp = [], None
     try:
         kids = _children(p.pid, 3)
@@ -453,49 +508,34 @@ def test_the_keyboard_operator_through_a_pty():
 # ---------------------------------------------------------------------- 9. clock offset
 
 
-CLOCK6 = ["live", "ideal", "--set", "sim.T=6", "--set", "channel.delay=0.5",
-          "--set", "channel.forward.delay=0.5", *G0,
-          "--set", 'local.methods=["proposed","no_torque","hgp","hold","extrapolate"]',
-          "--json"]
-#: sync against shared, relative ISE difference: measured at most 0.12 % (T = 6 s)
+#: the clock test's methods (sync against the batch, which has no clock to find): measured
+#: at most 0.12 % against a shared-clock live run (T = 6 s)
+CLOCK_METHODS = ("proposed", "no_torque", "hgp", "hold", "extrapolate")
 CLOCK_REL_TOL = 0.02
 
 
-def _no_display() -> dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-
-
-@pytest.fixture(scope="module")
-def shared_clock_run(tmp_path_factory):
-    """``live`` on the shared clock, with no viewer flag where there is no display (in a
-    folder of its own): the clock test's reference and the no-display test's run."""
-    cwd = tmp_path_factory.mktemp("shared")
-    r = subprocess.run(tl(*CLOCK6), capture_output=True, text=True, timeout=120, cwd=cwd,
-                       env=_no_display())
-    assert r.returncode == 0, r.stderr
-    return r, cwd
-
-
 @pytest.mark.realtime
-def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(shared_clock_run):
-    sync = subprocess.run(tl(*CLOCK6, "--headless", "--clock", "sync", "--clock-offset", "5.0"),
-                          capture_output=True, text=True, timeout=120)
-    assert sync.returncode == 0, sync.stderr
-    shared, _ = shared_clock_run
-    a, b = json.loads(sync.stdout)["metrics"], json.loads(shared.stdout)["metrics"]
+def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(live10):
+    """The 10 s run's local side on ``--clock sync``, the remote's clock 5 s ahead; the
+    shared clock's half (no clock estimated) is the keyboard run's below."""
+    _, a, b, _ = live10
     clock = a["realtime"]["local"]["clock"]
     assert abs(clock["offset_s"] - 5.0) < 1e-3, clock
-    assert abs(clock["delay_s"] - 1.0) < 0.01  # the round trip: 0.5 s each way
-    assert "clock" not in b["realtime"]["local"]
-    assert a["link"]["max_age_s"] >= 0.5 and a["link"]["reordered"] == 0
-    diffs = {m: rel(a[m]["ise_q"], b[m]["ise_q"])
-             for m in ("proposed", "no_torque", "hgp", "hold", "extrapolate")}
-    print("sync vs shared, relative ISE difference:", diffs)
+    assert abs(clock["delay_s"] - 2.0) < 0.01  # the round trip: 1 s each way
+    assert a["link"]["max_age_s"] >= 1.0 and a["link"]["reordered"] == 0
+    diffs = {m: rel(a[m]["ise_q"], b[m]["ise_q"]) for m in CLOCK_METHODS}
+    print("sync vs run, relative ISE difference:", diffs)
     assert max(diffs.values()) < CLOCK_REL_TOL, diffs
 
 
 # the unit under the clock test (OnlineLocal ages with the tick's offset): in process,
 # tests/test_clocksync.py
+
+
+#: the keyboard run's horizon (s): the keys go in as it starts, the nudged target reaches
+#: the remote at once (no forward delay) and its samples the local side 0.5 s later; the
+#: twin's ISE stays ~400 times below hold's (as at 4 s)
+PTY_T = 2
 
 
 @pytest.mark.realtime
@@ -505,8 +545,10 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
 
     The run asks for a viewer (``--spawn``) where no display exists, so it also shows
     the other half of :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`:
-    it saves into a new ``recordings/`` file and says so."""
-    with on_a_pty(tl("live", "ideal", "--set", "sim.T=4", "--set", "channel.delay=0.5",
+    it saves into a new ``recordings/`` file and says so.  And, asked for neither, it runs
+    on the shared clock (no offset estimated: the 10 s run's ``--clock sync`` is the other
+    half) with the link at no real-time priority (the 10 s run asks for one)."""
+    with on_a_pty(tl("live", "ideal", "--set", f"sim.T={PTY_T}", "--set", "channel.delay=0.5",
                      *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
                      "--json", "--spawn"), cwd=tmp_path, env=_no_display()) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
@@ -524,6 +566,7 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
     out = files[0]
     m = last_json(text)["metrics"]
     assert m["realtime"]["local"]["operator"]["offsets"] == [0.0, 3 * 0.05]
+    assert "clock" not in m["realtime"]["local"] and m["realtime"]["link"]["rt_priority"] is None
     # the remote followed the nudged target: its applied reference, in the recording,
     # ends 0.15 rad above the scenario's (joint b: 0.5 sin(0.2 t))
     from telerecon import rrread
@@ -537,22 +580,13 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
 # ---------------------------------------------------------------------- the link under SCHED_FIFO
 
 
-def _fifo_permitted() -> bool:
-    r = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, "
-                        "os.SCHED_FIFO, os.sched_param(10))"], capture_output=True)
-    return r.returncode == 0
-
-
 @pytest.mark.realtime
-@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO is not permitted here")
-def test_the_link_relays_under_sched_fifo_when_asked():
-    r = subprocess.run(tl("live", "ideal", "--set", "sim.T=3", "--rt-priority", "10",
-                          "--headless", "--json"), capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    link = json.loads(r.stdout)["metrics"]["realtime"]["link"]
+@pytest.mark.skipif(not FIFO, reason="SCHED_FIFO is not permitted here")
+def test_the_link_relays_under_sched_fifo_when_asked(live10):
+    link = live10[1]["realtime"]["link"]
     assert link["rt_priority"] == 10  # read back from the kernel by the link process
     assert link["release_late_p99_ms"] is not None
-    # not asked, no priority: test_live_with_no_viewer_and_no_display_records_nothing_and_says_so
+    # not asked, no priority: test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty
 
 
 @pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0
@@ -575,38 +609,48 @@ def test_sched_fifo_refused_is_one_line_and_exit_2_with_no_process_left():
 
 
 @pytest.mark.realtime
-def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(shared_clock_run):
+def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(live10):
     """As a run: a live run leaves a recording only when asked (--save, or --spawn
     without a display, which saves into a new recordings/ file: that half in
     :func:`test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty`).
 
-    The run is the clock test's shared-clock one (no viewer flag, no display), and it
-    also shows that the link runs at no real-time priority unless asked
-    (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks)."""
-    r, cwd = shared_clock_run
+    The run is the 10 s one (no viewer flag, no display, a folder of its own)."""
+    r, _, _, cwd = live10
     assert "nothing recorded" in r.stderr and list(cwd.iterdir()) == []
-    assert json.loads(r.stdout)["metrics"]["realtime"]["link"]["rt_priority"] is None
+
+
+@pytest.fixture(scope="module")
+def relay_links(tmp_path_factory):
+    """A link process for each delay of the test below, started at once (its two cases
+    share the wait for the start): delay -> (process, down port, target, packet log)."""
+    links = {}
+    try:
+        for delay in (0.005, 0.001):
+            up, down, target = rt.free_udp_ports(HOST, 3)
+            log = tmp_path_factory.mktemp("relay") / "relay"
+            links[delay] = (start(tl("link", "ideal", "--up", f"{addr(up)},{addr(target)}",
+                                     "--down", f"{addr(down)},{addr(target)}", "--set",
+                                     f"channel.delay={delay}", "--set", "channel.jitter=0.002",
+                                     "--packet-log", str(log), "--json")), down, target, log)
+        yield links
+    finally:
+        kill(*(v[0] for v in links.values()))
 
 
 @pytest.mark.realtime
 @pytest.mark.parametrize(("delay", "waits_on"), [(0.005, ["up"]), (0.001, ["up", "down"])])
 def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(delay, waits_on,
-                                                                          tmp_path):
+                                                                          relay_links):
     """With every delay >= 2 ms the relay does not wait on the state socket (a send
     wakes nobody) and reads it when it wakes: still no packet leaves before its delay
     has passed since it came in, and none is lost."""
-    up, down, target = rt.free_udp_ports(HOST, 3)
+    link, down, target, log_path = relay_links[delay]
     rx = rt.udp_socket(HOST, target, "test")
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    link = None
     z = np.zeros(2)
     N = 1500
     got = {}
     try:
-        link = start(tl("link", "ideal", "--up", f"{addr(up)},{addr(target)}", "--down",
-                        f"{addr(down)},{addr(target)}", "--set", f"channel.delay={delay}",
-                        "--set", "channel.jitter=0.002", "--packet-log",
-                        str(tmp_path / "relay"), "--json"))
         _bound(down)
         sent = {}
         for k in range(N):
@@ -635,7 +679,7 @@ def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(dela
     assert stats["down"]["lost"] == 0
     missing = sorted(set(range(N)) - set(got))
     assert missing == [], f"{len(missing)} never came: {stats['down']}"
-    log = rt.read_rows(str(tmp_path / "relay.down"), 4)  # seq, t_send, delay, t_out
+    log = rt.read_rows(f"{log_path}.down", 4)  # seq, t_send, delay, t_out
     assert len(log) == N
     delay_of = dict(zip(log[:, 0].astype(int).tolist(), log[:, 2].tolist(), strict=True))
     assert min(delay_of.values()) >= delay  # the emulated delay: d0 plus jitter
