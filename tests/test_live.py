@@ -365,6 +365,11 @@ def _gone(procs: list[psutil.Process], timeout: float) -> list[psutil.Process]:
 LIVE30 = ["live", "ideal", "--set", "sim.T=30", "--set", "channel.delay=0.5", *G0,
           "--set", 'local.methods=["hold"]', "--headless", "--json"]
 
+# The two tests below are about processes and signals, not time: they wait for what the
+# live run prints (its first status line), assert nothing about its ticks, and bound only
+# its end (Ctrl-C to exit: 0.5-0.7 s measured at load 3-5, against 8 s).  So they share
+# the machine with the other process tests (not realtime).
+
 
 @pytest.fixture(scope="module")
 def two_lives():
@@ -380,7 +385,6 @@ def two_lives():
         kill(*procs.values())
 
 
-@pytest.mark.realtime
 def test_ctrl_c_of_live_leaves_no_process(two_lives):
     p, err0 = two_lives["ctrl_c"]
     kids = []
@@ -412,7 +416,6 @@ def test_ctrl_c_of_live_leaves_no_process(two_lives):
     assert not os.path.exists(tmp)  # nor its trajectories
 
 
-@pytest.mark.realtime
 def test_sigkill_of_live_takes_its_children_down(two_lives):
     p, _ = two_lives["sigkill"]
     kids, tmp = [], None
