@@ -122,8 +122,10 @@ SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", "--set",
 #: live against run, relative ISE difference, T = 10 s.  Measured 0.1-0.5 % for proposed,
 #: hold and extrapolate; the twin (ISE 7e-5 rad^2 s, 500 times below hold's) 1.3-1.5 % on a
 #: quiet machine and 9.9 % on a loaded one (1,200 deadline misses: a late tick is caught
-#: up in one chunk under one command, which only the twin, modelling the commands, sees);
-#: no_torque and hgp as the clock test measured them (at most 0.12 %, T = 6 s): 2 %
+#: up in one chunk under one command, which only the twin, modelling the commands, sees).
+#: This run (--clock sync, SCHED_FIFO link, forward delay 1 s), six runs at load 1.5-6
+#: with 13-20 % deadline misses: 0.06-0.9 % for proposed, hold and extrapolate, up to
+#: 0.8 % for no_torque and 1.1 % for hgp, 0.9-10 % for the twin
 ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2,
                "no_torque": 0.02, "hgp": 0.02}
 #: the local side's clock 5 s behind the remote's (as on a second host), found by the
