@@ -123,25 +123,26 @@ SCEN10 = ["--set", "sim.T=10", "--set", "channel.delay=1", "--set",
 #: hold and extrapolate; the twin (ISE 7e-5 rad^2 s, 500 times below hold's) 1.3-1.5 % on a
 #: quiet machine and 9.9 % on a loaded one (1,200 deadline misses: a late tick is caught
 #: up in one chunk under one command, which only the twin, modelling the commands, sees).
-#: This run (--clock sync, SCHED_FIFO link, forward delay 1 s), six runs at load 1.5-6
-#: with 13-20 % deadline misses: 0.06-0.9 % for proposed, hold and extrapolate, up to
-#: 0.8 % for no_torque and 1.1 % for hgp, 0.9-10 % for the twin
+#: This run (--clock sync, forward delay 1 s), six times at load 1.5-6 with 13-20 %
+#: deadline misses (five of them with the link under SCHED_FIFO, which costs the nodes
+#: deadlines): 0.06-0.9 % for proposed, hold and extrapolate, up to 0.8 % for no_torque
+#: and 1.1 % for hgp, 0.9-10 % for the twin
 ISE_REL_TOL = {"proposed": 0.02, "hold": 0.02, "extrapolate": 0.02, "twin": 0.2,
                "no_torque": 0.02, "hgp": 0.02}
-#: the local side's clock 5 s behind the remote's (as on a second host), found by the
-#: clock exchange; the link under SCHED_FIFO where the kernel permits it
+#: the remote's clock 5 s ahead of the local side's (as on a second host), found by the
+#: clock exchange
+LIVE10 = ["live", "ideal", *SCEN10, "--clock", "sync", "--clock-offset", "5.0", "--json"]
+#: whether this machine lets a process take SCHED_FIFO (the keyboard run's link asks)
 FIFO = _fifo_permitted()
-LIVE10 = ["live", "ideal", *SCEN10, "--clock", "sync", "--clock-offset", "5.0", "--json",
-          *(["--rt-priority", "10"] if FIFO else [])]
 
 
 @pytest.fixture(scope="module")
 def live10(tmp_path_factory):
-    """One 10 s ``live`` run that shows four things at once (four tests below read it):
-    it matches ``run``; ``--clock sync`` finds the remote's clock 5 s ahead; the link
-    relays under SCHED_FIFO when asked; and with no viewer flag where there is no
-    display it records nothing and says so (it runs in a folder of its own).  The
-    batch ``run`` of the same scenario, in process, is its reference."""
+    """One 10 s ``live`` run that shows three things at once (three tests below read it):
+    it matches ``run``; ``--clock sync`` finds the remote's clock 5 s ahead; and with no
+    viewer flag where there is no display it records nothing and says so (it runs in a
+    folder of its own), its link at no real-time priority, not asked for one.  The batch
+    ``run`` of the same scenario, in process, is its reference."""
     cwd = tmp_path_factory.mktemp("live10")
     live = subprocess.run(tl(*LIVE10), capture_output=True, text=True, timeout=120, cwd=cwd,
                           env=_no_display())
@@ -543,19 +544,16 @@ def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(live
 PTY_T = 2
 
 
-@pytest.mark.realtime
-def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
-    """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
-    the remote really follows the nudged target, and the twin, told what was sent, tracks.
-
-    The run asks for a viewer (``--spawn``) where no display exists, so it also shows
-    the other half of :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`:
-    it saves into a new ``recordings/`` file and says so.  And, asked for neither, it runs
-    on the shared clock (no offset estimated: the 10 s run's ``--clock sync`` is the other
-    half) with the link at no real-time priority (the 10 s run asks for one)."""
+@pytest.fixture(scope="module")
+def keyboard_live(tmp_path_factory):
+    """``live --operator keyboard --spawn`` on a pty, with no display, in a folder of its
+    own, the link under SCHED_FIFO where the kernel permits it: its terminal's text, its
+    metrics and the folder (two tests below read it)."""
+    tmp = tmp_path_factory.mktemp("keyboard")
     with on_a_pty(tl("live", "ideal", "--set", f"sim.T={PTY_T}", "--set", "channel.delay=0.5",
                      *G0, "--set", 'local.methods=["twin","hold"]', "--operator", "keyboard",
-                     "--json", "--spawn"), cwd=tmp_path, env=_no_display()) as (p, master, buf):
+                     "--json", "--spawn", *(["--rt-priority", "10"] if FIFO else [])),
+                  cwd=tmp, env=_no_display()) as (p, master, buf):
         assert _read_until(master, buf, b"operator keys", 120), bytes(buf)
         for k in (b"2", UP, UP, UP):
             os.write(master, k)
@@ -564,14 +562,27 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
         code = p.wait(60)
     assert code == 0, bytes(buf)
     text = bytes(buf).decode().replace("\r\n", "\n")
+    return text, last_json(text)["metrics"], tmp
+
+
+@pytest.mark.realtime
+def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(keyboard_live):
+    """``live --operator keyboard``: the local child keeps the terminal, GO comes on a pipe;
+    the remote really follows the nudged target, and the twin, told what was sent, tracks.
+
+    The run asks for a viewer (``--spawn``) where no display exists, so it also shows
+    the other half of :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`:
+    it saves into a new ``recordings/`` file and says so.  And, not asked for it, it runs
+    on the shared clock (no offset estimated: the 10 s run's ``--clock sync`` is the other
+    half)."""
+    text, m, tmp = keyboard_live
     assert "Traceback" not in text
-    files = list((tmp_path / "recordings").iterdir())
+    files = list((tmp / "recordings").iterdir())
     assert len(files) == 1 and files[0].suffix == ".rrd" and files[0].stat().st_size > 10_000
     assert f"recording saved to recordings/{files[0].name}" in text
     out = files[0]
-    m = last_json(text)["metrics"]
     assert m["realtime"]["local"]["operator"]["offsets"] == [0.0, 3 * 0.05]
-    assert "clock" not in m["realtime"]["local"] and m["realtime"]["link"]["rt_priority"] is None
+    assert "clock" not in m["realtime"]["local"]
     # the remote followed the nudged target: its applied reference, in the recording,
     # ends 0.15 rad above the scenario's (joint b: 0.5 sin(0.2 t))
     from telerecon import rrread
@@ -587,11 +598,13 @@ def test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty(tmp_path):
 
 @pytest.mark.realtime
 @pytest.mark.skipif(not FIFO, reason="SCHED_FIFO is not permitted here")
-def test_the_link_relays_under_sched_fifo_when_asked(live10):
-    link = live10[1]["realtime"]["link"]
+def test_the_link_relays_under_sched_fifo_when_asked(keyboard_live):
+    """The keyboard run asks for it (its checks do not hang on the nodes' deadlines, which
+    a SCHED_FIFO link costs); not asked, no priority: the 10 s run's, in
+    :func:`test_live_with_no_viewer_and_no_display_records_nothing_and_says_so`."""
+    link = keyboard_live[1]["realtime"]["link"]
     assert link["rt_priority"] == 10  # read back from the kernel by the link process
     assert link["release_late_p99_ms"] is not None
-    # not asked, no priority: test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty
 
 
 @pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0
@@ -619,9 +632,12 @@ def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(live10):
     without a display, which saves into a new recordings/ file: that half in
     :func:`test_the_keyboard_operator_steers_a_whole_live_run_through_a_pty`).
 
-    The run is the 10 s one (no viewer flag, no display, a folder of its own)."""
-    r, _, _, cwd = live10
+    The run is the 10 s one (no viewer flag, no display, a folder of its own), and it
+    also shows that the link runs at no real-time priority unless asked
+    (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks)."""
+    r, lm, _, cwd = live10
     assert "nothing recorded" in r.stderr and list(cwd.iterdir()) == []
+    assert lm["realtime"]["link"]["rt_priority"] is None
 
 
 @pytest.fixture(scope="module")
