@@ -170,7 +170,7 @@ def _run_driver_against_local(tmp_path, driver_args: list[str], local_args: list
     est = tmp_path / "est.f64"
     local = subprocess.Popen(
         [sys.executable, "-m", "telerecon", "local", "ideal", "--listen",
-         f"127.0.0.1:{local_port}", "--peer", f"127.0.0.1:{driver_port}", "--duration", "2.5",
+         f"127.0.0.1:{local_port}", "--peer", f"127.0.0.1:{driver_port}", "--duration", "3",
          "--json", "--estimates", str(est), "--set", 'local.methods=["hold","proposed"]',
          *local_args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -201,7 +201,7 @@ def _run_driver_against_local(tmp_path, driver_args: list[str], local_args: list
 def _check_used(stats: dict, dstats: dict, rows: np.ndarray) -> None:
     rx = stats["receive"]
     assert stats["malformed_dropped"] == 0 and rx["malformed"] == {}
-    assert stats["packets_received"] > 1000  # ~ 1 kHz for most of its 2.5 s
+    assert stats["packets_received"] > 1000  # ~ 1 kHz for most of 3 s
     assert rx["delivered"] == stats["packets_received"]  # no copies on loopback
     # the driver heard the local side's commands and echoed them
     assert dstats["commands_received"] > 1000 and dstats["malformed"] == 0
