@@ -298,25 +298,31 @@ def test_the_local_killed_the_remote_holds_its_last_reference_and_goes_on(tmp_pa
     remote = local = None
     try:
         remote = start(tl("remote", *scen, "--listen", addr(rport), "--peer", addr(lport),
-                          "--duration", "3.5", "--json", "--truth", str(truth)))
+                          "--duration", "60", "--json", "--truth", str(truth)))
         local = start(tl("local", *scen, "--listen", addr(lport), "--peer", addr(rport),
                          "--duration", "30"))
-        wait_rows(truth, width, 1024)
+        # the local side's console: it ticks, so it commands (every tick, from its tick 0)
+        _read_stderr_until(local, b"first sample received")
+        time.sleep(0.3)  # the commands move the remote's reference (0.5 sin(0.2 t))
         assert local.poll() is None
         os.kill(local.pid, signal.SIGKILL)
         local.wait()
+        time.sleep(1.7)  # the remote alone
+        assert remote.poll() is None  # it went on
+        remote.send_signal(signal.SIGTERM)  # ends it cleanly, statistics printed
         code, out, err = finish(remote)
     finally:
         kill(remote, local)
     assert code == 0, err
     stats = last_json(out)
-    assert stats["ticks"] == 3500 and stats["state_packets_sent"] == 3500
-    assert stats["commands_received"] > 0
     tr = rt.read_rows(str(truth), width)
-    assert len(tr) == 3500
+    # every tick ran, sent and was written, 1.7 s of them after the kill
+    assert stats["ticks"] == stats["state_packets_sent"] == len(tr) > 1700
+    assert stats["commands_received"] > 0
     q_ref = tr[:, 2 + 4 * 2: 2 + 5 * 2]
-    # the reference moves while commands come, and is the last one held after the kill
-    assert not np.array_equal(q_ref[0], q_ref[1000])
+    # the reference moved while commands came (from the one it holds before any), and
+    # the last one is held after the kill
+    assert not np.array_equal(q_ref[0], q_ref[-1])
     assert (q_ref[-1500:] == q_ref[-1]).all()
 
 
@@ -541,7 +547,7 @@ def test_clock_sync_finds_a_5_s_offset_within_1_ms_and_the_ise_is_unchanged(live
 #: the keyboard run's horizon (s): the keys go in as it starts, the nudged target reaches
 #: the remote at once (no forward delay) and its samples the local side 0.5 s later; the
 #: twin's ISE stays ~400 times below hold's (as at 4 s)
-PTY_T = 2
+PTY_T = 1.5
 
 
 @pytest.fixture(scope="module")
