@@ -111,14 +111,17 @@ def score_live(cfg: Config, tmp: Path, remote_stats: dict, local_stats: dict,
     return {"scenario": None, "metrics": metrics}
 
 
-def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
+def _excess(relay_log: Path, rx_log: Path, skew: float = 0.0) -> dict[str, float | None]:
     """What the sockets and the relay added beyond the emulated delay (ms), per packet.
 
     The relay logs (seq, t_send, emulated delay, t_out) of each copy it
     forwards; the receiver (seq, t_send, t_recv), t_recv the kernel's arrival
     stamp.  A packet's send time is its own (the sender's clock read as it
-    sent), so it is the key: excess = t_recv - t_send - delay.  Packets the
-    relay forwarded twice (duplicates) are left out: which copy came is not known.
+    sent), so it is the key: excess = t_recv - t_send - delay - skew, where
+    ``skew`` (s) is the receiver's clock minus the sender's: the remote's
+    emulated ``--clock-offset`` is known here, and two stamps of two clocks
+    differ by it (it read -5000 ms with a 5 s offset).  Packets the relay
+    forwarded twice (duplicates) are left out: which copy came is not known.
     """
     from telerecon.channel.relay import PACKET_LOG
 
@@ -145,7 +148,7 @@ def _excess(relay_log: Path, rx_log: Path) -> dict[str, float | None]:
     once = once[np.argsort(once[:, r_send])]
     pos = np.clip(np.searchsorted(once[:, r_send], x[:, x_send]), 0, len(once) - 1)
     hit = once[pos, r_send] == x[:, x_send]
-    ex = x[hit, xc["t_recv"]] - x[hit, x_send] - once[pos[hit], rc["delay"]]
+    ex = x[hit, xc["t_recv"]] - x[hit, x_send] - once[pos[hit], rc["delay"]] - skew
     if not len(ex):
         return none
     return {"p50_ms": round(float(np.quantile(ex, 0.5)) * 1e3, 3),
@@ -174,8 +177,10 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
     if local.get("clock") is not None:  # --clock sync: the offset the local side estimated
         out["local"]["clock"] = local["clock"]
     if not lockstep:
-        out["transport_added_down"] = _excess(tmp / "relay.down", tmp / "states.f64")
-        out["transport_added_up"] = _excess(tmp / "relay.up", tmp / "commands.f64")
+        # the remote's stamps are its clock's: true time plus its emulated offset
+        offset = _meta(tmp / "truth.f64").get("offset", 0.0)
+        out["transport_added_down"] = _excess(tmp / "relay.down", tmp / "states.f64", -offset)
+        out["transport_added_up"] = _excess(tmp / "relay.up", tmp / "commands.f64", offset)
     for side in ("remote", "local"):
         s = out[side]
         s["deadline_miss_fraction"] = (round(s["deadline_misses"] / s["ticks"], 6)

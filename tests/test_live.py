@@ -183,6 +183,11 @@ def test_a_10_s_live_run_over_loopback_matches_run(live10):
     # the transport the sockets and the relay add is measured, packet by packet (the
     # probe replies too)
     assert rtm["transport_added_down"]["packets"] == link["delivered"] + probes
+    # ... net of the remote's 5 s clock offset, which the scoring knows (the emulated
+    # host's): what loopback adds is well under a tick, never negative beyond noise
+    for way in ("down", "up"):
+        added = rtm[f"transport_added_{way}"]
+        assert -1.0 < added["p50_ms"] <= added["p99_ms"] < 50.0, (way, added)
 
 
 # ---------------------------------------------------------------------- 3. bad datagrams
