@@ -23,6 +23,8 @@ delivered, and the numbers equal the simulated run's bit for bit.
 from __future__ import annotations
 
 import json
+import math
+import struct
 import time
 from typing import TYPE_CHECKING
 
@@ -93,6 +95,7 @@ class RemoteNode(rt.Node):
         self.cmd_t1 = 0.0  # newest command's send time (local clock)
         self.cmd_t2 = 0.0  # when it arrived (this clock)
         self.cmd_seq = -1
+        self._cmd_seq_f = -1.0
         fwd = cfg.channel.forward
         # the simulated forward packet link falls back to the first reference when its
         # newest command is older than this many steps; so does the live remote
@@ -109,9 +112,43 @@ class RemoteNode(rt.Node):
         self.probes = 0  # clock probes answered before tick 0
         self._log_parts: list[RemoteChunk] = []
         self._log_rows = 0
+        self._blk = None  # the fused ticks' rows for the logger (LOG_ROWS of them)
+        self._blk_t = None
+        self._blk_n = 0
         # the one-tick path: the pipeline's own buffers, the truth row written in place
         self._one = self.pipe.one_tick
         self._truth_row = np.zeros(self.truth.width) if self.truth is not None else None
+        self._setup_fast()
+
+    def _setup_fast(self) -> None:
+        """The fused tick's buffers (:class:`~telerecon.remote.pipeline.FusedTick`): the
+        state datagram, sent as it lies, its payload written by the tick's kernel; the
+        newest command copied in place; the commands' and TICKs' checks by one ``struct``."""
+        n = self.n
+        size = wire.size(wire.STATE, n)
+        # the payload (offset 28) 8-aligned: the kernel writes float64 straight into it
+        raw = np.zeros(size + 8, np.uint8)
+        at = (-(raw.ctypes.data + wire.HEADER_SIZE)) % 8
+        self._dgram = dg = raw[at:at + size]
+        wire.HEADER.pack_into(dg, 0, wire.MAGIC, wire.VERSION, wire.STATE, n,
+                              self.session & 0xFFFFFFFF, 0, 0.0)
+        self._dg_seq = dg[12:20].view("<u8")
+        self._dg_tsend = dg[20:28].view("<f8")
+        payload = dg[wire.HEADER_SIZE:].view("<f8")
+        self._fused = self.pipe.fused_tick(payload) if self._one else None
+        self._no_truth = np.zeros((1, 1))
+        # the reference in force as one (q_r, qd_r) row: ref0 until a command, then the
+        # newest command's, whose datagram is copied whole into _cmd_raw (q_r at offset 36)
+        self._ref0v = np.concatenate(self.ref0)
+        csize = wire.size(wire.COMMAND, n)
+        raw = np.zeros(csize + 8, np.uint8)
+        at = (-(raw.ctypes.data + wire.HEADER_SIZE + 8)) % 8
+        self._cmd_raw = memoryview(raw[at:at + csize])
+        self._refc = raw[at + wire.HEADER_SIZE + 8:at + csize].view("<f8")
+        self._cmd_size = csize
+        self._cmd_unpack = struct.Struct(f"{wire.HEADER.format}{1 + 2 * n}d").unpack_from
+        self._tick_size = wire.size(wire.TICK, 0)
+        self._tick_struct = struct.Struct(f"{wire.HEADER.format}d")
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0.
@@ -135,7 +172,28 @@ class RemoteNode(rt.Node):
 
     # ------------------------------------------------------------------ input
 
-    def _take(self, data: bytes, t_rx: float) -> wire.Packet | None:
+    def _take(self, data: bytes, t_rx: float) -> tuple[int, int] | None:
+        """Take one datagram: its (kind, seq), or None when it is malformed (counted).
+
+        A well-formed COMMAND (and, in lockstep, TICK) is checked by one ``struct``
+        unpack and a sum (finite exactly when every value is, unless it overflows); any
+        datagram that does not pass goes through :func:`wire.decode`, which finds and
+        counts its reason, so what is taken and what is counted are decode's.
+        """
+        size = len(data)
+        if size == self._cmd_size:
+            v = self._cmd_unpack(data)
+            if v[0] == wire.MAGIC and v[1] == wire.VERSION and v[2] == wire.COMMAND and \
+                    v[3] == self.n:
+                x = v[6] + sum(v[7:])
+                if x - x == 0.0:
+                    self._command(data, v[5], v[6], t_rx)
+                    return wire.COMMAND, v[5]
+        elif size == self._tick_size and self.lockstep:
+            v = self._tick_struct.unpack_from(data)
+            if v[0] == wire.MAGIC and v[1] == wire.VERSION and v[2] == wire.TICK and \
+                    v[3] == 0 and math.isfinite(v[6]) and math.isfinite(v[7]):
+                return wire.TICK, v[5]
         # a TICK is the lockstep relay's; in real time it is counted and dropped
         p = wire.decode(data, self.n, (wire.COMMAND, wire.TICK) if self.lockstep
                         else (wire.COMMAND,))
@@ -143,14 +201,21 @@ class RemoteNode(rt.Node):
             self.malformed[p] += 1
             return None
         if p.kind == wire.COMMAND:
-            self.commands += 1
-            if self.cmd_log is not None:
-                self.cmd_log.add((p.seq, p.t_send, t_rx + self.offset))
-            if self.cmd is None or p.t_send > self.cmd_t1:
-                q_r, qd_r = p.arrays()
-                self.cmd = (q_r.copy(), qd_r.copy())
-                self.cmd_t1, self.cmd_t2, self.cmd_seq = p.t_send, t_rx + self.offset, p.seq
-        return p
+            self._command(data, p.seq, p.t_send, t_rx)
+        return p.kind, p.seq
+
+    def _command(self, data: bytes, seq: int, t_send: float, t_rx: float) -> None:
+        """A valid COMMAND: counted, logged, and in force if it is the newest."""
+        self.commands += 1
+        t_rx += self.offset
+        if self.cmd_log is not None:
+            self.cmd_log.add((seq, t_send, t_rx))
+        if self.cmd is None or t_send > self.cmd_t1:
+            self._cmd_raw[:] = data  # _refc is its (q_r, qd_r)
+            if self.cmd is None:
+                self.cmd = (self._refc[:self.n], self._refc[self.n:])
+            self.cmd_t1, self.cmd_t2, self.cmd_seq = t_send, t_rx, seq
+            self._cmd_seq_f = float(seq)  # as the datagram carries it (a uint64 may not fit)
 
     def _reference(self, t_tick: float) -> tuple[np.ndarray, np.ndarray]:
         if self.cmd is None:
@@ -159,6 +224,63 @@ class RemoteNode(rt.Node):
                 self.cmd_max_age:
             return self.ref0
         return self.cmd
+
+    def _reference_row(self, t_tick: float) -> np.ndarray:
+        """:meth:`_reference` as one (q_r, qd_r) row (2 n,)."""
+        if self.cmd is None:
+            return self._ref0v
+        if self.cmd_max_age is not None and round((t_tick - self.cmd_t1) / self.dt) > \
+                self.cmd_max_age:
+            return self._ref0v
+        return self._refc
+
+    def _run_fused(self, k: int, t_tick: float) -> None:
+        """One tick in one compiled call (FusedTick): plant, SMDO, the datagram's payload
+        and the truth row written in place; then the datagram is sent as it lies."""
+        f, tf = self._fused, self.truth
+        if tf is None:
+            f.run(self._reference_row(t_tick), t_tick, self.cmd_t1, self.cmd_t2,
+                  self._cmd_seq_f, self._no_truth, -1)
+        else:
+            f.run(self._reference_row(t_tick), t_tick, self.cmd_t1, self.cmd_t2,
+                  self._cmd_seq_f, tf.buf, tf.n)
+            tf.n += 1  # RowFile.add's bookkeeping, the row already in its block
+            if tf.n == len(tf.buf):
+                tf.flush()
+        if k % self.period == 0:
+            self._dg_seq[0] = k
+            self._dg_tsend[0] = self.now()
+            rt.send(self.sock, self._dgram, self.peer)
+            self.sent += 1
+        if self.logger is not None:
+            self._log_fused(f)
+
+    def _log_fused(self, f) -> None:
+        """The tick's row into the logger's block (50 rows, handed over whole)."""
+        if self._blk is None:
+            self._blk = np.empty((f.R.shape[0], LOG_ROWS, self.n))
+            self._blk_t = np.empty(LOG_ROWS)
+        j = self._blk_n
+        self._blk[:, j] = f.R[:, 0]
+        self._blk_t[j] = f.t[0]
+        self._blk_n = j + 1
+        self._log_rows += 1
+        if self._log_rows >= LOG_ROWS:
+            self._flush_log()
+
+    def _close_block(self) -> None:
+        """The logger's block so far as a RemoteChunk of _log_parts (a new block next)."""
+        j = self._blk_n
+        if j:
+            from telerecon.remote import tick
+
+            b = self._blk
+            q, qd = b[tick.Q, :j], b[tick.QD, :j]
+            self._log_parts.append(RemoteChunk(
+                t=self._blk_t[:j], q=q, qd=qd, tau=b[tick.TAU, :j], q_ref=b[tick.Q_REF, :j],
+                w=b[tick.W, :j], eta_hat=b[tick.ETA_HAT, :j], tau_hat=b[tick.TAU_HAT, :j],
+                qd_hat=b[tick.QD_HAT, :j], q_m=q, qd_m=qd))
+            self._blk, self._blk_n = None, 0
 
     # ------------------------------------------------------------------ ticks
 
@@ -180,11 +302,15 @@ class RemoteNode(rt.Node):
         if self.logger is not None:
             self._log_parts.append(RemoteChunk(**{f: v.copy() for f, v in c.arrays().items()}))
             self._log_rows += 1
-            if self._log_rows >= 50:
+            if self._log_rows >= LOG_ROWS:
                 self._flush_log()
 
     def _run_ticks(self, k0: int, m: int, t_ticks: np.ndarray | float) -> None:
         """Step ``m`` ticks from ``k0`` under the command in force; send their samples."""
+        if m == 1 and self._fused is not None:
+            self._run_fused(k0, float(t_ticks) if isinstance(t_ticks, float) else
+                            float(t_ticks[0]))
+            return
         if m == 1 and self._one:
             self._run_one(k0, float(t_ticks) if isinstance(t_ticks, float) else
                           float(t_ticks[0]))
@@ -204,12 +330,14 @@ class RemoteNode(rt.Node):
             if self.truth is not None:
                 self.truth.add(truth_row(k, t_ticks[j], c, j))
         if self.logger is not None:
+            self._close_block()
             self._log_parts.append(c)
             self._log_rows += m
-            if self._log_rows >= 50:
+            if self._log_rows >= LOG_ROWS:
                 self._flush_log()
 
     def _flush_log(self) -> None:
+        self._close_block()
         if self._log_parts:
             chunk = RemoteChunk.concat(self._log_parts)
             self.logger.on_remote(int(round(chunk.t[0] / self.dt)), chunk)
@@ -221,6 +349,9 @@ class RemoteNode(rt.Node):
     def _ticks(self, k: int, m: int, inbox: list) -> bool:
         for data, t_rx in inbox:
             self._take(data, t_rx)
+        if m == 1 and self._fused is not None:
+            self._run_fused(k, self.epoch + self.offset + k * self.dt)
+            return True
         self._run_ticks(k, m, self.epoch + self.offset + k * self.dt if m == 1 else
                         self.epoch + self.offset + (k + np.arange(m)) * self.dt)
         return True
@@ -247,7 +378,7 @@ class RemoteNode(rt.Node):
                 continue
             for data, t_rx in rt.drain(self.sock):
                 p = self._take(data, t_rx)
-                if p is not None and p.kind == wire.COMMAND:
+                if p is not None and p[0] == wire.COMMAND:
                     now = self.now()
                     rt.send(self.sock, wire.state(self.session, 0, now, now, self.cmd_t1,
                                                   self.cmd_t2, self.cmd_seq, q0, qd0, z, z),
@@ -259,6 +390,7 @@ class RemoteNode(rt.Node):
 
         k = 0
         idle = time.monotonic()
+        tick_pack, session = self._tick_struct.pack, self.session & 0xFFFFFFFF
         while k < steps and not stop():
             r, _, _ = select.select([self.sock], [], [], 0.2)
             if not r:
@@ -268,10 +400,12 @@ class RemoteNode(rt.Node):
                 continue
             for data, t_rx in rt.drain(self.sock):
                 p = self._take(data, t_rx)
-                if p is not None and p.kind == wire.TICK and p.seq == k:
+                if p is not None and p[0] == wire.TICK and p[1] == k:
                     self._run_ticks(k, 1, float(k * self.dt))
                     # the step's packets are out: tell the link this step is done
-                    rt.send(self.sock, wire.tick(self.session, k, k * self.dt, 0), self.peer)
+                    # (wire.tick's bytes, by its struct)
+                    rt.send(self.sock, tick_pack(wire.MAGIC, wire.VERSION, wire.TICK, 0,
+                                                 session, k, k * self.dt, 0.0), self.peer)
                     self.ticks.ticks += 1
                     k += 1
                     idle = time.monotonic()
@@ -293,6 +427,9 @@ class RemoteNode(rt.Node):
             json.dump({"epoch": self.epoch, "dt": self.dt, "n": self.n,
                        "offset": self.offset, "columns": TRUTH_COLUMNS}, f)
 
+
+#: ticks handed to the logger at once (about 50 ms at 1 kHz)
+LOG_ROWS = 50
 
 #: a lockstep process gives up when the one before it in the chain is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telerecon.channel import PacketChannel
+from telerecon.remote.plant import W_BLOCK as W_ROWS
 from telerecon.remote.plant import Plant
 from telerecon.remote.reference import (
     FileReference,
@@ -244,11 +245,31 @@ class RemotePipeline:
         """Whether :meth:`step_one` runs (the compiled plant loop, perfect sensors)."""
         return self.plant.one_tick
 
+    def fused_tick(self, payload: np.ndarray | None = None) -> FusedTick | None:
+        """This pipeline's one-call tick (:class:`FusedTick`, writing the state datagram's
+        payload into ``payload``), or None where it cannot run (see :mod:`.tick`)."""
+        from telerecon.remote import tick
+
+        model = self.smdo.model
+        if not (self.plant.one_tick and tick.supported(model)
+                and tick.fused_matches(model)):
+            return None
+        return FusedTick(self, payload)
+
     def step_one(self, q_r: np.ndarray, qd_r: np.ndarray) -> RemoteChunk:
         """One step under the received reference ``q_r``, ``qd_r`` (n,): :meth:`step`
         with ``n = 1`` and nothing allocated (the live remote's tick).  The chunk and its
         arrays are this pipeline's own, overwritten by the next call; the same numbers
         as :meth:`step` bit for bit.  Needs :attr:`one_tick`."""
+        f = getattr(self, "_fused", False)
+        if f is False:
+            self._fused = f = self.fused_tick()
+        if f is not None:
+            n = self.plant.n
+            f.ref[:n] = q_r
+            f.ref[n:] = qd_r
+            f.run(f.ref, 0.0, 0.0, 0.0, -1.0, f.no_truth, -1)
+            return f.chunk
         c = getattr(self, "_one", None)
         if c is None:
             p, e = self.plant.buffers(), self.smdo.buffers()
@@ -273,3 +294,66 @@ class RemotePipeline:
         return RemoteChunk(t=p.t, q=p.q, qd=p.qd, tau=p.tau, q_ref=p.q_ref, w=p.w,
                            eta_hat=e.eta_hat, tau_hat=e.tau_hat, qd_hat=e.qd_hat, q_m=p.q_m,
                            qd_m=p.qd_m)
+
+
+class FusedTick:
+    """A pipeline's tick in one compiled call (:mod:`telerecon.remote.tick`): plant and
+    SMDO one step, the state datagram's payload and the truth row written in place.
+
+    :attr:`chunk` is the tick's :class:`RemoteChunk` (one-row views, overwritten by the
+    next tick); :attr:`payload` the STATE payload (``4 + 4 n`` float64: t_sample, the
+    echo and cmd_seq, which the caller keeps, then q, qd, eta_hat, tau_hat).  The same
+    numbers as :meth:`RemotePipeline.step` bit for bit; the plant's and the SMDO's state
+    are theirs, so ticks and chunks mix.
+    """
+
+    def __init__(self, pipe: RemotePipeline, payload: np.ndarray | None = None) -> None:
+        from telerecon.remote import tick
+        from telerecon.robot.dynamics import MASS_STAGES, TwoLinkModel
+        from telerecon.robot.mjc import address
+
+        p, e = pipe.plant, pipe.smdo
+        model, n = e.model, p.n
+        self.plant = p
+        self.R = np.zeros((tick.ROWS, 1, n))
+        self.t = np.zeros(1)
+        R = self.R
+        q, qd = R[tick.Q], R[tick.QD]  # one object each: q_m is q (perfect sensors)
+        self.chunk = RemoteChunk(t=self.t, q=q, qd=qd, tau=R[tick.TAU], q_ref=R[tick.Q_REF],
+                                 w=R[tick.W], eta_hat=R[tick.ETA_HAT], tau_hat=R[tick.TAU_HAT],
+                                 qd_hat=R[tick.QD_HAT], q_m=q, qd_m=qd)
+        self.payload = np.zeros(4 + 4 * n) if payload is None else payload
+        self.ref = np.zeros(2 * n)  # (q_r, qd_r), for step_one
+        self.no_truth = np.zeros((1, 1))
+        d = p.data
+        addrs = [p._step_addr, p.model._address, d._address, d.qpos.ctypes.data,
+                 d.qvel.ctypes.data, d.ctrl.ctypes.data]
+        S = np.array([e.k, float(e.k_scaled), e.dt, p.dt])
+        X = np.zeros((n + 3, n))
+        head = (p.pd.kp, p.pd.kd, e.lam, S, e.qd_hat, e.eta_hat)
+        if isinstance(model, TwoLinkModel):
+            self.kernel = tick.tick_twolink
+            A = np.array(addrs + [0, 0], dtype=np.int64)
+            args = (A, *head, model.params, tick.twolink_mass_constants(model))
+        else:
+            # the stages and mj_fullM of MujocoModel.mass_matrix_batch
+            names = MASS_STAGES if model.evaluation == "minimal" else ("mj_fwdPosition",)
+            stages = [address(s) for s in names]
+            A = np.array(addrs + [address("mj_fullM"), len(stages), *stages], dtype=np.int64)
+            self.kernel = tick.tick_mujoco
+            args = (A, *head, model._kernel_params, model.v0 is not None)
+        self.args = (*args, p._wblock, R, self.t, X, self.payload)
+
+    def run(self, ref: np.ndarray, t_tick: float, echo_t1: float, echo_t2: float,
+            cmd_seq: float, truth: np.ndarray, row: int) -> None:
+        """One step under ``ref`` = (q_r, qd_r) (2 n,); the payload's scalars are
+        ``t_tick``, ``echo_t1``, ``echo_t2`` and ``cmd_seq`` (all float); with
+        ``row >= 0`` the truth row goes to ``truth[row]``."""
+        p = self.plant
+        w = p._wpos
+        if w >= W_ROWS:
+            p.refill_disturbance()
+            w = 0
+        self.kernel(*self.args, truth, ref, p.k, w, t_tick, echo_t1, echo_t2, cmd_seq, row)
+        p.k += 1
+        p._wpos = w + 1

@@ -139,8 +139,10 @@ class Plant:
         self.rng = rng
         self.sensors = None if sensors is None or perfect(sensors.model) else sensors
         self.k = 0  # index of the next sample
-        self._wblock = np.zeros((0, self.n))  # disturbance drawn ahead (step_one), unused
-        self._wpos = 0
+        # disturbance drawn ahead for the one-step paths, refilled in place (the fused tick
+        # holds this array); all W_BLOCK rows used up until the first one-step call
+        self._wblock = np.zeros((W_BLOCK, self.n))
+        self._wpos = W_BLOCK
 
     def step(self, n: int, reference: tuple[np.ndarray, np.ndarray] | None = None
              ) -> PlantChunk:
@@ -211,17 +213,20 @@ class Plant:
         qd_ref = self._qd_ref
         qd_ref[0] = qd_r
         if self._wpos >= len(self._wblock):
-            # the next W_BLOCK steps' draws at once, the same stream in the same order:
-            # Generator.uniform(low, high) is low + (high - low) * next_double
-            lo = -self.disturbance
-            self._wblock = lo + (self.disturbance - lo) * self.rng.random((W_BLOCK, self.n))
-            self._wpos = 0
+            self.refill_disturbance()
         out.w[0] = self._wblock[self._wpos]
         self._wpos += 1
         pd = self.pd
         _pd_loop(*self._one_args, out.q_ref, qd_ref, out.w, pd.kp, pd.kd, out.q, out.qd, out.tau)
         self.k += 1
         return out
+
+    def refill_disturbance(self) -> None:
+        """The next W_BLOCK steps' draws at once, into the same array, the same stream in
+        the same order: Generator.uniform(low, high) is low + (high - low) * next_double."""
+        lo = -self.disturbance
+        self._wblock[:] = lo + (self.disturbance - lo) * self.rng.random((W_BLOCK, self.n))
+        self._wpos = 0
 
     @property
     def one_tick(self) -> bool:

@@ -20,10 +20,22 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from telerecon.config import list_presets, load_scenario
 from telerecon.engine import run_scenario
 
 SHORT = {"sim.T": 0.3, "channel.delay": 0.1}
+
+
+def _warm_remote_tick(cfg) -> None:
+    """The live remote's fused tick (remote/tick.py), which no batch run calls."""
+    from telerecon.remote.pipeline import RemotePipeline, sent_reference
+
+    pipe = RemotePipeline(cfg)
+    if pipe.one_tick:
+        q, qd = sent_reference(cfg)(np.zeros(1))
+        pipe.step_one(q[0], qd[0])
 
 
 def main() -> int:
@@ -35,6 +47,7 @@ def main() -> int:
             print(f"warm_kernels: {name} skipped: {e}", file=sys.stderr)
             continue
         run_scenario(scen, keep=False)
+        _warm_remote_tick(scen.config)
     # the adaptive method on the two-link arm (the presets that run it use other arms)
     run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
     # and a saved recording (its forward kinematics)
