@@ -234,16 +234,15 @@ class RemoteNode(rt.Node):
             return self._ref0v
         return self._refc
 
-    def _run_fused(self, k: int, t_tick: float) -> None:
-        """One tick in one compiled call (FusedTick): plant, SMDO, the datagram's payload
-        and the truth row written in place; then the datagram is sent as it lies."""
+    def _run_fused(self, k: int, t_tick: float, ref: np.ndarray) -> None:
+        """One tick under ``ref`` (:meth:`_reference_row`) in one compiled call
+        (FusedTick): plant, SMDO, the datagram's payload and the truth row written in
+        place; then the datagram is sent as it lies."""
         f, tf = self._fused, self.truth
         if tf is None:
-            f.run(self._reference_row(t_tick), t_tick, self.cmd_t1, self.cmd_t2,
-                  self._cmd_seq_f, self._no_truth, -1)
+            f.run(ref, t_tick, self.cmd_t1, self.cmd_t2, self._cmd_seq_f, self._no_truth, -1)
         else:
-            f.run(self._reference_row(t_tick), t_tick, self.cmd_t1, self.cmd_t2,
-                  self._cmd_seq_f, tf.buf, tf.n)
+            f.run(ref, t_tick, self.cmd_t1, self.cmd_t2, self._cmd_seq_f, tf.buf, tf.n)
             tf.n += 1  # RowFile.add's bookkeeping, the row already in its block
             if tf.n == len(tf.buf):
                 tf.flush()
@@ -308,8 +307,8 @@ class RemoteNode(rt.Node):
     def _run_ticks(self, k0: int, m: int, t_ticks: np.ndarray | float) -> None:
         """Step ``m`` ticks from ``k0`` under the command in force; send their samples."""
         if m == 1 and self._fused is not None:
-            self._run_fused(k0, float(t_ticks) if isinstance(t_ticks, float) else
-                            float(t_ticks[0]))
+            t = float(t_ticks) if isinstance(t_ticks, float) else float(t_ticks[0])
+            self._run_fused(k0, t, self._reference_row(t))
             return
         if m == 1 and self._one:
             self._run_one(k0, float(t_ticks) if isinstance(t_ticks, float) else
@@ -349,8 +348,14 @@ class RemoteNode(rt.Node):
     def _ticks(self, k: int, m: int, inbox: list) -> bool:
         for data, t_rx in inbox:
             self._take(data, t_rx)
-        if m == 1 and self._fused is not None:
-            self._run_fused(k, self.epoch + self.offset + k * self.dt)
+        if self._fused is not None:
+            # a late tick's catch-up too: the fused tick m times under the command in
+            # force at the first (as a chunk holds it), each with its own stamp; cheaper
+            # than a chunk's arrays at any m a stall gives, and the same numbers
+            base = self.epoch + self.offset
+            ref = self._reference_row(base + k * self.dt)
+            for j in range(k, k + m):
+                self._run_fused(j, base + j * self.dt, ref)
             return True
         self._run_ticks(k, m, self.epoch + self.offset + k * self.dt if m == 1 else
                         self.epoch + self.offset + (k + np.arange(m)) * self.dt)
