@@ -1377,6 +1377,7 @@ class AdaptiveTwin:
         self._rx_step = np.full(H, -1, dtype=np.int64)
         self._rx_q = np.zeros((H, self.model.n))
         self._rx_qd = np.zeros((H, self.model.n))
+        self._one: dict | None = None  # the one-tick path's buffers (step_into)
 
     @property
     def compiled(self) -> bool:
@@ -1493,6 +1494,96 @@ class AdaptiveTwin:
             self._keep(valid, q, qd, age, int(self.twin.status[0]) - N)
         x1, x2 = self._choose(valid, q, age, step0, x1, x2, p1, p2)
         return ObserverChunk(x1=x1, x2=x2, params=prev)
+
+    def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
+                  out2: np.ndarray) -> np.ndarray:
+        """:meth:`step` for one tick (the live local side's, ``OnlineLocal.step_one``):
+        ``received`` and ``out1``, ``out2`` as :meth:`Observer.step_into` takes them.
+        Returns the parameters in use, (1, P).  The same operations as :meth:`step` on a
+        chunk of one step, where a chunk has one segment (the model changes, if at all,
+        after its step): the same numbers, bit for bit, with the twins' one-tick calls."""
+        tw = self.twin
+        if self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None:
+            r = self.step({k: v.copy() for k, v in received.items() if k != "block"})
+            out1[:] = r.x1
+            out2[:] = r.x2
+            return r.params
+        b = self._one
+        if b is None:
+            b = self._one = self._one_buffers(received)
+        valid, age, q, qd = received["valid"], received["age"], received["q"], received["qd"]
+        qr, qdr, qr_d, qdr_d = tw.references(1, age)
+        err, ed, damp = b["err"], b["ed"], b["damp"]
+        np.subtract(qr_d, q, out=err)
+        np.subtract(qdr_d, qd, out=ed)
+        np.multiply(self.kd, ed, out=damp)
+        pis, changed, at_nominal = b["pis"], b["changed"], b["at_nominal"]
+        step0 = int(tw.status[0])
+        self.ident.run(valid, age, q, qd, err, ed, damp, self.kd, step0, pis, changed,
+                       at_nominal)
+        gains = tw.gains
+        npi = self.ident.npi
+        now = np.concatenate((self.ident.current(self.model), gains[PD_KP]))
+        prev = now[None]
+        ch = bool(np.any(pis[0] != now))
+        is_cut = self._cut_next  # the one segment starts at this step
+        self._cut_next = ch
+        ident = bool(np.any(now != self.nominal))
+        # the model in use is ``now`` already: ``apply`` of it changes nothing
+        if self.reanchor and is_cut and ident and valid[0]:
+            cand = b["zero"]
+            if self._next_try(cand, prev, step0) == 0:
+                self._reanchor(now, 0, valid, q, qd, age)
+        p1, p2 = b["p1"], b["p2"]
+        block = b["block"]
+        block[:] = received["block"]
+        if ident:
+            self._synced = False
+            # fed = prev[:, npi:] * err + damp, in that order
+            np.multiply(now[npi:], err, out=block[3])
+            np.add(block[3], damp, out=block[3])
+        elif not self._synced:
+            self._sync()
+        rx = b["rx"]
+        tw.step_into(rx, b["x1"], b["x2"])
+        self.plain.step_into(received, p1, p2)
+        self.ident.apply(self.model, pis[-1, :npi])
+        gains[PD_KP] = pis[-1, npi:]
+        if self.reanchor and valid[0]:  # _keep of one step
+            taken = int(tw.status[0]) - 1 - int(age[0])
+            slot = taken % len(self._rx_step)
+            self._rx_step[slot] = taken
+            self._rx_q[slot] = q[0]
+            self._rx_qd[slot] = qd[0]
+        if self._redo:  # a re-anchoring at this step: _choose's own way
+            x1, x2 = self._choose(valid, q, age, step0, b["x1"], b["x2"], p1, p2)
+        else:  # _choose of one step, on the twins' x1 as written (pred: x1, then p1)
+            H = self._past.shape[1]
+            chosen = b["chosen"]
+            _choose_rows(0, 1, valid, age, step0, q, b["pred"], self._past, self._decay,
+                         self._sel, chosen)
+            self._past[:, step0 % H] = b["pred"][:, 0]
+            self.chosen = chosen
+            x1, x2 = (b["x1"], b["x2"]) if chosen[0] else (p1, p2)
+        out1[:] = x1
+        out2[:] = x2
+        return prev
+
+    def _one_buffers(self, received: dict[str, np.ndarray]) -> dict:
+        """The buffers :meth:`step_into` reuses, one row each."""
+        n, NPT = self.model.n, len(self.nominal)
+        block = np.zeros((4, 1, n))
+        rx = {"q": block[0], "qd": block[1], "eta_hat": block[2], "tau_hat": block[3],
+              "valid": received["valid"], "age": received["age"], "block": block}
+        # each twin's x1 in one array (pred, as _choose stacks them): the identified's, the
+        # nominal's
+        pred = np.empty((2, 1, n))
+        return {"err": np.empty((1, n)), "ed": np.empty((1, n)), "damp": np.empty((1, n)),
+                "pis": np.empty((1, NPT)), "changed": np.empty(1, np.bool_),
+                "at_nominal": np.empty(1, np.bool_), "zero": np.zeros(1, np.int64),
+                "pred": pred, "x1": pred[0], "p1": pred[1], "x2": np.empty((1, n)),
+                "p2": np.empty((1, n)), "chosen": np.empty(1, np.bool_), "block": block,
+                "rx": rx}
 
     def _plain(self, received, refs, a: int, b: int, p1, p2) -> None:
         """The nominal twin over rows [a, b) of this chunk, into ``p1``, ``p2``."""

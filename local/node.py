@@ -120,12 +120,9 @@ class LocalNode(rt.Node):
         self._row, self._row_x = None, None
         if self.estimates is not None:
             self._row = np.zeros(self.estimates.width)
-            at, n = 4 + self.n, self.n
-            self._row_x = {}
-            for m in self.online.methods:
-                self._row_x[m] = (self._row[at:at + n].reshape(1, n),
-                                  self._row[at + n:at + 2 * n].reshape(1, n))
-                at += 2 * n
+            # every method's x1, x2 in the row's order: (methods, 2, 1, n), written in place
+            self._row_x = self._row[4 + self.n:].reshape(len(self.online.methods), 2, 1,
+                                                          self.n)
         from telerecon.local.fasttick import TickReference, is_pure
 
         self._cmd_ref = (TickReference(self.base_ref, self.dt, clip=False)

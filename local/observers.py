@@ -368,6 +368,90 @@ def _packed(loop, name: str):
 TICK = {loop: _packed(loop, f"_tick{i}_{_TAG}") for i, loop in enumerate(COMPILED.values())}
 
 
+def _group(kinds, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs, hist, ints,
+           slot, out):  # pragma: no cover - compiled
+    """One tick of M observers of one loop (``_LOOP``) and one model's ``p`` in one call
+    (:class:`ObserverGroup`): observer m is :func:`_tick` on row m of ``kinds``,
+    ``use_tau``, ``gains``, ``xs``, ``hist``, ``ints``, its estimates into ``out[slot[m]]``
+    (x1, x2).  The references are for the one twin among them (the others never read
+    them).  The same loop on the same arguments as M calls of :func:`_tick`: the same
+    numbers, and one call's conversion of arguments instead of M."""
+    for m in range(kinds.shape[0]):
+        s = slot[m]
+        _LOOP(kinds[m], valid, age, rx[0], rx[1], rx[2], rx[3], use_tau[m], gains[m], dt, p,
+              qr, qdr, qr_d, qdr_d, xs[m, 0], xs[m, 1], hist[m, 0], hist[m, 1], hist[m, 2],
+              xs[m, 2], ints[m, 0:1], ints[m, 1:3], out[s, 0], out[s, 1])
+
+
+def _grouped(loop, name: str):
+    g = dict(_group.__globals__)
+    g["_LOOP"] = loop
+    fn = types.FunctionType(_group.__code__, g, name)
+    fn.__qualname__ = name
+    return njit(cache=True, error_model="numpy", nogil=True)(fn)
+
+
+#: the one-tick entry of each compiled loop for a group of observers (ObserverGroup)
+GROUP = {loop: _grouped(loop, f"_group{i}_{_TAG}") for i, loop in enumerate(COMPILED.values())}
+
+
+class ObserverGroup:
+    """Observers of one compiled loop stepped one tick by one compiled call (the live
+    local side's tick: :meth:`telerecon.local.online.OnlineLocal.step_one`).
+
+    Their states move into stacked arrays (each observer's attributes stay views of
+    its rows, so :meth:`Observer.step` runs on them as before).  Which observers fit:
+    :meth:`fits`.  ``slots[m]`` is observer m's row of the ``out`` block that
+    :meth:`step_into` writes.
+    """
+
+    def __init__(self, observers: list, slots: list[int]) -> None:
+        o0 = observers[0]
+        self.observers = observers
+        self.loop = GROUP[o0._kernel]
+        self.p = o0.model.accel_kernel[1]
+        self.dt = o0.dt
+        self.kinds = np.array([o.kind for o in observers], np.int64)
+        self.use_tau = np.array([o.use_tau for o in observers], np.bool_)
+        self.gains = np.stack([o.gains for o in observers])
+        self.xs = np.stack([o._xs for o in observers])
+        self.hist = np.stack([o._hist for o in observers])
+        self.ints = np.stack([o._ints for o in observers])
+        self.slot = np.array(slots, np.int64)
+        for m, o in enumerate(observers):
+            o._adopt(self.gains[m], self.xs[m], self.hist[m], self.ints[m])
+        twins = [o for o in observers if o.reference is not None]
+        self.twin = twins[0] if twins else None
+        self._none = np.zeros((0, o0.model.n))
+
+    @staticmethod
+    def fits(observers: list) -> bool:
+        """Whether these observers can be one group: plain :class:`Observer` s with a
+        compiled one-tick loop, the same loop, dt, model parameters (the same array)
+        and history length, and at most one with a reference (pure: evaluated ahead)."""
+        if not observers or not all(type(o) is Observer and o._tick is not None and
+                                    o._packed_state() for o in observers):
+            return False
+        o0 = observers[0]
+        refs = [o for o in observers if o.reference is not None]
+        return (all(o._kernel is o0._kernel and o.dt == o0.dt and
+                    o.model.accel_kernel[1] is o0.model.accel_kernel[1] and
+                    o._hist.shape == o0._hist.shape for o in observers)
+                and len(refs) <= 1 and (not refs or refs[0]._tick_reference() is not None))
+
+    def step_into(self, received: dict[str, np.ndarray], out: np.ndarray) -> None:
+        """Every observer one tick: ``received`` as :meth:`Observer.step_into` takes it
+        (with its ``block``), ``out`` a C-contiguous (S, 2, 1, n) float64 block."""
+        age = received["age"]
+        if self.twin is not None:
+            qr, qdr, qr_d, qdr_d = self.twin.references(1, age)
+        else:
+            qr = qdr = qr_d = qdr_d = self._none
+        self.loop(self.kinds, received["valid"], age, received["block"], self.use_tau,
+                  self.gains, self.dt, self.p, qr, qdr, qr_d, qdr_d, self.xs, self.hist,
+                  self.ints, self.slot, out)
+
+
 def interpreted(accel):
     """The observer loop's source, run by Python, calling ``accel`` for the dynamics."""
     return _bound(accel, "_observe_interpreted", python=True)
@@ -490,6 +574,20 @@ class Observer:
         self._tick_ref = None  # the references of the one-tick path (step_into), from blocks
         self._none = np.zeros((0, n))
 
+    def _packed_state(self) -> bool:
+        """Whether x1, x2, P are still the rows of ``_xs`` (nobody rebound them)."""
+        own = self._xs if self._xs.base is None else self._xs.base
+        return self.x1.base is own and self.x2.base is own
+
+    def _adopt(self, gains: np.ndarray, xs: np.ndarray, hist: np.ndarray,
+               ints: np.ndarray) -> None:
+        """Move the state into these arrays (rows of an :class:`ObserverGroup`'s, holding
+        its values already): every attribute a view of them, as before."""
+        self.gains, self._xs, self._hist, self._ints = gains, xs, hist, ints
+        self.x1, self.x2, self.P = xs
+        self.h1, self.h2, self.hp = hist
+        self.pos, self.status = ints[0:1], ints[1:3]
+
     @property
     def compiled(self) -> bool:
         """Whether this observer runs the compiled loop (which releases the GIL)."""
@@ -540,7 +638,7 @@ class Observer:
         else:
             qr = qdr = qr_d = qdr_d = self._none
         rx = received.get("block")
-        if self._tick is not None and rx is not None and self.x1.base is self._xs:
+        if self._tick is not None and rx is not None and self._packed_state():
             self._tick(self.kind, received["valid"], age, rx, self.use_tau, self.gains, self.dt,
                        self.model.accel_kernel[1], qr, qdr, qr_d, qdr_d, self._xs, self._hist,
                        self._ints, out1, out2)

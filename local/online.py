@@ -254,27 +254,51 @@ class OnlineLocal:
               "valid": np.zeros(1, np.bool_), "age": np.zeros(1, np.int64),
               "block": block.reshape(4, 1, n)}  # the four as one array
         self._rx_block, self._rx = block, rx
-        x = {m: (np.zeros((1, n)), np.zeros((1, n))) for m in self.methods}
-        self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
-        return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
-                          age=rx["age"], x1={m: v[0] for m, v in x.items()},
-                          x2={m: v[1] for m, v in x.items()})
+        # every method's estimates in one block, (methods, x1/x2, 1, n): the plain observers
+        # of one compiled loop write theirs in one call (ObserverGroup), the others by name
+        self._xblock = np.zeros((len(self.methods), 2, 1, n))
+        self._group, self._rest = None, list(self.observers.items())
+        from telerecon.local.observers import Observer, ObserverGroup
 
-    def step_one(self, t_now: float, out: dict | None = None) -> LocalChunk:
+        plain = [m for m, o in self.observers.items() if type(o) is Observer]
+        twins = [m for m in plain if self.observers[m].reference is not None]
+        members = [m for m in plain if m not in twins[1:]]  # one twin at most
+        if len(members) > 1 and ObserverGroup.fits([self.observers[m] for m in members]):
+            self._group = ObserverGroup([self.observers[m] for m in members],
+                                        [self.methods.index(m) for m in members])
+            self._rest = [(m, o) for m, o in self.observers.items() if m not in members]
+        self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
+        xb = self._xblock
+        return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
+                          age=rx["age"], x1={m: xb[i, 0] for i, m in enumerate(self.methods)},
+                          x2={m: xb[i, 1] for i, m in enumerate(self.methods)})
+
+    def _use_block(self, block: np.ndarray) -> None:
+        """Write the estimates into ``block`` (methods, 2, 1, n) from now on."""
+        c = self._one
+        self._xblock = block
+        for i, m in enumerate(self.methods):
+            c.x1[m], c.x2[m] = block[i, 0], block[i, 1]
+
+    def step_one(self, t_now: float, out: dict | np.ndarray | None = None) -> LocalChunk:
         """:meth:`step` for one tick, with nothing allocated: the live local side's tick.
 
         The same numbers as ``step(t_now)``, bit for bit.  The chunk returned, and
         every array in it, is this object's own and is overwritten by the next call
         (copy what you keep).  ``out``: per method, a pair of C-contiguous (1, n)
-        arrays to write that method's estimates into instead (the chunk then holds
-        them).
+        arrays the estimates are copied into too; or one C-contiguous float64 block
+        (methods, 2, 1, n), x1 then x2 of each method in ``methods``' order (the live
+        node's estimates row), written in place.
         """
         c = self._one
         if c is None:
             c = self._one = self._one_tick_buffers()
-        if out is not None:
-            for m, (a, b) in out.items():
-                c.x1[m], c.x2[m] = a, b
+        pairs = None
+        if isinstance(out, np.ndarray):
+            if out is not self._xblock:
+                self._use_block(out)
+        elif out is not None:
+            pairs = out
         rx, st = self._rx, self.stats
         valid = False
         age = 0
@@ -299,16 +323,24 @@ class OnlineLocal:
                 if not self._down:
                     st.link_downs += 1
             self._down = not valid
-        for m, o in self.observers.items():
+        if self._group is not None:
+            self._group.step_into(rx, self._xblock)
+        for m, o in self._rest:
             fast = self._fast[m]
             if fast is not None:
-                fast(rx, c.x1[m], c.x2[m])
+                r = fast(rx, c.x1[m], c.x2[m])
+                if r is not None:  # the parameters in use (an observer that identifies)
+                    c.params[m] = r
             else:  # a stage without the one-tick path (a plug-in's, adaptive): its own arrays
                 r = o.step({k: v.copy() for k, v in rx.items() if k != "block"})
                 c.x1[m][:] = r.x1
                 c.x2[m][:] = r.x2
                 if getattr(r, "params", None) is not None:
                     c.params[m] = r.params
+        if pairs is not None:  # the caller's arrays
+            for m, (a, b) in pairs.items():
+                a[:] = c.x1[m]
+                b[:] = c.x2[m]
         self.tick += 1
         self._stamp_prev_tick = self._stamp
         self._prune()

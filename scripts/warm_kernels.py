@@ -37,6 +37,20 @@ def main() -> int:
         run_scenario(scen, keep=False)
     # the adaptive method on the two-link arm (the presets that run it use other arms)
     run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
+    # the live local side's one-tick path (OnlineLocal.step_one: the observers' group
+    # kernel, adaptive's one-tick path) on the two-link arm
+    import numpy as np
+
+    from telerecon.channel import wire
+    from telerecon.local.online import OnlineLocal
+
+    cfg = load_scenario("ideal", {**SHORT, "local.methods": ["proposed", "no_torque", "hgp",
+                                                             "twin", "adaptive"]}).config
+    live = OnlineLocal(cfg, exact=True)
+    z = np.zeros(len(cfg.sim.q0))
+    live.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z, z, z))
+    for k in range(3):
+        live.step_one(k * cfg.sim.dt)
     # and a saved recording (its forward kinematics)
     from telerecon.cli import main as cli
 

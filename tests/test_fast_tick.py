@@ -78,6 +78,40 @@ def test_step_one_equals_step_bit_for_bit(name, sets):
     assert b.stats.link_downs >= 1 and b.stats.reordered + b.stats.delivered > 0
 
 
+@pytest.mark.parametrize("name,sets", [
+    # 7 joints, MuJoCo, nominal masses 20 % light: identifies (and re-anchors) early
+    ("arm7_hard", {"sim.T": 1.2, "channel.delay": 0.05, "local.max_age": 0.09,
+                   "local.adaptive_every": 5}),
+    ("ideal", {"sim.T": 1.5, "channel.delay": 0.05, "local.max_age": 0.09,
+               "nominal.mass_scale": 0.8, "local.adaptive_every": 5}),
+])
+def test_adaptive_step_one_equals_step_bit_for_bit(name, sets):
+    """adaptive's one-tick path (AdaptiveTwin.step_into) against its chunk of one step on
+    a link that loses, duplicates, reorders and goes down: estimates and parameters."""
+    methods = ["twin", "adaptive", "proposed"]
+    cfg = scenario(name, {**sets, "local.methods": methods}).config
+    steps = cfg.steps
+    grams = _datagrams(cfg, steps)
+    arrive = _arrivals(steps, cfg.delay_steps, 4)
+    a = OnlineLocal(cfg, exact=True)
+    b = OnlineLocal(cfg, exact=True)
+    moved = False
+    for i in range(steps):
+        for k in arrive[i]:
+            a.feed(grams[k])
+            b.feed(grams[k])
+        ca = a.step(np.array([i * cfg.sim.dt]))
+        cb = b.step_one(i * cfg.sim.dt)
+        for m in methods:
+            assert np.array_equal(ca.x1[m], cb.x1[m]), (i, m)
+            assert np.array_equal(ca.x2[m], cb.x2[m]), (i, m)
+        assert np.array_equal(ca.params["adaptive"], cb.params["adaptive"]), i
+        moved |= bool(np.any(cb.params["adaptive"] != b.observers["adaptive"].nominal))
+    assert moved  # the identification moved the parameters
+    assert b.observers["adaptive"].anchors  # and re-anchored the twin (step_into's _redo)
+    assert a.stats == b.stats and b.stats.link_downs >= 1
+
+
 def test_step_one_and_chunks_mixed():
     """A live local that falls behind catches up in a chunk, then goes on tick by tick:
     the observers' state carries across both paths."""
