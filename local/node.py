@@ -167,6 +167,11 @@ class LocalNode(rt.Node):
         if m == 1 and self._cmd_ref is not None and t_ref == i * self.dt:
             q_all, qd_all = self._cmd_ref.at(i)  # the reference at i dt, evaluated ahead
             ts = None
+        elif self.recorded is None and self.operator is None:
+            # a catch-up sends the newest only, and nothing records the others: evaluate it
+            # alone (a reference is elementwise: the float of the chunk's last row)
+            ts = t_ref + np.arange(m - 1, m) * self.dt
+            q_all, qd_all = self.base_ref(ts)
         else:
             ts = t_ref + np.arange(m) * self.dt if m > 1 else np.array([t_ref])
             q_all, qd_all = self.base_ref(ts)
@@ -256,10 +261,7 @@ class LocalNode(rt.Node):
             m = len(times)
             self._poll_console(chunk, float(times[-1]), i0 + m - 1)
         if self.estimates is not None and not isinstance(times, float):
-            for j in range(m):
-                self.estimates.add(estimate_row(
-                    i0 + j, times[j] if not self.lockstep else (i0 + j) * self.dt,
-                    self._q_ref, chunk, j, self.online.methods))
+            self._add_rows(i0, times, chunk)
         if self.logger is not None:
             self._log_parts.append(chunk)
             self._log_t.append((i0 + np.arange(m)) * self.dt)
@@ -272,6 +274,24 @@ class LocalNode(rt.Node):
                 self._was_down = down
             if self._log_rows >= 50:
                 self._flush_log()
+
+    def _add_rows(self, i0: int, times: np.ndarray, chunk) -> None:
+        """A catch-up chunk's rows of the estimates file: :func:`estimate_row` of each,
+        built as one block."""
+        m, n = len(times), self.n
+        rows = np.empty((m, self.estimates.width))
+        rows[:, 0] = i0 + np.arange(m)
+        rows[:, 1] = times if not self.lockstep else (i0 + np.arange(m)) * self.dt
+        rows[:, 2] = chunk.valid
+        rows[:, 3] = chunk.age
+        rows[:, 4:4 + n] = self._q_ref
+        at = 4 + n
+        for meth in self.online.methods:
+            rows[:, at:at + n] = chunk.x1[meth]
+            rows[:, at + n:at + 2 * n] = chunk.x2[meth]
+            at += 2 * n
+        for row in rows:
+            self.estimates.add(row)
 
     def _flush_log(self) -> None:
         if self._log_parts:

@@ -88,6 +88,16 @@ def test_the_writers_rows_read_back_by_name(n, tmp_path):
     q_ref = rng.standard_normal(n)
     est = _write(tmp_path / "est.f64", estimate_width(n, METHODS),
                  [estimate_row(10 + j, stamps[j], q_ref, chunk, j, METHODS) for j in range(m)])
+    # the live node writes a catch-up chunk's rows as one block: the same rows
+    from telerecon.local.node import LocalNode
+
+    got = []
+    node = SimpleNamespace(n=n, dt=DT, lockstep=False, _q_ref=q_ref,
+                           online=SimpleNamespace(methods=METHODS),
+                           estimates=SimpleNamespace(width=estimate_width(n, METHODS),
+                                                     add=lambda r: got.append(r.copy())))
+    LocalNode._add_rows(node, 10, stamps, chunk)
+    np.testing.assert_array_equal(np.array(got), est)
 
     tc, ec = livescore.layouts(_cfg(n), METHODS)
     np.testing.assert_array_equal(truth[:, tc["tick"]], 10 + np.arange(m))
