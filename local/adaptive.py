@@ -1512,7 +1512,8 @@ class AdaptiveTwin:
         if b is None:
             b = self._one = self._one_buffers(received)
         valid, age, q, qd = received["valid"], received["age"], received["q"], received["qd"]
-        qr, qdr, qr_d, qdr_d = tw.references(1, age)
+        refs = tw.references(1, age)
+        qr_d, qdr_d = refs[2], refs[3]
         err, ed, damp = b["err"], b["ed"], b["damp"]
         np.subtract(qr_d, q, out=err)
         np.subtract(qdr_d, qd, out=ed)
@@ -1545,10 +1546,11 @@ class AdaptiveTwin:
         elif not self._synced:
             self._sync()
         rx = b["rx"]
-        tw.step_into(rx, b["x1"], b["x2"])
-        self.plain.step_into(received, p1, p2)
-        self.ident.apply(self.model, pis[-1, :npi])
-        gains[PD_KP] = pis[-1, npi:]
+        tw.step_into(rx, b["x1"], b["x2"], refs)  # both twins on the twin's references,
+        self.plain.step_into(received, p1, p2, refs)  # as step's segments are
+        if pis[0].tobytes() != now.tobytes():  # else the model in use stays, to the bit
+            self.ident.apply(self.model, pis[-1, :npi])
+            gains[PD_KP] = pis[-1, npi:]
         if self.reanchor and valid[0]:  # _keep of one step
             taken = int(tw.status[0]) - 1 - int(age[0])
             slot = taken % len(self._rx_step)

@@ -626,14 +626,17 @@ class Observer:
         return self._tick_ref or None
 
     def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
-                  out2: np.ndarray) -> None:
+                  out2: np.ndarray, refs: tuple | None = None) -> None:
         """:meth:`step` for the live local side's one tick, without its set-up: ``received``
         holds C-contiguous arrays of the kernel's dtypes (``valid`` bool, ``age`` int64,
         the rest float64, one row each), ``out1``, ``out2`` two C-contiguous (1, n) arrays
         the estimates are written into.  The same kernel and arguments as :meth:`step`:
-        the same numbers."""
+        the same numbers.  ``refs``: :meth:`references` of this tick, evaluated by the
+        caller (as ``received["reference"]`` is for :meth:`step`)."""
         age = received["age"]
-        if self.reference is not None:
+        if refs is not None:
+            qr, qdr, qr_d, qdr_d = refs
+        elif self.reference is not None:
             qr, qdr, qr_d, qdr_d = self.references(1, age)
         else:
             qr = qdr = qr_d = qdr_d = self._none
