@@ -33,6 +33,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: a lockstep local gives up when the relay is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
+#: a catch-up of this many ticks or fewer runs the one-tick path per tick (OnlineLocal's
+#: step_one equals its step bit for bit); a longer one is one chunk (the batch path's
+#: set-up costs about two one-tick steps: measured on ideal and arm7_hard)
+CATCH_UP_BY_TICKS = 2
 
 
 def estimate_columns(methods: list[str]) -> tuple[str, ...]:
@@ -316,8 +320,11 @@ class LocalNode(rt.Node):
         self._command(i, i * self.dt, m)
         for data, t4 in inbox:
             self._feed(data, t4)
-        self._estimate(i, self.epoch + i * self.dt if m == 1
-                       else self.epoch + (i + np.arange(m)) * self.dt)
+        if m <= CATCH_UP_BY_TICKS:  # tick by tick: the chunk's numbers, cheaper for so few
+            for k in range(i, i + m):
+                self._estimate(k, self.epoch + k * self.dt)
+        else:
+            self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
         return not (self.operator is not None and getattr(self.operator, "quit_requested",
                                                           False))
 
