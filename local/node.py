@@ -168,14 +168,12 @@ class LocalNode(rt.Node):
         A late process catches ``m`` ticks up at once and sends only the newest
         command, but the twin's record needs one row per tick (it is indexed by tick).
         """
-        if m == 1 and self._cmd_ref is not None and t_ref == i * self.dt:
-            q_all, qd_all = self._cmd_ref.at(i)  # the reference at i dt, evaluated ahead
+        if self._cmd_ref is not None and t_ref == i * self.dt:
+            # the reference at k dt, evaluated ahead; a catch-up sends the newest only (and
+            # nothing records the others: _cmd_ref is None with an operator), that tick's
+            q_all, qd_all = self._cmd_ref.at(i + m - 1)
+            i, m, t_ref = i + m - 1, 1, (i + m - 1) * self.dt
             ts = None
-        elif self.recorded is None and self.operator is None:
-            # a catch-up sends the newest only, and nothing records the others: evaluate it
-            # alone (a reference is elementwise: the float of the chunk's last row)
-            ts = t_ref + np.arange(m - 1, m) * self.dt
-            q_all, qd_all = self.base_ref(ts)
         else:
             ts = t_ref + np.arange(m) * self.dt if m > 1 else np.array([t_ref])
             q_all, qd_all = self.base_ref(ts)
