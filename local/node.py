@@ -33,6 +33,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: a lockstep local gives up when the relay is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
+#: a catch-up of this many ticks or fewer runs the one-tick path per tick (OnlineLocal's
+#: step_one equals its step bit for bit); a longer one is one chunk (the batch path's
+#: set-up costs about two one-tick steps: measured on ideal and arm7_hard)
+CATCH_UP_BY_TICKS = 2
 
 
 def estimate_columns(methods: list[str]) -> tuple[str, ...]:
@@ -120,12 +124,9 @@ class LocalNode(rt.Node):
         self._row, self._row_x = None, None
         if self.estimates is not None:
             self._row = np.zeros(self.estimates.width)
-            at, n = 4 + self.n, self.n
-            self._row_x = {}
-            for m in self.online.methods:
-                self._row_x[m] = (self._row[at:at + n].reshape(1, n),
-                                  self._row[at + n:at + 2 * n].reshape(1, n))
-                at += 2 * n
+            # every method's x1, x2 in the row's order: (methods, 2, 1, n), written in place
+            self._row_x = self._row[4 + self.n:].reshape(len(self.online.methods), 2, 1,
+                                                          self.n)
         from telerecon.local.fasttick import TickReference, is_pure
 
         self._cmd_ref = (TickReference(self.base_ref, self.dt, clip=False)
@@ -167,8 +168,11 @@ class LocalNode(rt.Node):
         A late process catches ``m`` ticks up at once and sends only the newest
         command, but the twin's record needs one row per tick (it is indexed by tick).
         """
-        if m == 1 and self._cmd_ref is not None and t_ref == i * self.dt:
-            q_all, qd_all = self._cmd_ref.at(i)  # the reference at i dt, evaluated ahead
+        if self._cmd_ref is not None and t_ref == i * self.dt:
+            # the reference at k dt, evaluated ahead; a catch-up sends the newest only (and
+            # nothing records the others: _cmd_ref is None with an operator), that tick's
+            q_all, qd_all = self._cmd_ref.at(i + m - 1)
+            i, m, t_ref = i + m - 1, 1, (i + m - 1) * self.dt
             ts = None
         else:
             ts = t_ref + np.arange(m) * self.dt if m > 1 else np.array([t_ref])
@@ -259,10 +263,7 @@ class LocalNode(rt.Node):
             m = len(times)
             self._poll_console(chunk, float(times[-1]), i0 + m - 1)
         if self.estimates is not None and not isinstance(times, float):
-            for j in range(m):
-                self.estimates.add(estimate_row(
-                    i0 + j, times[j] if not self.lockstep else (i0 + j) * self.dt,
-                    self._q_ref, chunk, j, self.online.methods))
+            self._add_rows(i0, times, chunk)
         if self.logger is not None:
             self._log_parts.append(chunk)
             self._log_t.append((i0 + np.arange(m)) * self.dt)
@@ -275,6 +276,24 @@ class LocalNode(rt.Node):
                 self._was_down = down
             if self._log_rows >= 50:
                 self._flush_log()
+
+    def _add_rows(self, i0: int, times: np.ndarray, chunk) -> None:
+        """A catch-up chunk's rows of the estimates file: :func:`estimate_row` of each,
+        built as one block."""
+        m, n = len(times), self.n
+        rows = np.empty((m, self.estimates.width))
+        rows[:, 0] = i0 + np.arange(m)
+        rows[:, 1] = times if not self.lockstep else (i0 + np.arange(m)) * self.dt
+        rows[:, 2] = chunk.valid
+        rows[:, 3] = chunk.age
+        rows[:, 4:4 + n] = self._q_ref
+        at = 4 + n
+        for meth in self.online.methods:
+            rows[:, at:at + n] = chunk.x1[meth]
+            rows[:, at + n:at + 2 * n] = chunk.x2[meth]
+            at += 2 * n
+        for row in rows:
+            self.estimates.add(row)
 
     def _flush_log(self) -> None:
         if self._log_parts:
@@ -299,8 +318,11 @@ class LocalNode(rt.Node):
         self._command(i, i * self.dt, m)
         for data, t4 in inbox:
             self._feed(data, t4)
-        self._estimate(i, self.epoch + i * self.dt if m == 1
-                       else self.epoch + (i + np.arange(m)) * self.dt)
+        if m <= CATCH_UP_BY_TICKS:  # tick by tick: the chunk's numbers, cheaper for so few
+            for k in range(i, i + m):
+                self._estimate(k, self.epoch + k * self.dt)
+        else:
+            self._estimate(i, self.epoch + (i + np.arange(m)) * self.dt)
         return not (self.operator is not None and getattr(self.operator, "quit_requested",
                                                           False))
 
