@@ -52,6 +52,10 @@ def _gilbert_elliott(u, p_gb, p_bg, state):  # pragma: no cover - compiled
     return lost
 
 
+#: packets whose fates :meth:`LinkFates.delays_one` draws at once
+BLOCK = 1024
+
+
 @dataclass
 class LinkModel:
     """How the link treats packets (see the module docstring)."""
@@ -114,6 +118,10 @@ class LinkFates:
         self.stats = LinkStats()
         self._ge = np.zeros(1, np.int64)
         self._last_arrival = -1  # FIFO: no packet arrives before this step
+        # delays_one: the fates drawn ahead, and whether the delay varies in time
+        self._fates: list[tuple[float, ...]] = []
+        self._pos = 0
+        self._varies = model.amplitude != 0
 
     def delays(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(send step, delay in s) of every copy that survives, for packets sent at ``sends``.
@@ -150,46 +158,60 @@ class LinkFates:
         return (np.concatenate([sends[keep], sends[keep & dup]]).astype(np.int64),
                 np.concatenate([delay[keep], delay2[keep & dup]]))
 
-    def delays_one(self, seq: int) -> list[float]:
-        """:meth:`delays` of one packet, in scalar code (the live relay's per-packet path).
+    def delays_one(self, seq: int) -> tuple[float, ...]:
+        """:meth:`delays` of one packet: the delay (s) of each copy, () if it is lost (the
+        live relay's per-packet path).
 
-        Its uniforms come from the same stream in the same order (drawn a
-        block at a time), so it decides loss and duplicates exactly as
-        :meth:`delays` does; a delay may differ from the vectorised one in
-        its last bit (``math.sin``), which a real-time relay cannot resolve.
-        Do not mix it with :meth:`delays` on one instance.
+        Its fates are drawn :data:`BLOCK` packets at a time from the same stream in
+        the same order, by :meth:`delays`'s own arithmetic (loss, jitter and
+        duplicates; the whole delay where it does not vary), so per packet this is a
+        list lookup.  A delay that varies in time is the one thing left per packet,
+        in scalar code: it may differ from the vectorised one in its last bit
+        (``math.sin``), which a real-time relay cannot resolve.  Do not mix it with
+        :meth:`delays` on one instance.
         """
-        if not hasattr(self, "_block") or self._pos >= len(self._block):
-            self._block = self.rng.random((1024, 4)).tolist()
-            self._pos = 0
-        u0, u1, u2, u3 = self._block[self._pos]
-        self._pos += 1
+        st = self.stats
+        st.sent += 1
+        i = self._pos
+        if i >= len(self._fates):
+            self._draw_block()
+            i = 0
+        self._pos = i + 1
+        f = self._fates[i]
+        if len(f) != 1:
+            if not f:
+                st.lost += 1
+                return f
+            st.duplicated += 1
+        if self._varies:  # f holds the jitters: the delay needs the packet's send time
+            m = self.m
+            base = m.delay + m.amplitude * math.sin(m.frequency * (seq * self.dt))
+            return tuple([max(base + j, 0.0) for j in f])
+        return f
+
+    def _draw_block(self) -> None:
+        """The next :data:`BLOCK` packets' fates for :meth:`delays_one`: per packet () if
+        lost, else a delay per copy (with a time-varying delay, a jitter per copy)."""
         m = self.m
+        k = BLOCK
+        u = self.rng.random((k, 4))
         if m.loss <= 0:
-            lost = False
+            lost = np.zeros(k, bool)
         elif m.loss_burst <= 1:
-            lost = u0 < m.loss
-        else:  # the Gilbert-Elliott chain, one step
+            lost = u[:, 0] < m.loss
+        else:
             p_bg = 1.0 / m.loss_burst
             p_gb = min(1.0, m.loss * p_bg / (1.0 - m.loss)) if m.loss < 1 else 1.0
-            s = int(self._ge[0])
-            if s == 0:
-                if u0 < p_gb:
-                    s = 1
-            elif u0 < p_bg:
-                s = 0
-            self._ge[0] = s
-            lost = s == 1
-        self.stats.sent += 1
-        if lost:
-            self.stats.lost += 1
-            return []
-        base = m.delay + m.amplitude * math.sin(m.frequency * (seq * self.dt))
-        out = [max(base + (-m.jitter * math.log1p(-u1) if m.jitter > 0 else 0.0), 0.0)]
-        if u2 < m.duplicate:
-            self.stats.duplicated += 1
-            out.append(max(base + (-m.jitter * math.log1p(-u3) if m.jitter > 0 else 0.0), 0.0))
-        return out
+            lost = _gilbert_elliott(u[:, 0].copy(), p_gb, p_bg, self._ge)
+        jit = -m.jitter * np.log1p(-u[:, 1]) if m.jitter > 0 else np.zeros(k)
+        jit2 = -m.jitter * np.log1p(-u[:, 3]) if m.jitter > 0 else np.zeros(k)
+        dup = u[:, 2] < m.duplicate
+        if not self._varies:  # delays's arithmetic with its constant base
+            jit = np.maximum(m.delay + jit, 0.0)
+            jit2 = np.maximum(m.delay + jit2, 0.0)
+        a, b = jit.tolist(), jit2.tolist()
+        self._fates = [() if lo else ((x, y) if du else (x,))
+                       for lo, du, x, y in zip(lost.tolist(), dup.tolist(), a, b, strict=True)]
 
     def arrivals(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(send step, arrival step) of every surviving copy: the first step at or after arrival.

@@ -9,10 +9,12 @@ a run: latencies go into a fixed histogram, not a list.
 
 from __future__ import annotations
 
+import array
 import contextlib
 import errno
 import math
 import os
+import select
 import socket
 import struct
 import sys
@@ -97,26 +99,97 @@ def drain(sock: socket.socket, limit: int = 10_000) -> list[tuple[bytes, float]]
     The arrival time is the kernel's stamp (wall clock, taken back to the
     monotonic clock), or the time of reading where there is none.
     """
-    out = []
-    # the kernel stamps in CLOCK_REALTIME: one reading of both clocks converts them
-    shift = None
-    for _ in range(limit):
+    out: list[tuple[bytes, float]] = []
+    ready = _poller(sock)
+    # a zero-timeout poll ends the loop where a recvmsg that fails would (an OSError
+    # raised and formatted for every read of an empty socket: ~2.5 µs, the poll ~0.8)
+    while len(out) < limit and ready(0):
         try:
-            data, anc, _, _ = sock.recvmsg(wire.MAX_DATAGRAM, 64)
+            data, anc, _, _ = sock.recvmsg(wire.MAX_DATAGRAM, ANC_SIZE)
         except (BlockingIOError, InterruptedError):
             break
         except ConnectionRefusedError:  # an ICMP error from an earlier send: not data
             continue
-        t = None
-        for level, kind, payload in anc:
-            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
-                    len(payload) >= _TIMESPEC.size:
-                sec, ns = _TIMESPEC.unpack_from(payload)
-                if shift is None:
-                    shift = realtime_to_monotonic_ns()
-                t = (sec * 1_000_000_000 + ns + shift) * 1e-9
-        out.append((data, clock() if t is None else t))
+        out.append((data, arrival(anc)))
     return out
+
+
+def arrival(anc) -> float:
+    """The arrival time (monotonic clock, s) of a datagram whose ``recvmsg`` ancillary
+    data is ``anc``: the kernel's stamp, or now where there is none."""
+    for level, kind, payload in anc:
+        if kind == _SO_TIMESTAMPNS and level == socket.SOL_SOCKET and \
+                len(payload) >= _TIMESPEC.size:
+            sec, ns = _TIMESPEC.unpack_from(payload)
+            # the kernel stamps in CLOCK_REALTIME
+            return (sec * 1_000_000_000 + ns + monotonic_shift_ns()) * 1e-9
+    return clock()
+
+
+#: ancillary room for one SO_TIMESTAMPNS message
+ANC_SIZE = 64
+
+
+def _poller(sock: socket.socket):
+    """``poll`` of ``sock`` for input, made once per file descriptor (poll works on the
+    number: a socket that later gets a closed one's number is polled right)."""
+    fd = sock.fileno()
+    p = _POLLERS.get(fd)
+    if p is None:
+        if fd < 0:  # closed: the recvmsg raises, as it always did
+            return lambda _t: True
+        po = select.poll()
+        po.register(fd, select.POLLIN)
+        p = _POLLERS[fd] = po.poll
+    return p
+
+
+_POLLERS: dict[int, object] = {}
+
+
+class _Shift:
+    """``CLOCK_MONOTONIC - CLOCK_REALTIME`` (ns), measured once a second, not at each drain.
+
+    It changes only when the wall clock is set (NTP's slewing moves both clocks
+    alike), so a reading a second old is as good as a new one, and cheaper (each
+    reading is three clock calls, up to five times).  A new reading replaces the
+    one in use when it is as tight, or when it is farther from it than both
+    brackets allow (the clock was set).
+    """
+
+    EVERY_S = 1.0
+    TIGHT_NS = 5_000
+
+    def __init__(self) -> None:
+        self.value = 0
+        self.width = -1  # no reading yet
+        self.next = -math.inf
+
+    def __call__(self) -> int:
+        now = clock()
+        if now >= self.next:
+            self.next = now + self.EVERY_S
+            width, value = _bracket()
+            if (self.width < 0 or width <= max(self.width, self.TIGHT_NS)
+                    or abs(value - self.value) > width + self.width):
+                self.value, self.width = value, width
+        return self.value
+
+
+def _bracket() -> tuple[int, int]:
+    """(width, offset) ns of the tightest of up to five monotonic-realtime-monotonic reads."""
+    best = None
+    for _ in range(5):
+        a, w, b = time.monotonic_ns(), time.time_ns(), time.monotonic_ns()
+        if best is None or b - a < best[0]:
+            best = (b - a, (a + b) // 2 - w)
+        if b - a < _Shift.TIGHT_NS:
+            break
+    return best
+
+
+#: the realtime -> monotonic shift (ns) the kernel's arrival stamps are converted with
+monotonic_shift_ns = _Shift()
 
 
 def realtime_to_monotonic_ns() -> int:
@@ -128,14 +201,7 @@ def realtime_to_monotonic_ns() -> int:
     reads would otherwise shift every stamp of that drain by the preemption
     (a relay would release packets early by as much).
     """
-    best = None
-    for _ in range(5):
-        a, w, b = time.monotonic_ns(), time.time_ns(), time.monotonic_ns()
-        if best is None or b - a < best[0]:
-            best = (b - a, (a + b) // 2 - w)
-        if b - a < 5_000:
-            break
-    return best[1]
+    return _bracket()[1]
 
 
 def send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:
@@ -159,46 +225,84 @@ class Histogram:
     runs a little ahead) is one bin, read as the smallest value seen; every quantile
     is clipped to [min, max] seen, so ``p50 <= p99 <= max`` always holds.  2,800 bins
     of int64: 22 KB, whatever the run's length.
+
+    :meth:`add` only appends to a buffer of :data:`PENDING` values, binned in one
+    numpy pass when it is full or read: a process adds one a tick (or a packet),
+    and binning each alone (a log, a floor, a min and a max in Python) cost ~1.5 µs.
     """
 
     REL = 0.005  # relative error of a quantile
     LO, HI = 1e-6, 1e6  # s
     _G = math.log1p(2 * REL)
     BINS = math.ceil(math.log(HI / LO) / _G) + 2  # below LO, LO ... HI, above HI
+    PENDING = 4096  #: values held before they are binned (32 KB)
 
     def __init__(self) -> None:
-        self.bins = np.zeros(self.BINS, np.int64)
-        self.count = 0
-        self.min = math.inf
-        self.max = -math.inf
-
-    def _bin(self, seconds: float) -> int:
-        if seconds < self.LO:
-            return 0
-        return min(self.BINS - 1, 1 + int(math.log(seconds / self.LO) / self._G))
+        self._bins = np.zeros(self.BINS, np.int64)
+        self._count = 0
+        self._min = math.inf
+        self._max = -math.inf
+        self._pending = array.array("d")
 
     def add(self, seconds: float) -> None:
         """One latency (s); NaN and infinities are not latencies and are left out."""
-        if not math.isfinite(seconds):
+        p = self._pending
+        p.append(seconds)
+        if len(p) >= self.PENDING:
+            self._bin_pending()
+
+    def _bin_pending(self) -> None:
+        if not self._pending:
             return
-        self.bins[self._bin(seconds)] += 1
-        self.count += 1
-        self.min = min(self.min, seconds)
-        self.max = max(self.max, seconds)
+        x = np.frombuffer(self._pending, dtype=np.float64)
+        x = x[np.isfinite(x)]
+        if len(x):
+            k = np.zeros(len(x), np.int64)
+            big = x >= self.LO
+            with np.errstate(divide="ignore"):
+                k[big] = np.minimum(self.BINS - 1,
+                                    1 + (np.log(x[big] / self.LO) / self._G).astype(np.int64))
+            self._bins += np.bincount(k, minlength=self.BINS)
+            self._count += len(x)
+            self._min = min(self._min, float(x.min()))
+            self._max = max(self._max, float(x.max()))
+        del x
+        self._pending = array.array("d")
+
+    @property
+    def bins(self) -> np.ndarray:
+        self._bin_pending()
+        return self._bins
+
+    @property
+    def count(self) -> int:
+        self._bin_pending()
+        return self._count
+
+    @property
+    def min(self) -> float:
+        self._bin_pending()
+        return self._min
+
+    @property
+    def max(self) -> float:
+        self._bin_pending()
+        return self._max
 
     def quantile(self, p: float) -> float | None:
         """The p-quantile (s), within REL of the sample of rank ceil(p n); None before
         any value."""
-        if self.count == 0:
+        self._bin_pending()
+        if self._count == 0:
             return None
-        rank = max(1, math.ceil(p * self.count))
-        if rank == 1 or rank >= self.count:  # the extremes are kept exactly
-            return self.min if rank == 1 else self.max
-        k = int(np.searchsorted(np.cumsum(self.bins), rank))
+        rank = max(1, math.ceil(p * self._count))
+        if rank == 1 or rank >= self._count:  # the extremes are kept exactly
+            return self._min if rank == 1 else self._max
+        k = int(np.searchsorted(np.cumsum(self._bins), rank))
         # the bin's geometric middle; the one below LO (and the one above HI) by the
         # extreme seen, which clipping gives
-        v = self.LO * math.exp((k - 0.5) * self._G) if k > 0 else self.min
-        return min(max(v, self.min), self.max)
+        v = self.LO * math.exp((k - 0.5) * self._G) if k > 0 else self._min
+        return min(max(v, self._min), self._max)
 
     def summary_ms(self) -> dict[str, float | None]:
         """p50, p99 and max in ms (to 1 µs; the max exact)."""
@@ -403,20 +507,27 @@ class RowFile:
     def __init__(self, path: str, width: int, block: int = 1024) -> None:
         self.path = path
         self.width = width
-        self.buf = np.empty((block, width))
+        # one buffer seen two ways: numpy rows (an array row) and raw bytes (a tuple row,
+        # packed by struct: a numpy row assigned from a tuple costs ~0.8 µs, this ~0.2)
+        self._raw = bytearray(8 * width * block)
+        self.buf = np.frombuffer(self._raw, dtype="<f8").reshape(block, width)
+        self._pack = struct.Struct(f"<{width}d").pack_into
         self.n = 0
         self.rows = 0
         self.f = open(path, "wb")  # noqa: SIM115 - closed in close()
 
     def add(self, row) -> None:
-        self.buf[self.n] = row
+        if type(row) is tuple:
+            self._pack(self._raw, 8 * self.width * self.n, *row)
+        else:
+            self.buf[self.n] = row
         self.n += 1
         if self.n == len(self.buf):
             self.flush()
 
     def flush(self) -> None:
         if self.n:
-            self.f.write(self.buf[: self.n].astype("<f8").tobytes())
+            self.f.write(memoryview(self._raw)[: 8 * self.width * self.n])
             self.rows += self.n
             self.n = 0
             self.f.flush()

@@ -26,8 +26,11 @@ Datagrams that do not decode are counted per reason and dropped.
 from __future__ import annotations
 
 import heapq
+import math
 import select
+import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -57,27 +60,127 @@ class Direction:
     kind: int  #: the datagram kind it carries
     fates: LinkFates
     period: int
-    heap: list = field(default_factory=list)  #: (release time, order, datagram) in real time
+    n: int = 0  #: joints
+    heap: list = field(default_factory=list)  #: (release time, order, datagram, delay) in real time
     pending: list = field(default_factory=list)  #: (arrival step, order, datagram) in lockstep
     received: int = 0
     forwarded: int = 0
     rate_dropped: int = 0
     malformed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(wire.REASONS, 0))
     late: rt.Histogram = field(default_factory=rt.Histogram)  #: release - due (s)
-    last_release: float = -np.inf  #: FIFO in real time
+    last_release: float = -math.inf  #: FIFO in real time
     order: int = 0
     log: rt.RowFile | None = None  #: seq, t_send, delay, t_out of every forwarded copy
+
+    def __post_init__(self) -> None:
+        m = self.fates.m
+        # Real time: a link whose copies leave in the order they came in (FIFO, or one
+        # delay for all) queues them in deques of floats and bytes, not a heap of tuples.
+        self.fifo = (not m.reorder) or (m.jitter == 0 and m.amplitude == 0)
+        self.q_due: deque[float] = deque()
+        self.q_data: deque[bytes] = deque()
+        self.q_delay: deque[float] = deque()
+        self.next = math.inf  #: when the next queued copy is due (real time)
+        # a datagram of this kind is whole and finite when it has this length, these
+        # first 8 bytes and no 0x7f or 0xff in the high byte of any float64 (t_send at
+        # 27, the values every 8 after): no exponent of all ones, which NaN and inf have
+        self.size = wire.size(self.kind, self.n)
+        self.prefix = wire.HEADER.pack(wire.MAGIC, wire.VERSION, self.kind, self.n, 0, 0,
+                                       0.0)[:8]
+
+    def in_flight(self) -> int:
+        return len(self.heap) + len(self.q_due) + len(self.pending)
+
+    def admit(self, data: bytes, t_in: float) -> None:
+        """Queue the copies of a datagram that came in at ``t_in`` (real time), or count
+        why it was dropped."""
+        if len(data) == self.size and data.startswith(self.prefix) and \
+                b"\x7f" not in (hi := data[27::8]) and b"\xff" not in hi:
+            seq = _SEQ.unpack_from(data, 12)[0]
+        else:  # not a well-formed datagram of ours, or a finite one with a huge value
+            p = wire.decode(data, self.n, (self.kind,))
+            if isinstance(p, str):
+                self.malformed[p] += 1
+                return
+            seq = p.seq
+        self.received += 1
+        if self.period > 1 and seq % self.period:
+            self.rate_dropped += 1
+            return
+        delays = self.fates.delays_one(seq)
+        if self.fifo:
+            for delay in delays:
+                # never before a copy that came in earlier (a constant delay: already so)
+                due = t_in + delay
+                if due < self.last_release:
+                    due = self.last_release
+                if not self.q_due:
+                    self.next = due
+                self.last_release = due
+                self.q_due.append(due)
+                self.q_data.append(data)
+                self.q_delay.append(delay)
+            return
+        for delay in delays:
+            self.order += 1
+            heapq.heappush(self.heap, (t_in + delay, self.order, data, delay))
+        if delays:
+            self.next = self.heap[0][0]
+
+    def release(self, now: float) -> None:
+        """Send every copy due by ``now`` (real time; call it when ``next <= now``)."""
+        clock = rt.clock
+        log = self.log
+        sendto = self.sock.sendto
+        target = self.target
+        late = self.late.add
+        sent = 0
+        if self.fifo:
+            q_due, q_data, q_delay = self.q_due, self.q_data, self.q_delay
+            while q_due and q_due[0] <= now:
+                due = q_due.popleft()
+                data = q_data.popleft()
+                delay = q_delay.popleft()
+                try:
+                    sendto(data, target)
+                except OSError:  # a peer not there yet (or any more): not an error
+                    pass
+                now = clock()
+                late(now - due)
+                sent += 1
+                if log is not None:
+                    log.add((*_SEQ.unpack_from(data, 12), delay, now))
+            self.next = q_due[0] if q_due else math.inf
+        else:
+            heap = self.heap
+            while heap and heap[0][0] <= now:
+                due, _, data, delay = heapq.heappop(heap)
+                try:
+                    sendto(data, target)
+                except OSError:
+                    pass
+                now = clock()
+                late(now - due)
+                sent += 1
+                if log is not None:
+                    log.add((*_SEQ.unpack_from(data, 12), delay, now))
+            self.next = heap[0][0] if heap else math.inf
+        self.forwarded += sent
 
     def stats(self) -> dict:
         s = self.fates.stats
         late = self.late.summary_ms()
         return {"received": self.received, "sent": s.sent, "lost": s.lost,
                 "duplicated": s.duplicated, "forwarded": self.forwarded,
-                "in_flight": len(self.heap) + len(self.pending),
+                "in_flight": self.in_flight(),
                 "rate_dropped": self.rate_dropped,
                 "malformed_dropped": sum(self.malformed.values()),
                 "malformed": {k: v for k, v in self.malformed.items() if v},
                 "release_late_p50_ms": late["p50_ms"], "release_late_p99_ms": late["p99_ms"]}
+
+
+#: a datagram's sequence number and send time stamp, at offset 12
+_SEQ = struct.Struct("<Qd")
 
 
 def min_delay(m: LinkModel) -> float:
@@ -128,9 +231,10 @@ class Relay:
             s_up.close()
             raise
         self.up = Direction("up", s_up, up[1], wire.COMMAND, LinkFates(m_up, self.dt, rng_up),
-                            max(m_up.period, 1))
+                            max(m_up.period, 1), self.n)
         self.down = Direction("down", s_down, down[1], wire.STATE,
-                              LinkFates(m_down, self.dt, rng_down), max(m_down.period, 1))
+                              LinkFates(m_down, self.dt, rng_down), max(m_down.period, 1),
+                              self.n)
         if packet_log:
             self.up.log = rt.RowFile(packet_log + ".up", PACKET_LOG.width(self.n))
             self.down.log = rt.RowFile(packet_log + ".down", PACKET_LOG.width(self.n))
@@ -140,31 +244,10 @@ class Relay:
     # ------------------------------------------------------------------ real time
 
     def _admit(self, d: Direction, data: bytes, t_in: float) -> None:
-        p = wire.decode(data, self.n, (d.kind,))
-        if isinstance(p, str):
-            d.malformed[p] += 1
-            return
-        d.received += 1
-        if p.seq % d.period:
-            d.rate_dropped += 1
-            return
-        for delay in d.fates.delays_one(p.seq):
-            due = t_in + delay
-            if not d.fates.m.reorder:
-                due = max(due, d.last_release)
-                d.last_release = due
-            d.order += 1
-            heapq.heappush(d.heap, (due, d.order, data, p.seq, p.t_send, delay))
+        d.admit(data, t_in)
 
     def _release(self, d: Direction) -> None:
-        while d.heap and d.heap[0][0] <= rt.clock():
-            due, _, data, seq, t_send, delay = heapq.heappop(d.heap)
-            rt.send(d.sock, data, d.target)
-            t_out = rt.clock()
-            d.late.add(t_out - due)
-            d.forwarded += 1
-            if d.log is not None:
-                d.log.add((seq, t_send, delay, t_out))
+        d.release(rt.clock())
 
     def run(self, stop=lambda: False, steps: int | None = None) -> None:
         """Relay until ``stop()`` (real time), or for ``steps`` steps (lockstep)."""
@@ -172,34 +255,62 @@ class Relay:
             self._run_lockstep(steps or 0, stop)
             return
         self.cpu = rt.CpuShare()
-        dirs = (self.up, self.down)
+        up, down = self.up, self.down
+        dirs = (up, down)
         # A datagram sent to a socket somebody waits on wakes that process from the
         # sender's own send, which costs the sender tens of µs on a VM (an IPI) and the
         # relay a wake-up.  A direction none of whose packets can be due sooner than
         # 2 POLL_S after it came in is not waited on: its socket is read, with the
-        # kernel's arrival stamps, each time the relay wakes, at least every POLL_S,
-        # so each packet is still queued well before it is due.
-        waited = [d.sock for d in dirs if min_delay(d.fates.m) < 2 * POLL_S]
-        self.waits_on = [d.name for d in dirs if d.sock in waited]
-        cap = 0.05 if len(waited) == len(dirs) else POLL_S
-        end = None if steps is None else rt.clock() + steps * self.dt  # --duration
-        while not stop() and (end is None or rt.clock() < end):
-            nxt = min((d.heap[0][0] for d in dirs if d.heap), default=None)
-            timeout = cap if nxt is None else min(cap, max(0.0, nxt - rt.clock()))
-            ready: list = []
+        # kernel's arrival stamps, every quarter of its shortest delay (from POLL_S to
+        # POLL_MAX_S), so each packet is still queued well before it is due, and at
+        # 1 kHz with d = 2 s a read takes ten packets, not one (each read ends with a
+        # poll that finds the socket empty).
+        waited_dirs = [d for d in dirs if min_delay(d.fates.m) < 2 * POLL_S]
+        polled = [d for d in dirs if d not in waited_dirs]
+        waited = [d.sock for d in waited_dirs]
+        self.waits_on = [d.name for d in waited_dirs]
+        every = min((max(POLL_S, min(POLL_MAX_S, min_delay(d.fates.m) / 4)) for d in polled),
+                    default=math.inf)
+        cap = every if polled else 0.05
+        clock = rt.clock
+        sel = select.select
+        end = math.inf if steps is None else clock() + steps * self.dt  # --duration
+        polled_at = -math.inf
+        while not stop():
+            now = clock()
+            if now >= end:
+                break
+            timeout = (up.next if up.next < down.next else down.next) - now
+            timeout = cap if timeout > cap else max(timeout, 0.0)
             if waited:
-                ready, _, _ = select.select(waited, [], [], timeout)
+                ready = sel(waited, [], [], timeout)[0]
+                # one datagram a socket select found readable: what else waits makes the
+                # next select return at once (a read of an empty socket is one syscall
+                # and an OSError more per wake-up)
+                for d in waited_dirs:
+                    if d.sock in ready:
+                        self._read_one(d)
             elif timeout > 0:
                 time.sleep(timeout)
-            for d in dirs:
-                # a waited socket select found empty is not read (one recvmsg less a
-                # wake-up; what comes after select returned wakes the next select at once)
-                if d.sock in waited and d.sock not in ready:
-                    continue
-                for data, t_in in rt.drain(d.sock):
-                    self._admit(d, data, t_in)
-            self._release(self.up)
-            self._release(self.down)
+            now = clock()
+            if polled and now - polled_at >= every:
+                polled_at = now
+                for d in polled:
+                    for data, t_in in rt.drain(d.sock):
+                        d.admit(data, t_in)
+                now = clock()
+            if up.next <= now:
+                up.release(now)
+            if down.next <= now:
+                down.release(now)
+
+    @staticmethod
+    def _read_one(d: Direction) -> None:
+        try:
+            data, anc, _, _ = d.sock.recvmsg(wire.MAX_DATAGRAM, rt.ANC_SIZE)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return  # nothing after all, or an ICMP error from an earlier send
+        d.admit(data, rt.arrival(anc))
 
     # ------------------------------------------------------------------ lockstep
 
@@ -328,6 +439,9 @@ def p_bytes(p: wire.Packet) -> bytes:
 
 #: a direction the relay does not wait on is read at least this often (s)
 POLL_S = 0.001
+
+#: a polled direction is read at least this often (s), however long its delay
+POLL_MAX_S = 0.01
 
 #: a lockstep relay gives up when a peer is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
