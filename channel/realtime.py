@@ -118,12 +118,15 @@ def arrival(anc) -> float:
     """The arrival time (monotonic clock, s) of a datagram whose ``recvmsg`` ancillary
     data is ``anc``: the kernel's stamp, or now where there is none."""
     for level, kind, payload in anc:
-        if kind == _SO_TIMESTAMPNS and level == socket.SOL_SOCKET and \
-                len(payload) >= _TIMESPEC.size:
+        if kind == _SO_TIMESTAMPNS and level == _SOL_SOCKET and len(payload) >= 16:
             sec, ns = _TIMESPEC.unpack_from(payload)
             # the kernel stamps in CLOCK_REALTIME
-            return (sec * 1_000_000_000 + ns + monotonic_shift_ns()) * 1e-9
+            sh = monotonic_shift_ns
+            return (sec * 1_000_000_000 + ns + (sh.value if clock() < sh.next else sh())) * 1e-9
     return clock()
+
+
+_SOL_SOCKET = socket.SOL_SOCKET
 
 
 #: ancillary room for one SO_TIMESTAMPNS message
@@ -267,7 +270,17 @@ class Histogram:
             self._min = min(self._min, float(x.min()))
             self._max = max(self._max, float(x.max()))
         del x
-        self._pending = array.array("d")
+        del self._pending[:]  # in place: buffer() stays the one to append to
+
+    def buffer(self) -> array.array:
+        """The buffer :meth:`add` appends to: a hot loop may append to it itself (NaN
+        and inf are left out when binned) and call :meth:`settle` once it holds
+        :data:`PENDING` or more, so the memory stays bounded."""
+        return self._pending
+
+    def settle(self) -> None:
+        """Bin what the buffer holds."""
+        self._bin_pending()
 
     @property
     def bins(self) -> np.ndarray:

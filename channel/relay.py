@@ -133,14 +133,13 @@ class Direction:
         log = self.log
         sendto = self.sock.sendto
         target = self.target
-        late = self.late.add
+        late = self.late.buffer().append
         sent = 0
         if self.fifo:
             q_due, q_data, q_delay = self.q_due, self.q_data, self.q_delay
             while q_due and q_due[0] <= now:
                 due = q_due.popleft()
                 data = q_data.popleft()
-                delay = q_delay.popleft()
                 try:
                     sendto(data, target)
                 except OSError:  # a peer not there yet (or any more): not an error
@@ -149,7 +148,10 @@ class Direction:
                 late(now - due)
                 sent += 1
                 if log is not None:
-                    log.add((*_SEQ.unpack_from(data, 12), delay, now))
+                    seq, t_send = _SEQ.unpack_from(data, 12)
+                    log.add((seq, t_send, q_delay.popleft(), now))
+                else:
+                    q_delay.popleft()
             self.next = q_due[0] if q_due else math.inf
         else:
             heap = self.heap
@@ -163,9 +165,12 @@ class Direction:
                 late(now - due)
                 sent += 1
                 if log is not None:
-                    log.add((*_SEQ.unpack_from(data, 12), delay, now))
+                    seq, t_send = _SEQ.unpack_from(data, 12)
+                    log.add((seq, t_send, delay, now))
             self.next = heap[0][0] if heap else math.inf
         self.forwarded += sent
+        if len(self.late.buffer()) >= rt.Histogram.PENDING:
+            self.late.settle()
 
     def stats(self) -> dict:
         s = self.fates.stats
@@ -274,6 +279,7 @@ class Relay:
         cap = every if polled else 0.05
         clock = rt.clock
         sel = select.select
+        arrival = rt.arrival
         end = math.inf if steps is None else clock() + steps * self.dt  # --duration
         polled_at = -math.inf
         while not stop():
@@ -289,7 +295,11 @@ class Relay:
                 # and an OSError more per wake-up)
                 for d in waited_dirs:
                     if d.sock in ready:
-                        self._read_one(d)
+                        try:
+                            data, anc, _, _ = d.sock.recvmsg(wire.MAX_DATAGRAM, rt.ANC_SIZE)
+                        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                            continue  # nothing after all, or an ICMP error from a send
+                        d.admit(data, arrival(anc))
             elif timeout > 0:
                 time.sleep(timeout)
             now = clock()
@@ -303,14 +313,6 @@ class Relay:
                 up.release(now)
             if down.next <= now:
                 down.release(now)
-
-    @staticmethod
-    def _read_one(d: Direction) -> None:
-        try:
-            data, anc, _, _ = d.sock.recvmsg(wire.MAX_DATAGRAM, rt.ANC_SIZE)
-        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-            return  # nothing after all, or an ICMP error from an earlier send
-        d.admit(data, rt.arrival(anc))
 
     # ------------------------------------------------------------------ lockstep
 
