@@ -25,6 +25,7 @@ Datagrams that do not decode are counted per reason and dropped.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import select
@@ -75,11 +76,10 @@ class Direction:
     def __post_init__(self) -> None:
         m = self.fates.m
         # Real time: a link whose copies leave in the order they came in (FIFO, or one
-        # delay for all) queues them in deques of floats and bytes, not a heap of tuples.
+        # delay for all) queues them in a deque, appended and popped at its ends, not in
+        # a heap; its entries have the heap's shape (due, order, datagram, delay).
         self.fifo = (not m.reorder) or (m.jitter == 0 and m.amplitude == 0)
-        self.q_due: deque[float] = deque()
-        self.q_data: deque[bytes] = deque()
-        self.q_delay: deque[float] = deque()
+        self.queue: deque[tuple] = deque()
         self.next = math.inf  #: when the next queued copy is due (real time)
         # a datagram of this kind is whole and finite when it has this length, these
         # first 8 bytes and no 0x7f or 0xff in the high byte of any float64 (t_send at
@@ -89,7 +89,7 @@ class Direction:
                                        0.0)[:8]
 
     def in_flight(self) -> int:
-        return len(self.heap) + len(self.q_due) + len(self.pending)
+        return len(self.heap) + len(self.queue) + len(self.pending)
 
     def admit(self, data: bytes, t_in: float) -> None:
         """Queue the copies of a datagram that came in at ``t_in`` (real time), or count
@@ -114,12 +114,10 @@ class Direction:
                 due = t_in + delay
                 if due < self.last_release:
                     due = self.last_release
-                if not self.q_due:
+                if not self.queue:
                     self.next = due
                 self.last_release = due
-                self.q_due.append(due)
-                self.q_data.append(data)
-                self.q_delay.append(delay)
+                self.queue.append((due, 0, data, delay))
             return
         for delay in delays:
             self.order += 1
@@ -135,39 +133,21 @@ class Direction:
         target = self.target
         late = self.late.buffer().append
         sent = 0
-        if self.fifo:
-            q_due, q_data, q_delay = self.q_due, self.q_data, self.q_delay
-            while q_due and q_due[0] <= now:
-                due = q_due.popleft()
-                data = q_data.popleft()
-                try:
-                    sendto(data, target)
-                except OSError:  # a peer not there yet (or any more): not an error
-                    pass
-                now = clock()
-                late(now - due)
-                sent += 1
-                if log is not None:
-                    seq, t_send = _SEQ.unpack_from(data, 12)
-                    log.add((seq, t_send, q_delay.popleft(), now))
-                else:
-                    q_delay.popleft()
-            self.next = q_due[0] if q_due else math.inf
-        else:
-            heap = self.heap
-            while heap and heap[0][0] <= now:
-                due, _, data, delay = heapq.heappop(heap)
-                try:
-                    sendto(data, target)
-                except OSError:
-                    pass
-                now = clock()
-                late(now - due)
-                sent += 1
-                if log is not None:
-                    seq, t_send = _SEQ.unpack_from(data, 12)
-                    log.add((seq, t_send, delay, now))
-            self.next = heap[0][0] if heap else math.inf
+        q = self.queue if self.fifo else self.heap
+        pop = q.popleft if self.fifo else functools.partial(heapq.heappop, q)
+        while q and q[0][0] <= now:
+            due, _, data, delay = pop()
+            try:
+                sendto(data, target)
+            except OSError:  # a peer not there yet (or any more): not an error
+                pass
+            now = clock()
+            late(now - due)
+            sent += 1
+            if log is not None:
+                seq, t_send = _SEQ.unpack_from(data, 12)
+                log.add((seq, t_send, delay, now))
+        self.next = q[0][0] if q else math.inf
         self.forwarded += sent
         if len(self.late.buffer()) >= rt.Histogram.PENDING:
             self.late.settle()

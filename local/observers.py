@@ -340,7 +340,7 @@ COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit,
             base_accel: _observe_base_jit, mujoco_friction_accel: _observe_mujoco_friction_jit}
 
 
-# bound to each compiled loop in turn (_packed), as _ACCEL is in the loop itself
+# bound to each compiled loop in turn (_bound), as _ACCEL is in the loop itself
 _LOOP = None
 
 
@@ -356,16 +356,19 @@ def _tick(kind, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs,
           out2)
 
 
-def _packed(loop, name: str):
-    g = dict(_tick.__globals__)
+def _bound(template, loop, name: str):
+    """``template`` (:func:`_tick`, :func:`_group`) compiled with ``loop`` as its
+    ``_LOOP``, under a name of its own (numba caches each function by its name)."""
+    g = dict(template.__globals__)
     g["_LOOP"] = loop
-    fn = types.FunctionType(_tick.__code__, g, name)
+    fn = types.FunctionType(template.__code__, g, name)
     fn.__qualname__ = name
     return njit(cache=True, error_model="numpy", nogil=True)(fn)
 
 
 #: the packed one-tick entry of each compiled loop (Observer.step_into)
-TICK = {loop: _packed(loop, f"_tick{i}_{_TAG}") for i, loop in enumerate(COMPILED.values())}
+TICK = {loop: _bound(_tick, loop, f"_tick{i}_{_TAG}")
+        for i, loop in enumerate(COMPILED.values())}
 
 
 def _group(kinds, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs, hist, ints,
@@ -383,16 +386,9 @@ def _group(kinds, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, x
               xs[m, 2], ints[m, 0:1], ints[m, 1:3], out[s, 0], out[s, 1])
 
 
-def _grouped(loop, name: str):
-    g = dict(_group.__globals__)
-    g["_LOOP"] = loop
-    fn = types.FunctionType(_group.__code__, g, name)
-    fn.__qualname__ = name
-    return njit(cache=True, error_model="numpy", nogil=True)(fn)
-
-
 #: the one-tick entry of each compiled loop for a group of observers (ObserverGroup)
-GROUP = {loop: _grouped(loop, f"_group{i}_{_TAG}") for i, loop in enumerate(COMPILED.values())}
+GROUP = {loop: _bound(_group, loop, f"_group{i}_{_TAG}")
+         for i, loop in enumerate(COMPILED.values())}
 
 
 class ObserverGroup:

@@ -217,22 +217,19 @@ class RemoteNode(rt.Node):
             self.cmd_t1, self.cmd_t2, self.cmd_seq = t_send, t_rx, seq
             self._cmd_seq_f = float(seq)  # as the datagram carries it (a uint64 may not fit)
 
+    def _commanded(self, t_tick: float) -> bool:
+        """Whether a command is in force at ``t_tick``: one came, not older than
+        ``cmd_max_age`` ticks."""
+        return self.cmd is not None and (
+            self.cmd_max_age is None
+            or round((t_tick - self.cmd_t1) / self.dt) <= self.cmd_max_age)
+
     def _reference(self, t_tick: float) -> tuple[np.ndarray, np.ndarray]:
-        if self.cmd is None:
-            return self.ref0
-        if self.cmd_max_age is not None and round((t_tick - self.cmd_t1) / self.dt) > \
-                self.cmd_max_age:
-            return self.ref0
-        return self.cmd
+        return self.cmd if self._commanded(t_tick) else self.ref0
 
     def _reference_row(self, t_tick: float) -> np.ndarray:
         """:meth:`_reference` as one (q_r, qd_r) row (2 n,)."""
-        if self.cmd is None:
-            return self._ref0v
-        if self.cmd_max_age is not None and round((t_tick - self.cmd_t1) / self.dt) > \
-                self.cmd_max_age:
-            return self._ref0v
-        return self._refc
+        return self._refc if self._commanded(t_tick) else self._ref0v
 
     def _run_fused(self, k: int, t_tick: float, ref: np.ndarray) -> None:
         """One tick under ``ref`` (:meth:`_reference_row`) in one compiled call

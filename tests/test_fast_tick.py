@@ -49,6 +49,22 @@ def _arrivals(steps: int, D: int, seed: int) -> list[list[int]]:
     return out
 
 
+def _fed_twice(cfg, seed: int):
+    """Two local sides of ``cfg`` fed the same datagrams on the same arrival schedule:
+    yields (i, a, b) at each step i, after its arrivals, for ``a.step`` and
+    ``b.step_one`` (or a mix) to be compared."""
+    steps = cfg.steps
+    grams = _datagrams(cfg, steps)
+    arrive = _arrivals(steps, cfg.delay_steps, seed)
+    a = OnlineLocal(cfg, exact=True)
+    b = OnlineLocal(cfg, exact=True)
+    for i in range(steps):
+        for k in arrive[i]:
+            a.feed(grams[k])
+            b.feed(grams[k])
+        yield i, a, b
+
+
 @pytest.mark.parametrize("name,sets", [
     ("ideal", {"sim.T": 0.8, "channel.delay": 0.05, "local.max_age": 0.08}),
     ("ideal", {"sim.T": 0.8, "channel.delay": 0.05, "channel.forward.delay": 0.0105,
@@ -57,15 +73,7 @@ def _arrivals(steps: int, D: int, seed: int) -> list[list[int]]:
 ])
 def test_step_one_equals_step_bit_for_bit(name, sets):
     cfg = scenario(name, {**sets, "local.methods": ALL}).config
-    steps = cfg.steps
-    grams = _datagrams(cfg, steps)
-    arrive = _arrivals(steps, cfg.delay_steps, 3)
-    a = OnlineLocal(cfg, exact=True)
-    b = OnlineLocal(cfg, exact=True)
-    for i in range(steps):
-        for k in arrive[i]:
-            a.feed(grams[k])
-            b.feed(grams[k])
+    for i, a, b in _fed_twice(cfg, 3):
         ca = a.step(np.array([i * cfg.sim.dt]))
         cb = b.step_one(i * cfg.sim.dt)
         assert ca.valid[0] == cb.valid[0] and ca.age[0] == cb.age[0], i
@@ -90,16 +98,8 @@ def test_adaptive_step_one_equals_step_bit_for_bit(name, sets):
     a link that loses, duplicates, reorders and goes down: estimates and parameters."""
     methods = ["twin", "adaptive", "proposed"]
     cfg = scenario(name, {**sets, "local.methods": methods}).config
-    steps = cfg.steps
-    grams = _datagrams(cfg, steps)
-    arrive = _arrivals(steps, cfg.delay_steps, 4)
-    a = OnlineLocal(cfg, exact=True)
-    b = OnlineLocal(cfg, exact=True)
     moved = False
-    for i in range(steps):
-        for k in arrive[i]:
-            a.feed(grams[k])
-            b.feed(grams[k])
+    for i, a, b in _fed_twice(cfg, 4):
         ca = a.step(np.array([i * cfg.sim.dt]))
         cb = b.step_one(i * cfg.sim.dt)
         for m in methods:

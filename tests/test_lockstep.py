@@ -64,6 +64,25 @@ def _run_json(args: list[str]) -> dict:
     return json.loads(r.stdout)
 
 
+def _assert_logged_params_are_the_batchs(source: str, sets: list[str], rrd) -> None:
+    """The adaptive parameters a live local side logged to ``rrd`` are those of the batch
+    run of ``source`` with ``sets`` (``--set k=v`` pairs), sample for sample, and the
+    identification moved them."""
+    import telerecon as tr
+    from telerecon.local.adaptive import PARAMETER_NAMES
+    from telerecon.rrlog import param_parts
+
+    over = {a.split("=", 1)[0]: json.loads(a.split("=", 1)[1]) for a in sets[1::2]}
+    res = tr.run(source, over)[0]
+    p = res.local.params["adaptive"][:: res.config.log.every]
+    assert np.any(p[-1] != p[0])  # it identified
+    series = rrread.read_all_scalars(rrd)
+    for k, part in enumerate(param_parts(PARAMETER_NAMES)):
+        t, v = series[f"/params/adaptive/{part}"]
+        assert len(t) == len(p)
+        np.testing.assert_array_equal(v[:, 0], p[:, k])
+
+
 @pytest.mark.parametrize("sets", [CONSTANT, LOSSY, FIFO, FORWARD, SENSOR],
                          ids=["constant", "lossy", "fifo", "forward", "sensor"])
 def test_lockstep_equals_run_bit_for_bit(sets, tmp_path):
@@ -87,9 +106,6 @@ def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
     :func:`test_lockstep_equals_run_bit_for_bit` checks on the nodes in threads), and
     one recording of both sides; in it, the parameters adaptive identified on the live
     local node (its chunks, concatenated for the logger) are the batch's, bit for bit."""
-    import telerecon as tr
-    from telerecon.local.adaptive import PARAMETER_NAMES
-    from telerecon.rrlog import param_parts
 
     out = tmp_path / "live.rrd"
     # (a nominal model 20 % light: adaptive has parameters to identify)
@@ -121,15 +137,7 @@ def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
     t, e = rrread.read_scalars(out, "local/twin/eps1/a")
     assert len(t) > 100 and np.all(np.isfinite(e))
     assert not list(tmp_path.glob(".*partial*"))
-    over = {a.split("=", 1)[0]: json.loads(a.split("=", 1)[1]) for a in sets[1::2]}
-    res = tr.run("ideal", over)[0]
-    p = res.local.params["adaptive"][:: res.config.log.every]
-    assert np.any(p[-1] != p[0])  # it identified
-    series = rrread.read_all_scalars(out)
-    for k, part in enumerate(param_parts(PARAMETER_NAMES)):
-        t, v = series[f"/params/adaptive/{part}"]
-        assert len(t) == len(p)
-        np.testing.assert_array_equal(v[:, 0], p[:, k])
+    _assert_logged_params_are_the_batchs("ideal", sets, out)
 
 
 
@@ -142,9 +150,6 @@ ADAPTIVE = ["--set", "sim.T=3", "--set", "channel.delay=0.5", "--set", "channel.
 def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
     """The live local steps its observers a tick at a time: adaptive's regression and its
     re-anchoring give the batch's numbers, and the parameters it logs are the batch's."""
-    import telerecon as tr
-    from telerecon.local.adaptive import PARAMETER_NAMES
-    from telerecon.rrlog import param_parts
 
     path = tmp_path / "local.rrd"  # the local node's part of the recording: its params
     live = lockstep_in_threads("hard", ADAPTIVE, tmp_path, save_local=path)["metrics"]
@@ -155,15 +160,7 @@ def test_adaptive_over_a_packet_link_lockstep_equals_run_bit_for_bit(tmp_path):
         assert live[key] == value, key
     assert run["link"]["reordered"] > 0 and run["link"]["duplicated"] > 0
     assert run["adaptive"]["ise_q"] < run["twin"]["ise_q"]
-    over = {a.split("=", 1)[0]: json.loads(a.split("=", 1)[1]) for a in ADAPTIVE[1::2]}
-    res = tr.run("hard", over)[0]
-    p = res.local.params["adaptive"][:: res.config.log.every]
-    assert np.any(p[-1] != p[0])  # it identified
-    series = rrread.read_all_scalars(path)
-    for k, part in enumerate(param_parts(PARAMETER_NAMES)):
-        t, v = series[f"/params/adaptive/{part}"]
-        assert len(t) == len(p)
-        np.testing.assert_array_equal(v[:, 0], p[:, k])
+    _assert_logged_params_are_the_batchs("hard", ADAPTIVE, path)
 
 
 def test_lockstep_arm7_real_equals_run_bit_for_bit(tmp_path):
