@@ -180,7 +180,12 @@ class _Shift:
 
 
 def _bracket() -> tuple[int, int]:
-    """(width, offset) ns of the tightest of up to five monotonic-realtime-monotonic reads."""
+    """(width, offset) ns of the tightest of up to five monotonic-realtime-monotonic reads.
+
+    The two clocks cannot be read at one instant: the realtime reading is taken
+    against the middle of the tightest bracket.  A process preempted between two
+    plain reads would otherwise shift every stamp by the preemption (a relay would
+    release packets early by as much)."""
     best = None
     for _ in range(5):
         a, w, b = time.monotonic_ns(), time.time_ns(), time.monotonic_ns()
@@ -193,18 +198,6 @@ def _bracket() -> tuple[int, int]:
 
 #: the realtime -> monotonic shift (ns) the kernel's arrival stamps are converted with
 monotonic_shift_ns = _Shift()
-
-
-def realtime_to_monotonic_ns() -> int:
-    """``CLOCK_MONOTONIC - CLOCK_REALTIME`` (ns), read so that a preemption cannot skew it.
-
-    The two clocks cannot be read at one instant: read monotonic, realtime,
-    monotonic, and take the realtime reading against the middle of the
-    tightest of a few such brackets.  A process preempted between two plain
-    reads would otherwise shift every stamp of that drain by the preemption
-    (a relay would release packets early by as much).
-    """
-    return _bracket()[1]
 
 
 def send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:
