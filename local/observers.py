@@ -291,14 +291,21 @@ def _bound(accel, name: str, python: bool = False):
     loop calls are replaced by their Python functions (the same arithmetic,
     without a dispatcher call per joint and step).
     """
-    g = dict(_observe.__globals__)
+    names = {}
     if python:
         for key in _observe.__code__.co_names:
-            py_func = getattr(g.get(key), "py_func", None)
+            py_func = getattr(_observe.__globals__.get(key), "py_func", None)
             if py_func is not None:
-                g[key] = py_func
-    g["_ACCEL"] = accel
-    fn = types.FunctionType(_observe.__code__, g, name)
+                names[key] = py_func
+    names["_ACCEL"] = accel
+    return _with_globals(_observe, name, names)
+
+
+def _with_globals(template, name: str, names: dict):
+    """A copy of function ``template`` named ``name`` whose globals are its own with
+    ``names`` replacing theirs (the observer loop bound to a model, the one-tick entries
+    bound to a loop)."""
+    fn = types.FunctionType(template.__code__, {**template.__globals__, **names}, name)
     fn.__qualname__ = name
     return fn
 
@@ -340,7 +347,7 @@ COMPILED = {twolink_accel: _observe_jit, mujoco_accel: _observe_mujoco_jit,
             base_accel: _observe_base_jit, mujoco_friction_accel: _observe_mujoco_friction_jit}
 
 
-# bound to each compiled loop in turn (_bound), as _ACCEL is in the loop itself
+# bound to each compiled loop in turn (_compiled_with), as _ACCEL is in the loop itself
 _LOOP = None
 
 
@@ -356,18 +363,15 @@ def _tick(kind, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs,
           out2)
 
 
-def _bound(template, loop, name: str):
+def _compiled_with(template, loop, name: str):
     """``template`` (:func:`_tick`, :func:`_group`) compiled with ``loop`` as its
     ``_LOOP``, under a name of its own (numba caches each function by its name)."""
-    g = dict(template.__globals__)
-    g["_LOOP"] = loop
-    fn = types.FunctionType(template.__code__, g, name)
-    fn.__qualname__ = name
-    return njit(cache=True, error_model="numpy", nogil=True)(fn)
+    return njit(cache=True, error_model="numpy", nogil=True)(
+        _with_globals(template, name, {"_LOOP": loop}))
 
 
 #: the packed one-tick entry of each compiled loop (Observer.step_into)
-TICK = {loop: _bound(_tick, loop, f"_tick{i}_{_TAG}")
+TICK = {loop: _compiled_with(_tick, loop, f"_tick{i}_{_TAG}")
         for i, loop in enumerate(COMPILED.values())}
 
 
@@ -387,7 +391,7 @@ def _group(kinds, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, x
 
 
 #: the one-tick entry of each compiled loop for a group of observers (ObserverGroup)
-GROUP = {loop: _bound(_group, loop, f"_group{i}_{_TAG}")
+GROUP = {loop: _compiled_with(_group, loop, f"_group{i}_{_TAG}")
          for i, loop in enumerate(COMPILED.values())}
 
 
