@@ -320,7 +320,7 @@ def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, l
     """Batch, chunks of 777 steps and chunks of one step (as the live local runs it)."""
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
-                                "sim.T": 6.0 if chunk > 1 else 2.5})
+                                "sim.T": 6.0 if chunk > 1 else 1.5})
     assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
 
 

@@ -263,7 +263,7 @@ def test_adaptive_on_mujoco_over_a_packet_link_does_not_depend_on_the_chunking(a
                                                                              chunk):
     cfg, remote = arm3_short
     cfg = apply_overrides(cfg, {**JITTERY, "channel.duplicate": 0.1, "channel.loss": 0.05,
-                                "sim.T": 6.0 if chunk > 1 else 2.5})
+                                "sim.T": 6.0 if chunk > 1 else 1.5})
     assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
 
 

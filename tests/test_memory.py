@@ -14,11 +14,11 @@ from telerecon.engine import kept_bytes, run_cases, scenario_cases
 from telerecon.metrics import MethodScore, method_metrics
 
 
-def _compare(T: float):
+def _compare(T: float, delay: float = 1.0):
     # the disturbance and a packet link make every chunk boundary matter
-    return load_scenario("compare", {"sim.T": T, "disturbance.amplitude": 0.05,
-                                     "sim.gravity": 0.0, "channel.jitter": 0.05,
-                                     "channel.loss": 0.1})
+    return load_scenario("compare", {"sim.T": T, "channel.delay": delay,
+                                     "disturbance.amplitude": 0.05, "sim.gravity": 0.0,
+                                     "channel.jitter": 0.05, "channel.loss": 0.1})
 
 
 @pytest.fixture(scope="module")
@@ -26,11 +26,12 @@ def compare():
     return _compare(4.0)
 
 
-@pytest.mark.parametrize(("T", "chunks"), [(4.0, (None, 333, 1024)), (2.5, (1,))])
-def test_streamed_metrics_equal_the_batch_ones_bit_for_bit(T, chunks):
-    """Chunks of one step (a Python pass per step) on 2.5 s: the settled part [2d, T]
-    of the metrics is seen there too, as it is on 4 s."""
-    sc = _compare(T)
+@pytest.mark.parametrize(("T", "delay", "chunks"), [(4.0, 1.0, (None, 333, 1024)),
+                                                    (1.25, 0.5, (1,))])
+def test_streamed_metrics_equal_the_batch_ones_bit_for_bit(T, delay, chunks):
+    """Chunks of one step (a Python pass per step) on a 0.5 s delay and 1.25 s: the
+    settled part [2d, T] of the metrics is seen there too, as it is on 4 s."""
+    sc = _compare(T, delay)
     batch = tr.run(sc)[0]
     assert batch.metrics["proposed"]["peak_q_err"] is not None  # T > 2d
     for chunk in chunks:

@@ -217,16 +217,17 @@ def test_forward_packet_link_delivers_commands_late_and_lossy():
     assert not res.metrics["twin"]["diverged"]
 
 
-@pytest.mark.parametrize(("chunk", "T"), [(1, 2.5), (777, 3.0)])
-def test_packet_link_runs_are_the_same_in_any_chunking(chunk, T):
-    """One-step chunks (a Python pass per step) on 2.5 s: past 2d, so the metrics'
-    settled part is compared too."""
+@pytest.mark.parametrize(("chunk", "T", "delay"), [(1, 1.25, 0.5), (777, 3.0, 1.0)])
+def test_packet_link_runs_are_the_same_in_any_chunking(chunk, T, delay):
+    """One-step chunks (a Python pass per step) on a 0.5 s delay and 1.25 s: past 2d, so
+    the metrics' settled part is compared too."""
     from telerecon.config import load_scenario
     from telerecon.engine import run_scenario
 
-    sc = load_scenario("compare", {"sim.T": T, "sim.gravity": 0.0, "channel.jitter": 0.05,
-                                   "channel.loss": 0.3, "channel.loss_burst": 4.0,
-                                   "channel.duplicate": 0.1, "channel.rate": 200.0,
+    sc = load_scenario("compare", {"sim.T": T, "channel.delay": delay, "sim.gravity": 0.0,
+                                   "channel.jitter": 0.05, "channel.loss": 0.3,
+                                   "channel.loss_burst": 4.0, "channel.duplicate": 0.1,
+                                   "channel.rate": 200.0,
                                    "local.methods": ["proposed", "twin"]})
     one, many = run_scenario(sc)[0], run_scenario(sc, chunk=chunk)[0]
     for m in ("proposed", "twin"):

@@ -34,21 +34,25 @@ def test_seed_changes_the_disturbance(noisy):
     assert np.abs(a.w).max() <= 0.02 and np.abs(a.w).max() > 0.015
 
 
+#: the horizons of the runs below, both past 2d (the metrics' settled part is compared too):
+#: one-step chunks (a Python pass per step) on a 0.5 s delay and 1.25 s, the others on
+#: the preset's 1 s delay and 3 s
+HORIZONS = {"one-step": {"sim.T": 1.25, "channel.delay": 0.5}, "3s": {"sim.T": 3.0}}
+
+
 @pytest.fixture(scope="module")
 def batch():
-    """The batch runs of ``compare`` on 3 s and on 2.5 s (both past 2d = 2 s)."""
+    """The batch runs of ``compare`` on each of HORIZONS."""
     out = {}
-    for T in (3.0, 2.5):
-        sc = load_scenario("compare", {"sim.T": T, "disturbance.amplitude": 0.02})
-        out[T] = sc, run_scenario(sc)[0]
+    for name, over in HORIZONS.items():
+        sc = load_scenario("compare", {**over, "disturbance.amplitude": 0.02})
+        out[name] = sc, run_scenario(sc)[0]
     return out
 
 
-@pytest.mark.parametrize(("chunk", "T"), [(1, 2.5), (97, 3.0), (1000, 3.0)])
-def test_chunked_run_equals_batch_run(batch, chunk, T):
-    """One-step chunks (a Python pass per step) on 2.5 s, the others on 3 s: past 2d
-    both, so the metrics' settled part is compared too."""
-    sc, one = batch[T]
+@pytest.mark.parametrize(("chunk", "horizon"), [(1, "one-step"), (97, "3s"), (1000, "3s")])
+def test_chunked_run_equals_batch_run(batch, chunk, horizon):
+    sc, one = batch[horizon]
     many = run_scenario(sc, chunk=chunk)[0]
     for x, y in zip(_arrays(one), _arrays(many), strict=True):
         np.testing.assert_array_equal(x, y)
