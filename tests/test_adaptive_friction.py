@@ -17,26 +17,35 @@ CLEAN = {"sensor.resolution": 0.0, "sensor.velocity": "true", "channel.rate": 0.
          "channel.loss": 0.0, "channel.jitter": 0.0, "sim.T": 20.0}
 
 
-def _run(parameters: str, methods=("adaptive",)):
-    r = tr.run("hard_real", {**CLEAN, "local.methods": list(methods),
-                             "local.adaptive_parameters": parameters})[0]
-    return r
+def _config(parameters: str, methods: list[str]):
+    return load_scenario("hard_real", {**CLEAN, "local.methods": methods,
+                                       "local.adaptive_parameters": parameters}).config
 
 
 @pytest.fixture(scope="module")
-def friction():
-    return _run("friction", ("twin", "adaptive"))
+def runs():
+    """The friction and the scale-only identification, side by side on one plant run
+    (the parameters are local keys)."""
+    out = tr.run({"friction": _config("friction", ["twin", "adaptive"]),
+                  "scale": _config("scale", ["adaptive"])})
+    assert out[0].remote is out[1].remote
+    return {r.label: r for r in out}
 
 
-def test_friction_makes_adaptive_beat_the_twin_more_than_scale_can(friction):
+@pytest.fixture(scope="module")
+def friction(runs):
+    return runs["friction"]
+
+
+def test_friction_makes_adaptive_beat_the_twin_more_than_scale_can(runs):
     """The base parameters alone are misled by the friction they cannot take (before the
     gate on their a priori error and the stiffness check, their twin drove off: 1.3 x
     twin, then diverged at 12.4 s); gated, they no longer do worse than the twin, and
     with friction identified adaptive halves the twin's error (0.00060 against 0.00122
     and 0.00092 for scale alone when written)."""
-    twin = friction.metrics["twin"]["ise_q"]
-    with_friction = friction.metrics["adaptive"]["ise_q"]
-    without = _run("scale").metrics["adaptive"]
+    twin = runs["friction"].metrics["twin"]["ise_q"]
+    with_friction = runs["friction"].metrics["adaptive"]["ise_q"]
+    without = runs["scale"].metrics["adaptive"]
     assert not without["diverged"] and without["ise_q"] <= twin
     assert with_friction <= 0.5 * twin
     assert with_friction < 0.8 * without["ise_q"]

@@ -190,18 +190,27 @@ def arm3_short():
     return cfg, simulate_remote(cfg)
 
 
-def test_adaptive_on_mujoco_with_identification_off_is_the_twin_bit_for_bit(arm3_short):
+@pytest.fixture(scope="module")
+def arm3_short_observed(arm3_short):
+    """``arm3_short`` observed in one chunk, for the two tests below that compare with it."""
+    cfg, remote = arm3_short
+    return observe(cfg, remote)
+
+
+def test_adaptive_on_mujoco_with_identification_off_is_the_twin_bit_for_bit(
+        arm3_short, arm3_short_observed):
     cfg, remote = arm3_short
     off = observe(apply_overrides(cfg, {"local.adaptive_gain": 0.0}), remote)
     np.testing.assert_array_equal(off.x1["adaptive"], off.x1["twin"])
     np.testing.assert_array_equal(off.x2["adaptive"], off.x2["twin"])
-    on = observe(cfg, remote)
+    on = arm3_short_observed
     assert np.abs(on.x1["adaptive"] - off.x1["twin"]).max() > 1e-4
 
 
-def test_adaptive_on_mujoco_does_not_depend_on_the_chunking_and_does_not_leak(arm3_short):
+def test_adaptive_on_mujoco_does_not_depend_on_the_chunking_and_does_not_leak(
+        arm3_short, arm3_short_observed):
     cfg, remote = arm3_short
-    a = observe(cfg, remote)
+    a = arm3_short_observed
     b = observe(cfg, remote, chunk=777)
     np.testing.assert_array_equal(a.x1["adaptive"], b.x1["adaptive"])
     np.testing.assert_array_equal(a.x2["adaptive"], b.x2["adaptive"])
@@ -212,10 +221,17 @@ def test_adaptive_on_mujoco_does_not_depend_on_the_chunking_and_does_not_leak(ar
     assert np.abs(a.x1["adaptive"][k0 + D + 2:] - c.x1["adaptive"][k0 + D + 2:]).max() > 1e-6
 
 
-def test_adaptive_beats_the_twin_on_arm7_hard():
+@pytest.fixture(scope="module")
+def arm7_hard():
+    """arm7_hard's remote on 12 s, for both tests that compare adaptive with the twin there
+    (its first 6 s are the remote of the 6 s run: the link's keys are local)."""
     cfg = load_scenario("arm7_hard", {"sim.T": 12.0,
                                       "local.methods": ["twin", "adaptive"]}).config
-    remote = simulate_remote(cfg)
+    return cfg, simulate_remote(cfg)
+
+
+def test_adaptive_beats_the_twin_on_arm7_hard(arm7_hard):
+    cfg, remote = arm7_hard
     out = observe(cfg, remote)
     k = 2 * cfg.delay_steps
     err = {m: np.sum((remote.q[k:] - out.x1[m][k:]) ** 2) for m in out.x1}
@@ -267,12 +283,14 @@ def test_adaptive_on_mujoco_over_a_packet_link_does_not_depend_on_the_chunking(a
     assert_observe_chunking_invariant(cfg, remote.slice(slice(0, cfg.steps)), chunk, "adaptive")
 
 
-def test_adaptive_beats_the_twin_on_arm7_over_a_jittery_100hz_link():
+def test_adaptive_beats_the_twin_on_arm7_over_a_jittery_100hz_link(arm7_hard):
     """ISE 0.0239 against the twin's 0.0028 before each sample entered at its own time
     stamp; 0.0005 when written."""
     cfg = load_scenario("arm7_hard", {"sim.T": 6.0, "channel.delay": 1.0, **JITTERY,
                                       "local.methods": ["twin", "adaptive"]}).config
-    remote = simulate_remote(cfg)
+    base, whole = arm7_hard
+    assert remote_key(apply_overrides(cfg, {"sim.T": base.sim.T})) == remote_key(base)
+    remote = whole.slice(slice(0, cfg.steps))
     out = observe(cfg, remote)
     ise = {m: np.sum((remote.q - out.x1[m]) ** 2) * cfg.sim.dt for m in out.x1}
     assert ise["adaptive"] < 0.5 * ise["twin"]

@@ -42,8 +42,9 @@ def test_every_method_runs_on_the_arm(default_runs, preset, n):
 
 
 def test_three_link_without_gravity_all_paper_methods_converge():
-    res = run_scenario(load_scenario("arm3_ideal", {"sim.T": 20.0}))[0]
-    for m in ("proposed", "no_torque", "hgp"):
+    paper = ["proposed", "no_torque", "hgp"]  # only these run: the others are not checked
+    res = run_scenario(load_scenario("arm3_ideal", {"sim.T": 20.0, "local.methods": paper}))[0]
+    for m in paper:
         assert not res.metrics[m]["diverged"], m
 
 

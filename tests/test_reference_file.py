@@ -94,8 +94,10 @@ def test_the_slope_integrates_to_the_interpolated_angle():
 
 def test_single_times_give_the_same_bits_as_a_whole_array():
     rng = np.random.default_rng(11)
-    t = np.cumsum(rng.uniform(1e-3, 0.3, 500))
-    ref = FileReference(t, rng.normal(size=(500, 7)))
+    # 120 segments of 1 ms to 0.3 s: some 18 000 single evaluations (500 took four times
+    # as long and reached no other branch)
+    t = np.cumsum(rng.uniform(1e-3, 0.3, 120))
+    ref = FileReference(t, rng.normal(size=(120, 7)))
     # the times a run at dt = 1 ms evaluates, plus the samples themselves and beyond the ends
     times = np.concatenate([np.arange(round(t[-1] * 1000) + 50) * 0.001, t, [-5.0, 1e9]])
     q_all, qd_all = ref(times)
