@@ -1,15 +1,19 @@
+from __future__ import annotations
+
 import contextlib
 import io
 import multiprocessing.process
 import subprocess
 import sys
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import mujoco  # noqa: F401  (its first import probes GLFW in a child process: here, before the guard)
-import numpy as np
 import pytest
 
-from telerecon.config import Config, apply_overrides
+if TYPE_CHECKING:  # numpy, MuJoCo and the config imported where used (see _mujoco_imported)
+    import numpy as np
+
+    from telerecon.config import Config
 
 # pytest rewrites every test module's asserts on import, and caches the result in
 # __pycache__ only where bytecode may be written: on a machine that sets
@@ -18,6 +22,14 @@ from telerecon.config import Config, apply_overrides
 # bytecode for the same reason; here the flag is lifted for this process only (the
 # processes the tests start keep the machine's setting).
 sys.dont_write_bytecode = False
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _mujoco_imported():
+    """MuJoCo's first import probes GLFW in a child process: here, before the guard below
+    (a session fixture comes before it), and not at import: pytest-xdist's controller,
+    which runs no test, loads this file before it starts the workers."""
+    import mujoco  # noqa: F401
 
 
 @pytest.fixture(autouse=True)
@@ -56,12 +68,16 @@ def tmp_path(tmp_path_factory):
 @pytest.fixture
 def short_cfg() -> Config:
     """The compare setting on a 6 s horizon, without gravity."""
+    from telerecon.config import Config, apply_overrides
+
     return apply_overrides(Config(), {"sim.T": 6.0, "sim.gravity": 0.0, "channel.delay": 1.0,
                                       "local.Kp": 1.0})
 
 
 @pytest.fixture
 def rng() -> np.random.Generator:
+    import numpy as np
+
     return np.random.default_rng(12345)
 
 
@@ -97,6 +113,8 @@ def cli():
 def assert_observe_chunking_invariant(cfg: Config, remote, chunk: int, method: str) -> None:
     """``method`` observing ``remote`` in one chunk and in chunks of ``chunk`` steps gives the
     same x1, x2 and params bit for bit, and it identified something (its params moved)."""
+    import numpy as np
+
     from telerecon.engine import observe
 
     a = observe(cfg, remote)
@@ -193,3 +211,32 @@ def pytest_ignore_collect(collection_path, config):
             and collection_path.name.startswith("test_")):
         return "realtime" not in collection_path.read_text() or None
     return None
+
+
+#: seconds each file's tests took in ``make test-fast`` (their durations summed, Dec 2026),
+#: for the files over about a second.  pytest-xdist hands out whole files (``--dist
+#: loadfile``) in the order of their number of tests, which put files of three or four
+#: slow tests (test_properties, test_legends, test_histogram) last: one worker still ran
+#: them while the other had nothing left.  Longest first, the two finish together.
+FILE_SECONDS = {
+    "test_adaptive_mjcf.py": 5.5, "test_adaptive.py": 4.5, "test_adaptive_consistent.py": 4.1,
+    "test_arms.py": 3.3, "test_packets.py": 3.1, "test_properties.py": 2.9,
+    "test_memory.py": 2.7, "test_fast_tick.py": 2.6, "test_summary.py": 2.2,
+    "test_sweep.py": 2.2, "test_report_rules.py": 1.9, "test_pipeline.py": 1.6,
+    "test_legends.py": 1.6, "test_clocksync.py": 1.2, "test_histogram.py": 1.2,
+    "test_nominal_mjcf.py": 1.1, "test_remote_reads.py": 1.0, "test_adaptive_friction.py": 1.0,
+}
+
+
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):  # xdist's order by number of tests: ours
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    """Files longest first (FILE_SECONDS), the others after them by their number of tests
+    (xdist's own order); a file's tests keep their order and stay together."""
+    count: dict[str, int] = {}
+    for item in items:
+        count[item.path.name] = count.get(item.path.name, 0) + 1
+    items.sort(key=lambda it: (-FILE_SECONDS.get(it.path.name, 0.0), -count[it.path.name]))
