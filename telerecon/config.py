@@ -19,6 +19,7 @@ line turns it into exit status 2.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import itertools
@@ -256,7 +257,7 @@ def _fmt(v: Any) -> str:
 
 
 def _sections() -> dict[str, type]:
-    return typing.get_type_hints(Config)
+    return _field_types(Config)
 
 
 def _keys_of(prefix: str, cls: type) -> list[str]:
@@ -506,7 +507,14 @@ def _validate_sensor(c: SensorConfig, dt: float) -> None:
 
 def bundled_mjcf() -> list[str]:
     """The names of the bundled MJCF assets (``robot.mjcf`` may name one)."""
-    return sorted(e.name for e in files("telerecon.assets").iterdir() if e.name.endswith(".xml"))
+    return list(_bundled_mjcf())
+
+
+@functools.cache
+def _bundled_mjcf() -> tuple[str, ...]:
+    # the package's own files, listed once: every config built looked a name up here
+    return tuple(sorted(e.name for e in files("telerecon.assets").iterdir()
+                        if e.name.endswith(".xml")))
 
 
 def _is_file(p: Any) -> bool:
@@ -771,13 +779,21 @@ def _read_toml(name_or_path: str, relative_to: Path | None = None
         raise ConfigError(f"unknown scenario {shown(name_or_path)} (see 'telerecon list')"
                           f"{_hint(name_or_path, names)}")
     try:
-        data = tomllib.loads(text)
+        data = copy.deepcopy(_parsed_toml(text))  # the callers change their tables
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{cut(where, tail=True)}: malformed TOML: {e}") from None
     except RecursionError:
         raise ConfigError(f"{cut(where, tail=True)}: malformed TOML: nested too deeply"
                           ) from None
     return data, where, name, folder
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed_toml(text: str) -> dict[str, Any]:
+    """``tomllib.loads(text)``, parsed once per text: every config built from a preset
+    (each of its extend chain, each case of a sweep) parsed the same files again, ~0.6 ms
+    each; a deep copy of the tables is a tenth of that."""
+    return tomllib.loads(text)
 
 
 def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
