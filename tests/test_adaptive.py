@@ -372,13 +372,14 @@ def test_the_gate_keeps_out_estimates_that_fit_the_noise():
 def misled():
     """hard_real with perfect sensors and a clean link, the base parameters alone: the
     friction they cannot take moves the estimate, and the guard sends it back to the
-    nominal model, more than once."""
+    nominal model, more than once.  ``(cfg, remote, its observation in one chunk)``."""
     cfg = load_scenario("hard_real", {"sensor.resolution": 0.0, "sensor.velocity": "true",
                                       "channel.rate": 0.0, "channel.loss": 0.0,
                                       "channel.jitter": 0.0, "sim.T": 20.0,
                                       "local.adaptive_parameters": "scale",
                                       "local.methods": ["twin", "adaptive"]}).config
-    return cfg, simulate_remote(cfg)
+    remote = simulate_remote(cfg)
+    return cfg, remote, observe(cfg, remote)
 
 
 def test_back_at_the_nominal_model_adaptive_is_the_twin(misled):
@@ -386,8 +387,7 @@ def test_back_at_the_nominal_model_adaptive_is_the_twin(misled):
     twin's state (_sync): from the next step on adaptive gives the twin's numbers bit for
     bit until the estimate moves again.  Without it a twin a misled estimate had driven off
     stayed off on the nominal model (0.7 rad after 40 s on hard with friction)."""
-    cfg, remote = misled
-    out = observe(cfg, remote)
+    _, _, out = misled
     p = out.params["adaptive"]
     at = np.all(p == p[0], axis=1)  # params[i]: the model step i ran on
     back = np.flatnonzero(at[1:] & ~at[:-1]) + 1  # steps that fall back to nominal
@@ -399,8 +399,7 @@ def test_back_at_the_nominal_model_adaptive_is_the_twin(misled):
 
 
 def test_falling_back_does_not_depend_on_the_chunking(misled):
-    cfg, remote = misled
-    a = observe(cfg, remote)
+    cfg, remote, a = misled
     b = observe(cfg, remote, chunk=777)
     for name in ("x1", "x2", "params"):
         np.testing.assert_array_equal(getattr(a, name)["adaptive"], getattr(b, name)["adaptive"])

@@ -287,13 +287,25 @@ def test_a_payload_on_the_two_link_arm_is_an_error():
         LocalPipeline(cfg)
 
 
+#: arm3 with gravity on 4 s over a jittery link, the adaptive twin identifying
+ARM3_JITTERY = {"sim.T": 4.0, "sim.gravity": 9.81, "nominal.mass_scale": 0.8,
+                "channel.rate": 100, "channel.jitter": 0.05, "local.methods": ["adaptive"]}
+
+
+@pytest.fixture(scope="module")
+def arm3_remote():
+    """ARM3_JITTERY's remote, simulated once for the three kinds below (a local key)."""
+    cfg = load_scenario("arm3_ideal", ARM3_JITTERY).config
+    return cfg, simulate_remote(cfg)
+
+
 @pytest.mark.parametrize("kind", ["inertial", "payload", "friction"])
-def test_whole_bodies_do_not_depend_on_the_chunking(kind):
+def test_whole_bodies_do_not_depend_on_the_chunking(kind, arm3_remote):
     """The projection's state (the information matrix, its last answer, the barrier's
     weight) carries from chunk to chunk: chunks of 777 steps give the one chunk's numbers
     bit for bit, over a jittery link."""
-    cfg = load_scenario("arm3_ideal", {"sim.T": 4.0, "sim.gravity": 9.81,
-                                       "nominal.mass_scale": 0.8, "channel.rate": 100,
-                                       "channel.jitter": 0.05, "local.methods": ["adaptive"],
+    cfg = load_scenario("arm3_ideal", {**ARM3_JITTERY,
                                        "local.adaptive_parameters": kind}).config
-    assert_observe_chunking_invariant(cfg, simulate_remote(cfg), 777, "adaptive")
+    base, remote = arm3_remote
+    assert remote_key(cfg) == remote_key(base)
+    assert_observe_chunking_invariant(cfg, remote, 777, "adaptive")
