@@ -124,10 +124,12 @@ def test_a_lean_run_of_one_case_runs_its_plant_ahead_with_the_same_numbers():
     bit for bit, with the disturbance and a packet link making every boundary matter."""
     import threading
 
-    from telerecon.engine import PIPELINE_CHUNKS, Case
+    from telerecon.engine import PIPELINE_CHUNKS, PIPELINE_MIN_STEPS, Case
     from telerecon.remote.pipeline import RemotePipeline
 
-    cfg = load_scenario("compare", {"sim.T": 40.0, "disturbance.amplitude": 0.05,
+    # just long enough for PIPELINE_CHUNKS chunks of PIPELINE_MIN_STEPS (32.8 s; was 40 s)
+    T = PIPELINE_CHUNKS * PIPELINE_MIN_STEPS * 0.001 + 0.2
+    cfg = load_scenario("compare", {"sim.T": T, "disturbance.amplitude": 0.05,
                                     "channel.jitter": 0.05, "channel.loss": 0.1}).config
     cases = [Case("", {}, cfg)]
     batch = run_cases(cases)[0]

@@ -6,7 +6,6 @@ test runs the real machinery at one setting with a different predictor gain.
 
 from dataclasses import replace
 
-import matplotlib
 import pytest
 
 from telerecon.engine import RemoteCache
@@ -398,6 +397,7 @@ def test_tuned_and_theorem1_text_follow_the_numbers():
 
 
 def test_figures_force_no_backend(tmp_path):
+    import matplotlib  # here, not at import: a worker that draws nothing never loads it
     import numpy as np
 
     before = matplotlib.rcParams._get_backend_or_none()
