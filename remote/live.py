@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import struct
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -143,12 +145,30 @@ class RemoteNode(rt.Node):
         csize = wire.size(wire.COMMAND, n)
         raw = np.zeros(csize + 8, np.uint8)
         at = (-(raw.ctypes.data + wire.HEADER_SIZE + 8)) % 8
-        self._cmd_raw = memoryview(raw[at:at + csize])
+        self._cmd_arr = raw[at:at + csize]
+        self._cmd_raw = memoryview(self._cmd_arr)
         self._refc = raw[at + wire.HEADER_SIZE + 8:at + csize].view("<f8")
         self._cmd_size = csize
         self._cmd_unpack = struct.Struct(f"{wire.HEADER.format}{1 + 2 * n}d").unpack_from
         self._tick_size = wire.size(wire.TICK, 0)
         self._tick_struct = struct.Struct(f"{wire.HEADER.format}d")
+        self._loop = self._setup_loop()
+
+    def _setup_loop(self) -> _Loop | None:
+        """The compiled tick loop (:func:`telerecon.remote.tick.remote_loop`), or None where
+        it cannot run: no fused tick, a logger (its rows are handed over from Python),
+        not Linux, a libc function or the peer's address form not found."""
+        if self._fused is None or self.logger is not None or not sys.platform.startswith(
+                "linux"):
+            return None
+        from telerecon.remote import tick
+        from telerecon.robot.mjc import libc_address
+
+        fn = [libc_address(name) for name in tick.LIBC]
+        addr = _sockaddr(*self.peer)
+        if None in fn or addr is None:
+            return None
+        return _Loop(self, np.array(fn, np.int64), addr)
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0.
@@ -162,6 +182,8 @@ class RemoteNode(rt.Node):
             scratch.step_one(*self.ref0)  # the one-tick path's first call, off the clock
         wire.decode(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, c.q[0], c.qd[0], c.eta_hat[0],
                                c.tau_hat[0]), self.n, (wire.STATE,))
+        if self._loop is not None:
+            self._loop.warm()
         if self.logger is not None:
             cl = self.logger.logs[0]
             cl.kin.points(c.q)
@@ -342,6 +364,14 @@ class RemoteNode(rt.Node):
     def _before_ticks(self, stop) -> None:
         self._answer_probes(stop)
 
+    def run(self, steps: int, stop=lambda: False) -> None:
+        if self._loop is None:
+            super().run(steps, stop)
+        elif self.lockstep:
+            self._loop.lockstep(steps, stop)
+        else:
+            self._loop.real_time(steps, stop)
+
     def _ticks(self, k: int, m: int, inbox: list) -> bool:
         for data, t_rx in inbox:
             self._take(data, t_rx)
@@ -387,12 +417,21 @@ class RemoteNode(rt.Node):
                             self.peer)
                     self.probes += 1
 
+    def _lockstep_tick(self, k: int) -> None:
+        """Lockstep's tick k, begun by the relay's TICK k: then say it is done."""
+        self._run_ticks(k, 1, float(k * self.dt))
+        # the step's packets are out: tell the link this step is done (wire.tick's bytes,
+        # by its struct)
+        rt.send(self.sock, self._tick_struct.pack(wire.MAGIC, wire.VERSION, wire.TICK, 0,
+                                                  self.session & 0xFFFFFFFF, k, k * self.dt,
+                                                  0.0), self.peer)
+        self.ticks.ticks += 1
+
     def _run_lockstep(self, steps: int, stop) -> None:
         import select
 
         k = 0
         idle = time.monotonic()
-        tick_pack, session = self._tick_struct.pack, self.session & 0xFFFFFFFF
         while k < steps and not stop():
             r, _, _ = select.select([self.sock], [], [], 0.2)
             if not r:
@@ -403,12 +442,7 @@ class RemoteNode(rt.Node):
             for data, t_rx in rt.drain(self.sock):
                 p = self._take(data, t_rx)
                 if p is not None and p[0] == wire.TICK and p[1] == k:
-                    self._run_ticks(k, 1, float(k * self.dt))
-                    # the step's packets are out: tell the link this step is done
-                    # (wire.tick's bytes, by its struct)
-                    rt.send(self.sock, tick_pack(wire.MAGIC, wire.VERSION, wire.TICK, 0,
-                                                 session, k, k * self.dt, 0.0), self.peer)
-                    self.ticks.ticks += 1
+                    self._lockstep_tick(k)
                     k += 1
                     idle = time.monotonic()
 
@@ -435,3 +469,178 @@ LOG_ROWS = 50
 
 #: a lockstep process gives up when the one before it in the chain is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
+
+
+def _sockaddr(host: str, port: int) -> np.ndarray | None:
+    """``struct sockaddr_in`` (or ``_in6``) of (host, port) as libc's sendto takes it (Linux's
+    layout), or None where the host is no numeric address."""
+    for family, size in ((socket.AF_INET, 16), (socket.AF_INET6, 28)):
+        try:
+            a = socket.inet_pton(family, host)
+        except OSError:
+            continue
+        head = struct.pack("=H", family) + struct.pack(">H", port)
+        raw = head + (a + bytes(8) if family == socket.AF_INET else bytes(4) + a + bytes(4))
+        assert len(raw) == size
+        return np.frombuffer(raw, np.uint8).copy()
+    return None
+
+
+def _aligned(size: int, at: int) -> np.ndarray:
+    """``size`` zero bytes whose byte ``at`` lies on an 8-byte boundary (float64 views)."""
+    raw = np.zeros(size + 8, np.uint8)
+    off = (-(raw.ctypes.data + at)) % 8
+    return raw[off:off + size]
+
+
+class _Loop:
+    """A RemoteNode's ticks in compiled calls (:func:`telerecon.remote.tick.remote_loop`):
+    its state in two arrays (I, F), copied from the node before each call and back after
+    it, so that what Python does between calls (a datagram to ``_take``, a file block to
+    flush, the disturbance's next block, the clock shift's new reading) is the node's own
+    code on the node's own state.  The same datagrams, truth, logs and counters as
+    ``Node.run`` and ``_run_lockstep`` (tests/test_remote_loop.py)."""
+
+    def __init__(self, node: RemoteNode, fn: np.ndarray, addr: np.ndarray) -> None:
+        from telerecon.remote import tick
+        from telerecon.remote.pipeline import W_ROWS
+
+        self.node, self.tick = node, tick
+        n = node.n
+        f = node._fused
+        twolink = f.kernel is tick.tick_twolink
+        a = f.args
+        mc, friction = (a[8], False) if twolink else (np.zeros(4), bool(a[8]))
+        self.I = np.zeros(tick.I_SIZE, np.int64)
+        self.F = np.zeros(tick.F_SIZE)
+        self.L = np.zeros(1024)
+        I = self.I
+        I[tick.I_FD] = node.sock.fileno()
+        I[tick.I_ADDRLEN] = len(addr)
+        I[tick.I_PERIOD] = node.period
+        I[tick.I_KIND] = 0 if twolink else 1
+        I[tick.I_MAX_AGE] = -1 if node.cmd_max_age is None else node.cmd_max_age
+        I[tick.I_LOCKSTEP] = int(node.lockstep)
+        self.F[tick.F_DT] = node.dt
+        self.F[tick.F_OFFSET] = node.offset
+        self.F[tick.F_YIELD_S] = 0.1
+        # a datagram read: its float64 from byte 20 (t_send) and its seq (byte 12) aligned
+        self.rx = _aligned(wire.MAX_DATAGRAM + 4, 20)  # + 4: whole float64 from byte 20
+        ctrl = np.zeros(8, np.int64)  # rt.ANC_SIZE bytes
+        iov = np.array([self.rx.ctypes.data, wire.MAX_DATAGRAM], np.int64)
+        msg = np.array([0, 0, iov.ctypes.data, 1, ctrl.ctypes.data, 0, 0], np.int64)  # msghdr
+        prefix = np.frombuffer(
+            wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.COMMAND, n, 0, 0, 0.0)[:8]
+            + wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.TICK, 0, 0, 0, 0.0)[:8],
+            np.uint8).copy()
+        tickdg = _aligned(node._tick_size, 20)
+        wire.HEADER.pack_into(tickdg, 0, wire.MAGIC, wire.VERSION, wire.TICK, 0,
+                              node.session & 0xFFFFFFFF, 0, 0.0)
+        self._files = node.truth, node.cmd_log
+        no = np.zeros((1, 1))
+        self.args = [fn, I, self.F, self.L, np.zeros(2, np.int64), msg, iov, ctrl, self.rx,
+                     self.rx[20:].view("<f8"), self.rx[12:20].view("<u8"), prefix,
+                     node._cmd_arr, node._refc, node._ref0v,
+                     (*a[:8], mc, friction, *a[9:]), node._dgram, node._dg_seq,
+                     node._dg_tsend, addr, tickdg, tickdg[12:20].view("<u8"),
+                     tickdg[20:].view("<f8"), no if node.truth is None else node.truth.buf,
+                     no if node.cmd_log is None else node.cmd_log.buf, W_ROWS]
+        self._keep = (iov, msg)  # what msg points into
+
+    def warm(self) -> None:
+        """Load the loop's machine code (a call with no steps to run returns at once)."""
+        I = self.I
+        I[self.tick.I_K] = I[self.tick.I_STEPS] = 0
+        self.tick.remote_loop(*self.args)
+
+    # ------------------------------------------------------------------ node <-> loop
+
+    def _call(self) -> int:
+        """One call of the loop, with the node's state in and back out."""
+        t, node, I, F = self.tick, self.node, self.I, self.F
+        p = node.pipe.plant
+        I[t.I_PLANT_K], I[t.I_WPOS] = p.k, p._wpos
+        for i, rf in ((t.I_TRUTH_N, node.truth), (t.I_LOG_N, node.cmd_log)):
+            if rf is not None:
+                I[i] = rf.n
+        I[t.I_SENT], I[t.I_COMMANDS] = node.sent, node.commands
+        I[t.I_TICKS], I[t.I_MISSES] = node.ticks.ticks, node.ticks.deadline_misses
+        I[t.I_HAVE_CMD] = node.cmd is not None
+        I[t.I_CMD_SEQ] = np.uint64(node.cmd_seq & 0xFFFFFFFFFFFFFFFF).view(np.int64)
+        F[t.F_T1], F[t.F_T2], F[t.F_SEQ_F] = node.cmd_t1, node.cmd_t2, node._cmd_seq_f
+        sh = rt.monotonic_shift_ns
+        I[t.I_SHIFT], F[t.F_SHIFT_NEXT] = sh.value, sh.next
+        why = t.remote_loop(*self.args)
+        p.k, p._wpos = int(I[t.I_PLANT_K]), int(I[t.I_WPOS])
+        for i, rf in ((t.I_TRUTH_N, node.truth), (t.I_LOG_N, node.cmd_log)):
+            if rf is not None:
+                rf.n = int(I[i])
+        node.sent, node.commands = int(I[t.I_SENT]), int(I[t.I_COMMANDS])
+        node.ticks.ticks, node.ticks.deadline_misses = int(I[t.I_TICKS]), int(I[t.I_MISSES])
+        if I[t.I_HAVE_CMD] and node.cmd is None:
+            node.cmd = (node._refc[:node.n], node._refc[node.n:])
+        if node.cmd is not None:
+            node.cmd_seq = int(I[t.I_CMD_SEQ].view(np.uint64))
+        node.cmd_t1, node.cmd_t2, node._cmd_seq_f = float(F[t.F_T1]), float(F[t.F_T2]), \
+            float(F[t.F_SEQ_F])
+        m = int(I[t.I_LATE_N])
+        if m:
+            late = node.ticks.lateness
+            late.buffer().frombytes(self.L[:m].tobytes())
+            if len(late.buffer()) >= rt.Histogram.PENDING:
+                late.settle()
+            I[t.I_LATE_N] = 0
+        return why
+
+    def _between(self, why: int):
+        """What Python does for the loop: the (kind, seq) of a datagram handed to ``_take``
+        (None: malformed, or no datagram)."""
+        t, node = self.tick, self.node
+        if why == t.R_DATAGRAM:
+            return node._take(bytes(self.rx[:self.I[t.I_RX_LEN]]), float(self.F[t.F_RX_T]))
+        if why == t.R_FILES:
+            for rf in self._files:
+                if rf is not None and rf.n == len(rf.buf):
+                    rf.flush()
+            if node.pipe.plant._wpos >= len(node.pipe.plant._wblock):
+                node.pipe.plant.refill_disturbance()
+        elif why == t.R_SHIFT:
+            rt.monotonic_shift_ns()
+        return None
+
+    # ------------------------------------------------------------------ the two runs
+
+    def real_time(self, steps: int, stop) -> None:
+        """Node.run's ticks on the wall clock from ``epoch``."""
+        t, node, I = self.tick, self.node, self.I
+        if node.epoch is None:
+            node.epoch = rt.clock()
+        ticker = rt.Ticker(node.dt, node.epoch)
+        node.ticks = ticker.stats
+        node._before_ticks(stop)
+        I[t.I_K], I[t.I_STEPS], I[t.I_PHASE] = 0, steps, t.PH_WAIT
+        self.F[t.F_EPOCH] = node.epoch
+        while not stop():
+            why = self._call()
+            if why == t.R_DONE:
+                break
+            self._between(why)
+
+    def lockstep(self, steps: int, stop) -> None:
+        """``_run_lockstep``'s steps, each on the relay's TICK."""
+        t, node, I = self.tick, self.node, self.I
+        I[t.I_K], I[t.I_STEPS] = 0, steps
+        idle, k = time.monotonic(), 0
+        while not stop():
+            why = self._call()
+            if why == t.R_DONE:
+                break
+            p = self._between(why)
+            if p is not None and p[0] == wire.TICK and p[1] == I[t.I_K]:
+                node._lockstep_tick(int(I[t.I_K]))  # a TICK only wire.decode took
+                I[t.I_K] += 1
+            if I[t.I_K] != k:
+                idle, k = time.monotonic(), int(I[t.I_K])
+            elif why == t.R_YIELD and time.monotonic() - idle > LOCKSTEP_TIMEOUT_S:
+                raise rt.LiveError(f"lockstep: no TICK for step {k} from the link in "
+                                   f"{LOCKSTEP_TIMEOUT_S:g} s")

@@ -37,7 +37,18 @@ from telerecon.robot.dynamics import (
     mujoco_friction_accel,
     twolink_accel,
 )
-from telerecon.robot.mjc import call2, call3, f64_pointer
+from telerecon.robot.mjc import (
+    c32_2,
+    c32_3,
+    c32_4,
+    c64_0,
+    c64_3,
+    c64_6,
+    call2,
+    call3,
+    f64_pointer,
+    i32_at,
+)
 
 #: rows of the one-sample block R (each (1, n)): the fields of a RemoteChunk but t
 Q, QD, TAU, Q_REF, W, ETA_HAT, TAU_HAT, QD_HAT = range(8)
@@ -224,3 +235,297 @@ def supported(model) -> bool:
     """Whether the fused tick can run this SMDO model (a compiled one)."""
     return isinstance(model, TwoLinkModel) or (isinstance(model, MujocoModel)
                                                and model.compiled)
+
+
+# ------------------------------------------------------------------ the tick loop
+
+#: libc's functions in the loop's FN: clock_gettime, clock_nanosleep, recvmsg, sendto, poll,
+#: __errno_location
+FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
+LIBC = ("clock_gettime", "clock_nanosleep", "recvmsg", "sendto", "poll", "__errno_location")
+#: the loop's integer state I (kept between calls; the node reads and writes it on a return)
+(I_K, I_STEPS, I_PHASE, I_CUR, I_M, I_PLANT_K, I_WPOS, I_TRUTH_N, I_LOG_N, I_SENT,
+ I_COMMANDS, I_TICKS, I_MISSES, I_LATE_N, I_HAVE_CMD, I_REF_CMD, I_FD, I_ADDRLEN, I_PERIOD,
+ I_KIND, I_MAX_AGE, I_SHIFT, I_HELD, I_RX_LEN, I_LOCKSTEP, I_CMD_SEQ) = range(26)
+I_SIZE = 26
+#: its float state F
+(F_EPOCH, F_OFFSET, F_DT, F_T1, F_T2, F_SEQ_F, F_SHIFT_NEXT, F_LATE, F_RX_T, F_DUE,
+ F_YIELD_S) = range(11)
+F_SIZE = 11
+#: phases of a real-time tick: sleeping to it, reading what came, running its chunk
+PH_WAIT, PH_DRAIN, PH_CHUNK = range(3)
+#: why the loop returned: the run is done; a moment for Python (stop, a signal, a long
+#: sleep); a datagram in RX that is not a well-formed one of ours (I_RX_LEN bytes, arrived
+#: F_RX_T, for ``_take``); a file block full or the disturbance block used up; the
+#: realtime -> monotonic shift is due for a new reading; the lateness buffer is full
+R_DONE, R_YIELD, R_DATAGRAM, R_FILES, R_SHIFT, R_LATE = range(6)
+#: recvmsg's MSG_DONTWAIT, clock ids, errno values, SOL_SOCKET / SO_TIMESTAMPNS (Linux)
+_DONTWAIT, _MONOTONIC, _ABSTIME, _EAGAIN, _EINTR, _ECONNREFUSED = 0x40, 1, 1, 11, 4, 111
+_SOL_SOCKET, _SO_TIMESTAMPNS = 1, 35
+
+
+@njit(cache=True, inline="always")
+def _now(FN, ts):  # pragma: no cover - compiled
+    """``time.monotonic()``: CLOCK_MONOTONIC in ns as a float, divided by 1e9 as CPython
+    divides it (FN[FN_CLOCK] may be a stand-in with clock_gettime's signature)."""
+    c32_2(FN[FN_CLOCK], _MONOTONIC, ts.ctypes.data)
+    return float(ts[0] * 1_000_000_000 + ts[1]) / 1e9
+
+
+@njit(cache=True, inline="always")
+def _recv(FN, I, F, ts, msg, iov, ctrl):  # pragma: no cover - compiled
+    """One datagram into RX (its length in I_RX_LEN, its arrival in F_RX_T, as
+    ``realtime.arrival`` gives it); 0, or -1 when none waits, or -2 when the arrival
+    needs a new shift (the datagram is then held: I_HELD)."""
+    while True:
+        msg[0] = 0
+        msg[1] = 0
+        msg[5] = 8 * len(ctrl)
+        msg[6] = 0
+        r = c64_3(FN[FN_RECV], I[I_FD], msg.ctypes.data, _DONTWAIT)
+        if r >= 0:
+            break
+        e = i32_at(c64_0(FN[FN_ERRNO]))
+        if e == _ECONNREFUSED:  # an ICMP error from an earlier send: not data
+            continue
+        return -1  # nothing (EAGAIN), a signal, or an error drain's recvmsg would raise
+    I[I_RX_LEN] = r
+    return _stamp(FN, I, F, ts, msg, ctrl)
+
+
+@njit(cache=True, inline="always")
+def _stamp(FN, I, F, ts, msg, ctrl):  # pragma: no cover - compiled
+    clen = msg[5]
+    at = 0
+    while at + 32 <= clen:
+        cl = ctrl[at // 8]
+        w = ctrl[at // 8 + 1]
+        if cl < 16:
+            break
+        if (w & 0xFFFFFFFF) == _SOL_SOCKET and (w >> 32) == _SO_TIMESTAMPNS and cl >= 32:
+            now = _now(FN, ts)
+            if now >= F[F_SHIFT_NEXT]:
+                I[I_HELD] = 1
+                return -2
+            F[F_RX_T] = float(ctrl[at // 8 + 2] * 1_000_000_000 + ctrl[at // 8 + 3]
+                              + I[I_SHIFT]) * 1e-9
+            I[I_HELD] = 0
+            return 0
+        at += (cl + 7) // 8 * 8
+    F[F_RX_T] = _now(FN, ts)
+    I[I_HELD] = 0
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _take_fast(I, F, rx, rxf, rxq, prefix, cmdraw, cmdlog):  # pragma: no cover - compiled
+    """RemoteNode._take of a well-formed COMMAND (length, the first 8 bytes, every float
+    finite) or, in lockstep, TICK: 1 (a command taken), 2 (a TICK: its seq in I_RX_LEN's
+    place is rxq[0]), 0 (not one: Python's ``_take`` decides)."""
+    size = I[I_RX_LEN]
+    csize = len(cmdraw)
+    if size == csize:
+        for i in range(8):
+            if rx[i] != prefix[i]:
+                return 0
+        nf = (csize - 20) // 8  # t_send and the payload
+        for i in range(nf):
+            x = rxf[i]
+            if not x - x == 0.0:
+                return 0
+        seq = rxq[0]
+        t_send = rxf[0]
+        t_rx = F[F_RX_T] + F[F_OFFSET]
+        I[I_COMMANDS] += 1
+        if cmdlog.shape[1] == 3:
+            j = I[I_LOG_N]
+            cmdlog[j, 0] = float(seq)
+            cmdlog[j, 1] = t_send
+            cmdlog[j, 2] = t_rx
+            I[I_LOG_N] = j + 1
+        if I[I_HAVE_CMD] == 0 or t_send > F[F_T1]:
+            for i in range(csize):
+                cmdraw[i] = rx[i]
+            I[I_HAVE_CMD] = 1
+            F[F_T1] = t_send
+            F[F_T2] = t_rx
+            I[I_CMD_SEQ] = np.int64(seq)
+            F[F_SEQ_F] = float(seq)
+        return 1
+    if size == 36 and I[I_LOCKSTEP] != 0:
+        for i in range(8):
+            if rx[i] != prefix[8 + i]:
+                return 0
+        if rxf[0] - rxf[0] == 0.0 and rxf[1] - rxf[1] == 0.0:
+            return 2
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _one(FN, I, F, ts, k, t_tick, ref, tickargs, dgram, dg_seq, dg_tsend, addr, truth
+         ):  # pragma: no cover - compiled
+    """RemoteNode._run_fused of tick k: FusedTick.run, the truth row, the datagram sent."""
+    (A, kp, kd, lam, S, qd_hat, eta_hat, nom, mc, friction, wblock, R, t, X, pay) = tickargs
+    ti = I[I_TRUTH_N] if truth.shape[1] > 1 else -1  # (1, 1): no truth file
+    tr = truth
+    if I[I_KIND] == 0:
+        tick_twolink(A, kp, kd, lam, S, qd_hat, eta_hat, nom, mc, wblock, R, t, X, pay, tr,
+                     ref, I[I_PLANT_K], I[I_WPOS], t_tick, F[F_T1], F[F_T2], F[F_SEQ_F], ti)
+    else:
+        tick_mujoco(A, kp, kd, lam, S, qd_hat, eta_hat, nom, friction, wblock, R, t, X, pay,
+                    tr, ref, I[I_PLANT_K], I[I_WPOS], t_tick, F[F_T1], F[F_T2], F[F_SEQ_F],
+                    ti)
+    I[I_PLANT_K] += 1
+    I[I_WPOS] += 1
+    if ti >= 0:
+        I[I_TRUTH_N] = ti + 1
+    if k % I[I_PERIOD] == 0:
+        dg_seq[0] = k
+        dg_tsend[0] = _now(FN, ts) + F[F_OFFSET]
+        c64_6(FN[FN_SEND], I[I_FD], dgram.ctypes.data, len(dgram), 0, addr.ctypes.data,
+              I[I_ADDRLEN])
+        I[I_SENT] += 1
+
+
+@njit(cache=True, inline="always")
+def _room(I, truth, cmdlog, wrows):  # pragma: no cover - compiled
+    """Whether a tick (and a command's log row) fits: its truth block and the command
+    log's have a row left, and the disturbance block a draw."""
+    return (I[I_WPOS] < wrows and (truth.shape[1] == 1 or I[I_TRUTH_N] < truth.shape[0])
+            and (cmdlog.shape[1] != 3 or I[I_LOG_N] < cmdlog.shape[0]))
+
+
+@njit(cache=True, inline="always")
+def _commanded(I, F, t_tick):  # pragma: no cover - compiled
+    """RemoteNode._commanded: a command came, not older than I_MAX_AGE ticks (< 0: any
+    age; Python's round is numpy's rint, half to even)."""
+    return I[I_HAVE_CMD] != 0 and (I[I_MAX_AGE] < 0
+                                   or np.rint((t_tick - F[F_T1]) / F[F_DT]) <= I[I_MAX_AGE])
+
+
+@njit(cache=True, nogil=True)  # its sleeps and waits leave a logging thread the GIL
+def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
+                tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq, tick_t, truth,
+                cmdlog, wrows):  # pragma: no cover - compiled
+    """RemoteNode.run's ticks in one call, for as long as Python need not act: sleep to
+    each tick, read the commands that came (libc's recvmsg, the kernel's arrival
+    stamps), run the fused tick (a late one's catch-up chunk too) and send the state
+    datagram, count ticks, lateness and misses as Ticker does; in lockstep, wait on the
+    socket (poll) and run tick k on the relay's TICK k, as ``_run_lockstep`` does.
+    Returns why it stopped (R_*); the state in I, F and the buffers goes on where it was.
+    """
+    if I[I_LOCKSTEP] != 0:
+        return _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref,
+                         ref0, tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq,
+                         tick_t, truth, cmdlog, wrows)
+    t_enter = _now(FN, ts)
+    epoch, dt = F[F_EPOCH], F[F_DT]
+    while I[I_K] < I[I_STEPS]:
+        k = I[I_K]
+        if I[I_PHASE] == PH_WAIT:
+            due = epoch + k * dt
+            F[F_DUE] = due
+            while True:
+                now = _now(FN, ts)
+                # Python looks at stop() and runs its signal handlers: every F_YIELD_S
+                if now - t_enter > F[F_YIELD_S]:
+                    return R_YIELD
+                ahead = due - now
+                if ahead <= 0:
+                    break
+                if ahead > 0.05:  # (Ticker.wait sleeps 50 ms at most between stop()s)
+                    return R_YIELD
+                target = np.int64(due * 1e9) + 1
+                ts[0] = target // 1_000_000_000
+                ts[1] = target % 1_000_000_000
+                if c32_4(FN[FN_SLEEP], _MONOTONIC, _ABSTIME, ts.ctypes.data, 0) == _EINTR:
+                    return R_YIELD  # a signal: its handler runs in Python
+            I[I_PHASE] = PH_DRAIN
+        if I[I_PHASE] == PH_DRAIN:
+            while True:
+                if not _room(I, truth, cmdlog, wrows):
+                    return R_FILES
+                if I[I_HELD] != 0:
+                    r = _stamp(FN, I, F, ts, msg, ctrl)
+                else:
+                    r = _recv(FN, I, F, ts, msg, iov, ctrl)
+                if r == -1:
+                    break
+                if r == -2:
+                    return R_SHIFT
+                if _take_fast(I, F, rx, rxf, rxq, prefix, cmdraw, cmdlog) == 0:
+                    return R_DATAGRAM
+            due = F[F_DUE]
+            F[F_LATE] = max(0.0, _now(FN, ts) - due)
+            m = np.int64(np.floor((_now(FN, ts) - epoch) / dt)) - k + 1
+            I[I_M] = min(max(m, 1), I[I_STEPS] - k)
+            I[I_CUR] = k
+            base = epoch + F[F_OFFSET]
+            I[I_REF_CMD] = 1 if _commanded(I, F, base + k * dt) else 0
+            I[I_PHASE] = PH_CHUNK
+        base = epoch + F[F_OFFSET]
+        ref = cmdref if I[I_REF_CMD] != 0 else ref0
+        while I[I_CUR] < k + I[I_M]:
+            if not _room(I, truth, cmdlog, wrows):
+                return R_FILES
+            j = I[I_CUR]
+            _one(FN, I, F, ts, j, base + j * dt, ref, tickargs, dgram, dg_seq, dg_tsend, addr,
+                 truth)
+            I[I_CUR] = j + 1
+        # Ticker.record
+        m = I[I_M]
+        I[I_TICKS] += m
+        L[I[I_LATE_N]] = F[F_LATE]
+        I[I_LATE_N] += 1
+        passed = np.int64(np.floor((_now(FN, ts) - epoch) / dt))
+        I[I_MISSES] += max(0, min(m, passed - k))
+        I[I_K] = k + m
+        I[I_PHASE] = PH_WAIT
+        if I[I_LATE_N] == len(L):
+            return R_LATE
+    return R_DONE
+
+
+@njit(cache=True, inline="always")
+def _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
+              tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq, tick_t, truth, cmdlog,
+              wrows):  # pragma: no cover - compiled
+    """RemoteNode._run_lockstep: wait on the socket (up to 0.2 s, then back to Python),
+    take what came in its order, and run tick k on TICK k, then say so with a TICK."""
+    pfd = np.zeros(1, np.int64)  # struct pollfd: fd, events POLLIN (1), revents
+    pfd[0] = I[I_FD] | (1 << 32)
+    dt = F[F_DT]
+    while I[I_K] < I[I_STEPS]:
+        if not _room(I, truth, cmdlog, wrows):
+            return R_FILES
+        if I[I_HELD] != 0:
+            r = _stamp(FN, I, F, ts, msg, ctrl)
+        else:
+            r = _recv(FN, I, F, ts, msg, iov, ctrl)
+        if r == -2:
+            return R_SHIFT
+        if r == -1:
+            if c32_3(FN[FN_POLL], pfd.ctypes.data, 1, 200) <= 0:
+                return R_YIELD  # nothing for 0.2 s, or a signal
+            continue
+        what = _take_fast(I, F, rx, rxf, rxq, prefix, cmdraw, cmdlog)
+        if what == 0:
+            return R_DATAGRAM
+        k = I[I_K]
+        if what == 2 and np.int64(rxq[0]) == k:
+            t_tick = float(k * dt)
+            _one(FN, I, F, ts, k, t_tick, cmdref if _commanded(I, F, t_tick) else ref0,
+                 tickargs, dgram, dg_seq, dg_tsend, addr, truth)
+            tick_seq[0] = k
+            tick_t[0] = k * dt
+            c64_6(FN[FN_SEND], I[I_FD], tickdg.ctypes.data, len(tickdg), 0, addr.ctypes.data,
+                  I[I_ADDRLEN])
+            I[I_TICKS] += 1
+            I[I_K] = k + 1
+            if (k + 1) % YIELD_TICKS == 0:
+                return R_YIELD  # Python looks at stop() and runs its signal handlers
+    return R_DONE
+
+
+#: a lockstep loop goes back to Python every this many steps (its peers keep it busy)
+YIELD_TICKS = 128

@@ -29,13 +29,19 @@ SHORT = {"sim.T": 0.3, "channel.delay": 0.1}
 
 
 def _warm_remote_tick(cfg) -> None:
-    """The live remote's fused tick (remote/tick.py), which no batch run calls."""
+    """The live remote's fused tick and its compiled tick loop (remote/tick.py), which no
+    batch run calls."""
+    from telerecon.remote.live import RemoteNode
     from telerecon.remote.pipeline import RemotePipeline, sent_reference
 
     pipe = RemotePipeline(cfg)
     if pipe.one_tick:
         q, qd = sent_reference(cfg)(np.zeros(1))
         pipe.step_one(q[0], qd[0])
+        node = RemoteNode(cfg, ("127.0.0.1", 0), ("127.0.0.1", 9))
+        if node._loop is not None:
+            node._loop.warm()
+        node.close()
 
 
 def main() -> int:
