@@ -161,8 +161,8 @@ class RemoteNode(rt.Node):
         if self._fused is None or self.logger is not None or not sys.platform.startswith(
                 "linux"):
             return None
+        from telerecon.channel.libc import libc_address
         from telerecon.remote import tick
-        from telerecon.robot.mjc import libc_address
 
         fn = [libc_address(name) for name in tick.LIBC]
         addr = _sockaddr(*self.peer)

@@ -28,6 +28,7 @@ import math
 import numpy as np
 from numba import carray
 
+from telerecon.channel.libc import c32_2, c32_3, c32_4, c64_0, c64_3, c64_6, i32_at
 from telerecon.jit import njit
 from telerecon.remote.pd import pd_torque
 from telerecon.robot.dynamics import (
@@ -37,18 +38,7 @@ from telerecon.robot.dynamics import (
     mujoco_friction_accel,
     twolink_accel,
 )
-from telerecon.robot.mjc import (
-    c32_2,
-    c32_3,
-    c32_4,
-    c64_0,
-    c64_3,
-    c64_6,
-    call2,
-    call3,
-    f64_pointer,
-    i32_at,
-)
+from telerecon.robot.mjc import call2, call3, f64_pointer
 
 #: rows of the one-sample block R (each (1, n)): the fields of a RemoteChunk but t
 Q, QD, TAU, Q_REF, W, ETA_HAT, TAU_HAT, QD_HAT = range(8)
