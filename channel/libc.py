@@ -16,6 +16,8 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from telerecon.jit import njit
+
 
 def _int_call(builder, fn, args, ret_bits):
     """``fn(args...)`` with every argument passed as a 64-bit integer (an address, a file
@@ -67,3 +69,50 @@ def libc_address(name: str) -> int | None:
         return ctypes.cast(getattr(ctypes.CDLL(None), name), ctypes.c_void_p).value
     except (AttributeError, OSError):
         return None
+
+
+#: the clock ids, flags and errno values the loops use (Linux)
+MONOTONIC, ABSTIME, DONTWAIT, EINTR, ECONNREFUSED = 1, 1, 0x40, 4, 111
+SOL_SOCKET, SO_TIMESTAMPNS, POLLIN = 1, 35, 1
+
+
+@njit(cache=True, inline="always")
+def monotonic(clock_gettime, ts):  # pragma: no cover - compiled
+    """``time.monotonic()``: CLOCK_MONOTONIC in ns as a float divided by 1e9, as CPython
+    divides it (``clock_gettime`` may be a stand-in with its signature)."""
+    c32_2(clock_gettime, MONOTONIC, ts.ctypes.data)
+    return float(ts[0] * 1_000_000_000 + ts[1]) / 1e9
+
+
+@njit(cache=True, inline="always")
+def recv_one(recvmsg, errno_at, fd, msg, ctrl_words):  # pragma: no cover - compiled
+    """One datagram (recvmsg with MSG_DONTWAIT into the msghdr ``msg``, an int64[7] whose
+    control buffer is ``ctrl_words`` long): its length, or -1 when none waits (an ICMP
+    error from an earlier send is skipped, as ``realtime.drain`` skips it)."""
+    while True:
+        msg[0] = 0
+        msg[1] = 0
+        msg[5] = 8 * ctrl_words
+        msg[6] = 0
+        r = c64_3(recvmsg, fd, msg.ctypes.data, DONTWAIT)
+        if r >= 0:
+            return r
+        if i32_at(c64_0(errno_at)) != ECONNREFUSED:
+            return -1  # nothing (EAGAIN), a signal, or an error drain's recvmsg raises
+
+
+@njit(cache=True, inline="always")
+def kernel_stamp(msg, ctrl):  # pragma: no cover - compiled
+    """The SO_TIMESTAMPNS stamp (CLOCK_REALTIME ns) in what recvmsg put into ``ctrl``, or
+    -1 where there is none (``realtime.arrival``'s search of the ancillary data)."""
+    clen = msg[5]
+    at = 0
+    while at + 32 <= clen:
+        cl = ctrl[at // 8]
+        w = ctrl[at // 8 + 1]
+        if cl < 16:
+            break
+        if (w & 0xFFFFFFFF) == SOL_SOCKET and (w >> 32) == SO_TIMESTAMPNS and cl >= 32:
+            return ctrl[at // 8 + 2] * 1_000_000_000 + ctrl[at // 8 + 3]
+        at += (cl + 7) // 8 * 8
+    return -1

@@ -192,6 +192,16 @@ class LinkFates:
     def _draw_block(self) -> None:
         """The next :data:`BLOCK` packets' fates for :meth:`delays_one`: per packet () if
         lost, else a delay per copy (with a time-varying delay, a jitter per copy)."""
+        lost, dup, jit, jit2 = self.draw_arrays()
+        a, b = jit.tolist(), jit2.tolist()
+        self._fates = [() if lo else ((x, y) if du else (x,))
+                       for lo, du, x, y in zip(lost.tolist(), dup.tolist(), a, b, strict=True)]
+
+    def draw_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The next :data:`BLOCK` packets' fates as arrays: lost, duplicated, and the
+        delay of the first copy and of the second (with a time-varying delay, their
+        jitters); what :meth:`delays_one` takes them from (the live relay's compiled loop
+        takes them as they are; count its packets into :attr:`stats` as it does)."""
         m = self.m
         k = BLOCK
         u = self.rng.random((k, 4))
@@ -209,9 +219,7 @@ class LinkFates:
         if not self._varies:  # delays's arithmetic with its constant base
             jit = np.maximum(m.delay + jit, 0.0)
             jit2 = np.maximum(m.delay + jit2, 0.0)
-        a, b = jit.tolist(), jit2.tolist()
-        self._fates = [() if lo else ((x, y) if du else (x,))
-                       for lo, du, x, y in zip(lost.tolist(), dup.tolist(), a, b, strict=True)]
+        return lost, dup, jit, jit2
 
     def arrivals(self, sends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(send step, arrival step) of every surviving copy: the first step at or after arrival.

@@ -44,6 +44,14 @@ def _warm_remote_tick(cfg) -> None:
         node.close()
 
 
+def _warm_relay(cfg) -> None:
+    """The link's compiled real-time loop (channel/relay.py), loaded as it is made."""
+    from telerecon.channel.relay import Relay
+
+    Relay(cfg, (("127.0.0.1", 0), ("127.0.0.1", 9)), (("127.0.0.1", 0), ("127.0.0.1", 9))
+          ).close()
+
+
 def main() -> int:
     t0 = time.perf_counter()
     for name, _ in list_presets():
@@ -54,6 +62,7 @@ def main() -> int:
             continue
         run_scenario(scen, keep=False)
         _warm_remote_tick(scen.config)
+    _warm_relay(load_scenario("ideal", SHORT).config)
     # the adaptive method on the two-link arm (the presets that run it use other arms)
     run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
     # the live local side's one-tick path (OnlineLocal.step_one: the observers' group

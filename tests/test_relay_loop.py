@@ -1,0 +1,157 @@
+"""The link's compiled real-time loop (channel/relay.py ``relay_loop``) relays what the Python
+loop it replaces relays: every copy with the same emulated delay from the same seeded fates,
+FIFO where the link is, the same counters, and every malformed datagram counted by reason.
+
+Both loops relay the same datagrams over real sockets; the wall clock decides only when a
+copy leaves, so what is compared is each copy's fate (seq, t_send, delay), what arrives at
+the targets, and the counters.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from telerecon import scenario
+from telerecon.channel import realtime as rt
+from telerecon.channel import relay as rl
+from telerecon.channel import wire
+
+H = "127.0.0.1"
+
+
+def _sock() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    s.bind((H, 0))
+    s.setblocking(False)
+    return s
+
+
+def _traffic(n: int, count: int):
+    """(direction, datagram) in sending order: commands up, states down, interleaved, one
+    in 40 malformed and one in 97 with a huge finite value (taken by wire.decode)."""
+    rng = np.random.default_rng(8)
+    out = []
+    for k in range(count):
+        v = rng.standard_normal(n)
+        up = wire.command(5, k, 10.0 + k * 1e-3, k * 1e-3, v, v)
+        down = wire.state(6, k, 10.0 + k * 1e-3, k * 1e-3, 0.0, 0.0, k, v, v, v, v)
+        for d, data in (("up", up), ("down", down)):
+            b = bytearray(data)
+            if k % 40 == 7:
+                which = (k // 40) % 4
+                if which == 0:
+                    b[0] ^= 1
+                elif which == 1:
+                    b = b[:-2]
+                elif which == 2:
+                    struct.pack_into("<d", b, 28, math.nan)
+                else:
+                    b[5] = wire.TICK
+            elif k % 97 == 3:
+                struct.pack_into("<d", b, 36, 1e308)
+            out.append((d, bytes(b)))
+    return out
+
+
+def _run(cfg, compiled: bool, tmp_path, tag):
+    ins = {"up": _sock(), "down": _sock()}
+    outs = {"up": _sock(), "down": _sock()}
+    pu, pd = rt.free_udp_ports(H, 2)
+    relay = rl.Relay(cfg, ((H, pu), outs["up"].getsockname()),
+                     ((H, pd), outs["down"].getsockname()),
+                     packet_log=str(tmp_path / tag))
+    if not compiled:
+        relay_make = rl._RelayLoop.make
+        rl._RelayLoop.make = classmethod(lambda *a: None)
+    used = []
+    stop = threading.Event()
+    real_run = rl._RelayLoop.run
+
+    def spy(self, st):
+        used.append(True)
+        real_run(self, st)
+
+    rl._RelayLoop.run = spy
+    try:
+        th = threading.Thread(target=relay.run, args=(stop.is_set,))
+        th.start()
+        time.sleep(0.3)  # the relay's first call loads its code
+        n = len(cfg.sim.q0)
+        traffic = _traffic(n, 2500)
+        for i, (d, data) in enumerate(traffic):
+            ins[d].sendto(data, (H, pu if d == "up" else pd))
+            if i % 8 == 7:
+                time.sleep(0.0005)
+        time.sleep(0.6)  # everything due (delays 0.3 s + jitter)
+        stop.set()
+        th.join(10)
+        assert not th.is_alive()
+    finally:
+        rl._RelayLoop.run = real_run
+        if not compiled:
+            rl._RelayLoop.make = relay_make
+    assert bool(used) == compiled
+    got = {}
+    for d, s in outs.items():
+        got[d] = []
+        while True:
+            try:
+                got[d].append(s.recv(4096))
+            except BlockingIOError:
+                break
+    stats = relay.stats()
+    relay.close()
+    for s in (*ins.values(), *outs.values()):
+        s.close()
+    logs = {d: rt.read_rows(str(tmp_path / f"{tag}.{d}"), 4).copy() for d in ("up", "down")}
+    return got, logs, stats, traffic
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("sets", [
+    # up: waited on (no delay), lossy, duplicating; down: polled, jittered, reordering
+    {"channel.forward.loss": 0.1, "channel.forward.duplicate": 0.1,
+     "channel.forward.jitter": 0.0005, "channel.delay": 0.3, "channel.jitter": 0.02,
+     "channel.loss": 0.05, "channel.duplicate": 0.05},
+    # FIFO both ways, a packet rate down
+    {"channel.forward.delay": 0.01, "channel.forward.jitter": 0.005,
+     "channel.forward.reorder": False, "channel.delay": 0.3, "channel.jitter": 0.02,
+     "channel.reorder": False, "channel.rate": 500, "channel.duplicate": 0.05},
+])
+def test_compiled_relay_relays_what_the_python_relay_does(sets, tmp_path):
+    cfg = scenario("ideal", {"sim.T": 5.0, **sets}).config
+    a = _run(cfg, True, tmp_path, "compiled")
+    b = _run(cfg, False, tmp_path, "python")
+    for d in ("up", "down"):
+        sa, sb = a[2][d], b[2][d]
+        for key in ("received", "sent", "lost", "duplicated", "forwarded", "in_flight",
+                    "rate_dropped", "malformed_dropped", "malformed"):
+            assert sa[key] == sb[key], (d, key)
+        assert sa["in_flight"] == 0 and sa["malformed_dropped"] > 20
+        assert sa["forwarded"] > 1000 and sa["release_late_p99_ms"] is not None
+        # each copy's fate, the same: (seq, t_send, delay)
+        fa = sorted(map(tuple, a[1][d][:, :3].tolist()))
+        fb = sorted(map(tuple, b[1][d][:, :3].tolist()))
+        assert fa == fb and len(fa) == sa["forwarded"]
+        assert sorted(a[0][d]) == sorted(b[0][d]) and len(a[0][d]) == sa["forwarded"]
+        log = a[1][d]
+        # none left before its delay had passed since it was sent
+        assert np.all(log[:, 3] >= log[:, 1] + log[:, 2] - 1e-9)
+    m = cfg.channel.forward.link_model(cfg.sim.dt)
+    if not m.reorder:  # FIFO: copies leave in the order they came in
+        log = a[1]["up"]
+        assert np.all(np.diff(log[:, 3]) >= 0)
+        first = log[:, 0]
+        assert np.all(np.diff(first) >= 0)  # the sender's order (duplicates next to theirs)
+    huge = sum(1 for d, data in a[3] if d == "down" and len(data) == 124
+               and struct.unpack_from("<d", data, 36)[0] == 1e308)
+    assert huge > 10
+    assert sum(1 for p in a[0]["down"] if struct.unpack_from("<d", p, 36)[0] == 1e308) > 0
