@@ -27,18 +27,31 @@ output equals :class:`~channel.delay.ConstantDelay`'s bit for bit.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from telerecon.channel.delay import ConstantDelay
-from telerecon.jit import njit
 
 
-@njit(cache=True)
-def _gilbert_elliott(u, p_gb, p_bg, state):  # pragma: no cover - compiled
-    """Lost flags for uniforms ``u``; ``state[0]`` is 1 in the bad state, carried over."""
+def _gilbert_elliott(u, p_gb, p_bg, state):
+    """Lost flags for uniforms ``u``; ``state[0]`` is 1 in the bad state, carried over
+    (compiled on first use, :func:`_ge_kernel`)."""
+    return _ge_kernel()(u, p_gb, p_bg, state)
+
+
+@functools.cache
+def _ge_kernel():
+    """:func:`_ge_loop` compiled: numba is loaded only by a link with loss bursts (a
+    lockstep link, whose fates need nothing else compiled, starts 0.4 s sooner)."""
+    from telerecon.jit import njit
+
+    return njit(cache=True)(_ge_loop)
+
+
+def _ge_loop(u, p_gb, p_bg, state):  # pragma: no cover - compiled
     lost = np.empty(u.shape[0], dtype=np.bool_)
     s = state[0]
     for i in range(u.shape[0]):

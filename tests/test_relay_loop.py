@@ -1,6 +1,7 @@
-"""The link's compiled real-time loop (channel/relay.py ``relay_loop``) relays what the Python
-loop it replaces relays: every copy with the same emulated delay from the same seeded fates,
-FIFO where the link is, the same counters, and every malformed datagram counted by reason.
+"""The link's compiled real-time loop (channel/relayloop.py ``relay_loop``) relays what the
+Python loop it replaces relays: every copy with the same emulated delay from the same seeded
+fates, FIFO where the link is, the same counters, and every malformed datagram counted by
+reason.
 
 Both loops relay the same datagrams over real sockets; the wall clock decides only when a
 copy leaves, so what is compared is each copy's fate (seq, t_send, delay), what arrives at
@@ -22,6 +23,7 @@ from telerecon import scenario
 from telerecon.channel import realtime as rt
 from telerecon.channel import relay as rl
 from telerecon.channel import wire
+from telerecon.channel.relayloop import RelayLoop
 
 H = "127.0.0.1"
 
@@ -69,17 +71,17 @@ def _run(cfg, compiled: bool, tmp_path, tag):
                      ((H, pd), outs["down"].getsockname()),
                      packet_log=str(tmp_path / tag))
     if not compiled:
-        relay_make = rl._RelayLoop.make
-        rl._RelayLoop.make = classmethod(lambda *a: None)
+        relay_make = RelayLoop.make
+        RelayLoop.make = classmethod(lambda *a: None)
     used = []
     stop = threading.Event()
-    real_run = rl._RelayLoop.run
+    real_run = RelayLoop.run
 
     def spy(self, st):
         used.append(True)
         real_run(self, st)
 
-    rl._RelayLoop.run = spy
+    RelayLoop.run = spy
     try:
         th = threading.Thread(target=relay.run, args=(stop.is_set,))
         th.start()
@@ -95,9 +97,9 @@ def _run(cfg, compiled: bool, tmp_path, tag):
         th.join(10)
         assert not th.is_alive()
     finally:
-        rl._RelayLoop.run = real_run
+        RelayLoop.run = real_run
         if not compiled:
-            rl._RelayLoop.make = relay_make
+            RelayLoop.make = relay_make
     assert bool(used) == compiled
     got = {}
     for d, s in outs.items():
