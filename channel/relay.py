@@ -355,6 +355,22 @@ class Relay:
             keep.append((seq, data))
         if not keep:
             return
+        f = d.fates
+        if not f._varies:
+            # one packet at a time from the fates drawn 1024 ahead (LinkFates.delays_one:
+            # delays's arithmetic, the same stream), LinkFates.arrivals' arithmetic per copy;
+            # no numpy call per read (~40 us each)
+            dt, fifo = f.dt, not f.m.reorder
+            for seq, data in keep:
+                for delay in f.delays_one(seq):
+                    a = seq + math.ceil(delay / dt - 1e-9)
+                    if fifo:  # LinkFates.arrivals: never before one sent earlier
+                        if a < f._last_arrival:
+                            a = f._last_arrival
+                        f._last_arrival = a
+                    d.order += 1
+                    heapq.heappush(d.pending, (a, d.order, data))
+            return
         seqs = np.array([q for q, _ in keep], np.int64)
         if len(keep) > 1 and not np.all(np.diff(seqs) > 0):  # not in order: one at a time
             for q, data in keep:

@@ -157,3 +157,35 @@ def test_compiled_relay_relays_what_the_python_relay_does(sets, tmp_path):
                and struct.unpack_from("<d", data, 36)[0] == 1e308)
     assert huge > 10
     assert sum(1 for p in a[0]["down"] if struct.unpack_from("<d", p, 36)[0] == 1e308) > 0
+
+
+@pytest.mark.parametrize("sets", [
+    {"channel.loss": 0.2, "channel.loss_burst": 3, "channel.duplicate": 0.2,
+     "channel.jitter": 0.03, "channel.delay": 0.2},
+    {"channel.loss": 0.1, "channel.duplicate": 0.2, "channel.jitter": 0.05,
+     "channel.reorder": False, "channel.delay": 0.1, "channel.rate": 500},
+])
+def test_lockstep_fates_one_packet_at_a_time_are_the_batch_ones(sets):
+    """Lockstep takes a link whose delay does not vary in time one packet at a time
+    (LinkFates.delays_one); the batch path (LinkFates.arrivals, reads of any size) queues
+    the same copies with the same arrival steps in the same order, and counts the same."""
+    cfg = scenario("ideal", {"sim.T": 5.0, **sets}).config
+    n = len(cfg.sim.q0)
+    sizes = np.random.default_rng(4).integers(1, 9, 400).tolist()  # packets a read
+    out = {}
+    for one in (True, False):
+        relay = rl.Relay(cfg, ((H, 0), (H, 9)), ((H, 0), (H, 9)), lockstep=True)
+        d = relay.down
+        d.fates._varies = not one  # (the batch path otherwise runs only where it varies)
+        k = 0
+        for size in sizes:
+            relay._lockstep_many(d, [(q, wire.state(1, q, 0.0, 0.0, 0.0, 0.0, 0,
+                                                    *[np.full(n, float(q))] * 4))
+                                     for q in range(k, k + size)])
+            k += size
+        out[one] = (sorted(d.pending), d.fates.stats, d.received, d.rate_dropped)
+        relay.close()
+    a, b = out[True], out[False]
+    assert len(a[0]) > 500 and a[0] == b[0]
+    assert a[1] == b[1] and a[1].lost > 100 and a[1].duplicated > 100
+    assert a[2:] == b[2:]
