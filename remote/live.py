@@ -156,10 +156,9 @@ class RemoteNode(rt.Node):
 
     def _setup_loop(self) -> _Loop | None:
         """The compiled tick loop (:func:`telerecon.remote.tick.remote_loop`), or None where
-        it cannot run: no fused tick, a logger (its rows are handed over from Python),
-        not Linux, a libc function or the peer's address form not found."""
-        if self._fused is None or self.logger is not None or not sys.platform.startswith(
-                "linux"):
+        it cannot run: no fused tick, not Linux, a libc function or the peer's address
+        form not found."""
+        if self._fused is None or not sys.platform.startswith("linux"):
             return None
         from telerecon.channel.libc import libc_address
         from telerecon.remote import tick
@@ -544,7 +543,9 @@ class _Loop:
                      (*a[:8], mc, friction, *a[9:]), node._dgram, node._dg_seq,
                      node._dg_tsend, addr, tickdg, tickdg[12:20].view("<u8"),
                      tickdg[20:].view("<f8"), no if node.truth is None else node.truth.buf,
-                     no if node.cmd_log is None else node.cmd_log.buf, W_ROWS]
+                     no if node.cmd_log is None else node.cmd_log.buf, W_ROWS,
+                     np.zeros((tick.ROWS, 1, n)), np.zeros(1)]
+        self._blk_at = len(self.args) - 2  # the logger's block and its times, if it logs
         self._keep = (iov, msg)  # what msg points into
 
     def warm(self) -> None:
@@ -570,7 +571,17 @@ class _Loop:
         F[t.F_T1], F[t.F_T2], F[t.F_SEQ_F] = node.cmd_t1, node.cmd_t2, node._cmd_seq_f
         sh = rt.monotonic_shift_ns
         I[t.I_SHIFT], F[t.F_SHIFT_NEXT] = sh.value, sh.next
+        if node.logger is not None:  # _log_fused's block, a new one after each hand-over
+            if node._blk is None:
+                node._blk = np.empty((t.ROWS, LOG_ROWS, node.n))
+                node._blk_t = np.empty(LOG_ROWS)
+            self.args[self._blk_at], self.args[self._blk_at + 1] = node._blk, node._blk_t
+            I[t.I_BLK_N] = node._blk_n
         why = t.remote_loop(*self.args)
+        if node.logger is not None:
+            node._blk_n = node._log_rows = int(I[t.I_BLK_N])
+            if node._blk_n == LOG_ROWS:
+                node._flush_log()
         p.k, p._wpos = int(I[t.I_PLANT_K]), int(I[t.I_WPOS])
         for i, rf in ((t.I_TRUTH_N, node.truth), (t.I_LOG_N, node.cmd_log)):
             if rf is not None:

@@ -236,8 +236,8 @@ LIBC = ("clock_gettime", "clock_nanosleep", "recvmsg", "sendto", "poll", "__errn
 #: the loop's integer state I (kept between calls; the node reads and writes it on a return)
 (I_K, I_STEPS, I_PHASE, I_CUR, I_M, I_PLANT_K, I_WPOS, I_TRUTH_N, I_LOG_N, I_SENT,
  I_COMMANDS, I_TICKS, I_MISSES, I_LATE_N, I_HAVE_CMD, I_REF_CMD, I_FD, I_ADDRLEN, I_PERIOD,
- I_KIND, I_MAX_AGE, I_SHIFT, I_HELD, I_RX_LEN, I_LOCKSTEP, I_CMD_SEQ) = range(26)
-I_SIZE = 26
+ I_KIND, I_MAX_AGE, I_SHIFT, I_HELD, I_RX_LEN, I_LOCKSTEP, I_CMD_SEQ, I_BLK_N) = range(27)
+I_SIZE = 27
 #: its float state F
 (F_EPOCH, F_OFFSET, F_DT, F_T1, F_T2, F_SEQ_F, F_SHIFT_NEXT, F_LATE, F_RX_T, F_DUE,
  F_YIELD_S) = range(11)
@@ -352,9 +352,10 @@ def _take_fast(I, F, rx, rxf, rxq, prefix, cmdraw, cmdlog):  # pragma: no cover 
 
 
 @njit(cache=True, inline="always")
-def _one(FN, I, F, ts, k, t_tick, ref, tickargs, dgram, dg_seq, dg_tsend, addr, truth
-         ):  # pragma: no cover - compiled
-    """RemoteNode._run_fused of tick k: FusedTick.run, the truth row, the datagram sent."""
+def _one(FN, I, F, ts, k, t_tick, ref, tickargs, dgram, dg_seq, dg_tsend, addr, truth, blk,
+         blk_t):  # pragma: no cover - compiled
+    """RemoteNode._run_fused of tick k: FusedTick.run, the truth row, the datagram sent, and
+    with a logger (blk holds more than one row) its row of the logger's block."""
     (A, kp, kd, lam, S, qd_hat, eta_hat, nom, mc, friction, wblock, R, t, X, pay) = tickargs
     ti = I[I_TRUTH_N] if truth.shape[1] > 1 else -1  # (1, 1): no truth file
     tr = truth
@@ -375,14 +376,22 @@ def _one(FN, I, F, ts, k, t_tick, ref, tickargs, dgram, dg_seq, dg_tsend, addr, 
         c64_6(FN[FN_SEND], I[I_FD], dgram.ctypes.data, len(dgram), 0, addr.ctypes.data,
               I[I_ADDRLEN])
         I[I_SENT] += 1
+    if blk.shape[1] > 1:  # RemoteNode._log_fused
+        j = I[I_BLK_N]
+        for r in range(R.shape[0]):
+            for c in range(R.shape[2]):
+                blk[r, j, c] = R[r, 0, c]
+        blk_t[j] = t[0]
+        I[I_BLK_N] = j + 1
 
 
 @njit(cache=True, inline="always")
-def _room(I, truth, cmdlog, wrows):  # pragma: no cover - compiled
-    """Whether a tick (and a command's log row) fits: its truth block and the command
-    log's have a row left, and the disturbance block a draw."""
+def _room(I, truth, cmdlog, wrows, blk):  # pragma: no cover - compiled
+    """Whether a tick (and a command's log row) fits: its truth block, the command log's
+    and the logger's have a row left, and the disturbance block a draw."""
     return (I[I_WPOS] < wrows and (truth.shape[1] == 1 or I[I_TRUTH_N] < truth.shape[0])
-            and (cmdlog.shape[1] != 3 or I[I_LOG_N] < cmdlog.shape[0]))
+            and (cmdlog.shape[1] != 3 or I[I_LOG_N] < cmdlog.shape[0])
+            and (blk.shape[1] == 1 or I[I_BLK_N] < blk.shape[1]))
 
 
 @njit(cache=True, inline="always")
@@ -396,7 +405,7 @@ def _commanded(I, F, t_tick):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)  # its sleeps and waits leave a logging thread the GIL
 def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
                 tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq, tick_t, truth,
-                cmdlog, wrows):  # pragma: no cover - compiled
+                cmdlog, wrows, blk, blk_t):  # pragma: no cover - compiled
     """RemoteNode.run's ticks in one call, for as long as Python need not act: sleep to
     each tick, read the commands that came (libc's recvmsg, the kernel's arrival
     stamps), run the fused tick (a late one's catch-up chunk too) and send the state
@@ -407,7 +416,7 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
     if I[I_LOCKSTEP] != 0:
         return _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref,
                          ref0, tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq,
-                         tick_t, truth, cmdlog, wrows)
+                         tick_t, truth, cmdlog, wrows, blk, blk_t)
     t_enter = _now(FN, ts)
     epoch, dt = F[F_EPOCH], F[F_DT]
     while I[I_K] < I[I_STEPS]:
@@ -433,7 +442,7 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
             I[I_PHASE] = PH_DRAIN
         if I[I_PHASE] == PH_DRAIN:
             while True:
-                if not _room(I, truth, cmdlog, wrows):
+                if not _room(I, truth, cmdlog, wrows, blk):
                     return R_FILES
                 if I[I_HELD] != 0:
                     r = _stamp(FN, I, F, ts, msg, ctrl)
@@ -456,11 +465,11 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
         base = epoch + F[F_OFFSET]
         ref = cmdref if I[I_REF_CMD] != 0 else ref0
         while I[I_CUR] < k + I[I_M]:
-            if not _room(I, truth, cmdlog, wrows):
+            if not _room(I, truth, cmdlog, wrows, blk):
                 return R_FILES
             j = I[I_CUR]
             _one(FN, I, F, ts, j, base + j * dt, ref, tickargs, dgram, dg_seq, dg_tsend, addr,
-                 truth)
+                 truth, blk, blk_t)
             I[I_CUR] = j + 1
         # Ticker.record
         m = I[I_M]
@@ -479,14 +488,14 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
 @njit(cache=True, inline="always")
 def _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
               tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq, tick_t, truth, cmdlog,
-              wrows):  # pragma: no cover - compiled
+              wrows, blk, blk_t):  # pragma: no cover - compiled
     """RemoteNode._run_lockstep: wait on the socket (up to 0.2 s, then back to Python),
     take what came in its order, and run tick k on TICK k, then say so with a TICK."""
     pfd = np.zeros(1, np.int64)  # struct pollfd: fd, events POLLIN (1), revents
     pfd[0] = I[I_FD] | (1 << 32)
     dt = F[F_DT]
     while I[I_K] < I[I_STEPS]:
-        if not _room(I, truth, cmdlog, wrows):
+        if not _room(I, truth, cmdlog, wrows, blk):
             return R_FILES
         if I[I_HELD] != 0:
             r = _stamp(FN, I, F, ts, msg, ctrl)
@@ -505,7 +514,7 @@ def _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref
         if what == 2 and np.int64(rxq[0]) == k:
             t_tick = float(k * dt)
             _one(FN, I, F, ts, k, t_tick, cmdref if _commanded(I, F, t_tick) else ref0,
-                 tickargs, dgram, dg_seq, dg_tsend, addr, truth)
+                 tickargs, dgram, dg_seq, dg_tsend, addr, truth, blk, blk_t)
             tick_seq[0] = k
             tick_t[0] = k * dt
             c64_6(FN[FN_SEND], I[I_FD], tickdg.ctypes.data, len(tickdg), 0, addr.ctypes.data,

@@ -46,6 +46,14 @@ class _Clock:
 _CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
 
 
+class _Logger:
+    def __init__(self) -> None:
+        self.chunks = []
+
+    def on_remote(self, k0, chunk) -> None:
+        self.chunks.append((k0, {f: v.copy() for f, v in chunk.arrays().items()}))
+
+
 def _inputs(cfg, k, rng, session):
     """What the test relay hands the node at step k: a command most steps (now and then a
     stale one after it), now and then a malformed datagram, then TICK k (sometimes a
@@ -87,9 +95,10 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     relay.bind(("127.0.0.1", 0))
     relay.settimeout(10.0)
     port = rt.free_udp_ports("127.0.0.1", 1)[0]
+    log = _Logger()
     node = RemoteNode(cfg, ("127.0.0.1", port), relay.getsockname(), lockstep=True,
                       truth=str(tmp_path / f"{tag}.truth"), cmd_log=str(tmp_path / f"{tag}.cmd"),
-                      clock_offset=0.25)
+                      clock_offset=0.25, logger=log)
     node.sock.setsockopt(socket.SOL_SOCKET, rt._SO_TIMESTAMPNS, 0)  # arrival: the clock
     assert node._loop is not None
     if compiled:
@@ -97,7 +106,8 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
         node._loop.args[0][tick.FN_CLOCK] = ctypes.cast(stand_in, ctypes.c_void_p).value
     else:
         node._loop = None  # Node.run's Python loop
-    node.warm_up()
+    if compiled:
+        node._loop.warm()  # (warm_up's logger part needs a RerunLogger)
     failed = []
 
     def run():
@@ -124,7 +134,7 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     node.close()
     relay.close()
     return (got, (tmp_path / f"{tag}.truth").read_bytes(), (tmp_path / f"{tag}.cmd").read_bytes(),
-            node.stats(), clock.i)
+            node.stats(), clock.i, log.chunks)
 
 
 def _fill(ts, ns):
@@ -156,6 +166,12 @@ def test_compiled_loop_sends_records_and_counts_what_the_python_loop_does(
     assert a[3]["ticks"] == steps and a[3]["malformed_dropped"] > 50
     assert set(a[3]["malformed"]) >= {"magic", "joints", "length", "nonfinite"}
     assert a[4] == b[4]  # the clock read as often
+    # the logger got the same rows in the same chunks
+    assert [k for k, _ in a[5]] == [k for k, _ in b[5]] and len(a[5]) >= steps // 50
+    for (_, ca), (_, cb) in zip(a[5], b[5], strict=True):
+        assert ca.keys() == cb.keys()
+        assert all(np.array_equal(ca[f], cb[f]) for f in ca)
+    assert sum(len(c["t"]) for _, c in a[5]) == steps
 
 
 def test_loop_is_used_where_it_can_be(tmp_path):
@@ -165,9 +181,9 @@ def test_loop_is_used_where_it_can_be(tmp_path):
         node = RemoteNode(cfg, ("127.0.0.1", port), ("127.0.0.1", 9))
         assert node._loop is not None, name
         node.close()
-    # a logger's rows are handed over from Python: the Python loop
-    node = RemoteNode(cfg, ("127.0.0.1", port), ("127.0.0.1", 9), logger=object())
-    assert node._loop is None
+    # the logger's rows too
+    node = RemoteNode(cfg, ("127.0.0.1", port), ("127.0.0.1", 9), logger=_Logger())
+    assert node._loop is not None
     node.close()
     assert RemotePipeline(scenario("hard_real", {"sim.T": 5.0}).config).fused_tick() is None
 
