@@ -537,7 +537,7 @@ class _Loop:
                               node.session & 0xFFFFFFFF, 0, 0.0)
         self._files = node.truth, node.cmd_log
         no = np.zeros((1, 1))
-        self.args = [fn, I, self.F, self.L, np.zeros(2, np.int64), msg, iov, ctrl, self.rx,
+        self.args = [fn, I, self.F, self.L, np.zeros(2, np.int64), msg, ctrl, self.rx,
                      self.rx[20:].view("<f8"), self.rx[12:20].view("<u8"), prefix,
                      node._cmd_arr, node._refc, node._ref0v,
                      (*a[:8], mc, friction, *a[9:]), node._dgram, node._dg_seq,

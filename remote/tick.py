@@ -28,7 +28,17 @@ import math
 import numpy as np
 from numba import carray
 
-from telerecon.channel.libc import c32_2, c32_3, c32_4, c64_0, c64_3, c64_6, i32_at
+from telerecon.channel.libc import (
+    ABSTIME,
+    EINTR,
+    MONOTONIC,
+    c32_3,
+    c32_4,
+    c64_6,
+    kernel_stamp,
+    monotonic,
+    recv_one,
+)
 from telerecon.jit import njit
 from telerecon.remote.pd import pd_torque
 from telerecon.robot.dynamics import (
@@ -249,60 +259,36 @@ PH_WAIT, PH_DRAIN, PH_CHUNK = range(3)
 #: F_RX_T, for ``_take``); a file block full or the disturbance block used up; the
 #: realtime -> monotonic shift is due for a new reading; the lateness buffer is full
 R_DONE, R_YIELD, R_DATAGRAM, R_FILES, R_SHIFT, R_LATE = range(6)
-#: recvmsg's MSG_DONTWAIT, clock ids, errno values, SOL_SOCKET / SO_TIMESTAMPNS (Linux)
-_DONTWAIT, _MONOTONIC, _ABSTIME, _EAGAIN, _EINTR, _ECONNREFUSED = 0x40, 1, 1, 11, 4, 111
-_SOL_SOCKET, _SO_TIMESTAMPNS = 1, 35
 
 
 @njit(cache=True, inline="always")
 def _now(FN, ts):  # pragma: no cover - compiled
-    """``time.monotonic()``: CLOCK_MONOTONIC in ns as a float, divided by 1e9 as CPython
-    divides it (FN[FN_CLOCK] may be a stand-in with clock_gettime's signature)."""
-    c32_2(FN[FN_CLOCK], _MONOTONIC, ts.ctypes.data)
-    return float(ts[0] * 1_000_000_000 + ts[1]) / 1e9
+    """``time.monotonic()`` (FN[FN_CLOCK] may be a stand-in with clock_gettime's signature)."""
+    return monotonic(FN[FN_CLOCK], ts)
 
 
 @njit(cache=True, inline="always")
-def _recv(FN, I, F, ts, msg, iov, ctrl):  # pragma: no cover - compiled
+def _recv(FN, I, F, ts, msg, ctrl):  # pragma: no cover - compiled
     """One datagram into RX (its length in I_RX_LEN, its arrival in F_RX_T, as
     ``realtime.arrival`` gives it); 0, or -1 when none waits, or -2 when the arrival
     needs a new shift (the datagram is then held: I_HELD)."""
-    while True:
-        msg[0] = 0
-        msg[1] = 0
-        msg[5] = 8 * len(ctrl)
-        msg[6] = 0
-        r = c64_3(FN[FN_RECV], I[I_FD], msg.ctypes.data, _DONTWAIT)
-        if r >= 0:
-            break
-        e = i32_at(c64_0(FN[FN_ERRNO]))
-        if e == _ECONNREFUSED:  # an ICMP error from an earlier send: not data
-            continue
-        return -1  # nothing (EAGAIN), a signal, or an error drain's recvmsg would raise
+    r = recv_one(FN[FN_RECV], FN[FN_ERRNO], I[I_FD], msg, len(ctrl))
+    if r < 0:
+        return -1
     I[I_RX_LEN] = r
     return _stamp(FN, I, F, ts, msg, ctrl)
 
 
 @njit(cache=True, inline="always")
 def _stamp(FN, I, F, ts, msg, ctrl):  # pragma: no cover - compiled
-    clen = msg[5]
-    at = 0
-    while at + 32 <= clen:
-        cl = ctrl[at // 8]
-        w = ctrl[at // 8 + 1]
-        if cl < 16:
-            break
-        if (w & 0xFFFFFFFF) == _SOL_SOCKET and (w >> 32) == _SO_TIMESTAMPNS and cl >= 32:
-            now = _now(FN, ts)
-            if now >= F[F_SHIFT_NEXT]:
-                I[I_HELD] = 1
-                return -2
-            F[F_RX_T] = float(ctrl[at // 8 + 2] * 1_000_000_000 + ctrl[at // 8 + 3]
-                              + I[I_SHIFT]) * 1e-9
-            I[I_HELD] = 0
-            return 0
-        at += (cl + 7) // 8 * 8
-    F[F_RX_T] = _now(FN, ts)
+    """The datagram's arrival into F_RX_T: its kernel stamp taken to the monotonic clock by
+    the shift in I_SHIFT, or now where it has none; -2 when the shift is due first."""
+    ns = kernel_stamp(msg, ctrl)
+    now = _now(FN, ts)
+    if ns >= 0 and now >= F[F_SHIFT_NEXT]:
+        I[I_HELD] = 1
+        return -2
+    F[F_RX_T] = now if ns < 0 else float(ns + I[I_SHIFT]) * 1e-9
     I[I_HELD] = 0
     return 0
 
@@ -403,7 +389,7 @@ def _commanded(I, F, t_tick):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)  # its sleeps and waits leave a logging thread the GIL
-def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
+def remote_loop(FN, I, F, L, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
                 tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq, tick_t, truth,
                 cmdlog, wrows, blk, blk_t):  # pragma: no cover - compiled
     """RemoteNode.run's ticks in one call, for as long as Python need not act: sleep to
@@ -414,7 +400,7 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
     Returns why it stopped (R_*); the state in I, F and the buffers goes on where it was.
     """
     if I[I_LOCKSTEP] != 0:
-        return _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref,
+        return _lockstep(FN, I, F, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref,
                          ref0, tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq,
                          tick_t, truth, cmdlog, wrows, blk, blk_t)
     t_enter = _now(FN, ts)
@@ -437,7 +423,7 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
                 target = np.int64(due * 1e9) + 1
                 ts[0] = target // 1_000_000_000
                 ts[1] = target % 1_000_000_000
-                if c32_4(FN[FN_SLEEP], _MONOTONIC, _ABSTIME, ts.ctypes.data, 0) == _EINTR:
+                if c32_4(FN[FN_SLEEP], MONOTONIC, ABSTIME, ts.ctypes.data, 0) == EINTR:
                     return R_YIELD  # a signal: its handler runs in Python
             I[I_PHASE] = PH_DRAIN
         if I[I_PHASE] == PH_DRAIN:
@@ -447,7 +433,7 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
                 if I[I_HELD] != 0:
                     r = _stamp(FN, I, F, ts, msg, ctrl)
                 else:
-                    r = _recv(FN, I, F, ts, msg, iov, ctrl)
+                    r = _recv(FN, I, F, ts, msg, ctrl)
                 if r == -1:
                     break
                 if r == -2:
@@ -486,7 +472,7 @@ def remote_loop(FN, I, F, L, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, c
 
 
 @njit(cache=True, inline="always")
-def _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
+def _lockstep(FN, I, F, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref0,
               tickargs, dgram, dg_seq, dg_tsend, addr, tickdg, tick_seq, tick_t, truth, cmdlog,
               wrows, blk, blk_t):  # pragma: no cover - compiled
     """RemoteNode._run_lockstep: wait on the socket (up to 0.2 s, then back to Python),
@@ -500,7 +486,7 @@ def _lockstep(FN, I, F, ts, msg, iov, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref
         if I[I_HELD] != 0:
             r = _stamp(FN, I, F, ts, msg, ctrl)
         else:
-            r = _recv(FN, I, F, ts, msg, iov, ctrl)
+            r = _recv(FN, I, F, ts, msg, ctrl)
         if r == -2:
             return R_SHIFT
         if r == -1:
