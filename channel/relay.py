@@ -72,6 +72,7 @@ class Direction:
     last_release: float = -math.inf  #: FIFO in real time
     order: int = 0
     log: rt.RowFile | None = None  #: seq, t_send, delay, t_out of every forwarded copy
+    queued_compiled: int = 0  #: copies in the compiled loop's queue (relayloop.RelayLoop)
 
     def __post_init__(self) -> None:
         m = self.fates.m
@@ -88,8 +89,21 @@ class Direction:
         self.prefix = wire.HEADER.pack(wire.MAGIC, wire.VERSION, self.kind, self.n, 0, 0,
                                        0.0)[:8]
 
+    def kind_seq(self, data: bytes) -> tuple[int, int] | str:
+        """(kind, seq) of a datagram of this direction's kind or a TICK (lockstep), or the
+        reason it is malformed: :func:`wire.decode`'s verdict, the well-formed ones of
+        ours found by :meth:`admit`'s check first (their length, first 8 bytes and no NaN
+        or inf: ~1 µs, decode ~5)."""
+        size = len(data)
+        if (size == self.size and data.startswith(self.prefix)
+                or size == _TICK_SIZE and data.startswith(_TICK_PREFIX)) and \
+                b"\x7f" not in (hi := data[27::8]) and b"\xff" not in hi:
+            return (self.kind if size == self.size else wire.TICK), _SEQ.unpack_from(data, 12)[0]
+        p = wire.decode(data, self.n, (self.kind, wire.TICK))
+        return p if isinstance(p, str) else (p.kind, p.seq)
+
     def in_flight(self) -> int:
-        return len(self.heap) + len(self.queue) + len(self.pending)
+        return len(self.heap) + len(self.queue) + len(self.pending) + self.queued_compiled
 
     def admit(self, data: bytes, t_in: float) -> None:
         """Queue the copies of a datagram that came in at ``t_in`` (real time), or count
@@ -166,6 +180,25 @@ class Direction:
 
 #: a datagram's sequence number and send time stamp, at offset 12
 _SEQ = struct.Struct("<Qd")
+#: a TICK's length and first 8 bytes
+_TICK_SIZE = wire.size(wire.TICK, 0)
+_TICK_PREFIX = wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.TICK, 0, 0, 0, 0.0)[:8]
+
+
+def _drain_data(sock: socket.socket) -> list[bytes]:
+    """Every datagram waiting on ``sock``, without arrival stamps (lockstep needs none):
+    :func:`realtime.drain`'s loop."""
+    out = []
+    ready = rt._poller(sock)
+    recv = sock.recv
+    while ready(0):
+        try:
+            out.append(recv(wire.MAX_DATAGRAM))
+        except (BlockingIOError, InterruptedError):
+            break
+        except ConnectionRefusedError:  # an ICMP error from an earlier send: not data
+            continue
+    return out
 
 
 def min_delay(m: LinkModel) -> float:
@@ -224,6 +257,12 @@ class Relay:
             self.up.log = rt.RowFile(packet_log + ".up", PACKET_LOG.width(self.n))
             self.down.log = rt.RowFile(packet_log + ".down", PACKET_LOG.width(self.n))
         rt.precise_timers()  # a release is due to the microsecond
+        if not lockstep:  # the compiled loop's machine code loaded before the run
+            from telerecon.channel.relayloop import RelayLoop
+
+            loop = RelayLoop.make(self, [], 1.0, 1.0, -math.inf)
+            if loop is not None:
+                loop.run(lambda: False)  # its end has passed: it returns at once
         rt.quiet_gc()
 
     # ------------------------------------------------------------------ real time
@@ -261,6 +300,12 @@ class Relay:
         sel = select.select
         arrival = rt.arrival
         end = math.inf if steps is None else clock() + steps * self.dt  # --duration
+        from telerecon.channel.relayloop import RelayLoop
+
+        loop = RelayLoop.make(self, waited_dirs, every, cap, end)
+        if loop is not None:
+            loop.run(stop)
+            return
         polled_at = -math.inf
         while not stop():
             now = clock()
@@ -296,26 +341,35 @@ class Relay:
 
     # ------------------------------------------------------------------ lockstep
 
-    def _lockstep_data(self, d: Direction, p: wire.Packet, data: bytes) -> None:
-        if p.kind != d.kind:
-            return
-        self._lockstep_many(d, [(p, data)])
-
     def _lockstep_many(self, d: Direction, packets: list) -> None:
-        """:meth:`_lockstep_data` of ``(packet, datagram)`` pairs in their order, drawing
-        their fates in one call: the stream is drawn packet by packet whatever the
-        chunking, and the copies are put in the order one call per packet gives (each
-        packet's own copies right after it), so the same copies get the same order."""
+        """Take ``(seq, datagram)`` pairs of d's kind in their order, drawing their fates in
+        one call: the stream is drawn packet by packet whatever the chunking, and the
+        copies are put in the order one call per packet gives (each packet's own copies
+        right after it), so the same copies get the same order."""
         keep = []
-        for p, data in packets:
-            if p.kind != d.kind:
-                continue
+        for seq, data in packets:
             d.received += 1
-            if p.seq % d.period:
+            if seq % d.period:
                 d.rate_dropped += 1
                 continue
-            keep.append((p.seq, data))
+            keep.append((seq, data))
         if not keep:
+            return
+        f = d.fates
+        if not f._varies:
+            # one packet at a time from the fates drawn 1024 ahead (LinkFates.delays_one:
+            # delays's arithmetic, the same stream), LinkFates.arrivals' arithmetic per copy;
+            # no numpy call per read (~40 us each)
+            dt, fifo = f.dt, not f.m.reorder
+            for seq, data in keep:
+                for delay in f.delays_one(seq):
+                    a = seq + math.ceil(delay / dt - 1e-9)
+                    if fifo:  # LinkFates.arrivals: never before one sent earlier
+                        if a < f._last_arrival:
+                            a = f._last_arrival
+                        f._last_arrival = a
+                    d.order += 1
+                    heapq.heappush(d.pending, (a, d.order, data))
             return
         seqs = np.array([q for q, _ in keep], np.int64)
         if len(keep) > 1 and not np.all(np.diff(seqs) > 0):  # not in order: one at a time
@@ -360,14 +414,14 @@ class Relay:
         while k_down < steps and not stop():
             moved = False
             batch = []
-            for data, _ in rt.drain(up.sock):
-                p = wire.decode(data, self.n, (up.kind, wire.TICK))
+            for data in _drain_data(up.sock):
+                p = up.kind_seq(data)
                 if isinstance(p, str):
                     up.malformed[p] += 1
                     continue
-                if p.kind == wire.COMMAND:
-                    seen.add(p.seq)
-                    batch.append((p, data))
+                if p[0] == wire.COMMAND:
+                    seen.add(p[1])
+                    batch.append((p[1], data))
             self._lockstep_many(up, batch)
             while k_up < steps and k_up - k_down < LOCKSTEP_WINDOW and k_up in seen:
                 seen.discard(k_up)
@@ -377,14 +431,14 @@ class Relay:
             # the states first, then the TICKs in order: a state that came after TICK j
             # was sent at a later step, so it cannot be due at step j
             batch, ticks = [], []
-            for data, _ in rt.drain(down.sock):
-                p = wire.decode(data, self.n, (down.kind, wire.TICK))
+            for data in _drain_data(down.sock):
+                p = down.kind_seq(data)
                 if isinstance(p, str):
                     down.malformed[p] += 1
-                elif p.kind == wire.TICK:
-                    ticks.append(p.seq)
+                elif p[0] == wire.TICK:
+                    ticks.append(p[1])
                 else:
-                    batch.append((p, data))
+                    batch.append((p[1], data))
             self._lockstep_many(down, batch)
             for seq in ticks:
                 if seq == k_down and k_down < k_up:
@@ -413,12 +467,6 @@ class Relay:
                 "down": self.down.stats()}
 
 
-def p_bytes(p: wire.Packet) -> bytes:
-    """The datagram of a decoded packet (lockstep re-sends the command it waited for)."""
-    head = wire.HEADER.pack(wire.MAGIC, wire.VERSION, p.kind, p.n, p.session, p.seq, p.t_send)
-    return head + np.asarray(p.values, dtype="<f8").tobytes()
-
-
 #: a direction the relay does not wait on is read at least this often (s)
 POLL_S = 0.001
 
@@ -431,3 +479,4 @@ LOCKSTEP_TIMEOUT_S = 20.0
 #: how many steps a lockstep remote may run ahead of the local side (and the local
 #: side's commands ahead of its estimates): the waiting of the three overlaps
 LOCKSTEP_WINDOW = 64
+

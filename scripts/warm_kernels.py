@@ -29,13 +29,27 @@ SHORT = {"sim.T": 0.3, "channel.delay": 0.1}
 
 
 def _warm_remote_tick(cfg) -> None:
-    """The live remote's fused tick (remote/tick.py), which no batch run calls."""
+    """The live remote's fused tick and its compiled tick loop (remote/tick.py), which no
+    batch run calls."""
+    from telerecon.remote.live import RemoteNode
     from telerecon.remote.pipeline import RemotePipeline, sent_reference
 
     pipe = RemotePipeline(cfg)
     if pipe.one_tick:
         q, qd = sent_reference(cfg)(np.zeros(1))
         pipe.step_one(q[0], qd[0])
+        node = RemoteNode(cfg, ("127.0.0.1", 0), ("127.0.0.1", 9))
+        if node._loop is not None:
+            node._loop.warm()
+        node.close()
+
+
+def _warm_relay(cfg) -> None:
+    """The link's compiled real-time loop (channel/relay.py), loaded as it is made."""
+    from telerecon.channel.relay import Relay
+
+    Relay(cfg, (("127.0.0.1", 0), ("127.0.0.1", 9)), (("127.0.0.1", 0), ("127.0.0.1", 9))
+          ).close()
 
 
 def main() -> int:
@@ -48,6 +62,7 @@ def main() -> int:
             continue
         run_scenario(scen, keep=False)
         _warm_remote_tick(scen.config)
+    _warm_relay(load_scenario("ideal", SHORT).config)
     # the adaptive method on the two-link arm (the presets that run it use other arms)
     run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
     # the live local side's one-tick path (OnlineLocal.step_one: the observers' group
