@@ -17,8 +17,11 @@ lockstep, tick i waits for the relay's TICK for step i instead of the clock.
 from __future__ import annotations
 
 import json
+import math
 import select
+import struct
 import time
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -37,6 +40,14 @@ LOCKSTEP_TIMEOUT_S = 20.0
 #: step_one equals its step bit for bit); a longer one is one chunk (the batch path's
 #: set-up costs about two one-tick steps: measured on ideal and arm7_hard)
 CATCH_UP_BY_TICKS = 2
+
+
+_F8 = np.dtype("<f8")
+
+# _feed's finite test is wire.decode's (inf * 0 is NaN, a datagram counted "nonfinite"):
+# numpy's warning of it is silenced here as it is there
+warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning,
+                        module=__name__)
 
 
 def estimate_columns(methods: list[str]) -> tuple[str, ...]:
@@ -132,6 +143,17 @@ class LocalNode(rt.Node):
         self._cmd_ref = (TickReference(self.base_ref, self.dt, clip=False)
                          if operator is None and is_pure(self.base_ref) else None)
         self.rx_log = rt.RowFile(rx_log, rt.RX_LOG.width(self.n)) if rx_log else None
+        # the command datagram, built in place each tick: its header and t_ref by one
+        # pack_into, q_r and qd_r copied into its payload (wire.command's bytes, without
+        # its lists and its new bytes object)
+        self._cmd = bytearray(wire.size(wire.COMMAND, self.n))
+        self._cmd_head = struct.Struct(wire.HEADER.format + "d").pack_into
+        self._cmd_x = np.frombuffer(self._cmd, "<f8", offset=wire.HEADER_SIZE + 8).reshape(
+            2, self.n)
+        # a state datagram's header and scalars by one unpack (_feed's fast check)
+        self._state_len = wire.size(wire.STATE, self.n)
+        self._state_head = struct.Struct(wire.HEADER.format + "d").unpack_from
+        self._zeros = np.zeros(4 + 4 * self.n)  # decode's finite test: x . 0 == 0
         self.logger = logger
         self.ticks = rt.TickStats()
         self.latency = rt.Histogram()  # t4 - t_send: the one-way time as this side sees it
@@ -183,11 +205,18 @@ class LocalNode(rt.Node):
         if self.recorded is not None:
             for j in range(m):
                 self.recorded.add(q_all[j], qd_all[j])
-        q_r, qd_r = q_all[-1], qd_all[-1]
+        q_r = q_all[-1]
         i, t_ref = i + m - 1, (float(ts[-1]) if ts is not None else t_ref)
-        t1 = rt.clock()
-        rt.send(self.sock, wire.command(self.session, i, t1 if not self.lockstep else t_ref,
-                                        t_ref, q_r, qd_r), self.peer)
+        x = self._cmd_x
+        x[0] = q_r
+        x[1] = qd_all[-1]
+        self._cmd_head(self._cmd, 0, wire.MAGIC, wire.VERSION, wire.COMMAND, self.n,
+                       self.session & 0xFFFFFFFF, i, rt.clock() if not self.lockstep else t_ref,
+                       t_ref)
+        try:  # rt.send's: a peer that is not there (yet) is not an error
+            self.sock.sendto(self._cmd, self.peer)
+        except OSError:
+            pass
         self.commands_sent += 1
         self._q_ref = q_r
 
@@ -205,29 +234,43 @@ class LocalNode(rt.Node):
                 self.peer)
 
     def _feed(self, data: bytes, t4: float) -> wire.Packet | None:
-        # a TICK is the lockstep relay's; in real time it is as unexpected as a command
-        p = wire.decode(data, self.n, (wire.STATE, wire.TICK) if self.lockstep else (wire.STATE,))
-        if isinstance(p, str):
-            self.online.stats.datagrams += 1
-            self.online.stats.malformed[p] += 1
-            return None
-        if p.kind == wire.TICK:
-            return p
+        """Take one datagram that arrived at ``t4``; returns it if it is a TICK."""
+        values = None
+        if len(data) == self._state_len:  # a state packet's length: checked as decode does
+            magic, version, kind, joints, session, seq, t_send, t_sample = \
+                self._state_head(data)
+            if magic == wire.MAGIC and version == wire.VERSION and kind == wire.STATE and \
+                    joints == self.n:
+                values = np.frombuffer(data, _F8, -1, wire.HEADER_SIZE)
+                if not (math.isfinite(t_send) and values.dot(self._zeros) == 0.0):
+                    values = None
+        if values is None:  # anything else by decode, which says why it is refused
+            # a TICK is the lockstep relay's; in real time it is as unexpected as a command
+            p = wire.decode(data, self.n,
+                            (wire.STATE, wire.TICK) if self.lockstep else (wire.STATE,))
+            if isinstance(p, str):
+                self.online.stats.datagrams += 1
+                self.online.stats.malformed[p] += 1
+                return None
+            if p.kind == wire.TICK:
+                return p
+            session, seq, t_send, t_sample, values = p.session, p.seq, p.t_send, p.t_sample, \
+                p.values
         if not self.lockstep:
-            if self.sync is not None and p.echo_t1 > 0:
-                self.sync.add(p.echo_t1, p.echo_t2, p.t_send, t4)
+            if self.sync is not None and values[1] > 0:  # echo_t1, echo_t2: an exchange
+                self.sync.add(float(values[1]), float(values[2]), t_send, t4)
                 if self.sync.offset is not None:
                     self.online.offset = self.sync.offset
             if self.online.offset is not None:
-                self.latency.add(t4 - (p.t_send - self.online.offset))
+                self.latency.add(t4 - (t_send - self.online.offset))
         if self.rx_log is not None:
-            self.rx_log.add((p.seq, p.t_send, t4))
+            self.rx_log.add((seq, t_send, t4))
         off = self.online.offset
-        if not self.lockstep and off is not None and p.t_sample - off < self.epoch - self.dt / 2:
+        if not self.lockstep and off is not None and t_sample - off < self.epoch - self.dt / 2:
             self.probes += 1  # a clock probe's reply (stamped before tick 0): not a sample
-            return p
-        self.online.feed(p, t4)
-        return p
+            return None
+        self.online.accept(session, seq, t_send, t_sample, values)
+        return None
 
     def _poll_console(self, chunk, t: float, i: int) -> None:
         if self.console is not None:  # reads the status every 0.1 s, prints off the tick
@@ -246,7 +289,8 @@ class LocalNode(rt.Node):
     def _estimate(self, i0: int, times: np.ndarray | float) -> None:
         if isinstance(times, float):  # one tick: nothing allocated (OnlineLocal.step_one)
             chunk = self.online.step_one(times, self._row_x)
-            self._poll_console(chunk, times, i0)
+            if self.console is not None:
+                self._poll_console(chunk, times, i0)
             if self.estimates is not None:
                 row = self._row
                 row[0] = i0
@@ -262,8 +306,8 @@ class LocalNode(rt.Node):
             chunk = self.online.step(times)
             m = len(times)
             self._poll_console(chunk, float(times[-1]), i0 + m - 1)
-        if self.estimates is not None and not isinstance(times, float):
-            self._add_rows(i0, times, chunk)
+            if self.estimates is not None:
+                self._add_rows(i0, times, chunk)
         if self.logger is not None:
             self._log_parts.append(chunk)
             self._log_t.append((i0 + np.arange(m)) * self.dt)

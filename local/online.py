@@ -149,7 +149,10 @@ class OnlineLocal:
         self.offset = 0.0
         self.stats = ReceiveStats()
         self.tick = 0  # the next tick to estimate
-        self._new: wire.Packet | None = None  # newest sample arrived
+        # the newest sample arrived: its (session, seq, t_send) and its payload (a STATE
+        # packet's float64 values), kept apart so that a receiver need not build a Packet
+        self._new: tuple[int, int, float] | None = None
+        self._new_values: np.ndarray | None = None
         # stamps on the sender's clock: ordering them needs no offset, and an offset
         # that changes (clock sync converging) cannot make fresh samples look stale
         self._stamp = -np.inf  # its time stamp, the sender's clock (s)
@@ -170,20 +173,29 @@ class OnlineLocal:
         latency statistics.
         """
         st = self.stats
-        st.datagrams += 1
         if isinstance(datagram, wire.Packet):
             p = datagram
             if p.kind != wire.STATE or p.n != self.n:
+                st.datagrams += 1
                 st.malformed["unexpected" if p.kind != wire.STATE else "joints"] += 1
                 return False
         else:
             p = wire.decode(bytes(datagram), self.n, (wire.STATE,))
             if isinstance(p, str):
+                st.datagrams += 1
                 st.malformed[p] += 1
                 return False
+        return self.accept(p.session, p.seq, p.t_send, p.t_sample, p.values)
+
+    def accept(self, session: int, seq: int, t_send: float, stamp: float,
+               values: np.ndarray) -> bool:
+        """:meth:`feed` of a STATE packet of this joint count, decoded and checked: its
+        header's session, seq and t_send, its ``t_sample`` (``stamp``) and its ``values``
+        (the float64 payload, kept: not copied)."""
+        st = self.stats
+        st.datagrams += 1
         st.packets += 1
-        key = (p.session, p.seq)
-        stamp = p.t_sample
+        key = (session, seq)
         if key not in self._seen:
             self._seen[key] = stamp
             st.delivered += 1
@@ -191,7 +203,7 @@ class OnlineLocal:
             st.reordered += 1  # older than what was in use: never used
             return True
         if stamp > self._stamp:
-            self._new, self._stamp = p, stamp
+            self._new, self._new_values, self._stamp = (session, seq, t_send), values, stamp
         return True
 
     # ---------------------------------------------------------------- output
@@ -207,7 +219,8 @@ class OnlineLocal:
         n_t = len(t)
         n = self.n
         if self._new is not None and self.offset is not None:
-            q, qd, eta, tau = self._new.arrays()
+            v, n = self._new_values, self.n
+            q, qd, eta, tau = (v[4 + j * n:4 + (j + 1) * n] for j in range(4))
             age = np.rint((t - (self._stamp - self.offset)) / self.dt).astype(np.int64)
             fut = age < 0
             if fut.any():
@@ -309,7 +322,7 @@ class OnlineLocal:
                 age = 0
             valid = age <= self.max_age
         if valid:
-            self._rx_block[:] = self._new.values[4:]  # q, qd, eta_hat, tau_hat
+            self._rx_block[:] = self._new_values[4:]  # q, qd, eta_hat, tau_hat
             st.max_age_steps = max(st.max_age_steps, age)
             self._had = True
         else:
@@ -355,7 +368,9 @@ class OnlineLocal:
     def newest(self) -> wire.Packet | None:
         """The newest sample that has arrived (by its stamp), or None (the console reads
         its session and sequence)."""
-        return self._new
+        if self._new is None:
+            return None
+        return wire.Packet(wire.STATE, self.n, *self._new, self._new_values)
 
     def _prune(self) -> None:
         # duplicates are recognised within max_age (plus a margin): memory stays bounded
