@@ -1047,6 +1047,49 @@ def _count(valid, taken, e_id, e_nom, decay, state):  # pragma: no cover - compi
 
 
 @njit(cache=True)
+def _errors_one(qr_d, q, qdr_d, qd, kd, err, ed, damp):  # pragma: no cover - compiled
+    """:meth:`AdaptiveTwin.step_into`'s err = qr_d - q, ed = qdr_d - qd, damp = kd ed
+    (rows of one step), numpy's operations element by element in one call."""
+    for j in range(q.shape[1]):
+        err[0, j] = qr_d[0, j] - q[0, j]
+        ed[0, j] = qdr_d[0, j] - qd[0, j]
+        damp[0, j] = kd[j] * ed[0, j]
+
+
+@njit(cache=True)
+def _model_moved(rho, kp, pis0, nominal, now):  # pragma: no cover - compiled
+    """``now`` = (rho, kp), the model in use; whether it differs from ``pis0`` (the
+    identification's last) and from ``nominal``: step_into's concatenate and two
+    any(a != b) in one call."""
+    k = len(rho)
+    for i in range(k):
+        now[i] = rho[i]
+    for i in range(len(kp)):
+        now[k + i] = kp[i]
+    moved = False
+    ident = False
+    for i in range(len(now)):
+        if pis0[i] != now[i]:
+            moved = True
+        if now[i] != nominal[i]:
+            ident = True
+    return moved, ident
+
+
+@njit(cache=True)
+def _received_one(src, block, fed, kp, err, damp):  # pragma: no cover - compiled
+    """``block`` = ``src`` (4, 1, n), and with ``fed`` its tau_hat row kp err + damp:
+    numpy's multiply, then add, element by element."""
+    for r in range(4):
+        for j in range(src.shape[2]):
+            block[r, 0, j] = src[r, 0, j]
+    if fed:
+        for j in range(src.shape[2]):
+            block[3, 0, j] = kp[j] * err[0, j]
+            block[3, 0, j] = block[3, 0, j] + damp[0, j]
+
+
+@njit(cache=True)
 def _choose_rows(c0, c1, valid, age, step0, q, pred, past, decay, state,
                  out):  # pragma: no cover - compiled
     """:func:`_select` over rows [c0, c1) of a chunk, each twin's estimate for the step a
@@ -1515,34 +1558,29 @@ class AdaptiveTwin:
         refs = tw.references(1, age)
         qr_d, qdr_d = refs[2], refs[3]
         err, ed, damp = b["err"], b["ed"], b["damp"]
-        np.subtract(qr_d, q, out=err)
-        np.subtract(qdr_d, qd, out=ed)
-        np.multiply(self.kd, ed, out=damp)
+        _errors_one(qr_d, q, qdr_d, qd, self.kd, err, ed, damp)
         pis, changed, at_nominal = b["pis"], b["changed"], b["at_nominal"]
         step0 = int(tw.status[0])
         self.ident.run(valid, age, q, qd, err, ed, damp, self.kd, step0, pis, changed,
                        at_nominal)
         gains = tw.gains
         npi = self.ident.npi
-        now = np.concatenate((self.ident.current(self.model), gains[PD_KP]))
+        now = np.empty(len(self.nominal))  # its own: returned, the parameters in use
+        ch, ident = _model_moved(self.ident.current(self.model), gains[PD_KP], pis[0],
+                                 self.nominal, now)
         prev = now[None]
-        ch = bool(np.any(pis[0] != now))
         is_cut = self._cut_next  # the one segment starts at this step
         self._cut_next = ch
-        ident = bool(np.any(now != self.nominal))
         # the model in use is ``now`` already: ``apply`` of it changes nothing
         if self.reanchor and is_cut and ident and valid[0]:
             cand = b["zero"]
             if self._next_try(cand, prev, step0) == 0:
                 self._reanchor(now, 0, valid, q, qd, age)
         p1, p2 = b["p1"], b["p2"]
-        block = b["block"]
-        block[:] = received["block"]
+        # fed = prev[:, npi:] * err + damp, in that order, where the model is identified
+        _received_one(received["block"], b["block"], ident, now[npi:], err, damp)
         if ident:
             self._synced = False
-            # fed = prev[:, npi:] * err + damp, in that order
-            np.multiply(now[npi:], err, out=block[3])
-            np.add(block[3], damp, out=block[3])
         elif not self._synced:
             self._sync()
         rx = b["rx"]
