@@ -1546,16 +1546,16 @@ class AdaptiveTwin:
         chunk of one step, where a chunk has one segment (the model changes, if at all,
         after its step): the same numbers, bit for bit, with the twins' one-tick calls."""
         tw = self.twin
-        if self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None:
-            r = self.step({k: v.copy() for k, v in received.items() if k != "block"})
-            out1[:] = r.x1
-            out2[:] = r.x2
-            return r.params
         b = self._one
-        if b is None:
+        if b is None:  # (what decides the path is fixed when the observer is built)
+            if self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None:
+                r = self.step({k: v.copy() for k, v in received.items() if k != "block"})
+                out1[:] = r.x1
+                out2[:] = r.x2
+                return r.params
             b = self._one = self._one_buffers(received)
         valid, age, q, qd = received["valid"], received["age"], received["q"], received["qd"]
-        refs = tw.references(1, age)
+        refs = tw.tick_references(age)  # (pure: the path's condition)
         qr_d, qdr_d = refs[2], refs[3]
         err, ed, damp = b["err"], b["ed"], b["damp"]
         _errors_one(qr_d, q, qdr_d, qd, self.kd, err, ed, damp)

@@ -443,8 +443,8 @@ class ObserverGroup:
         """Every observer one tick: ``received`` as :meth:`Observer.step_into` takes it
         (with its ``block``), ``out`` a C-contiguous (S, 2, 1, n) float64 block."""
         age = received["age"]
-        if self.twin is not None:
-            qr, qdr, qr_d, qdr_d = self.twin.references(1, age)
+        if self.twin is not None:  # (fits: its reference is pure)
+            qr, qdr, qr_d, qdr_d = self.twin.tick_references(age)
         else:
             qr = qdr = qr_d = qdr_d = self._none
         self.loop(self.kinds, received["valid"], age, received["block"], self.use_tau,
@@ -608,13 +608,19 @@ class Observer:
         taken (``age`` steps before): what the local side commanded, its own record."""
         if N == 1 and self._tick_reference() is not None:
             # one tick: rows of blocks evaluated ahead, the same floats (local/fasttick.py)
-            k, A = int(self.status[0]), int(age[0])
-            return (*self._tick_ref.at(k), *self._tick_ref.at(k, A))
+            return self.tick_references(age)
         t = (self.status[0] + np.arange(N)) * self.dt
         # a cascade stage's present lags the real one: it sees the reference late
         qr, qdr = self.reference(np.maximum(t - self.reference_lag, 0.0))
         qr_d, qdr_d = self.reference(np.maximum(t - age * self.dt - self.reference_lag, 0.0))
         return qr, qdr, qr_d, qdr_d
+
+    def tick_references(self, age: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`references` of one tick, for an observer whose reference is pure (its
+        :meth:`_tick_reference` made): the one-tick paths' call, without the checks."""
+        ref = self._tick_ref
+        k = int(self.status[0])
+        return (*ref.at(k), *ref.at(k, int(age[0])))
 
     def _tick_reference(self):
         """The block-evaluated reference of the one-tick path, or None (not pure)."""
