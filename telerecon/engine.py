@@ -199,7 +199,8 @@ STREAM_CHUNK = 65_536
 
 
 def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
-               chunked: bool = False, keys: list[str] | None = None) -> int:
+               chunked: bool = False, keys: list[str] | None = None,
+               built: dict[int, LocalPipeline] | None = None) -> int:
     """Bytes of trajectory that :func:`run_cases` would hold at its peak.
 
     Per step: a remote trajectory has t and 8 arrays of n joints (10 when its sensors
@@ -208,21 +209,25 @@ def kept_bytes(cases: list[Case], keep: bool = True, cache: bool = False,
     method, and P values per method that identifies P parameters.  A chunked
     run concatenates its chunks at the end, so its peak holds them twice
     (``tests/test_memory.py`` checks the estimate against a real run).
-    ``keys`` are the cases' :func:`remote_key` where the caller has them.
+    ``keys`` are the cases' :func:`remote_key` where the caller has them.  The local
+    pipelines built to count the parameters are put in ``built`` (case index ->
+    pipeline) where given, for the run to use rather than build them again.
     """
     keys = keys if keys is not None else [remote_key(c.config) for c in cases]
+    built = {} if built is None else built
     remote: dict[str, Config] = {}
     local = 0
-    for c, k in zip(cases, keys, strict=True):
+    for i, (c, k) in enumerate(zip(cases, keys, strict=True)):
         cfg = c.config
         n = len(cfg.sim.q0)
         remote.setdefault(k, cfg)
         if keep:
             # the observers name their parameters; only build them where one may have any
             # (a sweep of many cases would otherwise build every pipeline twice)
-            npar = (sum(map(len, _local_pipeline(cfg).parameter_names.values()))
-                    if any(m in IDENTIFYING or m not in BUILT_IN for m in cfg.local.methods)
-                    else 0)
+            npar = 0
+            if any(m in IDENTIFYING or m not in BUILT_IN for m in cfg.local.methods):
+                built[i] = _local_pipeline(cfg)
+                npar = sum(map(len, built[i].parameter_names.values()))
             local += cfg.steps * (9 + 24 * n + 16 * n * len(cfg.local.methods) + 8 * npar)
     # 8 arrays of n joints, and 2 more (what the sensors measured) unless they are perfect
     from telerecon.remote.sensor import perfect
@@ -245,11 +250,12 @@ def _available_bytes() -> int | None:
 
 
 def _check_memory(cases: list[Case], keys: list[str], keep: bool, cache: bool,
-                  chunk: int | None) -> None:
-    """Refuse up front a run whose kept trajectories would not fit in memory."""
+                  chunk: int | None, built: dict[int, LocalPipeline]) -> None:
+    """Refuse up front a run whose kept trajectories would not fit in memory (the local
+    pipelines built for the estimate are put in ``built``, see :func:`kept_bytes`)."""
     steps = max(c.config.steps for c in cases)
     need = kept_bytes(cases, keep, cache, chunked=chunk is not None and chunk < steps,
-                      keys=keys)
+                      keys=keys, built=built)
     have = _available_bytes()
     if have is None or need <= 0.8 * have:
         return
@@ -371,7 +377,8 @@ def run_cases(cases: list[Case], chunk: int | None = None,
     (:class:`ConfigError`, with the estimate).
     """
     keys = [remote_key(c.config) for c in cases]  # each reads and hashes the MJCF: once
-    _check_memory(cases, keys, keep, cache is not None, chunk)
+    built: dict[int, LocalPipeline] = {}
+    _check_memory(cases, keys, keep, cache is not None, chunk, built)
     total = max(c.config.steps for c in cases)
     if chunk is None and not keep:
         # a lean run of one case in a few chunks, so that the plant's next chunk is
@@ -390,7 +397,8 @@ def run_cases(cases: list[Case], chunk: int | None = None,
             traj, sources[k] = cache.get(k) if cache is not None else (None, "simulated")
             remotes[k] = (_built(RemotePipeline, c.config) if traj is None
                           else RemoteReplay(c.config, traj))
-    locals_ = [_built(LocalPipeline, c.config) for c in cases]
+    locals_ = [built[i] if i in built else _built(LocalPipeline, c.config)
+               for i, c in enumerate(cases)]
     # the remote parts are kept for the caller, or for a cache that has not seen them
     keep_remote = {k: keep or (cache is not None and sources[k] == "simulated")
                    for k in remotes}
