@@ -1,6 +1,6 @@
 """Property: every case of a multi-case run equals the same case run alone, bit for bit, in
 every metric, whatever the other cases are: side by side in one run (in either order), as a
-sweep on the local worker pool, and through the remote cache (in memory and on disk).
+sweep's tasks, and through the remote cache (in memory and on disk).
 
 A grid of two or three values over one or two keys of ``telerecon keys`` (any table:
 channel.forward, the SMDO, the nominal model, the local side...), values drawn from each
@@ -24,7 +24,6 @@ import typing
 from importlib.resources import files
 from pathlib import Path
 
-import pytest
 from conftest import run_cli
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -236,12 +235,16 @@ def _check_grid(base: str, grid: dict[str, list]) -> int:
 
 
 def _check_sweep(base: str, grid: dict[str, list], cases, alone, out: Path) -> None:
-    """The grid as a sweep on the local pool of two workers: each row is its case's."""
+    """The grid as a sweep, its tasks run in this process: each row is its case's.
+
+    The tasks are what is guarded here (the cases grouped by remote key, a row per
+    method); that a pool worker's rows are the ones run in process is
+    tests/test_sweep.py's, once, rather than a pool started per example."""
     sc = Scenario(base, "", BASE_CFG[base])
     tasks = sw.group(sw.expand(sc, grid, None))
     swept = sw.swept_keys(sc, grid, None)
     store = sw.ResultStore(out, sw.manifest(base, {}, grid, None))
-    sw.run_sweep(tasks, swept, sc.config.local.methods, store, workers=2)
+    sw.run_sweep(tasks, swept, sc.config.local.methods, store, workers=1)
     rows = {}
     for r in sw.read_results(out).to_pylist():
         rows.setdefault(r["case_id"], {})[r["method"]] = r
@@ -265,7 +268,6 @@ def _same(a, b) -> bool:
 _SOAK = int(os.environ.get("TELERECON_MULTICASE_EXAMPLES", "0"))
 
 
-@pytest.mark.process
 @settings(max_examples=_SOAK or 12, derandomize=not _SOAK, database=None, deadline=None,
           suppress_health_check=list(HealthCheck))
 @given(grids())
@@ -277,7 +279,6 @@ def test_every_case_of_a_multi_case_run_equals_its_single_run(grid):
         event(f"table {key.rsplit('.', 1)[0]}")
 
 
-@pytest.mark.process
 def test_the_property_reaches_the_keys_of_the_defect():
     """The grids above include the forward link, and on it the cases differ: the example
     the old remote key got wrong (cases that shared the first one's plant)."""
