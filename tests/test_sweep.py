@@ -1,12 +1,12 @@
 """Headless sweeps: same rows as single runs, executors agree, resume after SIGKILL.
 
 Sweeps with one worker run in this process (``cli`` calls ``telerecon.cli.main``);
-those with a worker pool, a Dask cluster or a signal run as real processes.
+those with a worker pool or a Dask cluster run as real processes.  A sweep under
+SIGKILL and Ctrl-C, and its resume, are tests/test_sweep_signals.py's.
 """
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -149,33 +149,6 @@ def test_failed_case_is_a_row_and_the_rest_finish(cli, tmp_path):
     assert "channel.delay must be a number" in by["abc", "hgp"]["error"]
 
 
-@pytest.mark.process
-def test_kill_and_resume_completes_without_duplicates(cli, tmp_path):
-    out = tmp_path / "res.parquet"
-    # 6 seeds with a disturbance: 6 plant trajectories, 6 tasks, run one at a time
-    args = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
-            "sim.T=20", "--set", "disturbance.amplitude=0.02", "--workers", "1", "--out",
-            str(out)]
-    proc = subprocess.Popen([sys.executable, "-m", "telerecon", *args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while time.time() < deadline and len(list(out.glob("part-*.parquet"))) < 2:
-        time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    parts_before = len(list(out.glob("part-*.parquet")))
-    assert 2 <= parts_before < 6, "the sweep finished before it could be killed"
-    p = cli(*args)
-    assert p.returncode == 0, p.stderr
-    assert f"{6 - parts_before} task(s) run now, {parts_before} already there" in p.stderr
-    rows = sw.read_results(out).to_pylist()
-    keys = [(r["channel.delay"], r["seed"], r["method"]) for r in rows]
-    assert len(keys) == len(set(keys)) == 2 * 6 * N_METHODS
-    assert not list(out.glob(".*partial*"))
-    for f in out.glob("part-*.parquet"):
-        pq.read_table(f)  # every part is a whole file
-
-
 def test_a_different_sweep_into_the_same_directory_is_refused(cli, tmp_path):
     out = tmp_path / "res.parquet"
     assert cli("sweep", "compare", "--set", "sim.T=2", "--grid", "channel.delay=0.5",
@@ -227,26 +200,6 @@ def test_dask_without_the_extra_is_a_clear_error(tmp_path, monkeypatch, cli):
             str(tmp_path / "r"))
     assert p.returncode == 2
     assert "pip install -e '.[dask]'" in p.stderr and "Traceback" not in p.stderr
-
-
-@pytest.mark.process
-def test_ctrl_c_stops_cleanly_and_leaves_readable_results(tmp_path):
-    out = tmp_path / "res.parquet"
-    args = [sys.executable, "-m", "telerecon", "sweep", "compare", "--seeds", "8", "--set",
-            "sim.T=20", "--set", "disturbance.amplitude=0.02", "--workers", "1", "--out",
-            str(out), "--csv", str(tmp_path / "res.csv")]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and len(list(out.glob("part-*.parquet"))) < 2:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "interrupted" in err and "run the same command again" in err
-    assert "Traceback" not in err
-    rows = sw.read_results(out).to_pylist()  # readable
-    assert 0 < len(rows) < 8 * N_METHODS
-    assert (tmp_path / "res.csv").read_text().count("\n") == len(rows) + 1
 
 
 def test_an_unreachable_scheduler_is_one_line_and_leaves_nothing(cli, tmp_path):

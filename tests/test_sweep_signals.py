@@ -1,8 +1,9 @@
 """A sweep and its pool workers under SIGKILL and Ctrl-C: real processes, real signals.
 
 The workers must end with their parent, Ctrl-C must stop the sweep at once
-(not after the running tasks), and a sweep started again must give the same
-table, bit for bit, as one never interrupted.
+(not after the running tasks) and leave what is done readable, and a sweep started
+again must give the same table, bit for bit, as one never interrupted (so no row
+twice).
 """
 
 import os
@@ -13,6 +14,7 @@ import textwrap
 import time
 
 import psutil
+import pyarrow.parquet as pq
 import pytest
 
 from telerecon import sweeps as sw
@@ -40,9 +42,9 @@ def uninterrupted(cli, tmp_path_factory):
     return _table(out)
 
 
-def _start(out):
+def _start(out, *extra):
     return subprocess.Popen([sys.executable, "-m", "telerecon", *ARGS, "--out", str(out),
-                             "--workers", "2"], stdout=subprocess.DEVNULL,
+                             "--workers", "2", *extra], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
@@ -93,6 +95,8 @@ def test_sigkill_ends_the_workers_and_resume_is_exact(cli, tmp_path, uninterrupt
     assert not left, f"workers outlived their SIGKILLed parent: {left}"
     parts = len(list(out.glob("part-*.parquet")))
     assert 1 <= parts < 6, "the sweep finished before it could be killed"
+    for f in out.glob("part-*.parquet"):
+        pq.read_table(f)  # every part is a whole file, even the one written at the kill
     p = cli(*ARGS, "--out", str(out), "--workers", "1")
     assert p.returncode == 0, p.stderr
     assert f"{6 - parts} task(s) run now, {parts} already there" in p.stderr
@@ -114,17 +118,20 @@ def _ctrl_c(proc):
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
     # two tasks of about 9 s each (300 s of plant, 4 delays x 3 methods): a sweep that
-    # lets its running tasks finish takes seconds more than the bound below
+    # lets its running tasks finish takes seconds more than the bound below.  The local
+    # pool runs both at once; Dask one, on one worker (a second worker would only be
+    # another process to start: Dask may queue both tasks on one worker anyway)
     out = tmp_path / "res.parquet"
+    workers = "2" if executor == "local" else "1"
     proc = subprocess.Popen([sys.executable, "-m", "telerecon", "sweep", "compare", "--seeds",
                              "2", "--set", "sim.T=300", "--grid", "channel.delay=0.5,1,1.5,2",
-                             "--workers", "2", "--executor", executor, "--out", str(out)],
+                             "--workers", workers, "--executor", executor, "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     parent = psutil.Process(proc.pid)
     # the workers are inside a task: they have used more CPU than starting takes (a forked
     # local worker starts warm; a Dask worker first imports telerecon and loads its
-    # kernels).  The pool runs both tasks at once; Dask may queue both on one worker.
+    # kernels)
     busy, running = (1.0, 2) if executor == "local" else (3.0, 1)
     deadline = time.time() + 300
     while time.time() < deadline:
@@ -150,18 +157,23 @@ def test_ctrl_c_does_not_wait_for_the_running_tasks(tmp_path, executor):
 
 
 def test_ctrl_c_keeps_what_is_done_and_resume_is_exact(cli, tmp_path, uninterrupted):
-    out = tmp_path / "res.parquet"
-    proc = _start(out)
+    out, csv = tmp_path / "res.parquet", tmp_path / "res.csv"
+    proc = _start(out, "--csv", str(csv))
     kids = _workers_once_a_part_is_written(proc, out)
     took, err = _ctrl_c(proc)
     print(f"Ctrl-C to exit: {took:.2f} s")
     assert took < 4.0, (took, err)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err, err
+    assert "run the same command again" in err, err
     assert not _left_after(kids)
     parts = len(list(out.glob("part-*.parquet")))
     assert 1 <= parts < 6, "the sweep finished before it could be interrupted"
     assert not list(out.glob(".*partial*"))
+    # what is done is readable, and in the CSV too (a header and a line per row)
+    rows = sw.read_results(out).to_pylist()
+    assert 0 < len(rows) < len(uninterrupted)
+    assert csv.read_text().count("\n") == len(rows) + 1
     p = cli(*ARGS, "--out", str(out), "--workers", "1")
     assert p.returncode == 0, p.stderr
     assert f"{6 - parts} task(s) run now, {parts} already there" in p.stderr
