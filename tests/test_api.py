@@ -18,11 +18,6 @@ SCRIPTS = sorted((ROOT / "scenarios").glob("paper_*.py")) + [ROOT / "scenarios" 
 PLUGIN = "telerecon.scenarios.plugin_smith"
 
 
-def _py(*args, timeout=600):
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
-
-
 @pytest.fixture
 def plugins(monkeypatch):
     """Plug-ins registered in this test are gone after it; the plug-in module imports anew."""
@@ -38,9 +33,9 @@ def _script(script, *args, monkeypatch, capsys):
     return capsys.readouterr().out
 
 
-@pytest.mark.process  # rerun rrd verify: the Rerun SDK's tool, a process
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.name for s in SCRIPTS])
 def test_every_scenario_script_runs_headless(script, tmp_path, monkeypatch, capsys, plugins):
+    """In this process; that such a recording verifies is the process test's below."""
     assert len(script.read_text().splitlines()) < 60
     out = _script(script, "--headless", "--set", "sim.T=5", "--set", "sim.gravity=0",
                   monkeypatch=monkeypatch, capsys=capsys)
@@ -49,21 +44,36 @@ def test_every_scenario_script_runs_headless(script, tmp_path, monkeypatch, caps
     out = _script(script, "--save", str(rrd), "--set", "sim.T=4", monkeypatch=monkeypatch,
                   capsys=capsys)
     assert out.strip()
+    # the recording holds every case's arm over the whole run, and its blueprint
+    qs = [e for e in rrread.entity_paths(rrd) if e.endswith("/remote/q/a")]
+    assert qs and rrread.has_blueprint(rrd)
+    for e in qs:
+        t, _ = rrread.read_scalars(rrd, e)
+        assert t[0] == 0.0 and t[-1] == pytest.approx(4.0, abs=0.02), e
+
+
+@pytest.mark.process
+def test_a_script_runs_as_a_process_and_reports_bad_input_in_one_line(tmp_path):
+    """Real processes, started together: a script's exit status, its output, its recording
+    as the Rerun SDK's own tool reads it (rerun rrd verify), and bad input as one line."""
+    rrd = tmp_path / "s.rrd"
+    good = [sys.executable, str(SCRIPTS[0]), "--save", str(rrd), "--set", "sim.T=3", "--set",
+            "sim.gravity=0"]
+    bad = [sys.executable, str(SCRIPTS[0]), "--headless", "--set", "channel.dealy=1"]
+    procs = [subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              cwd=ROOT) for a in (good, bad)]
+    try:
+        (out, err), (bad_out, bad_err) = (p.communicate(timeout=600) for p in procs)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert procs[0].returncode == 0, err
+    assert out.strip()
     assert rrread.verify(rrd)[0] == 0
-
-
-@pytest.mark.process
-def test_a_script_runs_as_a_process():
-    p = _py(str(SCRIPTS[0]), "--headless", "--set", "sim.T=3", "--set", "sim.gravity=0")
-    assert p.returncode == 0, p.stderr
-    assert p.stdout.strip()
-
-
-@pytest.mark.process
-def test_a_script_reports_bad_input_in_one_line():
-    p = _py(str(SCRIPTS[0]), "--headless", "--set", "channel.dealy=1")
-    assert p.returncode == 2
-    assert p.stderr.strip().splitlines() == [
+    assert procs[1].returncode == 2 and bad_out == ""
+    assert bad_err.strip().splitlines() == [
         f"{SCRIPTS[0].name}: error: unknown config key 'channel.dealy'; "
         "did you mean 'channel.delay'?"]
 
