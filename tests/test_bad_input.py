@@ -1,15 +1,13 @@
 """Every bad input of issue #14 (section 3, config side): exit status 2, one stderr line that
 says what is wrong, no traceback, nothing left behind; and the echoed values cut short.
 
-Most run ``telerecon.cli.main`` in process; two start a real process (marked ``process``):
-a 100 000-character argument through a real exec, and a fresh interpreter's imports.  The
-viewer's and the sweep's bad inputs are in their own tests.
+All run ``telerecon.cli.main`` in process; a 100 000-character argument through a real
+exec is in tests/test_cli.py's shell test.  The viewer's and the sweep's bad inputs are in
+their own tests.
 """
 
 import json
 import shutil
-import subprocess
-import sys
 from importlib.metadata import version
 from importlib.resources import files
 
@@ -52,11 +50,6 @@ def _bad(cli, cwd, *args):
     return out
 
 
-def _shell(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "telerecon", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
-
-
 # ---------------------------------------------------------------------------------------
 # files and names
 
@@ -95,13 +88,6 @@ def test_a_100000_character_scenario_name_is_one_short_line(cli, cwd):
     line = _one_line(_bad(cli, cwd, "run", HUGE, "--headless"), "unknown scenario 'xxx",
                      "(100002 chars)", "(see 'telerecon list')")
     assert HUGE not in line
-
-
-@pytest.mark.process
-def test_a_100000_character_scenario_name_in_a_real_process(tmp_path):
-    """A real exec: the 100 000-character argument goes through the kernel's argv."""
-    _one_line(_shell("run", HUGE, "--headless", cwd=tmp_path), "unknown scenario")
-    assert not list(tmp_path.iterdir())
 
 
 @pytest.mark.parametrize("name", [HUGE + ".toml", "a/" + HUGE, "d/" * 3000 + "x.toml"])

@@ -130,21 +130,34 @@ def test_bad_input_exits_2_with_one_line(cli, args, message, tmp_path):
 
 
 SHELL = [BAD[0], BAD[2], BAD[-1]]
+#: and as they are: a bad flag of each kind of viewer sink (tests/test_viewer_input.py has
+#: them in process), and a 100 000-character argument through a real exec's argv
+#: (tests/test_bad_input.py has it in process)
+SHELL_AS_IS = [
+    (["run", "ideal", "--set", "sim.T=3", "--connect", "notaurl"],
+     "--connect expects a viewer URL"),
+    (["run", "ideal", "--set", "sim.T=3", "--serve", "--web-port", "99999"],
+     "--web-port must be a port number"),
+    (["run", "ideal", "--set", "sim.T=3", "--save", "/proc/x.rrd"], "--save: cannot write"),
+    (["run", "x" * 100_000, "--headless"], "unknown scenario 'xxx"),
+]
 
 
 @pytest.mark.process
 def test_the_shell_sees_the_command_line_contract(tmp_path):
     """Real processes, started together: ``python -m telerecon list`` is the command line
-    (status 0, nothing on stderr), and bad input is status 2 and one stderr line, no
-    traceback, nothing on stdout and nothing left behind (SHELL, each in a folder of its
-    own)."""
+    (status 0, nothing on stderr), and bad input is status 2 and one short stderr line
+    (the file descriptor's, where the Rerun SDK would write too), no traceback, nothing on
+    stdout and nothing left behind (SHELL and SHELL_AS_IS, each in a folder of its own)."""
     started = []
+    shell = [(_with_save, *bad) for bad in SHELL]
+    shell += [(lambda args, _cwd: args, *bad) for bad in SHELL_AS_IS]
     try:
         started.append((None, telerecon("list")))
-        for i, (args, message) in enumerate(SHELL):
+        for i, (how, args, message) in enumerate(shell):
             cwd = tmp_path / str(i)
             cwd.mkdir()
-            started.append(((args, message, cwd), telerecon(*_with_save(args, cwd), cwd=cwd)))
+            started.append(((args, message, cwd), telerecon(*how(args, cwd), cwd=cwd)))
         done = [(case, *proc.communicate(timeout=600)) for case, proc in started]
         done = [(case, proc.returncode, out, err)
                 for (case, out, err), (_, proc) in zip(done, started, strict=True)]
@@ -157,12 +170,13 @@ def test_the_shell_sees_the_command_line_contract(tmp_path):
     assert code == 0 and err == ""
     assert PRESETS <= {line.split()[0] for line in out.splitlines()}
     for (args, message, cwd), code, out, err in bad:
-        assert code == 2, (args, err)
+        assert code == 2, (args[:4], err[:500])
         lines = err.strip().splitlines()
-        assert len(lines) == 1, (args, err)
-        assert message in lines[0], (args, lines[0])
-        assert "Traceback" not in err and out == "", args
-        assert not list(cwd.iterdir()), args
+        assert len(lines) == 1, (args[:4], err[:2000])
+        assert lines[0].startswith("telerecon: error: ") and message in lines[0], lines[0][:500]
+        assert len(lines[0]) < 400, lines[0][:500]  # a long value is cut, not echoed whole
+        assert "Traceback" not in err and out == "", args[:4]
+        assert not list(cwd.rglob("*")), args[:4]
 
 
 def test_malformed_toml_exits_2(cli, tmp_path):

@@ -1,8 +1,9 @@
-"""Bad viewer flags: one line on stderr, status 2, before anything runs, and nothing left behind."""
+"""Bad viewer flags: one line on stderr, status 2, before anything runs, and nothing left behind.
+
+In process; a bad flag of each kind of sink as the shell sees it is in tests/test_cli.py's
+shell test."""
 
 import socket
-import subprocess
-import sys
 
 import pytest
 
@@ -130,31 +131,3 @@ def test_a_run_that_fails_midway_leaves_no_file_and_no_folder(tmp_path):
         tr.run(sc, viewer=tr.Viewer(save=str(tmp_path / "c" / "d" / "run.rrd")), chunk=1000,
                on_chunk=boom)
     assert tree(tmp_path) == []
-
-
-#: one bad flag per kind of sink, for the real processes below
-SHELL = [["--connect", "notaurl"], ["--serve", "--web-port", "99999"], ["--save", "/proc/x.rrd"]]
-
-
-@pytest.mark.process
-def test_the_shell_sees_status_2_and_one_line(tmp_path):
-    """A real process for each of SHELL (started together), each in a folder of its own:
-    the exit status as the shell sees it, one line on stderr (the file descriptor, where
-    the Rerun SDK would write too), nothing left behind."""
-    runs = []
-    try:
-        for i, flags in enumerate(SHELL):
-            cwd = tmp_path / str(i)
-            cwd.mkdir()
-            runs.append((cwd, subprocess.Popen([sys.executable, "-m", "telerecon", *RUN, *flags],
-                                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                               text=True, cwd=cwd)))
-        for cwd, proc in runs:
-            out, err = proc.communicate(timeout=120)
-            one_line_error(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
-            assert tree(cwd) == [], proc.args
-    finally:
-        for _, proc in runs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
