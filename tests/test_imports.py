@@ -4,7 +4,7 @@
 see every import, including those done while the command runs (numba loading
 its cache, a sink opening), not only the ones at start-up.
 
-One interpreter (HARNESS, started once for the module) runs every case, each in
+One interpreter (HARNESS, started once: one process test) runs every case, each in
 a child forked from it while it has imported nothing of telerecon's or of the
 heavy packages: each case starts from the state ``python -X importtime -m
 telerecon ARGS`` starts from (the interpreter, ``runpy``), and its stderr is a
@@ -165,7 +165,7 @@ def ran(tmp_path_factory):
     return out
 
 
-def test_listing_commands_import_nothing_heavy(ran):
+def _listing_commands_import_nothing_heavy(ran):
     for i, args in enumerate(LISTING):
         names, out = ran[f"listing{i}"]
         assert out.returncode == 0, (args, out.stderr[-2000:])
@@ -173,7 +173,7 @@ def test_listing_commands_import_nothing_heavy(ran):
         assert not names & NOTHING_HEAVY, (args, sorted(names & NOTHING_HEAVY))
 
 
-def test_the_package_cli_and_config_import_nothing_heavy(ran):
+def _the_package_cli_and_config_import_nothing_heavy(ran):
     """What a script that only builds a configuration imports (it used to be its own
     process in tests/test_layout.py, with a sys.modules check)."""
     names, out = ran["light"]
@@ -182,7 +182,7 @@ def test_the_package_cli_and_config_import_nothing_heavy(ran):
     assert not names & NOTHING_HEAVY, sorted(names & NOTHING_HEAVY)
 
 
-def test_a_headless_run_imports_no_viewer_no_table_no_plot_and_a_saved_run_does(ran):
+def _a_headless_run_imports_no_viewer_no_table_no_plot_and_a_saved_run_does(ran):
     names, out = ran["headless"]
     assert out.returncode == 0, out.stderr[-2000:]
     assert "proposed" in out.stdout
@@ -195,9 +195,17 @@ def test_a_headless_run_imports_no_viewer_no_table_no_plot_and_a_saved_run_does(
     assert "rerun" in names and ran["rrd"].is_file()
 
 
-def test_compiled_kernels_load_only_when_they_run(ran):
+def _compiled_kernels_load_only_when_they_run(ran):
     assert ran["nothing_loaded_before"] == []  # each case starts with none loaded
     for i, (preset, methods, loaded) in enumerate(KERNELS):
         _, out = ran[f"kernels{i}"]
         assert out.returncode == 0, (preset, methods, out.stderr[-2000:])
         assert out.stdout.strip() == str(loaded), (preset, methods)
+
+
+def test_each_command_imports_only_what_it_uses(ran):
+    """Every case of the one HARNESS process, checked in turn."""
+    _listing_commands_import_nothing_heavy(ran)
+    _the_package_cli_and_config_import_nothing_heavy(ran)
+    _a_headless_run_imports_no_viewer_no_table_no_plot_and_a_saved_run_does(ran)
+    _compiled_kernels_load_only_when_they_run(ran)

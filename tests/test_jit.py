@@ -75,9 +75,10 @@ def lean() -> dict:
     return _run("lean") if out["refreshed"] else out
 
 
-def test_a_lean_load_gives_numbas_numbers_without_its_refresh(lean):
+def test_a_lean_load_gives_numbas_numbers_without_its_refresh_and_numba_still_compiles(lean):
     """Both presets in each process (the two-link and the MuJoCo arm's kernels): no
-    refresh after all of them ran, in the lean process, is none for each."""
+    refresh after all of them ran, in the lean process, is none for each; then the lean
+    process compiles a kernel of its own."""
     full = _run("numba")
     assert lean["lean"] is True
     assert lean["refreshed"] is False  # every kernel came from the cache, no refresh
@@ -87,12 +88,8 @@ def test_a_lean_load_gives_numbas_numbers_without_its_refresh(lean):
     assert json.dumps(lean["metrics"]) == json.dumps(full["metrics"])
     for preset in lean["metrics"].values():
         assert any(v["ise_q"] is not None for m in preset.values() for v in m.values())
-
-
-def test_numba_compiles_after_a_lean_load(lean):
-    """After the cached kernels loaded lean (no refresh), numba compiles a new kernel,
-    refreshing its compiler itself, and it gives the right numbers."""
-    assert lean["refreshed"] is False
+    # and after the cached kernels loaded lean (no refresh), numba compiles a new kernel,
+    # refreshing its compiler itself, and it gives the right numbers
     fresh = lean["fresh"]
     assert fresh["y"] == [1.0, 2.0, 3.0], fresh
     assert fresh["s"] == fresh["want"], fresh

@@ -86,7 +86,7 @@ def shadowing_dir(tmp_path_factory) -> Path:
     return cwd
 
 
-def test_the_wheel_holds_one_top_level_package_with_its_data(wheel):
+def _the_wheel_holds_one_top_level_package_with_its_data(wheel):
     with zipfile.ZipFile(wheel) as z:
         names = z.namelist()
         (info,) = {n.split("/")[0] for n in names if n.split("/")[0].endswith(".dist-info")}
@@ -146,8 +146,7 @@ print(sorted(m for m in sys.modules if m.split(".")[0] in ("assets", "robot", "l
 """
 
 
-def test_the_installed_wheel_runs_from_a_directory_that_shadows_its_folders(venv,
-                                                                            shadowing_dir):
+def _the_installed_wheel_runs_from_a_directory_that_shadows_its_folders(venv, shadowing_dir):
     out = _check([str(venv / "bin" / "python"), "-c", SCRIPT], cwd=shadowing_dir, env=_env())
     where, names, arm, ise, shadows = out.stdout.strip().splitlines()
     site = venv.resolve()
@@ -158,7 +157,7 @@ def test_the_installed_wheel_runs_from_a_directory_that_shadows_its_folders(venv
     assert shadows == "[]"  # the user's folders were never imported
 
 
-def test_python_dash_m_and_the_console_script(venv, shadowing_dir):
+def _python_dash_m_and_the_console_script(venv, shadowing_dir):
     for cmd in ([str(venv / "bin" / "python"), "-m", "telerecon", "list"],
                 [str(venv / "bin" / "telerecon"), "list"]):
         out = _check(cmd, cwd=shadowing_dir, env=_env())
@@ -170,3 +169,11 @@ def test_python_dash_m_and_the_console_script(venv, shadowing_dir):
                   "--set", "local.methods=proposed", "--json", "--headless"],
                  cwd=shadowing_dir, env=_env())
     assert json.loads(out.stdout)["scenario"] == "compare"
+
+
+def test_the_wheel_is_the_whole_program(wheel, venv, shadowing_dir):
+    """The wheel built once and installed once (one process test): what it holds, then
+    what it runs."""
+    _the_wheel_holds_one_top_level_package_with_its_data(wheel)
+    _the_installed_wheel_runs_from_a_directory_that_shadows_its_folders(venv, shadowing_dir)
+    _python_dash_m_and_the_console_script(venv, shadowing_dir)
