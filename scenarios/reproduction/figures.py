@@ -47,9 +47,18 @@ def _robust_ylim(ax: Any, arrays: list[np.ndarray]) -> None:
     ax.set_ylim(lo - pad, hi + pad)
 
 
-def _save(fig: Any, path: Path) -> None:
+#: the figures' margins (fractions of the figure), fixed: what tight_layout found for
+#: every figure of the report, full length and short, with room to spare for wider tick
+#: labels.  tight_layout laid out every tick label and legend once more before the
+#: drawing: about 40 % of the figures' time
+GRID_MARGINS = {"left": 0.08, "right": 0.99, "bottom": 0.09, "top": 0.9, "wspace": 0.2,
+                "hspace": 0.18}
+TUNED_MARGINS = {"left": 0.08, "right": 0.99, "bottom": 0.165, "top": 0.82, "wspace": 0.2}
+
+
+def _save(fig: Any, path: Path, margins: dict[str, float]) -> None:
+    fig.subplots_adjust(**margins)
     # a bare Figure renders with Agg on savefig: no backend is selected for the process
-    fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
 
@@ -70,7 +79,7 @@ def _grid_figure(path: Path, title: str, draw: Draw) -> None:
         if i == 1:
             ax.set_xlabel("t (s)")
     fig.suptitle(title, fontsize=11)
-    _save(fig, path)
+    _save(fig, path, GRID_MARGINS)
 
 
 def _figure_values(ex: Experiments) -> dict[str, Any]:
@@ -260,5 +269,5 @@ def _tuned_figure(ex: Experiments, out: Path, tuned: dict[float, TunedResult]) -
         _tuned_panel(ex, ax, g, tuned[g])
     fig.suptitle(plan.TUNED_FIGURE.format(**_figure_values(ex)), fontsize=11)
     name = "fig2_tuned.png"
-    _save(fig, out / name)
+    _save(fig, out / name, TUNED_MARGINS)
     return name
