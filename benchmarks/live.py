@@ -22,11 +22,14 @@ B   the baseline: three bare Python 1 kHz tick loops
 L3  the ISE of a live run against ``telerecon run`` (g = 0, d = 1 s,
     T = 30 s), per method (goal within 5 %); and ``--lockstep`` against
     ``run``: identical, bit for bit.
-L4  issue 28's goals: each process's share of a core at 1 kHz on ``ideal``
-    with the four methods (goal <= 0.10 remote and local, <= 0.08 link; from
-    L1); ``arm7_hard`` at 1 kHz with ``twin`` and ``adaptive`` (goal <= 0.2 per
-    process); ``ideal`` at 2 kHz (``sim.dt = 0.0005``) against three bare
-    2 kHz loops run just before it (goal: misses <= 2 x the bare loops');
+L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
+    methods, headless (L1) and with ``--save`` (what README's live command
+    does), <= 1.5 x the bare loops' (B); each process's share of a core
+    there (goal <= 0.10 remote and local, <= 0.08 link; from L1); the worst
+    method's live ISE against ``run`` (L3, goal within 1 %); ``arm7_hard``
+    at 1 kHz with ``twin`` and ``adaptive`` (goal <= 0.2 per process);
+    ``ideal`` at 2 kHz (``sim.dt = 0.0005``) against three bare 2 kHz loops
+    run just before it (goal: misses <= 2 x the bare loops');
     ``--lockstep`` on ``ideal`` (its own methods), T = 20 s: wall time of the
     whole command (goal <= 4 s), and equal to ``run`` bit for bit.
 
@@ -42,6 +45,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 FOUR = 'local.methods=["proposed","no_torque","hgp","twin"]'
@@ -144,9 +148,9 @@ def fifo_permitted() -> bool:
     return r.returncode == 0
 
 
-def live_timing(scenario: str, T: float, extra: list[str]) -> dict:
+def live_timing(scenario: str, T: float, extra: list[str], sink: tuple = ("--headless",)) -> dict:
     sets = ["--set", FOUR, "--set", f"sim.T={T:g}", *extra]
-    return telerecon("live", scenario, *sets, "--headless", timeout=T + 400)
+    return telerecon("live", scenario, *sets, *sink, timeout=T + 400)
 
 
 def lockstep_wall(T: float = 20.0) -> dict:
@@ -228,6 +232,11 @@ def timing_rows(name: str, out: dict, base: dict) -> list[list[str]]:
     return rows
 
 
+def _ise_rel(res: dict, m: str) -> float:
+    a, b = res["run"]["metrics"][m]["ise_q"], res["live"]["metrics"][m]["ise_q"]
+    return abs(b - a) / a
+
+
 def ise_rows(res: dict) -> list[list[str]]:
     run, live, lock = res["run"], res["live"], res["lockstep"]
     rows = []
@@ -240,7 +249,7 @@ def ise_rows(res: dict) -> list[list[str]]:
         a = run["metrics"][m]["ise_q"]
         if "error" not in live:
             b = live["metrics"][m]["ise_q"]
-            rel = abs(b - a) / a
+            rel = _ise_rel(res, m)
             rows.append(["ISE", f"{m}: live vs run", f"<= {pct(GOAL_ISE)}",
                          f"{pct(rel)} ({b:.6g} vs {a:.6g})", "-", "-", met(rel, GOAL_ISE)])
     if "error" not in lock:
@@ -253,9 +262,26 @@ def ise_rows(res: dict) -> list[list[str]]:
     return rows
 
 
-def goal_rows(runs: dict, b2k: dict, lock: dict) -> list[list[str]]:
+def _per_bare(x: float | None, bare: float | None) -> float | None:
+    """x / bare, for a goal stated as a multiple of the bare loops' misses."""
+    if x is None or bare is None:
+        return None
+    return x / bare if bare else (0.0 if x == 0 else float("inf"))
+
+
+def goal_rows(runs: dict, b: dict, b2k: dict, lock: dict, ise: dict) -> list[list[str]]:
     """L4: issue 28's goals, each against its baseline of the same invocation."""
     rows = []
+    for name in ("ideal", "ideal --save"):
+        r = runs.get(name, {})
+        if "error" in r:
+            rows.append([name + " 1 kHz", "failed", "", r["error"], "", "", ""])
+            continue
+        for side in ("remote", "local"):
+            x = r["metrics"]["realtime"][side]["deadline_miss_fraction"]
+            rows.append([name + " 1 kHz", f"{side} deadline misses", "<= 1.5 x bare", pct(x),
+                         pct(b["miss"]), ratio(x, b["miss"]),
+                         met(_per_bare(x, b["miss"]), 1.5)])
     GOALS = {"remote": 0.10, "local": 0.10, "link": 0.08}
     ideal = runs.get("ideal", {})
     if "error" not in ideal:
@@ -284,15 +310,19 @@ def goal_rows(runs: dict, b2k: dict, lock: dict) -> list[list[str]]:
         rt = k2["metrics"]["realtime"]
         for side in ("remote", "local"):
             x = rt[side]["deadline_miss_fraction"]
-            r = None if b2k["miss"] is None or x is None else (
-                x / b2k["miss"] if b2k["miss"] else (0.0 if x == 0 else float("inf")))
             rows.append(["ideal 2 kHz", f"{side} deadline misses", "<= 2 x bare", pct(x),
-                         pct(b2k["miss"]), ratio(x, b2k["miss"]), met(r, 2.0)])
+                         pct(b2k["miss"]), ratio(x, b2k["miss"]),
+                         met(_per_bare(x, b2k["miss"]), 2.0)])
             rows.append(["ideal 2 kHz", f"{side} CPU, share of one core", "-",
                          share(rt[side]["cpu_fraction"]), share(b2k["cpu"]),
                          ratio(rt[side]["cpu_fraction"], b2k["cpu"]), "-"])
         rows.append(["ideal 2 kHz", "link CPU, share of one core", "-",
                      share(rt["link"]["cpu_fraction"]), "-", "-", "-"])
+    if "error" not in ise["run"] and "error" not in ise["live"]:
+        worst = max(METHODS, key=lambda m: _ise_rel(ise, m))
+        x = _ise_rel(ise, worst)
+        rows.append(["ISE", f"live vs run, worst method ({worst})", "<= 1 %", pct(x), "-", "-",
+                     met(x, 0.01)])
     if "error" in lock:
         rows.append(["lockstep", "failed", "", lock["error"], "", "", ""])
     else:
@@ -337,6 +367,9 @@ def main() -> int:
         runs[sc + " fifo"] = live_timing(sc, T_rt, ["--rt-priority", "10"]) if fifo else no_fifo
         print(f"  {sc} with the link under SCHED_FIFO done ({time.perf_counter() - t0:.0f} s)",
               flush=True)
+    with tempfile.TemporaryDirectory() as tmp:  # what README's live command does
+        runs["ideal --save"] = live_timing("ideal", T_rt, [], ("--save", f"{tmp}/live.rrd"))
+    print(f"  ideal with --save done ({time.perf_counter() - t0:.0f} s)", flush=True)
     runs["arm7_hard twin+adaptive"] = telerecon(
         "live", "arm7_hard", "--set", 'local.methods=["twin","adaptive"]',
         "--set", f"sim.T={T_rt:g}", "--headless", timeout=T_rt + 400)
@@ -379,11 +412,11 @@ def main() -> int:
                   f"{ms(s['lateness_p99_ms'])}, CPU {share(s['cpu_fraction'])}")
     rows = [["run", "figure", "goal", "measured", "baseline", "ratio", "met?"]]
     for name, out in runs.items():
-        if name in ("arm7_hard twin+adaptive", "ideal 2 kHz"):
+        if name in ("arm7_hard twin+adaptive", "ideal 2 kHz", "ideal --save"):
             continue
         rows += timing_rows(name, out, b)
     rows += ise_rows(ise)
-    rows += goal_rows(runs, b2k, lock)
+    rows += goal_rows(runs, b, b2k, lock, ise)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print()
     for j, r in enumerate(rows):
