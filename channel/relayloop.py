@@ -225,10 +225,9 @@ def relay_loop(FN, I, F, DI, DF, ts, msg, ctrl, rx, rxf, rxq, prefix, pfd, store
                     w += 1
                     if ready == 0:
                         continue
-                    if DI[d, _FPOS] >= DI[d, _FLEN] or DI[d, _FREE_N] < 2:
-                        return _R_NEED
-                    r = _read(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix, store,
-                              sseq, stsend, sdelay, hdue, hord, hslot, free, fc, f1, f2)
+                    r = _read_if_room(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix,
+                                      store, sseq, stsend, sdelay, hdue, hord, hslot, free, fc,
+                                      f1, f2)
                     if r > 0:
                         return r
             elif tns > 0:
@@ -243,10 +242,9 @@ def relay_loop(FN, I, F, DI, DF, ts, msg, ctrl, rx, rxf, rxq, prefix, pfd, store
                 if DI[d, _WAITED] != 0:
                     continue
                 while True:
-                    if DI[d, _FPOS] >= DI[d, _FLEN] or DI[d, _FREE_N] < 2:
-                        return _R_NEED
-                    r = _read(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix, store,
-                              sseq, stsend, sdelay, hdue, hord, hslot, free, fc, f1, f2)
+                    r = _read_if_room(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix,
+                                      store, sseq, stsend, sdelay, hdue, hord, hslot, free, fc,
+                                      f1, f2)
                     if r > 0:
                         return r
                     if r < 0:
@@ -273,6 +271,17 @@ def _stamped(FN, I, F, ts, msg, ctrl):  # pragma: no cover - compiled
         return -1
     F[_RX_T] = float(ns + I[_SHIFT]) * 1e-9
     return 0
+
+
+@njit(cache=True, inline="always")
+def _read_if_room(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix, store, sseq, stsend,
+                  sdelay, hdue, hord, hslot, free, fc, f1, f2):  # pragma: no cover - compiled
+    """_read, or _R_NEED first when direction d's fates or free slots may not cover one
+    more datagram's copies (Python draws and grows them)."""
+    if DI[d, _FPOS] >= DI[d, _FLEN] or DI[d, _FREE_N] < 2:
+        return _R_NEED
+    return _read(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix, store, sseq, stsend,
+                 sdelay, hdue, hord, hslot, free, fc, f1, f2)
 
 
 @njit(cache=True, inline="always")

@@ -294,6 +294,14 @@ def _stamp(FN, I, F, ts, msg, ctrl):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _next(FN, I, F, ts, msg, ctrl):  # pragma: no cover - compiled
+    """The held datagram, stamped now that the shift is new, or the next one (_recv)."""
+    if I[I_HELD] != 0:
+        return _stamp(FN, I, F, ts, msg, ctrl)
+    return _recv(FN, I, F, ts, msg, ctrl)
+
+
+@njit(cache=True, inline="always")
 def _take_fast(I, F, rx, rxf, rxq, prefix, cmdraw, cmdlog):  # pragma: no cover - compiled
     """RemoteNode._take of a well-formed COMMAND (length, the first 8 bytes, every float
     finite) or, in lockstep, TICK: 1 (a command taken), 2 (a TICK: its seq in I_RX_LEN's
@@ -430,10 +438,7 @@ def remote_loop(FN, I, F, L, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref
             while True:
                 if not _room(I, truth, cmdlog, wrows, blk):
                     return R_FILES
-                if I[I_HELD] != 0:
-                    r = _stamp(FN, I, F, ts, msg, ctrl)
-                else:
-                    r = _recv(FN, I, F, ts, msg, ctrl)
+                r = _next(FN, I, F, ts, msg, ctrl)
                 if r == -1:
                     break
                 if r == -2:
@@ -483,10 +488,7 @@ def _lockstep(FN, I, F, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref, ref
     while I[I_K] < I[I_STEPS]:
         if not _room(I, truth, cmdlog, wrows, blk):
             return R_FILES
-        if I[I_HELD] != 0:
-            r = _stamp(FN, I, F, ts, msg, ctrl)
-        else:
-            r = _recv(FN, I, F, ts, msg, ctrl)
+        r = _next(FN, I, F, ts, msg, ctrl)
         if r == -2:
             return R_SHIFT
         if r == -1:
