@@ -63,58 +63,81 @@ def _traffic(n: int, count: int):
     return out
 
 
-def _run(cfg, compiled: bool, tmp_path, tag):
-    ins = {"up": _sock(), "down": _sock()}
-    outs = {"up": _sock(), "down": _sock()}
-    pu, pd = rt.free_udp_ports(H, 2)
-    relay = rl.Relay(cfg, ((H, pu), outs["up"].getsockname()),
-                     ((H, pd), outs["down"].getsockname()),
-                     packet_log=str(tmp_path / tag))
-    if not compiled:
-        relay_make = RelayLoop.make
-        RelayLoop.make = classmethod(lambda *a: None)
+def _both(cfg, tmp_path):
+    """The compiled and the Python relay at once, each on its own sockets, fed the same
+    datagrams in the same order: (received at the targets, packet logs, stats, traffic)
+    of each."""
+    relays, ins, outs, ports = {}, {}, {}, {}
+    free = rt.free_udp_ports(H, 4)
+    for i, tag in enumerate(("compiled", "python")):
+        ins[tag] = {"up": _sock(), "down": _sock()}
+        outs[tag] = {"up": _sock(), "down": _sock()}
+        ports[tag] = {"up": free[2 * i], "down": free[2 * i + 1]}
+        relays[tag] = rl.Relay(cfg, ((H, ports[tag]["up"]), outs[tag]["up"].getsockname()),
+                               ((H, ports[tag]["down"]), outs[tag]["down"].getsockname()),
+                               packet_log=str(tmp_path / tag))
+    python = relays["python"]
+    real_make, real_run = RelayLoop.make.__func__, RelayLoop.run
     used = []
-    stop = threading.Event()
-    real_run = RelayLoop.run
+
+    def make(cls, relay, *a):  # the Python relay gets no compiled loop
+        return None if relay is python else real_make(cls, relay, *a)
 
     def spy(self, st):
-        used.append(True)
+        used.append(self.dirs[0])
         real_run(self, st)
 
-    RelayLoop.run = spy
+    RelayLoop.make, RelayLoop.run = classmethod(make), spy
+    stop = threading.Event()
+    threads = [threading.Thread(target=r.run, args=(stop.is_set,)) for r in relays.values()]
     try:
-        th = threading.Thread(target=relay.run, args=(stop.is_set,))
-        th.start()
-        time.sleep(0.3)  # the relay's first call loads its code
+        for th in threads:
+            th.start()
+        # both in their loops before the first datagram (its code was loaded by Relay())
+        while not (used and python.cpu is not None):
+            time.sleep(0.005)
         n = len(cfg.sim.q0)
         traffic = _traffic(n, 2500)
         for i, (d, data) in enumerate(traffic):
-            ins[d].sendto(data, (H, pu if d == "up" else pd))
+            for tag in relays:
+                ins[tag][d].sendto(data, (H, ports[tag][d]))
             if i % 8 == 7:
                 time.sleep(0.0005)
-        time.sleep(0.6)  # everything due (delays 0.3 s + jitter)
+        # until every datagram sent is counted and nothing is in flight (delays 0.3 s +
+        # jitter), twice in a row; the stats below check in_flight == 0 again after the stop
+        per_dir = len(traffic) // 2
+        settled = 0
+        deadline = time.monotonic() + 10
+        while settled < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+            done = all(d.received + sum(d.malformed.values()) == per_dir and d.in_flight() == 0
+                       for r in relays.values() for d in (r.up, r.down))
+            settled = settled + 1 if done else 0
         stop.set()
-        th.join(10)
-        assert not th.is_alive()
+        for th in threads:
+            th.join(10)
+        assert not any(th.is_alive() for th in threads)
     finally:
-        RelayLoop.run = real_run
-        if not compiled:
-            RelayLoop.make = relay_make
-    assert bool(used) == compiled
-    got = {}
-    for d, s in outs.items():
-        got[d] = []
-        while True:
-            try:
-                got[d].append(s.recv(4096))
-            except BlockingIOError:
-                break
-    stats = relay.stats()
-    relay.close()
-    for s in (*ins.values(), *outs.values()):
-        s.close()
-    logs = {d: rt.read_rows(str(tmp_path / f"{tag}.{d}"), 4).copy() for d in ("up", "down")}
-    return got, logs, stats, traffic
+        RelayLoop.make, RelayLoop.run = classmethod(real_make), real_run
+    # the compiled loop ran, for that relay only
+    assert len(used) == 1 and used[0] is relays["compiled"].up
+    out = {}
+    for tag, relay in relays.items():
+        got = {}
+        for d, s in outs[tag].items():
+            got[d] = []
+            while True:
+                try:
+                    got[d].append(s.recv(4096))
+                except BlockingIOError:
+                    break
+        stats = relay.stats()
+        relay.close()
+        for s in (*ins[tag].values(), *outs[tag].values()):
+            s.close()
+        logs = {d: rt.read_rows(str(tmp_path / f"{tag}.{d}"), 4).copy() for d in ("up", "down")}
+        out[tag] = (got, logs, stats, traffic)
+    return out["compiled"], out["python"]
 
 
 @pytest.mark.realtime
@@ -130,8 +153,7 @@ def _run(cfg, compiled: bool, tmp_path, tag):
 ])
 def test_compiled_relay_relays_what_the_python_relay_does(sets, tmp_path):
     cfg = scenario("ideal", {"sim.T": 5.0, **sets}).config
-    a = _run(cfg, True, tmp_path, "compiled")
-    b = _run(cfg, False, tmp_path, "python")
+    a, b = _both(cfg, tmp_path)
     for d in ("up", "down"):
         sa, sb = a[2][d], b[2][d]
         for key in ("received", "sent", "lost", "duplicated", "forwarded", "in_flight",
