@@ -651,11 +651,19 @@ def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(live10):
     assert lm["realtime"]["link"]["rt_priority"] is None
 
 
+#: datagrams sent to each link by the relay test
+RELAY_N = 1500
+
+
 @pytest.fixture(scope="module")
 def relay_links(tmp_path_factory):
-    """A link process for each delay of the test below, started at once (its two cases
-    share the wait for the start): delay -> (process, down port, target, packet log)."""
-    links = {}
+    """A link process for each delay of the test below, started at once and fed at once
+    (its two cases share the wait for the start and the traffic's 0.75 s): delay ->
+    (exit code, stdout, stderr, seq -> time sent, seq -> time received, packet log)."""
+    links, rxs = {}, {}
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    z = np.zeros(2)
+    out = {}
     try:
         for delay in (0.005, 0.001):
             up, down, target = rt.free_udp_ports(HOST, 3)
@@ -664,9 +672,38 @@ def relay_links(tmp_path_factory):
                                      "--down", f"{addr(down)},{addr(target)}", "--set",
                                      f"channel.delay={delay}", "--set", "channel.jitter=0.002",
                                      "--packet-log", str(log), "--json")), down, target, log)
-        yield links
+            rxs[delay] = rt.udp_socket(HOST, target, "test")
+        for _, down, _, _ in links.values():
+            _bound(down)
+        sent = {delay: {} for delay in links}
+        got = {delay: {} for delay in links}
+
+        def drain() -> None:
+            for delay, rx in rxs.items():
+                for data, t_rx in rt.drain(rx):
+                    got[delay][wire.decode(data, 2, (wire.STATE,)).seq] = t_rx
+
+        for k in range(RELAY_N):
+            for delay, (_, down, _, _) in links.items():
+                t = rt.clock()
+                tx.sendto(wire.state(7, k, t, t, 0.0, 0.0, -1, z, z, z, z), (HOST, down))
+                sent[delay][k] = t
+            if k % 4 == 3:
+                time.sleep(0.002)  # ~2 kHz on average, bursts of four
+            drain()
+        t_end = time.monotonic() + 5
+        while any(len(g) < RELAY_N for g in got.values()) and time.monotonic() < t_end:
+            select.select(list(rxs.values()), [], [], 0.1)
+            drain()
+        for delay, (link, _, _, log) in links.items():
+            link.send_signal(signal.SIGTERM)
+            out[delay] = (*finish(link), sent[delay], got[delay], log)
     finally:
         kill(*(v[0] for v in links.values()))
+        for rx in rxs.values():
+            rx.close()
+        tx.close()
+    return out
 
 
 @pytest.mark.realtime
@@ -676,35 +713,8 @@ def test_the_relay_never_releases_early_whether_it_waits_on_a_socket_or_not(dela
     """With every delay >= 2 ms the relay does not wait on the state socket (a send
     wakes nobody) and reads it when it wakes: still no packet leaves before its delay
     has passed since it came in, and none is lost."""
-    link, down, target, log_path = relay_links[delay]
-    rx = rt.udp_socket(HOST, target, "test")
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    z = np.zeros(2)
-    N = 1500
-    got = {}
-    try:
-        _bound(down)
-        sent = {}
-        for k in range(N):
-            t = rt.clock()
-            tx.sendto(wire.state(7, k, t, t, 0.0, 0.0, -1, z, z, z, z), (HOST, down))
-            sent[k] = t
-            if k % 4 == 3:
-                time.sleep(0.002)  # ~2 kHz on average, bursts of four
-            for data, t_rx in rt.drain(rx):
-                p = wire.decode(data, 2, (wire.STATE,))
-                got[p.seq] = t_rx
-        t_end = time.monotonic() + 5
-        while len(got) < N and time.monotonic() < t_end:
-            select.select([rx], [], [], 0.1)
-            for data, t_rx in rt.drain(rx):
-                got[wire.decode(data, 2, (wire.STATE,)).seq] = t_rx
-        link.send_signal(signal.SIGTERM)
-        code, out, err = finish(link)
-    finally:
-        kill(link)
-        rx.close()
-        tx.close()
+    code, out, err, sent, got, log_path = relay_links[delay]
+    N = RELAY_N
     assert code == 0, err
     stats = last_json(out)
     assert stats["waits_on"] == waits_on
