@@ -264,41 +264,76 @@ REMOTE = textwrap.dedent("""
 """)
 
 
+#: the remote clocks' offsets (s) of the test below, one remote process each
+OFFSETS = (5.0, -3.7)
+
+
+@pytest.fixture(scope="module")
+def udp_exchanges():
+    """300 exchanges with each remote of :data:`OFFSETS`, both at once (a round asks both,
+    then stamps each reply as it comes): offset -> (ClockSync, raw offsets, echoes ok,
+    all added, the remote's exit status)."""
+    import select
+    import socket
+
+    children = {o: subprocess.Popen([sys.executable, "-c", REMOTE, repr(o), "1", "0.8"],
+                                    stdout=subprocess.PIPE, text=True) for o in OFFSETS}
+    socks = {}
+    out = {}
+    try:
+        for o, child in children.items():
+            socks[o] = sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            sock.connect(("127.0.0.1", int(child.stdout.readline())))
+        syncs = {o: ClockSync(window=64) for o in OFFSETS}
+        raw = {o: [] for o in OFFSETS}
+        echoed = dict.fromkeys(OFFSETS, True)
+        added = dict.fromkeys(OFFSETS, True)
+        of = {s.fileno(): o for o, s in socks.items()}
+        for _ in range(300):
+            t1 = {}
+            for o, sock in socks.items():
+                t1[o] = time.monotonic()
+                sock.send(struct.pack("<d", t1[o]))
+            waiting = set(of)
+            while waiting:
+                ready = select.select(list(waiting), [], [], 5.0)[0]
+                assert ready, "a remote did not answer"
+                for fd in ready:
+                    o = of[fd]
+                    data = socks[o].recv(64)
+                    t4 = time.monotonic()  # stamped on arrival, before any work
+                    waiting.discard(fd)
+                    e1, t2, t3 = struct.unpack("<ddd", data)
+                    echoed[o] &= e1 == t1[o]  # the echo is the t1 we sent
+                    added[o] &= syncs[o].add(t1[o], t2, t3, t4)
+                    raw[o].append(((t2 - t1[o]) + (t3 - t4)) / 2)
+        for sock in socks.values():
+            sock.send(b"stop")
+        for o, child in children.items():
+            out[o] = (syncs[o], raw[o], echoed[o], added[o], child.wait(timeout=10))
+    finally:
+        for sock in socks.values():
+            sock.close()
+        for child in children.values():
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+            child.stdout.close()
+    return out
+
+
 @pytest.mark.process
 @pytest.mark.realtime
-@pytest.mark.parametrize("offset", [5.0, -3.7])
-def test_real_processes_over_udp_loopback(offset):
+@pytest.mark.parametrize("offset", OFFSETS)
+def test_real_processes_over_udp_loopback(offset, udp_exchanges):
     """A remote process whose clock is ``offset`` s off answers over UDP; the estimate is < 1 ms.
 
     Most replies wait 1..8 ms after being stamped (asymmetric queueing), which an
     average would turn into an error of ~2 ms; the minimum-delay filter does not.
     """
-    child = subprocess.Popen([sys.executable, "-c", REMOTE, repr(offset), "1", "0.8"],
-                             stdout=subprocess.PIPE, text=True)
-    import socket
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        port = int(child.stdout.readline())
-        sock.bind(("127.0.0.1", 0))
-        sock.settimeout(5.0)
-        sync, raw = ClockSync(window=64), []
-        for _ in range(300):
-            t1 = time.monotonic()
-            sock.sendto(struct.pack("<d", t1), ("127.0.0.1", port))
-            data = sock.recvfrom(64)[0]
-            t4 = time.monotonic()  # stamped on arrival, before any work
-            e1, t2, t3 = struct.unpack("<ddd", data)
-            assert e1 == t1  # the echo is the t1 we sent
-            assert sync.add(t1, t2, t3, t4)
-            raw.append(((t2 - t1) + (t3 - t4)) / 2)
-        sock.sendto(b"stop", ("127.0.0.1", port))
-        assert child.wait(timeout=10) == 0
-    finally:
-        sock.close()
-        if child.poll() is None:
-            child.kill()
-            child.wait()
-        child.stdout.close()
+    sync, raw, echoed, added, code = udp_exchanges[offset]
+    assert echoed and added and code == 0
     err = sync.offset - offset
     print(f"\nUDP loopback, remote clock {offset:+} s: estimate {sync.offset:+.9f} s, "
           f"error {err * 1e6:+.1f} us, delay behind it {sync.delay * 1e6:.1f} us; "
