@@ -499,8 +499,9 @@ def test_the_keyboard_operator_through_a_pty():
     with on_a_pty(tl("local", "ideal", "--listen", addr(lport), "--peer", addr(pport),
                      "--duration", "5", "--operator", "keyboard", "--json",
                      "--set", 'local.methods=["hold"]')) as (p, master, buf):
+        # the terminal is in cbreak mode before the keys' help is printed: keys typed from
+        # now on wait for the first read
         assert _read_until(master, buf, b"operator keys", 60), bytes(buf)
-        time.sleep(0.3)
         for k in (b"2", UP, UP, UP):
             os.write(master, k)
             time.sleep(0.05)
