@@ -164,6 +164,10 @@ class LocalNode(rt.Node):
         self._log_rows = 0
         self._was_down = False
         self.probes = 0  # replies to clock probes, stamped before tick 0
+        from telerecon.local.tickloop import Waiter
+
+        # the real-time wait, read and stamp compiled (local/tickloop.py), or None: Node.run's
+        self._waiter = None if lockstep else Waiter.make(self)
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0 (see
@@ -177,6 +181,8 @@ class LocalNode(rt.Node):
         if self._cmd_ref is not None:
             self._cmd_ref.at(0)
         self.base_ref(np.array([0.0]))
+        if self._waiter is not None:
+            self._waiter.warm()
         if self.logger is not None:
             cl = self.logger.logs[0]
             for x in c.x1.values():
@@ -280,7 +286,10 @@ class LocalNode(rt.Node):
             self.console.poll(lambda: self.console.status_of(self, chunk, t), now=now)
 
     def run(self, steps: int, stop=lambda: False) -> None:
-        super().run(steps, stop)
+        if self._waiter is not None:
+            self._waiter.run(steps, stop)
+        else:
+            super().run(steps, stop)
         if self._console_at is not None:  # the last status is the run's end, not the last poll's
             chunk, t, now = self._console_at
             self.console.poll(lambda: self.console.status_of(self, chunk, t), force=True,

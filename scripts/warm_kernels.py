@@ -79,6 +79,13 @@ def main() -> int:
     live.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z, z, z))
     for k in range(3):
         live.step_one(k * cfg.sim.dt)
+    # the live local's compiled wait (local/tickloop.py), loaded as warm_up does it
+    from telerecon.local.node import LocalNode
+
+    node = LocalNode(cfg, ("127.0.0.1", 0), ("127.0.0.1", 9))
+    if node._waiter is not None:
+        node._waiter.warm()
+    node.close()
     # and a saved recording (its forward kinematics)
     from telerecon.cli import main as cli
 

@@ -1,0 +1,215 @@
+"""The live local side's compiled wait (local/tickloop.py ``local_wait``: sleep to the tick,
+read every datagram with its arrival, the tick's lateness and the ticks due) does what
+Ticker.wait, drain and Ticker.due do in ``Node.run``: the same command datagrams, estimates,
+receive log and counters, byte for byte, and every malformed datagram counted by its reason.
+
+A run is made deterministic by standing in for the clock (a counter: a C callback as the
+loop's ``clock_gettime``, the same counter as ``realtime.clock`` for the Python loop) and
+for the sleep (a C callback as ``clock_nanosleep``, ``time.sleep`` for the Python loop),
+the kernel's arrival stamps off: each sleep is where a test responder, on a real socket,
+answers the commands that came with state datagrams and garbage, so both loops read the
+same datagrams at the same clock readings.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from telerecon import scenario
+from telerecon.channel import realtime as rt
+from telerecon.channel import wire
+from telerecon.local import tickloop
+from telerecon.local.node import LocalNode
+from telerecon.remote.pipeline import RemotePipeline
+
+METHODS = ["proposed", "no_torque", "hgp", "twin"]
+
+
+class _Clock:
+    """A monotonic clock that reads 1000 s, then 90 µs more at every reading."""
+
+    def __init__(self) -> None:
+        self.i = 0
+
+    def ns(self) -> int:
+        self.i += 1
+        return 1_000_000_000_000 + self.i * 90_000
+
+    def seconds(self) -> float:
+        return self.ns() / 1e9  # time.monotonic's float: the ns divided by 1e9
+
+
+_CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
+_NANOSLEEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
+                              ctypes.c_int64)
+
+
+def _fill(ts, ns):
+    arr = (ctypes.c_int64 * 2).from_address(ts)
+    arr[0], arr[1] = divmod(ns, 1_000_000_000)
+    return 0
+
+
+class _Responder:
+    """The remote stood in for: each command that came is answered (on a real socket) by
+    the state of the sample 3 ticks before it (sometimes none, twice, or an old one), now
+    and then a malformed datagram, and once a burst of 150 (more than a block holds)."""
+
+    def __init__(self, cfg, epoch: float, node_addr) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.addr = node_addr
+        self.n = len(cfg.sim.q0)
+        self.dt = cfg.sim.dt
+        self.epoch = epoch
+        self.chunk = RemotePipeline(cfg).step(cfg.steps)
+        self.rng = np.random.default_rng(23)
+        self.commands: list[bytes] = []
+
+    def state(self, k: int) -> bytes:
+        c, t = self.chunk, self.epoch + k * self.dt
+        return wire.state(0xABCD, k, t + 1e-4, t, 0.0, 0.0, -1, c.q_m[k], c.qd_m[k],
+                          c.eta_hat[k], c.tau_hat[k])
+
+    def bad(self, k: int) -> bytes:
+        rng, n = self.rng, self.n
+        b = bytearray(self.state(max(k, 0)))
+        which = int(rng.integers(7))
+        if which == 0:
+            b[0] ^= 1  # magic
+        elif which == 1:
+            b[6] = n + 1  # joints
+        elif which == 2:
+            b = b[:-3]  # length
+        elif which == 3:
+            struct.pack_into("<d", b, 28 + 8 * int(rng.integers(4 + 4 * n)), math.nan)
+        elif which == 4:
+            struct.pack_into("<d", b, 20, math.inf)  # t_send
+        elif which == 5:
+            b = bytearray(wire.command(9, k, 1.0, 0.0, np.zeros(n), np.zeros(n)))  # a kind
+        else:
+            b = bytearray(rng.integers(0, 256, int(rng.integers(0, 90)), dtype=np.uint8))
+        return bytes(b)
+
+    def __call__(self, *_args) -> int:
+        while True:
+            try:
+                d = self.sock.recv(4096)
+            except BlockingIOError:
+                return 0
+            self.commands.append(d)
+            k = wire.decode(d, self.n, (wire.COMMAND,)).seq - 3
+            rng = self.rng
+            out = []
+            if k >= 0 and rng.random() > 0.1:
+                out += [self.state(k)] * (2 if rng.random() < 0.05 else 1)
+            if k >= 20 and rng.random() < 0.05:
+                out.append(self.state(k - 15))
+            if rng.random() < 0.1:
+                out.append(self.bad(k))
+            if k == 200:
+                out += [self.bad(k) if j % 3 else self.state(k - j // 3) for j in range(150)]
+            for x in out:
+                self.sock.sendto(x, self.addr)
+
+
+def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
+    """A LocalNode's real-time run against the responder; what it sent, wrote and counted."""
+    monkeypatch.setattr(rt, "session_id", lambda: 0xC0FFEE)
+    clock = _Clock()
+    monkeypatch.setattr(rt, "clock", clock.seconds)
+    port = rt.free_udp_ports("127.0.0.1", 1)[0]
+    epoch = 1000.0 + 0.0005
+    resp = _Responder(cfg, epoch, ("127.0.0.1", port))
+    node = LocalNode(cfg, ("127.0.0.1", port), resp.sock.getsockname(), epoch=epoch,
+                     estimates=str(tmp_path / f"{tag}.est"), rx_log=str(tmp_path / f"{tag}.rx"))
+    node.sock.setsockopt(socket.SOL_SOCKET, rt._SO_TIMESTAMPNS, 0)  # arrival: the clock
+    assert node._waiter is not None
+    keep = []
+    if compiled:
+        fn = node._waiter.fn
+        keep = [_CLOCK_GETTIME(lambda _id, ts: _fill(ts, clock.ns())), _NANOSLEEP(resp)]
+        fn[tickloop.FN_CLOCK] = ctypes.cast(keep[0], ctypes.c_void_p).value
+        fn[tickloop.FN_SLEEP] = ctypes.cast(keep[1], ctypes.c_void_p).value
+    else:
+        node._waiter = None  # Node.run's Python loop
+        monkeypatch.setattr(time, "sleep", resp)
+    node.run(steps)
+    resp()  # the last ticks' commands
+    monkeypatch.undo()
+    node.close()
+    resp.sock.close()
+    st = node.stats()
+    st.pop("cpu_fraction")
+    return (resp.commands, (tmp_path / f"{tag}.est").read_bytes(),
+            (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep)
+
+
+@pytest.mark.parametrize("name", ["ideal", "arm7_hard"])
+def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypatch):
+    methods = METHODS if name == "ideal" else ["twin", "adaptive"]
+    cfg = scenario(name, {"sim.T": 1.0, "channel.delay": 0.003,
+                          "local.methods": methods}).config
+    steps = 600
+    a = _run(cfg, tmp_path, "loop", monkeypatch, True, steps)
+    b = _run(cfg, tmp_path, "python", monkeypatch, False, steps)
+    # every command datagram, byte for byte (a catch-up of m ticks sends one)
+    assert len(a[0]) == a[3]["commands_sent"] > steps * 0.9 and a[0] == b[0]
+    width = 4 + len(cfg.sim.q0) * (1 + 2 * len(methods))
+    assert len(a[1]) == steps * 8 * width and a[1] == b[1]  # the estimates
+    assert a[2] == b[2] and len(a[2]) > steps * 24 * 0.8  # the receive log
+    assert a[3] == b[3]  # ticks, misses, lateness, packets, malformed by reason, latency
+    assert a[3]["ticks"] == steps and a[3]["malformed_dropped"] > 90
+    got = {k for k, v in a[3]["receive"]["malformed"].items() if v}
+    assert got >= {"magic", "joints", "length", "nonfinite", "unexpected"}
+    assert a[4] == b[4]  # the clock read as often
+    rows = np.frombuffer(a[1], "<f8").reshape(steps, width)
+    assert rows[:, 2].mean() > 0.8  # a sample in use most ticks: the states were taken
+
+
+@pytest.mark.realtime
+def test_compiled_wait_on_the_wall_clock(tmp_path):
+    """In real time (kernel stamps on, the shift read as it falls due): every tick run, the
+    states taken with their stamps, the malformed ones counted, nothing late by much."""
+    cfg = scenario("ideal", {"sim.T": 1.0, "channel.delay": 0.003}).config
+    port = rt.free_udp_ports("127.0.0.1", 1)[0]
+    epoch = rt.clock() + 0.2
+    resp = _Responder(cfg, epoch, ("127.0.0.1", port))
+    node = LocalNode(cfg, ("127.0.0.1", port), resp.sock.getsockname(), epoch=epoch,
+                     rx_log=str(tmp_path / "rx"))
+    assert node._waiter is not None
+    node.warm_up()
+    done = threading.Event()
+
+    def answer():
+        while not done.is_set():
+            resp()
+            time.sleep(2e-4)
+
+    th = threading.Thread(target=answer)
+    th.start()
+    try:
+        node.run(800)
+    finally:
+        done.set()
+        th.join(5)
+    resp()  # the last command
+    node.close()
+    resp.sock.close()
+    st = node.stats()
+    # (a late tick's catch-up sends one command for its ticks: on two loaded cores, many)
+    assert st["ticks"] == 800 and st["commands_sent"] == len(resp.commands) >= 100
+    assert st["packets_received"] >= 0.8 * st["commands_sent"] - 3
+    assert st["malformed_dropped"] > 0
+    rx = np.fromfile(tmp_path / "rx", "<f8").reshape(-1, 3)
+    # each state's arrival (kernel stamp, shifted to this clock) after it was sent, and soon
+    assert np.all(rx[:, 2] >= rx[:, 1] - 1e-4) and np.median(rx[:, 2] - rx[:, 1]) < 0.01
