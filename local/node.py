@@ -369,6 +369,11 @@ class LocalNode(rt.Node):
 
     def _ticks(self, i: int, m: int, inbox: list) -> bool:
         self._command(i, i * self.dt, m)
+        return self._after_command(i, m, inbox)
+
+    def _after_command(self, i: int, m: int, inbox: list) -> bool:
+        """The rest of ticks ``i ... i + m - 1`` once their command is sent: what came fed,
+        the observers stepped; whether to go on."""
         for data, t4 in inbox:
             self._feed(data, t4)
         if m <= CATCH_UP_BY_TICKS:  # tick by tick: the chunk's numbers, cheaper for so few

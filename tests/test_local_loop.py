@@ -1,7 +1,8 @@
 """The live local side's compiled wait (local/tickloop.py ``local_wait``: sleep to the tick,
-read every datagram with its arrival, the tick's lateness and the ticks due) does what
-Ticker.wait, drain and Ticker.due do in ``Node.run``: the same command datagrams, estimates,
-receive log and counters, byte for byte, and every malformed datagram counted by its reason.
+read every datagram with its arrival, the tick's lateness and the ticks due, then build and
+send the command) does what Ticker.wait, drain, Ticker.due and ``LocalNode._command`` do in
+``Node.run``: the same command datagrams, estimates, receive log and counters, byte for
+byte, and every malformed datagram counted by its reason.
 
 A run is made deterministic by standing in for the clock (a counter: a C callback as the
 loop's ``clock_gettime``, the same counter as ``realtime.clock`` for the Python loop) and
@@ -136,6 +137,7 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     assert node._waiter is not None
     keep = []
     if compiled:
+        assert node._waiter.I[tickloop.I_CMD] == 1  # the commands sent by the loop too
         fn = node._waiter.fn
         keep = [_CLOCK_GETTIME(lambda _id, ts: _fill(ts, clock.ns())), _NANOSLEEP(resp)]
         fn[tickloop.FN_CLOCK] = ctypes.cast(keep[0], ctypes.c_void_p).value
