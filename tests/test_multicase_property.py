@@ -24,6 +24,7 @@ import typing
 from importlib.resources import files
 from pathlib import Path
 
+import pytest
 from conftest import run_cli
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -268,6 +269,7 @@ def _same(a, b) -> bool:
 _SOAK = int(os.environ.get("TELERECON_MULTICASE_EXAMPLES", "0"))
 
 
+@pytest.mark.slow  # 12 grids x 6 ways of running them: 5-9 s, the slowest in-process test
 @settings(max_examples=_SOAK or 12, derandomize=not _SOAK, database=None, deadline=None,
           suppress_health_check=list(HealthCheck))
 @given(grids())
