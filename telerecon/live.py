@@ -202,12 +202,16 @@ def cmd_link(args, sc: Scenario) -> int:
         a, sep, b = text.partition(",") if "," in text else _split_pair(text, flag)
         return rt.parse_address(a, flag), rt.parse_address(b, flag)
 
-    relay = Relay(cfg, pair(args.up, "--up"), pair(args.down, "--down"),
-                  lockstep=args.lockstep, packet_log=args.packet_log,
-                  rt_priority=args.rt_priority)
+    # The relay binds its sockets, then loads its compiled loop (numba: up to a second or
+    # two): a Ctrl-C in that time ends the run as cleanly as one during it does.
+    with Stop() as early:
+        relay = Relay(cfg, pair(args.up, "--up"), pair(args.down, "--down"),
+                      lockstep=args.lockstep, packet_log=args.packet_log,
+                      rt_priority=args.rt_priority)
     try:
         handshake(args.control)
         with Stop() as stop:
+            stop.got += early.got
             relay.run(stop, _steps(cfg, args.duration) if args.lockstep or args.duration
                       else None)
         stats = relay.stats()

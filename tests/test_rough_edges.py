@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 import socket
@@ -57,10 +58,18 @@ def test_link_help_says_what_the_link_does_without_duration(cli):
 
 @pytest.mark.process
 def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
-    ports = free_udp_ports("127.0.0.1", 8)  # distinct: the two links run side by side
-    timed, _ = _link(ports[4:], "--duration", "0.3")  # started beside the other, which waits
+    ports = free_udp_ports("127.0.0.1", 12)  # distinct: the three links run side by side
+    timed, _ = _link(ports[4:8], "--duration", "0.3")  # started beside the other, which waits
     proc, port = _link(ports[:4])
+    early, early_port = _link(ports[8:])
     try:
+        # a Ctrl-C as soon as it has bound its sockets (while it loads its compiled loop)
+        # ends it as cleanly as a later one: it exited 130, "interrupted", before
+        _bound(early_port, early)
+        early.send_signal(signal.SIGINT)
+        out, err = early.communicate(timeout=30)
+        assert early.returncode == 0, err
+        assert json.loads(out)["up"]["forwarded"] == 0
         _bound(port, proc)  # started: it binds its sockets, then relays
         time.sleep(3 * LINK_T)  # three times sim.T past that
         assert proc.poll() is None, proc.communicate()
@@ -70,7 +79,7 @@ def test_the_link_runs_past_sim_t_until_ctrl_c_and_for_duration_when_told():
         out, err = timed.communicate(timeout=60)
         assert timed.returncode == 0, err
     finally:
-        for p in (proc, timed):
+        for p in (proc, timed, early):
             if p.poll() is None:
                 p.kill()
                 p.wait()
