@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import functools
 
+import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
@@ -82,6 +83,16 @@ def monotonic(clock_gettime, ts):  # pragma: no cover - compiled
     divides it (``clock_gettime`` may be a stand-in with its signature)."""
     c32_2(clock_gettime, MONOTONIC, ts.ctypes.data)
     return float(ts[0] * 1_000_000_000 + ts[1]) / 1e9
+
+
+@njit(cache=True, inline="always")
+def sleep_until(clock_nanosleep, due, ts):  # pragma: no cover - compiled
+    """Sleep to the monotonic time ``due`` (s; 1 ns past it, as ``Ticker.wait`` aims):
+    True when a signal cut the sleep short (its handler is Python's to run)."""
+    target = np.int64(due * 1e9) + 1
+    ts[0] = target // 1_000_000_000
+    ts[1] = target % 1_000_000_000
+    return c32_4(clock_nanosleep, MONOTONIC, ABSTIME, ts.ctypes.data, 0) == EINTR
 
 
 @njit(cache=True, inline="always")

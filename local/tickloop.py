@@ -25,14 +25,11 @@ import numpy as np
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.channel.libc import (
-    ABSTIME,
-    EINTR,
-    MONOTONIC,
-    c32_4,
     c64_6,
     kernel_stamp,
     libc_address,
     recv_one,
+    sleep_until,
 )
 from telerecon.jit import njit
 from telerecon.remote.tick import _now
@@ -79,10 +76,7 @@ def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, c
                 break
             if ahead > MAX_SLEEP_S:
                 return R_SLEEP
-            target = np.int64(due * 1e9) + 1
-            ts[0] = target // 1_000_000_000
-            ts[1] = target % 1_000_000_000
-            if c32_4(FN[FN_SLEEP], MONOTONIC, ABSTIME, ts.ctypes.data, 0) == EINTR:
+            if sleep_until(FN[FN_SLEEP], due, ts):
                 return R_YIELD  # a signal: its handler runs in Python
         I[I_PHASE] = PH_DRAIN
         I[I_N] = 0

@@ -29,15 +29,12 @@ import numpy as np
 from numba import carray
 
 from telerecon.channel.libc import (
-    ABSTIME,
-    EINTR,
-    MONOTONIC,
     c32_3,
-    c32_4,
     c64_6,
     kernel_stamp,
     monotonic,
     recv_one,
+    sleep_until,
 )
 from telerecon.jit import njit
 from telerecon.remote.pd import pd_torque
@@ -428,10 +425,7 @@ def remote_loop(FN, I, F, L, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref
                     break
                 if ahead > 0.05:  # (Ticker.wait sleeps 50 ms at most between stop()s)
                     return R_YIELD
-                target = np.int64(due * 1e9) + 1
-                ts[0] = target // 1_000_000_000
-                ts[1] = target % 1_000_000_000
-                if c32_4(FN[FN_SLEEP], MONOTONIC, ABSTIME, ts.ctypes.data, 0) == EINTR:
+                if sleep_until(FN[FN_SLEEP], due, ts):
                     return R_YIELD  # a signal: its handler runs in Python
             I[I_PHASE] = PH_DRAIN
         if I[I_PHASE] == PH_DRAIN:
