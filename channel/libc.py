@@ -127,3 +127,29 @@ def kernel_stamp(msg, ctrl):  # pragma: no cover - compiled
             return ctrl[at // 8 + 2] * 1_000_000_000 + ctrl[at // 8 + 3]
         at += (cl + 7) // 8 * 8
     return -1
+
+
+def sockaddr(host: str, port: int) -> np.ndarray | None:
+    """``struct sockaddr_in`` (16 bytes) or ``sockaddr_in6`` (28) of (host, port), as libc's
+    sendto takes it (Linux's layout; its length is the address length), or None where the
+    host is no numeric address."""
+    import socket
+    import struct
+
+    for family, size in ((socket.AF_INET, 16), (socket.AF_INET6, 28)):
+        try:
+            a = socket.inet_pton(family, host)
+        except OSError:
+            continue
+        head = struct.pack("=H", family) + struct.pack(">H", port)
+        raw = head + (a + bytes(8) if family == socket.AF_INET else bytes(4) + a + bytes(4))
+        assert len(raw) == size
+        return np.frombuffer(raw, np.uint8).copy()
+    return None
+
+
+def aligned(size: int, at: int) -> np.ndarray:
+    """``size`` zero bytes whose byte ``at`` lies on an 8-byte boundary (float64 views)."""
+    raw = np.zeros(size + 8, np.uint8)
+    off = (-(raw.ctypes.data + at)) % 8
+    return raw[off:off + size]

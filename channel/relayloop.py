@@ -8,7 +8,6 @@ link (and anything that imports the relay) does not load numba for it.
 from __future__ import annotations
 
 import math
-import struct
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,11 +18,13 @@ from telerecon.channel.libc import (
     EINTR,
     MONOTONIC,
     POLLIN,
+    aligned,
     c32_4,
     c64_6,
     kernel_stamp,
     monotonic,
     recv_one,
+    sockaddr,
 )
 from telerecon.jit import njit
 
@@ -304,31 +305,6 @@ def _read(FN, I, F, DI, DF, d, ts, msg, ctrl, rx, rxf, rxq, prefix, store, sseq,
     return 0
 
 
-def _sockaddr(host: str, port: int) -> np.ndarray | None:
-    """``struct sockaddr_in`` (or ``_in6``) of (host, port), as libc's sendto takes it
-    (Linux's layout; 28 bytes either way), or None where the host is no numeric address."""
-    import socket as so
-
-    for family in (so.AF_INET, so.AF_INET6):
-        try:
-            a = so.inet_pton(family, host)
-        except OSError:
-            continue
-        head = struct.pack("=H", family) + struct.pack(">H", port)
-        raw = head + (a + bytes(8) if family == so.AF_INET else bytes(4) + a + bytes(4))
-        out = np.zeros(28, np.uint8)
-        out[:len(raw)] = np.frombuffer(raw, np.uint8)
-        return out
-    return None
-
-
-def _aligned(size: int, at: int) -> np.ndarray:
-    """``size`` zero bytes whose byte ``at`` lies on an 8-byte boundary (float64 views)."""
-    raw = np.zeros(size + 8, np.uint8)
-    off = (-(raw.ctypes.data + at)) % 8
-    return raw[off:off + size]
-
-
 class RelayLoop:
     """Relay.run's real-time loop in compiled calls (:func:`relay_loop`): the queued copies
     in its arrays (a heap a direction, FIFO or not, keyed as Direction's), the fates drawn
@@ -353,7 +329,7 @@ class RelayLoop:
         if not sys.platform.startswith("linux") or any(d.fates._varies for d in dirs):
             return None
         fn = [libc_address(name) for name in _LIBC]
-        addrs = [_sockaddr(*d.target) for d in dirs]
+        addrs = [sockaddr(*d.target) for d in dirs]
         if None in fn or any(a is None for a in addrs):
             return None
         return cls(relay, np.array(fn, np.int64), addrs, waited, every, cap, end)
@@ -369,7 +345,7 @@ class RelayLoop:
         for i, d in enumerate(dirs):
             DI[i, _FD], DI[i, _SIZE], DI[i, _PERIOD] = d.sock.fileno(), d.size, d.period
             DI[i, _WAITED], DI[i, _FIFO] = d in waited, d.fifo
-            DI[i, _ADDRLEN], DI[i, _HAS_LOG] = 16 if addrs[i][0] == 2 else 28, d.log is not None
+            DI[i, _ADDRLEN], DI[i, _HAS_LOG] = len(addrs[i]), d.log is not None
             DF[i, _NEXT], DF[i, _LAST_RELEASE] = math.inf, d.last_release
             st = d.fates.stats
             DI[i, _RECEIVED], DI[i, _RATE_DROPPED], DI[i, _FORWARDED] = (
@@ -378,7 +354,7 @@ class RelayLoop:
             DI[i, _ORDER] = d.order
         F[_END], F[_EVERY], F[_CAP], F[_POLLED_AT], F[_YIELD_S] = end, every, cap, -math.inf, 0.1
         I[_POLLED] = any(d not in waited for d in dirs)
-        self.rx = _aligned(wire.MAX_DATAGRAM + 4, 20)
+        self.rx = aligned(wire.MAX_DATAGRAM + 4, 20)
         self.ctrl = np.zeros(8, np.int64)  # rt.ANC_SIZE bytes
         self.iov = np.array([self.rx.ctypes.data, wire.MAX_DATAGRAM], np.int64)
         self.msg = np.array([0, 0, self.iov.ctypes.data, 1, self.ctrl.ctypes.data, 0, 0],
@@ -391,7 +367,10 @@ class RelayLoop:
         self._head = [fn, I, F, DI, DF, np.zeros(2, np.int64), self.msg, self.ctrl, self.rx,
                       self.rx[20:].view("<f8"), self.rx[12:20].view("<u8"), prefix,
                       np.zeros(2, np.int64)]
-        self._tail = [self.fc, self.f1, self.f2, np.array(addrs), self.L,
+        rows = np.zeros((2, 28), np.uint8)  # a sockaddr_in in the first 16 bytes of its row
+        for i, a in enumerate(addrs):
+            rows[i, :len(a)] = a
+        self._tail = [self.fc, self.f1, self.f2, rows, self.L,
                       no if dirs[0].log is None else dirs[0].log.buf,
                       no if dirs[1].log is None else dirs[1].log.buf]
         self.size = max(d.size for d in dirs)

@@ -179,9 +179,9 @@ class Waiter:
         wire.HEADER.pack_into(self.cmd, 0, wire.MAGIC, wire.VERSION, wire.COMMAND, n,
                               node.session & 0xFFFFFFFF, 0, 0.0)
         self.cmd_f = np.zeros(1)
-        from telerecon.remote.live import _sockaddr
+        from telerecon.channel.libc import sockaddr
 
-        addr = _sockaddr(*node.peer)
+        addr = sockaddr(*node.peer)
         self.addr = np.zeros(16, np.uint8) if addr is None else addr
         self.I[I_ADDRLEN] = len(self.addr)
         # the commands in the loop where they follow a pure reference (no operator) to a

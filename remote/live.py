@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import struct
 import sys
 import time
@@ -34,6 +33,7 @@ import numpy as np
 
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
+from telerecon.channel.libc import aligned, sockaddr
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline, sent_reference
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -164,7 +164,7 @@ class RemoteNode(rt.Node):
         from telerecon.remote import tick
 
         fn = [libc_address(name) for name in tick.LIBC]
-        addr = _sockaddr(*self.peer)
+        addr = sockaddr(*self.peer)
         if None in fn or addr is None:
             return None
         return _Loop(self, np.array(fn, np.int64), addr)
@@ -470,28 +470,6 @@ LOG_ROWS = 50
 LOCKSTEP_TIMEOUT_S = 20.0
 
 
-def _sockaddr(host: str, port: int) -> np.ndarray | None:
-    """``struct sockaddr_in`` (or ``_in6``) of (host, port) as libc's sendto takes it (Linux's
-    layout), or None where the host is no numeric address."""
-    for family, size in ((socket.AF_INET, 16), (socket.AF_INET6, 28)):
-        try:
-            a = socket.inet_pton(family, host)
-        except OSError:
-            continue
-        head = struct.pack("=H", family) + struct.pack(">H", port)
-        raw = head + (a + bytes(8) if family == socket.AF_INET else bytes(4) + a + bytes(4))
-        assert len(raw) == size
-        return np.frombuffer(raw, np.uint8).copy()
-    return None
-
-
-def _aligned(size: int, at: int) -> np.ndarray:
-    """``size`` zero bytes whose byte ``at`` lies on an 8-byte boundary (float64 views)."""
-    raw = np.zeros(size + 8, np.uint8)
-    off = (-(raw.ctypes.data + at)) % 8
-    return raw[off:off + size]
-
-
 class _Loop:
     """A RemoteNode's ticks in compiled calls (:func:`telerecon.remote.tick.remote_loop`):
     its state in two arrays (I, F), copied from the node before each call and back after
@@ -524,7 +502,7 @@ class _Loop:
         self.F[tick.F_OFFSET] = node.offset
         self.F[tick.F_YIELD_S] = 0.1
         # a datagram read: its float64 from byte 20 (t_send) and its seq (byte 12) aligned
-        self.rx = _aligned(wire.MAX_DATAGRAM + 4, 20)  # + 4: whole float64 from byte 20
+        self.rx = aligned(wire.MAX_DATAGRAM + 4, 20)  # + 4: whole float64 from byte 20
         ctrl = np.zeros(8, np.int64)  # rt.ANC_SIZE bytes
         iov = np.array([self.rx.ctypes.data, wire.MAX_DATAGRAM], np.int64)
         msg = np.array([0, 0, iov.ctypes.data, 1, ctrl.ctypes.data, 0, 0], np.int64)  # msghdr
@@ -532,7 +510,7 @@ class _Loop:
             wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.COMMAND, n, 0, 0, 0.0)[:8]
             + wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.TICK, 0, 0, 0, 0.0)[:8],
             np.uint8).copy()
-        tickdg = _aligned(node._tick_size, 20)
+        tickdg = aligned(node._tick_size, 20)
         wire.HEADER.pack_into(tickdg, 0, wire.MAGIC, wire.VERSION, wire.TICK, 0,
                               node.session & 0xFFFFFFFF, 0, 0.0)
         self._files = node.truth, node.cmd_log
