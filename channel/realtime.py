@@ -531,6 +531,17 @@ class RowFile:
         if self.n == len(self.buf):
             self.flush()
 
+    def add_rows(self, rows: np.ndarray) -> None:
+        """:meth:`add` of each row of ``rows`` (k, width), by blocks: the same bytes."""
+        at = 0
+        while at < len(rows):
+            take = min(len(rows) - at, len(self.buf) - self.n)
+            self.buf[self.n:self.n + take] = rows[at:at + take]
+            self.n += take
+            at += take
+            if self.n == len(self.buf):
+                self.flush()
+
     def flush(self) -> None:
         if self.n:
             self.f.write(memoryview(self._raw)[: 8 * self.width * self.n])

@@ -283,7 +283,13 @@ class LocalNode(rt.Node):
             # lockstep: every 0.1 s of its simulated time (tick i), however fast it runs
             now = i * self.dt if self.lockstep else None
             self._console_at = (chunk, t, now)
-            self.console.poll(lambda: self.console.status_of(self, chunk, t), now=now)
+            self.console.poll(lambda: self._status(chunk, t), now=now)
+
+    def _status(self, chunk, t: float):
+        """The console's status of this tick (what the compiled wait fed, counted first)."""
+        if self._waiter is not None:
+            self._waiter.sync()
+        return self.console.status_of(self, chunk, t)
 
     def run(self, steps: int, stop=lambda: False) -> None:
         if self._waiter is not None:
@@ -292,8 +298,7 @@ class LocalNode(rt.Node):
             super().run(steps, stop)
         if self._console_at is not None:  # the last status is the run's end, not the last poll's
             chunk, t, now = self._console_at
-            self.console.poll(lambda: self.console.status_of(self, chunk, t), force=True,
-                              now=now)
+            self.console.poll(lambda: self._status(chunk, t), force=True, now=now)
 
     def _estimate(self, i0: int, times: np.ndarray | float) -> None:
         if isinstance(times, float):  # one tick: nothing allocated (OnlineLocal.step_one)

@@ -13,6 +13,16 @@ same times (tests/test_local_loop.py).  Where the commands follow a pure referen
 operator: ``LocalNode._cmd_ref``) it also builds the tick's command datagram in place and
 sends it (``LocalNode._command``'s bytes: the reference's row evaluated ahead, in blocks
 Python refills); Python then runs the rest of the tick (``_after_command``).
+
+Without clock sync it also feeds each well-formed STATE as it reads it (``LocalNode._feed``
+and ``OnlineLocal.accept``: the latency, the receive log's row, a probe's reply, the
+duplicate record as an open-addressing table pruned as ``OnlineLocal._prune`` prunes the
+dict, the reordered, the newest sample's values): per datagram that was a bytes object, a
+header unpack, a finite test and a dozen attribute updates in Python.  What it did reaches
+the node's own counters, histogram and file at :meth:`Waiter.sync` (before the console
+reads them, when its block is full, at the end); the newest stamp, which the tick's step
+reads, at once.  Every other datagram is left in the block for Python's ``_feed``, which
+counts it by the reason ``wire.decode`` gives.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ import numpy as np
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.channel.libc import (
+    aligned,
     c64_6,
     kernel_stamp,
     libc_address,
@@ -41,13 +52,22 @@ FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
 #: into the block so far, the socket, the shift (ns), a datagram held for a new shift, the
 #: ticks due (the chunk's m); whether it sends the command, the first tick of the
 #: reference's block, the tick whose command is sent (or whose row is to be evaluated),
-#: the peer's address length
+#: the peer's address length; the fed datagrams' (_feed_state): whether it takes them, a
+#: state datagram's length, rows of the block ``aux`` written,
+#: the counts Python adds to its own (datagrams, packets, delivered, reordered, probe
+#: replies), whether a newer sample came (its session and seq), entries of the duplicate
+#: record and how many it holds before it is pruned
 (I_K, I_STEPS, I_PHASE, I_N, I_FD, I_SHIFT, I_HELD, I_M, I_CMD, I_REF_K0, I_CMD_I,
- I_ADDRLEN) = range(12)
-I_SIZE = 12
-#: its float state F: the epoch, dt, when the shift is due, the tick's lateness
-F_EPOCH, F_DT, F_SHIFT_NEXT, F_LATE = range(4)
-F_SIZE = 4
+ I_ADDRLEN, I_FEED, I_STATE_LEN, I_AUX_N, I_DATAGRAMS, I_PACKETS, I_DELIVERED, I_REORDERED,
+ I_PROBES, I_NEW, I_NEW_SESSION, I_NEW_SEQ, I_SEEN_N, I_SEEN_LIMIT) = range(25)
+I_SIZE = 25
+#: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
+#: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
+#: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
+#: newest's t_send, how far before the newest stamp the duplicate record is pruned
+(F_EPOCH, F_DT, F_SHIFT_NEXT, F_LATE, F_OFFSET, F_PROBE_BEFORE, F_STAMP, F_STAMP_PREV,
+ F_NEW_TSEND, F_HORIZON) = range(10)
+F_SIZE = 10
 #: phases: sleeping to the tick, reading what came, sending the command
 PH_WAIT, PH_DRAIN, PH_SEND = range(3)
 #: why it returned: the tick is due, its datagrams in the block (I_N of them), lateness
@@ -60,12 +80,103 @@ R_TICK, R_YIELD, R_SLEEP, R_SHIFT, R_FULL, R_REF = range(6)
 MAX_SLEEP_S = 0.05
 
 
+@njit(cache=True, inline="always")
+def _hash(session, seq, mask):  # pragma: no cover - compiled
+    """The duplicate record's slot of (session, seq), both as uint64."""
+    h = seq * np.uint64(0x9E3779B97F4A7C15) + session * np.uint64(0xC2B2AE3D27D4EB4F)
+    return np.int64((h >> np.uint64(29)) & np.uint64(mask))
+
+
+@njit(cache=True)
+def seen_add(seen_k, seen_s, session, seq, stamp):  # pragma: no cover - compiled
+    """OnlineLocal.accept's ``if key not in _seen: _seen[key] = stamp`` on the open
+    addressing table ``seen_k`` ((C, 2) int64: session + 1, 0 where empty, and seq's bits)
+    and ``seen_s`` (the stamps); whether the key was new.  C is a power of two."""
+    mask = len(seen_s) - 1
+    k0 = np.int64(session) + 1
+    k1 = np.int64(seq)
+    at = _hash(np.uint64(session), np.uint64(seq), mask)
+    while seen_k[at, 0] != 0:
+        if seen_k[at, 0] == k0 and seen_k[at, 1] == k1:
+            return False
+        at = (at + 1) & mask
+    seen_k[at, 0] = k0
+    seen_k[at, 1] = k1
+    seen_s[at] = stamp
+    return True
+
+
+@njit(cache=True)
+def seen_keep(seen_k, seen_s, old_k, old_s, horizon):  # pragma: no cover - compiled
+    """The entries of ``old_k``, ``old_s`` stamped ``horizon`` or later into the (empty)
+    table ``seen_k``, ``seen_s`` (OnlineLocal._prune's, and a table grown); how many."""
+    n = 0
+    for i in range(len(old_s)):
+        if old_k[i, 0] != 0 and old_s[i] >= horizon:
+            seen_add(seen_k, seen_s, np.uint64(old_k[i, 0] - 1), np.uint64(old_k[i, 1]),
+                     old_s[i])
+            n += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _feed_state(I, F, j, t4, rx, rxf, rxq, prefix, seen_k, seen_s, newv, aux
+                ):  # pragma: no cover - compiled
+    """LocalNode._feed of row ``j``, arrived at ``t4``, where it is a well-formed STATE
+    (its length, its first 8 bytes, every float finite: what wire.decode accepts), without
+    clock sync: its latency and receive-log row into ``aux``, then a probe's reply counted
+    or OnlineLocal.accept of it (the duplicate record, the newest kept in ``newv``).
+    Whether it was taken; a datagram it does not take goes to Python's ``_feed``."""
+    size = I[I_STATE_LEN]
+    for i in range(8):
+        if rx[j, i] != prefix[i]:
+            return False
+    nf = (size - 20) // 8  # t_send and the payload
+    for i in range(nf):
+        x = rxf[j, i]
+        if not x - x == 0.0:
+            return False
+    seq = rxq[j, 0]
+    session = (np.uint64(rx[j, 8]) | (np.uint64(rx[j, 9]) << np.uint64(8)) |
+               (np.uint64(rx[j, 10]) << np.uint64(16)) | (np.uint64(rx[j, 11]) << np.uint64(24)))
+    t_send = rxf[j, 0]
+    stamp = rxf[j, 1]
+    off = F[F_OFFSET]
+    g = I[I_AUX_N]
+    aux[g, 0] = t4 - (t_send - off)  # the latency
+    aux[g, 1] = float(seq)  # the receive log's row
+    aux[g, 2] = t_send
+    aux[g, 3] = t4
+    I[I_AUX_N] = g + 1
+    if stamp - off < F[F_PROBE_BEFORE]:
+        I[I_PROBES] += 1
+        return True
+    I[I_DATAGRAMS] += 1
+    I[I_PACKETS] += 1
+    if seen_add(seen_k, seen_s, session, seq, stamp):
+        I[I_SEEN_N] += 1
+        I[I_DELIVERED] += 1
+    if stamp < F[F_STAMP_PREV]:
+        I[I_REORDERED] += 1
+        return True
+    if stamp > F[F_STAMP]:
+        for i in range(nf - 1):
+            newv[i] = rxf[j, 1 + i]
+        F[F_STAMP] = stamp
+        F[F_NEW_TSEND] = t_send
+        I[I_NEW] = 1
+        I[I_NEW_SESSION] = np.int64(session)
+        I[I_NEW_SEQ] = np.int64(seq)
+    return True
+
+
 @njit(cache=True, nogil=True)  # its sleeps leave a logging thread the GIL
-def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr
-               ):  # pragma: no cover - compiled
+def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
+               rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
     """Ticker.wait(k, stop, sock, inbox) and Ticker.due of tick I[I_K], then (I_CMD) the
     command of the chunk's newest tick sent: returns R_* (see there); the state in I and
-    F goes on where it was on the next call."""
+    F goes on where it was on the next call.  With I_FEED, every well-formed STATE is fed
+    as it is read (:func:`_feed_state`) and only the others are left in the block."""
     if I[I_PHASE] == PH_SEND:
         return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr)
     if I[I_PHASE] == PH_WAIT:
@@ -81,9 +192,17 @@ def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, c
         I[I_PHASE] = PH_DRAIN
         I[I_N] = 0
         I[I_HELD] = 0
+        # the last tick's step made its newest stamp the one in use and pruned the
+        # duplicate record (OnlineLocal.step_one's end): what it did, done before the
+        # first accept since (the same stamp, the same record: the same outcome)
+        F[F_STAMP_PREV] = F[F_STAMP]
+        if I[I_FEED] != 0 and I[I_SEEN_N] > I[I_SEEN_LIMIT]:
+            old_k, old_s = seen_k.copy(), seen_s.copy()
+            seen_k[:] = 0
+            I[I_SEEN_N] = seen_keep(seen_k, seen_s, old_k, old_s, F[F_STAMP] - F[F_HORIZON])
     while True:  # realtime.drain, each datagram into a row of rx with its arrival
         j = I[I_N]
-        if j == len(lens):
+        if j == len(lens) or I[I_AUX_N] == len(aux):
             return R_FULL
         if I[I_HELD] == 0:
             iov[0] = rx[j].ctypes.data
@@ -100,6 +219,10 @@ def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, c
         else:
             stamps[j] = _now(FN, ts)
         I[I_HELD] = 0
+        if I[I_FEED] != 0 and lens[j] == I[I_STATE_LEN] and \
+                _feed_state(I, F, j, stamps[j], rx, rxf, rxq, prefix, seen_k, seen_s, newv,
+                            aux):
+            continue  # taken: its row is free again
         I[I_N] = j + 1
     due = F[F_EPOCH] + I[I_K] * F[F_DT]
     F[F_LATE] = max(0.0, _now(FN, ts) - due)
@@ -151,6 +274,8 @@ def _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr):  # pragma: no cover - compil
 
 #: datagrams read into the block before Python takes them (a tick brings one or two)
 ROWS = 64
+#: states fed before Python takes their latencies and receive-log rows (a second's)
+AUX = 1024
 
 
 class Waiter:
@@ -165,7 +290,14 @@ class Waiter:
         self.F = np.zeros(F_SIZE)
         self.I[I_FD] = node.sock.fileno()
         self.F[F_DT] = node.dt
-        self.rx = np.zeros((ROWS, wire.MAX_DATAGRAM), np.uint8)
+        # each row's byte 20 (t_send, then the payload) 8-aligned: float64 views of the rows
+        # (rxf from byte 20, rxq the seq at byte 12) read what a state datagram holds
+        size = ROWS * wire.MAX_DATAGRAM
+        raw = aligned(size + 8, 20)
+        self.rx = raw[:size].reshape(ROWS, wire.MAX_DATAGRAM)
+        self.rxf = np.ndarray((ROWS, (wire.MAX_DATAGRAM - 20) // 8), "<f8", raw, 20,
+                              (wire.MAX_DATAGRAM, 8))
+        self.rxq = np.ndarray((ROWS, 1), "<u8", raw, 12, (wire.MAX_DATAGRAM, 8))
         self.lens = np.zeros(ROWS, np.int64)
         self.stamps = np.zeros(ROWS)
         self.ts = np.zeros(2, np.int64)
@@ -188,6 +320,17 @@ class Waiter:
         # numeric address; the reference's block: none yet (the first command fills one)
         self.I[I_CMD] = int(node._cmd_ref is not None and addr is not None)
         self.cq = self.cqd = np.zeros((0, n))
+        # the states fed as they are read (not with clock sync: its exchanges are Python's);
+        # the first 8 bytes of a state datagram of n joints, as decode checks them
+        self.prefix = np.frombuffer(wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.STATE, n,
+                                                     0, 0, 0.0)[:8], np.uint8).copy()
+        self.I[I_STATE_LEN] = wire.size(wire.STATE, n)
+        self.newv = np.zeros(4 + 4 * n)  # the newest sample's values (OnlineLocal._new_values)
+        self.aux = np.zeros((AUX, 4))  # each fed state's latency and receive-log row
+        self.I[I_SEEN_LIMIT] = 2 * node.online.max_age + 1024  # OnlineLocal._prune's
+        self.seen_k = np.zeros((0, 2), np.int64)
+        self.seen_s = np.zeros(0)
+        self._grow()
 
     @classmethod
     def make(cls, node) -> Waiter | None:
@@ -208,18 +351,101 @@ class Waiter:
         cmd, I[I_CMD] = I[I_CMD], 0
         self._call()
         I[I_FD], I[I_CMD] = fd, cmd
+        # the duplicate record's insertion as _start_feed calls it (a node fed before run)
+        seen_add(np.zeros((2, 2), np.int64), np.zeros(2), np.uint64(0), np.uint64(0), 0.0)
 
     def _call(self) -> int:
         return local_wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
                           self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
-                          self.cqd, self.addr)
+                          self.cqd, self.addr, self.rxf, self.rxq, self.prefix, self.seen_k,
+                          self.seen_s, self.newv, self.aux)
+
+    def _grow(self) -> None:
+        """The duplicate record at most half full with a block's more (a call feeds AUX
+        states at most before Python takes them): a table twice as large if it is not."""
+        I = self.I
+        need = 2 * (max(int(I[I_SEEN_LIMIT]), int(I[I_SEEN_N])) + 2 * AUX)
+        if len(self.seen_s) >= need:
+            return
+        cap = 1 << (need - 1).bit_length()
+        old_k, old_s = self.seen_k, self.seen_s
+        self.seen_k, self.seen_s = np.zeros((cap, 2), np.int64), np.zeros(cap)
+        I[I_SEEN_N] = seen_keep(self.seen_k, self.seen_s, old_k, old_s, -np.inf)
 
     def _take(self, inbox: list) -> None:
-        """The block's datagrams into the inbox, as drain gives them."""
+        """The block's datagrams into the inbox, as drain gives them (with I_FEED, those
+        _feed_state did not take), and the newest sample's stamp where a newer came (what
+        the tick's step reads; the rest of what it did waits for :meth:`sync`)."""
         rx, lens, st = self.rx, self.lens, self.stamps
-        for j in range(int(self.I[I_N])):
+        I = self.I
+        for j in range(int(I[I_N])):
             inbox.append((rx[j, :lens[j]].tobytes(), float(st[j])))
-        self.I[I_N] = 0
+        I[I_N] = 0
+        if I[I_NEW]:
+            I[I_NEW] = 0
+            on = self.node.online
+            if on._new is None:  # the first: its header now, the later ones' at the sync
+                on._new, on._new_values = self._newest(), self.newv
+            on._stamp = float(self.F[F_STAMP])
+        if I[I_AUX_N] == AUX:
+            self.sync()
+
+    def _newest(self) -> tuple[int, int, float]:
+        """The newest sample's (session, seq, t_send): OnlineLocal._new."""
+        I = self.I
+        return (int(I[I_NEW_SESSION]), int(I[I_NEW_SEQ]) & 0xFFFF_FFFF_FFFF_FFFF,
+                float(self.F[F_NEW_TSEND]))
+
+    def sync(self) -> None:
+        """What _feed_state did since the last sync, done to the node as ``_feed`` does
+        it: the latencies, the receive log's rows, the counts, the newest's header.  Before
+        anything reads them (the console's status, the run's end) and when ``aux`` is
+        full."""
+        node, on, I = self.node, self.node.online, self.I
+        if not I[I_FEED]:
+            return
+        g = int(I[I_AUX_N])
+        I[I_AUX_N] = 0
+        aux = self.aux[:g]
+        lat = node.latency
+        buf = lat.buffer()
+        buf.frombytes(aux[:, 0].tobytes())  # binned alike in any grouping
+        if len(buf) >= lat.PENDING:
+            lat.settle()
+        if node.rx_log is not None:
+            node.rx_log.add_rows(aux[:, 1:])
+        d, p, dl, r, pr = I[I_DATAGRAMS:I_PROBES + 1].tolist()
+        I[I_DATAGRAMS:I_PROBES + 1] = 0
+        st = on.stats
+        st.datagrams += d
+        st.packets += p
+        st.delivered += dl
+        st.reordered += r
+        node.probes += pr
+        if on._new is not None:
+            on._new = self._newest()
+        if 2 * (int(I[I_SEEN_N]) + 2 * AUX) > len(self.seen_s):
+            self._grow()
+
+    def _start_feed(self) -> None:
+        """Before tick 0: whether the states are fed as they are read, and the state of
+        the node's OnlineLocal that _feed_state goes on from."""
+        node, on, I, F = self.node, self.node.online, self.I, self.F
+        I[I_FEED] = int(node.sync is None and on.offset is not None)
+        if not I[I_FEED]:
+            return
+        F[F_OFFSET] = on.offset
+        F[F_PROBE_BEFORE] = node.epoch - node.dt / 2
+        F[F_STAMP], F[F_STAMP_PREV] = on._stamp, on._stamp_prev_tick
+        F[F_HORIZON] = (on.max_age + 512) * on.dt
+        if on._new is not None:
+            self.newv[:] = on._new_values
+            on._new_values = self.newv
+        for (session, seq), stamp in on._seen.items():
+            I[I_SEEN_N] += seen_add(self.seen_k, self.seen_s, np.uint64(session),
+                                    np.uint64(seq), stamp)
+            self._grow()
+        on._seen = {}  # the record is the table's from here on
 
     def run(self, steps: int, stop) -> None:
         node, I, F = self.node, self.I, self.F
@@ -229,7 +455,15 @@ class Waiter:
         node.ticks = ticker.stats
         node._before_ticks(stop)
         F[F_EPOCH] = node.epoch
+        self._start_feed()
         I[I_STEPS], I[I_PHASE] = steps, PH_WAIT
+        try:
+            self._loop(steps, stop, ticker)
+        finally:
+            self.sync()
+
+    def _loop(self, steps: int, stop, ticker: rt.Ticker) -> None:
+        node, I, F = self.node, self.I, self.F
         sh = rt.monotonic_shift_ns
         k = 0
         inbox: list = []

@@ -62,9 +62,12 @@ def _fill(ts, ns):
 class _Responder:
     """The remote stood in for: each command that came is answered (on a real socket) by
     the state of the sample 3 ticks before it (sometimes none, twice, or an old one), now
-    and then a malformed datagram, and once a burst of 150 (more than a block holds)."""
+    and then a malformed datagram, and once a burst of 150 (more than a block holds).
+    With ``flood``, 600 old samples of another session, 50 a command from tick 100 (the
+    duplicate record outgrows its bound, 2 max_age + 1024, and is pruned), and 100 of them
+    again from tick 585, once pruned: delivered again."""
 
-    def __init__(self, cfg, epoch: float, node_addr) -> None:
+    def __init__(self, cfg, epoch: float, node_addr, flood: bool = False) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -75,11 +78,15 @@ class _Responder:
         self.chunk = RemotePipeline(cfg).step(cfg.steps)
         self.rng = np.random.default_rng(23)
         self.commands: list[bytes] = []
+        self.flood = flood
+        self.keys: set = set()  # the well-formed states' (session, seq) sent
+        self.flooded = 0
+        self.again = 0  # of them sent again after the record was pruned
 
-    def state(self, k: int) -> bytes:
+    def state(self, k: int, session: int = 0xABCD, seq: int | None = None) -> bytes:
         c, t = self.chunk, self.epoch + k * self.dt
-        return wire.state(0xABCD, k, t + 1e-4, t, 0.0, 0.0, -1, c.q_m[k], c.qd_m[k],
-                          c.eta_hat[k], c.tau_hat[k])
+        return wire.state(session, k if seq is None else seq, t + 1e-4, t, 0.0, 0.0, -1,
+                          c.q_m[k], c.qd_m[k], c.eta_hat[k], c.tau_hat[k])
 
     def bad(self, k: int) -> bytes:
         rng, n = self.rng, self.n
@@ -119,18 +126,28 @@ class _Responder:
                 out.append(self.bad(k))
             if k == 200:
                 out += [self.bad(k) if j % 3 else self.state(k - j // 3) for j in range(150)]
+            if self.flood and k >= 100 and self.flooded < 600:
+                seqs = range(self.flooded, self.flooded + 50)
+                out += [self.state(s % 50, 0x5EED, s) for s in seqs]
+                self.flooded += 50
+            if self.flood and k >= 585 and not self.again:
+                out += [self.state(s % 50, 0x5EED, s) for s in range(100)]
+                self.again = 100
             for x in out:
                 self.sock.sendto(x, self.addr)
+                p = wire.decode(x, self.n, (wire.STATE,))
+                if not isinstance(p, str):
+                    self.keys.add((p.session, p.seq))
 
 
-def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
+def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: bool):
     """A LocalNode's real-time run against the responder; what it sent, wrote and counted."""
     monkeypatch.setattr(rt, "session_id", lambda: 0xC0FFEE)
     clock = _Clock()
     monkeypatch.setattr(rt, "clock", clock.seconds)
     port = rt.free_udp_ports("127.0.0.1", 1)[0]
     epoch = 1000.0 + 0.0005
-    resp = _Responder(cfg, epoch, ("127.0.0.1", port))
+    resp = _Responder(cfg, epoch, ("127.0.0.1", port), flood)
     node = LocalNode(cfg, ("127.0.0.1", port), resp.sock.getsockname(), epoch=epoch,
                      estimates=str(tmp_path / f"{tag}.est"), rx_log=str(tmp_path / f"{tag}.rx"))
     node.sock.setsockopt(socket.SOL_SOCKET, rt._SO_TIMESTAMPNS, 0)  # arrival: the clock
@@ -146,6 +163,9 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
         node._waiter = None  # Node.run's Python loop
         monkeypatch.setattr(time, "sleep", resp)
     node.run(steps)
+    if compiled:  # the states were fed by the loop: the duplicate record is its table
+        assert node._waiter.I[tickloop.I_FEED] == 1 and not node.online._seen
+    sent = len(resp.keys)  # the samples the node had a tick to read
     resp()  # the last ticks' commands
     monkeypatch.undo()
     node.close()
@@ -153,19 +173,22 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     st = node.stats()
     st.pop("cpu_fraction")
     return (resp.commands, (tmp_path / f"{tag}.est").read_bytes(),
-            (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep)
+            (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep, (sent, resp.again))
 
 
 @pytest.mark.parametrize("name", ["ideal", "arm7_hard"])
 def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypatch):
     methods = METHODS if name == "ideal" else ["twin", "adaptive"]
-    cfg = scenario(name, {"sim.T": 1.0, "channel.delay": 0.003,
-                          "local.methods": methods}).config
+    flood = name == "ideal"  # with a bound of 1,064 samples on the duplicate record
+    cfg = scenario(name, {"sim.T": 1.0, "channel.delay": 0.003, "local.methods": methods,
+                          **({"local.max_age": 0.02} if flood else {})}).config
     steps = 600
-    a = _run(cfg, tmp_path, "loop", monkeypatch, True, steps)
-    b = _run(cfg, tmp_path, "python", monkeypatch, False, steps)
-    # every command datagram, byte for byte (a catch-up of m ticks sends one)
-    assert len(a[0]) == a[3]["commands_sent"] > steps * 0.9 and a[0] == b[0]
+    a = _run(cfg, tmp_path, "loop", monkeypatch, True, steps, flood)
+    b = _run(cfg, tmp_path, "python", monkeypatch, False, steps, flood)
+    # every command datagram, byte for byte (a catch-up of m ticks sends one; the flood's
+    # 600 datagrams read the stand-in clock 600 times: 54 ms, ~55 ticks caught up)
+    assert len(a[0]) == a[3]["commands_sent"] > steps * (0.8 if flood else 0.9)
+    assert a[0] == b[0]
     width = 4 + len(cfg.sim.q0) * (1 + 2 * len(methods))
     assert len(a[1]) == steps * 8 * width and a[1] == b[1]  # the estimates
     assert a[2] == b[2] and len(a[2]) > steps * 24 * 0.8  # the receive log
@@ -176,6 +199,12 @@ def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypa
     assert a[4] == b[4]  # the clock read as often
     rows = np.frombuffer(a[1], "<f8").reshape(steps, width)
     assert rows[:, 2].mean() > 0.8  # a sample in use most ticks: the states were taken
+    # every distinct sample delivered once, and (flood) some of those sent again once more:
+    # the ones the duplicate record had let go
+    sent, again = a[6]
+    got = a[3]["receive"]["delivered"]
+    assert (sent < got < sent + again) if flood else got == sent
+    assert not flood or a[3]["receive"]["reordered"] > 700
 
 
 @pytest.mark.realtime
