@@ -97,6 +97,7 @@ from telerecon.robot.regressor import base_accel
 PROPOSED, NO_TORQUE, HGP, TWIN = 0, 1, 2, 3
 KINDS = {"proposed": PROPOSED, "no_torque": NO_TORQUE, "hgp": HGP, "twin": TWIN}
 BLOWUP = 1e6  # |x| beyond this (rad, rad/s) is a blown-up observer
+SCRATCH = 16  #: rows of the observer loop's per-step scratch (its caller's, (SCRATCH, n))
 
 #: rows of the gain array (one column per joint): the predictive observer's Kp and
 #: alpha, the SMDO's scale k, the high-gain predictor's theta, c1, c2, and the
@@ -147,7 +148,7 @@ def _twin(Kp, rd):
 
 
 def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
-             qr, qdr, qr_d, qdr_d, x1, x2, h1, h2, hp, P, pos, status, out1, out2):
+             qr, qdr, qr_d, qdr_d, x1, x2, h1, h2, hp, P, pos, status, out1, out2, scratch):
     """Advance an observer over a chunk; state arrays are updated in place.
 
     ``age[i]`` is how many steps old the sample in use at step i is (d / dt on
@@ -166,24 +167,30 @@ def _observe(kind, valid, age, q1d, q2d, eta_d, tau_d, use_tau, gains, dt, p,
     """
     n = x1.shape[0]
     H = h1.shape[0]
-    a1 = np.zeros(n)
-    a2 = np.zeros(n)
-    u = np.zeros(n)
-    g = np.zeros(n)
-    # RK4 scratch, allocated once per chunk (views or a helper call per step
-    # cost numba three times the arithmetic)
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    y1 = np.empty(n)
-    y2 = np.empty(n)
-    v2 = np.empty(n)
-    v3 = np.empty(n)
-    t1 = np.empty(n)
-    t2 = np.empty(n)
-    b1 = np.empty(n)
-    b2 = np.empty(n)
+    # the per-step rows, SCRATCH of the caller's (SCRATCH, n) array: the live side calls
+    # this once a tick, where allocating sixteen arrays cost more than the arithmetic
+    # (a helper call per step costs numba three times the arithmetic: the rows are local)
+    a1 = scratch[0]
+    a2 = scratch[1]
+    u = scratch[2]
+    g = scratch[3]
+    for j in range(n):
+        a1[j] = 0.0
+        a2[j] = 0.0
+        u[j] = 0.0
+        g[j] = 0.0
+    k1 = scratch[4]
+    k2 = scratch[5]
+    k3 = scratch[6]
+    k4 = scratch[7]
+    y1 = scratch[8]
+    y2 = scratch[9]
+    v2 = scratch[10]
+    v3 = scratch[11]
+    t1 = scratch[12]
+    t2 = scratch[13]
+    b1 = scratch[14]
+    b2 = scratch[15]
     for i in range(valid.shape[0]):
         for j in range(n):
             out1[i, j] = x1[j]
@@ -352,7 +359,7 @@ _LOOP = None
 
 
 def _tick(kind, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs, hist, ints,
-          out1, out2):  # pragma: no cover - compiled
+          out1, out2, scratch):  # pragma: no cover - compiled
     """The loop (``_LOOP``: a compiled :func:`_observe`) on an observer's state packed in a
     few arrays: ``rx`` (4, N, n) the received q, qd, etahat, tauhat; ``xs`` (3, n) x1, x2,
     P; ``hist`` (3, H, n) h1, h2, hp; ``ints`` pos then status.  The same call on views
@@ -360,7 +367,7 @@ def _tick(kind, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs,
     live local side calls it once a tick, where converting them was most of the cost)."""
     _LOOP(kind, valid, age, rx[0], rx[1], rx[2], rx[3], use_tau, gains, dt, p, qr, qdr, qr_d,
           qdr_d, xs[0], xs[1], hist[0], hist[1], hist[2], xs[2], ints[0:1], ints[1:3], out1,
-          out2)
+          out2, scratch)
 
 
 def _compiled_with(template, loop, name: str):
@@ -376,7 +383,7 @@ TICK = {loop: _compiled_with(_tick, loop, f"_tick{i}_{_TAG}")
 
 
 def _group(kinds, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, xs, hist, ints,
-           slot, out):  # pragma: no cover - compiled
+           slot, out, scratch):  # pragma: no cover - compiled
     """One tick of M observers of one loop (``_LOOP``) and one model's ``p`` in one call
     (:class:`ObserverGroup`): observer m is :func:`_tick` on row m of ``kinds``,
     ``use_tau``, ``gains``, ``xs``, ``hist``, ``ints``, its estimates into ``out[slot[m]]``
@@ -387,7 +394,7 @@ def _group(kinds, valid, age, rx, use_tau, gains, dt, p, qr, qdr, qr_d, qdr_d, x
         s = slot[m]
         _LOOP(kinds[m], valid, age, rx[0], rx[1], rx[2], rx[3], use_tau[m], gains[m], dt, p,
               qr, qdr, qr_d, qdr_d, xs[m, 0], xs[m, 1], hist[m, 0], hist[m, 1], hist[m, 2],
-              xs[m, 2], ints[m, 0:1], ints[m, 1:3], out[s, 0], out[s, 1])
+              xs[m, 2], ints[m, 0:1], ints[m, 1:3], out[s, 0], out[s, 1], scratch)
 
 
 #: the one-tick entry of each compiled loop for a group of observers (ObserverGroup)
@@ -423,6 +430,7 @@ class ObserverGroup:
         twins = [o for o in observers if o.reference is not None]
         self.twin = twins[0] if twins else None
         self._none = np.zeros((0, o0.model.n))
+        self._scratch = np.zeros((SCRATCH, o0.model.n))
 
     @staticmethod
     def fits(observers: list) -> bool:
@@ -449,7 +457,7 @@ class ObserverGroup:
             qr = qdr = qr_d = qdr_d = self._none
         self.loop(self.kinds, received["valid"], age, received["block"], self.use_tau,
                   self.gains, self.dt, self.p, qr, qdr, qr_d, qdr_d, self.xs, self.hist,
-                  self.ints, self.slot, out)
+                  self.ints, self.slot, out, self._scratch)
 
 
 def interpreted(accel):
@@ -573,6 +581,7 @@ class Observer:
         self._tick = TICK.get(self._kernel)
         self._tick_ref = None  # the references of the one-tick path (step_into), from blocks
         self._none = np.zeros((0, n))
+        self._scratch = np.zeros((SCRATCH, n))  # the loop's per-step rows
 
     def _packed_state(self) -> bool:
         """Whether x1, x2, P are still the rows of ``_xs`` (nobody rebound them)."""
@@ -650,13 +659,13 @@ class Observer:
         if self._tick is not None and rx is not None and self._packed_state():
             self._tick(self.kind, received["valid"], age, rx, self.use_tau, self.gains, self.dt,
                        self.model.accel_kernel[1], qr, qdr, qr_d, qdr_d, self._xs, self._hist,
-                       self._ints, out1, out2)
+                       self._ints, out1, out2, self._scratch)
             return
         self._kernel(self.kind, received["valid"], age, received["q"], received["qd"],
                      received["eta_hat"], received["tau_hat"], self.use_tau, self.gains,
                      self.dt, self.model.accel_kernel[1], qr, qdr, qr_d, qdr_d, self.x1,
                      self.x2, self.h1, self.h2, self.hp, self.P, self.pos, self.status,
-                     out1, out2)
+                     out1, out2, self._scratch)
 
     def step(self, received: dict[str, np.ndarray],
              out: tuple[np.ndarray, np.ndarray] | None = None) -> ObserverChunk:
@@ -684,5 +693,5 @@ class Observer:
                      c(received["qd"]), c(received["eta_hat"]), c(received["tau_hat"]),
                      self.use_tau, self.gains, self.dt, p, c(qr), c(qdr), c(qr_d), c(qdr_d),
                      self.x1, self.x2, self.h1, self.h2, self.hp, self.P, self.pos, self.status,
-                     out1, out2)
+                     out1, out2, self._scratch)
         return ObserverChunk(x1=out1, x2=out2)
