@@ -35,6 +35,8 @@ from telerecon.remote.pipeline import RemotePipeline
 
 METHODS = {"ideal": ["proposed", "no_torque", "hgp", "twin"], "arm7_hard": ["twin", "adaptive"]}
 SKIP = 300  # ticks of each pass left out (the references' first blocks, the caches)
+#: whether the loop makes Ticker.record at the next call (a checkout before does it here)
+DEFERRED = hasattr(tl, "I_REC")
 
 
 def main() -> int:
@@ -87,7 +89,10 @@ def main() -> int:
         node._q_ref = w.cq[int(I[tl.I_CMD_I] - I[tl.I_REF_K0])]
         node._after_command(k, m, inbox)
         inbox.clear()
-        ticker.record(k, float(F[tl.F_LATE]), m)
+        if DEFERRED:  # the record made at the next call's start
+            I[tl.I_REC], I[tl.I_REC_K], I[tl.I_REC_M] = 1, k, m
+        else:
+            ticker.record(k, float(F[tl.F_LATE]), m)
 
     junk = np.zeros(2 << 20)
     out = []

@@ -56,11 +56,14 @@ FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
 #: state datagram's length, rows of the block ``aux`` written,
 #: the counts Python adds to its own (datagrams, packets, delivered, reordered, probe
 #: replies), whether a newer sample came (its session and seq), entries of the duplicate
-#: record and how many it holds before it is pruned
+#: record and how many it holds before it is pruned; the last chunk's Ticker.record, done
+#: at the next call's start (whether one is due, its first tick and ticks), the ticks and
+#: misses Python adds to its TickStats, lateness values in ``aux``'s last column
 (I_K, I_STEPS, I_PHASE, I_N, I_FD, I_SHIFT, I_HELD, I_M, I_CMD, I_REF_K0, I_CMD_I,
  I_ADDRLEN, I_FEED, I_STATE_LEN, I_AUX_N, I_DATAGRAMS, I_PACKETS, I_DELIVERED, I_REORDERED,
- I_PROBES, I_NEW, I_NEW_SESSION, I_NEW_SEQ, I_SEEN_N, I_SEEN_LIMIT) = range(25)
-I_SIZE = 25
+ I_PROBES, I_NEW, I_NEW_SESSION, I_NEW_SEQ, I_SEEN_N, I_SEEN_LIMIT, I_REC, I_REC_K, I_REC_M,
+ I_TICKS, I_MISSES, I_LATE_N) = range(31)
+I_SIZE = 31
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -176,7 +179,19 @@ def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, c
     """Ticker.wait(k, stop, sock, inbox) and Ticker.due of tick I[I_K], then (I_CMD) the
     command of the chunk's newest tick sent: returns R_* (see there); the state in I and
     F goes on where it was on the next call.  With I_FEED, every well-formed STATE is fed
-    as it is read (:func:`_feed_state`) and only the others are left in the block."""
+    as it is read (:func:`_feed_state`) and only the others are left in the block.  With
+    I_REC, the last chunk's Ticker.record first (its clock reading is the next one the
+    Python loop makes too)."""
+    if I[I_REC] != 0:
+        n = I[I_LATE_N]
+        if n == len(aux):
+            return R_FULL
+        I[I_REC] = 0
+        I[I_TICKS] += I[I_REC_M]
+        aux[n, 4] = F[F_LATE]
+        I[I_LATE_N] = n + 1
+        passed = np.int64(np.floor((_now(FN, ts) - F[F_EPOCH]) / F[F_DT]))
+        I[I_MISSES] += max(0, min(I[I_REC_M], passed - I[I_REC_K]))
     if I[I_PHASE] == PH_SEND:
         return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr)
     if I[I_PHASE] == PH_WAIT:
@@ -326,7 +341,8 @@ class Waiter:
                                                      0, 0, 0.0)[:8], np.uint8).copy()
         self.I[I_STATE_LEN] = wire.size(wire.STATE, n)
         self.newv = np.zeros(4 + 4 * n)  # the newest sample's values (OnlineLocal._new_values)
-        self.aux = np.zeros((AUX, 4))  # each fed state's latency and receive-log row
+        # each fed state's latency and receive-log row; each tick's lateness (column 4)
+        self.aux = np.zeros((AUX, 5))
         self.I[I_SEEN_LIMIT] = 2 * node.online.max_age + 1024  # OnlineLocal._prune's
         self.seen_k = np.zeros((0, 2), np.int64)
         self.seen_s = np.zeros(0)
@@ -387,7 +403,7 @@ class Waiter:
             if on._new is None:  # the first: its header now, the later ones' at the sync
                 on._new, on._new_values = self._newest(), self.newv
             on._stamp = float(self.F[F_STAMP])
-        if I[I_AUX_N] == AUX:
+        if I[I_AUX_N] == AUX or I[I_LATE_N] == AUX:
             self.sync()
 
     def _newest(self) -> tuple[int, int, float]:
@@ -397,11 +413,21 @@ class Waiter:
                 float(self.F[F_NEW_TSEND]))
 
     def sync(self) -> None:
-        """What _feed_state did since the last sync, done to the node as ``_feed`` does
-        it: the latencies, the receive log's rows, the counts, the newest's header.  Before
-        anything reads them (the console's status, the run's end) and when ``aux`` is
-        full."""
+        """What the loop did since the last sync, done to the node as Python does it:
+        Ticker.record's counts and lateness; _feed_state's latencies, receive-log rows,
+        counts and the newest's header.  Before anything reads them (the console's status,
+        the run's end) and when ``aux`` is full."""
         node, on, I = self.node, self.node.online, self.I
+        n = int(I[I_LATE_N])
+        if n:  # Ticker.record's, as it adds them
+            st = node.ticks
+            st.ticks += int(I[I_TICKS])
+            st.deadline_misses += int(I[I_MISSES])
+            buf = st.lateness.buffer()
+            buf.frombytes(self.aux[:n, 4].tobytes())
+            if len(buf) >= st.lateness.PENDING:
+                st.lateness.settle()
+            I[I_TICKS] = I[I_MISSES] = I[I_LATE_N] = 0
         if not I[I_FEED]:
             return
         g = int(I[I_AUX_N])
@@ -413,7 +439,7 @@ class Waiter:
         if len(buf) >= lat.PENDING:
             lat.settle()
         if node.rx_log is not None:
-            node.rx_log.add_rows(aux[:, 1:])
+            node.rx_log.add_rows(aux[:, 1:4])
         d, p, dl, r, pr = I[I_DATAGRAMS:I_PROBES + 1].tolist()
         I[I_DATAGRAMS:I_PROBES + 1] = 0
         st = on.stats
@@ -458,11 +484,14 @@ class Waiter:
         self._start_feed()
         I[I_STEPS], I[I_PHASE] = steps, PH_WAIT
         try:
-            self._loop(steps, stop, ticker)
+            self._loop(steps, stop)
         finally:
+            if I[I_REC]:  # the last chunk's record, where the Python loop makes it
+                I[I_REC] = 0
+                ticker.record(int(I[I_REC_K]), float(F[F_LATE]), int(I[I_REC_M]))
             self.sync()
 
-    def _loop(self, steps: int, stop, ticker: rt.Ticker) -> None:
+    def _loop(self, steps: int, stop) -> None:
         node, I, F = self.node, self.I, self.F
         sh = rt.monotonic_shift_ns
         k = 0
@@ -498,7 +527,7 @@ class Waiter:
             else:
                 go_on = node._ticks(k, m, inbox)
             inbox.clear()
-            ticker.record(k, float(F[F_LATE]), m)
+            I[I_REC], I[I_REC_K], I[I_REC_M] = 1, k, m  # Ticker.record, at the next call
             k += m
             if not go_on:
                 break
