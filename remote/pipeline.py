@@ -103,8 +103,10 @@ def remote_inputs(cfg: Config) -> dict[str, Any]:
     trajectory bit for bit; that is what lets the engine, the sweeps and the
     cache simulate a plant once and observe it many times.
     """
+    from telerecon.config import as_plain  # dataclasses.asdict's dict, faster
+
     view = remote_view(cfg)
-    out: dict[str, Any] = {path: dataclasses.asdict(_table(view, path)) for path in READS}
+    out: dict[str, Any] = {path: as_plain(_table(view, path)) for path in READS}
     files = {}
     for key, where in FILES.items():
         path = where(view)

@@ -222,7 +222,35 @@ class Config:
         return round(self.channel.delay / self.sim.dt)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return as_plain(self)
+
+
+#: values that dataclasses.asdict hands back as they are (its deepcopy of them is themselves)
+_ATOMS = frozenset({int, float, str, bool, type(None)})
+
+
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def as_plain(obj: Any) -> Any:
+    """``dataclasses.asdict(obj)``, the same dict: a config is copied on every override
+    and keyed on every run (about 2000 times in the test suite), and asdict's generic
+    walk (a deepcopy per leaf) cost 0.5 ms a config.  A config holds tables, lists,
+    dicts and scalars (tests/test_config.py compares the two on every preset)."""
+    t = type(obj)
+    if t in _ATOMS:
+        return obj
+    if t is list:
+        return [as_plain(v) for v in obj]
+    if t is dict:
+        return {as_plain(k): as_plain(v) for k, v in obj.items()}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {name: as_plain(getattr(obj, name)) for name in _field_names(t)}
+    if t is tuple:
+        return tuple(as_plain(v) for v in obj)
+    return copy.deepcopy(obj)  # what asdict does with any other leaf
 
 
 @dataclass
@@ -272,10 +300,16 @@ def _keys_of(prefix: str, cls: type) -> list[str]:
 
 def valid_keys() -> list[str]:
     """Every dotted key ``--set`` accepts."""
+    return list(_valid_keys())
+
+
+@functools.cache
+def _valid_keys() -> tuple[str, ...]:
+    # every override and every [cases] key is looked up here: walked once, not each time
     keys = []
     for sec, cls in _sections().items():
         keys += _keys_of(sec, cls)
-    return keys
+    return tuple(keys)
 
 
 @dataclass(frozen=True)
@@ -353,7 +387,6 @@ def _field_types(cls: type) -> dict[str, Any]:
 
 def _check_value(key: str, value: Any, typ: Any) -> Any:
     """Check ``value`` against the annotation ``typ``; return it normalised."""
-    origin = typing.get_origin(typ)
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{key} must be a number, got {shown(value)}")
@@ -376,6 +409,7 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{key} must be a string, got {shown(value)}")
         return value
+    origin = typing.get_origin(typ)  # (after the scalars: most values are one)
     if origin is Literal:  # an enum field: the one place its choices are checked
         choices = typing.get_args(typ)
         if not isinstance(value, str) or value not in choices:
@@ -402,6 +436,8 @@ def _check_value(key: str, value: Any, typ: Any) -> Any:
             value = [v.strip() for v in value.strip().strip("[]").split(",") if v.strip()]
         if not isinstance(value, list):
             raise ConfigError(f"{key} must be a list, got {shown(value)}")
+        if item is float and all(type(v) is float and math.isfinite(v) for v in value):
+            return list(value)  # what the loop below gives such a list, without its keys
         return [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
     raise ConfigError(f"{key}: unsupported type {typ}")  # pragma: no cover
 
@@ -422,14 +458,21 @@ def _build(data: dict[str, Any], where: str) -> Config:
     return cfg
 
 
+@functools.cache
+def _tables(cls: type) -> frozenset[str]:
+    """The fields of ``cls`` that are tables of their own (dataclasses)."""
+    return frozenset(k for k, t in _field_types(cls).items() if dataclasses.is_dataclass(t))
+
+
 def _build_table(prefix: str, cls: type, body: dict[str, Any], where: str):
     hints = _field_types(cls)
+    tables = _tables(cls)
     vals = {}
     for k, v in body.items():
         key = f"{prefix}.{k}"
         if k not in hints:
             raise _unknown(key, valid_keys())
-        if dataclasses.is_dataclass(hints[k]):
+        if k in tables:
             if not isinstance(v, dict):
                 raise ConfigError(f"{cut(where, tail=True)}: [{key}] must be a table" if where
                                   else f"{key} must be a table")
@@ -695,10 +738,10 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     from the current directory.
     """
     data = cfg.to_dict()
-    keys = valid_keys()
+    keys = _valid_keys()
     for key, value in overrides.items():
         if key not in keys:
-            raise _unknown(key, keys)
+            raise _unknown(key, list(keys))
         if key in MJCF_KEYS and isinstance(value, str):
             value = _mjcf_path(value, None, "", key)
         if key == "reference.file" and isinstance(value, str):

@@ -131,6 +131,23 @@ def test_overrides_leave_the_original_untouched():
     assert cfg.local.methods == ["proposed", "hgp"]
 
 
+def test_to_dict_is_dataclasses_asdict_and_shares_nothing():
+    """``Config.to_dict`` (its own walk, for speed) is ``asdict``'s dict on every preset, and
+    changing it changes no config."""
+    import dataclasses
+
+    from telerecon.config import list_presets, load_scenario
+
+    for name, _ in list_presets():
+        cfg = load_scenario(name).config
+        data = cfg.to_dict()
+        assert data == dataclasses.asdict(cfg), name
+        data["sim"]["q0"].append(9.0)
+        data["nominal"]["body_mass_scale"]["x"] = 2.0
+        data["channel"]["forward"]["delay"] = 7.0
+        assert cfg.to_dict() == dataclasses.asdict(cfg) != data, name
+
+
 TYPES = [
     ({"sim.T": "long"}, "sim.T must be a number, got 'long'"),
     ({"sim.T": True}, "sim.T must be a number"),
