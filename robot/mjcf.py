@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -36,8 +37,18 @@ def resolve_mjcf(name: str) -> Path:
 
 
 def load_spec(name: str) -> mujoco.MjSpec:
+    """A fresh spec of the MJCF ``name`` (:func:`resolve_mjcf`), the caller's to change."""
     path = resolve_mjcf(name)
-    return mujoco.MjSpec.from_string(path.read_text())
+    st = path.stat()
+    return _parsed(str(path), st.st_size, st.st_mtime_ns).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _parsed(path: str, size: int, mtime_ns: int) -> mujoco.MjSpec:
+    # size and mtime_ns are the key only (an edited file is parsed again).  Every plant, every
+    # nominal model and every logger parsed its file: 0.3 ms each, a copy of the parsed spec
+    # 0.01 ms.  The cached spec is only ever copied, never changed nor compiled.
+    return mujoco.MjSpec.from_string(Path(path).read_text())
 
 
 def compile_model(spec: mujoco.MjSpec, gravity: float, dt: float) -> mujoco.MjModel:

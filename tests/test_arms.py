@@ -60,6 +60,25 @@ def test_mass_scale_through_mjspec():
         scale_masses(load_spec("arm7.xml"), 1.0, {"nope": 2.0})
 
 
+def test_each_spec_is_the_callers_own_and_an_edited_file_is_read_again(tmp_path):
+    """load_spec parses a file once (per size and modification time) and hands out copies:
+    one changed is no other, and a file written again is parsed again."""
+    import os
+    import shutil
+
+    from telerecon.robot.mjcf import resolve_mjcf
+
+    path = tmp_path / "arm.xml"
+    shutil.copy(resolve_mjcf("two_link_arm.xml"), path)
+    a = load_spec(str(path))
+    a.body("link_a").mass = 7.0
+    b = load_spec(str(path))
+    assert b.body("link_a").mass == 1.0 and a.body("link_a").mass == 7.0
+    path.write_text(path.read_text().replace('mass="1"', 'mass="2"', 1))
+    os.utime(path, ns=(1, 1))  # another modification time, whatever the clock's grain
+    assert load_spec(str(path)).body("link_a").mass == 2.0
+
+
 def test_nominal_model_is_the_perturbed_arm():
     cfg = load_scenario("arm7_hard").config
     nominal = build_nominal(cfg)
