@@ -132,10 +132,13 @@ def test_no_sample_is_used_before_it_arrives(model):
 
 @pytest.fixture(scope="module")
 def proposed():
-    """The proposed observer on the full horizon over three links; one plant run for all."""
+    """The proposed observer over three links; one plant run for all.  On 40 s, past a
+    whole period of q_rb (31 s) and its peak error (at 2-3 s), not the paper's 100 s: the
+    ratios asserted below were 1.006 (lossy, bound 1.5) and 1.061 (varying, bound 2) on
+    100 s and are 1.006 and 1.069 here, the peak 0.147 (bound 0.3) on both."""
     from telerecon.engine import Case, run_cases
 
-    base = {"sim.gravity": 0.0, "channel.delay": 1.0, "local.Kp": 1.0,
+    base = {"sim.T": 40.0, "sim.gravity": 0.0, "channel.delay": 1.0, "local.Kp": 1.0,
             "local.methods": ["proposed"]}
     links = {"clean": {}, "lossy": {"channel.loss": 0.3, "channel.loss_burst": 10.0},
              "varying": {"channel.delay_amplitude": 0.2, "channel.delay_frequency": 0.5}}
