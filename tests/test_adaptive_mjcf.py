@@ -108,12 +108,25 @@ def arm3_noise_free():
     return simulate_remote(cfg)
 
 
+#: the scales, armatures and stiffnesses have settled by 10 s: their largest error was
+#: 1.76e-3 on 10, 15, 20 and 30 s of the constant link (bound 2e-3), and on the packet
+#: links below 2.6 % and 1.4 % on 10 s against 2.3 % and 1.3 % on 30 s (bound 5 %)
+SCALES_T = 10.0
+
+
+def _arm3_first(cfg, remote):
+    """The first sim.T of ARM3's remote: the same plant run (the keys that differ are local)."""
+    assert remote_key(apply_overrides(cfg, {"sim.T": ARM3["sim.T"]})) == remote_key(
+        load_scenario("arm3_ideal", ARM3).config)
+    return remote.slice(slice(0, cfg.steps))
+
+
 def test_identification_recovers_a_three_link_arm_and_its_gains_from_noise_free_data(
         arm3_noise_free):
     """arm3 with gravity, no disturbance, masses believed 0.8 and (link2) 1.12 of the truth,
     kp believed wrong on every joint: the scales, armatures and stiffnesses come out."""
-    cfg = load_scenario("arm3_ideal", ARM3).config
-    ad = _run(cfg, arm3_noise_free)
+    cfg = load_scenario("arm3_ideal", {**ARM3, "sim.T": SCALES_T}).config
+    ad = _run(cfg, _arm3_first(cfg, arm3_noise_free))
     p = ad.ident.params
     truth = _truth(cfg).nominal
     nb = len(p.bodies)
@@ -261,11 +274,11 @@ JITTERY = {"channel.rate": 100, "channel.jitter": 0.05}
 def test_identification_recovers_a_three_link_arm_over_a_packet_link(arm3_noise_free, link):
     """The noise-free arm3 run of the constant link (0.18 % when written) over a 100 Hz
     link that reorders and a 50 Hz one: 2.3 % and 1.3 % when written (the trapezoid of the
-    gravity and Coriolis terms over 10-80 ms).  With each held or skipped sample taken
-    for one step, 580 % and 420 %; with the gaps' torque linear between their ends, 27 %
-    and 200 %."""
-    cfg = load_scenario("arm3_ideal", {**ARM3, **link}).config
-    ad = _run(cfg, arm3_noise_free)
+    gravity and Coriolis terms over 10-80 ms; 2.6 % and 1.4 % on SCALES_T, which this
+    runs).  With each held or skipped sample taken for one step, 580 % and 420 %; with
+    the gaps' torque linear between their ends, 27 % and 200 %."""
+    cfg = load_scenario("arm3_ideal", {**ARM3, **link, "sim.T": SCALES_T}).config
+    ad = _run(cfg, _arm3_first(cfg, arm3_noise_free))
     p = ad.ident.params
     truth = _truth(cfg).nominal
     nb = len(p.bodies)
