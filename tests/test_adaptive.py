@@ -118,8 +118,11 @@ def _adaptive(cfg, remote, chunk=None):
 
 @pytest.fixture(scope="module")
 def noise_free():
-    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
-    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
+    """A reference that moves both joints, no disturbance, a wrong belief about kp.  On
+    10 s: the identified values have settled by then (the largest errors of the four tests
+    that read this, 1.40e-3, 1.63e-3, 2.44e-3 and 2.04e-3, were the same on 10, 15 and 30 s;
+    bounds 2e-3 and 3e-3)."""
+    over = {"sim.T": 10.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
             "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
             "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
             "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
