@@ -113,7 +113,9 @@ def test_a_raw_estimate_that_is_a_rigid_arm_is_its_own_projection():
 
 @pytest.fixture(scope="module")
 def arm7_inertial():
-    cfg = load_scenario("arm7_hard", {"sim.T": 12.0, "local.methods": ["twin", "adaptive"],
+    """arm7_hard on 8 s (was 12 s: the bodies' estimates have moved by then, their masses by
+    0.35 of the nominal on 8 s as on 12 s)."""
+    cfg = load_scenario("arm7_hard", {"sim.T": 8.0, "local.methods": ["twin", "adaptive"],
                                       "local.adaptive_parameters": "inertial"}).config
     remote = simulate_remote(cfg)
     return cfg, remote, observe(cfg, remote)
@@ -147,8 +149,9 @@ def test_every_inertial_estimate_along_a_run_is_a_rigid_arm(arm7_inertial):
 
 
 def test_inertial_beats_the_twin_on_arm7_hard(arm7_inertial):
-    """[2d, T] of a 12 s run: 0.022 of the twin's when written (the bisection's model
-    in use stopped at the edge of the rigid arms and was worse than the twin)."""
+    """[2d, T] of an 8 s run: 0.034 of the twin's (0.022 on 12 s when written; the
+    bisection's model in use stopped at the edge of the rigid arms and was worse than
+    the twin)."""
     cfg, remote, out = arm7_inertial
     k = 2 * cfg.delay_steps
     err = {m: np.sum((remote.q[k:] - out.x1[m][k:]) ** 2) for m in out.x1}
