@@ -39,7 +39,7 @@ def _imported() -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     for d in sorted(set(dirs)):
         for f in sorted((REPO / d).rglob("*.py")):
-            for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            for node in _statements(ast.parse(f.read_text(), str(f)).body):
                 if isinstance(node, ast.Import):
                     names = [a.name for a in node.names]
                 elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -49,6 +49,16 @@ def _imported() -> dict[str, list[str]]:
                 for n in names:
                     out.setdefault(n.split(".")[0], []).append(str(f.relative_to(REPO)))
     return out
+
+
+def _statements(body: list[ast.stmt]):
+    """Every statement of ``body`` and of the blocks nested in it (functions, classes, if,
+    try, with, loops, match): where an import can be.  Not ast.walk, which visits every
+    expression too (half of the parse's cost again, for no import)."""
+    for node in body:
+        yield node
+        for block in ("body", "orelse", "finalbody", "handlers", "cases"):
+            yield from _statements(getattr(node, block, ()))
 
 
 def test_every_third_party_import_is_declared():
