@@ -11,6 +11,7 @@ fixture).  Hypothesis is derandomised: the same examples every run, no database
 """
 
 import contextlib
+import functools
 import math
 import os
 import tempfile
@@ -45,6 +46,7 @@ _values = st.recursive(
     max_leaves=8)
 
 
+@functools.cache  # one strategy per annotation: hypothesis validates a new one on each draw
 def _typed(typ) -> st.SearchStrategy:
     """Values of the annotation's own type, from ordinary to absurd."""
     origin, args = typing.get_origin(typ), typing.get_args(typ)
@@ -68,6 +70,7 @@ def _typed(typ) -> st.SearchStrategy:
     raise AssertionError(typ)  # pragma: no cover
 
 
+@functools.cache  # get_type_hints resolves every annotation of the class, on every draw
 def _annotation(key: str):
     cls = Config
     *tables, name = key.split(".")
