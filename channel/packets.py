@@ -285,7 +285,11 @@ class PacketChannel:
         self._newest = -1  # send step of the newest sample delivered so far
         self._arrived_ids: set[int] = set()
         self._k = 0  # first step of the next chunk
-        self._store: dict[str, np.ndarray] | None = None  # samples by send step
+        # samples by send step: _buf[key][_lo:_hi] holds the steps from _store_base on, in
+        # a buffer that grows by doubling (a chunk is appended in place: concatenating the
+        # max_age samples kept for every chunk cost as much as the rest of a one-step chunk)
+        self._buf: dict[str, np.ndarray] | None = None
+        self._lo = self._hi = 0
         self._store_base = 0
         self.arrivals: list[tuple[int, int]] = []  # (send, arrival) of every delivered copy
         self._record = False
@@ -313,14 +317,13 @@ class PacketChannel:
         k0 = self._k
         steps = k0 + np.arange(n)
         # keep the samples a packet may still need: the last max_age steps and this chunk
-        if self._store is None:
-            self._store = {key: np.zeros((0, *v.shape[1:])) for key, v in samples.items()}
+        if self._buf is None:
+            self._buf = {key: np.zeros((0, *v.shape[1:])) for key, v in samples.items()}
             self._store_base = k0
         keep_from = max(self._store_base, k0 - self.max_age - 1)
-        cut = keep_from - self._store_base
-        self._store = {key: np.concatenate([self._store[key][cut:], v])
-                       for key, v in samples.items()}
+        self._lo += keep_from - self._store_base
         self._store_base = keep_from
+        self._append(samples, n)
 
         sends = steps[(steps % max(self.m.period, 1)) == 0]
         s_new, a_new = self._draw(sends)
@@ -355,9 +358,10 @@ class PacketChannel:
         age = steps - newest
         valid = (newest >= 0) & (age <= self.max_age)
         out = {}
-        idx = np.where(valid, newest - self._store_base, 0)
-        for key, v in self._store.items():
-            o = v[idx].copy() if len(v) else np.zeros((n, *samples[key].shape[1:]))
+        idx = np.where(valid, newest - self._store_base + self._lo, self._lo)
+        for key in samples:
+            o = (self._buf[key][idx] if self._hi > self._lo
+                 else np.zeros((n, *samples[key].shape[1:])))
             o[~valid] = 0.0
             out[key] = o
         out["valid"] = valid
@@ -366,6 +370,24 @@ class PacketChannel:
             self.stats.max_age_steps = max(self.stats.max_age_steps, int(age[valid].max()))
         self._k += n
         return out
+
+
+    def _append(self, samples: dict[str, np.ndarray], n: int) -> None:
+        """This chunk's samples after the kept ones (``_buf[key][_lo:_hi]``), moving the kept
+        ones to the front, into a buffer twice as large where they would not fit."""
+        lo, hi = self._lo, self._hi
+        buf = self._buf
+        if hi + n > len(next(iter(buf.values()))):
+            size = hi - lo + n
+            cap = len(next(iter(buf.values())))
+            grown = {key: (np.zeros((2 * size, *v.shape[1:])) if size > cap else v)
+                     for key, v in buf.items()}
+            for key, v in buf.items():
+                grown[key][:hi - lo] = v[lo:hi]
+            buf, lo, hi = grown, 0, hi - lo
+        for key, v in samples.items():
+            buf[key][hi:hi + n] = v
+        self._buf, self._lo, self._hi = buf, lo, hi + n
 
 
 #: a link as a stage: ``step(samples) -> received`` and ``link_stats(dt)``; the exact
