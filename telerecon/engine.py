@@ -193,6 +193,11 @@ PARALLEL_MIN_STEPS = 4_096
 #: (and at most STREAM_CHUNK), the plant one chunk ahead of the observers (run_cases)
 PIPELINE_MIN_STEPS = 4_096
 PIPELINE_CHUNKS = 8
+#: the plant runs ahead on a thread of its own only in chunks of at least this many steps:
+#: a hand-over costs ~0.2 ms a chunk, more than a short chunk's plant (compare on 1.5 s in
+#: one-step chunks took 1.11 s with the thread and 0.55 s without, in 32-step chunks 0.31 s
+#: and 0.22 s; in 512-step chunks the thread won, 0.07 s against 0.11 s)
+AHEAD_MIN_STEPS = 256
 #: steps per chunk of a run that keeps only its metrics: memory is then bounded by the
 #: chunk, not by T (about 65 s of sim time at 1 ms; large enough for the thread pool)
 STREAM_CHUNK = 65_536
@@ -414,8 +419,10 @@ def run_cases(cases: list[Case], chunk: int | None = None,
                 if steps[k] > start}
 
     # one thread simulates the plants, chunk after chunk in order, one chunk ahead of
-    # the rest; everything else (links, observers, scores, callbacks) stays on this one
-    ahead = ThreadPoolExecutor(max_workers=1) if threads and len(sizes) > 1 else None
+    # the rest (chunks of AHEAD_MIN_STEPS or more); everything else (links, observers,
+    # scores, callbacks) stays on this one
+    ahead = (ThreadPoolExecutor(max_workers=1)
+             if threads and len(sizes) > 1 and sizes[0] >= AHEAD_MIN_STEPS else None)
     nxt = ahead.submit(simulate, 0, sizes[0]) if ahead is not None else None
     start = 0
     try:
