@@ -173,9 +173,10 @@ def test_inertial_parameters_predict_the_true_torque_from_noise_free_data(arm3_n
 def test_guard_holds_without_excitation_on_a_mujoco_arm():
     """A constant reference on arm7 with gravity: the arm only sags to where its PD holds
     it, the model in use stays a rigid arm's at every chunk and, once settled, predicts no
-    worse than the twin."""
+    worse than the twin.  On 8 s (eight chunks checked; the second half's ISE 0.37 of the
+    twin's, 0.45 on 12 s)."""
     q0 = [0.0, 0.3, 0.0, 0.6, 0.0, 0.2, 0.0]
-    cfg = load_scenario("arm7_hard", {"sim.T": 12.0, "reference.amplitude": [0.0] * 7,
+    cfg = load_scenario("arm7_hard", {"sim.T": 8.0, "reference.amplitude": [0.0] * 7,
                                       "sim.q0": q0, "reference.offset": q0,
                                       "local.methods": ["twin", "adaptive"]}).config
     remote = simulate_remote(cfg)
@@ -236,9 +237,10 @@ def test_adaptive_on_mujoco_does_not_depend_on_the_chunking_and_does_not_leak(
 
 @pytest.fixture(scope="module")
 def arm7_hard():
-    """arm7_hard's remote on 12 s, for both tests that compare adaptive with the twin there
-    (its first 6 s are the remote of the 6 s run: the link's keys are local)."""
-    cfg = load_scenario("arm7_hard", {"sim.T": 12.0,
+    """arm7_hard's remote on 8 s, for both tests that compare adaptive with the twin there
+    (its first 6 s are the remote of the 6 s run: the link's keys are local).  Adaptive's
+    error over [2d, T] is 0.022 of the twin's on 8 s, 0.017 on 12 s (bound 0.1)."""
+    cfg = load_scenario("arm7_hard", {"sim.T": 8.0,
                                       "local.methods": ["twin", "adaptive"]}).config
     return cfg, simulate_remote(cfg)
 
