@@ -69,9 +69,11 @@ def _hidden(img: np.ndarray, corner: str) -> float:
 
 @pytest.mark.parametrize("gravity", [9.81, 0.0])
 def test_every_legend_hides_no_more_than_the_best_corner(tmp_path, gravity):
-    # the demo's runs, shorter: with gravity proposed and no_torque diverge, without
-    # they converge, so the curves leave different corners free
-    cfg = tr.scenario("ideal", {"sim.gravity": gravity, "sim.T": 30.0}).config
+    # the demo's runs, shorter: with gravity proposed and no_torque diverge (from 8.7 s),
+    # without they converge, so the curves leave different corners free.  On 15 s the
+    # chosen corners hide at most 0.007 of a box more than the best (0.008 on 30 s; the
+    # tolerance is 0.03), and six or more of the twelve leave Rerun's default corner
+    cfg = tr.scenario("ideal", {"sim.gravity": gravity, "sim.T": 15.0}).config
     path = tmp_path / "run.rrd"
     tr.run(cfg, viewer=tr.Viewer(save=str(path)))
     corners = legend_corners(path)
