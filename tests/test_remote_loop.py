@@ -54,12 +54,12 @@ class _Logger:
         self.chunks.append((k0, {f: v.copy() for f, v in chunk.arrays().items()}))
 
 
-def _inputs(cfg, k, rng, session):
+def _inputs(cfg, k, rng, session, ref):
     """What the test relay hands the node at step k: a command most steps (now and then a
     stale one after it), now and then a malformed datagram, then TICK k (sometimes a
-    broken or a wrong TICK before it)."""
+    broken or a wrong TICK before it).  ``ref``: the reference at every step, (q, qd)."""
     n = len(cfg.sim.q0)
-    q, qd = sent_reference(cfg)(np.array([k * cfg.sim.dt]))
+    q, qd = ref[0][k:k + 1], ref[1][k:k + 1]
     out = []
     if rng.random() < 0.8:
         out.append(wire.command(9, k, 5.0 + k * 1e-3, k * 1e-3, q[0] + 0.01, qd[0]))
@@ -119,9 +119,10 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     th = threading.Thread(target=run)
     th.start()
     rng = np.random.default_rng(17)
+    ref = sent_reference(cfg)(np.arange(steps) * cfg.sim.dt)  # once, not per step
     got = []
     for k in range(steps):
-        for d in _inputs(cfg, k, rng, 0xABCD):
+        for d in _inputs(cfg, k, rng, 0xABCD, ref):
             relay.sendto(d, ("127.0.0.1", port))
         while True:  # the step's state datagram, then its TICK
             d = relay.recv(4096)
