@@ -317,10 +317,13 @@ def test_each_sample_enters_the_regression_once(hard_short):
     assert stats["duplicated"] > 0 and stats["lost"] > 0 and stats["reordered"] > 0
 
 
-@pytest.mark.parametrize("link", [JITTERY, FAULTY], ids=["jittery", "faulty"])
-@pytest.mark.parametrize("chunk", [777, 1])
+@pytest.mark.parametrize(("chunk", "link"), [(777, JITTERY), (777, FAULTY), (1, FAULTY)],
+                         ids=["777-jittery", "777-faulty", "1-faulty"])
 def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, link, chunk):
-    """Batch, chunks of 777 steps and chunks of one step (as the live local runs it)."""
+    """Batch, chunks of 777 steps and chunks of one step (as the live local runs it).  One
+    step at a time on the faulty link only: it has the jittery link's reordering (jitter at
+    100 Hz) and every other fault besides, so the jittery link in one-step chunks took the
+    same paths again (0.7 s of Python steps)."""
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
                                 "sim.T": 6.0 if chunk > 1 else 1.5})
