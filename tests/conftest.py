@@ -218,17 +218,20 @@ def pytest_ignore_collect(collection_path, config):
 #: files (``--dist loadfile``) in the order of their number of tests, which put files of
 #: a few slow tests last (test_properties, test_legends, test_histogram; test_serve and
 #: test_lockstep in the whole run): one worker still ran them while the other had
-#: nothing left.  Longest first, the two finish together.
+#: nothing left.  Longest first, the two finish together.  The files that issue 27 cut
+#: (test_adaptive_mjcf, test_packets, test_adaptive, test_properties, test_remote_loop,
+#: test_legends) are scaled by what their in-process durations became (-n 0, the
+#: smaller of two runs each, against the base's); test_legends fell under a second.
 FILE_SECONDS = {
     "test_serve.py": 29.2, "test_lockstep.py": 28.5, "test_sweep_signals.py": 18.7,
     "test_report.py": 9.6, "test_wheel.py": 9.4, "test_console_process.py": 6.8,
     "test_memory.py": 6.5, "test_multicase_property.py": 6.3, "test_sweep.py": 6.0,
     "test_jit.py": 5.4, "test_rerun.py": 4.2, "test_fast_tick.py": 4.2, "test_imports.py": 3.9,
-    "test_adaptive_mjcf.py": 3.9, "test_api.py": 3.9, "test_live.py": 3.6, "test_arms.py": 3.2,
-    "test_adaptive_consistent.py": 3.1, "test_summary.py": 3.0, "test_packets.py": 2.5,
-    "test_adaptive.py": 2.4, "test_plugin_faults.py": 2.2, "test_remote_loop.py": 2.0,
-    "test_properties.py": 1.5, "test_live_supervisor.py": 1.4, "test_rough_edges.py": 1.4,
-    "test_cli.py": 1.4, "test_params_log.py": 1.1, "test_legends.py": 1.1,
+    "test_api.py": 3.9, "test_live.py": 3.6, "test_arms.py": 3.2,
+    "test_adaptive_consistent.py": 3.1, "test_summary.py": 3.0, "test_adaptive_mjcf.py": 2.8,
+    "test_plugin_faults.py": 2.2, "test_packets.py": 1.8, "test_adaptive.py": 1.8,
+    "test_remote_loop.py": 1.8, "test_live_supervisor.py": 1.4, "test_rough_edges.py": 1.4,
+    "test_cli.py": 1.4, "test_properties.py": 1.2, "test_params_log.py": 1.1,
 }
 
 
