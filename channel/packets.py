@@ -371,15 +371,14 @@ class PacketChannel:
         self._k += n
         return out
 
-
     def _append(self, samples: dict[str, np.ndarray], n: int) -> None:
         """This chunk's samples after the kept ones (``_buf[key][_lo:_hi]``), moving the kept
         ones to the front, into a buffer twice as large where they would not fit."""
         lo, hi = self._lo, self._hi
         buf = self._buf
-        if hi + n > len(next(iter(buf.values()))):
+        cap = len(next(iter(buf.values())))
+        if hi + n > cap:
             size = hi - lo + n
-            cap = len(next(iter(buf.values())))
             grown = {key: (np.zeros((2 * size, *v.shape[1:])) if size > cap else v)
                      for key, v in buf.items()}
             for key, v in buf.items():
