@@ -118,8 +118,11 @@ def _adaptive(cfg, remote, chunk=None):
 
 @pytest.fixture(scope="module")
 def noise_free():
-    """A reference that moves both joints, no disturbance, a wrong belief about kp."""
-    over = {"sim.T": 30.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
+    """A reference that moves both joints, no disturbance, a wrong belief about kp.  On
+    10 s: the identified values have settled by then (the largest errors of the four tests
+    that read this, 1.40e-3, 1.63e-3, 2.44e-3 and 2.04e-3, were the same on 10, 15 and 30 s;
+    bounds 2e-3 and 3e-3)."""
+    over = {"sim.T": 10.0, "disturbance.amplitude": 0.0, "reference.kind": "sines",
             "reference.offset": [0.3, 0.2], "reference.amplitude": [0.6, 0.8],
             "reference.omega": [1.1, 2.3], "reference.phase": [0.0, 1.0],
             "local.methods": ["adaptive"], "local.assumed_kp": [21.0, 39.0],
@@ -314,10 +317,13 @@ def test_each_sample_enters_the_regression_once(hard_short):
     assert stats["duplicated"] > 0 and stats["lost"] > 0 and stats["reordered"] > 0
 
 
-@pytest.mark.parametrize("link", [JITTERY, FAULTY], ids=["jittery", "faulty"])
-@pytest.mark.parametrize("chunk", [777, 1])
+@pytest.mark.parametrize(("chunk", "link"), [(777, JITTERY), (777, FAULTY), (1, FAULTY)],
+                         ids=["777-jittery", "777-faulty", "1-faulty"])
 def test_adaptive_on_a_packet_link_does_not_depend_on_the_chunking(hard_short, link, chunk):
-    """Batch, chunks of 777 steps and chunks of one step (as the live local runs it)."""
+    """Batch, chunks of 777 steps and chunks of one step (as the live local runs it).  One
+    step at a time on the faulty link only: it has the jittery link's reordering (jitter at
+    100 Hz) and every other fault besides, so the jittery link in one-step chunks took the
+    same paths again (0.7 s of Python steps)."""
     cfg, remote = hard_short
     cfg = apply_overrides(cfg, {**link, "local.methods": ["adaptive"],
                                 "sim.T": 6.0 if chunk > 1 else 1.5})
