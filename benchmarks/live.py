@@ -24,7 +24,9 @@ L3  the ISE of a live run against ``telerecon run`` (g = 0, d = 1 s,
     ``run``: identical, bit for bit.
 L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
     methods, headless (L1) and with ``--save`` (what README's live command
-    does), <= 1.5 x the bare loops' (B); each process's share of a core
+    does), <= 1.5 x the bare loops' (B, run just before L1; the ``--save`` run
+    against three bare loops of its own, run just before it: this machine's
+    speed moves within a minute); each process's share of a core
     there (goal <= 0.10 remote and local, <= 0.08 link; from L1); the worst
     method's live ISE against ``run`` (L3, goal within 1 %); ``arm7_hard``
     at 1 kHz with ``twin`` and ``adaptive`` (goal <= 0.2 per process);
@@ -269,10 +271,12 @@ def _per_bare(x: float | None, bare: float | None) -> float | None:
     return x / bare if bare else (0.0 if x == 0 else float("inf"))
 
 
-def goal_rows(runs: dict, b: dict, b2k: dict, lock: dict, ise: dict) -> list[list[str]]:
-    """L4: issue 28's goals, each against its baseline of the same invocation."""
+def goal_rows(runs: dict, b: dict, b_save: dict, b2k: dict, lock: dict, ise: dict
+              ) -> list[list[str]]:
+    """L4: issue 28's goals, each against its baseline of the same invocation, the misses
+    against the bare loops run just before them."""
     rows = []
-    for name in ("ideal", "ideal --save"):
+    for name, bare in (("ideal", b), ("ideal --save", b_save)):
         r = runs.get(name, {})
         if "error" in r:
             rows.append([name + " 1 kHz", "failed", "", r["error"], "", "", ""])
@@ -280,8 +284,8 @@ def goal_rows(runs: dict, b: dict, b2k: dict, lock: dict, ise: dict) -> list[lis
         for side in ("remote", "local"):
             x = r["metrics"]["realtime"][side]["deadline_miss_fraction"]
             rows.append([name + " 1 kHz", f"{side} deadline misses", "<= 1.5 x bare", pct(x),
-                         pct(b["miss"]), ratio(x, b["miss"]),
-                         met(_per_bare(x, b["miss"]), 1.5)])
+                         pct(bare["miss"]), ratio(x, bare["miss"]),
+                         met(_per_bare(x, bare["miss"]), 1.5)])
     GOALS = {"remote": 0.10, "local": 0.10, "link": 0.08}
     ideal = runs.get("ideal", {})
     if "error" not in ideal:
@@ -355,21 +359,25 @@ def main() -> int:
     t0 = time.perf_counter()
     base = baseline(T_rt)
     print(f"  baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    runs = {"ideal": live_timing("ideal", T_rt, [])}  # at once after its baseline
+    print(f"  ideal done ({time.perf_counter() - t0:.0f} s)", flush=True)
     tbase = baseline(T_rt, transport=True)
     print(f"  transport baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
     fifo = fifo_permitted()
     no_fifo = {"error": "SCHED_FIFO is not permitted here"}
     tbase_f = baseline(T_rt, transport=True, fifo=True) if fifo else []
-    runs = {}
     for sc in ("ideal", "arm7_hard"):
-        runs[sc] = live_timing(sc, T_rt, [])
-        print(f"  {sc} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+        if sc not in runs:
+            runs[sc] = live_timing(sc, T_rt, [])
+            print(f"  {sc} done ({time.perf_counter() - t0:.0f} s)", flush=True)
         runs[sc + " fifo"] = live_timing(sc, T_rt, ["--rt-priority", "10"]) if fifo else no_fifo
         print(f"  {sc} with the link under SCHED_FIFO done ({time.perf_counter() - t0:.0f} s)",
               flush=True)
+    base_save = baseline(T_rt)
     with tempfile.TemporaryDirectory() as tmp:  # what README's live command does
         runs["ideal --save"] = live_timing("ideal", T_rt, [], ("--save", f"{tmp}/live.rrd"))
-    print(f"  ideal with --save done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    print(f"  bare loops, then ideal with --save done ({time.perf_counter() - t0:.0f} s)",
+          flush=True)
     runs["arm7_hard twin+adaptive"] = telerecon(
         "live", "arm7_hard", "--set", 'local.methods=["twin","adaptive"]',
         "--set", f"sim.T={T_rt:g}", "--headless", timeout=T_rt + 400)
@@ -404,6 +412,9 @@ def main() -> int:
                   f"-> receiver loop, concurrently: p50 {ms(tb['p50_ms'])}, "
                   f"p99 {ms(tb['p99_ms'])}, max {ms(tb['max_ms'])}; the two loops' "
                   f"deadline misses {miss}")
+    b_save = summarize_baseline(base_save)
+    print("  the bare loops run just before ideal --save: misses "
+          + ", ".join(pct(s.get("deadline_miss_fraction")) for s in base_save))
     b2k = summarize_baseline(base2k)
     for i, s in enumerate(base2k):
         if "ticks" in s:
@@ -416,7 +427,7 @@ def main() -> int:
             continue
         rows += timing_rows(name, out, b)
     rows += ise_rows(ise)
-    rows += goal_rows(runs, b, b2k, lock, ise)
+    rows += goal_rows(runs, b, b_save, b2k, lock, ise)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print()
     for j, r in enumerate(rows):
@@ -427,7 +438,8 @@ def main() -> int:
         with open(args.out, "w") as f:
             json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base,
                        "transport_baseline": tbase, "transport_baseline_fifo": tbase_f,
-                       "baseline_2khz": base2k, **runs, "ise": ise, "lockstep_wall": lock,
+                       "baseline_save": base_save, "baseline_2khz": base2k, **runs,
+                       "ise": ise, "lockstep_wall": lock,
                        "loadavg_end": os.getloadavg()}, f, indent=1, default=str)
     return 0
 
