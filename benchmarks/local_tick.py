@@ -6,9 +6,10 @@ Runs the body of the compiled-wait loop (``local/tickloop.py`` ``Waiter.run``: t
 call with one state datagram waiting, its reading and the command sent, ``_take``, the
 node's ``_after_command`` with the estimates and receive-log files, ``Ticker.record``) for
 each tick, the tick's due time put a microsecond before the call so that it never sleeps.
-Prints the 10th percentile and the median of a tick's time, hot (tick after tick) and
-with the caches flushed before each tick (a 16 MB write: what a process that sleeps
-between ticks, on cores it shares, meets), the first 300 ticks of each left out.
+Prints the 10th, 50th and 99th percentiles and the maximum of a tick's time (the tail: a
+tick that runs past 1 ms is a deadline missed), hot (tick after tick) and with the caches
+flushed before each tick (a 16 MB write: what a process that sleeps between ticks, on
+cores it shares, meets), the first 300 ticks of each left out.
 
 What it is for: old against new in the same minute (a second checkout of the base
 commit, e.g. ``git worktree add /tmp/base <commit>``, run alternately with this one); the
@@ -110,8 +111,8 @@ def main() -> int:
             tick(k)
             took.append(time.perf_counter() - t0)
         us = np.array(took[SKIP:]) * 1e6
-        out.append(f"{'cold' if cold else 'hot'} p10/p50 {np.percentile(us, 10):.1f}/"
-                   f"{np.median(us):.1f} us")
+        out.append(f"{'cold' if cold else 'hot'} p10/p50/p99/max {np.percentile(us, 10):.1f}/"
+                   f"{np.median(us):.1f}/{np.percentile(us, 99):.1f}/{us.max():.1f} us")
     if hasattr(w, "sync"):  # what the loop fed, counted (Waiter.run does it at its end)
         w.sync()
     node.close()
