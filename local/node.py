@@ -29,6 +29,7 @@ import numpy as np
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.local.online import OnlineLocal, RecordedReference
+from telerecon.logthread import LOG_ROWS
 from telerecon.remote.pipeline import sent_reference
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -162,6 +163,8 @@ class LocalNode(rt.Node):
         self._log_t: list = []
         self._log_ref: list = []
         self._log_rows = 0
+        self._blk: dict | None = None  # the logger's block of one-tick rows (_log_one)
+        self._blk_n = 0
         self._was_down = False
         self.probes = 0  # replies to clock probes, stamped before tick 0
         from telerecon.local.tickloop import Waiter
@@ -315,7 +318,8 @@ class LocalNode(rt.Node):
                 self.estimates.add(row)
             if self.logger is None:
                 return
-            chunk, m = chunk.copy(), 1  # the logger keeps it: its own arrays
+            self._log_one(i0, chunk)
+            return
         else:
             chunk = self.online.step(times)
             m = len(times)
@@ -323,17 +327,55 @@ class LocalNode(rt.Node):
             if self.estimates is not None:
                 self._add_rows(i0, times, chunk)
         if self.logger is not None:
+            self._close_block()
             self._log_parts.append(chunk)
             self._log_t.append((i0 + np.arange(m)) * self.dt)
             self._log_ref.append(np.tile(self._q_ref, (m, 1)))
             self._log_rows += m
-            down = self.online.link_down
-            if down != self._was_down:
-                self.logger.link_event(float((i0 + m - 1) * self.dt), down,
-                                       self.online.max_age * self.dt)
-                self._was_down = down
-            if self._log_rows >= 50:
-                self._flush_log()
+            self._log_link(i0 + m - 1)
+
+    def _log_link(self, k: int) -> None:
+        """A link that went down or came back at tick ``k``, to the logger; the rows so far
+        to it once there are :data:`LOG_ROWS`."""
+        down = self.online.link_down
+        if down != self._was_down:
+            self.logger.link_event(float(k * self.dt), down, self.online.max_age * self.dt)
+            self._was_down = down
+        if self._log_rows >= LOG_ROWS:
+            self._flush_log()
+
+    def _log_one(self, k: int, c) -> None:
+        """One tick's chunk into the logger's block (its rows handed over whole), as
+        remote/live.py's ``_log_fused`` does: a copy of each of the chunk's arrays a tick,
+        concatenated every 50 ticks, was a third of the tick thread's time holding the
+        GIL with ``--save`` (py-spy --gil, ``ideal``, 21 Dec)."""
+        b = self._blk
+        if b is not None and b["params"].keys() != c.params.keys():
+            self._close_block()  # a method's parameters came or went: a block of their own
+            b = None
+        if b is None:
+            def rows(a):
+                return np.empty((LOG_ROWS, *a.shape[1:]), a.dtype)
+            b = self._blk = {
+                "valid": rows(c.valid), "q_d": rows(c.q_d), "qd_d": rows(c.qd_d),
+                "eta_d": rows(c.eta_d), "age": rows(c.age),
+                "x1": {m: rows(v) for m, v in c.x1.items()},
+                "x2": {m: rows(v) for m, v in c.x2.items()},
+                "params": {m: rows(v) for m, v in c.params.items()},
+                "t": np.empty(LOG_ROWS), "ref": np.empty((LOG_ROWS, self.n))}
+            self._blk_n = 0
+        j = self._blk_n
+        for f in ("valid", "q_d", "qd_d", "eta_d", "age"):
+            b[f][j] = getattr(c, f)[0]
+        for f in ("x1", "x2", "params"):
+            src = getattr(c, f)
+            for m, v in b[f].items():
+                v[j] = src[m][0]
+        b["t"][j] = k * self.dt  # (k + np.arange(1)) * dt's float
+        b["ref"][j] = self._q_ref
+        self._blk_n = j + 1
+        self._log_rows += 1
+        self._log_link(k)
 
     def _add_rows(self, i0: int, times: np.ndarray, chunk) -> None:
         """A catch-up chunk's rows of the estimates file: :func:`estimate_row` of each,
@@ -353,7 +395,24 @@ class LocalNode(rt.Node):
         for row in rows:
             self.estimates.add(row)
 
+    def _close_block(self) -> None:
+        """The logger's block so far as a LocalChunk of _log_parts (a new block next)."""
+        j, b = self._blk_n, self._blk
+        if b is not None and j:
+            from telerecon.local.pipeline import LocalChunk
+
+            self._log_parts.append(LocalChunk(
+                valid=b["valid"][:j], q_d=b["q_d"][:j], qd_d=b["qd_d"][:j],
+                eta_d=b["eta_d"][:j], age=b["age"][:j],
+                x1={m: v[:j] for m, v in b["x1"].items()},
+                x2={m: v[:j] for m, v in b["x2"].items()},
+                params={m: v[:j] for m, v in b["params"].items()}))
+            self._log_t.append(b["t"][:j])
+            self._log_ref.append(b["ref"][:j])
+        self._blk, self._blk_n = None, 0
+
     def _flush_log(self) -> None:
+        self._close_block()
         if self._log_parts:
             from telerecon.local.pipeline import LocalChunk
 

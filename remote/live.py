@@ -34,6 +34,7 @@ import numpy as np
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.channel.libc import aligned, sockaddr
+from telerecon.logthread import LOG_ROWS
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline, sent_reference
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -462,9 +463,6 @@ class RemoteNode(rt.Node):
             json.dump({"epoch": self.epoch, "dt": self.dt, "n": self.n,
                        "offset": self.offset, "columns": TRUTH_COLUMNS}, f)
 
-
-#: ticks handed to the logger at once (about 50 ms at 1 kHz)
-LOG_ROWS = 50
 
 #: a lockstep process gives up when the one before it in the chain is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0

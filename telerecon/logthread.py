@@ -26,6 +26,8 @@ import queue
 import sys
 import threading
 
+#: ticks a live node hands its logger at once, one batch (about 50 ms at 1 kHz)
+LOG_ROWS = 50
 #: batches the logging queue holds (a node sends one per ~50 ticks: 12.8 s at 1 kHz)
 CAPACITY = 256
 #: the interpreter's switch interval in a live process that logs (s; Python's default is
