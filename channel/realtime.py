@@ -427,11 +427,7 @@ class Node:
         if self.lockstep:
             self._run_lockstep(steps, stop)
             return
-        if self.epoch is None:
-            self.epoch = clock()
-        ticker = Ticker(self.dt, self.epoch)
-        self.ticks = ticker.stats
-        self._before_ticks(stop)
+        ticker = self._start_ticks(stop)
         k = 0
         inbox: list = []
         while k < steps and not stop():
@@ -445,6 +441,17 @@ class Node:
             k += m
             if not go_on:
                 break
+
+    def _start_ticks(self, stop) -> Ticker:
+        """The start of a run on the wall clock, whichever loop runs it (this one, or a
+        compiled one: remote/live.py, local/tickloop.py): the epoch (now, if none was
+        given), the Ticker whose statistics the node reports, then ``_before_ticks``."""
+        if self.epoch is None:
+            self.epoch = clock()
+        ticker = Ticker(self.dt, self.epoch)
+        self.ticks = ticker.stats
+        self._before_ticks(stop)
+        return ticker
 
     def warm_up(self) -> None:
         """Make tick 0 like any other: compiled paths loaded, the collector quiet, the

@@ -475,11 +475,7 @@ class Waiter:
 
     def run(self, steps: int, stop) -> None:
         node, I, F = self.node, self.I, self.F
-        if node.epoch is None:
-            node.epoch = rt.clock()
-        ticker = rt.Ticker(node.dt, node.epoch)
-        node.ticks = ticker.stats
-        node._before_ticks(stop)
+        ticker = node._start_ticks(stop)
         F[F_EPOCH] = node.epoch
         self._start_feed()
         I[I_STEPS], I[I_PHASE] = steps, PH_WAIT

@@ -600,11 +600,7 @@ class _Loop:
     def real_time(self, steps: int, stop) -> None:
         """Node.run's ticks on the wall clock from ``epoch``."""
         t, node, I = self.tick, self.node, self.I
-        if node.epoch is None:
-            node.epoch = rt.clock()
-        ticker = rt.Ticker(node.dt, node.epoch)
-        node.ticks = ticker.stats
-        node._before_ticks(stop)
+        node._start_ticks(stop)  # the loop keeps the Ticker's counts itself
         I[t.I_K], I[t.I_STEPS], I[t.I_PHASE] = 0, steps, t.PH_WAIT
         self.F[t.F_EPOCH] = node.epoch
         while not stop():
