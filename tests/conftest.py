@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import io
 import multiprocessing.process
 import subprocess
@@ -247,3 +248,37 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         count[item.path.name] = count.get(item.path.name, 0) + 1
     items.sort(key=lambda it: (-FILE_SECONDS.get(it.path.name, 0.0), -count[it.path.name]))
+
+
+_CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
+
+
+class StandInClock:
+    """A monotonic clock that reads 1000 s, then ``step_ns`` more at every reading, for a
+    compiled tick loop and its Python twin at once (tests/test_remote_loop.py,
+    tests/test_local_loop.py): :meth:`seconds` stands in for ``realtime.clock``,
+    :meth:`address` is a C ``clock_gettime`` the compiled loop calls in libc's place.
+    ``i`` counts the readings."""
+
+    def __init__(self, step_ns: int) -> None:
+        self.step_ns = step_ns
+        self.i = 0
+        self._c = None
+
+    def ns(self) -> int:
+        self.i += 1
+        return 1_000_000_000_000 + self.i * self.step_ns
+
+    def seconds(self) -> float:
+        return self.ns() / 1e9  # time.monotonic's float: the ns divided by 1e9
+
+    def _gettime(self, _clock_id: int, ts: int) -> int:
+        arr = (ctypes.c_int64 * 2).from_address(ts)
+        arr[0], arr[1] = divmod(self.ns(), 1_000_000_000)
+        return 0
+
+    def address(self) -> int:
+        """The C function's address (the callback kept alive with this object)."""
+        if self._c is None:
+            self._c = _CLOCK_GETTIME(self._gettime)
+        return ctypes.cast(self._c, ctypes.c_void_p).value

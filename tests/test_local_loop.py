@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import StandInClock
 
 from telerecon import scenario
 from telerecon.channel import realtime as rt
@@ -34,29 +35,8 @@ from telerecon.remote.pipeline import RemotePipeline
 METHODS = ["proposed", "no_torque", "hgp", "twin"]
 
 
-class _Clock:
-    """A monotonic clock that reads 1000 s, then 90 µs more at every reading."""
-
-    def __init__(self) -> None:
-        self.i = 0
-
-    def ns(self) -> int:
-        self.i += 1
-        return 1_000_000_000_000 + self.i * 90_000
-
-    def seconds(self) -> float:
-        return self.ns() / 1e9  # time.monotonic's float: the ns divided by 1e9
-
-
-_CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
 _NANOSLEEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
                               ctypes.c_int64)
-
-
-def _fill(ts, ns):
-    arr = (ctypes.c_int64 * 2).from_address(ts)
-    arr[0], arr[1] = divmod(ns, 1_000_000_000)
-    return 0
 
 
 class _Responder:
@@ -143,7 +123,7 @@ class _Responder:
 def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: bool):
     """A LocalNode's real-time run against the responder; what it sent, wrote and counted."""
     monkeypatch.setattr(rt, "session_id", lambda: 0xC0FFEE)
-    clock = _Clock()
+    clock = StandInClock(90_000)
     monkeypatch.setattr(rt, "clock", clock.seconds)
     port = rt.free_udp_ports("127.0.0.1", 1)[0]
     epoch = 1000.0 + 0.0005
@@ -156,9 +136,9 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     if compiled:
         assert node._waiter.I[tickloop.I_CMD] == 1  # the commands sent by the loop too
         fn = node._waiter.fn
-        keep = [_CLOCK_GETTIME(lambda _id, ts: _fill(ts, clock.ns())), _NANOSLEEP(resp)]
-        fn[tickloop.FN_CLOCK] = ctypes.cast(keep[0], ctypes.c_void_p).value
-        fn[tickloop.FN_SLEEP] = ctypes.cast(keep[1], ctypes.c_void_p).value
+        keep = [_NANOSLEEP(resp)]
+        fn[tickloop.FN_CLOCK] = clock.address()
+        fn[tickloop.FN_SLEEP] = ctypes.cast(keep[0], ctypes.c_void_p).value
     else:
         node._waiter = None  # Node.run's Python loop
         monkeypatch.setattr(time, "sleep", resp)

@@ -12,7 +12,6 @@ step over real sockets.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import math
 import socket
 import struct
@@ -20,6 +19,7 @@ import threading
 
 import numpy as np
 import pytest
+from conftest import StandInClock
 
 from telerecon import scenario
 from telerecon.channel import realtime as rt
@@ -27,23 +27,6 @@ from telerecon.channel import wire
 from telerecon.remote import tick
 from telerecon.remote.live import RemoteNode
 from telerecon.remote.pipeline import RemotePipeline, sent_reference
-
-
-class _Clock:
-    """A monotonic clock that reads 1000 s, then 37 µs more at every reading."""
-
-    def __init__(self) -> None:
-        self.i = 0
-
-    def ns(self) -> int:
-        self.i += 1
-        return 1_000_000_000_000 + self.i * 37_000
-
-    def seconds(self) -> float:
-        return self.ns() / 1e9  # time.monotonic's float: the ns divided by 1e9
-
-
-_CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
 
 
 class _Logger:
@@ -89,7 +72,7 @@ def _inputs(cfg, k, rng, session, ref):
 def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     """Run a lockstep RemoteNode against a test relay; what it sent, wrote and counted."""
     monkeypatch.setattr(rt, "session_id", lambda: 0xC0FFEE)
-    clock = _Clock()
+    clock = StandInClock(37_000)
     monkeypatch.setattr(rt, "clock", clock.seconds)
     relay = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     relay.bind(("127.0.0.1", 0))
@@ -102,8 +85,7 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     node.sock.setsockopt(socket.SOL_SOCKET, rt._SO_TIMESTAMPNS, 0)  # arrival: the clock
     assert node._loop is not None
     if compiled:
-        stand_in = _CLOCK_GETTIME(lambda _id, ts: _fill(ts, clock.ns()))
-        node._loop.args[0][tick.FN_CLOCK] = ctypes.cast(stand_in, ctypes.c_void_p).value
+        node._loop.args[0][tick.FN_CLOCK] = clock.address()
     else:
         node._loop = None  # Node.run's Python loop
     if compiled:
@@ -136,12 +118,6 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     relay.close()
     return (got, (tmp_path / f"{tag}.truth").read_bytes(), (tmp_path / f"{tag}.cmd").read_bytes(),
             node.stats(), clock.i, log.chunks)
-
-
-def _fill(ts, ns):
-    arr = (ctypes.c_int64 * 2).from_address(ts)
-    arr[0], arr[1] = divmod(ns, 1_000_000_000)
-    return 0
 
 
 @pytest.mark.parametrize("name,sets", [
