@@ -392,8 +392,7 @@ class LocalNode(rt.Node):
             rows[:, at:at + n] = chunk.x1[meth]
             rows[:, at + n:at + 2 * n] = chunk.x2[meth]
             at += 2 * n
-        for row in rows:
-            self.estimates.add(row)
+        self.estimates.add_rows(rows)
 
     def _close_block(self) -> None:
         """The logger's block so far as a LocalChunk of _log_parts (a new block next)."""

@@ -91,13 +91,12 @@ def test_the_writers_rows_read_back_by_name(n, tmp_path):
     # the live node writes a catch-up chunk's rows as one block: the same rows
     from telerecon.local.node import LocalNode
 
-    got = []
+    block = rt.RowFile(str(tmp_path / "block.f64"), estimate_width(n, METHODS), block=3)
     node = SimpleNamespace(n=n, dt=DT, lockstep=False, _q_ref=q_ref,
-                           online=SimpleNamespace(methods=METHODS),
-                           estimates=SimpleNamespace(width=estimate_width(n, METHODS),
-                                                     add=lambda r: got.append(r.copy())))
+                           online=SimpleNamespace(methods=METHODS), estimates=block)
     LocalNode._add_rows(node, 10, stamps, chunk)
-    np.testing.assert_array_equal(np.array(got), est)
+    block.close()
+    np.testing.assert_array_equal(rt.read_rows(block.path, block.width), est)
 
     tc, ec = livescore.layouts(_cfg(n), METHODS)
     np.testing.assert_array_equal(truth[:, tc["tick"]], 10 + np.arange(m))
