@@ -14,12 +14,24 @@ pure reference is elementwise, so a row of the block is the same float as an
 evaluation at that tick alone: the one-tick path and the batch path give the
 same numbers bit for bit.  A reference that is not pure (the live local's
 record of what an operator sent, a plug-in's) is evaluated tick by tick.
+
+The tick's own bookkeeping is compiled too: :func:`tick_prelude` is
+``OnlineLocal.step_one``'s choice of the sample (its age, whether it is in
+use, the link up or down) and the received block written, and each
+``ONE_GROUP`` entry is that prelude, the twin's two reference rows looked up in
+blocks and the observers' group (``ObserverGroup``) stepped, in one call:
+per tick that was forty-odd lines of Python, a dozen numpy scalar writes and
+two compiled calls, about half of the live local's CPU on ``ideal``.
 """
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 
+from telerecon.jit import njit
 from telerecon.remote.reference import (
     FileReference,
     LaggedReference,
@@ -82,3 +94,119 @@ class TickReference:
             blk = self._fill(k, A)
         i = k - blk[0]
         return blk[1][i:i + 1], blk[2][i:i + 1]
+
+
+#: the one-tick prelude's state S (int64): OnlineLocal's max_age; its ``_had``, ``_down``
+#: and ``stats.max_age_steps`` (kept here, copied back when they change); the group's
+#: twin row (-1: none), the first ticks of its reference blocks (now; ``S_A`` ticks late)
+#: and the age a call that asked for blocks wanted
+(S_MAX_AGE, S_HAD, S_DOWN, S_SEEN, S_TWIN, S_KN, S_KA, S_A, S_AGE) = range(9)
+S_SIZE = 9
+#: a call's outcome, bits: a sample stamped in the future was aged 0 (``stats.future``);
+#: a tick down (``down_ticks``); the link went down (``link_downs``); ``_had``, ``_down``
+#: or ``max_age_steps`` changed; the twin's reference blocks do not hold this tick (nothing
+#: done: Python fills them, :meth:`TickReference.at`, and calls again)
+T_FUTURE, T_DOWN, T_WENT_DOWN, T_CHANGED, T_REF = 1, 2, 4, 8, 16
+
+
+@njit(cache=True, inline="always")
+def _age(t_now, stamp, offset, have, dt, S):  # pragma: no cover - compiled
+    """The tick's sample: (age, whether in use, whether stamped in the future), as
+    ``step_one`` computes them (``round``: to even, as ``np.rint``)."""
+    a = 0
+    ok = False
+    fut = False
+    if have:
+        a = np.int64(np.rint((t_now - (stamp - offset)) / dt))
+        if a < 0:
+            fut = True
+            a = 0
+        ok = a <= S[S_MAX_AGE]
+    if not ok:
+        a = 0
+    return a, ok, fut
+
+
+@njit(cache=True, inline="always")
+def _take(a, ok, fut, newv, S, block, valid, age):  # pragma: no cover - compiled
+    """``step_one``'s effects of the sample chosen: the received block, valid and age, the
+    link's state and counts (as T_* bits)."""
+    code = T_FUTURE if fut else 0
+    if ok:
+        for i in range(len(block)):
+            block[i] = newv[4 + i]
+        if a > S[S_SEEN]:
+            S[S_SEEN] = a
+            code |= T_CHANGED
+        if S[S_HAD] == 0:
+            S[S_HAD] = 1
+            code |= T_CHANGED
+    else:
+        block[:] = 0.0
+    valid[0] = ok
+    age[0] = a
+    if S[S_HAD] != 0:
+        down = 0 if ok else 1
+        if down:
+            code |= T_DOWN
+            if S[S_DOWN] == 0:
+                code |= T_WENT_DOWN
+        if down != S[S_DOWN]:
+            S[S_DOWN] = down
+            code |= T_CHANGED
+    return code
+
+
+@njit(cache=True)
+def tick_prelude(t_now, stamp, offset, have, dt, newv, S, block, valid,
+                 age):  # pragma: no cover - compiled
+    """``OnlineLocal.step_one``'s sample chosen and written (where no group steps)."""
+    a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
+    return _take(a, ok, fut, newv, S, block, valid, age)
+
+
+# bound to each group entry in turn (observers.GROUP), as _LOOP is there
+_GROUP = None
+
+
+def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds, use_tau,
+               gains, dt, p, refn, refa, xs, hist, ints, slot, out,
+               scratch):  # pragma: no cover - compiled
+    """:func:`tick_prelude`, then the group (``_GROUP``) one tick on the twin's reference
+    rows from ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (the same S_A ticks
+    late, from tick S_KA): ``Observer.tick_references``' rows.  ``rx`` is ``block`` as
+    (4, 1, n)."""
+    a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
+    tw = S[S_TWIN]
+    i = j = 0
+    if tw >= 0:
+        k = ints[tw, 1]  # the twin's step (its status[0])
+        i = k - S[S_KN]
+        j = k - S[S_KA]
+        if not (0 <= i < refn.shape[1] and 0 <= j < refa.shape[1] and S[S_A] == a):
+            S[S_AGE] = a
+            return T_REF
+    code = _take(a, ok, fut, newv, S, block, valid, age)
+    w = 1 if tw >= 0 else 0  # no twin: empty rows (the others never read them)
+    _GROUP(kinds, valid, age, rx, use_tau, gains, dt, p, refn[0, i:i + w], refn[1, i:i + w],
+           refa[0, j:j + w], refa[1, j:j + w], xs, hist, ints, slot, out, scratch)
+    return code
+
+
+def _entries():
+    """The group entry (:func:`_one_group`) of each compiled loop's group, named by a
+    digest of local/observers.py too: numba's cache checks only this file's time stamp,
+    and each entry compiles the group, the loop and the models' code into itself."""
+    from telerecon.local import observers as obs
+
+    tag = hashlib.sha1(Path(obs.__file__).read_bytes(), usedforsecurity=False).hexdigest()[:8]
+    out = {}
+    for i, (loop, group) in enumerate(obs.GROUP.items()):
+        fn = obs._with_globals(_one_group, f"_one_group{i}_{obs._TAG}_{tag}",
+                               {"_GROUP": group})
+        out[loop] = njit(cache=True, error_model="numpy", nogil=True)(fn)
+    return out
+
+
+#: the one-tick entry of each compiled loop's ObserverGroup (OnlineLocal.step_one)
+ONE_GROUP = _entries()

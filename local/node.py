@@ -181,6 +181,9 @@ class LocalNode(rt.Node):
         scratch.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, q0, z, z, z))
         c = scratch.step(np.array([0.0, self.dt]))
         scratch.step_one(2 * self.dt)  # the one-tick path's kernels too (packed, baselines)
+        # and on a sample the compiled wait fed (its own array: writable, another type)
+        scratch._new_values = scratch._new_values.copy()
+        scratch.step_one(3 * self.dt)
         if self._cmd_ref is not None:
             self._cmd_ref.at(0)
         self.base_ref(np.array([0.0]))

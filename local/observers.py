@@ -415,6 +415,7 @@ class ObserverGroup:
     def __init__(self, observers: list, slots: list[int]) -> None:
         o0 = observers[0]
         self.observers = observers
+        self.kernel = o0._kernel  # the members' compiled loop (local/fasttick.py's key)
         self.loop = GROUP[o0._kernel]
         self.p = o0.model.accel_kernel[1]
         self.dt = o0.dt

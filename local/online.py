@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from telerecon.channel import wire
+from telerecon.local import fasttick as ft
 from telerecon.local.pipeline import LocalChunk, LocalPipeline, make_observer, max_age_steps
 from telerecon.robot.nominal import build_nominal
 
@@ -251,6 +252,8 @@ class OnlineLocal:
                 self.stats.link_downs += 1
             self._down = bool(down[-1])
         outs = {m: o.step(rx) for m, o in self.observers.items()}
+        if self._one is not None:  # the one-tick prelude goes on from here
+            self._mirror()
         self.tick += n_t
         self._stamp_prev_tick = self._stamp
         self._prune()
@@ -281,10 +284,67 @@ class OnlineLocal:
                                         [self.methods.index(m) for m in members])
             self._rest = [(m, o) for m, o in self.observers.items() if m not in members]
         self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
+        self._prelude_buffers()
         xb = self._xblock
         return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
                           age=rx["age"], x1={m: xb[i, 0] for i, m in enumerate(self.methods)},
                           x2={m: xb[i, 1] for i, m in enumerate(self.methods)})
+
+    def _prelude_buffers(self) -> None:
+        """The compiled prelude's state (local/fasttick.py) and, where the group's loop
+        has one, its entry that steps the group in the same call."""
+        n = self.n
+        self._S = np.zeros(ft.S_SIZE, np.int64)
+        self._S[ft.S_MAX_AGE] = self.max_age
+        self._mirror()
+        self._valid, self._age = self._rx["valid"], self._rx["age"]
+        g, self._entry = self._group, None
+        self._refn = self._refa = np.zeros((2, 0, n))  # no blocks yet: the first call asks
+        self._S[ft.S_TWIN] = -1
+        if g is not None and g.dt == self.dt and g.kernel in ft.ONE_GROUP:
+            self._entry = ft.ONE_GROUP[g.kernel]
+            if g.twin is not None:  # (ObserverGroup.fits: its reference is pure)
+                self._S[ft.S_TWIN] = g.observers.index(g.twin)
+            self._late: dict = {}  # the twin's late blocks stacked, by age: (k0, (2, B, n))
+
+    def _mirror(self) -> None:
+        """The link's state as the compiled prelude keeps it, from this object's."""
+        S = self._S
+        S[ft.S_HAD], S[ft.S_DOWN], S[ft.S_SEEN] = self._had, self._down, self.stats.max_age_steps
+
+    def _refill(self) -> None:
+        """The twin's reference blocks for its step now (the prelude asked: T_REF), as
+        its ``tick_references`` reads them: TickReference's blocks, each stacked."""
+        S, g = self._S, self._group
+        ref = g.twin._tick_ref
+        k, a = int(g.ints[S[ft.S_TWIN], 1]), int(S[ft.S_AGE])
+        if not 0 <= k - S[ft.S_KN] < self._refn.shape[1]:
+            ref.at(k)
+            k0, q, qd = ref._blocks[None]
+            self._refn, S[ft.S_KN] = np.stack((q, qd)), k0
+        got = self._late.get(a)
+        if got is None or not 0 <= k - got[0] < got[1].shape[1]:
+            ref.at(k, a)
+            k0, q, qd = ref._blocks[a]
+            if a not in self._late and len(self._late) >= ref.keep:
+                del self._late[next(iter(self._late))]  # the least recently made
+            got = self._late[a] = (k0, np.stack((q, qd)))
+        S[ft.S_KA], self._refa = got
+        S[ft.S_A] = a
+
+    def _counted(self, code: int) -> None:
+        """What the compiled prelude reports (T_* bits), into the stats and the state."""
+        st = self.stats
+        if code & ft.T_FUTURE:
+            st.future += 1
+        if code & ft.T_DOWN:
+            st.down_ticks += 1
+        if code & ft.T_WENT_DOWN:
+            st.link_downs += 1
+        if code & ft.T_CHANGED:
+            S = self._S
+            st.max_age_steps = int(S[ft.S_SEEN])
+            self._had, self._down = bool(S[ft.S_HAD]), bool(S[ft.S_DOWN])
 
     def _use_block(self, block: np.ndarray) -> None:
         """Write the estimates into ``block`` (methods, 2, 1, n) from now on."""
@@ -312,32 +372,30 @@ class OnlineLocal:
                 self._use_block(out)
         elif out is not None:
             pairs = out
-        rx, st = self._rx, self.stats
-        valid = False
-        age = 0
-        if self._new is not None and self.offset is not None:
-            age = round((t_now - (self._stamp - self.offset)) / self.dt)  # np.rint: to even
-            if age < 0:
-                st.future += 1
-                age = 0
-            valid = age <= self.max_age
-        if valid:
-            self._rx_block[:] = self._new_values[4:]  # q, qd, eta_hat, tau_hat
-            st.max_age_steps = max(st.max_age_steps, age)
-            self._had = True
+        rx = self._rx
+        # the sample (its age, in use or not), the received block and the link's state,
+        # compiled (local/fasttick.py), with the group stepped in the same call
+        have = self._new is not None and self.offset is not None
+        off = self.offset if have else 0.0
+        newv = self._new_values if have else self._rx_block
+        g = self._group
+        if self._entry is not None:
+            while True:
+                code = self._entry(t_now, self._stamp, off, have, newv, self._S,
+                                   self._rx_block, self._valid, self._age, rx["block"],
+                                   g.kinds, g.use_tau, g.gains, self.dt, g.p, self._refn,
+                                   self._refa, g.xs, g.hist, g.ints, g.slot, self._xblock,
+                                   g._scratch)
+                if code != ft.T_REF:
+                    break
+                self._refill()
         else:
-            self._rx_block[:] = 0.0
-            age = 0
-        rx["valid"][0] = valid
-        rx["age"][0] = age
-        if self._had:
-            if not valid:
-                st.down_ticks += 1
-                if not self._down:
-                    st.link_downs += 1
-            self._down = not valid
-        if self._group is not None:
-            self._group.step_into(rx, self._xblock)
+            code = ft.tick_prelude(t_now, self._stamp, off, have, self.dt, newv, self._S,
+                                self._rx_block, self._valid, self._age)
+            if g is not None:
+                g.step_into(rx, self._xblock)
+        if code:
+            self._counted(code)
         for m, o in self._rest:
             fast = self._fast[m]
             if fast is not None:

@@ -79,6 +79,14 @@ def main() -> int:
     live.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z, z, z))
     for k in range(3):
         live.step_one(k * cfg.sim.dt)
+    live._new_values = live._new_values.copy()  # a sample the compiled wait fed: writable
+    live.step_one(3 * cfg.sim.dt)
+    # the prelude alone (no group: one method), on both kinds of sample
+    one = OnlineLocal(load_scenario("ideal", {**SHORT, "local.methods": ["hold"]}).config,
+                      exact=True)
+    one.step_one(0.0)
+    one.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z, z, z))
+    one.step_one(cfg.sim.dt)
     # the live local's compiled wait (local/tickloop.py), loaded as warm_up does it
     from telerecon.local.node import LocalNode
 
