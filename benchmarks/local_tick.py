@@ -70,11 +70,25 @@ def main() -> int:
     sh = rt.monotonic_shift_ns
     inbox: list = []
 
+    fast = getattr(w, "_fast", False)  # (a checkout before stepped every tick in Python)
+    if fast:  # as run() sets it up
+        I[tl.I_FAST], I[tl.I_HAVE] = 1, int(node.online._new is not None)
+        I[tl.I_EST_N] = node.estimates.n
+
     def tick(k: int) -> None:  # Waiter.run's body, as it runs it
         I[tl.I_K] = k
+        if fast:  # back after this tick (the loop would sleep to the next), synced as often
+            I[tl.I_BACK_K] = k + 1  # as the loop syncs (every w.back ticks)
         while True:
             I[tl.I_SHIFT], F[tl.F_SHIFT_NEXT] = sh.value, sh.next
             why = w._call()
+            if fast and why == tl.R_TREF:
+                node.online._refill()
+                continue
+            if fast and why == tl.R_FAST:
+                if I[tl.I_FAST_N] >= w.back or I[tl.I_EST_N] == len(node.estimates.buf):
+                    w._fast_sync()
+                return
             if why == tl.R_TICK:
                 break
             if why == tl.R_REF:

@@ -193,17 +193,29 @@ def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds
     return code
 
 
-def _entries():
-    """The group entry (:func:`_one_group`) of each compiled loop's group, named by a
-    digest of local/observers.py too: numba's cache checks only this file's time stamp,
-    and each entry compiles the group, the loop and the models' code into itself."""
+def _digest() -> str:
+    """What the entries compile in, as a name's part: numba's cache checks only the time
+    stamp of the file that defines a function, and each entry compiles the group and the
+    loop (local/observers.py), the models' code (its ``_TAG``) and this file into itself
+    (as local/tickloop.py's wait compiles an entry)."""
     from telerecon.local import observers as obs
 
-    tag = hashlib.sha1(Path(obs.__file__).read_bytes(), usedforsecurity=False).hexdigest()[:8]
+    h = hashlib.sha1(usedforsecurity=False)
+    for path in (obs.__file__, __file__):
+        h.update(Path(path).read_bytes())
+    return f"{obs._TAG}_{h.hexdigest()[:8]}"
+
+
+DIGEST = _digest()
+
+
+def _entries():
+    """The group entry (:func:`_one_group`) of each compiled loop's group."""
+    from telerecon.local import observers as obs
+
     out = {}
     for i, (loop, group) in enumerate(obs.GROUP.items()):
-        fn = obs._with_globals(_one_group, f"_one_group{i}_{obs._TAG}_{tag}",
-                               {"_GROUP": group})
+        fn = obs._with_globals(_one_group, f"_one_group{i}_{DIGEST}", {"_GROUP": group})
         out[loop] = njit(cache=True, error_model="numpy", nogil=True)(fn)
     return out
 

@@ -43,6 +43,17 @@ from telerecon.channel.libc import (
     sleep_until,
 )
 from telerecon.jit import njit
+from telerecon.local.fasttick import (
+    DIGEST,
+    ONE_GROUP,
+    S_DOWN,
+    S_HAD,
+    S_SEEN,
+    T_DOWN,
+    T_FUTURE,
+    T_REF,
+    T_WENT_DOWN,
+)
 from telerecon.remote.tick import _now
 
 #: libc's functions in FN, as remote/tick.py's loop has them (poll and sendto unused here)
@@ -63,7 +74,13 @@ FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
  I_ADDRLEN, I_FEED, I_STATE_LEN, I_AUX_N, I_DATAGRAMS, I_PACKETS, I_DELIVERED, I_REORDERED,
  I_PROBES, I_NEW, I_NEW_SESSION, I_NEW_SEQ, I_SEEN_N, I_SEEN_LIMIT, I_REC, I_REC_K, I_REC_M,
  I_TICKS, I_MISSES, I_LATE_N) = range(31)
-I_SIZE = 31
+#: the ticks it steps itself (:func:`_local_wait`): whether it does, whether a sample is in
+#: hand (OnlineLocal._new set), the ticks stepped since Python last looked and their
+#: counts (stats.future, down_ticks, link_downs), the estimates file's rows in its buffer,
+#: the tick at which it returns whatever happens (the console's poll, stop())
+(I_FAST, I_HAVE, I_FAST_N, I_FUTURE, I_DOWN_TICKS, I_WENT_DOWN, I_EST_N, I_BACK_K) = \
+    range(31, 39)
+I_SIZE = 39
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -72,15 +89,22 @@ I_SIZE = 31
  F_NEW_TSEND, F_HORIZON) = range(10)
 F_SIZE = 10
 #: phases: sleeping to the tick, reading what came, sending the command
-PH_WAIT, PH_DRAIN, PH_SEND = range(3)
+PH_WAIT, PH_DRAIN, PH_SEND, PH_STEP = range(4)
 #: why it returned: the tick is due, its datagrams in the block (I_N of them), lateness
 #: and m in F and I; a signal (its handler runs in Python); the tick is more than 50 ms
 #: ahead (Python sleeps 50 ms, as Ticker.wait does, and looks at stop()); the shift is due
 #: for a new reading (a datagram held); the block is full (Python takes its rows); the
 #: command's reference row (tick I_CMD_I) is past the block (Python evaluates the next)
 R_TICK, R_YIELD, R_SLEEP, R_SHIFT, R_FULL, R_REF = range(6)
+#: (with I_FAST) ticks were stepped here (I_FAST_N of them, up to I_K): at I_BACK_K, at the
+#: run's end or with the estimates' buffer full (then the next step waits for Python to
+#: write it out); the twin's reference blocks do not hold
+#: the tick to step (Python fills them, then calls again: the step is where it was)
+R_FAST, R_TREF = 6, 7
 #: Ticker.wait sleeps 50 ms at most between looks at stop()
 MAX_SLEEP_S = 0.05
+#: a wait that steps the ticks itself returns this often (the console's poll, stop())
+BACK_S = 0.02
 
 
 @njit(cache=True, inline="always")
@@ -173,9 +197,9 @@ def _feed_state(I, F, j, t4, rx, rxf, rxq, prefix, seen_k, seen_s, newv, aux
     return True
 
 
-@njit(cache=True, nogil=True)  # its sleeps leave a logging thread the GIL
-def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
-               rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
+@njit(cache=True, inline="always")
+def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
+          rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
     """Ticker.wait(k, stop, sock, inbox) and Ticker.due of tick I[I_K], then (I_CMD) the
     command of the chunk's newest tick sent: returns R_* (see there); the state in I and
     F goes on where it was on the next call.  With I_FEED, every well-formed STATE is fed
@@ -250,6 +274,91 @@ def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, c
     I[I_PHASE] = PH_SEND
     I[I_CMD_I] = I[I_K] + I[I_M] - 1
     return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr)
+
+
+# the one-tick step of the node's observers (local/fasttick.py ONE_GROUP), bound in turn
+_STEP = None
+
+
+def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
+                rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
+                use_tau, gains, p, refn, refa, xs, hist, ints, slot, out, scratch, row,
+                est):  # pragma: no cover - compiled
+    """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
+    tick with nothing in the block (every datagram fed) is done here and the next waited
+    for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the twin's reference
+    blocks ``refn``, ``refa``), the estimates row (``row``, whose x1, x2 ``out`` is) into
+    the file's buffer ``est``, the commands, ticks and counts tallied, the record made at
+    the next call as ``_loop`` asks for it.  What Python would do on its own (a catch-up,
+    a datagram it decodes, the first sample, the console, stop()) returns to it."""
+    while True:
+        if I[I_PHASE] != PH_STEP:
+            r = _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd,
+                      addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+            if r != R_TICK or I[I_FAST] == 0 or I[I_N] != 0 or I[I_M] != 1 or \
+                    (I[I_HAVE] == 0 and I[I_NEW] != 0):
+                return r
+            I[I_PHASE] = PH_STEP
+        if len(row) and I[I_EST_N] >= est.shape[0]:
+            return R_FAST  # the estimates' buffer full: Python writes it out, then the step
+        k = I[I_K]
+        dt = F[F_DT]
+        t = F[F_EPOCH] + k * dt  # _after_command's self.epoch + k * self.dt
+        code = _STEP(t, F[F_STAMP], F[F_OFFSET], I[I_HAVE] != 0, newv, S, block, valid, age,
+                     rxb, kinds, use_tau, gains, dt, p, refn, refa, xs, hist, ints, slot, out,
+                     scratch)
+        if code == T_REF:
+            return R_TREF
+        I[I_PHASE] = PH_WAIT
+        if code & T_FUTURE:
+            I[I_FUTURE] += 1
+        if code & T_DOWN:
+            I[I_DOWN_TICKS] += 1
+        if code & T_WENT_DOWN:
+            I[I_WENT_DOWN] += 1
+        F[F_STAMP_PREV] = F[F_STAMP]  # step_one's end: the newest is the one in use
+        if len(row):  # LocalNode._estimate's row: tick, t, valid, age, q_ref, the estimates
+            c = I[I_CMD_I] - I[I_REF_K0]
+            row[0] = k
+            row[1] = t
+            row[2] = 1.0 if valid[0] else 0.0
+            row[3] = age[0]
+            for j in range(cq.shape[1]):
+                row[4 + j] = cq[c, j]
+            e = I[I_EST_N]
+            for j in range(len(row)):
+                est[e, j] = row[j]
+            I[I_EST_N] = e + 1
+        I[I_FAST_N] += 1
+        I[I_REC] = 1  # Ticker.record of this tick, at the next call's start (as _loop asks)
+        I[I_REC_K] = k
+        I[I_REC_M] = 1
+        I[I_K] = k + 1
+        if I[I_K] >= I[I_STEPS] or I[I_K] >= I[I_BACK_K] or \
+                (len(row) and I[I_EST_N] == est.shape[0]):
+            return R_FAST
+
+
+@njit(cache=True)
+def _no_step(t, stamp, offset, have, newv, S, block, valid, age, rxb, kinds, use_tau, gains,
+             dt, p, refn, refa, xs, hist, ints, slot, out, scratch):  # pragma: no cover
+    """The step of a node whose observers have no compiled entry (I_FAST stays 0)."""
+    return 0
+
+
+def _bound_wait(step, name: str):
+    """:func:`_local_wait` compiled with ``step`` as its ``_STEP``, under its own name."""
+    from telerecon.local.observers import _with_globals
+
+    return njit(cache=True, nogil=True)(_with_globals(_local_wait, name, {"_STEP": step}))
+
+
+#: the wait of a node whose ticks are Python's (its sleeps leave a logging thread the GIL)
+local_wait = _bound_wait(_no_step, "local_wait")
+#: the wait of a node whose observers are one compiled group, by the group's loop: each
+#: named by the digest of what it compiles in (local/fasttick.py's entries)
+FAST_WAIT = {loop: _bound_wait(step, f"local_wait_{i}_{DIGEST}")
+             for i, (loop, step) in enumerate(ONE_GROUP.items())}
 
 
 @njit(cache=True, inline="always")
@@ -347,6 +456,37 @@ class Waiter:
         self.seen_k = np.zeros((0, 2), np.int64)
         self.seen_s = np.zeros(0)
         self._grow()
+        self._fast_args(node)
+
+    def _fast_args(self, node) -> None:
+        """The wait (``local_wait``, or the one that steps the ticks itself where the node's
+        observers are one compiled group and Python has nothing else to do at a tick: no
+        logger, no operator, no other observer) and the arrays of the step it calls."""
+        on = node.online
+        if on._one is None:
+            on._one = on._one_tick_buffers()
+        if node._row_x is not None:  # what step_one(t, node._row_x) does at its first call
+            on._use_block(node._row_x)
+        g, n = on._group, node.n
+        self._fast = (on._entry is not None and not on._rest and node.logger is None and
+                      node.operator is None and bool(self.I[I_CMD]))
+        self.wait = FAST_WAIT[g.kernel] if self._fast else local_wait
+        if g is not None:
+            grp = (g.kinds, g.use_tau, g.gains, g.p)
+            grp2 = (g.xs, g.hist, g.ints, g.slot, on._xblock, g._scratch)
+        else:  # never stepped here (I_FAST 0): arrays of the types the call takes
+            grp = (np.zeros(0, np.int64), np.zeros(0, np.bool_), np.zeros((0, 8, n)),
+                   np.zeros(0))
+            grp2 = (np.zeros((0, 3, n)), np.zeros((0, 3, 1, n)), np.zeros((0, 3), np.int64),
+                    np.zeros(0, np.int64), on._xblock, np.zeros((1, n)))
+        est = node.estimates
+        self._mid = (self.newv, self.aux, on._S, on._rx_block, on._valid, on._age,
+                     on._rx["block"], *grp)
+        self._tail = (*grp2, node._row if est is not None else np.zeros(0),
+                      est.buf if est is not None else np.zeros((0, 1)))
+        #: it returns to Python this often at least (the console's poll, stop())
+        self.back = max(1, round(BACK_S / node.dt))
+        self.fast_ticks = 0  # the ticks it stepped itself
 
     @classmethod
     def make(cls, node) -> Waiter | None:
@@ -371,10 +511,42 @@ class Waiter:
         seen_add(np.zeros((2, 2), np.int64), np.zeros(2), np.uint64(0), np.uint64(0), 0.0)
 
     def _call(self) -> int:
-        return local_wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
-                          self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
-                          self.cqd, self.addr, self.rxf, self.rxq, self.prefix, self.seen_k,
-                          self.seen_s, self.newv, self.aux)
+        on = self.node.online
+        return self.wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
+                         self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
+                         self.cqd, self.addr, self.rxf, self.rxq, self.prefix, self.seen_k,
+                         self.seen_s, *self._mid, on._refn, on._refa, *self._tail)
+
+    def _fast_sync(self) -> None:
+        """What the ticks stepped in the loop did, done to the node and its OnlineLocal
+        as their Python ticks do it (the commands and ticks counted, the link's counts and
+        state, the newest stamp as the one in use, the estimates' rows), then the console's
+        poll of the last of them.  (``node._q_ref`` is left: only a Python tick reads it,
+        after setting it.)"""
+        node, on, I, F = self.node, self.node.online, self.I, self.F
+        m = int(I[I_FAST_N])
+        I[I_FAST_N] = 0
+        self.fast_ticks += m
+        node.commands_sent += m
+        on.tick += m
+        st, S = on.stats, on._S
+        st.future += int(I[I_FUTURE])
+        st.down_ticks += int(I[I_DOWN_TICKS])
+        st.link_downs += int(I[I_WENT_DOWN])
+        I[I_FUTURE] = I[I_DOWN_TICKS] = I[I_WENT_DOWN] = 0
+        st.max_age_steps = int(S[S_SEEN])
+        on._had, on._down = bool(S[S_HAD]), bool(S[S_DOWN])
+        on._stamp, on._stamp_prev_tick = float(F[F_STAMP]), float(F[F_STAMP_PREV])
+        est = node.estimates
+        if est is not None:
+            est.n = int(I[I_EST_N])
+            if est.n == len(est.buf):
+                est.flush()
+            I[I_EST_N] = est.n
+        k = int(I[I_K]) - 1  # the last tick stepped
+        I[I_BACK_K] = k + 1 + self.back
+        if m and node.console is not None:
+            node._poll_console(on._one, node.epoch + k * node.dt, k)
 
     def _grow(self) -> None:
         """The duplicate record at most half full with a block's more (a call feeds AUX
@@ -402,6 +574,7 @@ class Waiter:
             on = self.node.online
             if on._new is None:  # the first: its header now, the later ones' at the sync
                 on._new, on._new_values = self._newest(), self.newv
+                I[I_HAVE] = 1
             on._stamp = float(self.F[F_STAMP])
         if I[I_AUX_N] == AUX or I[I_LATE_N] == AUX:
             self.sync()
@@ -479,6 +652,12 @@ class Waiter:
         F[F_EPOCH] = node.epoch
         self._start_feed()
         I[I_STEPS], I[I_PHASE] = steps, PH_WAIT
+        # the ticks stepped in the loop: where the states are fed there (an offset known)
+        I[I_FAST] = int(self._fast and I[I_FEED])
+        I[I_HAVE] = int(node.online._new is not None)
+        I[I_BACK_K] = self.back
+        if node.estimates is not None:
+            I[I_EST_N] = node.estimates.n
         try:
             self._loop(steps, stop)
         finally:
@@ -497,9 +676,14 @@ class Waiter:
             while True:
                 I[I_SHIFT], F[F_SHIFT_NEXT] = sh.value, sh.next
                 why = self._call()
-                if why == R_TICK:
+                if why == R_FAST or I[I_FAST_N]:  # ticks stepped in the loop: the node told
+                    self._fast_sync()
+                    k = int(I[I_K])
+                if why == R_TICK or why == R_FAST:
                     break
-                if why == R_REF:  # the reference's next block, evaluated as _command does
+                if why == R_TREF:  # the twin's reference blocks, then the step again
+                    node.online._refill()
+                elif why == R_REF:  # the reference's next block, evaluated as _command does
                     ref = node._cmd_ref
                     ref.at(int(I[I_CMD_I]))
                     k0, self.cq, self.cqd = ref._blocks[None]
@@ -512,6 +696,8 @@ class Waiter:
                     break
                 elif why == R_SLEEP:
                     time.sleep(MAX_SLEEP_S)
+            if why == R_FAST:
+                continue
             if why != R_TICK or stop():  # stopped while waiting, or as Node.run looks
                 break
             self._take(inbox)
@@ -523,6 +709,8 @@ class Waiter:
             else:
                 go_on = node._ticks(k, m, inbox)
             inbox.clear()
+            if node.estimates is not None:
+                I[I_EST_N] = node.estimates.n
             I[I_REC], I[I_REC_K], I[I_REC_M] = 1, k, m  # Ticker.record, at the next call
             k += m
             if not go_on:

@@ -45,7 +45,8 @@ class _Responder:
     and then a malformed datagram, and once a burst of 150 (more than a block holds).
     With ``flood``, 600 old samples of another session, 50 a command from tick 100 (the
     duplicate record outgrows its bound, 2 max_age + 1024, and is pruned), and 100 of them
-    again from tick 585, once pruned: delivered again."""
+    again from tick 585, once pruned: delivered again; and no states for 25 ticks from
+    tick 540 (the link goes down)."""
 
     def __init__(self, cfg, epoch: float, node_addr, flood: bool = False) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -98,7 +99,9 @@ class _Responder:
             k = wire.decode(d, self.n, (wire.COMMAND,)).seq - 3
             rng = self.rng
             out = []
-            if k >= 0 and rng.random() > 0.1:
+            if self.flood and 540 <= k < 565:  # an outage (max_age is 20 ticks): link down
+                pass
+            elif k >= 0 and rng.random() > 0.1:
                 out += [self.state(k)] * (2 if rng.random() < 0.05 else 1)
             if k >= 20 and rng.random() < 0.05:
                 out.append(self.state(k - 15))
@@ -145,6 +148,10 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     node.run(steps)
     if compiled:  # the states were fed by the loop: the duplicate record is its table
         assert node._waiter.I[tickloop.I_FEED] == 1 and not node.online._seen
+        # ideal's four observers are one compiled group: most ticks stepped in the loop
+        # (the others: a datagram Python decodes, a catch-up); arm7's adaptive is Python's
+        fast = node._waiter.fast_ticks
+        assert fast > 0.5 * steps if cfg.local.methods == METHODS else fast == 0
     sent = len(resp.keys)  # the samples the node had a tick to read
     resp()  # the last ticks' commands
     monkeypatch.undo()
@@ -152,6 +159,7 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     resp.sock.close()
     st = node.stats()
     st.pop("cpu_fraction")
+    st["ticks_estimated"] = node.online.tick
     return (resp.commands, (tmp_path / f"{tag}.est").read_bytes(),
             (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep, (sent, resp.again))
 
@@ -173,7 +181,8 @@ def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypa
     assert len(a[1]) == steps * 8 * width and a[1] == b[1]  # the estimates
     assert a[2] == b[2] and len(a[2]) > steps * 24 * 0.8  # the receive log
     assert a[3] == b[3]  # ticks, misses, lateness, packets, malformed by reason, latency
-    assert a[3]["ticks"] == steps and a[3]["malformed_dropped"] > 90
+    assert a[3]["ticks"] == a[3]["ticks_estimated"] == steps and a[3]["malformed_dropped"] > 90
+    assert not flood or a[3]["receive"]["link_downs"] >= 1  # (the outage)
     got = {k for k, v in a[3]["receive"]["malformed"].items() if v}
     assert got >= {"magic", "joints", "length", "nonfinite", "unexpected"}
     assert a[4] == b[4]  # the clock read as often
