@@ -347,6 +347,42 @@ class LocalNode(rt.Node):
         if self._log_rows >= LOG_ROWS:
             self._flush_log()
 
+    def _log_fast(self, lg: np.ndarray, m: int, k: int) -> None:
+        """The rows of ``m`` ticks the compiled wait stepped (local/tickloop.py), the last
+        tick ``k``, from its logger rows ``lg``: :meth:`_log_one` of each, by columns."""
+        if m:
+            c = self.online._one
+            b = self._blk if self._blk is not None else self._new_block(c)
+            j, n, r = self._blk_n, self.n, lg[:m]
+            b["valid"][j:j + m] = r[:, 0]
+            b["age"][j:j + m] = r[:, 1]
+            b["t"][j:j + m] = r[:, 2]
+            for i, f in enumerate(("q_d", "qd_d", "eta_d")):
+                b[f][j:j + m] = r[:, 3 + i * n:3 + (i + 1) * n]
+            b["ref"][j:j + m] = r[:, 3 + 4 * n:3 + 5 * n]
+            at = 3 + 5 * n
+            for meth in self.online.methods:
+                b["x1"][meth][j:j + m] = r[:, at:at + n]
+                b["x2"][meth][j:j + m] = r[:, at + n:at + 2 * n]
+                at += 2 * n
+            self._blk_n = j + m
+            self._log_rows += m
+        self._log_link(k)
+
+    def _new_block(self, c) -> dict:
+        """The logger's block of one-tick rows, shaped as the chunk ``c``'s arrays."""
+        def rows(a):
+            return np.empty((LOG_ROWS, *a.shape[1:]), a.dtype)
+        self._blk = {
+            "valid": rows(c.valid), "q_d": rows(c.q_d), "qd_d": rows(c.qd_d),
+            "eta_d": rows(c.eta_d), "age": rows(c.age),
+            "x1": {m: rows(v) for m, v in c.x1.items()},
+            "x2": {m: rows(v) for m, v in c.x2.items()},
+            "params": {m: rows(v) for m, v in c.params.items()},
+            "t": np.empty(LOG_ROWS), "ref": np.empty((LOG_ROWS, self.n))}
+        self._blk_n = 0
+        return self._blk
+
     def _log_one(self, k: int, c) -> None:
         """One tick's chunk into the logger's block (its rows handed over whole), as
         remote/live.py's ``_log_fused`` does: a copy of each of the chunk's arrays a tick,
@@ -357,16 +393,7 @@ class LocalNode(rt.Node):
             self._close_block()  # a method's parameters came or went: a block of their own
             b = None
         if b is None:
-            def rows(a):
-                return np.empty((LOG_ROWS, *a.shape[1:]), a.dtype)
-            b = self._blk = {
-                "valid": rows(c.valid), "q_d": rows(c.q_d), "qd_d": rows(c.qd_d),
-                "eta_d": rows(c.eta_d), "age": rows(c.age),
-                "x1": {m: rows(v) for m, v in c.x1.items()},
-                "x2": {m: rows(v) for m, v in c.x2.items()},
-                "params": {m: rows(v) for m, v in c.params.items()},
-                "t": np.empty(LOG_ROWS), "ref": np.empty((LOG_ROWS, self.n))}
-            self._blk_n = 0
+            b = self._new_block(c)
         j = self._blk_n
         for f in ("valid", "q_d", "qd_d", "eta_d", "age"):
             b[f][j] = getattr(c, f)[0]

@@ -49,11 +49,13 @@ from telerecon.local.fasttick import (
     S_DOWN,
     S_HAD,
     S_SEEN,
+    T_CHANGED,
     T_DOWN,
     T_FUTURE,
     T_REF,
     T_WENT_DOWN,
 )
+from telerecon.logthread import LOG_ROWS
 from telerecon.remote.tick import _now
 
 #: libc's functions in FN, as remote/tick.py's loop has them (poll and sendto unused here)
@@ -80,7 +82,9 @@ FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
 #: the tick at which it returns whatever happens (the console's poll, stop())
 (I_FAST, I_HAVE, I_FAST_N, I_FUTURE, I_DOWN_TICKS, I_WENT_DOWN, I_EST_N, I_BACK_K) = \
     range(31, 39)
-I_SIZE = 39
+#: the logger's rows it wrote (``lg``) and how many it may before Python hands them over
+I_LOG_N, I_LOG_CAP = 39, 40
+I_SIZE = 41
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -283,12 +287,14 @@ _STEP = None
 def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
                 rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
                 use_tau, gains, p, refn, refa, xs, hist, ints, slot, out, scratch, row,
-                est):  # pragma: no cover - compiled
+                est, lg):  # pragma: no cover - compiled
     """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
     tick with nothing in the block (every datagram fed) is done here and the next waited
     for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the twin's reference
     blocks ``refn``, ``refa``), the estimates row (``row``, whose x1, x2 ``out`` is) into
-    the file's buffer ``est``, the commands, ticks and counts tallied, the record made at
+    the file's buffer ``est``, the logger's row into ``lg`` (:func:`log_columns`; Python
+    takes them at a link's change, at I_LOG_CAP rows and at every return), the commands,
+    ticks and counts tallied, the record made at
     the next call as ``_loop`` asks for it.  What Python would do on its own (a catch-up,
     a datagram it decodes, the first sample, the console, stop()) returns to it."""
     while True:
@@ -329,14 +335,40 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
             for j in range(len(row)):
                 est[e, j] = row[j]
             I[I_EST_N] = e + 1
+        if len(lg):  # LocalNode._log_one's row: valid, age, t, the block, q_ref, estimates
+            g = I[I_LOG_N]
+            n = cq.shape[1]
+            lg[g, 0] = 1.0 if valid[0] else 0.0
+            lg[g, 1] = age[0]
+            lg[g, 2] = k * dt
+            for j in range(len(block)):
+                lg[g, 3 + j] = block[j]
+            c = I[I_CMD_I] - I[I_REF_K0]
+            for j in range(n):
+                lg[g, 3 + 4 * n + j] = cq[c, j]
+            at = 3 + 5 * n
+            for a in range(out.shape[0]):
+                for b in range(2):
+                    for j in range(n):
+                        lg[g, at] = out[a, b, 0, j]
+                        at += 1
+            I[I_LOG_N] = g + 1
         I[I_FAST_N] += 1
         I[I_REC] = 1  # Ticker.record of this tick, at the next call's start (as _loop asks)
         I[I_REC_K] = k
         I[I_REC_M] = 1
         I[I_K] = k + 1
         if I[I_K] >= I[I_STEPS] or I[I_K] >= I[I_BACK_K] or \
-                (len(row) and I[I_EST_N] == est.shape[0]):
+                (len(row) and I[I_EST_N] == est.shape[0]) or \
+                (len(lg) and (I[I_LOG_N] >= I[I_LOG_CAP] or code & T_CHANGED)):
             return R_FAST
+
+
+@njit(cache=True)
+def log_columns(n: int, methods: int) -> int:
+    """The width of a logger's row the loop writes: valid, age, t, the received block (q_d,
+    qd_d, eta_d, tau_d), q_ref, then each method's x1 and x2 (``n`` joints each)."""
+    return 3 + 5 * n + 2 * n * methods
 
 
 @njit(cache=True)
@@ -461,15 +493,15 @@ class Waiter:
     def _fast_args(self, node) -> None:
         """The wait (``local_wait``, or the one that steps the ticks itself where the node's
         observers are one compiled group and Python has nothing else to do at a tick: no
-        logger, no operator, no other observer) and the arrays of the step it calls."""
+        operator, no other observer) and the arrays of the step it calls."""
         on = node.online
         if on._one is None:
             on._one = on._one_tick_buffers()
         if node._row_x is not None:  # what step_one(t, node._row_x) does at its first call
             on._use_block(node._row_x)
         g, n = on._group, node.n
-        self._fast = (on._entry is not None and not on._rest and node.logger is None and
-                      node.operator is None and bool(self.I[I_CMD]))
+        self._fast = (on._entry is not None and not on._rest and node.operator is None and
+                      bool(self.I[I_CMD]))
         self.wait = FAST_WAIT[g.kernel] if self._fast else local_wait
         if g is not None:
             grp = (g.kinds, g.use_tau, g.gains, g.p)
@@ -482,8 +514,11 @@ class Waiter:
         est = node.estimates
         self._mid = (self.newv, self.aux, on._S, on._rx_block, on._valid, on._age,
                      on._rx["block"], *grp)
+        # the logger's rows (LocalNode._log_fast takes them)
+        self.lg = (np.zeros((LOG_ROWS, log_columns(n, len(on.methods))))
+                   if node.logger is not None else np.zeros((0, 1)))
         self._tail = (*grp2, node._row if est is not None else np.zeros(0),
-                      est.buf if est is not None else np.zeros((0, 1)))
+                      est.buf if est is not None else np.zeros((0, 1)), self.lg)
         #: it returns to Python this often at least (the console's poll, stop())
         self.back = max(1, round(BACK_S / node.dt))
         self.fast_ticks = 0  # the ticks it stepped itself
@@ -545,6 +580,10 @@ class Waiter:
             I[I_EST_N] = est.n
         k = int(I[I_K]) - 1  # the last tick stepped
         I[I_BACK_K] = k + 1 + self.back
+        if node.logger is not None:
+            node._log_fast(self.lg, int(I[I_LOG_N]), k)
+            I[I_LOG_N] = 0
+            I[I_LOG_CAP] = LOG_ROWS - node._log_rows
         if m and node.console is not None:
             node._poll_console(on._one, node.epoch + k * node.dt, k)
 
@@ -658,6 +697,7 @@ class Waiter:
         I[I_BACK_K] = self.back
         if node.estimates is not None:
             I[I_EST_N] = node.estimates.n
+        I[I_LOG_CAP] = LOG_ROWS - node._log_rows
         try:
             self._loop(steps, stop)
         finally:
@@ -711,6 +751,7 @@ class Waiter:
             inbox.clear()
             if node.estimates is not None:
                 I[I_EST_N] = node.estimates.n
+            I[I_LOG_CAP] = LOG_ROWS - node._log_rows
             I[I_REC], I[I_REC_K], I[I_REC_M] = 1, k, m  # Ticker.record, at the next call
             k += m
             if not go_on:

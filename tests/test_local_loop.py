@@ -123,16 +123,35 @@ class _Responder:
                     self.keys.add((p.session, p.seq))
 
 
-def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: bool):
-    """A LocalNode's real-time run against the responder; what it sent, wrote and counted."""
+def _logger(cfg, path):
+    """The live local's Rerun logger (telerecon/live.py's, without its thread: every row
+    logged), saving to ``path``; and its recording."""
+    import rerun as rr
+
+    from telerecon.api import LIVE_INTERVAL_S
+    from telerecon.engine import Case
+    from telerecon.rrlog import RerunLogger
+    from telerecon.sinks import APP_ID
+
+    rec = rr.RecordingStream(APP_ID, recording_id=path.stem)
+    rec.save(str(path))
+    return RerunLogger(rec, [Case("", {}, cfg)], interval_s=LIVE_INTERVAL_S), rec
+
+
+def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: bool,
+         log: bool = False):
+    """A LocalNode's real-time run against the responder; what it sent, wrote and counted
+    (and with ``log`` what it logged, in tmp_path/<tag>.rrd)."""
     monkeypatch.setattr(rt, "session_id", lambda: 0xC0FFEE)
     clock = StandInClock(90_000)
     monkeypatch.setattr(rt, "clock", clock.seconds)
     port = rt.free_udp_ports("127.0.0.1", 1)[0]
     epoch = 1000.0 + 0.0005
     resp = _Responder(cfg, epoch, ("127.0.0.1", port), flood)
+    logger, rec = _logger(cfg, tmp_path / f"{tag}.rrd") if log else (None, None)
     node = LocalNode(cfg, ("127.0.0.1", port), resp.sock.getsockname(), epoch=epoch,
-                     estimates=str(tmp_path / f"{tag}.est"), rx_log=str(tmp_path / f"{tag}.rx"))
+                     estimates=str(tmp_path / f"{tag}.est"), rx_log=str(tmp_path / f"{tag}.rx"),
+                     logger=logger)
     node.sock.setsockopt(socket.SOL_SOCKET, rt._SO_TIMESTAMPNS, 0)  # arrival: the clock
     assert node._waiter is not None
     keep = []
@@ -157,11 +176,16 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     monkeypatch.undo()
     node.close()
     resp.sock.close()
+    if logger is not None:
+        logger.flush()
+        rec.flush(timeout_sec=10)
+        rec.disconnect()
     st = node.stats()
     st.pop("cpu_fraction")
     st["ticks_estimated"] = node.online.tick
+    fast = node._waiter.fast_ticks if compiled else 0
     return (resp.commands, (tmp_path / f"{tag}.est").read_bytes(),
-            (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep, (sent, resp.again))
+            (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep, (sent, resp.again), fast)
 
 
 @pytest.mark.parametrize("name", ["ideal", "arm7_hard"])
@@ -194,6 +218,28 @@ def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypa
     got = a[3]["receive"]["delivered"]
     assert (sent < got < sent + again) if flood else got == sent
     assert not flood or a[3]["receive"]["reordered"] > 700
+
+
+def test_compiled_wait_logs_what_the_python_loop_logs(tmp_path, monkeypatch):
+    """With a logger (``--save``), the ticks the compiled wait steps itself hand the logger
+    the rows the Python loop's _log_one writes: every logged series (estimates, received
+    samples, reference, the link's state) the same, sample for sample, through the link's
+    outage too; and what goes to the files as without a logger."""
+    from telerecon import rrread
+
+    cfg = scenario("ideal", {"sim.T": 1.0, "channel.delay": 0.003, "local.methods": METHODS,
+                             "local.max_age": 0.02, "log.every": 1}).config  # every tick
+    a = _run(cfg, tmp_path, "loop", monkeypatch, True, 600, True, log=True)
+    b = _run(cfg, tmp_path, "python", monkeypatch, False, 600, True, log=True)
+    assert a[7] > 0.5 * 600  # stepped in the loop
+    assert a[0] == b[0] and a[1] == b[1] and a[2] == b[2] and a[3] == b[3]
+    sa = rrread.read_all_scalars(tmp_path / "loop.rrd")
+    sb = rrread.read_all_scalars(tmp_path / "python.rrd")
+    assert sa.keys() == sb.keys() and len(sa) > 10
+    for e in sa:
+        assert np.array_equal(sa[e][0], sb[e][0]) and np.array_equal(sa[e][1], sb[e][1]), e
+    t, v = sa[next(e for e in sa if "x1" in e or "/q/" in e)]
+    assert len(t) == 600  # every tick logged
 
 
 @pytest.mark.realtime
