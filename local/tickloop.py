@@ -371,13 +371,6 @@ def log_columns(n: int, methods: int) -> int:
     return 3 + 5 * n + 2 * n * methods
 
 
-@njit(cache=True)
-def _no_step(t, stamp, offset, have, newv, S, block, valid, age, rxb, kinds, use_tau, gains,
-             dt, p, refn, refa, xs, hist, ints, slot, out, scratch):  # pragma: no cover
-    """The step of a node whose observers have no compiled entry (I_FAST stays 0)."""
-    return 0
-
-
 def _bound_wait(step, name: str):
     """:func:`_local_wait` compiled with ``step`` as its ``_STEP``, under its own name."""
     from telerecon.local.observers import _with_globals
@@ -385,8 +378,15 @@ def _bound_wait(step, name: str):
     return njit(cache=True, nogil=True)(_with_globals(_local_wait, name, {"_STEP": step}))
 
 
-#: the wait of a node whose ticks are Python's (its sleeps leave a logging thread the GIL)
-local_wait = _bound_wait(_no_step, "local_wait")
+@njit(cache=True, nogil=True)  # its sleeps leave a logging thread the GIL
+def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
+               rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
+    """The wait of a node whose ticks are Python's: :func:`_wait` (half the arguments to
+    convert of :func:`_local_wait`'s: 2 µs a call less)."""
+    return _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
+                 rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+
+
 #: the wait of a node whose observers are one compiled group, by the group's loop: each
 #: named by the digest of what it compiles in (local/fasttick.py's entries)
 FAST_WAIT = {loop: _bound_wait(step, f"local_wait_{i}_{DIGEST}")
@@ -502,26 +502,20 @@ class Waiter:
         g, n = on._group, node.n
         self._fast = (on._entry is not None and not on._rest and node.operator is None and
                       bool(self.I[I_CMD]))
-        self.wait = FAST_WAIT[g.kernel] if self._fast else local_wait
-        if g is not None:
-            grp = (g.kinds, g.use_tau, g.gains, g.p)
-            grp2 = (g.xs, g.hist, g.ints, g.slot, on._xblock, g._scratch)
-        else:  # never stepped here (I_FAST 0): arrays of the types the call takes
-            grp = (np.zeros(0, np.int64), np.zeros(0, np.bool_), np.zeros((0, 8, n)),
-                   np.zeros(0))
-            grp2 = (np.zeros((0, 3, n)), np.zeros((0, 3, 1, n)), np.zeros((0, 3), np.int64),
-                    np.zeros(0, np.int64), on._xblock, np.zeros((1, n)))
+        self.back = max(1, round(BACK_S / node.dt))  # it returns this often at least
+        self.fast_ticks = 0  # the ticks it stepped itself
+        if not self._fast:
+            return
+        self.wait = FAST_WAIT[g.kernel]
         est = node.estimates
         self._mid = (self.newv, self.aux, on._S, on._rx_block, on._valid, on._age,
-                     on._rx["block"], *grp)
+                     on._rx["block"], g.kinds, g.use_tau, g.gains, g.p)
         # the logger's rows (LocalNode._log_fast takes them)
         self.lg = (np.zeros((LOG_ROWS, log_columns(n, len(on.methods))))
                    if node.logger is not None else np.zeros((0, 1)))
-        self._tail = (*grp2, node._row if est is not None else np.zeros(0),
+        self._tail = (g.xs, g.hist, g.ints, g.slot, on._xblock, g._scratch,
+                      node._row if est is not None else np.zeros(0),
                       est.buf if est is not None else np.zeros((0, 1)), self.lg)
-        #: it returns to Python this often at least (the console's poll, stop())
-        self.back = max(1, round(BACK_S / node.dt))
-        self.fast_ticks = 0  # the ticks it stepped itself
 
     @classmethod
     def make(cls, node) -> Waiter | None:
@@ -546,6 +540,11 @@ class Waiter:
         seen_add(np.zeros((2, 2), np.int64), np.zeros(2), np.uint64(0), np.uint64(0), 0.0)
 
     def _call(self) -> int:
+        if not self._fast:
+            return local_wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
+                              self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
+                              self.cqd, self.addr, self.rxf, self.rxq, self.prefix,
+                              self.seen_k, self.seen_s, self.newv, self.aux)
         on = self.node.online
         return self.wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
                          self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
