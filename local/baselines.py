@@ -117,7 +117,9 @@ class Extrapolation:
         self.dt = float(dt)
         self.x0 = np.asarray(x0, dtype=float)
         self.xd0 = np.asarray(xd0, dtype=float)
-        self._k = 0  # steps consumed so far: the step index of the next chunk's first row
+        # steps consumed so far: the step index of the next chunk's first row (an array:
+        # a BaselineGroup's compiled tick counts it in place)
+        self._kk = np.zeros(1, np.int64)
         # order 2: (send step, qd) of the sample in use [0] and of the distinct one before
         # it [1], and whether each exists: arrays the compiled one-tick path and
         # _acceleration both update in place
@@ -125,6 +127,14 @@ class Extrapolation:
         self._s = np.zeros(2, np.int64)
         self._v = np.zeros((2, n))
         self._has = np.zeros(2, np.bool_)
+
+    @property
+    def _k(self) -> int:
+        return int(self._kk[0])
+
+    @_k.setter
+    def _k(self, k: int) -> None:
+        self._kk[0] = k
 
     def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
                   out2: np.ndarray) -> None:
@@ -190,3 +200,28 @@ class Extrapolation:
             k = start[last] - 1
             self._s[1], self._v[1], self._has[1] = sent[k], v[k], True
         return acc
+
+
+class BaselineGroup:
+    """Baselines stepped one tick inside the observers' group call (local/fasttick.py
+    ``_one_group``): their state stacked, each :class:`Extrapolation`'s arrays views of
+    its row (so its own :meth:`~Extrapolation.step` goes on from it), ``slots[b]`` its row
+    of the estimates block.  With none, arrays of no rows (the call's types)."""
+
+    def __init__(self, baselines: list[Extrapolation], slots: list[int], n: int) -> None:
+        B = len(baselines)
+        self.orders = np.array([b.order for b in baselines], np.int64)
+        self.k = np.array([b._k for b in baselines], np.int64)
+        self.x0 = np.array([b.x0 for b in baselines], float).reshape(B, n)
+        self.xd0 = np.array([b.xd0 for b in baselines], float).reshape(B, n)
+        self.s = np.array([b._s for b in baselines], np.int64).reshape(B, 2)
+        self.v = np.array([b._v for b in baselines], float).reshape(B, 2, n)
+        self.has = np.array([b._has for b in baselines], np.bool_).reshape(B, 2)
+        self.slot = np.array(slots, np.int64)
+        for i, b in enumerate(baselines):
+            b._kk, b._s, b._v, b._has = self.k[i:i + 1], self.s[i], self.v[i], self.has[i]
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """What the group call takes, in its order."""
+        return (self.orders, self.k, self.x0, self.xd0, self.s, self.v, self.has, self.slot)

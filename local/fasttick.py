@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from telerecon.jit import njit
+from telerecon.local.baselines import _extrapolate
 from telerecon.remote.reference import (
     FileReference,
     LaggedReference,
@@ -170,12 +171,13 @@ _GROUP = None
 
 
 def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds, use_tau,
-               gains, dt, p, refn, refa, xs, hist, ints, slot, out,
-               scratch):  # pragma: no cover - compiled
+               gains, dt, p, refn, refa, xs, hist, ints, slot, out, scratch, orders, bk, bx0,
+               bxd0, bs, bv, bhas, bslot):  # pragma: no cover - compiled
     """:func:`tick_prelude`, then the group (``_GROUP``) one tick on the twin's reference
     rows from ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (the same S_A ticks
-    late, from tick S_KA): ``Observer.tick_references``' rows.  ``rx`` is ``block`` as
-    (4, 1, n)."""
+    late, from tick S_KA): ``Observer.tick_references``' rows; then the baselines
+    (``orders`` ... ``bslot``: a :class:`~telerecon.local.baselines.BaselineGroup`) as
+    their ``step_into`` steps them.  ``rx`` is ``block`` as (4, 1, n)."""
     a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
     tw = S[S_TWIN]
     i = j = 0
@@ -190,18 +192,25 @@ def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds
     w = 1 if tw >= 0 else 0  # no twin: empty rows (the others never read them)
     _GROUP(kinds, valid, age, rx, use_tau, gains, dt, p, refn[0, i:i + w], refn[1, i:i + w],
            refa[0, j:j + w], refa[1, j:j + w], xs, hist, ints, slot, out, scratch)
+    for b in range(orders.shape[0]):
+        s = bslot[b]
+        _extrapolate(orders[b], bk[b], dt, valid, age, rx[0], rx[1], bx0[b], bxd0[b],
+                     bs[b, 0:1], bv[b, 0], bs[b, 1:2], bv[b, 1], bhas[b], out[s, 0], out[s, 1])
+        bk[b] += 1
     return code
 
 
 def _digest() -> str:
     """What the entries compile in, as a name's part: numba's cache checks only the time
     stamp of the file that defines a function, and each entry compiles the group and the
-    loop (local/observers.py), the models' code (its ``_TAG``) and this file into itself
+    loop (local/observers.py), the baselines' tick (local/baselines.py), the models' code
+    (its ``_TAG``) and this file into itself
     (as local/tickloop.py's wait compiles an entry)."""
+    from telerecon.local import baselines
     from telerecon.local import observers as obs
 
     h = hashlib.sha1(usedforsecurity=False)
-    for path in (obs.__file__, __file__):
+    for path in (obs.__file__, baselines.__file__, __file__):
         h.update(Path(path).read_bytes())
     return f"{obs._TAG}_{h.hexdigest()[:8]}"
 

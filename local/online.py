@@ -33,6 +33,7 @@ import numpy as np
 
 from telerecon.channel import wire
 from telerecon.local import fasttick as ft
+from telerecon.local.baselines import BaselineGroup, Extrapolation
 from telerecon.local.pipeline import LocalChunk, LocalPipeline, make_observer, max_age_steps
 from telerecon.robot.nominal import build_nominal
 
@@ -301,11 +302,17 @@ class OnlineLocal:
         g, self._entry = self._group, None
         self._refn = self._refa = np.zeros((2, 0, n))  # no blocks yet: the first call asks
         self._S[ft.S_TWIN] = -1
+        base = []
         if g is not None and g.dt == self.dt and g.kernel in ft.ONE_GROUP:
             self._entry = ft.ONE_GROUP[g.kernel]
             if g.twin is not None:  # (ObserverGroup.fits: its reference is pure)
                 self._S[ft.S_TWIN] = g.observers.index(g.twin)
             self._late: dict = {}  # the twin's late blocks stacked, by age: (k0, (2, B, n))
+            # the baselines stepped in the same call (the rest stay the stages' own)
+            base = [m for m, o in self._rest if type(o) is Extrapolation and o.dt == self.dt]
+            self._rest = [(m, o) for m, o in self._rest if m not in base]
+        self._base = BaselineGroup([self.observers[m] for m in base],
+                                   [self.methods.index(m) for m in base], n).arrays
 
     def _mirror(self) -> None:
         """The link's state as the compiled prelude keeps it, from this object's."""
@@ -385,7 +392,7 @@ class OnlineLocal:
                                    self._rx_block, self._valid, self._age, rx["block"],
                                    g.kinds, g.use_tau, g.gains, self.dt, g.p, self._refn,
                                    self._refa, g.xs, g.hist, g.ints, g.slot, self._xblock,
-                                   g._scratch)
+                                   g._scratch, *self._base)
                 if code != ft.T_REF:
                     break
                 self._refill()

@@ -286,8 +286,9 @@ _STEP = None
 
 def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
                 rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
-                use_tau, gains, p, refn, refa, xs, hist, ints, slot, out, scratch, row,
-                est, lg):  # pragma: no cover - compiled
+                use_tau, gains, p, refn, refa, xs, hist, ints, slot, out, scratch, orders,
+                bk, bx0, bxd0, bs, bv, bhas, bslot, row, est,
+                lg):  # pragma: no cover - compiled
     """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
     tick with nothing in the block (every datagram fed) is done here and the next waited
     for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the twin's reference
@@ -312,7 +313,7 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
         t = F[F_EPOCH] + k * dt  # _after_command's self.epoch + k * self.dt
         code = _STEP(t, F[F_STAMP], F[F_OFFSET], I[I_HAVE] != 0, newv, S, block, valid, age,
                      rxb, kinds, use_tau, gains, dt, p, refn, refa, xs, hist, ints, slot, out,
-                     scratch)
+                     scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
         if code == T_REF:
             return R_TREF
         I[I_PHASE] = PH_WAIT
@@ -513,7 +514,7 @@ class Waiter:
         # the logger's rows (LocalNode._log_fast takes them)
         self.lg = (np.zeros((LOG_ROWS, log_columns(n, len(on.methods))))
                    if node.logger is not None else np.zeros((0, 1)))
-        self._tail = (g.xs, g.hist, g.ints, g.slot, on._xblock, g._scratch,
+        self._tail = (g.xs, g.hist, g.ints, g.slot, on._xblock, g._scratch, *on._base,
                       node._row if est is not None else np.zeros(0),
                       est.buf if est is not None else np.zeros((0, 1)), self.lg)
 

@@ -84,6 +84,8 @@ def test_step_one_equals_step_bit_for_bit(name, sets):
             assert np.array_equal(ca.x2[m], cb.x2[m]), (i, m)
     assert a.stats == b.stats
     assert b.stats.link_downs >= 1 and b.stats.reordered + b.stats.delivered > 0
+    if b._entry is not None:  # the two-link arm: the group and the baselines in one call
+        assert [m for m, _ in b._rest] == ["cascade"]
 
 
 @pytest.mark.parametrize("name,sets", [

@@ -167,10 +167,11 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     node.run(steps)
     if compiled:  # the states were fed by the loop: the duplicate record is its table
         assert node._waiter.I[tickloop.I_FEED] == 1 and not node.online._seen
-        # ideal's four observers are one compiled group: most ticks stepped in the loop
-        # (the others: a datagram Python decodes, a catch-up); arm7's adaptive is Python's
+        # ideal's observers are one compiled group (its baselines stepped with it): most
+        # ticks stepped in the loop (the others: a datagram Python decodes, a catch-up);
+        # arm7's adaptive is Python's
         fast = node._waiter.fast_ticks
-        assert fast > 0.5 * steps if cfg.local.methods == METHODS else fast == 0
+        assert fast > 0.5 * steps if "adaptive" not in cfg.local.methods else fast == 0
     sent = len(resp.keys)  # the samples the node had a tick to read
     resp()  # the last ticks' commands
     monkeypatch.undo()
@@ -221,14 +222,16 @@ def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypa
 
 
 def test_compiled_wait_logs_what_the_python_loop_logs(tmp_path, monkeypatch):
-    """With a logger (``--save``), the ticks the compiled wait steps itself hand the logger
-    the rows the Python loop's _log_one writes: every logged series (estimates, received
-    samples, reference, the link's state) the same, sample for sample, through the link's
-    outage too; and what goes to the files as without a logger."""
+    """With a logger (``--save``) and the baselines, the ticks the compiled wait steps
+    itself hand the logger the rows the Python loop's _log_one writes: every logged series
+    (estimates, received samples, reference, the link's state) the same, sample for sample,
+    through the link's outage too; and what goes to the files as without a logger."""
     from telerecon import rrread
 
-    cfg = scenario("ideal", {"sim.T": 1.0, "channel.delay": 0.003, "local.methods": METHODS,
-                             "local.max_age": 0.02, "log.every": 1}).config  # every tick
+    # ideal's own methods: the observers' group and the baselines, stepped in one call
+    cfg = scenario("ideal", {"sim.T": 1.0, "channel.delay": 0.003, "local.max_age": 0.02,
+                             "log.every": 1}).config  # every tick logged
+    assert {"hold", "extrapolate", "extrapolate2"} <= set(cfg.local.methods)
     a = _run(cfg, tmp_path, "loop", monkeypatch, True, 600, True, log=True)
     b = _run(cfg, tmp_path, "python", monkeypatch, False, 600, True, log=True)
     assert a[7] > 0.5 * 600  # stepped in the loop
