@@ -207,10 +207,12 @@ def lockstep_in_threads(source: str, sets: list[str], tmp, save_local=None) -> d
 def pytest_ignore_collect(collection_path, config):
     """``make test``'s second part, ``-m realtime``, need not import and collect every
     test module to find the realtime ones (about 4 s of each run): a module whose text
-    never names the marker holds none.  Any other selection collects everything."""
+    never names the marker (``mark.realtime``: the word alone is also a metrics key and a
+    module's name, in 11 modules with no realtime test) holds none.  Any other selection
+    collects everything."""
     if (config.getoption("markexpr", "") == "realtime" and collection_path.suffix == ".py"
             and collection_path.name.startswith("test_")):
-        return "realtime" not in collection_path.read_text() or None
+        return "mark.realtime" not in collection_path.read_text() or None
     return None
 
 
