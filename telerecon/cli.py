@@ -41,6 +41,41 @@ from telerecon.config import (
 )
 
 
+class _ArrowAsksNoPandas:
+    """pyarrow's first conversion of a Python list (the Rerun SDK converts lists for every
+    archetype it logs, a sweep its rows) imports pandas where it is installed, to ask
+    whether the list is a pandas object: 0.3-0.45 s of every command that records or
+    writes a table, for a question telerecon's lists answer no.  In the command line's own
+    process (:func:`main` without ``argv``), once pyarrow is imported, the question is
+    asked with pandas hidden: pyarrow then treats lists as it does where pandas is not
+    installed (``make demo``'s install), and still imports pandas for what needs it
+    (``Table.to_pandas``).  A program that calls ``main(argv)`` keeps its own pyarrow."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "pandas":
+            raise ModuleNotFoundError("pandas hidden from pyarrow's question", name=name)
+        if name != "pyarrow":
+            return None
+        sys.meta_path.remove(self)
+        import importlib.util
+
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.loader is not None:
+            exec_module = spec.loader.exec_module
+
+            def exec_then_ask(module) -> None:
+                exec_module(module)
+                if "pandas" not in sys.modules:  # a plug-in's pandas: asked as it is
+                    sys.meta_path.insert(0, self)  # now as the finder of no pandas
+                    try:
+                        module.array([])
+                    finally:
+                        sys.meta_path.remove(self)
+
+            spec.loader.exec_module = exec_then_ask
+        return spec
+
+
 class _Exit(Exception):
     """argparse is done (``--help``, ``--version``): return this status from :func:`main`."""
 
@@ -645,6 +680,8 @@ def _serve_forever(done) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None and "pyarrow" not in sys.modules:
+        sys.meta_path.insert(0, _ArrowAsksNoPandas())
     try:
         args = _parser().parse_args(argv)
         if args.command == "list":

@@ -193,6 +193,13 @@ def _a_headless_run_imports_no_viewer_no_table_no_plot_and_a_saved_run_does(ran)
     names, out = ran["saved"]
     assert out.returncode == 0, out.stderr[-2000:]
     assert "rerun" in names and ran["rrd"].is_file()
+    # pyarrow converted the SDK's lists without importing pandas (installed here, by the
+    # test extra): only pyarrow's question, refused, is on a line of its own (a real
+    # import of pandas has lines for its submodules)
+    assert "pyarrow" in names
+    pandas = [ln for ln in out.stderr.splitlines() if ln.startswith("import time:")
+              and ln.rsplit("|", 1)[1].strip().startswith("pandas.")]
+    assert pandas == [], pandas[:5]
 
 
 def _compiled_kernels_load_only_when_they_run(ran):
