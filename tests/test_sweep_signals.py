@@ -21,9 +21,11 @@ from telerecon import sweeps as sw
 
 pytestmark = pytest.mark.process
 
-# 6 seeds with a disturbance: 6 plant trajectories, 6 tasks of about a second each
+# 6 seeds with a disturbance: 6 plant trajectories, 6 tasks of 0.3 s each (0.5 s at
+# T = 30, which only made each of the five sweeps below longer): the kill lands within
+# 20 ms of the first part, with 5 tasks left on 2 workers
 ARGS = ["sweep", "compare", "--grid", "channel.delay=0.5,1", "--seeds", "6", "--set",
-        "sim.T=30", "--set", "disturbance.amplitude=0.02"]
+        "sim.T=15", "--set", "disturbance.amplitude=0.02"]
 
 
 def _table(out):
