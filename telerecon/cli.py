@@ -51,9 +51,14 @@ class _ArrowAsksNoPandas:
     installed (``make demo``'s install), and still imports pandas for what needs it
     (``Table.to_pandas``).  A program that calls ``main(argv)`` keeps its own pyarrow."""
 
+    def __init__(self) -> None:
+        self.asking = False
+
     def find_spec(self, name, path=None, target=None):
-        if name == "pandas":
-            raise ModuleNotFoundError("pandas hidden from pyarrow's question", name=name)
+        if self.asking:
+            if name == "pandas":
+                raise ModuleNotFoundError("pandas hidden from pyarrow's question", name=name)
+            return None
         if name != "pyarrow":
             return None
         sys.meta_path.remove(self)
@@ -66,11 +71,13 @@ class _ArrowAsksNoPandas:
             def exec_then_ask(module) -> None:
                 exec_module(module)
                 if "pandas" not in sys.modules:  # a plug-in's pandas: asked as it is
-                    sys.meta_path.insert(0, self)  # now as the finder of no pandas
+                    self.asking = True  # now the finder of no pandas, for this call only
+                    sys.meta_path.insert(0, self)
                     try:
                         module.array([])
                     finally:
                         sys.meta_path.remove(self)
+                        self.asking = False
 
             spec.loader.exec_module = exec_then_ask
         return spec

@@ -220,3 +220,17 @@ def test_serve_on_a_busy_port_is_a_clear_error(cli):
         out = cli("run", "compare", "--set", "sim.T=2", "--serve", "--web-port", str(port))
     assert out.returncode == 2
     assert f"port {port} is not free" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_finder_that_spares_pandas_hides_it_only_while_pyarrow_asks():
+    """The command line's own process asks pyarrow's pandas question with pandas hidden
+    (tests/test_imports.py: a saved run imports no pandas); before pyarrow's import, a
+    plug-in's ``import pandas`` is found as usual, and pyarrow's import is handed on."""
+    from telerecon.cli import _ArrowAsksNoPandas
+
+    finder = _ArrowAsksNoPandas()
+    assert finder.find_spec("pandas") is None  # left to the other finders
+    finder.asking = True  # as while pyarrow asks
+    with pytest.raises(ModuleNotFoundError, match="pandas hidden"):
+        finder.find_spec("pandas")
+    assert finder.find_spec("numpy") is None
