@@ -687,8 +687,25 @@ def _serve_forever(done) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    if argv is None and "pyarrow" not in sys.modules:
+    """The command line: ``argv``, or this process's own arguments when None."""
+    if argv is not None:  # a program's call: its own pyarrow and its own collector
+        return _main(argv)
+    if "pyarrow" not in sys.modules:
         sys.meta_path.insert(0, _ArrowAsksNoPandas())
+    try:
+        return _main(None)
+    finally:
+        # the command's own process ends as this returns: its objects (numba's and MuJoCo's,
+        # tens of thousands) are moved out of the collector's reach, so that the exit does
+        # not collect and free one by one what the OS takes back anyway (0.1-0.3 s of every
+        # command).  What an exit must do is done before: files committed and closed,
+        # recordings flushed; atexit handlers still run.
+        import gc
+
+        gc.freeze()
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         args = _parser().parse_args(argv)
         if args.command == "list":
