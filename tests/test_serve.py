@@ -97,7 +97,7 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
-def wait_until(cond, timeout: float, step: float = 0.1) -> bool:
+def wait_until(cond, timeout: float, step: float = 0.02) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if cond():
@@ -171,7 +171,7 @@ def download(grpc: int, out: Path, want: dict) -> None:
                                                  for e, (t, _) in want.items())
 
     try:
-        wait_until(complete, 60)
+        wait_until(complete, 60, step=0.1)  # 4 equal sizes in a row: 0.3 s without growth
     finally:
         client.send_signal(signal.SIGINT)
         client.wait(10)
