@@ -41,6 +41,48 @@ from telerecon.config import (
 )
 
 
+class _ArrowAsksNoPandas:
+    """pyarrow's first conversion of a Python list (the Rerun SDK converts lists for every
+    archetype it logs, a sweep its rows) imports pandas where it is installed, to ask
+    whether the list is a pandas object: 0.3-0.45 s of every command that records or
+    writes a table, for a question telerecon's lists answer no.  In the command line's own
+    process (:func:`main` without ``argv``), once pyarrow is imported, the question is
+    asked with pandas hidden: pyarrow then treats lists as it does where pandas is not
+    installed (``make demo``'s install), and still imports pandas for what needs it
+    (``Table.to_pandas``).  A program that calls ``main(argv)`` keeps its own pyarrow."""
+
+    def __init__(self) -> None:
+        self.asking = False
+
+    def find_spec(self, name, path=None, target=None):
+        if self.asking:
+            if name == "pandas":
+                raise ModuleNotFoundError("pandas hidden from pyarrow's question", name=name)
+            return None
+        if name != "pyarrow":
+            return None
+        sys.meta_path.remove(self)
+        import importlib.util
+
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.loader is not None:
+            exec_module = spec.loader.exec_module
+
+            def exec_then_ask(module) -> None:
+                exec_module(module)
+                if "pandas" not in sys.modules:  # a plug-in's pandas: asked as it is
+                    self.asking = True  # now the finder of no pandas, for this call only
+                    sys.meta_path.insert(0, self)
+                    try:
+                        module.array([])
+                    finally:
+                        sys.meta_path.remove(self)
+                        self.asking = False
+
+            spec.loader.exec_module = exec_then_ask
+        return spec
+
+
 class _Exit(Exception):
     """argparse is done (``--help``, ``--version``): return this status from :func:`main`."""
 
@@ -645,6 +687,25 @@ def _serve_forever(done) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line: ``argv``, or this process's own arguments when None."""
+    if argv is not None:  # a program's call: its own pyarrow and its own collector
+        return _main(argv)
+    if "pyarrow" not in sys.modules:
+        sys.meta_path.insert(0, _ArrowAsksNoPandas())
+    try:
+        return _main(None)
+    finally:
+        # the command's own process ends as this returns: its objects (numba's and MuJoCo's,
+        # tens of thousands) are moved out of the collector's reach, so that the exit does
+        # not collect and free one by one what the OS takes back anyway (0.1-0.3 s of every
+        # command).  What an exit must do is done before: files committed and closed,
+        # recordings flushed; atexit handlers still run.
+        import gc
+
+        gc.freeze()
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         args = _parser().parse_args(argv)
         if args.command == "list":
