@@ -365,7 +365,6 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
             return R_FAST
 
 
-@njit(cache=True)
 def log_columns(n: int, methods: int) -> int:
     """The width of a logger's row the loop writes: valid, age, t, the received block (q_d,
     qd_d, eta_d, tau_d), q_ref, then each method's x1 and x2 (``n`` joints each)."""

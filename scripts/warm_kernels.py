@@ -81,6 +81,27 @@ def main() -> int:
         live.step_one(k * cfg.sim.dt)
     live._new_values = live._new_values.copy()  # a sample the compiled wait fed: writable
     live.step_one(3 * cfg.sim.dt)
+    # the packed one-tick call of an observer outside a group: the two-link arm's, an MJCF
+    # arm's, and adaptive's twins with identified friction (MuJoCo's friction loop)
+    for name, sets in (("ideal", {"local.methods": ["twin"]}),
+                       ("arm3_ideal", {"local.methods": ["proposed", "twin"]}),
+                       ("arm7_hard", {"local.methods": ["adaptive"],
+                                      "local.adaptive_parameters": "friction"})):
+        c = load_scenario(name, {**SHORT, **sets}).config
+        single = OnlineLocal(c, exact=True)
+        zc = np.zeros(len(c.sim.q0))
+        single.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(c.sim.q0, float), zc,
+                               zc, zc))
+        for k in range(3):
+            single.step_one(k * c.sim.dt)
+    # the batch path of adaptive's friction on an MJCF arm, and the two-link regressor
+    run_scenario(load_scenario("arm7_hard", {**SHORT, "local.methods": ["adaptive"],
+                                             "local.adaptive_parameters": "friction"}),
+                 keep=False)
+    from telerecon.robot.regressor import momentum_regressor, regressor
+
+    regressor(np.zeros(2), np.zeros(2), np.zeros(2))
+    momentum_regressor(np.zeros(2), np.zeros(2))
     # the prelude alone (no group: one method), on both kinds of sample
     one = OnlineLocal(load_scenario("ideal", {**SHORT, "local.methods": ["hold"]}).config,
                       exact=True)
