@@ -408,15 +408,15 @@ class ObserverGroup:
 
     Their states move into stacked arrays (each observer's attributes stay views of
     its rows, so :meth:`Observer.step` runs on them as before).  Which observers fit:
-    :meth:`fits`.  ``slots[m]`` is observer m's row of the ``out`` block that
-    :meth:`step_into` writes.
+    :meth:`fits`.  ``slots[m]`` is observer m's row of the estimates block that its
+    compiled entry (local/fasttick.py ``ONE_GROUP``, the group's :data:`GROUP` call within
+    it) writes.
     """
 
     def __init__(self, observers: list, slots: list[int]) -> None:
         o0 = observers[0]
         self.observers = observers
         self.kernel = o0._kernel  # the members' compiled loop (local/fasttick.py's key)
-        self.loop = GROUP[o0._kernel]
         self.p = o0.model.accel_kernel[1]
         self.dt = o0.dt
         self.kinds = np.array([o.kind for o in observers], np.int64)
@@ -430,7 +430,6 @@ class ObserverGroup:
             o._adopt(self.gains[m], self.xs[m], self.hist[m], self.ints[m])
         twins = [o for o in observers if o.reference is not None]
         self.twin = twins[0] if twins else None
-        self._none = np.zeros((0, o0.model.n))
         self._scratch = np.zeros((SCRATCH, o0.model.n))
 
     @staticmethod
@@ -447,18 +446,6 @@ class ObserverGroup:
                     o.model.accel_kernel[1] is o0.model.accel_kernel[1] and
                     o._hist.shape == o0._hist.shape for o in observers)
                 and len(refs) <= 1 and (not refs or refs[0]._tick_reference() is not None))
-
-    def step_into(self, received: dict[str, np.ndarray], out: np.ndarray) -> None:
-        """Every observer one tick: ``received`` as :meth:`Observer.step_into` takes it
-        (with its ``block``), ``out`` a C-contiguous (S, 2, 1, n) float64 block."""
-        age = received["age"]
-        if self.twin is not None:  # (fits: its reference is pure)
-            qr, qdr, qr_d, qdr_d = self.twin.tick_references(age)
-        else:
-            qr = qdr = qr_d = qdr_d = self._none
-        self.loop(self.kinds, received["valid"], age, received["block"], self.use_tau,
-                  self.gains, self.dt, self.p, qr, qdr, qr_d, qdr_d, self.xs, self.hist,
-                  self.ints, self.slot, out, self._scratch)
 
 
 def interpreted(accel):

@@ -280,9 +280,10 @@ class OnlineLocal:
         plain = [m for m, o in self.observers.items() if type(o) is Observer]
         twins = [m for m in plain if self.observers[m].reference is not None]
         members = [m for m in plain if m not in twins[1:]]  # one twin at most
-        if len(members) > 1 and ObserverGroup.fits([self.observers[m] for m in members]):
-            self._group = ObserverGroup([self.observers[m] for m in members],
-                                        [self.methods.index(m) for m in members])
+        group = [self.observers[m] for m in members]
+        # (the group's entry ages the sample with the group's dt: this side's)
+        if len(members) > 1 and ObserverGroup.fits(group) and group[0].dt == self.dt:
+            self._group = ObserverGroup(group, [self.methods.index(m) for m in members])
             self._rest = [(m, o) for m, o in self.observers.items() if m not in members]
         self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
         self._prelude_buffers()
@@ -303,7 +304,7 @@ class OnlineLocal:
         self._refn = self._refa = np.zeros((2, 0, n))  # no blocks yet: the first call asks
         self._S[ft.S_TWIN] = -1
         base = []
-        if g is not None and g.dt == self.dt and g.kernel in ft.ONE_GROUP:
+        if g is not None:
             self._entry = ft.ONE_GROUP[g.kernel]
             if g.twin is not None:  # (ObserverGroup.fits: its reference is pure)
                 self._S[ft.S_TWIN] = g.observers.index(g.twin)
@@ -339,19 +340,15 @@ class OnlineLocal:
         S[ft.S_KA], self._refa = got
         S[ft.S_A] = a
 
-    def _counted(self, code: int) -> None:
-        """What the compiled prelude reports (T_* bits), into the stats and the state."""
-        st = self.stats
-        if code & ft.T_FUTURE:
-            st.future += 1
-        if code & ft.T_DOWN:
-            st.down_ticks += 1
-        if code & ft.T_WENT_DOWN:
-            st.link_downs += 1
-        if code & ft.T_CHANGED:
-            S = self._S
-            st.max_age_steps = int(S[ft.S_SEEN])
-            self._had, self._down = bool(S[ft.S_HAD]), bool(S[ft.S_DOWN])
+    def _counted(self, future: int, down_ticks: int, link_downs: int) -> None:
+        """What the compiled prelude counted (one tick's T_* bits, or the compiled wait's
+        tallies of its ticks) into the stats, and the link's state it keeps, back here."""
+        st, S = self.stats, self._S
+        st.future += future
+        st.down_ticks += down_ticks
+        st.link_downs += link_downs
+        st.max_age_steps = int(S[ft.S_SEEN])
+        self._had, self._down = bool(S[ft.S_HAD]), bool(S[ft.S_DOWN])
 
     def _use_block(self, block: np.ndarray) -> None:
         """Write the estimates into ``block`` (methods, 2, 1, n) from now on."""
@@ -386,7 +383,7 @@ class OnlineLocal:
         off = self.offset if have else 0.0
         newv = self._new_values if have else self._rx_block
         g = self._group
-        if self._entry is not None:
+        if g is not None:
             while True:
                 code = self._entry(t_now, self._stamp, off, have, newv, self._S,
                                    self._rx_block, self._valid, self._age, rx["block"],
@@ -398,11 +395,10 @@ class OnlineLocal:
                 self._refill()
         else:
             code = ft.tick_prelude(t_now, self._stamp, off, have, self.dt, newv, self._S,
-                                self._rx_block, self._valid, self._age)
-            if g is not None:
-                g.step_into(rx, self._xblock)
+                                   self._rx_block, self._valid, self._age)
         if code:
-            self._counted(code)
+            self._counted(int(bool(code & ft.T_FUTURE)), int(bool(code & ft.T_DOWN)),
+                          int(bool(code & ft.T_WENT_DOWN)))
         for m, o in self._rest:
             fast = self._fast[m]
             if fast is not None:

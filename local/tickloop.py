@@ -46,9 +46,6 @@ from telerecon.jit import njit
 from telerecon.local.fasttick import (
     DIGEST,
     ONE_GROUP,
-    S_DOWN,
-    S_HAD,
-    S_SEEN,
     T_CHANGED,
     T_DOWN,
     T_FUTURE,
@@ -563,28 +560,30 @@ class Waiter:
         self.fast_ticks += m
         node.commands_sent += m
         on.tick += m
-        st, S = on.stats, on._S
-        st.future += int(I[I_FUTURE])
-        st.down_ticks += int(I[I_DOWN_TICKS])
-        st.link_downs += int(I[I_WENT_DOWN])
+        on._counted(int(I[I_FUTURE]), int(I[I_DOWN_TICKS]), int(I[I_WENT_DOWN]))
         I[I_FUTURE] = I[I_DOWN_TICKS] = I[I_WENT_DOWN] = 0
-        st.max_age_steps = int(S[S_SEEN])
-        on._had, on._down = bool(S[S_HAD]), bool(S[S_DOWN])
         on._stamp, on._stamp_prev_tick = float(F[F_STAMP]), float(F[F_STAMP_PREV])
         est = node.estimates
         if est is not None:
             est.n = int(I[I_EST_N])
             if est.n == len(est.buf):
                 est.flush()
-            I[I_EST_N] = est.n
         k = int(I[I_K]) - 1  # the last tick stepped
         I[I_BACK_K] = k + 1 + self.back
         if node.logger is not None:
             node._log_fast(self.lg, int(I[I_LOG_N]), k)
             I[I_LOG_N] = 0
-            I[I_LOG_CAP] = LOG_ROWS - node._log_rows
+        self._room()
         if m and node.console is not None:
             node._poll_console(on._one, node.epoch + k * node.dt, k)
+
+    def _room(self) -> None:
+        """Where the loop writes its next estimates row and how many logger rows it may
+        write, as Python left the file's buffer and the logger's block."""
+        node = self.node
+        if node.estimates is not None:
+            self.I[I_EST_N] = node.estimates.n
+        self.I[I_LOG_CAP] = LOG_ROWS - node._log_rows
 
     def _grow(self) -> None:
         """The duplicate record at most half full with a block's more (a call feeds AUX
@@ -694,9 +693,7 @@ class Waiter:
         I[I_FAST] = int(self._fast and I[I_FEED])
         I[I_HAVE] = int(node.online._new is not None)
         I[I_BACK_K] = self.back
-        if node.estimates is not None:
-            I[I_EST_N] = node.estimates.n
-        I[I_LOG_CAP] = LOG_ROWS - node._log_rows
+        self._room()
         try:
             self._loop(steps, stop)
         finally:
@@ -748,9 +745,7 @@ class Waiter:
             else:
                 go_on = node._ticks(k, m, inbox)
             inbox.clear()
-            if node.estimates is not None:
-                I[I_EST_N] = node.estimates.n
-            I[I_LOG_CAP] = LOG_ROWS - node._log_rows
+            self._room()
             I[I_REC], I[I_REC_K], I[I_REC_M] = 1, k, m  # Ticker.record, at the next call
             k += m
             if not go_on:
