@@ -28,7 +28,7 @@ import numpy as np
 
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
-from telerecon.local.online import OnlineLocal, RecordedReference
+from telerecon.local.online import OnlineLocal, RecordedReference, warm_up
 from telerecon.logthread import LOG_ROWS
 from telerecon.remote.pipeline import sent_reference
 
@@ -175,15 +175,7 @@ class LocalNode(rt.Node):
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0 (see
         :meth:`telerecon.remote.live.RemoteNode.warm_up`)."""
-        scratch = OnlineLocal(self.cfg, exact=self.lockstep)
-        q0 = np.asarray(self.cfg.sim.q0, dtype=float)
-        z = np.zeros(self.n)
-        scratch.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, q0, z, z, z))
-        c = scratch.step(np.array([0.0, self.dt]))
-        scratch.step_one(2 * self.dt)  # the one-tick path's kernels too (packed, baselines)
-        # and on a sample the compiled wait fed (its own array: writable, another type)
-        scratch._new_values = scratch._new_values.copy()
-        scratch.step_one(3 * self.dt)
+        c = warm_up(self.cfg, exact=self.lockstep)
         if self._cmd_ref is not None:
             self._cmd_ref.at(0)
         self.base_ref(np.array([0.0]))

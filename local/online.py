@@ -107,6 +107,24 @@ class RecordedReference:
         return self.q[k], self.qd[k]
 
 
+def warm_up(cfg: Config, exact: bool = False) -> LocalChunk:
+    """Every compiled path of a local side's tick run once, on a throwaway
+    :class:`OnlineLocal` of ``cfg``: the one-tick path before any sample and on both kinds
+    of sample (a decoded datagram's values, read-only; the compiled wait's, writable:
+    numba compiles each apart) and the batch path.  Returns the batch chunk."""
+    scratch = OnlineLocal(cfg, exact=exact)
+    dt, n = cfg.sim.dt, len(cfg.sim.q0)
+    scratch.step_one(0.0)
+    z = np.zeros(n)
+    scratch.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z,
+                            z, z))
+    c = scratch.step(np.array([dt, 2 * dt]))
+    scratch.step_one(3 * dt)  # the one-tick path's kernels (group entry, packed, baselines)
+    scratch._new_values = scratch._new_values.copy()
+    scratch.step_one(4 * dt)
+    return c
+
+
 class OnlineLocal:
     """Every selected observer of a scenario, online.
 

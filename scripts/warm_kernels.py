@@ -65,35 +65,21 @@ def main() -> int:
     _warm_relay(load_scenario("ideal", SHORT).config)
     # the adaptive method on the two-link arm (the presets that run it use other arms)
     run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
-    # the live local side's one-tick path (OnlineLocal.step_one: the observers' group
-    # kernel, adaptive's one-tick path) on the two-link arm
-    import numpy as np
-
-    from telerecon.channel import wire
-    from telerecon.local.online import OnlineLocal
+    # the live local side's one-tick path (local/online.py warm_up): the observers' group
+    # entry and adaptive's one-tick path on the two-link arm; the packed call of an observer
+    # outside a group (two-link, MJCF, adaptive's twins with identified friction: MuJoCo's
+    # friction loop); the prelude alone (one method)
+    from telerecon.local.online import warm_up
 
     cfg = load_scenario("ideal", {**SHORT, "local.methods": ["proposed", "no_torque", "hgp",
                                                              "twin", "adaptive"]}).config
-    live = OnlineLocal(cfg, exact=True)
-    z = np.zeros(len(cfg.sim.q0))
-    live.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z, z, z))
-    for k in range(3):
-        live.step_one(k * cfg.sim.dt)
-    live._new_values = live._new_values.copy()  # a sample the compiled wait fed: writable
-    live.step_one(3 * cfg.sim.dt)
-    # the packed one-tick call of an observer outside a group: the two-link arm's, an MJCF
-    # arm's, and adaptive's twins with identified friction (MuJoCo's friction loop)
+    warm_up(cfg, exact=True)
     for name, sets in (("ideal", {"local.methods": ["twin"]}),
                        ("arm3_ideal", {"local.methods": ["proposed", "twin"]}),
                        ("arm7_hard", {"local.methods": ["adaptive"],
-                                      "local.adaptive_parameters": "friction"})):
-        c = load_scenario(name, {**SHORT, **sets}).config
-        single = OnlineLocal(c, exact=True)
-        zc = np.zeros(len(c.sim.q0))
-        single.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(c.sim.q0, float), zc,
-                               zc, zc))
-        for k in range(3):
-            single.step_one(k * c.sim.dt)
+                                      "local.adaptive_parameters": "friction"}),
+                       ("ideal", {"local.methods": ["hold"]})):
+        warm_up(load_scenario(name, {**SHORT, **sets}).config, exact=True)
     # the batch path of adaptive's friction on an MJCF arm, and the two-link regressor
     run_scenario(load_scenario("arm7_hard", {**SHORT, "local.methods": ["adaptive"],
                                              "local.adaptive_parameters": "friction"}),
@@ -102,12 +88,6 @@ def main() -> int:
 
     regressor(np.zeros(2), np.zeros(2), np.zeros(2))
     momentum_regressor(np.zeros(2), np.zeros(2))
-    # the prelude alone (no group: one method), on both kinds of sample
-    one = OnlineLocal(load_scenario("ideal", {**SHORT, "local.methods": ["hold"]}).config,
-                      exact=True)
-    one.step_one(0.0)
-    one.feed(wire.state(0, 0, 0.0, 0.0, 0.0, 0.0, -1, np.asarray(cfg.sim.q0, float), z, z, z))
-    one.step_one(cfg.sim.dt)
     # the live local's compiled wait (local/tickloop.py), loaded as warm_up does it
     from telerecon.local.node import LocalNode
 
