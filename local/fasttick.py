@@ -99,10 +99,10 @@ class TickReference:
 
 #: the one-tick prelude's state S (int64): OnlineLocal's max_age; its ``_had``, ``_down``
 #: and ``stats.max_age_steps`` (kept here, copied back when they change); the group's
-#: twin row (-1: none), the first ticks of its reference blocks (now; ``S_A`` ticks late)
-#: and the age a call that asked for blocks wanted
-(S_MAX_AGE, S_HAD, S_DOWN, S_SEEN, S_TWIN, S_KN, S_KA, S_A, S_AGE) = range(9)
-S_SIZE = 9
+#: twin row (-1: none), the first tick of its reference block now, and the age a call
+#: that asked for blocks wanted
+(S_MAX_AGE, S_HAD, S_DOWN, S_SEEN, S_TWIN, S_KN, S_AGE) = range(7)
+S_SIZE = 7
 #: a call's outcome, bits: a sample stamped in the future was aged 0 (``stats.future``);
 #: a tick down (``down_ticks``); the link went down (``link_downs``); ``_had``, ``_down``
 #: or ``max_age_steps`` changed; the twin's reference blocks do not hold this tick (nothing
@@ -171,27 +171,35 @@ _GROUP = None
 
 
 def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds, use_tau,
-               gains, dt, p, refn, refa, xs, hist, ints, slot, out, scratch, orders, bk, bx0,
-               bxd0, bs, bv, bhas, bslot):  # pragma: no cover - compiled
+               gains, dt, p, refn, refa, late, xs, hist, ints, slot, out, scratch, orders, bk,
+               bx0, bxd0, bs, bv, bhas, bslot):  # pragma: no cover - compiled
     """:func:`tick_prelude`, then the group (``_GROUP``) one tick on the twin's reference
-    rows from ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (the same S_A ticks
-    late, from tick S_KA): ``Observer.tick_references``' rows; then the baselines
+    rows from ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (L, 2, B, n: slot s
+    the same ``late[s, 1]`` ticks late, from tick ``late[s, 0]``; a live link's age
+    moves between a few values, and each has its slot): ``Observer.tick_references``'
+    rows; then the baselines
     (``orders`` ... ``bslot``: a :class:`~telerecon.local.baselines.BaselineGroup`) as
     their ``step_into`` steps them.  ``rx`` is ``block`` as (4, 1, n)."""
     a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
     tw = S[S_TWIN]
-    i = j = 0
+    i = j = s = 0
     if tw >= 0:
         k = ints[tw, 1]  # the twin's step (its status[0])
         i = k - S[S_KN]
-        j = k - S[S_KA]
-        if not (0 <= i < refn.shape[1] and 0 <= j < refa.shape[1] and S[S_A] == a):
+        s = -1
+        if 0 <= i < refn.shape[1]:
+            for c in range(late.shape[0]):
+                j = k - late[c, 0]
+                if late[c, 1] == a and 0 <= j < refa.shape[2]:
+                    s = c
+                    break
+        if s < 0:
             S[S_AGE] = a
             return T_REF
     code = _take(a, ok, fut, newv, S, block, valid, age)
     w = 1 if tw >= 0 else 0  # no twin: empty rows (the others never read them)
     _GROUP(kinds, valid, age, rx, use_tau, gains, dt, p, refn[0, i:i + w], refn[1, i:i + w],
-           refa[0, j:j + w], refa[1, j:j + w], xs, hist, ints, slot, out, scratch)
+           refa[s, 0, j:j + w], refa[s, 1, j:j + w], xs, hist, ints, slot, out, scratch)
     for b in range(orders.shape[0]):
         s = bslot[b]
         _extrapolate(orders[b], bk[b], dt, valid, age, rx[0], rx[1], bx0[b], bxd0[b],

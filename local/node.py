@@ -16,6 +16,7 @@ lockstep, tick i waits for the relay's TICK for step i instead of the clock.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import select
@@ -34,6 +35,7 @@ from telerecon.remote.pipeline import sent_reference
 
 if TYPE_CHECKING:  # pragma: no cover
     from telerecon.config import Config
+    from telerecon.local.pipeline import LocalChunk
 
 #: a lockstep local gives up when the relay is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
@@ -159,9 +161,9 @@ class LocalNode(rt.Node):
         self.ticks = rt.TickStats()
         self.latency = rt.Histogram()  # t4 - t_send: the one-way time as this side sees it
         self.commands_sent = 0
+        # the rows for the logger since its last hand-over, in order: (chunk, t, q_ref), or a
+        # block of the compiled wait's rows as it wrote them (rows, None, None)
         self._log_parts: list = []
-        self._log_t: list = []
-        self._log_ref: list = []
         self._log_rows = 0
         self._blk: dict | None = None  # the logger's block of one-tick rows (_log_one)
         self._blk_n = 0
@@ -323,9 +325,8 @@ class LocalNode(rt.Node):
                 self._add_rows(i0, times, chunk)
         if self.logger is not None:
             self._close_block()
-            self._log_parts.append(chunk)
-            self._log_t.append((i0 + np.arange(m)) * self.dt)
-            self._log_ref.append(np.tile(self._q_ref, (m, 1)))
+            self._log_parts.append((chunk, (i0 + np.arange(m)) * self.dt,
+                                    np.tile(self._q_ref, (m, 1))))
             self._log_rows += m
             self._log_link(i0 + m - 1)
 
@@ -341,23 +342,13 @@ class LocalNode(rt.Node):
 
     def _log_fast(self, lg: np.ndarray, m: int, k: int) -> None:
         """The rows of ``m`` ticks the compiled wait stepped (local/tickloop.py), the last
-        tick ``k``, from its logger rows ``lg``: :meth:`_log_one` of each, by columns."""
+        tick ``k``: a copy of its logger rows ``lg``, made a chunk on the logging thread
+        (:func:`_logged`).  Scattered into the block's columns here, with the hand-over
+        every 50 ticks, they held the tick thread 67 µs a call and 0.4-0.6 ms a hand-over
+        (``ideal``'s four methods with ``--save``, 21 Dec)."""
         if m:
-            c = self.online._one
-            b = self._blk if self._blk is not None else self._new_block(c)
-            j, n, r = self._blk_n, self.n, lg[:m]
-            b["valid"][j:j + m] = r[:, 0]
-            b["age"][j:j + m] = r[:, 1]
-            b["t"][j:j + m] = r[:, 2]
-            for i, f in enumerate(("q_d", "qd_d", "eta_d")):
-                b[f][j:j + m] = r[:, 3 + i * n:3 + (i + 1) * n]
-            b["ref"][j:j + m] = r[:, 3 + 4 * n:3 + 5 * n]
-            at = 3 + 5 * n
-            for meth in self.online.methods:
-                b["x1"][meth][j:j + m] = r[:, at:at + n]
-                b["x2"][meth][j:j + m] = r[:, at + n:at + 2 * n]
-                at += 2 * n
-            self._blk_n = j + m
+            self._close_block()
+            self._log_parts.append((lg[:m].copy(), None, None))
             self._log_rows += m
         self._log_link(k)
 
@@ -422,26 +413,26 @@ class LocalNode(rt.Node):
         if b is not None and j:
             from telerecon.local.pipeline import LocalChunk
 
-            self._log_parts.append(LocalChunk(
+            self._log_parts.append((LocalChunk(
                 valid=b["valid"][:j], q_d=b["q_d"][:j], qd_d=b["qd_d"][:j],
                 eta_d=b["eta_d"][:j], age=b["age"][:j],
                 x1={m: v[:j] for m, v in b["x1"].items()},
                 x2={m: v[:j] for m, v in b["x2"].items()},
-                params={m: v[:j] for m, v in b["params"].items()}))
-            self._log_t.append(b["t"][:j])
-            self._log_ref.append(b["ref"][:j])
+                params={m: v[:j] for m, v in b["params"].items()}), b["t"][:j], b["ref"][:j]))
         self._blk, self._blk_n = None, 0
 
     def _flush_log(self) -> None:
+        """The rows so far to the logger, as parts: the logging thread joins them
+        (:func:`_logged`), the tick thread only hands them over."""
         self._close_block()
         if self._log_parts:
-            from telerecon.local.pipeline import LocalChunk
-
+            parts, self._log_parts, self._log_rows = self._log_parts, [], 0
+            c, t, _ = parts[0]
+            start = int(round((c[0, 2] if t is None else t[0]) / self.dt))
+            m = sum(len(c) if t is None else len(t) for c, t, _ in parts)
             # the operator's commands are shown (what the scenario commands is remote/q_ref)
-            ref = np.concatenate(self._log_ref) if self.operator is not None else None
-            self.logger.on_local(np.concatenate(self._log_t), LocalChunk.concat(self._log_parts),
-                                 ref)
-            self._log_parts, self._log_t, self._log_ref, self._log_rows = [], [], [], 0
+            self.logger.on_local_parts(start, m, functools.partial(
+                _logged, parts, self.n, tuple(self.online.methods), self.operator is not None))
 
     # ------------------------------------------------------------------ loops
 
@@ -557,3 +548,32 @@ class LocalNode(rt.Node):
                        "methods": self.online.methods,
                        "offset": self.online.offset,
                        "columns": estimate_columns(self.online.methods)}, f)
+
+
+def _logged(parts: list, n: int, methods: tuple[str, ...], with_ref: bool
+            ) -> tuple[np.ndarray, LocalChunk, np.ndarray | None]:
+    """On the logging thread: a node's parts (``LocalNode._log_parts``) as one chunk, its
+    times and (``with_ref``) the commands sent.  A block of the compiled wait's rows
+    (local/tickloop.py :func:`log_columns`: valid, age, t, the received block, q_ref,
+    then each method's x1, x2) becomes the chunk its ticks' Python would have made."""
+    from telerecon.local.pipeline import LocalChunk
+
+    chunks, ts, refs = [], [], []
+    for c, t, ref in parts:
+        if t is None:
+            r = c
+            at = 3 + 5 * n
+            x1, x2 = {}, {}
+            for meth in methods:
+                x1[meth] = r[:, at:at + n]
+                x2[meth] = r[:, at + n:at + 2 * n]
+                at += 2 * n
+            c = LocalChunk(valid=r[:, 0] != 0.0, age=r[:, 1].astype(np.int64),
+                           q_d=r[:, 3:3 + n], qd_d=r[:, 3 + n:3 + 2 * n],
+                           eta_d=r[:, 3 + 2 * n:3 + 3 * n], x1=x1, x2=x2, params={})
+            t, ref = r[:, 2], r[:, 3 + 4 * n:3 + 5 * n]
+        chunks.append(c)
+        ts.append(t)
+        refs.append(ref)
+    return (np.concatenate(ts), LocalChunk.concat(chunks),
+            np.concatenate(refs) if with_ref else None)

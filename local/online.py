@@ -319,14 +319,20 @@ class OnlineLocal:
         self._mirror()
         self._valid, self._age = self._rx["valid"], self._rx["age"]
         g, self._entry = self._group, None
-        self._refn = self._refa = np.zeros((2, 0, n))  # no blocks yet: the first call asks
+        self._refn = np.zeros((2, 0, n))  # no blocks yet: the first call asks
+        # the twin's late blocks, one slot per age (``late``: its first tick and age; -1 none)
+        self._refa = np.zeros((1, 2, 0, n))
+        self._late = np.full((1, 2), -1, np.int64)
         self._S[ft.S_TWIN] = -1
         base = []
         if g is not None:
             self._entry = ft.ONE_GROUP[g.kernel]
             if g.twin is not None:  # (ObserverGroup.fits: its reference is pure)
                 self._S[ft.S_TWIN] = g.observers.index(g.twin)
-            self._late: dict = {}  # the twin's late blocks stacked, by age: (k0, (2, B, n))
+                ref = g.twin._tick_ref
+                self._refa = np.zeros((ref.keep, 2, ref.block, n))
+                self._late = np.full((ref.keep, 2), -1, np.int64)
+                self._slot = 0  # the slot a new age takes next (round the slots)
             # the baselines stepped in the same call (the rest stay the stages' own)
             base = [m for m, o in self._rest if type(o) is Extrapolation and o.dt == self.dt]
             self._rest = [(m, o) for m, o in self._rest if m not in base]
@@ -340,7 +346,10 @@ class OnlineLocal:
 
     def _refill(self) -> None:
         """The twin's reference blocks for its step now (the prelude asked: T_REF), as
-        its ``tick_references`` reads them: TickReference's blocks, each stacked."""
+        its ``tick_references`` reads them: TickReference's blocks, each stacked, the
+        late one into the slot of its age (a new age: the next slot round).  One slot
+        for the age in use was a return to Python at each change of the age, which on
+        a live link flips between two values: 155 a second (``ideal``, d = 2 s)."""
         S, g = self._S, self._group
         ref = g.twin._tick_ref
         k, a = int(g.ints[S[ft.S_TWIN], 1]), int(S[ft.S_AGE])
@@ -348,15 +357,18 @@ class OnlineLocal:
             ref.at(k)
             k0, q, qd = ref._blocks[None]
             self._refn, S[ft.S_KN] = np.stack((q, qd)), k0
-        got = self._late.get(a)
-        if got is None or not 0 <= k - got[0] < got[1].shape[1]:
+        late = self._late
+        j = k - late[:, 0]
+        if not np.any((late[:, 1] == a) & (j >= 0) & (j < ref.block)):
             ref.at(k, a)
             k0, q, qd = ref._blocks[a]
-            if a not in self._late and len(self._late) >= ref.keep:
-                del self._late[next(iter(self._late))]  # the least recently made
-            got = self._late[a] = (k0, np.stack((q, qd)))
-        S[ft.S_KA], self._refa = got
-        S[ft.S_A] = a
+            same = np.flatnonzero(late[:, 1] == a)
+            if len(same):
+                s = int(same[0])
+            else:
+                s, self._slot = self._slot, (self._slot + 1) % len(late)
+            self._refa[s, 0], self._refa[s, 1] = q, qd
+            late[s] = k0, a
 
     def _counted(self, future: int, down_ticks: int, link_downs: int) -> None:
         """What the compiled prelude counted (one tick's T_* bits, or the compiled wait's
@@ -406,8 +418,8 @@ class OnlineLocal:
                 code = self._entry(t_now, self._stamp, off, have, newv, self._S,
                                    self._rx_block, self._valid, self._age, rx["block"],
                                    g.kinds, g.use_tau, g.gains, self.dt, g.p, self._refn,
-                                   self._refa, g.xs, g.hist, g.ints, g.slot, self._xblock,
-                                   g._scratch, *self._base)
+                                   self._refa, self._late, g.xs, g.hist, g.ints, g.slot,
+                                   self._xblock, g._scratch, *self._base)
                 if code != ft.T_REF:
                     break
                 self._refill()

@@ -283,13 +283,13 @@ _STEP = None
 
 def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
                 rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
-                use_tau, gains, p, refn, refa, xs, hist, ints, slot, out, scratch, orders,
+                use_tau, gains, p, refn, refa, late, xs, hist, ints, slot, out, scratch, orders,
                 bk, bx0, bxd0, bs, bv, bhas, bslot, row, est,
                 lg):  # pragma: no cover - compiled
     """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
     tick with nothing in the block (every datagram fed) is done here and the next waited
     for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the twin's reference
-    blocks ``refn``, ``refa``), the estimates row (``row``, whose x1, x2 ``out`` is) into
+    blocks ``refn``, ``refa``, ``late``), the estimates row (``row``, whose x1, x2 ``out`` is) into
     the file's buffer ``est``, the logger's row into ``lg`` (:func:`log_columns`; Python
     takes them at a link's change, at I_LOG_CAP rows and at every return), the commands,
     ticks and counts tallied, the record made at
@@ -309,8 +309,8 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
         dt = F[F_DT]
         t = F[F_EPOCH] + k * dt  # _after_command's self.epoch + k * self.dt
         code = _STEP(t, F[F_STAMP], F[F_OFFSET], I[I_HAVE] != 0, newv, S, block, valid, age,
-                     rxb, kinds, use_tau, gains, dt, p, refn, refa, xs, hist, ints, slot, out,
-                     scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
+                     rxb, kinds, use_tau, gains, dt, p, refn, refa, late, xs, hist, ints, slot,
+                     out, scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
         if code == T_REF:
             return R_TREF
         I[I_PHASE] = PH_WAIT
@@ -546,7 +546,7 @@ class Waiter:
         return self.wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
                          self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
                          self.cqd, self.addr, self.rxf, self.rxq, self.prefix, self.seen_k,
-                         self.seen_s, *self._mid, on._refn, on._refa, *self._tail)
+                         self.seen_s, *self._mid, on._refn, on._refa, on._late, *self._tail)
 
     def _fast_sync(self) -> None:
         """What the ticks stepped in the loop did, done to the node and its OnlineLocal

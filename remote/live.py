@@ -22,6 +22,7 @@ delivered, and the numbers equal the simulated run's bit for bit.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import struct
@@ -355,11 +356,14 @@ class RemoteNode(rt.Node):
                 self._flush_log()
 
     def _flush_log(self) -> None:
+        """The rows so far to the logger, as parts: the logging thread joins them, the tick
+        thread only hands them over (joined here, 50 ticks' rows held a tick 0.2-0.4 ms)."""
         self._close_block()
         if self._log_parts:
-            chunk = RemoteChunk.concat(self._log_parts)
-            self.logger.on_remote(int(round(chunk.t[0] / self.dt)), chunk)
-            self._log_parts, self._log_rows = [], 0
+            parts, self._log_parts, self._log_rows = self._log_parts, [], 0
+            self.logger.on_remote_parts(int(round(parts[0].t[0] / self.dt)),
+                                        sum(len(c.t) for c in parts),
+                                        functools.partial(RemoteChunk.concat, parts))
 
     def _before_ticks(self, stop) -> None:
         self._answer_probes(stop)

@@ -112,6 +112,8 @@ class QueuedLogger:
         self.offered = self.dropped = 0
         self.batches = self.batches_dropped = 0
         self.events_dropped = 0
+        # the kept samples of a chunk handed over in parts (counted before they are made)
+        self.every = logger.logs[0].config.log.every if logger.logs else 1
         self._worker = BoundedWorker(self._handle, capacity, "telerecon-rerun-log")
         self._closed = False
 
@@ -119,6 +121,11 @@ class QueuedLogger:
         kind, x = item
         if kind == "rows":
             self.logger.take(x)
+        elif kind == "remote":
+            start, build = x
+            self.logger.take(self.logger.remote_rows(start, build()))
+        elif kind == "local":
+            self.logger.take(self.logger.local_rows(*x()))
         else:
             self.logger.link_event(*x)
 
@@ -132,6 +139,26 @@ class QueuedLogger:
         self.batches_dropped += 1
         self.dropped += kept.samples
         return False
+
+    def _put_parts(self, kind: str, start: int, m: int, x) -> bool:
+        self.batches += 1
+        kept = kept_count(start, m, self.every)
+        self.offered += kept
+        if self._worker.put((kind, x)):
+            return True
+        self.batches_dropped += 1
+        self.dropped += kept
+        return False
+
+    def on_remote_parts(self, start: int, m: int, build) -> bool:
+        """:meth:`on_remote` of the ``m`` ticks from ``start`` that ``build()`` joins into one
+        chunk, on the logging thread: the tick thread only hands over the parts."""
+        return self._put_parts("remote", start, m, (start, build))
+
+    def on_local_parts(self, start: int, m: int, build) -> bool:
+        """:meth:`on_local` of the ``m`` ticks from ``start`` whose ``(t, chunk, q_ref)``
+        ``build()`` makes, on the logging thread."""
+        return self._put_parts("local", start, m, build)
 
     def on_remote(self, start: int, remote) -> bool:
         return self._put_rows(self.logger.remote_rows(start, remote))
@@ -170,6 +197,12 @@ class QueuedLogger:
     def report(self, who: str) -> str | None:
         """The stderr line at the end when the recording misses samples (None: it has all)."""
         return drop_note(f"telerecon {who}", self.stats())
+
+
+def kept_count(start: int, m: int, every: int) -> int:
+    """How many of the ticks ``start`` ... ``start + m - 1`` the recording keeps: the
+    multiples of ``every`` (RerunLogger's ``log.every``)."""
+    return (start + m - 1) // every - (start - 1) // every
 
 
 def drop_note(who: str, stats: dict) -> str | None:

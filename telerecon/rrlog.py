@@ -616,6 +616,15 @@ class RerunLogger:
         """The live local side's chunk at sim times ``t``: what arrived and the estimates."""
         self.take(self.local_rows(t, local, q_ref))
 
+    def on_remote_parts(self, start: int, m: int, build) -> None:
+        """:meth:`on_remote` of the chunk ``build()`` joins (``m`` ticks from ``start``;
+        QueuedLogger's call, which joins it on the logging thread)."""
+        self.on_remote(start, build())
+
+    def on_local_parts(self, start: int, m: int, build) -> None:
+        """:meth:`on_local` of the ``(t, chunk, q_ref)`` that ``build()`` makes."""
+        self.on_local(*build())
+
     def link_event(self, t: float, down: bool, max_age_s: float) -> None:
         """The link went down (no sample younger than ``max_age_s``) or came back."""
         cl = self.logs[0]

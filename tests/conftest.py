@@ -255,6 +255,21 @@ def pytest_collection_modifyitems(config, items):
 _CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
 
 
+class ChunkLogger:
+    """A remote node's logger that keeps copies of the chunks it is handed, in order."""
+
+    def __init__(self) -> None:
+        self.chunks = []
+
+    def on_remote(self, k0, chunk) -> None:
+        self.chunks.append((k0, {f: v.copy() for f, v in chunk.arrays().items()}))
+
+    def on_remote_parts(self, k0, m, build) -> None:  # (a QueuedLogger builds it later)
+        chunk = build()
+        assert len(chunk.t) == m
+        self.on_remote(k0, chunk)
+
+
 class StandInClock:
     """A monotonic clock that reads 1000 s, then ``step_ns`` more at every reading, for a
     compiled tick loop and its Python twin at once (tests/test_remote_loop.py,

@@ -6,6 +6,7 @@ dropped; with a consumer that keeps up nothing is dropped and the .rrd holds wha
 synchronous RerunLogger logged (read back with telerecon/rrread.py).
 """
 
+import functools
 import threading
 import time
 
@@ -18,7 +19,7 @@ from telerecon.config import load_scenario
 from telerecon.engine import Case, observe
 from telerecon.local.pipeline import LocalChunk
 from telerecon.logthread import BoundedWorker, QueuedLogger
-from telerecon.remote.pipeline import RemotePipeline
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 from telerecon.rrlog import Kept, RerunLogger
 
 BATCH = 50  # ticks per call, as the nodes send them
@@ -57,15 +58,25 @@ def _logger(cfg, path):
     return RerunLogger(rec, [Case("", {}, cfg)], interval_s=0.1, clock=FakeClock()), rec
 
 
-def _feed(logger, cfg, remote, local, side) -> None:
+def _feed(logger, cfg, remote, local, side, parts=False) -> None:
     """What a live node hands its logger (one side each, as one process logs one): 50-tick
-    chunks, and on the local side a link event."""
+    chunks, and on the local side a link event.  With ``parts`` each chunk as two parts
+    that the logger joins (``on_remote_parts``, ``on_local_parts``: the nodes' call)."""
     for lo in range(0, cfg.steps, BATCH):
         sl = slice(lo, lo + BATCH)
-        if side == "remote":
+        halves = (slice(lo, lo + 20), slice(lo + 20, lo + BATCH))
+        if side == "remote" and parts:
+            logger.on_remote_parts(lo, BATCH, functools.partial(
+                RemoteChunk.concat, [remote.slice(h) for h in halves]))
+        elif side == "remote":
             logger.on_remote(lo, remote.slice(sl))
         else:
-            logger.on_local(remote.t[sl], _local_slice(local, sl))
+            if parts:
+                logger.on_local_parts(lo, BATCH, functools.partial(
+                    lambda s, hs: (remote.t[s], LocalChunk.concat(
+                        [_local_slice(local, h) for h in hs]), None), sl, halves))
+            else:
+                logger.on_local(remote.t[sl], _local_slice(local, sl))
             if lo == 1000:
                 logger.link_event(lo * cfg.sim.dt, True, 0.6)
 
@@ -84,9 +95,10 @@ def _same_scalars(a, b):
         np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
 
 
+@pytest.mark.parametrize("parts", [False, True])
 @pytest.mark.parametrize("side", ["remote", "local"])
 def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(run, tmp_path,
-                                                                              side):
+                                                                              side, parts):
     cfg, remote, local = run
     old, new = tmp_path / "sync.rrd", tmp_path / "queued.rrd"
     sync, rec = _logger(cfg, old)
@@ -95,7 +107,7 @@ def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(r
     inner, rec = _logger(cfg, new)
     q = QueuedLogger(inner, capacity=4096)
     assert q.logs is inner.logs  # what a node's warm-up reads
-    _feed(q, cfg, remote, local, side)
+    _feed(q, cfg, remote, local, side, parts)
     _close(q, rec)
     st = q.stats()
     assert st["samples"] == cfg.steps // cfg.log.every and st["samples_dropped"] == 0
@@ -154,7 +166,9 @@ def test_a_full_queue_refuses_at_once_and_the_producer_never_waits():
     assert not w.put(5)  # closed
 
 
-def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(run, tmp_path):
+@pytest.mark.parametrize("parts", [False, True])
+def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(run, tmp_path,
+                                                                            parts):
     cfg, remote, local = run
     inner, rec = _logger(cfg, tmp_path / "slow.rrd")
     gate = threading.Event()
@@ -169,7 +183,9 @@ def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(run,
     t0 = time.perf_counter()
     queued = []
     for lo in range(0, cfg.steps, BATCH):
-        queued.append(q.on_remote(lo, remote.slice(slice(lo, lo + BATCH))))
+        sl = slice(lo, lo + BATCH)
+        queued.append(q.on_remote_parts(lo, BATCH, functools.partial(remote.slice, sl))
+                      if parts else q.on_remote(lo, remote.slice(sl)))
     producing = time.perf_counter() - t0
     gate.set()
     _close(q, rec)

@@ -19,7 +19,7 @@ import threading
 
 import numpy as np
 import pytest
-from conftest import StandInClock
+from conftest import ChunkLogger, StandInClock
 
 from telerecon import scenario
 from telerecon.channel import realtime as rt
@@ -27,14 +27,6 @@ from telerecon.channel import wire
 from telerecon.remote import tick
 from telerecon.remote.live import RemoteNode
 from telerecon.remote.pipeline import RemotePipeline, sent_reference
-
-
-class _Logger:
-    def __init__(self) -> None:
-        self.chunks = []
-
-    def on_remote(self, k0, chunk) -> None:
-        self.chunks.append((k0, {f: v.copy() for f, v in chunk.arrays().items()}))
 
 
 def _inputs(cfg, k, rng, session, ref):
@@ -78,7 +70,7 @@ def _lockstep_run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int):
     relay.bind(("127.0.0.1", 0))
     relay.settimeout(10.0)
     port = rt.free_udp_ports("127.0.0.1", 1)[0]
-    log = _Logger()
+    log = ChunkLogger()
     node = RemoteNode(cfg, ("127.0.0.1", port), relay.getsockname(), lockstep=True,
                       truth=str(tmp_path / f"{tag}.truth"), cmd_log=str(tmp_path / f"{tag}.cmd"),
                       clock_offset=0.25, logger=log)
@@ -159,7 +151,7 @@ def test_loop_is_used_where_it_can_be(tmp_path):
         assert node._loop is not None, name
         node.close()
     # the logger's rows too
-    node = RemoteNode(cfg, ("127.0.0.1", port), ("127.0.0.1", 9), logger=_Logger())
+    node = RemoteNode(cfg, ("127.0.0.1", port), ("127.0.0.1", 9), logger=ChunkLogger())
     assert node._loop is not None
     node.close()
     assert RemotePipeline(scenario("hard_real", {"sim.T": 5.0}).config).fused_tick() is None

@@ -14,20 +14,13 @@ import struct
 
 import numpy as np
 import pytest
+from conftest import ChunkLogger
 
 from telerecon import scenario
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.remote.live import RemoteNode
 from telerecon.remote.pipeline import RemotePipeline, sent_reference
-
-
-class _Logger:
-    def __init__(self) -> None:
-        self.chunks = []
-
-    def on_remote(self, k0, chunk) -> None:
-        self.chunks.append((k0, {f: v.copy() for f, v in chunk.arrays().items()}))
 
 
 def _node(cfg, tmp_path, tag, monkeypatch, fused: bool, logger=None):
@@ -108,7 +101,7 @@ def test_fused_tick_sends_records_and_logs_the_same_bytes(name, sets, tmp_path, 
     runs = {}
     for fused in (True, False):
         tag = "fused" if fused else "stages"
-        log = _Logger()
+        log = ChunkLogger()
         node, peer = _node(cfg, tmp_path, tag, monkeypatch, fused, logger=log)
         sent = _drive(node, peer, cfg, steps, seed=11)
         node.close()
