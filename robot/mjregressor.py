@@ -63,15 +63,31 @@ def body_vector(mass: float, ipos, iquat, inertia) -> np.ndarray:
 def body_fields(p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """MuJoCo's ``(mass, ipos, iquat, inertia)`` of ``pi_b`` (the inverse of :func:`body_vector`;
     ``p`` must be physically consistent, :func:`consistent`)."""
-    m = float(p[0])
-    c = p[1:4] / m
-    Io = np.array([[p[4], p[7], p[8]], [p[7], p[5], p[9]], [p[8], p[9], p[6]]])
-    Ic = Io - m * (c @ c * np.eye(3) - np.outer(c, c))
+    m, c, quat, w = bodies_fields(np.asarray(p, float)[None])
+    return float(m[0]), c[0], quat[0], w[0]
+
+
+#: where each entry of a body's rotational inertia about its frame sits in ``pi_b``
+_IO = np.array([4, 7, 8, 7, 5, 9, 8, 9, 6])
+
+
+def bodies_fields(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`body_fields` of each row of ``P`` (k, 10): masses (k,), ``ipos`` (k, 3),
+    ``iquat`` (k, 4), ``inertia`` (k, 3).  The bodies' eigendecompositions and
+    determinants in one call each (numpy runs the same LAPACK routine on each matrix of
+    a stack: the floats of one call per body, at a seventh of the calls on arm7)."""
+    m = P[:, 0]
+    c = P[:, 1:4] / m[:, None]
+    Io = P.take(_IO, axis=1).reshape(-1, 3, 3)
+    # each body's c @ c: a stack of vector products is numpy's dot of each, as for one
+    cc = np.matmul(c[:, None, :], c[:, :, None])[:, 0, 0]
+    Ic = Io - m[:, None, None] * (cc[:, None, None] * np.eye(3) - c[:, :, None] * c[:, None, :])
     w, V = np.linalg.eigh(Ic)
-    if np.linalg.det(V) < 0:
-        V[:, 0] = -V[:, 0]
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, V.ravel())
+    flip = np.linalg.det(V) < 0
+    V[flip, :, 0] = -V[flip, :, 0]
+    quat = np.empty((len(P), 4))
+    for b in range(len(P)):
+        mujoco.mju_mat2Quat(quat[b], V[b].ravel())
     return m, c, quat, w
 
 
@@ -347,15 +363,17 @@ class MjcfParameters:
         gets its original fields back, bit for bit."""
         m = self.model
         mass, ipos, iquat, inertia, arm = self._fields
-        for blk, b in enumerate(self.bodies):
-            p = pi[NB * blk:NB * (blk + 1)]
-            if np.array_equal(p, self.nominal[NB * blk:NB * (blk + 1)]):
-                m.body_mass[b], m.body_ipos[b] = mass[b], ipos[b]
-                m.body_iquat[b], m.body_inertia[b] = iquat[b], inertia[b]
-            else:
-                m.body_mass[b], m.body_ipos[b], m.body_iquat[b], m.body_inertia[b] = \
-                    body_fields(p)
-        a = pi[NB * len(self.bodies):]
+        nb = len(self.bodies)
+        P = pi[:NB * nb].reshape(nb, NB)
+        moved = ~np.all(P == self.nominal[:NB * nb].reshape(nb, NB), axis=1)
+        b = np.asarray(self.bodies, np.int64)[~moved]
+        m.body_mass[b], m.body_ipos[b] = mass[b], ipos[b]
+        m.body_iquat[b], m.body_inertia[b] = iquat[b], inertia[b]
+        if moved.any():
+            b = np.asarray(self.bodies, np.int64)[moved]
+            m.body_mass[b], m.body_ipos[b], m.body_iquat[b], m.body_inertia[b] = \
+                bodies_fields(P[moved])
+        a = pi[NB * nb:]
         m.dof_armature[:] = np.where(a == self.nominal[NB * len(self.bodies):], arm, a)
 
     def rows(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -406,5 +424,5 @@ def merged_vector(model: mujoco.MjModel) -> np.ndarray:
     return np.concatenate([*out, m.dof_armature.copy()])
 
 
-__all__ = ["BODY_PARAMS", "MjcfParameters", "body_fields", "body_vector", "consistent",
-           "merged_vector", "momentum_rows", "pseudo_inertia", "rows_at"]
+__all__ = ["BODY_PARAMS", "MjcfParameters", "bodies_fields", "body_fields", "body_vector",
+           "consistent", "merged_vector", "momentum_rows", "pseudo_inertia", "rows_at"]

@@ -12,7 +12,14 @@ from telerecon.config import apply_overrides, load_scenario
 from telerecon.engine import chunk_sizes, observe, simulate_remote
 from telerecon.local.pipeline import LocalPipeline
 from telerecon.robot.mjcf import compile_model, load_spec
-from telerecon.robot.mjregressor import NB, MjcfParameters, body_fields, body_vector, consistent
+from telerecon.robot.mjregressor import (
+    NB,
+    MjcfParameters,
+    bodies_fields,
+    body_fields,
+    body_vector,
+    consistent,
+)
 from tests.test_beyond import _perturbed
 
 
@@ -77,6 +84,43 @@ def test_fields_and_parameters_are_one_map_and_its_inverse():
     bad = p.nominal[:NB].copy()
     bad[0] = -bad[0]
     assert not consistent(bad, 0, 1e-6)
+
+
+def _one_body_fields(p):
+    """body_fields as it was written for one body (each array its own, one LAPACK call
+    each): the reference the stacked bodies_fields must equal bit for bit."""
+    m = float(p[0])
+    c = p[1:4] / m
+    Io = np.array([[p[4], p[7], p[8]], [p[7], p[5], p[9]], [p[8], p[9], p[6]]])
+    Ic = Io - m * (c @ c * np.eye(3) - np.outer(c, c))
+    w, V = np.linalg.eigh(Ic)
+    if np.linalg.det(V) < 0:
+        V[:, 0] = -V[:, 0]
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, V.ravel())
+    return m, c, quat, w
+
+
+def test_the_bodies_fields_in_one_call_are_each_bodys_own_to_the_bit():
+    p = MjcfParameters(_model("arm7"))
+    m = p.model
+    rng = np.random.default_rng(5)
+    # the nominal bodies, and each of them scaled, shifted and turned at random (a turn
+    # whose eigenvectors come out a mirror image: det V < 0 is taken both ways)
+    P = [p.nominal[:NB * len(p.bodies)].reshape(-1, NB)]
+    for b in rng.choice(p.bodies, 60):
+        quat = rng.normal(size=4)
+        P.append(body_vector(m.body_mass[b] * rng.uniform(0.5, 2.0),
+                             m.body_ipos[b] + rng.normal(0, 0.02, 3), quat / np.linalg.norm(quat),
+                             m.body_inertia[b] * rng.uniform(0.5, 2.0)))
+    P = np.vstack(P)
+    assert all(consistent(v, 0, 1e-9) for v in P)
+    mass, ipos, iquat, inertia = bodies_fields(P)
+    for i, v in enumerate(P):
+        m, c, quat, w = _one_body_fields(v)
+        assert mass[i] == m
+        for got, want in ((ipos[i], c), (iquat[i], quat), (inertia[i], w)):
+            assert got.tobytes() == want.tobytes()
 
 
 def _run(cfg, remote, chunk=None):
