@@ -299,8 +299,10 @@ class OnlineLocal:
         twins = [m for m in plain if self.observers[m].reference is not None]
         members = [m for m in plain if m not in twins[1:]]  # one twin at most
         group = [self.observers[m] for m in members]
-        # (the group's entry ages the sample with the group's dt: this side's)
-        if len(members) > 1 and ObserverGroup.fits(group) and group[0].dt == self.dt:
+        # (the group's entry ages the sample with the group's dt: this side's).  A group of
+        # one too: the entry chooses the sample and steps it in one call (arm7_hard's twin
+        # beside adaptive: the tick's hot p50 104-128 -> 65-112 us, benchmarks/local_tick.py)
+        if group and ObserverGroup.fits(group) and group[0].dt == self.dt:
             self._group = ObserverGroup(group, [self.methods.index(m) for m in members])
             self._rest = [(m, o) for m, o in self.observers.items() if m not in members]
         self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
