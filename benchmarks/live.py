@@ -26,7 +26,9 @@ L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
     methods, headless (L1) and with ``--save`` (what README's live command
     does), <= 1.5 x the bare loops' (B, run just before L1; the ``--save`` run
     against three bare loops of its own, run just before it: this machine's
-    speed moves within a minute); each process's share of a core
+    speed moves within a minute), and headless against three bare loops on the
+    short scheduler slice the nodes' tick threads ask for (run just after L1:
+    like for like); each process's share of a core
     there (goal <= 0.10 remote and local, <= 0.08 link; from L1); the worst
     method's live ISE against ``run`` (L3, goal within 1 %); ``arm7_hard``
     at 1 kHz with ``twin`` and ``adaptive`` (goal <= 0.2 per process);
@@ -69,6 +71,9 @@ role, ports = (sys.argv[4], [int(x) for x in sys.argv[5:8]]) if len(sys.argv) > 
 H = "127.0.0.1"
 rt.precise_timers()
 rt.quiet_gc()
+if role == "short":  # a bare loop on the nodes' short scheduler slice
+    rt.short_slice()
+    role = None
 if role == "relay-fifo":
     rt.realtime_priority(10)
     role = "relay"
@@ -116,8 +121,9 @@ def telerecon(*args: str, timeout: float) -> dict:
 
 
 def baseline(T: float, procs: int = 3, transport: bool = False,
-             fifo: bool = False, dt: float = 0.001) -> list[dict]:
-    """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch.
+             fifo: bool = False, dt: float = 0.001, short: bool = False) -> list[dict]:
+    """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch (``short``:
+    each on the short scheduler slice the nodes' tick threads ask for).
 
     With ``transport``: a sender loop, a receiver loop and a bare relay (see
     BARE_LOOP), the relay under SCHED_FIFO with ``fifo``.
@@ -125,7 +131,7 @@ def baseline(T: float, procs: int = 3, transport: bool = False,
     from telerecon.channel.realtime import free_udp_ports
 
     epoch = time.monotonic() + 1.0  # past every interpreter's start-up
-    roles = [[]] * procs
+    roles = [["short"] if short else []] * procs
     if transport:
         ports = [str(p) for p in free_udp_ports("127.0.0.1", 3)]
         roles = [["send", *ports], ["recv", *ports],
@@ -271,20 +277,22 @@ def _per_bare(x: float | None, bare: float | None) -> float | None:
     return x / bare if bare else (0.0 if x == 0 else float("inf"))
 
 
-def goal_rows(runs: dict, b: dict, b_save: dict, b2k: dict, lock: dict, ise: dict
-              ) -> list[list[str]]:
+def goal_rows(runs: dict, b: dict, b_save: dict, b2k: dict, lock: dict, ise: dict,
+              b_short: dict) -> list[list[str]]:
     """L4: issue 28's goals, each against its baseline of the same invocation, the misses
-    against the bare loops run just before them."""
+    against the bare loops run just before them (and, like for like, against bare loops
+    on the nodes' short slice, run just after the headless run)."""
     rows = []
-    for name, bare in (("ideal", b), ("ideal --save", b_save)):
+    for name, bare, vs in (("ideal", b, "bare"), ("ideal --save", b_save, "bare"),
+                           ("ideal", b_short, "bare, short slice")):
         r = runs.get(name, {})
         if "error" in r:
             rows.append([name + " 1 kHz", "failed", "", r["error"], "", "", ""])
             continue
         for side in ("remote", "local"):
             x = r["metrics"]["realtime"][side]["deadline_miss_fraction"]
-            rows.append([name + " 1 kHz", f"{side} deadline misses", "<= 1.5 x bare", pct(x),
-                         pct(bare["miss"]), ratio(x, bare["miss"]),
+            rows.append([name + " 1 kHz", f"{side} deadline misses", f"<= 1.5 x {vs}",
+                         pct(x), pct(bare["miss"]), ratio(x, bare["miss"]),
                          met(_per_bare(x, bare["miss"]), 1.5)])
     GOALS = {"remote": 0.10, "local": 0.10, "link": 0.08}
     ideal = runs.get("ideal", {})
@@ -361,6 +369,8 @@ def main() -> int:
     print(f"  baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
     runs = {"ideal": live_timing("ideal", T_rt, [])}  # at once after its baseline
     print(f"  ideal done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    base_short = baseline(T_rt, short=True)
+    print(f"  baseline on the short slice done ({time.perf_counter() - t0:.0f} s)", flush=True)
     tbase = baseline(T_rt, transport=True)
     print(f"  transport baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
     fifo = fifo_permitted()
@@ -415,6 +425,9 @@ def main() -> int:
     b_save = summarize_baseline(base_save)
     print("  the bare loops run just before ideal --save: misses "
           + ", ".join(pct(s.get("deadline_miss_fraction")) for s in base_save))
+    b_short = summarize_baseline(base_short)
+    print("  the bare loops on the short slice, run just after ideal: misses "
+          + ", ".join(pct(s.get("deadline_miss_fraction")) for s in base_short))
     b2k = summarize_baseline(base2k)
     for i, s in enumerate(base2k):
         if "ticks" in s:
@@ -427,7 +440,7 @@ def main() -> int:
             continue
         rows += timing_rows(name, out, b)
     rows += ise_rows(ise)
-    rows += goal_rows(runs, b, b_save, b2k, lock, ise)
+    rows += goal_rows(runs, b, b_save, b2k, lock, ise, b_short)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print()
     for j, r in enumerate(rows):
@@ -438,7 +451,8 @@ def main() -> int:
         with open(args.out, "w") as f:
             json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base,
                        "transport_baseline": tbase, "transport_baseline_fifo": tbase_f,
-                       "baseline_save": base_save, "baseline_2khz": base2k, **runs,
+                       "baseline_save": base_save, "baseline_2khz": base2k,
+                       "baseline_short_slice": base_short, **runs,
                        "ise": ise, "lockstep_wall": lock,
                        "loadavg_end": os.getloadavg()}, f, indent=1, default=str)
     return 0

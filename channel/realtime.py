@@ -341,12 +341,14 @@ class TickStats:
     deadline_misses: int = 0  #: ticks whose work ended after the next tick was due
     lateness: Histogram = field(default_factory=Histogram)
     cpu: CpuShare = field(default_factory=CpuShare)
+    slice_us: float | None = None  #: the tick thread's scheduler slice (:func:`short_slice`)
 
     def to_dict(self) -> dict:
         late = self.lateness.summary_ms()
         return {"ticks": self.ticks, "deadline_misses": self.deadline_misses,
                 "lateness_p50_ms": late["p50_ms"], "lateness_p99_ms": late["p99_ms"],
-                "lateness_max_ms": late["max_ms"], "cpu_fraction": self.cpu.fraction()}
+                "lateness_max_ms": late["max_ms"], "cpu_fraction": self.cpu.fraction(),
+                "slice_us": self.slice_us}
 
 
 class Ticker:
@@ -415,6 +417,8 @@ class Node:
     ``_warm_up``, ``_before_ticks``, ``_ticks``, ``_run_lockstep`` and ``_flush_log``.
     """
 
+    slice_us: float | None = None  #: the tick thread's slice (:meth:`warm_up`)
+
     def run(self, steps: int, stop=lambda: False) -> None:
         """Run ``steps`` ticks (or until ``stop()``): on the wall clock from ``epoch``, or
         on the link's TICKs in lockstep.
@@ -449,6 +453,7 @@ class Node:
         if self.epoch is None:
             self.epoch = clock()
         ticker = Ticker(self.dt, self.epoch)
+        ticker.stats.slice_us = self.slice_us
         self.ticks = ticker.stats
         self._before_ticks(stop)
         return ticker
@@ -459,6 +464,7 @@ class Node:
         self._warm_up()
         quiet_gc()  # after everything is built, before tick 0 (a full collection: ~40 ms)
         precise_timers()
+        self.slice_us = short_slice()
 
     def close(self) -> None:
         if self.logger is not None:
@@ -594,6 +600,76 @@ def precise_timers() -> None:
             import ctypes
 
             ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
+
+
+#: the scheduler slice a tick thread asks for (ns; the kernel's least)
+TICK_SLICE_NS = 100_000
+#: sched_setattr and sched_getattr by machine (Linux's syscall numbers)
+_SCHED_ATTR_CALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
+
+
+def short_slice(ns: int = TICK_SLICE_NS) -> float | None:
+    """Ask Linux for a short scheduler slice for this thread (``sched_runtime`` of its
+    ``sched_attr``, SCHED_OTHER and its nice value kept; no privilege needed): the slice in
+    force, in µs, read back from the kernel; None where there is none to ask for (not
+    Linux, another machine, a kernel before 6.12, refused).
+
+    Linux's EEVDF scheduler (6.6 on; a task's own slice from 6.12) lets a task that
+    wakes with a shorter slice than the one running preempt it at once; with the
+    default slice (1.4 ms read here) a tick thread that wakes behind a busy task can
+    wait for that task's slice to end, and a tick of 1 ms is missed.  Three bare 1 kHz
+    loops on this machine's two cores (benchmarks/slice.py, 12 alternated pairs, 21 Dec):
+    beside two busy processes, misses 1.1-4.4 % with the default slice and 0.2-2.0 % with
+    this one; alone 0.3-20 % and 0.1-14 %; fewer in 11 pairs, as many in one.  Only the
+    calling thread asks: the logging and console threads keep the default.
+    """
+    import struct
+
+    attr = sched_attr()
+    if attr is None or attr[1] != os.SCHED_OTHER:  # (SCHED_FIFO, --rt-priority: kept)
+        return None
+    libc, calls = _sched_calls()
+    new = struct.pack(_SCHED_ATTR, 56, os.SCHED_OTHER, 0, attr[3], 0, ns, 0, 0, 0, 0)
+    import ctypes
+
+    if libc.syscall(calls[0], 0, ctypes.create_string_buffer(new, 56), 0) != 0:
+        return None
+    got = sched_attr()
+    return got[5] / 1000.0 if got is not None and got[5] else None
+
+
+#: struct sched_attr, version 1 (56 bytes): size, policy, flags, nice, priority, runtime
+#: (the fair class's slice), deadline, period, util_min, util_max
+_SCHED_ATTR = "IIQiIQQQII"
+
+
+def _sched_calls():
+    """libc and (sched_setattr, sched_getattr)'s syscall numbers here, or (None, None)."""
+    calls = _SCHED_ATTR_CALLS.get(os.uname().machine) if sys.platform.startswith("linux") \
+        else None
+    if calls is None:
+        return None, None
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True), calls
+    except OSError:
+        return None, None
+
+
+def sched_attr(tid: int = 0) -> tuple | None:
+    """The kernel's ``sched_attr`` of thread ``tid`` (0: this one), as :data:`_SCHED_ATTR`'s
+    fields; None where it cannot be read."""
+    import ctypes
+    import struct
+
+    libc, calls = _sched_calls()
+    if libc is None:
+        return None
+    buf = ctypes.create_string_buffer(56)
+    if libc.syscall(calls[1], tid, buf, 56, 0) != 0:
+        return None
+    return struct.unpack(_SCHED_ATTR, buf.raw)
 
 
 def check_rt_priority(priority: int) -> None:

@@ -264,6 +264,8 @@ class Relay:
             if loop is not None:
                 loop.run(lambda: False)  # its end has passed: it returns at once
         rt.quiet_gc()
+        # a release waits for no other task's slice (under SCHED_FIFO it waits for none)
+        self.slice_us = rt.short_slice() if self.rt_priority is None else None
 
     # ------------------------------------------------------------------ real time
 
@@ -461,7 +463,7 @@ class Relay:
             d.sock.close()
 
     def stats(self) -> dict:
-        return {"process": "link", "rt_priority": self.rt_priority,
+        return {"process": "link", "rt_priority": self.rt_priority, "slice_us": self.slice_us,
                 "cpu_fraction": self.cpu.fraction() if self.cpu else None,
                 "waits_on": self.waits_on, "up": self.up.stats(),
                 "down": self.down.stats()}

@@ -160,7 +160,7 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
     def proc(s: dict) -> dict:
         out = {k: s.get(k) for k in ("ticks", "deadline_misses", "lateness_p50_ms",
                                      "lateness_p99_ms", "lateness_max_ms", "cpu_fraction",
-                                     "malformed_dropped")}
+                                     "slice_us", "malformed_dropped")}
         if "logging" in s:  # a side that logged to Rerun: what its logging thread dropped
             out["logging"] = s["logging"]
         return out
@@ -168,7 +168,7 @@ def realtime_metrics(tmp: Path, remote: dict, local: dict, link: dict, lockstep:
     out = {"mode": "lockstep" if lockstep else "realtime", "remote": proc(remote),
            "local": {**proc(local), **{k: local[k] for k in ("clock", "operator")
                                         if k in local}},
-           "link": {"rt_priority": link.get("rt_priority"),
+           "link": {"rt_priority": link.get("rt_priority"), "slice_us": link.get("slice_us"),
                     "cpu_fraction": link.get("cpu_fraction"),
                     "malformed_dropped": link["up"]["malformed_dropped"]
                     + link["down"]["malformed_dropped"],

@@ -19,6 +19,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -646,10 +647,18 @@ def test_live_with_no_viewer_and_no_display_records_nothing_and_says_so(live10):
 
     The run is the 10 s one (no viewer flag, no display, a folder of its own), and it
     also shows that the link runs at no real-time priority unless asked
-    (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks)."""
+    (:func:`test_the_link_relays_under_sched_fifo_when_asked` asks), and each process's
+    tick thread on the short scheduler slice (tests/test_slice.py)."""
     r, lm, _, cwd = live10
     assert "nothing recorded" in r.stderr and list(cwd.iterdir()) == []
     assert lm["realtime"]["link"]["rt_priority"] is None
+    # each process's tick thread runs on the short slice, as this kernel gives one
+    slice_here = []
+    t = threading.Thread(target=lambda: slice_here.append(rt.short_slice()))
+    t.start()
+    t.join(10)
+    for side in ("remote", "local", "link"):
+        assert lm["realtime"][side]["slice_us"] == slice_here[0], side
 
 
 #: datagrams sent to each link by the relay test

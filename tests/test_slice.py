@@ -1,0 +1,54 @@
+"""The tick thread's scheduler slice (channel/realtime.py ``short_slice``), on this kernel.
+
+Read back from the kernel (``sched_getattr``), in threads of their own: the thread that
+asks gets the slice, keeps its policy and nice value; the others keep theirs.
+"""
+
+import os
+import threading
+
+import pytest
+
+from telerecon.channel import realtime as rt
+
+
+def _in_thread(fn):
+    out = []
+    t = threading.Thread(target=lambda: out.append((fn(), rt.sched_attr(),
+                                                    threading.get_native_id())))
+    t.start()
+    t.join(10)
+    return out[0]
+
+
+@pytest.mark.skipif(rt.sched_attr() is None, reason="no sched_getattr here")
+def test_the_thread_that_asks_gets_the_short_slice_and_keeps_its_policy_and_nice():
+    main_before = rt.sched_attr()
+
+    before = []
+
+    def ask():
+        os.setpriority(os.PRIO_PROCESS, 0, 5)  # this thread's nice (Linux: per thread)
+        # a long slice first (a thread starts with its creator's, which an in-process
+        # node's warm-up may have made short): the call must change it
+        before.append(rt.short_slice(3_000_000))
+        return rt.short_slice()
+
+    got, attr, _ = _in_thread(ask)
+    if got is None:  # a kernel that keeps no slice of a task's own (before 6.12)
+        assert before == [None] and attr[5] == main_before[5]
+        return
+    assert before == [3000.0]
+    assert got == rt.TICK_SLICE_NS / 1000.0 == attr[5] / 1000.0
+    assert attr[1] == os.SCHED_OTHER and attr[3] == 5  # policy and nice as they were
+    assert rt.sched_attr() == main_before  # only the thread that asked
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="no SCHED_IDLE")
+def test_a_thread_under_another_policy_is_left_as_it_is():
+    def ask():
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return rt.short_slice()
+
+    got, attr, _ = _in_thread(ask)
+    assert got is None and attr[1] == os.SCHED_IDLE
