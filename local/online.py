@@ -111,7 +111,8 @@ def warm_up(cfg: Config, exact: bool = False) -> LocalChunk:
     """Every compiled path of a local side's tick run once, on a throwaway
     :class:`OnlineLocal` of ``cfg``: the one-tick path before any sample and on both kinds
     of sample (a decoded datagram's values, read-only; the compiled wait's, writable:
-    numba compiles each apart) and the batch path.  Returns the batch chunk."""
+    numba compiles each apart), the group's members' own one-tick calls, and the batch
+    path.  Returns the batch chunk."""
     scratch = OnlineLocal(cfg, exact=exact)
     dt, n = cfg.sim.dt, len(cfg.sim.q0)
     scratch.step_one(0.0)
@@ -122,6 +123,10 @@ def warm_up(cfg: Config, exact: bool = False) -> LocalChunk:
     scratch.step_one(3 * dt)  # the one-tick path's kernels (group entry, packed, baselines)
     scratch._new_values = scratch._new_values.copy()
     scratch.step_one(4 * dt)
+    if scratch._group is not None:  # and each member's own packed call: a node whose twin
+        x1, x2 = np.zeros((1, n)), np.zeros((1, n))  # follows an operator has no group
+        for o in scratch._group.observers:
+            o.step_into(scratch._rx, x1, x2)
     return c
 
 

@@ -76,6 +76,8 @@ def main() -> int:
     warm_up(cfg, exact=True)
     for name, sets in (("ideal", {"local.methods": ["twin"]}),
                        ("arm3_ideal", {"local.methods": ["proposed", "twin"]}),
+                       # the MJCF twin as a group of one beside adaptive (issue 28's case)
+                       ("arm7_hard", {"local.methods": ["twin", "adaptive"]}),
                        ("arm7_hard", {"local.methods": ["adaptive"],
                                       "local.adaptive_parameters": "friction"}),
                        ("ideal", {"local.methods": ["hold"]})):
