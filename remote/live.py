@@ -356,8 +356,9 @@ class RemoteNode(rt.Node):
                 self._flush_log()
 
     def _flush_log(self) -> None:
-        """The rows so far to the logger, as parts: the logging thread joins them, the tick
-        thread only hands them over (joined here, 50 ticks' rows held a tick 0.2-0.4 ms)."""
+        """The rows so far to the logger, as parts: the logging thread joins them and
+        chooses the kept rows, the tick thread only hands them over (as the local side's,
+        where doing both here held a tick 0.38 ms every 50 ticks)."""
         self._close_block()
         if self._log_parts:
             parts, self._log_parts, self._log_rows = self._log_parts, [], 0
