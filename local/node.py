@@ -345,7 +345,7 @@ class LocalNode(rt.Node):
         tick ``k``: a copy of its logger rows ``lg``, made a chunk on the logging thread
         (:func:`_logged`).  Scattered into the block's columns here, with the hand-over
         every 50 ticks, they held the tick thread 67 µs a call and 0.38 ms (p99 0.53) a
-        hand-over (its CPU time, ``ideal``'s four methods with ``--save``, 21 Dec)."""
+        hand-over (medians, wall time, ``ideal``'s four methods with ``--save``, 21 Dec)."""
         if m:
             self._close_block()
             self._log_parts.append((lg[:m].copy(), None, None))
