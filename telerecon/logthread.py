@@ -112,8 +112,6 @@ class QueuedLogger:
         self.offered = self.dropped = 0
         self.batches = self.batches_dropped = 0
         self.events_dropped = 0
-        # the kept samples of a chunk handed over in parts (counted before they are made)
-        self.every = logger.logs[0].config.log.every if logger.logs else 1
         self._worker = BoundedWorker(self._handle, capacity, "telerecon-rerun-log")
         self._closed = False
 
@@ -142,7 +140,7 @@ class QueuedLogger:
 
     def _put_parts(self, kind: str, start: int, m: int, x) -> bool:
         self.batches += 1
-        kept = kept_count(start, m, self.every)
+        kept = self.logger.kept_count(start, m)
         self.offered += kept
         if self._worker.put((kind, x)):
             return True
@@ -197,12 +195,6 @@ class QueuedLogger:
     def report(self, who: str) -> str | None:
         """The stderr line at the end when the recording misses samples (None: it has all)."""
         return drop_note(f"telerecon {who}", self.stats())
-
-
-def kept_count(start: int, m: int, every: int) -> int:
-    """How many of the ticks ``start`` ... ``start + m - 1`` the recording keeps: the
-    multiples of ``every`` (RerunLogger's ``log.every``)."""
-    return (start + m - 1) // every - (start - 1) // every
 
 
 def drop_note(who: str, stats: dict) -> str | None:

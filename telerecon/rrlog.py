@@ -550,6 +550,12 @@ class RerunLogger:
         sel = (start + np.arange(n)) % cl.config.log.every == 0
         return {k: v[sel] for k, v in rows.items()} if sel.any() else None
 
+    def kept_count(self, start: int, m: int) -> int:
+        """How many of the ticks ``start`` ... ``start + m - 1`` of a live side :meth:`_select`
+        keeps (the multiples of ``log.every``), counted before the rows exist."""
+        every = self.logs[0].config.log.every
+        return (start + m - 1) // every - (start - 1) // every
+
     def _keep(self, cl: _CaseLog, start: int, rows: dict[str, np.ndarray]) -> None:
         """Buffer the kept rows (global index ``start + i``) of one side's chunk."""
         self._buffer(cl, self._select(cl, start, rows))
