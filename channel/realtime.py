@@ -12,6 +12,7 @@ from __future__ import annotations
 import array
 import contextlib
 import errno
+import functools
 import math
 import os
 import select
@@ -623,15 +624,13 @@ def short_slice(ns: int = TICK_SLICE_NS) -> float | None:
     this one; alone 0.3-20 % and 0.1-14 %; fewer in 11 pairs, as many in one.  Only the
     calling thread asks: the logging and console threads keep the default.
     """
-    import struct
+    import ctypes
 
+    libc, calls = _sched_calls()
     attr = sched_attr()
     if attr is None or attr[1] != os.SCHED_OTHER:  # (SCHED_FIFO, --rt-priority: kept)
         return None
-    libc, calls = _sched_calls()
     new = struct.pack(_SCHED_ATTR, 56, os.SCHED_OTHER, 0, attr[3], 0, ns, 0, 0, 0, 0)
-    import ctypes
-
     if libc.syscall(calls[0], 0, ctypes.create_string_buffer(new, 56), 0) != 0:
         return None
     got = sched_attr()
@@ -643,8 +642,10 @@ def short_slice(ns: int = TICK_SLICE_NS) -> float | None:
 _SCHED_ATTR = "IIQiIQQQII"
 
 
+@functools.cache
 def _sched_calls():
-    """libc and (sched_setattr, sched_getattr)'s syscall numbers here, or (None, None)."""
+    """libc and (sched_setattr, sched_getattr)'s syscall numbers here, or (None, None)
+    (looked up once: a process asks at its start and reads back)."""
     calls = _SCHED_ATTR_CALLS.get(os.uname().machine) if sys.platform.startswith("linux") \
         else None
     if calls is None:
@@ -661,7 +662,6 @@ def sched_attr(tid: int = 0) -> tuple | None:
     """The kernel's ``sched_attr`` of thread ``tid`` (0: this one), as :data:`_SCHED_ATTR`'s
     fields; None where it cannot be read."""
     import ctypes
-    import struct
 
     libc, calls = _sched_calls()
     if libc is None:
