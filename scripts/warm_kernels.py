@@ -65,9 +65,10 @@ def main() -> int:
     _warm_relay(load_scenario("ideal", SHORT).config)
     # the adaptive method on the two-link arm (the presets that run it use other arms)
     run_scenario(load_scenario("ideal", {**SHORT, "local.methods": ["adaptive"]}), keep=False)
-    # the live local side's one-tick path (local/online.py warm_up): the observers' group
-    # entry and adaptive's one-tick path on the two-link arm; the packed call of an observer
-    # outside a group (two-link, MJCF, adaptive's twins with identified friction: MuJoCo's
+    # the live local side's one-tick path (local/online.py warm_up, which also steps each
+    # group member's own packed call, as a twin following an operator runs): the observers'
+    # group entry and adaptive's one-tick path on the two-link arm; the group of one (two-link
+    # twin; MJCF twin beside adaptive); adaptive's twins with identified friction (MuJoCo's
     # friction loop); the prelude alone (one method)
     from telerecon.local.online import warm_up
 
