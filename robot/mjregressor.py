@@ -366,15 +366,16 @@ class MjcfParameters:
         nb = len(self.bodies)
         P = pi[:NB * nb].reshape(nb, NB)
         moved = ~np.all(P == self.nominal[:NB * nb].reshape(nb, NB), axis=1)
-        b = np.asarray(self.bodies, np.int64)[~moved]
+        ids = np.asarray(self.bodies, np.int64)
+        b = ids[~moved]
         m.body_mass[b], m.body_ipos[b] = mass[b], ipos[b]
         m.body_iquat[b], m.body_inertia[b] = iquat[b], inertia[b]
         if moved.any():
-            b = np.asarray(self.bodies, np.int64)[moved]
+            b = ids[moved]
             m.body_mass[b], m.body_ipos[b], m.body_iquat[b], m.body_inertia[b] = \
                 bodies_fields(P[moved])
         a = pi[NB * nb:]
-        m.dof_armature[:] = np.where(a == self.nominal[NB * len(self.bodies):], arm, a)
+        m.dof_armature[:] = np.where(a == self.nominal[NB * nb:], arm, a)
 
     def rows(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(P, W)`` (nv, npi) at one state (rad or m, and their rates), by the compiled
