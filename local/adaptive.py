@@ -40,11 +40,15 @@ parameter changes.
 
 from __future__ import annotations
 
+import hashlib
 import types
 import typing
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import types as nbtypes
+from numba.experimental import structref
 
 from telerecon.jit import njit
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
@@ -444,7 +448,7 @@ def _record(i, used, nominal, out, changed, at_nominal):  # pragma: no cover - c
 
 def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, lam, mu, every,
               warm, scale, nominal, theta, P, P0tr, filt, count, excited, used, gate, out,
-              changed, at_nominal):  # pragma: no cover
+              changed, at_nominal, work):  # pragma: no cover
     """Filter the received samples and update the RLS estimate; ``out[i]`` is the pi in use
     from step i + 1 (module docstring), ``changed[i]`` whether it differs from
     ``out[i - 1]`` (i >= 1), ``at_nominal[i]`` whether it is the nominal model's.
@@ -459,16 +463,13 @@ def _identify(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, dt, la
     (the nominal, but where that is 0).
     With nine model parameters (local.adaptive_parameters = "friction") the four after
     the base parameters are the joints' friction b, f (:func:`_rows`); an estimate of
-    them below 0 is used as 0 (the nearest friction that dissipates)."""
+    them below 0 is used as 0 (the nearest friction that dissipates).  ``work``: the
+    scratch rows (:meth:`TwoLinkIdentification.scratch`), each written before it is read."""
     NPT = theta.shape[0]
     npi = NPT - 2
     a1 = 1.0 - np.exp(-lam * dt)
-    no_info = np.empty((0, 0))  # _regress keeps no information matrix
-    Pm = np.empty((2, npi))
-    W = np.empty((2, npi))
-    phi = np.empty(NPT)
-    Pphi = np.empty(NPT)
-    mid = np.empty(4)  # F[tau], F[err] over the last gap
+    # _regress keeps no information matrix (no_info); mid: F[tau], F[err] over the last gap
+    no_info, Pm, W, phi, Pphi, mid = work
     for i in range(valid.shape[0]):
         new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
                                              gap_max)
@@ -862,7 +863,7 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
                    stages, m_addr, d_addr, qpos, qvel, topo, nblocks, gravity, xpos, xmat, com,
                    cdof, cvel, cdof_dot, passive, qfrc_passive, fixed, has_fixed, project, cidx,
                    cval, coff, starts, base, A, center, Lam, x, bar, nfr,
-                   v0):  # pragma: no cover - compiled
+                   v0, work):  # pragma: no cover - compiled
     """:func:`identify` for any MJCF arm (:mod:`telerecon.robot.mjregressor`), on parameters
     rho with pi = B rho (B in compressed columns: ``bptr``, ``bidx``, ``bval``) and
     theta = rho / scale.  The rows come from MuJoCo's kinematics at each received
@@ -877,27 +878,16 @@ def _identify_mjcf(valid, age, q, qd, err, ed, tau, kd, step0, phase, gap_max, d
     joint's viscous b then Coulomb f (W columns qd_j and tanh(qd_j / ``v0``), no
     momentum; B has no entries there).  With ``has_fixed``, pi = B rho + ``fixed``: the
     fixed part's torque is known and moves to the equation's other side.  The samples
-    used, and the gaps between them, are :func:`_identify`'s."""
+    used, and the gaps between them, are :func:`_identify`'s.  ``work``: the scratch rows
+    (:meth:`MjcfIdentification.scratch`), each written before it is read."""
     n = q.shape[1]
     NPT = theta.shape[0]
     nr = NPT - n
     npi = NB * nblocks + n
     a1 = 1.0 - np.exp(-lam * dt)
-    no_info = np.empty((0, 0))  # _regress keeps no information matrix
-    Pf = np.empty((n, npi))
-    Wf = np.empty((n, npi))
-    # with a fixed part one more column, its (filtered) torque: pi = B rho + fixed
-    nc = nr + 1 if has_fixed else nr
-    Pm = np.empty((n, nc))
-    W = np.empty((n, nc))
-    Preg = np.empty((n, nr))
-    traw = np.empty(NPT)
-    phi = np.empty(NPT)
-    Pphi = np.empty(NPT)
-    pif = np.empty(npi)
-    cand = np.empty(NPT)
-    mid = np.empty(2 * n)
-    rhs = np.empty(n)
+    # no_info: _regress keeps no information matrix; Pm, W: with a fixed part one more
+    # column, its (filtered) torque (pi = B rho + fixed)
+    no_info, Pf, Wf, Pm, W, Preg, traw, phi, Pphi, pif, cand, mid, rhs = work
     for i in range(valid.shape[0]):
         new, gap, first, updates = _new_sample(valid, age, step0, i, count, every, phase,
                                              gap_max)
@@ -1116,6 +1106,150 @@ def _choose_rows(c0, c1, valid, age, step0, q, pred, past, decay, state,
         out[i] = _count(ok, t, e0, e1, decay, state)
 
 
+#: what :func:`_adaptive_one` leaves to Python, bits: a re-anchoring is to be tried before
+#: the twins step (Python tries it, then calls again with ``part`` 1 or 2); the model in
+#: use changes after this step (Python applies it: numpy's ``eigh``, for the same bits)
+A_ANCHOR, A_APPLY = 1, 2
+#: :class:`AdaptiveTwin`'s flags (int64): whether the twin holds the nominal twin's state
+#: (``_synced``), whether the next step starts a segment (``_cut_next``), the step of the
+#: last re-anchoring tried (``_tried``'s), and whether this tick's model is identified
+F_SYNCED, F_CUT, F_TRIED_AT, F_IDENT = range(4)
+
+# bound to each adaptive twin's two twin entries and its identification (_one_entry)
+_TW = _PL = _IDENT = None
+
+
+@structref.register
+class OneTickType(nbtypes.StructRef):
+    """The numba type of :class:`OneTick` (its fields' types, literals as their kinds)."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, nbtypes.unliteral(typ)) for name, typ in fields)
+
+
+class OneTick(structref.StructRefProxy):
+    """What :func:`_adaptive_one` reads and writes besides the tick's own arrays, in one
+    object: converting its hundred-odd arrays and numbers at each call (numba makes a
+    reference-counted view of each array it is passed) was most of the call's cost.
+    Made once (:meth:`AdaptiveTwin._one_buffers`); each array a view of the observer's
+    own, none rebound afterwards."""
+
+
+#: :class:`OneTick`'s fields, in :func:`_adaptive_one`'s order of use
+ONE_TICK_FIELDS = ("reanchor", "kd", "err", "ed", "damp", "pre", "pis", "changed",
+                   "at_nominal", "post", "cur", "kp", "nominal", "flags", "tried", "scale",
+                   "min_gap", "npi", "tw", "pl", "block", "rx_step", "rx_q", "rx_qd", "pred",
+                   "x2", "p2", "past", "decay", "sel", "chosen")
+structref.define_constructor(OneTick, OneTickType, ONE_TICK_FIELDS)
+structref.define_boxing(OneTickType, OneTick)
+
+
+def _adaptive_one(part, s, valid, age, q, qd, src, qr, qdr, qr_d, qdr_d, step0, now, out1,
+                  out2):  # pragma: no cover - compiled
+    """:meth:`AdaptiveTwin.step_into`'s tick in one call, the same operations in the same
+    order: part 0 from the start (the errors, the identification, the model in use, whether
+    a re-anchoring is tried: then A_ANCHOR, before the twins); part 1 from the twins on
+    (the twin fed, synced, both twins stepped on ``tw``'s and ``pl``'s packed state, the
+    sample kept, the choice); part 2 the same but the choice, which Python makes after a
+    re-anchoring.  ``s``: the :class:`OneTick` of the observer.  Returns the A_* bits."""
+    err, damp, flags, tw, pl, pred, block = s.err, s.damp, s.flags, s.tw, s.pl, s.pred, s.block
+    if part == 0:
+        _errors_one(qr_d, q, qdr_d, qd, s.kd, err, s.ed, damp)
+        _IDENT(valid, age, q, qd, err, s.ed, damp, s.kd, step0, *s.pre, s.pis, s.changed,
+               s.at_nominal, *s.post)
+        ch, ident = _model_moved(s.cur, s.kp, s.pis[0], s.nominal, now)
+        is_cut = flags[F_CUT] != 0
+        flags[F_CUT] = ch
+        flags[F_IDENT] = ident
+        # _next_try of this step: numpy's max(|now - tried| / scale, initial 0) > MOVE, where
+        # a NaN makes the max NaN and the test false
+        if (s.reanchor and is_cut and ident and valid[0]
+                and step0 - flags[F_TRIED_AT] >= s.min_gap):
+            tried, scale = s.tried, s.scale
+            m = 0.0
+            nan = False
+            for i in range(len(now)):
+                d = abs(now[i] - tried[i]) / scale[i]
+                if d != d:
+                    nan = True
+                elif d > m:
+                    m = d
+            if not nan and m > ANCHOR_MOVE:
+                return A_ANCHOR
+    ident = flags[F_IDENT] != 0
+    _received_one(src, block, ident, now[s.npi:], err, damp)
+    if ident:
+        flags[F_SYNCED] = 0
+    elif flags[F_SYNCED] == 0:  # AdaptiveTwin._sync: the nominal twin's state
+        tw[5][...] = pl[5]
+        tw[6][...] = pl[6]
+        tw[7][...] = pl[7]
+        flags[F_SYNCED] = 1
+    _TW(tw[0], valid, age, block, tw[1], tw[2], tw[3], tw[4], qr, qdr, qr_d, qdr_d, tw[5], tw[6],
+        tw[7], pred[0], s.x2, tw[8])
+    _PL(pl[0], valid, age, src, pl[1], pl[2], pl[3], pl[4], qr, qdr, qr_d, qdr_d, pl[5], pl[6],
+        pl[7], pred[1], s.p2, pl[8])
+    code = 0
+    a = s.pis[0].view(np.int64)  # the model in use stays, to the bit, unless
+    b = now.view(np.int64)
+    for i in range(len(b)):
+        if a[i] != b[i]:
+            code = A_APPLY
+            break
+    if s.reanchor and valid[0]:  # AdaptiveTwin._keep of one step
+        rx_step = s.rx_step
+        taken = tw[7][1] - 1 - age[0]
+        slot = taken % len(rx_step)
+        rx_step[slot] = taken
+        s.rx_q[slot] = q[0]
+        s.rx_qd[slot] = qd[0]
+    if part == 2:
+        return code
+    # AdaptiveTwin._choose of one step, on the twins' x1 as written (pred: x1, then p1)
+    past, chosen = s.past, s.chosen
+    _choose_rows(0, 1, valid, age, step0, q, pred, past, s.decay, s.sel, chosen)
+    H = past.shape[1]
+    for j in range(pred.shape[2]):
+        past[0, step0 % H, j] = pred[0, 0, j]
+        past[1, step0 % H, j] = pred[1, 0, j]
+    if chosen[0]:
+        out1[...] = pred[0]
+        out2[...] = s.x2
+    else:
+        out1[...] = pred[1]
+        out2[...] = s.p2
+    return code
+
+
+def _observers_digest() -> str:
+    """The digest of local/observers.py, which the one-tick entries compile in (the twins'
+    loops; numba's cache checks only this file's time stamp)."""
+    from telerecon.local import observers
+
+    return hashlib.sha1(Path(observers.__file__).read_bytes(),
+                        usedforsecurity=False).hexdigest()[:8]
+
+
+_ENTRIES: dict = {}
+
+
+def _one_entry(tw_tick, pl_tick, kernel):
+    """:func:`_adaptive_one` compiled with the twins' packed entries
+    (``observers.TICK``) and the identification's kernel, one per combination."""
+    key = (tw_tick, pl_tick, kernel)
+    fn = _ENTRIES.get(key)
+    if fn is None:
+        from telerecon.local import observers as obs
+
+        ticks = list(obs.TICK.values())
+        name = (f"_adaptive_one_{ticks.index(tw_tick)}{ticks.index(pl_tick)}_"
+                f"{kernel.py_func.__name__}_{_observers_digest()}")
+        fn = _ENTRIES[key] = njit(cache=True, error_model="numpy", nogil=True)(
+            obs._with_globals(_adaptive_one, name,
+                              {"_TW": tw_tick, "_PL": pl_tick, "_IDENT": kernel}))
+    return fn
+
+
 class _Identification:
     """The RLS state shared by both arms (theta relative to ``scale``, from ``nominal``)."""
 
@@ -1148,12 +1282,30 @@ class _Identification:
         self.count = np.array([0, -1, (self.phase - 1) // self.every], dtype=np.int64)
         self.excited = np.zeros(NPT, dtype=np.bool_)
         self.used = self.nominal.copy()
+        self._work: tuple | None = None  # the kernel's scratch (scratch), at its first run
 
     def _schedule(self) -> tuple:
         return (self.phase, self.gap_max, self.dt, self.lam, self.mu, self.every, self.warm)
 
     def _state(self) -> tuple:
         return (self.theta, self.P, self.P0tr, self.filt, self.count, self.excited, self.used)
+
+    def args(self) -> tuple[tuple, tuple]:
+        """The kernel's arguments besides the step's: those before ``out`` and those after
+        ``at_nominal`` (every array the state's own, none rebound after construction)."""
+        raise NotImplementedError
+
+    def scratch(self) -> tuple[np.ndarray, ...]:
+        """The kernel's scratch arrays (its ``work``), made once: a live tick's call made
+        them anew, fourteen allocations a tick on an MJCF arm."""
+        raise NotImplementedError
+
+    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
+            at_nominal) -> None:
+        """The identification over these steps: each step's parameters into ``out``."""
+        pre, post = self.args()
+        self.kernel(valid, age, q, qd, err, ed, damp, kd, step0, *pre, out, changed,
+                    at_nominal, *post)
 
 
 class TwoLinkIdentification(_Identification):
@@ -1176,10 +1328,18 @@ class TwoLinkIdentification(_Identification):
             self.theta[NPI:NPI + NFR] = 0.0  # no friction to start from
         self.gate = np.zeros(6)  # _gate's running sums and whether the estimate is through
 
-    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
-            at_nominal) -> None:
-        identify(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
-                 self.nominal, *self._state(), self.gate, out, changed, at_nominal)
+    kernel = staticmethod(identify)
+
+    def args(self) -> tuple[tuple, tuple]:
+        if self._work is None:
+            self._work = self.scratch()
+        return (*self._schedule(), self.scale, self.nominal, *self._state(), self.gate), \
+            (self._work,)
+
+    def scratch(self) -> tuple[np.ndarray, ...]:
+        NPT = len(self.nominal)
+        return (np.empty((0, 0)), np.empty((2, NPT - 2)), np.empty((2, NPT - 2)),
+                np.empty(NPT), np.empty(NPT), np.empty(4))
 
     @staticmethod
     def apply(model: TwoLinkBaseModel, pi: np.ndarray) -> None:
@@ -1291,10 +1451,22 @@ class MjcfIdentification(_Identification):
                 np.array([r[1] for r in rows], float).reshape(-1, 3),
                 np.array([r[2] for r in rows], float))
 
-    def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
-            at_nominal) -> None:
-        identify_mjcf(valid, age, q, qd, err, ed, damp, kd, step0, *self._schedule(), self.scale,
-                      self.nominal, *self._state(), out, changed, at_nominal, *self._mj)
+    kernel = staticmethod(identify_mjcf)
+
+    def args(self) -> tuple[tuple, tuple]:
+        if self._work is None:
+            self._work = self.scratch()
+        return (*self._schedule(), self.scale, self.nominal, *self._state()), \
+            (*self._mj, self._work)
+
+    def scratch(self) -> tuple[np.ndarray, ...]:
+        n, NPT = self.params.nv, len(self.nominal)
+        nr = NPT - n
+        npi = NB * len(self.params.bodies) + n
+        nc = nr + 1 if self._has_fixed else nr
+        return (np.empty((0, 0)), np.empty((n, npi)), np.empty((n, npi)), np.empty((n, nc)),
+                np.empty((n, nc)), np.empty((n, nr)), np.empty(NPT), np.empty(NPT),
+                np.empty(NPT), np.empty(npi), np.empty(NPT), np.empty(2 * n), np.empty(n))
 
     def apply(self, model: MujocoModel, rho: np.ndarray) -> None:
         if not np.array_equal(rho, self._rho):
@@ -1394,6 +1566,10 @@ class AdaptiveTwin:
         # what arrives worse than the nominal one (biased by friction it cannot model,
         # misled by noisy velocities) is not given out
         self.plain = Observer("twin", base.clone(), delay_steps, dt, x0, xd0, **kwargs)
+        # the step's state of the one-tick path's compiled call and the batch path alike
+        # (F_*): _synced, _cut_next, _tried are views of these
+        self._flags = np.zeros(4, np.int64)
+        self._tried_p = np.empty(len(self.ident.nominal))
         self._synced = True  # whether the twin holds the nominal twin's state (_sync)
         H = self.twin.h1.shape[0]
         self._past = np.tile(np.asarray(x0, dtype=float), (2, H, 1))  # both twins' x1 by step
@@ -1421,6 +1597,61 @@ class AdaptiveTwin:
         self._rx_q = np.zeros((H, self.model.n))
         self._rx_qd = np.zeros((H, self.model.n))
         self._one: dict | None = None  # the one-tick path's buffers (step_into)
+        #: the last step's or chunk's estimates of the nominal twin (:attr:`plain`), x1 and
+        #: x2 (N, n), where identification is on (:meth:`stands_for`)
+        self.plain_out: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def _synced(self) -> bool:
+        return bool(self._flags[F_SYNCED])
+
+    @_synced.setter
+    def _synced(self, v: bool) -> None:
+        self._flags[F_SYNCED] = v
+
+    @property
+    def _cut_next(self) -> bool:
+        return bool(self._flags[F_CUT])
+
+    @_cut_next.setter
+    def _cut_next(self, v: bool) -> None:
+        self._flags[F_CUT] = v
+
+    @property
+    def _tried(self) -> tuple[int, np.ndarray]:
+        return int(self._flags[F_TRIED_AT]), self._tried_p
+
+    @_tried.setter
+    def _tried(self, v: tuple[int, np.ndarray]) -> None:
+        self._flags[F_TRIED_AT] = v[0]
+        self._tried_p[:] = v[1]
+
+    def stands_for(self, other) -> bool:
+        """Whether the nominal twin beside this one (:attr:`plain`) is ``other`` over again
+        (the ``twin`` method's observer, built from the same config): the same loop on
+        the same ``MjModel``, the same gains, delay, reference and state.  Fed the same
+        samples it gives the same numbers, bit for bit, so it can stand for ``other``,
+        its estimates :attr:`plain_out` (``OnlineLocal``: one MJCF twin a tick less).
+        Never where identification is off (the nominal twin does not run) or on the
+        two-link arm (it runs the base-parameter model's loop, not the twin's)."""
+        from telerecon.local.fasttick import is_pure
+
+        pl = self.plain
+        if not (self.gain != 0.0 and type(other) is Observer and other._kernel is pl._kernel
+                and isinstance(pl.model, MujocoModel) and type(other.model) is MujocoModel):
+            return False
+        a, b = pl.model, other.model
+        r, r0 = other.reference, pl.reference
+        # the same reference, or a pure one (a function of time alone) of the same type,
+        # which the same config makes for both (remote/pipeline.py commanded_reference)
+        same = (a.model is b.model and a.evaluation == b.evaluation and a.v0 == b.v0
+                and other.kind == pl.kind and other.use_tau == pl.use_tau and other.dt == pl.dt
+                and other.delay_steps == pl.delay_steps
+                and other.reference_lag == pl.reference_lag
+                and (r is r0 or (type(r) is type(r0) and is_pure(r))))
+        return same and all(np.array_equal(getattr(other, k), getattr(pl, k)) and
+                            getattr(other, k).shape == getattr(pl, k).shape
+                            for k in ("gains", "_xs", "_hist", "_ints"))
 
     @property
     def compiled(self) -> bool:
@@ -1535,6 +1766,7 @@ class AdaptiveTwin:
         gains[PD_KP] = pis[-1, npi:]
         if self.reanchor:
             self._keep(valid, q, qd, age, int(self.twin.status[0]) - N)
+        self.plain_out = (p1, p2)
         x1, x2 = self._choose(valid, q, age, step0, x1, x2, p1, p2)
         return ObserverChunk(x1=x1, x2=x2, params=prev)
 
@@ -1544,86 +1776,71 @@ class AdaptiveTwin:
         ``received`` and ``out1``, ``out2`` as :meth:`Observer.step_into` takes them.
         Returns the parameters in use, (1, P).  The same operations as :meth:`step` on a
         chunk of one step, where a chunk has one segment (the model changes, if at all,
-        after its step): the same numbers, bit for bit, with the twins' one-tick calls."""
+        after its step): the same numbers, bit for bit, in one compiled call
+        (:func:`_adaptive_one`), back in Python only to try a re-anchoring and to write a
+        model that has changed."""
         tw = self.twin
         b = self._one
         if b is None:  # (what decides the path is fixed when the observer is built)
-            if self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None:
+            pl = self.plain
+            if (self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None
+                    or tw._tick is None or pl._tick is None or "block" not in received
+                    or not (tw._packed_state() and pl._packed_state())):
                 r = self.step({k: v.copy() for k, v in received.items() if k != "block"})
                 out1[:] = r.x1
                 out2[:] = r.x2
                 return r.params
-            b = self._one = self._one_buffers(received)
+            b = self._one = self._one_buffers()
         valid, age, q, qd = received["valid"], received["age"], received["q"], received["qd"]
         refs = tw.tick_references(age)  # (pure: the path's condition)
-        qr_d, qdr_d = refs[2], refs[3]
-        err, ed, damp = b["err"], b["ed"], b["damp"]
-        _errors_one(qr_d, q, qdr_d, qd, self.kd, err, ed, damp)
-        pis, changed, at_nominal = b["pis"], b["changed"], b["at_nominal"]
         step0 = int(tw.status[0])
-        self.ident.run(valid, age, q, qd, err, ed, damp, self.kd, step0, pis, changed,
-                       at_nominal)
-        gains = tw.gains
-        npi = self.ident.npi
         now = np.empty(len(self.nominal))  # its own: returned, the parameters in use
-        ch, ident = _model_moved(self.ident.current(self.model), gains[PD_KP], pis[0],
-                                 self.nominal, now)
-        prev = now[None]
-        is_cut = self._cut_next  # the one segment starts at this step
-        self._cut_next = ch
-        # the model in use is ``now`` already: ``apply`` of it changes nothing
-        if self.reanchor and is_cut and ident and valid[0]:
-            cand = b["zero"]
-            if self._next_try(cand, prev, step0) == 0:
-                self._reanchor(now, 0, valid, q, qd, age)
-        p1, p2 = b["p1"], b["p2"]
-        # fed = prev[:, npi:] * err + damp, in that order, where the model is identified
-        _received_one(received["block"], b["block"], ident, now[npi:], err, damp)
-        if ident:
-            self._synced = False
-        elif not self._synced:
-            self._sync()
-        rx = b["rx"]
-        tw.step_into(rx, b["x1"], b["x2"], refs)  # both twins on the twin's references,
-        self.plain.step_into(received, p1, p2, refs)  # as step's segments are
-        if pis[0].tobytes() != now.tobytes():  # else the model in use stays, to the bit
-            self.ident.apply(self.model, pis[-1, :npi])
-            gains[PD_KP] = pis[-1, npi:]
-        if self.reanchor and valid[0]:  # _keep of one step
-            taken = int(tw.status[0]) - 1 - int(age[0])
-            slot = taken % len(self._rx_step)
-            self._rx_step[slot] = taken
-            self._rx_q[slot] = q[0]
-            self._rx_qd[slot] = qd[0]
+        args = (b["state"], valid, age, q, qd, received["block"], *refs, step0, now, out1, out2)
+        code = b["entry"](0, *args)
+        self.plain_out = b["plain"]
+        if code & A_ANCHOR:
+            self._reanchor(now, 0, valid, q, qd, age)
+            code = b["entry"](2 if self._redo else 1, *args)
+        if code & A_APPLY:  # the model in use changes after this step
+            npi = self.ident.npi
+            self.ident.apply(self.model, b["pis"][-1, :npi])
+            tw.gains[PD_KP] = b["pis"][-1, npi:]
         if self._redo:  # a re-anchoring at this step: _choose's own way
-            x1, x2 = self._choose(valid, q, age, step0, b["x1"], b["x2"], p1, p2)
-        else:  # _choose of one step, on the twins' x1 as written (pred: x1, then p1)
-            H = self._past.shape[1]
-            chosen = b["chosen"]
-            _choose_rows(0, 1, valid, age, step0, q, b["pred"], self._past, self._decay,
-                         self._sel, chosen)
-            self._past[:, step0 % H] = b["pred"][:, 0]
-            self.chosen = chosen
-            x1, x2 = (b["x1"], b["x2"]) if chosen[0] else (p1, p2)
-        out1[:] = x1
-        out2[:] = x2
-        return prev
+            x1, x2 = self._choose(valid, q, age, step0, b["x1"], b["x2"], b["p1"], b["p2"])
+            out1[:] = x1
+            out2[:] = x2
+        else:
+            self.chosen = b["chosen"]
+        return now[None]
 
-    def _one_buffers(self, received: dict[str, np.ndarray]) -> dict:
-        """The buffers :meth:`step_into` reuses, one row each."""
+    def _one_buffers(self) -> dict:
+        """The buffers and arguments :meth:`step_into` reuses (one row each), and its
+        compiled entry."""
+        tw, pl = self.twin, self.plain
         n, NPT = self.model.n, len(self.nominal)
-        block = np.zeros((4, 1, n))
-        rx = {"q": block[0], "qd": block[1], "eta_hat": block[2], "tau_hat": block[3],
-              "valid": received["valid"], "age": received["age"], "block": block}
+        pis, changed, at_nominal = np.empty((1, NPT)), np.empty(1, np.bool_), np.empty(1, np.bool_)
+        err, ed, damp = np.empty((1, n)), np.empty((1, n)), np.empty((1, n))
         # each twin's x1 in one array (pred, as _choose stacks them): the identified's, the
         # nominal's
         pred = np.empty((2, 1, n))
-        return {"err": np.empty((1, n)), "ed": np.empty((1, n)), "damp": np.empty((1, n)),
-                "pis": np.empty((1, NPT)), "changed": np.empty(1, np.bool_),
-                "at_nominal": np.empty(1, np.bool_), "zero": np.zeros(1, np.int64),
-                "pred": pred, "x1": pred[0], "p1": pred[1], "x2": np.empty((1, n)),
-                "p2": np.empty((1, n)), "chosen": np.empty(1, np.bool_), "block": block,
-                "rx": rx}
+        x2, p2, chosen = np.empty((1, n)), np.empty((1, n)), np.empty(1, np.bool_)
+        pre, post = self.ident.args()
+        # a parameter of scale 0 never moves (_next_try)
+        scale = np.where(self.ident.scale != 0, self.ident.scale, np.inf)
+
+        def packed(o: Observer) -> tuple:
+            return (o.kind, o.use_tau, o.gains, o.dt, o.model.accel_kernel[1], o._xs, o._hist,
+                    o._ints, o._scratch)
+
+        state = OneTick(self.reanchor, self.kd, err, ed, damp, pre, pis, changed, at_nominal,
+                        post, self.ident.current(self.model), tw.gains[PD_KP], self.nominal,
+                        self._flags, self._tried_p, scale, tw.delay_steps // ANCHOR_RATE,
+                        self.ident.npi, packed(tw), packed(pl), np.zeros((4, 1, n)),
+                        self._rx_step, self._rx_q, self._rx_qd, pred, x2, p2, self._past,
+                        self._decay, self._sel, chosen)
+        return {"entry": _one_entry(tw._tick, pl._tick, self.ident.kernel), "state": state,
+                "pis": pis, "x1": pred[0], "p1": pred[1], "x2": x2, "p2": p2, "chosen": chosen,
+                "plain": (pred[1], p2)}
 
     def _plain(self, received, refs, a: int, b: int, p1, p2) -> None:
         """The nominal twin over rows [a, b) of this chunk, into ``p1``, ``p2``."""

@@ -34,6 +34,7 @@ import numpy as np
 from telerecon.channel import wire
 from telerecon.local import fasttick as ft
 from telerecon.local.baselines import BaselineGroup, Extrapolation
+from telerecon.local.observers import ObserverChunk
 from telerecon.local.pipeline import LocalChunk, LocalPipeline, make_observer, max_age_steps
 from telerecon.robot.nominal import build_nominal
 
@@ -171,6 +172,7 @@ class OnlineLocal:
         self.methods = list(cfg.local.methods)
         self.observers = {m: make_observer(m, cfg, model.clone(), max_age=self.max_age,
                                            reference=reference) for m in self.methods}
+        self._served = self._stand_ins()
         self.offset = 0.0
         self.stats = ReceiveStats()
         self.tick = 0  # the next tick to estimate
@@ -186,6 +188,25 @@ class OnlineLocal:
         self._down = False
         self._had = False
         self._one: LocalChunk | None = None  # the one-tick path's buffers (step_one)
+
+    def _stand_ins(self) -> dict[str, str]:
+        """Methods another one computes anyway, and which: ``twin`` beside ``adaptive`` on
+        an MJCF arm is adaptive's own nominal twin over again (``AdaptiveTwin.stands_for``),
+        which then stands for it (its state, its estimates): one MJCF twin a tick less."""
+        tw, ad = self.observers.get("twin"), self.observers.get("adaptive")
+        stands = getattr(ad, "stands_for", None)
+        if tw is None or stands is None or not stands(tw):
+            return {}
+        self.observers["twin"] = ad.plain
+        return {"twin": "adaptive"}
+
+    def _serve(self, x1: dict, x2: dict) -> None:
+        """The stood-for methods' estimates (:meth:`_stand_ins`) into ``x1``, ``x2``, from
+        what the methods that stand for them have just computed."""
+        for m, by in self._served.items():
+            p1, p2 = self.observers[by].plain_out
+            x1[m][...] = p1
+            x2[m][...] = p2
 
     # ---------------------------------------------------------------- input
 
@@ -275,7 +296,11 @@ class OnlineLocal:
             if down[-1] and not self._down:
                 self.stats.link_downs += 1
             self._down = bool(down[-1])
-        outs = {m: o.step(rx) for m, o in self.observers.items()}
+        outs = {m: o.step(rx) for m, o in self.observers.items() if m not in self._served}
+        for m, by in self._served.items():
+            p1, p2 = self.observers[by].plain_out
+            outs[m] = ObserverChunk(x1=p1, x2=p2)
+        outs = {m: outs[m] for m in self.methods}
         if self._one is not None:  # the one-tick prelude goes on from here
             self._mirror()
         self.tick += n_t
@@ -297,10 +322,11 @@ class OnlineLocal:
         # every method's estimates in one block, (methods, x1/x2, 1, n): the plain observers
         # of one compiled loop write theirs in one call (ObserverGroup), the others by name
         self._xblock = np.zeros((len(self.methods), 2, 1, n))
-        self._group, self._rest = None, list(self.observers.items())
+        steps = [(m, o) for m, o in self.observers.items() if m not in self._served]
+        self._group, self._rest = None, steps
         from telerecon.local.observers import Observer, ObserverGroup
 
-        plain = [m for m, o in self.observers.items() if type(o) is Observer]
+        plain = [m for m, o in steps if type(o) is Observer]
         twins = [m for m in plain if self.observers[m].reference is not None]
         members = [m for m in plain if m not in twins[1:]]  # one twin at most
         group = [self.observers[m] for m in members]
@@ -309,7 +335,7 @@ class OnlineLocal:
         # beside adaptive: the tick's hot p50 104-128 -> 65-112 us, benchmarks/local_tick.py)
         if group and ObserverGroup.fits(group) and group[0].dt == self.dt:
             self._group = ObserverGroup(group, [self.methods.index(m) for m in members])
-            self._rest = [(m, o) for m, o in self.observers.items() if m not in members]
+            self._rest = [(m, o) for m, o in steps if m not in members]
         self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
         self._prelude_buffers()
         xb = self._xblock
@@ -448,6 +474,8 @@ class OnlineLocal:
                 c.x2[m][:] = r.x2
                 if getattr(r, "params", None) is not None:
                     c.params[m] = r.params
+        if self._served:
+            self._serve(c.x1, c.x2)
         if pairs is not None:  # the caller's arrays
             for m, (a, b) in pairs.items():
                 a[:] = c.x1[m]

@@ -49,15 +49,15 @@ def _arrivals(steps: int, D: int, seed: int) -> list[list[int]]:
     return out
 
 
-def _fed_twice(cfg, seed: int):
-    """Two local sides of ``cfg`` fed the same datagrams on the same arrival schedule:
-    yields (i, a, b) at each step i, after its arrivals, for ``a.step`` and
-    ``b.step_one`` (or a mix) to be compared."""
+def _fed_twice(cfg, seed: int, cfg_b=None):
+    """Two local sides of ``cfg`` (the second of ``cfg_b``, if given: other methods) fed
+    the same datagrams on the same arrival schedule: yields (i, a, b) at each step i,
+    after its arrivals, for ``a.step`` and ``b.step_one`` (or a mix) to be compared."""
     steps = cfg.steps
     grams = _datagrams(cfg, steps)
     arrive = _arrivals(steps, cfg.delay_steps, seed)
     a = OnlineLocal(cfg, exact=True)
-    b = OnlineLocal(cfg, exact=True)
+    b = OnlineLocal(cfg if cfg_b is None else cfg_b, exact=True)
     for i in range(steps):
         for k in arrive[i]:
             a.feed(grams[k])
@@ -94,16 +94,24 @@ def test_step_one_equals_step_bit_for_bit(name, sets):
                    "local.adaptive_every": 5}),
     ("ideal", {"sim.T": 1.5, "channel.delay": 0.05, "local.max_age": 0.09,
                "nominal.mass_scale": 0.8, "local.adaptive_every": 5}),
+    # friction its scales cannot model: the estimate falls back to the nominal model at
+    # step 526, and the twin takes the nominal twin's state (the compiled call's _sync)
+    ("hard_real", {"sim.T": 0.6, "channel.delay": 0.05, "local.max_age": 0.09,
+                   "local.adaptive_every": 5}),
 ])
 def test_adaptive_step_one_equals_step_bit_for_bit(name, sets):
-    """adaptive's one-tick path (AdaptiveTwin.step_into) against its chunk of one step on
-    a link that loses, duplicates, reorders and goes down: estimates and parameters."""
+    """adaptive's one-tick path (AdaptiveTwin.step_into, one compiled call) against its
+    chunk of one step on a link that loses, duplicates, reorders and goes down: estimates
+    and parameters, through re-anchorings and a return to the nominal model."""
     methods = ["twin", "adaptive", "proposed"]
     cfg = scenario(name, {**sets, "local.methods": methods}).config
     moved = False
+    syncs = 0
     for i, a, b in _fed_twice(cfg, 4):
         ca = a.step(np.array([i * cfg.sim.dt]))
+        was = b.observers["adaptive"]._synced
         cb = b.step_one(i * cfg.sim.dt)
+        syncs += b.observers["adaptive"]._synced and not was
         for m in methods:
             assert np.array_equal(ca.x1[m], cb.x1[m]), (i, m)
             assert np.array_equal(ca.x2[m], cb.x2[m]), (i, m)
@@ -111,7 +119,57 @@ def test_adaptive_step_one_equals_step_bit_for_bit(name, sets):
         moved |= bool(np.any(cb.params["adaptive"] != b.observers["adaptive"].nominal))
     assert moved  # the identification moved the parameters
     assert b.observers["adaptive"].anchors  # and re-anchored the twin (step_into's _redo)
+    assert syncs >= (name == "hard_real")  # and came back to the nominal model's twin
     assert a.stats == b.stats and b.stats.link_downs >= 1
+
+
+def test_adaptives_nominal_twin_stands_for_the_twin_method():
+    """On an MJCF arm ``twin`` beside ``adaptive`` is adaptive's own nominal twin
+    (AdaptiveTwin.stands_for): stepped once, its estimates are the twin method's, bit for
+    bit those of a local side that runs ``twin`` alone, by chunks and tick by tick."""
+    sets = {"sim.T": 0.6, "channel.delay": 0.05, "local.max_age": 0.09,
+            "local.adaptive_every": 5}
+    both = scenario("arm7_hard", {**sets, "local.methods": ["twin", "adaptive"]}).config
+    alone = scenario("arm7_hard", {**sets, "local.methods": ["twin"]}).config
+    for i, a, b in _fed_twice(alone, 4, both):
+        if i == 0:
+            assert b._served == {"twin": "adaptive"} and a._served == {}
+            assert b.observers["twin"] is b.observers["adaptive"].plain
+        ca = a.step_one(i * alone.sim.dt)
+        t = np.array([i * alone.sim.dt])
+        cb = b.step(t) if i % 7 == 3 else b.step_one(i * alone.sim.dt)
+        assert np.array_equal(ca.x1["twin"], cb.x1["twin"]), i
+        assert np.array_equal(ca.x2["twin"], cb.x2["twin"]), i
+    assert b.observers["adaptive"].anchors  # adaptive's own twin moved off the nominal one
+    assert not np.array_equal(cb.x1["twin"], cb.x1["adaptive"])
+
+
+def test_adaptive_stands_for_a_twin_only_where_it_is_the_same():
+    """Only a twin made as adaptive's nominal twin is (the same loop, gains, torque input,
+    state, on the same MjModel) is stood for; never on the two-link arm (adaptive's
+    nominal twin runs the base-parameter model) or with identification off."""
+    from telerecon.local.pipeline import make_observer
+
+    sets = {"sim.T": 0.5, "channel.delay": 0.05, "local.max_age": 0.09}
+    cfg = scenario("arm7_hard", {**sets, "local.methods": ["twin", "adaptive"]}).config
+    on = OnlineLocal(cfg)
+    ad = on.observers["adaptive"]
+
+    def twin(over=None, model=ad.plain.model):
+        c = scenario("arm7_hard", {**sets, **(over or {})}).config
+        return make_observer("twin", c, model.clone(), max_age=on.max_age)
+
+    assert ad.stands_for(twin())
+    assert not ad.stands_for(twin({"local.twin_Kp": 2.0}))  # another correction gain
+    assert not ad.stands_for(twin({"local.assumed_kd": 5.0}))  # another belief of kd
+    assert not ad.stands_for(twin({"local.torque_input": "tau"}))
+    other = twin(model=on.observers["twin"].model)  # another build's MjModel: not the same
+    other.model = type(other.model)(other.model.model.__copy__(), other.model.evaluation)
+    assert not ad.stands_for(other)
+    for name, over in (("ideal", {}), ("arm7_hard", {"local.adaptive_gain": 0.0})):
+        c = scenario(name, {**sets, **over, "local.methods": ["twin", "adaptive"]}).config
+        assert OnlineLocal(c)._served == {}
+
 
 
 def test_step_one_and_chunks_mixed():
