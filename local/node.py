@@ -40,9 +40,12 @@ if TYPE_CHECKING:  # pragma: no cover
 #: a lockstep local gives up when the relay is silent this long
 LOCKSTEP_TIMEOUT_S = 20.0
 #: a catch-up of this many ticks or fewer runs the one-tick path per tick (OnlineLocal's
-#: step_one equals its step bit for bit); a longer one is one chunk (the batch path's
-#: set-up costs about two one-tick steps: measured on ideal and arm7_hard)
-CATCH_UP_BY_TICKS = 2
+#: step_one equals its step bit for bit); a longer one is one chunk.  The batch path's
+#: set-up costs about six one-tick steps on arm7_hard and twelve on ideal: a chunk of 8
+#: costs 1.16 and 1.8 x its ticks one by one (benchmarks/catch_up.py).  In a slow hour's
+#: live run on arm7_hard the chunks of 3 and more, at 2, took more of the local side's
+#: CPU than all its single ticks (py-spy: 21 % of its samples against 16 %)
+CATCH_UP_BY_TICKS = 8
 
 
 _F8 = np.dtype("<f8")
