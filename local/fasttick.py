@@ -74,6 +74,7 @@ class TickReference:
         self.keep = int(keep)
         self.clip = clip
         self._blocks: dict = {}  # A -> (k0, q, qd)
+        self._prog: np.ndarray | bool | None = None  # late's program (None: not yet asked)
 
     def _fill(self, k: int, A: int | None):
         t = (k + np.arange(self.block)) * self.dt
@@ -95,6 +96,95 @@ class TickReference:
             blk = self._fill(k, A)
         i = k - blk[0]
         return blk[1][i:i + 1], blk[2][i:i + 1]
+
+    def late(self, k: int, A: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`at` ``(k, A)``, evaluated at its one time where the reference is one a
+        compiled call evaluates (:func:`ref_program`), into two rows of this object's that
+        the next call overwrites.  A live link's age wanders (on ``arm7_hard`` in a slow
+        hour 38 ages in 15 s, 2001 +- 15 ticks): a block per age evaluated 256 ticks to
+        use one in 38, 268 blocks a second, 14 % of the live local's CPU samples."""
+        if self._prog is None:
+            prog = ref_program(self.ref) if self.clip else None
+            self._prog = False if prog is None else prog
+            if prog is not None:  # (PaperReference: two joints)
+                i = int(np.flatnonzero(prog[::3] != R_LAG)[0]) * 3
+                row = np.empty((2, 1, 2 if prog[i] == R_PAPER else int(prog[i + 1])))
+                self._row = row[0], row[1], row[0, 0], row[1, 0]
+        if self._prog is False:
+            return self.at(k, A)
+        # the batch path's operations, in its order (Observer.references): k dt - A dt - lag,
+        # then np.maximum with 0
+        t = k * self.dt - A * self.dt - self.lag
+        q, qd, q0, qd0 = self._row
+        _ref_at(self._prog, t if t >= 0.0 or t != t else 0.0, q0, qd0)
+        return q, qd
+
+
+#: the pure references a compiled call evaluates at one time (:func:`ref_program`)
+R_PAPER, R_SINES, R_LAG = 1.0, 2.0, 3.0
+
+
+def ref_program(ref) -> np.ndarray | None:
+    """``ref`` as the numbers :func:`_ref_at` evaluates: each LaggedReference's (R_LAG, lag,
+    dt), then (R_PAPER, rate, end, amplitude, omega) or (R_SINES, n, offset, amplitude,
+    omega, phase: n each); None for any other (a file's: its interpolation stays numpy's)."""
+    out: list[float] = []
+    while isinstance(ref, LaggedReference):
+        out += [R_LAG, float(ref.lag), float(ref.dt)]
+        ref = ref.reference
+    if type(ref) is PaperReference:
+        out += [R_PAPER, ref.ramp_rate, ref.ramp_end, ref.amplitude_b, ref.omega_b]
+    elif type(ref) is SinesReference:
+        parts = [np.asarray(v, dtype=float) for v in (ref.offset, ref.amplitude, ref.omega,
+                                                      ref.phase)]
+        if any(p.ndim != 1 or len(p) != len(parts[0]) for p in parts):
+            return None  # (broadcast shapes: numpy's to evaluate)
+        out += [R_SINES, len(parts[0])]
+        for p in parts:
+            out += p.tolist()
+    else:
+        return None
+    return np.array(out, dtype=float)
+
+
+@njit(cache=True, inline="always")
+def _maximum(a, b):  # pragma: no cover - compiled
+    """``np.maximum`` of two floats (NaN, and the first of two equal)."""
+    return a if a >= b or a != a else b
+
+
+@njit(cache=True)
+def _ref_at(prog, t, q, qd):  # pragma: no cover - compiled
+    """The reference of :func:`ref_program` at time ``t`` into ``q``, ``qd`` (n,): each
+    class's ``__call__`` element by element, its operations in its order (the same
+    floats: numpy's sin and cos are libm's, as numba's are; tests/test_fast_tick.py)."""
+    i = 0
+    while prog[i] == R_LAG:
+        lag, dt = prog[i + 1], prog[i + 2]
+        if dt <= 0:
+            t = _maximum(t - lag, 0.0)
+        else:
+            j = np.floor((t - lag) / dt + 1e-9)
+            t = _maximum(j, 0.0) * dt
+        i += 3
+    if prog[i] == R_PAPER:
+        rate, end, amp, om = prog[i + 1], prog[i + 2], prog[i + 3], prog[i + 4]
+        if t <= end:
+            q[0] = rate * t
+            qd[0] = rate
+        else:
+            q[0] = rate * end
+            qd[0] = 0.0
+        q[1] = amp * np.sin(om * t)
+        qd[1] = amp * om * np.cos(om * t)
+    else:
+        n = int(prog[i + 1])
+        o = i + 2
+        for j in range(n):
+            a, w = prog[o + n + j], prog[o + 2 * n + j]
+            arg = w * t + prog[o + 3 * n + j]
+            q[j] = prog[o + j] + a * np.sin(arg)
+            qd[j] = a * w * np.cos(arg)
 
 
 #: the one-tick prelude's state S (int64): OnlineLocal's max_age; its ``_had``, ``_down``

@@ -617,7 +617,7 @@ class Observer:
         :meth:`_tick_reference` made): the one-tick paths' call, without the checks."""
         ref = self._tick_ref
         k = int(self.status[0])
-        return (*ref.at(k), *ref.at(k, int(age[0])))
+        return (*ref.at(k), *ref.late(k, int(age[0])))
 
     def _tick_reference(self):
         """The block-evaluated reference of the one-tick path, or None (not pure)."""

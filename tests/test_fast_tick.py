@@ -243,6 +243,30 @@ def test_tick_reference_rows_are_the_batch_floats():
     assert not is_pure(RecordedReference(2, dt, 10))
 
 
+def test_a_late_reference_row_at_its_one_time_is_the_batch_float():
+    """TickReference.late evaluates the sample's reference at its one time, compiled
+    (fasttick._ref_at): the floats of each reference's own numpy evaluation, for the
+    paper's, seven sines, both kinds of lag, at ages that wander, over an hour of ticks."""
+    dt = 1e-3
+    rng = np.random.default_rng(5)
+    sines = SinesReference(*(tuple(rng.uniform(-2, 2, 7)) for _ in range(4)))
+    refs = (PaperReference(), PaperReference(ramp_end=3.0), sines,
+            LaggedReference(PaperReference(), 0.0105, dt), LaggedReference(sines, 0.0105, dt),
+            LaggedReference(sines, 0.0123))
+    ks = np.r_[0, 1, 2000, 2999, 3000, 3001, rng.integers(0, 3_600_000, 400)]
+    for ref in refs:
+        for lag in (0.0, 0.0123):
+            tr = TickReference(ref, dt, lag)
+            for k in ks:
+                for A in (0, 3, int(rng.integers(1990, 2030)), int(k) + 5):
+                    q, qd = tr.late(int(k), A)
+                    t = (k + np.arange(1)) * dt
+                    tq, tqd = ref(np.maximum(t - np.array([A]) * dt - lag, 0.0))
+                    assert np.array_equal(q, tq) and np.array_equal(qd, tqd), (ref, k, A, lag)
+            assert tr._prog is not False  # (evaluated at its time, not from blocks)
+    assert tr._blocks == {}
+
+
 @pytest.mark.parametrize("name,sets", [("ideal", {}), ("hard", {}), ("arm7_hard", {}),
                                        ("ideal", {"disturbance.amplitude": 0.3,
                                                   "sim.T": 0.7})])
