@@ -51,6 +51,7 @@ from numba import types as nbtypes
 from numba.experimental import structref
 
 from telerecon.jit import njit
+from telerecon.local.fasttick import _ref_at, ref_program
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.local.stages.adaptive import AdaptiveParameters
 from telerecon.remote.pd import PDLaw
@@ -1136,24 +1137,30 @@ class OneTick(structref.StructRefProxy):
 
 
 #: :class:`OneTick`'s fields, in :func:`_adaptive_one`'s order of use
-ONE_TICK_FIELDS = ("reanchor", "kd", "err", "ed", "damp", "pre", "pis", "changed",
-                   "at_nominal", "post", "cur", "kp", "nominal", "flags", "tried", "scale",
-                   "min_gap", "npi", "tw", "pl", "block", "rx_step", "rx_q", "rx_qd", "pred",
-                   "x2", "p2", "past", "decay", "sel", "chosen")
+ONE_TICK_FIELDS = ("late", "prog", "dt", "lag", "reanchor", "kd", "err", "ed", "damp", "pre",
+                   "pis", "changed", "at_nominal", "post", "cur", "kp", "nominal", "flags",
+                   "tried", "scale", "min_gap", "npi", "tw", "pl", "block", "rx_step", "rx_q",
+                   "rx_qd", "pred", "x2", "p2", "past", "decay", "sel", "chosen")
 structref.define_constructor(OneTick, OneTickType, ONE_TICK_FIELDS)
 structref.define_boxing(OneTickType, OneTick)
 
 
 def _adaptive_one(part, s, valid, age, q, qd, src, qr, qdr, qr_d, qdr_d, step0, now, out1,
-                  out2):  # pragma: no cover - compiled
+                  out2, sv1, sv2):  # pragma: no cover - compiled
     """:meth:`AdaptiveTwin.step_into`'s tick in one call, the same operations in the same
-    order: part 0 from the start (the errors, the identification, the model in use, whether
-    a re-anchoring is tried: then A_ANCHOR, before the twins); part 1 from the twins on
-    (the twin fed, synced, both twins stepped on ``tw``'s and ``pl``'s packed state, the
-    sample kept, the choice); part 2 the same but the choice, which Python makes after a
-    re-anchoring.  ``s``: the :class:`OneTick` of the observer.  Returns the A_* bits."""
+    order: part 0 from the start (the sample's reference, with ``s.late``, at its time as
+    ``TickReference.late`` evaluates it, into ``qr_d``, ``qdr_d``; the errors, the
+    identification, the model in use, whether a re-anchoring is tried: then A_ANCHOR,
+    before the twins); part 1 from the twins on (the twin fed, synced, both twins stepped
+    on ``tw``'s and ``pl``'s packed state, the nominal twin's estimates also into ``sv1``,
+    ``sv2``, the sample kept, the choice); part 2 the same but the choice, which Python
+    makes after a re-anchoring.  ``s``: the :class:`OneTick` of the observer.  Returns the
+    A_* bits."""
     err, damp, flags, tw, pl, pred, block = s.err, s.damp, s.flags, s.tw, s.pl, s.pred, s.block
     if part == 0:
+        if s.late:  # k dt - A dt - lag, then np.maximum with 0 (TickReference.late)
+            t = step0 * s.dt - age[0] * s.dt - s.lag
+            _ref_at(s.prog, t if t >= 0.0 or t != t else 0.0, qr_d[0], qdr_d[0])
         _errors_one(qr_d, q, qdr_d, qd, s.kd, err, s.ed, damp)
         _IDENT(valid, age, q, qd, err, s.ed, damp, s.kd, step0, *s.pre, s.pis, s.changed,
                s.at_nominal, *s.post)
@@ -1189,6 +1196,9 @@ def _adaptive_one(part, s, valid, age, q, qd, src, qr, qdr, qr_d, qdr_d, step0, 
         tw[7], pred[0], s.x2, tw[8])
     _PL(pl[0], valid, age, src, pl[1], pl[2], pl[3], pl[4], qr, qdr, qr_d, qdr_d, pl[5], pl[6],
         pl[7], pred[1], s.p2, pl[8])
+    for j in range(pred.shape[2]):  # (the method it stands for: OnlineLocal._served)
+        sv1[0, j] = pred[1, 0, j]
+        sv2[0, j] = s.p2[0, j]
     code = 0
     a = s.pis[0].view(np.int64)  # the model in use stays, to the bit, unless
     b = now.view(np.int64)
@@ -1221,13 +1231,16 @@ def _adaptive_one(part, s, valid, age, q, qd, src, qr, qdr, qr_d, qdr_d, step0, 
     return code
 
 
-def _observers_digest() -> str:
-    """The digest of local/observers.py, which the one-tick entries compile in (the twins'
-    loops; numba's cache checks only this file's time stamp)."""
-    from telerecon.local import observers
+def _compiled_in_digest() -> str:
+    """The digest of local/observers.py and local/fasttick.py, which the one-tick entries
+    compile in (the twins' loops, the reference's evaluation; numba's cache checks only
+    this file's time stamp)."""
+    from telerecon.local import fasttick, observers
 
-    return hashlib.sha1(Path(observers.__file__).read_bytes(),
-                        usedforsecurity=False).hexdigest()[:8]
+    h = hashlib.sha1(usedforsecurity=False)
+    for path in (observers.__file__, fasttick.__file__):
+        h.update(Path(path).read_bytes())
+    return h.hexdigest()[:8]
 
 
 _ENTRIES: dict = {}
@@ -1243,7 +1256,7 @@ def _one_entry(tw_tick, pl_tick, kernel):
 
         ticks = list(obs.TICK.values())
         name = (f"_adaptive_one_{ticks.index(tw_tick)}{ticks.index(pl_tick)}_"
-                f"{kernel.py_func.__name__}_{_observers_digest()}")
+                f"{kernel.py_func.__name__}_{_compiled_in_digest()}")
         fn = _ENTRIES[key] = njit(cache=True, error_model="numpy", nogil=True)(
             obs._with_globals(_adaptive_one, name,
                               {"_TW": tw_tick, "_PL": pl_tick, "_IDENT": kernel}))
@@ -1771,12 +1784,15 @@ class AdaptiveTwin:
         return ObserverChunk(x1=x1, x2=x2, params=prev)
 
     def step_into(self, received: dict[str, np.ndarray], out1: np.ndarray,
-                  out2: np.ndarray) -> np.ndarray:
+                  out2: np.ndarray, serve: tuple[np.ndarray, np.ndarray] | None = None
+                  ) -> np.ndarray:
         """:meth:`step` for one tick (the live local side's, ``OnlineLocal.step_one``):
-        ``received`` and ``out1``, ``out2`` as :meth:`Observer.step_into` takes them.
-        Returns the parameters in use, (1, P).  The same operations as :meth:`step` on a
-        chunk of one step, where a chunk has one segment (the model changes, if at all,
-        after its step): the same numbers, bit for bit, in one compiled call
+        ``received`` and ``out1``, ``out2`` as :meth:`Observer.step_into` takes them;
+        ``serve``: two more (1, n) arrays the nominal twin's estimates go into (the method
+        it stands for, :meth:`stands_for`).  Returns the parameters in use, (1, P).  The
+        same operations as :meth:`step` on a chunk of one step, where a chunk has one
+        segment (the model changes, if at all, after its step): the same numbers, bit for
+        bit, in one compiled call
         (:func:`_adaptive_one`), back in Python only to try a re-anchoring and to write a
         model that has changed."""
         tw = self.twin
@@ -1789,13 +1805,20 @@ class AdaptiveTwin:
                 r = self.step({k: v.copy() for k, v in received.items() if k != "block"})
                 out1[:] = r.x1
                 out2[:] = r.x2
+                if serve is not None:
+                    serve[0][:], serve[1][:] = self.plain_out
                 return r.params
             b = self._one = self._one_buffers()
         valid, age, q, qd = received["valid"], received["age"], received["q"], received["qd"]
-        refs = tw.tick_references(age)  # (pure: the path's condition)
         step0 = int(tw.status[0])
+        # the twin's references (tick_references): now from its blocks, the sample's at its
+        # time in the compiled call where it can (b["late"]), else from blocks too
+        qr, qdr = tw._tick_ref.at(step0)
+        lq, lqd = b["late"] or tw._tick_ref.late(step0, int(age[0]))
+        s1, s2 = b["plain"] if serve is None else serve
         now = np.empty(len(self.nominal))  # its own: returned, the parameters in use
-        args = (b["state"], valid, age, q, qd, received["block"], *refs, step0, now, out1, out2)
+        args = (b["state"], valid, age, q, qd, received["block"], qr, qdr, lq, lqd, step0, now,
+                out1, out2, s1, s2)
         code = b["entry"](0, *args)
         self.plain_out = b["plain"]
         if code & A_ANCHOR:
@@ -1832,7 +1855,11 @@ class AdaptiveTwin:
             return (o.kind, o.use_tau, o.gains, o.dt, o.model.accel_kernel[1], o._xs, o._hist,
                     o._ints, o._scratch)
 
-        state = OneTick(self.reanchor, self.kd, err, ed, damp, pre, pis, changed, at_nominal,
+        prog = ref_program(tw._tick_ref.ref) if tw._tick_ref.clip else None
+        late = (np.empty((1, n)), np.empty((1, n))) if prog is not None else ()
+        state = OneTick(prog is not None, np.zeros(1) if prog is None else prog, tw.dt,
+                        tw._tick_ref.lag, self.reanchor, self.kd, err, ed, damp, pre, pis,
+                        changed, at_nominal,
                         post, self.ident.current(self.model), tw.gains[PD_KP], self.nominal,
                         self._flags, self._tried_p, scale, tw.delay_steps // ANCHOR_RATE,
                         self.ident.npi, packed(tw), packed(pl), np.zeros((4, 1, n)),
@@ -1840,7 +1867,7 @@ class AdaptiveTwin:
                         self._decay, self._sel, chosen)
         return {"entry": _one_entry(tw._tick, pl._tick, self.ident.kernel), "state": state,
                 "pis": pis, "x1": pred[0], "p1": pred[1], "x2": x2, "p2": p2, "chosen": chosen,
-                "plain": (pred[1], p2)}
+                "plain": (pred[1], p2), "late": late}
 
     def _plain(self, received, refs, a: int, b: int, p1, p2) -> None:
         """The nominal twin over rows [a, b) of this chunk, into ``p1``, ``p2``."""

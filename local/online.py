@@ -26,6 +26,7 @@ reaches an observer.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -200,13 +201,11 @@ class OnlineLocal:
         self.observers["twin"] = ad.plain
         return {"twin": "adaptive"}
 
-    def _serve(self, x1: dict, x2: dict) -> None:
-        """The stood-for methods' estimates (:meth:`_stand_ins`) into ``x1``, ``x2``, from
-        what the methods that stand for them have just computed."""
-        for m, by in self._served.items():
-            p1, p2 = self.observers[by].plain_out
-            x1[m][...] = p1
-            x2[m][...] = p2
+    def _serving(self, step_into, m: str, rx: dict, out1: np.ndarray, out2: np.ndarray):
+        """``step_into`` of a method that stands for ``m`` (:meth:`_stand_ins`), writing
+        ``m``'s estimates (this tick's rows, :meth:`_use_block` may move them) too."""
+        c = self._one
+        return step_into(rx, out1, out2, (c.x1[m], c.x2[m]))
 
     # ---------------------------------------------------------------- input
 
@@ -337,6 +336,8 @@ class OnlineLocal:
             self._group = ObserverGroup(group, [self.methods.index(m) for m in members])
             self._rest = [(m, o) for m, o in steps if m not in members]
         self._fast = {m: getattr(o, "step_into", None) for m, o in self.observers.items()}
+        for m, by in self._served.items():  # the one standing for it writes its estimates
+            self._fast[by] = functools.partial(self._serving, self._fast[by], m)
         self._prelude_buffers()
         xb = self._xblock
         return LocalChunk(valid=rx["valid"], q_d=rx["q"], qd_d=rx["qd"], eta_d=rx["eta_hat"],
@@ -474,8 +475,6 @@ class OnlineLocal:
                 c.x2[m][:] = r.x2
                 if getattr(r, "params", None) is not None:
                     c.params[m] = r.params
-        if self._served:
-            self._serve(c.x1, c.x2)
         if pairs is not None:  # the caller's arrays
             for m, (a, b) in pairs.items():
                 a[:] = c.x1[m]
