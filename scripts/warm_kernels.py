@@ -68,8 +68,8 @@ def main() -> int:
     # the live local side's one-tick path (local/online.py warm_up, which also steps each
     # group member's own packed call, as a twin following an operator runs): the observers'
     # group entry and adaptive's one-tick path on the two-link arm; the group of one (two-link
-    # twin; MJCF twin beside adaptive); adaptive's twins with identified friction (MuJoCo's
-    # friction loop); the prelude alone (one method)
+    # twin; MJCF twin); adaptive's compiled tick on an MJCF arm, and with identified friction
+    # (MuJoCo's friction loop); the prelude alone (one method)
     from telerecon.local.online import warm_up
 
     cfg = load_scenario("ideal", {**SHORT, "local.methods": ["proposed", "no_torque", "hgp",
@@ -77,8 +77,10 @@ def main() -> int:
     warm_up(cfg, exact=True)
     for name, sets in (("ideal", {"local.methods": ["twin"]}),
                        ("arm3_ideal", {"local.methods": ["proposed", "twin"]}),
-                       # the MJCF twin as a group of one beside adaptive (issue 28's case)
+                       # adaptive's compiled tick, standing for the twin beside it (issue
+                       # 28's case), and the MJCF twin as a group of one
                        ("arm7_hard", {"local.methods": ["twin", "adaptive"]}),
+                       ("arm7_hard", {"local.methods": ["twin"]}),
                        ("arm7_hard", {"local.methods": ["adaptive"],
                                       "local.adaptive_parameters": "friction"}),
                        ("ideal", {"local.methods": ["hold"]})):
