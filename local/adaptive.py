@@ -1496,6 +1496,20 @@ class MjcfIdentification(_Identification):
         return self._rho
 
 
+class _Flag:
+    """A bool attribute of an :class:`AdaptiveTwin` kept in its ``_flags`` (F_*), which the
+    compiled tick (:func:`_adaptive_one`) reads and writes too."""
+
+    def __init__(self, i: int) -> None:
+        self.i = i
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else bool(obj._flags[self.i])
+
+    def __set__(self, obj, v: bool) -> None:
+        obj._flags[self.i] = v
+
+
 class AdaptiveTwin:
     """The twin (:class:`~telerecon.local.observers.Observer` ``"twin"``) on a model it
     identifies from what has arrived (module docstring).
@@ -1533,6 +1547,8 @@ class AdaptiveTwin:
     #: the columns of :attr:`ObserverChunk.params <telerecon.local.observers.ObserverChunk>`
     #: (for an MJCF arm the identification's own names: it depends on the arm)
     parameter_names: tuple[str, ...] = PARAMETER_NAMES
+    _synced = _Flag(F_SYNCED)
+    _cut_next = _Flag(F_CUT)
 
     @staticmethod
     def true_parameters(cfg: Config) -> np.ndarray:
@@ -1613,22 +1629,6 @@ class AdaptiveTwin:
         #: the last step's or chunk's estimates of the nominal twin (:attr:`plain`), x1 and
         #: x2 (N, n), where identification is on (:meth:`stands_for`)
         self.plain_out: tuple[np.ndarray, np.ndarray] | None = None
-
-    @property
-    def _synced(self) -> bool:
-        return bool(self._flags[F_SYNCED])
-
-    @_synced.setter
-    def _synced(self, v: bool) -> None:
-        self._flags[F_SYNCED] = v
-
-    @property
-    def _cut_next(self) -> bool:
-        return bool(self._flags[F_CUT])
-
-    @_cut_next.setter
-    def _cut_next(self, v: bool) -> None:
-        self._flags[F_CUT] = v
 
     @property
     def _tried(self) -> tuple[int, np.ndarray]:
