@@ -331,7 +331,8 @@ class OnlineLocal:
         group = [self.observers[m] for m in members]
         # (the group's entry ages the sample with the group's dt: this side's).  A group of
         # one too: the entry chooses the sample and steps it in one call (arm7_hard's twin
-        # beside adaptive: the tick's hot p50 104-128 -> 65-112 us, benchmarks/local_tick.py)
+        # beside adaptive, before adaptive stood for it: the tick's hot p50 104-128 -> 65-112
+        # us, benchmarks/local_tick.py)
         if group and ObserverGroup.fits(group) and group[0].dt == self.dt:
             self._group = ObserverGroup(group, [self.methods.index(m) for m in members])
             self._rest = [(m, o) for m, o in steps if m not in members]
