@@ -51,7 +51,7 @@ from numba import types as nbtypes
 from numba.experimental import structref
 
 from telerecon.jit import njit
-from telerecon.local.fasttick import _ref_at, ref_program
+from telerecon.local.fasttick import late_at, ref_program
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.local.stages.adaptive import AdaptiveParameters
 from telerecon.remote.pd import PDLaw
@@ -1158,9 +1158,8 @@ def _adaptive_one(part, s, valid, age, q, qd, src, qr, qdr, qr_d, qdr_d, step0, 
     A_* bits."""
     err, damp, flags, tw, pl, pred, block = s.err, s.damp, s.flags, s.tw, s.pl, s.pred, s.block
     if part == 0:
-        if s.late:  # k dt - A dt - lag, then np.maximum with 0 (TickReference.late)
-            t = step0 * s.dt - age[0] * s.dt - s.lag
-            _ref_at(s.prog, t if t >= 0.0 or t != t else 0.0, qr_d[0], qdr_d[0])
+        if s.late:  # (TickReference.late's)
+            late_at(s.prog, step0, age[0], s.dt, s.lag, qr_d[0], qdr_d[0])
         _errors_one(qr_d, q, qdr_d, qd, s.kd, err, s.ed, damp)
         _IDENT(valid, age, q, qd, err, s.ed, damp, s.kd, step0, *s.pre, s.pis, s.changed,
                s.at_nominal, *s.post)
@@ -1309,9 +1308,16 @@ class _Identification:
         raise NotImplementedError
 
     def scratch(self) -> tuple[np.ndarray, ...]:
-        """The kernel's scratch arrays (its ``work``), made once: a live tick's call made
-        them anew, fourteen allocations a tick on an MJCF arm."""
+        """The kernel's scratch arrays (its ``work``): a live tick's call made them anew,
+        fourteen allocations a tick on an MJCF arm."""
         raise NotImplementedError
+
+    @property
+    def work(self) -> tuple[np.ndarray, ...]:
+        """:meth:`scratch`, made at the first run and kept."""
+        if self._work is None:
+            self._work = self.scratch()
+        return self._work
 
     def run(self, valid, age, q, qd, err, ed, damp, kd, step0, out, changed,
             at_nominal) -> None:
@@ -1344,10 +1350,8 @@ class TwoLinkIdentification(_Identification):
     kernel = staticmethod(identify)
 
     def args(self) -> tuple[tuple, tuple]:
-        if self._work is None:
-            self._work = self.scratch()
         return (*self._schedule(), self.scale, self.nominal, *self._state(), self.gate), \
-            (self._work,)
+            (self.work,)
 
     def scratch(self) -> tuple[np.ndarray, ...]:
         NPT = len(self.nominal)
@@ -1467,10 +1471,8 @@ class MjcfIdentification(_Identification):
     kernel = staticmethod(identify_mjcf)
 
     def args(self) -> tuple[tuple, tuple]:
-        if self._work is None:
-            self._work = self.scratch()
         return (*self._schedule(), self.scale, self.nominal, *self._state()), \
-            (*self._mj, self._work)
+            (*self._mj, self.work)
 
     def scratch(self) -> tuple[np.ndarray, ...]:
         n, NPT = self.params.nv, len(self.nominal)
@@ -1662,8 +1664,7 @@ class AdaptiveTwin:
                 and other.delay_steps == pl.delay_steps
                 and other.reference_lag == pl.reference_lag
                 and (r is r0 or (type(r) is type(r0) and is_pure(r))))
-        return same and all(np.array_equal(getattr(other, k), getattr(pl, k)) and
-                            getattr(other, k).shape == getattr(pl, k).shape
+        return same and all(np.array_equal(getattr(other, k), getattr(pl, k))
                             for k in ("gains", "_xs", "_hist", "_ints"))
 
     @property
@@ -1792,9 +1793,8 @@ class AdaptiveTwin:
         it stands for, :meth:`stands_for`).  Returns the parameters in use, (1, P).  The
         same operations as :meth:`step` on a chunk of one step, where a chunk has one
         segment (the model changes, if at all, after its step): the same numbers, bit for
-        bit, in one compiled call
-        (:func:`_adaptive_one`), back in Python only to try a re-anchoring and to write a
-        model that has changed."""
+        bit, in one compiled call (:func:`_adaptive_one`), back in Python only to try a
+        re-anchoring and to write a model that has changed."""
         tw = self.twin
         b = self._one
         if b is None:  # (what decides the path is fixed when the observer is built)

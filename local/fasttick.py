@@ -106,17 +106,13 @@ class TickReference:
         if self._prog is None:
             prog = ref_program(self.ref) if self.clip else None
             self._prog = False if prog is None else prog
-            if prog is not None:  # (PaperReference: two joints)
-                i = int(np.flatnonzero(prog[::3] != R_LAG)[0]) * 3
-                row = np.empty((2, 1, 2 if prog[i] == R_PAPER else int(prog[i + 1])))
+            if prog is not None:
+                row = np.empty((2, 1, np.shape(self.ref(np.zeros(1))[0])[1]))
                 self._row = row[0], row[1], row[0, 0], row[1, 0]
         if self._prog is False:
             return self.at(k, A)
-        # the batch path's operations, in its order (Observer.references): k dt - A dt - lag,
-        # then np.maximum with 0
-        t = k * self.dt - A * self.dt - self.lag
         q, qd, q0, qd0 = self._row
-        _ref_at(self._prog, t if t >= 0.0 or t != t else 0.0, q0, qd0)
+        late_at(self._prog, k, A, self.dt, self.lag, q0, qd0)
         return q, qd
 
 
@@ -151,6 +147,15 @@ def ref_program(ref) -> np.ndarray | None:
 def _maximum(a, b):  # pragma: no cover - compiled
     """``np.maximum`` of two floats (NaN, and the first of two equal)."""
     return a if a >= b or a != a else b
+
+
+@njit(cache=True)
+def late_at(prog, k, A, dt, lag, q, qd):  # pragma: no cover - compiled
+    """The reference of :func:`ref_program` for tick ``k``'s sample, ``A`` ticks old, into
+    ``q``, ``qd`` (n,): at the batch path's time, by its operations in its order
+    (``Observer.references``: k dt - A dt - lag, then np.maximum with 0)."""
+    t = k * dt - A * dt - lag
+    _ref_at(prog, _maximum(t, 0.0), q, qd)
 
 
 @njit(cache=True)
