@@ -5,24 +5,28 @@
 A 1 kHz tick loop (``telerecon.channel.realtime.Ticker``, the loop the nodes run)
 hands a logger one 50-tick chunk of a real ``ideal`` run (proposed, no_torque, hgp,
 twin) every 50 ticks, as ``local/node.py`` and ``remote/live.py`` do, and nothing
-else: the tick does no other work, so what it loses is the logging's.  Three loops
+else: the tick does no other work, so what it loses is the logging's.  Four loops
 in a row, each ``--seconds`` long, in the same process and minute:
 
 * ``none``: no logger (what the machine allows a bare loop);
 * ``sync``: the RerunLogger called on the tick thread (the path before the logging
   thread: its send, about once a second, lands in a tick);
-* ``thread``: the same logger behind :class:`telerecon.logthread.QueuedLogger`.
+* ``thread``: the same logger behind :class:`telerecon.logthread.QueuedLogger`;
+* ``process``: :class:`telerecon.logproc.ProcessLogger`, what a live node runs: the
+  chunk's parts pickled to a logging process (the same logger and thread, in it).
 
 Each loop saves its own .rrd (in a temporary folder).  Printed per loop: ticks,
 deadline misses, lateness p50/p99/max, how long a logger call held the tick (p99,
 max; and the tick thread's own CPU in it, p99), and what the logging thread
-dropped; with the machine's load average.  This is a measurement: it exits 0
+dropped; with the machine's load average.  The process's own CPU is not the tick's: it
+is not in these figures.  This is a measurement: it exits 0
 whatever the figures.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import tempfile
@@ -34,9 +38,11 @@ import rerun as rr
 from telerecon.channel import realtime as rt
 from telerecon.config import load_scenario
 from telerecon.engine import Case, observe
+from telerecon.local.node import _logged
 from telerecon.local.pipeline import LocalChunk
+from telerecon.logproc import ProcessLogger
 from telerecon.logthread import off_the_tick
-from telerecon.remote.pipeline import RemotePipeline
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 from telerecon.rrlog import RerunLogger
 
 BATCH = 50
@@ -52,7 +58,11 @@ def _slice(c: LocalChunk, sl: slice) -> LocalChunk:
 
 def loop(kind: str, cfg, remote, local, side: str, seconds: float, folder: Path) -> dict:
     logger = rec = None
-    if kind != "none":
+    if kind == "process":
+        logger = ProcessLogger(cfg, side, str(folder / f"{kind}.rrd"), None, "bench-process",
+                               False)
+        logger.ready()
+    elif kind != "none":
         rec = rr.RecordingStream("telerecon-bench", recording_id=f"bench-{kind}")
         rec.save(str(folder / f"{kind}.rrd"))
         logger = RerunLogger(rec, [Case("", {}, cfg)], interval_s=0.1)
@@ -75,7 +85,14 @@ def loop(kind: str, cfg, remote, local, side: str, seconds: float, folder: Path)
                 lo = (j + 1 - BATCH) % (cfg.steps - BATCH)
                 sl = slice(lo, lo + BATCH)
                 t0, c0 = time.perf_counter(), time.thread_time()
-                if side == "remote":
+                if kind == "process" and side == "remote":
+                    logger.on_remote_parts(lo, BATCH, functools.partial(
+                        RemoteChunk.concat, [remote.slice(sl)]))
+                elif kind == "process":
+                    logger.on_local_parts(lo, BATCH, functools.partial(
+                        _logged, [(_slice(local, sl), remote.t[sl], None)], remote.q.shape[1],
+                        tuple(FOUR), False))
+                elif side == "remote":
                     logger.on_remote(lo, remote.slice(sl))
                 else:
                     logger.on_local(remote.t[sl], _slice(local, sl))
@@ -89,8 +106,9 @@ def loop(kind: str, cfg, remote, local, side: str, seconds: float, folder: Path)
            "logger_call_cpu_p99_ms": cpu.summary_ms()["p99_ms"]}
     if logger is not None:
         logger.flush()
-        rec.flush(timeout_sec=10)
-        rec.disconnect()
+        if rec is not None:
+            rec.flush(timeout_sec=10)
+            rec.disconnect()
         if hasattr(logger, "stats"):
             out["logging"] = logger.stats()
     return out
@@ -108,7 +126,7 @@ def main(argv=None) -> int:
     local = observe(cfg, remote)
     rows = []
     with tempfile.TemporaryDirectory(prefix="telerecon-bench-") as d:
-        for kind in ("none", "sync", "thread"):
+        for kind in ("none", "sync", "thread", "process"):
             load = open("/proc/loadavg").read().split()[:3]
             r = loop(kind, cfg, remote, local, args.side, args.seconds, Path(d))
             r["loadavg"] = load

@@ -187,9 +187,8 @@ class LocalNode(rt.Node):
         if self._waiter is not None:
             self._waiter.warm()
         if self.logger is not None:
-            cl = self.logger.logs[0]
             for x in c.x1.values():
-                cl.kin.points(x)
+                self.logger.warm("local", x)
 
     # ------------------------------------------------------------------ pieces
 

@@ -186,9 +186,7 @@ class RemoteNode(rt.Node):
         if self._loop is not None:
             self._loop.warm()
         if self.logger is not None:
-            cl = self.logger.logs[0]
-            cl.kin.points(c.q)
-            cl.plant.mass_matrix_batch(c.q)
+            self.logger.warm("remote", c.q)
 
     def now(self) -> float:
         return rt.clock() + self.offset

@@ -55,7 +55,9 @@ STOP_GRACE_S = 5.0
 
 def _part_logger(cfg: Config, name: str, save: str | None, connect: str | None,
                  recording_id: str | None, blueprint_too: bool):
-    """A Rerun logger of one side's data into the shared recording (or None)."""
+    """A Rerun logger of one side's data into the shared recording (or None), on a logging
+    thread of this process: what a live process's logging process runs
+    (:mod:`telerecon.logproc`), and the in-process tests."""
     if not (save or connect):
         return None, None
     import rerun as rr
@@ -76,6 +78,17 @@ def _part_logger(cfg: Config, name: str, save: str | None, connect: str | None,
 
     # the logging thread's (telerecon/logthread.py): the ticks never wait for Rerun
     return off_the_tick(RerunLogger(rec, [case], interval_s=LIVE_INTERVAL_S)), rec
+
+
+def _process_logger(cfg: Config, name: str, args):
+    """A live process's logger in a process of its own (:mod:`telerecon.logproc`), or None
+    without ``--save`` and ``--connect``."""
+    if not (args.save or args.connect):
+        return None
+    from telerecon.logproc import ProcessLogger
+
+    return ProcessLogger(cfg, name, args.save, args.connect,
+                         args.recording_id or f"{name}-{os.getpid()}", not args.control)
 
 
 def _finish_logger(logger, rec) -> None:
@@ -100,12 +113,13 @@ def _run_node(args, cfg: Config, name: str, build, data_file: str | None,
               on_close=lambda: None) -> int:
     """Build a side's node (``build(logger)``), warm it up, wait for GO, run it, and
     report: the one life of ``telerecon remote`` and ``telerecon local``."""
-    logger, rec = _part_logger(cfg, name, args.save, args.connect, args.recording_id,
-                               not args.control)
+    logger = _process_logger(cfg, name, args)
     node = None
     try:
         node = build(logger)
         node.warm_up()
+        if logger is not None:
+            logger.ready()
         # before the handler: a signal while waiting for GO ends the process at once
         node.epoch = handshake(args.control, getattr(args, "control_fd", None))
         with Stop() as stop:
@@ -117,8 +131,9 @@ def _run_node(args, cfg: Config, name: str, build, data_file: str | None,
         on_close()
         if node is not None:
             node.close()
-        _finish_logger(logger, rec)
-    if logger is not None:  # what the logging thread dropped, if anything: said at the end
+        if logger is not None:
+            logger.flush()
+    if logger is not None:  # what the logging process dropped, if anything: said at the end
         stats["logging"] = logger.stats()
         note = logger.report(name)
         if note:

@@ -37,6 +37,13 @@ SWITCH_INTERVAL_S = 2e-4
 _STOP = object()
 
 
+def kept_count(every: int, start: int, m: int) -> int:
+    """How many of the ticks ``start`` ... ``start + m - 1`` of a live side the logger
+    keeps (the multiples of ``every``, ``log.every``: :meth:`RerunLogger._select
+    <telerecon.rrlog.RerunLogger._select>`), counted before the rows exist."""
+    return (start + m - 1) // every - (start - 1) // every
+
+
 class BoundedWorker:
     """A daemon thread that calls ``handle(item)`` for each item :meth:`put` on a queue of
     ``capacity`` items; :meth:`put` never blocks: an item that finds the queue full is
@@ -126,6 +133,15 @@ class QueuedLogger:
             self.logger.take(self.logger.local_rows(*x()))
         else:
             self.logger.link_event(*x)
+
+    def warm(self, side: str, q) -> None:
+        """Load the kernels the logging thread's first hand-over of ``side``'s rows
+        (joint angles like ``q``) would, before tick 0: the arm's kinematics, and the
+        remote's plant (its energy)."""
+        cl = self.logger.logs[0]
+        cl.kin.points(q)
+        if side == "remote":
+            cl.plant.mass_matrix_batch(q)
 
     def _put_rows(self, kept) -> bool:
         self.batches += 1

@@ -50,6 +50,7 @@ import rerun.blueprint as rrb
 from telerecon.config import Config
 from telerecon.engine import Case, LocalChunk, RemoteChunk
 from telerecon.jit import njit
+from telerecon.logthread import kept_count
 from telerecon.palette import (
     E2_COLOR,
     RECEIVED_COLOR,
@@ -551,10 +552,8 @@ class RerunLogger:
         return {k: v[sel] for k, v in rows.items()} if sel.any() else None
 
     def kept_count(self, start: int, m: int) -> int:
-        """How many of the ticks ``start`` ... ``start + m - 1`` of a live side :meth:`_select`
-        keeps (the multiples of ``log.every``), counted before the rows exist."""
-        every = self.logs[0].config.log.every
-        return (start + m - 1) // every - (start - 1) // every
+        """:func:`kept_count` of this logger's ``log.every``."""
+        return kept_count(self.logs[0].config.log.every, start, m)
 
     def _keep(self, cl: _CaseLog, start: int, rows: dict[str, np.ndarray]) -> None:
         """Buffer the kept rows (global index ``start + i``) of one side's chunk."""

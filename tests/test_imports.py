@@ -32,8 +32,10 @@ HEADLESS_FORBIDDEN = {"rerun", "rerun_bindings", "pyarrow", "matplotlib", "dask"
 
 LISTING = [["list"], ["keys"], ["keys", "--names"], ["--help"], ["--version"],
            ["run", "--help"]]
-#: what a script (or the package's own modules) does that only builds a configuration
-LIGHT_MODULES = ["telerecon", "telerecon.cli", "telerecon.config", "telerecon.local.registry"]
+#: what a script (or the package's own modules) does that only builds a configuration, and
+#: a live node's side of its logging (Rerun is imported by its logging process alone)
+LIGHT_MODULES = ["telerecon", "telerecon.cli", "telerecon.config", "telerecon.local.registry",
+                 "telerecon.logproc"]
 
 #: the kernel cases: (preset, methods, the kernels that load)
 KERNELS = [

@@ -106,7 +106,7 @@ def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(r
     _close(sync, rec)
     inner, rec = _logger(cfg, new)
     q = QueuedLogger(inner, capacity=4096)
-    assert q.logs is inner.logs  # what a node's warm-up reads
+    assert q.logs is inner.logs  # the logger's own, as a node's callers read them
     _feed(q, cfg, remote, local, side, parts)
     _close(q, rec)
     st = q.stats()

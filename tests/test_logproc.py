@@ -1,0 +1,224 @@
+"""A live process's logging in a process of its own (telerecon/logproc.py), for real.
+
+The child is a real ``python -m telerecon.logproc`` on a real socket pair, writing a real
+.rrd: it records what the synchronous RerunLogger records; a child that lags (stopped
+with SIGSTOP) never blocks the parent, which drops whole batches, counts them, and the
+recording holds exactly the rest; a child that cannot open its recording is one clear
+error; a parent killed with SIGKILL leaves no child behind, and what it had handed over
+is in the recording.
+"""
+
+import functools
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from telerecon import rrread
+from telerecon.channel.realtime import LiveError
+from telerecon.config import load_scenario
+from telerecon.engine import Case, observe
+from telerecon.local.node import _logged
+from telerecon.local.pipeline import LocalChunk
+from telerecon.logproc import ProcessLogger
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
+from telerecon.rrlog import RerunLogger
+
+pytestmark = pytest.mark.process
+BATCH = 50  # ticks a hand-over, as the nodes send them
+SETS = {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
+        "local.methods": ["proposed", "hold"]}
+
+
+@pytest.fixture(scope="module")
+def run():
+    """2 s of ``ideal`` (d = 0.5 s, g = 0): the remote's and the local side's chunks."""
+    cfg = load_scenario("ideal", SETS).config
+    remote = RemotePipeline(cfg).step(cfg.steps)
+    return cfg, remote, observe(cfg, remote)
+
+
+def _local_slice(c: LocalChunk, sl: slice) -> LocalChunk:
+    return LocalChunk(valid=c.valid[sl], q_d=c.q_d[sl], qd_d=c.qd_d[sl], eta_d=c.eta_d[sl],
+                      age=c.age[sl], x1={m: v[sl] for m, v in c.x1.items()},
+                      x2={m: v[sl] for m, v in c.x2.items()},
+                      params={m: v[sl] for m, v in c.params.items()})
+
+
+def _parts(cfg, remote, local, side, lo):
+    """The node's hand-over of ticks ``lo`` ... ``lo + 49``, as two parts the logger joins
+    (the nodes' own joins: RemoteChunk.concat, local/node.py's _logged)."""
+    halves = (slice(lo, lo + 20), slice(lo + 20, lo + BATCH))
+    if side == "remote":
+        return functools.partial(RemoteChunk.concat, [remote.slice(h) for h in halves])
+    return functools.partial(_logged, [(_local_slice(local, h), remote.t[h], None)
+                                       for h in halves], 2, tuple(local.x1), False)
+
+
+def _feed(logger, cfg, remote, local, side, keep=lambda k: True) -> list[bool]:
+    """Every hand-over of a 2 s run to ``logger`` (those ``keep`` says), and a link event
+    on the local side; what each call returned."""
+    took = []
+    for k, lo in enumerate(range(0, cfg.steps, BATCH)):
+        if not keep(k):
+            continue
+        part = _parts(cfg, remote, local, side, lo)
+        call = logger.on_remote_parts if side == "remote" else logger.on_local_parts
+        took.append(call(lo, BATCH, part))
+        if side == "local" and lo == 1000:
+            logger.link_event(lo * cfg.sim.dt, True, 0.6)
+    return took
+
+
+def _sync(cfg, remote, local, side, path, keep=lambda k: True):
+    """The same hand-overs through the synchronous RerunLogger, into ``path``."""
+    rec = rr.RecordingStream("telerecon-test", recording_id=path.stem)
+    rec.save(str(path))
+    logger = RerunLogger(rec, [Case("", {}, cfg)], interval_s=0.1)
+    _feed(logger, cfg, remote, local, side, keep)
+    logger.flush()
+    rec.flush(timeout_sec=10)
+    rec.disconnect()
+
+
+def _same_scalars(a, b):
+    sa, sb = rrread.read_all_scalars(a), rrread.read_all_scalars(b)
+    assert sa.keys() == sb.keys() and len(sa) >= 10
+    for e, (ta, va) in sa.items():
+        np.testing.assert_array_equal(ta, sb[e][0], err_msg=e)
+        np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
+
+
+@pytest.mark.parametrize("side", ["remote", "local"])
+def test_the_logging_process_records_what_the_synchronous_logger_did(run, tmp_path, side):
+    cfg, remote, local = run
+    pl = ProcessLogger(cfg, side, str(tmp_path / "child.rrd"), None, "logproc-test", True)
+    pl.ready()
+    child = pl._proc
+    assert child.poll() is None
+    assert all(_feed(pl, cfg, remote, local, side))
+    pl.flush()
+    assert child.poll() == 0  # reaped: it ended when it had answered
+    _sync(cfg, remote, local, side, tmp_path / "sync.rrd")
+    st = pl.stats()
+    assert st["samples"] == cfg.steps // cfg.log.every and st["samples_dropped"] == 0
+    assert st["batches"] == cfg.steps // BATCH and st["batches_dropped"] == 0
+    assert st["events_dropped"] == 0 and st["lost_after_error"] == 0
+    assert st["queue_high_water"] >= 1 and pl.report(side) is None
+    _same_scalars(tmp_path / "sync.rrd", tmp_path / "child.rrd")
+    arm = "world/true" if side == "remote" else "world/proposed"
+    sa, sb = (rrread.read_strips(p, arm) for p in (tmp_path / "sync.rrd",
+                                                    tmp_path / "child.rrd"))
+    assert len(sa) == len(sb) > 0
+    for (t1, p1), (t2, p2) in zip(sa, sb, strict=True):
+        assert t1 == t2
+        np.testing.assert_array_equal(p1, p2)
+    if side == "local":
+        ev = rrread.read_text_logs(tmp_path / "child.rrd", "events")
+        assert ev == rrread.read_text_logs(tmp_path / "sync.rrd", "events")
+        assert any("link down" in e[2] for e in ev)
+
+
+def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_counted(
+        run, tmp_path):
+    cfg, remote, local = run
+    pl = ProcessLogger(cfg, "remote", str(tmp_path / "lag.rrd"), None, "logproc-lag", True,
+                       capacity=4)
+    pl.ready()
+    os.kill(pl._proc.pid, signal.SIGSTOP)  # a child that takes nothing for a while
+    try:
+        t0 = time.perf_counter()
+        took = []
+        for _ in range(4):  # 160 hand-overs, 1 MB: more than the socket's buffer holds
+            took += _feed(pl, cfg, remote, local, "remote")
+        handing = time.perf_counter() - t0
+    finally:
+        os.kill(pl._proc.pid, signal.SIGCONT)
+    pl.flush()
+    n, sent = len(took), sum(took)
+    assert 0 < sent < n and not took[-1]  # the socket and the queue filled, then refused
+    assert handing < 5.0  # 160 hand-overs to a stopped child: none waited for it
+    per = BATCH // cfg.log.every
+    st = pl.stats()
+    assert st["batches"] == n and st["batches_dropped"] == n - sent
+    assert st["samples"] == n * per and st["samples_dropped"] == (n - sent) * per
+    assert st["dropped_fraction"] == pytest.approx(1 - sent / n)
+    assert pl.high_water == 4 and st["queue_capacity"] == 4  # the parent's queue filled
+    assert st["queue_high_water"] >= 4  # the child's, once it read the socket's backlog
+    assert pl.report("remote").startswith(
+        f"telerecon remote: the Rerun logger fell behind: dropped {(n - sent) * per} of "
+        f"{n * per} kept samples")
+    # exactly what was sent, in order (four passes over the same 40 batches' times)
+    rec = rr.RecordingStream("telerecon-test", recording_id="ref")
+    rec.save(str(tmp_path / "ref.rrd"))
+    ref = RerunLogger(rec, [Case("", {}, cfg)], interval_s=0.1)
+    for k, ok in enumerate(took):
+        if ok:
+            lo = (k % 40) * BATCH
+            ref.on_remote_parts(lo, BATCH, _parts(cfg, remote, local, "remote", lo))
+    ref.flush()
+    rec.flush(timeout_sec=10)
+    rec.disconnect()
+    _same_scalars(tmp_path / "ref.rrd", tmp_path / "lag.rrd")
+
+
+def test_a_logging_process_that_cannot_open_its_recording_is_one_clear_error(run, tmp_path):
+    cfg = run[0]
+    pl = ProcessLogger(cfg, "local", str(tmp_path / "no" / "such" / "dir" / "x.rrd"), None,
+                       "logproc-bad", True)
+    with pytest.raises(LiveError, match="the Rerun logging process failed: .*No such file"):
+        pl.ready()
+    assert pl._proc.returncode == 2  # it said why and exited; reaped
+
+
+#: a parent that hands its child 20 batches and dies of SIGKILL without closing anything
+#: (its sender thread stopped first, so that all 20 were written)
+PARENT = r"""
+import functools, os, signal, sys
+from telerecon.config import load_scenario
+from telerecon.logproc import _STOP, ProcessLogger
+from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
+cfg = load_scenario("ideal", {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
+                              "local.methods": ["proposed", "hold"]}).config
+remote = RemotePipeline(cfg).step(cfg.steps)
+pl = ProcessLogger(cfg, "remote", sys.argv[1], None, "logproc-orphan", True)
+pl.ready()
+for lo in range(0, 1000, 50):
+    assert pl.on_remote_parts(lo, 50, functools.partial(
+        RemoteChunk.concat, [remote.slice(slice(lo, lo + 50))]))
+pl._q.put(_STOP)  # the sender's stop: it has written all there was when it ends
+pl._sender.join(10)
+print(pl._proc.pid, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def _ended(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"  # a zombie has ended
+    except FileNotFoundError:
+        return True
+
+
+def test_a_killed_parent_leaves_no_logging_process_and_what_it_sent_is_recorded(run,
+                                                                               tmp_path):
+    cfg, remote, local = run
+    out = tmp_path / "orphan.rrd"
+    p = subprocess.run([sys.executable, "-c", PARENT, str(out)], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    pid = int(p.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while not _ended(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _ended(pid), "the logging process outlived its parent by 30 s"
+    _sync(cfg, remote, local, "remote", tmp_path / "ref.rrd", keep=lambda k: k < 20)
+    _same_scalars(tmp_path / "ref.rrd", out)
+    code, line = rrread.verify(out)  # the Rerun SDK's own tool
+    assert code == 0, line
