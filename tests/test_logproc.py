@@ -94,34 +94,36 @@ def _same_scalars(a, b):
         np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
 
 
-@pytest.mark.parametrize("side", ["remote", "local"])
-def test_the_logging_process_records_what_the_synchronous_logger_did(run, tmp_path, side):
+def test_the_logging_process_records_what_the_synchronous_logger_did(run, tmp_path):
+    """Each side's child (the two at once, as a live run has them) against the RerunLogger
+    called directly with the same hand-overs."""
     cfg, remote, local = run
-    pl = ProcessLogger(cfg, side, str(tmp_path / "child.rrd"), None, "logproc-test", True)
-    pl.ready()
-    child = pl._proc
-    assert child.poll() is None
-    assert all(_feed(pl, cfg, remote, local, side))
-    pl.flush()
-    assert child.poll() == 0  # reaped: it ended when it had answered
-    _sync(cfg, remote, local, side, tmp_path / "sync.rrd")
-    st = pl.stats()
-    assert st["samples"] == cfg.steps // cfg.log.every and st["samples_dropped"] == 0
-    assert st["batches"] == cfg.steps // BATCH and st["batches_dropped"] == 0
-    assert st["events_dropped"] == 0 and st["lost_after_error"] == 0
-    assert st["queue_high_water"] >= 1 and pl.report(side) is None
-    _same_scalars(tmp_path / "sync.rrd", tmp_path / "child.rrd")
-    arm = "world/true" if side == "remote" else "world/proposed"
-    sa, sb = (rrread.read_strips(p, arm) for p in (tmp_path / "sync.rrd",
-                                                    tmp_path / "child.rrd"))
-    assert len(sa) == len(sb) > 0
-    for (t1, p1), (t2, p2) in zip(sa, sb, strict=True):
-        assert t1 == t2
-        np.testing.assert_array_equal(p1, p2)
-    if side == "local":
-        ev = rrread.read_text_logs(tmp_path / "child.rrd", "events")
-        assert ev == rrread.read_text_logs(tmp_path / "sync.rrd", "events")
-        assert any("link down" in e[2] for e in ev)
+    pls = {side: ProcessLogger(cfg, side, str(tmp_path / f"{side}.rrd"), None,
+                               f"logproc-{side}", True) for side in ("remote", "local")}
+    for side, pl in pls.items():
+        pl.ready()
+        assert pl._proc.poll() is None
+        assert all(_feed(pl, cfg, remote, local, side))
+    for side, pl in pls.items():
+        pl.flush()
+        assert pl._proc.poll() == 0  # reaped: it ended when it had answered
+        child, sync = tmp_path / f"{side}.rrd", tmp_path / f"{side}-sync.rrd"
+        _sync(cfg, remote, local, side, sync)
+        st = pl.stats()
+        assert st["samples"] == cfg.steps // cfg.log.every and st["samples_dropped"] == 0
+        assert st["batches"] == cfg.steps // BATCH and st["batches_dropped"] == 0
+        assert st["events_dropped"] == 0 and st["lost_after_error"] == 0
+        assert st["queue_high_water"] >= 1 and pl.report(side) is None
+        _same_scalars(sync, child)
+        arm = "world/true" if side == "remote" else "world/proposed"
+        sa, sb = (rrread.read_strips(p, arm) for p in (sync, child))
+        assert len(sa) == len(sb) > 0
+        for (t1, p1), (t2, p2) in zip(sa, sb, strict=True):
+            assert t1 == t2
+            np.testing.assert_array_equal(p1, p2)
+    ev = rrread.read_text_logs(tmp_path / "local.rrd", "events")
+    assert ev == rrread.read_text_logs(tmp_path / "local-sync.rrd", "events")
+    assert any("link down" in e[2] for e in ev)
 
 
 def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_counted(
