@@ -81,7 +81,11 @@ FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
     range(31, 39)
 #: the logger's rows it wrote (``lg``) and how many it may before Python hands them over
 I_LOG_N, I_LOG_CAP = 39, 40
-I_SIZE = 41
+#: a catch-up it steps itself, tick by tick as LocalNode._after_command does one of up to
+#: I_CATCH ticks (``CATCH_UP_BY_TICKS``): the tick after the chunk's last, its first tick,
+#: and the chunks (commands sent) since Python last looked
+I_CHUNK_END, I_CHUNK_K, I_FAST_CMDS, I_CATCH = 41, 42, 43, 44
+I_SIZE = 45
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -287,22 +291,26 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
                 bk, bx0, bxd0, bs, bv, bhas, bslot, row, est,
                 lg):  # pragma: no cover - compiled
     """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
-    tick with nothing in the block (every datagram fed) is done here and the next waited
-    for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the twin's reference
-    blocks ``refn``, ``refa``, ``late``), the estimates row (``row``, whose x1, x2 ``out`` is) into
-    the file's buffer ``est``, the logger's row into ``lg`` (:func:`log_columns`; Python
-    takes them at a link's change, at I_LOG_CAP rows and at every return), the commands,
-    ticks and counts tallied, the record made at
-    the next call as ``_loop`` asks for it.  What Python would do on its own (a catch-up,
-    a datagram it decodes, the first sample, the console, stop()) returns to it."""
+    tick with nothing in the block (every datagram fed), or of a catch-up of up to I_CATCH
+    ticks (as Python does one: tick by tick, after the newest's command), is done here and
+    the next waited for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the
+    twin's reference blocks ``refn``, ``refa``, ``late``), the estimates row (``row``,
+    whose x1, x2 ``out`` is) into the file's buffer ``est``, the logger's row into ``lg``
+    (:func:`log_columns`; Python takes them at a link's change, at I_LOG_CAP rows and at
+    every return), the commands, ticks and counts tallied, the record made at the next
+    call as ``_loop`` asks for it.  What Python would do on its own (a longer catch-up, a
+    datagram it decodes, the first sample, the console, stop()) returns to it."""
     while True:
         if I[I_PHASE] != PH_STEP:
             r = _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd,
                       addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
-            if r != R_TICK or I[I_FAST] == 0 or I[I_N] != 0 or I[I_M] != 1 or \
+            if r != R_TICK or I[I_FAST] == 0 or I[I_N] != 0 or I[I_M] > I[I_CATCH] or \
                     (I[I_HAVE] == 0 and I[I_NEW] != 0):
                 return r
             I[I_PHASE] = PH_STEP
+            I[I_CHUNK_K] = I[I_K]
+            I[I_CHUNK_END] = I[I_K] + I[I_M]
+            I[I_FAST_CMDS] += 1
         if len(row) and I[I_EST_N] >= est.shape[0]:
             return R_FAST  # the estimates' buffer full: Python writes it out, then the step
         k = I[I_K]
@@ -313,7 +321,6 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
                      out, scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
         if code == T_REF:
             return R_TREF
-        I[I_PHASE] = PH_WAIT
         if code & T_FUTURE:
             I[I_FUTURE] += 1
         if code & T_DOWN:
@@ -352,10 +359,12 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
                         at += 1
             I[I_LOG_N] = g + 1
         I[I_FAST_N] += 1
-        I[I_REC] = 1  # Ticker.record of this tick, at the next call's start (as _loop asks)
-        I[I_REC_K] = k
-        I[I_REC_M] = 1
         I[I_K] = k + 1
+        if I[I_K] == I[I_CHUNK_END]:  # the chunk's last tick: the next one waited for
+            I[I_PHASE] = PH_WAIT
+            I[I_REC] = 1  # Ticker.record of the chunk, at the next call's start (as _loop)
+            I[I_REC_K] = I[I_CHUNK_K]
+            I[I_REC_M] = I[I_CHUNK_END] - I[I_CHUNK_K]
         if I[I_K] >= I[I_STEPS] or I[I_K] >= I[I_BACK_K] or \
                 (len(row) and I[I_EST_N] == est.shape[0]) or \
                 (len(lg) and (I[I_LOG_N] >= I[I_LOG_CAP] or code & T_CHANGED)):
@@ -440,6 +449,10 @@ class Waiter:
         self.node = node
         self.fn = fn
         self.I = np.zeros(I_SIZE, np.int64)
+        from telerecon.local.node import CATCH_UP_BY_TICKS
+
+        # read at each call, not compiled in: the cached machine code does not outlive it
+        self.I[I_CATCH] = CATCH_UP_BY_TICKS
         self.F = np.zeros(F_SIZE)
         self.I[I_FD] = node.sock.fileno()
         self.F[F_DT] = node.dt
@@ -558,7 +571,8 @@ class Waiter:
         m = int(I[I_FAST_N])
         I[I_FAST_N] = 0
         self.fast_ticks += m
-        node.commands_sent += m
+        node.commands_sent += int(I[I_FAST_CMDS])  # one a chunk: a catch-up sends one
+        I[I_FAST_CMDS] = 0
         on.tick += m
         on._counted(int(I[I_FUTURE]), int(I[I_DOWN_TICKS]), int(I[I_WENT_DOWN]))
         I[I_FUTURE] = I[I_DOWN_TICKS] = I[I_WENT_DOWN] = 0
@@ -700,6 +714,10 @@ class Waiter:
             if I[I_REC]:  # the last chunk's record, where the Python loop makes it
                 I[I_REC] = 0
                 ticker.record(int(I[I_REC_K]), float(F[F_LATE]), int(I[I_REC_M]))
+            elif I[I_PHASE] == PH_STEP and I[I_K] > I[I_CHUNK_K]:
+                # stopped within a catch-up it stepped (Python's ends its chunk first):
+                # the ticks it did are the ones counted
+                ticker.record(int(I[I_CHUNK_K]), float(F[F_LATE]), int(I[I_K] - I[I_CHUNK_K]))
             self.sync()
 
     def _loop(self, steps: int, stop) -> None:
