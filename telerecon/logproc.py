@@ -15,7 +15,8 @@ Why a process and not the thread alone: a logging thread shares the node's
 interpreter.  Its Python, its C calls and its garbage collector's passes (3 ms
 each, several a second, measured in docs/PERFORMANCE.md) hold the GIL that a
 tick which wakes must take; in a process they hold the child's.  The sender's
-pickle holds it tens of µs a batch.  The child also runs at a lower priority
+pickle holds it once a batch: 10 to 40 µs on a warm core, up to a few hundred on a
+cold one.  The child also runs at a lower priority
 (:data:`NICE`), so on a busy core the tick loops go first.
 
 **Never a stall.**  The tick's side never waits: a batch that finds
