@@ -39,7 +39,6 @@ from telerecon.channel import realtime as rt
 from telerecon.config import load_scenario
 from telerecon.engine import Case, observe
 from telerecon.local.node import _logged
-from telerecon.local.pipeline import LocalChunk
 from telerecon.logproc import ProcessLogger
 from telerecon.logthread import off_the_tick
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
@@ -47,13 +46,6 @@ from telerecon.rrlog import RerunLogger
 
 BATCH = 50
 FOUR = ["proposed", "no_torque", "hgp", "twin"]
-
-
-def _slice(c: LocalChunk, sl: slice) -> LocalChunk:
-    return LocalChunk(valid=c.valid[sl], q_d=c.q_d[sl], qd_d=c.qd_d[sl], eta_d=c.eta_d[sl],
-                      age=c.age[sl], x1={m: v[sl] for m, v in c.x1.items()},
-                      x2={m: v[sl] for m, v in c.x2.items()},
-                      params={m: v[sl] for m, v in c.params.items()})
 
 
 def loop(kind: str, cfg, remote, local, side: str, seconds: float, folder: Path) -> dict:
@@ -90,12 +82,12 @@ def loop(kind: str, cfg, remote, local, side: str, seconds: float, folder: Path)
                         RemoteChunk.concat, [remote.slice(sl)]))
                 elif kind == "process":
                     logger.on_local_parts(lo, BATCH, functools.partial(
-                        _logged, [(_slice(local, sl), remote.t[sl], None)], remote.q.shape[1],
+                        _logged, [(local.slice(sl), remote.t[sl], None)], remote.q.shape[1],
                         tuple(FOUR), False))
                 elif side == "remote":
                     logger.on_remote(lo, remote.slice(sl))
                 else:
-                    logger.on_local(remote.t[sl], _slice(local, sl))
+                    logger.on_local(remote.t[sl], local.slice(sl))
                 held.add(time.perf_counter() - t0)
                 cpu.add(time.thread_time() - c0)
         ticker.record(k, late, m)

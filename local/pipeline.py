@@ -47,6 +47,14 @@ class LocalChunk:
                           x2={m: v.copy() for m, v in self.x2.items()},
                           params={m: v.copy() for m, v in self.params.items()})
 
+    def slice(self, sl: slice) -> LocalChunk:
+        """The samples ``sl`` of this chunk (views, no copy), as RemoteChunk.slice."""
+        return LocalChunk(valid=self.valid[sl], q_d=self.q_d[sl], qd_d=self.qd_d[sl],
+                          eta_d=self.eta_d[sl], age=self.age[sl],
+                          x1={m: v[sl] for m, v in self.x1.items()},
+                          x2={m: v[sl] for m, v in self.x2.items()},
+                          params={m: v[sl] for m, v in self.params.items()})
+
     @staticmethod
     def concat(chunks: list[LocalChunk]) -> LocalChunk:
         if len(chunks) == 1:

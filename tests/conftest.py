@@ -255,6 +255,38 @@ def pytest_collection_modifyitems(config, items):
 _CLOCK_GETTIME = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_void_p)
 
 
+#: the run a live side's loggers are fed in tests/test_logthread.py and test_logproc.py
+LOGGED_SETS = {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
+               "local.methods": ["proposed", "hold"]}
+
+
+@pytest.fixture(scope="module")
+def logged_run():
+    """2 s of ``ideal`` (d = 0.5 s, g = 0, LOGGED_SETS): its config, the remote's and the
+    local side's chunks."""
+    from telerecon.config import load_scenario
+    from telerecon.engine import observe
+    from telerecon.remote.pipeline import RemotePipeline
+
+    cfg = load_scenario("ideal", LOGGED_SETS).config
+    remote = RemotePipeline(cfg).step(cfg.steps)
+    return cfg, remote, observe(cfg, remote)
+
+
+def same_scalars(a, b) -> None:
+    """The two recordings ``a`` and ``b`` hold the same scalar series, time and value
+    (ten at least)."""
+    import numpy as np
+
+    from telerecon import rrread
+
+    sa, sb = rrread.read_all_scalars(a), rrread.read_all_scalars(b)
+    assert sa.keys() == sb.keys() and len(sa) >= 10
+    for e, (ta, va) in sa.items():
+        np.testing.assert_array_equal(ta, sb[e][0], err_msg=e)
+        np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
+
+
 class ChunkLogger:
     """A remote node's logger that keeps copies of the chunks it is handed, in order."""
 

@@ -9,6 +9,7 @@ is in the recording.
 """
 
 import functools
+import json
 import os
 import signal
 import subprocess
@@ -18,36 +19,18 @@ import time
 import numpy as np
 import pytest
 import rerun as rr
+from conftest import LOGGED_SETS, same_scalars
 
 from telerecon import rrread
 from telerecon.channel.realtime import LiveError
-from telerecon.config import load_scenario
-from telerecon.engine import Case, observe
+from telerecon.engine import Case
 from telerecon.local.node import _logged
-from telerecon.local.pipeline import LocalChunk
 from telerecon.logproc import ProcessLogger
-from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
+from telerecon.remote.pipeline import RemoteChunk
 from telerecon.rrlog import RerunLogger
 
 pytestmark = pytest.mark.process
 BATCH = 50  # ticks a hand-over, as the nodes send them
-SETS = {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
-        "local.methods": ["proposed", "hold"]}
-
-
-@pytest.fixture(scope="module")
-def run():
-    """2 s of ``ideal`` (d = 0.5 s, g = 0): the remote's and the local side's chunks."""
-    cfg = load_scenario("ideal", SETS).config
-    remote = RemotePipeline(cfg).step(cfg.steps)
-    return cfg, remote, observe(cfg, remote)
-
-
-def _local_slice(c: LocalChunk, sl: slice) -> LocalChunk:
-    return LocalChunk(valid=c.valid[sl], q_d=c.q_d[sl], qd_d=c.qd_d[sl], eta_d=c.eta_d[sl],
-                      age=c.age[sl], x1={m: v[sl] for m, v in c.x1.items()},
-                      x2={m: v[sl] for m, v in c.x2.items()},
-                      params={m: v[sl] for m, v in c.params.items()})
 
 
 def _parts(cfg, remote, local, side, lo):
@@ -56,7 +39,7 @@ def _parts(cfg, remote, local, side, lo):
     halves = (slice(lo, lo + 20), slice(lo + 20, lo + BATCH))
     if side == "remote":
         return functools.partial(RemoteChunk.concat, [remote.slice(h) for h in halves])
-    return functools.partial(_logged, [(_local_slice(local, h), remote.t[h], None)
+    return functools.partial(_logged, [(local.slice(h), remote.t[h], None)
                                        for h in halves], 2, tuple(local.x1), False)
 
 
@@ -86,18 +69,10 @@ def _sync(cfg, remote, local, side, path, keep=lambda k: True):
     rec.disconnect()
 
 
-def _same_scalars(a, b):
-    sa, sb = rrread.read_all_scalars(a), rrread.read_all_scalars(b)
-    assert sa.keys() == sb.keys() and len(sa) >= 10
-    for e, (ta, va) in sa.items():
-        np.testing.assert_array_equal(ta, sb[e][0], err_msg=e)
-        np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
-
-
-def test_the_logging_process_records_what_the_synchronous_logger_did(run, tmp_path):
+def test_the_logging_process_records_what_the_synchronous_logger_did(logged_run, tmp_path):
     """Each side's child (the two at once, as a live run has them) against the RerunLogger
     called directly with the same hand-overs."""
-    cfg, remote, local = run
+    cfg, remote, local = logged_run
     pls = {side: ProcessLogger(cfg, side, str(tmp_path / f"{side}.rrd"), None,
                                f"logproc-{side}", True) for side in ("remote", "local")}
     for side, pl in pls.items():
@@ -114,7 +89,7 @@ def test_the_logging_process_records_what_the_synchronous_logger_did(run, tmp_pa
         assert st["batches"] == cfg.steps // BATCH and st["batches_dropped"] == 0
         assert st["events_dropped"] == 0 and st["lost_after_error"] == 0
         assert st["queue_high_water"] >= 1 and pl.report(side) is None
-        _same_scalars(sync, child)
+        same_scalars(sync, child)
         arm = "world/true" if side == "remote" else "world/proposed"
         sa, sb = (rrread.read_strips(p, arm) for p in (sync, child))
         assert len(sa) == len(sb) > 0
@@ -127,8 +102,8 @@ def test_the_logging_process_records_what_the_synchronous_logger_did(run, tmp_pa
 
 
 def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_counted(
-        run, tmp_path):
-    cfg, remote, local = run
+        logged_run, tmp_path):
+    cfg, remote, local = logged_run
     pl = ProcessLogger(cfg, "remote", str(tmp_path / "lag.rrd"), None, "logproc-lag", True,
                        capacity=4)
     pl.ready()
@@ -166,11 +141,11 @@ def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_count
     ref.flush()
     rec.flush(timeout_sec=10)
     rec.disconnect()
-    _same_scalars(tmp_path / "ref.rrd", tmp_path / "lag.rrd")
+    same_scalars(tmp_path / "ref.rrd", tmp_path / "lag.rrd")
 
 
-def test_a_logging_process_that_cannot_open_its_recording_is_one_clear_error(run, tmp_path):
-    cfg = run[0]
+def test_a_logging_process_that_cannot_open_its_recording_is_one_clear_error(logged_run, tmp_path):
+    cfg = logged_run[0]
     pl = ProcessLogger(cfg, "local", str(tmp_path / "no" / "such" / "dir" / "x.rrd"), None,
                        "logproc-bad", True)
     with pytest.raises(LiveError, match="the Rerun logging process failed: .*No such file"):
@@ -181,12 +156,11 @@ def test_a_logging_process_that_cannot_open_its_recording_is_one_clear_error(run
 #: a parent that hands its child 20 batches and dies of SIGKILL without closing anything
 #: (its sender thread stopped first, so that all 20 were written)
 PARENT = r"""
-import functools, os, signal, sys
+import functools, json, os, signal, sys
 from telerecon.config import load_scenario
 from telerecon.logproc import _STOP, ProcessLogger
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
-cfg = load_scenario("ideal", {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
-                              "local.methods": ["proposed", "hold"]}).config
+cfg = load_scenario("ideal", json.loads(sys.argv[2])).config
 remote = RemotePipeline(cfg).step(cfg.steps)
 pl = ProcessLogger(cfg, "remote", sys.argv[1], None, "logproc-orphan", True)
 pl.ready()
@@ -208,12 +182,12 @@ def _ended(pid: int) -> bool:
         return True
 
 
-def test_a_killed_parent_leaves_no_logging_process_and_what_it_sent_is_recorded(run,
+def test_a_killed_parent_leaves_no_logging_process_and_what_it_sent_is_recorded(logged_run,
                                                                                tmp_path):
-    cfg, remote, local = run
+    cfg, remote, local = logged_run
     out = tmp_path / "orphan.rrd"
-    p = subprocess.run([sys.executable, "-c", PARENT, str(out)], capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run([sys.executable, "-c", PARENT, str(out), json.dumps(LOGGED_SETS)],
+                       capture_output=True, text=True, timeout=120)
     assert p.returncode == -signal.SIGKILL, p.stderr
     pid = int(p.stdout.split()[0])
     deadline = time.monotonic() + 30
@@ -221,6 +195,6 @@ def test_a_killed_parent_leaves_no_logging_process_and_what_it_sent_is_recorded(
         time.sleep(0.05)
     assert _ended(pid), "the logging process outlived its parent by 30 s"
     _sync(cfg, remote, local, "remote", tmp_path / "ref.rrd", keep=lambda k: k < 20)
-    _same_scalars(tmp_path / "ref.rrd", out)
+    same_scalars(tmp_path / "ref.rrd", out)
     code, line = rrread.verify(out)  # the Rerun SDK's own tool
     assert code == 0, line

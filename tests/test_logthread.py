@@ -13,13 +13,13 @@ import time
 import numpy as np
 import pytest
 import rerun as rr
+from conftest import same_scalars
 
 from telerecon import rrread
-from telerecon.config import load_scenario
-from telerecon.engine import Case, observe
+from telerecon.engine import Case
 from telerecon.local.pipeline import LocalChunk
 from telerecon.logthread import BoundedWorker, QueuedLogger
-from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
+from telerecon.remote.pipeline import RemoteChunk
 from telerecon.rrlog import Kept, RerunLogger
 
 BATCH = 50  # ticks per call, as the nodes send them
@@ -34,22 +34,6 @@ class FakeClock:
     def __call__(self):
         self.t += 0.02
         return self.t
-
-
-@pytest.fixture(scope="module")
-def run():
-    """2 s of ``ideal`` (d = 0.5 s, g = 0): the remote's and the local side's chunks."""
-    cfg = load_scenario("ideal", {"sim.T": 2.0, "channel.delay": 0.5, "sim.gravity": 0.0,
-                                  "local.methods": ["proposed", "hold"]}).config
-    remote = RemotePipeline(cfg).step(cfg.steps)
-    return cfg, remote, observe(cfg, remote)
-
-
-def _local_slice(c: LocalChunk, sl: slice) -> LocalChunk:
-    return LocalChunk(valid=c.valid[sl], q_d=c.q_d[sl], qd_d=c.qd_d[sl], eta_d=c.eta_d[sl],
-                      age=c.age[sl], x1={m: v[sl] for m, v in c.x1.items()},
-                      x2={m: v[sl] for m, v in c.x2.items()},
-                      params={m: v[sl] for m, v in c.params.items()})
 
 
 def _logger(cfg, path):
@@ -74,9 +58,9 @@ def _feed(logger, cfg, remote, local, side, parts=False) -> None:
             if parts:
                 logger.on_local_parts(lo, BATCH, functools.partial(
                     lambda s, hs: (remote.t[s], LocalChunk.concat(
-                        [_local_slice(local, h) for h in hs]), None), sl, halves))
+                        [local.slice(h) for h in hs]), None), sl, halves))
             else:
-                logger.on_local(remote.t[sl], _local_slice(local, sl))
+                logger.on_local(remote.t[sl], local.slice(sl))
             if lo == 1000:
                 logger.link_event(lo * cfg.sim.dt, True, 0.6)
 
@@ -87,19 +71,11 @@ def _close(logger, rec):
     rec.disconnect()
 
 
-def _same_scalars(a, b):
-    sa, sb = rrread.read_all_scalars(a), rrread.read_all_scalars(b)
-    assert sa.keys() == sb.keys() and len(sa) >= 10
-    for e, (ta, va) in sa.items():
-        np.testing.assert_array_equal(ta, sb[e][0], err_msg=e)
-        np.testing.assert_array_equal(va, sb[e][1], err_msg=e)
-
-
 @pytest.mark.parametrize("parts", [False, True])
 @pytest.mark.parametrize("side", ["remote", "local"])
-def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(run, tmp_path,
+def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(logged_run, tmp_path,
                                                                               side, parts):
-    cfg, remote, local = run
+    cfg, remote, local = logged_run
     old, new = tmp_path / "sync.rrd", tmp_path / "queued.rrd"
     sync, rec = _logger(cfg, old)
     _feed(sync, cfg, remote, local, side)
@@ -114,7 +90,7 @@ def test_a_consumer_that_keeps_up_drops_nothing_and_logs_what_the_old_path_did(r
     assert st["batches_dropped"] == 0 and st["batches"] == cfg.steps // BATCH
     assert st["dropped_fraction"] == 0.0 and st["events_dropped"] == 0
     assert q.report(side) is None
-    _same_scalars(old, new)
+    same_scalars(old, new)
     arms = ("world/true", "world/ref") if side == "remote" else ("world/proposed",
                                                                  "world/received")
     for ent in arms:
@@ -167,9 +143,9 @@ def test_a_full_queue_refuses_at_once_and_the_producer_never_waits():
 
 
 @pytest.mark.parametrize("parts", [False, True])
-def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(run, tmp_path,
+def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(logged_run, tmp_path,
                                                                             parts):
-    cfg, remote, local = run
+    cfg, remote, local = logged_run
     inner, rec = _logger(cfg, tmp_path / "slow.rrd")
     gate = threading.Event()
     take = inner.take
@@ -207,7 +183,7 @@ def test_a_slow_logger_drops_whole_batches_counts_them_and_records_the_rest(run,
         if queued[k]:
             ref.on_remote(lo, remote.slice(slice(lo, lo + BATCH)))
     _close(ref, rec)
-    _same_scalars(tmp_path / "ref.rrd", tmp_path / "slow.rrd")
+    same_scalars(tmp_path / "ref.rrd", tmp_path / "slow.rrd")
 
 
 def test_an_error_in_the_logging_thread_is_raised_at_the_end_not_in_a_tick():
