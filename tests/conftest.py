@@ -217,24 +217,25 @@ def pytest_ignore_collect(collection_path, config):
 
 
 #: seconds each file's tests took in ``make test``'s non-realtime part (their durations
-#: summed: a fresh clone, load 2.6-3, 21 Dec 2026, after issue 27's second round), for the
-#: files over a second.  pytest-xdist hands out whole files (``--dist loadfile``) in the
+#: summed: load 0.4-0.8, 21 Dec 2026, 14:10, with tests/test_logproc.py), for the files
+#: over a second.  pytest-xdist hands out whole files (``--dist loadfile``) in the
 #: order of their number of tests, which put files of a few slow tests last
 #: (test_properties, test_legends, test_histogram; test_serve and test_lockstep in the whole
 #: run): one worker still ran them while the other had nothing left.  Longest first, the
 #: two finish together (0.6 s apart in that run).
 FILE_SECONDS = {
-    "test_serve.py": 19.1, "test_lockstep.py": 18.6, "test_sweep_signals.py": 15.1,
-    "test_wheel.py": 14.9, "test_report.py": 11.1, "test_memory.py": 9.7, "test_sweep.py": 8.0,
-    "test_multicase_property.py": 8.0, "test_rerun.py": 6.9, "test_console_process.py": 6.6,
-    "test_jit.py": 6.2, "test_live.py": 6.0, "test_adaptive_mjcf.py": 5.2,
-    "test_adaptive_consistent.py": 5.1, "test_arms.py": 4.5, "test_properties.py": 4.4,
-    "test_api.py": 4.1, "test_imports.py": 3.9, "test_cli.py": 3.6, "test_adaptive.py": 3.4,
-    "test_fast_tick.py": 3.1, "test_packets.py": 2.5, "test_summary.py": 2.3,
-    "test_rough_edges.py": 2.2, "test_plugin_faults.py": 2.1, "test_remote_loop.py": 1.9,
-    "test_live_supervisor.py": 1.8, "test_pipeline.py": 1.6, "test_observers.py": 1.5,
-    "test_params_log.py": 1.5, "test_clocksync.py": 1.3, "test_report_rules.py": 1.2,
-    "test_nominal_mjcf.py": 1.1, "test_histogram.py": 1.1, "test_operator.py": 1.0,
+    "test_lockstep.py": 23.0, "test_serve.py": 17.3, "test_sweep_signals.py": 13.7,
+    "test_console_process.py": 12.1, "test_sweep.py": 10.9, "test_memory.py": 10.8,
+    "test_logproc.py": 10.5, "test_report.py": 10.1, "test_fast_tick.py": 10.0,
+    "test_wheel.py": 8.8, "test_multicase_property.py": 7.7, "test_jit.py": 7.5,
+    "test_live.py": 5.8, "test_rerun.py": 5.8, "test_adaptive_mjcf.py": 5.3,
+    "test_imports.py": 4.4, "test_api.py": 4.4, "test_arms.py": 4.4,
+    "test_adaptive_consistent.py": 3.5, "test_adaptive.py": 2.9, "test_properties.py": 2.3,
+    "test_packets.py": 2.2, "test_cli.py": 2.1, "test_rough_edges.py": 1.9,
+    "test_summary.py": 1.6, "test_plugin_faults.py": 1.4, "test_clocksync.py": 1.3,
+    "test_live_supervisor.py": 1.3, "test_declared_deps.py": 1.2, "test_pipeline.py": 1.2,
+    "test_remote_loop.py": 1.2, "test_params_log.py": 1.2, "test_nominal_mjcf.py": 1.1,
+    "test_histogram.py": 1.1, "test_report_rules.py": 1.1,
 }
 
 
