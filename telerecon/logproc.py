@@ -41,18 +41,16 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
-import queue
 import signal
 import socket
 import struct
 import subprocess
 import sys
-import threading
 
 import numpy as np
 
 from telerecon.channel.realtime import LiveError
-from telerecon.logthread import CAPACITY, SWITCH_INTERVAL_S, drop_note, kept_count
+from telerecon.logthread import CAPACITY, SWITCH_INTERVAL_S, BoundedWorker, HandOvers, kept_count
 
 #: the child's niceness: below the tick loops (0), so they go first on a busy core, but
 #: not so low that a loaded machine starves it (19 would get 1.5 % of a core against one
@@ -64,7 +62,6 @@ READY_TIMEOUT_S = 120.0
 #: logging thread has 60 s, the recording's flush 10)
 CLOSE_TIMEOUT_S = 90.0
 _LEN = struct.Struct("<I")
-_STOP = object()
 
 
 def _frame(obj) -> bytes:
@@ -92,29 +89,23 @@ def _exactly(sock: socket.socket, n: int) -> bytes | None:
     return bytes(buf)
 
 
-class ProcessLogger:
+class ProcessLogger(HandOvers):
     """A live node's logger whose work runs in a child process (see the module's text).
 
     It has the calls a node makes on its logger (``on_remote_parts``,
     ``on_local_parts``, ``link_event``, ``warm``, ``flush``, ``stats``,
     ``report``); ``name`` is the side (``"remote"`` or ``"local"``), the other
     arguments are :func:`telerecon.live._part_logger`'s, which the child calls;
-    ``capacity`` batches wait in the parent at most (the child's queue holds
-    :data:`~telerecon.logthread.CAPACITY`).
+    ``capacity`` batches wait in the parent at most, for its sender thread (the child's
+    queue holds :data:`~telerecon.logthread.CAPACITY`).  What is dropped is counted
+    (:class:`~telerecon.logthread.HandOvers`), with the child's own drops.
     """
 
     def __init__(self, cfg, name: str, save: str | None, connect: str | None,
                  recording_id: str, blueprint_too: bool, capacity: int = CAPACITY) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        super().__init__(capacity)
         self.every = cfg.log.every
-        self.capacity = capacity
-        self.offered = self.dropped = 0
-        self.batches = self.batches_dropped = 0
-        self.events_dropped = 0
-        self.high_water = 0  #: the most batches ever waiting in the parent
         self._lost = [0, 0]  # batches and kept samples queued but never sent (child gone)
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._broken = False  # the child went away: everything after is dropped
         self._closed = False
         self._ready = False
@@ -128,8 +119,9 @@ class ProcessLogger:
         self._sock = mine
         save = os.path.abspath(save) if save else None
         mine.sendall(_frame((cfg, name, save, connect, recording_id, blueprint_too)))
-        self._sender = threading.Thread(target=self._send_loop, name="telerecon-log-send",
-                                        daemon=True)
+        # the sender thread: it waits for what the tick queues (and may block on the
+        # socket), after ready() the socket's only writer
+        self._sender = BoundedWorker(self._send, capacity, "telerecon-log-send")
         # the sender pickles (tens of µs a batch): a tick that wakes gets the GIL soon
         sys.setswitchinterval(SWITCH_INTERVAL_S)
 
@@ -151,7 +143,6 @@ class ProcessLogger:
             raise LiveError(f"the Rerun logging process failed: {msg[1]}")
         self._sock.settimeout(None)  # the sender's: it may wait, the tick never does
         self._ready = True
-        self._sender.start()
 
     def warm(self, side: str, q: np.ndarray) -> None:
         """Nothing: the child warmed its kernels before it said it was ready."""
@@ -163,42 +154,24 @@ class ProcessLogger:
         :attr:`capacity` batches wait already or the child is gone.  The tick thread does
         no more: a batch's pickle and send, done here, held a tick 0.3 to 1 ms (p50 /
         p99, ``ideal``'s four methods after a 50 ms sleep, 21 Dec)."""
-        if self._closed or self._broken:
-            return False
-        n = self._q.qsize()
-        if n >= self.capacity:
-            return False
-        self._q.put(msg)
-        if n >= self.high_water:
-            self.high_water = n + 1
-        return True
+        return not self._broken and self._sender.put(msg)
 
-    def _send_loop(self) -> None:
-        """The sender thread: each queued message pickled and written to the child (it
-        may block there: the tick's side only ever queues)."""
-        while True:
-            msg = self._q.get()
-            if msg is _STOP:
+    def _send(self, msg) -> None:
+        """The sender thread's: ``msg`` pickled and written to the child (it may block
+        there: the tick's side only ever queues)."""
+        if not self._broken:
+            try:
+                self._sock.sendall(_frame(msg), socket.MSG_NOSIGNAL)
                 return
-            if not self._broken:
-                try:
-                    self._sock.sendall(_frame(msg), socket.MSG_NOSIGNAL)
-                    continue
-                except OSError:
-                    self._broken = True
-            if msg[0] != "event":  # what was queued for a child that went away
-                self._lost[0] += 1
-                self._lost[1] += kept_count(self.every, msg[1], msg[2])
+            except OSError:
+                self._broken = True
+        if msg[0] != "event":  # what was queued for a child that went away
+            self._lost[0] += 1
+            self._lost[1] += kept_count(self.every, msg[1], msg[2])
 
     def _parts(self, kind: str, start: int, m: int, build) -> bool:
-        self.batches += 1
-        kept = kept_count(self.every, start, m)
-        self.offered += kept
-        if self._post((kind, start, m, build)):
-            return True
-        self.batches_dropped += 1
-        self.dropped += kept
-        return False
+        return self._counted(kept_count(self.every, start, m),
+                             self._post((kind, start, m, build)))
 
     def on_remote_parts(self, start: int, m: int, build) -> bool:
         """The remote's ``m`` ticks from ``start`` that ``build()`` joins, in the child."""
@@ -210,23 +183,19 @@ class ProcessLogger:
         return self._parts("local", start, m, build)
 
     def link_event(self, t: float, down: bool, max_age_s: float) -> bool:
-        ok = self._post(("event", t, down, max_age_s))
-        self.events_dropped += not ok
-        return ok
+        return self._event_counted(self._post(("event", t, down, max_age_s)))
 
     # ------------------------------------------------------------------ the end
 
     def flush(self) -> None:
         """Send what is held, let the child finish the recording, and take its
-        statistics.  A failure the child met is a :class:`LiveError`."""
+        statistics.  A failure the child met, or the sender, is a :class:`LiveError`."""
         if self._closed:
             return
         self._closed = True
         msg = None
-        if self._ready:
-            self._q.put(_STOP)
-            self._sender.join(CLOSE_TIMEOUT_S)
-        if not self._broken and not self._sender.is_alive():
+        sent = self._sender.close(CLOSE_TIMEOUT_S)  # what is queued written first
+        if not self._broken and sent:
             try:
                 self._sock.settimeout(CLOSE_TIMEOUT_S)
                 self._sock.sendall(_frame(("close",)))
@@ -247,6 +216,10 @@ class ProcessLogger:
         self._child = msg[1]
         if msg[2] is not None:
             raise LiveError(f"the Rerun logging process failed: {msg[2]}")
+        if self._sender.error is not None:
+            e = self._sender.error
+            raise LiveError(f"a batch could not be sent to the Rerun logging process: "
+                            f"{type(e).__name__}: {e}")
 
     def _end(self, kill: bool) -> int | None:
         """Close the socket and reap the child (killed first if ``kill`` or if it does
@@ -264,22 +237,13 @@ class ProcessLogger:
 
     def stats(self) -> dict:
         """What the process's final JSON says under ``"logging"``: the parent's drops and
-        the child's together, in :meth:`QueuedLogger.stats`'s keys."""
+        the child's together."""
         c = self._child or {}
-        dropped = self.dropped + self._lost[1] + c.get("samples_dropped", 0)
-        return {"queue_capacity": self.capacity,
-                "queue_high_water": max(self.high_water, c.get("queue_high_water", 0)),
-                "batches": self.batches,
-                "batches_dropped": self.batches_dropped + self._lost[0]
-                + c.get("batches_dropped", 0),
-                "samples": self.offered, "samples_dropped": dropped,
-                "dropped_fraction": round(dropped / self.offered, 6) if self.offered else 0.0,
-                "events_dropped": self.events_dropped + c.get("events_dropped", 0),
-                "lost_after_error": c.get("lost_after_error", 0)}
-
-    def report(self, who: str) -> str | None:
-        """The stderr line at the end when the recording misses samples (None: it has all)."""
-        return drop_note(f"telerecon {who}", self.stats())
+        return self._stats(max(self._sender.high_water, c.get("queue_high_water", 0)),
+                           self._sender.lost + c.get("lost_after_error", 0),
+                           batches_dropped=self._lost[0] + c.get("batches_dropped", 0),
+                           samples_dropped=self._lost[1] + c.get("samples_dropped", 0),
+                           events_dropped=c.get("events_dropped", 0))
 
 
 # ---------------------------------------------------------------------- the child

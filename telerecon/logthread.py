@@ -100,25 +100,70 @@ class BoundedWorker:
         return not self._thread.is_alive()
 
 
-class QueuedLogger:
-    """A :class:`~telerecon.rrlog.RerunLogger` for a live node, fed off its tick thread.
-
-    The node calls what it calls on a RerunLogger (``on_remote``, ``on_local``,
-    ``link_event``, ``flush``, ``logs``); see the module's text.  ``on_remote``
-    and ``on_local`` return whether the chunk's rows were queued (False: dropped).
+class HandOvers:
+    """The counts of a logger that hands a live node's batches to a worker that logs them
+    (:class:`QueuedLogger`: a thread; :class:`telerecon.logproc.ProcessLogger`: a
+    process), and the ``"logging"`` statistics and stderr line made of them.
 
     Counted, in kept samples (the rows the recording would have had): ``offered``
-    and ``dropped``; ``batches`` and ``batches_dropped`` in chunks; link events
+    and ``dropped``; ``batches`` and ``batches_dropped`` in batches; link events
     dropped in ``events_dropped``.
     """
 
-    def __init__(self, logger, capacity: int = CAPACITY) -> None:
-        self.logger = logger
-        self.logs = logger.logs
+    def __init__(self, capacity: int) -> None:
         self.capacity = capacity
         self.offered = self.dropped = 0
         self.batches = self.batches_dropped = 0
         self.events_dropped = 0
+
+    def _counted(self, kept: int, queued: bool) -> bool:
+        """A batch of ``kept`` kept samples counted, ``queued`` or dropped; ``queued``."""
+        self.batches += 1
+        self.offered += kept
+        if not queued:
+            self.batches_dropped += 1
+            self.dropped += kept
+        return queued
+
+    def _event_counted(self, queued: bool) -> bool:
+        self.events_dropped += not queued
+        return queued
+
+    def _stats(self, high_water: int, lost_after_error: int, batches_dropped: int = 0,
+               samples_dropped: int = 0, events_dropped: int = 0) -> dict:
+        """The statistics, with what was dropped beyond this object's counts (a logging
+        process's own) added."""
+        dropped = self.dropped + samples_dropped
+        return {"queue_capacity": self.capacity, "queue_high_water": high_water,
+                "batches": self.batches,
+                "batches_dropped": self.batches_dropped + batches_dropped,
+                "samples": self.offered, "samples_dropped": dropped,
+                "dropped_fraction": round(dropped / self.offered, 6) if self.offered else 0.0,
+                "events_dropped": self.events_dropped + events_dropped,
+                "lost_after_error": lost_after_error}
+
+    def stats(self) -> dict:
+        """What the process's final JSON says under ``"logging"``."""
+        raise NotImplementedError
+
+    def report(self, who: str) -> str | None:
+        """The stderr line at the end when the recording misses samples (None: it has all)."""
+        return drop_note(f"telerecon {who}", self.stats())
+
+
+class QueuedLogger(HandOvers):
+    """A :class:`~telerecon.rrlog.RerunLogger` for a live node, fed off its tick thread.
+
+    The node calls what it calls on a RerunLogger (``on_remote``, ``on_local``,
+    ``link_event``, ``flush``, ``logs``); see the module's text.  ``on_remote``
+    and ``on_local`` return whether the chunk's rows were queued (False: dropped);
+    what is dropped is counted (:class:`HandOvers`).
+    """
+
+    def __init__(self, logger, capacity: int = CAPACITY) -> None:
+        super().__init__(capacity)
+        self.logger = logger
+        self.logs = logger.logs
         self._worker = BoundedWorker(self._handle, capacity, "telerecon-rerun-log")
         self._closed = False
 
@@ -144,25 +189,12 @@ class QueuedLogger:
             cl.plant.mass_matrix_batch(q)
 
     def _put_rows(self, kept) -> bool:
-        self.batches += 1
-        self.offered += kept.samples
         if kept.rows is None and kept.event is None:
-            return True  # nothing of this chunk is kept
-        if self._worker.put(("rows", kept)):
-            return True
-        self.batches_dropped += 1
-        self.dropped += kept.samples
-        return False
+            return self._counted(kept.samples, True)  # nothing of this chunk is kept
+        return self._counted(kept.samples, self._worker.put(("rows", kept)))
 
     def _put_parts(self, kind: str, start: int, m: int, x) -> bool:
-        self.batches += 1
-        kept = self.logger.kept_count(start, m)
-        self.offered += kept
-        if self._worker.put((kind, x)):
-            return True
-        self.batches_dropped += 1
-        self.dropped += kept
-        return False
+        return self._counted(self.logger.kept_count(start, m), self._worker.put((kind, x)))
 
     def on_remote_parts(self, start: int, m: int, build) -> bool:
         """:meth:`on_remote` of the ``m`` ticks from ``start`` that ``build()`` joins into one
@@ -181,9 +213,7 @@ class QueuedLogger:
         return self._put_rows(self.logger.local_rows(t, local, q_ref))
 
     def link_event(self, t: float, down: bool, max_age_s: float) -> bool:
-        ok = self._worker.put(("event", (t, down, max_age_s)))
-        self.events_dropped += not ok
-        return ok
+        return self._event_counted(self._worker.put(("event", (t, down, max_age_s))))
 
     def flush(self) -> None:
         """At the end: the thread sends what is queued and stops; then the buffer is sent.
@@ -201,21 +231,12 @@ class QueuedLogger:
 
     def stats(self) -> dict:
         """What the process's final JSON says under ``"logging"``."""
-        lost = self._worker.lost
-        return {"queue_capacity": self.capacity, "queue_high_water": self._worker.high_water,
-                "batches": self.batches, "batches_dropped": self.batches_dropped,
-                "samples": self.offered, "samples_dropped": self.dropped,
-                "dropped_fraction": round(self.dropped / self.offered, 6) if self.offered
-                else 0.0, "events_dropped": self.events_dropped, "lost_after_error": lost}
-
-    def report(self, who: str) -> str | None:
-        """The stderr line at the end when the recording misses samples (None: it has all)."""
-        return drop_note(f"telerecon {who}", self.stats())
+        return self._stats(self._worker.high_water, self._worker.lost)
 
 
 def drop_note(who: str, stats: dict) -> str | None:
     """What ``who`` says on stderr when its logging thread dropped anything (``stats``:
-    :meth:`QueuedLogger.stats`); None when the recording has everything."""
+    :meth:`HandOvers.stats`); None when the recording has everything."""
     if not (stats["samples_dropped"] or stats["events_dropped"]):
         return None
     return (f"{who}: the Rerun logger fell behind: dropped {stats['samples_dropped']} of "

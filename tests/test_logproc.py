@@ -125,7 +125,7 @@ def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_count
     assert st["batches"] == n and st["batches_dropped"] == n - sent
     assert st["samples"] == n * per and st["samples_dropped"] == (n - sent) * per
     assert st["dropped_fraction"] == pytest.approx(1 - sent / n)
-    assert pl.high_water == 4 and st["queue_capacity"] == 4  # the parent's queue filled
+    assert pl._sender.high_water == 4 and st["queue_capacity"] == 4  # the parent's filled
     assert st["queue_high_water"] >= 4  # the child's, once it read the socket's backlog
     assert pl.report("remote").startswith(
         f"telerecon remote: the Rerun logger fell behind: dropped {(n - sent) * per} of "
@@ -158,7 +158,7 @@ def test_a_logging_process_that_cannot_open_its_recording_is_one_clear_error(log
 PARENT = r"""
 import functools, json, os, signal, sys
 from telerecon.config import load_scenario
-from telerecon.logproc import _STOP, ProcessLogger
+from telerecon.logproc import ProcessLogger
 from telerecon.remote.pipeline import RemoteChunk, RemotePipeline
 cfg = load_scenario("ideal", json.loads(sys.argv[2])).config
 remote = RemotePipeline(cfg).step(cfg.steps)
@@ -167,8 +167,7 @@ pl.ready()
 for lo in range(0, 1000, 50):
     assert pl.on_remote_parts(lo, 50, functools.partial(
         RemoteChunk.concat, [remote.slice(slice(lo, lo + 50))]))
-pl._q.put(_STOP)  # the sender's stop: it has written all there was when it ends
-pl._sender.join(10)
+assert pl._sender.close(10)  # the sender's stop: it has written all there was when it ends
 print(pl._proc.pid, flush=True)
 os.kill(os.getpid(), signal.SIGKILL)
 """
