@@ -82,10 +82,10 @@ FN_CLOCK, FN_SLEEP, FN_RECV, FN_SEND, FN_POLL, FN_ERRNO = range(6)
 #: the logger's rows it wrote (``lg``) and how many it may before Python hands them over
 I_LOG_N, I_LOG_CAP = 39, 40
 #: a catch-up it steps itself, tick by tick as LocalNode._after_command does one of up to
-#: I_CATCH ticks (``CATCH_UP_BY_TICKS``): the tick after the chunk's last, its first tick,
-#: and the chunks (commands sent) since Python last looked
-I_CHUNK_END, I_CHUNK_K, I_FAST_CMDS, I_CATCH = 41, 42, 43, 44
-I_SIZE = 45
+#: I_CATCH ticks (``CATCH_UP_BY_TICKS``; its ticks are I_M's): its first tick, and the
+#: chunks (commands sent) since Python last looked
+I_CHUNK_K, I_FAST_CMDS, I_CATCH = 41, 42, 43
+I_SIZE = 44
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -309,7 +309,6 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
                 return r
             I[I_PHASE] = PH_STEP
             I[I_CHUNK_K] = I[I_K]
-            I[I_CHUNK_END] = I[I_K] + I[I_M]
             I[I_FAST_CMDS] += 1
         if len(row) and I[I_EST_N] >= est.shape[0]:
             return R_FAST  # the estimates' buffer full: Python writes it out, then the step
@@ -360,11 +359,11 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
             I[I_LOG_N] = g + 1
         I[I_FAST_N] += 1
         I[I_K] = k + 1
-        if I[I_K] == I[I_CHUNK_END]:  # the chunk's last tick: the next one waited for
+        if I[I_K] == I[I_CHUNK_K] + I[I_M]:  # the chunk's last tick: the next waited for
             I[I_PHASE] = PH_WAIT
             I[I_REC] = 1  # Ticker.record of the chunk, at the next call's start (as _loop)
             I[I_REC_K] = I[I_CHUNK_K]
-            I[I_REC_M] = I[I_CHUNK_END] - I[I_CHUNK_K]
+            I[I_REC_M] = I[I_M]
         if I[I_K] >= I[I_STEPS] or I[I_K] >= I[I_BACK_K] or \
                 (len(row) and I[I_EST_N] == est.shape[0]) or \
                 (len(lg) and (I[I_LOG_N] >= I[I_LOG_CAP] or code & T_CHANGED)):
