@@ -51,7 +51,7 @@ from numba import types as nbtypes
 from numba.experimental import structref
 
 from telerecon.jit import njit
-from telerecon.local.fasttick import late_at, ref_program
+from telerecon.local.fasttick import late_at
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.local.stages.adaptive import AdaptiveParameters
 from telerecon.remote.pd import PDLaw
@@ -1855,7 +1855,7 @@ class AdaptiveTwin:
             return (o.kind, o.use_tau, o.gains, o.dt, o.model.accel_kernel[1], o._xs, o._hist,
                     o._ints, o._scratch)
 
-        prog = ref_program(tw._tick_ref.ref) if tw._tick_ref.clip else None
+        prog = tw._tick_ref.program
         late = (np.empty((1, n)), np.empty((1, n))) if prog is not None else ()
         state = OneTick(prog is not None, np.zeros(1) if prog is None else prog, tw.dt,
                         tw._tick_ref.lag, self.reanchor, self.kd, err, ed, damp, pre, pis,

@@ -74,7 +74,8 @@ class TickReference:
         self.keep = int(keep)
         self.clip = clip
         self._blocks: dict = {}  # A -> (k0, q, qd)
-        self._prog: np.ndarray | bool | None = None  # late's program (None: not yet asked)
+        self._prog: np.ndarray | bool | None = None  # program's (None: not yet asked)
+        self._row: tuple | None = None  # late's rows
 
     def _fill(self, k: int, A: int | None):
         t = (k + np.arange(self.block)) * self.dt
@@ -103,17 +104,25 @@ class TickReference:
         the next call overwrites.  A live link's age wanders (on ``arm7_hard`` in a slow
         hour 38 ages in 15 s, 2001 +- 15 ticks): a block per age evaluated 256 ticks to
         use one in 38, 268 blocks a second, 14 % of the live local's CPU samples."""
+        prog = self.program
+        if prog is None:
+            return self.at(k, A)
+        if self._row is None:
+            row = np.empty((2, 1, np.shape(self.ref(np.zeros(1))[0])[1]))
+            self._row = row[0], row[1], row[0, 0], row[1, 0]
+        q, qd, q0, qd0 = self._row
+        late_at(prog, k, A, self.dt, self.lag, q0, qd0)
+        return q, qd
+
+    @property
+    def program(self) -> np.ndarray | None:
+        """:func:`ref_program` of the reference, where a late sample's reference is
+        evaluated at its one time (its ``clip``: the observers' own); None where it comes
+        from the blocks.  Made once."""
         if self._prog is None:
             prog = ref_program(self.ref) if self.clip else None
             self._prog = False if prog is None else prog
-            if prog is not None:
-                row = np.empty((2, 1, np.shape(self.ref(np.zeros(1))[0])[1]))
-                self._row = row[0], row[1], row[0, 0], row[1, 0]
-        if self._prog is False:
-            return self.at(k, A)
-        q, qd, q0, qd0 = self._row
-        late_at(self._prog, k, A, self.dt, self.lag, q0, qd0)
-        return q, qd
+        return None if self._prog is False else self._prog
 
 
 #: the pure references a compiled call evaluates at one time (:func:`ref_program`)
