@@ -275,19 +275,31 @@ _GROUP = None
 
 
 def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds, use_tau,
-               gains, dt, p, refn, refa, late, xs, hist, ints, slot, out, scratch, orders, bk,
-               bx0, bxd0, bs, bv, bhas, bslot):  # pragma: no cover - compiled
+               gains, dt, p, refn, refa, late, tprog, xs, hist, ints, slot, out, scratch,
+               orders, bk, bx0, bxd0, bs, bv, bhas, bslot):  # pragma: no cover - compiled
     """:func:`tick_prelude`, then the group (``_GROUP``) one tick on the twin's reference
-    rows from ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (L, 2, B, n: slot s
-    the same ``late[s, 1]`` ticks late, from tick ``late[s, 0]``; a live link's age
-    moves between a few values, and each has its slot): ``Observer.tick_references``'
-    rows; then the baselines
-    (``orders`` ... ``bslot``: a :class:`~telerecon.local.baselines.BaselineGroup`) as
-    their ``step_into`` steps them.  ``rx`` is ``block`` as (4, 1, n)."""
+    rows (``Observer.tick_references``' rows), then the baselines (``orders`` ...
+    ``bslot``: a :class:`~telerecon.local.baselines.BaselineGroup`) as their
+    ``step_into`` steps them.  ``rx`` is ``block`` as (4, 1, n).
+
+    The twin's rows: where its reference is one this module evaluates (``tprog``: its
+    lag, then :func:`ref_program`'s numbers; empty where it is not), each at its one
+    time into ``refn`` (2, 1, n) and ``refa`` (1, 2, 1, n), as :meth:`TickReference.late
+    <TickReference.late>` evaluates a late one: nothing to refill, no return to Python
+    (at 2 kHz a refill's return took 235 us, p50, 464 a second).  Otherwise from blocks:
+    ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (L, 2, B, n: slot s the same
+    ``late[s, 1]`` ticks late, from tick ``late[s, 0]``; a live link's age moves between
+    a few values, and each has its slot), which Python fills when asked (T_REF)."""
     a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
     tw = S[S_TWIN]
     i = j = s = 0
-    if tw >= 0:
+    if tw >= 0 and len(tprog):
+        # Observer.references' times, by its operations in its order (late_at's)
+        t = ints[tw, 1] * dt
+        _ref_at(tprog[1:], _maximum(t - tprog[0], 0.0), refn[0, 0], refn[1, 0])
+        _ref_at(tprog[1:], _maximum(t - a * dt - tprog[0], 0.0), refa[0, 0, 0],
+                refa[0, 1, 0])
+    elif tw >= 0:
         k = ints[tw, 1]  # the twin's step (its status[0])
         i = k - S[S_KN]
         s = -1

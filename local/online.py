@@ -358,6 +358,7 @@ class OnlineLocal:
         # the twin's late blocks, one slot per age (``late``: its first tick and age; -1 none)
         self._refa = np.zeros((1, 2, 0, n))
         self._late = np.full((1, 2), -1, np.int64)
+        self._tprog = np.zeros(0)  # the twin's reference evaluated in the call (none)
         self._S[ft.S_TWIN] = -1
         base = []
         if g is not None:
@@ -365,9 +366,14 @@ class OnlineLocal:
             if g.twin is not None:  # (ObserverGroup.fits: its reference is pure)
                 self._S[ft.S_TWIN] = g.observers.index(g.twin)
                 ref = g.twin._tick_ref
-                self._refa = np.zeros((ref.keep, 2, ref.block, n))
-                self._late = np.full((ref.keep, 2), -1, np.int64)
-                self._slot = 0  # the slot a new age takes next (round the slots)
+                if ref.program is not None:  # its rows evaluated in the call, in place
+                    self._tprog = np.r_[ref.lag, ref.program]
+                    self._refn = np.zeros((2, 1, n))
+                    self._refa = np.zeros((1, 2, 1, n))
+                else:
+                    self._refa = np.zeros((ref.keep, 2, ref.block, n))
+                    self._late = np.full((ref.keep, 2), -1, np.int64)
+                    self._slot = 0  # the slot a new age takes next (round the slots)
             # the baselines stepped in the same call (the rest stay the stages' own)
             base = [m for m, o in self._rest if type(o) is Extrapolation and o.dt == self.dt]
             self._rest = [(m, o) for m, o in self._rest if m not in base]
@@ -453,8 +459,8 @@ class OnlineLocal:
                 code = self._entry(t_now, self._stamp, off, have, newv, self._S,
                                    self._rx_block, self._valid, self._age, rx["block"],
                                    g.kinds, g.use_tau, g.gains, self.dt, g.p, self._refn,
-                                   self._refa, self._late, g.xs, g.hist, g.ints, g.slot,
-                                   self._xblock, g._scratch, *self._base)
+                                   self._refa, self._late, self._tprog, g.xs, g.hist,
+                                   g.ints, g.slot, self._xblock, g._scratch, *self._base)
                 if code != ft.T_REF:
                     break
                 self._refill()

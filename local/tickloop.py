@@ -11,8 +11,9 @@ block of rows; then the tick's lateness and the ticks due.  It reads the clock w
 Python loop reads it, in the same order, so that with a stand-in clock both loops see the
 same times (tests/test_local_loop.py).  Where the commands follow a pure reference (no
 operator: ``LocalNode._cmd_ref``) it also builds the tick's command datagram in place and
-sends it (``LocalNode._command``'s bytes: the reference's row evaluated ahead, in blocks
-Python refills); Python then runs the rest of the tick (``_after_command``).
+sends it (``LocalNode._command``'s bytes: the reference's row evaluated in the loop where
+fasttick compiles the reference, else ahead, in blocks Python refills); Python then runs
+the rest of the tick (``_after_command``).
 
 Without clock sync it also feeds each well-formed STATE as it reads it (``LocalNode._feed``
 and ``OnlineLocal.accept``: the latency, the receive log's row, a probe's reply, the
@@ -51,6 +52,8 @@ from telerecon.local.fasttick import (
     T_FUTURE,
     T_REF,
     T_WENT_DOWN,
+    _ref_at,
+    ref_program,
 )
 from telerecon.logthread import LOG_ROWS
 from telerecon.remote.tick import _now
@@ -203,8 +206,8 @@ def _feed_state(I, F, j, t4, rx, rxf, rxq, prefix, seen_k, seen_s, newv, aux
 
 
 @njit(cache=True, inline="always")
-def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
-          rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
+def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
+          addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
     """Ticker.wait(k, stop, sock, inbox) and Ticker.due of tick I[I_K], then (I_CMD) the
     command of the chunk's newest tick sent: returns R_* (see there); the state in I and
     F goes on where it was on the next call.  With I_FEED, every well-formed STATE is fed
@@ -222,7 +225,7 @@ def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, a
         passed = np.int64(np.floor((_now(FN, ts) - F[F_EPOCH]) / F[F_DT]))
         I[I_MISSES] += max(0, min(I[I_REC_M], passed - I[I_REC_K]))
     if I[I_PHASE] == PH_SEND:
-        return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr)
+        return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr)
     if I[I_PHASE] == PH_WAIT:
         due = F[F_EPOCH] + I[I_K] * F[F_DT]
         while True:
@@ -278,17 +281,17 @@ def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, a
         return R_TICK
     I[I_PHASE] = PH_SEND
     I[I_CMD_I] = I[I_K] + I[I_M] - 1
-    return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr)
+    return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr)
 
 
 # the one-tick step of the node's observers (local/fasttick.py ONE_GROUP), bound in turn
 _STEP = None
 
 
-def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
-                rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
-                use_tau, gains, p, refn, refa, late, xs, hist, ints, slot, out, scratch, orders,
-                bk, bx0, bxd0, bs, bv, bhas, bslot, row, est,
+def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
+                addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
+                use_tau, gains, p, refn, refa, late, tprog, xs, hist, ints, slot, out, scratch,
+                orders, bk, bx0, bxd0, bs, bv, bhas, bslot, row, est,
                 lg):  # pragma: no cover - compiled
     """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
     tick with nothing in the block (every datagram fed), or of a catch-up of up to I_CATCH
@@ -303,7 +306,7 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
     while True:
         if I[I_PHASE] != PH_STEP:
             r = _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd,
-                      addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+                      cprog, addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
             if r != R_TICK or I[I_FAST] == 0 or I[I_N] != 0 or I[I_M] > I[I_CATCH] or \
                     (I[I_HAVE] == 0 and I[I_NEW] != 0):
                 return r
@@ -316,8 +319,8 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
         dt = F[F_DT]
         t = F[F_EPOCH] + k * dt  # _after_command's self.epoch + k * self.dt
         code = _STEP(t, F[F_STAMP], F[F_OFFSET], I[I_HAVE] != 0, newv, S, block, valid, age,
-                     rxb, kinds, use_tau, gains, dt, p, refn, refa, late, xs, hist, ints, slot,
-                     out, scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
+                     rxb, kinds, use_tau, gains, dt, p, refn, refa, late, tprog, xs, hist, ints,
+                     slot, out, scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
         if code == T_REF:
             return R_TREF
         if code & T_FUTURE:
@@ -376,25 +379,30 @@ def log_columns(n: int, methods: int) -> int:
     return 3 + 5 * n + 2 * n * methods
 
 
-def _bound_wait(step, name: str):
-    """:func:`_local_wait` compiled with ``step`` as its ``_STEP``, under its own name."""
+def _compiled(fn, name: str, names: dict):
+    """``fn`` compiled under its own ``name``, with ``names`` in its globals (its sleeps
+    leave a logging thread the GIL)."""
     from telerecon.local.observers import _with_globals
 
-    return njit(cache=True, nogil=True)(_with_globals(_local_wait, name, {"_STEP": step}))
+    return njit(cache=True, nogil=True)(_with_globals(fn, name, names))
 
 
-@njit(cache=True, nogil=True)  # its sleeps leave a logging thread the GIL
-def local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
-               rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
+def _plain_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
+                addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
     """The wait of a node whose ticks are Python's: :func:`_wait` (half the arguments to
     convert of :func:`_local_wait`'s: 2 µs a call less)."""
-    return _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, addr,
-                 rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+    return _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
+                 addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+
+
+#: the plain wait, named by fasttick's digest: it compiles fasttick's ``_ref_at`` in, and
+#: numba's cache checks only the time stamp of this file
+local_wait = _compiled(_plain_wait, f"local_wait_{DIGEST}", {})
 
 
 #: the wait of a node whose observers are one compiled group, by the group's loop: each
 #: named by the digest of what it compiles in (local/fasttick.py's entries)
-FAST_WAIT = {loop: _bound_wait(step, f"local_wait_{i}_{DIGEST}")
+FAST_WAIT = {loop: _compiled(_local_wait, f"local_wait_{i}_{DIGEST}", {"_STEP": step})
              for i, (loop, step) in enumerate(ONE_GROUP.items())}
 
 
@@ -407,12 +415,17 @@ def _put8(cmd, at, cmd_f):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr):  # pragma: no cover - compiled
+def _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr):  # pragma: no cover - compiled
     """LocalNode._command of tick I_CMD_I (a chunk's newest): its seq, send time (the clock
     read where ``_command`` reads it), t_ref and the reference's row into the datagram
     ``cmd`` (its constant header bytes packed by Python), then sendto, whose errors are
-    ignored as ``_command`` ignores them.  ``cmd_f`` is a float64[1] seen as bytes."""
+    ignored as ``_command`` ignores them.  ``cmd_f`` is a float64[1] seen as bytes.  The
+    row: ``cprog``'s reference (fasttick.ref_program) at i dt into ``cq``'s one row, or
+    (``cprog`` empty) the block's row, which Python refills (R_REF) past its end."""
     i = I[I_CMD_I]
+    if len(cprog):  # the reference at i dt (TickReference._fill's time) into the one row
+        I[I_REF_K0] = i
+        _ref_at(cprog, i * F[F_DT], cq[0], cqd[0])
     r = i - I[I_REF_K0]
     if not 0 <= r < cq.shape[0]:
         return R_REF
@@ -437,6 +450,10 @@ def _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, addr):  # pragma: no cover - compil
 ROWS = 64
 #: states fed before Python takes their latencies and receive-log rows (a second's)
 AUX = 1024
+#: with the ticks stepped in the loop, Python takes them at its return after this many:
+#: a block's sync took 190 us (p50) and up to 0.6 ms, which made a tick at 2 kHz late
+#: when it came with a full block, as the tick's datagrams were read
+SYNC_ROWS = AUX // 8
 
 
 class Waiter:
@@ -485,6 +502,12 @@ class Waiter:
         # numeric address; the reference's block: none yet (the first command fills one)
         self.I[I_CMD] = int(node._cmd_ref is not None and addr is not None)
         self.cq = self.cqd = np.zeros((0, n))
+        # where the loop evaluates that reference itself (fasttick.ref_program), its one row:
+        # a block's refill was a return to Python every 256 ticks (147 us, p50, at 2 kHz)
+        self.cprog = np.zeros(0)
+        if self.I[I_CMD] and ref_program(node._cmd_ref.ref) is not None:
+            self.cprog = ref_program(node._cmd_ref.ref)
+            self.cq, self.cqd = np.zeros((1, n)), np.zeros((1, n))
         # the states fed as they are read (not with clock sync: its exchanges are Python's);
         # the first 8 bytes of a state datagram of n joints, as decode checks them
         self.prefix = np.frombuffer(wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.STATE, n,
@@ -552,13 +575,14 @@ class Waiter:
         if not self._fast:
             return local_wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
                               self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
-                              self.cqd, self.addr, self.rxf, self.rxq, self.prefix,
+                              self.cqd, self.cprog, self.addr, self.rxf, self.rxq, self.prefix,
                               self.seen_k, self.seen_s, self.newv, self.aux)
         on = self.node.online
         return self.wait(self.fn, self.I, self.F, self.ts, self.iov, self.msg, self.ctrl,
                          self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
-                         self.cqd, self.addr, self.rxf, self.rxq, self.prefix, self.seen_k,
-                         self.seen_s, *self._mid, on._refn, on._refa, on._late, *self._tail)
+                         self.cqd, self.cprog, self.addr, self.rxf, self.rxq, self.prefix,
+                         self.seen_k, self.seen_s, *self._mid, on._refn, on._refa, on._late,
+                         on._tprog, *self._tail)
 
     def _fast_sync(self) -> None:
         """What the ticks stepped in the loop did, done to the node and its OnlineLocal
@@ -587,6 +611,8 @@ class Waiter:
             node._log_fast(self.lg, int(I[I_LOG_N]), k)
             I[I_LOG_N] = 0
         self._room()
+        if I[I_AUX_N] >= SYNC_ROWS or I[I_LATE_N] >= SYNC_ROWS:
+            self.sync()  # here, after a tick: a full block was a sync before one (R_FULL)
         if m and node.console is not None:
             node._poll_console(on._one, node.epoch + k * node.dt, k)
 

@@ -10,6 +10,8 @@ datagrams' encoder against numpy's bytes.  The end-to-end check (``--lockstep`` 
 
 from __future__ import annotations
 
+from importlib.resources import files
+
 import numpy as np
 import pytest
 
@@ -23,6 +25,8 @@ from telerecon.remote.reference import LaggedReference, PaperReference, SinesRef
 
 ALL = ["proposed", "no_torque", "hgp", "cascade", "twin", "hold", "extrapolate",
        "extrapolate2"]
+#: a recorded reference (numpy interpolates it: the twin's rows come from blocks)
+WAVE = str(files("telerecon.scenarios").joinpath("references", "wave.csv"))
 
 
 def _datagrams(cfg, steps: int) -> list[bytes]:
@@ -70,8 +74,13 @@ def _fed_twice(cfg, seed: int, cfg_b=None):
     ("ideal", {"sim.T": 0.8, "channel.delay": 0.05, "channel.forward.delay": 0.0105,
                "local.max_age": 0.08, "local.torque_input": "tau"}),
     ("arm3_ideal", {"sim.T": 0.6, "channel.delay": 0.04, "local.max_age": 0.08}),
+    ("ideal", {"sim.T": 0.8, "channel.delay": 0.05, "local.max_age": 0.08,
+               "reference.kind": "file", "reference.file": WAVE}),
 ])
 def test_step_one_equals_step_bit_for_bit(name, sets):
+    """Every method's one-tick path against its chunk of one step.  The twin's reference
+    rows: evaluated in the group's call (the paper's, sines, lagged), or from the blocks
+    Python refills (a recorded reference)."""
     cfg = scenario(name, {**sets, "local.methods": ALL}).config
     for i, a, b in _fed_twice(cfg, 3):
         ca = a.step(np.array([i * cfg.sim.dt]))
@@ -86,6 +95,8 @@ def test_step_one_equals_step_bit_for_bit(name, sets):
     assert b.stats.link_downs >= 1 and b.stats.reordered + b.stats.delivered > 0
     if b._entry is not None:  # the two-link arm: the group and the baselines in one call
         assert [m for m, _ in b._rest] == ["cascade"]
+        blocks = sets.get("reference.kind") == "file"
+        assert (len(b._tprog) == 0) == blocks and (b._refa.shape[2] > 1) == blocks
 
 
 @pytest.mark.parametrize("name,sets", [

@@ -20,6 +20,7 @@ import socket
 import struct
 import threading
 import time
+from importlib.resources import files
 
 import numpy as np
 import pytest
@@ -29,10 +30,13 @@ from telerecon import scenario
 from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.local import tickloop
+from telerecon.local.fasttick import S_TWIN
 from telerecon.local.node import LocalNode
 from telerecon.remote.pipeline import RemotePipeline
 
 METHODS = ["proposed", "no_torque", "hgp", "twin"]
+#: a recorded reference: numpy interpolates it, so the loop's rows come from blocks
+WAVE = str(files("telerecon.scenarios").joinpath("references", "wave.csv"))
 
 
 _NANOSLEEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
@@ -157,6 +161,11 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     keep = []
     if compiled:
         assert node._waiter.I[tickloop.I_CMD] == 1  # the commands sent by the loop too
+        # their reference evaluated in the loop, or (a recorded one) from blocks
+        blocks = cfg.reference.kind == "file"
+        assert (len(node._waiter.cprog) == 0) == blocks
+        if node.online._S[S_TWIN] >= 0:  # a twin in a compiled group (the two-link arm's)
+            assert (len(node.online._tprog) == 0) == blocks
         fn = node._waiter.fn
         keep = [_NANOSLEEP(resp)]
         fn[tickloop.FN_CLOCK] = clock.address()
@@ -189,12 +198,14 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
             (tmp_path / f"{tag}.rx").read_bytes(), st, clock.i, keep, (sent, resp.again), fast)
 
 
-@pytest.mark.parametrize("name", ["ideal", "arm7_hard"])
-def test_compiled_wait_gives_what_the_python_loop_gives(name, tmp_path, monkeypatch):
+@pytest.mark.parametrize("name,sets", [("ideal", {}), ("arm7_hard", {}),
+                                       ("ideal", {"reference.kind": "file",
+                                                  "reference.file": WAVE})])
+def test_compiled_wait_gives_what_the_python_loop_gives(name, sets, tmp_path, monkeypatch):
     methods = METHODS if name == "ideal" else ["twin", "adaptive"]
     flood = name == "ideal"  # with a bound of 1,064 samples on the duplicate record
     cfg = scenario(name, {"sim.T": 1.0, "channel.delay": 0.003, "local.methods": methods,
-                          **({"local.max_age": 0.02} if flood else {})}).config
+                          **({"local.max_age": 0.02} if flood else {}), **sets}).config
     steps = 600
     a = _run(cfg, tmp_path, "loop", monkeypatch, True, steps, flood)
     b = _run(cfg, tmp_path, "python", monkeypatch, False, steps, flood)
