@@ -29,7 +29,10 @@ sys.dont_write_bytecode = False
 def _mujoco_imported():
     """MuJoCo's first import probes GLFW in a child process: here, before the guard below
     (a session fixture comes before it), and not at import: pytest-xdist's controller,
-    which runs no test, loads this file before it starts the workers."""
+    which runs no test, loads this file before it starts the workers.  So does
+    matplotlib's font cache where the machine has none yet (``fc-list``: a bare machine's
+    ``make test-fast`` failed the first unmarked test that drew a figure)."""
+    import matplotlib.font_manager  # noqa: F401
     import mujoco  # noqa: F401
 
 
