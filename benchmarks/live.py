@@ -39,7 +39,10 @@ L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
 
 ``--quick`` runs everything with T = 10 s. This is a measurement: it prints
 the table and exits 0 whether the goals are met or not. The figures depend
-on what else runs on the machine (say so when you quote them).
+on what else runs on the machine (say so when you quote them). Each progress
+line says how much of the CPUs' time the hypervisor took while that stage ran
+(steal, from /proc/stat): on a virtual machine the host's load moves the bare
+loops' misses and ours from one minute to the next.
 """
 
 from __future__ import annotations
@@ -356,6 +359,37 @@ def summarize_baseline(b: list[dict]) -> dict:
             "cpu": max(s["cpu_fraction"] for s in ok)}
 
 
+def host_steal() -> tuple[int, int] | None:
+    """(steal, total) clock ticks of all CPUs so far (/proc/stat; None where there is none):
+    steal is the time the hypervisor gave this machine's CPUs to someone else while they
+    had work.  A stage's share of it says how noisy the host was while the stage ran."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return (v[7] if len(v) == 8 else 0), sum(v)
+
+
+class Progress:
+    """The benchmark's progress lines, each with the host's steal since the last one."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.last = host_steal()
+        self.steal: dict[str, float | None] = {}
+
+    def done(self, what: str) -> None:
+        now = host_steal()
+        frac = None
+        if now is not None and self.last is not None and now[1] > self.last[1]:
+            frac = (now[0] - self.last[0]) / (now[1] - self.last[1])
+        self.last = now
+        self.steal[what] = frac
+        took = "" if frac is None else f"; the host took {frac:.1%} of the CPUs' time"
+        print(f"  {what} done ({time.perf_counter() - self.t0:.0f} s{took})", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="T = 10 s everywhere (to try it)")
@@ -364,43 +398,40 @@ def main() -> int:
     T_rt, T_ise = (10.0, 10.0) if args.quick else (60.0, 30.0)
     print(f"live benchmark: T = {T_rt:g} s at 1 kHz (ISE: T = {T_ise:g} s), "
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start", flush=True)
-    t0 = time.perf_counter()
+    pr = Progress()
     base = baseline(T_rt)
-    print(f"  baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    pr.done("baseline")
     runs = {"ideal": live_timing("ideal", T_rt, [])}  # at once after its baseline
-    print(f"  ideal done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    pr.done("ideal")
     base_short = baseline(T_rt, short=True)
-    print(f"  baseline on the short slice done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    pr.done("baseline on the short slice")
     tbase = baseline(T_rt, transport=True)
-    print(f"  transport baseline done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    pr.done("transport baseline")
     fifo = fifo_permitted()
     no_fifo = {"error": "SCHED_FIFO is not permitted here"}
     tbase_f = baseline(T_rt, transport=True, fifo=True) if fifo else []
     for sc in ("ideal", "arm7_hard"):
         if sc not in runs:
             runs[sc] = live_timing(sc, T_rt, [])
-            print(f"  {sc} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+            pr.done(sc)
         runs[sc + " fifo"] = live_timing(sc, T_rt, ["--rt-priority", "10"]) if fifo else no_fifo
-        print(f"  {sc} with the link under SCHED_FIFO done ({time.perf_counter() - t0:.0f} s)",
-              flush=True)
+        pr.done(f"{sc} with the link under SCHED_FIFO")
     base_save = baseline(T_rt)
     with tempfile.TemporaryDirectory() as tmp:  # what README's live command does
         runs["ideal --save"] = live_timing("ideal", T_rt, [], ("--save", f"{tmp}/live.rrd"))
-    print(f"  bare loops, then ideal with --save done ({time.perf_counter() - t0:.0f} s)",
-          flush=True)
+    pr.done("bare loops, then ideal with --save")
     runs["arm7_hard twin+adaptive"] = telerecon(
         "live", "arm7_hard", "--set", 'local.methods=["twin","adaptive"]',
         "--set", f"sim.T={T_rt:g}", "--headless", timeout=T_rt + 400)
-    print(f"  arm7_hard twin+adaptive done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    pr.done("arm7_hard twin+adaptive")
     base2k = baseline(T_rt, dt=0.0005)
     runs["ideal 2 kHz"] = live_timing("ideal", T_rt, ["--set", "sim.dt=0.0005"])
-    print(f"  2 kHz (bare loops, then ideal) done ({time.perf_counter() - t0:.0f} s)",
-          flush=True)
+    pr.done("2 kHz (bare loops, then ideal)")
     lock = lockstep_wall(20.0)
-    print(f"  lockstep T = 20 s done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    pr.done("lockstep T = 20 s")
     ise = ise_check(T_ise)
-    print(f"  ISE runs done ({time.perf_counter() - t0:.0f} s); load average "
-          f"{os.getloadavg()[0]:.2f}", flush=True)
+    pr.done("ISE runs")
+    print(f"  load average {os.getloadavg()[0]:.2f} at the end", flush=True)
 
     b = summarize_baseline(base)
     print("\nbaseline: three bare 1 kHz Ticker loops, concurrently, "
@@ -453,7 +484,7 @@ def main() -> int:
                        "transport_baseline": tbase, "transport_baseline_fifo": tbase_f,
                        "baseline_save": base_save, "baseline_2khz": base2k,
                        "baseline_short_slice": base_short, **runs,
-                       "ise": ise, "lockstep_wall": lock,
+                       "ise": ise, "lockstep_wall": lock, "host_steal": pr.steal,
                        "loadavg_end": os.getloadavg()}, f, indent=1, default=str)
     return 0
 
