@@ -467,6 +467,10 @@ def remote_loop(FN, I, F, L, ts, msg, ctrl, rx, rxf, rxq, prefix, cmdraw, cmdref
         I[I_PHASE] = PH_WAIT
         if I[I_LATE_N] == len(L):
             return R_LATE
+        if I[I_K] < I[I_STEPS] and not _room(I, truth, cmdlog, wrows, blk):
+            # a block full, or the disturbance's used up: Python's flush and refill now,
+            # after this tick, not at the next one's wake-up (which then found no room)
+            return R_FILES
     return R_DONE
 
 

@@ -145,3 +145,46 @@ def test_the_scorings_alignment_matches_ticks_by_time_stamp(n, tmp_path):
     np.testing.assert_array_equal(est[:, ec["tick"]], np.arange(3, m))
     np.testing.assert_array_equal(tr[:, tc["q"]], c.q[3:])
     np.testing.assert_array_equal(est[:, ec["x2/twin"]], x.x2["twin"][: m - 3])
+
+
+def test_a_row_file_written_by_its_thread_holds_every_block_in_order(tmp_path):
+    """RowFile's full blocks are written by a thread of its own, from a spare buffer: the
+    file holds every row in order, however the blocks and the flushes fall (a block
+    refilled while the last one is written, flushes of part of a block, add_rows across
+    blocks), and the rows are all there once it is closed."""
+    rng = np.random.default_rng(3)
+    rows = rng.standard_normal((5000, 6))
+    path = tmp_path / "rows.f64"
+    f = rt.RowFile(str(path), 6, block=64)
+    at = 0
+    while at < len(rows):
+        k = int(rng.integers(1, 300))
+        if k % 3 == 0:
+            for r in rows[at:at + k]:
+                f.add(tuple(r) if k % 2 else r)
+        else:
+            f.add_rows(rows[at:at + k])
+        at += k
+        if k % 7 == 0:
+            f.flush()
+    f.close()
+    assert f.rows == len(rows) and not f._writer.thread.is_alive()
+    assert np.array_equal(np.asarray(rt.read_rows(str(path), 6)), rows)
+
+
+def test_a_row_file_whose_write_fails_says_so_at_the_next_flush(tmp_path):
+    """A write that fails on the writing thread (here: the file is not writable) is raised
+    in the owner's thread, at its next flush or at close, not lost with the thread."""
+    path = tmp_path / "rows.f64"
+    f = rt.RowFile(str(path), 2, block=4)
+    f._writer.f = open(path, "rb")  # noqa: SIM115 - a file the thread cannot write
+    try:
+        f.add_rows(np.ones((4, 2)))  # a full block: handed to the thread, which fails
+        with pytest.raises(OSError):
+            f.add_rows(np.ones((4, 2)))
+            f.flush()
+            f.close()
+    finally:
+        f._writer.f.close()
+        f.f.close()
+    assert not f._writer.thread.is_alive()
