@@ -286,10 +286,11 @@ def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds
     lag, then :func:`ref_program`'s numbers; empty where it is not), each at its one
     time into ``refn`` (2, 1, n) and ``refa`` (1, 2, 1, n), as :meth:`TickReference.late
     <TickReference.late>` evaluates a late one: nothing to refill, no return to Python
-    (at 2 kHz a refill's return took 235 us, p50, 464 a second).  Otherwise from blocks:
-    ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (L, 2, B, n: slot s the same
-    ``late[s, 1]`` ticks late, from tick ``late[s, 0]``; a live link's age moves between
-    a few values, and each has its slot), which Python fills when asked (T_REF)."""
+    (at 2 kHz a refill's return, 23 a second, took 235 us at the median, mid-tick).
+    Otherwise from blocks: ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (L, 2,
+    B, n: slot s the same ``late[s, 1]`` ticks late, from tick ``late[s, 0]``; a live
+    link's age moves between a few values, and each has its slot), which Python fills
+    when asked (T_REF)."""
     a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
     tw = S[S_TWIN]
     i = j = s = 0
