@@ -19,6 +19,7 @@ import select
 import socket
 import struct
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -531,7 +532,7 @@ class RowFile:
     0.26 to 1.7 ms at p99 and up to 5 ms (the page cache's pages allocated as
     the file grows).  A flush waits for the thread's last write only if that one
     is not done yet (a block later, normally a second or more); :meth:`close`
-    waits for every write.  A write that failed raises at the next flush or close.
+    waits for every write.  A write that failed raises at every flush and close after.
     """
 
     def __init__(self, path: str, width: int, block: int = 1024) -> None:
@@ -587,11 +588,11 @@ class _BlockWriter:
     """A thread that writes one block at a time to ``f``, from a spare buffer of its own."""
 
     def __init__(self, f, size: int) -> None:
-        import threading
-
         self.f = f
         self.spare = bytearray(size)
         self.size = 0  # bytes of ``spare`` to write (0: none waiting)
+        # a write that failed, raised by every put and by close from then on: the thread has
+        # ended, and a block handed to it would be lost (and the next put would wait forever)
         self.error: BaseException | None = None
         self.closing = False
         self.cond = threading.Condition()
@@ -617,8 +618,7 @@ class _BlockWriter:
 
     def _raise(self) -> None:
         if self.error is not None:
-            e, self.error = self.error, None
-            raise e
+            raise self.error
 
     def _run(self) -> None:
         while True:

@@ -297,7 +297,7 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
     tick with nothing in the block (every datagram fed), or of a catch-up of up to I_CATCH
     ticks (as Python does one: tick by tick, after the newest's command), is done here and
     the next waited for: ``OnlineLocal.step_one`` (``_STEP``, its compiled entry, on the
-    twin's reference blocks ``refn``, ``refa``, ``late``), the estimates row (``row``,
+    twin's reference rows ``refn``, ``refa``, ``late``, ``tprog``), the estimates row (``row``,
     whose x1, x2 ``out`` is) into the file's buffer ``est``, the logger's row into ``lg``
     (:func:`log_columns`; Python takes them at a link's change, at I_LOG_CAP rows and at
     every return), the commands, ticks and counts tallied, the record made at the next
@@ -504,9 +504,9 @@ class Waiter:
         self.cq = self.cqd = np.zeros((0, n))
         # where the loop evaluates that reference itself (fasttick.ref_program), its one row:
         # a block's refill was a return to Python every 256 ticks (147 us, p50, at 2 kHz)
-        self.cprog = np.zeros(0)
-        if self.I[I_CMD] and ref_program(node._cmd_ref.ref) is not None:
-            self.cprog = ref_program(node._cmd_ref.ref)
+        prog = ref_program(node._cmd_ref.ref) if self.I[I_CMD] else None
+        self.cprog = np.zeros(0) if prog is None else prog
+        if prog is not None:
             self.cq, self.cqd = np.zeros((1, n)), np.zeros((1, n))
         # the states fed as they are read (not with clock sync: its exchanges are Python's);
         # the first 8 bytes of a state datagram of n joints, as decode checks them

@@ -174,7 +174,8 @@ def test_a_row_file_written_by_its_thread_holds_every_block_in_order(tmp_path):
 
 def test_a_row_file_whose_write_fails_says_so_at_the_next_flush(tmp_path):
     """A write that fails on the writing thread (here: the file is not writable) is raised
-    in the owner's thread, at its next flush or at close, not lost with the thread."""
+    in the owner's thread, at its next flush or at close and at every one after, not lost
+    with the thread."""
     path = tmp_path / "rows.f64"
     f = rt.RowFile(str(path), 2, block=4)
     f._writer.f = open(path, "rb")  # noqa: SIM115 - a file the thread cannot write
@@ -184,6 +185,8 @@ def test_a_row_file_whose_write_fails_says_so_at_the_next_flush(tmp_path):
             f.add_rows(np.ones((4, 2)))
             f.flush()
             f.close()
+        with pytest.raises(OSError):  # and again: nothing handed to a thread that has ended
+            f.add_rows(np.ones((4, 2)))
     finally:
         f._writer.f.close()
         f.f.close()
