@@ -24,18 +24,20 @@ L3  the ISE of a live run against ``telerecon run`` (g = 0, d = 1 s,
     ``run``: identical, bit for bit.
 L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
     methods, headless (L1) and with ``--save`` (what README's live command
-    does), <= 1.5 x the bare loops' (B, run just before L1; the ``--save`` run
-    against three bare loops of its own, run just before it: this machine's
-    speed moves within a minute), and headless against three bare loops on the
-    short scheduler slice the nodes' tick threads ask for (run just after L1:
-    like for like); each process's share of a core
-    there (goal <= 0.10 remote and local, <= 0.08 link; from L1); the worst
-    method's live ISE against ``run`` (L3, goal within 1 %); ``arm7_hard``
-    at 1 kHz with ``twin`` and ``adaptive`` (goal <= 0.2 per process);
-    ``ideal`` at 2 kHz (``sim.dt = 0.0005``) against three bare 2 kHz loops
-    run just before it (goal: misses <= 2 x the bare loops');
-    ``--lockstep`` on ``ideal`` (its own methods), T = 20 s: wall time of the
-    whole command (goal <= 4 s), and equal to ``run`` bit for bit.
+    does), <= 1.5 x the bare loops' (B), and headless against three bare loops
+    on the short scheduler slice the nodes' tick threads ask for (like for
+    like); each process's share of a core there (goal <= 0.10 remote and
+    local, <= 0.08 link; from L1); the worst method's live ISE against ``run``
+    (L3, goal within 1 %); ``arm7_hard`` at 1 kHz with ``twin`` and
+    ``adaptive`` (goal <= 0.2 per process); ``ideal`` at 2 kHz
+    (``sim.dt = 0.0005``) against three bare 2 kHz loops (goal: misses <= 2 x
+    the bare loops'); ``--lockstep`` on ``ideal`` (its own methods), T = 20 s:
+    wall time of the whole command (goal <= 4 s), and equal to ``run`` bit for
+    bit.  Each run a misses goal is judged on is bracketed by its bare loops:
+    T / 2 of them just before it and T / 2 just after, their ticks pooled loop
+    by loop (this machine's speed moves within a minute, either way: bare
+    loops on one side only were off by up to 5 x from those on the other side
+    of the same run).  Both halves are printed.
 
 ``--quick`` runs everything with T = 10 s. This is a measurement: it prints
 the table and exits 0 whether the goals are met or not. The figures depend
@@ -283,8 +285,8 @@ def _per_bare(x: float | None, bare: float | None) -> float | None:
 def goal_rows(runs: dict, b: dict, b_save: dict, b2k: dict, lock: dict, ise: dict,
               b_short: dict) -> list[list[str]]:
     """L4: issue 28's goals, each against its baseline of the same invocation, the misses
-    against the bare loops run just before them (and, like for like, against bare loops
-    on the nodes' short slice, run just after the headless run)."""
+    against the bare loops around them (and, like for like, against bare loops on the
+    nodes' short slice, around the headless run)."""
     rows = []
     for name, bare, vs in (("ideal", b, "bare"), ("ideal --save", b_save, "bare"),
                            ("ideal", b_short, "bare, short slice")):
@@ -350,13 +352,39 @@ def goal_rows(runs: dict, b: dict, b_save: dict, b2k: dict, lock: dict, ise: dic
 
 
 def summarize_baseline(b: list[dict]) -> dict:
+    """The worst loop's misses (each of our processes is judged alone), with a bracket's
+    two halves (``half`` "before" and "after") pooled loop by loop: the misses of loop i
+    before and after over its ticks before and after; p99 and CPU the worse half's."""
     ok = [s for s in b if "ticks" in s]
     if not ok:
         return {"miss": None, "p99": None, "cpu": None}
-    # the worst of the three, as each of our processes is judged alone
-    return {"miss": max(s["deadline_miss_fraction"] for s in ok),
+    loops: dict[int, list[int]] = {}
+    for s in ok:
+        t = loops.setdefault(s.get("loop", 0), [0, 0])
+        t[0] += s["deadline_misses"]
+        t[1] += s["ticks"]
+    return {"miss": max(m / n for m, n in loops.values()),
             "p99": max(s["lateness_p99_ms"] for s in ok),
             "cpu": max(s["cpu_fraction"] for s in ok)}
+
+
+def bracketed(T: float, run, **kw) -> tuple[list[dict], dict]:
+    """``run()`` between two halves of bare loops (``baseline(T / 2, **kw)`` before and
+    after it): the loops, each marked with its half and its loop, and what ``run`` gave."""
+    before = baseline(T / 2, **kw)
+    out = run()
+    after = baseline(T / 2, **kw)
+    for half, loops in (("before", before), ("after", after)):
+        for i, s in enumerate(loops):
+            s["half"], s["loop"] = half, i
+    return before + after, out
+
+
+def halves(b: list[dict]) -> str:
+    """Each half's misses, loop by loop, for the report."""
+    return "; ".join(f"{h} " + ", ".join(pct(s.get("deadline_miss_fraction"))
+                                         for s in b if s.get("half") == h)
+                     for h in ("before", "after"))
 
 
 def host_steal() -> tuple[int, int] | None:
@@ -399,12 +427,11 @@ def main() -> int:
     print(f"live benchmark: T = {T_rt:g} s at 1 kHz (ISE: T = {T_ise:g} s), "
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start", flush=True)
     pr = Progress()
-    base = baseline(T_rt)
-    pr.done("baseline")
-    runs = {"ideal": live_timing("ideal", T_rt, [])}  # at once after its baseline
-    pr.done("ideal")
-    base_short = baseline(T_rt, short=True)
-    pr.done("baseline on the short slice")
+    # bare loops, bare loops on the short slice, ideal, the short slice's, the bare
+    base, (base_short, ideal) = bracketed(
+        T_rt, lambda: bracketed(T_rt, lambda: live_timing("ideal", T_rt, []), short=True))
+    runs = {"ideal": ideal}
+    pr.done("ideal between bare loops (and bare loops on the short slice)")
     tbase = baseline(T_rt, transport=True)
     pr.done("transport baseline")
     fifo = fifo_permitted()
@@ -416,17 +443,17 @@ def main() -> int:
             pr.done(sc)
         runs[sc + " fifo"] = live_timing(sc, T_rt, ["--rt-priority", "10"]) if fifo else no_fifo
         pr.done(f"{sc} with the link under SCHED_FIFO")
-    base_save = baseline(T_rt)
     with tempfile.TemporaryDirectory() as tmp:  # what README's live command does
-        runs["ideal --save"] = live_timing("ideal", T_rt, [], ("--save", f"{tmp}/live.rrd"))
-    pr.done("bare loops, then ideal with --save")
+        base_save, runs["ideal --save"] = bracketed(
+            T_rt, lambda: live_timing("ideal", T_rt, [], ("--save", f"{tmp}/live.rrd")))
+    pr.done("ideal with --save between bare loops")
     runs["arm7_hard twin+adaptive"] = telerecon(
         "live", "arm7_hard", "--set", 'local.methods=["twin","adaptive"]',
         "--set", f"sim.T={T_rt:g}", "--headless", timeout=T_rt + 400)
     pr.done("arm7_hard twin+adaptive")
-    base2k = baseline(T_rt, dt=0.0005)
-    runs["ideal 2 kHz"] = live_timing("ideal", T_rt, ["--set", "sim.dt=0.0005"])
-    pr.done("2 kHz (bare loops, then ideal)")
+    base2k, runs["ideal 2 kHz"] = bracketed(
+        T_rt, lambda: live_timing("ideal", T_rt, ["--set", "sim.dt=0.0005"]), dt=0.0005)
+    pr.done("ideal at 2 kHz between bare 2 kHz loops")
     lock = lockstep_wall(20.0)
     pr.done("lockstep T = 20 s")
     ise = ise_check(T_ise)
@@ -435,14 +462,16 @@ def main() -> int:
 
     b = summarize_baseline(base)
     print("\nbaseline: three bare 1 kHz Ticker loops, concurrently, "
-          f"T = {T_rt:g} s (ratios below are against the worst of the three)")
-    for i, s in enumerate(base):
+          f"T = {T_rt / 2:g} s just before ideal and {T_rt / 2:g} s just after (ratios below "
+          "are against the worst of the three, its two halves pooled)")
+    for s in base:
         if "ticks" in s:
-            print(f"  loop {i}: {s['ticks']} ticks, misses {pct(s['deadline_miss_fraction'])}, "
+            print(f"  loop {s['loop']} {s['half']}: {s['ticks']} ticks, misses "
+                  f"{pct(s['deadline_miss_fraction'])}, "
                   f"lateness p50 {ms(s['lateness_p50_ms'])}, p99 {ms(s['lateness_p99_ms'])}, "
                   f"max {ms(s['lateness_max_ms'])}")
         else:
-            print(f"  loop {i}: failed: {s['error']}")
+            print(f"  loop {s['loop']} {s['half']}: failed: {s['error']}")
     for key, tbs, how in (("transport_p99", tbase, "bare Python relay"),
                           ("transport_p99_fifo", tbase_f, "bare Python relay under SCHED_FIFO")):
         tb = next((x["transport"] for x in tbs if "transport" in x), None)
@@ -454,15 +483,14 @@ def main() -> int:
                   f"p99 {ms(tb['p99_ms'])}, max {ms(tb['max_ms'])}; the two loops' "
                   f"deadline misses {miss}")
     b_save = summarize_baseline(base_save)
-    print("  the bare loops run just before ideal --save: misses "
-          + ", ".join(pct(s.get("deadline_miss_fraction")) for s in base_save))
+    print("  the bare loops around ideal --save: misses " + halves(base_save))
     b_short = summarize_baseline(base_short)
-    print("  the bare loops on the short slice, run just after ideal: misses "
-          + ", ".join(pct(s.get("deadline_miss_fraction")) for s in base_short))
+    print("  the bare loops on the short slice, around ideal (inside the bare loops "
+          "above): misses " + halves(base_short))
     b2k = summarize_baseline(base2k)
-    for i, s in enumerate(base2k):
+    for s in base2k:
         if "ticks" in s:
-            print(f"  2 kHz loop {i}: {s['ticks']} ticks, misses "
+            print(f"  2 kHz loop {s['loop']} {s['half']}: {s['ticks']} ticks, misses "
                   f"{pct(s['deadline_miss_fraction'])}, lateness p99 "
                   f"{ms(s['lateness_p99_ms'])}, CPU {share(s['cpu_fraction'])}")
     rows = [["run", "figure", "goal", "measured", "baseline", "ratio", "met?"]]
