@@ -30,6 +30,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,33 @@ GO_LEAD_S = 0.3
 HOST = "127.0.0.1"
 #: how long a process ``live`` stops has to end after SIGTERM before its group is SIGKILLed
 STOP_GRACE_S = 5.0
+
+
+def _prefetch_scoring() -> threading.Thread:
+    """Scoring's imports (numba's among them, 0.2 to 0.4 s of CPU) on a thread of the
+    lowest priority (SCHED_IDLE, where there is one), started with a lockstep run.
+
+    A lockstep run is a CPU-bound chain of three processes on the machine's cores: the
+    same imports on a thread of normal priority took as long from the run as they saved
+    after it.  At SCHED_IDLE they take only what the chain leaves idle (a fifth of two
+    cores), and scoring after the run no longer waits for them.  The caller joins the
+    thread before it scores, so no module is ever imported by two threads at once."""
+
+    def fetch() -> None:
+        with contextlib.suppress(OSError, AttributeError):  # the calling thread's policy
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            t.policy = os.sched_getscheduler(0)  # what it ran under (tests/test_lockstep.py)
+        with contextlib.suppress(Exception):  # scoring imports them again, and says why
+            import telerecon.channel.relay  # noqa: F401
+            import telerecon.engine  # noqa: F401
+            import telerecon.local.node  # noqa: F401
+            import telerecon.metrics  # noqa: F401
+            import telerecon.remote.live  # noqa: F401
+
+    t = threading.Thread(target=fetch, name="prefetch-scoring", daemon=True)
+    t.policy = None
+    t.start()
+    return t
 
 
 # ---------------------------------------------------------------------- one process
@@ -328,6 +356,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
                 cfd = None
             sup.ready(READY_TIMEOUT_S, stop)
             sup.go(rt.clock() + go_lead(cfg, clock))
+            prefetch = _prefetch_scoring() if lockstep else None
             wall = 0.0 if lockstep else cfg.sim.T
             remote_stats = remote.finish(wall + FINISH_MARGIN_S + (600 if lockstep else 0))
             local_stats = local.finish(FINISH_MARGIN_S)
@@ -336,6 +365,8 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
                 link.terminate()
             link_stats = link.finish(FINISH_MARGIN_S)
             elapsed = time.perf_counter() - t_start
+        if prefetch is not None:
+            prefetch.join()
         out = score_live(cfg, tmp, remote_stats, local_stats, link_stats, lockstep)
         out["elapsed_s"] = round(elapsed, 3)
         if save:

@@ -1,7 +1,9 @@
 """The tick thread's scheduler slice (channel/realtime.py ``short_slice``), on this kernel.
 
 Read back from the kernel (``sched_getattr``), in threads of their own: the thread that
-asks gets the slice, keeps its policy and nice value; the others keep theirs.
+asks gets the slice, keeps its policy and nice value; the others keep theirs.  And the
+lockstep parent's prefetch of scoring's imports (telerecon/live.py) runs at SCHED_IDLE,
+the thread that starts it keeping its own policy.
 """
 
 import os
@@ -52,3 +54,19 @@ def test_a_thread_under_another_policy_is_left_as_it_is():
 
     got, attr, _ = _in_thread(ask)
     assert got is None and attr[1] == os.SCHED_IDLE
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="no SCHED_IDLE")
+def test_the_scoring_prefetch_runs_at_idle_priority_and_imports_what_scoring_needs():
+    import sys
+
+    from telerecon.live import _prefetch_scoring
+
+    before = os.sched_getscheduler(0)
+    t = _prefetch_scoring()
+    t.join(60)
+    assert not t.is_alive()
+    assert t.policy == os.SCHED_IDLE
+    assert os.sched_getscheduler(0) == before  # the caller's thread kept its own
+    for m in ("telerecon.metrics", "telerecon.engine", "telerecon.channel.relay"):
+        assert m in sys.modules
