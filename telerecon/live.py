@@ -51,31 +51,72 @@ HOST = "127.0.0.1"
 STOP_GRACE_S = 5.0
 
 
-def _prefetch_scoring() -> threading.Thread:
-    """Scoring's imports (numba's among them, 0.2 to 0.4 s of CPU) on a thread of the
-    lowest priority (SCHED_IDLE, where there is one), started with a lockstep run.
+def _scoring_imports() -> None:
+    """What :func:`~telerecon.livescore.score_live` imports."""
+    import telerecon.channel.relay  # noqa: F401
+    import telerecon.engine  # noqa: F401
+    import telerecon.local.node  # noqa: F401
+    import telerecon.metrics  # noqa: F401
+    import telerecon.remote.live  # noqa: F401
+
+
+class _Prefetch:
+    """Scoring's imports (numba's among them, 0.2 to 0.4 s of CPU) on a thread at the
+    lowest priority (SCHED_IDLE), started with a lockstep run; :meth:`end` gives the
+    thread back its normal priority, then joins it.
 
     A lockstep run is a CPU-bound chain of three processes on the machine's cores: the
     same imports on a thread of normal priority took as long from the run as they saved
     after it.  At SCHED_IDLE they take only what the chain leaves idle (a fifth of two
-    cores), and scoring after the run no longer waits for them.  The caller joins the
-    thread before it scores, so no module is ever imported by two threads at once."""
+    cores), and scoring after the run no longer waits for them.  A SCHED_IDLE thread on
+    cores other work keeps busy would wait as long as that work lasts, so the thread is
+    put back to SCHED_OTHER when the run ends; the kernel lets a process do that only
+    with CAP_SYS_NICE or an RLIMIT_NICE that allows nice 0, and without either there is
+    no prefetch (:func:`may_restore`).  The caller joins the thread before it scores, so
+    no module is imported by two threads at once."""
 
-    def fetch() -> None:
-        with contextlib.suppress(OSError, AttributeError):  # the calling thread's policy
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-            t.policy = os.sched_getscheduler(0)  # what it ran under (tests/test_lockstep.py)
+    def __init__(self, work=None) -> None:
+        self._work = work or _scoring_imports
+        self._lock = threading.Lock()
+        self._ended = False
+        self.policy: int | None = None  # what the thread ran under (tests/test_slice.py)
+        self.restored = False
+        self._thread = threading.Thread(target=self._fetch, name="prefetch-scoring",
+                                        daemon=True)
+        self._thread.start()
+
+    def _fetch(self) -> None:
+        with self._lock:  # not after end(): nothing would put it back
+            if not self._ended:
+                with contextlib.suppress(OSError):
+                    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+                    self.policy = os.SCHED_IDLE
         with contextlib.suppress(Exception):  # scoring imports them again, and says why
-            import telerecon.channel.relay  # noqa: F401
-            import telerecon.engine  # noqa: F401
-            import telerecon.local.node  # noqa: F401
-            import telerecon.metrics  # noqa: F401
-            import telerecon.remote.live  # noqa: F401
+            self._work()
 
-    t = threading.Thread(target=fetch, name="prefetch-scoring", daemon=True)
-    t.policy = None
-    t.start()
-    return t
+    def end(self) -> None:
+        with self._lock:
+            self._ended = True
+            if self.policy == os.SCHED_IDLE and self._thread.is_alive():
+                with contextlib.suppress(OSError):
+                    os.sched_setscheduler(self._thread.native_id, os.SCHED_OTHER,
+                                          os.sched_param(0))
+                    self.restored = True
+        self._thread.join()
+
+    @staticmethod
+    def may_restore() -> bool:
+        """Whether this process may put a SCHED_IDLE thread back to SCHED_OTHER at nice
+        0 (Linux's can_nice: CAP_SYS_NICE, here as root, or RLIMIT_NICE >= 20)."""
+        if not hasattr(os, "SCHED_IDLE"):
+            return False
+        try:
+            import resource
+
+            soft = resource.getrlimit(resource.RLIMIT_NICE)[0]
+        except (ImportError, AttributeError, OSError, ValueError):
+            return False
+        return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= 20
 
 
 # ---------------------------------------------------------------------- one process
@@ -356,7 +397,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
                 cfd = None
             sup.ready(READY_TIMEOUT_S, stop)
             sup.go(rt.clock() + go_lead(cfg, clock))
-            prefetch = _prefetch_scoring() if lockstep else None
+            prefetch = _Prefetch() if lockstep and _Prefetch.may_restore() else None
             wall = 0.0 if lockstep else cfg.sim.T
             remote_stats = remote.finish(wall + FINISH_MARGIN_S + (600 if lockstep else 0))
             local_stats = local.finish(FINISH_MARGIN_S)
@@ -366,7 +407,7 @@ def run_live(sc_source: str, overrides: list[str], sc: Scenario, *, lockstep: bo
             link_stats = link.finish(FINISH_MARGIN_S)
             elapsed = time.perf_counter() - t_start
         if prefetch is not None:
-            prefetch.join()
+            prefetch.end()
         out = score_live(cfg, tmp, remote_stats, local_stats, link_stats, lockstep)
         out["elapsed_s"] = round(elapsed, 3)
         if save:

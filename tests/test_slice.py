@@ -2,8 +2,9 @@
 
 Read back from the kernel (``sched_getattr``), in threads of their own: the thread that
 asks gets the slice, keeps its policy and nice value; the others keep theirs.  And the
-lockstep parent's prefetch of scoring's imports (telerecon/live.py) runs at SCHED_IDLE,
-the thread that starts it keeping its own policy.
+lockstep parent's prefetch of scoring's imports (telerecon/live.py) runs at SCHED_IDLE
+and is put back to SCHED_OTHER when the run ends, the thread that starts it keeping its
+own policy; a process that may not put it back does not prefetch.
 """
 
 import os
@@ -12,6 +13,7 @@ import threading
 import pytest
 
 from telerecon.channel import realtime as rt
+from telerecon.live import _Prefetch
 
 
 def _in_thread(fn):
@@ -56,17 +58,42 @@ def test_a_thread_under_another_policy_is_left_as_it_is():
     assert got is None and attr[1] == os.SCHED_IDLE
 
 
-@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="no SCHED_IDLE")
-def test_the_scoring_prefetch_runs_at_idle_priority_and_imports_what_scoring_needs():
-    import sys
-
-    from telerecon.live import _prefetch_scoring
+@pytest.mark.skipif(not _Prefetch.may_restore(), reason="may not restore a SCHED_IDLE thread")
+def test_the_scoring_prefetch_runs_at_idle_priority_and_is_put_back_when_the_run_ends():
+    import time
 
     before = os.sched_getscheduler(0)
-    t = _prefetch_scoring()
-    t.join(60)
-    assert not t.is_alive()
-    assert t.policy == os.SCHED_IDLE
+    started, gate = threading.Event(), threading.Event()
+    p = _Prefetch(work=lambda: (started.set(), gate.wait(10)))
+    assert started.wait(10)
+    tid = p._thread.native_id
+    assert p.policy == os.SCHED_IDLE == os.sched_getscheduler(tid)
     assert os.sched_getscheduler(0) == before  # the caller's thread kept its own
-    for m in ("telerecon.metrics", "telerecon.engine", "telerecon.channel.relay"):
+    ender = threading.Thread(target=p.end)  # end() puts it back, then joins it
+    ender.start()
+    t0 = time.monotonic()
+    while os.sched_getscheduler(tid) != os.SCHED_OTHER and time.monotonic() - t0 < 10:
+        time.sleep(0.001)
+    assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+    gate.set()
+    ender.join(10)
+    assert p.restored and not p._thread.is_alive() and not ender.is_alive()
+
+
+def test_the_scoring_prefetch_imports_what_scoring_needs():
+    import sys
+
+    _Prefetch().end()
+    for m in ("telerecon.metrics", "telerecon.engine", "telerecon.channel.relay",
+              "telerecon.local.node", "telerecon.remote.live"):
         assert m in sys.modules
+
+
+def test_a_process_that_may_not_restore_the_priority_does_not_prefetch(monkeypatch):
+    import resource
+
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (0, 0))
+    assert not _Prefetch.may_restore()
+    monkeypatch.setattr(resource, "getrlimit", lambda what: (20, 20))
+    assert _Prefetch.may_restore()
