@@ -72,7 +72,7 @@ class _Prefetch:
     cores other work keeps busy would wait as long as that work lasts, so the thread is
     put back to SCHED_OTHER when the run ends; the kernel lets a process do that only
     with CAP_SYS_NICE or an RLIMIT_NICE that allows nice 0, and without either there is
-    no prefetch (:func:`may_restore`).  The caller joins the thread before it scores, so
+    no prefetch (:meth:`may_restore` asks it).  The caller joins the thread before it scores, so
     no module is imported by two threads at once."""
 
     def __init__(self, work=None) -> None:
@@ -106,17 +106,25 @@ class _Prefetch:
 
     @staticmethod
     def may_restore() -> bool:
-        """Whether this process may put a SCHED_IDLE thread back to SCHED_OTHER at nice
-        0 (Linux's can_nice: CAP_SYS_NICE, here as root, or RLIMIT_NICE >= 20)."""
+        """Whether this process may put a SCHED_IDLE thread back to SCHED_OTHER (Linux's
+        can_nice: CAP_SYS_NICE, which root in a container may lack, or RLIMIT_NICE >= 20):
+        asked of the kernel by a thread of its own that tries it and ends."""
         if not hasattr(os, "SCHED_IDLE"):
             return False
-        try:
-            import resource
+        out = []
 
-            soft = resource.getrlimit(resource.RLIMIT_NICE)[0]
-        except (ImportError, AttributeError, OSError, ValueError):
-            return False
-        return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= 20
+        def probe() -> None:
+            try:
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                out.append(True)
+            except OSError:
+                pass
+
+        t = threading.Thread(target=probe, name="may-restore")
+        t.start()
+        t.join()
+        return bool(out)
 
 
 # ---------------------------------------------------------------------- one process

@@ -89,11 +89,19 @@ def test_the_scoring_prefetch_imports_what_scoring_needs():
         assert m in sys.modules
 
 
-def test_a_process_that_may_not_restore_the_priority_does_not_prefetch(monkeypatch):
-    import resource
+@pytest.mark.process
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root, to drop it in a child")
+def test_a_process_that_may_not_restore_the_priority_does_not_prefetch():
+    import subprocess
+    import sys
 
-    monkeypatch.setattr(os, "geteuid", lambda: 1000)
-    monkeypatch.setattr(resource, "getrlimit", lambda what: (0, 0))
-    assert not _Prefetch.may_restore()
-    monkeypatch.setattr(resource, "getrlimit", lambda what: (20, 20))
-    assert _Prefetch.may_restore()
+    # the child gives up root (and with it CAP_SYS_NICE), RLIMIT_NICE 0: the kernel refuses
+    # (imported first: the interpreter's own files may be root's alone)
+    child = ("import os, resource; from telerecon.live import _Prefetch; "
+             "resource.setrlimit(resource.RLIMIT_NICE, (0, 0)); "
+             "os.setgid(65534); os.setuid(65534); print(_Prefetch.may_restore())")
+    r = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+    assert _Prefetch.may_restore()  # this process (root) may
