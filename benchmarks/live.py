@@ -35,9 +35,9 @@ L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
     wall time of the whole command (goal <= 4 s), and equal to ``run`` bit for
     bit.  Each run a misses goal is judged on is bracketed by its bare loops:
     T / 2 of them just before it and T / 2 just after, their ticks pooled loop
-    by loop (this machine's speed moves within a minute, either way: bare
-    loops on one side only were off by up to 5 x from those on the other side
-    of the same run).  Both halves are printed.
+    by loop (this machine's speed moves within a minute, either way: the two
+    halves of one run's bare loops differed by 3 to 13 x on 21 December).
+    Both halves are printed.
 
 ``--quick`` runs everything with T = 10 s. This is a measurement: it prints
 the table and exits 0 whether the goals are met or not. The figures depend
