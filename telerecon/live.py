@@ -72,8 +72,8 @@ class _Prefetch:
     cores other work keeps busy would wait as long as that work lasts, so the thread is
     put back to SCHED_OTHER when the run ends; the kernel lets a process do that only
     with CAP_SYS_NICE or an RLIMIT_NICE that allows nice 0, and without either there is
-    no prefetch (:meth:`may_restore` asks it).  The caller joins the thread before it scores, so
-    no module is imported by two threads at once."""
+    no prefetch (:meth:`may_restore` asks it).  The caller joins the thread before it
+    scores, so no module is imported by two threads at once."""
 
     def __init__(self, work=None) -> None:
         self._work = work or _scoring_imports
