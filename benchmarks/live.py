@@ -13,8 +13,10 @@ L1f, L2f  the same with ``--rt-priority 10``: the link relays under SCHED_FIFO
 B2  the transport baseline: a bare sender loop, a bare Python relay and a bare
     receiver loop (kernel arrival stamps), concurrently: what loopback and a
     Python relay add here with nothing emulated; B2f the same with the bare
-    relay under SCHED_FIFO.  Their two loops' deadline misses are printed too:
-    what a relay's wake-ups alone cost two tick loops on this machine.
+    relay under SCHED_FIFO; B2h the same with the relay holding each datagram
+    0.1 s and releasing it on a timer, as the link releases the delayed states
+    (the baseline of the transport down).  Their two loops' deadline misses are
+    printed too: what a relay's wake-ups alone cost two tick loops here.
 B   the baseline: three bare Python 1 kHz tick loops
     (``telerecon.channel.realtime.Ticker`` with no work, the loop the nodes
     run), concurrently, for the same T. That is what the scheduler of this
@@ -63,16 +65,23 @@ GOAL_MISS = 0.001  # fraction of ticks
 GOAL_LATE_MS = 1.0
 GOAL_TRANSPORT_MS = 0.5
 GOAL_ISE = 0.05  # relative
+#: how long the held transport baseline's relay keeps each datagram (s): any hold is a
+#: timer's wake-up; a short one keeps nearly every datagram inside the run
+HOLD_S = 0.1
 
 #: the nodes' tick loop (remote/live.py, local/node.py) with the work taken out; with
 #: ports, loop 0 sends a stamped datagram a tick through loop 2 (a bare relay: receive,
 #: send on at once) to loop 1, which takes the kernel's arrival stamps as the nodes do:
-#: the transport on loopback through a Python relay, with nothing emulated
+#: the transport on loopback through a Python relay, with nothing emulated; with a hold
+#: (argv[8], s), the relay keeps each datagram that long after its send stamp and releases
+#: it on a timer, as the link releases a delayed direction, and the receiver takes the
+#: hold off: what loopback and a timer's wake-up add
 BARE_LOOP = r"""
-import json, select, socket, struct, sys
+import collections, json, select, socket, struct, sys
 from telerecon.channel import realtime as rt
 dt, T, epoch = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
 role, ports = (sys.argv[4], [int(x) for x in sys.argv[5:8]]) if len(sys.argv) > 4 else (None, [])
+hold = float(sys.argv[8]) if len(sys.argv) > 8 else 0.0
 H = "127.0.0.1"
 rt.precise_timers()
 rt.quiet_gc()
@@ -85,10 +94,18 @@ if role == "relay-fifo":
 if role == "relay":
     s = rt.udp_socket(H, ports[2], "relay")
     end = epoch + T + 0.5
+    held = collections.deque()  # (due, datagram): one hold for all keeps them in order
     while rt.clock() < end:
-        r, _, _ = select.select([s], [], [], 0.05)
+        wait = 0.05 if not held else min(0.05, max(0.0, held[0][0] - rt.clock()))
+        r, _, _ = select.select([s], [], [], wait)
         for data, _ in rt.drain(s):
-            rt.send(s, data, (H, ports[1]))
+            if hold:
+                held.append((struct.unpack_from("<d", data)[0] + hold, data))
+            else:
+                rt.send(s, data, (H, ports[1]))
+        now = rt.clock()
+        while held and held[0][0] <= now:
+            rt.send(s, held.popleft()[1], (H, ports[1]))
     print(json.dumps({"relay": True}))
     sys.exit(0)
 sock = rt.udp_socket(H, ports[0] if role == "send" else ports[1], role) if role else None
@@ -100,7 +117,7 @@ while k < steps:
     if role == "send":
         rt.send(sock, struct.pack("<d", rt.clock()) + bytes(92), (H, ports[2]))
     for data, t_rx in inbox:
-        lat.add(t_rx - struct.unpack_from("<d", data)[0])
+        lat.add(t_rx - struct.unpack_from("<d", data)[0] - hold)
     inbox.clear()
     m = min(max(ticker.due() - k + 1, 1), steps - k)
     ticker.record(k, late, m)
@@ -126,12 +143,14 @@ def telerecon(*args: str, timeout: float) -> dict:
 
 
 def baseline(T: float, procs: int = 3, transport: bool = False,
-             fifo: bool = False, dt: float = 0.001, short: bool = False) -> list[dict]:
+             fifo: bool = False, dt: float = 0.001, short: bool = False,
+             hold: float = 0.0) -> list[dict]:
     """``procs`` bare tick loops at 1 kHz, concurrently, from one shared epoch (``short``:
     each on the short scheduler slice the nodes' tick threads ask for).
 
     With ``transport``: a sender loop, a receiver loop and a bare relay (see
-    BARE_LOOP), the relay under SCHED_FIFO with ``fifo``.
+    BARE_LOOP), the relay under SCHED_FIFO with ``fifo``, holding each datagram ``hold``
+    seconds (released on a timer) if not 0.
     """
     from telerecon.channel.realtime import free_udp_ports
 
@@ -139,8 +158,8 @@ def baseline(T: float, procs: int = 3, transport: bool = False,
     roles = [["short"] if short else []] * procs
     if transport:
         ports = [str(p) for p in free_udp_ports("127.0.0.1", 3)]
-        roles = [["send", *ports], ["recv", *ports],
-                 ["relay-fifo" if fifo else "relay", *ports]]
+        roles = [["send", *ports, repr(hold)], ["recv", *ports, repr(hold)],
+                 ["relay-fifo" if fifo else "relay", *ports, repr(hold)]]
     ps = [subprocess.Popen([sys.executable, "-c", BARE_LOOP, repr(dt), repr(T), repr(epoch),
                             *role], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
           for role in roles]
@@ -239,7 +258,10 @@ def timing_rows(name: str, out: dict, base: dict) -> list[list[str]]:
                  ratio(rt["link"]["release_late_p99_ms"], base["p99"]), "-"])
     for way in ("down", "up"):
         x = rt[f"transport_added_{way}"]["p99_ms"]
-        tb = base.get("transport_p99_fifo" if rt["link"].get("rt_priority") else "transport_p99")
+        # the states are held for the delay and released on a timer: like for like, the
+        # bare relay that holds them (the commands, with no delay, the one that does not)
+        tb = base.get("transport_p99_fifo" if rt["link"].get("rt_priority") else
+                      "transport_p99_hold" if way == "down" else "transport_p99")
         rows.append([name, f"transport added {way} p99", f"<= {ms(GOAL_TRANSPORT_MS)}", ms(x),
                      ms(tb), ratio(x, tb), met(x, GOAL_TRANSPORT_MS)])
     return rows
@@ -434,6 +456,8 @@ def main() -> int:
     pr.done("ideal between bare loops (and bare loops on the short slice)")
     tbase = baseline(T_rt, transport=True)
     pr.done("transport baseline")
+    tbase_h = baseline(T_rt, transport=True, hold=HOLD_S)
+    pr.done(f"transport baseline, each datagram held {HOLD_S:g} s")
     fifo = fifo_permitted()
     no_fifo = {"error": "SCHED_FIFO is not permitted here"}
     tbase_f = baseline(T_rt, transport=True, fifo=True) if fifo else []
@@ -473,6 +497,8 @@ def main() -> int:
         else:
             print(f"  loop {s['loop']} {s['half']}: failed: {s['error']}")
     for key, tbs, how in (("transport_p99", tbase, "bare Python relay"),
+                          ("transport_p99_hold", tbase_h,
+                           f"bare Python relay holding each datagram {HOLD_S:g} s"),
                           ("transport_p99_fifo", tbase_f, "bare Python relay under SCHED_FIFO")):
         tb = next((x["transport"] for x in tbs if "transport" in x), None)
         b[key] = tb["p99_ms"] if tb else None
@@ -510,6 +536,7 @@ def main() -> int:
         with open(args.out, "w") as f:
             json.dump({"T": T_rt, "T_ise": T_ise, "baseline": base,
                        "transport_baseline": tbase, "transport_baseline_fifo": tbase_f,
+                       "transport_baseline_hold": tbase_h,
                        "baseline_save": base_save, "baseline_2khz": base2k,
                        "baseline_short_slice": base_short, **runs,
                        "ise": ise, "lockstep_wall": lock, "host_steal": pr.steal,
