@@ -37,7 +37,7 @@ from typing import Any
 
 from telerecon.channel import realtime as rt
 from telerecon.config import Config, ConfigError, Scenario
-from telerecon.livescore import aligned, estimate_methods, layouts, score_live
+from telerecon.livescore import aligned, estimate_methods, layouts, lazy_imports, score_live
 from telerecon.supervisor import Stop, Supervisor, handshake
 
 #: how long ``live`` waits for its three processes to be built (a cold numba cache compiles)
@@ -49,15 +49,6 @@ GO_LEAD_S = 0.3
 HOST = "127.0.0.1"
 #: how long a process ``live`` stops has to end after SIGTERM before its group is SIGKILLed
 STOP_GRACE_S = 5.0
-
-
-def _scoring_imports() -> None:
-    """What :func:`~telerecon.livescore.score_live` imports."""
-    import telerecon.channel.relay  # noqa: F401
-    import telerecon.engine  # noqa: F401
-    import telerecon.local.node  # noqa: F401
-    import telerecon.metrics  # noqa: F401
-    import telerecon.remote.live  # noqa: F401
 
 
 class _Prefetch:
@@ -76,7 +67,7 @@ class _Prefetch:
     scores, so no module is imported by two threads at once."""
 
     def __init__(self, work=None) -> None:
-        self._work = work or _scoring_imports
+        self._work = work or lazy_imports
         self._lock = threading.Lock()
         self._ended = False
         self.policy: int | None = None  # what the thread ran under (tests/test_slice.py)

@@ -26,6 +26,16 @@ from telerecon.config import Config
 EXCESS_SAMPLE = 1_000_000
 
 
+def lazy_imports() -> None:
+    """The modules this module's functions import when called (numba's among them): kept
+    beside them, for ``live --lockstep``'s prefetch (telerecon/live.py ``_Prefetch``)."""
+    import telerecon.channel.relay  # noqa: F401
+    import telerecon.engine  # noqa: F401
+    import telerecon.local.node  # noqa: F401
+    import telerecon.metrics  # noqa: F401
+    import telerecon.remote.live  # noqa: F401
+
+
 def _meta(path: Path) -> dict:
     with open(str(path) + ".json") as f:
         return json.load(f)
