@@ -34,8 +34,9 @@ L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
     ``adaptive`` (goal <= 0.2 per process); ``ideal`` at 2 kHz
     (``sim.dt = 0.0005``) against three bare 2 kHz loops (goal: misses <= 2 x
     the bare loops'); ``--lockstep`` on ``ideal`` (its own methods), T = 20 s:
-    wall time of the whole command (goal <= 4 s), and equal to ``run`` bit for
-    bit.  Each run a misses goal is judged on is bracketed by its bare loops:
+    wall time of the whole command, the median of three runs (goal <= 4 s; all
+    three printed, with ``run``'s wall time in the same minute), and each equal to
+    ``run`` bit for bit.  Each run a misses goal is judged on is bracketed by its bare loops:
     T / 2 of them just before it and T / 2 just after, their ticks pooled loop
     by loop (this machine's speed moves within a minute, either way: the two
     halves of one run's bare loops differed by 3 to 13 x on 21 December).
@@ -54,6 +55,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -68,6 +70,8 @@ GOAL_ISE = 0.05  # relative
 #: how long the held transport baseline's relay keeps each datagram (s): any hold is a
 #: timer's wake-up; a short one keeps nearly every datagram inside the run
 HOLD_S = 0.1
+#: runs of the lockstep command, its goal judged on their median
+LOCKSTEP_REPEAT = 3
 
 #: the nodes' tick loop (remote/live.py, local/node.py) with the work taken out; with
 #: ports, loop 0 sends a stamped datagram a tick through loop 2 (a bare relay: receive,
@@ -185,18 +189,27 @@ def live_timing(scenario: str, T: float, extra: list[str], sink: tuple = ("--hea
     return telerecon("live", scenario, *sets, *sink, timeout=T + 400)
 
 
-def lockstep_wall(T: float = 20.0) -> dict:
-    """``live ideal --lockstep`` (its own methods) for T simulated seconds: the whole
-    command's wall time, and whether every metric equals ``run``'s."""
+def lockstep_wall(T: float = 20.0, repeat: int = LOCKSTEP_REPEAT) -> dict:
+    """``live ideal --lockstep`` (its own methods) for T simulated seconds, ``repeat``
+    times: the whole command's wall time of each and their median, and whether every
+    metric of each equals ``run``'s; ``run``'s own wall time, in the same minute, beside
+    them (how fast the machine is then: one run of the same lockstep command took 2.7 to
+    4.2 s within ten minutes here)."""
     sets = ["--set", f"sim.T={T:g}", "--headless"]
+    walls, locks = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        locks.append(telerecon("live", "ideal", *sets, "--lockstep", timeout=30 * T + 600))
+        walls.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
-    lock = telerecon("live", "ideal", *sets, "--lockstep", timeout=30 * T + 600)
-    wall = time.perf_counter() - t0
     run = telerecon("run", "ideal", *sets, timeout=600)
-    if "error" in lock or "error" in run:
-        return {"error": lock.get("error") or run.get("error"), "wall_s": wall}
-    same = all(lock["metrics"][k] == v for k, v in run["metrics"].items())
-    return {"wall_s": wall, "T": T, "identical": same}
+    run_wall = time.perf_counter() - t0
+    bad = [r for r in (*locks, run) if "error" in r]
+    if bad:
+        return {"error": bad[0]["error"], "walls_s": walls}
+    same = all(lock["metrics"][k] == v for lock in locks for k, v in run["metrics"].items())
+    return {"wall_s": statistics.median(walls), "walls_s": walls, "run_wall_s": run_wall,
+            "T": T, "identical": same}
 
 
 def ise_check(T: float) -> dict:
@@ -365,8 +378,10 @@ def goal_rows(runs: dict, b: dict, b_save: dict, b2k: dict, lock: dict, ise: dic
     if "error" in lock:
         rows.append(["lockstep", "failed", "", lock["error"], "", "", ""])
     else:
-        rows.append(["lockstep", f"ideal T = {lock['T']:g} s, wall time", "<= 4 s",
-                     f"{lock['wall_s']:.2f} s", "-", "-", met(lock["wall_s"], 4.0)])
+        each = " / ".join(f"{w:.2f}" for w in lock["walls_s"])
+        rows.append(["lockstep", f"ideal T = {lock['T']:g} s, wall time, median of "
+                     f"{len(lock['walls_s'])}", "<= 4 s", f"{lock['wall_s']:.2f} s ({each})",
+                     f"run {lock['run_wall_s']:.2f} s", "-", met(lock["wall_s"], 4.0)])
         rows.append(["lockstep", "equal to run, every metric", "identical",
                      "identical" if lock["identical"] else "DIFFERS", "-", "-",
                      "yes" if lock["identical"] else "NO"])
