@@ -35,12 +35,12 @@ L4  issue 28's goals: deadline misses at 1 kHz on ``ideal`` with the four
     (``sim.dt = 0.0005``) against three bare 2 kHz loops (goal: misses <= 2 x
     the bare loops'); ``--lockstep`` on ``ideal`` (its own methods), T = 20 s:
     wall time of the whole command, the median of three runs (goal <= 4 s; all
-    three printed, with ``run``'s wall time in the same minute), and each equal to
-    ``run`` bit for bit.  Each run a misses goal is judged on is bracketed by its bare loops:
-    T / 2 of them just before it and T / 2 just after, their ticks pooled loop
-    by loop (this machine's speed moves within a minute, either way: the two
-    halves of one run's bare loops differed by 3 to 13 x on 21 December).
-    Both halves are printed.
+    three printed, with ``run``'s wall time in the same minute), and each equal
+    to ``run`` bit for bit.  Each run a misses goal is judged on is bracketed by
+    its bare loops: T / 2 of them just before it and T / 2 just after, their
+    ticks pooled loop by loop (this machine's speed moves within a minute,
+    either way: the two halves of one run's bare loops differed by 3 to 13 x
+    on 21 December).  Both halves are printed.
 
 ``--quick`` runs everything with T = 10 s. This is a measurement: it prints
 the table and exits 0 whether the goals are met or not. The figures depend
