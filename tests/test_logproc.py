@@ -109,17 +109,29 @@ def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_count
     pl.ready()
     os.kill(pl._proc.pid, signal.SIGSTOP)  # a child that takes nothing for a while
     try:
-        t0 = time.perf_counter()
-        took = []
-        for _ in range(4):  # 160 hand-overs, 1 MB: more than the socket's buffer holds
+        took, handing = [], 0.0
+        # passes of 40 hand-overs (250 kB) until the sender is stuck: the socket's buffer
+        # full, the parent's queue full and nothing taken from it in 0.3 s.  (The sender
+        # pickles and writes while the tick queues: a pass can end before the socket is
+        # full, with a slot free, on a busy host.)
+        for _ in range(20):
+            t0 = time.perf_counter()
             took += _feed(pl, cfg, remote, local, "remote")
-        handing = time.perf_counter() - t0
+            handing += time.perf_counter() - t0
+            if pl._sender._q.full():
+                time.sleep(0.3)
+                if pl._sender._q.full():
+                    break
+        t0 = time.perf_counter()
+        last = _feed(pl, cfg, remote, local, "remote")  # to a stuck sender: all refused
+        handing += time.perf_counter() - t0
+        took += last
     finally:
         os.kill(pl._proc.pid, signal.SIGCONT)
     pl.flush()
     n, sent = len(took), sum(took)
-    assert 0 < sent < n and not took[-1]  # the socket and the queue filled, then refused
-    assert handing < 5.0  # 160 hand-overs to a stopped child: none waited for it
+    assert 0 < sent < n and not any(last)  # the socket and the queue filled, then refused
+    assert handing < 5.0  # hand-overs to a stopped child: none waited for it
     per = BATCH // cfg.log.every
     st = pl.stats()
     assert st["batches"] == n and st["batches_dropped"] == n - sent
@@ -130,7 +142,7 @@ def test_a_lagging_logging_process_never_blocks_the_tick_and_its_drops_are_count
     assert pl.report("remote").startswith(
         f"telerecon remote: the Rerun logger fell behind: dropped {(n - sent) * per} of "
         f"{n * per} kept samples")
-    # exactly what was sent, in order (four passes over the same 40 batches' times)
+    # exactly what was sent, in order (passes over the same 40 batches' times)
     rec = rr.RecordingStream("telerecon-test", recording_id="ref")
     rec.save(str(tmp_path / "ref.rrd"))
     ref = RerunLogger(rec, [Case("", {}, cfg)], interval_s=0.1)
