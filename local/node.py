@@ -176,6 +176,9 @@ class LocalNode(rt.Node):
 
         # the real-time wait, read and stamp compiled (local/tickloop.py), or None: Node.run's
         self._waiter = None if lockstep else Waiter.make(self)
+        # and in lockstep the same loop waiting on the link's TICKs, where it can run it
+        w = Waiter.make(self) if lockstep else None
+        self._lock_waiter = w if w is not None and w.can_lockstep else None
 
     def _warm_up(self) -> None:
         """Run every compiled path once on a throwaway copy, before tick 0 (see
@@ -184,8 +187,9 @@ class LocalNode(rt.Node):
         if self._cmd_ref is not None:
             self._cmd_ref.at(0)
         self.base_ref(np.array([0.0]))
-        if self._waiter is not None:
-            self._waiter.warm()
+        for w in (self._waiter, self._lock_waiter):
+            if w is not None:
+                w.warm()
         if self.logger is not None:
             for x in c.x1.values():
                 self.logger.warm("local", x)
@@ -289,8 +293,9 @@ class LocalNode(rt.Node):
 
     def _status(self, chunk, t: float):
         """The console's status of this tick (what the compiled wait fed, counted first)."""
-        if self._waiter is not None:
-            self._waiter.sync()
+        w = self._waiter or self._lock_waiter
+        if w is not None:
+            w.sync()
         return self.console.status_of(self, chunk, t)
 
     def run(self, steps: int, stop=lambda: False) -> None:
@@ -490,7 +495,11 @@ class LocalNode(rt.Node):
         that: what came after waits for its own tick).  The commands go up to
         :data:`~telerecon.channel.relay.LOCKSTEP_WINDOW` ticks ahead (they follow the
         reference, not the estimates), so the three processes' waits overlap; with an
-        operator, whose keys are read when a command is made, one at a time."""
+        operator, whose keys are read when a command is made, one at a time.  Where it can,
+        the compiled loop runs it (local/tickloop.py ``Waiter.run_lockstep``)."""
+        if self._lock_waiter is not None:
+            self._lock_waiter.run_lockstep(steps, stop)
+            return
         from collections import deque
 
         from telerecon.channel.relay import LOCKSTEP_WINDOW

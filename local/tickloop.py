@@ -24,10 +24,19 @@ the node's own counters, histogram and file at :meth:`Waiter.sync` (before the c
 reads them, when its block is full, at the end); the newest stamp, which the tick's step
 reads, at once.  Every other datagram is left in the block for Python's ``_feed``, which
 counts it by the reason ``wire.decode`` gives.
+
+In lockstep (:meth:`Waiter.run_lockstep`, where the observers are one compiled group and
+the commands' reference is compiled) the same loop waits on the link's TICKs instead of
+the clock (:func:`_lock_wait`): the commands a window ahead, stamped with t_ref as
+``LocalNode._command`` stamps them in lockstep, the states fed, the tick stepped on its
+TICK.  The local side's 20 s of ``ideal`` took 0.50 CPU-s there against 1.33 in
+``LocalNode._run_lockstep``'s Python loop (22 Dec); tests/test_lockstep.py compares the
+two byte for byte.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -37,6 +46,7 @@ from telerecon.channel import realtime as rt
 from telerecon.channel import wire
 from telerecon.channel.libc import (
     aligned,
+    c32_3,
     c64_6,
     kernel_stamp,
     libc_address,
@@ -88,7 +98,10 @@ I_LOG_N, I_LOG_CAP = 39, 40
 #: I_CATCH ticks (``CATCH_UP_BY_TICKS``; its ticks are I_M's): its first tick, and the
 #: chunks (commands sent) since Python last looked
 I_CHUNK_K, I_FAST_CMDS, I_CATCH = 41, 42, 43
-I_SIZE = 44
+#: lockstep (:func:`_lock_wait`): whether it is, how many ticks ahead the commands go
+#: (``LOCKSTEP_WINDOW``), the commands sent so far
+I_LOCK, I_AHEAD, I_SENT = 44, 45, 46
+I_SIZE = 47
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -109,6 +122,10 @@ R_TICK, R_YIELD, R_SLEEP, R_SHIFT, R_FULL, R_REF = range(6)
 #: write it out); the twin's reference blocks do not hold
 #: the tick to step (Python fills them, then calls again: the step is where it was)
 R_FAST, R_TREF = 6, 7
+#: (lockstep) nothing came for 0.2 s, or a signal: Python looks at stop() and its timeout
+R_IDLE = 8
+#: a TICK datagram's length (lockstep)
+TICK_LEN = wire.size(wire.TICK, 0)
 #: Ticker.wait sleeps 50 ms at most between looks at stop()
 MAX_SLEEP_S = 0.05
 #: a wait that steps the ticks itself returns this often (the console's poll, stop())
@@ -284,6 +301,77 @@ def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, c
     return _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr)
 
 
+@njit(cache=True, inline="always")
+def _lock_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
+               addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
+    """LocalNode._run_lockstep's wait for tick I[I_K]: the commands up to I_AHEAD ticks
+    ahead sent (:func:`_send`, ``cprog``'s reference), then each datagram in its order fed
+    (:func:`_feed_state`) until the link's TICK for this tick, waiting on the socket
+    (poll, 0.2 s at most: then R_IDLE).  A TICK of another tick is dropped, as Python's
+    loop drops it; what is neither a well-formed STATE nor TICK is left in the block for
+    Python's ``_feed``.  On the TICK: R_TICK with I_M = 1 and the reference row of this
+    tick (what its command carried) in ``cq[0]``."""
+    if I[I_PHASE] == PH_WAIT:
+        while I[I_SENT] < I[I_STEPS] and I[I_SENT] <= I[I_K] + I[I_AHEAD]:
+            I[I_CMD_I] = I[I_SENT]
+            _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr)
+            I[I_SENT] += 1
+            I[I_FAST_CMDS] += 1
+        I[I_PHASE] = PH_DRAIN
+        I[I_N] = 0
+        I[I_HELD] = 0
+        # step_one's end (its newest stamp in use, the duplicate record pruned), as _wait
+        F[F_STAMP_PREV] = F[F_STAMP]
+        if I[I_FEED] != 0 and I[I_SEEN_N] > I[I_SEEN_LIMIT]:
+            old_k, old_s = seen_k.copy(), seen_s.copy()
+            seen_k[:] = 0
+            I[I_SEEN_N] = seen_keep(seen_k, seen_s, old_k, old_s, F[F_STAMP] - F[F_HORIZON])
+    pfd = np.zeros(1, np.int64)  # struct pollfd: fd, events POLLIN (1), revents
+    pfd[0] = I[I_FD] | (1 << 32)
+    while True:
+        j = I[I_N]
+        if j == len(lens) or I[I_AUX_N] == len(aux):
+            return R_FULL
+        if I[I_HELD] == 0:
+            iov[0] = rx[j].ctypes.data
+            r = recv_one(FN[FN_RECV], FN[FN_ERRNO], I[I_FD], msg, len(ctrl))
+            if r < 0:
+                if c32_3(FN[FN_POLL], pfd.ctypes.data, 1, 200) <= 0:
+                    return R_IDLE
+                continue
+            lens[j] = r
+        ns = kernel_stamp(msg, ctrl)  # realtime.arrival
+        if ns >= 0:
+            if _now(FN, ts) >= F[F_SHIFT_NEXT]:
+                I[I_HELD] = 1
+                return R_SHIFT
+            stamps[j] = float(ns + I[I_SHIFT]) * 1e-9
+        else:
+            stamps[j] = _now(FN, ts)
+        I[I_HELD] = 0
+        if I[I_FEED] != 0 and lens[j] == I[I_STATE_LEN] and \
+                _feed_state(I, F, j, stamps[j], rx, rxf, rxq, prefix, seen_k, seen_s, newv,
+                            aux):
+            continue
+        if lens[j] == TICK_LEN:  # a TICK as wire.decode takes it: its 8 bytes, finite
+            tick = True
+            for i in range(8):
+                if rx[j, i] != prefix[8 + i]:
+                    tick = False
+            if tick and rxf[j, 0] - rxf[j, 0] == 0.0 and rxf[j, 1] - rxf[j, 1] == 0.0:
+                if np.int64(rxq[j, 0]) == I[I_K]:
+                    break
+                continue
+        I[I_N] = j + 1
+    k = I[I_K]
+    I[I_CMD_I] = k  # the reference row of this tick (TickReference's, as _send evaluates it)
+    I[I_REF_K0] = k
+    _ref_at(cprog, k * F[F_DT], cq[0], cqd[0])
+    I[I_M] = 1
+    I[I_PHASE] = PH_WAIT
+    return R_TICK
+
+
 # the one-tick step of the node's observers (local/fasttick.py ONE_GROUP), bound in turn
 _STEP = None
 
@@ -305,14 +393,19 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
     datagram it decodes, the first sample, the console, stop()) returns to it."""
     while True:
         if I[I_PHASE] != PH_STEP:
-            r = _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd,
-                      cprog, addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+            if I[I_LOCK] == 0:
+                r = _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd,
+                          cprog, addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
+            else:
+                r = _lock_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq,
+                               cqd, cprog, addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux)
             if r != R_TICK or I[I_FAST] == 0 or I[I_N] != 0 or I[I_M] > I[I_CATCH] or \
                     (I[I_HAVE] == 0 and I[I_NEW] != 0):
                 return r
             I[I_PHASE] = PH_STEP
             I[I_CHUNK_K] = I[I_K]
-            I[I_FAST_CMDS] += 1
+            if I[I_LOCK] == 0:  # (lockstep's are counted as they are sent)
+                I[I_FAST_CMDS] += 1
         if len(row) and I[I_EST_N] >= est.shape[0]:
             return R_FAST  # the estimates' buffer full: Python writes it out, then the step
         k = I[I_K]
@@ -364,9 +457,10 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
         I[I_K] = k + 1
         if I[I_K] == I[I_CHUNK_K] + I[I_M]:  # the chunk's last tick: the next waited for
             I[I_PHASE] = PH_WAIT
-            I[I_REC] = 1  # Ticker.record of the chunk, at the next call's start (as _loop)
-            I[I_REC_K] = I[I_CHUNK_K]
-            I[I_REC_M] = I[I_M]
+            if I[I_LOCK] == 0:  # (lockstep keeps no Ticker)
+                I[I_REC] = 1  # Ticker.record of the chunk, at the next call's start (as _loop)
+                I[I_REC_K] = I[I_CHUNK_K]
+                I[I_REC_M] = I[I_M]
         if I[I_K] >= I[I_STEPS] or I[I_K] >= I[I_BACK_K] or \
                 (len(row) and I[I_EST_N] == est.shape[0]) or \
                 (len(lg) and (I[I_LOG_N] >= I[I_LOG_CAP] or code & T_CHANGED)):
@@ -432,7 +526,8 @@ def _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr):  # pragma: no cover -
     n = cq.shape[1]
     cmd_f.view(np.int64)[0] = i
     _put8(cmd, 12, cmd_f)
-    cmd_f[0] = _now(FN, ts)
+    # t_send: the clock, or in lockstep t_ref (LocalNode._command's)
+    cmd_f[0] = _now(FN, ts) if I[I_LOCK] == 0 else i * F[F_DT]
     _put8(cmd, 20, cmd_f)
     cmd_f[0] = i * F[F_DT]
     _put8(cmd, 28, cmd_f)
@@ -510,8 +605,11 @@ class Waiter:
             self.cq, self.cqd = np.zeros((1, n)), np.zeros((1, n))
         # the states fed as they are read (not with clock sync: its exchanges are Python's);
         # the first 8 bytes of a state datagram of n joints, as decode checks them
-        self.prefix = np.frombuffer(wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.STATE, n,
-                                                     0, 0, 0.0)[:8], np.uint8).copy()
+        # (then a TICK's, which the lockstep wait takes)
+        self.prefix = np.frombuffer(
+            wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.STATE, n, 0, 0, 0.0)[:8] +
+            wire.HEADER.pack(wire.MAGIC, wire.VERSION, wire.TICK, 0, 0, 0, 0.0)[:8],
+            np.uint8).copy()
         self.I[I_STATE_LEN] = wire.size(wire.STATE, n)
         self.newv = np.zeros(4 + 4 * n)  # the newest sample's values (OnlineLocal._new_values)
         # each fed state's latency and receive-log row; each tick's lateness (column 4)
@@ -606,15 +704,33 @@ class Waiter:
             if est.n == len(est.buf):
                 est.flush()
         k = int(I[I_K]) - 1  # the last tick stepped
-        I[I_BACK_K] = k + 1 + self.back
+        I[I_BACK_K] = self._back_at(k + 1)
         if node.logger is not None:
             node._log_fast(self.lg, int(I[I_LOG_N]), k)
             I[I_LOG_N] = 0
         self._room()
         if I[I_AUX_N] >= SYNC_ROWS or I[I_LATE_N] >= SYNC_ROWS:
             self.sync()  # here, after a tick: a full block was a sync before one (R_FULL)
-        if m and node.console is not None:
-            node._poll_console(on._one, node.epoch + k * node.dt, k)
+        if m and node.console is not None:  # (a lockstep tick's time is k dt)
+            t = (0.0 if node.lockstep else node.epoch) + k * node.dt
+            node._poll_console(on._one, t, k)
+
+    def _back_at(self, k: int) -> int:
+        """The tick after which the loop returns, ``k`` the next it steps: ``back`` ticks on,
+        or in lockstep with a console, sooner where its next poll is due (the Python loop
+        polls at every tick on its simulated time, k dt: the poll at the same tick reads
+        the same status)."""
+        back = k + self.back
+        node = self.node
+        if node.lockstep and node.console is not None:
+            due, dt = node.console.next_poll, node.dt
+            j = k if due == -np.inf else max(k, math.ceil(due / dt))
+            while j > k and (j - 1) * dt >= due:
+                j -= 1
+            while j * dt < due:
+                j += 1
+            back = min(back, j + 1)
+        return back
 
     def _room(self) -> None:
         """Where the loop writes its next estimates row and how many logger rows it may
@@ -682,11 +798,12 @@ class Waiter:
         g = int(I[I_AUX_N])
         I[I_AUX_N] = 0
         aux = self.aux[:g]
-        lat = node.latency
-        buf = lat.buffer()
-        buf.frombytes(aux[:, 0].tobytes())  # binned alike in any grouping
-        if len(buf) >= lat.PENDING:
-            lat.settle()
+        if not node.lockstep:  # (a lockstep sample's latency means nothing: _feed's)
+            lat = node.latency
+            buf = lat.buffer()
+            buf.frombytes(aux[:, 0].tobytes())  # binned alike in any grouping
+            if len(buf) >= lat.PENDING:
+                lat.settle()
         if node.rx_log is not None:
             node.rx_log.add_rows(aux[:, 1:4])
         d, p, dl, r, pr = I[I_DATAGRAMS:I_PROBES + 1].tolist()
@@ -710,7 +827,8 @@ class Waiter:
         if not I[I_FEED]:
             return
         F[F_OFFSET] = on.offset
-        F[F_PROBE_BEFORE] = node.epoch - node.dt / 2
+        # (in lockstep no state is a probe's reply: _feed's)
+        F[F_PROBE_BEFORE] = -np.inf if node.lockstep else node.epoch - node.dt / 2
         F[F_STAMP], F[F_STAMP_PREV] = on._stamp, on._stamp_prev_tick
         F[F_HORIZON] = (on.max_age + 512) * on.dt
         if on._new is not None:
@@ -744,6 +862,78 @@ class Waiter:
                 # the ticks it did are the ones counted
                 ticker.record(int(I[I_CHUNK_K]), float(F[F_LATE]), int(I[I_K] - I[I_CHUNK_K]))
             self.sync()
+
+    @property
+    def can_lockstep(self) -> bool:
+        """Whether :meth:`run_lockstep` can run the node's lockstep: its observers one
+        compiled group (the loop steps them), its commands a reference the loop evaluates
+        (``cprog``), no clock sync (its offset 0: the states fed in the loop)."""
+        node = self.node
+        return (self._fast and len(self.cprog) > 0 and node.sync is None and
+                node.online.offset is not None)
+
+    def run_lockstep(self, steps: int, stop) -> None:
+        """``LocalNode._run_lockstep`` with :func:`_lock_wait` and the loop's step: the
+        same commands, feeds and ticks, with the same numbers.  Python takes over a tick
+        the loop does not (a datagram it decodes first); a sample's latency and a clock
+        probe mean nothing in lockstep and are not counted, as there."""
+        from telerecon.channel.relay import LOCKSTEP_WINDOW
+        from telerecon.local.node import LOCKSTEP_TIMEOUT_S
+
+        node, on, I, F = self.node, self.node.online, self.I, self.F
+        F[F_EPOCH] = 0.0  # a lockstep tick's time is k dt
+        self._start_feed()
+        I[I_LOCK], I[I_AHEAD], I[I_SENT] = 1, LOCKSTEP_WINDOW, 0
+        I[I_STEPS], I[I_PHASE], I[I_K] = steps, PH_WAIT, 0
+        I[I_FAST] = 1
+        I[I_HAVE] = int(on._new is not None)
+        I[I_BACK_K] = self._back_at(0)
+        self._room()
+        sh = rt.monotonic_shift_ns
+        inbox: list = []
+        k, t0 = 0, time.monotonic()
+        try:
+            while k < steps and not stop():
+                I[I_SHIFT], F[F_SHIFT_NEXT] = sh.value, sh.next
+                why = self._call()
+                m = int(I[I_FAST_N])
+                if why == R_FAST or m or I[I_FAST_CMDS]:
+                    # the ticks counted as the Python loop has them at its console's poll of
+                    # the last (its own not yet), then that one
+                    node.ticks.ticks += max(m - 1, 0)
+                    self._fast_sync()  # (the commands sent counted there too)
+                    node.ticks.ticks += min(m, 1)
+                if I[I_K] > k:
+                    k, t0 = int(I[I_K]), time.monotonic()
+                if why == R_TREF:
+                    on._refill()
+                elif why == R_SHIFT:
+                    sh()
+                elif why == R_FULL:
+                    self._feed_block(inbox)
+                elif why == R_IDLE and time.monotonic() - t0 > LOCKSTEP_TIMEOUT_S:
+                    raise rt.LiveError(f"lockstep: no TICK for step {k} from the link in "
+                                       f"{LOCKSTEP_TIMEOUT_S:g} s")
+                elif why == R_TICK:  # a tick for Python: the block's datagrams fed first
+                    self._feed_block(inbox)
+                    node._q_ref = self.cq[0]
+                    node._estimate(k, float(k * node.dt))
+                    node.ticks.ticks += 1
+                    k = k + 1
+                    I[I_K], I[I_PHASE] = k, PH_WAIT
+                    I[I_BACK_K] = self._back_at(k)
+                    self._room()
+                    t0 = time.monotonic()
+        finally:
+            self.sync()
+
+    def _feed_block(self, inbox: list) -> None:
+        """The block's datagrams the loop left (neither a well-formed STATE nor a TICK) to
+        the node's ``_feed``, which counts each by its reason."""
+        self._take(inbox)
+        for data, t4 in inbox:
+            self.node._feed(data, t4)
+        inbox.clear()
 
     def _loop(self, steps: int, stop) -> None:
         node, I, F = self.node, self.I, self.F

@@ -141,6 +141,11 @@ class Console:
         if lines and self.emit is not None:
             self.emit(lines)
 
+    @property
+    def next_poll(self) -> float:
+        """The console's time (s) from which :meth:`poll` reads the status again."""
+        return self._next_poll
+
     status_of = staticmethod(Status.of_local)
 
     def close(self) -> None:

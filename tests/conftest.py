@@ -129,7 +129,8 @@ def assert_observe_chunking_invariant(cfg: Config, remote, chunk: int, method: s
     assert np.any(a.params[method][-1] != a.params[method][0])  # it identified
 
 
-def lockstep_in_threads(source: str, sets: list[str], tmp, save_local=None) -> dict:
+def lockstep_in_threads(source: str, sets: list[str], tmp, save_local=None,
+                        on_start=None) -> dict:
     """``telerecon live SOURCE SETS --lockstep --headless --json``'s object, its three nodes
     (remote, link, local) run as threads of this process over real loopback sockets.
 
@@ -140,7 +141,8 @@ def lockstep_in_threads(source: str, sets: list[str], tmp, save_local=None) -> d
     statistics go through ``json`` as they would).  Lockstep waits on no clock, so the
     threads give the numbers the processes give; tests/test_lockstep.py keeps one run
     through the processes themselves.  ``save_local``: the local node's part of the
-    recording (what ``live --save`` merges with the remote's), saved there.
+    recording (what ``live --save`` merges with the remote's), saved there.  ``on_start``:
+    called with the three nodes (remote, local, relay), warmed up, before they run.
     """
     import json
     import threading
@@ -185,6 +187,8 @@ def lockstep_in_threads(source: str, sets: list[str], tmp, save_local=None) -> d
     try:
         for node in (remote, local):
             node._warm_up()  # warm_up's numeric part (not gc.freeze: this is pytest's process)
+        if on_start is not None:
+            on_start(remote, local, relay)
         threads = [threading.Thread(target=life, args=(lambda: relay.run(stop, steps),)),
                    threading.Thread(target=life, args=(lambda: remote.run(steps, stop),)),
                    threading.Thread(target=life, args=(lambda: local.run(steps, stop),))]

@@ -100,6 +100,78 @@ def test_lockstep_equals_run_bit_for_bit(sets, tmp_path):
         assert run["link"]["sent"] == steps // 2  # channel.rate = 500 at dt = 1 ms
 
 
+def _garbage(local) -> list[bytes]:
+    """Datagrams for the local side before tick 0, each dropped and counted (or, a TICK of
+    no step it waits for, dropped): short, a wrong magic, a state with a NaN, a TICK one
+    byte long, a TICK of a step far ahead."""
+    from telerecon.channel import wire
+
+    n = local.n
+    nan = wire.state(1, 5, 0.0, 0.0, 0.0, 0.0, 0, [np.nan] * n, [0.0] * n, [0.0] * n,
+                     [0.0] * n)
+    tick = wire.tick(1, 10**9, 0.0, 0)
+    return [b"x", b"XXXX" + nan[4:], nan, tick + b"\0", tick]
+
+
+@pytest.mark.parametrize("sets", [LOSSY, SENSOR], ids=["lossy", "sensor"])
+def test_the_compiled_lockstep_loop_gives_what_the_python_loop_gives(sets, tmp_path,
+                                                                     monkeypatch):
+    """The local side's lockstep in one compiled loop (local/tickloop.py
+    ``Waiter.run_lockstep``) against its Python loop (``LocalNode._run_lockstep``), with
+    datagrams to drop before tick 0: the same estimates file byte for byte, the same
+    commands (their seq and t_send, as the remote logged them), the same states taken
+    (their seq in the receive log, in order), the same statistics but CPU time, the same
+    lines on the operator's console."""
+    import io
+    import socket
+
+    from telerecon.console import for_local
+    from telerecon.local.tickloop import Waiter
+
+    got, printed = {}, {}
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(Waiter, "can_lockstep", property(lambda self: False))
+        d = tmp_path / ("compiled" if compiled else "python")
+        d.mkdir()
+        nodes, text = [], io.StringIO()
+
+        def start(remote, local, relay, nodes=nodes, text=text):
+            nodes.append(local)
+            local.console = for_local(local.cfg, "shared", text, lockstep=True)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for g in _garbage(local):
+                    s.sendto(g, local.sock.getsockname())
+
+        out = lockstep_in_threads("ideal", sets, d, on_start=start)
+        local = nodes[0]
+        local.console.close()
+        printed[compiled] = text.getvalue().splitlines()
+        assert (local._lock_waiter is not None) == compiled
+        stats = local.stats()
+        stats.pop("cpu_fraction", None)
+        rx = np.fromfile(d / "states.f64").reshape(-1, 3)[:, 0]  # (the remote's t_send: clock)
+        cmd = np.fromfile(d / "commands.f64").reshape(-1, 3)[:, :2]
+        for side in ("remote", "local"):
+            out["metrics"]["realtime"][side].pop("cpu_fraction")
+        got[compiled] = (out, stats, (d / "estimates.f64").read_bytes(), rx, cmd,
+                         (d / "truth.f64").read_bytes())
+        if compiled:  # the loop stepped all but the ticks that met a datagram to drop
+            steps = stats["ticks"]
+            assert local._lock_waiter.fast_ticks >= steps - 2
+    (a, sa, ea, ra, ca, ta), (b, sb, eb, rb, cb, tb) = got[True], got[False]
+    assert sa == sb and sa["malformed_dropped"] == 4 and sa["commands_sent"] == sa["ticks"]
+    assert sa["latency"] == sb["latency"]
+    assert ea == eb and ta == tb
+    np.testing.assert_array_equal(ra, rb)
+    np.testing.assert_array_equal(ca, cb)
+    assert np.all(ca[:, 1] == ca[:, 0] * 0.001)  # t_send is t_ref in lockstep
+    assert a == b
+    # the operator's console: the same lines (its status read at the same ticks)
+    assert printed[True] == printed[False] and len(printed[True]) >= 3
+    assert any("first sample received" in x for x in printed[True])
+
+
 @pytest.mark.process
 def test_a_live_run_saves_one_recording_with_both_sides(tmp_path):
     """The three processes themselves, in lockstep: ``run``'s numbers bit for bit (as
