@@ -223,6 +223,57 @@ def _feed_state(I, F, j, t4, rx, rxf, rxq, prefix, seen_k, seen_s, newv, aux
 
 
 @njit(cache=True, inline="always")
+def _drain_begins(I, F, seen_k, seen_s):  # pragma: no cover - compiled
+    """The tick's reading begins (PH_DRAIN, the block empty).  The last tick's step made
+    its newest stamp the one in use and pruned the duplicate record (OnlineLocal.step_one's
+    end): what it did, done before the first accept since (the same stamp, the same
+    record: the same outcome)."""
+    I[I_PHASE] = PH_DRAIN
+    I[I_N] = 0
+    I[I_HELD] = 0
+    F[F_STAMP_PREV] = F[F_STAMP]
+    if I[I_FEED] != 0 and I[I_SEEN_N] > I[I_SEEN_LIMIT]:
+        old_k, old_s = seen_k.copy(), seen_s.copy()
+        seen_k[:] = 0
+        I[I_SEEN_N] = seen_keep(seen_k, seen_s, old_k, old_s, F[F_STAMP] - F[F_HORIZON])
+
+
+#: what :func:`_read_one` did: nothing waited, the state read was fed, the datagram read is
+#: in the block's next row (not yet counted in I_N); else the R_* to return (R_FULL, R_SHIFT)
+RD_EMPTY, RD_TAKEN, RD_KEPT = -1, -2, -3
+
+
+@njit(cache=True, inline="always")
+def _read_one(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, rxf, rxq, prefix, seen_k,
+              seen_s, newv, aux):  # pragma: no cover - compiled
+    """realtime.drain's step: one datagram (or the one held for a new shift) into the
+    block's next row with its arrival (realtime.arrival), fed at once where it is a
+    well-formed STATE and I_FEED says so (:func:`_feed_state`).  Returns RD_* or R_*."""
+    j = I[I_N]
+    if j == len(lens) or I[I_AUX_N] == len(aux):
+        return R_FULL
+    if I[I_HELD] == 0:
+        iov[0] = rx[j].ctypes.data
+        r = recv_one(FN[FN_RECV], FN[FN_ERRNO], I[I_FD], msg, len(ctrl))
+        if r < 0:
+            return RD_EMPTY
+        lens[j] = r
+    ns = kernel_stamp(msg, ctrl)
+    if ns >= 0:
+        if _now(FN, ts) >= F[F_SHIFT_NEXT]:
+            I[I_HELD] = 1
+            return R_SHIFT
+        stamps[j] = float(ns + I[I_SHIFT]) * 1e-9
+    else:
+        stamps[j] = _now(FN, ts)
+    I[I_HELD] = 0
+    if I[I_FEED] != 0 and lens[j] == I[I_STATE_LEN] and \
+            _feed_state(I, F, j, stamps[j], rx, rxf, rxq, prefix, seen_k, seen_s, newv, aux):
+        return RD_TAKEN  # its row is free again
+    return RD_KEPT
+
+
+@njit(cache=True, inline="always")
 def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
           addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux):  # pragma: no cover - compiled
     """Ticker.wait(k, stop, sock, inbox) and Ticker.due of tick I[I_K], then (I_CMD) the
@@ -253,41 +304,16 @@ def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, c
                 return R_SLEEP
             if sleep_until(FN[FN_SLEEP], due, ts):
                 return R_YIELD  # a signal: its handler runs in Python
-        I[I_PHASE] = PH_DRAIN
-        I[I_N] = 0
-        I[I_HELD] = 0
-        # the last tick's step made its newest stamp the one in use and pruned the
-        # duplicate record (OnlineLocal.step_one's end): what it did, done before the
-        # first accept since (the same stamp, the same record: the same outcome)
-        F[F_STAMP_PREV] = F[F_STAMP]
-        if I[I_FEED] != 0 and I[I_SEEN_N] > I[I_SEEN_LIMIT]:
-            old_k, old_s = seen_k.copy(), seen_s.copy()
-            seen_k[:] = 0
-            I[I_SEEN_N] = seen_keep(seen_k, seen_s, old_k, old_s, F[F_STAMP] - F[F_HORIZON])
+        _drain_begins(I, F, seen_k, seen_s)
     while True:  # realtime.drain, each datagram into a row of rx with its arrival
-        j = I[I_N]
-        if j == len(lens) or I[I_AUX_N] == len(aux):
-            return R_FULL
-        if I[I_HELD] == 0:
-            iov[0] = rx[j].ctypes.data
-            r = recv_one(FN[FN_RECV], FN[FN_ERRNO], I[I_FD], msg, len(ctrl))
-            if r < 0:
-                break
-            lens[j] = r
-        ns = kernel_stamp(msg, ctrl)  # realtime.arrival
-        if ns >= 0:
-            if _now(FN, ts) >= F[F_SHIFT_NEXT]:
-                I[I_HELD] = 1
-                return R_SHIFT
-            stamps[j] = float(ns + I[I_SHIFT]) * 1e-9
-        else:
-            stamps[j] = _now(FN, ts)
-        I[I_HELD] = 0
-        if I[I_FEED] != 0 and lens[j] == I[I_STATE_LEN] and \
-                _feed_state(I, F, j, stamps[j], rx, rxf, rxq, prefix, seen_k, seen_s, newv,
-                            aux):
-            continue  # taken: its row is free again
-        I[I_N] = j + 1
+        r = _read_one(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, rxf, rxq, prefix,
+                      seen_k, seen_s, newv, aux)
+        if r == RD_EMPTY:
+            break
+        if r != RD_TAKEN and r != RD_KEPT:
+            return r
+        if r == RD_KEPT:
+            I[I_N] += 1
     due = F[F_EPOCH] + I[I_K] * F[F_DT]
     F[F_LATE] = max(0.0, _now(FN, ts) - due)
     # Node.run's m: the ticks due (Ticker.due), at least this one, at most what is left
@@ -317,42 +343,21 @@ def _lock_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, c
             _send(FN, I, F, ts, cmd, cmd_f, cq, cqd, cprog, addr)
             I[I_SENT] += 1
             I[I_FAST_CMDS] += 1
-        I[I_PHASE] = PH_DRAIN
-        I[I_N] = 0
-        I[I_HELD] = 0
-        # step_one's end (its newest stamp in use, the duplicate record pruned), as _wait
-        F[F_STAMP_PREV] = F[F_STAMP]
-        if I[I_FEED] != 0 and I[I_SEEN_N] > I[I_SEEN_LIMIT]:
-            old_k, old_s = seen_k.copy(), seen_s.copy()
-            seen_k[:] = 0
-            I[I_SEEN_N] = seen_keep(seen_k, seen_s, old_k, old_s, F[F_STAMP] - F[F_HORIZON])
+        _drain_begins(I, F, seen_k, seen_s)
     pfd = np.zeros(1, np.int64)  # struct pollfd: fd, events POLLIN (1), revents
     pfd[0] = I[I_FD] | (1 << 32)
     while True:
-        j = I[I_N]
-        if j == len(lens) or I[I_AUX_N] == len(aux):
-            return R_FULL
-        if I[I_HELD] == 0:
-            iov[0] = rx[j].ctypes.data
-            r = recv_one(FN[FN_RECV], FN[FN_ERRNO], I[I_FD], msg, len(ctrl))
-            if r < 0:
-                if c32_3(FN[FN_POLL], pfd.ctypes.data, 1, 200) <= 0:
-                    return R_IDLE
-                continue
-            lens[j] = r
-        ns = kernel_stamp(msg, ctrl)  # realtime.arrival
-        if ns >= 0:
-            if _now(FN, ts) >= F[F_SHIFT_NEXT]:
-                I[I_HELD] = 1
-                return R_SHIFT
-            stamps[j] = float(ns + I[I_SHIFT]) * 1e-9
-        else:
-            stamps[j] = _now(FN, ts)
-        I[I_HELD] = 0
-        if I[I_FEED] != 0 and lens[j] == I[I_STATE_LEN] and \
-                _feed_state(I, F, j, stamps[j], rx, rxf, rxq, prefix, seen_k, seen_s, newv,
-                            aux):
+        r = _read_one(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, rxf, rxq, prefix,
+                      seen_k, seen_s, newv, aux)
+        if r == RD_EMPTY:
+            if c32_3(FN[FN_POLL], pfd.ctypes.data, 1, 200) <= 0:
+                return R_IDLE
             continue
+        if r == RD_TAKEN:
+            continue
+        if r != RD_KEPT:
+            return r
+        j = I[I_N]
         if lens[j] == TICK_LEN:  # a TICK as wire.decode takes it: its 8 bytes, finite
             tick = True
             for i in range(8):
