@@ -85,6 +85,9 @@ def main() -> int:
             if fast and why == tl.R_TREF:
                 node.online._refill()
                 continue
+            if fast and why == getattr(tl, "R_ADAPT", None):
+                w._adapt_rest()
+                continue
             if fast and why == tl.R_FAST:
                 if I[tl.I_FAST_N] >= w.back or I[tl.I_EST_N] == len(node.estimates.buf):
                     w._fast_sync()

@@ -51,7 +51,7 @@ from numba import types as nbtypes
 from numba.experimental import structref
 
 from telerecon.jit import njit
-from telerecon.local.fasttick import late_at
+from telerecon.local.fasttick import T_ADAPT, _age, _maximum, _ref_at, _take, late_at
 from telerecon.local.observers import PD_KP, Observer, ObserverChunk, sources_tag
 from telerecon.local.stages.adaptive import AdaptiveParameters
 from telerecon.remote.pd import PDLaw
@@ -1120,12 +1120,16 @@ F_SYNCED, F_CUT, F_TRIED_AT, F_IDENT = range(4)
 _TW = _PL = _IDENT = None
 
 
-@structref.register
-class OneTickType(nbtypes.StructRef):
-    """The numba type of :class:`OneTick` (its fields' types, literals as their kinds)."""
+class _Fields(nbtypes.StructRef):
+    """A struct's numba type with its fields' types as made, literals as their kinds."""
 
     def preprocess_fields(self, fields):
         return tuple((name, nbtypes.unliteral(typ)) for name, typ in fields)
+
+
+@structref.register
+class OneTickType(_Fields):
+    """The numba type of :class:`OneTick`."""
 
 
 class OneTick(structref.StructRefProxy):
@@ -1143,6 +1147,23 @@ ONE_TICK_FIELDS = ("late", "prog", "dt", "lag", "reanchor", "kd", "err", "ed", "
                    "rx_qd", "pred", "x2", "p2", "past", "decay", "sel", "chosen")
 structref.define_constructor(OneTick, OneTickType, ONE_TICK_FIELDS)
 structref.define_boxing(OneTickType, OneTick)
+
+
+@structref.register
+class LoopTickType(_Fields):
+    """The numba type of :class:`LoopTick`."""
+
+
+class LoopTick(structref.StructRefProxy):
+    """What :func:`_loop_step` takes beside a compiled loop's tick (``ext``), in one
+    object: as a tuple, numba typed its fifteen members in Python at each call (150 us
+    a tick on ``arm7_hard``).  Made once (:meth:`AdaptiveTwin.loop_step`)."""
+
+
+LOOP_TICK_FIELDS = ("one", "q", "qd", "qr", "qdr", "lq", "lqd", "now", "out1", "out2", "s1",
+                    "s2", "status", "prog", "back")
+structref.define_constructor(LoopTick, LoopTickType, LOOP_TICK_FIELDS)
+structref.define_boxing(LoopTickType, LoopTick)
 
 
 def _adaptive_one(part, s, valid, age, q, qd, src, qr, qdr, qr_d, qdr_d, step0, now, out1,
@@ -1259,6 +1280,53 @@ def _one_entry(tw_tick, pl_tick, kernel):
         fn = _ENTRIES[key] = njit(cache=True, error_model="numpy", nogil=True)(
             obs._with_globals(_adaptive_one, name,
                               {"_TW": tw_tick, "_PL": pl_tick, "_IDENT": kernel}))
+    return fn
+
+
+# bound to an adaptive twin's entry (_loop_entry)
+_ADAPT = None
+
+
+def _loop_step(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds, use_tau,
+               gains, dt, p, refn, refa, late, tprog, xs, hist, ints, slot, out, scratch,
+               orders, bk, bx0, bxd0, bs, bv, bhas, bslot, ext):  # pragma: no cover - compiled
+    """``OnlineLocal.step_one`` of a tick where adaptive is the one observer stepped (the
+    twin it stands for served), in one call, as a compiled loop's step (fasttick's
+    ``_one_group``'s arguments, the group's unused; ``ext`` is the :class:`LoopTick` of
+    :meth:`AdaptiveTwin.loop_step`): the sample chosen and written (``tick_prelude``),
+    the twin's reference now evaluated as ``TickReference.at`` evaluates it (the same
+    floats: fasttick's ``_ref_at``), then :meth:`AdaptiveTwin.step_into`'s compiled call
+    (``_ADAPT``).  Where that leaves something to Python (A_ANCHOR, A_APPLY) its code and
+    step go into ``back`` and the T_* code has T_ADAPT: Python does the rest
+    (:meth:`AdaptiveTwin.loop_finish`)."""
+    e = ext
+    a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
+    code = _take(a, ok, fut, newv, S, block, valid, age)
+    step0 = e.status[0]
+    qr, qdr = e.qr, e.qdr
+    _ref_at(e.prog[1:], _maximum(step0 * dt - e.prog[0], 0.0), qr[0], qdr[0])
+    c = _ADAPT(0, e.one, valid, age, e.q, e.qd, rx, qr, qdr, e.lq, e.lqd, step0, e.now,
+               e.out1, e.out2, e.s1, e.s2)
+    if c & (A_ANCHOR | A_APPLY):
+        e.back[0] = c
+        e.back[1] = step0
+        code |= T_ADAPT
+    return code
+
+
+_LOOP_STEPS: dict = {}
+
+
+def _loop_entry(entry):
+    """:func:`_loop_step` compiled with ``entry`` (:func:`_one_entry`'s), one per entry."""
+    fn = _LOOP_STEPS.get(entry)
+    if fn is None:
+        from telerecon.local import observers as obs
+        from telerecon.local.fasttick import DIGEST
+
+        name = f"_loop_step{entry.py_func.__name__}_{DIGEST}"
+        fn = _LOOP_STEPS[entry] = njit(cache=True, error_model="numpy", nogil=True)(
+            obs._with_globals(_loop_step, name, {"_ADAPT": entry}))
     return fn
 
 
@@ -1798,10 +1866,7 @@ class AdaptiveTwin:
         tw = self.twin
         b = self._one
         if b is None:  # (what decides the path is fixed when the observer is built)
-            pl = self.plain
-            if (self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None
-                    or tw._tick is None or pl._tick is None or "block" not in received
-                    or not (tw._packed_state() and pl._packed_state())):
+            if not self._one_path(received):
                 r = self.step({k: v.copy() for k, v in received.items() if k != "block"})
                 out1[:] = r.x1
                 out2[:] = r.x2
@@ -1819,8 +1884,16 @@ class AdaptiveTwin:
         now = np.empty(len(self.nominal))  # its own: returned, the parameters in use
         args = (b["state"], valid, age, q, qd, received["block"], qr, qdr, lq, lqd, step0, now,
                 out1, out2, s1, s2)
-        code = b["entry"](0, *args)
+        return self.finish_one(b["entry"](0, *args), args)
+
+    def finish_one(self, code: int, args: tuple) -> np.ndarray:
+        """The rest of :meth:`step_into`'s tick once its compiled call's part 0 has
+        returned ``code`` (A_* bits) on ``args``: a re-anchoring tried and the call again,
+        a model that has changed written, the choice.  Returns the parameters in use."""
+        b, tw = self._one, self.twin
         self.plain_out = b["plain"]
+        valid, age, q, qd, step0, now, out1, out2 = (args[1], args[2], args[3], args[4],
+                                                     args[10], args[11], args[12], args[13])
         if code & A_ANCHOR:
             self._reanchor(now, 0, valid, q, qd, age)
             code = b["entry"](2 if self._redo else 1, *args)
@@ -1835,6 +1908,53 @@ class AdaptiveTwin:
         else:
             self.chosen = b["chosen"]
         return now[None]
+
+    def loop_step(self, received: dict[str, np.ndarray], out1: np.ndarray, out2: np.ndarray,
+                  serve: tuple[np.ndarray, np.ndarray] | None, dt: float) -> tuple | None:
+        """What a compiled loop needs to step this observer's ticks itself, as
+        :meth:`step_into` steps them on the same arrays (local/tickloop.py's wait, which
+        also chooses the sample: ``dt`` is its side's): its step (:func:`_loop_step` bound to
+        this observer's entry) and the arguments it takes beside the tick's own.  None
+        where it cannot: where :meth:`step_into` takes its Python path, the twin's reference
+        is not one a compiled call evaluates, or the twin's ``dt`` is another.  Where the
+        step returns before its end (T_ADAPT), :meth:`loop_finish` does the rest."""
+        tw = self.twin
+        if self._one is None:
+            if not self._one_path(received):
+                return None
+            self._one = self._one_buffers()
+        b = self._one
+        prog = tw._tick_ref.program
+        if not b["late"] or prog is None or tw.dt != dt:
+            return None
+        n = self.model.n
+        # the twin's reference now, evaluated in the call (TickReference.at's rows)
+        qr, qdr = np.zeros((1, n)), np.zeros((1, n))
+        s1, s2 = b["plain"] if serve is None else serve
+        now, back = np.empty(len(self.nominal)), np.zeros(2, np.int64)
+        self.plain_out, self.chosen = b["plain"], b["chosen"]  # (finish_one's, set once)
+        self._loop_args = (b["state"], received["valid"], received["age"], received["q"],
+                           received["qd"], received["block"], qr, qdr, *b["late"], 0, now,
+                           out1, out2, s1, s2)
+        self._loop_back = back
+        ext = LoopTick(b["state"], received["q"], received["qd"], qr, qdr, *b["late"], now,
+                       out1, out2, s1, s2, tw.status, np.r_[tw._tick_ref.lag, prog], back)
+        return _loop_entry(b["entry"]), ext
+
+    def loop_finish(self) -> None:
+        """:meth:`finish_one` of the tick the loop's step returned from (its code and step
+        in :meth:`loop_step`'s ``back``), on the arrays it stepped."""
+        code, step0 = self._loop_back.tolist()
+        a = self._loop_args
+        self.finish_one(code, (*a[:10], step0, *a[11:]))
+
+    def _one_path(self, received: dict) -> bool:
+        """Whether :meth:`step_into` runs its compiled call (fixed when the observer is
+        built), or :meth:`step`."""
+        tw, pl = self.twin, self.plain
+        return not (self.gain == 0.0 or tw.reference_lag != 0.0 or tw._tick_reference() is None
+                    or tw._tick is None or pl._tick is None or "block" not in received
+                    or not (tw._packed_state() and pl._packed_state()))
 
     def _one_buffers(self) -> dict:
         """The buffers and arguments :meth:`step_into` reuses (one row each), and its

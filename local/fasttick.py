@@ -210,8 +210,12 @@ S_SIZE = 7
 #: a call's outcome, bits: a sample stamped in the future was aged 0 (``stats.future``);
 #: a tick down (``down_ticks``); the link went down (``link_downs``); ``_had``, ``_down``
 #: or ``max_age_steps`` changed; the twin's reference blocks do not hold this tick (nothing
-#: done: Python fills them, :meth:`TickReference.at`, and calls again)
-T_FUTURE, T_DOWN, T_WENT_DOWN, T_CHANGED, T_REF = 1, 2, 4, 8, 16
+#: done: Python fills them, :meth:`TickReference.at`, and calls again); a step that left
+#: the rest of its tick to Python (``AdaptiveTwin.loop_finish``: adaptive's re-anchoring or
+#: new model), the others bits as they are
+T_FUTURE, T_DOWN, T_WENT_DOWN, T_CHANGED, T_REF, T_ADAPT = 1, 2, 4, 8, 16, 32
+#: a step's ``ext`` where it takes none (:func:`_one_group`'s)
+NO_EXT = np.zeros(0)
 
 
 @njit(cache=True, inline="always")
@@ -276,7 +280,7 @@ _GROUP = None
 
 def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds, use_tau,
                gains, dt, p, refn, refa, late, tprog, xs, hist, ints, slot, out, scratch,
-               orders, bk, bx0, bxd0, bs, bv, bhas, bslot):  # pragma: no cover - compiled
+               orders, bk, bx0, bxd0, bs, bv, bhas, bslot, ext):  # pragma: no cover - compiled
     """:func:`tick_prelude`, then the group (``_GROUP``) one tick on the twin's reference
     rows (``Observer.tick_references``' rows), then the baselines (``orders`` ...
     ``bslot``: a :class:`~telerecon.local.baselines.BaselineGroup`) as their
@@ -290,7 +294,8 @@ def _one_group(t_now, stamp, offset, have, newv, S, block, valid, age, rx, kinds
     Otherwise from blocks: ``refn`` (2, B, n: q, qd from tick S_KN) and ``refa`` (L, 2,
     B, n: slot s the same ``late[s, 1]`` ticks late, from tick ``late[s, 0]``; a live
     link's age moves between a few values, and each has its slot), which Python fills
-    when asked (T_REF)."""
+    when asked (T_REF).  ``ext`` (:data:`NO_EXT`) is another step's (a compiled loop
+    calls either with the same arguments: ``AdaptiveTwin.loop_step``)."""
     a, ok, fut = _age(t_now, stamp, offset, have, dt, S)
     tw = S[S_TWIN]
     i = j = s = 0

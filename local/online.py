@@ -460,7 +460,8 @@ class OnlineLocal:
                                    self._rx_block, self._valid, self._age, rx["block"],
                                    g.kinds, g.use_tau, g.gains, self.dt, g.p, self._refn,
                                    self._refa, self._late, self._tprog, g.xs, g.hist,
-                                   g.ints, g.slot, self._xblock, g._scratch, *self._base)
+                                   g.ints, g.slot, self._xblock, g._scratch, *self._base,
+                                   ft.NO_EXT)
                 if code != ft.T_REF:
                     break
                 self._refill()

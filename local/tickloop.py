@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import types
 
 import numpy as np
 
@@ -56,7 +57,9 @@ from telerecon.channel.libc import (
 from telerecon.jit import njit
 from telerecon.local.fasttick import (
     DIGEST,
+    NO_EXT,
     ONE_GROUP,
+    T_ADAPT,
     T_CHANGED,
     T_DOWN,
     T_FUTURE,
@@ -101,7 +104,10 @@ I_CHUNK_K, I_FAST_CMDS, I_CATCH = 41, 42, 43
 #: lockstep (:func:`_lock_wait`): whether it is, how many ticks ahead the commands go
 #: (``LOCKSTEP_WINDOW``), the commands sent so far
 I_LOCK, I_AHEAD, I_SENT = 44, 45, 46
-I_SIZE = 47
+#: a step that left the rest of its tick to Python (T_ADAPT): whether Python has done it
+#: (the loop goes on from the step's bookkeeping), and the step's T_* code meanwhile
+I_RESUME, I_TCODE = 47, 48
+I_SIZE = 49
 #: its float state F: the epoch, dt, when the shift is due, the tick's lateness; the fed
 #: datagrams': the clock offset, the stamp before which a reply is a probe's, the newest
 #: stamp and the one in use at the last tick (OnlineLocal._stamp, _stamp_prev_tick), the
@@ -124,6 +130,9 @@ R_TICK, R_YIELD, R_SLEEP, R_SHIFT, R_FULL, R_REF = range(6)
 R_FAST, R_TREF = 6, 7
 #: (lockstep) nothing came for 0.2 s, or a signal: Python looks at stop() and its timeout
 R_IDLE = 8
+#: (with I_FAST) the tick's step left its rest to Python (adaptive's re-anchoring or new
+#: model: ``AdaptiveTwin.loop_finish``), which then sets I_RESUME and calls again
+R_ADAPT = 9
 #: a TICK datagram's length (lockstep)
 TICK_LEN = wire.size(wire.TICK, 0)
 #: Ticker.wait sleeps 50 ms at most between looks at stop()
@@ -384,8 +393,8 @@ _STEP = None
 def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, cprog,
                 addr, rxf, rxq, prefix, seen_k, seen_s, newv, aux, S, block, valid, age, rxb, kinds,
                 use_tau, gains, p, refn, refa, late, tprog, xs, hist, ints, slot, out, scratch,
-                orders, bk, bx0, bxd0, bs, bv, bhas, bslot, row, est,
-                lg):  # pragma: no cover - compiled
+                orders, bk, bx0, bxd0, bs, bv, bhas, bslot, row, est, lg,
+                ext):  # pragma: no cover - compiled
     """:func:`_wait`; then, with I_FAST, a tick that is Python's ``_after_command`` of one
     tick with nothing in the block (every datagram fed), or of a catch-up of up to I_CATCH
     ticks (as Python does one: tick by tick, after the newest's command), is done here and
@@ -395,7 +404,10 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
     (:func:`log_columns`; Python takes them at a link's change, at I_LOG_CAP rows and at
     every return), the commands, ticks and counts tallied, the record made at the next
     call as ``_loop`` asks for it.  What Python would do on its own (a longer catch-up, a
-    datagram it decodes, the first sample, the console, stop()) returns to it."""
+    datagram it decodes, the first sample, the console, stop()) returns to it.  ``_STEP``
+    is fasttick's group entry, or ``AdaptiveTwin.loop_step``'s (``ext`` its arguments):
+    a step that leaves the rest of its tick to Python (T_ADAPT) returns R_ADAPT, and the
+    call after Python has done it (I_RESUME) goes on from the step's bookkeeping."""
     while True:
         if I[I_PHASE] != PH_STEP:
             if I[I_LOCK] == 0:
@@ -416,11 +428,19 @@ def _local_wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, 
         k = I[I_K]
         dt = F[F_DT]
         t = F[F_EPOCH] + k * dt  # _after_command's self.epoch + k * self.dt
-        code = _STEP(t, F[F_STAMP], F[F_OFFSET], I[I_HAVE] != 0, newv, S, block, valid, age,
-                     rxb, kinds, use_tau, gains, dt, p, refn, refa, late, tprog, xs, hist, ints,
-                     slot, out, scratch, orders, bk, bx0, bxd0, bs, bv, bhas, bslot)
-        if code == T_REF:
-            return R_TREF
+        if I[I_RESUME] != 0:  # Python did the rest of this tick's step
+            I[I_RESUME] = 0
+            code = I[I_TCODE]
+        else:
+            code = _STEP(t, F[F_STAMP], F[F_OFFSET], I[I_HAVE] != 0, newv, S, block, valid,
+                         age, rxb, kinds, use_tau, gains, dt, p, refn, refa, late, tprog, xs,
+                         hist, ints, slot, out, scratch, orders, bk, bx0, bxd0, bs, bv, bhas,
+                         bslot, ext)
+            if code == T_REF:
+                return R_TREF
+            if code & T_ADAPT:
+                I[I_TCODE] = code & ~T_ADAPT
+                return R_ADAPT
         if code & T_FUTURE:
             I[I_FUTURE] += 1
         if code & T_DOWN:
@@ -503,6 +523,18 @@ local_wait = _compiled(_plain_wait, f"local_wait_{DIGEST}", {})
 #: named by the digest of what it compiles in (local/fasttick.py's entries)
 FAST_WAIT = {loop: _compiled(_local_wait, f"local_wait_{i}_{DIGEST}", {"_STEP": step})
              for i, (loop, step) in enumerate(ONE_GROUP.items())}
+_STEP_WAITS: dict = {}
+
+
+def step_wait(step):
+    """The wait that steps the ticks itself with another ``step`` than a group's
+    (``AdaptiveTwin.loop_step``'s), named by it (its name is what it compiles in), one per
+    step."""
+    fn = _STEP_WAITS.get(step)
+    if fn is None:
+        fn = _STEP_WAITS[step] = _compiled(
+            _local_wait, f"local_wait_{step.py_func.__name__}", {"_STEP": step})
+    return fn
 
 
 @njit(cache=True, inline="always")
@@ -635,14 +667,21 @@ class Waiter:
         if node._row_x is not None:  # what step_one(t, node._row_x) does at its first call
             on._use_block(node._row_x)
         g, n = on._group, node.n
-        self._fast = (on._entry is not None and not on._rest and node.operator is None and
-                      bool(self.I[I_CMD]))
         self.back = max(1, round(BACK_S / node.dt))  # it returns this often at least
         self.fast_ticks = 0  # the ticks it stepped itself
+        self.adapt_returns = 0  # the ticks whose step's rest was Python's (R_ADAPT)
+        self._ext, self._adapt = NO_EXT, None
+        plain = node.operator is None and bool(self.I[I_CMD])
+        self._fast = on._entry is not None and not on._rest and plain
+        if self._fast:
+            self.wait = FAST_WAIT[g.kernel]
+        elif plain and node.logger is None:
+            self._adapt_args(on)
         if not self._fast:
             return
-        self.wait = FAST_WAIT[g.kernel]
         est = node.estimates
+        if g is None:  # (the group's arrays the step does not read: of their types)
+            g = self._no_group
         self._mid = (self.newv, self.aux, on._S, on._rx_block, on._valid, on._age,
                      on._rx["block"], g.kinds, g.use_tau, g.gains, g.p)
         # the logger's rows (LocalNode._log_fast takes them)
@@ -651,6 +690,35 @@ class Waiter:
         self._tail = (g.xs, g.hist, g.ints, g.slot, on._xblock, g._scratch, *on._base,
                       node._row if est is not None else np.zeros(0),
                       est.buf if est is not None else np.zeros((0, 1)), self.lg)
+
+    def _adapt_args(self, on) -> None:
+        """Where adaptive is the one observer stepped (the twin beside it served by it, no
+        group) and its tick can be compiled (``AdaptiveTwin.loop_step``), the wait that
+        steps it: the ticks stepped in the loop as a group's are, with adaptive's step.
+        Not with a logger: the loop's logger rows carry no parameters (adaptive's are
+        logged), so its ticks stay Python's there."""
+        from telerecon.local.adaptive import AdaptiveTwin
+
+        if on._group is not None or len(on._rest) != 1:
+            return
+        m, ad = on._rest[0]
+        if type(ad) is not AdaptiveTwin or not {m, *on._served} >= set(on.methods) or \
+                set(on._served.values()) - {m}:
+            return
+        c = on._one
+        serve = next(((c.x1[s], c.x2[s]) for s, by in on._served.items()), None)
+        got = ad.loop_step(on._rx, c.x1[m], c.x2[m], serve, on.dt)
+        if got is None:
+            return
+        step, self._ext = got
+        self._adapt, self._fast = ad, True
+        self.wait = step_wait(step)
+        # a group's arrays, unread, of the types the step's arguments have
+        z = np.zeros
+        self._no_group = types.SimpleNamespace(
+            kinds=z(0, np.int64), use_tau=z(0, np.bool_), gains=z((0, 1)), p=z(0),
+            xs=z((0, 1, 1)), hist=z((0, 1, 1, 1)), ints=z((0, 1), np.int64),
+            slot=z(0, np.int64), _scratch=z((0, 1)))
 
     @classmethod
     def make(cls, node) -> Waiter | None:
@@ -685,7 +753,7 @@ class Waiter:
                          self.rx, self.lens, self.stamps, self.cmd, self.cmd_f, self.cq,
                          self.cqd, self.cprog, self.addr, self.rxf, self.rxq, self.prefix,
                          self.seen_k, self.seen_s, *self._mid, on._refn, on._refa, on._late,
-                         on._tprog, *self._tail)
+                         on._tprog, *self._tail, self._ext)
 
     def _fast_sync(self) -> None:
         """What the ticks stepped in the loop did, done to the node and its OnlineLocal
@@ -719,6 +787,13 @@ class Waiter:
         if m and node.console is not None:  # (a lockstep tick's time is k dt)
             t = (0.0 if node.lockstep else node.epoch) + k * node.dt
             node._poll_console(on._one, t, k)
+
+    def _adapt_rest(self) -> None:
+        """The rest of the tick the loop's step left to Python (R_ADAPT), done; the loop
+        goes on from there at the next call."""
+        self._adapt.loop_finish()
+        self.I[I_RESUME] = 1
+        self.adapt_returns += 1
 
     def _back_at(self, k: int) -> int:
         """The tick after which the loop returns, ``k`` the next it steps: ``back`` ticks on,
@@ -912,6 +987,8 @@ class Waiter:
                     k, t0 = int(I[I_K]), time.monotonic()
                 if why == R_TREF:
                     on._refill()
+                elif why == R_ADAPT:
+                    self._adapt_rest()
                 elif why == R_SHIFT:
                     sh()
                 elif why == R_FULL:
@@ -957,6 +1034,8 @@ class Waiter:
                     break
                 if why == R_TREF:  # the twin's reference blocks, then the step again
                     node.online._refill()
+                elif why == R_ADAPT:
+                    self._adapt_rest()
                 elif why == R_REF:  # the reference's next block, evaluated as _command does
                     ref = node._cmd_ref
                     ref.at(int(I[I_CMD_I]))

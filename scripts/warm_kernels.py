@@ -100,15 +100,17 @@ def main() -> int:
     if node._waiter is not None:
         node._waiter.warm()
     node.close()
-    # and the one that steps the two-link arm's group of observers itself
-    group = load_scenario("ideal", {**SHORT, "local.methods": ["proposed", "no_torque", "hgp",
-                                                               "twin"]}).config
-    with tempfile.TemporaryDirectory() as tmp:
-        node = LocalNode(group, ("127.0.0.1", 0), ("127.0.0.1", 9),
-                         estimates=str(Path(tmp) / "est"))
-        if node._waiter is not None:
-            node._waiter.warm()
-        node.close()
+    # and the ones that step the ticks themselves: the two-link arm's group of observers,
+    # arm7's adaptive standing for the twin (issue 28's cases)
+    for name, methods in (("ideal", ["proposed", "no_torque", "hgp", "twin"]),
+                          ("arm7_hard", ["twin", "adaptive"])):
+        fast = load_scenario(name, {**SHORT, "local.methods": methods}).config
+        with tempfile.TemporaryDirectory() as tmp:
+            node = LocalNode(fast, ("127.0.0.1", 0), ("127.0.0.1", 9),
+                             estimates=str(Path(tmp) / "est"))
+            if node._waiter is not None:
+                node._waiter.warm()
+            node.close()
     # and a saved recording (its forward kinematics)
     from telerecon.cli import main as cli
 

@@ -176,11 +176,13 @@ def _run(cfg, tmp_path, tag, monkeypatch, compiled: bool, steps: int, flood: boo
     node.run(steps)
     if compiled:  # the states were fed by the loop: the duplicate record is its table
         assert node._waiter.I[tickloop.I_FEED] == 1 and not node.online._seen
-        # ideal's observers are one compiled group (its baselines stepped with it): most
-        # ticks stepped in the loop (the others: a datagram Python decodes, a catch-up);
-        # arm7's adaptive is Python's
+        # ideal's observers are one compiled group (its baselines stepped with it), arm7's
+        # adaptive (standing for the twin) its own step: most ticks stepped in the loop
+        # (the others: a datagram Python decodes, a catch-up); adaptive's with the rest of
+        # some left to Python (a new model, a re-anchoring: AdaptiveTwin.loop_finish)
         fast = node._waiter.fast_ticks
-        assert fast > 0.5 * steps if "adaptive" not in cfg.local.methods else fast == 0
+        assert fast > 0.5 * steps
+        assert (node._waiter.adapt_returns > 0) == ("adaptive" in cfg.local.methods)
     sent = len(resp.keys)  # the samples the node had a tick to read
     resp()  # the last ticks' commands
     monkeypatch.undo()

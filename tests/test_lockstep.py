@@ -113,8 +113,15 @@ def _garbage(local) -> list[bytes]:
     return [b"x", b"XXXX" + nan[4:], nan, tick + b"\0", tick]
 
 
-@pytest.mark.parametrize("sets", [LOSSY, SENSOR], ids=["lossy", "sensor"])
-def test_the_compiled_lockstep_loop_gives_what_the_python_loop_gives(sets, tmp_path,
+#: arm7_hard's adaptive standing for the twin, on a link that loses and jitters: its own
+#: compiled step in the loop (AdaptiveTwin.loop_step), new models and re-anchorings
+ARM7 = ["--set", "sim.T=2", "--set", "channel.delay=0.3", "--set", "channel.jitter=0.02",
+        "--set", "channel.loss=0.1", "--set", 'local.methods=["twin","adaptive"]']
+
+
+@pytest.mark.parametrize("name,sets", [("ideal", LOSSY), ("ideal", SENSOR), ("arm7_hard", ARM7)],
+                         ids=["lossy", "sensor", "arm7-adaptive"])
+def test_the_compiled_lockstep_loop_gives_what_the_python_loop_gives(name, sets, tmp_path,
                                                                      monkeypatch):
     """The local side's lockstep in one compiled loop (local/tickloop.py
     ``Waiter.run_lockstep``) against its Python loop (``LocalNode._run_lockstep``), with
@@ -143,7 +150,7 @@ def test_the_compiled_lockstep_loop_gives_what_the_python_loop_gives(sets, tmp_p
                 for g in _garbage(local):
                     s.sendto(g, local.sock.getsockname())
 
-        out = lockstep_in_threads("ideal", sets, d, on_start=start)
+        out = lockstep_in_threads(name, sets, d, on_start=start)
         local = nodes[0]
         local.console.close()
         printed[compiled] = text.getvalue().splitlines()
@@ -159,6 +166,8 @@ def test_the_compiled_lockstep_loop_gives_what_the_python_loop_gives(sets, tmp_p
         if compiled:  # the loop stepped all but the ticks that met a datagram to drop
             steps = stats["ticks"]
             assert local._lock_waiter.fast_ticks >= steps - 2
+            # (adaptive's: the rest of some ticks Python's, a new model or a re-anchoring)
+            assert (local._lock_waiter.adapt_returns > 0) == (name == "arm7_hard")
     (a, sa, ea, ra, ca, ta), (b, sb, eb, rb, cb, tb) = got[True], got[False]
     assert sa == sb and sa["malformed_dropped"] == 4 and sa["commands_sent"] == sa["ticks"]
     assert sa["latency"] == sb["latency"]
