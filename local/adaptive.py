@@ -1318,13 +1318,17 @@ _LOOP_STEPS: dict = {}
 
 
 def _loop_entry(entry):
-    """:func:`_loop_step` compiled with ``entry`` (:func:`_one_entry`'s), one per entry."""
+    """:func:`_loop_step` compiled with ``entry`` (:func:`_one_entry`'s), one per entry.
+    Its name has the digests of what it compiles in (fasttick's, with the models' tag) and
+    of this file: the compiled wait that calls it (local/tickloop.py ``step_wait``) is
+    named by it, and numba's cache checks only the time stamp of tickloop.py for that."""
     fn = _LOOP_STEPS.get(entry)
     if fn is None:
         from telerecon.local import observers as obs
         from telerecon.local.fasttick import DIGEST
 
-        name = f"_loop_step{entry.py_func.__name__}_{DIGEST}"
+        own = hashlib.sha1(Path(__file__).read_bytes(), usedforsecurity=False).hexdigest()[:8]
+        name = f"_loop_step{entry.py_func.__name__}_{DIGEST}_{own}"
         fn = _LOOP_STEPS[entry] = njit(cache=True, error_model="numpy", nogil=True)(
             obs._with_globals(_loop_step, name, {"_ADAPT": entry}))
     return fn
