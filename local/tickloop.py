@@ -586,6 +586,12 @@ AUX = 1024
 #: a block's sync took 190 us (p50) and up to 0.6 ms, which made a tick at 2 kHz late
 #: when it came with a full block, as the tick's datagrams were read
 SYNC_ROWS = AUX // 8
+#: a group's arrays for a step that steps none (adaptive's: ``Waiter._adapt_args``), unread,
+#: of the types an ObserverGroup's have
+NO_GROUP = types.SimpleNamespace(
+    kinds=np.zeros(0, np.int64), use_tau=np.zeros(0, np.bool_), gains=np.zeros((0, 1)),
+    p=np.zeros(0), xs=np.zeros((0, 1, 1)), hist=np.zeros((0, 1, 1, 1)),
+    ints=np.zeros((0, 1), np.int64), slot=np.zeros(0, np.int64), _scratch=np.zeros((0, 1)))
 
 
 class Waiter:
@@ -680,8 +686,8 @@ class Waiter:
         if not self._fast:
             return
         est = node.estimates
-        if g is None:  # (the group's arrays the step does not read: of their types)
-            g = self._no_group
+        if g is None:  # (a step without a group: adaptive's, _adapt_args)
+            g = NO_GROUP
         self._mid = (self.newv, self.aux, on._S, on._rx_block, on._valid, on._age,
                      on._rx["block"], g.kinds, g.use_tau, g.gains, g.p)
         # the logger's rows (LocalNode._log_fast takes them)
@@ -713,12 +719,6 @@ class Waiter:
         step, self._ext = got
         self._adapt, self._fast = ad, True
         self.wait = step_wait(step)
-        # a group's arrays, unread, of the types the step's arguments have
-        z = np.zeros
-        self._no_group = types.SimpleNamespace(
-            kinds=z(0, np.int64), use_tau=z(0, np.bool_), gains=z((0, 1)), p=z(0),
-            xs=z((0, 1, 1)), hist=z((0, 1, 1, 1)), ints=z((0, 1), np.int64),
-            slot=z(0, np.int64), _scratch=z((0, 1)))
 
     @classmethod
     def make(cls, node) -> Waiter | None:
