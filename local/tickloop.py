@@ -319,10 +319,11 @@ def _wait(FN, I, F, ts, iov, msg, ctrl, rx, lens, stamps, cmd, cmd_f, cq, cqd, c
                       seen_k, seen_s, newv, aux)
         if r == RD_EMPTY:
             break
-        if r != RD_TAKEN and r != RD_KEPT:
+        if r == RD_TAKEN:
+            continue
+        if r != RD_KEPT:
             return r
-        if r == RD_KEPT:
-            I[I_N] += 1
+        I[I_N] += 1
     due = F[F_EPOCH] + I[I_K] * F[F_DT]
     F[F_LATE] = max(0.0, _now(FN, ts) - due)
     # Node.run's m: the ticks due (Ticker.due), at least this one, at most what is left
