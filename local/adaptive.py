@@ -1937,6 +1937,7 @@ class AdaptiveTwin:
         s1, s2 = b["plain"] if serve is None else serve
         now, back = np.empty(len(self.nominal)), np.zeros(2, np.int64)
         self.plain_out, self.chosen = b["plain"], b["chosen"]  # (finish_one's, set once)
+        # step_into's args for loop_finish, step0 (10) a stand-in: the step's own, from back
         self._loop_args = (b["state"], received["valid"], received["age"], received["q"],
                            received["qd"], received["block"], qr, qdr, *b["late"], 0, now,
                            out1, out2, s1, s2)
